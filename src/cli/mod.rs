@@ -1,0 +1,49 @@
+//! The subcommands of `aod`. Each module has an `Args` (clap) and a `run(args)` returning the
+//! process exit status.
+
+use clap::{Parser, Subcommand};
+
+pub mod study;
+
+/// Active object detection: a camera on a robot arm moves to the viewpoint where a detector
+/// recognises an object best (DCEE).
+#[derive(Debug, Parser)]
+#[command(name = "aod", version, about)]
+pub struct Cli {
+    /// More log output (-v info, -vv debug, -vvv trace); `RUST_LOG` overrides.
+    #[arg(short, long, action = clap::ArgAction::Count, global = true)]
+    pub verbose: u8,
+    /// The command.
+    #[command(subcommand)]
+    pub command: Command,
+}
+
+/// Every `aod` command.
+#[derive(Debug, Subcommand)]
+pub enum Command {
+    /// The paper's Monte-Carlo comparison of planners on a scenario.
+    Study(study::Args),
+}
+
+/// Runs a command; the `u8` is the exit status.
+pub fn dispatch(command: Command) -> anyhow::Result<u8> {
+    match command {
+        Command::Study(a) => study::run(a),
+    }
+}
+
+/// Logs to stderr, `warn` by default.
+pub fn init_tracing(verbose: u8) {
+    let level = match verbose {
+        0 => "warn",
+        1 => "info",
+        2 => "debug",
+        _ => "trace",
+    };
+    let filter = tracing_subscriber::EnvFilter::try_from_default_env()
+        .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new(level));
+    let _ = tracing_subscriber::fmt()
+        .with_env_filter(filter)
+        .with_writer(std::io::stderr)
+        .try_init();
+}

@@ -1,0 +1,1 @@
+//! The exact Gaussian engine (placeholder, being written).
