@@ -17,6 +17,7 @@
 //! assert!(c.is_finite());
 //! ```
 
+pub mod arm;
 pub mod domain;
 pub mod estimate;
 pub mod plan;
