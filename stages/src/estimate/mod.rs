@@ -7,7 +7,17 @@
 //!   no-miss Gaussian case, the ground truth the particle filter is tested against.
 //!
 //! Both are [`Belief`]s, which is all a planner needs; a belief received over shared memory
-//! (particles + weights) is a [`ParticleView`] and is a `Belief` too.
+//! (particles + weights) is a [`ParticleView`] and is a `Belief` too:
+//!
+//! ```
+//! use aod_stages::estimate::{Belief, ParticleView};
+//! // Two particles in 2-D, row-major, with normalised weights.
+//! let thetas = [0.0, 1.0, 2.0, 3.0];
+//! let weights = [0.5, 0.5];
+//! let view = ParticleView::new(2, &thetas, &weights).unwrap();
+//! assert_eq!(view.mean(), vec![1.0, 2.0]);
+//! assert_eq!(view.ess(), 2.0);
+//! ```
 
 pub mod gaussian;
 pub mod particle;
@@ -25,6 +35,40 @@ pub struct Predictive {
     pub variance: f64,
 }
 
+/// Why a particle set (received or restored) is not acceptable.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum BeliefError {
+    /// `dim` is zero.
+    #[error("dimension must be at least 1")]
+    ZeroDimension,
+    /// There are no particles.
+    #[error("the particle set is empty")]
+    Empty,
+    /// `thetas.len()` is not `weights.len() · dim`.
+    #[error("{thetas} particle values do not make {weights} particles of dimension {dim}")]
+    Shape {
+        /// Length of the particle array.
+        thetas: usize,
+        /// Number of weights.
+        weights: usize,
+        /// Dimension of θ.
+        dim: usize,
+    },
+    /// A particle value or weight is NaN or infinite, or a weight is negative.
+    #[error("{what}[{index}] = {value} is not acceptable")]
+    BadValue {
+        /// `thetas` or `weights`.
+        what: &'static str,
+        /// The index of the offending value.
+        index: usize,
+        /// The value.
+        value: f64,
+    },
+    /// The weights do not sum to 1 (within 1e-6).
+    #[error("weights sum to {0}, not 1")]
+    NotNormalised(f64),
+}
+
 /// A weighted particle set, borrowed: `thetas` is row-major, `dim` values per particle, and
 /// `weights` are normalised (sum 1).
 #[derive(Debug, Clone, Copy)]
@@ -35,6 +79,133 @@ pub struct ParticleView<'a> {
     pub thetas: &'a [f64],
     /// `n` normalised weights.
     pub weights: &'a [f64],
+}
+
+impl<'a> ParticleView<'a> {
+    /// A view over received data, validated: shapes agree, values finite, weights
+    /// non-negative and summing to 1 within 1e-6. Use this on anything from outside the
+    /// process (shared memory); it costs one pass.
+    pub fn new(dim: usize, thetas: &'a [f64], weights: &'a [f64]) -> Result<Self, BeliefError> {
+        if dim == 0 {
+            return Err(BeliefError::ZeroDimension);
+        }
+        if weights.is_empty() {
+            return Err(BeliefError::Empty);
+        }
+        if weights.len().checked_mul(dim) != Some(thetas.len()) {
+            return Err(BeliefError::Shape {
+                thetas: thetas.len(),
+                weights: weights.len(),
+                dim,
+            });
+        }
+        if let Some(index) = thetas.iter().position(|v| !v.is_finite()) {
+            return Err(BeliefError::BadValue {
+                what: "thetas",
+                index,
+                value: thetas[index],
+            });
+        }
+        if let Some(index) = weights.iter().position(|v| !(v.is_finite() && *v >= 0.0)) {
+            return Err(BeliefError::BadValue {
+                what: "weights",
+                index,
+                value: weights[index],
+            });
+        }
+        let sum: f64 = weights.iter().sum();
+        if (sum - 1.0).abs() > 1e-6 {
+            return Err(BeliefError::NotNormalised(sum));
+        }
+        Ok(ParticleView {
+            dim,
+            thetas,
+            weights,
+        })
+    }
+
+    /// Number of particles.
+    pub fn len(&self) -> usize {
+        self.weights.len()
+    }
+
+    /// Whether there are no particles.
+    pub fn is_empty(&self) -> bool {
+        self.weights.is_empty()
+    }
+
+    /// Particle `i` (`dim` values).
+    pub fn particle(&self, i: usize) -> &'a [f64] {
+        &self.thetas[i * self.dim..(i + 1) * self.dim]
+    }
+
+    /// Weighted mean and covariance (row-major `dim × dim`) into caller buffers; two passes,
+    /// no allocation.
+    pub fn moments_into(&self, mean: &mut [f64], cov: &mut [f64]) {
+        weighted_moments(self.dim, self.thetas, self.weights, mean, cov);
+    }
+}
+
+/// Weighted mean (`dim`) and covariance (row-major `dim × dim`) of row-major particles.
+/// Two passes (centred), so large means do not cancel the spread.
+pub fn weighted_moments(
+    dim: usize,
+    thetas: &[f64],
+    weights: &[f64],
+    mean: &mut [f64],
+    cov: &mut [f64],
+) {
+    mean.fill(0.0);
+    cov.fill(0.0);
+    for (theta, &w) in thetas.chunks_exact(dim).zip(weights) {
+        for (m, t) in mean.iter_mut().zip(theta) {
+            *m += w * t;
+        }
+    }
+    let mut d = [0.0; crate::reward::MAX_TERMS];
+    let d = &mut d[..dim];
+    for (theta, &w) in thetas.chunks_exact(dim).zip(weights) {
+        if w == 0.0 {
+            continue;
+        }
+        for ((di, t), m) in d.iter_mut().zip(theta).zip(mean.iter()) {
+            *di = t - m;
+        }
+        for i in 0..dim {
+            let wdi = w * d[i];
+            let row = &mut cov[i * dim..i * dim + i + 1];
+            for (c, dj) in row.iter_mut().zip(d.iter()) {
+                *c += wdi * dj;
+            }
+        }
+    }
+    for i in 0..dim {
+        for j in 0..i {
+            cov[j * dim + i] = cov[i * dim + j];
+        }
+    }
+}
+
+/// `φᵀm` and `φᵀΣφ` from a mean and a row-major covariance.
+pub fn predictive_from_moments(features: &[f64], mean: &[f64], cov: &[f64]) -> Predictive {
+    let dim = mean.len();
+    let m: f64 = features.iter().zip(mean).map(|(f, t)| f * t).sum();
+    let mut v = 0.0;
+    for i in 0..dim {
+        let row = &cov[i * dim..(i + 1) * dim];
+        let s: f64 = row.iter().zip(features).map(|(c, f)| c * f).sum();
+        v += features[i] * s;
+    }
+    Predictive {
+        mean: m,
+        variance: v.max(0.0),
+    }
+}
+
+/// Effective sample size `1/Σw²` of normalised weights.
+pub fn ess(weights: &[f64]) -> f64 {
+    let s: f64 = weights.iter().map(|w| w * w).sum();
+    if s > 0.0 { 1.0 / s } else { 0.0 }
 }
 
 /// What a planner may ask of a belief over θ.
@@ -51,6 +222,64 @@ pub trait Belief {
     fn predictive(&self, features: &Features) -> Predictive;
     /// A weighted sample of the belief (the particles themselves for a particle filter).
     fn particles(&self) -> ParticleView<'_>;
+    /// Trace of the posterior covariance: the paper's estimation variance `P_k`.
+    fn covariance_trace(&self) -> f64 {
+        self.covariance().trace()
+    }
+}
+
+impl Belief for ParticleView<'_> {
+    fn dim(&self) -> usize {
+        self.dim
+    }
+
+    fn mean(&self) -> Vec<f64> {
+        let mut mean = vec![0.0; self.dim];
+        for (theta, &w) in self.thetas.chunks_exact(self.dim).zip(self.weights) {
+            for (m, t) in mean.iter_mut().zip(theta) {
+                *m += w * t;
+            }
+        }
+        mean
+    }
+
+    fn covariance(&self) -> DMatrix<f64> {
+        let mut mean = vec![0.0; self.dim];
+        let mut cov = vec![0.0; self.dim * self.dim];
+        self.moments_into(&mut mean, &mut cov);
+        DMatrix::from_row_slice(self.dim, self.dim, &cov)
+    }
+
+    fn ess(&self) -> f64 {
+        ess(self.weights)
+    }
+
+    fn predictive(&self, features: &Features) -> Predictive {
+        let phi = features.as_slice();
+        let mut mean = 0.0;
+        for (theta, &w) in self.thetas.chunks_exact(self.dim).zip(self.weights) {
+            mean += w * dot(phi, theta);
+        }
+        let mut var = 0.0;
+        for (theta, &w) in self.thetas.chunks_exact(self.dim).zip(self.weights) {
+            let d = dot(phi, theta) - mean;
+            var += w * d * d;
+        }
+        Predictive {
+            mean,
+            variance: var,
+        }
+    }
+
+    fn particles(&self) -> ParticleView<'_> {
+        *self
+    }
+}
+
+/// `aᵀb` over the shorter of the two.
+#[inline]
+pub(crate) fn dot(a: &[f64], b: &[f64]) -> f64 {
+    a.iter().zip(b).map(|(x, y)| x * y).sum()
 }
 
 /// An estimator: a belief that measurements update.
@@ -59,4 +288,70 @@ pub trait Estimator: Belief + Send {
     fn update(&mut self, measurement: &Measurement);
     /// How many measurements have been applied.
     fn measurements(&self) -> u64;
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::reward::{Basis, Features};
+    use nalgebra::Vector3;
+
+    #[test]
+    fn views_are_validated() {
+        assert_eq!(
+            ParticleView::new(0, &[], &[1.0]).unwrap_err(),
+            BeliefError::ZeroDimension
+        );
+        assert_eq!(
+            ParticleView::new(2, &[], &[]).unwrap_err(),
+            BeliefError::Empty
+        );
+        assert!(matches!(
+            ParticleView::new(2, &[1.0, 2.0, 3.0], &[0.5, 0.5]),
+            Err(BeliefError::Shape { .. })
+        ));
+        assert!(matches!(
+            ParticleView::new(1, &[1.0, f64::NAN], &[0.5, 0.5]),
+            Err(BeliefError::BadValue { what: "thetas", .. })
+        ));
+        assert!(matches!(
+            ParticleView::new(1, &[1.0, 2.0], &[1.5, -0.5]),
+            Err(BeliefError::BadValue {
+                what: "weights",
+                ..
+            })
+        ));
+        assert!(matches!(
+            ParticleView::new(1, &[1.0, 2.0], &[0.5, 0.6]),
+            Err(BeliefError::NotNormalised(_))
+        ));
+    }
+
+    #[test]
+    fn view_moments_and_predictive_agree() {
+        // Six-dimensional particles so that real features apply.
+        let n = 50;
+        let thetas: Vec<f64> = (0..n * 6)
+            .map(|i| ((i * 37 % 101) as f64) / 50.0 - 1.0)
+            .collect();
+        let raw: Vec<f64> = (0..n).map(|i| 1.0 + (i % 7) as f64).collect();
+        let s: f64 = raw.iter().sum();
+        let weights: Vec<f64> = raw.iter().map(|w| w / s).collect();
+        let view = ParticleView::new(6, &thetas, &weights).unwrap();
+        let f: Features = Basis::Reduced.features(&Vector3::new(1.0, -2.0, 0.5));
+        let direct = view.predictive(&f);
+        let mean = view.mean();
+        let cov = view.covariance();
+        let mut flat = vec![0.0; 36];
+        for i in 0..6 {
+            for j in 0..6 {
+                flat[i * 6 + j] = cov[(i, j)];
+            }
+        }
+        let via = predictive_from_moments(f.as_slice(), &mean, &flat);
+        assert!((direct.mean - via.mean).abs() < 1e-12);
+        assert!((direct.variance - via.variance).abs() < 1e-10 * (1.0 + direct.variance));
+        assert!((view.covariance_trace() - cov.trace()).abs() < 1e-12);
+        assert!(view.ess() > 1.0 && view.ess() <= n as f64);
+    }
 }
