@@ -3,10 +3,41 @@
 //! Every planner scores each action `u` by the predicted confidence at `p' = pₖ + u` under the
 //! current belief and picks the best; ties break in [`Action::ALL`] order, so a run is
 //! deterministic for a seed.
+//!
+//! | name | objective `J(u)` (maximised) |
+//! |---|---|
+//! | `dcee` | `C̄² + P`: the paper's eq. 8 with the expectation over the hypothetical measurement taken exactly (tower property) |
+//! | `dcee-nominal` | `C̄'² + P'` after a hypothetical detection at the predicted mean `C̄` (particles reweighted) |
+//! | `dcee-sampled` | mean of `C̄'² + P'` over M = 40 hypothetical measurements sampled from the predictive (seeded) |
+//! | `mpc` | `C(p', θ̂)²`, θ̂ the posterior mean (certainty equivalence, eq. 12) |
+//! | `entropy` | entropy of the predicted measurement distribution (eq. 10), misses included |
+//! | `ucb` | `C̄ + 2√P` (upper confidence bound, κ = 2 fixed a priori) |
+//! | `thompson` | `C(p', θ̃)`, θ̃ one particle drawn by weight (Thompson sampling, seeded) |
+//!
+//! `C̄`, `P` are the weighted mean and variance of `cⁱ = φ(p')ᵀθⁱ`. Build planners by name:
+//!
+//! ```
+//! use aod_stages::plan::{self, Planner};
+//! let p = plan::build("dcee", None, 7).unwrap();
+//! assert_eq!(p.name(), "dcee");
+//! let p = plan::build("dcee", Some("sampled"), 7).unwrap();
+//! assert_eq!(p.name(), "dcee-sampled");
+//! assert!(plan::build("bogus", None, 7).is_err());
+//! ```
+
+pub mod baselines;
+pub mod dcee;
+pub mod entropy;
+mod hist;
 
 use crate::domain::{Action, Cell, Hemisphere};
-use crate::estimate::Belief;
-use crate::reward::Basis;
+use crate::estimate::{Belief, ParticleView};
+use crate::reward::{Basis, Features};
+use crate::sensor::SensorModel;
+
+pub use baselines::{Mpc, Thompson, Ucb};
+pub use dcee::{Dcee, DceeVariant};
+pub use entropy::Entropy;
 
 /// A planner's choice and how it scored every action.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -38,4 +69,214 @@ pub trait Planner: Send {
     fn name(&self) -> &'static str;
     /// Chooses the next action.
     fn plan(&mut self, belief: &dyn Belief, ctx: &PlanContext<'_>) -> Decision;
+    /// Tells the planner the sensor's detection model (planners that model misses — the
+    /// entropy planner and the DCEE variants with hypothetical measurements — use it; the
+    /// default assumes a sensor that never misses). Call once after building.
+    fn set_sensor(&mut self, _sensor: &SensorModel) {}
+}
+
+/// Why a planner could not be built.
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+pub enum PlanError {
+    /// The name is not one of [`METHODS`].
+    #[error(
+        "unknown planner `{0}` (known: dcee, dcee-nominal, dcee-sampled, mpc, entropy, ucb, thompson)"
+    )]
+    UnknownMethod(String),
+    /// The variant does not exist for this planner, or contradicts the name.
+    #[error("planner `{name}` has no variant `{variant}`")]
+    UnknownVariant {
+        /// The planner.
+        name: String,
+        /// The variant asked for.
+        variant: String,
+    },
+}
+
+/// Every planner name [`build`] accepts.
+pub const METHODS: &[&str] = &[
+    "dcee",
+    "dcee-nominal",
+    "dcee-sampled",
+    "mpc",
+    "entropy",
+    "ucb",
+    "thompson",
+];
+
+/// Builds a planner by name: `dcee` (with `variant` `expected` (default), `nominal` or
+/// `sampled`; `dcee-nominal` and `dcee-sampled` are the same as names), `mpc`, `entropy`,
+/// `ucb`, `thompson`. `seed` feeds the planners that draw random numbers.
+pub fn build(name: &str, variant: Option<&str>, seed: u64) -> Result<Box<dyn Planner>, PlanError> {
+    let bad_variant = |v: &str| PlanError::UnknownVariant {
+        name: name.to_string(),
+        variant: v.to_string(),
+    };
+    let dcee_variant = |v: &str| match v {
+        "expected" => Ok(DceeVariant::Expected),
+        "nominal" => Ok(DceeVariant::Nominal),
+        "sampled" => Ok(DceeVariant::Sampled {
+            samples: dcee::DEFAULT_SAMPLES,
+        }),
+        other => Err(bad_variant(other)),
+    };
+    let planner: Box<dyn Planner> = match name {
+        "dcee" => Box::new(Dcee::new(
+            dcee_variant(variant.unwrap_or("expected"))?,
+            seed,
+        )),
+        "dcee-nominal" | "dcee-sampled" | "dcee-expected" => {
+            let from_name = &name[5..];
+            if let Some(v) = variant {
+                if v != from_name {
+                    return Err(bad_variant(v));
+                }
+            }
+            Box::new(Dcee::new(dcee_variant(from_name)?, seed))
+        }
+        "mpc" | "entropy" | "ucb" | "thompson" => {
+            if let Some(v) = variant {
+                return Err(bad_variant(v));
+            }
+            match name {
+                "mpc" => Box::new(Mpc::default()),
+                "entropy" => Box::new(Entropy::default()),
+                "ucb" => Box::new(Ucb::default()),
+                _ => Box::new(Thompson::new(seed)),
+            }
+        }
+        other => return Err(PlanError::UnknownMethod(other.to_string())),
+    };
+    Ok(planner)
+}
+
+/// The five candidate moves from the current cell: action, target cell, features there.
+pub fn candidates(ctx: &PlanContext<'_>) -> [(Action, Cell, Features); 5] {
+    Action::ALL.map(|a| {
+        let cell = ctx.current.apply(a);
+        let f = ctx.basis.features(&ctx.hemisphere.relative_position(cell));
+        (a, cell, f)
+    })
+}
+
+/// The decision maximising `scores` (NaN counts as −∞; ties go to the earlier action).
+pub fn choose(ctx: &PlanContext<'_>, scores: [f64; 5]) -> Decision {
+    let mut best = 0;
+    for (i, s) in scores.iter().enumerate() {
+        let b = scores[best];
+        if !s.is_nan() && (b.is_nan() || *s > b) {
+            best = i;
+        }
+    }
+    let action = Action::ALL[best];
+    Decision {
+        action,
+        target: ctx.current.apply(action),
+        scores,
+    }
+}
+
+/// `cⁱⱼ = φⱼᵀθⁱ` for the five candidates in one pass over the particles, into `out`
+/// (candidate-major: `out[j·n + i]`). Reuses `out`'s allocation.
+pub fn predict_all(view: &ParticleView<'_>, features: &[Features; 5], out: &mut Vec<f64>) {
+    let n = view.len();
+    let dim = view.dim;
+    out.resize(5 * n, 0.0);
+    let phis: [&[f64]; 5] = [0, 1, 2, 3, 4].map(|j| features[j].as_slice());
+    for (i, theta) in view.thetas.chunks_exact(dim).enumerate() {
+        for (j, phi) in phis.iter().enumerate() {
+            out[j * n + i] = crate::estimate::dot(phi, theta);
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::estimate::ParticleView;
+    use nalgebra::Vector3;
+
+    pub(crate) fn ctx(h: &Hemisphere) -> PlanContext<'_> {
+        PlanContext {
+            hemisphere: h,
+            basis: Basis::Reduced,
+            noise_variance: 0.5,
+            current: Cell { row: 5, col: 11 },
+        }
+    }
+
+    #[test]
+    fn factory_knows_every_method() {
+        for m in METHODS {
+            let p = build(m, None, 1).unwrap();
+            assert_eq!(p.name(), *m);
+        }
+        assert_eq!(
+            build("dcee-nominal", Some("sampled"), 1).err(),
+            Some(PlanError::UnknownVariant {
+                name: "dcee-nominal".into(),
+                variant: "sampled".into()
+            })
+        );
+        assert!(build("mpc", Some("x"), 1).is_err());
+        assert!(matches!(
+            build("dcee", Some("x"), 1),
+            Err(PlanError::UnknownVariant { .. })
+        ));
+        assert!(matches!(
+            build("nope", None, 1),
+            Err(PlanError::UnknownMethod(_))
+        ));
+    }
+
+    #[test]
+    fn choose_breaks_ties_in_action_order_and_ignores_nan() {
+        let h = Hemisphere::new(3.0, Vector3::zeros()).unwrap();
+        let c = ctx(&h);
+        assert_eq!(choose(&c, [1.0, 2.0, 2.0, 0.0, 0.0]).action, Action::Up);
+        assert_eq!(
+            choose(&c, [f64::NAN, 0.0, -1.0, 0.0, 0.5]).action,
+            Action::Right
+        );
+        assert_eq!(choose(&c, [3.0; 5]).action, Action::Stay);
+    }
+
+    /// Every planner, on a belief concentrated at the truth, moves uphill on the true map
+    /// (exploitation once there is nothing left to learn).
+    #[test]
+    fn planners_climb_a_known_model() {
+        let theta = [-0.0714, 0.0842, 0.0329, 0.0914, 0.2443, 0.0275];
+        let h = Hemisphere::new(3.0, Vector3::zeros()).unwrap();
+        let truth = crate::reward::RewardModel::new(Basis::Reduced, theta.to_vec()).unwrap();
+        // Tiny spread around the truth so the variance terms vanish.
+        let n = 200;
+        let mut thetas = Vec::with_capacity(n * 6);
+        for i in 0..n {
+            for (k, t) in theta.iter().enumerate() {
+                thetas.push(t + 1e-6 * (((i * 7 + k * 3) % 11) as f64 - 5.0));
+            }
+        }
+        let weights = vec![1.0 / n as f64; n];
+        let view = ParticleView::new(6, &thetas, &weights).unwrap();
+        let c = ctx(&h);
+        let true_scores: Vec<f64> = Action::ALL
+            .iter()
+            .map(|a| truth.confidence(&h.relative_position(c.current.apply(*a))))
+            .collect();
+        let best = (0..5)
+            .max_by(|a, b| true_scores[*a].total_cmp(&true_scores[*b]))
+            .unwrap();
+        for m in [
+            "dcee",
+            "dcee-nominal",
+            "dcee-sampled",
+            "mpc",
+            "ucb",
+            "thompson",
+        ] {
+            let mut p = build(m, None, 3).unwrap();
+            let d = p.plan(&view, &c);
+            assert_eq!(d.action, Action::ALL[best], "{m}: {:?}", d.scores);
+        }
+    }
 }

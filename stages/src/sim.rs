@@ -1,0 +1,246 @@
+//! One closed-loop simulated run of the paper's numerical study: the simulated sensor, an
+//! estimator and a planner, stepping until the camera stands in the optimal region or the
+//! step limit. Pure: no I/O, no threads, deterministic for its seeds.
+//!
+//! Step `k = 0, 1, …, steps`: the camera stands at `pₖ` (`p₀` the scenario's start).
+//! - If the **true** confidence `C(pₖ, θ)` reaches the scenario's threshold, the run has
+//!   converged at `k` (the convergence time, in steps = moves) and the camera halts there:
+//!   every later `D` and `P` holds its value.
+//! - Otherwise the sensor measures at `pₖ`, the estimator updates, `Pₖ` is the trace of the
+//!   posterior covariance, and (unless `k = steps`) the planner picks `uₖ`, `pₖ₊₁ = pₖ + uₖ`.
+//!
+//! `Dₖ = ‖pₖ − p*‖` with `p*` the best grid viewpoint of the true model.
+//!
+//! ```
+//! use aod_stages::scenario::Scenario;
+//! use aod_stages::sim;
+//! # let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../config/scenarios/s1.toml");
+//! let scenario = Scenario::load(&path).unwrap();
+//! let r = sim::run(&scenario, "dcee", 1000, 60, 42, 0).unwrap();
+//! assert_eq!(r.distance.len(), 61);
+//! assert_eq!(r, sim::run(&scenario, "dcee", 1000, 60, 42, 0).unwrap());
+//! ```
+
+use crate::domain::Cell;
+use crate::estimate::Estimator;
+use crate::estimate::particle::{FilterError, ParticleFilter, ParticleFilterConfig, mix64};
+use crate::plan::{self, PlanContext, PlanError, Planner};
+use crate::scenario::Scenario;
+use rand::SeedableRng;
+use rand_pcg::Pcg64Mcg;
+
+/// Why a run could not start.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum SimError {
+    /// The planner name or variant is unknown.
+    #[error(transparent)]
+    Plan(#[from] PlanError),
+    /// The filter configuration is invalid (e.g. zero particles).
+    #[error(transparent)]
+    Filter(#[from] FilterError),
+}
+
+/// The outcome of one run.
+#[derive(Debug, Clone, PartialEq)]
+pub struct RunResult {
+    /// First step whose viewpoint has true confidence ≥ the threshold; `None` if never
+    /// within the step limit.
+    pub convergence: Option<usize>,
+    /// `Dₖ` for `k = 0..=steps` (held after convergence).
+    pub distance: Vec<f64>,
+    /// `Pₖ` (trace of the posterior covariance) for `k = 0..=steps` (held after convergence).
+    pub variance: Vec<f64>,
+    /// The viewpoints visited, `p₀` to the last one (the halt cell or `p_steps`).
+    pub path: Vec<Cell>,
+    /// Measurements taken.
+    pub measurements: u64,
+}
+
+/// The seeds of one run, derived from the study seed, the method and the run index.
+///
+/// The sensor noise and the filter's prior draw depend on `(seed, run)` only, so every
+/// method meets the same prior particles and the same noise stream (common random numbers,
+/// a paired comparison); the planner's own draws depend on `(seed, method, run)`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct RunSeeds {
+    /// The simulated sensor's RNG.
+    pub sensor: u64,
+    /// The particle filter's seed.
+    pub filter: u64,
+    /// The planner's seed.
+    pub planner: u64,
+}
+
+/// FNV-1a of a string: a stable hash for method names.
+fn fnv1a(s: &str) -> u64 {
+    s.bytes().fold(0xcbf2_9ce4_8422_2325, |h, b| {
+        (h ^ u64::from(b)).wrapping_mul(0x0100_0000_01b3)
+    })
+}
+
+impl RunSeeds {
+    /// The seeds of run `run` of `method` in a study seeded with `seed`.
+    pub fn derive(seed: u64, method: &str, run: u64) -> Self {
+        let base = mix64(seed ^ mix64(run));
+        RunSeeds {
+            sensor: mix64(base ^ 0x5345_4e53),
+            filter: mix64(base ^ 0x4649_4c54),
+            planner: mix64(base ^ fnv1a(method)),
+        }
+    }
+}
+
+/// Runs the closed loop with a given estimator and planner (see the module docs).
+pub fn simulate(
+    scenario: &Scenario,
+    estimator: &mut dyn Estimator,
+    planner: &mut dyn Planner,
+    steps: usize,
+    sensor_seed: u64,
+) -> RunResult {
+    let sensor = scenario.simulated_sensor();
+    let mut rng = Pcg64Mcg::seed_from_u64(sensor_seed);
+    let h = &scenario.hemisphere;
+    let (best, _) = scenario.best_cell();
+    let target = h.position(best);
+    let threshold = scenario.file.threshold;
+    let mut cell = scenario.start;
+    let mut distance = Vec::with_capacity(steps + 1);
+    let mut variance = Vec::with_capacity(steps + 1);
+    let mut path = Vec::new();
+    let mut convergence = None;
+    let mut last_variance = estimator.covariance_trace();
+    for k in 0..=steps {
+        path.push(cell);
+        let d = (h.position(cell) - target).norm();
+        if scenario.true_confidence(cell) >= threshold {
+            convergence = Some(k);
+            distance.resize(steps + 1, d);
+            variance.resize(steps + 1, last_variance);
+            break;
+        }
+        let m = sensor.measure(cell, h.relative_position(cell), &mut rng);
+        estimator.update(&m);
+        last_variance = estimator.covariance_trace();
+        distance.push(d);
+        variance.push(last_variance);
+        if k == steps {
+            break;
+        }
+        let ctx = PlanContext {
+            hemisphere: h,
+            basis: scenario.file.basis,
+            noise_variance: scenario.sensor.noise_variance,
+            current: cell,
+        };
+        cell = planner.plan(&*estimator, &ctx).target;
+    }
+    RunResult {
+        convergence,
+        distance,
+        variance,
+        path,
+        measurements: estimator.measurements(),
+    }
+}
+
+/// One run of `method` (a [`plan::build`] name) with a fresh particle filter of `particles`
+/// particles (default ESS threshold and MH steps), seeded from `(seed, method, run)`
+/// ([`RunSeeds`]).
+pub fn run(
+    scenario: &Scenario,
+    method: &str,
+    particles: usize,
+    steps: usize,
+    seed: u64,
+    run: u64,
+) -> Result<RunResult, SimError> {
+    let seeds = RunSeeds::derive(seed, method, run);
+    let config = ParticleFilterConfig {
+        particles,
+        seed: seeds.filter,
+        ..ParticleFilterConfig::default()
+    };
+    run_with(scenario, method, &config, steps, seeds)
+}
+
+/// [`run`] with an explicit filter configuration (its seed is used as given) and seeds.
+pub fn run_with(
+    scenario: &Scenario,
+    method: &str,
+    config: &ParticleFilterConfig,
+    steps: usize,
+    seeds: RunSeeds,
+) -> Result<RunResult, SimError> {
+    let mut planner: Box<dyn Planner> = plan::build(method, None, seeds.planner)?;
+    planner.set_sensor(&scenario.sensor);
+    let mut filter = ParticleFilter::from_scenario(config, scenario)?;
+    Ok(simulate(
+        scenario,
+        &mut filter,
+        planner.as_mut(),
+        steps,
+        seeds.sensor,
+    ))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use std::path::Path;
+
+    fn s1() -> Scenario {
+        Scenario::load(&Path::new(env!("CARGO_MANIFEST_DIR")).join("../config/scenarios/s1.toml"))
+            .unwrap()
+    }
+
+    #[test]
+    fn runs_are_deterministic_and_curves_hold_after_convergence() {
+        let s = s1();
+        let a = run(&s, "dcee", 800, 80, 3, 1).unwrap();
+        let b = run(&s, "dcee", 800, 80, 3, 1).unwrap();
+        assert_eq!(a, b);
+        assert_eq!(a.distance.len(), 81);
+        assert_eq!(a.variance.len(), 81);
+        assert!(
+            a.variance[0] < 18.0,
+            "one measurement shrinks the prior trace 18"
+        );
+        if let Some(k) = a.convergence {
+            assert!(s.true_confidence(*a.path.last().unwrap()) >= s.file.threshold);
+            assert_eq!(a.path.len(), k + 1);
+            assert!(a.distance[k..].iter().all(|d| *d == a.distance[k]));
+        }
+        // Moves are one grid step at a time.
+        for w in a.path.windows(2) {
+            let dr = (i32::from(w[0].row) - i32::from(w[1].row)).abs();
+            let dc = (i32::from(w[0].col) - i32::from(w[1].col)).rem_euclid(20);
+            assert!(dr + dc.min(20 - dc) <= 1);
+        }
+        let c = run(&s, "dcee", 800, 80, 4, 1).unwrap();
+        assert_ne!(a, c);
+    }
+
+    #[test]
+    fn bad_inputs_are_errors() {
+        let s = s1();
+        assert!(matches!(
+            run(&s, "nope", 100, 5, 0, 0),
+            Err(SimError::Plan(_))
+        ));
+        assert!(matches!(
+            run(&s, "dcee", 0, 5, 0, 0),
+            Err(SimError::Filter(_))
+        ));
+    }
+
+    #[test]
+    fn seeds_share_the_sensor_across_methods() {
+        let a = RunSeeds::derive(1, "dcee", 3);
+        let b = RunSeeds::derive(1, "mpc", 3);
+        assert_eq!(a.sensor, b.sensor);
+        assert_eq!(a.filter, b.filter);
+        assert_ne!(a.planner, b.planner);
+        assert_ne!(a.sensor, RunSeeds::derive(1, "dcee", 4).sensor);
+    }
+}
