@@ -18,9 +18,14 @@
 //! ```
 
 pub mod arm;
+pub mod detect;
 pub mod domain;
 pub mod estimate;
 pub mod plan;
+pub mod pose;
 pub mod reward;
 pub mod scenario;
 pub mod sensor;
+pub mod sim;
+pub mod stage;
+pub mod ur;
