@@ -1,0 +1,249 @@
+//! The dashboard server (TCP 29999): one text command per line, one reply line each.
+//! Reply parsing is in pure functions; [`Dashboard`] is the thin blocking client.
+
+use super::{RobotMode, safety_status_from_name};
+use crate::arm::{ArmError, SafetyStatus};
+use std::io::{BufRead, BufReader, Read, Write};
+use std::net::{SocketAddr, TcpStream};
+use std::time::Duration;
+
+/// The banner a controller sends on connect (the prefix every version shares).
+pub const BANNER_PREFIX: &str = "Connected: Universal Robots Dashboard Server";
+/// The longest reply line accepted.
+pub const MAX_REPLY_LEN: usize = 4096;
+
+/// Parses `Robotmode: RUNNING`.
+pub fn parse_robot_mode(reply: &str) -> Result<RobotMode, ArmError> {
+    let name = reply
+        .trim()
+        .strip_prefix("Robotmode:")
+        .map(str::trim)
+        .ok_or_else(|| ArmError::Protocol(format!("unexpected robotmode reply {reply:?}")))?;
+    RobotMode::from_name(name)
+        .ok_or_else(|| ArmError::Protocol(format!("unknown robot mode {name:?}")))
+}
+
+/// Parses `Safetystatus: NORMAL` (and the older `Safetymode: NORMAL`).
+pub fn parse_safety_status(reply: &str) -> Result<SafetyStatus, ArmError> {
+    let t = reply.trim();
+    let name = t
+        .strip_prefix("Safetystatus:")
+        .or_else(|| t.strip_prefix("Safetymode:"))
+        .map(str::trim)
+        .ok_or_else(|| ArmError::Protocol(format!("unexpected safetystatus reply {reply:?}")))?;
+    safety_status_from_name(name)
+        .ok_or_else(|| ArmError::Protocol(format!("unknown safety status {name:?}")))
+}
+
+/// Parses the reply to `is in remote control`: `Some(bool)`, or `None` when the controller
+/// does not know the command (CB-series, no remote mode).
+pub fn parse_remote_control(reply: &str) -> Result<Option<bool>, ArmError> {
+    match reply.trim() {
+        "true" => Ok(Some(true)),
+        "false" => Ok(Some(false)),
+        t if t.starts_with("could not understand") => Ok(None),
+        t => Err(ArmError::Protocol(format!(
+            "unexpected remote-control reply {t:?}"
+        ))),
+    }
+}
+
+/// Checks that `reply` starts with `expected` (e.g. `Powering on`).
+pub fn expect_reply(command: &str, reply: &str, expected: &str) -> Result<(), ArmError> {
+    if reply.trim().starts_with(expected) {
+        Ok(())
+    } else {
+        Err(ArmError::Protocol(format!(
+            "dashboard {command:?} answered {:?}, expected {expected:?}",
+            reply.trim()
+        )))
+    }
+}
+
+/// Reads one line of at most `max` bytes (without the newline); errors on EOF or overflow.
+pub fn read_line_bounded(reader: &mut impl BufRead, max: usize) -> std::io::Result<String> {
+    let mut buf = Vec::new();
+    let n = reader.take(max as u64 + 1).read_until(b'\n', &mut buf)?;
+    if n == 0 {
+        return Err(std::io::Error::new(
+            std::io::ErrorKind::UnexpectedEof,
+            "connection closed",
+        ));
+    }
+    if buf.last() != Some(&b'\n') {
+        return Err(std::io::Error::new(
+            std::io::ErrorKind::InvalidData,
+            if buf.len() > max {
+                "line too long"
+            } else {
+                "connection closed mid-line"
+            },
+        ));
+    }
+    buf.pop();
+    if buf.last() == Some(&b'\r') {
+        buf.pop();
+    }
+    String::from_utf8(buf)
+        .map_err(|_| std::io::Error::new(std::io::ErrorKind::InvalidData, "reply is not UTF-8"))
+}
+
+/// A connection to the dashboard server.
+pub struct Dashboard {
+    reader: BufReader<TcpStream>,
+    writer: TcpStream,
+    banner: String,
+}
+
+fn disconnected(what: &str, e: impl std::fmt::Display) -> ArmError {
+    ArmError::Disconnected(format!("dashboard {what}: {e}"))
+}
+
+impl Dashboard {
+    /// Connects, reads the banner, sets `timeout` on every read and write.
+    pub fn connect(addr: SocketAddr, timeout: Duration) -> Result<Self, ArmError> {
+        let stream = TcpStream::connect_timeout(&addr, timeout)
+            .map_err(|e| disconnected(&format!("connect {addr}"), e))?;
+        stream
+            .set_read_timeout(Some(timeout))
+            .and_then(|_| stream.set_write_timeout(Some(timeout)))
+            .and_then(|_| stream.set_nodelay(true))
+            .map_err(|e| disconnected("socket", e))?;
+        let writer = stream.try_clone().map_err(|e| disconnected("socket", e))?;
+        let mut reader = BufReader::new(stream);
+        let banner =
+            read_line_bounded(&mut reader, MAX_REPLY_LEN).map_err(|e| disconnected("banner", e))?;
+        if !banner.starts_with(BANNER_PREFIX) {
+            return Err(ArmError::Protocol(format!(
+                "{addr} is not a UR dashboard server (banner {banner:?})"
+            )));
+        }
+        Ok(Dashboard {
+            reader,
+            writer,
+            banner,
+        })
+    }
+
+    /// The banner the server sent.
+    pub fn banner(&self) -> &str {
+        &self.banner
+    }
+
+    /// Sends one command (a fixed text from this module's callers) and returns the reply line.
+    pub fn command(&mut self, command: &str) -> Result<String, ArmError> {
+        if command.contains('\n') {
+            return Err(ArmError::Refused("dashboard command with a newline".into()));
+        }
+        self.writer
+            .write_all(format!("{command}\n").as_bytes())
+            .map_err(|e| disconnected(command, e))?;
+        let reply = read_line_bounded(&mut self.reader, MAX_REPLY_LEN)
+            .map_err(|e| disconnected(command, e))?;
+        tracing::debug!(command, reply, "dashboard");
+        Ok(reply)
+    }
+
+    /// `robotmode`.
+    pub fn robot_mode(&mut self) -> Result<RobotMode, ArmError> {
+        parse_robot_mode(&self.command("robotmode")?)
+    }
+
+    /// `safetystatus`.
+    pub fn safety_status(&mut self) -> Result<SafetyStatus, ArmError> {
+        parse_safety_status(&self.command("safetystatus")?)
+    }
+
+    /// `is in remote control` (`None` on controllers without the command).
+    pub fn is_in_remote_control(&mut self) -> Result<Option<bool>, ArmError> {
+        parse_remote_control(&self.command("is in remote control")?)
+    }
+
+    /// `power on`.
+    pub fn power_on(&mut self) -> Result<(), ArmError> {
+        expect_reply("power on", &self.command("power on")?, "Powering on")
+    }
+
+    /// `brake release`.
+    pub fn brake_release(&mut self) -> Result<(), ArmError> {
+        expect_reply(
+            "brake release",
+            &self.command("brake release")?,
+            "Brake releasing",
+        )
+    }
+
+    /// `unlock protective stop` (an operator's decision; the driver never calls it).
+    pub fn unlock_protective_stop(&mut self) -> Result<(), ArmError> {
+        expect_reply(
+            "unlock protective stop",
+            &self.command("unlock protective stop")?,
+            "Protective stop releasing",
+        )
+    }
+
+    /// `quit`, then closes.
+    pub fn quit(mut self) {
+        let _ = self.command("quit");
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use proptest::prelude::*;
+
+    #[test]
+    fn replies_parse() {
+        assert_eq!(
+            parse_robot_mode("Robotmode: RUNNING\n").unwrap(),
+            RobotMode::Running
+        );
+        assert_eq!(
+            parse_robot_mode("Robotmode: POWER_OFF").unwrap(),
+            RobotMode::PowerOff
+        );
+        assert!(parse_robot_mode("Robotmode: FLYING").is_err());
+        assert!(parse_robot_mode("could not understand: 'robotmode'").is_err());
+        assert_eq!(
+            parse_safety_status("Safetystatus: PROTECTIVE_STOP").unwrap(),
+            SafetyStatus::ProtectiveStop
+        );
+        assert_eq!(
+            parse_safety_status("Safetymode: NORMAL").unwrap(),
+            SafetyStatus::Normal
+        );
+        assert_eq!(parse_remote_control("true").unwrap(), Some(true));
+        assert_eq!(parse_remote_control("false").unwrap(), Some(false));
+        assert_eq!(
+            parse_remote_control("could not understand: 'is in remote control'").unwrap(),
+            None
+        );
+        assert!(expect_reply("power on", "Powering on", "Powering on").is_ok());
+        assert!(expect_reply("power on", "Robot is in local control", "Powering on").is_err());
+    }
+
+    #[test]
+    fn lines_are_bounded() {
+        let long = format!("{}\n", "x".repeat(100));
+        assert!(read_line_bounded(&mut long.as_bytes(), 10).is_err());
+        assert_eq!(
+            read_line_bounded(&mut "ok\r\n".as_bytes(), 10).unwrap(),
+            "ok"
+        );
+        assert!(read_line_bounded(&mut "no newline".as_bytes(), 100).is_err());
+        assert!(read_line_bounded(&mut "".as_bytes(), 100).is_err());
+    }
+
+    proptest! {
+        #[test]
+        fn reply_parsers_never_panic(s in "\\PC{0,100}", bytes in proptest::collection::vec(any::<u8>(), 0..300)) {
+            let _ = parse_robot_mode(&s);
+            let _ = parse_safety_status(&s);
+            let _ = parse_remote_control(&s);
+            if let Ok(line) = read_line_bounded(&mut bytes.as_slice(), 64) {
+                prop_assert!(line.len() <= 64);
+            }
+        }
+    }
+}

@@ -1,0 +1,790 @@
+//! [`UrDriver`]: the UR client behind the arm stage's [`ArmDriver`] trait.
+//!
+//! - `connect`: dashboard (banner, remote control, robot mode, optional power-on and brake
+//!   release, safety status), RTDE handshake (protocol 2, controller version, output recipe
+//!   built from the types the controller returns, start), secondary interface for URScript.
+//! - `poll`: drains the RTDE stream without threads (non-blocking reads, waiting at most
+//!   `poll_timeout_s` for a new sample) and reports the latest state. A safety status other
+//!   than normal/reduced gives [`ArmError::SafetyStop`] and cancels the move in progress; a
+//!   lost connection gives [`ArmError::Disconnected`]; no fresh sample for `stale_timeout_s`
+//!   (or a controller clock that stops) gives [`ArmError::Stale`]. After a lost connection or
+//!   stale data the driver reconnects with exponential backoff on later polls.
+//! - `move_to`: only on a fresh sample, in normal safety, robot running, and through the
+//!   [`CommandGate`]: one script line per move, a sequence number never executed twice. The
+//!   driver never re-sends a move on its own: after any interruption the arm stage must send a
+//!   fresh command.
+
+use super::dashboard::Dashboard;
+use super::rtde::{
+    self, ClientMessage, Packet, RtdeType, ServerMessage, Value, decode_data, parse_recipe_types,
+    split_packet,
+};
+use super::{CommandGate, RobotMode, UrConfig};
+use crate::arm::{ArmDriver, ArmError, ArmStatus, SafetyStatus, TcpPose};
+use crate::pose::pose_distance;
+use std::io::{ErrorKind, Read, Write};
+use std::net::{SocketAddr, TcpStream, ToSocketAddrs};
+use std::time::{Duration, Instant};
+
+/// The RTDE outputs the driver subscribes to, in recipe order.
+pub const OUTPUT_VARIABLES: [&str; 7] = [
+    "timestamp",
+    "actual_TCP_pose",
+    "actual_q",
+    "actual_TCP_speed",
+    "robot_mode",
+    "safety_status",
+    "runtime_state",
+];
+
+/// Bytes read from a socket in one poll, at most (bounds the receive buffer).
+const MAX_DRAIN_BYTES: usize = 1 << 20;
+
+/// One decoded RTDE sample.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct RtdeSample {
+    /// Controller time, seconds.
+    pub timestamp: f64,
+    /// `actual_TCP_pose`.
+    pub pose: [f64; 6],
+    /// `actual_q`, radians.
+    pub q: [f64; 6],
+    /// `actual_TCP_speed` (linear m/s, angular rad/s).
+    pub speed: [f64; 6],
+    /// `robot_mode` code.
+    pub robot_mode: i64,
+    /// `safety_status` code.
+    pub safety_status: i64,
+    /// `runtime_state` code.
+    pub runtime_state: i64,
+}
+
+/// Decodes data packages of the driver's recipe, with the types the controller returned.
+#[derive(Debug, Clone, PartialEq)]
+pub struct SampleDecoder {
+    /// The recipe id the controller assigned.
+    pub recipe_id: u8,
+    /// The types, in [`OUTPUT_VARIABLES`] order.
+    pub types: Vec<RtdeType>,
+}
+
+impl SampleDecoder {
+    /// A decoder from the controller's recipe reply; refuses unknown variables or types the
+    /// driver cannot read a number from.
+    pub fn new(recipe_id: u8, types: &[String]) -> Result<Self, ArmError> {
+        if recipe_id == 0 {
+            return Err(ArmError::Protocol(
+                "controller refused the output recipe (id 0)".into(),
+            ));
+        }
+        let names: Vec<String> = OUTPUT_VARIABLES.iter().map(|s| s.to_string()).collect();
+        let types = parse_recipe_types(&names, types)
+            .map_err(|e| ArmError::Protocol(format!("RTDE output recipe: {e}")))?;
+        let vector = |i: usize| types[i] == RtdeType::Vector6D;
+        let scalar = |i: usize| {
+            matches!(
+                types[i],
+                RtdeType::Int32 | RtdeType::Uint32 | RtdeType::Uint8 | RtdeType::Uint64
+            )
+        };
+        if types[0] != RtdeType::Double || !(1..4).all(vector) || !(4..7).all(scalar) {
+            return Err(ArmError::Protocol(format!(
+                "RTDE recipe types {:?} do not fit {OUTPUT_VARIABLES:?}",
+                types.iter().map(|t| t.name()).collect::<Vec<_>>()
+            )));
+        }
+        Ok(SampleDecoder { recipe_id, types })
+    }
+
+    /// Decodes one data package payload (after the recipe id byte).
+    pub fn decode(&self, payload: &[u8]) -> Result<RtdeSample, ArmError> {
+        let v = decode_data(payload, &self.types)
+            .map_err(|e| ArmError::Protocol(format!("RTDE data: {e}")))?;
+        let vec6 = |x: &Value| x.as_vector6().unwrap_or([f64::NAN; 6]);
+        let int = |x: &Value| x.as_i64().unwrap_or(-1);
+        Ok(RtdeSample {
+            timestamp: v[0].as_f64().unwrap_or(f64::NAN),
+            pose: vec6(&v[1]),
+            q: vec6(&v[2]),
+            speed: vec6(&v[3]),
+            robot_mode: int(&v[4]),
+            safety_status: int(&v[5]),
+            runtime_state: int(&v[6]),
+        })
+    }
+}
+
+/// What a probe of the controller found (for `aod check`).
+#[derive(Debug, Clone, PartialEq)]
+pub struct ProbeReport {
+    /// The dashboard banner.
+    pub banner: String,
+    /// Robot mode.
+    pub robot_mode: RobotMode,
+    /// Safety status.
+    pub safety: SafetyStatus,
+    /// Remote control (`None`: the controller has no remote mode).
+    pub remote_control: Option<bool>,
+    /// Controller version (major, minor, bugfix, build).
+    pub controller_version: [u32; 4],
+    /// The output recipe's types as the controller named them.
+    pub recipe_types: Vec<String>,
+}
+
+fn resolve(host: &str, port: u16) -> Result<SocketAddr, ArmError> {
+    (host, port)
+        .to_socket_addrs()
+        .map_err(|e| ArmError::Disconnected(format!("cannot resolve {host}:{port}: {e}")))?
+        .next()
+        .ok_or_else(|| ArmError::Disconnected(format!("no address for {host}:{port}")))
+}
+
+fn secs(s: f64) -> Duration {
+    Duration::from_secs_f64(s.clamp(0.0, 3600.0))
+}
+
+/// Connects the dashboard and reports what it says; no motion, no power change.
+fn dashboard_state(
+    config: &UrConfig,
+) -> Result<(Dashboard, RobotMode, SafetyStatus, Option<bool>), ArmError> {
+    let addr = resolve(&config.host, config.ports.dashboard)?;
+    let mut dash = Dashboard::connect(addr, secs(config.connect_timeout_s))?;
+    let remote = dash.is_in_remote_control()?;
+    let mode = dash.robot_mode()?;
+    let safety = dash.safety_status()?;
+    Ok((dash, mode, safety, remote))
+}
+
+/// An RTDE connection after the handshake.
+struct RtdeLink {
+    stream: TcpStream,
+    buf: Vec<u8>,
+    decoder: SampleDecoder,
+    version: [u32; 4],
+    types: Vec<String>,
+}
+
+fn rtde_err(what: &str, e: impl std::fmt::Display) -> ArmError {
+    ArmError::Disconnected(format!("RTDE {what}: {e}"))
+}
+
+impl RtdeLink {
+    /// Connects and runs the handshake up to (and with `start`, including) the start request.
+    fn connect(config: &UrConfig, start: bool) -> Result<Self, ArmError> {
+        let addr = resolve(&config.host, config.ports.rtde)?;
+        let timeout = secs(config.connect_timeout_s);
+        let mut stream = TcpStream::connect_timeout(&addr, timeout)
+            .map_err(|e| rtde_err(&format!("connect {addr}"), e))?;
+        stream
+            .set_read_timeout(Some(timeout))
+            .and_then(|_| stream.set_write_timeout(Some(timeout)))
+            .and_then(|_| stream.set_nodelay(true))
+            .map_err(|e| rtde_err("socket", e))?;
+        let mut request = |msg: ClientMessage, kind: u8| -> Result<ServerMessage, ArmError> {
+            let bytes = msg
+                .encode()
+                .map_err(|e| ArmError::Protocol(format!("RTDE encode: {e}")))?;
+            stream.write_all(&bytes).map_err(|e| rtde_err("write", e))?;
+            // Skip text messages; anything else must be the reply.
+            for _ in 0..16 {
+                let packet = rtde::read_packet(&mut stream).map_err(|e| rtde_err("read", e))?;
+                let reply = ServerMessage::decode(&packet)
+                    .map_err(|e| ArmError::Protocol(format!("RTDE reply: {e}")))?;
+                match reply {
+                    ServerMessage::Text { message, .. } => {
+                        tracing::info!(message, "RTDE controller message");
+                    }
+                    r if packet.kind == kind => return Ok(r),
+                    r => {
+                        return Err(ArmError::Protocol(format!(
+                            "RTDE: expected a {:?} reply, got {r:?}",
+                            char::from(kind)
+                        )));
+                    }
+                }
+            }
+            Err(ArmError::Protocol("RTDE: no reply among 16 packets".into()))
+        };
+        match request(
+            ClientMessage::RequestProtocolVersion(rtde::PROTOCOL_VERSION),
+            rtde::REQUEST_PROTOCOL_VERSION,
+        )? {
+            ServerMessage::ProtocolVersion(true) => {}
+            r => {
+                return Err(ArmError::Protocol(format!(
+                    "controller refused RTDE protocol version 2 ({r:?})"
+                )));
+            }
+        }
+        let version = match request(
+            ClientMessage::GetControllerVersion,
+            rtde::GET_URCONTROL_VERSION,
+        )? {
+            ServerMessage::ControllerVersion {
+                major,
+                minor,
+                bugfix,
+                build,
+            } => [major, minor, bugfix, build],
+            r => return Err(ArmError::Protocol(format!("RTDE version reply {r:?}"))),
+        };
+        let names = OUTPUT_VARIABLES.iter().map(|s| s.to_string()).collect();
+        let (recipe_id, types) = match request(
+            ClientMessage::SetupOutputs {
+                frequency: config.rtde_frequency,
+                names,
+            },
+            rtde::SETUP_OUTPUTS,
+        )? {
+            ServerMessage::OutputSetup { recipe_id, types } => (recipe_id, types),
+            r => return Err(ArmError::Protocol(format!("RTDE recipe reply {r:?}"))),
+        };
+        let decoder = SampleDecoder::new(recipe_id, &types)?;
+        if start {
+            match request(ClientMessage::Start, rtde::START)? {
+                ServerMessage::Started(true) => {}
+                r => {
+                    return Err(ArmError::Protocol(format!(
+                        "controller refused to start RTDE ({r:?})"
+                    )));
+                }
+            }
+        }
+        Ok(RtdeLink {
+            stream,
+            buf: Vec::new(),
+            decoder,
+            version,
+            types,
+        })
+    }
+
+    /// Reads what has arrived, waiting until `deadline` for at least one complete packet.
+    /// Returns the decoded samples in order.
+    fn read(&mut self, deadline: Instant) -> Result<Vec<RtdeSample>, ArmError> {
+        let mut samples = Vec::new();
+        let mut chunk = [0u8; 16 * 1024];
+        let mut drained = 0usize;
+        loop {
+            // Non-blocking drain.
+            self.stream
+                .set_nonblocking(true)
+                .map_err(|e| rtde_err("socket", e))?;
+            loop {
+                match self.stream.read(&mut chunk) {
+                    Ok(0) => return Err(rtde_err("read", "controller closed the connection")),
+                    Ok(n) => {
+                        self.buf.extend_from_slice(&chunk[..n]);
+                        drained += n;
+                        if drained >= MAX_DRAIN_BYTES {
+                            break;
+                        }
+                    }
+                    Err(e) if e.kind() == ErrorKind::WouldBlock => break,
+                    Err(e) if e.kind() == ErrorKind::Interrupted => {}
+                    Err(e) => return Err(rtde_err("read", e)),
+                }
+            }
+            self.parse(&mut samples)?;
+            let now = Instant::now();
+            if !samples.is_empty() || now >= deadline || drained >= MAX_DRAIN_BYTES {
+                break;
+            }
+            // Wait for more, at most until the deadline.
+            self.stream
+                .set_nonblocking(false)
+                .and_then(|_| self.stream.set_read_timeout(Some(deadline - now)))
+                .map_err(|e| rtde_err("socket", e))?;
+            match self.stream.read(&mut chunk) {
+                Ok(0) => return Err(rtde_err("read", "controller closed the connection")),
+                Ok(n) => {
+                    self.buf.extend_from_slice(&chunk[..n]);
+                    drained += n;
+                }
+                Err(e)
+                    if matches!(
+                        e.kind(),
+                        ErrorKind::WouldBlock | ErrorKind::TimedOut | ErrorKind::Interrupted
+                    ) => {}
+                Err(e) => return Err(rtde_err("read", e)),
+            }
+        }
+        Ok(samples)
+    }
+
+    fn parse(&mut self, samples: &mut Vec<RtdeSample>) -> Result<(), ArmError> {
+        let mut used = 0;
+        while let Some((packet, n)) = split_packet(&self.buf[used..])
+            .map_err(|e| ArmError::Protocol(format!("RTDE stream: {e}")))?
+        {
+            used += n;
+            self.handle(packet, samples)?;
+        }
+        self.buf.drain(..used);
+        Ok(())
+    }
+
+    fn handle(&self, packet: Packet, samples: &mut Vec<RtdeSample>) -> Result<(), ArmError> {
+        match ServerMessage::decode(&packet)
+            .map_err(|e| ArmError::Protocol(format!("RTDE stream: {e}")))?
+        {
+            ServerMessage::Data { recipe_id, payload } if recipe_id == self.decoder.recipe_id => {
+                samples.push(self.decoder.decode(&payload)?);
+            }
+            ServerMessage::Text { message, .. } => {
+                tracing::info!(message, "RTDE controller message");
+            }
+            other => tracing::debug!(?other, "RTDE: ignored packet"),
+        }
+        Ok(())
+    }
+}
+
+/// Live connections to one controller.
+struct Link {
+    rtde: RtdeLink,
+    secondary: TcpStream,
+    connected_at: Instant,
+}
+
+/// The move in progress.
+#[derive(Debug, Clone, Copy)]
+struct Target {
+    pose: TcpPose,
+    seq: u64,
+}
+
+/// The UR client: implements [`ArmDriver`] over the dashboard, URScript and RTDE.
+pub struct UrDriver {
+    config: UrConfig,
+    gate: CommandGate,
+    link: Option<Link>,
+    failures: u32,
+    next_attempt: Instant,
+    last_error: String,
+    latest: Option<(RtdeSample, Instant)>,
+    last_clock_change: Instant,
+    target: Option<Target>,
+    settle_count: u32,
+    version: [u32; 4],
+}
+
+impl UrDriver {
+    /// Validates the config, connects to the controller (powering on and releasing the brakes
+    /// when `power_on` is set) and starts the RTDE stream.
+    pub fn connect(config: &UrConfig) -> Result<UrDriver, ArmError> {
+        let gate = CommandGate::new(config)?;
+        let link = Self::open(config)?;
+        let now = Instant::now();
+        let version = link.rtde.version;
+        tracing::info!(
+            host = config.host,
+            ?version,
+            "connected to the UR controller"
+        );
+        Ok(UrDriver {
+            config: config.clone(),
+            gate,
+            link: Some(link),
+            failures: 0,
+            next_attempt: now,
+            last_error: String::new(),
+            latest: None,
+            last_clock_change: now,
+            target: None,
+            settle_count: 0,
+            version,
+        })
+    }
+
+    /// Connects the dashboard and runs an RTDE handshake without starting the stream, moving
+    /// or powering anything: what `aod check` reports.
+    pub fn probe(config: &UrConfig) -> Result<ProbeReport, ArmError> {
+        config.validate().map_err(ArmError::Refused)?;
+        let (dash, robot_mode, safety, remote_control) = dashboard_state(config)?;
+        let banner = dash.banner().to_string();
+        dash.quit();
+        let rtde = RtdeLink::connect(config, false)?;
+        Ok(ProbeReport {
+            banner,
+            robot_mode,
+            safety,
+            remote_control,
+            controller_version: rtde.version,
+            recipe_types: rtde.types,
+        })
+    }
+
+    fn open(config: &UrConfig) -> Result<Link, ArmError> {
+        let (mut dash, mut mode, safety, remote) = dashboard_state(config)?;
+        match remote {
+            Some(false) => {
+                return Err(ArmError::Refused(
+                    "the robot is in local control: switch the teach pendant to remote control"
+                        .into(),
+                ));
+            }
+            None => tracing::warn!("controller has no remote-control mode (CB-series?)"),
+            Some(true) => {}
+        }
+        if !safety.allows_motion() {
+            tracing::warn!(
+                ?safety,
+                "robot is in a safety stop; it will not move until cleared"
+            );
+        }
+        if mode != RobotMode::Running {
+            if !config.power_on {
+                return Err(ArmError::Refused(format!(
+                    "robot mode is {}; release the brakes on the pendant or set power_on = true",
+                    mode.name()
+                )));
+            }
+            let deadline = Instant::now() + secs(config.power_timeout_s);
+            let wait_for =
+                |dash: &mut Dashboard, want: &[RobotMode]| -> Result<RobotMode, ArmError> {
+                    loop {
+                        let m = dash.robot_mode()?;
+                        if want.contains(&m) {
+                            return Ok(m);
+                        }
+                        if Instant::now() >= deadline {
+                            return Err(ArmError::Refused(format!(
+                                "robot stayed in mode {} (waiting for {want:?})",
+                                m.name()
+                            )));
+                        }
+                        std::thread::sleep(Duration::from_millis(50));
+                    }
+                };
+            if matches!(
+                mode,
+                RobotMode::PowerOff | RobotMode::PowerOn | RobotMode::Booting
+            ) {
+                if mode == RobotMode::PowerOff {
+                    tracing::info!("powering the robot on");
+                    dash.power_on()?;
+                }
+                mode = wait_for(&mut dash, &[RobotMode::Idle, RobotMode::Running])?;
+            }
+            if mode == RobotMode::Idle {
+                tracing::info!("releasing the brakes");
+                dash.brake_release()?;
+                wait_for(&mut dash, &[RobotMode::Running])?;
+            } else if mode != RobotMode::Running {
+                return Err(ArmError::Refused(format!(
+                    "robot mode {} cannot be powered on from the dashboard",
+                    mode.name()
+                )));
+            }
+        }
+        dash.quit();
+        let rtde = RtdeLink::connect(config, true)?;
+        let addr = resolve(&config.host, config.ports.secondary)?;
+        let timeout = secs(config.connect_timeout_s);
+        let secondary = TcpStream::connect_timeout(&addr, timeout)
+            .map_err(|e| ArmError::Disconnected(format!("secondary connect {addr}: {e}")))?;
+        secondary
+            .set_write_timeout(Some(timeout))
+            .and_then(|_| secondary.set_nodelay(true))
+            .and_then(|_| secondary.set_nonblocking(true))
+            .map_err(|e| ArmError::Disconnected(format!("secondary socket: {e}")))?;
+        Ok(Link {
+            rtde,
+            secondary,
+            connected_at: Instant::now(),
+        })
+    }
+
+    /// The controller version from the last handshake.
+    pub fn controller_version(&self) -> [u32; 4] {
+        self.version
+    }
+
+    /// The latest RTDE sample, if any since the last (re)connect.
+    pub fn latest_sample(&self) -> Option<RtdeSample> {
+        self.latest.map(|(s, _)| s)
+    }
+
+    /// The configuration.
+    pub fn config(&self) -> &UrConfig {
+        &self.config
+    }
+
+    /// Whether the driver holds live connections.
+    pub fn is_connected(&self) -> bool {
+        self.link.is_some()
+    }
+
+    /// Drops the connections, cancels the move in progress and schedules a reconnect.
+    fn lose(&mut self, error: &ArmError) {
+        if self.link.take().is_some() {
+            tracing::warn!(%error, "UR connection dropped; the move in progress is cancelled");
+        }
+        self.target = None;
+        self.settle_count = 0;
+        self.latest = None;
+        let wait = (self.config.backoff.initial_s * 2f64.powi(self.failures.min(16) as i32))
+            .min(self.config.backoff.max_s);
+        self.failures = self.failures.saturating_add(1);
+        self.next_attempt = Instant::now() + secs(wait);
+        self.last_error = error.to_string();
+    }
+
+    fn ensure_link(&mut self) -> Result<(), ArmError> {
+        if self.link.is_some() {
+            return Ok(());
+        }
+        let now = Instant::now();
+        if now < self.next_attempt {
+            return Err(ArmError::Disconnected(format!(
+                "{} (reconnecting in {:.1} s)",
+                self.last_error,
+                (self.next_attempt - now).as_secs_f64()
+            )));
+        }
+        match Self::open(&self.config) {
+            Ok(link) => {
+                tracing::info!(attempt = self.failures, "reconnected to the UR controller");
+                self.version = link.rtde.version;
+                self.link = Some(link);
+                self.failures = 0;
+                self.last_clock_change = Instant::now();
+                Ok(())
+            }
+            Err(e) => {
+                self.lose(&e);
+                Err(ArmError::Disconnected(format!("reconnect failed: {e}")))
+            }
+        }
+    }
+
+    /// Reads the stream (waiting at most `wait`) and folds new samples into the state.
+    fn refresh(&mut self, wait: Duration) -> Result<(), ArmError> {
+        self.ensure_link()?;
+        let read = match self.link.as_mut() {
+            Some(link) => drain_secondary(&mut link.secondary)
+                .and_then(|_| link.rtde.read(Instant::now() + wait)),
+            None => return Err(ArmError::Disconnected("no connection".into())),
+        };
+        let samples = match read {
+            Ok(s) => s,
+            Err(e) => {
+                self.lose(&e);
+                return Err(e);
+            }
+        };
+        let now = Instant::now();
+        for s in samples {
+            let clock_moved = self
+                .latest
+                .is_none_or(|(prev, _)| s.timestamp > prev.timestamp);
+            if clock_moved {
+                self.last_clock_change = now;
+            }
+            self.update_settle(&s);
+            self.latest = Some((s, now));
+        }
+        // Staleness: no sample for too long, or a controller clock that stands still.
+        let stale = secs(self.config.stale_timeout_s);
+        let since = match (&self.latest, &self.link) {
+            (Some(_), _) => now.duration_since(self.last_clock_change),
+            (None, Some(link)) => now.duration_since(link.connected_at),
+            (None, None) => Duration::ZERO,
+        };
+        if since > stale {
+            let e = ArmError::Stale(format!(
+                "no new RTDE sample for {:.3} s (limit {} s)",
+                since.as_secs_f64(),
+                self.config.stale_timeout_s
+            ));
+            self.lose(&e);
+            return Err(e);
+        }
+        Ok(())
+    }
+
+    fn update_settle(&mut self, s: &RtdeSample) {
+        let Some(t) = self.target else {
+            self.settle_count = 0;
+            return;
+        };
+        let tol = &self.config.tolerances;
+        let (d, a) = pose_distance(&TcpPose(s.pose), &t.pose);
+        let lin = (s.speed[0].powi(2) + s.speed[1].powi(2) + s.speed[2].powi(2)).sqrt();
+        let ang = (s.speed[3].powi(2) + s.speed[4].powi(2) + s.speed[5].powi(2)).sqrt();
+        let at_rest = d <= tol.position_m
+            && a <= tol.angle_rad
+            && lin <= tol.speed_m_s
+            && ang <= tol.angular_speed_rad_s;
+        self.settle_count = if at_rest {
+            self.settle_count.saturating_add(1)
+        } else {
+            0
+        };
+    }
+
+    fn safety_of(s: &RtdeSample) -> SafetyStatus {
+        SafetyStatus::from_code(i32::try_from(s.safety_status).unwrap_or(-1))
+    }
+
+    fn status(&self) -> Result<ArmStatus, ArmError> {
+        let (s, _) = self
+            .latest
+            .ok_or_else(|| ArmError::Stale("no RTDE sample since connecting".into()))?;
+        Ok(ArmStatus {
+            timestamp: s.timestamp,
+            pose: TcpPose(s.pose),
+            settled: self.target.is_some() && self.settle_count >= self.config.tolerances.samples,
+            safety: Self::safety_of(&s),
+            last_command_seq: self.gate.last_seq(),
+        })
+    }
+
+    fn check_safety(&mut self) -> Result<(), ArmError> {
+        if let Some((s, _)) = self.latest {
+            let safety = Self::safety_of(&s);
+            if !safety.allows_motion() {
+                if let Some(t) = self.target.take() {
+                    tracing::warn!(
+                        ?safety,
+                        seq = t.seq,
+                        "safety stop: move cancelled, not resent"
+                    );
+                }
+                self.settle_count = 0;
+                return Err(ArmError::SafetyStop(safety));
+            }
+        }
+        Ok(())
+    }
+}
+
+/// Discards what the secondary interface sends (robot state at 10 Hz); detects a closed socket.
+fn drain_secondary(s: &mut TcpStream) -> Result<(), ArmError> {
+    let mut chunk = [0u8; 4096];
+    let mut total = 0;
+    loop {
+        match s.read(&mut chunk) {
+            Ok(0) => {
+                return Err(ArmError::Disconnected(
+                    "secondary: controller closed the connection".into(),
+                ));
+            }
+            Ok(n) => {
+                total += n;
+                if total >= MAX_DRAIN_BYTES {
+                    return Ok(());
+                }
+            }
+            Err(e) if e.kind() == ErrorKind::WouldBlock => return Ok(()),
+            Err(e) if e.kind() == ErrorKind::Interrupted => {}
+            Err(e) => return Err(ArmError::Disconnected(format!("secondary: {e}"))),
+        }
+    }
+}
+
+impl ArmDriver for UrDriver {
+    fn move_to(&mut self, target: &TcpPose, seq: u64) -> Result<(), ArmError> {
+        // Refuse replays before touching the network.
+        self.gate.check(target, seq)?;
+        self.refresh(Duration::ZERO)?;
+        self.check_safety()?;
+        let (s, received) = self
+            .latest
+            .ok_or_else(|| ArmError::Stale("no RTDE sample since connecting".into()))?;
+        if received.elapsed() > secs(self.config.stale_timeout_s) {
+            return Err(ArmError::Stale(
+                "the latest RTDE sample is too old to move on".into(),
+            ));
+        }
+        if s.robot_mode != i64::from(RobotMode::Running.code()) {
+            let mode = RobotMode::from_code(s.robot_mode).map_or("unknown", |m| m.name());
+            return Err(ArmError::Refused(format!(
+                "robot mode is {mode}, not RUNNING"
+            )));
+        }
+        let line = self.gate.admit(target, seq)?;
+        let write = match self.link.as_mut() {
+            Some(link) => {
+                let r = link
+                    .secondary
+                    .set_nonblocking(false)
+                    .and_then(|_| link.secondary.write_all(line.as_bytes()));
+                let _ = link.secondary.set_nonblocking(true);
+                r
+            }
+            None => return Err(ArmError::Disconnected("no connection".into())),
+        };
+        if let Err(e) = write {
+            let e = ArmError::Disconnected(format!("secondary write: {e}"));
+            self.lose(&e);
+            return Err(e);
+        }
+        tracing::debug!(seq, script = line.trim_end(), "move sent");
+        self.target = Some(Target { pose: *target, seq });
+        self.settle_count = 0;
+        Ok(())
+    }
+
+    fn poll(&mut self) -> Result<ArmStatus, ArmError> {
+        self.refresh(secs(self.config.poll_timeout_s))?;
+        self.check_safety()?;
+        self.status()
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::ur::rtde::encode_data;
+    use proptest::prelude::*;
+
+    fn types() -> Vec<String> {
+        [
+            "DOUBLE", "VECTOR6D", "VECTOR6D", "VECTOR6D", "INT32", "INT32", "UINT32",
+        ]
+        .iter()
+        .map(|s| s.to_string())
+        .collect()
+    }
+
+    #[test]
+    fn decoder_follows_the_controller_types() {
+        let d = SampleDecoder::new(1, &types()).unwrap();
+        let payload = encode_data(&[
+            Value::Double(2.5),
+            Value::Vector6D([1.0; 6]),
+            Value::Vector6D([2.0; 6]),
+            Value::Vector6D([0.0; 6]),
+            Value::Int32(7),
+            Value::Int32(3),
+            Value::Uint32(2),
+        ]);
+        let s = d.decode(&payload).unwrap();
+        assert_eq!(s.timestamp, 2.5);
+        assert_eq!(s.robot_mode, 7);
+        assert_eq!(s.safety_status, 3);
+        assert!(d.decode(&payload[1..]).is_err());
+        let mut t = types();
+        t[5] = "NOT_FOUND".into();
+        assert!(
+            SampleDecoder::new(1, &t)
+                .unwrap_err()
+                .to_string()
+                .contains("safety_status")
+        );
+        let mut t = types();
+        t[1] = "DOUBLE".into();
+        assert!(SampleDecoder::new(1, &t).is_err());
+        assert!(SampleDecoder::new(0, &types()).is_err());
+    }
+
+    proptest! {
+        #[test]
+        fn sample_decoder_never_panics(payload in proptest::collection::vec(any::<u8>(), 0..400)) {
+            let d = SampleDecoder::new(1, &types()).unwrap();
+            let _ = d.decode(&payload);
+        }
+    }
+}

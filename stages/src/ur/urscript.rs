@@ -1,0 +1,277 @@
+//! URScript generated from numbers only, and a strict parser for the one form this client
+//! sends (`movel`/`movej` with `p[...]`, `a=`, `v=`, optional `t=` and `r=`), which the mock
+//! controller uses to accept or reject what arrives on its secondary port.
+//!
+//! Numbers are formatted here with a fixed number of decimals, never by interpolating text
+//! from outside: a line can only contain a function name from [`MoveKind`], digits, signs, the
+//! decimal point and the fixed punctuation.
+
+use super::MoveKind;
+use crate::arm::{ArmError, TcpPose};
+
+/// Decimals written for every number (1 µm, 1 µrad).
+pub const DECIMALS: usize = 6;
+/// The longest script line the parser accepts.
+pub const MAX_LINE_LEN: usize = 4096;
+
+/// One move: a pose target, acceleration and speed.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct MoveCommand {
+    /// `movel` or `movej`.
+    pub kind: MoveKind,
+    /// The TCP target.
+    pub pose: TcpPose,
+    /// Acceleration (`a=`).
+    pub acceleration: f64,
+    /// Speed (`v=`).
+    pub speed: f64,
+}
+
+/// Formats a finite number with [`DECIMALS`] decimals (`-0` written as `0`).
+pub fn fmt_num(v: f64) -> Result<String, ArmError> {
+    if !v.is_finite() {
+        return Err(ArmError::Refused(format!("non-finite number {v}")));
+    }
+    if v.abs() >= 1e9 {
+        return Err(ArmError::Refused(format!("number {v} is out of range")));
+    }
+    let s = format!("{v:.DECIMALS$}");
+    if s.trim_start_matches('-')
+        .bytes()
+        .all(|b| b == b'0' || b == b'.')
+    {
+        return Ok(format!("{:.DECIMALS$}", 0.0));
+    }
+    Ok(s)
+}
+
+/// A number as the controller will read it: rounded to [`DECIMALS`] decimals.
+pub fn rounded(v: f64) -> Result<f64, ArmError> {
+    fmt_num(v)?
+        .parse()
+        .map_err(|_| ArmError::Refused(format!("cannot format {v}")))
+}
+
+impl MoveCommand {
+    /// The command with every number rounded as it will be sent.
+    pub fn rounded(&self) -> Result<MoveCommand, ArmError> {
+        let mut pose = [0.0; 6];
+        for (out, v) in pose.iter_mut().zip(self.pose.0) {
+            *out = rounded(v)?;
+        }
+        Ok(MoveCommand {
+            kind: self.kind,
+            pose: TcpPose(pose),
+            acceleration: rounded(self.acceleration)?,
+            speed: rounded(self.speed)?,
+        })
+    }
+
+    /// The script line, `movel(p[x,y,z,rx,ry,rz], a=A, v=V)\n`.
+    pub fn to_script(&self) -> Result<String, ArmError> {
+        let mut nums = Vec::with_capacity(6);
+        for v in self.pose.0 {
+            nums.push(fmt_num(v)?);
+        }
+        Ok(format!(
+            "{}(p[{}], a={}, v={})\n",
+            self.kind.function(),
+            nums.join(", "),
+            fmt_num(self.acceleration)?,
+            fmt_num(self.speed)?
+        ))
+    }
+}
+
+/// Why a script line was not understood.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum ScriptError {
+    /// The line is longer than [`MAX_LINE_LEN`].
+    #[error("script line of {0} bytes is too long")]
+    TooLong(usize),
+    /// The line is not a move this parser knows.
+    #[error("cannot parse script {0:?}: {1}")]
+    Syntax(String, String),
+}
+
+fn syntax(line: &str, why: &str) -> ScriptError {
+    let shown: String = line.chars().take(120).collect();
+    ScriptError::Syntax(shown, why.to_string())
+}
+
+fn number(s: &str, line: &str) -> Result<f64, ScriptError> {
+    let s = s.trim();
+    let ok = !s.is_empty()
+        && s.bytes()
+            .all(|b| b.is_ascii_digit() || matches!(b, b'-' | b'+' | b'.' | b'e' | b'E'));
+    let v: f64 = if ok {
+        s.parse().map_err(|_| syntax(line, "bad number"))?
+    } else {
+        return Err(syntax(line, "bad number"));
+    };
+    if v.is_finite() {
+        Ok(v)
+    } else {
+        Err(syntax(line, "non-finite number"))
+    }
+}
+
+/// Parses `movel(p[...], a=.., v=..)` or `movej(p[...], ...)` (with optional `t=`, `r=`, which
+/// must be 0); anything else is an error.
+pub fn parse_move(line: &str) -> Result<MoveCommand, ScriptError> {
+    if line.len() > MAX_LINE_LEN {
+        return Err(ScriptError::TooLong(line.len()));
+    }
+    let s = line.trim();
+    let (kind, rest) = if let Some(r) = s.strip_prefix("movel") {
+        (MoveKind::Movel, r)
+    } else if let Some(r) = s.strip_prefix("movej") {
+        (MoveKind::Movej, r)
+    } else {
+        return Err(syntax(line, "not movel/movej"));
+    };
+    let inner = rest
+        .trim_start()
+        .strip_prefix('(')
+        .and_then(|r| r.trim_end().strip_suffix(')'))
+        .ok_or_else(|| syntax(line, "missing parentheses"))?;
+    let inner = inner
+        .trim_start()
+        .strip_prefix("p[")
+        .ok_or_else(|| syntax(line, "target is not a pose p[...]"))?;
+    let (pose_text, args) = inner
+        .split_once(']')
+        .ok_or_else(|| syntax(line, "unterminated pose"))?;
+    let nums = pose_text
+        .split(',')
+        .map(|t| number(t, line))
+        .collect::<Result<Vec<_>, _>>()?;
+    let pose: [f64; 6] = nums
+        .try_into()
+        .map_err(|_| syntax(line, "a pose has six numbers"))?;
+    let (mut a, mut v) = (None, None);
+    let args = args.trim();
+    if !args.is_empty() {
+        let args = args
+            .strip_prefix(',')
+            .ok_or_else(|| syntax(line, "expected ',' after the pose"))?;
+        for arg in args.split(',') {
+            let (key, value) = arg
+                .split_once('=')
+                .ok_or_else(|| syntax(line, "arguments are key=value"))?;
+            let value = number(value, line)?;
+            match key.trim() {
+                "a" if a.is_none() => a = Some(value),
+                "v" if v.is_none() => v = Some(value),
+                "t" | "r" if value == 0.0 => {}
+                _ => return Err(syntax(line, "unknown or repeated argument")),
+            }
+        }
+    }
+    let (Some(acceleration), Some(speed)) = (a, v) else {
+        return Err(syntax(line, "a= and v= are required"));
+    };
+    if acceleration <= 0.0 || speed <= 0.0 {
+        return Err(syntax(line, "a and v must be positive"));
+    }
+    Ok(MoveCommand {
+        kind,
+        pose: TcpPose(pose),
+        acceleration,
+        speed,
+    })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use proptest::prelude::*;
+
+    #[test]
+    fn script_text_is_exact() {
+        let cmd = MoveCommand {
+            kind: MoveKind::Movel,
+            pose: TcpPose([0.8, -0.0, 0.1, -1.2092, 1e-9, 3.0]),
+            acceleration: 0.5,
+            speed: 0.25,
+        };
+        assert_eq!(
+            cmd.to_script().unwrap(),
+            "movel(p[0.800000, 0.000000, 0.100000, -1.209200, 0.000000, 3.000000], a=0.500000, v=0.250000)\n"
+        );
+        let back = parse_move(&cmd.to_script().unwrap()).unwrap();
+        assert_eq!(back, cmd.rounded().unwrap());
+        let j = MoveCommand {
+            kind: MoveKind::Movej,
+            ..cmd
+        };
+        assert!(j.to_script().unwrap().starts_with("movej(p["));
+    }
+
+    #[test]
+    fn non_finite_numbers_are_refused() {
+        let cmd = MoveCommand {
+            kind: MoveKind::Movel,
+            pose: TcpPose([f64::NAN, 0.0, 0.0, 0.0, 0.0, 0.0]),
+            acceleration: 0.5,
+            speed: 0.25,
+        };
+        assert!(cmd.to_script().is_err());
+        assert!(fmt_num(f64::INFINITY).is_err());
+        assert!(fmt_num(1e12).is_err());
+    }
+
+    #[test]
+    fn parser_rejects_what_it_cannot_read() {
+        for bad in [
+            "",
+            "popup(\"hi\")",
+            "movel(p[1,2,3,4,5], a=1, v=1)",
+            "movel(p[1,2,3,4,5,6,7], a=1, v=1)",
+            "movel(p[1,2,3,4,5,6], a=1)",
+            "movel(p[1,2,3,4,5,6], a=1, v=1, a=2)",
+            "movel(p[1,2,3,4,5,6], a=1, v=1, t=2)",
+            "movel([1,2,3,4,5,6], a=1, v=1)",
+            "movel(p[1,2,3,4,5,nan], a=1, v=1)",
+            "movel(p[1,2,3,4,5,inf], a=1, v=1)",
+            "movel(p[1,2,3,4,5,6], a=-1, v=1)",
+            "movel(p[1,2,3,4,5,6], a=1, v=1",
+            "movel(p[1,2,3,4,5,6], a=1, v=1) movel(p[1,2,3,4,5,6], a=1, v=1)",
+            "movel(p[1,2,3,4,5,6], a=1, v=get_speed())",
+        ] {
+            assert!(parse_move(bad).is_err(), "{bad:?}");
+        }
+        let ok = parse_move("  movej(p[0.1, 0.2,0.3,0,0,0],a=1.4, v=1.05, t=0, r=0)\n").unwrap();
+        assert_eq!(ok.kind, MoveKind::Movej);
+        assert_eq!(ok.speed, 1.05);
+        assert!(matches!(
+            parse_move(&"x".repeat(5000)),
+            Err(ScriptError::TooLong(_))
+        ));
+    }
+
+    proptest! {
+        #[test]
+        fn parser_never_panics(s in ".{0,200}") {
+            let _ = parse_move(&s);
+        }
+
+        #[test]
+        fn parser_never_panics_on_near_misses(
+            nums in proptest::collection::vec("[-+0-9.eE]{0,8}", 0..9),
+            tail in "[ ,=avtr0-9.)]{0,20}",
+        ) {
+            let s = format!("movel(p[{}]{tail}", nums.join(","));
+            let _ = parse_move(&s);
+        }
+
+        #[test]
+        fn formatted_commands_parse_back(
+            pose in proptest::array::uniform6(-10.0f64..10.0), a in 0.001f64..5.0, v in 0.001f64..5.0,
+        ) {
+            let cmd = MoveCommand { kind: MoveKind::Movel, pose: TcpPose(pose), acceleration: a, speed: v };
+            let line = cmd.to_script().unwrap();
+            prop_assert_eq!(parse_move(&line).unwrap(), cmd.rounded().unwrap());
+        }
+    }
+}
