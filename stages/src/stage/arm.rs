@@ -1,0 +1,254 @@
+//! The arm stage: validates each command, drives an [`ArmDriver`] to its TCP pose, and
+//! reports once the arm has settled there. It only moves on a fresh, validated command; on a
+//! stop, a stale command or a safety stop it holds.
+
+use crate::arm::{ArmDriver, ArmError, ArmStatus, TcpPose};
+use crate::domain::{Cell, Hemisphere};
+use crate::stage::StopReason;
+use nalgebra::{Isometry3, Vector3};
+
+/// The TCP pose that puts the camera at `cell`, facing the hemisphere's centre, with the
+/// image's up towards `+z` (see [`crate::pose`] for the conventions); `hand_eye` is the
+/// camera's pose in the TCP frame.
+pub fn viewpoint_pose(hemisphere: &Hemisphere, cell: Cell, hand_eye: &Isometry3<f64>) -> TcpPose {
+    match crate::pose::camera_pose(hemisphere, cell, &Vector3::z()) {
+        Ok(camera) => crate::pose::tcp_pose(&camera, hand_eye),
+        // A valid hemisphere always gives a finite pose; keep the position at least.
+        Err(_) => {
+            let p = hemisphere.position(cell);
+            TcpPose([p.x, p.y, p.z, 0.0, 0.0, 0.0])
+        }
+    }
+}
+
+/// What the stage did with a command.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum CommandOutcome {
+    /// The arm is moving to the target.
+    Moving,
+    /// The command ended the run: the arm holds where it is.
+    Held,
+}
+
+/// The workspace the arm stage accepts targets in: a spherical shell around the object.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Workspace {
+    /// The object (the hemisphere's centre), base frame.
+    pub centre: Vector3<f64>,
+    /// The smallest allowed distance of the TCP from the centre.
+    pub min_distance: f64,
+    /// The largest allowed distance of the TCP from the centre.
+    pub max_distance: f64,
+    /// The lowest allowed TCP height (base z).
+    pub min_z: f64,
+}
+
+impl Workspace {
+    /// The shell `radius ± tolerance` around the hemisphere's centre, above `centre.z − tolerance`.
+    pub fn around(hemisphere: &Hemisphere, tolerance: f64) -> Self {
+        Workspace {
+            centre: hemisphere.centre,
+            min_distance: hemisphere.radius - tolerance,
+            max_distance: hemisphere.radius + tolerance,
+            min_z: hemisphere.centre.z - tolerance,
+        }
+    }
+
+    /// Checks a target; the error says what is wrong.
+    pub fn check(&self, target: &TcpPose) -> Result<(), ArmError> {
+        if !target.0.iter().all(|v| v.is_finite()) {
+            return Err(ArmError::Refused(format!(
+                "non-finite target {:?}",
+                target.0
+            )));
+        }
+        let p = Vector3::new(target.0[0], target.0[1], target.0[2]);
+        let d = (p - self.centre).norm();
+        if d < self.min_distance || d > self.max_distance {
+            return Err(ArmError::Refused(format!(
+                "target {p:?} is {d:.4} from the object, outside [{:.4}, {:.4}]",
+                self.min_distance, self.max_distance
+            )));
+        }
+        if p.z < self.min_z {
+            return Err(ArmError::Refused(format!(
+                "target z {:.4} is below {:.4}",
+                p.z, self.min_z
+            )));
+        }
+        Ok(())
+    }
+}
+
+/// The arm stage.
+pub struct ArmStage {
+    driver: Box<dyn ArmDriver>,
+    workspace: Workspace,
+    last_seq: u64,
+    moving: Option<u64>,
+    announced_initial: bool,
+    held: bool,
+    moves: u64,
+}
+
+impl ArmStage {
+    /// An arm stage over a driver.
+    pub fn new(driver: Box<dyn ArmDriver>, workspace: Workspace) -> Self {
+        ArmStage {
+            driver,
+            workspace,
+            last_seq: 0,
+            moving: None,
+            announced_initial: false,
+            held: false,
+            moves: 0,
+        }
+    }
+
+    /// Handles command number `seq`: a stale number is refused, a stop holds, anything else
+    /// is validated and sent to the driver.
+    pub fn command(
+        &mut self,
+        seq: u64,
+        target: &TcpPose,
+        stop: StopReason,
+    ) -> Result<CommandOutcome, ArmError> {
+        if seq <= self.last_seq {
+            return Err(ArmError::Refused(format!(
+                "stale command {seq} (last was {})",
+                self.last_seq
+            )));
+        }
+        if self.moving.is_some() {
+            return Err(ArmError::Refused(format!(
+                "command {seq} while still moving for {}",
+                self.last_seq
+            )));
+        }
+        self.last_seq = seq;
+        if stop != StopReason::Continue {
+            self.held = true;
+            return Ok(CommandOutcome::Held);
+        }
+        self.workspace.check(target)?;
+        self.driver.move_to(target, seq)?;
+        self.moving = Some(seq);
+        self.moves += 1;
+        Ok(CommandOutcome::Moving)
+    }
+
+    /// Polls the driver. Returns the state once when the arm first stands still at start,
+    /// and once each time it settles after a move; `None` otherwise.
+    pub fn poll(&mut self) -> Result<Option<ArmStatus>, ArmError> {
+        let status = self.driver.poll()?;
+        if !status.safety.allows_motion() {
+            self.moving = None;
+            return Err(ArmError::SafetyStop(status.safety));
+        }
+        if !status.settled {
+            return Ok(None);
+        }
+        match self.moving {
+            Some(seq) if status.last_command_seq >= seq => {
+                self.moving = None;
+                Ok(Some(status))
+            }
+            Some(_) => Ok(None),
+            None if !self.announced_initial => {
+                self.announced_initial = true;
+                Ok(Some(status))
+            }
+            None => Ok(None),
+        }
+    }
+
+    /// Whether a move is in progress (the host polls while it is).
+    pub fn is_moving(&self) -> bool {
+        self.moving.is_some()
+    }
+
+    /// Whether a stop command ended the run.
+    pub fn is_held(&self) -> bool {
+        self.held
+    }
+
+    /// The last command's sequence number.
+    pub fn last_seq(&self) -> u64 {
+        self.last_seq
+    }
+
+    /// Moves sent to the driver.
+    pub fn moves(&self) -> u64 {
+        self.moves
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::arm::SafetyStatus;
+
+    /// A driver that settles on the next poll.
+    struct Instant {
+        pose: TcpPose,
+        seq: u64,
+        safety: SafetyStatus,
+    }
+
+    impl ArmDriver for Instant {
+        fn move_to(&mut self, target: &TcpPose, seq: u64) -> Result<(), ArmError> {
+            self.pose = *target;
+            self.seq = seq;
+            Ok(())
+        }
+        fn poll(&mut self) -> Result<ArmStatus, ArmError> {
+            Ok(ArmStatus {
+                timestamp: 0.0,
+                pose: self.pose,
+                settled: true,
+                safety: self.safety,
+                last_command_seq: self.seq,
+            })
+        }
+    }
+
+    #[test]
+    fn moves_on_fresh_valid_commands_only() {
+        let h = Hemisphere::new(3.0, Vector3::zeros()).unwrap();
+        let driver = Instant {
+            pose: TcpPose::default(),
+            seq: 0,
+            safety: SafetyStatus::Normal,
+        };
+        let mut arm = ArmStage::new(Box::new(driver), Workspace::around(&h, 0.05));
+        assert!(arm.poll().unwrap().is_some(), "initial state announced");
+        assert!(arm.poll().unwrap().is_none(), "only once");
+        let cell = Cell::new(4, 2).unwrap();
+        let target = viewpoint_pose(&h, cell, &Isometry3::identity());
+        let p = h.position(cell);
+        assert!((Vector3::new(target.0[0], target.0[1], target.0[2]) - p).norm() < 1e-9);
+        assert_eq!(
+            arm.command(1, &target, StopReason::Continue).unwrap(),
+            CommandOutcome::Moving
+        );
+        let s = arm.poll().unwrap().unwrap();
+        assert_eq!(s.last_command_seq, 1);
+        assert!(
+            arm.command(1, &target, StopReason::Continue).is_err(),
+            "stale"
+        );
+        let far = TcpPose([10.0, 0.0, 0.0, 0.0, 0.0, 0.0]);
+        assert!(matches!(
+            arm.command(2, &far, StopReason::Continue),
+            Err(ArmError::Refused(_))
+        ));
+        let nan = TcpPose([f64::NAN; 6]);
+        assert!(arm.command(3, &nan, StopReason::Continue).is_err());
+        assert_eq!(
+            arm.command(4, &nan, StopReason::Reached).unwrap(),
+            CommandOutcome::Held
+        );
+        assert!(arm.is_held());
+        assert_eq!(arm.moves(), 1);
+    }
+}

@@ -1,0 +1,292 @@
+//! The capture stage: when the arm has settled at a new step, fill one RGB-D frame, tagged
+//! with the pose it was taken from.
+//!
+//! A frame is one byte buffer: RGB8 rows (`stride = 3·width` bytes each), then Z16 depth
+//! (`2·width` bytes a row, little-endian, `depth_scale` metres per unit). The stage writes
+//! straight into the buffer it is given, which in the pipeline is the loaned shared-memory
+//! sample, so a frame is never copied.
+
+use crate::arm::TcpPose;
+use serde::{Deserialize, Serialize};
+
+/// The pixel format code of an RGB8 image followed by a Z16 depth image in one buffer.
+pub const PIXEL_FORMAT_RGB8_Z16: u32 = 1;
+
+/// Pinhole intrinsics, pixels.
+#[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize)]
+pub struct Intrinsics {
+    /// Focal length along x.
+    pub fx: f64,
+    /// Focal length along y.
+    pub fy: f64,
+    /// Principal point x.
+    pub cx: f64,
+    /// Principal point y.
+    pub cy: f64,
+}
+
+/// Size and optics of a frame.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct FrameGeometry {
+    /// Width, pixels.
+    pub width: u32,
+    /// Height, pixels.
+    pub height: u32,
+    /// Metres per depth unit.
+    pub depth_scale: f64,
+    /// Camera intrinsics.
+    pub intrinsics: Intrinsics,
+}
+
+impl FrameGeometry {
+    /// A geometry with square pixels and the given horizontal field of view; `None` unless
+    /// the sizes are positive (at most 8192) and the field of view is in (0°, 180°).
+    pub fn new(width: u32, height: u32, hfov_deg: f64) -> Option<Self> {
+        let ok = (1..=8192).contains(&width)
+            && (1..=8192).contains(&height)
+            && hfov_deg > 0.0
+            && hfov_deg < 180.0;
+        ok.then(|| {
+            let f = f64::from(width) / 2.0 / (hfov_deg.to_radians() / 2.0).tan();
+            FrameGeometry {
+                width,
+                height,
+                depth_scale: 0.001,
+                intrinsics: Intrinsics {
+                    fx: f,
+                    fy: f,
+                    cx: f64::from(width) / 2.0,
+                    cy: f64::from(height) / 2.0,
+                },
+            }
+        })
+    }
+
+    /// Bytes per RGB row.
+    pub fn rgb_stride(&self) -> usize {
+        self.width as usize * 3
+    }
+
+    /// Bytes of the RGB image.
+    pub fn rgb_len(&self) -> usize {
+        self.rgb_stride() * self.height as usize
+    }
+
+    /// Bytes of the depth image.
+    pub fn depth_len(&self) -> usize {
+        self.width as usize * self.height as usize * 2
+    }
+
+    /// Bytes of the whole frame (RGB then depth).
+    pub fn len(&self) -> usize {
+        self.rgb_len() + self.depth_len()
+    }
+
+    /// Never true: a geometry has at least one pixel.
+    pub fn is_empty(&self) -> bool {
+        false
+    }
+}
+
+/// Why a frame could not be captured.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum CaptureError {
+    /// The buffer does not have the frame's size.
+    #[error("frame buffer has {got} bytes, the frame needs {need}")]
+    BufferSize {
+        /// Bytes given.
+        got: usize,
+        /// Bytes needed.
+        need: usize,
+    },
+    /// The camera (or renderer) failed.
+    #[error("camera: {0}")]
+    Source(String),
+}
+
+/// Something that produces RGB-D images: the synthetic pattern, the renderer, a camera.
+pub trait FrameSource: Send {
+    /// The frames' geometry.
+    fn geometry(&self) -> FrameGeometry;
+    /// Writes the image seen from the TCP pose `pose` at step `step` into `rgb`
+    /// ([`FrameGeometry::rgb_len`] bytes) and `depth` ([`FrameGeometry::depth_len`] bytes).
+    fn fill(
+        &mut self,
+        pose: &TcpPose,
+        step: u64,
+        rgb: &mut [u8],
+        depth: &mut [u8],
+    ) -> Result<(), CaptureError>;
+}
+
+/// A cheap synthetic image: a colour ramp that shifts with the step and the pose, and a
+/// constant-distance depth plane. Costs one pass over the buffer.
+#[derive(Debug, Clone)]
+pub struct SyntheticPattern {
+    geometry: FrameGeometry,
+    row: Vec<u8>,
+}
+
+impl SyntheticPattern {
+    /// A pattern source of the given geometry.
+    pub fn new(geometry: FrameGeometry) -> Self {
+        SyntheticPattern {
+            row: vec![0; geometry.rgb_stride()],
+            geometry,
+        }
+    }
+}
+
+impl FrameSource for SyntheticPattern {
+    fn geometry(&self) -> FrameGeometry {
+        self.geometry
+    }
+
+    fn fill(
+        &mut self,
+        pose: &TcpPose,
+        step: u64,
+        rgb: &mut [u8],
+        depth: &mut [u8],
+    ) -> Result<(), CaptureError> {
+        let g = self.geometry;
+        if rgb.len() != g.rgb_len() || depth.len() != g.depth_len() {
+            return Err(CaptureError::BufferSize {
+                got: rgb.len() + depth.len(),
+                need: g.len(),
+            });
+        }
+        let shift = (step as usize).wrapping_mul(7);
+        for (i, px) in self.row.chunks_exact_mut(3).enumerate() {
+            let v = (i + shift) as u8;
+            px[0] = v;
+            px[1] = v.wrapping_mul(3);
+            px[2] = 255 - v;
+        }
+        for (r, row) in rgb.chunks_exact_mut(g.rgb_stride()).enumerate() {
+            row.copy_from_slice(&self.row);
+            row[0] = r as u8;
+        }
+        let [x, y, z, ..] = pose.0;
+        let metres = (x * x + y * y + z * z).sqrt();
+        let units = if metres.is_finite() && g.depth_scale > 0.0 {
+            (metres / g.depth_scale).clamp(0.0, f64::from(u16::MAX)) as u16
+        } else {
+            0
+        };
+        let bytes = units.to_le_bytes();
+        for px in depth.chunks_exact_mut(2) {
+            px.copy_from_slice(&bytes);
+        }
+        Ok(())
+    }
+}
+
+/// What the capture stage wrote: the metadata of one frame.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct CapturedFrame {
+    /// The step the frame belongs to.
+    pub step: u64,
+    /// The TCP pose it was taken from.
+    pub pose: TcpPose,
+    /// Its geometry.
+    pub geometry: FrameGeometry,
+}
+
+/// The capture stage.
+pub struct CaptureStage {
+    source: Box<dyn FrameSource>,
+    last_step: Option<u64>,
+    frames: u64,
+}
+
+impl CaptureStage {
+    /// A capture stage over a frame source.
+    pub fn new(source: Box<dyn FrameSource>) -> Self {
+        CaptureStage {
+            source,
+            last_step: None,
+            frames: 0,
+        }
+    }
+
+    /// The frames' geometry (the size of the buffer [`CaptureStage::capture`] needs).
+    pub fn geometry(&self) -> FrameGeometry {
+        self.source.geometry()
+    }
+
+    /// Whether an arm state at `step` calls for a frame: the arm has settled and no frame
+    /// has been taken at this step yet.
+    pub fn wants(&self, step: u64, settled: bool) -> bool {
+        settled && self.last_step.is_none_or(|last| step > last)
+    }
+
+    /// Fills `buf` (RGB then depth) with the frame seen from `pose` at `step`.
+    pub fn capture(
+        &mut self,
+        step: u64,
+        pose: &TcpPose,
+        buf: &mut [u8],
+    ) -> Result<CapturedFrame, CaptureError> {
+        let geometry = self.source.geometry();
+        if buf.len() != geometry.len() {
+            return Err(CaptureError::BufferSize {
+                got: buf.len(),
+                need: geometry.len(),
+            });
+        }
+        let (rgb, depth) = buf.split_at_mut(geometry.rgb_len());
+        self.source.fill(pose, step, rgb, depth)?;
+        self.last_step = Some(step);
+        self.frames += 1;
+        Ok(CapturedFrame {
+            step,
+            pose: *pose,
+            geometry,
+        })
+    }
+
+    /// Frames captured so far.
+    pub fn frames(&self) -> u64 {
+        self.frames
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn captures_once_per_settled_step_into_the_buffer() {
+        let g = FrameGeometry::new(64, 48, 60.0).unwrap();
+        let mut stage = CaptureStage::new(Box::new(SyntheticPattern::new(g)));
+        assert!(!stage.wants(0, false));
+        assert!(stage.wants(0, true));
+        let mut buf = vec![0u8; g.len()];
+        let pose = TcpPose([0.0, 0.0, 3.0, 0.0, 0.0, 0.0]);
+        let f = stage.capture(0, &pose, &mut buf).unwrap();
+        assert_eq!(f.step, 0);
+        assert!(!stage.wants(0, true));
+        assert!(stage.wants(1, true));
+        // Depth encodes 3 m in millimetres.
+        let d = u16::from_le_bytes([buf[g.rgb_len()], buf[g.rgb_len() + 1]]);
+        assert_eq!(d, 3000);
+        let before = buf.clone();
+        stage.capture(1, &pose, &mut buf).unwrap();
+        assert_ne!(before, buf, "the pattern changes with the step");
+        let mut short = vec![0u8; 10];
+        assert!(matches!(
+            stage.capture(2, &pose, &mut short),
+            Err(CaptureError::BufferSize { .. })
+        ));
+        assert_eq!(stage.frames(), 2);
+    }
+
+    #[test]
+    fn geometry_sizes() {
+        let g = FrameGeometry::new(1280, 720, 69.0).unwrap();
+        assert_eq!(g.len(), 1280 * 720 * 5);
+        assert!(FrameGeometry::new(0, 720, 69.0).is_none());
+        assert!(FrameGeometry::new(10, 10, 180.0).is_none());
+    }
+}

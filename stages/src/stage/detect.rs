@@ -1,0 +1,246 @@
+//! The detect stage: one frame in, one detection (or a miss) out.
+//!
+//! Backends implement [`Detector`]. [`Oracle`] is the paper's numerical sensor: it ignores
+//! the pixels and reports `C(p, θ) + noise` (with misses) of a scenario at the camera
+//! position taken from the **pose in the frame's header**, so the whole loop can be tested
+//! without a renderer or a model.
+
+use crate::arm::TcpPose;
+use crate::domain::Hemisphere;
+use crate::sensor::{Measurement, Outcome, SimulatedSensor};
+use crate::stage::capture::FrameGeometry;
+use nalgebra::{Isometry3, Translation3, UnitQuaternion, Vector3};
+use rand::SeedableRng;
+use rand_pcg::Pcg64Mcg;
+
+/// A frame as the detector sees it (borrowed from shared memory in the pipeline).
+#[derive(Debug, Clone, Copy)]
+pub struct FrameView<'a> {
+    /// Size and optics.
+    pub geometry: FrameGeometry,
+    /// The TCP pose the frame was taken from.
+    pub pose: TcpPose,
+    /// RGB8 rows.
+    pub rgb: &'a [u8],
+    /// Z16 depth, little-endian.
+    pub depth: &'a [u8],
+}
+
+/// What a detector found in one frame.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct DetectorOutput {
+    /// The target's confidence, or a miss.
+    pub outcome: Outcome,
+    /// Bounding box `[x0, y0, x1, y1]` in pixels (zeros on a miss).
+    pub bbox: [f32; 4],
+}
+
+/// Why a detector failed on a frame.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum DetectError {
+    /// The frame is not what the detector can take (size, format, pose).
+    #[error("bad frame: {0}")]
+    BadFrame(String),
+    /// The inference itself failed.
+    #[error("inference failed: {0}")]
+    Inference(String),
+}
+
+/// A detector backend.
+pub trait Detector: Send {
+    /// The backend's name as the config spells it (`oracle`, `yolo`).
+    fn name(&self) -> &'static str;
+    /// Detects the target in a frame.
+    fn detect(&mut self, frame: &FrameView<'_>) -> Result<DetectorOutput, DetectError>;
+}
+
+/// The TCP pose as an isometry (*TCP → base*).
+fn tcp_isometry(pose: &TcpPose) -> Isometry3<f64> {
+    let [x, y, z, rx, ry, rz] = pose.0;
+    Isometry3::from_parts(
+        Translation3::new(x, y, z),
+        UnitQuaternion::from_scaled_axis(Vector3::new(rx, ry, rz)),
+    )
+}
+
+/// The camera's optical centre in the base frame when the TCP is at `pose`.
+pub fn camera_position(pose: &TcpPose, hand_eye: &Isometry3<f64>) -> Vector3<f64> {
+    (tcp_isometry(pose) * hand_eye).translation.vector
+}
+
+/// The paper's numerical sensor as a detector, seeded.
+#[derive(Debug, Clone)]
+pub struct Oracle {
+    sensor: SimulatedSensor,
+    hemisphere: Hemisphere,
+    hand_eye: Isometry3<f64>,
+    rng: Pcg64Mcg,
+}
+
+impl Oracle {
+    /// An oracle for a scenario's sensor on its grid; `hand_eye` is the camera's pose in the
+    /// TCP frame (identity when the TCP is the camera).
+    pub fn new(
+        sensor: SimulatedSensor,
+        hemisphere: Hemisphere,
+        hand_eye: Isometry3<f64>,
+        seed: u64,
+    ) -> Self {
+        Oracle {
+            sensor,
+            hemisphere,
+            hand_eye,
+            rng: Pcg64Mcg::seed_from_u64(seed),
+        }
+    }
+}
+
+impl Detector for Oracle {
+    fn name(&self) -> &'static str {
+        "oracle"
+    }
+
+    fn detect(&mut self, frame: &FrameView<'_>) -> Result<DetectorOutput, DetectError> {
+        if !frame.pose.0.iter().all(|v| v.is_finite()) {
+            return Err(DetectError::BadFrame(format!(
+                "non-finite pose {:?}",
+                frame.pose.0
+            )));
+        }
+        let position = camera_position(&frame.pose, &self.hand_eye);
+        let relative = position - self.hemisphere.centre;
+        let cell = self.hemisphere.nearest_cell(&position);
+        let m = self.sensor.measure(cell, relative, &mut self.rng);
+        let g = frame.geometry;
+        let (w, h) = (g.width as f32, g.height as f32);
+        let bbox = match m.outcome {
+            Outcome::Detected { .. } => [0.4 * w, 0.4 * h, 0.6 * w, 0.6 * h],
+            Outcome::Missed => [0.0; 4],
+        };
+        Ok(DetectorOutput {
+            outcome: m.outcome,
+            bbox,
+        })
+    }
+}
+
+/// One detection: where it was taken and what was seen.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Detection {
+    /// The measurement (cell, position relative to the object, outcome).
+    pub measurement: Measurement,
+    /// Bounding box `[x0, y0, x1, y1]` in pixels (zeros on a miss).
+    pub bbox: [f32; 4],
+}
+
+/// The detect stage: a detector, and the viewpoint bookkeeping around it.
+pub struct DetectStage {
+    detector: Box<dyn Detector>,
+    hemisphere: Hemisphere,
+    hand_eye: Isometry3<f64>,
+    last_frame: Option<u64>,
+    produced: u64,
+}
+
+impl DetectStage {
+    /// A detect stage on a grid; `hand_eye` as for [`Oracle::new`].
+    pub fn new(
+        detector: Box<dyn Detector>,
+        hemisphere: Hemisphere,
+        hand_eye: Isometry3<f64>,
+    ) -> Self {
+        DetectStage {
+            detector,
+            hemisphere,
+            hand_eye,
+            last_frame: None,
+            produced: 0,
+        }
+    }
+
+    /// The backend's name.
+    pub fn backend(&self) -> &'static str {
+        self.detector.name()
+    }
+
+    /// Detects in frame number `frame_seq`; `Ok(None)` for a frame already seen (a replay
+    /// after a restart), so no frame gives two detections.
+    pub fn detect(
+        &mut self,
+        frame_seq: u64,
+        frame: &FrameView<'_>,
+    ) -> Result<Option<Detection>, DetectError> {
+        if self.last_frame.is_some_and(|last| frame_seq <= last) {
+            return Ok(None);
+        }
+        let out = self.detector.detect(frame)?;
+        let position = camera_position(&frame.pose, &self.hand_eye);
+        let cell = self.hemisphere.nearest_cell(&position);
+        self.last_frame = Some(frame_seq);
+        self.produced += 1;
+        Ok(Some(Detection {
+            measurement: Measurement {
+                cell,
+                position: position - self.hemisphere.centre,
+                outcome: out.outcome,
+            },
+            bbox: out.bbox,
+        }))
+    }
+
+    /// Detections produced so far.
+    pub fn produced(&self) -> u64 {
+        self.produced
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::domain::Cell;
+    use crate::reward::{Basis, RewardModel};
+    use crate::sensor::{DetectionModel, SensorModel};
+
+    fn stage(seed: u64) -> (DetectStage, Hemisphere) {
+        let h = Hemisphere::new(3.0, Vector3::zeros()).unwrap();
+        let truth = RewardModel::new(Basis::Reduced, vec![0.0, 0.0, 0.0, 0.1, 0.0, 0.0]).unwrap();
+        let sensor = SimulatedSensor {
+            truth,
+            model: SensorModel {
+                noise_variance: 1e-6,
+                detection: DetectionModel::ALWAYS,
+            },
+        };
+        let oracle = Oracle::new(sensor, h, Isometry3::identity(), seed);
+        (
+            DetectStage::new(Box::new(oracle), h, Isometry3::identity()),
+            h,
+        )
+    }
+
+    #[test]
+    fn oracle_measures_at_the_pose_in_the_frame() {
+        let (mut s, h) = stage(3);
+        let g = FrameGeometry::new(8, 8, 60.0).unwrap();
+        let cell = Cell::new(10, 0).unwrap();
+        let p = h.position(cell);
+        let frame = FrameView {
+            geometry: g,
+            pose: TcpPose([p.x, p.y, p.z, 0.0, 0.0, 0.0]),
+            rgb: &[],
+            depth: &[],
+        };
+        let d = s.detect(1, &frame).unwrap().unwrap();
+        assert!(d.measurement.cell.same_viewpoint(cell));
+        // C = 0.1 z² = 0.9 at the pole of radius 3.
+        let c = d.measurement.outcome.confidence().unwrap();
+        assert!((c - 0.9).abs() < 0.01, "{c}");
+        assert!(s.detect(1, &frame).unwrap().is_none(), "same frame twice");
+        assert_eq!(s.produced(), 1);
+        let bad = FrameView {
+            pose: TcpPose([f64::NAN; 6]),
+            ..frame
+        };
+        assert!(s.detect(2, &bad).is_err());
+    }
+}

@@ -1,0 +1,124 @@
+//! The plan stage: from the belief and the current viewpoint to the next viewpoint, and the
+//! rule that ends the loop (measured confidence at the threshold, or the step limit).
+
+use crate::domain::{Cell, Hemisphere};
+use crate::estimate::Belief;
+use crate::plan::{Decision, PlanContext, Planner};
+use crate::reward::Basis;
+use crate::stage::StopReason;
+
+/// The stage's rule for ending a run.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct StopRule {
+    /// The run ends when a measured confidence reaches this.
+    pub threshold: f64,
+    /// The run ends after this many measurements at the latest.
+    pub max_steps: u64,
+}
+
+impl StopRule {
+    /// Whether the run ends after the measurement of step `step` (counted from 0).
+    pub fn decide(&self, step: u64, measured: Option<f64>) -> StopReason {
+        if measured.is_some_and(|c| c >= self.threshold) {
+            StopReason::Reached
+        } else if step + 1 >= self.max_steps {
+            StopReason::StepLimit
+        } else {
+            StopReason::Continue
+        }
+    }
+}
+
+/// What the plan stage decided at one step.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct PlanOutput {
+    /// The planner's choice (on a stop: stay where it is).
+    pub decision: Decision,
+    /// Whether the loop goes on.
+    pub stop: StopReason,
+}
+
+/// The plan stage.
+pub struct PlanStage {
+    planner: Box<dyn Planner>,
+    hemisphere: Hemisphere,
+    basis: Basis,
+    noise_variance: f64,
+    rule: StopRule,
+    last_step: Option<u64>,
+}
+
+impl PlanStage {
+    /// A plan stage.
+    pub fn new(
+        planner: Box<dyn Planner>,
+        hemisphere: Hemisphere,
+        basis: Basis,
+        noise_variance: f64,
+        rule: StopRule,
+    ) -> Self {
+        PlanStage {
+            planner,
+            hemisphere,
+            basis,
+            noise_variance,
+            rule,
+            last_step: None,
+        }
+    }
+
+    /// The planner's name.
+    pub fn planner(&self) -> &'static str {
+        self.planner.name()
+    }
+
+    /// Plans after the measurement of step `step` at `current`; `None` when this step was
+    /// planned already (a replayed belief).
+    pub fn plan(
+        &mut self,
+        belief: &dyn Belief,
+        current: Cell,
+        step: u64,
+        measured: Option<f64>,
+    ) -> Option<PlanOutput> {
+        if self.last_step.is_some_and(|last| step <= last) {
+            return None;
+        }
+        self.last_step = Some(step);
+        let stop = self.rule.decide(step, measured);
+        let decision = if stop == StopReason::Continue {
+            let ctx = PlanContext {
+                hemisphere: &self.hemisphere,
+                basis: self.basis,
+                noise_variance: self.noise_variance,
+                current,
+            };
+            self.planner.plan(belief, &ctx)
+        } else {
+            Decision {
+                action: crate::domain::Action::Stay,
+                target: current,
+                scores: [0.0; 5],
+            }
+        };
+        Some(PlanOutput { decision, stop })
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn stop_rule() {
+        let r = StopRule {
+            threshold: 0.9,
+            max_steps: 3,
+        };
+        assert_eq!(r.decide(0, Some(0.5)), StopReason::Continue);
+        assert_eq!(r.decide(0, None), StopReason::Continue);
+        assert_eq!(r.decide(0, Some(0.95)), StopReason::Reached);
+        assert_eq!(r.decide(2, Some(0.5)), StopReason::StepLimit);
+        assert_eq!(r.decide(2, Some(0.91)), StopReason::Reached);
+    }
+}
