@@ -1,2 +1,3 @@
 //! placeholder
 pub mod kinematic_arm;
+pub mod ur_mock;
