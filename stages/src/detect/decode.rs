@@ -1,0 +1,311 @@
+//! Decoding YOLO output tensors and class-wise non-maximum suppression, as ultralytics'
+//! `non_max_suppression` does it.
+//!
+//! - YOLOv5 layout `[1, N, 5+nc]`: rows `(cx, cy, w, h, obj, cls…)`; candidates need
+//!   `obj > conf`, the score is `obj × cls` of the best class, kept when `> conf`.
+//! - YOLOv8 layout `[1, 4+nc, N]`: columns `(cx, cy, w, h, cls…)`; the score is the best
+//!   class score, kept when `> conf`.
+//!
+//! Boxes are in network-input pixels; NMS is greedy by descending score, per class.
+
+/// Which export layout an output tensor has.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+pub enum Layout {
+    /// `[1, N, 5+nc]`, objectness then class scores.
+    V5,
+    /// `[1, 4+nc, N]`, class scores only.
+    V8,
+}
+
+/// A box with its class and score, `[x0, y0, x1, y1]` in network-input pixels.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Candidate {
+    /// Corners `[x0, y0, x1, y1]`.
+    pub bbox: [f32; 4],
+    /// Confidence (`obj × cls` or `cls`).
+    pub score: f32,
+    /// Class index.
+    pub class: usize,
+}
+
+/// Recognises the layout from an output shape and the number of classes (when known from the
+/// metadata). Returns the layout, the number of boxes N and the number of classes.
+pub fn recognise(shape: &[i64], classes: Option<usize>) -> Option<(Layout, usize, usize)> {
+    let dims: Vec<i64> = match shape {
+        [1, a, b] => vec![*a, *b],
+        [a, b] => vec![*a, *b],
+        _ => return None,
+    };
+    let (a, b) = (dims[0], dims[1]);
+    if a <= 0 || b <= 0 {
+        return None;
+    }
+    let (a, b) = (a as usize, b as usize);
+    match classes {
+        Some(nc) => {
+            if b == 5 + nc && a > b {
+                Some((Layout::V5, a, nc))
+            } else if a == 4 + nc && b > a {
+                Some((Layout::V8, b, nc))
+            } else {
+                None
+            }
+        }
+        None => {
+            if a > b && b > 5 {
+                Some((Layout::V5, a, b - 5))
+            } else if b > a && a > 4 {
+                Some((Layout::V8, b, a - 4))
+            } else {
+                None
+            }
+        }
+    }
+}
+
+fn xyxy(cx: f32, cy: f32, w: f32, h: f32) -> [f32; 4] {
+    [cx - w / 2.0, cy - h / 2.0, cx + w / 2.0, cy + h / 2.0]
+}
+
+/// Decodes an output tensor of `n` boxes and `nc` classes into candidates above `conf`
+/// (best class per box, as ultralytics with `multi_label = False`).
+pub fn decode(layout: Layout, data: &[f32], n: usize, nc: usize, conf: f32) -> Vec<Candidate> {
+    let mut out = Vec::new();
+    match layout {
+        Layout::V5 => {
+            let row = 5 + nc;
+            for r in data.chunks_exact(row).take(n) {
+                let obj = r[4];
+                if obj.partial_cmp(&conf) != Some(std::cmp::Ordering::Greater) {
+                    continue;
+                }
+                let (class, cls) = best(r[5..].iter().copied());
+                let score = obj * cls;
+                if score > conf {
+                    out.push(Candidate {
+                        bbox: xyxy(r[0], r[1], r[2], r[3]),
+                        score,
+                        class,
+                    });
+                }
+            }
+        }
+        Layout::V8 => {
+            if data.len() < (4 + nc) * n {
+                return out;
+            }
+            let at = |k: usize, i: usize| data[k * n + i];
+            for i in 0..n {
+                let (class, score) = best((0..nc).map(|c| at(4 + c, i)));
+                if score > conf {
+                    out.push(Candidate {
+                        bbox: xyxy(at(0, i), at(1, i), at(2, i), at(3, i)),
+                        score,
+                        class,
+                    });
+                }
+            }
+        }
+    }
+    out
+}
+
+fn best(scores: impl Iterator<Item = f32>) -> (usize, f32) {
+    let mut b = (0, f32::NEG_INFINITY);
+    for (i, s) in scores.enumerate() {
+        if s > b.1 {
+            b = (i, s);
+        }
+    }
+    b
+}
+
+/// Intersection over union of two `[x0, y0, x1, y1]` boxes (0 when either is empty).
+pub fn iou(a: &[f32; 4], b: &[f32; 4]) -> f32 {
+    let iw = (a[2].min(b[2]) - a[0].max(b[0])).max(0.0);
+    let ih = (a[3].min(b[3]) - a[1].max(b[1])).max(0.0);
+    let inter = iw * ih;
+    let area = |r: &[f32; 4]| (r[2] - r[0]).max(0.0) * (r[3] - r[1]).max(0.0);
+    let union = area(a) + area(b) - inter;
+    if union > 0.0 { inter / union } else { 0.0 }
+}
+
+/// Class-wise greedy NMS: keeps the highest-scoring box, drops every box of the same class
+/// overlapping it by more than `iou_threshold`, repeats; at most `max_det` boxes, best first.
+pub fn nms(mut candidates: Vec<Candidate>, iou_threshold: f32, max_det: usize) -> Vec<Candidate> {
+    candidates.sort_by(|a, b| b.score.total_cmp(&a.score));
+    let mut keep: Vec<Candidate> = Vec::new();
+    for c in candidates {
+        if keep.len() >= max_det {
+            break;
+        }
+        if keep
+            .iter()
+            .all(|k| k.class != c.class || iou(&k.bbox, &c.bbox) <= iou_threshold)
+        {
+            keep.push(c);
+        }
+    }
+    keep
+}
+
+#[cfg(test)]
+#[allow(clippy::unwrap_used, clippy::expect_used, clippy::panic)]
+mod tests {
+    use super::*;
+    use proptest::prelude::*;
+
+    #[test]
+    fn layouts_are_recognised() {
+        assert_eq!(
+            recognise(&[1, 25200, 85], Some(80)),
+            Some((Layout::V5, 25200, 80))
+        );
+        assert_eq!(
+            recognise(&[1, 84, 8400], Some(80)),
+            Some((Layout::V8, 8400, 80))
+        );
+        assert_eq!(
+            recognise(&[1, 1024, 6], Some(1)),
+            Some((Layout::V5, 1024, 1))
+        );
+        assert_eq!(
+            recognise(&[1, 5, 1344], Some(1)),
+            Some((Layout::V8, 1344, 1))
+        );
+        assert_eq!(
+            recognise(&[1, 25200, 85], None),
+            Some((Layout::V5, 25200, 80))
+        );
+        assert_eq!(
+            recognise(&[1, 84, 8400], None),
+            Some((Layout::V8, 8400, 80))
+        );
+        // Matches neither with the metadata's class count, or has the wrong rank.
+        assert_eq!(recognise(&[1, 25200, 85], Some(3)), None);
+        assert_eq!(recognise(&[1, 3, 224, 224], None), None);
+        assert_eq!(recognise(&[1, 1000], Some(1)), None);
+        assert_eq!(recognise(&[1, -1, 6], Some(1)), None);
+    }
+
+    #[test]
+    fn v5_rows_decode_with_obj_times_cls() {
+        // Two boxes, two classes.
+        let data = [
+            100.0, 50.0, 20.0, 10.0, 0.9, 0.2, 0.8, // class 1, 0.72
+            10.0, 10.0, 4.0, 4.0, 0.2, 0.9, 0.1, // obj below conf 0.25
+        ];
+        let c = decode(Layout::V5, &data, 2, 2, 0.25);
+        assert_eq!(c.len(), 1);
+        assert_eq!(c[0].class, 1);
+        assert!((c[0].score - 0.72).abs() < 1e-6);
+        assert_eq!(c[0].bbox, [90.0, 45.0, 110.0, 55.0]);
+        // obj × cls below conf although obj passes.
+        let data = [1.0, 1.0, 2.0, 2.0, 0.5, 0.4];
+        assert!(decode(Layout::V5, &data, 1, 1, 0.25).is_empty());
+    }
+
+    #[test]
+    fn v8_columns_decode_with_cls_only() {
+        // Three boxes, one class: rows are cx, cy, w, h, cls over boxes.
+        let data = [
+            10.0, 20.0, 30.0, // cx
+            10.0, 20.0, 30.0, // cy
+            2.0, 4.0, 6.0, // w
+            2.0, 4.0, 6.0, // h
+            0.1, 0.6, 0.3, // cls
+        ];
+        let c = decode(Layout::V8, &data, 3, 1, 0.25);
+        assert_eq!(c.len(), 2);
+        assert_eq!(c[0].bbox, [18.0, 18.0, 22.0, 22.0]);
+        assert!((c[1].score - 0.3).abs() < 1e-6);
+    }
+
+    #[test]
+    fn nms_is_class_wise() {
+        let a = Candidate {
+            bbox: [0.0, 0.0, 10.0, 10.0],
+            score: 0.9,
+            class: 0,
+        };
+        let b = Candidate {
+            bbox: [1.0, 1.0, 11.0, 11.0],
+            score: 0.8,
+            class: 0,
+        };
+        let c = Candidate {
+            bbox: [1.0, 1.0, 11.0, 11.0],
+            score: 0.7,
+            class: 1,
+        };
+        let d = Candidate {
+            bbox: [50.0, 50.0, 60.0, 60.0],
+            score: 0.6,
+            class: 0,
+        };
+        let kept = nms(vec![d, c, b, a], 0.45, 300);
+        assert_eq!(kept, vec![a, c, d]);
+        assert_eq!(nms(vec![a, b, c, d], 0.45, 2), vec![a, c]);
+        // A loose threshold keeps the overlapping box.
+        assert_eq!(nms(vec![a, b], 0.9, 300).len(), 2);
+    }
+
+    fn cand() -> impl Strategy<Value = Candidate> {
+        (
+            0.0f32..100.0,
+            0.0f32..100.0,
+            1.0f32..40.0,
+            1.0f32..40.0,
+            0.0f32..1.0,
+            0usize..3,
+        )
+            .prop_map(|(x, y, w, h, score, class)| Candidate {
+                bbox: [x, y, x + w, y + h],
+                score,
+                class,
+            })
+    }
+
+    proptest! {
+        #[test]
+        fn nms_invariants(cs in proptest::collection::vec(cand(), 0..40), t in 0.1f32..0.9) {
+            let kept = nms(cs.clone(), t, 1000);
+            // Sorted, no two same-class survivors overlap beyond the threshold.
+            for w in kept.windows(2) {
+                prop_assert!(w[0].score >= w[1].score);
+            }
+            for (i, a) in kept.iter().enumerate() {
+                for b in &kept[i + 1..] {
+                    prop_assert!(a.class != b.class || iou(&a.bbox, &b.bbox) <= t);
+                }
+            }
+            // Every dropped box overlaps a kept box of its class with a higher score.
+            for c in &cs {
+                if !kept.contains(c) {
+                    prop_assert!(kept.iter().any(|k| k.class == c.class && k.score >= c.score && iou(&k.bbox, &c.bbox) > t));
+                }
+            }
+            // The best box always survives.
+            if let Some(top) = cs.iter().max_by(|a, b| a.score.total_cmp(&b.score)) {
+                prop_assert!(kept.first().is_some_and(|k| k.score == top.score));
+            }
+        }
+
+        #[test]
+        fn v5_and_v8_agree_on_the_same_boxes(rows in proptest::collection::vec((0.0f32..600.0, 0.0f32..600.0, 1.0f32..100.0, 1.0f32..100.0, 0.0f32..1.0, 0.0f32..1.0), 1..50)) {
+            // A v5 tensor with obj = 1 decodes like the v8 tensor with the same class scores.
+            let n = rows.len();
+            let mut v5 = Vec::new();
+            let mut v8 = vec![0.0; 6 * n];
+            for (i, r) in rows.iter().enumerate() {
+                v5.extend_from_slice(&[r.0, r.1, r.2, r.3, 1.0, r.4, r.5]);
+                for (k, v) in [r.0, r.1, r.2, r.3, r.4, r.5].iter().enumerate() {
+                    v8[k * n + i] = *v;
+                }
+            }
+            let a = decode(Layout::V5, &v5, n, 2, 0.25);
+            let b = decode(Layout::V8, &v8, n, 2, 0.25);
+            prop_assert_eq!(a, b);
+        }
+    }
+}

@@ -1,0 +1,287 @@
+//! The `ort` session around a YOLO export.
+
+use super::{
+    DetectError, DetectionResult, DetectorConfig, FrameRef, Layout, Letterbox, parse_imgsz,
+    parse_names, postprocess,
+};
+use ort::session::Session;
+use ort::session::builder::GraphOptimizationLevel;
+use ort::value::TensorRef;
+use std::path::{Path, PathBuf};
+use std::time::Instant;
+
+/// A loaded YOLO model: an `ort` session, its layout, class names and input size.
+pub struct YoloDetector {
+    session: Session,
+    _env: ort::environment::Environment,
+    config: DetectorConfig,
+    input_name: String,
+    output_name: String,
+    layout: Layout,
+    boxes: usize,
+    names: Vec<String>,
+    target: usize,
+    input_hw: [u32; 2],
+    stride: Option<u32>,
+    tensor: Vec<f32>,
+    letterbox: Option<Letterbox>,
+}
+
+impl std::fmt::Debug for YoloDetector {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("YoloDetector")
+            .field("model", &self.config.model)
+            .field("layout", &self.layout)
+            .field("names", &self.names)
+            .field("input_hw", &self.input_hw)
+            .finish()
+    }
+}
+
+/// Loads the ONNX Runtime library once per process (later calls reuse it).
+fn environment(path: &Path) -> Result<ort::environment::Environment, DetectError> {
+    if !path.is_file() {
+        return Err(DetectError::RuntimeMissing {
+            path: path.to_path_buf(),
+        });
+    }
+    let abs = path.canonicalize().map_err(|e| DetectError::RuntimeLoad {
+        path: path.to_path_buf(),
+        message: e.to_string(),
+    })?;
+    let builder = ort::init_from(&abs).map_err(|e| DetectError::RuntimeLoad {
+        path: path.to_path_buf(),
+        message: e.to_string(),
+    })?;
+    builder
+        .with_name("aod")
+        .build()
+        .map_err(|e| DetectError::RuntimeLoad {
+            path: path.to_path_buf(),
+            message: e.to_string(),
+        })
+}
+
+fn dims(outlet: &ort::value::Outlet) -> Option<Vec<i64>> {
+    outlet.dtype().tensor_shape().map(|s| s.to_vec())
+}
+
+impl YoloDetector {
+    /// Loads the runtime and the model, checks the input, recognises the output layout from
+    /// its shape and the `names` metadata, and finds the target class.
+    pub fn load(config: &DetectorConfig) -> Result<Self, DetectError> {
+        config.validate()?;
+        let runtime = config.runtime_path()?;
+        let model: PathBuf = config.model.clone();
+        let bytes = std::fs::read(&model).map_err(|e| DetectError::ModelMissing {
+            path: model.clone(),
+            message: e.to_string(),
+        })?;
+        let env = environment(&runtime)?;
+        let invalid = |e: &dyn std::fmt::Display| DetectError::ModelInvalid {
+            path: model.clone(),
+            message: e.to_string(),
+        };
+        let session = Session::builder(&env)
+            .map_err(|e| invalid(&e))?
+            .with_optimization_level(GraphOptimizationLevel::All)
+            .map_err(|e| invalid(&e))?
+            .with_intra_threads(config.threads)
+            .map_err(|e| invalid(&e))?
+            .commit_from_memory(&bytes)
+            .map_err(|e| invalid(&e))?;
+
+        let meta_err = |key: &str, message: String| DetectError::Metadata {
+            path: model.clone(),
+            key: key.into(),
+            message,
+        };
+        let (names, imgsz, stride) = {
+            let meta = session.metadata().map_err(|e| invalid(&e))?;
+            let names = match meta.custom("names") {
+                Some(text) => Some(parse_names(&text).map_err(|m| meta_err("names", m))?),
+                None => None,
+            };
+            let imgsz = match meta.custom("imgsz") {
+                Some(text) => Some(parse_imgsz(&text).map_err(|m| meta_err("imgsz", m))?),
+                None => None,
+            };
+            let stride = meta
+                .custom("stride")
+                .and_then(|s| s.trim().parse::<u32>().ok());
+            (names, imgsz, stride)
+        };
+
+        let bad_input = |message: String| DetectError::BadInput {
+            path: model.clone(),
+            message,
+        };
+        let [input] = session.inputs() else {
+            return Err(bad_input(format!(
+                "count is {}, a YOLO export has one (`images`)",
+                session.inputs().len()
+            )));
+        };
+        let input_name = input.name().to_string();
+        if input.dtype().tensor_type() != Some(ort::value::TensorElementType::Float32) {
+            return Err(bad_input(format!(
+                "`{input_name}` is {:?}, need a float32 tensor",
+                input.dtype()
+            )));
+        }
+        let ishape = dims(input).unwrap_or_default();
+        let input_hw = match ishape.as_slice() {
+            [b, 3, h, w] if (*b == 1 || *b == -1) => {
+                if *h > 0 && *w > 0 {
+                    [*h as u32, *w as u32]
+                } else if let Some(s) = imgsz.or(config.input_size) {
+                    s
+                } else {
+                    return Err(meta_err(
+                        "imgsz",
+                        "the input size is dynamic and neither `imgsz` nor the config's `input_size` gives it".into(),
+                    ));
+                }
+            }
+            _ => {
+                return Err(bad_input(format!(
+                    "`{input_name}` has shape {ishape:?}, need [1, 3, H, W]"
+                )));
+            }
+        };
+        let Some(output) = session.outputs().first() else {
+            return Err(DetectError::UnknownLayout {
+                path: model.clone(),
+                name: String::new(),
+                shape: vec![],
+                classes: names.as_ref().map(Vec::len),
+            });
+        };
+        let output_name = output.name().to_string();
+        let oshape = dims(output).unwrap_or_default();
+        let classes = names.as_ref().map(Vec::len);
+        let (layout, boxes, nc) = super::decode::recognise(&oshape, classes).ok_or_else(|| {
+            DetectError::UnknownLayout {
+                path: model.clone(),
+                name: output_name.clone(),
+                shape: oshape.clone(),
+                classes,
+            }
+        })?;
+        let names = names.unwrap_or_else(|| (0..nc).map(|i| format!("class{i}")).collect());
+        let target = names
+            .iter()
+            .position(|n| *n == config.target_class)
+            .ok_or_else(|| DetectError::UnknownClass {
+                path: model.clone(),
+                class: config.target_class.clone(),
+                names: names.clone(),
+            })?;
+        tracing::info!(
+            model = %model.display(), ?layout, boxes, classes = nc, ?input_hw, target,
+            "YOLO model loaded"
+        );
+        Ok(YoloDetector {
+            session,
+            _env: env,
+            config: config.clone(),
+            input_name,
+            output_name,
+            layout,
+            boxes,
+            names,
+            target,
+            input_hw,
+            stride,
+            tensor: vec![0.0; 3 * input_hw[0] as usize * input_hw[1] as usize],
+            letterbox: None,
+        })
+    }
+
+    /// The recognised output layout.
+    pub fn layout(&self) -> Layout {
+        self.layout
+    }
+
+    /// The class names, by index.
+    pub fn names(&self) -> &[String] {
+        &self.names
+    }
+
+    /// The network input `[height, width]`.
+    pub fn input_size(&self) -> [u32; 2] {
+        self.input_hw
+    }
+
+    /// The model's stride metadata, when present.
+    pub fn stride(&self) -> Option<u32> {
+        self.stride
+    }
+
+    /// The configuration it was loaded with.
+    pub fn config(&self) -> &DetectorConfig {
+        &self.config
+    }
+
+    /// Detects the target class in one frame.
+    pub fn detect(&mut self, frame: &FrameRef<'_>) -> Result<DetectionResult, DetectError> {
+        let t0 = Instant::now();
+        let bgr = frame.validate()?;
+        let [h, w] = self.input_hw;
+        let lb = match self.letterbox {
+            Some(l) if l.src_w == frame.width && l.src_h == frame.height => l,
+            _ => {
+                let l = Letterbox::new(frame.width, frame.height, w, h);
+                self.letterbox = Some(l);
+                l
+            }
+        };
+        lb.apply_chw(frame.rgb, frame.stride, bgr, &mut self.tensor);
+        let t1 = Instant::now();
+        let input =
+            TensorRef::from_array_view(([1usize, 3, h as usize, w as usize], &self.tensor[..]))
+                .map_err(|e| DetectError::Inference(e.to_string()))?;
+        let outputs = self
+            .session
+            .run(ort::inputs![self.input_name.as_str() => input])
+            .map_err(|e| DetectError::Inference(e.to_string()))?;
+        let (shape, data) = outputs[self.output_name.as_str()]
+            .try_extract_tensor::<f32>()
+            .map_err(|e| DetectError::Inference(e.to_string()))?;
+        let t2 = Instant::now();
+        let nc = self.names.len();
+        let expected = match self.layout {
+            Layout::V5 => self.boxes * (5 + nc),
+            Layout::V8 => self.boxes * (4 + nc),
+        };
+        if data.len() != expected {
+            return Err(DetectError::Inference(format!(
+                "output `{}` has shape {:?}, expected {} values",
+                self.output_name,
+                shape.to_vec(),
+                expected
+            )));
+        }
+        let mut result = postprocess(
+            self.layout,
+            data,
+            self.boxes,
+            nc,
+            self.target,
+            &lb,
+            &self.config,
+        );
+        let t3 = Instant::now();
+        result.timings = super::Timings {
+            pre: t1 - t0,
+            infer: t2 - t1,
+            post: t3 - t2,
+        };
+        tracing::trace!(
+            detected = result.detected,
+            confidence = result.confidence,
+            "detection"
+        );
+        Ok(result)
+    }
+}
