@@ -3,6 +3,8 @@
 
 use clap::{Parser, Subcommand};
 
+pub mod check;
+pub mod mock_ur;
 pub mod study;
 
 /// Active object detection: a camera on a robot arm moves to the viewpoint where a detector
@@ -23,12 +25,18 @@ pub struct Cli {
 pub enum Command {
     /// The paper's Monte-Carlo comparison of planners on a scenario.
     Study(study::Args),
+    /// A mock UR controller (dashboard, URScript, RTDE) on real sockets.
+    MockUr(mock_ur::Args),
+    /// Checks the robot, camera and model a config names.
+    Check(check::Args),
 }
 
 /// Runs a command; the `u8` is the exit status.
 pub fn dispatch(command: Command) -> anyhow::Result<u8> {
     match command {
         Command::Study(a) => study::run(a),
+        Command::MockUr(a) => mock_ur::run(a),
+        Command::Check(a) => check::run(a),
     }
 }
 
