@@ -3,6 +3,8 @@
 
 use clap::{Parser, Subcommand};
 
+pub mod run;
+pub mod stage;
 pub mod check;
 pub mod mock_ur;
 pub mod study;
@@ -25,6 +27,10 @@ pub struct Cli {
 pub enum Command {
     /// The paper's Monte-Carlo comparison of planners on a scenario.
     Study(study::Args),
+    /// The whole loop: five stage processes over shared memory, live progress, a summary.
+    Run(run::Args),
+    /// One stage of the loop as a process (what `aod run` starts; also for systemd).
+    Stage(stage::Args),
     /// A mock UR controller (dashboard, URScript, RTDE) on real sockets.
     MockUr(mock_ur::Args),
     /// Checks the robot, camera and model a config names.
@@ -37,6 +43,8 @@ pub fn dispatch(command: Command) -> anyhow::Result<u8> {
         Command::Study(a) => study::run(a),
         Command::MockUr(a) => mock_ur::run(a),
         Command::Check(a) => check::run(a),
+        Command::Run(a) => run::run(a),
+        Command::Stage(a) => stage::run(a),
     }
 }
 

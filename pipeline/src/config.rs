@@ -1,0 +1,566 @@
+//! The pipeline configuration (`config/mock.toml` and friends): serde structs with
+//! `deny_unknown_fields`, validated after parsing with errors that name the file and the
+//! field. The scenario is referred to by a path relative to the config file.
+//!
+//! Environment overrides (for tests and parallel runs): `AOD_IPC_ROOT` replaces
+//! `ipc.root`, `AOD_IPC_PREFIX` replaces `ipc.prefix`.
+
+use aod_stages::estimate::particle::ParticleFilterConfig;
+use aod_stages::scenario::{Scenario, ScenarioError};
+use serde::{Deserialize, Serialize};
+use std::path::{Path, PathBuf};
+
+/// Why a configuration could not be loaded.
+#[derive(Debug, thiserror::Error)]
+pub enum ConfigError {
+    /// The file could not be read.
+    #[error("{file}: cannot read: {source}")]
+    Io {
+        /// The file.
+        file: String,
+        /// The OS error.
+        source: std::io::Error,
+    },
+    /// The TOML did not parse or did not match the schema.
+    #[error("{file}: {message}")]
+    Parse {
+        /// The file.
+        file: String,
+        /// The parser's message (names the field and the line).
+        message: String,
+    },
+    /// A field parsed but its value is not acceptable.
+    #[error("{file}: field `{field}`: {message}")]
+    Invalid {
+        /// The file.
+        file: String,
+        /// The offending field, as a TOML path.
+        field: String,
+        /// What is wrong with it.
+        message: String,
+    },
+    /// The scenario the config names is bad.
+    #[error("{file}: field `scenario`: {source}")]
+    Scenario {
+        /// The config file.
+        file: String,
+        /// The scenario's error (names the scenario file and its field).
+        source: ScenarioError,
+    },
+}
+
+/// Where the iceoryx2 resources live: isolate runs (and tests) by root and prefix.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct IpcConfig {
+    /// iceoryx2's root directory (node and service files).
+    #[serde(default = "default_root")]
+    pub root: PathBuf,
+    /// iceoryx2's prefix of every shared-memory object (`/dev/shm/<prefix>...`).
+    #[serde(default = "default_prefix")]
+    pub prefix: String,
+    /// The prefix of every service name (`<service_prefix>/frame`, ...).
+    #[serde(default = "default_service_prefix")]
+    pub service_prefix: String,
+    /// How often an idle stage publishes a heartbeat, milliseconds.
+    #[serde(default = "default_heartbeat_ms")]
+    pub heartbeat_ms: u64,
+}
+
+fn default_root() -> PathBuf {
+    PathBuf::from("/tmp/aod-iceoryx2/")
+}
+fn default_prefix() -> String {
+    "aod_".into()
+}
+fn default_service_prefix() -> String {
+    "aod".into()
+}
+fn default_heartbeat_ms() -> u64 {
+    200
+}
+
+impl Default for IpcConfig {
+    fn default() -> Self {
+        IpcConfig {
+            root: default_root(),
+            prefix: default_prefix(),
+            service_prefix: default_service_prefix(),
+            heartbeat_ms: default_heartbeat_ms(),
+        }
+    }
+}
+
+/// How a stage process is hosted: its deadline and real-time settings.
+#[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct HostConfig {
+    /// Processing budget per input, milliseconds; an overrun counts as a deadline miss
+    /// (absent: the stage's default).
+    #[serde(default)]
+    pub deadline_ms: Option<f64>,
+    /// CPUs to pin the stage to (empty: no pinning).
+    #[serde(default)]
+    pub cpus: Vec<usize>,
+    /// SCHED_FIFO priority 1..=99 (0: the normal scheduler).
+    #[serde(default)]
+    pub rt_priority: u8,
+}
+
+/// The capture backend.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum CaptureBackend {
+    /// A cheap synthetic pattern written straight into the loaned sample.
+    Synthetic,
+}
+
+/// `[capture]`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct CaptureConfig {
+    /// The frame source.
+    pub backend: CaptureBackend,
+    /// Width, pixels.
+    #[serde(default = "default_width")]
+    pub width: u32,
+    /// Height, pixels.
+    #[serde(default = "default_height")]
+    pub height: u32,
+    /// Horizontal field of view, degrees.
+    #[serde(default = "default_hfov")]
+    pub hfov_deg: f64,
+    /// Hosting.
+    #[serde(default)]
+    pub host: HostConfig,
+}
+
+fn default_width() -> u32 {
+    1280
+}
+fn default_height() -> u32 {
+    720
+}
+fn default_hfov() -> f64 {
+    69.0
+}
+
+/// The detector backend.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum DetectBackend {
+    /// The paper's numerical sensor on the scenario, driven by the pose in the frame header.
+    Oracle,
+}
+
+/// `[detect]`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct DetectConfig {
+    /// The detector.
+    pub backend: DetectBackend,
+    /// Hosting.
+    #[serde(default)]
+    pub host: HostConfig,
+}
+
+/// `[estimate]`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct EstimateConfig {
+    /// Number of particles (absent: the scenario's, else 10 000).
+    #[serde(default)]
+    pub particles: Option<usize>,
+    /// Resample when ESS falls under this fraction of N.
+    #[serde(default = "default_ess_fraction")]
+    pub ess_threshold_fraction: f64,
+    /// Metropolis–Hastings moves after each resampling.
+    #[serde(default = "default_mh_steps")]
+    pub mh_steps: usize,
+    /// Hosting.
+    #[serde(default)]
+    pub host: HostConfig,
+}
+
+fn default_ess_fraction() -> f64 {
+    0.5
+}
+fn default_mh_steps() -> usize {
+    1
+}
+
+/// `[plan]`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct PlanConfig {
+    /// The planner (`dcee`, `mpc`, `entropy`, ...).
+    #[serde(default = "default_planner")]
+    pub planner: String,
+    /// The planner's variant (`expected`, `nominal`, `sampled` for DCEE).
+    #[serde(default)]
+    pub variant: Option<String>,
+    /// Hosting.
+    #[serde(default)]
+    pub host: HostConfig,
+}
+
+fn default_planner() -> String {
+    "dcee".into()
+}
+
+/// The arm backend.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum ArmBackend {
+    /// The kinematic mock: every move takes `move_time_ms`.
+    Kinematic,
+}
+
+/// `[arm]`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ArmConfig {
+    /// The robot.
+    pub backend: ArmBackend,
+    /// Time of one move (kinematic mock), milliseconds.
+    #[serde(default = "default_move_ms")]
+    pub move_time_ms: f64,
+    /// How often the driver is polled while moving, milliseconds.
+    #[serde(default = "default_poll_ms")]
+    pub poll_ms: f64,
+    /// Accepted distance of a target from the hemisphere, in the scenario's unit.
+    #[serde(default = "default_tolerance")]
+    pub workspace_tolerance: f64,
+    /// Hosting.
+    #[serde(default)]
+    pub host: HostConfig,
+}
+
+fn default_move_ms() -> f64 {
+    200.0
+}
+fn default_poll_ms() -> f64 {
+    2.0
+}
+fn default_tolerance() -> f64 {
+    0.05
+}
+
+/// When the supervisor restarts a stage that exited.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum RestartPolicy {
+    /// Never: a stage that exits ends the run with an error.
+    Never,
+    /// When it exits with an error or a signal.
+    OnFailure,
+    /// Whenever it exits before the run ends.
+    Always,
+}
+
+/// `[supervisor]`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct SupervisorConfig {
+    /// Restart policy of every stage.
+    #[serde(default = "default_restart")]
+    pub restart: RestartPolicy,
+    /// Restarts allowed per stage in one run.
+    #[serde(default = "default_max_restarts")]
+    pub max_restarts: u32,
+    /// First restart delay, milliseconds; doubles with every restart of the same stage.
+    #[serde(default = "default_backoff_ms")]
+    pub backoff_ms: u64,
+    /// How long stages get to exit after SIGTERM before SIGKILL, milliseconds.
+    #[serde(default = "default_stop_ms")]
+    pub stop_timeout_ms: u64,
+    /// The run fails when no step completes for this long, milliseconds.
+    #[serde(default = "default_stall_ms")]
+    pub stall_timeout_ms: u64,
+}
+
+fn default_restart() -> RestartPolicy {
+    RestartPolicy::OnFailure
+}
+fn default_max_restarts() -> u32 {
+    3
+}
+fn default_backoff_ms() -> u64 {
+    200
+}
+fn default_stop_ms() -> u64 {
+    3000
+}
+fn default_stall_ms() -> u64 {
+    30_000
+}
+
+impl Default for SupervisorConfig {
+    fn default() -> Self {
+        SupervisorConfig {
+            restart: default_restart(),
+            max_restarts: default_max_restarts(),
+            backoff_ms: default_backoff_ms(),
+            stop_timeout_ms: default_stop_ms(),
+            stall_timeout_ms: default_stall_ms(),
+        }
+    }
+}
+
+/// A pipeline config file as written on disk.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct PipelineFile {
+    /// The scenario file, relative to this file.
+    pub scenario: PathBuf,
+    /// Seed of every random draw (sensor, filter, planner).
+    #[serde(default = "default_seed")]
+    pub seed: u64,
+    /// The run ends after this many measurements at the latest.
+    pub max_steps: u64,
+    /// Shared memory.
+    #[serde(default)]
+    pub ipc: IpcConfig,
+    /// The supervisor.
+    #[serde(default)]
+    pub supervisor: SupervisorConfig,
+    /// The capture stage.
+    pub capture: CaptureConfig,
+    /// The detect stage.
+    pub detect: DetectConfig,
+    /// The estimate stage.
+    pub estimate: EstimateConfig,
+    /// The plan stage.
+    pub plan: PlanConfig,
+    /// The arm stage.
+    pub arm: ArmConfig,
+}
+
+fn default_seed() -> u64 {
+    1
+}
+
+/// A loaded and validated pipeline configuration.
+#[derive(Debug, Clone)]
+pub struct PipelineConfig {
+    /// As read (with environment overrides applied).
+    pub file: PipelineFile,
+    /// Where it was read from (absolute when possible).
+    pub path: PathBuf,
+    /// The scenario it names.
+    pub scenario: Scenario,
+}
+
+fn invalid(file: &str, field: &str, message: impl Into<String>) -> ConfigError {
+    ConfigError::Invalid {
+        file: file.to_string(),
+        field: field.to_string(),
+        message: message.into(),
+    }
+}
+
+fn check_host(file: &str, stage: &str, h: &HostConfig) -> Result<(), ConfigError> {
+    if let Some(d) = h.deadline_ms {
+        if !(d.is_finite() && d > 0.0) {
+            return Err(invalid(
+                file,
+                &format!("{stage}.host.deadline_ms"),
+                format!("must be positive, got {d}"),
+            ));
+        }
+    }
+    if h.rt_priority > 99 {
+        return Err(invalid(
+            file,
+            &format!("{stage}.host.rt_priority"),
+            format!("must be 0..=99, got {}", h.rt_priority),
+        ));
+    }
+    if let Some(c) = h.cpus.iter().find(|c| **c >= 1024) {
+        return Err(invalid(
+            file,
+            &format!("{stage}.host.cpus"),
+            format!("CPU {c} is out of range"),
+        ));
+    }
+    Ok(())
+}
+
+fn positive(file: &str, field: &str, v: f64) -> Result<(), ConfigError> {
+    if v.is_finite() && v > 0.0 {
+        Ok(())
+    } else {
+        Err(invalid(file, field, format!("must be positive, got {v}")))
+    }
+}
+
+impl PipelineConfig {
+    /// Reads, overrides from the environment, and validates a config file.
+    pub fn load(path: &Path) -> Result<Self, ConfigError> {
+        let file = path.display().to_string();
+        let text = std::fs::read_to_string(path).map_err(|source| ConfigError::Io {
+            file: file.clone(),
+            source,
+        })?;
+        let mut parsed: PipelineFile = toml::from_str(&text).map_err(|e| ConfigError::Parse {
+            file: file.clone(),
+            message: e.to_string().trim_end().to_string(),
+        })?;
+        if let Some(root) = std::env::var_os("AOD_IPC_ROOT") {
+            parsed.ipc.root = PathBuf::from(root);
+        }
+        if let Ok(prefix) = std::env::var("AOD_IPC_PREFIX") {
+            parsed.ipc.prefix = prefix;
+        }
+        let base = path.parent().unwrap_or(Path::new("."));
+        Self::from_file(parsed, path, base)
+    }
+
+    /// Validates a parsed file; `base` is the directory relative paths start from.
+    pub fn from_file(f: PipelineFile, path: &Path, base: &Path) -> Result<Self, ConfigError> {
+        let file = path.display().to_string();
+        let scenario_path = base.join(&f.scenario);
+        let scenario = Scenario::load(&scenario_path).map_err(|source| ConfigError::Scenario {
+            file: file.clone(),
+            source,
+        })?;
+        if f.max_steps == 0 {
+            return Err(invalid(&file, "max_steps", "must be at least 1"));
+        }
+        let ipc = &f.ipc;
+        let prefix_ok = !ipc.prefix.is_empty()
+            && ipc.prefix.len() <= 32
+            && ipc
+                .prefix
+                .bytes()
+                .all(|b| b.is_ascii_alphanumeric() || b == b'_' || b == b'-');
+        if !prefix_ok {
+            return Err(invalid(
+                &file,
+                "ipc.prefix",
+                format!(
+                    "must be 1..=32 characters of [A-Za-z0-9_-], got {:?}",
+                    ipc.prefix
+                ),
+            ));
+        }
+        let svc_ok = !ipc.service_prefix.is_empty()
+            && ipc.service_prefix.len() <= 64
+            && ipc
+                .service_prefix
+                .bytes()
+                .all(|b| b.is_ascii_alphanumeric() || b"_-/.".contains(&b));
+        if !svc_ok {
+            return Err(invalid(
+                &file,
+                "ipc.service_prefix",
+                format!(
+                    "must be 1..=64 characters of [A-Za-z0-9_-/.], got {:?}",
+                    ipc.service_prefix
+                ),
+            ));
+        }
+        if !ipc.root.is_absolute() {
+            return Err(invalid(
+                &file,
+                "ipc.root",
+                format!("must be an absolute path, got {}", ipc.root.display()),
+            ));
+        }
+        if ipc.heartbeat_ms == 0 {
+            return Err(invalid(&file, "ipc.heartbeat_ms", "must be at least 1"));
+        }
+        let c = &f.capture;
+        if !(1..=8192).contains(&c.width) {
+            return Err(invalid(&file, "capture.width", "must be 1..=8192"));
+        }
+        if !(1..=8192).contains(&c.height) {
+            return Err(invalid(&file, "capture.height", "must be 1..=8192"));
+        }
+        if !(c.hfov_deg > 0.0 && c.hfov_deg < 180.0) {
+            return Err(invalid(&file, "capture.hfov_deg", "must be in (0, 180)"));
+        }
+        if f.estimate.particles == Some(0) {
+            return Err(invalid(&file, "estimate.particles", "must be at least 1"));
+        }
+        let ess = f.estimate.ess_threshold_fraction;
+        if !(ess > 0.0 && ess <= 1.0) {
+            return Err(invalid(
+                &file,
+                "estimate.ess_threshold_fraction",
+                format!("must be in (0, 1], got {ess}"),
+            ));
+        }
+        if aod_stages::plan::build(&f.plan.planner, f.plan.variant.as_deref(), f.seed).is_err() {
+            let field = if f.plan.variant.is_some() {
+                "plan.variant"
+            } else {
+                "plan.planner"
+            };
+            return Err(invalid(
+                &file,
+                field,
+                format!(
+                    "unknown planner {:?} (variant {:?})",
+                    f.plan.planner, f.plan.variant
+                ),
+            ));
+        }
+        let a = &f.arm;
+        if !(a.move_time_ms.is_finite() && a.move_time_ms >= 0.0) {
+            return Err(invalid(&file, "arm.move_time_ms", "must be >= 0"));
+        }
+        positive(&file, "arm.poll_ms", a.poll_ms)?;
+        positive(&file, "arm.workspace_tolerance", a.workspace_tolerance)?;
+        for (name, h) in [
+            ("capture", &f.capture.host),
+            ("detect", &f.detect.host),
+            ("estimate", &f.estimate.host),
+            ("plan", &f.plan.host),
+            ("arm", &f.arm.host),
+        ] {
+            check_host(&file, name, h)?;
+        }
+        let s = &f.supervisor;
+        if s.stop_timeout_ms == 0 {
+            return Err(invalid(
+                &file,
+                "supervisor.stop_timeout_ms",
+                "must be at least 1",
+            ));
+        }
+        if s.stall_timeout_ms == 0 {
+            return Err(invalid(
+                &file,
+                "supervisor.stall_timeout_ms",
+                "must be at least 1",
+            ));
+        }
+        let path = std::fs::canonicalize(path).unwrap_or_else(|_| path.to_path_buf());
+        Ok(PipelineConfig {
+            file: f,
+            path,
+            scenario,
+        })
+    }
+
+    /// The particle filter's configuration.
+    pub fn filter_config(&self) -> ParticleFilterConfig {
+        let e = &self.file.estimate;
+        ParticleFilterConfig {
+            particles: e
+                .particles
+                .or(self.scenario.file.particles)
+                .unwrap_or(10_000),
+            ess_threshold_fraction: e.ess_threshold_fraction,
+            mh_steps: e.mh_steps,
+            seed: self.file.seed,
+        }
+    }
+
+    /// The frame geometry.
+    pub fn frame_geometry(&self) -> Option<aod_stages::stage::capture::FrameGeometry> {
+        let c = &self.file.capture;
+        aod_stages::stage::capture::FrameGeometry::new(c.width, c.height, c.hfov_deg)
+    }
+}

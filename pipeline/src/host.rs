@@ -1,0 +1,637 @@
+//! The stage host: one loop per stage, over any [`Transport`].
+//!
+//! Each loop sleeps in its [`Waiter`] until its input is notified (or a heartbeat is due, or
+//! the arm needs polling while it moves), drains its input, hands every message to the pure
+//! stage logic from `aod_stages::stage`, and publishes the result, written in place into a
+//! loaned sample for frames and beliefs. The host stamps receive and send times into the
+//! header, counts deadline overruns, refuses messages of a foreign schema version, publishes
+//! a heartbeat, and returns on SIGTERM/SIGINT (or the in-process stop).
+
+use crate::msg::{
+    ArmStateMsg, BeliefHeader, CommandMsg, DetectionMsg, FrameHeader, Header, HeartbeatMsg,
+    MAX_DIM, StageId, now_ns,
+};
+use crate::port::{
+    PortError, Receiver, Sender, Service, SliceReceiver, SliceSample, SliceSender, Transport,
+    Waiter, Wake,
+};
+use aod_stages::arm::TcpPose;
+use aod_stages::domain::{Cell, Hemisphere};
+use aod_stages::estimate::ParticleView;
+use aod_stages::sensor::{Measurement, Outcome};
+use aod_stages::stage::StopReason;
+use aod_stages::stage::arm::{ArmStage, CommandOutcome, viewpoint_pose};
+use aod_stages::stage::capture::{CaptureStage, PIXEL_FORMAT_RGB8_Z16};
+use aod_stages::stage::detect::{DetectStage, FrameView};
+use aod_stages::stage::estimate::{Applied, EstimateStage};
+use aod_stages::stage::plan::PlanStage;
+use nalgebra::{Isometry3, Vector3};
+use std::time::{Duration, Instant};
+use tracing::{debug, info, trace, warn};
+
+/// Timing of a stage host.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct HostTiming {
+    /// Processing budget per input; an overrun counts as a deadline miss.
+    pub deadline: Duration,
+    /// Heartbeat period (also the longest an idle stage sleeps).
+    pub heartbeat: Duration,
+}
+
+/// What a stage did, as its heartbeat reports it.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub struct Counters {
+    /// Inputs processed.
+    pub processed: u64,
+    /// Outputs sent.
+    pub sent: u64,
+    /// Inputs whose processing overran the deadline.
+    pub deadline_misses: u64,
+    /// Inputs refused (foreign schema, malformed).
+    pub refused: u64,
+    /// Errors of the stage logic.
+    pub errors: u64,
+    /// Step of the last input.
+    pub last_step: u64,
+    /// Worst processing time, nanoseconds.
+    pub max_busy_ns: u64,
+}
+
+struct Beat<S: Sender<HeartbeatMsg>> {
+    tx: S,
+    stage: StageId,
+    seq: u64,
+    every: Duration,
+    next: Instant,
+}
+
+impl<S: Sender<HeartbeatMsg>> Beat<S> {
+    fn new(tx: S, stage: StageId, every: Duration) -> Self {
+        Beat {
+            tx,
+            stage,
+            seq: 0,
+            every,
+            next: Instant::now(),
+        }
+    }
+
+    fn until_due(&self) -> Duration {
+        self.next.saturating_duration_since(Instant::now())
+    }
+
+    fn send(&mut self, c: &Counters, force: bool) -> Result<(), PortError> {
+        if !force && Instant::now() < self.next {
+            return Ok(());
+        }
+        self.seq += 1;
+        let mut header = Header::next(None, self.stage, self.seq, c.last_step);
+        header.stamp_mut(self.stage).sent_ns = now_ns();
+        self.tx.send(&HeartbeatMsg {
+            header,
+            pid: std::process::id(),
+            ready: 1,
+            processed: c.processed,
+            sent: c.sent,
+            deadline_misses: c.deadline_misses,
+            refused: c.refused,
+            errors: c.errors,
+            last_step: c.last_step,
+            max_busy_ns: c.max_busy_ns,
+        })?;
+        self.tx.refresh();
+        self.next = Instant::now() + self.every;
+        Ok(())
+    }
+}
+
+impl Counters {
+    fn busy(&mut self, stage: StageId, since_ns: u64, deadline: Duration) {
+        let busy = now_ns().saturating_sub(since_ns);
+        self.max_busy_ns = self.max_busy_ns.max(busy);
+        if u128::from(busy) > deadline.as_nanos() {
+            self.deadline_misses += 1;
+            debug!(
+                stage = stage.name(),
+                busy_us = busy / 1000,
+                deadline_us = deadline.as_micros() as u64,
+                "deadline missed"
+            );
+        }
+    }
+
+    fn refuse(&mut self, stage: StageId, what: &str, why: impl std::fmt::Display) {
+        self.refused += 1;
+        warn!(stage = stage.name(), "refused {what}: {why}");
+    }
+}
+
+fn cell_of(row: u8, col: u8) -> Option<Cell> {
+    Cell::new(usize::from(row), usize::from(col))
+}
+
+/// The arm stage's loop. `poll` is how often the driver is polled while moving.
+pub fn run_arm<T: Transport>(
+    t: &mut T,
+    mut logic: ArmStage,
+    timing: HostTiming,
+    poll: Duration,
+) -> Result<Counters, PortError> {
+    let me = StageId::Arm;
+    let mut waiter = t.waiter()?;
+    let mut rx = t.receiver::<CommandMsg>(Service::Command, &mut waiter)?;
+    let mut tx = t.sender::<ArmStateMsg>(Service::ArmState)?;
+    let mut beat = Beat::new(t.sender(Service::Heartbeat)?, me, timing.heartbeat);
+    let mut c = Counters::default();
+    let mut seq = 0u64;
+    let mut step = 0u64;
+    let mut upstream: Option<Header> = None;
+    beat.send(&c, true)?;
+    loop {
+        match logic.poll() {
+            Ok(Some(status)) => {
+                seq += 1;
+                let mut header = Header::next(upstream.as_ref(), me, seq, step);
+                header.capture_ns = 0;
+                for s in [StageId::Capture, StageId::Detect, StageId::Estimate] {
+                    *header.stamp_mut(s) = Default::default();
+                }
+                header.stamp_mut(me).sent_ns = now_ns();
+                tx.send(&ArmStateMsg {
+                    header,
+                    pose: status.pose.0,
+                    settled: u8::from(status.settled),
+                    _pad: [0; 3],
+                    safety: 1,
+                    last_command_seq: status.last_command_seq,
+                })?;
+                c.sent += 1;
+                trace!(step, "arm settled");
+            }
+            Ok(None) => {}
+            Err(e) => {
+                c.errors += 1;
+                warn!(stage = me.name(), "driver: {e}; holding");
+            }
+        }
+        let timeout = if logic.is_moving() {
+            poll
+        } else {
+            beat.until_due()
+        };
+        if waiter.wait(timeout)? == Wake::Stop {
+            break;
+        }
+        while let Some(cmd) = rx.try_recv()? {
+            let recv = now_ns();
+            if let Err(e) = cmd.header.check() {
+                c.refuse(me, "command", e);
+                continue;
+            }
+            let Some(stop) = StopReason::from_code(cmd.stop) else {
+                c.refuse(me, "command", format!("unknown stop code {}", cmd.stop));
+                continue;
+            };
+            if cmd.header.seq <= logic.last_seq() {
+                // A replay from the history after a restart: already handled.
+                trace!(seq = cmd.header.seq, "old command ignored");
+                continue;
+            }
+            c.processed += 1;
+            c.last_step = cmd.header.step;
+            match logic.command(cmd.header.seq, &TcpPose(cmd.pose), stop) {
+                Ok(CommandOutcome::Moving) => {
+                    let mut h = cmd.header;
+                    h.stamp_mut(me).recv_ns = recv;
+                    upstream = Some(h);
+                    step = cmd.header.step + 1;
+                }
+                Ok(CommandOutcome::Held) => {
+                    info!(
+                        stage = me.name(),
+                        step = cmd.header.step,
+                        "run ended ({stop:?}); holding"
+                    );
+                }
+                Err(e) => {
+                    c.errors += 1;
+                    warn!(
+                        stage = me.name(),
+                        "command {}: {e}; holding", cmd.header.seq
+                    );
+                }
+            }
+            c.busy(me, recv, timing.deadline);
+        }
+        beat.send(&c, false)?;
+        tx.refresh();
+    }
+    beat.send(&c, true)?;
+    Ok(c)
+}
+
+/// The capture stage's loop.
+pub fn run_capture<T: Transport>(
+    t: &mut T,
+    mut logic: CaptureStage,
+    timing: HostTiming,
+) -> Result<Counters, PortError> {
+    let me = StageId::Capture;
+    let g = logic.geometry();
+    let mut waiter = t.waiter()?;
+    let mut rx = t.receiver::<ArmStateMsg>(Service::ArmState, &mut waiter)?;
+    let mut tx = t.slice_sender::<FrameHeader, u8>(Service::Frame, g.len())?;
+    let mut beat = Beat::new(t.sender(Service::Heartbeat)?, me, timing.heartbeat);
+    let mut c = Counters::default();
+    let mut seq = 0u64;
+    beat.send(&c, true)?;
+    loop {
+        if waiter.wait(beat.until_due())? == Wake::Stop {
+            break;
+        }
+        while let Some(state) = rx.try_recv()? {
+            let recv = now_ns();
+            if let Err(e) = state.header.check() {
+                c.refuse(me, "arm state", e);
+                continue;
+            }
+            let step = state.header.step;
+            if !logic.wants(step, state.settled == 1) {
+                continue;
+            }
+            c.processed += 1;
+            c.last_step = step;
+            let pose = TcpPose(state.pose);
+            let next = seq + 1;
+            let result = tx.send_with(g.len(), |h, buf| {
+                let captured_ns = now_ns();
+                let frame = logic.capture(step, &pose, buf)?;
+                let mut header = Header::next(Some(&state.header), me, next, step);
+                header.capture_ns = captured_ns;
+                header.stamp_mut(me).recv_ns = recv;
+                header.stamp_mut(me).sent_ns = now_ns();
+                let i = frame.geometry.intrinsics;
+                *h = FrameHeader {
+                    header,
+                    width: g.width,
+                    height: g.height,
+                    pixel_format: PIXEL_FORMAT_RGB8_Z16,
+                    stride: g.rgb_stride() as u32,
+                    depth_offset: g.rgb_len() as u64,
+                    depth_scale: g.depth_scale,
+                    intrinsics: [i.fx, i.fy, i.cx, i.cy],
+                    pose: pose.0,
+                };
+                Ok::<(), aod_stages::stage::capture::CaptureError>(())
+            })?;
+            match result {
+                Ok(()) => {
+                    seq = next;
+                    c.sent += 1;
+                }
+                Err(e) => {
+                    c.errors += 1;
+                    warn!(stage = me.name(), "capture failed: {e}");
+                }
+            }
+            c.busy(me, recv, timing.deadline);
+        }
+        beat.send(&c, false)?;
+        tx.refresh();
+    }
+    beat.send(&c, true)?;
+    Ok(c)
+}
+
+/// Checks a received frame against its header; returns the view on success.
+fn frame_view<'a>(h: &FrameHeader, payload: &'a [u8]) -> Result<FrameView<'a>, String> {
+    if h.pixel_format != PIXEL_FORMAT_RGB8_Z16 {
+        return Err(format!("unknown pixel format {}", h.pixel_format));
+    }
+    let (w, ht) = (h.width as usize, h.height as usize);
+    let rgb_len = (h.stride as usize).checked_mul(ht);
+    let depth_len = w.checked_mul(ht).and_then(|n| n.checked_mul(2));
+    let (Some(rgb_len), Some(depth_len)) = (rgb_len, depth_len) else {
+        return Err("frame size overflows".into());
+    };
+    if (h.stride as usize) < w * 3
+        || h.depth_offset as usize != rgb_len
+        || payload.len() != rgb_len + depth_len
+    {
+        return Err(format!(
+            "{}x{} stride {} depth at {}: does not match a payload of {} bytes",
+            h.width,
+            h.height,
+            h.stride,
+            h.depth_offset,
+            payload.len()
+        ));
+    }
+    let [fx, fy, cx, cy] = h.intrinsics;
+    let (rgb, depth) = payload.split_at(rgb_len);
+    Ok(FrameView {
+        geometry: aod_stages::stage::capture::FrameGeometry {
+            width: h.width,
+            height: h.height,
+            depth_scale: h.depth_scale,
+            intrinsics: aod_stages::stage::capture::Intrinsics { fx, fy, cx, cy },
+        },
+        pose: TcpPose(h.pose),
+        rgb,
+        depth,
+    })
+}
+
+/// The detect stage's loop.
+pub fn run_detect<T: Transport>(
+    t: &mut T,
+    mut logic: DetectStage,
+    timing: HostTiming,
+) -> Result<Counters, PortError> {
+    let me = StageId::Detect;
+    let mut waiter = t.waiter()?;
+    let mut rx = t.slice_receiver::<FrameHeader, u8>(Service::Frame, &mut waiter)?;
+    let mut tx = t.sender::<DetectionMsg>(Service::Detection)?;
+    let mut beat = Beat::new(t.sender(Service::Heartbeat)?, me, timing.heartbeat);
+    let mut c = Counters::default();
+    let mut seq = 0u64;
+    beat.send(&c, true)?;
+    loop {
+        if waiter.wait(beat.until_due())? == Wake::Stop {
+            break;
+        }
+        while let Some(sample) = rx.try_recv()? {
+            let recv = now_ns();
+            let fh = *sample.header();
+            if let Err(e) = fh.header.check() {
+                c.refuse(me, "frame", e);
+                continue;
+            }
+            let view = match frame_view(&fh, sample.payload()) {
+                Ok(v) => v,
+                Err(e) => {
+                    c.refuse(me, "frame", e);
+                    continue;
+                }
+            };
+            c.last_step = fh.header.step;
+            let t0 = now_ns();
+            match logic.detect(fh.header.seq, &view) {
+                Ok(Some(d)) => {
+                    c.processed += 1;
+                    let infer_ns = now_ns().saturating_sub(t0);
+                    seq += 1;
+                    let mut header = Header::next(Some(&fh.header), me, seq, fh.header.step);
+                    header.stamp_mut(me).recv_ns = recv;
+                    let m = d.measurement;
+                    let (detected, confidence) = match m.outcome {
+                        Outcome::Detected { confidence } => (1, confidence),
+                        Outcome::Missed => (0, 0.0),
+                    };
+                    header.stamp_mut(me).sent_ns = now_ns();
+                    tx.send(&DetectionMsg {
+                        header,
+                        frame_seq: fh.header.seq,
+                        pose: fh.pose,
+                        position: [m.position.x, m.position.y, m.position.z],
+                        row: m.cell.row,
+                        col: m.cell.col,
+                        detected,
+                        _pad: [0; 5],
+                        confidence,
+                        bbox: d.bbox,
+                        infer_ns,
+                    })?;
+                    c.sent += 1;
+                }
+                Ok(None) => trace!(frame = fh.header.seq, "frame seen already"),
+                Err(e) => {
+                    c.errors += 1;
+                    warn!(stage = me.name(), "frame {}: {e}", fh.header.seq);
+                }
+            }
+            drop(sample);
+            c.busy(me, recv, timing.deadline);
+        }
+        beat.send(&c, false)?;
+        tx.refresh();
+    }
+    beat.send(&c, true)?;
+    Ok(c)
+}
+
+/// A received detection as a measurement; `Err` names what is wrong.
+fn measurement(d: &DetectionMsg) -> Result<Measurement, String> {
+    let cell =
+        cell_of(d.row, d.col).ok_or_else(|| format!("cell ({}, {}) off the grid", d.row, d.col))?;
+    if !d.position.iter().all(|v| v.is_finite()) {
+        return Err(format!("non-finite position {:?}", d.position));
+    }
+    let outcome = match d.detected {
+        1 if d.confidence.is_finite() => Outcome::Detected {
+            confidence: d.confidence,
+        },
+        1 => return Err(format!("non-finite confidence {}", d.confidence)),
+        0 => Outcome::Missed,
+        other => return Err(format!("detected flag {other}")),
+    };
+    Ok(Measurement {
+        cell,
+        position: Vector3::from(d.position),
+        outcome,
+    })
+}
+
+/// The estimate stage's loop.
+pub fn run_estimate<T: Transport>(
+    t: &mut T,
+    mut logic: EstimateStage,
+    timing: HostTiming,
+) -> Result<Counters, PortError> {
+    let me = StageId::Estimate;
+    let (n, dim) = {
+        let v = logic.estimator().particles();
+        (v.weights.len(), v.dim)
+    };
+    let len = n * dim + n;
+    let mut waiter = t.waiter()?;
+    let mut rx = t.receiver::<DetectionMsg>(Service::Detection, &mut waiter)?;
+    let mut tx = t.slice_sender::<BeliefHeader, f64>(Service::Belief, len)?;
+    let mut beat = Beat::new(t.sender(Service::Heartbeat)?, me, timing.heartbeat);
+    let mut c = Counters::default();
+    let mut seq = 0u64;
+    beat.send(&c, true)?;
+    loop {
+        if waiter.wait(beat.until_due())? == Wake::Stop {
+            break;
+        }
+        while let Some(d) = rx.try_recv()? {
+            let recv = now_ns();
+            if let Err(e) = d.header.check() {
+                c.refuse(me, "detection", e);
+                continue;
+            }
+            let m = match measurement(&d) {
+                Ok(m) => m,
+                Err(e) => {
+                    c.refuse(me, "detection", e);
+                    continue;
+                }
+            };
+            match logic.apply(d.header.seq, &m) {
+                Applied::Duplicate => {
+                    trace!(seq = d.header.seq, "detection applied already");
+                    continue;
+                }
+                Applied::Applied { missed } if missed > 0 => {
+                    warn!(
+                        stage = me.name(),
+                        "{missed} detection(s) before {} never arrived", d.header.seq
+                    );
+                }
+                Applied::Applied { .. } => {}
+            }
+            c.processed += 1;
+            c.last_step = d.header.step;
+            let best = logic.estimated_best();
+            let est = logic.estimator();
+            let view = est.particles();
+            let mean = est.mean();
+            let cov = est.covariance();
+            let next = seq + 1;
+            let sent = tx.send_with(len, |h, buf| {
+                let (thetas, weights) = buf.split_at_mut(n * dim);
+                thetas.copy_from_slice(view.thetas);
+                weights.copy_from_slice(view.weights);
+                let mut bh = BeliefHeader {
+                    header: Header::next(Some(&d.header), me, next, d.header.step),
+                    particles: n as u32,
+                    dim: dim as u32,
+                    last_detection_seq: logic.last_seq(),
+                    detections_applied: logic.applied(),
+                    ess: est.ess(),
+                    row: m.cell.row,
+                    col: m.cell.col,
+                    detected: d.detected,
+                    confidence: d.confidence,
+                    ..BeliefHeader::default()
+                };
+                let k = dim.min(MAX_DIM);
+                bh.mean[..k].copy_from_slice(&mean[..k]);
+                for i in 0..k {
+                    for j in 0..k {
+                        bh.covariance[i * dim + j] = cov[(i, j)];
+                    }
+                }
+                if let Some((cell, conf)) = best {
+                    bh.best_row = cell.row;
+                    bh.best_col = cell.col;
+                    bh.best_confidence = conf;
+                }
+                bh.header.stamp_mut(me).recv_ns = recv;
+                bh.header.stamp_mut(me).sent_ns = now_ns();
+                *h = bh;
+                Ok::<(), ()>(())
+            })?;
+            if sent.is_ok() {
+                seq = next;
+                c.sent += 1;
+            }
+            c.busy(me, recv, timing.deadline);
+        }
+        beat.send(&c, false)?;
+        tx.refresh();
+    }
+    beat.send(&c, true)?;
+    Ok(c)
+}
+
+/// The plan stage's loop; `hand_eye` turns the chosen viewpoint into a TCP pose.
+pub fn run_plan<T: Transport>(
+    t: &mut T,
+    mut logic: PlanStage,
+    hemisphere: Hemisphere,
+    hand_eye: Isometry3<f64>,
+    timing: HostTiming,
+) -> Result<Counters, PortError> {
+    let me = StageId::Plan;
+    let mut waiter = t.waiter()?;
+    let mut rx = t.slice_receiver::<BeliefHeader, f64>(Service::Belief, &mut waiter)?;
+    let mut tx = t.sender::<CommandMsg>(Service::Command)?;
+    let mut beat = Beat::new(t.sender(Service::Heartbeat)?, me, timing.heartbeat);
+    let mut c = Counters::default();
+    let mut seq = 0u64;
+    beat.send(&c, true)?;
+    loop {
+        if waiter.wait(beat.until_due())? == Wake::Stop {
+            break;
+        }
+        while let Some(sample) = rx.try_recv()? {
+            let recv = now_ns();
+            let bh = *sample.header();
+            if let Err(e) = bh.header.check() {
+                c.refuse(me, "belief", e);
+                continue;
+            }
+            let (n, dim) = (bh.particles as usize, bh.dim as usize);
+            let payload = sample.payload();
+            if dim == 0 || dim > MAX_DIM || payload.len() != n * dim + n {
+                c.refuse(
+                    me,
+                    "belief",
+                    format!(
+                        "{n} particles of dimension {dim} in {} values",
+                        payload.len()
+                    ),
+                );
+                continue;
+            }
+            let (thetas, weights) = payload.split_at(n * dim);
+            let view = match ParticleView::new(dim, thetas, weights) {
+                Ok(v) => v,
+                Err(e) => {
+                    c.refuse(me, "belief", e);
+                    continue;
+                }
+            };
+            let Some(current) = cell_of(bh.row, bh.col) else {
+                c.refuse(
+                    me,
+                    "belief",
+                    format!("cell ({}, {}) off the grid", bh.row, bh.col),
+                );
+                continue;
+            };
+            let measured = (bh.detected == 1).then_some(bh.confidence);
+            let Some(out) = logic.plan(&view, current, bh.header.step, measured) else {
+                trace!(step = bh.header.step, "belief planned already");
+                continue;
+            };
+            drop(sample);
+            c.processed += 1;
+            c.last_step = bh.header.step;
+            let pose = viewpoint_pose(&hemisphere, out.decision.target, &hand_eye);
+            seq += 1;
+            let mut header = Header::next(Some(&bh.header), me, seq, bh.header.step);
+            header.stamp_mut(me).recv_ns = recv;
+            header.stamp_mut(me).sent_ns = now_ns();
+            tx.send(&CommandMsg {
+                header,
+                belief_seq: bh.header.seq,
+                pose: pose.0,
+                scores: out.decision.scores,
+                row: out.decision.target.row,
+                col: out.decision.target.col,
+                action: out.decision.action.code(),
+                stop: out.stop.code(),
+                _pad: [0; 4],
+            })?;
+            c.sent += 1;
+            c.busy(me, recv, timing.deadline);
+        }
+        beat.send(&c, false)?;
+        tx.refresh();
+    }
+    beat.send(&c, true)?;
+    Ok(c)
+}

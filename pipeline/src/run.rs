@@ -1,0 +1,427 @@
+//! Running the whole loop: [`supervise`] starts the five stages as child processes over
+//! iceoryx2 and watches them; [`run_in_process`] runs them as threads over the in-process
+//! transport (deterministic for a seed: every stage consumes its input in order).
+
+use crate::config::{PipelineConfig, RestartPolicy};
+use crate::inproc::Bus;
+use crate::ipc::{self, Ipc};
+use crate::monitor::{Monitor, Progress, Summary};
+use crate::msg::{ArmStateMsg, BeliefHeader, CommandMsg, DetectionMsg, HeartbeatMsg, StageId};
+use crate::port::{
+    PortError, Receiver, Service, SliceReceiver, SliceSample, Transport, Waiter, Wake,
+};
+use crate::stages::{Hardware, StageError, run_stage};
+use std::path::Path;
+use std::process::{Child, Command, ExitStatus, Stdio};
+use std::time::{Duration, Instant};
+use tracing::{info, warn};
+
+/// Why a run failed.
+#[derive(Debug, thiserror::Error)]
+pub enum RunError {
+    /// A port of the supervisor failed.
+    #[error("supervisor: {0}")]
+    Port(#[from] PortError),
+    /// A stage failed.
+    #[error(transparent)]
+    Stage(#[from] StageError),
+    /// A stage process could not be started.
+    #[error("cannot start stage {stage}: {source}")]
+    Spawn {
+        /// The stage.
+        stage: StageId,
+        /// The OS error.
+        source: std::io::Error,
+    },
+    /// A stage exited and the restart policy does not bring it back.
+    #[error("stage {stage} exited ({status}) and is not restarted ({why})")]
+    StageExited {
+        /// The stage.
+        stage: StageId,
+        /// How it exited.
+        status: String,
+        /// Why it is not restarted.
+        why: String,
+    },
+    /// No step completed for too long.
+    #[error("no progress for {0:?} (stalled after {1} detections)")]
+    Stalled(Duration, u64),
+    /// SIGINT or SIGTERM.
+    #[error("interrupted")]
+    Interrupted,
+}
+
+/// A run's outcome: the summary, and the error if it did not finish.
+pub struct Outcome {
+    /// What was measured (also on error).
+    pub summary: Summary,
+    /// Why the run did not finish, if it did not.
+    pub error: Option<RunError>,
+}
+
+struct Listen<T: Transport> {
+    waiter: T::Waiter,
+    det: T::Rx<DetectionMsg>,
+    belief: T::SliceRx<BeliefHeader, f64>,
+    cmd: T::Rx<CommandMsg>,
+    arm: T::Rx<ArmStateMsg>,
+    beat: T::Rx<HeartbeatMsg>,
+}
+
+impl<T: Transport> Listen<T> {
+    fn new(t: &mut T) -> Result<Self, PortError> {
+        let mut waiter = t.waiter()?;
+        Ok(Listen {
+            det: t.receiver(Service::Detection, &mut waiter)?,
+            belief: t.slice_receiver(Service::Belief, &mut waiter)?,
+            cmd: t.receiver(Service::Command, &mut waiter)?,
+            arm: t.receiver(Service::ArmState, &mut waiter)?,
+            beat: t.receiver(Service::Heartbeat, &mut waiter)?,
+            waiter,
+        })
+    }
+
+    /// Waits, then feeds everything that arrived to the monitor. `false` on a stop request.
+    fn pump(
+        &mut self,
+        m: &mut Monitor,
+        timeout: Duration,
+        progress: &mut dyn FnMut(&Progress),
+    ) -> Result<bool, PortError> {
+        let wake = self.waiter.wait(timeout)?;
+        while let Some(d) = self.det.try_recv()? {
+            m.on_detection(&d);
+        }
+        while let Some(b) = self.belief.try_recv()? {
+            if let Some(p) = m.on_belief(b.header()) {
+                progress(&p);
+            }
+        }
+        while let Some(a) = self.arm.try_recv()? {
+            m.on_arm_state(&a);
+        }
+        while let Some(c) = self.cmd.try_recv()? {
+            m.on_command(&c);
+        }
+        while let Some(h) = self.beat.try_recv()? {
+            m.on_heartbeat(&h);
+        }
+        Ok(wake != Wake::Stop)
+    }
+}
+
+/// Runs the loop in this process, one thread per stage, over the in-process transport.
+pub fn run_in_process(
+    config: &PipelineConfig,
+    hardware: &(dyn Hardware + Sync),
+    progress: &mut dyn FnMut(&Progress),
+) -> Outcome {
+    let mut bus = Bus::new();
+    let mut monitor = Monitor::new();
+    let mut listen = match Listen::new(&mut bus) {
+        Ok(l) => l,
+        Err(e) => {
+            return Outcome {
+                summary: monitor.summary(),
+                error: Some(e.into()),
+            };
+        }
+    };
+    let stall = Duration::from_millis(config.file.supervisor.stall_timeout_ms);
+    let (done_tx, done_rx) = crossbeam_channel::unbounded();
+    let error = std::thread::scope(|scope| {
+        for stage in StageId::ALL {
+            let mut bus = bus.clone();
+            let done = done_tx.clone();
+            scope.spawn(move || {
+                let r = run_stage(stage, config, hardware, &mut bus);
+                let _ = done.send((stage, r.err()));
+            });
+        }
+        let mut last = (0, Instant::now());
+        let error = loop {
+            match listen.pump(&mut monitor, Duration::from_millis(50), progress) {
+                Ok(true) => {}
+                Ok(false) => break Some(RunError::Interrupted),
+                Err(e) => break Some(e.into()),
+            }
+            if monitor.stop().is_some() {
+                break None;
+            }
+            if let Ok((stage, err)) = done_rx.try_recv() {
+                break Some(err.map_or_else(
+                    || RunError::StageExited {
+                        stage,
+                        status: "returned".into(),
+                        why: "in-process stages are not restarted".into(),
+                    },
+                    RunError::from,
+                ));
+            }
+            if monitor.detections() != last.0 {
+                last = (monitor.detections(), Instant::now());
+            } else if last.1.elapsed() > stall {
+                break Some(RunError::Stalled(stall, last.0));
+            }
+        };
+        bus.stop();
+        error
+    });
+    // Final heartbeats (deadline counters) arrive as the stages stop.
+    let _ = listen.pump(&mut monitor, Duration::ZERO, progress);
+    Outcome {
+        summary: monitor.summary(),
+        error,
+    }
+}
+
+struct StageProc {
+    stage: StageId,
+    child: Option<Child>,
+    restarts: u32,
+    restart_at: Option<Instant>,
+}
+
+fn spawn(exe: &Path, config: &Path, stage: StageId, verbose: u8) -> Result<Child, RunError> {
+    let mut cmd = Command::new(exe);
+    cmd.arg("stage")
+        .arg(stage.name())
+        .arg("--config")
+        .arg(config);
+    if verbose > 0 {
+        cmd.arg(format!("-{}", "v".repeat(usize::from(verbose))));
+    }
+    cmd.env("AOD_SUPERVISOR_PID", std::process::id().to_string())
+        .stdin(Stdio::null())
+        .stdout(Stdio::null())
+        .stderr(Stdio::inherit())
+        .spawn()
+        .map_err(|source| RunError::Spawn { stage, source })
+}
+
+fn describe(s: ExitStatus) -> String {
+    use std::os::unix::process::ExitStatusExt;
+    match (s.code(), s.signal()) {
+        (Some(c), _) => format!("exit status {c}"),
+        (None, Some(sig)) => format!("signal {sig}"),
+        _ => "unknown".into(),
+    }
+}
+
+/// Sends SIGTERM to every child, waits up to `grace`, then SIGKILLs what is left, and reaps.
+fn stop_children(procs: &mut [StageProc], grace: Duration, mut pump: impl FnMut()) {
+    use nix::sys::signal::{Signal, kill};
+    use nix::unistd::Pid;
+    for p in procs.iter_mut() {
+        if let Some(c) = &p.child {
+            let _ = kill(Pid::from_raw(c.id() as i32), Signal::SIGTERM);
+        }
+    }
+    let deadline = Instant::now() + grace;
+    loop {
+        let mut running = 0;
+        for p in procs.iter_mut() {
+            if let Some(c) = &mut p.child {
+                match c.try_wait() {
+                    Ok(Some(_)) | Err(_) => p.child = None,
+                    Ok(None) => running += 1,
+                }
+            }
+        }
+        if running == 0 {
+            return;
+        }
+        if Instant::now() >= deadline {
+            break;
+        }
+        pump();
+    }
+    for p in procs.iter_mut() {
+        if let Some(c) = &mut p.child {
+            warn!("stage {} did not stop within {grace:?}: SIGKILL", p.stage);
+            let _ = c.kill();
+            let _ = c.wait();
+            p.child = None;
+        }
+    }
+}
+
+/// The pids of the running stage processes (for tests and `ps`-like checks).
+pub type StagePids = Vec<(StageId, u32)>;
+
+/// Starts the five stages as processes (`exe stage NAME --config FILE`), watches progress
+/// over shared memory until the loop ends, restarts stages by policy, stops them all, and
+/// cleans up. `on_start` is told the children's pids.
+pub fn supervise(
+    config: &PipelineConfig,
+    exe: &Path,
+    verbose: u8,
+    progress: &mut dyn FnMut(&Progress),
+    on_start: &mut dyn FnMut(&StagePids),
+) -> Outcome {
+    let mut monitor = Monitor::new();
+    let ipc_cfg = &config.file.ipc;
+    match ipc::cleanup_dead_nodes(ipc_cfg) {
+        Ok(n) if n > 0 => info!("removed the leftovers of {n} dead node(s)"),
+        _ => {}
+    }
+    let mut ipc = match Ipc::new(ipc_cfg, "aod-supervisor") {
+        Ok(i) => i,
+        Err(e) => {
+            return Outcome {
+                summary: monitor.summary(),
+                error: Some(e.into()),
+            };
+        }
+    };
+    let mut listen = match Listen::new(&mut ipc) {
+        Ok(l) => l,
+        Err(e) => {
+            return Outcome {
+                summary: monitor.summary(),
+                error: Some(e.into()),
+            };
+        }
+    };
+    let sup = &config.file.supervisor;
+    let mut procs: Vec<StageProc> = Vec::new();
+    // Consumers first, so the producers' first messages find their subscribers.
+    let order = [
+        StageId::Plan,
+        StageId::Estimate,
+        StageId::Detect,
+        StageId::Capture,
+        StageId::Arm,
+    ];
+    let mut error = None;
+    for stage in order {
+        match spawn(exe, &config.path, stage, verbose) {
+            Ok(child) => procs.push(StageProc {
+                stage,
+                child: Some(child),
+                restarts: 0,
+                restart_at: None,
+            }),
+            Err(e) => {
+                error = Some(e);
+                break;
+            }
+        }
+    }
+    if error.is_none() {
+        let pids: StagePids = procs
+            .iter()
+            .filter_map(|p| p.child.as_ref().map(|c| (p.stage, c.id())))
+            .collect();
+        on_start(&pids);
+        error = watch(
+            config,
+            exe,
+            verbose,
+            &mut monitor,
+            &mut listen,
+            &mut procs,
+            progress,
+        );
+    }
+    let grace = Duration::from_millis(sup.stop_timeout_ms);
+    stop_children(&mut procs, grace, || {
+        let _ = listen.pump(&mut monitor, Duration::from_millis(20), &mut |_| {});
+    });
+    let _ = listen.pump(&mut monitor, Duration::ZERO, &mut |_| {});
+    drop(listen);
+    drop(ipc);
+    match ipc::remove_domain_leftovers(ipc_cfg) {
+        Ok(true) => {}
+        Ok(false) => warn!("other nodes of this iceoryx2 domain are still alive"),
+        Err(e) => warn!("cleaning up shared memory: {e}"),
+    }
+    Outcome {
+        summary: monitor.summary(),
+        error,
+    }
+}
+
+fn watch<T: Transport>(
+    config: &PipelineConfig,
+    exe: &Path,
+    verbose: u8,
+    monitor: &mut Monitor,
+    listen: &mut Listen<T>,
+    procs: &mut [StageProc],
+    progress: &mut dyn FnMut(&Progress),
+) -> Option<RunError> {
+    let sup = &config.file.supervisor;
+    let stall = Duration::from_millis(sup.stall_timeout_ms);
+    let mut last = (0, Instant::now());
+    loop {
+        match listen.pump(monitor, Duration::from_millis(50), progress) {
+            Ok(true) => {}
+            Ok(false) => return Some(RunError::Interrupted),
+            Err(e) => return Some(e.into()),
+        }
+        if monitor.stop().is_some() {
+            return None;
+        }
+        for p in procs.iter_mut() {
+            if let Some(at) = p.restart_at {
+                if Instant::now() >= at {
+                    info!("restarting stage {} (restart {})", p.stage, p.restarts);
+                    match spawn(exe, &config.path, p.stage, verbose) {
+                        Ok(c) => {
+                            p.child = Some(c);
+                            p.restart_at = None;
+                        }
+                        Err(e) => return Some(e),
+                    }
+                }
+                continue;
+            }
+            let Some(child) = &mut p.child else { continue };
+            let status = match child.try_wait() {
+                Ok(Some(s)) => s,
+                Ok(None) => continue,
+                Err(e) => {
+                    return Some(RunError::Spawn {
+                        stage: p.stage,
+                        source: e,
+                    });
+                }
+            };
+            p.child = None;
+            let failed = !status.success();
+            let allowed = match sup.restart {
+                RestartPolicy::Never => Err("restart policy `never`".to_string()),
+                RestartPolicy::OnFailure if !failed => {
+                    Err("it exited cleanly and the policy is `on-failure`".into())
+                }
+                _ if p.restarts >= sup.max_restarts => {
+                    Err(format!("{} restarts used up", sup.max_restarts))
+                }
+                _ => Ok(()),
+            };
+            if let Err(why) = allowed {
+                return Some(RunError::StageExited {
+                    stage: p.stage,
+                    status: describe(status),
+                    why,
+                });
+            }
+            let backoff =
+                Duration::from_millis(sup.backoff_ms.saturating_mul(1 << p.restarts.min(16)));
+            warn!(
+                "stage {} exited ({}); restarting in {backoff:?}",
+                p.stage,
+                describe(status)
+            );
+            p.restarts += 1;
+            monitor.restarts += 1;
+            p.restart_at = Some(Instant::now() + backoff);
+        }
+        if monitor.detections() != last.0 {
+            last = (monitor.detections(), Instant::now());
+        } else if last.1.elapsed() > stall {
+            return Some(RunError::Stalled(stall, last.0));
+        }
+    }
+}

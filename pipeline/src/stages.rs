@@ -1,0 +1,162 @@
+//! Building each stage's logic from the configuration and running it on a transport.
+//!
+//! The hardware behind the arm and capture stages is supplied by the caller through
+//! [`Hardware`] (the CLI wires in `aod-hw-mocks` or the real drivers), so this crate depends
+//! on the stage logic only.
+
+use crate::config::{CaptureBackend, DetectBackend, HostConfig, PipelineConfig};
+use crate::host::{self, Counters, HostTiming};
+use crate::msg::StageId;
+use crate::port::{PortError, Transport};
+use aod_stages::arm::{ArmDriver, TcpPose};
+use aod_stages::estimate::particle::ParticleFilter;
+use aod_stages::stage::arm::{ArmStage, Workspace, viewpoint_pose};
+use aod_stages::stage::capture::{CaptureStage, FrameSource, SyntheticPattern};
+use aod_stages::stage::detect::{DetectStage, Oracle};
+use aod_stages::stage::estimate::EstimateStage;
+use aod_stages::stage::plan::{PlanStage, StopRule};
+use nalgebra::Isometry3;
+use std::time::Duration;
+
+/// Why a stage could not run.
+#[derive(Debug, thiserror::Error)]
+pub enum StageError {
+    /// Its logic could not be built from the configuration.
+    #[error("{stage}: {message}")]
+    Build {
+        /// The stage.
+        stage: StageId,
+        /// What went wrong.
+        message: String,
+    },
+    /// A port failed.
+    #[error("{stage}: {source}")]
+    Port {
+        /// The stage.
+        stage: StageId,
+        /// The port's error.
+        source: PortError,
+    },
+}
+
+/// What stands behind the arm and the camera.
+pub trait Hardware {
+    /// The arm driver, standing at `initial` when it is a mock.
+    fn arm_driver(
+        &self,
+        config: &PipelineConfig,
+        initial: TcpPose,
+    ) -> Result<Box<dyn ArmDriver>, String>;
+    /// The camera, for backends this crate does not build itself.
+    fn frame_source(&self, config: &PipelineConfig) -> Result<Box<dyn FrameSource>, String>;
+}
+
+/// Default processing budget of each stage.
+pub fn default_deadline(stage: StageId) -> Duration {
+    match stage {
+        StageId::Arm => Duration::from_millis(5),
+        StageId::Capture => Duration::from_millis(30),
+        StageId::Detect => Duration::from_millis(50),
+        StageId::Estimate => Duration::from_millis(200),
+        StageId::Plan => Duration::from_millis(100),
+    }
+}
+
+/// The host settings of a stage.
+pub fn host_config(config: &PipelineConfig, stage: StageId) -> &HostConfig {
+    let f = &config.file;
+    match stage {
+        StageId::Arm => &f.arm.host,
+        StageId::Capture => &f.capture.host,
+        StageId::Detect => &f.detect.host,
+        StageId::Estimate => &f.estimate.host,
+        StageId::Plan => &f.plan.host,
+    }
+}
+
+/// The timing of a stage.
+pub fn timing(config: &PipelineConfig, stage: StageId) -> HostTiming {
+    let deadline = host_config(config, stage)
+        .deadline_ms
+        .map(|ms| Duration::from_secs_f64(ms / 1000.0))
+        .unwrap_or_else(|| default_deadline(stage));
+    HostTiming {
+        deadline,
+        heartbeat: Duration::from_millis(config.file.ipc.heartbeat_ms),
+    }
+}
+
+/// Seeds of the stages' random draws, derived from the config's seed.
+fn seed(config: &PipelineConfig, stage: StageId) -> u64 {
+    config
+        .file
+        .seed
+        .wrapping_mul(0x9E37_79B9_7F4A_7C15)
+        .wrapping_add(stage.index() as u64)
+}
+
+/// Runs one stage until it is asked to stop.
+pub fn run_stage<T: Transport>(
+    stage: StageId,
+    config: &PipelineConfig,
+    hardware: &dyn Hardware,
+    transport: &mut T,
+) -> Result<Counters, StageError> {
+    let build = |message: String| StageError::Build { stage, message };
+    let port = |source: PortError| StageError::Port { stage, source };
+    let s = &config.scenario;
+    let h = s.hemisphere;
+    let hand_eye = Isometry3::identity();
+    let t = timing(config, stage);
+    match stage {
+        StageId::Arm => {
+            let initial = viewpoint_pose(&h, s.start, &hand_eye);
+            let driver = hardware.arm_driver(config, initial).map_err(build)?;
+            let a = &config.file.arm;
+            let logic = ArmStage::new(driver, Workspace::around(&h, a.workspace_tolerance));
+            let poll = Duration::from_secs_f64(a.poll_ms / 1000.0);
+            host::run_arm(transport, logic, t, poll).map_err(port)
+        }
+        StageId::Capture => {
+            let source: Box<dyn FrameSource> = match config.file.capture.backend {
+                CaptureBackend::Synthetic => {
+                    let g = config
+                        .frame_geometry()
+                        .ok_or_else(|| build("invalid frame geometry".into()))?;
+                    Box::new(SyntheticPattern::new(g))
+                }
+            };
+            let _ = hardware;
+            host::run_capture(transport, CaptureStage::new(source), t).map_err(port)
+        }
+        StageId::Detect => {
+            let detector = match config.file.detect.backend {
+                DetectBackend::Oracle => Box::new(Oracle::new(
+                    s.simulated_sensor(),
+                    h,
+                    hand_eye,
+                    seed(config, stage),
+                )),
+            };
+            host::run_detect(transport, DetectStage::new(detector, h, hand_eye), t).map_err(port)
+        }
+        StageId::Estimate => {
+            let filter = ParticleFilter::from_scenario(&config.filter_config(), s)
+                .map_err(|e| build(e.to_string()))?;
+            let logic = EstimateStage::new(Box::new(filter), s.file.basis, h);
+            host::run_estimate(transport, logic, t).map_err(port)
+        }
+        StageId::Plan => {
+            let p = &config.file.plan;
+            let planner =
+                aod_stages::plan::build(&p.planner, p.variant.as_deref(), seed(config, stage))
+                    .map_err(|e| build(e.to_string()))?;
+            let rule = StopRule {
+                threshold: s.file.threshold,
+                max_steps: config.file.max_steps,
+            };
+            let logic = PlanStage::new(planner, h, s.file.basis, s.sensor.noise_variance, rule);
+            host::run_plan(transport, logic, h, hand_eye, t).map_err(port)
+        }
+    }
+}

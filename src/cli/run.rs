@@ -1,0 +1,57 @@
+//! `aod run --config FILE`: the whole loop, five stage processes over shared memory, with
+//! live progress on stderr and a summary on stdout (`--json FILE` for machines).
+//!
+//! Exit status: 0 when the target was reached, 2 when the step limit came first, 1 on error.
+
+use anyhow::Context;
+use aod_pipeline::config::PipelineConfig;
+use aod_pipeline::run::{Outcome, run_in_process, supervise};
+use std::path::PathBuf;
+
+/// Arguments of `aod run`.
+#[derive(Debug, clap::Args)]
+pub struct Args {
+    /// The pipeline configuration.
+    #[arg(long, default_value = "config/mock.toml")]
+    pub config: PathBuf,
+    /// Also write the summary as JSON to this file.
+    #[arg(long)]
+    pub json: Option<PathBuf>,
+    /// Run the stages as threads of this process (in-process transport) instead of processes.
+    #[arg(long)]
+    pub in_process: bool,
+    /// No progress lines.
+    #[arg(long, short)]
+    pub quiet: bool,
+}
+
+/// Runs the loop.
+pub fn run(args: Args) -> anyhow::Result<u8> {
+    let config = PipelineConfig::load(&args.config).context("loading the pipeline config")?;
+    let quiet = args.quiet;
+    let mut progress = |p: &aod_pipeline::monitor::Progress| {
+        if !quiet {
+            eprintln!("{p}");
+        }
+    };
+    let Outcome { summary, error } = if args.in_process {
+        run_in_process(&config, &super::stage::ConfiguredHardware, &mut progress)
+    } else {
+        let exe = std::env::current_exe().context("locating the aod executable")?;
+        let mut on_start = |pids: &aod_pipeline::run::StagePids| {
+            let list: Vec<String> = pids.iter().map(|(s, p)| format!("{s}={p}")).collect();
+            tracing::info!("stages started: {}", list.join(" "));
+        };
+        supervise(&config, &exe, 0, &mut progress, &mut on_start)
+    };
+    print!("{}", summary.render());
+    if let Some(path) = &args.json {
+        let text = serde_json::to_string_pretty(&summary).context("encoding the summary")?;
+        std::fs::write(path, text + "\n")
+            .with_context(|| format!("writing the summary to {}", path.display()))?;
+    }
+    if let Some(e) = error {
+        return Err(anyhow::Error::new(e).context("the run did not finish"));
+    }
+    Ok(if summary.reached { 0 } else { 2 })
+}
