@@ -184,8 +184,9 @@ fn connect_powers_on_and_a_move_settles_at_the_target() {
         let m = mock(false);
         let mut d = UrDriver::connect(&config(m.ports())).unwrap();
         assert_eq!(d.controller_version(), [5, 11, 1, 108318]);
-        let s = first_status(&mut d);
-        assert!(!s.settled, "no command yet");
+        // Before any command the arm counts as settled where it stands.
+        let s = poll_until(&mut d, 500, |r| r.as_ref().is_ok_and(|s| s.settled)).unwrap();
+        assert_eq!(s.last_command_seq, 0);
         assert_eq!(s.safety, SafetyStatus::Normal);
         assert!(pose_distance(&s.pose, &TcpPose(HOME)).0 < 1e-9);
         d.move_to(&TARGET, 1).unwrap();

@@ -22,10 +22,12 @@ use std::thread::JoinHandle;
 use std::time::{Duration, Instant};
 
 mod dashboard;
+mod driver;
 mod rtde;
 mod secondary;
 pub mod sim;
 
+pub use driver::MockedUrDriver;
 use sim::{RobotSim, Snapshot};
 
 /// Configuration of the mock controller.
@@ -59,6 +61,14 @@ pub struct MockUrConfig {
     /// Controller version reported over RTDE (major, minor, bugfix, build).
     #[serde(default = "default_version")]
     pub controller_version: [u32; 4],
+    /// Every move takes this many times as long as at the commanded speed (0.1: ten times
+    /// faster, for quick end-to-end runs; 1: real time).
+    #[serde(default = "default_scale")]
+    pub motion_time_scale: f64,
+}
+
+fn default_scale() -> f64 {
+    1.0
 }
 
 fn default_bind() -> IpAddr {
@@ -98,6 +108,7 @@ impl Default for MockUrConfig {
             remote_control: true,
             power_delay_s: default_delay(),
             controller_version: default_version(),
+            motion_time_scale: default_scale(),
         }
     }
 }
@@ -313,7 +324,23 @@ impl MockUrController {
         } else {
             RobotMode::PowerOff
         };
-        let sim = RobotSim::new(TcpPose(config.initial_pose), mode, config.remote_control);
+        if !(config.motion_time_scale.is_finite() && config.motion_time_scale > 0.0) {
+            return Err(std::io::Error::new(
+                std::io::ErrorKind::InvalidInput,
+                format!(
+                    "motion_time_scale must be positive, got {}",
+                    config.motion_time_scale
+                ),
+            ));
+        }
+        if !config.initial_pose.iter().all(|v| v.is_finite()) {
+            return Err(std::io::Error::new(
+                std::io::ErrorKind::InvalidInput,
+                format!("initial_pose must be finite, got {:?}", config.initial_pose),
+            ));
+        }
+        let mut sim = RobotSim::new(TcpPose(config.initial_pose), mode, config.remote_control);
+        sim.slow_factor = config.motion_time_scale;
         let bind = |port| TcpListener::bind(SocketAddr::new(config.bind, port));
         let dash = bind(config.dashboard_port)?;
         let sec = bind(config.secondary_port)?;

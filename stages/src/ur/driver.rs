@@ -13,6 +13,10 @@
 //!   [`CommandGate`]: one script line per move, a sequence number never executed twice. The
 //!   driver never re-sends a move on its own: after any interruption the arm stage must send a
 //!   fresh command.
+//! - `settled` in [`ArmStatus`]: at rest (TCP speed under the tolerances) within the position
+//!   and angle tolerances of the last command, for `tolerances.samples` consecutive samples;
+//!   before the first command, at rest anywhere; after an interrupted move, never (until a
+//!   fresh command settles).
 
 use super::dashboard::Dashboard;
 use super::rtde::{
@@ -604,19 +608,22 @@ impl UrDriver {
         Ok(())
     }
 
+    /// Counts consecutive samples at rest at the target; before the first command of this
+    /// driver, at rest anywhere (the arm "stands still at start"). After a cancelled move
+    /// (safety stop, lost connection, stale data) nothing counts until a fresh command.
     fn update_settle(&mut self, s: &RtdeSample) {
-        let Some(t) = self.target else {
-            self.settle_count = 0;
-            return;
-        };
         let tol = &self.config.tolerances;
-        let (d, a) = pose_distance(&TcpPose(s.pose), &t.pose);
+        let in_place = match self.target {
+            Some(t) => {
+                let (d, a) = pose_distance(&TcpPose(s.pose), &t.pose);
+                d <= tol.position_m && a <= tol.angle_rad
+            }
+            None if self.gate.last_seq() == 0 => s.pose.iter().all(|v| v.is_finite()),
+            None => false,
+        };
         let lin = (s.speed[0].powi(2) + s.speed[1].powi(2) + s.speed[2].powi(2)).sqrt();
         let ang = (s.speed[3].powi(2) + s.speed[4].powi(2) + s.speed[5].powi(2)).sqrt();
-        let at_rest = d <= tol.position_m
-            && a <= tol.angle_rad
-            && lin <= tol.speed_m_s
-            && ang <= tol.angular_speed_rad_s;
+        let at_rest = in_place && lin <= tol.speed_m_s && ang <= tol.angular_speed_rad_s;
         self.settle_count = if at_rest {
             self.settle_count.saturating_add(1)
         } else {
@@ -635,7 +642,7 @@ impl UrDriver {
         Ok(ArmStatus {
             timestamp: s.timestamp,
             pose: TcpPose(s.pose),
-            settled: self.target.is_some() && self.settle_count >= self.config.tolerances.samples,
+            settled: self.settle_count >= self.config.tolerances.samples,
             safety: Self::safety_of(&s),
             last_command_seq: self.gate.last_seq(),
         })
