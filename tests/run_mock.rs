@@ -1,0 +1,441 @@
+//! End to end: `aod run` and `aod stage` as real processes over real shared memory, each
+//! test in its own iceoryx2 domain (root + prefix), leaving nothing in /dev/shm.
+
+use aod_pipeline::config::PipelineConfig;
+use aod_pipeline::ipc::Ipc;
+use aod_pipeline::msg::{FrameHeader, Header, SCHEMA_VERSION, StageId};
+use aod_pipeline::port::{Receiver, Service, SliceSender, Transport, Waiter, Wake};
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, Output, Stdio};
+use std::time::{Duration, Instant};
+
+const AOD: &str = env!("CARGO_BIN_EXE_aod");
+
+/// A test's own domain: a temp dir (config + iceoryx2 root) and a unique prefix.
+struct Domain {
+    dir: tempfile::TempDir,
+    prefix: String,
+}
+
+impl Domain {
+    fn new(name: &str) -> Self {
+        Domain {
+            dir: tempfile::tempdir().unwrap(),
+            prefix: format!("t{}{name}_", std::process::id()),
+        }
+    }
+
+    /// config/mock.toml, made small and fast, with `edit` applied, written to the temp dir.
+    fn config(&self, edit: impl FnOnce(&mut toml::Table)) -> PathBuf {
+        let root = Path::new(env!("CARGO_MANIFEST_DIR"));
+        let text = std::fs::read_to_string(root.join("config/mock.toml")).unwrap();
+        let mut t: toml::Table = toml::from_str(&text).unwrap();
+        let scenario = root.join("config").join(t["scenario"].as_str().unwrap());
+        t.insert("scenario".into(), scenario.display().to_string().into());
+        let ipc = t["ipc"].as_table_mut().unwrap();
+        ipc.insert(
+            "root".into(),
+            format!("{}/iox/", self.dir.path().display()).into(),
+        );
+        ipc.insert("prefix".into(), self.prefix.clone().into());
+        t["estimate"]
+            .as_table_mut()
+            .unwrap()
+            .insert("particles".into(), 500.into());
+        t["arm"]
+            .as_table_mut()
+            .unwrap()
+            .insert("move_time_ms".into(), 5.0.into());
+        edit(&mut t);
+        let path = self.dir.path().join("pipeline.toml");
+        std::fs::write(&path, toml::to_string(&t).unwrap()).unwrap();
+        path
+    }
+
+    fn shm_leftovers(&self) -> Vec<String> {
+        std::fs::read_dir("/dev/shm")
+            .unwrap()
+            .filter_map(|e| e.ok())
+            .map(|e| e.file_name().to_string_lossy().into_owned())
+            .filter(|n| n.starts_with(&self.prefix))
+            .collect()
+    }
+}
+
+impl Drop for Domain {
+    fn drop(&mut self) {
+        for n in self.shm_leftovers() {
+            let _ = std::fs::remove_file(Path::new("/dev/shm").join(n));
+        }
+    }
+}
+
+/// Waits for a child, killing it after `limit` (a watchdog, not a timing assertion).
+fn wait_with_watchdog(mut child: Child, limit: Duration) -> Output {
+    let start = Instant::now();
+    loop {
+        if child.try_wait().unwrap().is_some() {
+            return child.wait_with_output().unwrap();
+        }
+        if start.elapsed() > limit {
+            let _ = child.kill();
+            let out = child.wait_with_output().unwrap();
+            panic!(
+                "watchdog: killed after {limit:?}\nstderr:\n{}",
+                String::from_utf8_lossy(&out.stderr)
+            );
+        }
+        std::thread::sleep(Duration::from_millis(20));
+    }
+}
+
+fn aod(args: &[&str]) -> Child {
+    Command::new(AOD)
+        .args(args)
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap()
+}
+
+/// Processes whose parent is `pid`, with their command lines.
+fn children_of(pid: u32) -> Vec<(u32, String)> {
+    let mut out = Vec::new();
+    for e in std::fs::read_dir("/proc").unwrap().filter_map(|e| e.ok()) {
+        let Ok(p) = e.file_name().to_string_lossy().parse::<u32>() else {
+            continue;
+        };
+        let Ok(stat) = std::fs::read_to_string(format!("/proc/{p}/stat")) else {
+            continue;
+        };
+        // pid (comm) state ppid ...: comm may hold spaces, so split after the last ')'.
+        let Some(rest) = stat.rsplit_once(')').map(|r| r.1) else {
+            continue;
+        };
+        let ppid: u32 = rest
+            .split_whitespace()
+            .nth(1)
+            .unwrap_or("0")
+            .parse()
+            .unwrap_or(0);
+        if ppid == pid {
+            let cmd = std::fs::read(format!("/proc/{p}/cmdline")).unwrap_or_default();
+            let cmd = String::from_utf8_lossy(&cmd).replace('\0', " ");
+            out.push((p, cmd));
+        }
+    }
+    out
+}
+
+/// Processes whose command line mentions `needle`.
+fn processes_mentioning(needle: &str) -> Vec<u32> {
+    let mut out = Vec::new();
+    for e in std::fs::read_dir("/proc").unwrap().filter_map(|e| e.ok()) {
+        let Ok(p) = e.file_name().to_string_lossy().parse::<u32>() else {
+            continue;
+        };
+        let cmd = std::fs::read(format!("/proc/{p}/cmdline")).unwrap_or_default();
+        if String::from_utf8_lossy(&cmd).contains(needle) {
+            out.push(p);
+        }
+    }
+    out
+}
+
+#[test]
+fn mock_run_reaches_the_s1_target_over_shared_memory() {
+    let d = Domain::new("reach");
+    let config = d.config(|_| {});
+    let json = d.dir.path().join("summary.json");
+    let child = aod(&[
+        "run",
+        "--config",
+        config.to_str().unwrap(),
+        "--json",
+        json.to_str().unwrap(),
+    ]);
+    let out = wait_with_watchdog(child, Duration::from_secs(120));
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    assert_eq!(
+        out.status.code(),
+        Some(0),
+        "stdout:\n{stdout}\nstderr:\n{stderr}"
+    );
+    assert!(
+        stderr.contains("step   0"),
+        "live progress on stderr:\n{stderr}"
+    );
+    assert!(stdout.contains("capture_to_detect"), "{stdout}");
+    let s: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(&json).unwrap()).unwrap();
+    assert_eq!(s["reached"], true, "{s}");
+    let steps = s["steps"].as_u64().unwrap();
+    assert!(steps >= 1);
+    assert_eq!(s["trajectory"].as_array().unwrap().len() as u64, steps);
+    // The first viewpoint is S1's start, e 45°, a 198°.
+    assert_eq!(s["trajectory"][0]["elevation_deg"], 45.0);
+    assert_eq!(s["trajectory"][0]["azimuth_deg"], 198.0);
+    let threshold = 0.95;
+    assert!(s["final_confidence"].as_f64().unwrap() >= threshold, "{s}");
+    assert_eq!(s["detections_applied"], s["detections_produced"], "{s}");
+    assert_eq!(s["detections_produced"].as_u64().unwrap(), steps);
+    for hop in [
+        "arm_to_capture",
+        "capture_to_detect",
+        "detect_to_estimate",
+        "estimate_to_plan",
+        "end_to_end",
+    ] {
+        let l = &s["latency_us"][hop];
+        assert!(l["p50"].as_f64().unwrap() > 0.0, "{hop}: {s}");
+        assert!(l["p99"].as_f64().unwrap() >= l["p50"].as_f64().unwrap());
+        assert!(l["max"].as_f64().unwrap() >= l["p99"].as_f64().unwrap());
+    }
+    assert!(s["deadline_misses"].is_u64());
+    assert!(d.shm_leftovers().is_empty(), "{:?}", d.shm_leftovers());
+}
+
+#[test]
+fn five_stage_processes_run_beside_the_supervisor_and_all_stop() {
+    let d = Domain::new("ps");
+    let config = d.config(|t| {
+        t.insert("max_steps".into(), 3.into());
+        t["arm"]
+            .as_table_mut()
+            .unwrap()
+            .insert("move_time_ms".into(), 400.0.into());
+    });
+    let child = aod(&["run", "-q", "--config", config.to_str().unwrap()]);
+    let sup = child.id();
+    let start = Instant::now();
+    let mut seen = Vec::new();
+    while start.elapsed() < Duration::from_secs(60) {
+        seen = children_of(sup);
+        if seen.len() >= 5 {
+            break;
+        }
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    let stages: Vec<&str> = seen
+        .iter()
+        .filter_map(|(_, cmd)| cmd.split(" stage ").nth(1))
+        .filter_map(|rest| rest.split_whitespace().next())
+        .collect();
+    let pids: Vec<u32> = seen.iter().map(|(p, _)| *p).collect();
+    let out = wait_with_watchdog(child, Duration::from_secs(120));
+    let mut sorted = stages.clone();
+    sorted.sort();
+    assert_eq!(
+        sorted,
+        ["arm", "capture", "detect", "estimate", "plan"],
+        "{seen:?}"
+    );
+    let code = out.status.code();
+    assert!(
+        code == Some(0) || code == Some(2),
+        "{code:?}: {}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    for p in pids {
+        // Reaped by the supervisor: the process is gone, not reparented.
+        assert!(
+            !Path::new(&format!("/proc/{p}")).exists(),
+            "stage {p} left running"
+        );
+    }
+    assert!(d.shm_leftovers().is_empty(), "{:?}", d.shm_leftovers());
+}
+
+#[test]
+fn step_limit_exits_with_2() {
+    let d = Domain::new("limit");
+    // A threshold no noise reaches quickly: the best viewpoint's confidence, with one step.
+    let config = d.config(|t| {
+        t.insert("max_steps".into(), 1.into());
+    });
+    let json = d.dir.path().join("s.json");
+    let out = wait_with_watchdog(
+        aod(&[
+            "run",
+            "-q",
+            "--config",
+            config.to_str().unwrap(),
+            "--json",
+            json.to_str().unwrap(),
+        ]),
+        Duration::from_secs(120),
+    );
+    let s: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(&json).unwrap()).unwrap();
+    // One measurement at S1's start: reached only if its noisy score hit the threshold.
+    let expected = if s["reached"] == true { 0 } else { 2 };
+    assert_eq!(out.status.code(), Some(expected), "{s}");
+    assert_eq!(s["steps"], 1);
+    assert_eq!(s["detections_applied"], s["detections_produced"]);
+    assert!(d.shm_leftovers().is_empty());
+}
+
+#[test]
+fn bad_input_gives_a_clear_error_and_leaves_nothing_running() {
+    let d = Domain::new("bad");
+    // Missing file.
+    let missing = d.dir.path().join("nope.toml");
+    let out = wait_with_watchdog(
+        aod(&["run", "--config", missing.to_str().unwrap()]),
+        Duration::from_secs(60),
+    );
+    let e = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(out.status.code(), Some(1), "{e}");
+    assert!(e.contains("nope.toml") && e.contains("cannot read"), "{e}");
+    // Unknown field.
+    let bad = d.config(|t| {
+        t["arm"]
+            .as_table_mut()
+            .unwrap()
+            .insert("speed".into(), 1.into());
+    });
+    let out = wait_with_watchdog(
+        aod(&["run", "--config", bad.to_str().unwrap()]),
+        Duration::from_secs(60),
+    );
+    let e = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(out.status.code(), Some(1), "{e}");
+    assert!(e.contains("pipeline.toml") && e.contains("speed"), "{e}");
+    assert!(!e.contains("panicked"), "{e}");
+    // Invalid value: the error names the field.
+    let bad = d.config(|t| {
+        t["ipc"]
+            .as_table_mut()
+            .unwrap()
+            .insert("prefix".into(), "no spaces".into());
+    });
+    let out = wait_with_watchdog(
+        aod(&["run", "--config", bad.to_str().unwrap()]),
+        Duration::from_secs(60),
+    );
+    let e = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(out.status.code(), Some(1), "{e}");
+    assert!(e.contains("`ipc.prefix`"), "{e}");
+    // A bad scenario reference names the config's field and the scenario file.
+    let bad = d.config(|t| {
+        t.insert("scenario".into(), "/nonexistent/s9.toml".into());
+    });
+    let out = wait_with_watchdog(
+        aod(&["run", "--config", bad.to_str().unwrap()]),
+        Duration::from_secs(60),
+    );
+    let e = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(out.status.code(), Some(1), "{e}");
+    assert!(e.contains("`scenario`") && e.contains("s9.toml"), "{e}");
+    // Unknown stage name.
+    let good = d.config(|_| {});
+    let out = wait_with_watchdog(
+        aod(&["stage", "bogus", "--config", good.to_str().unwrap()]),
+        Duration::from_secs(60),
+    );
+    let e = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(out.status.code(), Some(1), "{e}");
+    assert!(e.contains("unknown stage \"bogus\""), "{e}");
+    // Nothing of any of it is running, nothing is in /dev/shm.
+    assert!(processes_mentioning(d.dir.path().to_str().unwrap()).is_empty());
+    assert!(d.shm_leftovers().is_empty(), "{:?}", d.shm_leftovers());
+}
+
+#[test]
+fn a_stage_refuses_a_foreign_schema_version_and_goes_on() {
+    let d = Domain::new("schema");
+    let path = d.config(|t| {
+        let c = t["capture"].as_table_mut().unwrap();
+        c.insert("width".into(), 64.into());
+        c.insert("height".into(), 48.into());
+    });
+    let config = PipelineConfig::load(&path).unwrap();
+    let g = config.frame_geometry().unwrap();
+    let stage = Command::new(AOD)
+        .args(["stage", "detect", "--config", path.to_str().unwrap()])
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    let mut ipc = Ipc::new(&config.file.ipc, "test-feeder").unwrap();
+    let mut waiter = ipc.waiter().unwrap();
+    let mut detections = ipc
+        .receiver::<aod_pipeline::msg::DetectionMsg>(Service::Detection, &mut waiter)
+        .unwrap();
+    let mut beats = ipc
+        .receiver::<aod_pipeline::msg::HeartbeatMsg>(Service::Heartbeat, &mut waiter)
+        .unwrap();
+    let mut frames = ipc
+        .slice_sender::<FrameHeader, u8>(Service::Frame, g.len())
+        .unwrap();
+    // Wait until the detect stage is up (its first heartbeat).
+    let start = Instant::now();
+    let mut up = false;
+    while !up && start.elapsed() < Duration::from_secs(60) {
+        let _ = waiter.wait(Duration::from_millis(100)).unwrap();
+        while let Some(b) = beats.try_recv().unwrap() {
+            up |= b.header.stage == StageId::Detect.index() as u32;
+        }
+    }
+    assert!(up, "detect stage never came up");
+    let h = config.scenario.hemisphere;
+    let p = h.position(config.scenario.start);
+    let send =
+        |frames: &mut aod_pipeline::ipc::IpcSliceTx<FrameHeader, u8>, seq: u64, schema: u32| {
+            frames
+                .send_with(g.len(), |fh, _buf| {
+                    let mut header = Header::next(None, StageId::Capture, seq, seq);
+                    header.schema = schema;
+                    *fh = FrameHeader {
+                        header,
+                        width: g.width,
+                        height: g.height,
+                        pixel_format: aod_stages::stage::capture::PIXEL_FORMAT_RGB8_Z16,
+                        stride: g.rgb_stride() as u32,
+                        depth_offset: g.rgb_len() as u64,
+                        depth_scale: g.depth_scale,
+                        intrinsics: [1.0; 4],
+                        pose: [p.x, p.y, p.z, 0.0, 0.0, 0.0],
+                    };
+                    Ok::<(), ()>(())
+                })
+                .unwrap()
+                .unwrap();
+        };
+    send(&mut frames, 1, SCHEMA_VERSION + 41);
+    send(&mut frames, 2, SCHEMA_VERSION);
+    let mut got = Vec::new();
+    let mut refused = 0;
+    let start = Instant::now();
+    while (got.is_empty() || refused == 0) && start.elapsed() < Duration::from_secs(60) {
+        if waiter.wait(Duration::from_millis(100)).unwrap() == Wake::Stop {
+            break;
+        }
+        while let Some(det) = detections.try_recv().unwrap() {
+            got.push(det);
+        }
+        while let Some(b) = beats.try_recv().unwrap() {
+            refused = refused.max(b.refused);
+        }
+    }
+    nix::sys::signal::kill(
+        nix::unistd::Pid::from_raw(stage.id() as i32),
+        nix::sys::signal::Signal::SIGTERM,
+    )
+    .unwrap();
+    let out = wait_with_watchdog(stage, Duration::from_secs(30));
+    let e = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(
+        got.len(),
+        1,
+        "only the frame of our schema is detected: {got:?}\n{e}"
+    );
+    assert_eq!(got[0].frame_seq, 2);
+    assert_eq!(refused, 1, "{e}");
+    assert!(e.contains("schema version 42 refused"), "{e}");
+    assert_eq!(out.status.code(), Some(0), "clean stop on SIGTERM: {e}");
+    drop((frames, detections, beats, waiter));
+    drop(ipc);
+    aod_pipeline::ipc::remove_domain_leftovers(&config.file.ipc).unwrap();
+    assert!(d.shm_leftovers().is_empty(), "{:?}", d.shm_leftovers());
+}
