@@ -147,7 +147,8 @@ impl<'a> ParticleView<'a> {
 }
 
 /// Weighted mean (`dim`) and covariance (row-major `dim × dim`) of row-major particles.
-/// Two passes (centred), so large means do not cancel the spread.
+/// Two passes (centred), so large means do not cancel the spread. Specialised (unrolled) for
+/// the basis dimensions 6 and 20.
 pub fn weighted_moments(
     dim: usize,
     thetas: &[f64],
@@ -155,6 +156,52 @@ pub fn weighted_moments(
     mean: &mut [f64],
     cov: &mut [f64],
 ) {
+    match dim {
+        6 => moments_fixed::<6>(thetas, weights, mean, cov),
+        20 => moments_fixed::<20>(thetas, weights, mean, cov),
+        _ => moments_dyn(dim, thetas, weights, mean, cov),
+    }
+}
+
+fn moments_fixed<const D: usize>(
+    thetas: &[f64],
+    weights: &[f64],
+    mean: &mut [f64],
+    cov: &mut [f64],
+) {
+    let mut m = [0.0; D];
+    for (theta, &w) in thetas.chunks_exact(D).zip(weights) {
+        for k in 0..D {
+            m[k] += w * theta[k];
+        }
+    }
+    // Upper triangle, packed row by row.
+    let mut c = [[0.0; D]; D];
+    for (theta, &w) in thetas.chunks_exact(D).zip(weights) {
+        if w == 0.0 {
+            continue;
+        }
+        let mut d = [0.0; D];
+        for k in 0..D {
+            d[k] = theta[k] - m[k];
+        }
+        for i in 0..D {
+            let wdi = w * d[i];
+            for j in i..D {
+                c[i][j] += wdi * d[j];
+            }
+        }
+    }
+    mean[..D].copy_from_slice(&m);
+    for i in 0..D {
+        for j in i..D {
+            cov[i * D + j] = c[i][j];
+            cov[j * D + i] = c[i][j];
+        }
+    }
+}
+
+fn moments_dyn(dim: usize, thetas: &[f64], weights: &[f64], mean: &mut [f64], cov: &mut [f64]) {
     mean.fill(0.0);
     cov.fill(0.0);
     for (theta, &w) in thetas.chunks_exact(dim).zip(weights) {
@@ -162,8 +209,7 @@ pub fn weighted_moments(
             *m += w * t;
         }
     }
-    let mut d = [0.0; crate::reward::MAX_TERMS];
-    let d = &mut d[..dim];
+    let mut d = vec![0.0; dim];
     for (theta, &w) in thetas.chunks_exact(dim).zip(weights) {
         if w == 0.0 {
             continue;

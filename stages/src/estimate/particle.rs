@@ -595,40 +595,22 @@ impl ParticleFilter {
     }
 
     fn reweight(&mut self, phi: &[f64], outcome: Outcome) {
-        let dim = self.dim;
-        let sensor = self.sensor;
-        let can_miss = sensor.detection.can_miss();
-        let mut max = f64::NEG_INFINITY;
-        match outcome {
-            Outcome::Detected { confidence } => {
-                let k = -0.5 / sensor.noise_variance;
-                for (theta, lw) in self
-                    .particles
-                    .chunks_exact(dim)
-                    .zip(self.log_weights.iter_mut())
-                {
-                    let c = dot(phi, theta);
-                    let r = confidence - c;
-                    let mut ll = k * r * r;
-                    if can_miss {
-                        ll += sensor.detection.probability(c).max(1e-300).ln();
-                    }
-                    *lw += ll;
-                    max = max.max(*lw);
-                }
-            }
-            Outcome::Missed => {
-                for (theta, lw) in self
-                    .particles
-                    .chunks_exact(dim)
-                    .zip(self.log_weights.iter_mut())
-                {
-                    let c = dot(phi, theta);
-                    *lw += sensor.log_likelihood(Outcome::Missed, c);
-                    max = max.max(*lw);
-                }
-            }
-        }
+        let max = match self.dim {
+            6 => reweight_fixed::<6>(
+                &self.particles,
+                &mut self.log_weights,
+                phi,
+                outcome,
+                self.sensor,
+            ),
+            _ => reweight_fixed::<20>(
+                &self.particles,
+                &mut self.log_weights,
+                phi,
+                outcome,
+                self.sensor,
+            ),
+        };
         normalise(&mut self.log_weights, &mut self.weights, max);
     }
 
@@ -664,24 +646,25 @@ impl ParticleFilter {
             bounds: &self.bounds,
         };
         self.log_target.resize(n, 0.0);
-        for (theta, lt) in self
-            .particles
-            .chunks_exact(dim)
-            .zip(self.log_target.iter_mut())
-        {
-            *lt = target.log_density(theta);
-        }
-        let mut accepted = 0;
-        for _ in 0..self.config.mh_steps {
-            accepted += mh_sweep(
+        let steps = self.config.mh_steps;
+        let accepted = match dim {
+            6 => move_fixed::<6>(
                 &mut self.particles,
                 &mut self.log_target,
-                dim,
                 chol,
-                |t| target.log_density(t),
+                &target,
+                steps,
                 rng,
-            );
-        }
+            ),
+            _ => move_fixed::<20>(
+                &mut self.particles,
+                &mut self.log_target,
+                chol,
+                &target,
+                steps,
+                rng,
+            ),
+        };
         self.counters.proposed += (n * self.config.mh_steps) as u64;
         self.counters.accepted += accepted as u64;
     }
@@ -815,6 +798,99 @@ pub fn mh_sweep<F: Fn(&[f64]) -> f64, R: Rng>(
     accepted
 }
 
+/// Adds the log-likelihood of `outcome` at features `phi` to every log weight; returns the
+/// new maximum. `D` is the basis dimension (6 or 20), known at compile time so the dot
+/// products unroll.
+fn reweight_fixed<const D: usize>(
+    particles: &[f64],
+    log_weights: &mut [f64],
+    phi: &[f64],
+    outcome: Outcome,
+    sensor: SensorModel,
+) -> f64 {
+    let mut f = [0.0; D];
+    f.copy_from_slice(&phi[..D]);
+    let can_miss = sensor.detection.can_miss();
+    let mut max = f64::NEG_INFINITY;
+    match outcome {
+        Outcome::Detected { confidence } => {
+            let k = -0.5 / sensor.noise_variance;
+            for (theta, lw) in particles.chunks_exact(D).zip(log_weights.iter_mut()) {
+                let mut c = 0.0;
+                for j in 0..D {
+                    c += f[j] * theta[j];
+                }
+                let r = confidence - c;
+                let mut ll = k * r * r;
+                if can_miss {
+                    ll += sensor.detection.probability(c).max(1e-300).ln();
+                }
+                *lw += ll;
+                max = max.max(*lw);
+            }
+        }
+        Outcome::Missed => {
+            for (theta, lw) in particles.chunks_exact(D).zip(log_weights.iter_mut()) {
+                let mut c = 0.0;
+                for j in 0..D {
+                    c += f[j] * theta[j];
+                }
+                *lw += sensor.log_likelihood(Outcome::Missed, c);
+                max = max.max(*lw);
+            }
+        }
+    }
+    max
+}
+
+/// `steps` MH sweeps with dimension `D` known at compile time (same kernel as
+/// [`mh_sweep`]); fills `log_target` first. Returns the accepted count.
+fn move_fixed<const D: usize>(
+    particles: &mut [f64],
+    log_target: &mut [f64],
+    chol: &[f64],
+    target: &HistoryTarget<'_>,
+    steps: usize,
+    rng: &mut Pcg64Mcg,
+) -> usize {
+    let mut l = [[0.0; D]; D];
+    for i in 0..D {
+        l[i][..=i].copy_from_slice(&chol[i * D..i * D + i + 1]);
+    }
+    let gram = target.packed_gram::<D>();
+    for (theta, lt) in particles.chunks_exact(D).zip(log_target.iter_mut()) {
+        let mut t = [0.0; D];
+        t.copy_from_slice(theta);
+        *lt = target.log_density_fixed(&t, &gram);
+    }
+    let mut accepted = 0;
+    for _ in 0..steps {
+        for (theta, lt) in particles.chunks_exact_mut(D).zip(log_target.iter_mut()) {
+            let mut z = [0.0; D];
+            for zi in z.iter_mut() {
+                *zi = StandardNormal.sample(rng);
+            }
+            let mut prop = [0.0; D];
+            for i in 0..D {
+                let mut v = theta[i];
+                for j in 0..=i {
+                    v += l[i][j] * z[j];
+                }
+                prop[i] = v;
+            }
+            let new = target.log_density_fixed(&prop, &gram);
+            let delta = new - *lt;
+            let u: f64 = rng.random();
+            if delta >= 0.0 || (delta > -745.0 && u < delta.exp()) {
+                theta.copy_from_slice(&prop);
+                *lt = new;
+                accepted += 1;
+            }
+        }
+    }
+    accepted
+}
+
 /// Prior × history likelihood in θ, evaluated in a time independent of the history length.
 struct HistoryTarget<'a> {
     stats: &'a SufficientStats,
@@ -824,7 +900,58 @@ struct HistoryTarget<'a> {
 }
 
 impl HistoryTarget<'_> {
+    /// `G` as `[[f64; D]; D]` with the off-diagonal doubled in the upper triangle, so that
+    /// `θᵀGθ = Σᵢ θᵢ Σⱼ≥ᵢ Ĝᵢⱼ θⱼ`.
+    fn packed_gram<const D: usize>(&self) -> [[f64; D]; D] {
+        let mut g = [[0.0; D]; D];
+        for i in 0..D {
+            g[i][i] = self.stats.gram[i * D + i];
+            for j in i + 1..D {
+                g[i][j] = 2.0 * self.stats.gram[i * D + j];
+            }
+        }
+        g
+    }
+
     #[inline]
+    fn log_density_fixed<const D: usize>(&self, theta: &[f64; D], gram: &[[f64; D]; D]) -> f64 {
+        for k in 0..D {
+            let (lo, hi) = self.bounds[k];
+            if theta[k] < lo || theta[k] > hi {
+                return f64::NEG_INFINITY;
+            }
+        }
+        let mut q = 0.0;
+        for i in 0..D {
+            let mut s = -2.0 * self.stats.cross[i];
+            for j in i..D {
+                s += gram[i][j] * theta[j];
+            }
+            q += theta[i] * s;
+        }
+        let mut l = -0.5 * q / self.sensor.noise_variance;
+        if self.sensor.detection.can_miss() {
+            l += self.detection_terms(theta);
+        }
+        l
+    }
+
+    fn detection_terms(&self, theta: &[f64]) -> f64 {
+        let mut l = 0.0;
+        for c in &self.cells.cells {
+            let p = self.sensor.detection.probability(dot(&c.features, theta));
+            if c.detections > 0 {
+                l += f64::from(c.detections) * p.max(1e-300).ln();
+            }
+            if c.misses > 0 {
+                l += f64::from(c.misses) * (1.0 - p).max(1e-300).ln();
+            }
+        }
+        l
+    }
+
+    /// The reference (dimension known at run time) form of `log_density_fixed`.
+    #[cfg(test)]
     fn log_density(&self, theta: &[f64]) -> f64 {
         if theta
             .iter()
@@ -835,15 +962,7 @@ impl HistoryTarget<'_> {
         }
         let mut l = -0.5 * self.stats.quadratic(theta) / self.sensor.noise_variance;
         if self.sensor.detection.can_miss() {
-            for c in &self.cells.cells {
-                let p = self.sensor.detection.probability(dot(&c.features, theta));
-                if c.detections > 0 {
-                    l += f64::from(c.detections) * p.max(1e-300).ln();
-                }
-                if c.misses > 0 {
-                    l += f64::from(c.misses) * (1.0 - p).max(1e-300).ln();
-                }
-            }
+            l += self.detection_terms(theta);
         }
         l
     }
@@ -1079,6 +1198,30 @@ mod tests {
         }
         let q = stats.quadratic(&theta) + stats.sum_sq;
         assert!((q - rss).abs() < 1e-9 * rss, "{q} vs {rss}");
+    }
+
+    #[test]
+    fn fixed_dimension_target_matches_the_reference() {
+        let mut f = filter(50, 1, true);
+        for m in &measurements(40, 8, true) {
+            f.update(m);
+        }
+        let target = HistoryTarget {
+            stats: &f.stats,
+            cells: &f.cells,
+            sensor: f.sensor,
+            bounds: &f.bounds,
+        };
+        let gram = target.packed_gram::<6>();
+        for theta in f.particle_values().chunks_exact(6) {
+            let t: [f64; 6] = theta.try_into().unwrap();
+            let (a, b) = (target.log_density(theta), target.log_density_fixed(&t, &gram));
+            assert!((a - b).abs() < 1e-9 * (1.0 + a.abs()), "{a} vs {b}");
+        }
+        assert_eq!(
+            target.log_density(&[5.0; 6]),
+            target.log_density_fixed(&[5.0; 6], &gram)
+        );
     }
 
     #[test]

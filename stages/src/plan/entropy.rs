@@ -7,20 +7,21 @@
 //! `H = −m ln m − ∫ f ln f dy`.
 //!
 //! Estimator, O(N + B·K) per action instead of O(N²): the `cⁱ` are deposited with linear
-//! (cloud-in-cell) weights on a regular grid of width Δ = σ/4 (wider when the spread needs
-//! more than 2048 bins); each bin's detection mass is its weight times `P_D` at the bin; the
-//! grid is convolved with the Gaussian kernel sampled at Δ over ±5σ (normalised to keep the
-//! mass), which gives `f` on the grid; the integral is the rectangle rule. With Δ = σ/4 the
-//! sampled Gaussian is accurate to far below the differences between actions; when the
-//! predictions spread over thousands of σ the coarser grid still resolves the spread, which
-//! then dominates the entropy.
+//! (cloud-in-cell) weights on a regular grid of width Δ = σ/3 (wider when the spread needs
+//! more than 1024 bins); each bin's detection mass is its weight times `P_D` at the bin; the
+//! grid is convolved with the Gaussian kernel sampled at Δ over ±4σ (normalised to keep the
+//! mass), which gives `f` on the grid; the integral is the rectangle rule. The sampled
+//! Gaussian's Riemann sum is exact to e^(−2π²σ²/Δ²) ≈ e⁻¹⁷⁸; the linear deposit widens the
+//! predictive by about Δ²/6 = σ²/54, the same for every action, so the ranking of actions is
+//! kept. When the predictions spread over hundreds of σ the coarser grid still resolves the
+//! spread, which then dominates the entropy.
 
 use super::hist::{deposit_linear, layout, range};
 use super::{Decision, PlanContext, Planner, candidates, choose, predict_all};
 use crate::estimate::Belief;
 use crate::sensor::{DetectionModel, SensorModel};
 
-const MAX_BINS: usize = 2048;
+const MAX_BINS: usize = 1024;
 
 /// The entropy planner.
 #[derive(Debug, Clone)]
@@ -48,7 +49,7 @@ impl Entropy {
     /// The entropy of the predicted measurement for predictions `c` with weights `w`.
     pub fn measurement_entropy(&mut self, c: &[f64], w: &[f64], sigma: f64) -> f64 {
         let (lo, hi) = range(c, w);
-        let (width, bins) = layout(lo, hi, sigma / 4.0, MAX_BINS);
+        let (width, bins) = layout(lo, hi, sigma / 3.0, MAX_BINS);
         self.grid.resize(bins, 0.0);
         deposit_linear(c, w, lo, width, &mut self.grid);
         let mut miss = 0.0;
@@ -59,7 +60,7 @@ impl Entropy {
                 *g *= p;
             }
         }
-        let half = (5.0 * sigma / width).ceil() as usize;
+        let half = (4.0 * sigma / width).ceil() as usize;
         self.kernel.clear();
         let k2 = -0.5 * (width / sigma).powi(2);
         for k in 0..=2 * half {

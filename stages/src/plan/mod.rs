@@ -180,13 +180,48 @@ pub fn choose(ctx: &PlanContext<'_>, scores: [f64; 5]) -> Decision {
 /// (candidate-major: `out[j·n + i]`). Reuses `out`'s allocation.
 pub fn predict_all(view: &ParticleView<'_>, features: &[Features; 5], out: &mut Vec<f64>) {
     let n = view.len();
-    let dim = view.dim;
     out.resize(5 * n, 0.0);
-    let phis: [&[f64]; 5] = [0, 1, 2, 3, 4].map(|j| features[j].as_slice());
-    for (i, theta) in view.thetas.chunks_exact(dim).enumerate() {
-        for (j, phi) in phis.iter().enumerate() {
-            out[j * n + i] = crate::estimate::dot(phi, theta);
+    match view.dim {
+        6 => predict_fixed::<6>(view, features, out),
+        20 => predict_fixed::<20>(view, features, out),
+        dim => {
+            let phis: [&[f64]; 5] = [0, 1, 2, 3, 4].map(|j| features[j].as_slice());
+            for (i, theta) in view.thetas.chunks_exact(dim).enumerate() {
+                for (j, phi) in phis.iter().enumerate() {
+                    out[j * n + i] = crate::estimate::dot(phi, theta);
+                }
+            }
         }
+    }
+}
+
+fn predict_fixed<const D: usize>(
+    view: &ParticleView<'_>,
+    features: &[Features; 5],
+    out: &mut [f64],
+) {
+    let n = view.len();
+    let mut phis = [[0.0; D]; 5];
+    for (p, f) in phis.iter_mut().zip(features) {
+        p.copy_from_slice(&f.as_slice()[..D]);
+    }
+    let (o0, rest) = out.split_at_mut(n);
+    let (o1, rest) = rest.split_at_mut(n);
+    let (o2, rest) = rest.split_at_mut(n);
+    let (o3, o4) = rest.split_at_mut(n);
+    for (i, theta) in view.thetas.chunks_exact(D).enumerate() {
+        let mut c = [0.0; 5];
+        for k in 0..D {
+            let t = theta[k];
+            for j in 0..5 {
+                c[j] += phis[j][k] * t;
+            }
+        }
+        o0[i] = c[0];
+        o1[i] = c[1];
+        o2[i] = c[2];
+        o3[i] = c[3];
+        o4[i] = c[4];
     }
 }
 
