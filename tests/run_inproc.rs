@@ -1,6 +1,8 @@
 //! The whole loop in one process over the in-process transport: deterministic for a seed,
 //! and it reaches the S1 target.
 
+#![allow(clippy::unwrap_used, clippy::expect_used, clippy::panic)]
+
 use aod::cli::stage::ConfiguredHardware;
 use aod_pipeline::config::PipelineConfig;
 use aod_pipeline::run::run_in_process;

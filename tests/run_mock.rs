@@ -1,6 +1,8 @@
 //! End to end: `aod run` and `aod stage` as real processes over real shared memory, each
 //! test in its own iceoryx2 domain (root + prefix), leaving nothing in /dev/shm.
 
+#![allow(clippy::unwrap_used, clippy::expect_used, clippy::panic)]
+
 use aod_pipeline::config::PipelineConfig;
 use aod_pipeline::ipc::Ipc;
 use aod_pipeline::msg::{FrameHeader, Header, SCHEMA_VERSION, StageId};

@@ -151,6 +151,7 @@ impl<C: Clock> ArmDriver for KinematicArm<C> {
 }
 
 #[cfg(test)]
+#[allow(clippy::unwrap_used, clippy::expect_used, clippy::panic)]
 mod tests {
     use super::*;
 

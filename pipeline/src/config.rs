@@ -360,14 +360,14 @@ fn invalid(file: &str, field: &str, message: impl Into<String>) -> ConfigError {
 }
 
 fn check_host(file: &str, stage: &str, h: &HostConfig) -> Result<(), ConfigError> {
-    if let Some(d) = h.deadline_ms {
-        if !(d.is_finite() && d > 0.0) {
-            return Err(invalid(
-                file,
-                &format!("{stage}.host.deadline_ms"),
-                format!("must be positive, got {d}"),
-            ));
-        }
+    if let Some(d) = h.deadline_ms
+        && !(d.is_finite() && d > 0.0)
+    {
+        return Err(invalid(
+            file,
+            &format!("{stage}.host.deadline_ms"),
+            format!("must be positive, got {d}"),
+        ));
     }
     if h.rt_priority > 99 {
         return Err(invalid(

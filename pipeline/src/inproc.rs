@@ -283,6 +283,7 @@ impl Transport for Bus {
 }
 
 #[cfg(test)]
+#[allow(clippy::unwrap_used, clippy::expect_used, clippy::panic)]
 mod tests {
     use super::*;
     use crate::msg::{CommandMsg, FrameHeader};

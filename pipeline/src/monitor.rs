@@ -239,10 +239,10 @@ impl Monitor {
         if c.header.capture_ns > 0 && sent >= c.header.capture_ns {
             self.record("end_to_end", sent - c.header.capture_ns);
         }
-        if let Some(stop) = StopReason::from_code(c.stop) {
-            if stop != StopReason::Continue {
-                self.stop = Some(stop);
-            }
+        if let Some(stop) = StopReason::from_code(c.stop)
+            && stop != StopReason::Continue
+        {
+            self.stop = Some(stop);
         }
     }
 

@@ -16,13 +16,11 @@ pub fn apply(stage: &str, host: &HostConfig) -> Vec<String> {
                 ok = false;
             }
         }
-        if ok {
-            if let Err(e) = nix::sched::sched_setaffinity(nix::unistd::Pid::from_raw(0), &set) {
-                warnings.push(format!(
-                    "{stage}: not permitted to pin to CPUs {:?} ({e}); running unpinned",
-                    host.cpus
-                ));
-            }
+        if ok && let Err(e) = nix::sched::sched_setaffinity(nix::unistd::Pid::from_raw(0), &set) {
+            warnings.push(format!(
+                "{stage}: not permitted to pin to CPUs {:?} ({e}); running unpinned",
+                host.cpus
+            ));
         }
     }
     if host.rt_priority > 0 {
@@ -52,6 +50,7 @@ pub fn apply(stage: &str, host: &HostConfig) -> Vec<String> {
 }
 
 #[cfg(test)]
+#[allow(clippy::unwrap_used, clippy::expect_used, clippy::panic)]
 mod tests {
     use super::*;
 

@@ -184,6 +184,7 @@ impl ArmStage {
 }
 
 #[cfg(test)]
+#[allow(clippy::unwrap_used, clippy::expect_used, clippy::panic)]
 mod tests {
     use super::*;
     use crate::arm::SafetyStatus;
