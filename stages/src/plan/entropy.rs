@@ -9,7 +9,7 @@
 //! Estimator, O(N + B·K) per action instead of O(N²): the `cⁱ` are deposited with linear
 //! (cloud-in-cell) weights on a regular grid of width Δ = σ/3 (wider when the spread needs
 //! more than 1024 bins); each bin's detection mass is its weight times `P_D` at the bin; the
-//! grid is convolved with the Gaussian kernel sampled at Δ over ±4σ (normalised to keep the
+//! grid is convolved with the Gaussian kernel sampled at Δ over ±5σ (normalised to keep the
 //! mass), which gives `f` on the grid; the integral is the rectangle rule. The sampled
 //! Gaussian's Riemann sum is exact to e^(−2π²σ²/Δ²) ≈ e⁻¹⁷⁸; the linear deposit widens the
 //! predictive by about Δ²/6 = σ²/54, the same for every action, so the ranking of actions is
@@ -60,7 +60,7 @@ impl Entropy {
                 *g *= p;
             }
         }
-        let half = (4.0 * sigma / width).ceil() as usize;
+        let half = (5.0 * sigma / width).ceil() as usize;
         self.kernel.clear();
         let k2 = -0.5 * (width / sigma).powi(2);
         for k in 0..=2 * half {
@@ -147,7 +147,8 @@ mod tests {
         let mut e = Entropy::default();
         let h = e.measurement_entropy(&c, &w, sigma);
         let want = 0.5 * (2.0 * std::f64::consts::PI * std::f64::consts::E * (s * s + 0.5)).ln();
-        assert!((h - want).abs() < 5e-3, "{h} vs {want}");
+        // The linear deposit widens the predictive by about Δ²/6 = σ²/54: +0.005 here.
+        assert!((h - want).abs() < 1e-2, "{h} vs {want}");
         // A point mass: just the noise entropy.
         let h0 = e.measurement_entropy(&[1.0; 10], &[0.1; 10], sigma);
         let want0 = 0.5 * (2.0 * std::f64::consts::PI * std::f64::consts::E * 0.5).ln();

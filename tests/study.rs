@@ -1,0 +1,227 @@
+//! End-to-end tests of `aod study`: the real binary, small N and few runs.
+
+use std::path::Path;
+use std::process::{Command, Output};
+use std::time::Duration;
+
+const GOOD: &str = r#"
+name = "t"
+radius = 3.0
+basis = "reduced"
+theta = [-0.0714, 0.0842, 0.0329, 0.0914, 0.2443, 0.0275]
+noise_variance = 0.5
+threshold = 0.95
+start = { elevation_deg = 45.0, azimuth_deg = 198.0 }
+prior = { kind = "box", low = -3.0, high = 3.0 }
+"#;
+
+/// Runs `aod study ARGS` with a watchdog (the child is killed after 120 s).
+fn study(args: &[&str], cwd: &Path) -> Output {
+    let mut child = Command::new(env!("CARGO_BIN_EXE_aod"))
+        .arg("study")
+        .args(args)
+        .current_dir(cwd)
+        .stdout(std::process::Stdio::piped())
+        .stderr(std::process::Stdio::piped())
+        .spawn()
+        .unwrap();
+    let start = std::time::Instant::now();
+    loop {
+        if child.try_wait().unwrap().is_some() {
+            return child.wait_with_output().unwrap();
+        }
+        if start.elapsed() > Duration::from_secs(120) {
+            child.kill().unwrap();
+            panic!("aod study {args:?} hung");
+        }
+        std::thread::sleep(Duration::from_millis(20));
+    }
+}
+
+fn repo() -> &'static Path {
+    Path::new(env!("CARGO_MANIFEST_DIR"))
+}
+
+#[test]
+fn study_writes_the_json_and_is_deterministic_across_thread_counts() {
+    let dir = tempfile::tempdir().unwrap();
+    let json = |name: &str, threads: &str| {
+        let path = dir.path().join(name);
+        let out = study(
+            &[
+                "--scenario",
+                "s1",
+                "--methods",
+                "dcee,mpc,entropy",
+                "--runs",
+                "3",
+                "--steps",
+                "25",
+                "--particles",
+                "400",
+                "--seed",
+                "5",
+                "--threads",
+                threads,
+                "--json",
+                path.to_str().unwrap(),
+            ],
+            repo(),
+        );
+        assert!(
+            out.status.success(),
+            "{}",
+            String::from_utf8_lossy(&out.stderr)
+        );
+        let stdout = String::from_utf8_lossy(&out.stdout).to_string();
+        assert!(
+            stdout.contains("dcee") && stdout.contains("median"),
+            "{stdout}"
+        );
+        let text = std::fs::read_to_string(&path).unwrap();
+        let v: serde_json::Value = serde_json::from_str(&text).unwrap();
+        v
+    };
+    let a = json("a.json", "1");
+    let b = json("b.json", "2");
+    assert_eq!(a["scenario"], "s1");
+    assert_eq!(a["particles"], 400);
+    assert_eq!(a["seed"], 5);
+    assert!(a["wall_seconds"].as_f64().unwrap() >= 0.0);
+    let methods = a["methods"].as_array().unwrap();
+    assert_eq!(methods.len(), 3);
+    for (m, name) in methods.iter().zip(["dcee", "mpc", "entropy"]) {
+        assert_eq!(m["method"], name);
+        assert_eq!(m["runs"], 3);
+        let reached = m["reached"].as_u64().unwrap();
+        assert!(reached <= 3);
+        for f in [
+            "convergence_median",
+            "convergence_mean",
+            "convergence_p90",
+            "final_distance",
+            "final_variance",
+        ] {
+            let x = m[f].as_f64().unwrap_or_else(|| panic!("{f}"));
+            assert!(x.is_finite() && x >= 0.0, "{f} = {x}");
+        }
+        assert!(m["convergence_p90"].as_f64().unwrap() <= 25.0);
+        for f in ["distance_curve", "variance_curve"] {
+            assert_eq!(m[f].as_array().unwrap().len(), 26, "{f}");
+        }
+    }
+    // Same seed, different thread count: identical results (wall time aside).
+    let strip = |mut v: serde_json::Value| {
+        v["wall_seconds"] = serde_json::Value::Null;
+        v
+    };
+    assert_eq!(strip(a), strip(b));
+}
+
+#[test]
+fn study_writes_plots() {
+    let dir = tempfile::tempdir().unwrap();
+    let out_dir = dir.path().join("plots");
+    let out = study(
+        &[
+            "--runs",
+            "2",
+            "--steps",
+            "10",
+            "--particles",
+            "200",
+            "--methods",
+            "dcee,ucb",
+            "--out",
+            out_dir.to_str().unwrap(),
+        ],
+        repo(),
+    );
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    if stderr.contains("no font found") {
+        // Degraded mode (documented): no plots, still a success.
+        return;
+    }
+    for name in ["distance", "variance", "trajectory", "confidence_map"] {
+        for ext in ["png", "svg"] {
+            let p = out_dir.join(format!("{name}.{ext}"));
+            let len = std::fs::metadata(&p).map(|m| m.len()).unwrap_or(0);
+            assert!(len > 1000, "{} missing or empty", p.display());
+        }
+    }
+}
+
+/// Writes `text` to `dir/name` and runs the study on it; returns (exit ok, stderr).
+fn bad(dir: &Path, name: &str, text: &str, extra: &[&str]) -> (bool, String) {
+    let path = dir.join(name);
+    std::fs::write(&path, text).unwrap();
+    let mut args = vec![
+        "--scenario",
+        path.to_str().unwrap(),
+        "--runs",
+        "1",
+        "--steps",
+        "2",
+    ];
+    if !extra.contains(&"--particles") {
+        args.extend_from_slice(&["--particles", "50"]);
+    }
+    args.extend_from_slice(extra);
+    let out = study(&args, dir);
+    let stderr = String::from_utf8_lossy(&out.stderr).to_string();
+    assert!(!stderr.contains("panicked"), "{stderr}");
+    (out.status.success(), stderr)
+}
+
+#[test]
+fn bad_input_is_refused_naming_the_file_and_the_field() {
+    let dir = tempfile::tempdir().unwrap();
+    let d = dir.path();
+    let (ok, _) = bad(d, "good.toml", GOOD, &[]);
+    assert!(ok, "the good file must pass");
+    let cases: [(&str, String, &str); 6] = [
+        ("unknown.toml", format!("{GOOD}\nbogus = 1\n"), "bogus"),
+        (
+            "type.toml",
+            GOOD.replace("radius = 3.0", "radius = \"three\""),
+            "radius",
+        ),
+        (
+            "radius.toml",
+            GOOD.replace("radius = 3.0", "radius = -1.0"),
+            "radius",
+        ),
+        ("nan.toml", GOOD.replace("0.0914", "nan"), "theta[3]"),
+        (
+            "particles.toml",
+            format!("{GOOD}\nparticles = 0\n"),
+            "particles",
+        ),
+        (
+            "threshold.toml",
+            GOOD.replace("threshold = 0.95", "threshold = 1.2"),
+            "threshold",
+        ),
+    ];
+    for (name, text, field) in &cases {
+        // The scenario's own `particles` is checked even when --particles overrides it.
+        let (ok, stderr) = bad(d, name, text, &[]);
+        assert!(!ok, "{name} accepted");
+        assert!(
+            stderr.contains(name) && stderr.contains(field),
+            "{name}: error must name the file and `{field}`: {stderr}"
+        );
+    }
+    let (ok, stderr) = bad(d, "zero.toml", GOOD, &["--particles", "0"]);
+    assert!(!ok && stderr.contains("--particles"), "{stderr}");
+    let (ok, stderr) = bad(d, "m.toml", GOOD, &["--methods", "dcee,nope"]);
+    assert!(!ok && stderr.contains("nope"), "{stderr}");
+    let out = study(&["--scenario", "no-such-scenario"], d);
+    assert!(!out.status.success());
+    assert!(String::from_utf8_lossy(&out.stderr).contains("no-such-scenario"));
+}
