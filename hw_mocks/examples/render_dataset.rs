@@ -130,7 +130,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         ) * (r * spread);
         let target = c + off;
         let up = Vector3::z() - Vector3::new(a.cos(), a.sin(), 0.0) * 1e-3;
-        let pose = look_at(&eye, &target, &up);
+        let pose = look_at(&eye, &target, &up)?;
         let _ = unit;
         // A third of the time, an obstacle on the line of sight, shifted sideways so that it
         // hides anything from none to all of the brick.

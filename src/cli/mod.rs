@@ -8,6 +8,8 @@ pub mod stage;
 pub mod check;
 pub mod mock_ur;
 pub mod study;
+pub mod collect;
+pub mod identify;
 
 /// Active object detection: a camera on a robot arm moves to the viewpoint where a detector
 /// recognises an object best (DCEE).
@@ -27,6 +29,10 @@ pub struct Cli {
 pub enum Command {
     /// The paper's Monte-Carlo comparison of planners on a scenario.
     Study(study::Args),
+    /// The paper's data set: every grid viewpoint of a rendered scene through the detector.
+    Collect(collect::Args),
+    /// Least-squares identification of the reward model from a data set.
+    Identify(identify::Args),
     /// The whole loop: five stage processes over shared memory, live progress, a summary.
     Run(run::Args),
     /// One stage of the loop as a process (what `aod run` starts; also for systemd).
@@ -41,6 +47,8 @@ pub enum Command {
 pub fn dispatch(command: Command) -> anyhow::Result<u8> {
     match command {
         Command::Study(a) => study::run(a),
+        Command::Collect(a) => collect::run(a),
+        Command::Identify(a) => identify::run(a),
         Command::MockUr(a) => mock_ur::run(a),
         Command::Check(a) => check::run(a),
         Command::Run(a) => run::run(a),

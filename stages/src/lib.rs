@@ -21,6 +21,7 @@ pub mod arm;
 pub mod detect;
 pub mod domain;
 pub mod estimate;
+pub mod identify;
 pub mod plan;
 pub mod pose;
 pub mod reward;

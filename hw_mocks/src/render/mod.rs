@@ -28,14 +28,17 @@
 //! assert!((z - 0.4).abs() < 0.02, "{z}");
 //! ```
 
+mod camera;
 mod scene;
+
+pub use camera::SyntheticCamera;
 
 pub use scene::{
     BrickConfig, CameraConfig, GroundConfig, LightingConfig, NoiseConfig, ObstacleConfig,
     SceneConfig, SceneError,
 };
 
-use nalgebra::{Isometry3, Point3, Rotation3, Translation3, UnitQuaternion, Vector3};
+use nalgebra::{Isometry3, Point3, Vector3};
 use rand::SeedableRng;
 use rand_distr::{Distribution, StandardNormal};
 use rand_pcg::Pcg64Mcg;
@@ -65,9 +68,9 @@ pub enum RenderError {
         /// Frame height.
         height: u32,
     },
-    /// The pose has a non-finite entry.
-    #[error("camera pose is not finite")]
-    Pose,
+    /// The pose has a non-finite entry or could not be built.
+    #[error("camera pose: {0}")]
+    Pose(String),
     /// The scene did not validate.
     #[error(transparent)]
     Scene(#[from] SceneError),
@@ -473,36 +476,28 @@ impl Geometry {
 }
 
 /// A camera-to-base pose at `eye` looking at `target`, OpenCV axes (z forward, x right,
-/// y down), with image "up" as close to `up` as possible. Where `up` is parallel to the view
-/// direction, world +x stands in for it.
-pub fn look_at(eye: &Point3<f64>, target: &Point3<f64>, up: &Vector3<f64>) -> Isometry3<f64> {
-    let z = (target - eye).normalize();
-    let mut x = z.cross(up);
-    if x.norm() < 1e-9 {
-        x = z.cross(&Vector3::x());
-        if x.norm() < 1e-9 {
-            x = z.cross(&Vector3::y());
-        }
-    }
-    let x = x.normalize();
-    let y = z.cross(&x);
-    let rot = Rotation3::from_basis_unchecked(&[x, y, z]);
-    Isometry3::from_parts(
-        Translation3::from(eye.coords),
-        UnitQuaternion::from_rotation_matrix(&rot),
-    )
+/// y down), with image "up" as close to `up` as possible (`aod_stages::pose::look_at`; where
+/// `up` is parallel to the view direction, world +x stands in for it).
+pub fn look_at(
+    eye: &Point3<f64>,
+    target: &Point3<f64>,
+    up: &Vector3<f64>,
+) -> Result<Isometry3<f64>, RenderError> {
+    aod_stages::pose::look_at(&eye.coords, &(target - eye), up, &Vector3::x())
+        .map_err(|e| RenderError::Pose(e.to_string()))
 }
 
 /// The camera pose on the scene's hemisphere at elevation `e` and azimuth `a` (degrees),
-/// facing the brick, image up towards world +z (at the pole: away from the azimuth).
+/// facing the brick, image up towards world +z (`aod_stages::pose`, whose rule at the pole
+/// keeps the orientation of the cell's column).
 pub fn look_at_brick(scene: &SceneConfig, elevation_deg: f64, azimuth_deg: f64) -> Isometry3<f64> {
-    let c = Point3::from(scene.brick.position);
+    let c = Vector3::from(scene.brick.position);
     let (e, a) = (elevation_deg.to_radians(), azimuth_deg.to_radians());
     let dir = Vector3::new(e.cos() * a.cos(), e.cos() * a.sin(), e.sin());
-    let eye = c + dir * scene.radius;
-    // Up: world z, tilted towards −(horizontal direction) so the pole view stays defined.
-    let up = Vector3::z() - Vector3::new(a.cos(), a.sin(), 0.0) * 1e-3;
-    look_at(&eye, &c, &up)
+    let rising = Vector3::new(-e.sin() * a.cos(), -e.sin() * a.sin(), e.cos());
+    // Finite inputs from a validated scene always give a pose; identity only for NaN angles.
+    aod_stages::pose::look_at(&(c + dir * scene.radius), &-dir, &Vector3::z(), &rising)
+        .unwrap_or_else(|_| Isometry3::identity())
 }
 
 impl Renderer {
@@ -607,7 +602,7 @@ impl Renderer {
         self.check("rgb", rgb.len(), 3)?;
         let m = pose.to_homogeneous();
         if !m.iter().all(|v| v.is_finite()) {
-            return Err(RenderError::Pose);
+            return Err(RenderError::Pose("not finite".into()));
         }
         let b = self.scene.brick.position;
         let t = pose.translation.vector;
@@ -740,7 +735,8 @@ size = [0.2, 0.02, 0.2]
             &Point3::new(0.0, 0.0, 0.0),
             &Point3::new(1.0, 0.0, 0.0),
             &Vector3::z(),
-        );
+        )
+        .unwrap();
         let r = pose.rotation;
         assert!((r * Vector3::z() - Vector3::x()).norm() < 1e-12);
         assert!((r * Vector3::x() - -Vector3::y()).norm() < 1e-12);
@@ -888,5 +884,69 @@ size = [0.2, 0.02, 0.2]
         assert!(e.contains("depth"), "{e}");
         let mut bytes = vec![0; 640 * 480 * 2];
         r.render_into_bytes(&mut rgb, &mut bytes, &pose).unwrap();
+    }
+}
+
+#[cfg(test)]
+#[allow(clippy::unwrap_used, clippy::expect_used, clippy::panic)]
+mod shipped {
+    use super::*;
+    use std::path::Path;
+
+    #[test]
+    fn shipped_scenes_load_and_show_the_brick() {
+        let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("../config/scenes");
+        let mut names = Vec::new();
+        for entry in std::fs::read_dir(&dir).unwrap() {
+            let path = entry.unwrap().path();
+            if path.extension().is_some_and(|e| e == "toml") {
+                let s = SceneConfig::load(&path).unwrap_or_else(|e| panic!("{e}"));
+                let mut r = Renderer::new(&s, Resolution::VGA).unwrap();
+                let mut rgb = vec![0; 640 * 480 * 3];
+                let l = r
+                    .render_rgb_into(&mut rgb, &look_at_brick(&s, 45.0, 0.0))
+                    .unwrap();
+                assert!(l.visible_pixels > 200, "{}: {l:?}", path.display());
+                names.push(s.name);
+            }
+        }
+        names.sort();
+        assert_eq!(names, ["s1", "s2", "s3"]);
+        // S1's obstacle is on -y, S2's on +y, S3's on +x: low views from there are blocked.
+        let hidden = |name: &str, azimuth: f64| {
+            let s = SceneConfig::load(&dir.join(format!("{name}.toml"))).unwrap();
+            let mut r = Renderer::new(&s, Resolution::VGA).unwrap();
+            let mut rgb = vec![0; 640 * 480 * 3];
+            let l = r
+                .render_rgb_into(&mut rgb, &look_at_brick(&s, 9.0, azimuth))
+                .unwrap();
+            l.visible_fraction()
+        };
+        assert!(hidden("s1", 270.0) < 0.1 && hidden("s1", 90.0) > 0.99);
+        assert!(hidden("s2", 90.0) < 0.1 && hidden("s2", 270.0) > 0.99);
+        assert!(hidden("s3", 0.0) < 0.1 && hidden("s3", 180.0) > 0.99);
+    }
+
+    #[test]
+    fn bad_scenes_name_the_field() {
+        let good = "name = 'x'\nradius = 0.4\nbrick = { position = [0.0, 0.0, 0.0] }\n";
+        SceneConfig::from_toml_str(good, "g.toml").unwrap();
+        let e = SceneConfig::from_toml_str(&format!("{good}bogus = 1\n"), "b.toml").unwrap_err();
+        assert!(
+            e.to_string().contains("b.toml") && e.to_string().contains("bogus"),
+            "{e}"
+        );
+        let e = SceneConfig::from_toml_str(&good.replace("0.4", "-1.0"), "b.toml").unwrap_err();
+        assert!(e.to_string().contains("`radius`"), "{e}");
+        let bad_obstacle =
+            format!("{good}[[obstacles]]\ncentre = [0.0, 0.0, 0.0]\nsize = [1.0, 0.0, 1.0]\n");
+        let e = SceneConfig::from_toml_str(&bad_obstacle, "b.toml").unwrap_err();
+        assert!(e.to_string().contains("obstacles[0].size[1]"), "{e}");
+        let e = SceneConfig::from_toml_str(
+            &format!("{good}[lighting]\ndirection = [0.0, 0.0, 0.0]\n"),
+            "b.toml",
+        )
+        .unwrap_err();
+        assert!(e.to_string().contains("lighting.direction"), "{e}");
     }
 }

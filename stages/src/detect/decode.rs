@@ -42,15 +42,13 @@ pub fn recognise(shape: &[i64], classes: Option<usize>) -> Option<(Layout, usize
     }
     let (a, b) = (a as usize, b as usize);
     match classes {
-        Some(nc) => {
-            if b == 5 + nc && a > b {
-                Some((Layout::V5, a, nc))
-            } else if a == 4 + nc && b > a {
-                Some((Layout::V8, b, nc))
-            } else {
-                None
-            }
-        }
+        Some(nc) => match (b == 5 + nc, a == 4 + nc) {
+            // Both readings fit (`[1, 4+nc, 5+nc]`): boxes are the longer axis.
+            (true, true) if a < b => Some((Layout::V8, b, nc)),
+            (true, _) => Some((Layout::V5, a, nc)),
+            (false, true) => Some((Layout::V8, b, nc)),
+            (false, false) => None,
+        },
         None => {
             if a > b && b > 5 {
                 Some((Layout::V5, a, b - 5))

@@ -8,6 +8,7 @@ use ort::session::Session;
 use ort::session::builder::GraphOptimizationLevel;
 use ort::value::TensorRef;
 use std::path::{Path, PathBuf};
+use std::sync::Mutex;
 use std::time::Instant;
 
 /// A loaded YOLO model: an `ort` session, its layout, class names and input size.
@@ -38,28 +39,42 @@ impl std::fmt::Debug for YoloDetector {
     }
 }
 
-/// Loads the ONNX Runtime library once per process (later calls reuse it).
+/// The process's one ONNX Runtime environment (ONNX Runtime allows one per process, and the
+/// library is loaded once), with the library path it came from.
+static ENVIRONMENT: Mutex<Option<(PathBuf, ort::environment::Environment)>> = Mutex::new(None);
+
+/// Loads the ONNX Runtime library and builds the environment, once per process; later calls
+/// reuse it (a different library path then only gets a warning: the first one stays loaded).
 fn environment(path: &Path) -> Result<ort::environment::Environment, DetectError> {
     if !path.is_file() {
         return Err(DetectError::RuntimeMissing {
             path: path.to_path_buf(),
         });
     }
-    let abs = path.canonicalize().map_err(|e| DetectError::RuntimeLoad {
+    let load_err = |message: String| DetectError::RuntimeLoad {
         path: path.to_path_buf(),
-        message: e.to_string(),
-    })?;
-    let builder = ort::init_from(&abs).map_err(|e| DetectError::RuntimeLoad {
-        path: path.to_path_buf(),
-        message: e.to_string(),
-    })?;
-    builder
+        message,
+    };
+    let abs = path.canonicalize().map_err(|e| load_err(e.to_string()))?;
+    let mut slot = ENVIRONMENT
+        .lock()
+        .unwrap_or_else(std::sync::PoisonError::into_inner);
+    if let Some((loaded, env)) = slot.as_ref() {
+        if *loaded != abs {
+            tracing::warn!(
+                loaded = %loaded.display(), requested = %abs.display(),
+                "ONNX Runtime is already loaded in this process; keeping the first library"
+            );
+        }
+        return Ok(env.clone());
+    }
+    let env = ort::init_from(&abs)
+        .map_err(|e| load_err(e.to_string()))?
         .with_name("aod")
         .build()
-        .map_err(|e| DetectError::RuntimeLoad {
-            path: path.to_path_buf(),
-            message: e.to_string(),
-        })
+        .map_err(|e| load_err(e.to_string()))?;
+    *slot = Some((abs, env.clone()));
+    Ok(env)
 }
 
 fn dims(outlet: &ort::value::Outlet) -> Option<Vec<i64>> {
@@ -283,5 +298,40 @@ impl YoloDetector {
             "detection"
         );
         Ok(result)
+    }
+}
+
+/// The YOLO detector as the detect stage's `yolo` backend.
+impl crate::stage::detect::Detector for YoloDetector {
+    fn name(&self) -> &'static str {
+        "yolo"
+    }
+
+    fn detect(
+        &mut self,
+        frame: &crate::stage::detect::FrameView<'_>,
+    ) -> Result<crate::stage::detect::DetectorOutput, crate::stage::detect::DetectError> {
+        use crate::stage::detect::{DetectError as StageError, DetectorOutput};
+        let f = FrameRef {
+            width: frame.geometry.width,
+            height: frame.geometry.height,
+            stride: frame.geometry.rgb_stride(),
+            format: super::PixelFormat::Rgb8,
+            rgb: frame.rgb,
+        };
+        let r = YoloDetector::detect(self, &f).map_err(|e| match e {
+            DetectError::BadFrame(m) => StageError::BadFrame(m),
+            other => StageError::Inference(other.to_string()),
+        })?;
+        Ok(DetectorOutput {
+            outcome: if r.detected {
+                crate::sensor::Outcome::Detected {
+                    confidence: f64::from(r.confidence),
+                }
+            } else {
+                crate::sensor::Outcome::Missed
+            },
+            bbox: r.bbox.unwrap_or([0.0; 4]),
+        })
     }
 }

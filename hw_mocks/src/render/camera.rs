@@ -1,0 +1,114 @@
+//! The renderer as a capture backend: implements `aod_stages::stage::capture::FrameSource`,
+//! so the capture stage fills its loaned shared-memory frame straight from the ray caster.
+
+use super::{Renderer, Resolution, SceneConfig};
+use aod_stages::arm::TcpPose;
+use aod_stages::pose::camera_from_tcp;
+use aod_stages::stage::capture::{CaptureError, FrameGeometry, FrameSource, Intrinsics};
+use nalgebra::Isometry3;
+
+/// A synthetic RGB-D camera on the arm's flange: TCP pose in, rendered RGB8 + Z16 out.
+#[derive(Debug, Clone)]
+pub struct SyntheticCamera {
+    renderer: Renderer,
+    hand_eye: Isometry3<f64>,
+}
+
+impl SyntheticCamera {
+    /// A camera rendering `scene` at `resolution`; `hand_eye` is the camera's pose in the TCP
+    /// frame (*camera → TCP*, identity when the TCP is the optical centre).
+    pub fn new(
+        scene: &SceneConfig,
+        resolution: Resolution,
+        hand_eye: Isometry3<f64>,
+    ) -> Result<Self, super::RenderError> {
+        Ok(SyntheticCamera {
+            renderer: Renderer::new(scene, resolution)?,
+            hand_eye,
+        })
+    }
+
+    /// The renderer inside.
+    pub fn renderer(&self) -> &Renderer {
+        &self.renderer
+    }
+}
+
+impl FrameSource for SyntheticCamera {
+    fn geometry(&self) -> FrameGeometry {
+        let k = self.renderer.intrinsics();
+        FrameGeometry {
+            width: k.width,
+            height: k.height,
+            depth_scale: k.depth_scale,
+            intrinsics: Intrinsics {
+                fx: k.fx,
+                fy: k.fy,
+                cx: k.cx,
+                cy: k.cy,
+            },
+        }
+    }
+
+    fn fill(
+        &mut self,
+        pose: &TcpPose,
+        step: u64,
+        rgb: &mut [u8],
+        depth: &mut [u8],
+    ) -> Result<(), CaptureError> {
+        let camera = camera_from_tcp(pose, &self.hand_eye);
+        self.renderer.set_frame_index(step);
+        self.renderer
+            .render_into_bytes(rgb, depth, &camera)
+            .map(|_| ())
+            .map_err(|e| match e {
+                super::RenderError::BufferSize { got, need, .. } => {
+                    CaptureError::BufferSize { got, need }
+                }
+                other => CaptureError::Source(other.to_string()),
+            })
+    }
+}
+
+#[cfg(test)]
+#[allow(clippy::unwrap_used, clippy::expect_used, clippy::panic)]
+mod tests {
+    use super::*;
+    use aod_stages::domain::Hemisphere;
+    use aod_stages::pose::{camera_pose, tcp_pose};
+    use nalgebra::Vector3;
+
+    #[test]
+    fn fills_a_frame_from_a_tcp_pose() {
+        let scene = SceneConfig::from_toml_str(
+            "name = 't'\nradius = 0.375\nbrick = { position = [0.0, -0.3, 0.0], stud_pitch = 0.016 }\n",
+            "t.toml",
+        )
+        .unwrap();
+        let hand_eye = Isometry3::translation(0.0, 0.0, 0.05);
+        let mut cam = SyntheticCamera::new(&scene, Resolution::VGA, hand_eye).unwrap();
+        let g = cam.geometry();
+        assert_eq!((g.width, g.height), (640, 480));
+        let h = Hemisphere::new(0.375, Vector3::new(0.0, -0.3, 0.0)).unwrap();
+        let cell = h.cell_at_degrees(36.0, 288.0);
+        let tcp = tcp_pose(&camera_pose(&h, cell, &Vector3::z()).unwrap(), &hand_eye);
+        let mut rgb = vec![0u8; g.rgb_len()];
+        let mut depth = vec![0u8; g.depth_len()];
+        cam.fill(&tcp, 3, &mut rgb, &mut depth).unwrap();
+        // The brick is at the centre of the picture, the radius (less its half height) away.
+        let i = 240 * 640 + 320;
+        let z = f64::from(u16::from_le_bytes([depth[2 * i], depth[2 * i + 1]])) * g.depth_scale;
+        assert!((z - 0.375).abs() < 0.02, "{z}");
+        let px = &rgb[i * 3..i * 3 + 3];
+        assert!(
+            px[0] > 2 * px[1].max(px[2]).max(1) / 2 && px[0] > 100,
+            "{px:?}"
+        );
+        let mut short = vec![0u8; 10];
+        assert!(matches!(
+            cam.fill(&tcp, 4, &mut short, &mut depth),
+            Err(CaptureError::BufferSize { got: 10, .. })
+        ));
+    }
+}

@@ -1,0 +1,301 @@
+//! `aod collect`: the paper's data procedure on a rendered scene. Every distinct grid
+//! viewpoint is rendered by the synthetic camera and run through the YOLO detector
+//! in-process (the same renderer and detector code the capture and detect stages use);
+//! the result is a CSV (position, cell, detected, confidence) for `aod identify` and a heat
+//! map PNG of the confidences over the hemisphere.
+
+use anyhow::{Context, bail};
+use aod_hw_mocks::render::{Renderer, Resolution, SceneConfig};
+use aod_stages::detect::{DetectorConfig, FrameRef, PixelFormat, YoloDetector};
+use aod_stages::domain::{AZIMUTH_COLUMNS, Cell, ELEVATION_ROWS, Hemisphere};
+use aod_stages::identify::{CSV_HEADER, Row};
+use nalgebra::Vector3;
+use serde::Serialize;
+use std::path::{Path, PathBuf};
+use std::time::{Duration, Instant};
+
+/// Arguments of `aod collect`.
+#[derive(Debug, clap::Args)]
+pub struct Args {
+    /// The scene to render (config/scenes/*.toml).
+    #[arg(long, default_value = "config/scenes/s3.toml")]
+    pub scene: PathBuf,
+    /// The detector (an ultralytics YOLOv5/YOLOv8 ONNX export).
+    #[arg(long, default_value = "models/lego_brick.onnx")]
+    pub model: PathBuf,
+    /// The ONNX Runtime library (default: $ORT_DYLIB_PATH).
+    #[arg(long)]
+    pub runtime: Option<PathBuf>,
+    /// Target class name in the model's metadata.
+    #[arg(long, default_value = "lego_brick")]
+    pub class: String,
+    /// Confidence threshold.
+    #[arg(long, default_value_t = 0.25)]
+    pub conf: f32,
+    /// Frame size, WIDTHxHEIGHT.
+    #[arg(long, default_value = "640x480")]
+    pub resolution: String,
+    /// Output directory: dataset.csv and heatmap.png go there.
+    #[arg(long, short)]
+    pub out: PathBuf,
+    /// Print the summary as JSON.
+    #[arg(long)]
+    pub json: bool,
+}
+
+/// What `aod collect` reports.
+#[derive(Debug, Clone, Serialize)]
+pub struct Summary {
+    /// Scene name.
+    pub scene: String,
+    /// Viewpoints visited.
+    pub viewpoints: usize,
+    /// Viewpoints where the brick was detected.
+    pub detected: usize,
+    /// Mean confidence over the detections.
+    pub mean_confidence: f64,
+    /// Best viewpoint `(elevation°, azimuth°)` and its confidence.
+    pub best: (f64, f64, f64),
+    /// Mean render time per frame, ms.
+    pub render_ms: f64,
+    /// Mean detector pre-processing time, ms.
+    pub pre_ms: f64,
+    /// Mean inference time, ms.
+    pub infer_ms: f64,
+    /// Mean post-processing time, ms.
+    pub post_ms: f64,
+    /// The CSV written.
+    pub csv: PathBuf,
+    /// The heat map written.
+    pub heatmap: PathBuf,
+}
+
+/// Parses `WIDTHxHEIGHT`.
+pub fn parse_resolution(text: &str) -> anyhow::Result<Resolution> {
+    let (w, h) = text
+        .split_once(['x', 'X'])
+        .with_context(|| format!("resolution `{text}` is not WIDTHxHEIGHT"))?;
+    Ok(Resolution {
+        width: w
+            .trim()
+            .parse()
+            .with_context(|| format!("width in `{text}`"))?,
+        height: h
+            .trim()
+            .parse()
+            .with_context(|| format!("height in `{text}`"))?,
+    })
+}
+
+/// Visits every distinct viewpoint of `scene` with `detector`; the rows in grid order.
+pub fn collect(
+    scene: &SceneConfig,
+    resolution: Resolution,
+    detector: &mut YoloDetector,
+) -> anyhow::Result<(Vec<Row>, [Duration; 4])> {
+    let centre = Vector3::from(scene.brick.position);
+    let hemisphere = Hemisphere::new(scene.radius, centre).context("scene radius")?;
+    let mut renderer = Renderer::new(scene, resolution)?;
+    let mut rgb = vec![0u8; resolution.pixels() * 3];
+    let mut depth = vec![0u16; resolution.pixels()];
+    let mut times = [Duration::ZERO; 4];
+    let mut rows = Vec::new();
+    for cell in hemisphere.distinct_cells() {
+        let pose = aod_stages::pose::camera_pose(&hemisphere, cell, &Vector3::z())
+            .with_context(|| format!("pose of {cell}"))?;
+        let t = Instant::now();
+        renderer.set_frame_index(cell.index() as u64);
+        renderer.render_into(&mut rgb, &mut depth, &pose)?;
+        times[0] += t.elapsed();
+        let frame = FrameRef {
+            width: resolution.width,
+            height: resolution.height,
+            stride: resolution.width as usize * 3,
+            format: PixelFormat::Rgb8,
+            rgb: &rgb,
+        };
+        let r = detector.detect(&frame)?;
+        times[1] += r.timings.pre;
+        times[2] += r.timings.infer;
+        times[3] += r.timings.post;
+        tracing::debug!(%cell, detected = r.detected, confidence = r.confidence, "viewpoint");
+        rows.push(Row {
+            scene: scene.name.clone(),
+            row: cell.row,
+            col: cell.col,
+            elevation_deg: cell.elevation_deg(),
+            azimuth_deg: cell.azimuth_deg(),
+            position: hemisphere.relative_position(cell),
+            centre,
+            detected: r.detected,
+            confidence: f64::from(r.confidence),
+            max_score: f64::from(r.max_score),
+        });
+    }
+    Ok((rows, times))
+}
+
+/// Writes the data set CSV.
+pub fn write_csv(path: &Path, rows: &[Row]) -> anyhow::Result<()> {
+    let mut text = format!("{CSV_HEADER}\n");
+    for r in rows {
+        text.push_str(&r.to_csv());
+        text.push('\n');
+    }
+    std::fs::write(path, text).with_context(|| format!("writing {}", path.display()))
+}
+
+fn colour(v: f64) -> plotters::style::RGBColor {
+    // A perceptual-ish dark-blue → teal → yellow ramp.
+    let stops = [
+        (0.0, (68.0, 1.0, 84.0)),
+        (0.25, (59.0, 82.0, 139.0)),
+        (0.5, (33.0, 145.0, 140.0)),
+        (0.75, (94.0, 201.0, 98.0)),
+        (1.0, (253.0, 231.0, 37.0)),
+    ];
+    let v = v.clamp(0.0, 1.0);
+    let mut c = stops[4].1;
+    for w in stops.windows(2) {
+        if v <= w[1].0 {
+            let t = (v - w[0].0) / (w[1].0 - w[0].0);
+            let (a, b) = (w[0].1, w[1].1);
+            c = (
+                a.0 + (b.0 - a.0) * t,
+                a.1 + (b.1 - a.1) * t,
+                a.2 + (b.2 - a.2) * t,
+            );
+            break;
+        }
+    }
+    plotters::style::RGBColor(c.0 as u8, c.1 as u8, c.2 as u8)
+}
+
+/// Draws the confidence heat map: azimuth across, elevation up, one square per cell (the
+/// pole row repeats the pole's value), misses as grey with a cross; a colour bar on the right.
+/// No text, so no font is needed.
+pub fn write_heatmap(path: &Path, rows: &[Row]) -> anyhow::Result<()> {
+    use plotters::prelude::*;
+    let cell = 32u32;
+    let (gw, gh) = (AZIMUTH_COLUMNS as u32 * cell, ELEVATION_ROWS as u32 * cell);
+    let (w, h) = (gw + 90, gh + 40);
+    let mut value = vec![None; ELEVATION_ROWS * AZIMUTH_COLUMNS];
+    for r in rows {
+        if let Some(c) = Cell::new(usize::from(r.row), usize::from(r.col)) {
+            value[c.index()] = Some((r.detected, r.confidence));
+        }
+    }
+    let pole = ELEVATION_ROWS - 1;
+    let pole_value = value[pole * AZIMUTH_COLUMNS];
+    {
+        let root = BitMapBackend::new(path, (w, h)).into_drawing_area();
+        root.fill(&WHITE).map_err(|e| anyhow::anyhow!("{e}"))?;
+        for row in 0..ELEVATION_ROWS {
+            for col in 0..AZIMUTH_COLUMNS {
+                let v = if row == pole {
+                    pole_value
+                } else {
+                    value[row * AZIMUTH_COLUMNS + col]
+                };
+                let x0 = 20 + col as i32 * cell as i32;
+                let y0 = 20 + (ELEVATION_ROWS - 1 - row) as i32 * cell as i32;
+                let rect = [(x0, y0), (x0 + cell as i32 - 1, y0 + cell as i32 - 1)];
+                match v {
+                    Some((true, c)) => {
+                        root.draw(&Rectangle::new(rect, colour(c).filled()))
+                            .map_err(|e| anyhow::anyhow!("{e}"))?;
+                    }
+                    Some((false, _)) => {
+                        root.draw(&Rectangle::new(rect, RGBColor(200, 200, 200).filled()))
+                            .map_err(|e| anyhow::anyhow!("{e}"))?;
+                        let (x1, y1) = (x0 + cell as i32 - 1, y0 + cell as i32 - 1);
+                        root.draw(&PathElement::new(vec![(x0, y0), (x1, y1)], RED))
+                            .map_err(|e| anyhow::anyhow!("{e}"))?;
+                    }
+                    None => {}
+                }
+            }
+        }
+        for i in 0..gh {
+            let v = 1.0 - f64::from(i) / f64::from(gh - 1);
+            let y = 20 + i as i32;
+            root.draw(&Rectangle::new(
+                [(gw as i32 + 40, y), (gw as i32 + 60, y)],
+                colour(v).filled(),
+            ))
+            .map_err(|e| anyhow::anyhow!("{e}"))?;
+        }
+        root.present().map_err(|e| anyhow::anyhow!("{e}"))?;
+    }
+    Ok(())
+}
+
+/// Runs `aod collect`.
+pub fn run(args: Args) -> anyhow::Result<u8> {
+    let scene = SceneConfig::load(&args.scene)?;
+    let resolution = parse_resolution(&args.resolution)?;
+    let mut config = DetectorConfig::new(&args.model);
+    config.runtime = args.runtime.clone();
+    config.target_class = args.class.clone();
+    config.conf_threshold = args.conf;
+    let mut detector = YoloDetector::load(&config)
+        .with_context(|| format!("loading the detector {}", args.model.display()))?;
+    let (rows, times) = collect(&scene, resolution, &mut detector)?;
+    std::fs::create_dir_all(&args.out)
+        .with_context(|| format!("creating {}", args.out.display()))?;
+    let csv = args.out.join("dataset.csv");
+    let heatmap = args.out.join("heatmap.png");
+    write_csv(&csv, &rows)?;
+    write_heatmap(&heatmap, &rows).with_context(|| format!("writing {}", heatmap.display()))?;
+    let n = rows.len();
+    if n == 0 {
+        bail!("no viewpoints");
+    }
+    let detected: Vec<&Row> = rows.iter().filter(|r| r.detected).collect();
+    let best = rows
+        .iter()
+        .max_by(|a, b| a.confidence.total_cmp(&b.confidence))
+        .map_or((0.0, 0.0, 0.0), |r| {
+            (r.elevation_deg, r.azimuth_deg, r.confidence)
+        });
+    let ms = |d: Duration| d.as_secs_f64() * 1e3 / n as f64;
+    let summary = Summary {
+        scene: scene.name.clone(),
+        viewpoints: n,
+        detected: detected.len(),
+        mean_confidence: if detected.is_empty() {
+            0.0
+        } else {
+            detected.iter().map(|r| r.confidence).sum::<f64>() / detected.len() as f64
+        },
+        best,
+        render_ms: ms(times[0]),
+        pre_ms: ms(times[1]),
+        infer_ms: ms(times[2]),
+        post_ms: ms(times[3]),
+        csv,
+        heatmap,
+    };
+    if args.json {
+        println!("{}", serde_json::to_string_pretty(&summary)?);
+    } else {
+        println!(
+            "scene {}: {} viewpoints, brick detected at {} (mean confidence {:.3})",
+            summary.scene, summary.viewpoints, summary.detected, summary.mean_confidence
+        );
+        println!(
+            "best viewpoint: e {:.0}°, a {:.0}°, confidence {:.3}",
+            best.0, best.1, best.2
+        );
+        println!(
+            "per frame: render {:.2} ms, detect pre {:.2} ms, infer {:.2} ms, post {:.3} ms",
+            summary.render_ms, summary.pre_ms, summary.infer_ms, summary.post_ms
+        );
+        println!(
+            "wrote {} and {}",
+            summary.csv.display(),
+            summary.heatmap.display()
+        );
+    }
+    Ok(0)
+}
