@@ -1,1 +1,252 @@
-fn main() {}
+//! Benchmarks of the DCEE kernels: `cargo bench -p aod-stages --bench kernels`.
+//!
+//! - `update/{reweight,resample_move}/N`: one particle-filter update without resampling, and
+//!   with a forced systematic resampling + MH move, at N = 1 000, 10 000, 100 000 (cost linear
+//!   in N);
+//! - `history/resample_move/{10,1000}`: the same forced resample + move after 10 and after 1000
+//!   past measurements at N = 10 000 (cost independent of the history);
+//! - `plan/<method>`: one planning step of each planner at N = 10 000;
+//! - `step/dcee/N`: one estimate + plan step (DCEE) at the states of a real S1 run.
+//!
+//! Before criterion runs, the bench prints the per-step distribution (median, p90, mean) of
+//! real closed-loop steps — estimate + plan, one core — over S1 runs at N = 1 000, 10 000 and
+//! 100 000 (`AOD_BENCH_SKIP_STEPS=1` skips it, e.g. with `--test`).
+
+use aod_stages::domain::Action;
+use aod_stages::estimate::particle::{ParticleFilter, ParticleFilterConfig};
+use aod_stages::estimate::{Belief, Estimator};
+use aod_stages::plan::{self, PlanContext};
+use aod_stages::scenario::Scenario;
+use aod_stages::sensor::Measurement;
+use aod_stages::sim::RunSeeds;
+use criterion::{BatchSize, BenchmarkId, Criterion};
+use rand::SeedableRng;
+use rand_pcg::Pcg64Mcg;
+use std::hint::black_box;
+use std::path::Path;
+use std::time::Instant;
+
+fn s1() -> Scenario {
+    let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("../config/scenarios/s1.toml");
+    match Scenario::load(&path) {
+        Ok(s) => s,
+        Err(e) => {
+            eprintln!("{e}");
+            std::process::exit(2);
+        }
+    }
+}
+
+fn filter(s: &Scenario, n: usize, ess: f64) -> ParticleFilter {
+    let cfg = ParticleFilterConfig {
+        particles: n,
+        ess_threshold_fraction: ess,
+        mh_steps: 1,
+        seed: 11,
+    };
+    match ParticleFilter::from_scenario(&cfg, s) {
+        Ok(f) => f,
+        Err(e) => {
+            eprintln!("{e}");
+            std::process::exit(2);
+        }
+    }
+}
+
+/// Measurements along a fixed sweep of the grid (deterministic).
+fn measurements(s: &Scenario, count: usize) -> Vec<Measurement> {
+    let sensor = s.simulated_sensor();
+    let mut rng = Pcg64Mcg::seed_from_u64(5);
+    let mut cell = s.start;
+    (0..count)
+        .map(|k| {
+            let m = sensor.measure(cell, s.hemisphere.relative_position(cell), &mut rng);
+            cell = cell.apply(Action::ALL[1 + k % 4]);
+            m
+        })
+        .collect()
+}
+
+/// A filter that has seen `history` measurements (ordinary ESS threshold), then switched to
+/// the given threshold for the benchmarked update.
+fn prepared(s: &Scenario, n: usize, history: usize, ess: f64) -> (ParticleFilter, Measurement) {
+    let ms = measurements(s, history + 1);
+    let mut f = filter(s, n, 0.5);
+    for m in &ms[..history] {
+        f.update(m);
+    }
+    let mut state = f.state();
+    state.config.ess_threshold_fraction = ess;
+    let f = match ParticleFilter::restore(state) {
+        Ok(f) => f,
+        Err(e) => {
+            eprintln!("{e}");
+            std::process::exit(2);
+        }
+    };
+    (f, ms[history])
+}
+
+/// Per-step timings of real closed-loop DCEE runs on S1 (estimate + plan), one core.
+fn step_distribution(s: &Scenario, n: usize, runs: u64) -> (f64, f64, f64, usize) {
+    let sensor = s.simulated_sensor();
+    let mut times = Vec::new();
+    for run in 0..runs {
+        let seeds = RunSeeds::derive(1, "dcee", run);
+        let cfg = ParticleFilterConfig {
+            particles: n,
+            seed: seeds.filter,
+            ..ParticleFilterConfig::default()
+        };
+        let Ok(mut f) = ParticleFilter::from_scenario(&cfg, s) else {
+            return (0.0, 0.0, 0.0, 0);
+        };
+        let Ok(mut p) = plan::build("dcee", None, seeds.planner) else {
+            return (0.0, 0.0, 0.0, 0);
+        };
+        let mut rng = Pcg64Mcg::seed_from_u64(seeds.sensor);
+        let mut cell = s.start;
+        for _ in 0..100 {
+            if s.true_confidence(cell) >= s.file.threshold {
+                break;
+            }
+            let m = sensor.measure(cell, s.hemisphere.relative_position(cell), &mut rng);
+            let ctx = PlanContext {
+                hemisphere: &s.hemisphere,
+                basis: s.file.basis,
+                noise_variance: s.sensor.noise_variance,
+                current: cell,
+            };
+            let t = Instant::now();
+            f.update(&m);
+            let d = p.plan(&f, &ctx);
+            times.push(t.elapsed().as_secs_f64() * 1e6);
+            cell = d.target;
+        }
+    }
+    times.sort_by(f64::total_cmp);
+    let k = times.len();
+    if k == 0 {
+        return (0.0, 0.0, 0.0, 0);
+    }
+    let mean = times.iter().sum::<f64>() / k as f64;
+    (times[k / 2], times[(k * 9) / 10], mean, k)
+}
+
+fn benches(c: &mut Criterion) {
+    let s = s1();
+    let mut g = c.benchmark_group("update");
+    g.sample_size(20);
+    for n in [1_000, 10_000, 100_000] {
+        let (f, m) = prepared(&s, n, 10, 1e-9);
+        g.bench_with_input(BenchmarkId::new("reweight", n), &n, |b, _| {
+            b.iter_batched_ref(
+                || f.clone(),
+                |f| {
+                    f.update(black_box(&m));
+                },
+                BatchSize::LargeInput,
+            )
+        });
+        let (f, m) = prepared(&s, n, 10, 1.0);
+        g.bench_with_input(BenchmarkId::new("resample_move", n), &n, |b, _| {
+            b.iter_batched_ref(
+                || f.clone(),
+                |f| {
+                    f.update(black_box(&m));
+                },
+                BatchSize::LargeInput,
+            )
+        });
+    }
+    g.finish();
+
+    let mut g = c.benchmark_group("history");
+    g.sample_size(20);
+    for h in [10, 1000] {
+        let (f, m) = prepared(&s, 10_000, h, 1.0);
+        g.bench_with_input(BenchmarkId::new("resample_move", h), &h, |b, _| {
+            b.iter_batched_ref(
+                || f.clone(),
+                |f| {
+                    f.update(black_box(&m));
+                },
+                BatchSize::LargeInput,
+            )
+        });
+    }
+    g.finish();
+
+    let mut g = c.benchmark_group("plan");
+    g.sample_size(30);
+    let (f, _) = prepared(&s, 10_000, 15, 0.5);
+    let ctx = PlanContext {
+        hemisphere: &s.hemisphere,
+        basis: s.file.basis,
+        noise_variance: s.sensor.noise_variance,
+        current: s.start,
+    };
+    for method in plan::METHODS {
+        let Ok(mut p) = plan::build(method, None, 3) else {
+            continue;
+        };
+        g.bench_function(*method, |b| b.iter(|| black_box(p.plan(&f, &ctx))));
+    }
+    g.finish();
+
+    let mut g = c.benchmark_group("step");
+    g.sample_size(20);
+    for n in [1_000, 10_000, 100_000] {
+        // The states of one real run: measurement k applied to the state after k−1.
+        let ms = measurements(&s, 30);
+        let mut states = Vec::new();
+        let mut f = filter(&s, n, 0.5);
+        for m in &ms {
+            states.push((f.clone(), *m));
+            f.update(m);
+        }
+        let mut p = match plan::build("dcee", None, 1) {
+            Ok(p) => p,
+            Err(_) => continue,
+        };
+        let mut i = 0;
+        g.bench_with_input(BenchmarkId::new("dcee", n), &n, |b, _| {
+            b.iter_batched_ref(
+                || {
+                    i = (i + 1) % states.len();
+                    states[i].clone()
+                },
+                |(f, m)| {
+                    f.update(m);
+                    let ctx = PlanContext {
+                        hemisphere: &s.hemisphere,
+                        basis: s.file.basis,
+                        noise_variance: s.sensor.noise_variance,
+                        current: m.cell,
+                    };
+                    black_box(p.plan(f, &ctx));
+                    black_box(f.ess());
+                },
+                BatchSize::LargeInput,
+            )
+        });
+    }
+    g.finish();
+}
+
+fn main() {
+    let s = s1();
+    let quick = std::env::args().any(|a| a == "--test" || a == "--list");
+    if std::env::var_os("AOD_BENCH_SKIP_STEPS").is_none() && !quick {
+        println!("closed-loop DCEE steps on S1 (estimate + plan, one core):");
+        for (n, runs) in [(1_000, 20), (10_000, 20), (100_000, 3)] {
+            let (median, p90, mean, k) = step_distribution(&s, n, runs);
+            println!(
+                "  N = {n:>6}: median {median:8.1} us, p90 {p90:8.1} us, mean {mean:8.1} us over {k} steps"
+            );
+        }
+    }
+    let mut c = Criterion::default().configure_from_args();
+    benches(&mut c);
+    c.final_summary();
+}

@@ -169,21 +169,26 @@ fn moments_fixed<const D: usize>(
     mean: &mut [f64],
     cov: &mut [f64],
 ) {
-    let mut m = [0.0; D];
-    for (theta, &w) in thetas.chunks_exact(D).zip(weights) {
-        for k in 0..D {
-            m[k] += w * theta[k];
-        }
+    // One pass, shifted by a particle of the cloud (K): Σw(θ−K) and Σw(θ−K)(θ−K)ᵀ, then
+    // cov = S − (m−K)(m−K)ᵀ. With K inside the cloud |m − K| is of the order of the spread,
+    // so the subtraction loses no significant digits.
+    let first = weights.iter().position(|w| *w > 0.0).unwrap_or(0);
+    let mut k = [0.0; D];
+    if let Some(t) = thetas.get(first * D..(first + 1) * D) {
+        k.copy_from_slice(t);
     }
-    // Upper triangle, packed row by row.
+    let mut m = [0.0; D];
     let mut c = [[0.0; D]; D];
+    let mut total = 0.0;
     for (theta, &w) in thetas.chunks_exact(D).zip(weights) {
         if w == 0.0 {
             continue;
         }
+        total += w;
         let mut d = [0.0; D];
-        for k in 0..D {
-            d[k] = theta[k] - m[k];
+        for j in 0..D {
+            d[j] = theta[j] - k[j];
+            m[j] += w * d[j];
         }
         for i in 0..D {
             let wdi = w * d[i];
@@ -192,11 +197,16 @@ fn moments_fixed<const D: usize>(
             }
         }
     }
-    mean[..D].copy_from_slice(&m);
+    let inv = if total > 0.0 { 1.0 / total } else { 0.0 };
+    for j in 0..D {
+        m[j] *= inv;
+        mean[j] = k[j] + m[j];
+    }
     for i in 0..D {
         for j in i..D {
-            cov[i * D + j] = c[i][j];
-            cov[j * D + i] = c[i][j];
+            let v = c[i][j] * inv - m[i] * m[j];
+            cov[i * D + j] = v;
+            cov[j * D + i] = v;
         }
     }
 }

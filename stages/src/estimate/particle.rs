@@ -273,6 +273,9 @@ pub struct FilterState {
     pub log_weights: Vec<f64>,
     /// `n` weights, normalised (sum 1): `exp` of `log_weights` as the filter computed them.
     pub weights: Vec<f64>,
+    /// `n` values of log(prior × likelihood of the whole history) at each particle, kept
+    /// incrementally (the MH move's current densities).
+    pub log_targets: Vec<f64>,
     /// Gaussian sufficient statistics of the detections.
     pub stats: SufficientStats,
     /// Detection and miss counts per cell.
@@ -315,6 +318,7 @@ pub struct ParticleFilter {
     ess: f64,
     scratch: Vec<f64>,
     log_target: Vec<f64>,
+    scratch_lt: Vec<f64>,
 }
 
 /// SplitMix64 finaliser: a good 64-bit mix for deriving seeds.
@@ -383,7 +387,8 @@ impl ParticleFilter {
             cov: vec![0.0; dim * dim],
             ess: n as f64,
             scratch: Vec::new(),
-            log_target: Vec::new(),
+            log_target: vec![0.0; n],
+            scratch_lt: Vec::new(),
         };
         filter.refresh_moments();
         Ok(filter)
@@ -414,6 +419,7 @@ impl ParticleFilter {
             particles: self.particles.clone(),
             log_weights: self.log_weights.clone(),
             weights: self.weights.clone(),
+            log_targets: self.log_target.clone(),
             stats: self.stats.clone(),
             cells: self.cells.clone(),
             measurements: self.measurements,
@@ -446,6 +452,9 @@ impl ParticleFilter {
             return Err(FilterError::State(
                 "log_weights and weights disagree".into(),
             ));
+        }
+        if state.log_targets.len() != n || state.log_targets.iter().any(|v| v.is_nan()) {
+            return Err(FilterError::State("log_targets malformed".into()));
         }
         if state.stats.gram.len() != dim * dim
             || state.stats.cross.len() != dim
@@ -488,7 +497,8 @@ impl ParticleFilter {
             cov: vec![0.0; dim * dim],
             ess: 0.0,
             scratch: Vec::new(),
-            log_target: Vec::new(),
+            log_target: state.log_targets,
+            scratch_lt: Vec::new(),
         };
         filter.refresh_moments();
         Ok(filter)
@@ -599,6 +609,7 @@ impl ParticleFilter {
             6 => reweight_fixed::<6>(
                 &self.particles,
                 &mut self.log_weights,
+                &mut self.log_target,
                 phi,
                 outcome,
                 self.sensor,
@@ -606,6 +617,7 @@ impl ParticleFilter {
             _ => reweight_fixed::<20>(
                 &self.particles,
                 &mut self.log_weights,
+                &mut self.log_target,
                 phi,
                 outcome,
                 self.sensor,
@@ -629,6 +641,15 @@ impl ParticleFilter {
             }
         }
         std::mem::swap(&mut self.particles, &mut self.scratch);
+        self.scratch_lt.resize(n, 0.0);
+        let mut out = 0;
+        for (i, &k) in counts.iter().enumerate() {
+            for _ in 0..k {
+                self.scratch_lt[out] = self.log_target[i];
+                out += 1;
+            }
+        }
+        std::mem::swap(&mut self.log_target, &mut self.scratch_lt);
         let lw = -(n as f64).ln();
         self.log_weights.fill(lw);
         self.weights.fill(1.0 / n as f64);
@@ -645,7 +666,6 @@ impl ParticleFilter {
             sensor: self.sensor,
             bounds: &self.bounds,
         };
-        self.log_target.resize(n, 0.0);
         let steps = self.config.mh_steps;
         let accepted = match dim {
             6 => move_fixed::<6>(
@@ -804,6 +824,7 @@ pub fn mh_sweep<F: Fn(&[f64]) -> f64, R: Rng>(
 fn reweight_fixed<const D: usize>(
     particles: &[f64],
     log_weights: &mut [f64],
+    log_target: &mut [f64],
     phi: &[f64],
     outcome: Outcome,
     sensor: SensorModel,
@@ -815,7 +836,11 @@ fn reweight_fixed<const D: usize>(
     match outcome {
         Outcome::Detected { confidence } => {
             let k = -0.5 / sensor.noise_variance;
-            for (theta, lw) in particles.chunks_exact(D).zip(log_weights.iter_mut()) {
+            for ((theta, lw), lt) in particles
+                .chunks_exact(D)
+                .zip(log_weights.iter_mut())
+                .zip(log_target.iter_mut())
+            {
                 let mut c = 0.0;
                 for j in 0..D {
                     c += f[j] * theta[j];
@@ -826,16 +851,23 @@ fn reweight_fixed<const D: usize>(
                     ll += sensor.detection.probability(c).max(1e-300).ln();
                 }
                 *lw += ll;
+                *lt += ll;
                 max = max.max(*lw);
             }
         }
         Outcome::Missed => {
-            for (theta, lw) in particles.chunks_exact(D).zip(log_weights.iter_mut()) {
+            for ((theta, lw), lt) in particles
+                .chunks_exact(D)
+                .zip(log_weights.iter_mut())
+                .zip(log_target.iter_mut())
+            {
                 let mut c = 0.0;
                 for j in 0..D {
                     c += f[j] * theta[j];
                 }
-                *lw += sensor.log_likelihood(Outcome::Missed, c);
+                let ll = sensor.log_likelihood(Outcome::Missed, c);
+                *lw += ll;
+                *lt += ll;
                 max = max.max(*lw);
             }
         }
@@ -844,7 +876,9 @@ fn reweight_fixed<const D: usize>(
 }
 
 /// `steps` MH sweeps with dimension `D` known at compile time (same kernel as
-/// [`mh_sweep`]); fills `log_target` first. Returns the accepted count.
+/// [`mh_sweep`]). `log_target` holds the current particles' densities (the filter keeps
+/// them incrementally: each update adds the particle's log-likelihood). Returns the
+/// accepted count.
 fn move_fixed<const D: usize>(
     particles: &mut [f64],
     log_target: &mut [f64],
@@ -857,12 +891,7 @@ fn move_fixed<const D: usize>(
     for i in 0..D {
         l[i][..=i].copy_from_slice(&chol[i * D..i * D + i + 1]);
     }
-    let gram = target.packed_gram::<D>();
-    for (theta, lt) in particles.chunks_exact(D).zip(log_target.iter_mut()) {
-        let mut t = [0.0; D];
-        t.copy_from_slice(theta);
-        *lt = target.log_density_fixed(&t, &gram);
-    }
+    let gram = target.packed::<D>();
     let mut accepted = 0;
     for _ in 0..steps {
         for (theta, lt) in particles.chunks_exact_mut(D).zip(log_target.iter_mut()) {
@@ -892,6 +921,15 @@ fn move_fixed<const D: usize>(
 }
 
 /// Prior × history likelihood in θ, evaluated in a time independent of the history length.
+/// The pre-scaled Gaussian part of the history and the prior box, for dimension `D`.
+struct Packed<const D: usize> {
+    a: [[f64; D]; D],
+    b: [f64; D],
+    k: f64,
+    lo: [f64; D],
+    hi: [f64; D],
+}
+
 struct HistoryTarget<'a> {
     stats: &'a SufficientStats,
     cells: &'a CellCounts,
@@ -900,36 +938,45 @@ struct HistoryTarget<'a> {
 }
 
 impl HistoryTarget<'_> {
-    /// `G` as `[[f64; D]; D]` with the off-diagonal doubled in the upper triangle, so that
-    /// `θᵀGθ = Σᵢ θᵢ Σⱼ≥ᵢ Ĝᵢⱼ θⱼ`.
-    fn packed_gram<const D: usize>(&self) -> [[f64; D]; D] {
-        let mut g = [[0.0; D]; D];
+    /// The Gaussian part pre-scaled for dimension `D`: `−½(θᵀGθ − 2cᵀθ + s)/σ²` as
+    /// `k + Σᵢ θᵢ (bᵢ + Σⱼ≥ᵢ Aᵢⱼ θⱼ)`, with the off-diagonal of A doubled, plus the bounds.
+    fn packed<const D: usize>(&self) -> Packed<D> {
+        let w = -0.5 / self.sensor.noise_variance;
+        let mut p = Packed {
+            a: [[0.0; D]; D],
+            b: [0.0; D],
+            k: w * self.stats.sum_sq,
+            lo: [0.0; D],
+            hi: [0.0; D],
+        };
         for i in 0..D {
-            g[i][i] = self.stats.gram[i * D + i];
+            p.a[i][i] = w * self.stats.gram[i * D + i];
             for j in i + 1..D {
-                g[i][j] = 2.0 * self.stats.gram[i * D + j];
+                p.a[i][j] = 2.0 * w * self.stats.gram[i * D + j];
             }
+            p.b[i] = -2.0 * w * self.stats.cross[i];
+            (p.lo[i], p.hi[i]) = self.bounds[i];
         }
-        g
+        p
     }
 
     #[inline]
-    fn log_density_fixed<const D: usize>(&self, theta: &[f64; D], gram: &[[f64; D]; D]) -> f64 {
+    fn log_density_fixed<const D: usize>(&self, theta: &[f64; D], p: &Packed<D>) -> f64 {
+        let mut out = false;
         for k in 0..D {
-            let (lo, hi) = self.bounds[k];
-            if theta[k] < lo || theta[k] > hi {
-                return f64::NEG_INFINITY;
-            }
+            out |= theta[k] < p.lo[k] || theta[k] > p.hi[k];
         }
-        let mut q = 0.0;
+        if out {
+            return f64::NEG_INFINITY;
+        }
+        let mut l = p.k;
         for i in 0..D {
-            let mut s = -2.0 * self.stats.cross[i];
+            let mut s = p.b[i];
             for j in i..D {
-                s += gram[i][j] * theta[j];
+                s += p.a[i][j] * theta[j];
             }
-            q += theta[i] * s;
+            l += theta[i] * s;
         }
-        let mut l = -0.5 * q / self.sensor.noise_variance;
         if self.sensor.detection.can_miss() {
             l += self.detection_terms(theta);
         }
@@ -960,7 +1007,8 @@ impl HistoryTarget<'_> {
         {
             return f64::NEG_INFINITY;
         }
-        let mut l = -0.5 * self.stats.quadratic(theta) / self.sensor.noise_variance;
+        let mut l =
+            -0.5 * (self.stats.quadratic(theta) + self.stats.sum_sq) / self.sensor.noise_variance;
         if self.sensor.detection.can_miss() {
             l += self.detection_terms(theta);
         }
@@ -1212,16 +1260,27 @@ mod tests {
             sensor: f.sensor,
             bounds: &f.bounds,
         };
-        let gram = target.packed_gram::<6>();
+        let gram = target.packed::<6>();
         for theta in f.particle_values().chunks_exact(6) {
             let t: [f64; 6] = theta.try_into().unwrap();
-            let (a, b) = (target.log_density(theta), target.log_density_fixed(&t, &gram));
+            let (a, b) = (
+                target.log_density(theta),
+                target.log_density_fixed(&t, &gram),
+            );
             assert!((a - b).abs() < 1e-9 * (1.0 + a.abs()), "{a} vs {b}");
         }
         assert_eq!(
             target.log_density(&[5.0; 6]),
             target.log_density_fixed(&[5.0; 6], &gram)
         );
+        // The incrementally kept densities are the full-history densities.
+        for (theta, lt) in f.particle_values().chunks_exact(6).zip(&f.log_target) {
+            let a = target.log_density(theta);
+            assert!(
+                (a - lt).abs() < 1e-8 * (1.0 + a.abs()),
+                "{a} vs cached {lt}"
+            );
+        }
     }
 
     #[test]
