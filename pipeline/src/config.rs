@@ -65,6 +65,34 @@ pub struct IpcConfig {
     /// How often an idle stage publishes a heartbeat, milliseconds.
     #[serde(default = "default_heartbeat_ms")]
     pub heartbeat_ms: u64,
+    /// How the stages are connected (`aod bench` compares them; `aod run` speaks
+    /// `iceoryx2` only).
+    #[serde(default)]
+    pub transport: TransportKind,
+}
+
+/// How the stage processes are connected (`[ipc] transport`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Default, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum TransportKind {
+    /// iceoryx2 shared memory, written in place: zero-copy.
+    #[default]
+    Iceoryx2,
+    /// iceoryx2, but every slice is filled into a buffer and then copied into the sample.
+    Iceoryx2Memcpy,
+    /// Unix domain sockets, serialised and copied ([`crate::uds`]).
+    Uds,
+}
+
+impl TransportKind {
+    /// The name reports use (`zero-copy`, `iceoryx2-memcpy`, `uds-copy`).
+    pub fn label(self) -> &'static str {
+        match self {
+            TransportKind::Iceoryx2 => "zero-copy",
+            TransportKind::Iceoryx2Memcpy => "iceoryx2-memcpy",
+            TransportKind::Uds => "uds-copy",
+        }
+    }
 }
 
 fn default_root() -> PathBuf {
@@ -87,6 +115,7 @@ impl Default for IpcConfig {
             prefix: default_prefix(),
             service_prefix: default_service_prefix(),
             heartbeat_ms: default_heartbeat_ms(),
+            transport: TransportKind::default(),
         }
     }
 }
@@ -318,6 +347,10 @@ pub struct PipelineFile {
     pub seed: u64,
     /// The run ends after this many measurements at the latest.
     pub max_steps: u64,
+    /// Whether the run ends when a measured confidence reaches the scenario's threshold
+    /// (`false`: always run `max_steps`, e.g. to measure latency).
+    #[serde(default = "default_true")]
+    pub stop_at_target: bool,
     /// Shared memory.
     #[serde(default)]
     pub ipc: IpcConfig,
@@ -334,6 +367,10 @@ pub struct PipelineFile {
     pub plan: PlanConfig,
     /// The arm stage.
     pub arm: ArmConfig,
+}
+
+fn default_true() -> bool {
+    true
 }
 
 fn default_seed() -> u64 {
@@ -562,5 +599,105 @@ impl PipelineConfig {
     pub fn frame_geometry(&self) -> Option<aod_stages::stage::capture::FrameGeometry> {
         let c = &self.file.capture;
         aod_stages::stage::capture::FrameGeometry::new(c.width, c.height, c.hfov_deg)
+    }
+}
+
+#[cfg(test)]
+#[allow(clippy::unwrap_used, clippy::expect_used, clippy::panic)]
+mod tests {
+    use super::*;
+
+    fn shipped(name: &str) -> PipelineConfig {
+        let path = Path::new(env!("CARGO_MANIFEST_DIR"))
+            .join("../config")
+            .join(name);
+        PipelineConfig::load(&path).unwrap_or_else(|e| panic!("{e}"))
+    }
+
+    #[test]
+    fn shipped_configs_load() {
+        let m = shipped("mock.toml");
+        assert_eq!(m.scenario.name(), "s1");
+        assert_eq!((m.file.capture.width, m.file.capture.height), (1280, 720));
+        assert_eq!(m.frame_geometry().unwrap().len(), 1280 * 720 * 5);
+        assert_eq!(m.file.supervisor.restart, RestartPolicy::OnFailure);
+        assert!(m.file.stop_at_target);
+        assert_eq!(m.filter_config().particles, 10_000);
+        let b = shipped("bench.toml");
+        assert!(!b.file.stop_at_target);
+        assert_ne!(b.file.ipc.prefix, m.file.ipc.prefix);
+    }
+
+    fn error(edit: impl FnOnce(&mut toml::Table)) -> String {
+        let dir = tempfile::tempdir().unwrap();
+        let src = Path::new(env!("CARGO_MANIFEST_DIR")).join("../config/mock.toml");
+        let mut t: toml::Table = toml::from_str(&std::fs::read_to_string(&src).unwrap()).unwrap();
+        let scenario = src.parent().unwrap().join("scenarios/s1.toml");
+        t.insert("scenario".into(), scenario.display().to_string().into());
+        edit(&mut t);
+        let path = dir.path().join("bad.toml");
+        std::fs::write(&path, toml::to_string(&t).unwrap()).unwrap();
+        match PipelineConfig::load(&path) {
+            Ok(_) => panic!("accepted: {t:?}"),
+            Err(e) => e.to_string(),
+        }
+    }
+
+    #[test]
+    fn bad_configs_name_the_file_and_the_field() {
+        let table = |t: &mut toml::Table, k: &str| t[k].as_table_mut().unwrap().clone();
+        let e = error(|t| {
+            t.insert("bogus".into(), 1.into());
+        });
+        assert!(e.contains("bad.toml") && e.contains("bogus"), "{e}");
+        let e = error(|t| {
+            t.insert("max_steps".into(), 0.into());
+        });
+        assert!(e.contains("`max_steps`"), "{e}");
+        let e = error(|t| {
+            let mut a = table(t, "arm");
+            a.insert("move_time_ms".into(), (-1.0).into());
+            t.insert("arm".into(), a.into());
+        });
+        assert!(e.contains("`arm.move_time_ms`"), "{e}");
+        let e = error(|t| {
+            let mut p = table(t, "plan");
+            p.insert("planner".into(), "magic".into());
+            t.insert("plan".into(), p.into());
+        });
+        assert!(e.contains("`plan.planner`"), "{e}");
+        let e = error(|t| {
+            let mut c = table(t, "capture");
+            c.insert("backend".into(), "realsense9".into());
+            t.insert("capture".into(), c.into());
+        });
+        assert!(e.contains("backend"), "{e}");
+        let e = error(|t| {
+            let mut c = table(t, "capture");
+            let mut h = c["host"].as_table().unwrap().clone();
+            h.insert("rt_priority".into(), 120.into());
+            c.insert("host".into(), h.into());
+            t.insert("capture".into(), c.into());
+        });
+        assert!(e.contains("`capture.host.rt_priority`"), "{e}");
+        let e = error(|t| {
+            let mut i = table(t, "ipc");
+            i.insert("root".into(), "relative/dir".into());
+            t.insert("ipc".into(), i.into());
+        });
+        assert!(e.contains("`ipc.root`"), "{e}");
+        let e = error(|t| {
+            t.insert("scenario".into(), "/no/such/scenario.toml".into());
+        });
+        assert!(
+            e.contains("`scenario`") && e.contains("scenario.toml"),
+            "{e}"
+        );
+        let e = error(|t| {
+            let mut s = table(t, "estimate");
+            s.insert("ess_threshold_fraction".into(), 1.5.into());
+            t.insert("estimate".into(), s.into());
+        });
+        assert!(e.contains("`estimate.ess_threshold_fraction`"), "{e}");
     }
 }

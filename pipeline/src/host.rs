@@ -635,3 +635,132 @@ pub fn run_plan<T: Transport>(
     beat.send(&c, true)?;
     Ok(c)
 }
+
+#[cfg(test)]
+#[allow(clippy::unwrap_used, clippy::expect_used, clippy::panic)]
+mod tests {
+    use super::*;
+    use crate::inproc::Bus;
+    use crate::msg::SCHEMA_VERSION;
+    use aod_stages::estimate::particle::{ParticleFilter, ParticleFilterConfig};
+    use aod_stages::reward::Basis;
+    use aod_stages::sensor::{DetectionModel, SensorModel};
+
+    fn timing() -> HostTiming {
+        HostTiming {
+            deadline: Duration::from_secs(1),
+            heartbeat: Duration::from_millis(5),
+        }
+    }
+
+    fn detection(seq: u64, schema: u32, h: &Hemisphere) -> DetectionMsg {
+        let cell = Cell::new(5, 11).unwrap();
+        let p = h.relative_position(cell);
+        let mut header = Header::next(None, StageId::Detect, seq, seq - 1);
+        header.schema = schema;
+        DetectionMsg {
+            header,
+            position: [p.x, p.y, p.z],
+            row: cell.row,
+            col: cell.col,
+            detected: 1,
+            confidence: 0.3,
+            ..DetectionMsg::default()
+        }
+    }
+
+    #[test]
+    fn estimate_host_applies_each_detection_once_and_refuses_foreign_schemas() {
+        let h = Hemisphere::new(3.0, Vector3::zeros()).unwrap();
+        let cfg = ParticleFilterConfig {
+            particles: 200,
+            seed: 1,
+            ..ParticleFilterConfig::default()
+        };
+        let sensor = SensorModel {
+            noise_variance: 0.5,
+            detection: DetectionModel::ALWAYS,
+        };
+        let filter = ParticleFilter::new(&cfg, Basis::Reduced, &[(-3.0, 3.0); 6], sensor).unwrap();
+        let logic = EstimateStage::new(Box::new(filter), Basis::Reduced, h);
+        let mut bus = Bus::new();
+        let mut w = bus.waiter().unwrap();
+        let mut beliefs = bus
+            .slice_receiver::<BeliefHeader, f64>(Service::Belief, &mut w)
+            .unwrap();
+        let mut tx = bus.sender::<DetectionMsg>(Service::Detection).unwrap();
+        let mut stage_bus = bus.clone();
+        let mut beats = bus
+            .receiver::<HeartbeatMsg>(Service::Heartbeat, &mut w)
+            .unwrap();
+        let handle = std::thread::spawn(move || run_estimate(&mut stage_bus, logic, timing()));
+        // The stage's first heartbeat says its ports are up.
+        let up = Instant::now();
+        while beats.try_recv().unwrap().is_none() {
+            assert!(
+                up.elapsed() < Duration::from_secs(30),
+                "stage never came up"
+            );
+            w.wait(Duration::from_millis(50)).unwrap();
+        }
+        for d in [
+            detection(1, SCHEMA_VERSION, &h),
+            detection(1, SCHEMA_VERSION, &h),
+            detection(2, SCHEMA_VERSION + 1, &h),
+            detection(3, SCHEMA_VERSION, &h),
+        ] {
+            tx.send(&d).unwrap();
+        }
+        let mut got = Vec::new();
+        let start = Instant::now();
+        while got.len() < 2 && start.elapsed() < Duration::from_secs(30) {
+            w.wait(Duration::from_millis(50)).unwrap();
+            while let Some(b) = beliefs.try_recv().unwrap() {
+                let bh = *b.header();
+                assert_eq!(b.payload().len(), 200 * 6 + 200);
+                let weights: f64 = b.payload()[1200..].iter().sum();
+                assert!((weights - 1.0).abs() < 1e-9);
+                got.push(bh);
+            }
+        }
+        bus.stop();
+        let c = handle.join().unwrap().unwrap();
+        assert_eq!(got.len(), 2, "{got:?}");
+        assert_eq!(
+            (got[0].last_detection_seq, got[0].detections_applied),
+            (1, 1)
+        );
+        assert_eq!(
+            (got[1].last_detection_seq, got[1].detections_applied),
+            (3, 2)
+        );
+        assert!(got[1].header.stamp(StageId::Estimate).recv_ns > 0);
+        assert_eq!((c.processed, c.sent, c.refused), (2, 2, 1));
+    }
+
+    #[test]
+    fn frames_are_checked_against_their_header() {
+        let mut h = FrameHeader {
+            width: 4,
+            height: 2,
+            pixel_format: PIXEL_FORMAT_RGB8_Z16,
+            stride: 12,
+            depth_offset: 24,
+            ..FrameHeader::default()
+        };
+        let payload = vec![0u8; 24 + 16];
+        let v = frame_view(&h, &payload).unwrap();
+        assert_eq!((v.rgb.len(), v.depth.len()), (24, 16));
+        assert!(frame_view(&h, &payload[..39]).is_err());
+        h.pixel_format = 7;
+        assert!(
+            frame_view(&h, &payload)
+                .unwrap_err()
+                .contains("pixel format")
+        );
+        h.pixel_format = PIXEL_FORMAT_RGB8_Z16;
+        h.stride = u32::MAX;
+        h.height = u32::MAX;
+        assert!(frame_view(&h, &payload).is_err());
+    }
+}

@@ -15,3 +15,4 @@ pub mod port;
 pub mod rt;
 pub mod run;
 pub mod stages;
+pub mod uds;

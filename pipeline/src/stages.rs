@@ -152,7 +152,11 @@ pub fn run_stage<T: Transport>(
                 aod_stages::plan::build(&p.planner, p.variant.as_deref(), seed(config, stage))
                     .map_err(|e| build(e.to_string()))?;
             let rule = StopRule {
-                threshold: s.file.threshold,
+                threshold: if config.file.stop_at_target {
+                    s.file.threshold
+                } else {
+                    f64::INFINITY
+                },
                 max_steps: config.file.max_steps,
             };
             let logic = PlanStage::new(planner, h, s.file.basis, s.sensor.noise_variance, rule);
