@@ -2,6 +2,8 @@
 //! the scenario it names passes the command gate with its hand-eye transform (the template's
 //! workspace fits its hemisphere).
 
+#![allow(clippy::unwrap_used, clippy::expect_used, clippy::panic)]
+
 use aod_stages::arm::ArmError;
 use aod_stages::domain::Hemisphere;
 use aod_stages::pose::{camera_pose, tcp_pose};

@@ -1,5 +1,7 @@
 //! `aod mock-ur` as a real process, the UR client against it, and `aod check` against it.
 
+#![allow(clippy::unwrap_used, clippy::expect_used, clippy::panic)]
+
 use aod_stages::arm::{ArmDriver, TcpPose};
 use aod_stages::ur::{UrConfig, UrDriver};
 use std::io::{BufRead, BufReader};

@@ -1,6 +1,8 @@
 //! deploy/: the systemd units start commands this binary has, with flags it accepts, keep
 //! shared memory (RemoveIPC=no, no private /tmp), and name the config path install.sh writes.
 
+#![allow(clippy::unwrap_used, clippy::expect_used, clippy::panic)]
+
 use std::path::Path;
 use std::process::Command;
 

@@ -1,6 +1,8 @@
 //! The arm stage (`aod_stages::stage::arm::ArmStage`) driving the real UR client against an
 //! in-process mock controller: viewpoint → TCP pose → URScript → RTDE → settled.
 
+#![allow(clippy::unwrap_used, clippy::expect_used, clippy::panic)]
+
 use aod_hw_mocks::ur_mock::{Fault, MockUrConfig, MockedUrDriver};
 use aod_stages::arm::{ArmError, SafetyStatus};
 use aod_stages::domain::{Action, Hemisphere};

@@ -1,6 +1,8 @@
 //! The UR client (`aod_stages::ur`) against the mock controller over loopback: every command,
 //! every fault. Each test runs under a watchdog; loops are bounded by poll counts.
 
+#![allow(clippy::unwrap_used, clippy::expect_used, clippy::panic)]
+
 use aod_hw_mocks::ur_mock::{Fault, MockUrConfig, MockUrController, MockUrHandle, MockUrPorts};
 use aod_stages::arm::{ArmDriver, ArmError, ArmStatus, SafetyStatus, TcpPose};
 use aod_stages::pose::{HandEye, pose_distance};

@@ -1,6 +1,8 @@
 //! At the send boundary: no sequence of planner outputs makes the client send a pose outside
 //! the workspace or a move over the limits. Checked on what the mock controller received.
 
+#![allow(clippy::unwrap_used, clippy::expect_used, clippy::panic)]
+
 use aod_hw_mocks::ur_mock::{MockUrConfig, MockUrController};
 use aod_stages::arm::{ArmDriver, TcpPose};
 use aod_stages::domain::{Cell, Hemisphere};

@@ -1,6 +1,8 @@
 //! The mock controller's wire formats, spoken to with raw sockets, and its robustness against
 //! garbage: whatever arrives, it answers new clients afterwards.
 
+#![allow(clippy::unwrap_used, clippy::expect_used, clippy::panic)]
+
 use aod_hw_mocks::ur_mock::{MockUrConfig, MockUrController, MockUrHandle};
 use aod_stages::ur::rtde::{ClientMessage, ServerMessage, read_packet};
 use proptest::prelude::*;
@@ -177,6 +179,17 @@ fn secondary_sends_a_version_message_and_rejects_what_it_cannot_parse() {
     assert!(scripts[1].rejected.is_some());
     assert!(scripts[2].rejected.is_none(), "{:?}", scripts[2]);
     assert!(m.is_moving());
+    s.write_all(b"stopl(popup(\"x\"))\nstopl(2.0)\n").unwrap();
+    for _ in 0..2000 {
+        if m.scripts().len() >= 5 {
+            break;
+        }
+        std::thread::sleep(Duration::from_millis(1));
+    }
+    let scripts = m.scripts();
+    assert!(scripts[3].rejected.is_some(), "{:?}", scripts[3]);
+    assert!(scripts[4].rejected.is_none(), "{:?}", scripts[4]);
+    assert!(!m.is_moving(), "stopl halts the robot");
 }
 
 #[test]

@@ -163,6 +163,7 @@ pub fn pose_distance(a: &TcpPose, b: &TcpPose) -> (f64, f64) {
 }
 
 #[cfg(test)]
+#[allow(clippy::unwrap_used, clippy::expect_used, clippy::panic)]
 mod tests {
     use super::*;
     use proptest::prelude::*;

@@ -60,15 +60,20 @@ fn handle_line(shared: &Shared, line: &str) {
     if line.is_empty() {
         return;
     }
-    if let Some(rest) = line
+    // `stopl(a)` / `stopj(a)` with a numeric deceleration: halt.
+    let stop_arg = line
         .strip_prefix("stopl(")
         .or_else(|| line.strip_prefix("stopj("))
+        .and_then(|r| r.strip_suffix(')'));
+    if let Some(arg) = stop_arg
+        && arg
+            .trim()
+            .parse::<f64>()
+            .is_ok_and(|a| a.is_finite() && a > 0.0)
     {
-        if rest.ends_with(')') {
-            shared.with_sim(|s, now| s.halt(now));
-            shared.record_script(line, None);
-            return;
-        }
+        shared.with_sim(|s, now| s.halt(now));
+        shared.record_script(line, None);
+        return;
     }
     match parse_move(line) {
         Ok(cmd) => match shared.with_sim(|s, now| s.start_move(&cmd, now)) {

@@ -742,6 +742,7 @@ impl ArmDriver for UrDriver {
 }
 
 #[cfg(test)]
+#[allow(clippy::unwrap_used, clippy::expect_used, clippy::panic)]
 mod tests {
     use super::*;
     use crate::ur::rtde::encode_data;

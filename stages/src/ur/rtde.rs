@@ -761,6 +761,7 @@ pub fn decode_data(payload: &[u8], types: &[RtdeType]) -> Result<Vec<Value>, Rtd
 }
 
 #[cfg(test)]
+#[allow(clippy::unwrap_used, clippy::expect_used, clippy::panic)]
 mod tests {
     use super::*;
     use proptest::prelude::*;

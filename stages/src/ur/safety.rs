@@ -210,6 +210,7 @@ impl CommandGate {
 }
 
 #[cfg(test)]
+#[allow(clippy::unwrap_used, clippy::expect_used, clippy::panic)]
 mod tests {
     use super::*;
     use crate::domain::{Cell, Hemisphere};

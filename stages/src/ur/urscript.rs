@@ -183,6 +183,7 @@ pub fn parse_move(line: &str) -> Result<MoveCommand, ScriptError> {
 }
 
 #[cfg(test)]
+#[allow(clippy::unwrap_used, clippy::expect_used, clippy::panic)]
 mod tests {
     use super::*;
     use proptest::prelude::*;
