@@ -153,3 +153,47 @@ fn arm_stage_reports_a_protective_stop_from_the_controller() {
     rx.recv_timeout(Duration::from_secs(60))
         .expect("watchdog: the arm stage run hung or panicked");
 }
+
+#[test]
+fn proposed_pipeline_tables_walk_s1_viewpoints() {
+    let (tx, rx) = std::sync::mpsc::channel();
+    std::thread::spawn(move || {
+        let path =
+            std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/data/mock_ur_arm.toml");
+        let root: toml::Table = toml::from_str(&std::fs::read_to_string(path).unwrap()).unwrap();
+        let arm = &root["arm"];
+        let ur: UrConfig = arm["ur"].clone().try_into().unwrap();
+        ur.validate().unwrap();
+        let mock: MockUrConfig = arm["mock_ur"].clone().try_into().unwrap();
+        let tolerance = arm["workspace_tolerance"].as_float().unwrap();
+        // S1: radius 3 at the origin, start at (e 45°, a 198°).
+        let h = Hemisphere::new(3.0, Vector3::zeros()).unwrap();
+        let he = ur.hand_eye.isometry().unwrap();
+        let mut cell = h.cell_at_degrees(45.0, 198.0);
+        let driver =
+            MockedUrDriver::spawn(&mock, &ur, Some(viewpoint_pose(&h, cell, &he))).unwrap();
+        let mut stage = ArmStage::new(Box::new(driver), Workspace::around(&h, tolerance));
+        poll_until_settled(&mut stage);
+        for (seq, action) in [
+            Action::Right,
+            Action::Right,
+            Action::Up,
+            Action::Down,
+            Action::Left,
+        ]
+        .into_iter()
+        .enumerate()
+        {
+            cell = cell.apply(action);
+            let target = viewpoint_pose(&h, cell, &he);
+            let seq = seq as u64 + 1;
+            stage.command(seq, &target, StopReason::Continue).unwrap();
+            let s = poll_until_settled(&mut stage);
+            assert_eq!(s.last_command_seq, seq);
+            assert!(aod_stages::pose::pose_distance(&s.pose, &target).0 < 0.001);
+        }
+        tx.send(()).unwrap();
+    });
+    rx.recv_timeout(Duration::from_secs(60))
+        .expect("watchdog: the arm stage run hung or panicked");
+}
