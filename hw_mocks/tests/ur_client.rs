@@ -419,3 +419,35 @@ fn unreachable_controller_is_disconnected() {
         assert!(matches!(e, ArmError::Disconnected(_)), "{e}");
     });
 }
+
+#[test]
+fn reconnects_wait_for_the_backoff() {
+    watchdog(30, || {
+        let m = mock(true);
+        let mut cfg = config(m.ports());
+        // A long first wait: no second attempt can be due during this test.
+        cfg.backoff = Backoff {
+            initial_s: 20.0,
+            max_s: 40.0,
+        };
+        let mut d = UrDriver::connect(&cfg).unwrap();
+        first_status(&mut d);
+        m.shutdown();
+        let e = poll_until(&mut d, 500, |r| r.is_err()).unwrap_err();
+        assert!(matches!(e, ArmError::Disconnected(_)), "{e}");
+        assert_eq!(d.reconnect_failures(), 1);
+        for _ in 0..100 {
+            let e = d.poll().unwrap_err();
+            assert!(
+                matches!(&e, ArmError::Disconnected(s) if s.contains("reconnecting in")),
+                "{e}"
+            );
+        }
+        assert_eq!(
+            d.reconnect_failures(),
+            1,
+            "no attempt before the backoff is over"
+        );
+        assert!(!d.is_connected());
+    });
+}

@@ -515,6 +515,12 @@ impl UrDriver {
         &self.config
     }
 
+    /// Consecutive failed connection attempts since the last good connection (the backoff
+    /// doubles with each, up to `backoff.max_s`).
+    pub fn reconnect_failures(&self) -> u32 {
+        self.failures
+    }
+
     /// Whether the driver holds live connections.
     pub fn is_connected(&self) -> bool {
         self.link.is_some()
