@@ -15,7 +15,7 @@
 //! `distance.{png,svg}`, `variance.{png,svg}`, `trajectory.{png,svg}` and
 //! `confidence_map.{png,svg}`.
 
-mod plot;
+pub(crate) mod plot;
 
 use anyhow::{Context, bail};
 use aod_stages::plan;
@@ -331,6 +331,7 @@ pub fn run(args: Args) -> anyhow::Result<u8> {
 }
 
 #[cfg(test)]
+#[allow(clippy::unwrap_used, clippy::expect_used, clippy::panic)]
 mod tests {
     use super::*;
 

@@ -30,7 +30,7 @@ pub struct Cell {
 impl Cell {
     /// A cell, or `None` when the row or column is off the grid.
     pub fn new(row: usize, col: usize) -> Option<Self> {
-        (row < ELEVATION_ROWS && col < AZIMUTH_COLUMNS).then(|| Cell {
+        (row < ELEVATION_ROWS && col < AZIMUTH_COLUMNS).then_some(Cell {
             row: row as u8,
             col: col as u8,
         })
@@ -212,6 +212,7 @@ impl Hemisphere {
 }
 
 #[cfg(test)]
+#[allow(clippy::unwrap_used, clippy::expect_used, clippy::panic)]
 mod tests {
     use super::*;
     use proptest::prelude::*;

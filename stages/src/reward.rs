@@ -250,12 +250,11 @@ impl RewardModel {
             let phi = k as f64 * 2.399_963_229_728_653;
             let dir = Vector3::new(r * phi.cos(), r * phi.sin(), z);
             for s in starts {
-                if let Some(root) = self.newton(dir * (s * scale), scale) {
-                    if root.norm() > 1e-6 * scale
-                        && !roots.iter().any(|r| (r - root).norm() < 1e-6 * scale)
-                    {
-                        roots.push(root);
-                    }
+                if let Some(root) = self.newton(dir * (s * scale), scale)
+                    && root.norm() > 1e-6 * scale
+                    && !roots.iter().any(|r| (r - root).norm() < 1e-6 * scale)
+                {
+                    roots.push(root);
                 }
             }
         }
@@ -313,6 +312,7 @@ pub fn paper_closed_form_optimum(theta: &[f64]) -> Option<Vector3<f64>> {
 }
 
 #[cfg(test)]
+#[allow(clippy::unwrap_used, clippy::expect_used, clippy::panic)]
 mod tests {
     use super::*;
     use proptest::prelude::*;

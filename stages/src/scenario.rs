@@ -268,14 +268,14 @@ impl Scenario {
                 }
             }
         }
-        if let Prior::Factors { .. } = f.prior {
-            if let Some(i) = f.theta.iter().position(|t| *t == 0.0) {
-                return Err(invalid(
-                    file,
-                    &format!("theta[{i}]"),
-                    "a factor prior needs every θ non-zero",
-                ));
-            }
+        if let Prior::Factors { .. } = f.prior
+            && let Some(i) = f.theta.iter().position(|t| *t == 0.0)
+        {
+            return Err(invalid(
+                file,
+                &format!("theta[{i}]"),
+                "a factor prior needs every θ non-zero",
+            ));
         }
         if f.particles == Some(0) {
             return Err(invalid(file, "particles", "must be at least 1"));
@@ -340,6 +340,7 @@ impl Scenario {
 }
 
 #[cfg(test)]
+#[allow(clippy::unwrap_used, clippy::expect_used, clippy::panic)]
 mod tests {
     use super::*;
 
@@ -394,6 +395,7 @@ prior = { kind = "box", low = -3.0, high = 3.0 }
 }
 
 #[cfg(test)]
+#[allow(clippy::unwrap_used, clippy::expect_used, clippy::panic)]
 mod shipped {
     use super::*;
 

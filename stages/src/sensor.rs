@@ -152,6 +152,7 @@ impl SimulatedSensor {
 }
 
 #[cfg(test)]
+#[allow(clippy::unwrap_used, clippy::expect_used, clippy::panic)]
 mod tests {
     use super::*;
     use crate::reward::Basis;

@@ -226,6 +226,7 @@ impl Estimator for GaussianEngine {
 }
 
 #[cfg(test)]
+#[allow(clippy::unwrap_used, clippy::expect_used, clippy::panic)]
 mod tests {
     use super::*;
     use crate::domain::{Cell, Hemisphere};

@@ -19,6 +19,9 @@
 //! assert_eq!(view.ess(), 2.0);
 //! ```
 
+// Small fixed-size matrix kernels read best with index loops.
+#![allow(clippy::needless_range_loop)]
+
 pub mod gaussian;
 pub mod particle;
 
@@ -347,6 +350,7 @@ pub trait Estimator: Belief + Send {
 }
 
 #[cfg(test)]
+#[allow(clippy::unwrap_used, clippy::expect_used, clippy::panic)]
 mod tests {
     use super::*;
     use crate::reward::{Basis, Features};

@@ -555,12 +555,12 @@ impl ParticleFilter {
         if !m.position.iter().all(|v| v.is_finite()) {
             return Err(FilterError::Measurement("non-finite position".into()));
         }
-        if let Outcome::Detected { confidence } = m.outcome {
-            if !confidence.is_finite() {
-                return Err(FilterError::Measurement(format!(
-                    "non-finite confidence {confidence}"
-                )));
-            }
+        if let Outcome::Detected { confidence } = m.outcome
+            && !confidence.is_finite()
+        {
+            return Err(FilterError::Measurement(format!(
+                "non-finite confidence {confidence}"
+            )));
         }
         let cell = m.cell.index();
         if cell >= CELLS {
@@ -1064,6 +1064,7 @@ impl Estimator for ParticleFilter {
 }
 
 #[cfg(test)]
+#[allow(clippy::unwrap_used, clippy::expect_used, clippy::panic)]
 mod tests {
     use super::*;
     use crate::domain::{Cell, Hemisphere};

@@ -195,6 +195,7 @@ impl Planner for Dcee {
 }
 
 #[cfg(test)]
+#[allow(clippy::unwrap_used, clippy::expect_used, clippy::panic)]
 mod tests {
     use super::*;
     use crate::domain::{Cell, Hemisphere};

@@ -104,6 +104,7 @@ pub(crate) fn deposit_linear(c: &[f64], w: &[f64], lo: f64, width: f64, out: &mu
 }
 
 #[cfg(test)]
+#[allow(clippy::unwrap_used, clippy::expect_used, clippy::panic)]
 mod tests {
     use super::*;
 

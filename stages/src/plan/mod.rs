@@ -25,6 +25,9 @@
 //! assert!(plan::build("bogus", None, 7).is_err());
 //! ```
 
+// Small fixed-size matrix kernels read best with index loops.
+#![allow(clippy::needless_range_loop)]
+
 pub mod baselines;
 pub mod dcee;
 pub mod entropy;
@@ -127,10 +130,10 @@ pub fn build(name: &str, variant: Option<&str>, seed: u64) -> Result<Box<dyn Pla
         )),
         "dcee-nominal" | "dcee-sampled" | "dcee-expected" => {
             let from_name = &name[5..];
-            if let Some(v) = variant {
-                if v != from_name {
-                    return Err(bad_variant(v));
-                }
+            if let Some(v) = variant
+                && v != from_name
+            {
+                return Err(bad_variant(v));
             }
             Box::new(Dcee::new(dcee_variant(from_name)?, seed))
         }
@@ -226,6 +229,7 @@ fn predict_fixed<const D: usize>(
 }
 
 #[cfg(test)]
+#[allow(clippy::unwrap_used, clippy::expect_used, clippy::panic)]
 mod tests {
     use super::*;
     use crate::estimate::ParticleView;
