@@ -126,6 +126,14 @@ impl Counters {
     }
 }
 
+/// The sequence number of a loop message: one message per service and step, so `step + 1`.
+/// Derived from the step (not counted), a stage that restarts mid-run continues the sequence,
+/// and a replayed message (history after a restart) has the number of the original, which
+/// the receiver recognises as applied already.
+pub fn seq_of(step: u64) -> u64 {
+    step.saturating_add(1)
+}
+
 fn cell_of(row: u8, col: u8) -> Option<Cell> {
     Cell::new(usize::from(row), usize::from(col))
 }
@@ -143,15 +151,13 @@ pub fn run_arm<T: Transport>(
     let mut tx = t.sender::<ArmStateMsg>(Service::ArmState)?;
     let mut beat = Beat::new(t.sender(Service::Heartbeat)?, me, timing.heartbeat);
     let mut c = Counters::default();
-    let mut seq = 0u64;
     let mut step = 0u64;
     let mut upstream: Option<Header> = None;
     beat.send(&c, true)?;
     loop {
         match logic.poll() {
             Ok(Some(status)) => {
-                seq += 1;
-                let mut header = Header::next(upstream.as_ref(), me, seq, step);
+                let mut header = Header::next(upstream.as_ref(), me, seq_of(step), step);
                 header.capture_ns = 0;
                 for s in [StageId::Capture, StageId::Detect, StageId::Estimate] {
                     *header.stamp_mut(s) = Default::default();
@@ -243,7 +249,6 @@ pub fn run_capture<T: Transport>(
     let mut tx = t.slice_sender::<FrameHeader, u8>(Service::Frame, g.len())?;
     let mut beat = Beat::new(t.sender(Service::Heartbeat)?, me, timing.heartbeat);
     let mut c = Counters::default();
-    let mut seq = 0u64;
     beat.send(&c, true)?;
     loop {
         if waiter.wait(beat.until_due())? == Wake::Stop {
@@ -262,7 +267,7 @@ pub fn run_capture<T: Transport>(
             c.processed += 1;
             c.last_step = step;
             let pose = TcpPose(state.pose);
-            let next = seq + 1;
+            let next = seq_of(step);
             let result = tx.send_with(g.len(), |h, buf| {
                 let captured_ns = now_ns();
                 let frame = logic.capture(step, &pose, buf)?;
@@ -286,7 +291,6 @@ pub fn run_capture<T: Transport>(
             })?;
             match result {
                 Ok(()) => {
-                    seq = next;
                     c.sent += 1;
                 }
                 Err(e) => {
@@ -354,7 +358,6 @@ pub fn run_detect<T: Transport>(
     let mut tx = t.sender::<DetectionMsg>(Service::Detection)?;
     let mut beat = Beat::new(t.sender(Service::Heartbeat)?, me, timing.heartbeat);
     let mut c = Counters::default();
-    let mut seq = 0u64;
     beat.send(&c, true)?;
     loop {
         if waiter.wait(beat.until_due())? == Wake::Stop {
@@ -380,7 +383,7 @@ pub fn run_detect<T: Transport>(
                 Ok(Some(d)) => {
                     c.processed += 1;
                     let infer_ns = now_ns().saturating_sub(t0);
-                    seq += 1;
+                    let seq = seq_of(fh.header.step);
                     let mut header = Header::next(Some(&fh.header), me, seq, fh.header.step);
                     header.stamp_mut(me).recv_ns = recv;
                     let m = d.measurement;
@@ -459,7 +462,6 @@ pub fn run_estimate<T: Transport>(
     let mut tx = t.slice_sender::<BeliefHeader, f64>(Service::Belief, len)?;
     let mut beat = Beat::new(t.sender(Service::Heartbeat)?, me, timing.heartbeat);
     let mut c = Counters::default();
-    let mut seq = 0u64;
     beat.send(&c, true)?;
     loop {
         if waiter.wait(beat.until_due())? == Wake::Stop {
@@ -498,7 +500,7 @@ pub fn run_estimate<T: Transport>(
             let view = est.particles();
             let mean = est.mean();
             let cov = est.covariance();
-            let next = seq + 1;
+            let next = seq_of(d.header.step);
             let sent = tx.send_with(len, |h, buf| {
                 let (thetas, weights) = buf.split_at_mut(n * dim);
                 thetas.copy_from_slice(view.thetas);
@@ -534,7 +536,6 @@ pub fn run_estimate<T: Transport>(
                 Ok::<(), ()>(())
             })?;
             if sent.is_ok() {
-                seq = next;
                 c.sent += 1;
             }
             c.busy(me, recv, timing.deadline);
@@ -560,7 +561,6 @@ pub fn run_plan<T: Transport>(
     let mut tx = t.sender::<CommandMsg>(Service::Command)?;
     let mut beat = Beat::new(t.sender(Service::Heartbeat)?, me, timing.heartbeat);
     let mut c = Counters::default();
-    let mut seq = 0u64;
     beat.send(&c, true)?;
     loop {
         if waiter.wait(beat.until_due())? == Wake::Stop {
@@ -611,7 +611,7 @@ pub fn run_plan<T: Transport>(
             c.processed += 1;
             c.last_step = bh.header.step;
             let pose = viewpoint_pose(&hemisphere, out.decision.target, &hand_eye);
-            seq += 1;
+            let seq = seq_of(bh.header.step);
             let mut header = Header::next(Some(&bh.header), me, seq, bh.header.step);
             header.stamp_mut(me).recv_ns = recv;
             header.stamp_mut(me).sent_ns = now_ns();
