@@ -441,3 +441,137 @@ fn a_stage_refuses_a_foreign_schema_version_and_goes_on() {
     aod_pipeline::ipc::remove_domain_leftovers(&config.file.ipc).unwrap();
     assert!(d.shm_leftovers().is_empty(), "{:?}", d.shm_leftovers());
 }
+
+/// Waits (bounded) until `sup` has `n` children; returns them.
+fn wait_for_children(sup: u32, n: usize) -> Vec<(u32, String)> {
+    let start = Instant::now();
+    loop {
+        let c = children_of(sup);
+        if c.len() >= n || start.elapsed() > Duration::from_secs(60) {
+            return c;
+        }
+        std::thread::sleep(Duration::from_millis(20));
+    }
+}
+
+fn stage_pid(children: &[(u32, String)], stage: &str) -> u32 {
+    children
+        .iter()
+        .find(|(_, cmd)| cmd.contains(&format!(" stage {stage} ")))
+        .map(|(p, _)| *p)
+        .unwrap_or_else(|| panic!("no {stage} stage in {children:?}"))
+}
+
+fn gone(pid: u32) -> bool {
+    match std::fs::read_to_string(format!("/proc/{pid}/stat")) {
+        Err(_) => true,
+        Ok(s) => s
+            .rsplit_once(')')
+            .is_some_and(|(_, rest)| rest.trim_start().starts_with('Z')),
+    }
+}
+
+#[test]
+fn a_killed_stage_is_restarted_on_failure_and_the_run_completes() {
+    let d = Domain::new("restart");
+    let config = d.config(|t| {
+        t.insert("max_steps".into(), 30.into());
+        t.insert("stop_at_target".into(), false.into());
+        t["arm"]
+            .as_table_mut()
+            .unwrap()
+            .insert("move_time_ms".into(), 40.0.into());
+        t["supervisor"]
+            .as_table_mut()
+            .unwrap()
+            .insert("backoff_ms".into(), 50.into());
+    });
+    let json = d.dir.path().join("s.json");
+    let child = aod(&[
+        "run",
+        "-q",
+        "--config",
+        config.to_str().unwrap(),
+        "--json",
+        json.to_str().unwrap(),
+    ]);
+    let sup = child.id();
+    let children = wait_for_children(sup, 5);
+    for victim in ["capture", "detect"] {
+        // Let the loop run a little (no timing is asserted), then kill a stateless stage.
+        std::thread::sleep(Duration::from_millis(300));
+        let children = wait_for_children(sup, 5);
+        let pid = stage_pid(&children, victim);
+        nix::sys::signal::kill(
+            nix::unistd::Pid::from_raw(pid as i32),
+            nix::sys::signal::Signal::SIGKILL,
+        )
+        .unwrap();
+    }
+    let out = wait_with_watchdog(child, Duration::from_secs(120));
+    let e = String::from_utf8_lossy(&out.stderr);
+    let s: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(&json).unwrap()).unwrap();
+    assert_eq!(out.status.code(), Some(2), "{s}\n{e}");
+    assert_eq!(s["restarts"], 2, "{s}");
+    assert!(e.contains("restarting"), "{e}");
+    assert_eq!(s["steps"], 30, "{s}");
+    assert_eq!(s["detections_applied"], s["detections_produced"], "{s}");
+    assert_eq!(children.len(), 5);
+    assert!(d.shm_leftovers().is_empty(), "{:?}", d.shm_leftovers());
+}
+
+#[test]
+fn after_sigkill_of_everything_the_next_run_cleans_up_and_works() {
+    let d = Domain::new("kill9");
+    let long = d.config(|t| {
+        t.insert("max_steps".into(), 100000.into());
+        t.insert("stop_at_target".into(), false.into());
+        t["arm"]
+            .as_table_mut()
+            .unwrap()
+            .insert("move_time_ms".into(), 20.0.into());
+    });
+    let mut child = aod(&["run", "-q", "--config", long.to_str().unwrap()]);
+    let sup = child.id();
+    let children = wait_for_children(sup, 5);
+    assert_eq!(children.len(), 5, "{children:?}");
+    std::thread::sleep(Duration::from_millis(300));
+    let kill = |pid: u32| {
+        let _ = nix::sys::signal::kill(
+            nix::unistd::Pid::from_raw(pid as i32),
+            nix::sys::signal::Signal::SIGKILL,
+        );
+    };
+    kill(sup);
+    for (p, _) in &children {
+        kill(*p);
+    }
+    child.wait().unwrap();
+    let start = Instant::now();
+    while !children.iter().all(|(p, _)| gone(*p)) {
+        assert!(
+            start.elapsed() < Duration::from_secs(30),
+            "stages survived SIGKILL"
+        );
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    assert!(
+        !d.shm_leftovers().is_empty(),
+        "a SIGKILLed run leaves its shared memory behind"
+    );
+    // The same domain again: the start removes the dead nodes' leftovers, the run works,
+    // and afterwards nothing is left.
+    let again = d.config(|_| {});
+    let out = wait_with_watchdog(
+        aod(&["run", "-q", "--config", again.to_str().unwrap()]),
+        Duration::from_secs(120),
+    );
+    assert_eq!(
+        out.status.code(),
+        Some(0),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    assert!(d.shm_leftovers().is_empty(), "{:?}", d.shm_leftovers());
+}
