@@ -575,3 +575,50 @@ fn after_sigkill_of_everything_the_next_run_cleans_up_and_works() {
     );
     assert!(d.shm_leftovers().is_empty(), "{:?}", d.shm_leftovers());
 }
+
+#[test]
+fn sigterm_to_the_supervisor_stops_every_stage_cleanly() {
+    for (name, signal) in [
+        ("term", nix::sys::signal::Signal::SIGTERM),
+        ("int", nix::sys::signal::Signal::SIGINT),
+    ] {
+        let d = Domain::new(name);
+        let long = d.config(|t| {
+            t.insert("max_steps".into(), 100000.into());
+            t.insert("stop_at_target".into(), false.into());
+            t["arm"]
+                .as_table_mut()
+                .unwrap()
+                .insert("move_time_ms".into(), 20.0.into());
+        });
+        let json = d.dir.path().join("s.json");
+        let child = aod(&[
+            "run",
+            "-q",
+            "--config",
+            long.to_str().unwrap(),
+            "--json",
+            json.to_str().unwrap(),
+        ]);
+        let sup = child.id();
+        let children = wait_for_children(sup, 5);
+        assert_eq!(children.len(), 5, "{children:?}");
+        std::thread::sleep(Duration::from_millis(300));
+        nix::sys::signal::kill(nix::unistd::Pid::from_raw(sup as i32), signal).unwrap();
+        let out = wait_with_watchdog(child, Duration::from_secs(60));
+        let e = String::from_utf8_lossy(&out.stderr);
+        assert_eq!(out.status.code(), Some(1), "{e}");
+        assert!(e.contains("interrupted"), "{e}");
+        assert!(
+            !e.contains("SIGKILL"),
+            "every stage stopped on SIGTERM: {e}"
+        );
+        for (p, _) in &children {
+            assert!(gone(*p), "stage {p} still running");
+        }
+        let s: serde_json::Value =
+            serde_json::from_str(&std::fs::read_to_string(&json).unwrap()).unwrap();
+        assert_eq!(s["reached"], false);
+        assert!(d.shm_leftovers().is_empty(), "{:?}", d.shm_leftovers());
+    }
+}
