@@ -71,7 +71,7 @@ max_acceleration = 1.0
 #[test]
 fn mock_ur_process_serves_the_client() {
     let (tx, rx) = std::sync::mpsc::channel();
-    std::thread::spawn(move || {
+    let worker = std::thread::spawn(move || {
         let (_child, ports) = mock_ur(&["--fault", "protective-stop@30"]);
         let cfg: UrConfig = toml::from_str(&ur_table(&ports)).unwrap();
         let mut d = UrDriver::connect(&cfg).unwrap();
@@ -93,6 +93,8 @@ fn mock_ur_process_serves_the_client() {
     });
     rx.recv_timeout(Duration::from_secs(60))
         .expect("watchdog: hung or panicked");
+    // The worker kills the mock process when it returns.
+    worker.join().unwrap();
 }
 
 fn write_config(dir: &tempfile::TempDir, body: &str) -> std::path::PathBuf {

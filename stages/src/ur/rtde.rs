@@ -337,7 +337,11 @@ impl<'a> Cursor<'a> {
             RtdeType::Uint32 => Value::Uint32(self.u32()?),
             RtdeType::Uint64 => Value::Uint64(self.u64()?),
             RtdeType::Uint8 => Value::Uint8(self.u8()?),
-            RtdeType::Bool => Value::Bool(self.u8()? != 0),
+            RtdeType::Bool => match self.u8()? {
+                0 => Value::Bool(false),
+                1 => Value::Bool(true),
+                b => return Err(RtdeError::Invalid(format!("BOOL byte {b}"))),
+            },
             RtdeType::Vector6Int32 => {
                 let mut v = [0; 6];
                 for x in &mut v {
