@@ -99,6 +99,16 @@ fn disconnected(what: &str, e: impl std::fmt::Display) -> ArmError {
     ArmError::Disconnected(format!("dashboard {what}: {e}"))
 }
 
+/// An I/O error, with timeouts said as such (a read timeout shows as `WouldBlock` on Linux).
+fn io_error(what: &str, e: &std::io::Error) -> ArmError {
+    match e.kind() {
+        std::io::ErrorKind::WouldBlock | std::io::ErrorKind::TimedOut => {
+            disconnected(what, "no reply in time (is this a UR dashboard server?)")
+        }
+        _ => disconnected(what, e),
+    }
+}
+
 impl Dashboard {
     /// Connects, reads the banner, sets `timeout` on every read and write.
     pub fn connect(addr: SocketAddr, timeout: Duration) -> Result<Self, ArmError> {
@@ -112,7 +122,7 @@ impl Dashboard {
         let writer = stream.try_clone().map_err(|e| disconnected("socket", e))?;
         let mut reader = BufReader::new(stream);
         let banner =
-            read_line_bounded(&mut reader, MAX_REPLY_LEN).map_err(|e| disconnected("banner", e))?;
+            read_line_bounded(&mut reader, MAX_REPLY_LEN).map_err(|e| io_error("banner", &e))?;
         if !banner.starts_with(BANNER_PREFIX) {
             return Err(ArmError::Protocol(format!(
                 "{addr} is not a UR dashboard server (banner {banner:?})"
@@ -139,7 +149,7 @@ impl Dashboard {
             .write_all(format!("{command}\n").as_bytes())
             .map_err(|e| disconnected(command, e))?;
         let reply = read_line_bounded(&mut self.reader, MAX_REPLY_LEN)
-            .map_err(|e| disconnected(command, e))?;
+            .map_err(|e| io_error(command, &e))?;
         tracing::debug!(command, reply, "dashboard");
         Ok(reply)
     }

@@ -408,20 +408,26 @@ pub fn decode_packet(buf: &[u8]) -> Result<Packet, RtdeError> {
     }
 }
 
+fn io(e: std::io::Error) -> RtdeError {
+    match e.kind() {
+        std::io::ErrorKind::WouldBlock | std::io::ErrorKind::TimedOut => {
+            RtdeError::Io("no reply in time".into())
+        }
+        std::io::ErrorKind::UnexpectedEof => RtdeError::Io("connection closed".into()),
+        _ => RtdeError::Io(e.to_string()),
+    }
+}
+
 /// Reads one packet from a stream. The allocation is bounded by the 16-bit size field.
 pub fn read_packet(reader: &mut impl Read) -> Result<Packet, RtdeError> {
     let mut header = [0u8; HEADER_LEN];
-    reader
-        .read_exact(&mut header)
-        .map_err(|e| RtdeError::Io(e.to_string()))?;
+    reader.read_exact(&mut header).map_err(io)?;
     let size = usize::from(u16::from_be_bytes([header[0], header[1]]));
     if size < HEADER_LEN {
         return Err(RtdeError::BadSize(size));
     }
     let mut payload = vec![0u8; size - HEADER_LEN];
-    reader
-        .read_exact(&mut payload)
-        .map_err(|e| RtdeError::Io(e.to_string()))?;
+    reader.read_exact(&mut payload).map_err(io)?;
     Ok(Packet {
         kind: header[2],
         payload,
