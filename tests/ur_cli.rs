@@ -179,6 +179,12 @@ fn check_reports_robot_camera_and_model() {
     );
     assert_eq!(code, i32::from(!loads), "{v}");
 
+    // The in-process mock controller has no robot to check.
+    let in_process = format!("{ok}\n[arm.mock_ur]\nmotion_time_scale = 0.1\n");
+    let (code, v) = check(&write_config(&dir, &in_process));
+    assert_eq!(outcome(&v, "robot"), "skipped", "{v}");
+    assert_eq!(code, 0, "{v}");
+
     // An unreachable robot fails (nothing listens on the mock's ports once it is gone).
     drop(_child);
     let (code, v) = check(&write_config(&dir, &ok));

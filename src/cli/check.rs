@@ -73,6 +73,13 @@ fn check_robot(root: &toml::Table) -> Item {
         }
         None => return item("robot", Outcome::Skipped, "no [arm] backend configured"),
     }
+    if arm.is_some_and(|a| a.contains_key("mock_ur")) {
+        return item(
+            "robot",
+            Outcome::Skipped,
+            "[arm.mock_ur]: an in-process mock UR controller (no robot)",
+        );
+    }
     let Some(ur) = arm.and_then(|a| a.get("ur")) else {
         return item(
             "robot",
