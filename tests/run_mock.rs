@@ -213,7 +213,9 @@ fn five_stage_processes_run_beside_the_supervisor_and_all_stop() {
     let start = Instant::now();
     let mut seen = Vec::new();
     while start.elapsed() < Duration::from_secs(60) {
+        // A child between fork and exec still shows the supervisor's command line.
         seen = children_of(sup);
+        seen.retain(|(_, cmd)| cmd.contains(" stage "));
         if seen.len() >= 5 {
             break;
         }
@@ -446,7 +448,8 @@ fn a_stage_refuses_a_foreign_schema_version_and_goes_on() {
 fn wait_for_children(sup: u32, n: usize) -> Vec<(u32, String)> {
     let start = Instant::now();
     loop {
-        let c = children_of(sup);
+        let mut c = children_of(sup);
+        c.retain(|(_, cmd)| cmd.contains(" stage "));
         if c.len() >= n || start.elapsed() > Duration::from_secs(60) {
             return c;
         }

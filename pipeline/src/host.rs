@@ -154,7 +154,10 @@ pub fn run_arm<T: Transport>(
     let mut step = 0u64;
     let mut upstream: Option<Header> = None;
     beat.send(&c, true)?;
-    loop {
+    waiter.run(Duration::ZERO, &mut |wake| {
+        if wake == Wake::Stop {
+            return Ok(None);
+        }
         match logic.poll() {
             Ok(Some(status)) => {
                 let mut header = Header::next(upstream.as_ref(), me, seq_of(step), step);
@@ -179,14 +182,6 @@ pub fn run_arm<T: Transport>(
                 c.errors += 1;
                 warn!(stage = me.name(), "driver: {e}; holding");
             }
-        }
-        let timeout = if logic.is_moving() {
-            poll
-        } else {
-            beat.until_due()
-        };
-        if waiter.wait(timeout)? == Wake::Stop {
-            break;
         }
         while let Some(cmd) = rx.try_recv()? {
             let recv = now_ns();
@@ -231,7 +226,10 @@ pub fn run_arm<T: Transport>(
         }
         beat.send(&c, false)?;
         tx.refresh();
-    }
+        // A command may have started a move: poll the driver until it settles.
+        let moving = logic.is_moving();
+        Ok(Some(if moving { poll } else { beat.until_due() }))
+    })?;
     beat.send(&c, true)?;
     Ok(c)
 }
@@ -250,9 +248,9 @@ pub fn run_capture<T: Transport>(
     let mut beat = Beat::new(t.sender(Service::Heartbeat)?, me, timing.heartbeat);
     let mut c = Counters::default();
     beat.send(&c, true)?;
-    loop {
-        if waiter.wait(beat.until_due())? == Wake::Stop {
-            break;
+    waiter.run(Duration::ZERO, &mut |wake| {
+        if wake == Wake::Stop {
+            return Ok(None);
         }
         while let Some(state) = rx.try_recv()? {
             let recv = now_ns();
@@ -302,7 +300,8 @@ pub fn run_capture<T: Transport>(
         }
         beat.send(&c, false)?;
         tx.refresh();
-    }
+        Ok(Some(beat.until_due()))
+    })?;
     beat.send(&c, true)?;
     Ok(c)
 }
@@ -359,9 +358,9 @@ pub fn run_detect<T: Transport>(
     let mut beat = Beat::new(t.sender(Service::Heartbeat)?, me, timing.heartbeat);
     let mut c = Counters::default();
     beat.send(&c, true)?;
-    loop {
-        if waiter.wait(beat.until_due())? == Wake::Stop {
-            break;
+    waiter.run(Duration::ZERO, &mut |wake| {
+        if wake == Wake::Stop {
+            return Ok(None);
         }
         while let Some(sample) = rx.try_recv()? {
             let recv = now_ns();
@@ -418,7 +417,8 @@ pub fn run_detect<T: Transport>(
         }
         beat.send(&c, false)?;
         tx.refresh();
-    }
+        Ok(Some(beat.until_due()))
+    })?;
     beat.send(&c, true)?;
     Ok(c)
 }
@@ -463,9 +463,9 @@ pub fn run_estimate<T: Transport>(
     let mut beat = Beat::new(t.sender(Service::Heartbeat)?, me, timing.heartbeat);
     let mut c = Counters::default();
     beat.send(&c, true)?;
-    loop {
-        if waiter.wait(beat.until_due())? == Wake::Stop {
-            break;
+    waiter.run(Duration::ZERO, &mut |wake| {
+        if wake == Wake::Stop {
+            return Ok(None);
         }
         while let Some(d) = rx.try_recv()? {
             let recv = now_ns();
@@ -542,7 +542,8 @@ pub fn run_estimate<T: Transport>(
         }
         beat.send(&c, false)?;
         tx.refresh();
-    }
+        Ok(Some(beat.until_due()))
+    })?;
     beat.send(&c, true)?;
     Ok(c)
 }
@@ -562,9 +563,9 @@ pub fn run_plan<T: Transport>(
     let mut beat = Beat::new(t.sender(Service::Heartbeat)?, me, timing.heartbeat);
     let mut c = Counters::default();
     beat.send(&c, true)?;
-    loop {
-        if waiter.wait(beat.until_due())? == Wake::Stop {
-            break;
+    waiter.run(Duration::ZERO, &mut |wake| {
+        if wake == Wake::Stop {
+            return Ok(None);
         }
         while let Some(sample) = rx.try_recv()? {
             let recv = now_ns();
@@ -631,7 +632,8 @@ pub fn run_plan<T: Transport>(
         }
         beat.send(&c, false)?;
         tx.refresh();
-    }
+        Ok(Some(beat.until_due()))
+    })?;
     beat.send(&c, true)?;
     Ok(c)
 }

@@ -178,11 +178,56 @@ impl Waiter for IpcWaiter {
             )
             .map_err(|e| err("waitset", "wait", e))?;
         drop(guards);
-        Ok(match result {
-            WaitSetRunResult::TerminationRequest | WaitSetRunResult::Interrupt => Wake::Stop,
-            _ if woke => Wake::Ready,
-            _ => Wake::Timeout,
-        })
+        Ok(wake_of(result, woke))
+    }
+
+    /// Attaches the listeners once for the whole loop (no attach/detach per wake).
+    fn run(
+        &mut self,
+        first: Duration,
+        body: &mut dyn FnMut(Wake) -> Result<Option<Duration>, PortError>,
+    ) -> Result<(), PortError> {
+        let mut guards = Vec::with_capacity(self.listeners.len());
+        for l in &self.listeners {
+            guards.push(
+                self.waitset
+                    .attach_notification(l)
+                    .map_err(|e| err("waitset", "attach", e))?,
+            );
+        }
+        let listeners = &self.listeners;
+        let mut timeout = first;
+        loop {
+            let mut woke = false;
+            let result = self
+                .waitset
+                .wait_and_process_once_with_timeout(
+                    |_| {
+                        woke = true;
+                        for l in listeners {
+                            let _ = l.try_wait(|_| {});
+                        }
+                        CallbackProgression::Continue
+                    },
+                    timeout,
+                )
+                .map_err(|e| err("waitset", "wait", e))?;
+            let wake = wake_of(result, woke);
+            match body(wake)? {
+                Some(t) if wake != Wake::Stop => timeout = t,
+                _ => break,
+            }
+        }
+        drop(guards);
+        Ok(())
+    }
+}
+
+fn wake_of(result: WaitSetRunResult, woke: bool) -> Wake {
+    match result {
+        WaitSetRunResult::TerminationRequest | WaitSetRunResult::Interrupt => Wake::Stop,
+        _ if woke => Wake::Ready,
+        _ => Wake::Timeout,
     }
 }
 

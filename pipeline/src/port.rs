@@ -44,6 +44,25 @@ pub enum Wake {
 pub trait Waiter {
     /// Waits at most `timeout`.
     fn wait(&mut self, timeout: Duration) -> Result<Wake, PortError>;
+
+    /// A stage loop: waits at most `first`, then calls `body` with why it woke, again and
+    /// again, each time waiting at most the timeout `body` returns, until `body` returns
+    /// `None` (it sees [`Wake::Stop`] once before the loop ends, if it goes on after one).
+    /// Transports override this to set up their wait once for the whole loop.
+    fn run(
+        &mut self,
+        first: Duration,
+        body: &mut dyn FnMut(Wake) -> Result<Option<Duration>, PortError>,
+    ) -> Result<(), PortError> {
+        let mut timeout = first;
+        loop {
+            let wake = self.wait(timeout)?;
+            match body(wake)? {
+                Some(t) if wake != Wake::Stop => timeout = t,
+                _ => return Ok(()),
+            }
+        }
+    }
 }
 
 /// Sends fixed-size messages (and wakes the receivers).
