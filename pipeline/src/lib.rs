@@ -5,6 +5,7 @@
 //!   [`inproc`] on crossbeam channels.
 //! - [`config`]: the pipeline configuration.
 
+pub mod bench;
 pub mod config;
 pub mod host;
 pub mod inproc;

@@ -3,6 +3,7 @@
 
 use clap::{Parser, Subcommand};
 
+pub mod bench;
 pub mod run;
 pub mod stage;
 pub mod check;
@@ -37,6 +38,8 @@ pub enum Command {
     Run(run::Args),
     /// One stage of the loop as a process (what `aod run` starts; also for systemd).
     Stage(stage::Args),
+    /// Latency of the pipeline per hop and end to end, zero-copy against copying transports.
+    Bench(bench::Args),
     /// A mock UR controller (dashboard, URScript, RTDE) on real sockets.
     MockUr(mock_ur::Args),
     /// Checks the robot, camera and model a config names.
@@ -53,6 +56,7 @@ pub fn dispatch(command: Command) -> anyhow::Result<u8> {
         Command::Check(a) => check::run(a),
         Command::Run(a) => run::run(a),
         Command::Stage(a) => stage::run(a),
+        Command::Bench(a) => bench::run(a),
     }
 }
 

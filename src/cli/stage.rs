@@ -2,7 +2,7 @@
 //! `aod run` starts five of; also usable alone, e.g. from systemd).
 
 use anyhow::{Context, anyhow};
-use aod_pipeline::config::{ArmBackend, PipelineConfig};
+use aod_pipeline::config::{ArmBackend, PipelineConfig, TransportKind};
 use aod_pipeline::ipc::Ipc;
 use aod_pipeline::msg::StageId;
 use aod_pipeline::stages::{Hardware, host_config, run_stage};
@@ -87,10 +87,26 @@ pub fn run(args: Args) -> anyhow::Result<u8> {
         warn!("{w}");
     }
     watch_supervisor();
-    let mut ipc = Ipc::new(&config.file.ipc, &format!("aod-{stage}"))
-        .with_context(|| format!("stage {stage}: connecting to shared memory"))?;
+    let connect = || {
+        Ipc::new(&config.file.ipc, &format!("aod-{stage}"))
+            .with_context(|| format!("stage {stage}: connecting to shared memory"))
+    };
     info!("stage {stage} up (pid {})", std::process::id());
-    let c = run_stage(stage, &config, &ConfiguredHardware, &mut ipc)?;
+    // The transport (`[ipc] transport`; `aod bench` compares them).
+    let c = match config.file.ipc.transport {
+        TransportKind::Iceoryx2 => run_stage(stage, &config, &ConfiguredHardware, &mut connect()?)?,
+        TransportKind::Iceoryx2Memcpy => run_stage(
+            stage,
+            &config,
+            &ConfiguredHardware,
+            &mut aod_pipeline::bench::Memcpy(connect()?),
+        )?,
+        TransportKind::Uds => {
+            let mut uds = aod_pipeline::uds::Uds::new(&config.file.ipc)
+                .with_context(|| format!("stage {stage}: opening the socket directory"))?;
+            run_stage(stage, &config, &ConfiguredHardware, &mut uds)?
+        }
+    };
     info!(
         "stage {stage} stopped: {} in, {} out, {} deadline misses, {} refused",
         c.processed, c.sent, c.deadline_misses, c.refused

@@ -29,7 +29,7 @@ const FONT_PATHS: &[&str] = &[
 ];
 
 /// Registers a system font as "sans-serif" once; false when none could be loaded.
-fn font_ready() -> bool {
+pub(crate) fn font_ready() -> bool {
     static READY: OnceLock<bool> = OnceLock::new();
     *READY.get_or_init(|| {
         let candidates = std::env::var("AOD_FONT")

@@ -1,0 +1,233 @@
+//! `aod bench`: latency of the multi-process pipeline on the mock cell, per hop and end to
+//! end, over zero-copy shared memory and over copying transports, at fixed rates and flat
+//! out, at several frame sizes; CPU per stage, busy and idle. Markdown on stdout, `--json`,
+//! `--markdown` and a latency CDF plot (`--plot FILE.png`).
+//!
+//! Exit status: 0 when every case ran as asked, 1 otherwise (a stage died, frames stopped
+//! arriving, the loop ended early); the JSON then says `"complete": false`.
+
+use anyhow::{Context, bail};
+use aod_pipeline::bench::{self, BenchOptions, BenchReport, Rate};
+use aod_pipeline::config::{PipelineConfig, TransportKind};
+use plotters::prelude::*;
+use std::path::{Path, PathBuf};
+use std::time::Duration;
+
+/// Arguments of `aod bench`.
+#[derive(Debug, clap::Args)]
+pub struct Args {
+    /// The base pipeline configuration.
+    #[arg(long, default_value = "config/bench.toml")]
+    pub config: PathBuf,
+    /// Measured frames per case.
+    #[arg(long, default_value_t = 1000)]
+    pub frames: u64,
+    /// Frames run before measuring, per case.
+    #[arg(long, default_value_t = 30)]
+    pub warmup: u64,
+    /// Rates, comma-separated: frames a second, or `max` (flat out).
+    #[arg(long, default_value = "30,max", value_delimiter = ',')]
+    pub rates: Vec<String>,
+    /// Frame sizes, comma-separated `WxH` (RGB8 + Z16).
+    #[arg(long, default_value = "640x480,1280x720", value_delimiter = ',')]
+    pub sizes: Vec<String>,
+    /// Transports, comma-separated: `zero-copy`, `uds-copy`, `iceoryx2-memcpy`.
+    #[arg(long, default_value = "zero-copy,uds-copy", value_delimiter = ',')]
+    pub transports: Vec<String>,
+    /// Idle interval after each case, seconds (idle CPU of the stages).
+    #[arg(long, default_value_t = 3.0)]
+    pub idle_s: f64,
+    /// A case fails when no frame completes for this long, seconds.
+    #[arg(long, default_value_t = 10.0)]
+    pub watchdog_s: f64,
+    /// Write the report as JSON to this file.
+    #[arg(long)]
+    pub json: Option<PathBuf>,
+    /// Write the Markdown tables to this file too.
+    #[arg(long)]
+    pub markdown: Option<PathBuf>,
+    /// Write the latency CDF plot (PNG) to this file.
+    #[arg(long)]
+    pub plot: Option<PathBuf>,
+    /// No progress lines.
+    #[arg(long, short)]
+    pub quiet: bool,
+}
+
+fn parse_size(s: &str) -> anyhow::Result<(u32, u32)> {
+    let (w, h) = s
+        .split_once('x')
+        .with_context(|| format!("frame size {s:?}: expected WxH, e.g. 1280x720"))?;
+    let w: u32 = w
+        .trim()
+        .parse()
+        .with_context(|| format!("frame size {s:?}"))?;
+    let h: u32 = h
+        .trim()
+        .parse()
+        .with_context(|| format!("frame size {s:?}"))?;
+    if !(1..=8192).contains(&w) || !(1..=8192).contains(&h) {
+        bail!("frame size {s:?}: width and height must be 1..=8192");
+    }
+    Ok((w, h))
+}
+
+fn parse_transport(s: &str) -> anyhow::Result<TransportKind> {
+    Ok(match s.trim() {
+        "zero-copy" | "iceoryx2" => TransportKind::Iceoryx2,
+        "uds-copy" | "uds" => TransportKind::Uds,
+        "iceoryx2-memcpy" | "memcpy" => TransportKind::Iceoryx2Memcpy,
+        other => bail!("transport {other:?}: expected zero-copy, uds-copy or iceoryx2-memcpy"),
+    })
+}
+
+/// Runs the benchmark.
+pub fn run(args: Args) -> anyhow::Result<u8> {
+    let base = PipelineConfig::load(&args.config).context("loading the bench config")?;
+    if args.frames == 0 {
+        bail!("--frames must be at least 1");
+    }
+    if !(args.idle_s.is_finite() && args.idle_s >= 0.0 && args.idle_s <= 600.0) {
+        bail!("--idle-s must be in [0, 600]");
+    }
+    if !(args.watchdog_s.is_finite() && args.watchdog_s > 0.0 && args.watchdog_s <= 3600.0) {
+        bail!("--watchdog-s must be in (0, 3600]");
+    }
+    let rates = args
+        .rates
+        .iter()
+        .map(|r| Rate::parse(r.trim()).map_err(anyhow::Error::msg))
+        .collect::<anyhow::Result<Vec<_>>>()?;
+    let sizes = args
+        .sizes
+        .iter()
+        .map(|s| parse_size(s))
+        .collect::<anyhow::Result<Vec<_>>>()?;
+    let transports = args
+        .transports
+        .iter()
+        .map(|t| parse_transport(t))
+        .collect::<anyhow::Result<Vec<_>>>()?;
+    let options = BenchOptions {
+        base,
+        exe: std::env::current_exe().context("locating the aod executable")?,
+        frames: args.frames,
+        warmup: args.warmup,
+        rates,
+        sizes,
+        transports,
+        idle: Duration::from_secs_f64(args.idle_s),
+        watchdog: Duration::from_secs_f64(args.watchdog_s),
+    };
+    let quiet = args.quiet;
+    let report = bench::run(&options, &mut |line| {
+        if !quiet {
+            eprintln!("{line}");
+        }
+    });
+    let md = report.markdown();
+    print!("{md}");
+    if let Some(path) = &args.json {
+        let text = serde_json::to_string_pretty(&report).context("encoding the report")?;
+        std::fs::write(path, text + "\n")
+            .with_context(|| format!("writing the report to {}", path.display()))?;
+    }
+    if let Some(path) = &args.markdown {
+        std::fs::write(path, &md).with_context(|| format!("writing {}", path.display()))?;
+    }
+    if let Some(path) = &args.plot {
+        plot_cdf(path, &report).with_context(|| format!("plotting {}", path.display()))?;
+    }
+    if !report.complete {
+        let why: Vec<String> = report
+            .cases
+            .iter()
+            .filter_map(|c| {
+                c.error
+                    .as_ref()
+                    .map(|e| format!("{}x{} {}: {e}", c.width, c.height, c.transport))
+            })
+            .collect();
+        bail!("the benchmark did not run as asked: {}", why.join("; "));
+    }
+    Ok(0)
+}
+
+/// The CDF of capture → detect and of end to end, one line per case, log latency axis.
+fn plot_cdf(path: &Path, report: &BenchReport) -> anyhow::Result<()> {
+    if !super::study::plot::font_ready() {
+        eprintln!("aod: warning: no font found (AOD_FONT, fonts-dejavu-core): plot skipped");
+        return Ok(());
+    }
+    let err = |e: &dyn std::fmt::Display| anyhow::anyhow!("plot: {e}");
+    let root = BitMapBackend::new(path, (1400, 560)).into_drawing_area();
+    root.fill(&WHITE).map_err(|e| err(&e))?;
+    let panels = root.split_evenly((1, 2));
+    for (panel, hop) in panels.iter().zip(["capture->detect", "end-to-end"]) {
+        let cdfs: Vec<_> = report.cdfs.iter().filter(|c| c.hop == hop).collect();
+        let (lo, hi) = cdfs
+            .iter()
+            .flat_map(|c| c.points.iter().map(|p| p.0))
+            .fold((f64::INFINITY, 0f64), |(a, b), v| (a.min(v), b.max(v)));
+        let (lo, hi) = if lo.is_finite() && hi > 0.0 {
+            (lo.max(0.1) * 0.8, hi * 1.25)
+        } else {
+            (1.0, 10.0)
+        };
+        let mut chart = ChartBuilder::on(panel)
+            .caption(format!("{hop}: latency CDF"), ("sans-serif", 22))
+            .margin(12)
+            .x_label_area_size(44)
+            .y_label_area_size(60)
+            .build_cartesian_2d((lo..hi).log_scale(), 0f64..1f64)
+            .map_err(|e| err(&e))?;
+        chart
+            .configure_mesh()
+            .x_desc("latency (µs, log scale)")
+            .y_desc("fraction of frames")
+            .draw()
+            .map_err(|e| err(&e))?;
+        for (i, c) in cdfs.iter().enumerate() {
+            let color = Palette99::pick(i).to_rgba();
+            chart
+                .draw_series(LineSeries::new(
+                    c.points.iter().map(|&(x, y)| (x.max(lo), y)),
+                    color.stroke_width(2),
+                ))
+                .map_err(|e| err(&e))?
+                .label(c.label.clone())
+                .legend(move |(x, y)| {
+                    PathElement::new(vec![(x, y), (x + 20, y)], color.stroke_width(2))
+                });
+        }
+        chart
+            .configure_series_labels()
+            .position(SeriesLabelPosition::LowerRight)
+            .background_style(WHITE.mix(0.8))
+            .border_style(BLACK)
+            .draw()
+            .map_err(|e| err(&e))?;
+    }
+    root.present().map_err(|e| err(&e))?;
+    Ok(())
+}
+
+#[cfg(test)]
+#[allow(clippy::unwrap_used, clippy::expect_used, clippy::panic)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn sizes_and_transports_parse_or_say_why_not() {
+        assert_eq!(parse_size("1280x720").unwrap(), (1280, 720));
+        assert!(parse_size("1280").unwrap_err().to_string().contains("WxH"));
+        assert!(parse_size("0x5").is_err());
+        assert_eq!(parse_transport("uds-copy").unwrap(), TransportKind::Uds);
+        assert!(
+            parse_transport("dds")
+                .unwrap_err()
+                .to_string()
+                .contains("dds")
+        );
+    }
+}
