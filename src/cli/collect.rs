@@ -35,6 +35,9 @@ pub struct Args {
     /// Frame size, WIDTHxHEIGHT.
     #[arg(long, default_value = "640x480")]
     pub resolution: String,
+    /// Visit only every Nth distinct viewpoint (1 = all 201; for quick checks).
+    #[arg(long, default_value_t = 1, value_parser = clap::value_parser!(u32).range(1..))]
+    pub every: u32,
     /// Output directory: dataset.csv and heatmap.png go there.
     #[arg(long, short)]
     pub out: PathBuf,
@@ -87,11 +90,13 @@ pub fn parse_resolution(text: &str) -> anyhow::Result<Resolution> {
     })
 }
 
-/// Visits every distinct viewpoint of `scene` with `detector`; the rows in grid order.
+/// Visits every distinct viewpoint of `scene` (every `every`-th of them) with `detector`;
+/// the rows in grid order.
 pub fn collect(
     scene: &SceneConfig,
     resolution: Resolution,
     detector: &mut YoloDetector,
+    every: usize,
 ) -> anyhow::Result<(Vec<Row>, [Duration; 4])> {
     let centre = Vector3::from(scene.brick.position);
     let hemisphere = Hemisphere::new(scene.radius, centre).context("scene radius")?;
@@ -100,7 +105,7 @@ pub fn collect(
     let mut depth = vec![0u16; resolution.pixels()];
     let mut times = [Duration::ZERO; 4];
     let mut rows = Vec::new();
-    for cell in hemisphere.distinct_cells() {
+    for cell in hemisphere.distinct_cells().step_by(every.max(1)) {
         let pose = aod_stages::pose::camera_pose(&hemisphere, cell, &Vector3::z())
             .with_context(|| format!("pose of {cell}"))?;
         let t = Instant::now();
@@ -240,7 +245,7 @@ pub fn run(args: Args) -> anyhow::Result<u8> {
     config.conf_threshold = args.conf;
     let mut detector = YoloDetector::load(&config)
         .with_context(|| format!("loading the detector {}", args.model.display()))?;
-    let (rows, times) = collect(&scene, resolution, &mut detector)?;
+    let (rows, times) = collect(&scene, resolution, &mut detector, args.every as usize)?;
     std::fs::create_dir_all(&args.out)
         .with_context(|| format!("creating {}", args.out.display()))?;
     let csv = args.out.join("dataset.csv");

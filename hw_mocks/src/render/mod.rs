@@ -39,7 +39,7 @@ pub use scene::{
 };
 
 use nalgebra::{Isometry3, Point3, Vector3};
-use rand::SeedableRng;
+use rand::{Rng, SeedableRng};
 use rand_distr::{Distribution, StandardNormal};
 use rand_pcg::Pcg64Mcg;
 
@@ -223,7 +223,11 @@ pub struct Renderer {
     rays: Vec<[f32; 3]>,
     geometry: Geometry,
     frame: u64,
+    noise_table: Vec<f32>,
 }
+
+/// Entries in the Gaussian noise table (a power of two).
+const NOISE_TABLE: usize = 1 << 16;
 
 fn c3(c: [u8; 3]) -> [f32; 3] {
     [f32::from(c[0]), f32::from(c[1]), f32::from(c[2])]
@@ -526,6 +530,12 @@ impl Renderer {
             intrinsics,
             rays,
             frame: 0,
+            noise_table: {
+                let mut rng = Pcg64Mcg::seed_from_u64(scene.noise.seed ^ 0x6e6f_6973_65);
+                (0..NOISE_TABLE)
+                    .map(|_| StandardNormal.sample(&mut rng))
+                    .collect()
+            },
         })
     }
 
@@ -620,7 +630,18 @@ impl Renderer {
         ];
         let g = &self.geometry;
         let noise = self.scene.noise;
+        // Noise: a table of standard normal samples (drawn once from the seed), read from a
+        // per-frame random offset with a per-frame random odd step: one add and one load per
+        // sample instead of a Gaussian draw.
         let mut rng = Pcg64Mcg::seed_from_u64(noise.seed.wrapping_add(self.frame));
+        let table = &self.noise_table;
+        let mask = table.len() - 1;
+        let mut k: usize = rng.random_range(0..table.len());
+        let step: usize = rng.random_range(0..table.len() / 2) * 2 + 1;
+        let mut gauss = move || {
+            k = (k + step) & mask;
+            table[k]
+        };
         self.frame = self.frame.wrapping_add(1);
         let rgb_sigma = noise.rgb_sigma as f32;
         let depth_sigma = (noise.depth_sigma_mm * 1e-3 / self.intrinsics.depth_scale) as f32;
@@ -669,8 +690,7 @@ impl Renderer {
                     let mut c = g.shade(&h, o, d);
                     if rgb_sigma > 0.0 {
                         for ch in &mut c {
-                            let n: f32 = StandardNormal.sample(&mut rng);
-                            *ch += n * rgb_sigma;
+                            *ch += gauss() * rgb_sigma;
                         }
                     }
                     px[0] = c[0].clamp(0.0, 255.0) as u8;
@@ -678,8 +698,7 @@ impl Renderer {
                     px[2] = c[2].clamp(0.0, 255.0) as u8;
                     let mut z = h.t * depth_k;
                     if depth_sigma > 0.0 {
-                        let n: f32 = StandardNormal.sample(&mut rng);
-                        z += n * depth_sigma;
+                        z += gauss() * depth_sigma;
                     }
                     write_depth(i, z.round().clamp(0.0, 65535.0) as u16);
                 }
