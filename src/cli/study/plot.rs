@@ -312,36 +312,27 @@ fn map_chart<DB: DrawingBackend>(
         let color = PALETTE[i % PALETTE.len()];
         // Offset each method a little so overlapping paths stay visible.
         let off = (i as f64 - (paths.len() as f64 - 1.0) / 2.0) * 1.5;
-        let pts: Vec<(f64, f64)> = path
+        let mut pts: Vec<(f64, f64)> = path
             .iter()
             .map(|c| (c.azimuth_deg() + off, c.elevation_deg() + off))
             .collect();
-        // Break the line where the azimuth wraps around.
-        let mut segments: Vec<Vec<(f64, f64)>> = vec![Vec::new()];
-        for w in pts.iter() {
-            if let Some(last) = segments.last().and_then(|s| s.last()) {
-                if (last.0 - w.0).abs() > 180.0 {
-                    segments.push(Vec::new());
-                }
-            }
-            if let Some(s) = segments.last_mut() {
-                s.push(*w);
-            }
-        }
-        let mut first = true;
-        for seg in segments {
-            let series = c
-                .draw_series(LineSeries::new(seg, color.stroke_width(3)))
-                .map_err(err)?;
-            if first {
-                series
-                    .label(format!("{name} ({} steps)", path.len().saturating_sub(1)))
-                    .legend(move |(x, y)| {
-                        PathElement::new(vec![(x, y), (x + 20, y)], color.stroke_width(3))
-                    });
-                first = false;
-            }
-        }
+        // Repeated points (the `stay` action) would make zero-length thick segments.
+        pts.dedup();
+        // One segment per move (no joins, so reversals draw cleanly); a move across the
+        // 0°/360° seam is left out.
+        let moves: Vec<[(f64, f64); 2]> = pts
+            .windows(2)
+            .filter(|w| (w[0].0 - w[1].0).abs() <= 180.0)
+            .map(|w| [w[0], w[1]])
+            .collect();
+        c.draw_series(
+            moves
+                .iter()
+                .map(|m| PathElement::new(m.to_vec(), color.stroke_width(3))),
+        )
+        .map_err(err)?
+        .label(format!("{name} ({} steps)", path.len().saturating_sub(1)))
+        .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], color.stroke_width(3)));
     }
     if !paths.is_empty() {
         c.configure_series_labels()
@@ -356,12 +347,13 @@ fn map_chart<DB: DrawingBackend>(
         .margin_top(40)
         .margin_bottom(50)
         .margin_right(10)
-        .y_label_area_size(50)
+        .y_label_area_size(60)
         .build_cartesian_2d(0f64..1f64, lo..hi)
         .map_err(err)?;
     cb.configure_mesh()
         .disable_mesh()
         .disable_x_axis()
+        .y_label_style(("sans-serif", 14))
         .y_desc("C")
         .draw()
         .map_err(err)?;
