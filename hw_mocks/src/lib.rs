@@ -1,7 +1,7 @@
 //! placeholder
-pub mod render;
-pub mod replay;
+pub mod kinematic_arm;
 #[cfg(feature = "realsense")]
 pub mod realsense;
-pub mod kinematic_arm;
+pub mod render;
+pub mod replay;
 pub mod ur_mock;

@@ -4,13 +4,13 @@
 use clap::{Parser, Subcommand};
 
 pub mod bench;
-pub mod run;
-pub mod stage;
 pub mod check;
-pub mod mock_ur;
-pub mod study;
 pub mod collect;
 pub mod identify;
+pub mod mock_ur;
+pub mod run;
+pub mod stage;
+pub mod study;
 
 /// Active object detection: a camera on a robot arm moves to the viewpoint where a detector
 /// recognises an object best (DCEE).

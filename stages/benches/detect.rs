@@ -38,10 +38,23 @@ fn bench(c: &mut Criterion) {
     let mut out = vec![0f32; 1024 * 6];
     for (i, r) in out.chunks_exact_mut(6).enumerate() {
         let s = if i % 34 == 0 { 0.9 } else { 0.01 };
-        r.copy_from_slice(&[(i % 32) as f32 * 8.0, (i / 32) as f32 * 8.0, 16.0, 16.0, s, 0.99]);
+        r.copy_from_slice(&[
+            (i % 32) as f32 * 8.0,
+            (i / 32) as f32 * 8.0,
+            16.0,
+            16.0,
+            s,
+            0.99,
+        ]);
     }
     c.bench_function("decode_nms_1024x6", |b| {
-        b.iter(|| nms(decode(Layout::V5, black_box(&out), 1024, 1, 0.25), 0.45, 300))
+        b.iter(|| {
+            nms(
+                decode(Layout::V5, black_box(&out), 1024, 1, 0.25),
+                0.45,
+                300,
+            )
+        })
     });
 
     let root = Path::new(env!("CARGO_MANIFEST_DIR")).join("..");

@@ -335,15 +335,15 @@ impl Geometry {
         }
         let mut best: Option<Hit> = None;
         let mut t_best = t_max;
-        if let Some((t, axis)) = slab(o, inv, &self.body) {
-            if t < t_best {
-                t_best = t;
-                best = Some(Hit {
-                    t,
-                    normal: box_normal(axis, d),
-                    material: Material::Brick,
-                });
-            }
+        if let Some((t, axis)) = slab(o, inv, &self.body)
+            && t < t_best
+        {
+            t_best = t;
+            best = Some(Hit {
+                t,
+                normal: box_normal(axis, d),
+                material: Material::Brick,
+            });
         }
         let r2 = self.stud_r * self.stud_r;
         let a = d[0] * d[0] + d[1] * d[1];
@@ -407,14 +407,14 @@ impl Geometry {
             }
         }
         for (i, b) in self.obstacles.iter().enumerate() {
-            if let Some((t, axis)) = slab(o, inv, b) {
-                if best.is_none_or(|h| t < h.t) {
-                    best = Some(Hit {
-                        t,
-                        normal: box_normal(axis, d),
-                        material: Material::Obstacle(i),
-                    });
-                }
+            if let Some((t, axis)) = slab(o, inv, b)
+                && best.is_none_or(|h| t < h.t)
+            {
+                best = Some(Hit {
+                    t,
+                    normal: box_normal(axis, d),
+                    material: Material::Obstacle(i),
+                });
             }
         }
         best
@@ -531,7 +531,7 @@ impl Renderer {
             rays,
             frame: 0,
             noise_table: {
-                let mut rng = Pcg64Mcg::seed_from_u64(scene.noise.seed ^ 0x6e6f_6973_65);
+                let mut rng = Pcg64Mcg::seed_from_u64(scene.noise.seed ^ 0x006e_6f69_7365);
                 (0..NOISE_TABLE)
                     .map(|_| StandardNormal.sample(&mut rng))
                     .collect()

@@ -304,10 +304,10 @@ impl SceneConfig {
                 ));
             }
         }
-        if let Some(h) = self.ground.height {
-            if !h.is_finite() {
-                return Err(invalid(file, "ground.height", "must be finite"));
-            }
+        if let Some(h) = self.ground.height
+            && !h.is_finite()
+        {
+            return Err(invalid(file, "ground.height", "must be finite"));
         }
         if !(self.ground.checker.is_finite() && self.ground.checker >= 0.0) {
             return Err(invalid(file, "ground.checker", "must be finite and >= 0"));
