@@ -408,6 +408,42 @@ impl Transport for Ipc {
         })
     }
 
+    fn quiet_receiver<M: Payload>(
+        &mut self,
+        service: Service,
+        _waiter: &mut IpcWaiter,
+    ) -> Result<IpcRx<M>, PortError> {
+        let (full, data, _) = self.names(service)?;
+        let subscriber = self
+            .pubsub::<M>(&data, &full)?
+            .subscriber_builder()
+            .buffer_size(SMALL_BUFFER)
+            .create()
+            .map_err(|e| err(&full, "create subscriber", e))?;
+        Ok(IpcRx {
+            name: full,
+            subscriber,
+        })
+    }
+
+    fn quiet_slice_receiver<H: Payload, T: Element>(
+        &mut self,
+        service: Service,
+        _waiter: &mut IpcWaiter,
+    ) -> Result<IpcSliceRx<H, T>, PortError> {
+        let (full, data, _) = self.names(service)?;
+        let subscriber = self
+            .slice_pubsub::<H, T>(&data, &full, service)?
+            .subscriber_builder()
+            .buffer_size(buffer_of(service))
+            .create()
+            .map_err(|e| err(&full, "create subscriber", e))?;
+        Ok(IpcSliceRx {
+            name: full,
+            subscriber,
+        })
+    }
+
     fn slice_sender<H: Payload, T: Element>(
         &mut self,
         service: Service,

@@ -183,6 +183,25 @@ pub trait Transport {
         service: Service,
         waiter: &mut Self::Waiter,
     ) -> Result<Self::Rx<M>, PortError>;
+    /// A receiver on a fixed-size service that does not wake anyone: drained when its owner
+    /// wakes for another reason (the supervisor listens to everything but wakes only on
+    /// commands, so it does not compete with the stages on every hop). By default the same
+    /// as [`Transport::receiver`].
+    fn quiet_receiver<M: Payload>(
+        &mut self,
+        service: Service,
+        waiter: &mut Self::Waiter,
+    ) -> Result<Self::Rx<M>, PortError> {
+        self.receiver(service, waiter)
+    }
+    /// The slice counterpart of [`Transport::quiet_receiver`].
+    fn quiet_slice_receiver<H: Payload, T: Element>(
+        &mut self,
+        service: Service,
+        waiter: &mut Self::Waiter,
+    ) -> Result<Self::SliceRx<H, T>, PortError> {
+        self.slice_receiver(service, waiter)
+    }
     /// A sender on a slice service, of at most `max_len` elements a sample.
     fn slice_sender<H: Payload, T: Element>(
         &mut self,

@@ -71,12 +71,14 @@ struct Listen<T: Transport> {
 impl<T: Transport> Listen<T> {
     fn new(t: &mut T) -> Result<Self, PortError> {
         let mut waiter = t.waiter()?;
+        // Woken once per step, by the command (the last message of a step, so the step's
+        // detection and belief are already queued), or by the timeout.
         Ok(Listen {
-            det: t.receiver(Service::Detection, &mut waiter)?,
-            belief: t.slice_receiver(Service::Belief, &mut waiter)?,
+            det: t.quiet_receiver(Service::Detection, &mut waiter)?,
+            belief: t.quiet_slice_receiver(Service::Belief, &mut waiter)?,
             cmd: t.receiver(Service::Command, &mut waiter)?,
-            arm: t.receiver(Service::ArmState, &mut waiter)?,
-            beat: t.receiver(Service::Heartbeat, &mut waiter)?,
+            arm: t.quiet_receiver(Service::ArmState, &mut waiter)?,
+            beat: t.quiet_receiver(Service::Heartbeat, &mut waiter)?,
             waiter,
         })
     }
