@@ -625,3 +625,46 @@ fn sigterm_to_the_supervisor_stops_every_stage_cleanly() {
         assert!(d.shm_leftovers().is_empty(), "{:?}", d.shm_leftovers());
     }
 }
+
+/// CPU time (user + system) of a process, in clock ticks.
+fn cpu_ticks(pid: u32) -> u64 {
+    let stat = std::fs::read_to_string(format!("/proc/{pid}/stat")).unwrap();
+    let rest = stat.rsplit_once(')').unwrap().1;
+    let f: Vec<&str> = rest.split_whitespace().collect();
+    // After the comm: state(0) ppid(1) ... utime(11) stime(12).
+    f[11].parse::<u64>().unwrap() + f[12].parse::<u64>().unwrap()
+}
+
+#[test]
+fn an_idle_stage_sleeps_in_its_waitset() {
+    let d = Domain::new("idle");
+    let config = d.config(|_| {});
+    let stage = Command::new(AOD)
+        .args(["stage", "plan", "--config", config.to_str().unwrap()])
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    let pid = stage.id();
+    // Past start-up, then over a while with no input: a busy-polling loop would burn a
+    // whole CPU (about 100 ticks a second); a stage asleep in its WaitSet only heartbeats.
+    std::thread::sleep(Duration::from_millis(1000));
+    let before = cpu_ticks(pid);
+    std::thread::sleep(Duration::from_millis(2000));
+    let used = cpu_ticks(pid) - before;
+    nix::sys::signal::kill(
+        nix::unistd::Pid::from_raw(pid as i32),
+        nix::sys::signal::Signal::SIGTERM,
+    )
+    .unwrap();
+    let out = wait_with_watchdog(stage, Duration::from_secs(30));
+    assert_eq!(
+        out.status.code(),
+        Some(0),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    assert!(used <= 10, "an idle stage used {used} ticks of CPU");
+    let cfg = PipelineConfig::load(&config).unwrap();
+    aod_pipeline::ipc::remove_domain_leftovers(&cfg.file.ipc).unwrap();
+    assert!(d.shm_leftovers().is_empty(), "{:?}", d.shm_leftovers());
+}
