@@ -664,7 +664,6 @@ fn an_idle_stage_sleeps_in_its_waitset() {
         String::from_utf8_lossy(&out.stderr)
     );
     assert!(used <= 10, "an idle stage used {used} ticks of CPU");
-    let cfg = PipelineConfig::load(&config).unwrap();
-    aod_pipeline::ipc::remove_domain_leftovers(&cfg.file.ipc).unwrap();
+    // The last node of its domain, the stage removed everything on its way out.
     assert!(d.shm_leftovers().is_empty(), "{:?}", d.shm_leftovers());
 }
