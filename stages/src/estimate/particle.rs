@@ -8,8 +8,9 @@
 //!   renormalised by a log-sum-exp (one `exp` per particle and update, one `ln` in all).
 //! - When the ESS `1/Σw²` falls under `ess_threshold_fraction · N`: systematic resampling, then
 //!   `mh_steps` Metropolis–Hastings moves. The proposal is a random walk
-//!   `θ' = θ + h·L·z`, `z ~ N(0, I)`, with `LLᵀ` the weighted particle covariance before
-//!   resampling and `h = (4/(N(d+2)))^{1/(d+4)}` the regularised particle filter's bandwidth.
+//!   `θ' = θ + h·L·z`, `z ~ N(0, I)`, with `LLᵀ` the covariance of the resampled cloud
+//!   (estimated from an evenly strided subsample of at most 4096 particles) and
+//!   `h = (4/(N(d+2)))^{1/(d+4)}` the regularised particle filter's bandwidth.
 //!   It is accepted with probability `min(1, π(θ')/π(θ))`, `π` = prior × the likelihood of
 //!   the **whole** history. The history is kept in a form whose size does not grow with it:
 //!   the Gaussian part as the sufficient statistics `Σφφᵀ`, `Σφ𝒞`, `Σ𝒞²` ([`SufficientStats`]),
@@ -49,9 +50,12 @@ use crate::scenario::Scenario;
 use crate::sensor::{Measurement, Outcome, SensorModel};
 use nalgebra::DMatrix;
 use rand::{Rng, SeedableRng};
-use rand_distr::{Distribution, StandardNormal};
+use rand_distr::{Distribution, Exp1, StandardNormal};
 use rand_pcg::Pcg64Mcg;
 use serde::{Deserialize, Serialize};
+
+/// Largest subsample the MH proposal's covariance is estimated from.
+const PROPOSAL_SAMPLE: usize = 4096;
 
 /// Number of grid cells the miss counts are indexed by.
 const CELLS: usize = ELEVATION_ROWS * AZIMUTH_COLUMNS;
@@ -585,18 +589,15 @@ impl ParticleFilter {
             let mut rng = Pcg64Mcg::seed_from_u64(mix64(
                 self.config.seed ^ mix64(self.measurements.wrapping_add(0x4d48)),
             ));
-            // The proposal scale comes from the weighted cloud before resampling.
-            weighted_moments(
-                self.dim,
-                &self.particles,
-                &self.weights,
-                &mut self.mean,
-                &mut self.cov,
-            );
-            let chol =
-                proposal_cholesky(&self.cov, self.dim, bandwidth(self.weights.len(), self.dim));
             self.resample(&mut rng);
             if self.config.mh_steps > 0 {
+                // The proposal scale: the covariance of the resampled cloud, estimated from
+                // an evenly strided subsample of at most PROPOSAL_SAMPLE particles (a
+                // proposal needs the shape, not every digit; the belief's own moments below
+                // use every particle).
+                self.proposal_moments();
+                let chol =
+                    proposal_cholesky(&self.cov, self.dim, bandwidth(self.weights.len(), self.dim));
                 self.move_particles(&chol, &mut rng);
             }
         }
@@ -654,6 +655,29 @@ impl ParticleFilter {
         self.log_weights.fill(lw);
         self.weights.fill(1.0 / n as f64);
         self.counters.resamples += 1;
+    }
+
+    /// Mean and covariance of the (equal-weight, just resampled) particles from a strided
+    /// subsample, into the moment caches; uses the scratch buffers freed by resampling.
+    fn proposal_moments(&mut self) {
+        let n = self.weights.len();
+        let dim = self.dim;
+        let stride = n.div_ceil(PROPOSAL_SAMPLE).max(1);
+        let mut m = 0;
+        self.scratch.resize(n * dim, 0.0);
+        for theta in self.particles.chunks_exact(dim).step_by(stride) {
+            self.scratch[m * dim..(m + 1) * dim].copy_from_slice(theta);
+            m += 1;
+        }
+        self.scratch_lt.resize(n.max(m), 0.0);
+        self.scratch_lt[..m].fill(1.0 / m as f64);
+        weighted_moments(
+            dim,
+            &self.scratch[..m * dim],
+            &self.scratch_lt[..m],
+            &mut self.mean,
+            &mut self.cov,
+        );
     }
 
     /// `mh_steps` random-walk MH moves of every particle against prior × full history.
@@ -808,8 +832,9 @@ pub fn mh_sweep<F: Fn(&[f64]) -> f64, R: Rng>(
         }
         let new = target(prop);
         let delta = new - *lt;
-        let u: f64 = rng.random();
-        if delta >= 0.0 || (delta > -745.0 && u < delta.exp()) {
+        // Accept with probability min(1, e^δ): −ln U ~ Exp(1), so accept iff δ > −E.
+        let e: f64 = Exp1.sample(rng);
+        if delta >= 0.0 || delta > -e {
             theta.copy_from_slice(prop);
             *lt = new;
             accepted += 1;
@@ -909,8 +934,8 @@ fn move_fixed<const D: usize>(
             }
             let new = target.log_density_fixed(&prop, &gram);
             let delta = new - *lt;
-            let u: f64 = rng.random();
-            if delta >= 0.0 || (delta > -745.0 && u < delta.exp()) {
+            let e: f64 = Exp1.sample(rng);
+            if delta >= 0.0 || delta > -e {
                 theta.copy_from_slice(&prop);
                 *lt = new;
                 accepted += 1;
