@@ -816,6 +816,46 @@ size = [0.2, 0.02, 0.2]
         );
     }
 
+    proptest::proptest! {
+        #![proptest_config(proptest::prelude::ProptestConfig::with_cases(24))]
+        /// From any viewpoint, every depth pixel back-projects (through the intrinsics and
+        /// the pose) onto the ground plane or the brick.
+        #[test]
+        fn depth_back_projects_onto_the_scene(e in 0.0f64..90.0, a in 0.0f64..360.0, r in 0.2f64..0.8) {
+            let mut s = scene();
+            s.obstacles.clear();
+            s.radius = r;
+            let res = Resolution { width: 80, height: 60 };
+            let mut ren = Renderer::new(&s, res).unwrap();
+            let k = ren.intrinsics();
+            let pose = look_at_brick(&s, e, a);
+            let mut rgb = vec![0; res.pixels() * 3];
+            let mut depth = vec![0; res.pixels()];
+            ren.render_into(&mut rgb, &mut depth, &pose).unwrap();
+            let p = s.brick.stud_pitch;
+            let b = s.brick.position;
+            let gz = s.ground_height();
+            let tol = 2e-3;
+            for v in 0..60usize {
+                for u in 0..80usize {
+                    let d = depth[v * 80 + u];
+                    if d == 0 {
+                        continue;
+                    }
+                    let z = f64::from(d) * k.depth_scale;
+                    let cam = Point3::new((u as f64 - k.cx) / k.fx * z, (v as f64 - k.cy) / k.fy * z, z);
+                    let w = pose * cam;
+                    let on_ground = (w.z - gz).abs() < tol;
+                    let in_brick = (w.x - b[0]).abs() < p + tol
+                        && (w.y - b[1]).abs() < p + tol
+                        && w.z > b[2] - 0.6 * p - tol
+                        && w.z < b[2] + 0.8125 * p + tol;
+                    proptest::prop_assert!(on_ground || in_brick, "({u},{v}) z {z} -> {w}");
+                }
+            }
+        }
+    }
+
     #[test]
     fn the_obstacle_hides_the_brick_from_its_side() {
         let s = scene();
