@@ -5,7 +5,10 @@
 #![allow(clippy::unwrap_used, clippy::expect_used, clippy::panic)]
 
 use aod_hw_mocks::render::{Renderer, Resolution, SceneConfig, look_at_brick};
+use aod_hw_mocks::replay::{ReplayReader, ReplaySource};
+use aod_stages::arm::TcpPose;
 use aod_stages::detect::{DetectorConfig, FrameRef, Layout, PixelFormat, YoloDetector};
+use aod_stages::stage::capture::FrameSource;
 use std::path::PathBuf;
 use std::process::Command;
 use std::time::Duration;
@@ -88,6 +91,7 @@ fn confidence_follows_the_viewpoint() {
 fn collect_then_identify() {
     let dir = tempfile::tempdir().unwrap();
     let out = dir.path().join("s3");
+    let rec = dir.path().join("frames");
     let run = |args: &[&str]| {
         let mut child = Command::new(env!("CARGO_BIN_EXE_aod"))
             .args(args)
@@ -122,6 +126,8 @@ fn collect_then_identify() {
         model.to_str().unwrap(),
         "--every",
         "8",
+        "--record",
+        rec.to_str().unwrap(),
         "--out",
         out.to_str().unwrap(),
     ]);
@@ -133,6 +139,39 @@ fn collect_then_identify() {
         aod_stages::identify::parse_csv(&std::fs::read_to_string(&csv).unwrap(), "d").unwrap();
     assert_eq!(rows.len(), 26);
     assert!(rows.iter().filter(|r| r.detected).count() >= 13, "{rows:?}");
+    // The recording plays back through the replay backend to the same detections.
+    let mut replay = ReplaySource::open(&rec).unwrap();
+    let g = replay.geometry();
+    assert_eq!((g.width, g.height), (640, 480));
+    let reader = ReplayReader::open(&rec).unwrap();
+    assert_eq!(reader.headers().len(), 26);
+    let (mut rgb, mut depth) = (vec![0u8; g.rgb_len()], vec![0u8; g.depth_len()]);
+    let mut det = detector();
+    let h =
+        aod_stages::domain::Hemisphere::new(0.375, nalgebra::Vector3::new(0.0, -0.3, 0.0)).unwrap();
+    for (row, header) in rows.iter().zip(reader.headers()) {
+        replay
+            .fill(&TcpPose([0.0; 6]), header.step, &mut rgb, &mut depth)
+            .unwrap();
+        let f = FrameRef {
+            width: 640,
+            height: 480,
+            stride: 640 * 3,
+            format: PixelFormat::Rgb8,
+            rgb: &rgb,
+        };
+        let r = det.detect(&f).unwrap();
+        assert_eq!(r.detected, row.detected);
+        assert!((f64::from(r.confidence) - row.confidence).abs() < 1e-5);
+        let cell = h.nearest_cell(
+            &aod_stages::pose::tcp_to_isometry(&TcpPose(header.pose))
+                .translation
+                .vector,
+        );
+        assert!(cell.same_viewpoint(
+            aod_stages::domain::Cell::new(row.row.into(), row.col.into()).unwrap()
+        ));
+    }
     let toml = dir.path().join("s3-identified.toml");
     let stdout = run(&[
         "identify",

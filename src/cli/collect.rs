@@ -1,15 +1,18 @@
 //! `aod collect`: the paper's data procedure on a rendered scene. Every distinct grid
-//! viewpoint is rendered by the synthetic camera and run through the YOLO detector
-//! in-process (the same renderer and detector code the capture and detect stages use);
+//! viewpoint is captured by the capture stage over the synthetic camera and run through the
+//! YOLO detector, in-process (the same stage, camera and detector code as `aod run`);
 //! the result is a CSV (position, cell, detected, confidence) for `aod identify` and a heat
 //! map PNG of the confidences over the hemisphere.
 
 use anyhow::{Context, bail};
-use aod_hw_mocks::render::{Renderer, Resolution, SceneConfig};
+use aod_hw_mocks::render::{Resolution, SceneConfig, SyntheticCamera};
+use aod_hw_mocks::replay::ReplayWriter;
 use aod_stages::detect::{DetectorConfig, FrameRef, PixelFormat, YoloDetector};
 use aod_stages::domain::{AZIMUTH_COLUMNS, Cell, ELEVATION_ROWS, Hemisphere};
 use aod_stages::identify::{CSV_HEADER, Row};
-use nalgebra::Vector3;
+use aod_stages::pose::tcp_pose;
+use aod_stages::stage::capture::CaptureStage;
+use nalgebra::{Isometry3, Vector3};
 use serde::Serialize;
 use std::path::{Path, PathBuf};
 use std::time::{Duration, Instant};
@@ -38,6 +41,9 @@ pub struct Args {
     /// Visit only every Nth distinct viewpoint (1 = all 201; for quick checks).
     #[arg(long, default_value_t = 1, value_parser = clap::value_parser!(u32).range(1..))]
     pub every: u32,
+    /// Also record every frame into this directory (the replay format, see docs/perception.md).
+    #[arg(long)]
+    pub record: Option<PathBuf>,
     /// Output directory: dataset.csv and heatmap.png go there.
     #[arg(long, short)]
     pub out: PathBuf,
@@ -90,36 +96,59 @@ pub fn parse_resolution(text: &str) -> anyhow::Result<Resolution> {
     })
 }
 
-/// Visits every distinct viewpoint of `scene` (every `every`-th of them) with `detector`;
-/// the rows in grid order.
+/// Visits every distinct viewpoint of `scene` (every `every`-th of them) the way the loop
+/// does: the TCP pose of the viewpoint (camera at the TCP) goes to the capture stage over the
+/// synthetic camera, the frame to the detector. With `record`, every frame is also written to
+/// a replay recording. Returns the rows in grid order and the render/pre/infer/post times.
 pub fn collect(
     scene: &SceneConfig,
     resolution: Resolution,
     detector: &mut YoloDetector,
     every: usize,
+    record: Option<&Path>,
 ) -> anyhow::Result<(Vec<Row>, [Duration; 4])> {
     let centre = Vector3::from(scene.brick.position);
     let hemisphere = Hemisphere::new(scene.radius, centre).context("scene radius")?;
-    let mut renderer = Renderer::new(scene, resolution)?;
-    let mut rgb = vec![0u8; resolution.pixels() * 3];
-    let mut depth = vec![0u16; resolution.pixels()];
+    let hand_eye = Isometry3::identity();
+    let camera = SyntheticCamera::new(scene, resolution, hand_eye)?;
+    let mut capture = CaptureStage::new(Box::new(camera));
+    let geometry = capture.geometry();
+    let mut recorder = match record {
+        Some(dir) => Some(ReplayWriter::create(dir, geometry)?),
+        None => None,
+    };
+    let mut buf = vec![0u8; geometry.len()];
     let mut times = [Duration::ZERO; 4];
     let mut rows = Vec::new();
-    for cell in hemisphere.distinct_cells().step_by(every.max(1)) {
-        let pose = aod_stages::pose::camera_pose(&hemisphere, cell, &Vector3::z())
+    let t0 = Instant::now();
+    for (step, cell) in hemisphere
+        .distinct_cells()
+        .step_by(every.max(1))
+        .enumerate()
+    {
+        let camera_pose = aod_stages::pose::camera_pose(&hemisphere, cell, &Vector3::z())
             .with_context(|| format!("pose of {cell}"))?;
+        let tcp = tcp_pose(&camera_pose, &hand_eye);
         let t = Instant::now();
-        renderer.set_frame_index(cell.index() as u64);
-        renderer.render_into(&mut rgb, &mut depth, &pose)?;
+        let frame = capture.capture(step as u64, &tcp, &mut buf)?;
         times[0] += t.elapsed();
-        let frame = FrameRef {
-            width: resolution.width,
-            height: resolution.height,
-            stride: resolution.width as usize * 3,
+        let (rgb, depth) = buf.split_at(geometry.rgb_len());
+        if let Some(w) = recorder.as_mut() {
+            w.write(
+                step as u64,
+                &frame.pose,
+                t0.elapsed().as_nanos() as u64,
+                rgb,
+                depth,
+            )?;
+        }
+        let r = detector.detect(&FrameRef {
+            width: geometry.width,
+            height: geometry.height,
+            stride: geometry.rgb_stride(),
             format: PixelFormat::Rgb8,
-            rgb: &rgb,
-        };
-        let r = detector.detect(&frame)?;
+            rgb,
+        })?;
         times[1] += r.timings.pre;
         times[2] += r.timings.infer;
         times[3] += r.timings.post;
@@ -245,7 +274,13 @@ pub fn run(args: Args) -> anyhow::Result<u8> {
     config.conf_threshold = args.conf;
     let mut detector = YoloDetector::load(&config)
         .with_context(|| format!("loading the detector {}", args.model.display()))?;
-    let (rows, times) = collect(&scene, resolution, &mut detector, args.every as usize)?;
+    let (rows, times) = collect(
+        &scene,
+        resolution,
+        &mut detector,
+        args.every as usize,
+        args.record.as_deref(),
+    )?;
     std::fs::create_dir_all(&args.out)
         .with_context(|| format!("creating {}", args.out.display()))?;
     let csv = args.out.join("dataset.csv");
