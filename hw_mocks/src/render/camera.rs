@@ -112,3 +112,72 @@ mod tests {
         ));
     }
 }
+
+/// The `[capture]` settings of the rendered camera, as a pipeline config spells them:
+/// `scene` (a `config/scenes/*.toml` file, relative to the config's directory), `width`,
+/// `height`.
+#[derive(Debug, Clone, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct RenderSourceConfig {
+    /// The scene file.
+    pub scene: std::path::PathBuf,
+    /// Width, pixels.
+    #[serde(default = "default_width")]
+    pub width: u32,
+    /// Height, pixels.
+    #[serde(default = "default_height")]
+    pub height: u32,
+}
+
+fn default_width() -> u32 {
+    640
+}
+fn default_height() -> u32 {
+    480
+}
+
+impl RenderSourceConfig {
+    /// Loads the scene (relative paths against `base`) and builds the camera.
+    pub fn build(
+        &self,
+        base: &std::path::Path,
+        hand_eye: Isometry3<f64>,
+    ) -> Result<SyntheticCamera, super::RenderError> {
+        let path = if self.scene.is_relative() {
+            base.join(&self.scene)
+        } else {
+            self.scene.clone()
+        };
+        let scene = SceneConfig::load(&path)?;
+        SyntheticCamera::new(
+            &scene,
+            Resolution {
+                width: self.width,
+                height: self.height,
+            },
+            hand_eye,
+        )
+    }
+}
+
+#[cfg(test)]
+#[allow(clippy::unwrap_used, clippy::expect_used, clippy::panic)]
+mod config_tests {
+    use super::*;
+
+    #[test]
+    fn builds_from_a_config_table() {
+        let c: RenderSourceConfig = toml::from_str("scene = 'scenes/s3.toml'\n").unwrap();
+        let base = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../config");
+        let cam = c.build(&base, Isometry3::identity()).unwrap();
+        assert_eq!((cam.geometry().width, cam.geometry().height), (640, 480));
+        assert_eq!(cam.renderer().scene().name, "s3");
+        let missing: RenderSourceConfig = toml::from_str("scene = 'nope.toml'\n").unwrap();
+        let e = missing
+            .build(&base, Isometry3::identity())
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("nope.toml"), "{e}");
+        assert!(toml::from_str::<RenderSourceConfig>("scene = 'a'\nfov = 3\n").is_err());
+    }
+}

@@ -31,7 +31,7 @@
 mod camera;
 mod scene;
 
-pub use camera::SyntheticCamera;
+pub use camera::{RenderSourceConfig, SyntheticCamera};
 
 pub use scene::{
     BrickConfig, CameraConfig, GroundConfig, LightingConfig, NoiseConfig, ObstacleConfig,
