@@ -19,12 +19,12 @@ use aod_stages::plan::{self, PlanContext};
 use aod_stages::scenario::Scenario;
 use aod_stages::sensor::Measurement;
 use aod_stages::sim::RunSeeds;
-use criterion::{BatchSize, BenchmarkId, Criterion};
+use criterion::{BenchmarkId, Criterion};
 use rand::SeedableRng;
 use rand_pcg::Pcg64Mcg;
 use std::hint::black_box;
 use std::path::Path;
-use std::time::Instant;
+use std::time::{Duration, Instant};
 
 fn s1() -> Scenario {
     let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("../config/scenarios/s1.toml");
@@ -133,6 +133,21 @@ fn step_distribution(s: &Scenario, n: usize, runs: u64) -> (f64, f64, f64, usize
     (times[k / 2], times[(k * 9) / 10], mean, k)
 }
 
+/// Times `iters` updates, each on a fresh copy of `base` (copied and touched outside the
+/// timing, so the update runs on warm memory as in a real loop).
+fn timed_updates(base: &ParticleFilter, m: &Measurement, iters: u64) -> Duration {
+    let mut total = Duration::ZERO;
+    for _ in 0..iters {
+        let mut f = base.clone();
+        black_box(f.particle_values().iter().sum::<f64>() + f.weights().iter().sum::<f64>());
+        let t = Instant::now();
+        f.update(black_box(m));
+        total += t.elapsed();
+        black_box(f.ess());
+    }
+    total
+}
+
 fn benches(c: &mut Criterion) {
     let s = s1();
     let mut g = c.benchmark_group("update");
@@ -140,23 +155,11 @@ fn benches(c: &mut Criterion) {
     for n in [1_000, 10_000, 100_000] {
         let (f, m) = prepared(&s, n, 10, 1e-9);
         g.bench_with_input(BenchmarkId::new("reweight", n), &n, |b, _| {
-            b.iter_batched_ref(
-                || f.clone(),
-                |f| {
-                    f.update(black_box(&m));
-                },
-                BatchSize::LargeInput,
-            )
+            b.iter_custom(|iters| timed_updates(&f, &m, iters))
         });
         let (f, m) = prepared(&s, n, 10, 1.0);
         g.bench_with_input(BenchmarkId::new("resample_move", n), &n, |b, _| {
-            b.iter_batched_ref(
-                || f.clone(),
-                |f| {
-                    f.update(black_box(&m));
-                },
-                BatchSize::LargeInput,
-            )
+            b.iter_custom(|iters| timed_updates(&f, &m, iters))
         });
     }
     g.finish();
@@ -166,13 +169,7 @@ fn benches(c: &mut Criterion) {
     for h in [10, 1000] {
         let (f, m) = prepared(&s, 10_000, h, 1.0);
         g.bench_with_input(BenchmarkId::new("resample_move", h), &h, |b, _| {
-            b.iter_batched_ref(
-                || f.clone(),
-                |f| {
-                    f.update(black_box(&m));
-                },
-                BatchSize::LargeInput,
-            )
+            b.iter_custom(|iters| timed_updates(&f, &m, iters))
         });
     }
     g.finish();
@@ -209,26 +206,26 @@ fn benches(c: &mut Criterion) {
             Ok(p) => p,
             Err(_) => continue,
         };
-        let mut i = 0;
         g.bench_with_input(BenchmarkId::new("dcee", n), &n, |b, _| {
-            b.iter_batched_ref(
-                || {
-                    i = (i + 1) % states.len();
-                    states[i].clone()
-                },
-                |(f, m)| {
-                    f.update(m);
+            b.iter_custom(|iters| {
+                let mut total = Duration::ZERO;
+                for k in 0..iters {
+                    let (base, m) = &states[k as usize % states.len()];
+                    let mut f = base.clone();
+                    black_box(f.particle_values().iter().sum::<f64>());
                     let ctx = PlanContext {
                         hemisphere: &s.hemisphere,
                         basis: s.file.basis,
                         noise_variance: s.sensor.noise_variance,
                         current: m.cell,
                     };
-                    black_box(p.plan(f, &ctx));
-                    black_box(f.ess());
-                },
-                BatchSize::LargeInput,
-            )
+                    let t = Instant::now();
+                    f.update(m);
+                    black_box(p.plan(&f, &ctx));
+                    total += t.elapsed();
+                }
+                total
+            })
         });
     }
     g.finish();
