@@ -1,4 +1,5 @@
 //! End-to-end tests of `aod study`: the real binary, small N and few runs.
+#![allow(clippy::unwrap_used, clippy::expect_used, clippy::panic)]
 
 use std::path::Path;
 use std::process::{Command, Output};
