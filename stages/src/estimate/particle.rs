@@ -323,6 +323,7 @@ pub struct ParticleFilter {
     scratch: Vec<f64>,
     log_target: Vec<f64>,
     scratch_lt: Vec<f64>,
+    counts: Vec<u32>,
 }
 
 /// SplitMix64 finaliser: a good 64-bit mix for deriving seeds.
@@ -393,6 +394,7 @@ impl ParticleFilter {
             scratch: Vec::new(),
             log_target: vec![0.0; n],
             scratch_lt: Vec::new(),
+            counts: Vec::new(),
         };
         filter.refresh_moments();
         Ok(filter)
@@ -503,6 +505,7 @@ impl ParticleFilter {
             scratch: Vec::new(),
             log_target: state.log_targets,
             scratch_lt: Vec::new(),
+            counts: Vec::new(),
         };
         filter.refresh_moments();
         Ok(filter)
@@ -632,7 +635,8 @@ impl ParticleFilter {
         let n = self.weights.len();
         let dim = self.dim;
         self.scratch.resize(n * dim, 0.0);
-        let counts = systematic_counts(&self.weights, rng.random::<f64>());
+        let mut counts = std::mem::take(&mut self.counts);
+        systematic_counts_into(&self.weights, rng.random::<f64>(), &mut counts);
         let mut out = 0;
         for (i, &k) in counts.iter().enumerate() {
             for _ in 0..k {
@@ -651,6 +655,7 @@ impl ParticleFilter {
             }
         }
         std::mem::swap(&mut self.log_target, &mut self.scratch_lt);
+        self.counts = counts;
         let lw = -(n as f64).ln();
         self.log_weights.fill(lw);
         self.weights.fill(1.0 / n as f64);
@@ -781,8 +786,16 @@ pub fn proposal_cholesky(cov: &[f64], dim: usize, h: f64) -> Vec<f64> {
 /// gets `⌊N·W_i + 1 − u⌋ − ⌊N·W_{i−1} + 1 − u⌋` copies (W the cumulative weights), so
 /// every count is `⌊Nwᵢ⌋` or `⌈Nwᵢ⌉`, the total is N, and the expected count is `Nwᵢ`.
 pub fn systematic_counts(weights: &[f64], u: f64) -> Vec<u32> {
+    let mut counts = Vec::new();
+    systematic_counts_into(weights, u, &mut counts);
+    counts
+}
+
+/// [`systematic_counts`] into a reused buffer.
+pub fn systematic_counts_into(weights: &[f64], u: f64, counts: &mut Vec<u32>) {
     let n = weights.len();
-    let mut counts = vec![0u32; n];
+    counts.clear();
+    counts.resize(n, 0);
     let step = 1.0 / n as f64;
     let mut next = u * step;
     let mut cum = 0.0;
@@ -801,7 +814,6 @@ pub fn systematic_counts(weights: &[f64], u: f64) -> Vec<u32> {
         let last = weights.iter().rposition(|w| *w > 0.0).unwrap_or(n - 1);
         counts[last] += (n - taken) as u32;
     }
-    counts
 }
 
 /// One Metropolis–Hastings sweep over row-major `particles` with the symmetric random-walk

@@ -7,10 +7,9 @@ use rand::{Rng, SeedableRng};
 use rand_pcg::Pcg64Mcg;
 
 /// MPC: `J(u) = C(p', θ̂)²` with θ̂ the posterior mean; the estimation variance plays no part.
+/// (`C` is linear in θ, so `C(p', θ̂)` is the predictive mean at `p'`.)
 #[derive(Debug, Clone, Default)]
-pub struct Mpc {
-    mean: Vec<f64>,
-}
+pub struct Mpc;
 
 impl Planner for Mpc {
     fn name(&self) -> &'static str {
@@ -18,10 +17,9 @@ impl Planner for Mpc {
     }
 
     fn plan(&mut self, belief: &dyn Belief, ctx: &PlanContext<'_>) -> Decision {
-        self.mean = belief.mean();
         let mut scores = [0.0; 5];
         for (s, (_, _, f)) in scores.iter_mut().zip(candidates(ctx).iter()) {
-            let c = f.dot(&self.mean);
+            let c = belief.predictive(f).mean;
             *s = c * c;
         }
         choose(ctx, scores)

@@ -142,7 +142,7 @@ pub fn build(name: &str, variant: Option<&str>, seed: u64) -> Result<Box<dyn Pla
                 return Err(bad_variant(v));
             }
             match name {
-                "mpc" => Box::new(Mpc::default()),
+                "mpc" => Box::new(Mpc),
                 "entropy" => Box::new(Entropy::default()),
                 "ucb" => Box::new(Ucb::default()),
                 _ => Box::new(Thompson::new(seed)),
