@@ -29,11 +29,21 @@ impl Domain {
 
     /// config/mock.toml, made small and fast, with `edit` applied, written to the temp dir.
     fn config(&self, edit: impl FnOnce(&mut toml::Table)) -> PathBuf {
+        self.config_from("mock.toml", edit)
+    }
+
+    /// A shipped config, made small and fast, with `edit` applied, written to the temp dir.
+    fn config_from(&self, name: &str, edit: impl FnOnce(&mut toml::Table)) -> PathBuf {
         let root = Path::new(env!("CARGO_MANIFEST_DIR"));
-        let text = std::fs::read_to_string(root.join("config/mock.toml")).unwrap();
+        let text = std::fs::read_to_string(root.join("config").join(name)).unwrap();
         let mut t: toml::Table = toml::from_str(&text).unwrap();
         let scenario = root.join("config").join(t["scenario"].as_str().unwrap());
         t.insert("scenario".into(), scenario.display().to_string().into());
+        let capture = t["capture"].as_table_mut().unwrap();
+        if let Some(scene) = capture.get("scene").and_then(|v| v.as_str()) {
+            let scene = root.join("config").join(scene);
+            capture.insert("scene".into(), scene.display().to_string().into());
+        }
         let ipc = t["ipc"].as_table_mut().unwrap();
         ipc.insert(
             "root".into(),
@@ -666,4 +676,45 @@ fn an_idle_stage_sleeps_in_its_waitset() {
     assert!(used <= 10, "an idle stage used {used} ticks of CPU");
     // The last node of its domain, the stage removed everything on its way out.
     assert!(d.shm_leftovers().is_empty(), "{:?}", d.shm_leftovers());
+}
+
+#[test]
+fn the_render_and_ur_mock_cells_run_end_to_end() {
+    for (name, file) in [("render", "mock-render.toml"), ("urmock", "mock-ur.toml")] {
+        let d = Domain::new(name);
+        let config = d.config_from(file, |t| {
+            t.insert("max_steps".into(), 8.into());
+            let c = t["capture"].as_table_mut().unwrap();
+            c.insert("width".into(), 160.into());
+            c.insert("height".into(), 120.into());
+        });
+        let json = d.dir.path().join("s.json");
+        let out = wait_with_watchdog(
+            aod(&[
+                "run",
+                "-q",
+                "--config",
+                config.to_str().unwrap(),
+                "--json",
+                json.to_str().unwrap(),
+            ]),
+            Duration::from_secs(180),
+        );
+        let e = String::from_utf8_lossy(&out.stderr);
+        let s: serde_json::Value =
+            serde_json::from_str(&std::fs::read_to_string(&json).unwrap()).unwrap();
+        let expected = if s["reached"] == true { 0 } else { 2 };
+        assert_eq!(out.status.code(), Some(expected), "{file}: {s}\n{e}");
+        assert!(s["steps"].as_u64().unwrap() >= 1, "{file}: {s}");
+        assert_eq!(
+            s["detections_applied"], s["detections_produced"],
+            "{file}: {s}"
+        );
+        assert_eq!(s["trajectory"][0]["azimuth_deg"], 198.0, "{file}: {s}");
+        assert!(
+            d.shm_leftovers().is_empty(),
+            "{file}: {:?}",
+            d.shm_leftovers()
+        );
+    }
 }

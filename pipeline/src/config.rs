@@ -142,6 +142,12 @@ pub struct HostConfig {
 pub enum CaptureBackend {
     /// A cheap synthetic pattern written straight into the loaned sample.
     Synthetic,
+    /// The scene renderer (`aod_hw_mocks::render`): `capture.scene` names the scene file.
+    Render,
+    /// An Intel RealSense camera (needs the `realsense` cargo feature).
+    Realsense,
+    /// Recorded frames: `capture.replay` names the recording's directory.
+    Replay,
 }
 
 /// `[capture]`.
@@ -159,6 +165,18 @@ pub struct CaptureConfig {
     /// Horizontal field of view, degrees.
     #[serde(default = "default_hfov")]
     pub hfov_deg: f64,
+    /// The scene file of the `render` backend, relative to the config file.
+    #[serde(default)]
+    pub scene: Option<PathBuf>,
+    /// The recording directory of the `replay` backend, relative to the config file.
+    #[serde(default)]
+    pub replay: Option<PathBuf>,
+    /// Frame rate of the `realsense` backend.
+    #[serde(default)]
+    pub fps: Option<usize>,
+    /// Serial number of the `realsense` camera to use (any when absent).
+    #[serde(default)]
+    pub serial: Option<String>,
     /// Hosting.
     #[serde(default)]
     pub host: HostConfig,
@@ -180,6 +198,8 @@ fn default_hfov() -> f64 {
 pub enum DetectBackend {
     /// The paper's numerical sensor on the scenario, driven by the pose in the frame header.
     Oracle,
+    /// YOLO on ONNX Runtime (`aod_stages::detect`): needs `[detect.detector]`.
+    Yolo,
 }
 
 /// `[detect]`.
@@ -188,6 +208,9 @@ pub enum DetectBackend {
 pub struct DetectConfig {
     /// The detector.
     pub backend: DetectBackend,
+    /// The YOLO detector (`yolo` backend); its paths are relative to the config file.
+    #[serde(default)]
+    pub detector: Option<aod_stages::detect::DetectorConfig>,
     /// Hosting.
     #[serde(default)]
     pub host: HostConfig,
@@ -243,6 +266,9 @@ fn default_planner() -> String {
 pub enum ArmBackend {
     /// The kinematic mock: every move takes `move_time_ms`.
     Kinematic,
+    /// A UR e-Series controller through the UR client: needs `[arm.ur]`; with
+    /// `[arm.mock_ur]` the controller is an in-process mock (no robot).
+    Ur,
 }
 
 /// `[arm]`.
@@ -260,6 +286,13 @@ pub struct ArmConfig {
     /// Accepted distance of a target from the hemisphere, in the scenario's unit.
     #[serde(default = "default_tolerance")]
     pub workspace_tolerance: f64,
+    /// The UR client (`ur` backend).
+    #[serde(default)]
+    pub ur: Option<aod_stages::ur::UrConfig>,
+    /// An in-process mock UR controller for the `ur` backend (`aod_hw_mocks::ur_mock::
+    /// MockUrConfig`; checked by the hardware when the arm stage starts and by `aod run`).
+    #[serde(default)]
+    pub mock_ur: Option<toml::Table>,
     /// Hosting.
     #[serde(default)]
     pub host: HostConfig,
@@ -517,6 +550,53 @@ impl PipelineConfig {
         if !(c.hfov_deg > 0.0 && c.hfov_deg < 180.0) {
             return Err(invalid(&file, "capture.hfov_deg", "must be in (0, 180)"));
         }
+        match c.backend {
+            CaptureBackend::Render if c.scene.is_none() => {
+                return Err(invalid(
+                    &file,
+                    "capture.scene",
+                    "the render backend needs a scene file",
+                ));
+            }
+            CaptureBackend::Replay if c.replay.is_none() => {
+                return Err(invalid(
+                    &file,
+                    "capture.replay",
+                    "the replay backend needs a recording directory",
+                ));
+            }
+            _ => {}
+        }
+        if f.detect.backend == DetectBackend::Yolo {
+            match &f.detect.detector {
+                None => {
+                    return Err(invalid(
+                        &file,
+                        "detect.detector",
+                        "the yolo backend needs a [detect.detector] table",
+                    ));
+                }
+                Some(d) => {
+                    d.validate()
+                        .map_err(|e| invalid(&file, "detect.detector", e.to_string()))?;
+                }
+            }
+        }
+        if f.arm.backend == ArmBackend::Ur {
+            match &f.arm.ur {
+                None => {
+                    return Err(invalid(
+                        &file,
+                        "arm.ur",
+                        "the ur backend needs an [arm.ur] table",
+                    ));
+                }
+                Some(u) => {
+                    u.validate()
+                        .map_err(|e| invalid(&file, "arm.ur", e.to_string()))?;
+                }
+            }
+        }
         if f.estimate.particles == Some(0) {
             return Err(invalid(&file, "estimate.particles", "must be at least 1"));
         }
@@ -573,6 +653,12 @@ impl PipelineConfig {
                 "must be at least 1",
             ));
         }
+        let mut f = f;
+        f.capture.scene = f.capture.scene.map(|p| base.join(p));
+        f.capture.replay = f.capture.replay.map(|p| base.join(p));
+        if let Some(d) = &mut f.detect.detector {
+            d.resolve_paths(base);
+        }
         let path = std::fs::canonicalize(path).unwrap_or_else(|_| path.to_path_buf());
         Ok(PipelineConfig {
             file: f,
@@ -623,6 +709,12 @@ mod tests {
         assert_eq!(m.file.supervisor.restart, RestartPolicy::OnFailure);
         assert!(m.file.stop_at_target);
         assert_eq!(m.filter_config().particles, 10_000);
+        let c = shipped("cell.toml");
+        assert_eq!(c.file.capture.backend, CaptureBackend::Realsense);
+        assert_eq!(c.file.detect.backend, DetectBackend::Yolo);
+        assert_eq!(c.file.arm.backend, ArmBackend::Ur);
+        assert!(c.file.detect.detector.as_ref().unwrap().model.is_absolute());
+        assert!(c.file.arm.ur.is_some());
         let b = shipped("bench.toml");
         assert!(!b.file.stop_at_target);
         assert_ne!(b.file.ipc.prefix, m.file.ipc.prefix);

@@ -158,31 +158,6 @@ pub fn run_arm<T: Transport>(
         if wake == Wake::Stop {
             return Ok(None);
         }
-        match logic.poll() {
-            Ok(Some(status)) => {
-                let mut header = Header::next(upstream.as_ref(), me, seq_of(step), step);
-                header.capture_ns = 0;
-                for s in [StageId::Capture, StageId::Detect, StageId::Estimate] {
-                    *header.stamp_mut(s) = Default::default();
-                }
-                header.stamp_mut(me).sent_ns = now_ns();
-                tx.send(&ArmStateMsg {
-                    header,
-                    pose: status.pose.0,
-                    settled: u8::from(status.settled),
-                    _pad: [0; 3],
-                    safety: 1,
-                    last_command_seq: status.last_command_seq,
-                })?;
-                c.sent += 1;
-                trace!(step, "arm settled");
-            }
-            Ok(None) => {}
-            Err(e) => {
-                c.errors += 1;
-                warn!(stage = me.name(), "driver: {e}; holding");
-            }
-        }
         while let Some(cmd) = rx.try_recv()? {
             let recv = now_ns();
             if let Err(e) = cmd.header.check() {
@@ -223,6 +198,32 @@ pub fn run_arm<T: Transport>(
                 }
             }
             c.busy(me, recv, timing.deadline);
+        }
+        // Commands first (their receive time is the hop's end), then the driver.
+        match logic.poll() {
+            Ok(Some(status)) => {
+                let mut header = Header::next(upstream.as_ref(), me, seq_of(step), step);
+                header.capture_ns = 0;
+                for s in [StageId::Capture, StageId::Detect, StageId::Estimate] {
+                    *header.stamp_mut(s) = Default::default();
+                }
+                header.stamp_mut(me).sent_ns = now_ns();
+                tx.send(&ArmStateMsg {
+                    header,
+                    pose: status.pose.0,
+                    settled: u8::from(status.settled),
+                    _pad: [0; 3],
+                    safety: 1,
+                    last_command_seq: status.last_command_seq,
+                })?;
+                c.sent += 1;
+                trace!(step, "arm settled");
+            }
+            Ok(None) => {}
+            Err(e) => {
+                c.errors += 1;
+                warn!(stage = me.name(), "driver: {e}; holding");
+            }
         }
         beat.send(&c, false)?;
         tx.refresh();

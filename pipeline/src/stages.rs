@@ -49,6 +49,11 @@ pub trait Hardware {
     ) -> Result<Box<dyn ArmDriver>, String>;
     /// The camera, for backends this crate does not build itself.
     fn frame_source(&self, config: &PipelineConfig) -> Result<Box<dyn FrameSource>, String>;
+    /// Checks what only the hardware side can (its own config tables) before any stage
+    /// starts; the error names the field.
+    fn validate(&self, _config: &PipelineConfig) -> Result<(), String> {
+        Ok(())
+    }
 }
 
 /// Default processing budget of each stage.
@@ -125,19 +130,31 @@ pub fn run_stage<T: Transport>(
                         .ok_or_else(|| build("invalid frame geometry".into()))?;
                     Box::new(SyntheticPattern::new(g))
                 }
+                CaptureBackend::Render | CaptureBackend::Realsense | CaptureBackend::Replay => {
+                    hardware.frame_source(config).map_err(build)?
+                }
             };
-            let _ = hardware;
             host::run_capture(transport, CaptureStage::new(source), t).map_err(port)
         }
         StageId::Detect => {
-            let detector = match config.file.detect.backend {
-                DetectBackend::Oracle => Box::new(Oracle::new(
-                    s.simulated_sensor(),
-                    h,
-                    hand_eye,
-                    seed(config, stage),
-                )),
-            };
+            let detector: Box<dyn aod_stages::stage::detect::Detector> =
+                match config.file.detect.backend {
+                    DetectBackend::Oracle => Box::new(Oracle::new(
+                        s.simulated_sensor(),
+                        h,
+                        hand_eye,
+                        seed(config, stage),
+                    )),
+                    DetectBackend::Yolo => {
+                        let d = config.file.detect.detector.as_ref().ok_or_else(|| {
+                            build("the yolo backend needs [detect.detector]".into())
+                        })?;
+                        Box::new(
+                            aod_stages::detect::YoloDetector::load(d)
+                                .map_err(|e| build(e.to_string()))?,
+                        )
+                    }
+                };
             host::run_detect(transport, DetectStage::new(detector, h, hand_eye), t).map_err(port)
         }
         StageId::Estimate => {

@@ -28,6 +28,13 @@ pub struct Args {
 /// Runs the loop.
 pub fn run(args: Args) -> anyhow::Result<u8> {
     let config = PipelineConfig::load(&args.config).context("loading the pipeline config")?;
+    {
+        use aod_pipeline::stages::Hardware;
+        super::stage::ConfiguredHardware
+            .validate(&config)
+            .map_err(anyhow::Error::msg)
+            .context("checking the hardware tables")?;
+    }
     let quiet = args.quiet;
     let mut progress = |p: &aod_pipeline::monitor::Progress| {
         if !quiet {

@@ -2,7 +2,7 @@
 //! `aod run` starts five of; also usable alone, e.g. from systemd).
 
 use anyhow::{Context, anyhow};
-use aod_pipeline::config::{ArmBackend, PipelineConfig, TransportKind};
+use aod_pipeline::config::{ArmBackend, CaptureBackend, PipelineConfig, TransportKind};
 use aod_pipeline::ipc::Ipc;
 use aod_pipeline::msg::StageId;
 use aod_pipeline::stages::{Hardware, host_config, run_stage};
@@ -38,12 +38,100 @@ impl Hardware for ConfiguredHardware {
                 Duration::from_secs_f64(a.move_time_ms / 1000.0),
                 aod_hw_mocks::kinematic_arm::MonotonicClock::new(),
             ))),
+            ArmBackend::Ur => {
+                let ur = a.ur.as_ref().ok_or("the ur backend needs [arm.ur]")?;
+                match mock_ur(config)? {
+                    Some(mock) => {
+                        aod_hw_mocks::ur_mock::MockedUrDriver::spawn(&mock, ur, Some(initial))
+                            .map(|d| Box::new(d) as Box<dyn ArmDriver>)
+                            .map_err(|e| format!("[arm.mock_ur]: {e}"))
+                    }
+                    None => aod_stages::ur::UrDriver::connect(ur)
+                        .map(|d| Box::new(d) as Box<dyn ArmDriver>)
+                        .map_err(|e| format!("{}: {e}", ur.host)),
+                }
+            }
         }
     }
 
-    fn frame_source(&self, _config: &PipelineConfig) -> Result<Box<dyn FrameSource>, String> {
-        Err("no external camera backend is configured".into())
+    fn frame_source(&self, config: &PipelineConfig) -> Result<Box<dyn FrameSource>, String> {
+        let c = &config.file.capture;
+        match c.backend {
+            CaptureBackend::Synthetic => {
+                Ok(Box::new(aod_stages::stage::capture::SyntheticPattern::new(
+                    config.frame_geometry().ok_or("invalid frame geometry")?,
+                )))
+            }
+            CaptureBackend::Render => {
+                let path = c
+                    .scene
+                    .as_ref()
+                    .ok_or("the render backend needs capture.scene")?;
+                let scene =
+                    aod_hw_mocks::render::SceneConfig::load(path).map_err(|e| e.to_string())?;
+                let resolution = aod_hw_mocks::render::Resolution {
+                    width: c.width,
+                    height: c.height,
+                };
+                aod_hw_mocks::render::SyntheticCamera::new(
+                    &scene,
+                    resolution,
+                    nalgebra::Isometry3::identity(),
+                )
+                .map(|cam| Box::new(cam) as Box<dyn FrameSource>)
+                .map_err(|e| format!("{}: {e}", path.display()))
+            }
+            CaptureBackend::Replay => {
+                let dir = c
+                    .replay
+                    .as_ref()
+                    .ok_or("the replay backend needs capture.replay")?;
+                aod_hw_mocks::replay::ReplaySource::open(dir)
+                    .map(|r| Box::new(r) as Box<dyn FrameSource>)
+                    .map_err(|e| format!("{}: {e}", dir.display()))
+            }
+            CaptureBackend::Realsense => realsense(config),
+        }
     }
+
+    fn validate(&self, config: &PipelineConfig) -> Result<(), String> {
+        mock_ur(config).map(|_| ())
+    }
+}
+
+/// The `[arm.mock_ur]` table, parsed.
+fn mock_ur(config: &PipelineConfig) -> Result<Option<aod_hw_mocks::ur_mock::MockUrConfig>, String> {
+    match &config.file.arm.mock_ur {
+        None => Ok(None),
+        Some(t) => toml::Value::Table(t.clone())
+            .try_into()
+            .map(Some)
+            .map_err(|e| format!("{}: field `arm.mock_ur`: {e}", config.path.display())),
+    }
+}
+
+#[cfg(feature = "realsense")]
+fn realsense(config: &PipelineConfig) -> Result<Box<dyn FrameSource>, String> {
+    let c = &config.file.capture;
+    let rs = aod_hw_mocks::realsense::RealSenseConfig {
+        width: c.width,
+        height: c.height,
+        fps: c.fps.unwrap_or(30),
+        serial: c.serial.clone(),
+        timeout_ms: 2000,
+    };
+    aod_hw_mocks::realsense::RealSenseCamera::open(&rs)
+        .map(|cam| Box::new(cam) as Box<dyn FrameSource>)
+        .map_err(|e| e.to_string())
+}
+
+#[cfg(not(feature = "realsense"))]
+fn realsense(_config: &PipelineConfig) -> Result<Box<dyn FrameSource>, String> {
+    Err(
+        "capture backend `realsense`: this aod was built without the `realsense` feature \
+         (cargo build --release --features realsense)"
+            .into(),
+    )
 }
 
 /// When started by `aod run`, stop (SIGTERM to ourselves) if the supervisor goes away, so a
