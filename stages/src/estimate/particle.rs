@@ -697,22 +697,28 @@ impl ParticleFilter {
         };
         let steps = self.config.mh_steps;
         let accepted = match dim {
-            6 => move_fixed::<6>(
-                &mut self.particles,
-                &mut self.log_target,
-                chol,
-                &target,
-                steps,
-                rng,
-            ),
-            _ => move_fixed::<20>(
-                &mut self.particles,
-                &mut self.log_target,
-                chol,
-                &target,
-                steps,
-                rng,
-            ),
+            6 => {
+                let packed = target.packed::<6>();
+                move_fixed::<6, _, _>(
+                    &mut self.particles,
+                    &mut self.log_target,
+                    chol,
+                    |t| target.log_density_fixed(t, &packed),
+                    steps,
+                    rng,
+                )
+            }
+            _ => {
+                let packed = target.packed::<20>();
+                move_fixed::<20, _, _>(
+                    &mut self.particles,
+                    &mut self.log_target,
+                    chol,
+                    |t| target.log_density_fixed(t, &packed),
+                    steps,
+                    rng,
+                )
+            }
         };
         self.counters.proposed += (n * self.config.mh_steps) as u64;
         self.counters.accepted += accepted as u64;
@@ -830,6 +836,14 @@ pub fn mh_sweep<F: Fn(&[f64]) -> f64, R: Rng>(
     target: F,
     rng: &mut R,
 ) -> usize {
+    // The filter's own (fixed-dimension) kernel for the dimensions it uses, so that tests of
+    // this function test the filter's move.
+    match dim {
+        1 => return move_fixed::<1, _, _>(particles, log_target, chol, |t| target(t), 1, rng),
+        6 => return move_fixed::<6, _, _>(particles, log_target, chol, |t| target(t), 1, rng),
+        20 => return move_fixed::<20, _, _>(particles, log_target, chol, |t| target(t), 1, rng),
+        _ => {}
+    }
     let mut z = [0.0; crate::reward::MAX_TERMS];
     let mut prop = [0.0; crate::reward::MAX_TERMS];
     let (z, prop) = (&mut z[..dim], &mut prop[..dim]);
@@ -916,19 +930,18 @@ fn reweight_fixed<const D: usize>(
 /// [`mh_sweep`]). `log_target` holds the current particles' densities (the filter keeps
 /// them incrementally: each update adds the particle's log-likelihood). Returns the
 /// accepted count.
-fn move_fixed<const D: usize>(
+fn move_fixed<const D: usize, F: Fn(&[f64; D]) -> f64, R: Rng>(
     particles: &mut [f64],
     log_target: &mut [f64],
     chol: &[f64],
-    target: &HistoryTarget<'_>,
+    target: F,
     steps: usize,
-    rng: &mut Pcg64Mcg,
+    rng: &mut R,
 ) -> usize {
     let mut l = [[0.0; D]; D];
     for i in 0..D {
         l[i][..=i].copy_from_slice(&chol[i * D..i * D + i + 1]);
     }
-    let gram = target.packed::<D>();
     let mut accepted = 0;
     for _ in 0..steps {
         for (theta, lt) in particles.chunks_exact_mut(D).zip(log_target.iter_mut()) {
@@ -944,7 +957,7 @@ fn move_fixed<const D: usize>(
                 }
                 prop[i] = v;
             }
-            let new = target.log_density_fixed(&prop, &gram);
+            let new = target(&prop);
             let delta = new - *lt;
             let e: f64 = Exp1.sample(rng);
             if delta >= 0.0 || delta > -e {
@@ -957,7 +970,6 @@ fn move_fixed<const D: usize>(
     accepted
 }
 
-/// Prior × history likelihood in θ, evaluated in a time independent of the history length.
 /// The pre-scaled Gaussian part of the history and the prior box, for dimension `D`.
 struct Packed<const D: usize> {
     a: [[f64; D]; D],
@@ -967,6 +979,7 @@ struct Packed<const D: usize> {
     hi: [f64; D],
 }
 
+/// Prior × history likelihood in θ, evaluated in a time independent of the history length.
 struct HistoryTarget<'a> {
     stats: &'a SufficientStats,
     cells: &'a CellCounts,
@@ -1250,6 +1263,68 @@ mod tests {
         assert!((mean - mu).abs() < 0.02, "{mean}");
         assert!((var - sd * sd).abs() < 0.01, "{var}");
         assert!((frac_below - 0.1587).abs() < 0.01, "{frac_below}");
+    }
+
+    #[test]
+    fn mh_leaves_a_correlated_6d_gaussian_invariant() {
+        // The fixed-dimension kernel the filter uses (dim 6), on N(μ, Σ) with correlations.
+        let mu = [0.5, -1.0, 2.0, 0.0, 0.3, -0.2];
+        let mut sigma = DMatrix::<f64>::identity(6, 6);
+        for i in 0..6 {
+            sigma[(i, i)] = 0.2 + 0.1 * i as f64;
+        }
+        sigma[(0, 1)] = 0.15;
+        sigma[(1, 0)] = 0.15;
+        sigma[(2, 4)] = -0.2;
+        sigma[(4, 2)] = -0.2;
+        let l = sigma.clone().cholesky().unwrap().l();
+        let prec = sigma.clone().try_inverse().unwrap();
+        let target = |t: &[f64]| {
+            let d = nalgebra::DVector::from_iterator(6, t.iter().zip(&mu).map(|(a, b)| a - b));
+            -0.5 * (d.transpose() * &prec * &d)[(0, 0)]
+        };
+        let mut rng = Pcg64Mcg::seed_from_u64(21);
+        let n = 10_000;
+        let mut p = vec![0.0; n * 6];
+        for theta in p.chunks_exact_mut(6) {
+            let z = nalgebra::DVector::from_iterator(
+                6,
+                (0..6).map(|_| {
+                    let v: f64 = StandardNormal.sample(&mut rng);
+                    v
+                }),
+            );
+            let x = &l * z;
+            for k in 0..6 {
+                theta[k] = mu[k] + x[k];
+            }
+        }
+        let mut lt: Vec<f64> = p.chunks_exact(6).map(target).collect();
+        let cov: Vec<f64> = sigma.transpose().iter().copied().collect();
+        let chol = proposal_cholesky(&cov, 6, 0.8);
+        let mut accepted = 0;
+        for _ in 0..10 {
+            accepted += mh_sweep(&mut p, &mut lt, 6, &chol, target, &mut rng);
+        }
+        assert!(
+            accepted > 10 * n / 5,
+            "acceptance {}",
+            accepted as f64 / (10 * n) as f64
+        );
+        let w = vec![1.0 / n as f64; n];
+        let (mut m, mut c) = (vec![0.0; 6], vec![0.0; 36]);
+        weighted_moments(6, &p, &w, &mut m, &mut c);
+        for i in 0..6 {
+            assert!((m[i] - mu[i]).abs() < 0.03, "mean {i}: {}", m[i]);
+            for j in 0..6 {
+                let want = sigma[(i, j)];
+                assert!(
+                    (c[i * 6 + j] - want).abs() < 0.04,
+                    "cov {i}{j}: {} vs {want}",
+                    c[i * 6 + j]
+                );
+            }
+        }
     }
 
     #[test]
