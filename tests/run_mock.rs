@@ -510,8 +510,10 @@ fn a_killed_stage_is_restarted_on_failure_and_the_run_completes() {
     ]);
     let sup = child.id();
     let children = wait_for_children(sup, 5);
-    for victim in ["capture", "detect"] {
-        // Let the loop run a little (no timing is asserted), then kill a stateless stage.
+    for victim in ["estimate", "capture", "detect"] {
+        // Let the loop run a little (no timing is asserted), then kill a stage. The
+        // estimator's state is rebuilt from the detection service's history on restart
+        // (kept by the detect stage's publisher: so the estimator goes first here).
         std::thread::sleep(Duration::from_millis(300));
         let children = wait_for_children(sup, 5);
         let pid = stage_pid(&children, victim);
@@ -526,7 +528,7 @@ fn a_killed_stage_is_restarted_on_failure_and_the_run_completes() {
     let s: serde_json::Value =
         serde_json::from_str(&std::fs::read_to_string(&json).unwrap()).unwrap();
     assert_eq!(out.status.code(), Some(2), "{s}\n{e}");
-    assert_eq!(s["restarts"], 2, "{s}");
+    assert_eq!(s["restarts"], 3, "{s}");
     assert!(e.contains("restarting"), "{e}");
     assert_eq!(s["steps"], 30, "{s}");
     assert_eq!(s["detections_applied"], s["detections_produced"], "{s}");
@@ -717,4 +719,64 @@ fn the_render_and_ur_mock_cells_run_end_to_end() {
             d.shm_leftovers()
         );
     }
+}
+
+#[test]
+fn a_restarted_estimator_resumes_exactly_where_it_was() {
+    // The same seeded run twice, the second with the estimator SIGKILLed halfway: the
+    // restarted estimator replays the detection history into a fresh filter and rebuilds its
+    // state bit for bit, so the planner makes the same decisions and the trajectory is equal.
+    let run = |name: &str, kill: bool| {
+        let d = Domain::new(name);
+        let config = d.config(|t| {
+            t.insert("max_steps".into(), 24.into());
+            t.insert("stop_at_target".into(), false.into());
+            t["arm"]
+                .as_table_mut()
+                .unwrap()
+                .insert("move_time_ms".into(), 40.0.into());
+            t["supervisor"]
+                .as_table_mut()
+                .unwrap()
+                .insert("backoff_ms".into(), 50.into());
+        });
+        let json = d.dir.path().join("s.json");
+        let child = aod(&[
+            "run",
+            "-q",
+            "--config",
+            config.to_str().unwrap(),
+            "--json",
+            json.to_str().unwrap(),
+        ]);
+        if kill {
+            let sup = child.id();
+            std::thread::sleep(Duration::from_millis(500));
+            let pid = stage_pid(&wait_for_children(sup, 5), "estimate");
+            nix::sys::signal::kill(
+                nix::unistd::Pid::from_raw(pid as i32),
+                nix::sys::signal::Signal::SIGKILL,
+            )
+            .unwrap();
+        }
+        let out = wait_with_watchdog(child, Duration::from_secs(120));
+        let s: serde_json::Value =
+            serde_json::from_str(&std::fs::read_to_string(&json).unwrap()).unwrap();
+        assert_eq!(
+            out.status.code(),
+            Some(2),
+            "{s}\n{}",
+            String::from_utf8_lossy(&out.stderr)
+        );
+        assert!(d.shm_leftovers().is_empty(), "{:?}", d.shm_leftovers());
+        s
+    };
+    let clean = run("clean", false);
+    let killed = run("resumed", true);
+    assert_eq!(clean["restarts"], 0);
+    assert_eq!(killed["restarts"], 1, "{killed}");
+    assert_eq!(killed["detections_applied"], killed["detections_produced"]);
+    assert_eq!(killed["trajectory"], clean["trajectory"]);
+    assert_eq!(killed["final_confidence"], clean["final_confidence"]);
+    assert_eq!(killed["estimated_best"], clean["estimated_best"]);
 }

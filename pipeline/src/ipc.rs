@@ -34,6 +34,11 @@ const MAX_SUBSCRIBERS: usize = 4;
 const SMALL_BUFFER: usize = 16;
 /// Per-subscriber queue for frames (each sample is a whole frame).
 const FRAME_BUFFER: usize = 2;
+/// Detections the detection service keeps for late subscribers: a restarted estimator
+/// receives them all and replays them into a fresh filter (whose draws depend only on the
+/// seed and the measurement count), which rebuilds the lost state exactly for runs of up to
+/// this many steps.
+pub const DETECTION_HISTORY: usize = 1024;
 
 fn err(service: &str, op: &'static str, e: impl std::fmt::Debug) -> PortError {
     PortError::Ipc {
@@ -367,7 +372,7 @@ impl Transport for Ipc {
 
     fn sender<M: Payload>(&mut self, service: Service) -> Result<IpcTx<M>, PortError> {
         let (full, data, event) = self.names(service)?;
-        let svc = self.pubsub::<M>(&data, &full)?;
+        let svc = self.pubsub::<M>(&data, &full, service)?;
         let publisher = svc
             .publisher_builder()
             .create()
@@ -390,10 +395,10 @@ impl Transport for Ipc {
         waiter: &mut IpcWaiter,
     ) -> Result<IpcRx<M>, PortError> {
         let (full, data, event) = self.names(service)?;
-        let svc = self.pubsub::<M>(&data, &full)?;
+        let svc = self.pubsub::<M>(&data, &full, service)?;
         let subscriber = svc
             .subscriber_builder()
-            .buffer_size(SMALL_BUFFER)
+            .buffer_size(buffer_of(service))
             .create()
             .map_err(|e| err(&full, "create subscriber", e))?;
         let listener = self
@@ -415,9 +420,9 @@ impl Transport for Ipc {
     ) -> Result<IpcRx<M>, PortError> {
         let (full, data, _) = self.names(service)?;
         let subscriber = self
-            .pubsub::<M>(&data, &full)?
+            .pubsub::<M>(&data, &full, service)?
             .subscriber_builder()
-            .buffer_size(SMALL_BUFFER)
+            .buffer_size(buffer_of(service))
             .create()
             .map_err(|e| err(&full, "create subscriber", e))?;
         Ok(IpcRx {
@@ -497,6 +502,7 @@ impl Transport for Ipc {
 fn buffer_of(service: Service) -> usize {
     match service {
         Service::Frame => FRAME_BUFFER,
+        Service::Detection => DETECTION_HISTORY,
         _ => SMALL_BUFFER,
     }
 }
@@ -509,15 +515,21 @@ impl Ipc {
         &self,
         name: &ServiceName,
         full: &str,
+        service: Service,
     ) -> Result<PubSub<M, ()>, PortError> {
         let heartbeat = is_heartbeat(full);
+        let history = match service {
+            Service::Heartbeat => 0,
+            Service::Detection => DETECTION_HISTORY,
+            _ => 1,
+        };
         self.node
             .service_builder(name)
             .publish_subscribe::<M>()
             .max_publishers(if heartbeat { 8 } else { MAX_PUBLISHERS })
             .max_subscribers(MAX_SUBSCRIBERS)
-            .subscriber_max_buffer_size(SMALL_BUFFER)
-            .history_size(if heartbeat { 0 } else { 1 })
+            .subscriber_max_buffer_size(buffer_of(service))
+            .history_size(history)
             .enable_safe_overflow(true)
             .open_or_create()
             .map_err(|e| err(full, "open service", e))
