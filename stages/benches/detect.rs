@@ -79,7 +79,12 @@ fn bench(c: &mut Criterion) {
     c.bench_function("yolo_detect_640x480", |b| {
         b.iter(|| det.detect(black_box(&f)).map(|r| r.confidence))
     });
-    // The phase breakdown the detector reports.
+    // The phase breakdown the detector reports: only under `cargo bench` (not when a test
+    // runner lists or smoke-runs the benchmarks).
+    let args: Vec<String> = std::env::args().collect();
+    if !args.iter().any(|a| a == "--bench") || args.iter().any(|a| a == "--list") {
+        return;
+    }
     let n = 200u32;
     let mut t = [Duration::ZERO; 3];
     for _ in 0..n {
