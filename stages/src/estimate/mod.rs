@@ -142,10 +142,76 @@ impl<'a> ParticleView<'a> {
         &self.thetas[i * self.dim..(i + 1) * self.dim]
     }
 
-    /// Weighted mean and covariance (row-major `dim × dim`) into caller buffers; two passes,
+    /// Weighted mean and covariance (row-major `dim × dim`) into caller buffers; one pass,
     /// no allocation.
     pub fn moments_into(&self, mean: &mut [f64], cov: &mut [f64]) {
         weighted_moments(self.dim, self.thetas, self.weights, mean, cov);
+    }
+
+    /// The view with its moments computed once (one O(N·d²) pass), so that
+    /// [`Belief::predictive`] is O(d²) instead of O(N·d): what a plan process should hand to
+    /// the moment-based planners (`dcee`, `mpc`, `ucb`) for a received belief.
+    ///
+    /// ```
+    /// use aod_stages::estimate::{Belief, ParticleView};
+    /// let thetas = [0.0, 1.0, 2.0, 3.0];
+    /// let weights = [0.25, 0.75];
+    /// let view = ParticleView::new(2, &thetas, &weights).unwrap();
+    /// let summary = view.summarise();
+    /// assert_eq!(summary.mean(), view.mean());
+    /// assert_eq!(summary.particles().len(), 2);
+    /// ```
+    pub fn summarise(&self) -> SummarisedView<'a> {
+        let mut mean = vec![0.0; self.dim];
+        let mut cov = vec![0.0; self.dim * self.dim];
+        self.moments_into(&mut mean, &mut cov);
+        SummarisedView {
+            view: *self,
+            mean,
+            cov,
+            ess: ess(self.weights),
+        }
+    }
+}
+
+/// A [`ParticleView`] with its moments cached ([`ParticleView::summarise`]).
+#[derive(Debug, Clone)]
+pub struct SummarisedView<'a> {
+    view: ParticleView<'a>,
+    mean: Vec<f64>,
+    cov: Vec<f64>,
+    ess: f64,
+}
+
+impl Belief for SummarisedView<'_> {
+    fn dim(&self) -> usize {
+        self.view.dim
+    }
+
+    fn mean(&self) -> Vec<f64> {
+        self.mean.clone()
+    }
+
+    fn covariance(&self) -> DMatrix<f64> {
+        DMatrix::from_row_slice(self.view.dim, self.view.dim, &self.cov)
+    }
+
+    fn ess(&self) -> f64 {
+        self.ess
+    }
+
+    fn predictive(&self, features: &Features) -> Predictive {
+        predictive_from_moments(features.as_slice(), &self.mean, &self.cov)
+    }
+
+    fn particles(&self) -> ParticleView<'_> {
+        self.view
+    }
+
+    fn covariance_trace(&self) -> f64 {
+        (0..self.view.dim)
+            .map(|i| self.cov[i * self.view.dim + i])
+            .sum()
     }
 }
 
@@ -412,6 +478,12 @@ mod tests {
         assert!((direct.mean - via.mean).abs() < 1e-12);
         assert!((direct.variance - via.variance).abs() < 1e-10 * (1.0 + direct.variance));
         assert!((view.covariance_trace() - cov.trace()).abs() < 1e-12);
+        let summary = view.summarise();
+        let cached = summary.predictive(&f);
+        assert!((cached.mean - direct.mean).abs() < 1e-12);
+        assert!((cached.variance - direct.variance).abs() < 1e-10 * (1.0 + direct.variance));
+        assert!((summary.covariance_trace() - cov.trace()).abs() < 1e-12);
+        assert_eq!(summary.ess(), view.ess());
         assert!(view.ess() > 1.0 && view.ess() <= n as f64);
     }
 }
