@@ -167,6 +167,12 @@ pub struct BenchOptions {
     pub idle: Duration,
     /// A case fails when no frame completes for this long.
     pub watchdog: Duration,
+    /// SCHED_FIFO priority of the arm stage, and of the bench's listener; each stage
+    /// downstream gets one more (capture +1 ... plan +4), so that on a shared core a stage
+    /// preempts its producer as soon as its input arrives (0: each stage's own setting).
+    pub rt_priority: u8,
+    /// CPUs every stage is pinned to (empty: each stage's own setting).
+    pub cpus: Vec<usize>,
 }
 
 /// Where the figures came from.
@@ -332,6 +338,12 @@ pub struct BenchReport {
     pub detector: String,
     /// The planner.
     pub planner: String,
+    /// SCHED_FIFO priority of the arm stage (downstream stages +1 each; 0: normal).
+    pub rt_priority: u8,
+    /// CPUs the stages were pinned to (empty: not pinned).
+    pub cpus: Vec<usize>,
+    /// Load average (1 min) of the machine before the first case: other work competes.
+    pub loadavg_before: f64,
     /// One per case.
     pub cases: Vec<CaseRow>,
     /// One per (transport, size, rate, hop).
@@ -401,6 +413,14 @@ pub fn cpu_time_ns(pid: u32) -> Option<u64> {
     // After the command: state(0) ppid(1) ... utime(11) stime(12), in ticks.
     let ticks: u64 = f.get(11)?.parse::<u64>().ok()? + f.get(12)?.parse::<u64>().ok()?;
     Some(ticks * 10_000_000)
+}
+
+/// The 1-minute load average (0 when unknown).
+pub fn loadavg() -> f64 {
+    std::fs::read_to_string("/proc/loadavg")
+        .ok()
+        .and_then(|s| s.split_whitespace().next().and_then(|v| v.parse().ok()))
+        .unwrap_or(0.0)
 }
 
 fn histogram() -> Option<Histogram<u64>> {
@@ -600,6 +620,23 @@ fn case_config(
     f.capture.width = case.width;
     f.capture.height = case.height;
     f.supervisor.restart = RestartPolicy::Never;
+    for (i, h) in [
+        &mut f.arm.host,
+        &mut f.capture.host,
+        &mut f.detect.host,
+        &mut f.estimate.host,
+        &mut f.plan.host,
+    ]
+    .into_iter()
+    .enumerate()
+    {
+        if o.rt_priority > 0 {
+            h.rt_priority = o.rt_priority.saturating_add(i as u8).min(99);
+        }
+        if !o.cpus.is_empty() {
+            h.cpus = o.cpus.clone();
+        }
+    }
     f.arm.move_time_ms = match case.rate {
         Rate::FlatOut => 0.0,
         // The loop adds the arm's polling and the pipeline's own latency to the move.
@@ -854,6 +891,9 @@ pub fn run(o: &BenchOptions, progress: &mut dyn FnMut(&str)) -> BenchReport {
         particles: o.base.filter_config().particles,
         detector: format!("{:?}", base.detect.backend).to_lowercase(),
         planner: base.plan.planner.clone(),
+        rt_priority: o.rt_priority,
+        cpus: o.cpus.clone(),
+        loadavg_before: loadavg(),
         cases: Vec::new(),
         hops: Vec::new(),
         processing: Vec::new(),
@@ -863,6 +903,16 @@ pub fn run(o: &BenchOptions, progress: &mut dyn FnMut(&str)) -> BenchReport {
         complete: true,
         cdfs: Vec::new(),
     };
+    if o.rt_priority > 0 {
+        // The listener must keep up with the stages, or it loses their messages.
+        let host = crate::config::HostConfig {
+            rt_priority: o.rt_priority,
+            ..crate::config::HostConfig::default()
+        };
+        for w in crate::rt::apply("bench", &host) {
+            warn!("{w}");
+        }
+    }
     let dir = base.ipc.root.join(format!("bench-{}", std::process::id()));
     if let Err(e) = std::fs::create_dir_all(&dir) {
         report.complete = false;
@@ -1066,16 +1116,28 @@ impl BenchReport {
         let m = &self.machine;
         let _ = writeln!(
             s,
-            "Machine: {} CPUs, {}, Linux {}. {} measured frames per case after {} warm-up; \
-             detector `{}`, {} particles, planner `{}`.\n",
+            "Machine: {} CPUs, {}, Linux {} (load average {:.2} before the run). {} measured \
+             frames per case after {} warm-up; detector `{}`, {} particles, planner `{}`, \
+             stages at {}.\n",
             m.nproc,
             m.cpu_model,
             m.kernel,
+            self.loadavg_before,
             self.frames,
             self.warmup,
             self.detector,
             self.particles,
-            self.planner
+            self.planner,
+            match (self.rt_priority, self.cpus.is_empty()) {
+                (0, true) => "normal priority, unpinned".to_string(),
+                (0, false) => format!("normal priority on CPUs {:?}", self.cpus),
+                (p, true) => format!("SCHED_FIFO {p}..{} along the loop, unpinned", p + 4),
+                (p, false) => format!(
+                    "SCHED_FIFO {p}..{} along the loop on CPUs {:?}",
+                    p + 4,
+                    self.cpus
+                ),
+            }
         );
         if !self.complete {
             let _ = writeln!(

@@ -184,8 +184,12 @@ impl Uds {
                 format!("socket path {} is too long", path.display()),
             ));
         }
-        let _ = std::fs::remove_file(&path);
-        let listener = UnixListener::bind(&path).map_err(|e| err(&name, "bind", e))?;
+        // Bound under a name publishers ignore, then renamed once it listens: a publisher
+        // never finds a socket that refuses connections yet (and takes it for a dead one).
+        let pending = path.with_extension("bind");
+        let _ = std::fs::remove_file(&pending);
+        let listener = UnixListener::bind(&pending).map_err(|e| err(&name, "bind", e))?;
+        std::fs::rename(&pending, &path).map_err(|e| err(&name, "bind", e))?;
         listener
             .set_nonblocking(true)
             .map_err(|e| err(&name, "bind", e))?;

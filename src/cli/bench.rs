@@ -40,6 +40,13 @@ pub struct Args {
     /// A case fails when no frame completes for this long, seconds.
     #[arg(long, default_value_t = 10.0)]
     pub watchdog_s: f64,
+    /// SCHED_FIFO priority 1..=95 of the arm stage and the bench's listener; each stage
+    /// downstream gets one more (0: each stage's config).
+    #[arg(long, default_value_t = 0)]
+    pub rt_priority: u8,
+    /// Pin every stage to these CPUs, comma-separated (default: each stage's config).
+    #[arg(long, value_delimiter = ',')]
+    pub cpus: Vec<usize>,
     /// Write the report as JSON to this file.
     #[arg(long)]
     pub json: Option<PathBuf>,
@@ -84,6 +91,13 @@ fn parse_transport(s: &str) -> anyhow::Result<TransportKind> {
 /// Runs the benchmark.
 pub fn run(args: Args) -> anyhow::Result<u8> {
     let base = PipelineConfig::load(&args.config).context("loading the bench config")?;
+    if args.rt_priority > 95 {
+        bail!("--rt-priority must be 0..=95 (the plan stage gets 4 more)");
+    }
+    let online = std::thread::available_parallelism().map_or(1, |n| n.get());
+    if let Some(c) = args.cpus.iter().find(|c| **c >= online) {
+        bail!("--cpus: CPU {c} is not online (this machine has {online})");
+    }
     if args.frames == 0 {
         bail!("--frames must be at least 1");
     }
@@ -118,6 +132,8 @@ pub fn run(args: Args) -> anyhow::Result<u8> {
         transports,
         idle: Duration::from_secs_f64(args.idle_s),
         watchdog: Duration::from_secs_f64(args.watchdog_s),
+        rt_priority: args.rt_priority,
+        cpus: args.cpus.clone(),
     };
     let quiet = args.quiet;
     let report = bench::run(&options, &mut |line| {
