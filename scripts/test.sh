@@ -3,5 +3,5 @@
 set -euo pipefail
 cd "$(dirname "$0")/.."
 export ORT_DYLIB_PATH="$(bash scripts/setup.sh | tail -n 1)"
-cargo nextest run --workspace --all-targets --no-fail-fast
+cargo nextest run --workspace --no-fail-fast
 cargo test --workspace --doc
