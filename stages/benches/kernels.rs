@@ -10,7 +10,7 @@
 //!
 //! Before criterion runs, the bench prints the per-step distribution (median, p90, mean) of
 //! real closed-loop steps — estimate + plan, one core — over S1 runs at N = 1 000, 10 000 and
-//! 100 000 (`AOD_BENCH_SKIP_STEPS=1` skips it, e.g. with `--test`).
+//! 100 000 (only under `cargo bench`; `AOD_BENCH_SKIP_STEPS=1` skips it there too).
 
 use aod_stages::domain::Action;
 use aod_stages::estimate::particle::{ParticleFilter, ParticleFilterConfig};
@@ -25,6 +25,18 @@ use rand_pcg::Pcg64Mcg;
 use std::hint::black_box;
 use std::path::Path;
 use std::time::{Duration, Instant};
+
+/// Whether this is `cargo bench` (full sizes) rather than a test runner's smoke run.
+static BENCHING: std::sync::atomic::AtomicBool = std::sync::atomic::AtomicBool::new(false);
+
+/// `n`, or at most 1 000 particles in a smoke run (debug build under a test runner).
+fn size(n: usize) -> usize {
+    if BENCHING.load(std::sync::atomic::Ordering::Relaxed) {
+        n
+    } else {
+        n.min(1_000)
+    }
+}
 
 fn s1() -> Scenario {
     let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("../config/scenarios/s1.toml");
@@ -153,12 +165,14 @@ fn benches(c: &mut Criterion) {
     let mut g = c.benchmark_group("update");
     g.sample_size(20);
     for n in [1_000, 10_000, 100_000] {
-        let (f, m) = prepared(&s, n, 10, 1e-9);
-        g.bench_with_input(BenchmarkId::new("reweight", n), &n, |b, _| {
+        // Set-up inside each closure, so that a runner executing one benchmark (nextest,
+        // `cargo test --benches`) prepares only that one.
+        g.bench_with_input(BenchmarkId::new("reweight", n), &n, |b, &n| {
+            let (f, m) = prepared(&s, size(n), 10, 1e-9);
             b.iter_custom(|iters| timed_updates(&f, &m, iters))
         });
-        let (f, m) = prepared(&s, n, 10, 1.0);
-        g.bench_with_input(BenchmarkId::new("resample_move", n), &n, |b, _| {
+        g.bench_with_input(BenchmarkId::new("resample_move", n), &n, |b, &n| {
+            let (f, m) = prepared(&s, size(n), 10, 1.0);
             b.iter_custom(|iters| timed_updates(&f, &m, iters))
         });
     }
@@ -167,8 +181,8 @@ fn benches(c: &mut Criterion) {
     let mut g = c.benchmark_group("history");
     g.sample_size(20);
     for h in [10, 1000] {
-        let (f, m) = prepared(&s, 10_000, h, 1.0);
-        g.bench_with_input(BenchmarkId::new("resample_move", h), &h, |b, _| {
+        g.bench_with_input(BenchmarkId::new("resample_move", h), &h, |b, &h| {
+            let (f, m) = prepared(&s, size(10_000), h, 1.0);
             b.iter_custom(|iters| timed_updates(&f, &m, iters))
         });
     }
@@ -176,7 +190,6 @@ fn benches(c: &mut Criterion) {
 
     let mut g = c.benchmark_group("plan");
     g.sample_size(30);
-    let (f, _) = prepared(&s, 10_000, 15, 0.5);
     let ctx = PlanContext {
         hemisphere: &s.hemisphere,
         basis: s.file.basis,
@@ -187,26 +200,29 @@ fn benches(c: &mut Criterion) {
         let Ok(mut p) = plan::build(method, None, 3) else {
             continue;
         };
-        g.bench_function(*method, |b| b.iter(|| black_box(p.plan(&f, &ctx))));
+        g.bench_function(*method, |b| {
+            let (f, _) = prepared(&s, size(10_000), 15, 0.5);
+            b.iter(|| black_box(p.plan(&f, &ctx)))
+        });
     }
     g.finish();
 
     let mut g = c.benchmark_group("step");
     g.sample_size(20);
     for n in [1_000, 10_000, 100_000] {
-        // The states of one real run: measurement k applied to the state after k−1.
-        let ms = measurements(&s, 30);
-        let mut states = Vec::new();
-        let mut f = filter(&s, n, 0.5);
-        for m in &ms {
-            states.push((f.clone(), *m));
-            f.update(m);
-        }
         let mut p = match plan::build("dcee", None, 1) {
             Ok(p) => p,
             Err(_) => continue,
         };
-        g.bench_with_input(BenchmarkId::new("dcee", n), &n, |b, _| {
+        g.bench_with_input(BenchmarkId::new("dcee", n), &n, |b, &n| {
+            // The states of one sweep: measurement k applied to the state after k−1.
+            let ms = measurements(&s, 30);
+            let mut states = Vec::new();
+            let mut f = filter(&s, size(n), 0.5);
+            for m in &ms {
+                states.push((f.clone(), *m));
+                f.update(m);
+            }
             b.iter_custom(|iters| {
                 let mut total = Duration::ZERO;
                 for k in 0..iters {
@@ -233,8 +249,12 @@ fn benches(c: &mut Criterion) {
 
 fn main() {
     let s = s1();
-    let quick = std::env::args().any(|a| a == "--test" || a == "--list");
-    if std::env::var_os("AOD_BENCH_SKIP_STEPS").is_none() && !quick {
+    // The closed-loop distribution only under `cargo bench` (which passes `--bench`), not
+    // when a test runner lists or smoke-runs the benchmarks.
+    let args: Vec<String> = std::env::args().collect();
+    let benching = args.iter().any(|a| a == "--bench") && !args.iter().any(|a| a == "--list");
+    BENCHING.store(benching, std::sync::atomic::Ordering::Relaxed);
+    if std::env::var_os("AOD_BENCH_SKIP_STEPS").is_none() && benching {
         println!("closed-loop DCEE steps on S1 (estimate + plan, one core):");
         for (n, runs) in [(1_000, 20), (10_000, 20), (100_000, 3)] {
             let (median, p90, mean, k) = step_distribution(&s, n, runs);
