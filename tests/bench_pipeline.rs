@@ -286,3 +286,58 @@ fn bad_arguments_give_clear_errors() {
         );
     }
 }
+
+#[test]
+fn frames_that_stop_arriving_trip_the_watchdog() {
+    let d = Domain::new("bstall");
+    let json = d.dir.path().join("bench.json");
+    let child = d.bench(&[
+        "--frames",
+        "100000",
+        "--warmup",
+        "1",
+        "--rates",
+        "20",
+        "--sizes",
+        "64x48",
+        "--transports",
+        "uds-copy",
+        "--idle-s",
+        "0",
+        "--watchdog-s",
+        "1",
+        "--json",
+        json.to_str().unwrap(),
+    ]);
+    let bench = child.id();
+    let start = Instant::now();
+    let mut estimate = None;
+    while estimate.is_none() && start.elapsed() < Duration::from_secs(60) {
+        estimate = children_of(bench)
+            .into_iter()
+            .find(|(_, cmd)| cmd.contains(" stage estimate "))
+            .map(|(p, _)| p);
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    let estimate = estimate.expect("the bench never started an estimate stage");
+    std::thread::sleep(Duration::from_millis(500));
+    // Alive but frozen: nothing dies, the frames just stop.
+    nix::sys::signal::kill(
+        nix::unistd::Pid::from_raw(estimate as i32),
+        nix::sys::signal::Signal::SIGSTOP,
+    )
+    .unwrap();
+    let out = wait_with_watchdog(child, Duration::from_secs(120));
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(out.status.code(), Some(1), "{stderr}");
+    assert!(stderr.contains("frames stopped arriving"), "{stderr}");
+    let r: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(&json).unwrap()).unwrap();
+    assert_eq!(r["complete"], false, "{r}");
+    assert!(
+        !Path::new(&format!("/proc/{estimate}")).exists(),
+        "frozen stage left behind"
+    );
+    assert!(d.shm_leftovers().is_empty(), "{:?}", d.shm_leftovers());
+    assert!(sockets(d.dir.path()).is_empty());
+}
