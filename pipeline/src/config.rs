@@ -339,6 +339,13 @@ pub struct SupervisorConfig {
     /// The run fails when no step completes for this long, milliseconds.
     #[serde(default = "default_stall_ms")]
     pub stall_timeout_ms: u64,
+    /// A stage that sends no heartbeat for this long is hung: it is killed (and restarted by
+    /// the policy), milliseconds.
+    #[serde(default = "default_heartbeat_timeout_ms")]
+    pub heartbeat_timeout_ms: u64,
+    /// Restarts allowed per stage within `restart_window_ms` (0: `max_restarts` per run).
+    #[serde(default)]
+    pub restart_window_ms: u64,
 }
 
 fn default_restart() -> RestartPolicy {
@@ -356,6 +363,9 @@ fn default_stop_ms() -> u64 {
 fn default_stall_ms() -> u64 {
     30_000
 }
+fn default_heartbeat_timeout_ms() -> u64 {
+    5_000
+}
 
 impl Default for SupervisorConfig {
     fn default() -> Self {
@@ -365,6 +375,8 @@ impl Default for SupervisorConfig {
             backoff_ms: default_backoff_ms(),
             stop_timeout_ms: default_stop_ms(),
             stall_timeout_ms: default_stall_ms(),
+            heartbeat_timeout_ms: default_heartbeat_timeout_ms(),
+            restart_window_ms: 0,
         }
     }
 }
@@ -400,6 +412,9 @@ pub struct PipelineFile {
     pub plan: PlanConfig,
     /// The arm stage.
     pub arm: ArmConfig,
+    /// The fault plan (`[[faults]]`, see `crate::fault`).
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub faults: Vec<crate::fault::FaultEntry>,
 }
 
 fn default_true() -> bool {
@@ -652,6 +667,18 @@ impl PipelineConfig {
                 "supervisor.stall_timeout_ms",
                 "must be at least 1",
             ));
+        }
+        if s.heartbeat_timeout_ms <= f.ipc.heartbeat_ms {
+            return Err(invalid(
+                &file,
+                "supervisor.heartbeat_timeout_ms",
+                format!("must exceed ipc.heartbeat_ms ({})", f.ipc.heartbeat_ms),
+            ));
+        }
+        for (i, e) in f.faults.iter().enumerate() {
+            if let Err(e) = e.fault() {
+                return Err(invalid(&file, &format!("faults[{i}]"), e.to_string()));
+            }
         }
         let mut f = f;
         f.capture.scene = f.capture.scene.map(|p| base.join(p));

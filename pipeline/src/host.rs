@@ -175,6 +175,7 @@ pub fn run_arm<T: Transport>(
             }
             c.processed += 1;
             c.last_step = cmd.header.step;
+            crate::fault::at(me, cmd.header.step);
             match logic.command(cmd.header.seq, &TcpPose(cmd.pose), stop) {
                 Ok(CommandOutcome::Moving) => {
                     let mut h = cmd.header;
@@ -265,11 +266,20 @@ pub fn run_capture<T: Transport>(
             }
             c.processed += 1;
             c.last_step = step;
+            let fa = crate::fault::at(me, step);
             let pose = TcpPose(state.pose);
             let next = seq_of(step);
             let result = tx.send_with(g.len(), |h, buf| {
                 let captured_ns = now_ns();
                 let frame = logic.capture(step, &pose, buf)?;
+                // Injected faults: a black frame (RGB zero), a lost frame (all zero: the
+                // camera delivered nothing; an empty frame keeps the loop going and is
+                // detected as a miss).
+                if fa.dropped {
+                    buf.fill(0);
+                } else if fa.black {
+                    buf[..g.rgb_len()].fill(0);
+                }
                 let mut header = Header::next(Some(&state.header), me, next, step);
                 header.capture_ns = captured_ns;
                 header.stamp_mut(me).recv_ns = recv;
@@ -378,9 +388,21 @@ pub fn run_detect<T: Transport>(
                 }
             };
             c.last_step = fh.header.step;
+            let fa = crate::fault::at(me, fh.header.step);
+            // A black (or empty) frame shows nothing: a missed detection, whatever the
+            // detector says about it.
+            let black = view.rgb.iter().all(|b| *b == 0);
             let t0 = now_ns();
             match logic.detect(fh.header.seq, &view) {
-                Ok(Some(d)) => {
+                Ok(Some(mut d)) => {
+                    if black {
+                        debug!(
+                            stage = me.name(),
+                            frame = fh.header.seq,
+                            "black frame: missed"
+                        );
+                        d.measurement.outcome = Outcome::Missed;
+                    }
                     c.processed += 1;
                     let infer_ns = now_ns().saturating_sub(t0);
                     let seq = seq_of(fh.header.step);
@@ -392,7 +414,7 @@ pub fn run_detect<T: Transport>(
                         Outcome::Missed => (0, 0.0),
                     };
                     header.stamp_mut(me).sent_ns = now_ns();
-                    tx.send(&DetectionMsg {
+                    let mut msg = DetectionMsg {
                         header,
                         frame_seq: fh.header.seq,
                         pose: fh.pose,
@@ -404,7 +426,11 @@ pub fn run_detect<T: Transport>(
                         confidence,
                         bbox: d.bbox,
                         infer_ns,
-                    })?;
+                    };
+                    if let Some(how) = fa.corrupt {
+                        crate::fault::corrupt(&mut msg, how);
+                    }
+                    tx.send(&msg)?;
                     c.sent += 1;
                 }
                 Ok(None) => trace!(frame = fh.header.seq, "frame seen already"),
@@ -424,8 +450,9 @@ pub fn run_detect<T: Transport>(
     Ok(c)
 }
 
-/// A received detection as a measurement; `Err` names what is wrong.
-fn measurement(d: &DetectionMsg) -> Result<Measurement, String> {
+/// A received detection as a measurement; `Err` names what is wrong (the estimator rejects
+/// such a detection).
+pub fn measurement(d: &DetectionMsg) -> Result<Measurement, String> {
     let cell =
         cell_of(d.row, d.col).ok_or_else(|| format!("cell ({}, {}) off the grid", d.row, d.col))?;
     if !d.position.iter().all(|v| v.is_finite()) {
@@ -474,14 +501,34 @@ pub fn run_estimate<T: Transport>(
                 c.refuse(me, "detection", e);
                 continue;
             }
-            let m = match measurement(&d) {
-                Ok(m) => m,
+            crate::fault::at(me, d.header.step);
+            let (m, rejected) = match measurement(&d) {
+                Ok(m) => (m, false),
                 Err(e) => {
+                    // Rejected, never applied; the belief goes out unchanged (a step without
+                    // a measurement) so the loop carries on.
+                    if !logic.skip(d.header.seq) {
+                        continue;
+                    }
                     c.refuse(me, "detection", e);
-                    continue;
+                    let cell = cell_of(d.row, d.col)
+                        .or(logic.last_measurement().map(|l| l.cell))
+                        .or(Cell::new(0, 0));
+                    let Some(cell) = cell else { continue };
+                    let m = Measurement {
+                        cell,
+                        position: Vector3::zeros(),
+                        outcome: Outcome::Missed,
+                    };
+                    (m, true)
                 }
             };
-            match logic.apply(d.header.seq, &m) {
+            let applied = if rejected {
+                Applied::Applied { missed: 0 }
+            } else {
+                logic.apply(d.header.seq, &m)
+            };
+            match applied {
                 Applied::Duplicate => {
                     trace!(seq = d.header.seq, "detection applied already");
                     continue;
@@ -515,8 +562,8 @@ pub fn run_estimate<T: Transport>(
                     ess: est.ess(),
                     row: m.cell.row,
                     col: m.cell.col,
-                    detected: d.detected,
-                    confidence: d.confidence,
+                    detected: if rejected { 0 } else { d.detected },
+                    confidence: if rejected { 0.0 } else { d.confidence },
                     ..BeliefHeader::default()
                 };
                 let k = dim.min(MAX_DIM);
@@ -604,6 +651,7 @@ pub fn run_plan<T: Transport>(
                 );
                 continue;
             };
+            crate::fault::at(me, bh.header.step);
             let measured = (bh.detected == 1).then_some(bh.confidence);
             let Some(out) = logic.plan(&view, current, bh.header.step, measured) else {
                 trace!(step = bh.header.step, "belief planned already");

@@ -7,6 +7,7 @@
 
 pub mod bench;
 pub mod config;
+pub mod fault;
 pub mod host;
 pub mod inproc;
 pub mod ipc;
@@ -16,4 +17,5 @@ pub mod port;
 pub mod rt;
 pub mod run;
 pub mod stages;
+pub mod supervise;
 pub mod uds;

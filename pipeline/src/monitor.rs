@@ -115,6 +115,9 @@ pub struct Summary {
     pub refused: u64,
     /// Stage restarts by the supervisor.
     pub restarts: u64,
+    /// Supervision and fault figures (restarts per stage, faults, commands, events).
+    #[serde(flatten)]
+    pub faults: crate::fault::FaultFigures,
 }
 
 /// Collects what the services carry.
@@ -133,6 +136,13 @@ pub struct Monitor {
     beats: BTreeMap<(usize, u32), HeartbeatMsg>,
     /// Stage restarts, counted by the supervisor.
     pub restarts: u64,
+    /// Supervision and fault figures; the supervisor fills in what it knows.
+    pub faults: crate::fault::FaultFigures,
+    /// Commands outside this workspace are counted in `faults.out_of_workspace_commands`.
+    pub workspace: Option<aod_stages::stage::arm::Workspace>,
+    /// When each stage process (by pid) last sent a heartbeat.
+    pub beat_at: BTreeMap<u32, std::time::Instant>,
+    last_executed: u64,
 }
 
 impl Default for Monitor {
@@ -168,6 +178,10 @@ impl Monitor {
             stop: None,
             beats: BTreeMap::new(),
             restarts: 0,
+            faults: Default::default(),
+            workspace: None,
+            beat_at: BTreeMap::new(),
+            last_executed: 0,
         }
     }
 
@@ -192,6 +206,11 @@ impl Monitor {
             return;
         }
         self.last_detection = d.header.seq;
+        if crate::host::measurement(d).is_err() {
+            // The estimator rejects it: not a measurement.
+            self.faults.detections_rejected += 1;
+            return;
+        }
         self.produced += 1;
         if let Some(c) = Cell::new(usize::from(d.row), usize::from(d.col)) {
             self.trajectory.push(c);
@@ -225,6 +244,14 @@ impl Monitor {
             return;
         }
         self.last_command = c.header.seq;
+        if StopReason::from_code(c.stop) == Some(StopReason::Continue) {
+            self.faults.commands_sent += 1;
+            if let Some(w) = &self.workspace
+                && w.check(&aod_stages::arm::TcpPose(c.pose)).is_err()
+            {
+                self.faults.out_of_workspace_commands += 1;
+            }
+        }
         for to in [
             StageId::Capture,
             StageId::Detect,
@@ -248,6 +275,10 @@ impl Monitor {
 
     /// An arm state was published.
     pub fn on_arm_state(&mut self, a: &ArmStateMsg) {
+        if a.header.check().is_ok() && a.settled == 1 && a.last_command_seq > self.last_executed {
+            self.last_executed = a.last_command_seq;
+            self.faults.commands_executed += 1;
+        }
         if a.header.check().is_err() || a.header.seq <= self.last_arm {
             return;
         }
@@ -260,6 +291,7 @@ impl Monitor {
     /// A heartbeat arrived.
     pub fn on_heartbeat(&mut self, h: &HeartbeatMsg) {
         if h.header.check().is_ok() {
+            self.beat_at.insert(h.pid, std::time::Instant::now());
             self.beats.insert((h.header.stage as usize, h.pid), *h);
         }
     }
@@ -325,6 +357,7 @@ impl Monitor {
             detections_applied: self.applied,
             refused,
             restarts: self.restarts,
+            faults: self.faults.clone(),
         }
     }
 }

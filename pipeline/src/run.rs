@@ -182,10 +182,48 @@ struct StageProc {
     child: Option<Child>,
     restarts: u32,
     restart_at: Option<Instant>,
+    /// When the current process was started (the heartbeat deadline counts from here).
+    started: Instant,
+    /// When it was restarted (for the restart window).
+    restart_times: Vec<Instant>,
 }
 
-fn spawn(exe: &Path, config: &Path, stage: StageId, verbose: u8) -> Result<Child, RunError> {
+/// What the supervisor adds to a config's own settings.
+#[derive(Debug, Clone, Default)]
+pub struct Supervision {
+    /// Faults on top of the config's `[[faults]]` (`aod run --fault SPEC`).
+    pub faults: Vec<crate::fault::Fault>,
+}
+
+/// The environment every stage process gets.
+struct ChildEnv {
+    faults: String,
+    /// The run directory (fault log, estimator checkpoint), removed when the run ends.
+    dir: std::path::PathBuf,
+    log: std::path::PathBuf,
+}
+
+fn run_dir() -> std::path::PathBuf {
+    use std::sync::atomic::{AtomicU64, Ordering};
+    static N: AtomicU64 = AtomicU64::new(0);
+    std::env::temp_dir().join(format!(
+        "aod-run-{}-{}",
+        std::process::id(),
+        N.fetch_add(1, Ordering::Relaxed)
+    ))
+}
+
+fn spawn(
+    exe: &Path,
+    config: &Path,
+    stage: StageId,
+    verbose: u8,
+    env: &ChildEnv,
+) -> Result<Child, RunError> {
     let mut cmd = Command::new(exe);
+    cmd.env(crate::fault::ENV_FAULTS, &env.faults)
+        .env(crate::fault::ENV_FAULT_LOG, &env.log)
+        .env(crate::supervise::ENV_RUN_DIR, &env.dir);
     cmd.arg("stage")
         .arg(stage.name())
         .arg("--config")
@@ -261,7 +299,48 @@ pub fn supervise(
     progress: &mut dyn FnMut(&Progress),
     on_start: &mut dyn FnMut(&StagePids),
 ) -> Outcome {
+    supervise_with(
+        config,
+        exe,
+        verbose,
+        progress,
+        on_start,
+        &Supervision::default(),
+    )
+}
+
+/// [`supervise`] with faults injected (see [`crate::fault`]).
+pub fn supervise_with(
+    config: &PipelineConfig,
+    exe: &Path,
+    verbose: u8,
+    progress: &mut dyn FnMut(&Progress),
+    on_start: &mut dyn FnMut(&StagePids),
+    extra: &Supervision,
+) -> Outcome {
+    let t0 = Instant::now();
     let mut monitor = Monitor::new();
+    monitor.workspace = Some(aod_stages::stage::arm::Workspace::around(
+        &config.scenario.hemisphere,
+        config.file.arm.workspace_tolerance,
+    ));
+    let dir = run_dir();
+    let _ = std::fs::remove_dir_all(&dir);
+    if let Err(e) = std::fs::create_dir_all(&dir) {
+        warn!("cannot make the run directory {}: {e}", dir.display());
+    }
+    let env = ChildEnv {
+        faults: extra
+            .faults
+            .iter()
+            .map(|f| f.spec.as_str())
+            .collect::<Vec<_>>()
+            .join(";"),
+        log: dir.join("faults.log"),
+        dir,
+    };
+    let mut plan = crate::fault::of_config(config);
+    plan.extend(extra.faults.iter().cloned());
     let ipc_cfg = &config.file.ipc;
     match ipc::cleanup_dead_nodes(ipc_cfg) {
         Ok(n) if n > 0 => info!("removed the leftovers of {n} dead node(s)"),
@@ -287,6 +366,16 @@ pub fn supervise(
     };
     let sup = &config.file.supervisor;
     let mut procs: Vec<StageProc> = Vec::new();
+    if plan
+        .iter()
+        .any(|f| f.kind == crate::fault::FaultKind::StaleShm)
+        && let Err(e) = stale_shm(config, exe, &env, &mut monitor, &mut listen, t0)
+    {
+        return Outcome {
+            summary: monitor.summary(),
+            error: Some(e),
+        };
+    }
     // Consumers first, so the producers' first messages find their subscribers.
     let order = [
         StageId::Plan,
@@ -297,12 +386,14 @@ pub fn supervise(
     ];
     let mut error = None;
     for stage in order {
-        match spawn(exe, &config.path, stage, verbose) {
+        match spawn(exe, &config.path, stage, verbose, &env) {
             Ok(child) => procs.push(StageProc {
                 stage,
                 child: Some(child),
                 restarts: 0,
                 restart_at: None,
+                started: Instant::now(),
+                restart_times: Vec::new(),
             }),
             Err(e) => {
                 error = Some(e);
@@ -317,9 +408,13 @@ pub fn supervise(
             .collect();
         on_start(&pids);
         error = watch(
-            config,
-            exe,
-            verbose,
+            &Ctx {
+                config,
+                exe,
+                verbose,
+                env: &env,
+                t0,
+            },
             &mut monitor,
             &mut listen,
             &mut procs,
@@ -338,23 +433,93 @@ pub fn supervise(
         Ok(false) => warn!("other nodes of this iceoryx2 domain are still alive"),
         Err(e) => warn!("cleaning up shared memory: {e}"),
     }
+    monitor.faults.faults_injected = crate::fault::read_log(&env.log).len() as u64;
+    let _ = std::fs::remove_dir_all(&env.dir);
     Outcome {
         summary: monitor.summary(),
         error,
     }
 }
 
-fn watch<T: Transport>(
+struct Ctx<'a> {
+    config: &'a PipelineConfig,
+    exe: &'a Path,
+    verbose: u8,
+    env: &'a ChildEnv,
+    t0: Instant,
+}
+
+fn event(m: &mut Monitor, t0: Instant, stage: &str, what: &str, cause: String) {
+    info!(stage, event = what, "{cause}");
+    m.faults.events.push(crate::fault::Event {
+        t_ms: t0.elapsed().as_millis() as u64,
+        stage: stage.to_string(),
+        event: what.to_string(),
+        cause,
+    });
+}
+
+/// The `stale-shm` fault: a stage process of this domain is SIGKILLed once its ports are up,
+/// leaving its shared memory behind, and the supervisor cleans it up as at any start.
+fn stale_shm<T: Transport>(
     config: &PipelineConfig,
     exe: &Path,
-    verbose: u8,
+    env: &ChildEnv,
+    monitor: &mut Monitor,
+    listen: &mut Listen<T>,
+    t0: Instant,
+) -> Result<(), RunError> {
+    let stage = StageId::Capture;
+    let mut child = Command::new(exe)
+        .arg("stage")
+        .arg(stage.name())
+        .arg("--config")
+        .arg(&config.path)
+        .stdin(Stdio::null())
+        .stdout(Stdio::null())
+        .stderr(Stdio::null())
+        .spawn()
+        .map_err(|source| RunError::Spawn { stage, source })?;
+    let pid = child.id();
+    let watchdog = Instant::now();
+    while !monitor.beat_at.contains_key(&pid) && watchdog.elapsed() < Duration::from_secs(60) {
+        if matches!(child.try_wait(), Ok(Some(_))) {
+            break;
+        }
+        listen.pump(monitor, Duration::from_millis(20), &mut |_| {})?;
+    }
+    let _ = child.kill();
+    let _ = child.wait();
+    let line = format!("0 stale-shm (pid {pid})\n");
+    let _ = std::fs::OpenOptions::new()
+        .create(true)
+        .append(true)
+        .open(&env.log)
+        .and_then(|mut f| std::io::Write::write_all(&mut f, line.as_bytes()));
+    let n = ipc::cleanup_dead_nodes(&config.file.ipc).unwrap_or(0);
+    event(
+        monitor,
+        t0,
+        "supervisor",
+        "stale-shm",
+        format!("SIGKILLed a {stage} stage (pid {pid}); removed the leftovers of {n} dead node(s)"),
+    );
+    monitor.beat_at.remove(&pid);
+    Ok(())
+}
+
+fn watch<T: Transport>(
+    ctx: &Ctx<'_>,
     monitor: &mut Monitor,
     listen: &mut Listen<T>,
     procs: &mut [StageProc],
     progress: &mut dyn FnMut(&Progress),
 ) -> Option<RunError> {
+    let (config, exe, verbose, t0) = (ctx.config, ctx.exe, ctx.verbose, ctx.t0);
     let sup = &config.file.supervisor;
     let stall = Duration::from_millis(sup.stall_timeout_ms);
+    let hung_after = Duration::from_millis(sup.heartbeat_timeout_ms);
+    let window = Duration::from_millis(sup.restart_window_ms);
     let mut last = (0, Instant::now());
     loop {
         match listen.pump(monitor, Duration::from_millis(50), progress) {
@@ -368,11 +533,24 @@ fn watch<T: Transport>(
         for p in procs.iter_mut() {
             if let Some(at) = p.restart_at {
                 if Instant::now() >= at {
-                    info!("restarting stage {} (restart {})", p.stage, p.restarts);
-                    match spawn(exe, &config.path, p.stage, verbose) {
+                    // The dead process's shared memory goes before its successor starts.
+                    let n = ipc::cleanup_dead_nodes(&config.file.ipc).unwrap_or(0);
+                    match spawn(exe, &config.path, p.stage, verbose, ctx.env) {
                         Ok(c) => {
+                            event(
+                                monitor,
+                                t0,
+                                p.stage.name(),
+                                "restarted",
+                                format!(
+                                    "restart {} as pid {} (removed {n} dead node(s))",
+                                    p.restarts,
+                                    c.id()
+                                ),
+                            );
                             p.child = Some(c);
                             p.restart_at = None;
+                            p.started = Instant::now();
                         }
                         Err(e) => return Some(e),
                     }
@@ -380,9 +558,36 @@ fn watch<T: Transport>(
                 continue;
             }
             let Some(child) = &mut p.child else { continue };
+            let mut cause = None;
             let status = match child.try_wait() {
                 Ok(Some(s)) => s,
-                Ok(None) => continue,
+                Ok(None) => {
+                    // Alive as a process; hung if it stopped beating.
+                    let since = monitor
+                        .beat_at
+                        .get(&child.id())
+                        .copied()
+                        .map_or(p.started, |b| b.max(p.started));
+                    if since.elapsed() <= hung_after {
+                        continue;
+                    }
+                    let _ = child.kill();
+                    match child.wait() {
+                        Ok(s) => {
+                            cause = Some(format!(
+                                "hung: no heartbeat for {} ms; SIGKILLed",
+                                since.elapsed().as_millis()
+                            ));
+                            s
+                        }
+                        Err(e) => {
+                            return Some(RunError::Spawn {
+                                stage: p.stage,
+                                source: e,
+                            });
+                        }
+                    }
+                }
                 Err(e) => {
                     return Some(RunError::Spawn {
                         stage: p.stage,
@@ -391,33 +596,54 @@ fn watch<T: Transport>(
                 }
             };
             p.child = None;
-            let failed = !status.success();
+            let hung = cause.is_some();
+            let cause = cause.unwrap_or_else(|| describe(status));
+            event(
+                monitor,
+                t0,
+                p.stage.name(),
+                if hung { "hung" } else { "exited" },
+                cause.clone(),
+            );
+            let failed = hung || !status.success();
+            let recent = if window.is_zero() {
+                p.restarts as usize
+            } else {
+                p.restart_times
+                    .iter()
+                    .filter(|t| t.elapsed() <= window)
+                    .count()
+            };
             let allowed = match sup.restart {
                 RestartPolicy::Never => Err("restart policy `never`".to_string()),
                 RestartPolicy::OnFailure if !failed => {
                     Err("it exited cleanly and the policy is `on-failure`".into())
                 }
-                _ if p.restarts >= sup.max_restarts => {
-                    Err(format!("{} restarts used up", sup.max_restarts))
-                }
+                _ if recent >= sup.max_restarts as usize => Err(if window.is_zero() {
+                    format!("{} restarts used up", sup.max_restarts)
+                } else {
+                    format!("{} restarts within {window:?} used up", sup.max_restarts)
+                }),
                 _ => Ok(()),
             };
             if let Err(why) = allowed {
+                event(monitor, t0, p.stage.name(), "gave-up", why.clone());
                 return Some(RunError::StageExited {
                     stage: p.stage,
-                    status: describe(status),
+                    status: cause,
                     why,
                 });
             }
-            let backoff =
-                Duration::from_millis(sup.backoff_ms.saturating_mul(1 << p.restarts.min(16)));
-            warn!(
-                "stage {} exited ({}); restarting in {backoff:?}",
-                p.stage,
-                describe(status)
-            );
+            let backoff = Duration::from_millis(sup.backoff_ms.saturating_mul(1 << recent.min(16)));
+            warn!("stage {} {cause}; restarting in {backoff:?}", p.stage,);
             p.restarts += 1;
+            p.restart_times.push(Instant::now());
             monitor.restarts += 1;
+            *monitor
+                .faults
+                .restarts_by_stage
+                .entry(p.stage.name().to_string())
+                .or_insert(0) += 1;
             p.restart_at = Some(Instant::now() + backoff);
         }
         if monitor.detections() != last.0 {

@@ -13,9 +13,9 @@ use aod_stages::estimate::particle::ParticleFilter;
 use aod_stages::stage::arm::{ArmStage, Workspace, viewpoint_pose};
 use aod_stages::stage::capture::{CaptureStage, FrameSource, SyntheticPattern};
 use aod_stages::stage::detect::{DetectStage, Oracle};
-use aod_stages::stage::estimate::EstimateStage;
 use aod_stages::stage::plan::{PlanStage, StopRule};
 use nalgebra::Isometry3;
+use std::path::PathBuf;
 use std::time::Duration;
 
 /// Why a stage could not run.
@@ -160,7 +160,9 @@ pub fn run_stage<T: Transport>(
         StageId::Estimate => {
             let filter = ParticleFilter::from_scenario(&config.filter_config(), s)
                 .map_err(|e| build(e.to_string()))?;
-            let logic = EstimateStage::new(Box::new(filter), s.file.basis, h);
+            let run_dir = std::env::var_os(crate::supervise::ENV_RUN_DIR).map(PathBuf::from);
+            let logic =
+                crate::supervise::estimate_stage(filter, s.file.basis, h, run_dir.as_deref());
             host::run_estimate(transport, logic, t).map_err(port)
         }
         StageId::Plan => {

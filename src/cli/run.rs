@@ -5,7 +5,7 @@
 
 use anyhow::Context;
 use aod_pipeline::config::PipelineConfig;
-use aod_pipeline::run::{Outcome, run_in_process, supervise};
+use aod_pipeline::run::{Outcome, run_in_process};
 use std::path::PathBuf;
 
 /// Arguments of `aod run`.
@@ -23,6 +23,11 @@ pub struct Args {
     /// No progress lines.
     #[arg(long, short)]
     pub quiet: bool,
+    /// Inject a fault (repeatable), e.g. `crash:estimate@step=5`, `hang:detect@step=3`,
+    /// `delay:plan=40ms`, `drop:capture=0.2`, `corrupt:detect=nan`,
+    /// `black-frames:capture@step=4..6`, `stale-shm` (see docs/faults.md).
+    #[arg(long = "fault", value_name = "SPEC")]
+    pub faults: Vec<String>,
 }
 
 /// Runs the loop.
@@ -49,7 +54,10 @@ pub fn run(args: Args) -> anyhow::Result<u8> {
             let list: Vec<String> = pids.iter().map(|(s, p)| format!("{s}={p}")).collect();
             tracing::info!("stages started: {}", list.join(" "));
         };
-        supervise(&config, &exe, 0, &mut progress, &mut on_start)
+        let faults = aod_pipeline::fault::parse_all(args.faults.iter().map(String::as_str))
+            .context("parsing --fault")?;
+        let extra = aod_pipeline::run::Supervision { faults };
+        aod_pipeline::run::supervise_with(&config, &exe, 0, &mut progress, &mut on_start, &extra)
     };
     print!("{}", summary.render());
     if let Some(path) = &args.json {

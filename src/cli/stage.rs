@@ -175,6 +175,18 @@ pub fn run(args: Args) -> anyhow::Result<u8> {
         warn!("{w}");
     }
     watch_supervisor();
+    // The fault plan: the config's `[[faults]]` and what `aod run --fault` passed down.
+    let faults = aod_pipeline::fault::from_env(&aod_pipeline::fault::of_config(&config))
+        .context("reading AOD_FAULTS")?;
+    if !faults.is_empty() {
+        let log = std::env::var_os(aod_pipeline::fault::ENV_FAULT_LOG).map(PathBuf::from);
+        aod_pipeline::fault::install(aod_pipeline::fault::Injector::new(
+            stage,
+            faults,
+            config.file.seed,
+            log,
+        ));
+    }
     let connect = || {
         Ipc::new(&config.file.ipc, &format!("aod-{stage}"))
             .with_context(|| format!("stage {stage}: connecting to shared memory"))

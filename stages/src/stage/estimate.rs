@@ -27,7 +27,11 @@ pub struct EstimateStage {
     applied: u64,
     missed: u64,
     last: Option<Measurement>,
+    on_handled: Option<HandledHook>,
 }
+
+/// Called with (last handled sequence number, detections applied) after each new detection.
+pub type HandledHook = Box<dyn FnMut(u64, u64) + Send>;
 
 impl EstimateStage {
     /// A fresh stage: nothing applied yet (sequence numbers start at 1).
@@ -52,6 +56,7 @@ impl EstimateStage {
             applied,
             missed: 0,
             last: None,
+            on_handled: None,
         }
     }
 
@@ -66,7 +71,33 @@ impl EstimateStage {
         self.applied += 1;
         self.missed += missed;
         self.last = Some(*measurement);
+        self.handled();
         Applied::Applied { missed }
+    }
+
+    /// Marks detection number `seq` as handled without applying it (a rejected, corrupt
+    /// detection); `false` when it was handled already.
+    pub fn skip(&mut self, seq: u64) -> bool {
+        if seq <= self.last_seq {
+            return false;
+        }
+        self.missed += seq - self.last_seq - 1;
+        self.last_seq = seq;
+        self.handled();
+        true
+    }
+
+    /// Calls `hook` after every newly handled detection (applied or skipped), e.g. to
+    /// checkpoint the estimator.
+    pub fn on_handled(&mut self, hook: HandledHook) {
+        self.on_handled = Some(hook);
+    }
+
+    fn handled(&mut self) {
+        let (seq, applied) = (self.last_seq, self.applied);
+        if let Some(h) = &mut self.on_handled {
+            h(seq, applied);
+        }
     }
 
     /// The current belief.

@@ -1,0 +1,166 @@
+//! What a restarted stage resumes from: the estimator's checkpoint.
+//!
+//! Under `aod run` every stage gets a run directory (`AOD_RUN_DIR`, made and removed by the
+//! supervisor). After each detection it handles (applied, or rejected as corrupt), the
+//! estimate stage writes the complete particle-filter state (`ParticleFilter::state()`, the
+//! sufficient statistics included) together with the number of the last detection handled
+//! and the count applied, atomically (write + rename). A restarted estimator restores it
+//! (`ParticleFilter::restore`), then applies from the detection service's history only the
+//! detections numbered after it: each detection is applied exactly once, even when the
+//! detect stage (whose publisher holds that history) was restarted in between.
+
+use aod_stages::domain::Hemisphere;
+use aod_stages::estimate::particle::{FilterState, ParticleFilter};
+use aod_stages::estimate::{Belief, Estimator, ParticleView, Predictive};
+use aod_stages::reward::{Basis, Features};
+use aod_stages::sensor::Measurement;
+use aod_stages::stage::estimate::EstimateStage;
+use nalgebra::DMatrix;
+use serde::{Deserialize, Serialize};
+use std::path::{Path, PathBuf};
+use std::sync::{Arc, Mutex};
+use tracing::{info, warn};
+
+/// Environment variable naming the run directory the supervisor made.
+pub const ENV_RUN_DIR: &str = "AOD_RUN_DIR";
+
+/// The estimator's checkpoint.
+#[derive(Debug, Clone, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Checkpoint {
+    /// The filter.
+    pub state: FilterState,
+    /// The last detection handled (applied or rejected).
+    pub last_seq: u64,
+    /// Detections applied.
+    pub applied: u64,
+}
+
+/// Where the estimator's checkpoint lives in a run directory.
+pub fn checkpoint_path(run_dir: &Path) -> PathBuf {
+    run_dir.join("estimate.checkpoint.toml")
+}
+
+/// Reads a checkpoint; `None` when there is none or it does not parse (logged).
+pub fn load(path: &Path) -> Option<Checkpoint> {
+    let text = std::fs::read_to_string(path).ok()?;
+    match toml::from_str(&text) {
+        Ok(c) => Some(c),
+        Err(e) => {
+            warn!(
+                "estimator checkpoint {}: {e}; starting from the prior",
+                path.display()
+            );
+            None
+        }
+    }
+}
+
+fn save(path: &Path, c: &Checkpoint) -> std::io::Result<()> {
+    let tmp = path.with_extension("tmp");
+    // TOML: it keeps non-finite floats (log weights may be -inf), which JSON cannot.
+    let text = toml::to_string(c).map_err(std::io::Error::other)?;
+    std::fs::write(&tmp, text)?;
+    std::fs::rename(&tmp, path)
+}
+
+/// A particle filter whose state after every update is kept for the checkpoint.
+struct Snapshotting {
+    inner: ParticleFilter,
+    latest: Arc<Mutex<FilterState>>,
+}
+
+impl Belief for Snapshotting {
+    fn dim(&self) -> usize {
+        self.inner.dim()
+    }
+    fn mean(&self) -> Vec<f64> {
+        self.inner.mean()
+    }
+    fn covariance(&self) -> DMatrix<f64> {
+        self.inner.covariance()
+    }
+    fn ess(&self) -> f64 {
+        self.inner.ess()
+    }
+    fn predictive(&self, features: &Features) -> Predictive {
+        self.inner.predictive(features)
+    }
+    fn particles(&self) -> ParticleView<'_> {
+        self.inner.particles()
+    }
+    fn covariance_trace(&self) -> f64 {
+        self.inner.covariance_trace()
+    }
+}
+
+impl Estimator for Snapshotting {
+    fn update(&mut self, measurement: &Measurement) {
+        self.inner.update(measurement);
+        if let Ok(mut l) = self.latest.lock() {
+            *l = self.inner.state();
+        }
+    }
+    fn measurements(&self) -> u64 {
+        self.inner.measurements()
+    }
+}
+
+/// The estimate stage's logic for `filter`: resumed from the run directory's checkpoint when
+/// there is one (a restart), and checkpointing after every detection. Without a run
+/// directory (`aod stage` alone, in-process runs) it is the plain stage.
+pub fn estimate_stage(
+    filter: ParticleFilter,
+    basis: Basis,
+    hemisphere: Hemisphere,
+    run_dir: Option<&Path>,
+) -> EstimateStage {
+    let Some(dir) = run_dir else {
+        return EstimateStage::new(Box::new(filter), basis, hemisphere);
+    };
+    let path = checkpoint_path(dir);
+    let (filter, last_seq, applied) = match load(&path) {
+        Some(c) if c.state.config == *filter.config() => {
+            let (last_seq, applied) = (c.last_seq, c.applied);
+            match ParticleFilter::restore(c.state) {
+                Ok(f) => {
+                    info!(
+                        "estimator resumed from its checkpoint: {applied} detections applied, \
+                         the last handled number {last_seq}"
+                    );
+                    (f, last_seq, applied)
+                }
+                Err(e) => {
+                    warn!(
+                        "estimator checkpoint {}: {e}; starting from the prior",
+                        path.display()
+                    );
+                    (filter, 0, 0)
+                }
+            }
+        }
+        Some(_) => {
+            warn!("estimator checkpoint of another configuration: starting from the prior");
+            (filter, 0, 0)
+        }
+        None => (filter, 0, 0),
+    };
+    let latest = Arc::new(Mutex::new(filter.state()));
+    let snap = Snapshotting {
+        inner: filter,
+        latest: latest.clone(),
+    };
+    let mut logic = EstimateStage::resume(Box::new(snap), basis, hemisphere, last_seq, applied);
+    logic.on_handled(Box::new(move |last_seq, applied| {
+        let Ok(state) = latest.lock() else { return };
+        let c = Checkpoint {
+            state: state.clone(),
+            last_seq,
+            applied,
+        };
+        if let Err(e) = save(&path, &c) {
+            warn!("writing the estimator checkpoint {}: {e}", path.display());
+        }
+    }));
+    logic
+}
