@@ -20,7 +20,7 @@ pub(crate) mod plot;
 use anyhow::{Context, bail};
 use aod_stages::plan;
 use aod_stages::scenario::Scenario;
-use aod_stages::sim::{self, RunResult};
+use aod_stages::sim::{self, Halt, RunResult};
 use rayon::prelude::*;
 use serde::Serialize;
 use std::io::IsTerminal;
@@ -58,6 +58,28 @@ pub struct Args {
     /// Write the plots (PNG and SVG) into this directory.
     #[arg(long)]
     pub out: Option<PathBuf>,
+    /// What ends a run: `true` (the true confidence at the viewpoint reaches the threshold,
+    /// the study's definition) or `measured` (a noisy detection reaches it).
+    #[arg(long, value_enum, default_value_t = HaltArg::True)]
+    pub halt: HaltArg,
+}
+
+/// `--halt`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub enum HaltArg {
+    /// The true confidence reaches the threshold.
+    True,
+    /// A measured confidence reaches the threshold.
+    Measured,
+}
+
+impl From<HaltArg> for Halt {
+    fn from(h: HaltArg) -> Self {
+        match h {
+            HaltArg::True => Halt::TrueConfidence,
+            HaltArg::Measured => Halt::Measured,
+        }
+    }
 }
 
 /// The study's results for one method (the JSON schema).
@@ -98,6 +120,8 @@ pub struct StudyReport {
     pub runs: usize,
     /// Step limit.
     pub steps: usize,
+    /// What ended a run: `true` or `measured` confidence.
+    pub halt: &'static str,
     /// Wall-clock seconds of the runs (not the plots).
     pub wall_seconds: f64,
     /// Per method, in the order asked.
@@ -180,17 +204,40 @@ pub fn summarise(method: &str, runs: &[RunResult], steps: usize) -> MethodSummar
     }
 }
 
+/// What to run: the validated arguments of `aod study`.
+#[derive(Debug, Clone, PartialEq)]
+pub struct StudyPlan {
+    /// Planner names.
+    pub methods: Vec<String>,
+    /// Runs per method.
+    pub runs: usize,
+    /// Step limit per run.
+    pub steps: usize,
+    /// Particles per filter.
+    pub particles: usize,
+    /// Study seed.
+    pub seed: u64,
+    /// Worker threads (0: one per core).
+    pub threads: usize,
+    /// What ends a run.
+    pub halt: Halt,
+}
+
 /// Everything `aod study` computes, without printing or writing: the report and every run
 /// (grouped by method, in run order).
 pub fn compute(
     scenario: &Scenario,
-    methods: &[String],
-    runs: usize,
-    steps: usize,
-    particles: usize,
-    seed: u64,
-    threads: usize,
+    plan: &StudyPlan,
 ) -> anyhow::Result<(StudyReport, Vec<Vec<RunResult>>)> {
+    let StudyPlan {
+        ref methods,
+        runs,
+        steps,
+        particles,
+        seed,
+        threads,
+        halt,
+    } = *plan;
     let pool = rayon::ThreadPoolBuilder::new()
         .num_threads(threads)
         .build()
@@ -214,7 +261,15 @@ pub fn compute(
         tasks
             .par_iter()
             .map(|&(m, r)| {
-                let out = sim::run(scenario, &methods[m], particles, steps, seed, r as u64);
+                let out = sim::run_halting(
+                    scenario,
+                    &methods[m],
+                    particles,
+                    steps,
+                    seed,
+                    r as u64,
+                    halt,
+                );
                 bar.inc(1);
                 out
             })
@@ -238,6 +293,10 @@ pub fn compute(
             seed,
             runs,
             steps,
+            halt: match halt {
+                Halt::TrueConfidence => "true",
+                Halt::Measured => "measured",
+            },
             wall_seconds,
             methods: summaries,
         },
@@ -248,13 +307,18 @@ pub fn compute(
 /// The table printed on stdout.
 pub fn table(report: &StudyReport) -> String {
     let mut s = format!(
-        "scenario {}: {} runs x {} steps max, N = {}, seed {}, {:.2} s\n",
+        "scenario {}: {} runs x {} steps max, N = {}, seed {}, {:.2} s{}\n",
         report.scenario,
         report.runs,
         report.steps,
         report.particles,
         report.seed,
-        report.wall_seconds
+        report.wall_seconds,
+        if report.halt == "true" {
+            ""
+        } else {
+            ", halting on the measured confidence"
+        }
     );
     s.push_str(&format!(
         "{:<14} {:>8} {:>8} {:>8} {:>8} {:>10} {:>12}\n",
@@ -308,15 +372,16 @@ pub fn run(args: Args) -> anyhow::Result<u8> {
         methods.join(","),
         args.runs
     );
-    let (report, runs) = compute(
-        &scenario,
-        &methods,
-        args.runs,
-        args.steps,
+    let plan = StudyPlan {
+        methods,
+        runs: args.runs,
+        steps: args.steps,
         particles,
-        args.seed,
-        args.threads,
-    )?;
+        seed: args.seed,
+        threads: args.threads,
+        halt: args.halt.into(),
+    };
+    let (report, runs) = compute(&scenario, &plan)?;
     print!("{}", table(&report));
     if let Some(file) = &args.json {
         let text = serde_json::to_string_pretty(&report)?;
@@ -361,12 +426,20 @@ mod tests {
     #[test]
     fn thread_count_does_not_change_the_result() {
         let s = s1();
-        let methods = vec!["dcee".to_string(), "entropy".to_string()];
-        let (a, ra) = compute(&s, &methods, 4, 30, 300, 9, 1).unwrap();
-        let (b, rb) = compute(&s, &methods, 4, 30, 300, 9, 2).unwrap();
+        let plan = |seed, threads| StudyPlan {
+            methods: vec!["dcee".to_string(), "entropy".to_string()],
+            runs: 4,
+            steps: 30,
+            particles: 300,
+            seed,
+            threads,
+            halt: Halt::TrueConfidence,
+        };
+        let (a, ra) = compute(&s, &plan(9, 1)).unwrap();
+        let (b, rb) = compute(&s, &plan(9, 2)).unwrap();
         assert_eq!(ra, rb);
         assert_eq!(a.methods, b.methods);
-        let (c, _) = compute(&s, &methods, 4, 30, 300, 10, 2).unwrap();
+        let (c, _) = compute(&s, &plan(10, 2)).unwrap();
         assert_ne!(a.methods, c.methods);
     }
 }

@@ -90,13 +90,46 @@ impl RunSeeds {
     }
 }
 
-/// Runs the closed loop with a given estimator and planner (see the module docs).
+/// What ends a run.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum Halt {
+    /// The true confidence at the viewpoint reaches the threshold (before measuring there):
+    /// the study's definition.
+    #[default]
+    TrueConfidence,
+    /// A measured (noisy) detection reaches the threshold: the other reading of the paper's
+    /// remark on the threshold. The measurement that reaches it is applied, then the camera
+    /// halts.
+    Measured,
+}
+
+/// Runs the closed loop with a given estimator and planner, halting on the true confidence
+/// (see the module docs).
 pub fn simulate(
     scenario: &Scenario,
     estimator: &mut dyn Estimator,
     planner: &mut dyn Planner,
     steps: usize,
     sensor_seed: u64,
+) -> RunResult {
+    simulate_with(
+        scenario,
+        estimator,
+        planner,
+        steps,
+        sensor_seed,
+        Halt::TrueConfidence,
+    )
+}
+
+/// [`simulate`] with a choice of what ends the run.
+pub fn simulate_with(
+    scenario: &Scenario,
+    estimator: &mut dyn Estimator,
+    planner: &mut dyn Planner,
+    steps: usize,
+    sensor_seed: u64,
+    halt: Halt,
 ) -> RunResult {
     let sensor = scenario.simulated_sensor();
     let mut rng = Pcg64Mcg::seed_from_u64(sensor_seed);
@@ -113,7 +146,7 @@ pub fn simulate(
     for k in 0..=steps {
         path.push(cell);
         let d = (h.position(cell) - target).norm();
-        if scenario.true_confidence(cell) >= threshold {
+        if halt == Halt::TrueConfidence && scenario.true_confidence(cell) >= threshold {
             convergence = Some(k);
             distance.resize(steps + 1, d);
             variance.resize(steps + 1, last_variance);
@@ -124,6 +157,12 @@ pub fn simulate(
         last_variance = estimator.covariance_trace();
         distance.push(d);
         variance.push(last_variance);
+        if halt == Halt::Measured && m.outcome.confidence().is_some_and(|c| c >= threshold) {
+            convergence = Some(k);
+            distance.resize(steps + 1, d);
+            variance.resize(steps + 1, last_variance);
+            break;
+        }
         if k == steps {
             break;
         }
@@ -161,26 +200,55 @@ pub fn run(
         seed: seeds.filter,
         ..ParticleFilterConfig::default()
     };
-    run_with(scenario, method, &config, steps, seeds)
+    run_with(
+        scenario,
+        method,
+        &config,
+        steps,
+        seeds,
+        Halt::TrueConfidence,
+    )
 }
 
-/// [`run`] with an explicit filter configuration (its seed is used as given) and seeds.
+/// [`run`] with a choice of what ends the run.
+pub fn run_halting(
+    scenario: &Scenario,
+    method: &str,
+    particles: usize,
+    steps: usize,
+    seed: u64,
+    run: u64,
+    halt: Halt,
+) -> Result<RunResult, SimError> {
+    let seeds = RunSeeds::derive(seed, method, run);
+    let config = ParticleFilterConfig {
+        particles,
+        seed: seeds.filter,
+        ..ParticleFilterConfig::default()
+    };
+    run_with(scenario, method, &config, steps, seeds, halt)
+}
+
+/// [`run`] with an explicit filter configuration (its seed is used as given), seeds and
+/// halting rule.
 pub fn run_with(
     scenario: &Scenario,
     method: &str,
     config: &ParticleFilterConfig,
     steps: usize,
     seeds: RunSeeds,
+    halt: Halt,
 ) -> Result<RunResult, SimError> {
     let mut planner: Box<dyn Planner> = plan::build(method, None, seeds.planner)?;
     planner.set_sensor(&scenario.sensor);
     let mut filter = ParticleFilter::from_scenario(config, scenario)?;
-    Ok(simulate(
+    Ok(simulate_with(
         scenario,
         &mut filter,
         planner.as_mut(),
         steps,
         seeds.sensor,
+        halt,
     ))
 }
 
@@ -220,6 +288,18 @@ mod tests {
         }
         let c = run(&s, "dcee", 800, 80, 4, 1).unwrap();
         assert_ne!(a, c);
+    }
+
+    #[test]
+    fn measured_halting_stops_at_a_measurement_over_the_threshold() {
+        let s = s1();
+        let r = run_halting(&s, "dcee", 500, 60, 2, 0, Halt::Measured).unwrap();
+        let k = r
+            .convergence
+            .expect("noise σ² = 0.5 passes 0.95 within 60 steps");
+        assert_eq!(r.measurements, k as u64 + 1);
+        assert_eq!(r.path.len(), k + 1);
+        assert!(r.distance[k..].iter().all(|d| *d == r.distance[k]));
     }
 
     #[test]
