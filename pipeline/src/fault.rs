@@ -494,6 +494,8 @@ pub struct FaultFigures {
     pub commands_executed: u64,
     /// Motion commands outside the arm's workspace.
     pub out_of_workspace_commands: u64,
+    /// The robot's safety stop that halted the loop (`ProtectiveStop`, ...), if any.
+    pub safety_stop: Option<String>,
     /// What the supervisor saw and did, in order.
     pub events: Vec<Event>,
 }
@@ -525,6 +527,23 @@ pub fn of_config(config: &crate::config::PipelineConfig) -> Vec<Fault> {
 }
 
 static INJECTOR: OnceLock<Injector> = OnceLock::new();
+/// Robot faults of the arm stage's current step, for the driver to inject into the mock.
+static ROBOT: Mutex<Actions> = Mutex::new(Actions {
+    black: false,
+    dropped: false,
+    corrupt: None,
+    protective_stop: false,
+    disconnect: false,
+});
+
+/// Takes the robot faults (protective stop, disconnect) planned for the arm stage's current
+/// step: the driver wrapper of the mock UR calls this when it sends the step's move.
+pub fn take_robot_faults() -> Actions {
+    match ROBOT.lock() {
+        Ok(mut a) => std::mem::take(&mut *a),
+        Err(_) => Actions::default(),
+    }
+}
 
 /// Installs this process's injector (a stage process does once, before its loop).
 pub fn install(injector: Injector) {
@@ -535,7 +554,16 @@ pub fn install(injector: Injector) {
 /// e.g. in-process runs and benchmarks).
 pub fn at(stage: StageId, step: u64) -> Actions {
     match INJECTOR.get() {
-        Some(i) if i.stage == stage && !i.faults.is_empty() => i.at(step),
+        Some(i) if i.stage == stage && !i.faults.is_empty() => {
+            let a = i.at(step);
+            if (a.protective_stop || a.disconnect)
+                && let Ok(mut r) = ROBOT.lock()
+            {
+                r.protective_stop |= a.protective_stop;
+                r.disconnect |= a.disconnect;
+            }
+            a
+        }
         _ => Actions::default(),
     }
 }

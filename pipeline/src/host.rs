@@ -138,6 +138,23 @@ fn cell_of(row: u8, col: u8) -> Option<Cell> {
     Cell::new(usize::from(row), usize::from(col))
 }
 
+/// The controller's code of a safety status (UR numbering).
+fn safety_code(s: aod_stages::arm::SafetyStatus) -> i32 {
+    use aod_stages::arm::SafetyStatus as S;
+    match s {
+        S::Normal => 1,
+        S::Reduced => 2,
+        S::ProtectiveStop => 3,
+        S::Recovery => 4,
+        S::SafeguardStop => 5,
+        S::SystemEmergencyStop => 6,
+        S::RobotEmergencyStop => 7,
+        S::Violation => 8,
+        S::Fault => 9,
+        S::Unknown(c) => c,
+    }
+}
+
 /// The arm stage's loop. `poll` is how often the driver is polled while moving.
 pub fn run_arm<T: Transport>(
     t: &mut T,
@@ -153,6 +170,7 @@ pub fn run_arm<T: Transport>(
     let mut c = Counters::default();
     let mut step = 0u64;
     let mut upstream: Option<Header> = None;
+    let mut stop_reported = false;
     beat.send(&c, true)?;
     waiter.run(Duration::ZERO, &mut |wake| {
         if wake == Wake::Stop {
@@ -221,6 +239,29 @@ pub fn run_arm<T: Transport>(
                 trace!(step, "arm settled");
             }
             Ok(None) => {}
+            Err(aod_stages::arm::ArmError::SafetyStop(s)) => {
+                // Reported once, then held: the arm never moves again by itself; an operator
+                // clears the stop (and the run is started again).
+                if !stop_reported {
+                    stop_reported = true;
+                    c.errors += 1;
+                    tracing::error!(
+                        stage = me.name(),
+                        step,
+                        "the robot is in a safety stop ({s:?}): holding until an operator clears it"
+                    );
+                    let mut header = Header::next(upstream.as_ref(), me, seq_of(step), step);
+                    header.stamp_mut(me).sent_ns = now_ns();
+                    tx.send(&ArmStateMsg {
+                        header,
+                        pose: Default::default(),
+                        settled: 0,
+                        _pad: [0; 3],
+                        safety: safety_code(s),
+                        last_command_seq: logic.last_seq(),
+                    })?;
+                }
+            }
             Err(e) => {
                 c.errors += 1;
                 warn!(stage = me.name(), "driver: {e}; holding");

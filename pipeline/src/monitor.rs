@@ -275,6 +275,12 @@ impl Monitor {
 
     /// An arm state was published.
     pub fn on_arm_state(&mut self, a: &ArmStateMsg) {
+        if a.header.check().is_ok() && a.safety != 1 && self.faults.safety_stop.is_none() {
+            self.faults.safety_stop = Some(format!(
+                "{:?}",
+                aod_stages::arm::SafetyStatus::from_code(a.safety)
+            ));
+        }
         if a.header.check().is_ok() && a.settled == 1 && a.last_command_seq > self.last_executed {
             self.last_executed = a.last_command_seq;
             self.faults.commands_executed += 1;

@@ -49,6 +49,12 @@ pub enum RunError {
     /// SIGINT or SIGTERM.
     #[error("interrupted")]
     Interrupted,
+    /// The robot made a safety stop: the loop is halted and the arm holds.
+    #[error(
+        "the robot is in a safety stop ({0}): the loop is halted and the arm holds; \
+         an operator must clear the stop (UR pendant or dashboard) before the next run"
+    )]
+    SafetyStop(String),
 }
 
 /// A run's outcome: the summary, and the error if it did not finish.
@@ -529,6 +535,11 @@ fn watch<T: Transport>(
         }
         if monitor.stop().is_some() {
             return None;
+        }
+        if let Some(s) = &monitor.faults.safety_stop {
+            let s = s.clone();
+            event(monitor, t0, "arm", "safety-stop", s.clone());
+            return Some(RunError::SafetyStop(s));
         }
         for p in procs.iter_mut() {
             if let Some(at) = p.restart_at {

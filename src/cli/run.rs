@@ -1,7 +1,8 @@
 //! `aod run --config FILE`: the whole loop, five stage processes over shared memory, with
 //! live progress on stderr and a summary on stdout (`--json FILE` for machines).
 //!
-//! Exit status: 0 when the target was reached, 2 when the step limit came first, 1 on error.
+//! Exit status: 0 when the target was reached, 2 when the step limit came first, 3 when the
+//! robot made a safety stop (the loop halted, the arm holds), 1 on any other error.
 
 use anyhow::Context;
 use aod_pipeline::config::PipelineConfig;
@@ -64,6 +65,10 @@ pub fn run(args: Args) -> anyhow::Result<u8> {
         let text = serde_json::to_string_pretty(&summary).context("encoding the summary")?;
         std::fs::write(path, text + "\n")
             .with_context(|| format!("writing the summary to {}", path.display()))?;
+    }
+    if let Some(e @ aod_pipeline::run::RunError::SafetyStop(_)) = error {
+        eprintln!("aod: {e}");
+        return Ok(3);
     }
     if let Some(e) = error {
         return Err(anyhow::Error::new(e).context("the run did not finish"));

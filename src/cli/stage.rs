@@ -43,7 +43,7 @@ impl Hardware for ConfiguredHardware {
                 match mock_ur(config)? {
                     Some(mock) => {
                         aod_hw_mocks::ur_mock::MockedUrDriver::spawn(&mock, ur, Some(initial))
-                            .map(|d| Box::new(d) as Box<dyn ArmDriver>)
+                            .map(|d| Box::new(FaultyMockUr(d)) as Box<dyn ArmDriver>)
                             .map_err(|e| format!("[arm.mock_ur]: {e}"))
                     }
                     None => aod_stages::ur::UrDriver::connect(ur)
@@ -96,6 +96,32 @@ impl Hardware for ConfiguredHardware {
 
     fn validate(&self, config: &PipelineConfig) -> Result<(), String> {
         mock_ur(config).map(|_| ())
+    }
+}
+
+/// The in-process mock UR with the fault plan's robot faults (`protective-stop:arm@step=N`,
+/// `disconnect:arm@step=N`) injected into the controller right after the step's move is sent.
+struct FaultyMockUr(aod_hw_mocks::ur_mock::MockedUrDriver);
+
+impl ArmDriver for FaultyMockUr {
+    fn move_to(&mut self, target: &TcpPose, seq: u64) -> Result<(), aod_stages::arm::ArmError> {
+        self.0.move_to(target, seq)?;
+        let a = aod_pipeline::fault::take_robot_faults();
+        if a.protective_stop {
+            self.0
+                .mock()
+                .inject(aod_hw_mocks::ur_mock::Fault::ProtectiveStop);
+        }
+        if a.disconnect {
+            self.0
+                .mock()
+                .inject(aod_hw_mocks::ur_mock::Fault::DropConnections);
+        }
+        Ok(())
+    }
+
+    fn poll(&mut self) -> Result<aod_stages::arm::ArmStatus, aod_stages::arm::ArmError> {
+        self.0.poll()
     }
 }
 

@@ -89,7 +89,18 @@ pub struct ArmStage {
     announced_initial: bool,
     held: bool,
     moves: u64,
+    /// The move in progress was cancelled by a lost connection or stale data.
+    interrupted: bool,
+    /// Consecutive fresh polls at the same pose since the interruption.
+    still: (Option<TcpPose>, u32),
+    /// Moves cancelled by a lost connection (never re-sent).
+    interrupted_moves: u64,
+    /// The last command whose move completed.
+    completed: u64,
 }
+
+/// Fresh polls at one pose after a lost connection before the arm counts as standing still.
+const STILL_POLLS: u32 = 3;
 
 impl ArmStage {
     /// An arm stage over a driver.
@@ -102,6 +113,10 @@ impl ArmStage {
             announced_initial: false,
             held: false,
             moves: 0,
+            interrupted: false,
+            still: (None, 0),
+            interrupted_moves: 0,
+            completed: 0,
         }
     }
 
@@ -139,8 +154,43 @@ impl ArmStage {
 
     /// Polls the driver. Returns the state once when the arm first stands still at start,
     /// and once each time it settles after a move; `None` otherwise.
+    ///
+    /// A lost connection (or stale state) during a move cancels the move in the driver,
+    /// which never re-sends it. The stage then waits for fresh state after the reconnect,
+    /// and once the arm stands still (the same pose over a few polls) reports where it
+    /// actually is, settled, with `last_command_seq` left at the last command that completed:
+    /// the loop carries on from the real pose, and the cancelled command is not re-sent.
     pub fn poll(&mut self) -> Result<Option<ArmStatus>, ArmError> {
-        let status = self.driver.poll()?;
+        let status = match self.driver.poll() {
+            Ok(s) => s,
+            Err(e @ (ArmError::Disconnected(_) | ArmError::Stale(_))) => {
+                if self.moving.is_some() && !self.interrupted {
+                    self.interrupted = true;
+                    self.interrupted_moves += 1;
+                    self.still = (None, 0);
+                }
+                return Err(e);
+            }
+            Err(e) => return Err(e),
+        };
+        if self.interrupted && self.moving.is_some() && status.safety.allows_motion() {
+            let same = self.still.0.is_some_and(|p| {
+                p.0.iter()
+                    .zip(status.pose.0.iter())
+                    .all(|(a, b)| (a - b).abs() <= 1e-9)
+            });
+            self.still = (Some(status.pose), if same { self.still.1 + 1 } else { 1 });
+            if self.still.1 < STILL_POLLS {
+                return Ok(None);
+            }
+            self.moving = None;
+            self.interrupted = false;
+            return Ok(Some(ArmStatus {
+                settled: true,
+                last_command_seq: self.completed,
+                ..status
+            }));
+        }
         if !status.safety.allows_motion() {
             self.moving = None;
             return Err(ArmError::SafetyStop(status.safety));
@@ -151,6 +201,7 @@ impl ArmStage {
         match self.moving {
             Some(seq) if status.last_command_seq >= seq => {
                 self.moving = None;
+                self.completed = seq;
                 Ok(Some(status))
             }
             Some(_) => Ok(None),
@@ -180,6 +231,11 @@ impl ArmStage {
     /// Moves sent to the driver.
     pub fn moves(&self) -> u64 {
         self.moves
+    }
+
+    /// Moves cancelled by a lost connection or stale state (never re-sent).
+    pub fn interrupted_moves(&self) -> u64 {
+        self.interrupted_moves
     }
 }
 
