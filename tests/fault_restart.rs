@@ -41,15 +41,17 @@ fn crashes_of_every_stage_are_survived() {
             "crash:capture@step=6",
             "--fault",
             "crash:estimate@step=8",
+            "--fault",
+            "crash:arm@step=10",
         ],
     );
     assert_eq!(r.code, Some(2), "{}", r.stderr);
     r.assert_invariants();
     assert_eq!(r.json["steps"], 14, "{}", r.json);
-    for s in ["plan", "detect", "capture", "estimate"] {
+    for s in ["plan", "detect", "capture", "estimate", "arm"] {
         assert_eq!(r.restarts_of(s), 1, "{s}: {}", r.json);
     }
-    assert_eq!(r.json["faults_injected"], 4);
+    assert_eq!(r.json["faults_injected"], 5);
 }
 
 #[test]

@@ -168,7 +168,9 @@ pub fn run_arm<T: Transport>(
     let mut tx = t.sender::<ArmStateMsg>(Service::ArmState)?;
     let mut beat = Beat::new(t.sender(Service::Heartbeat)?, me, timing.heartbeat);
     let mut c = Counters::default();
-    let mut step = 0u64;
+    // A restarted arm stage continues at the step after the last command it accepted (its
+    // first state is that step's), and never executes that command again.
+    let mut step = logic.last_seq();
     let mut upstream: Option<Header> = None;
     let mut stop_reported = false;
     beat.send(&c, true)?;

@@ -115,10 +115,19 @@ pub fn run_stage<T: Transport>(
     let t = timing(config, stage);
     match stage {
         StageId::Arm => {
-            let initial = viewpoint_pose(&h, s.start, &hand_eye);
+            let run_dir = std::env::var_os(crate::supervise::ENV_RUN_DIR).map(PathBuf::from);
+            let resumed = run_dir.as_deref().and_then(crate::supervise::load_arm);
+            let initial = resumed.map_or_else(|| viewpoint_pose(&h, s.start, &hand_eye), |r| r.1);
             let driver = hardware.arm_driver(config, initial).map_err(build)?;
             let a = &config.file.arm;
-            let logic = ArmStage::new(driver, Workspace::around(&h, a.workspace_tolerance));
+            let mut logic = ArmStage::new(driver, Workspace::around(&h, a.workspace_tolerance));
+            if let Some((seq, _)) = resumed {
+                tracing::info!("arm stage resumed after command {seq}: it is not executed again");
+                logic = logic.resume(seq);
+            }
+            if let Some(dir) = run_dir {
+                logic.on_accept(crate::supervise::arm_recorder(&dir));
+            }
             let poll = Duration::from_secs_f64(a.poll_ms / 1000.0);
             host::run_arm(transport, logic, t, poll).map_err(port)
         }

@@ -24,6 +24,46 @@ use tracing::{info, warn};
 /// Environment variable naming the run directory the supervisor made.
 pub const ENV_RUN_DIR: &str = "AOD_RUN_DIR";
 
+/// What the arm stage records of each command it accepts for motion.
+#[derive(Debug, Clone, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct ArmRecord {
+    seq: u64,
+    target: [f64; 6],
+}
+
+fn arm_path(run_dir: &Path) -> PathBuf {
+    run_dir.join("arm.last.toml")
+}
+
+/// The last command the arm stage of this run accepted (sequence number, target), if any:
+/// a restarted arm stage never executes it again, and a mock robot restarted with the stage
+/// starts where that command took it (a real one reports its own pose).
+pub fn load_arm(run_dir: &Path) -> Option<(u64, aod_stages::arm::TcpPose)> {
+    let text = std::fs::read_to_string(arm_path(run_dir)).ok()?;
+    let r: ArmRecord = toml::from_str(&text).ok()?;
+    Some((r.seq, aod_stages::arm::TcpPose(r.target)))
+}
+
+/// Records each accepted command in the run directory (write + rename) before it is sent.
+pub fn arm_recorder(run_dir: &Path) -> aod_stages::stage::arm::AcceptHook {
+    let path = arm_path(run_dir);
+    Box::new(move |seq, target| {
+        let r = ArmRecord {
+            seq,
+            target: target.0,
+        };
+        let tmp = path.with_extension("tmp");
+        let written = toml::to_string(&r)
+            .map_err(std::io::Error::other)
+            .and_then(|t| std::fs::write(&tmp, t))
+            .and_then(|()| std::fs::rename(&tmp, &path));
+        if let Err(e) = written {
+            warn!("recording the arm's command {seq} in {}: {e}", path.display());
+        }
+    })
+}
+
 /// The estimator's checkpoint.
 #[derive(Debug, Clone, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]

@@ -97,7 +97,12 @@ pub struct ArmStage {
     interrupted_moves: u64,
     /// The last command whose move completed.
     completed: u64,
+    /// Told each command accepted for motion (sequence number, target) before it is sent.
+    on_accept: Option<AcceptHook>,
 }
+
+/// Called with each command accepted for motion, before it goes to the driver.
+pub type AcceptHook = Box<dyn FnMut(u64, &TcpPose) + Send>;
 
 /// Fresh polls at one pose after a lost connection before the arm counts as standing still.
 const STILL_POLLS: u32 = 3;
@@ -117,7 +122,22 @@ impl ArmStage {
             still: (None, 0),
             interrupted_moves: 0,
             completed: 0,
+            on_accept: None,
         }
+    }
+
+    /// A stage restarted after it had accepted command `last_seq`: commands up to that
+    /// number (replayed from the command service's history) are never executed again.
+    pub fn resume(mut self, last_seq: u64) -> Self {
+        self.last_seq = last_seq;
+        self.completed = last_seq;
+        self
+    }
+
+    /// Calls `hook` with every command accepted for motion, before it is sent (e.g. to
+    /// record it, so that a restarted stage never executes it twice).
+    pub fn on_accept(&mut self, hook: AcceptHook) {
+        self.on_accept = Some(hook);
     }
 
     /// Handles command number `seq`: a stale number is refused, a stop holds, anything else
@@ -146,6 +166,9 @@ impl ArmStage {
             return Ok(CommandOutcome::Held);
         }
         self.workspace.check(target)?;
+        if let Some(h) = &mut self.on_accept {
+            h(seq, target);
+        }
         self.driver.move_to(target, seq)?;
         self.moving = Some(seq);
         self.moves += 1;
