@@ -285,6 +285,33 @@ fn bad_arguments_give_clear_errors() {
             "{args:?}: {e}"
         );
     }
+    // `aod run` refuses the bench-only transports instead of stalling on them.
+    let root = Path::new(env!("CARGO_MANIFEST_DIR"));
+    let text = std::fs::read_to_string(root.join("config/bench.toml")).unwrap();
+    let mut t: toml::Table = toml::from_str(&text).unwrap();
+    let scenario = root.join("config").join(t["scenario"].as_str().unwrap());
+    t.insert("scenario".into(), scenario.display().to_string().into());
+    t["ipc"]
+        .as_table_mut()
+        .unwrap()
+        .insert("transport".into(), "uds".into());
+    let path = d.dir.path().join("uds.toml");
+    std::fs::write(&path, toml::to_string(&t).unwrap()).unwrap();
+    let run = Command::new(AOD)
+        .args(["run", "--config", path.to_str().unwrap()])
+        .env("AOD_IPC_ROOT", d.root())
+        .env("AOD_IPC_PREFIX", &d.prefix)
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    let out = wait_with_watchdog(run, Duration::from_secs(60));
+    let e = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(out.status.code(), Some(1), "{e}");
+    assert!(
+        e.contains("`ipc.transport`") && e.contains("aod bench"),
+        "{e}"
+    );
 }
 
 #[test]

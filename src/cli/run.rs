@@ -34,6 +34,16 @@ pub struct Args {
 /// Runs the loop.
 pub fn run(args: Args) -> anyhow::Result<u8> {
     let config = PipelineConfig::load(&args.config).context("loading the pipeline config")?;
+    // The supervisor listens over iceoryx2; the other transports are for `aod bench`.
+    let transport = config.file.ipc.transport;
+    if transport != aod_pipeline::config::TransportKind::Iceoryx2 && !args.in_process {
+        anyhow::bail!(
+            "{}: field `ipc.transport`: `aod run` connects its stages over iceoryx2 only (the \
+             {} transport is for `aod bench`)",
+            args.config.display(),
+            transport.label()
+        );
+    }
     {
         use aod_pipeline::stages::Hardware;
         super::stage::ConfiguredHardware
