@@ -10,7 +10,7 @@ use std::path::Path;
 
 fn config(seed: u64) -> PipelineConfig {
     let root = Path::new(env!("CARGO_MANIFEST_DIR"));
-    let mut c = PipelineConfig::load(&root.join("config/mock.toml")).unwrap();
+    let mut c = PipelineConfig::load(&root.join("config/mock-oracle.toml")).unwrap();
     c.file.seed = seed;
     c.file.estimate.particles = Some(500);
     c.file.arm.move_time_ms = 0.0;

@@ -27,9 +27,9 @@ impl Domain {
         }
     }
 
-    /// config/mock.toml, made small and fast, with `edit` applied, written to the temp dir.
+    /// config/mock-oracle.toml, made small and fast, with `edit` applied, written to the temp dir.
     fn config(&self, edit: impl FnOnce(&mut toml::Table)) -> PathBuf {
-        self.config_from("mock.toml", edit)
+        self.config_from("mock-oracle.toml", edit)
     }
 
     /// A shipped config, made small and fast, with `edit` applied, written to the temp dir.
@@ -779,4 +779,42 @@ fn a_restarted_estimator_resumes_exactly_where_it_was() {
     assert_eq!(killed["trajectory"], clean["trajectory"]);
     assert_eq!(killed["final_confidence"], clean["final_confidence"]);
     assert_eq!(killed["estimated_best"], clean["estimated_best"]);
+}
+
+/// The default cell, config/mock.toml as shipped (rendered 1280x720 frames through the trained
+/// ONNX model, 10 000 particles, DCEE), closes the loop on pixels: the run ends because the
+/// detector itself reported a confidence at or above the threshold. Needs `ORT_DYLIB_PATH`
+/// (scripts/test.sh sets it).
+#[test]
+fn the_default_cell_reaches_the_threshold_on_pixels_through_the_onnx_model() {
+    let d = Domain::new("pixels");
+    let root = Path::new(env!("CARGO_MANIFEST_DIR"));
+    let config = d.config_from("mock.toml", |t| {
+        // Undo the fast-test shrinking: this test is about the shipped cell.
+        let e = t["estimate"].as_table_mut().unwrap();
+        e.insert("particles".into(), 10_000.into());
+        let det = t["detect"]["detector"].as_table_mut().unwrap();
+        let model = root.join("config").join(det["model"].as_str().unwrap());
+        det.insert("model".into(), model.display().to_string().into());
+    });
+    let json = d.dir.path().join("s.json");
+    let out = wait_with_watchdog(
+        aod(&[
+            "run",
+            "-q",
+            "--config",
+            config.to_str().unwrap(),
+            "--json",
+            json.to_str().unwrap(),
+        ]),
+        Duration::from_secs(400),
+    );
+    let e = String::from_utf8_lossy(&out.stderr);
+    let s: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(&json).unwrap()).unwrap();
+    assert_eq!(out.status.code(), Some(0), "{s}\n{e}");
+    assert_eq!(s["reached"], true, "{s}");
+    assert!(s["final_confidence"].as_f64().unwrap() >= 0.88, "{s}");
+    assert_eq!(s["detections_applied"], s["detections_produced"], "{s}");
+    assert!(d.shm_leftovers().is_empty(), "{:?}", d.shm_leftovers());
 }

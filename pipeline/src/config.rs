@@ -729,7 +729,12 @@ mod tests {
 
     #[test]
     fn shipped_configs_load() {
-        let m = shipped("mock.toml");
+        let pixels = shipped("mock.toml");
+        assert_eq!(pixels.scenario.name(), "s1-render");
+        assert_eq!(pixels.file.capture.backend, CaptureBackend::Render);
+        assert_eq!(pixels.file.detect.backend, DetectBackend::Yolo);
+        assert!(pixels.file.detect.detector.as_ref().unwrap().model.is_file());
+        let m = shipped("mock-oracle.toml");
         assert_eq!(m.scenario.name(), "s1");
         assert_eq!((m.file.capture.width, m.file.capture.height), (1280, 720));
         assert_eq!(m.frame_geometry().unwrap().len(), 1280 * 720 * 5);
@@ -749,7 +754,7 @@ mod tests {
 
     fn error(edit: impl FnOnce(&mut toml::Table)) -> String {
         let dir = tempfile::tempdir().unwrap();
-        let src = Path::new(env!("CARGO_MANIFEST_DIR")).join("../config/mock.toml");
+        let src = Path::new(env!("CARGO_MANIFEST_DIR")).join("../config/mock-oracle.toml");
         let mut t: toml::Table = toml::from_str(&std::fs::read_to_string(&src).unwrap()).unwrap();
         let scenario = src.parent().unwrap().join("scenarios/s1.toml");
         t.insert("scenario".into(), scenario.display().to_string().into());
