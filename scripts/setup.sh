@@ -27,5 +27,8 @@ PY
 fi
 ln -sf "libonnxruntime.so.$ORT_VERSION" "$dest/libonnxruntime.so"
 # The study's plots need a TrueType font at run time (nothing is embedded): Debian fonts-dejavu-core.
-[ -f /usr/share/fonts/truetype/dejavu/DejaVuSans.ttf ] || { apt-get install -y -q fonts-dejavu-core >&2 || sudo -n apt-get install -y -q fonts-dejavu-core >&2 || echo "setup: fonts-dejavu-core missing: aod study skips its plots" >&2; }
+if [ ! -f /usr/share/fonts/truetype/dejavu/DejaVuSans.ttf ]; then
+  { apt-get install -y -q fonts-dejavu-core || { apt-get update -q && apt-get install -y -q fonts-dejavu-core; }; } >&2 \
+    || echo "setup: fonts-dejavu-core missing: aod study skips its plots" >&2
+fi
 echo "$PWD/$dest/libonnxruntime.so"
