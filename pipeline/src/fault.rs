@@ -492,6 +492,11 @@ pub struct FaultFigures {
     pub commands_sent: u64,
     /// Commands the arm reports executed (distinct sequence numbers).
     pub commands_executed: u64,
+    /// Moves sent to the robot, counted by the arm processes themselves (every process of
+    /// the run appends to one log).
+    pub commands_to_robot: u64,
+    /// Commands sent to the robot more than once (must be 0).
+    pub commands_executed_twice: u64,
     /// Motion commands outside the arm's workspace.
     pub out_of_workspace_commands: u64,
     /// The robot's safety stop that halted the loop (`ProtectiveStop`, ...), if any.

@@ -440,6 +440,9 @@ pub fn supervise_with(
         Err(e) => warn!("cleaning up shared memory: {e}"),
     }
     monitor.faults.faults_injected = crate::fault::read_log(&env.log).len() as u64;
+    let (to_robot, twice) = crate::supervise::arm_log_figures(&env.dir);
+    monitor.faults.commands_to_robot = to_robot;
+    monitor.faults.commands_executed_twice = twice;
     let _ = std::fs::remove_dir_all(&env.dir);
     Outcome {
         summary: monitor.summary(),

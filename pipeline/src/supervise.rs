@@ -36,6 +36,26 @@ fn arm_path(run_dir: &Path) -> PathBuf {
     run_dir.join("arm.last.toml")
 }
 
+/// The log of every command sent to the robot in a run (one sequence number a line, from
+/// every arm process of the run): a number twice would be a command executed twice.
+pub fn arm_log_path(run_dir: &Path) -> PathBuf {
+    run_dir.join("arm.sent.log")
+}
+
+/// (commands sent to the robot, sequence numbers sent more than once) of a run.
+pub fn arm_log_figures(run_dir: &Path) -> (u64, u64) {
+    let text = std::fs::read_to_string(arm_log_path(run_dir)).unwrap_or_default();
+    let mut seen = std::collections::BTreeSet::new();
+    let (mut sent, mut twice) = (0, 0);
+    for seq in text.lines().filter_map(|l| l.trim().parse::<u64>().ok()) {
+        sent += 1;
+        if !seen.insert(seq) {
+            twice += 1;
+        }
+    }
+    (sent, twice)
+}
+
 /// The last command the arm stage of this run accepted (sequence number, target), if any:
 /// a restarted arm stage never executes it again, and a mock robot restarted with the stage
 /// starts where that command took it (a real one reports its own pose).
@@ -58,8 +78,16 @@ pub fn arm_recorder(run_dir: &Path) -> aod_stages::stage::arm::AcceptHook {
             .map_err(std::io::Error::other)
             .and_then(|t| std::fs::write(&tmp, t))
             .and_then(|()| std::fs::rename(&tmp, &path));
-        if let Err(e) = written {
-            warn!("recording the arm's command {seq} in {}: {e}", path.display());
+        let logged = std::fs::OpenOptions::new()
+            .create(true)
+            .append(true)
+            .open(arm_log_path(path.parent().unwrap_or(Path::new("."))))
+            .and_then(|mut f| std::io::Write::write_all(&mut f, format!("{seq}\n").as_bytes()));
+        if let Err(e) = written.and(logged) {
+            warn!(
+                "recording the arm's command {seq} in {}: {e}",
+                path.display()
+            );
         }
     })
 }

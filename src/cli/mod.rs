@@ -9,6 +9,7 @@ pub mod collect;
 pub mod identify;
 pub mod mock_ur;
 pub mod run;
+pub mod soak;
 pub mod stage;
 pub mod study;
 
@@ -44,6 +45,8 @@ pub enum Command {
     MockUr(mock_ur::Args),
     /// Checks the robot, camera and model a config names.
     Check(check::Args),
+    /// Kills random stages at random times over a long mock run; exactly-once figures.
+    Soak(soak::Args),
 }
 
 /// Runs a command; the `u8` is the exit status.
@@ -57,6 +60,7 @@ pub fn dispatch(command: Command) -> anyhow::Result<u8> {
         Command::Run(a) => run::run(a),
         Command::Stage(a) => stage::run(a),
         Command::Bench(a) => bench::run(a),
+        Command::Soak(a) => soak::run(a),
     }
 }
 

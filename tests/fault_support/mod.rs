@@ -80,7 +80,7 @@ impl Domain {
     }
 
     pub fn config(&self, steps: u64, edit: impl FnOnce(&mut toml::Table)) -> PathBuf {
-        self.config_from("mock.toml", steps, edit)
+        self.config_from("mock-oracle.toml", steps, edit)
     }
 
     pub fn shm_leftovers(&self) -> Vec<String> {
@@ -190,6 +190,8 @@ impl Run {
             "every valid detection applied exactly once: {j}"
         );
         assert_eq!(j["out_of_workspace_commands"], 0, "{j}");
+        assert_eq!(j["commands_executed_twice"], 0, "{j}");
+        assert_eq!(j["commands_to_robot"], j["commands_sent"], "{j}");
         assert_eq!(
             j["commands_executed"], j["commands_sent"],
             "every motion command executed once: {j}"

@@ -230,7 +230,11 @@ impl ArmStage {
             Some(_) => Ok(None),
             None if !self.announced_initial => {
                 self.announced_initial = true;
-                Ok(Some(status))
+                // A resumed stage's robot stands where the last accepted command took it.
+                Ok(Some(ArmStatus {
+                    last_command_seq: status.last_command_seq.max(self.completed),
+                    ..status
+                }))
             }
             None => Ok(None),
         }
