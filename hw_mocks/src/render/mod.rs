@@ -700,7 +700,9 @@ impl Renderer {
                     if depth_sigma > 0.0 {
                         z += gauss() * depth_sigma;
                     }
-                    write_depth(i, z.round().clamp(0.0, 65535.0) as u16);
+                    // Beyond the Z16 range there is no depth, as a RealSense reports it: 0.
+                    let z = z.round();
+                    write_depth(i, if z > 65535.0 { 0 } else { z.max(0.0) as u16 });
                 }
                 None => {
                     px.copy_from_slice(&g.background);
