@@ -1,0 +1,60 @@
+//! The soak (long; only with `AOD_SOAK=1`): `aod soak` kills random stages at random times
+//! over many missions; every mission completes, every detection is applied exactly once, no
+//! command is executed twice and none leaves the workspace. `AOD_SOAK_KILLS` sets the kill
+//! count (default 40).
+
+#![allow(clippy::unwrap_used, clippy::expect_used, clippy::panic)]
+
+mod fault_support;
+use fault_support::{AOD, Domain, processes_mentioning, wait_with_watchdog};
+use std::process::{Command, Stdio};
+use std::time::Duration;
+
+#[test]
+fn random_kills_never_lose_or_repeat_a_measurement_or_a_command() {
+    if std::env::var("AOD_SOAK").as_deref() != Ok("1") {
+        eprintln!("skipped: set AOD_SOAK=1 to run the soak");
+        return;
+    }
+    let kills: u64 = std::env::var("AOD_SOAK_KILLS")
+        .ok()
+        .and_then(|k| k.parse().ok())
+        .unwrap_or(40);
+    let d = Domain::new("soak");
+    let root = std::path::Path::new(env!("CARGO_MANIFEST_DIR"));
+    let text = std::fs::read_to_string(root.join("config/faults/soak.toml")).unwrap();
+    let mut t: toml::Table = toml::from_str(&text).unwrap();
+    let scenario = root.join("config/scenarios/s1.toml");
+    t.insert("scenario".into(), scenario.display().to_string().into());
+    let ipc = t["ipc"].as_table_mut().unwrap();
+    ipc.insert(
+        "root".into(),
+        format!("{}/iox/", d.dir.path().display()).into(),
+    );
+    ipc.insert("prefix".into(), d.prefix.clone().into());
+    let config = d.dir.path().join("soak.toml");
+    std::fs::write(&config, toml::to_string(&t).unwrap()).unwrap();
+    let json = d.dir.path().join("soak.json");
+    let child = Command::new(AOD)
+        .args(["soak", "--config", config.to_str().unwrap(), "--kills"])
+        .arg(kills.to_string())
+        .args(["--json", json.to_str().unwrap()])
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    let out = wait_with_watchdog(child, Duration::from_secs(60 * 30));
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    let j: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(&json).unwrap()).unwrap();
+    assert_eq!(out.status.code(), Some(0), "{j}\n{stderr}");
+    assert!(j["kills"].as_u64().unwrap() >= kills, "{j}");
+    assert_eq!(j["missions"], j["missions_completed"], "{j}");
+    assert_eq!(j["detections_applied"], j["detections_produced"], "{j}");
+    assert_eq!(j["exactly_once_violations"], 0);
+    assert_eq!(j["commands_executed_twice"], 0);
+    assert_eq!(j["out_of_workspace_commands"], 0);
+    assert!(j["restarts"].as_u64().unwrap() > 0, "{j}");
+    assert!(processes_mentioning(config.to_str().unwrap()).is_empty());
+    assert!(d.shm_leftovers().is_empty(), "{:?}", d.shm_leftovers());
+}
