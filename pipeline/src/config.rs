@@ -5,6 +5,7 @@
 //! Environment overrides (for tests and parallel runs): `AOD_IPC_ROOT` replaces
 //! `ipc.root`, `AOD_IPC_PREFIX` replaces `ipc.prefix`.
 
+use aod_stages::config_file::{FileError, parse_toml, read_text};
 use aod_stages::estimate::particle::ParticleFilterConfig;
 use aod_stages::scenario::{Scenario, ScenarioError};
 use serde::{Deserialize, Serialize};
@@ -13,32 +14,9 @@ use std::path::{Path, PathBuf};
 /// Why a configuration could not be loaded.
 #[derive(Debug, thiserror::Error)]
 pub enum ConfigError {
-    /// The file could not be read.
-    #[error("{file}: cannot read: {source}")]
-    Io {
-        /// The file.
-        file: String,
-        /// The OS error.
-        source: std::io::Error,
-    },
-    /// The TOML did not parse or did not match the schema.
-    #[error("{file}: {message}")]
-    Parse {
-        /// The file.
-        file: String,
-        /// The parser's message (names the field and the line).
-        message: String,
-    },
-    /// A field parsed but its value is not acceptable.
-    #[error("{file}: field `{field}`: {message}")]
-    Invalid {
-        /// The file.
-        file: String,
-        /// The offending field, as a TOML path.
-        field: String,
-        /// What is wrong with it.
-        message: String,
-    },
+    /// Reading, parsing or a field's value (names the file and the field).
+    #[error(transparent)]
+    File(#[from] FileError),
     /// The scenario the config names is bad.
     #[error("{file}: field `scenario`: {source}")]
     Scenario {
@@ -437,11 +415,7 @@ pub struct PipelineConfig {
 }
 
 fn invalid(file: &str, field: &str, message: impl Into<String>) -> ConfigError {
-    ConfigError::Invalid {
-        file: file.to_string(),
-        field: field.to_string(),
-        message: message.into(),
-    }
+    FileError::invalid(file, field, message).into()
 }
 
 fn check_host(file: &str, stage: &str, h: &HostConfig) -> Result<(), ConfigError> {
@@ -483,14 +457,7 @@ impl PipelineConfig {
     /// Reads, overrides from the environment, and validates a config file.
     pub fn load(path: &Path) -> Result<Self, ConfigError> {
         let file = path.display().to_string();
-        let text = std::fs::read_to_string(path).map_err(|source| ConfigError::Io {
-            file: file.clone(),
-            source,
-        })?;
-        let mut parsed: PipelineFile = toml::from_str(&text).map_err(|e| ConfigError::Parse {
-            file: file.clone(),
-            message: e.to_string().trim_end().to_string(),
-        })?;
+        let mut parsed: PipelineFile = parse_toml(&read_text(path)?, &file)?;
         if let Some(root) = std::env::var_os("AOD_IPC_ROOT") {
             parsed.ipc.root = PathBuf::from(root);
         }
@@ -733,7 +700,16 @@ mod tests {
         assert_eq!(pixels.scenario.name(), "s1-render");
         assert_eq!(pixels.file.capture.backend, CaptureBackend::Render);
         assert_eq!(pixels.file.detect.backend, DetectBackend::Yolo);
-        assert!(pixels.file.detect.detector.as_ref().unwrap().model.is_file());
+        assert!(
+            pixels
+                .file
+                .detect
+                .detector
+                .as_ref()
+                .unwrap()
+                .model
+                .is_file()
+        );
         let m = shipped("mock-oracle.toml");
         assert_eq!(m.scenario.name(), "s1");
         assert_eq!((m.file.capture.width, m.file.capture.height), (1280, 720));

@@ -18,6 +18,7 @@
 //! ```
 
 pub mod arm;
+pub mod config_file;
 pub mod detect;
 pub mod domain;
 pub mod estimate;

@@ -19,6 +19,7 @@
 //! assert_eq!(s.best_cell().0.azimuth_deg(), 36.0);
 //! ```
 
+use crate::config_file::{FileError, parse_toml, read_text};
 use crate::domain::{Cell, Hemisphere};
 use crate::reward::{Basis, RewardModel};
 use crate::sensor::{DetectionModel, SensorModel, SimulatedSensor};
@@ -26,36 +27,8 @@ use nalgebra::Vector3;
 use serde::{Deserialize, Serialize};
 use std::path::Path;
 
-/// Why a scenario could not be loaded.
-#[derive(Debug, thiserror::Error)]
-pub enum ScenarioError {
-    /// The file could not be read.
-    #[error("{file}: cannot read: {source}")]
-    Io {
-        /// The file.
-        file: String,
-        /// The OS error.
-        source: std::io::Error,
-    },
-    /// The TOML did not parse or did not match the schema (unknown field, wrong type, ...).
-    #[error("{file}: {message}")]
-    Parse {
-        /// The file.
-        file: String,
-        /// The parser's message, which names the field and the line.
-        message: String,
-    },
-    /// A field parsed but its value is not acceptable.
-    #[error("{file}: field `{field}`: {message}")]
-    Invalid {
-        /// The file.
-        file: String,
-        /// The offending field, as a TOML path.
-        field: String,
-        /// What is wrong with it.
-        message: String,
-    },
-}
+/// Why a scenario could not be loaded (names the file and the field).
+pub type ScenarioError = FileError;
 
 /// The prior over θ the estimator starts from.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
@@ -153,30 +126,18 @@ pub struct Scenario {
 }
 
 fn invalid(file: &str, field: &str, message: impl Into<String>) -> ScenarioError {
-    ScenarioError::Invalid {
-        file: file.to_string(),
-        field: field.to_string(),
-        message: message.into(),
-    }
+    FileError::invalid(file, field, message)
 }
 
 impl Scenario {
     /// Reads and validates a scenario file.
     pub fn load(path: &Path) -> Result<Self, ScenarioError> {
-        let file = path.display().to_string();
-        let text = std::fs::read_to_string(path).map_err(|source| ScenarioError::Io {
-            file: file.clone(),
-            source,
-        })?;
-        Self::from_toml_str(&text, &file)
+        Self::from_toml_str(&read_text(path)?, &path.display().to_string())
     }
 
     /// Parses and validates scenario TOML; `file` names the source in errors.
     pub fn from_toml_str(text: &str, file: &str) -> Result<Self, ScenarioError> {
-        let parsed: ScenarioFile = toml::from_str(text).map_err(|e| ScenarioError::Parse {
-            file: file.to_string(),
-            message: e.to_string().trim_end().to_string(),
-        })?;
+        let parsed: ScenarioFile = parse_toml(text, file)?;
         Self::from_file(parsed, file)
     }
 

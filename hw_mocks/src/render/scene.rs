@@ -4,39 +4,12 @@
 //! Coordinates are in the world/base frame, metres, z up. The brick's `position` is the
 //! centre of its body and the centre of the viewpoint hemisphere.
 
+use aod_stages::config_file::{FileError, parse_toml, read_text};
 use serde::{Deserialize, Serialize};
 use std::path::Path;
 
-/// Why a scene could not be loaded.
-#[derive(Debug, thiserror::Error)]
-pub enum SceneError {
-    /// The file could not be read.
-    #[error("{file}: cannot read: {source}")]
-    Io {
-        /// The file.
-        file: String,
-        /// The OS error.
-        source: std::io::Error,
-    },
-    /// The TOML did not parse or did not match the schema.
-    #[error("{file}: {message}")]
-    Parse {
-        /// The file.
-        file: String,
-        /// The parser's message (names the field and line).
-        message: String,
-    },
-    /// A field parsed but its value is not acceptable.
-    #[error("{file}: field `{field}`: {message}")]
-    Invalid {
-        /// The file.
-        file: String,
-        /// The offending field, as a TOML path.
-        field: String,
-        /// What is wrong with it.
-        message: String,
-    },
-}
+/// Why a scene could not be loaded (names the file and the field).
+pub type SceneError = FileError;
 
 /// The 2×2 LEGO brick.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
@@ -245,11 +218,7 @@ pub struct SceneConfig {
 }
 
 fn invalid(file: &str, field: &str, message: impl Into<String>) -> SceneError {
-    SceneError::Invalid {
-        file: file.to_string(),
-        field: field.to_string(),
-        message: message.into(),
-    }
+    FileError::invalid(file, field, message)
 }
 
 fn finite3(file: &str, field: &str, v: &[f64; 3]) -> Result<(), SceneError> {
@@ -262,20 +231,12 @@ fn finite3(file: &str, field: &str, v: &[f64; 3]) -> Result<(), SceneError> {
 impl SceneConfig {
     /// Reads and validates a scene file.
     pub fn load(path: &Path) -> Result<Self, SceneError> {
-        let file = path.display().to_string();
-        let text = std::fs::read_to_string(path).map_err(|source| SceneError::Io {
-            file: file.clone(),
-            source,
-        })?;
-        Self::from_toml_str(&text, &file)
+        Self::from_toml_str(&read_text(path)?, &path.display().to_string())
     }
 
     /// Parses and validates scene TOML; `file` names the source in errors.
     pub fn from_toml_str(text: &str, file: &str) -> Result<Self, SceneError> {
-        let scene: SceneConfig = toml::from_str(text).map_err(|e| SceneError::Parse {
-            file: file.to_string(),
-            message: e.to_string().trim_end().to_string(),
-        })?;
+        let scene: SceneConfig = parse_toml(text, file)?;
         scene.validate(file)?;
         Ok(scene)
     }
