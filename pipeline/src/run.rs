@@ -352,6 +352,7 @@ pub fn supervise_with(
         Ok(n) if n > 0 => info!("removed the leftovers of {n} dead node(s)"),
         _ => {}
     }
+    crate::supervise::remove_services_hung_in_creation(ipc_cfg, Duration::from_millis(500));
     let mut ipc = match Ipc::new(ipc_cfg, "aod-supervisor") {
         Ok(i) => i,
         Err(e) => {
@@ -547,8 +548,13 @@ fn watch<T: Transport>(
         for p in procs.iter_mut() {
             if let Some(at) = p.restart_at {
                 if Instant::now() >= at {
-                    // The dead process's shared memory goes before its successor starts.
+                    // The dead process's shared memory goes before its successor starts, and
+                    // so do services it left half-created.
                     let n = ipc::cleanup_dead_nodes(&config.file.ipc).unwrap_or(0);
+                    let hung = crate::supervise::remove_services_hung_in_creation(
+                        &config.file.ipc,
+                        Duration::from_millis(500),
+                    );
                     match spawn(exe, &config.path, p.stage, verbose, ctx.env) {
                         Ok(c) => {
                             event(
@@ -557,7 +563,8 @@ fn watch<T: Transport>(
                                 p.stage.name(),
                                 "restarted",
                                 format!(
-                                    "restart {} as pid {} (removed {n} dead node(s))",
+                                    "restart {} as pid {} (removed {n} dead node(s), \
+                                     {hung} half-created service(s))",
                                     p.restarts,
                                     c.id()
                                 ),

@@ -71,7 +71,7 @@ impl Domain {
             .as_table_mut()
             .unwrap();
         sup.insert("backoff_ms".into(), 20.into());
-        sup.insert("heartbeat_timeout_ms".into(), 1500.into());
+        sup.insert("heartbeat_timeout_ms".into(), 3000.into());
         sup.insert("stop_timeout_ms".into(), 3000.into());
         edit(&mut t);
         let path = self.dir.path().join("pipeline.toml");
