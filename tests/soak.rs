@@ -1,7 +1,7 @@
 //! The soak (long; only with `AOD_SOAK=1`): `aod soak` kills random stages at random times
 //! over many missions; every mission completes, every detection is applied exactly once, no
 //! command is executed twice and none leaves the workspace. `AOD_SOAK_KILLS` sets the kill
-//! count (default 40).
+//! count (default 40). A 3-kill soak runs in the default suite.
 
 #![allow(clippy::unwrap_used, clippy::expect_used, clippy::panic)]
 
@@ -10,17 +10,8 @@ use fault_support::{AOD, Domain, processes_mentioning, wait_with_watchdog};
 use std::process::{Command, Stdio};
 use std::time::Duration;
 
-#[test]
-fn random_kills_never_lose_or_repeat_a_measurement_or_a_command() {
-    if std::env::var("AOD_SOAK").as_deref() != Ok("1") {
-        eprintln!("skipped: set AOD_SOAK=1 to run the soak");
-        return;
-    }
-    let kills: u64 = std::env::var("AOD_SOAK_KILLS")
-        .ok()
-        .and_then(|k| k.parse().ok())
-        .unwrap_or(40);
-    let d = Domain::new("soak");
+/// `aod soak` on config/faults/soak.toml, in the domain `d`; returns (exit status, report).
+fn soak(d: &Domain, kills: u64, limit: Duration) -> (Option<i32>, serde_json::Value, String) {
     let root = std::path::Path::new(env!("CARGO_MANIFEST_DIR"));
     let text = std::fs::read_to_string(root.join("config/faults/soak.toml")).unwrap();
     let mut t: toml::Table = toml::from_str(&text).unwrap();
@@ -43,11 +34,16 @@ fn random_kills_never_lose_or_repeat_a_measurement_or_a_command() {
         .stderr(Stdio::piped())
         .spawn()
         .unwrap();
-    let out = wait_with_watchdog(child, Duration::from_secs(60 * 30));
-    let stderr = String::from_utf8_lossy(&out.stderr);
+    let out = wait_with_watchdog(child, limit);
+    let stderr = String::from_utf8_lossy(&out.stderr).into_owned();
     let j: serde_json::Value =
         serde_json::from_str(&std::fs::read_to_string(&json).unwrap()).unwrap();
-    assert_eq!(out.status.code(), Some(0), "{j}\n{stderr}");
+    assert!(processes_mentioning(config.to_str().unwrap()).is_empty());
+    assert!(d.shm_leftovers().is_empty(), "{:?}", d.shm_leftovers());
+    (out.status.code(), j, stderr)
+}
+
+fn assert_figures(j: &serde_json::Value, kills: u64) {
     assert!(j["kills"].as_u64().unwrap() >= kills, "{j}");
     assert_eq!(j["missions"], j["missions_completed"], "{j}");
     assert_eq!(j["detections_applied"], j["detections_produced"], "{j}");
@@ -55,6 +51,32 @@ fn random_kills_never_lose_or_repeat_a_measurement_or_a_command() {
     assert_eq!(j["commands_executed_twice"], 0);
     assert_eq!(j["out_of_workspace_commands"], 0);
     assert!(j["restarts"].as_u64().unwrap() > 0, "{j}");
-    assert!(processes_mentioning(config.to_str().unwrap()).is_empty());
-    assert!(d.shm_leftovers().is_empty(), "{:?}", d.shm_leftovers());
+}
+
+#[test]
+fn the_shipped_soak_config_loads_and_a_short_soak_passes() {
+    let root = std::path::Path::new(env!("CARGO_MANIFEST_DIR"));
+    let c =
+        aod_pipeline::config::PipelineConfig::load(&root.join("config/faults/soak.toml")).unwrap();
+    assert!(!c.file.stop_at_target);
+    let d = Domain::new("soak3");
+    let (code, j, stderr) = soak(&d, 3, Duration::from_secs(300));
+    assert_eq!(code, Some(0), "{j}\n{stderr}");
+    assert_figures(&j, 3);
+}
+
+#[test]
+fn random_kills_never_lose_or_repeat_a_measurement_or_a_command() {
+    if std::env::var("AOD_SOAK").as_deref() != Ok("1") {
+        eprintln!("skipped: set AOD_SOAK=1 to run the soak");
+        return;
+    }
+    let kills: u64 = std::env::var("AOD_SOAK_KILLS")
+        .ok()
+        .and_then(|k| k.parse().ok())
+        .unwrap_or(40);
+    let d = Domain::new("soak");
+    let (code, j, stderr) = soak(&d, kills, Duration::from_secs(60 * 30));
+    assert_eq!(code, Some(0), "{j}\n{stderr}");
+    assert_figures(&j, kills);
 }
