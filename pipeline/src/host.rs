@@ -532,6 +532,8 @@ pub fn run_estimate<T: Transport>(
     let mut rx = t.receiver::<DetectionMsg>(Service::Detection, &mut waiter)?;
     let mut tx = t.slice_sender::<BeliefHeader, f64>(Service::Belief, len)?;
     let mut beat = Beat::new(t.sender(Service::Heartbeat)?, me, timing.heartbeat);
+    // Whether this process has published a belief yet.
+    let mut published = false;
     let mut c = Counters::default();
     beat.send(&c, true)?;
     waiter.run(Duration::ZERO, &mut |wake| {
@@ -550,10 +552,13 @@ pub fn run_estimate<T: Transport>(
                 Err(e) => {
                     // Rejected, never applied; the belief goes out unchanged (a step without
                     // a measurement) so the loop carries on.
-                    if !logic.skip(d.header.seq) {
-                        continue;
+                    let resend = !published && d.header.seq == logic.last_seq();
+                    if !resend {
+                        if !logic.skip(d.header.seq) {
+                            continue;
+                        }
+                        c.refuse(me, "detection", e);
                     }
-                    c.refuse(me, "detection", e);
                     let cell = cell_of(d.row, d.col)
                         .or(logic.last_measurement().map(|l| l.cell))
                         .or(Cell::new(0, 0));
@@ -572,6 +577,15 @@ pub fn run_estimate<T: Transport>(
                 logic.apply(d.header.seq, &m)
             };
             match applied {
+                // Resumed from a checkpoint: the belief of the last handled detection may
+                // not have gone out before the crash, so it is sent (again) once; the planner
+                // plans each step once either way.
+                Applied::Duplicate if !published && d.header.seq == logic.last_seq() => {
+                    debug!(
+                        seq = d.header.seq,
+                        "belief of the last handled detection re-sent"
+                    );
+                }
                 Applied::Duplicate => {
                     trace!(seq = d.header.seq, "detection applied already");
                     continue;
@@ -628,6 +642,7 @@ pub fn run_estimate<T: Transport>(
             })?;
             if sent.is_ok() {
                 c.sent += 1;
+                published = true;
             }
             c.busy(me, recv, timing.deadline);
         }
