@@ -225,6 +225,13 @@ impl Monitor {
         }
         self.last_belief = b.header.seq;
         self.applied = b.detections_applied;
+        if b.last_detection_seq > self.last_detection {
+            // Detections the estimator handled that never reached this monitor: a detect
+            // process killed right after publishing takes the samples this (slower) reader
+            // had not taken yet with it. They were produced all the same.
+            self.produced += b.last_detection_seq - self.last_detection;
+            self.last_detection = b.last_detection_seq;
+        }
         let viewpoint = Cell::new(usize::from(b.row), usize::from(b.col))?;
         let best = Cell::new(usize::from(b.best_row), usize::from(b.best_col))?;
         self.best = Some(best);
