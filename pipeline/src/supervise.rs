@@ -18,7 +18,7 @@ use aod_stages::stage::estimate::EstimateStage;
 use nalgebra::DMatrix;
 use serde::{Deserialize, Serialize};
 use std::path::{Path, PathBuf};
-use std::sync::{Arc, Mutex};
+use std::sync::{Arc, Condvar, Mutex};
 use tracing::{info, warn};
 
 /// Environment variable naming the run directory the supervisor made.
@@ -254,16 +254,85 @@ pub fn estimate_stage(
         latest: latest.clone(),
     };
     let mut logic = EstimateStage::resume(Box::new(snap), basis, hemisphere, last_seq, applied);
+    let writer = CheckpointWriter::spawn(path);
     logic.on_handled(Box::new(move |last_seq, applied| {
         let Ok(state) = latest.lock() else { return };
-        let c = Checkpoint {
+        writer.write(Checkpoint {
             state: state.clone(),
             last_seq,
             applied,
-        };
-        if let Err(e) = save(&path, &c) {
-            warn!("writing the estimator checkpoint {}: {e}", path.display());
-        }
+        });
     }));
     logic
+}
+
+/// Writes checkpoints off the estimator's critical path (a TOML file of 10 000 particles takes
+/// milliseconds): the newest checkpoint wins and one not yet written when a newer one arrives
+/// is dropped. That is safe because a restarted estimator applies every detection newer than
+/// its checkpoint from the detection history; the checkpoint only bounds how far back that is.
+struct CheckpointWriter {
+    path: PathBuf,
+    /// The next checkpoint to write, and the writer thread's wake-up; `None` when no thread
+    /// could be started (then writes are synchronous).
+    slot: Option<Arc<(Mutex<Option<Checkpoint>>, Condvar)>>,
+}
+
+impl CheckpointWriter {
+    fn spawn(path: PathBuf) -> Self {
+        let slot = Arc::new((Mutex::new(None::<Checkpoint>), Condvar::new()));
+        let shared = slot.clone();
+        let target = path.clone();
+        let started = std::thread::Builder::new()
+            .name("checkpoint".into())
+            .spawn(move || {
+                let (lock, wake) = &*shared;
+                loop {
+                    let next = {
+                        let Ok(mut guard) = lock.lock() else { return };
+                        loop {
+                            if let Some(c) = guard.take() {
+                                break c;
+                            }
+                            guard = match wake.wait(guard) {
+                                Ok(g) => g,
+                                Err(_) => return,
+                            };
+                        }
+                    };
+                    if let Err(e) = save(&target, &next) {
+                        warn!("writing the estimator checkpoint {}: {e}", target.display());
+                    }
+                }
+            });
+        match started {
+            Ok(_) => CheckpointWriter {
+                path,
+                slot: Some(slot),
+            },
+            Err(e) => {
+                warn!("no checkpoint writer thread ({e}): checkpoints are written in line");
+                CheckpointWriter { path, slot: None }
+            }
+        }
+    }
+
+    fn write(&self, c: Checkpoint) {
+        match &self.slot {
+            Some(slot) => {
+                let (lock, wake) = &**slot;
+                if let Ok(mut guard) = lock.lock() {
+                    *guard = Some(c);
+                    wake.notify_one();
+                }
+            }
+            None => {
+                if let Err(e) = save(&self.path, &c) {
+                    warn!(
+                        "writing the estimator checkpoint {}: {e}",
+                        self.path.display()
+                    );
+                }
+            }
+        }
+    }
 }
