@@ -5,8 +5,8 @@
 
 #![allow(clippy::unwrap_used, clippy::expect_used, clippy::panic)]
 
-mod fault_support;
-use fault_support::Domain;
+mod support;
+use support::Domain;
 
 #[test]
 fn corrupt_detections_are_rejected_counted_and_never_applied() {

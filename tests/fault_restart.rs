@@ -4,8 +4,8 @@
 
 #![allow(clippy::unwrap_used, clippy::expect_used, clippy::panic)]
 
-mod fault_support;
-use fault_support::Domain;
+mod support;
+use support::Domain;
 
 #[test]
 fn a_crashed_estimator_is_restarted_and_resumes_exactly_once() {

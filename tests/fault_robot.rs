@@ -5,8 +5,8 @@
 
 #![allow(clippy::unwrap_used, clippy::expect_used, clippy::panic)]
 
-mod fault_support;
-use fault_support::Domain;
+mod support;
+use support::Domain;
 
 #[test]
 fn a_protective_stop_halts_the_loop_with_exit_status_3() {

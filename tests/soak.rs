@@ -5,10 +5,10 @@
 
 #![allow(clippy::unwrap_used, clippy::expect_used, clippy::panic)]
 
-mod fault_support;
-use fault_support::{AOD, Domain, processes_mentioning, wait_with_watchdog};
+mod support;
 use std::process::{Command, Stdio};
 use std::time::Duration;
+use support::{AOD, Domain, processes_mentioning, wait_with_watchdog};
 
 /// `aod soak` on config/faults/soak.toml, in the domain `d`; returns (exit status, report).
 fn soak(d: &Domain, kills: u64, limit: Duration) -> (Option<i32>, serde_json::Value, String) {

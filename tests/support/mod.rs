@@ -1,5 +1,6 @@
-//! What the fault tests share: an isolated iceoryx2 domain per test, a fast config, `aod run`
-//! under a watchdog, and the checks that nothing of the run stays behind.
+//! What the end-to-end tests share: an isolated iceoryx2 domain per test, a fast config, `aod
+//! run` under a watchdog, the child processes of a pid, and the checks that nothing of a run stays
+//! behind.
 
 #![allow(clippy::unwrap_used, clippy::expect_used, clippy::panic, dead_code)]
 
@@ -231,4 +232,32 @@ impl Run {
         }
         m
     }
+}
+
+/// Processes whose parent is `pid`, with their command lines.
+pub fn children_of(pid: u32) -> Vec<(u32, String)> {
+    let mut out = Vec::new();
+    for e in std::fs::read_dir("/proc").unwrap().filter_map(|e| e.ok()) {
+        let Ok(p) = e.file_name().to_string_lossy().parse::<u32>() else {
+            continue;
+        };
+        let Ok(stat) = std::fs::read_to_string(format!("/proc/{p}/stat")) else {
+            continue;
+        };
+        // pid (comm) state ppid ...: comm may hold spaces, so split after the last ')'.
+        let Some(rest) = stat.rsplit_once(')').map(|r| r.1) else {
+            continue;
+        };
+        let ppid: u32 = rest
+            .split_whitespace()
+            .nth(1)
+            .unwrap_or("0")
+            .parse()
+            .unwrap_or(0);
+        if ppid == pid {
+            let cmd = std::fs::read(format!("/proc/{p}/cmdline")).unwrap_or_default();
+            out.push((p, String::from_utf8_lossy(&cmd).replace('\0', " ")));
+        }
+    }
+    out
 }
