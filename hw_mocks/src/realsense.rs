@@ -295,12 +295,7 @@ impl FrameSource for RealSenseCamera {
         depth: &mut [u8],
     ) -> Result<(), CaptureError> {
         let g = self.geometry;
-        if rgb.len() != g.rgb_len() || depth.len() != g.depth_len() {
-            return Err(CaptureError::BufferSize {
-                got: rgb.len() + depth.len(),
-                need: g.len(),
-            });
-        }
+        g.check_buffers(rgb, depth)?;
         let lost = || CaptureError::Source("RealSense: the camera thread stopped".into());
         let bufs = self.buffers.take().ok_or_else(lost)?;
         self.requests.send(bufs).map_err(|_| lost())?;

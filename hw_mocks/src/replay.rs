@@ -348,13 +348,7 @@ impl FrameSource for ReplaySource {
         rgb: &mut [u8],
         depth: &mut [u8],
     ) -> Result<(), CaptureError> {
-        let g = self.geometry();
-        if rgb.len() + depth.len() != g.len() {
-            return Err(CaptureError::BufferSize {
-                got: rgb.len() + depth.len(),
-                need: g.len(),
-            });
-        }
+        self.geometry().check_buffers(rgb, depth)?;
         let index = self.next;
         let h = self
             .reader

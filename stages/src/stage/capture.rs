@@ -62,6 +62,18 @@ impl FrameGeometry {
         })
     }
 
+    /// Whether `rgb` and `depth` are exactly this geometry's two images (what every
+    /// [`FrameSource::fill`] checks before writing).
+    pub fn check_buffers(&self, rgb: &[u8], depth: &[u8]) -> Result<(), CaptureError> {
+        if rgb.len() != self.rgb_len() || depth.len() != self.depth_len() {
+            return Err(CaptureError::BufferSize {
+                got: rgb.len() + depth.len(),
+                need: self.len(),
+            });
+        }
+        Ok(())
+    }
+
     /// Bytes per RGB row.
     pub fn rgb_stride(&self) -> usize {
         self.width as usize * 3
@@ -150,12 +162,7 @@ impl FrameSource for SyntheticPattern {
         depth: &mut [u8],
     ) -> Result<(), CaptureError> {
         let g = self.geometry;
-        if rgb.len() != g.rgb_len() || depth.len() != g.depth_len() {
-            return Err(CaptureError::BufferSize {
-                got: rgb.len() + depth.len(),
-                need: g.len(),
-            });
-        }
+        g.check_buffers(rgb, depth)?;
         let shift = (step as usize).wrapping_mul(7);
         for (i, px) in self.row.chunks_exact_mut(3).enumerate() {
             let v = (i + shift) as u8;
