@@ -158,32 +158,13 @@ pub struct IpcWaiter {
 
 impl Waiter for IpcWaiter {
     fn wait(&mut self, timeout: Duration) -> Result<Wake, PortError> {
-        let mut guards = Vec::with_capacity(self.listeners.len());
-        for l in &self.listeners {
-            guards.push(
-                self.waitset
-                    .attach_notification(l)
-                    .map_err(|e| err("waitset", "attach", e))?,
-            );
-        }
-        let mut woke = false;
-        let listeners = &self.listeners;
-        let result = self
-            .waitset
-            .wait_and_process_once_with_timeout(
-                |_| {
-                    woke = true;
-                    for l in listeners {
-                        // Drain, or the WaitSet would wake again at once.
-                        let _ = l.try_wait(|_| {});
-                    }
-                    CallbackProgression::Continue
-                },
-                timeout,
-            )
-            .map_err(|e| err("waitset", "wait", e))?;
-        drop(guards);
-        Ok(wake_of(result, woke))
+        // One turn of `run`: attach, wait once, detach.
+        let mut wake = Wake::Timeout;
+        self.run(timeout, &mut |w| {
+            wake = w;
+            Ok(None)
+        })?;
+        Ok(wake)
     }
 
     /// Attaches the listeners once for the whole loop (no attach/detach per wake).
@@ -210,6 +191,7 @@ impl Waiter for IpcWaiter {
                     |_| {
                         woke = true;
                         for l in listeners {
+                            // Drain, or the WaitSet would wake again at once.
                             let _ = l.try_wait(|_| {});
                         }
                         CallbackProgression::Continue
