@@ -5,7 +5,7 @@
 #![allow(clippy::unwrap_used, clippy::expect_used, clippy::panic)]
 
 mod support;
-use support::{children_of, wait_with_watchdog};
+use support::{Domain, children_of, wait_with_watchdog};
 
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Stdio};
@@ -13,30 +13,15 @@ use std::time::{Duration, Instant};
 
 const AOD: &str = env!("CARGO_BIN_EXE_aod");
 
-struct Domain {
-    dir: tempfile::TempDir,
-    prefix: String,
+/// What the bench tests add to a domain: `aod bench` run inside it.
+trait BenchDomain {
+    fn root(&self) -> String;
+    fn bench(&self, args: &[&str]) -> Child;
 }
 
-impl Domain {
-    fn new(name: &str) -> Self {
-        Domain {
-            dir: tempfile::tempdir().unwrap(),
-            prefix: format!("t{}{name}_", std::process::id()),
-        }
-    }
-
+impl BenchDomain for Domain {
     fn root(&self) -> String {
         format!("{}/iox/", self.dir.path().display())
-    }
-
-    fn shm_leftovers(&self) -> Vec<String> {
-        std::fs::read_dir("/dev/shm")
-            .unwrap()
-            .filter_map(|e| e.ok())
-            .map(|e| e.file_name().to_string_lossy().into_owned())
-            .filter(|n| n.starts_with(&self.prefix))
-            .collect()
     }
 
     /// `aod bench` on config/bench.toml in this domain.
@@ -53,14 +38,6 @@ impl Domain {
             .stderr(Stdio::piped())
             .spawn()
             .unwrap()
-    }
-}
-
-impl Drop for Domain {
-    fn drop(&mut self) {
-        for n in self.shm_leftovers() {
-            let _ = std::fs::remove_file(Path::new("/dev/shm").join(n));
-        }
     }
 }
 

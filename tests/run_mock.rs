@@ -4,7 +4,7 @@
 #![allow(clippy::unwrap_used, clippy::expect_used, clippy::panic)]
 
 mod support;
-use support::{children_of, processes_mentioning, wait_with_watchdog};
+use support::{Domain, children_of, processes_mentioning, wait_with_watchdog};
 
 use aod_pipeline::config::PipelineConfig;
 use aod_pipeline::ipc::Ipc;
@@ -16,27 +16,20 @@ use std::time::{Duration, Instant};
 
 const AOD: &str = env!("CARGO_BIN_EXE_aod");
 
-/// A test's own domain: a temp dir (config + iceoryx2 root) and a unique prefix.
-struct Domain {
-    dir: tempfile::TempDir,
-    prefix: String,
+/// What these tests make of a shipped config: small and fast, but stopping at the target.
+trait ShippedConfig {
+    fn fast_config(&self, edit: impl FnOnce(&mut toml::Table)) -> PathBuf;
+    fn fast_config_from(&self, name: &str, edit: impl FnOnce(&mut toml::Table)) -> PathBuf;
 }
 
-impl Domain {
-    fn new(name: &str) -> Self {
-        Domain {
-            dir: tempfile::tempdir().unwrap(),
-            prefix: format!("t{}{name}_", std::process::id()),
-        }
-    }
-
+impl ShippedConfig for Domain {
     /// config/mock-oracle.toml, made small and fast, with `edit` applied, written to the temp dir.
-    fn config(&self, edit: impl FnOnce(&mut toml::Table)) -> PathBuf {
-        self.config_from("mock-oracle.toml", edit)
+    fn fast_config(&self, edit: impl FnOnce(&mut toml::Table)) -> PathBuf {
+        self.fast_config_from("mock-oracle.toml", edit)
     }
 
     /// A shipped config, made small and fast, with `edit` applied, written to the temp dir.
-    fn config_from(&self, name: &str, edit: impl FnOnce(&mut toml::Table)) -> PathBuf {
+    fn fast_config_from(&self, name: &str, edit: impl FnOnce(&mut toml::Table)) -> PathBuf {
         let root = Path::new(env!("CARGO_MANIFEST_DIR"));
         let text = std::fs::read_to_string(root.join("config").join(name)).unwrap();
         let mut t: toml::Table = toml::from_str(&text).unwrap();
@@ -66,23 +59,6 @@ impl Domain {
         std::fs::write(&path, toml::to_string(&t).unwrap()).unwrap();
         path
     }
-
-    fn shm_leftovers(&self) -> Vec<String> {
-        std::fs::read_dir("/dev/shm")
-            .unwrap()
-            .filter_map(|e| e.ok())
-            .map(|e| e.file_name().to_string_lossy().into_owned())
-            .filter(|n| n.starts_with(&self.prefix))
-            .collect()
-    }
-}
-
-impl Drop for Domain {
-    fn drop(&mut self) {
-        for n in self.shm_leftovers() {
-            let _ = std::fs::remove_file(Path::new("/dev/shm").join(n));
-        }
-    }
 }
 
 fn aod(args: &[&str]) -> Child {
@@ -97,7 +73,7 @@ fn aod(args: &[&str]) -> Child {
 #[test]
 fn mock_run_reaches_the_s1_target_over_shared_memory() {
     let d = Domain::new("reach");
-    let config = d.config(|_| {});
+    let config = d.fast_config(|_| {});
     let json = d.dir.path().join("summary.json");
     let child = aod(&[
         "run",
@@ -151,7 +127,7 @@ fn mock_run_reaches_the_s1_target_over_shared_memory() {
 #[test]
 fn five_stage_processes_run_beside_the_supervisor_and_all_stop() {
     let d = Domain::new("ps");
-    let config = d.config(|t| {
+    let config = d.fast_config(|t| {
         t.insert("max_steps".into(), 3.into());
         t["arm"]
             .as_table_mut()
@@ -205,7 +181,7 @@ fn five_stage_processes_run_beside_the_supervisor_and_all_stop() {
 fn step_limit_exits_with_2() {
     let d = Domain::new("limit");
     // A threshold no noise reaches quickly: the best viewpoint's confidence, with one step.
-    let config = d.config(|t| {
+    let config = d.fast_config(|t| {
         t.insert("max_steps".into(), 1.into());
     });
     let json = d.dir.path().join("s.json");
@@ -243,7 +219,7 @@ fn bad_input_gives_a_clear_error_and_leaves_nothing_running() {
     assert_eq!(out.status.code(), Some(1), "{e}");
     assert!(e.contains("nope.toml") && e.contains("cannot read"), "{e}");
     // Unknown field.
-    let bad = d.config(|t| {
+    let bad = d.fast_config(|t| {
         t["arm"]
             .as_table_mut()
             .unwrap()
@@ -258,7 +234,7 @@ fn bad_input_gives_a_clear_error_and_leaves_nothing_running() {
     assert!(e.contains("pipeline.toml") && e.contains("speed"), "{e}");
     assert!(!e.contains("panicked"), "{e}");
     // Invalid value: the error names the field.
-    let bad = d.config(|t| {
+    let bad = d.fast_config(|t| {
         t["ipc"]
             .as_table_mut()
             .unwrap()
@@ -272,7 +248,7 @@ fn bad_input_gives_a_clear_error_and_leaves_nothing_running() {
     assert_eq!(out.status.code(), Some(1), "{e}");
     assert!(e.contains("`ipc.prefix`"), "{e}");
     // A bad scenario reference names the config's field and the scenario file.
-    let bad = d.config(|t| {
+    let bad = d.fast_config(|t| {
         t.insert("scenario".into(), "/nonexistent/s9.toml".into());
     });
     let out = wait_with_watchdog(
@@ -283,7 +259,7 @@ fn bad_input_gives_a_clear_error_and_leaves_nothing_running() {
     assert_eq!(out.status.code(), Some(1), "{e}");
     assert!(e.contains("`scenario`") && e.contains("s9.toml"), "{e}");
     // Unknown stage name.
-    let good = d.config(|_| {});
+    let good = d.fast_config(|_| {});
     let out = wait_with_watchdog(
         aod(&["stage", "bogus", "--config", good.to_str().unwrap()]),
         Duration::from_secs(60),
@@ -299,7 +275,7 @@ fn bad_input_gives_a_clear_error_and_leaves_nothing_running() {
 #[test]
 fn a_stage_refuses_a_foreign_schema_version_and_goes_on() {
     let d = Domain::new("schema");
-    let path = d.config(|t| {
+    let path = d.fast_config(|t| {
         let c = t["capture"].as_table_mut().unwrap();
         c.insert("width".into(), 64.into());
         c.insert("height".into(), 48.into());
@@ -427,7 +403,7 @@ fn gone(pid: u32) -> bool {
 #[test]
 fn a_killed_stage_is_restarted_on_failure_and_the_run_completes() {
     let d = Domain::new("restart");
-    let config = d.config(|t| {
+    let config = d.fast_config(|t| {
         t.insert("max_steps".into(), 30.into());
         t.insert("stop_at_target".into(), false.into());
         t["arm"]
@@ -479,7 +455,7 @@ fn a_killed_stage_is_restarted_on_failure_and_the_run_completes() {
 #[test]
 fn after_sigkill_of_everything_the_next_run_cleans_up_and_works() {
     let d = Domain::new("kill9");
-    let long = d.config(|t| {
+    let long = d.fast_config(|t| {
         t.insert("max_steps".into(), 100000.into());
         t.insert("stop_at_target".into(), false.into());
         t["arm"]
@@ -517,7 +493,7 @@ fn after_sigkill_of_everything_the_next_run_cleans_up_and_works() {
     );
     // The same domain again: the start removes the dead nodes' leftovers, the run works,
     // and afterwards nothing is left.
-    let again = d.config(|_| {});
+    let again = d.fast_config(|_| {});
     let out = wait_with_watchdog(
         aod(&["run", "-q", "--config", again.to_str().unwrap()]),
         Duration::from_secs(120),
@@ -538,7 +514,7 @@ fn sigterm_to_the_supervisor_stops_every_stage_cleanly() {
         ("int", nix::sys::signal::Signal::SIGINT),
     ] {
         let d = Domain::new(name);
-        let long = d.config(|t| {
+        let long = d.fast_config(|t| {
             t.insert("max_steps".into(), 100000.into());
             t.insert("stop_at_target".into(), false.into());
             t["arm"]
@@ -590,7 +566,7 @@ fn cpu_ticks(pid: u32) -> u64 {
 #[test]
 fn an_idle_stage_sleeps_in_its_waitset() {
     let d = Domain::new("idle");
-    let config = d.config(|_| {});
+    let config = d.fast_config(|_| {});
     let stage = Command::new(AOD)
         .args(["stage", "plan", "--config", config.to_str().unwrap()])
         .stderr(Stdio::piped())
@@ -624,7 +600,7 @@ fn an_idle_stage_sleeps_in_its_waitset() {
 fn the_render_and_ur_mock_cells_run_end_to_end() {
     for (name, file) in [("render", "mock-render.toml"), ("urmock", "mock-ur.toml")] {
         let d = Domain::new(name);
-        let config = d.config_from(file, |t| {
+        let config = d.fast_config_from(file, |t| {
             t.insert("max_steps".into(), 8.into());
             let c = t["capture"].as_table_mut().unwrap();
             c.insert("width".into(), 160.into());
@@ -668,7 +644,7 @@ fn a_restarted_estimator_resumes_exactly_where_it_was() {
     // state bit for bit, so the planner makes the same decisions and the trajectory is equal.
     let run = |name: &str, kill: bool| {
         let d = Domain::new(name);
-        let config = d.config(|t| {
+        let config = d.fast_config(|t| {
             t.insert("max_steps".into(), 24.into());
             t.insert("stop_at_target".into(), false.into());
             t["arm"]
@@ -729,7 +705,7 @@ fn a_restarted_estimator_resumes_exactly_where_it_was() {
 fn the_default_cell_reaches_the_threshold_on_pixels_through_the_onnx_model() {
     let d = Domain::new("pixels");
     let root = Path::new(env!("CARGO_MANIFEST_DIR"));
-    let config = d.config_from("mock.toml", |t| {
+    let config = d.fast_config_from("mock.toml", |t| {
         // Undo the fast-test shrinking: this test is about the shipped cell.
         let e = t["estimate"].as_table_mut().unwrap();
         e.insert("particles".into(), 10_000.into());
