@@ -142,6 +142,22 @@ impl Ipc {
             .open_or_create()
             .map_err(|e| err(full, "open event service", e))
     }
+
+    /// A listener on the service's event, attached to `waiter`: what wakes a receiver.
+    fn listen(
+        &self,
+        event: &ServiceName,
+        full: &str,
+        waiter: &mut IpcWaiter,
+    ) -> Result<(), PortError> {
+        let listener = self
+            .event(event, full)?
+            .listener_builder()
+            .create()
+            .map_err(|e| err(full, "create listener", e))?;
+        waiter.listeners.push(listener);
+        Ok(())
+    }
 }
 
 type PortFactoryEvent = iceoryx2::service::port_factory::event::PortFactory<ipc::Service>;
@@ -383,12 +399,7 @@ impl Transport for Ipc {
             .buffer_size(buffer_of(service))
             .create()
             .map_err(|e| err(&full, "create subscriber", e))?;
-        let listener = self
-            .event(&event, &full)?
-            .listener_builder()
-            .create()
-            .map_err(|e| err(&full, "create listener", e))?;
-        waiter.listeners.push(listener);
+        self.listen(&event, &full, waiter)?;
         Ok(IpcRx {
             name: full,
             subscriber,
@@ -468,12 +479,7 @@ impl Transport for Ipc {
             .buffer_size(buffer_of(service))
             .create()
             .map_err(|e| err(&full, "create subscriber", e))?;
-        let listener = self
-            .event(&event, &full)?
-            .listener_builder()
-            .create()
-            .map_err(|e| err(&full, "create listener", e))?;
-        waiter.listeners.push(listener);
+        self.listen(&event, &full, waiter)?;
         Ok(IpcSliceRx {
             name: full,
             subscriber,
