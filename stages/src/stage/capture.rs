@@ -131,21 +131,24 @@ pub trait FrameSource: Send {
     ) -> Result<(), CaptureError>;
 }
 
-/// A cheap synthetic image: a colour ramp that shifts with the step and the pose, and a
-/// constant-distance depth plane. Costs one pass over the buffer.
+/// A cheap synthetic image: horizontal grey bands whose levels shift with the step, and a
+/// constant-distance depth plane (the camera's distance from the base origin).
+///
+/// It is written with memset-like fills (one per band, one for the depth plane), which
+/// run at the memory's store bandwidth: the pattern stands in for the camera's readout, and
+/// a latency benchmark should spend its time in the pipeline, not in the mock.
 #[derive(Debug, Clone)]
 pub struct SyntheticPattern {
     geometry: FrameGeometry,
-    row: Vec<u8>,
 }
+
+/// Grey bands in a synthetic frame.
+const SYNTHETIC_BANDS: usize = 16;
 
 impl SyntheticPattern {
     /// A pattern source of the given geometry.
     pub fn new(geometry: FrameGeometry) -> Self {
-        SyntheticPattern {
-            row: vec![0; geometry.rgb_stride()],
-            geometry,
-        }
+        SyntheticPattern { geometry }
     }
 }
 
@@ -163,16 +166,10 @@ impl FrameSource for SyntheticPattern {
     ) -> Result<(), CaptureError> {
         let g = self.geometry;
         g.check_buffers(rgb, depth)?;
-        let shift = (step as usize).wrapping_mul(7);
-        for (i, px) in self.row.chunks_exact_mut(3).enumerate() {
-            let v = (i + shift) as u8;
-            px[0] = v;
-            px[1] = v.wrapping_mul(3);
-            px[2] = 255 - v;
-        }
-        for (r, row) in rgb.chunks_exact_mut(g.rgb_stride()).enumerate() {
-            row.copy_from_slice(&self.row);
-            row[0] = r as u8;
+        let band_rows = (g.height as usize).div_ceil(SYNTHETIC_BANDS).max(1);
+        let shift = (step as u8).wrapping_mul(7);
+        for (b, band) in rgb.chunks_mut(band_rows * g.rgb_stride()).enumerate() {
+            band.fill((b as u8).wrapping_mul(16).wrapping_add(shift));
         }
         let [x, y, z, ..] = pose.0;
         let metres = (x * x + y * y + z * z).sqrt();
@@ -181,9 +178,12 @@ impl FrameSource for SyntheticPattern {
         } else {
             0
         };
-        let bytes = units.to_le_bytes();
-        for px in depth.chunks_exact_mut(2) {
-            px.copy_from_slice(&bytes);
+        // Four pixels at a time: an 8-byte pattern fill compiles to wide stores.
+        let quad = (u64::from(units) * 0x0001_0001_0001_0001).to_le_bytes();
+        let (quads, rest) = depth.as_chunks_mut::<8>();
+        quads.fill(quad);
+        for px in rest.chunks_exact_mut(2) {
+            px.copy_from_slice(&units.to_le_bytes());
         }
         Ok(())
     }
@@ -279,6 +279,12 @@ mod tests {
         // Depth encodes 3 m in millimetres.
         let d = u16::from_le_bytes([buf[g.rgb_len()], buf[g.rgb_len() + 1]]);
         assert_eq!(d, 3000);
+        assert!(
+            buf[g.rgb_len()..]
+                .chunks_exact(2)
+                .all(|px| u16::from_le_bytes([px[0], px[1]]) == 3000),
+            "the whole depth plane is at 3 m"
+        );
         let before = buf.clone();
         stage.capture(1, &pose, &mut buf).unwrap();
         assert_ne!(before, buf, "the pattern changes with the step");
@@ -288,6 +294,29 @@ mod tests {
             Err(CaptureError::BufferSize { .. })
         ));
         assert_eq!(stage.frames(), 2);
+    }
+
+    #[test]
+    fn synthetic_depth_plane_covers_sizes_not_a_multiple_of_four_pixels() {
+        let g = FrameGeometry::new(3, 3, 60.0).unwrap();
+        let mut src = SyntheticPattern::new(g);
+        let mut rgb = vec![0u8; g.rgb_len()];
+        let mut depth = vec![0u8; g.depth_len()];
+        let pose = TcpPose([0.0, 1.5, 0.0, 0.0, 0.0, 0.0]);
+        src.fill(&pose, 3, &mut rgb, &mut depth).unwrap();
+        assert!(
+            depth
+                .chunks_exact(2)
+                .all(|px| u16::from_le_bytes([px[0], px[1]]) == 1500)
+        );
+        // Three rows, one band each: levels 7·step + 16·band.
+        let rows: Vec<&[u8]> = rgb.chunks_exact(g.rgb_stride()).collect();
+        for (b, row) in rows.iter().enumerate() {
+            assert!(
+                row.iter().all(|&v| usize::from(v) == 21 + 16 * b),
+                "row {b}"
+            );
+        }
     }
 
     #[test]
