@@ -89,6 +89,7 @@ fn study_writes_the_json_and_is_deterministic_across_thread_counts() {
     assert_eq!(a["particles"], 400);
     assert_eq!(a["seed"], 5);
     assert_eq!(a["halt"], "true");
+    assert_eq!(a["revisit"], "forbid", "the authors' rule is the default");
     assert!(a["wall_seconds"].as_f64().unwrap() >= 0.0);
     let methods = a["methods"].as_array().unwrap();
     assert_eq!(methods.len(), 3);

@@ -18,9 +18,9 @@
 pub(crate) mod plot;
 
 use anyhow::{Context, bail};
-use aod_stages::plan;
+use aod_stages::plan::{self, Revisit};
 use aod_stages::scenario::Scenario;
-use aod_stages::sim::{self, Halt, RunResult};
+use aod_stages::sim::{self, Halt, Rules, RunResult};
 use rayon::prelude::*;
 use serde::Serialize;
 use std::io::IsTerminal;
@@ -62,6 +62,30 @@ pub struct Args {
     /// the study's definition) or `measured` (a noisy detection reaches it).
     #[arg(long, value_enum, default_value_t = HaltArg::True)]
     pub halt: HaltArg,
+    /// Whether a move may return to a viewpoint already measured from: `forbid` (the
+    /// authors' code, which ran the paper's study: the best-scoring unvisited neighbour, the
+    /// same rule for every method) or `allow` (all five actions of the paper's U, `stay`
+    /// included).
+    #[arg(long, value_enum, default_value_t = RevisitArg::Forbid)]
+    pub revisit: RevisitArg,
+}
+
+/// `--revisit`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub enum RevisitArg {
+    /// Every action is admissible.
+    Allow,
+    /// Visited viewpoints only when every neighbour has been visited.
+    Forbid,
+}
+
+impl From<RevisitArg> for Revisit {
+    fn from(r: RevisitArg) -> Self {
+        match r {
+            RevisitArg::Allow => Revisit::Allow,
+            RevisitArg::Forbid => Revisit::Forbid,
+        }
+    }
 }
 
 /// `--halt`.
@@ -122,6 +146,8 @@ pub struct StudyReport {
     pub steps: usize,
     /// What ended a run: `true` or `measured` confidence.
     pub halt: &'static str,
+    /// Whether moves could return to visited viewpoints: `allow` or `forbid`.
+    pub revisit: Revisit,
     /// Wall-clock seconds of the runs (not the plots).
     pub wall_seconds: f64,
     /// Per method, in the order asked.
@@ -219,8 +245,8 @@ pub struct StudyPlan {
     pub seed: u64,
     /// Worker threads (0: one per core).
     pub threads: usize,
-    /// What ends a run.
-    pub halt: Halt,
+    /// What ends a run and which moves are admissible.
+    pub rules: Rules,
 }
 
 /// Everything `aod study` computes, without printing or writing: the report and every run
@@ -236,7 +262,7 @@ pub fn compute(
         particles,
         seed,
         threads,
-        halt,
+        rules,
     } = *plan;
     let pool = rayon::ThreadPoolBuilder::new()
         .num_threads(threads)
@@ -261,14 +287,14 @@ pub fn compute(
         tasks
             .par_iter()
             .map(|&(m, r)| {
-                let out = sim::run_halting(
+                let out = sim::run_ruled(
                     scenario,
                     &methods[m],
                     particles,
                     steps,
                     seed,
                     r as u64,
-                    halt,
+                    rules,
                 );
                 bar.inc(1);
                 out
@@ -293,7 +319,8 @@ pub fn compute(
             seed,
             runs,
             steps,
-            halt: match halt {
+            revisit: rules.revisit,
+            halt: match rules.halt {
                 Halt::TrueConfidence => "true",
                 Halt::Measured => "measured",
             },
@@ -307,7 +334,7 @@ pub fn compute(
 /// The table printed on stdout.
 pub fn table(report: &StudyReport) -> String {
     let mut s = format!(
-        "scenario {}: {} runs x {} steps max, N = {}, seed {}, {:.2} s{}\n",
+        "scenario {}: {} runs x {} steps max, N = {}, seed {}, {:.2} s{}{}\n",
         report.scenario,
         report.runs,
         report.steps,
@@ -318,6 +345,10 @@ pub fn table(report: &StudyReport) -> String {
             ""
         } else {
             ", halting on the measured confidence"
+        },
+        match report.revisit {
+            Revisit::Allow => "",
+            Revisit::Forbid => ", no revisits",
         }
     );
     s.push_str(&format!(
@@ -379,7 +410,10 @@ pub fn run(args: Args) -> anyhow::Result<u8> {
         particles,
         seed: args.seed,
         threads: args.threads,
-        halt: args.halt.into(),
+        rules: Rules {
+            halt: args.halt.into(),
+            revisit: args.revisit.into(),
+        },
     };
     let (report, runs) = compute(&scenario, &plan)?;
     print!("{}", table(&report));
@@ -433,7 +467,7 @@ mod tests {
             particles: 300,
             seed,
             threads,
-            halt: Halt::TrueConfidence,
+            rules: Rules::default(),
         };
         let (a, ra) = compute(&s, &plan(9, 1)).unwrap();
         let (b, rb) = compute(&s, &plan(9, 2)).unwrap();

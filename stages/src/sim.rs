@@ -24,7 +24,7 @@
 use crate::domain::Cell;
 use crate::estimate::Estimator;
 use crate::estimate::particle::{FilterError, ParticleFilter, ParticleFilterConfig, mix64};
-use crate::plan::{self, PlanContext, PlanError, Planner};
+use crate::plan::{self, PlanContext, PlanError, Planner, Revisit, Visited};
 use crate::scenario::Scenario;
 use rand::SeedableRng;
 use rand_pcg::Pcg64Mcg;
@@ -103,6 +103,15 @@ pub enum Halt {
     Measured,
 }
 
+/// The rules of a run besides the scenario: what ends it and which moves are admissible.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub struct Rules {
+    /// What ends a run.
+    pub halt: Halt,
+    /// Whether a move may return to a visited viewpoint.
+    pub revisit: Revisit,
+}
+
 /// Runs the closed loop with a given estimator and planner, halting on the true confidence
 /// (see the module docs).
 pub fn simulate(
@@ -118,19 +127,20 @@ pub fn simulate(
         planner,
         steps,
         sensor_seed,
-        Halt::TrueConfidence,
+        Rules::default(),
     )
 }
 
-/// [`simulate`] with a choice of what ends the run.
+/// [`simulate`] under other [`Rules`].
 pub fn simulate_with(
     scenario: &Scenario,
     estimator: &mut dyn Estimator,
     planner: &mut dyn Planner,
     steps: usize,
     sensor_seed: u64,
-    halt: Halt,
+    rules: Rules,
 ) -> RunResult {
+    let Rules { halt, revisit } = rules;
     let sensor = scenario.simulated_sensor();
     let mut rng = Pcg64Mcg::seed_from_u64(sensor_seed);
     let h = &scenario.hemisphere;
@@ -143,6 +153,7 @@ pub fn simulate_with(
     let mut path = Vec::new();
     let mut convergence = None;
     let mut last_variance = estimator.covariance_trace();
+    let mut visited = Visited::default();
     for k in 0..=steps {
         path.push(cell);
         let d = (h.position(cell) - target).norm();
@@ -154,6 +165,7 @@ pub fn simulate_with(
         }
         let m = sensor.measure(cell, h.relative_position(cell), &mut rng);
         estimator.update(&m);
+        visited.insert(cell);
         last_variance = estimator.covariance_trace();
         distance.push(d);
         variance.push(last_variance);
@@ -172,7 +184,8 @@ pub fn simulate_with(
             noise_variance: scenario.sensor.noise_variance,
             current: cell,
         };
-        cell = planner.plan(&*estimator, &ctx).target;
+        let decision = planner.plan(&*estimator, &ctx);
+        cell = plan::admit(decision, cell, revisit, &visited).target;
     }
     RunResult {
         convergence,
@@ -200,25 +213,18 @@ pub fn run(
         seed: seeds.filter,
         ..ParticleFilterConfig::default()
     };
-    run_with(
-        scenario,
-        method,
-        &config,
-        steps,
-        seeds,
-        Halt::TrueConfidence,
-    )
+    run_with(scenario, method, &config, steps, seeds, Rules::default())
 }
 
-/// [`run`] with a choice of what ends the run.
-pub fn run_halting(
+/// [`run`] under other [`Rules`].
+pub fn run_ruled(
     scenario: &Scenario,
     method: &str,
     particles: usize,
     steps: usize,
     seed: u64,
     run: u64,
-    halt: Halt,
+    rules: Rules,
 ) -> Result<RunResult, SimError> {
     let seeds = RunSeeds::derive(seed, method, run);
     let config = ParticleFilterConfig {
@@ -226,18 +232,18 @@ pub fn run_halting(
         seed: seeds.filter,
         ..ParticleFilterConfig::default()
     };
-    run_with(scenario, method, &config, steps, seeds, halt)
+    run_with(scenario, method, &config, steps, seeds, rules)
 }
 
 /// [`run`] with an explicit filter configuration (its seed is used as given), seeds and
-/// halting rule.
+/// rules.
 pub fn run_with(
     scenario: &Scenario,
     method: &str,
     config: &ParticleFilterConfig,
     steps: usize,
     seeds: RunSeeds,
-    halt: Halt,
+    rules: Rules,
 ) -> Result<RunResult, SimError> {
     let mut planner: Box<dyn Planner> = plan::build(method, None, seeds.planner)?;
     planner.set_sensor(&scenario.sensor);
@@ -248,7 +254,7 @@ pub fn run_with(
         planner.as_mut(),
         steps,
         seeds.sensor,
-        halt,
+        rules,
     ))
 }
 
@@ -293,13 +299,41 @@ mod tests {
     #[test]
     fn measured_halting_stops_at_a_measurement_over_the_threshold() {
         let s = s1();
-        let r = run_halting(&s, "dcee", 500, 60, 2, 0, Halt::Measured).unwrap();
+        let rules = Rules {
+            halt: Halt::Measured,
+            ..Rules::default()
+        };
+        let r = run_ruled(&s, "dcee", 500, 60, 2, 0, rules).unwrap();
         let k = r
             .convergence
             .expect("noise σ² = 0.5 passes 0.95 within 60 steps");
         assert_eq!(r.measurements, k as u64 + 1);
         assert_eq!(r.path.len(), k + 1);
         assert!(r.distance[k..].iter().all(|d| *d == r.distance[k]));
+    }
+
+    #[test]
+    fn forbidding_revisits_moves_on_every_step_to_new_viewpoints() {
+        let s = s1();
+        let rules = Rules {
+            revisit: Revisit::Forbid,
+            ..Rules::default()
+        };
+        // MPC settles at once when it may stay; with the rule it walks on.
+        let stuck = run(&s, "mpc", 500, 40, 1, 0).unwrap();
+        let walks = run_ruled(&s, "mpc", 500, 40, 1, 0, rules).unwrap();
+        assert!(
+            stuck.path.windows(2).any(|w| w[0] == w[1]),
+            "an unrestricted MPC run stays somewhere"
+        );
+        for (k, w) in walks.path.windows(2).enumerate() {
+            assert!(!w[1].same_viewpoint(w[0]), "step {k} stayed");
+        }
+        // No viewpoint twice while the walk is short enough to always find a new one.
+        let head = &walks.path[..walks.path.len().min(6)];
+        for (i, a) in head.iter().enumerate() {
+            assert!(!head[..i].iter().any(|b| b.same_viewpoint(*a)));
+        }
     }
 
     #[test]

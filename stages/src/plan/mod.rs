@@ -33,7 +33,7 @@ pub mod dcee;
 pub mod entropy;
 mod hist;
 
-use crate::domain::{Action, Cell, Hemisphere};
+use crate::domain::{AZIMUTH_COLUMNS, Action, Cell, ELEVATION_ROWS, Hemisphere};
 use crate::estimate::{Belief, ParticleView};
 use crate::reward::{Basis, Features};
 use crate::sensor::SensorModel;
@@ -179,6 +179,86 @@ pub fn choose(ctx: &PlanContext<'_>, scores: [f64; 5]) -> Decision {
     }
 }
 
+/// Which viewpoints a move may lead to, besides the grid's own bounds.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum Revisit {
+    /// All five actions are admissible, `stay` included: the paper's set U as printed.
+    #[default]
+    Allow,
+    /// A move to a viewpoint the camera has already measured from (`stay` included) is
+    /// taken only when every candidate has been visited; then the best-scoring action that
+    /// moves the camera. The authors' MATLAB code applies this rule to every planner; it
+    /// keeps a one-step planner from settling at a local maximum.
+    Forbid,
+}
+
+/// The viewpoints a run has measured from (all pole cells are one viewpoint).
+#[derive(Debug, Clone)]
+pub struct Visited {
+    seen: [bool; ELEVATION_ROWS * AZIMUTH_COLUMNS],
+}
+
+impl Default for Visited {
+    fn default() -> Self {
+        Visited {
+            seen: [false; ELEVATION_ROWS * AZIMUTH_COLUMNS],
+        }
+    }
+}
+
+impl Visited {
+    fn key(cell: Cell) -> usize {
+        let pole = ELEVATION_ROWS as u8 - 1;
+        if cell.row == pole {
+            Cell { row: pole, col: 0 }.index()
+        } else {
+            cell.index()
+        }
+    }
+
+    /// Marks `cell` visited.
+    pub fn insert(&mut self, cell: Cell) {
+        self.seen[Self::key(cell)] = true;
+    }
+
+    /// Whether the camera has measured from `cell`'s viewpoint.
+    pub fn contains(&self, cell: Cell) -> bool {
+        self.seen[Self::key(cell)]
+    }
+}
+
+/// Applies `rule` to a planner's decision taken at `current`: under [`Revisit::Forbid`], the
+/// best-scoring action (ties in [`Action::ALL`] order, NaN last) whose target has not been
+/// visited; when there is none, the best-scoring action that moves; when nothing moves
+/// (cannot happen on the hemisphere), the decision as it was.
+pub fn admit(decision: Decision, current: Cell, rule: Revisit, visited: &Visited) -> Decision {
+    if rule == Revisit::Allow {
+        return decision;
+    }
+    let mut order = [0usize, 1, 2, 3, 4];
+    let key = |i: usize| {
+        let s = decision.scores[i];
+        if s.is_nan() { f64::NEG_INFINITY } else { s }
+    };
+    // Stable: equal scores keep Action::ALL order.
+    order.sort_by(|&a, &b| key(b).total_cmp(&key(a)));
+    let pick = |accept: &dyn Fn(Cell) -> bool| {
+        order.iter().find_map(|&i| {
+            let action = Action::ALL[i];
+            let target = current.apply(action);
+            accept(target).then_some(Decision {
+                action,
+                target,
+                scores: decision.scores,
+            })
+        })
+    };
+    pick(&|t| !visited.contains(t))
+        .or_else(|| pick(&|t| !t.same_viewpoint(current)))
+        .unwrap_or(decision)
+}
+
 /// `cⁱⱼ = φⱼᵀθⁱ` for the five candidates in one pass over the particles, into `out`
 /// (candidate-major: `out[j·n + i]`). Reuses `out`'s allocation.
 pub fn predict_all(view: &ParticleView<'_>, features: &[Features; 5], out: &mut Vec<f64>) {
@@ -316,6 +396,85 @@ mod tests {
             let mut p = build(m, None, 3).unwrap();
             let d = p.plan(&view, &c);
             assert_eq!(d.action, Action::ALL[best], "{m}: {:?}", d.scores);
+        }
+    }
+}
+
+#[cfg(test)]
+#[allow(clippy::unwrap_used, clippy::expect_used, clippy::panic)]
+mod revisit_tests {
+    use super::*;
+    use proptest::prelude::*;
+
+    fn decision(current: Cell, scores: [f64; 5]) -> Decision {
+        let best = (0..5).fold(0, |b, i| if scores[i] > scores[b] { i } else { b });
+        Decision {
+            action: Action::ALL[best],
+            target: current.apply(Action::ALL[best]),
+            scores,
+        }
+    }
+
+    #[test]
+    fn forbid_takes_the_best_unvisited_neighbour_and_never_stays() {
+        let here = Cell::new(4, 10).unwrap();
+        let mut visited = Visited::default();
+        visited.insert(here);
+        // Stay scores best, then Up (index 1).
+        let d = decision(here, [9.0, 5.0, 1.0, 2.0, 3.0]);
+        assert_eq!(admit(d, here, Revisit::Allow, &visited), d);
+        let a = admit(d, here, Revisit::Forbid, &visited);
+        assert_eq!(a.action, Action::ALL[1]);
+        assert_eq!(a.scores, d.scores);
+        visited.insert(here.apply(Action::ALL[1]));
+        let a = admit(d, here, Revisit::Forbid, &visited);
+        assert_eq!(a.action, Action::ALL[4], "next best unvisited");
+        // Every neighbour visited: the best move, not stay.
+        for act in Action::ALL {
+            visited.insert(here.apply(act));
+        }
+        let a = admit(d, here, Revisit::Forbid, &visited);
+        assert_eq!(a.action, Action::ALL[1]);
+    }
+
+    #[test]
+    fn the_pole_is_one_viewpoint() {
+        let mut visited = Visited::default();
+        visited.insert(Cell::new(10, 0).unwrap());
+        assert!(visited.contains(Cell::new(10, 7).unwrap()));
+        assert!(!visited.contains(Cell::new(9, 7).unwrap()));
+    }
+
+    proptest! {
+        #[test]
+        fn forbid_never_revisits_while_a_neighbour_is_new(
+            row in 0u8..11, col in 0u8..20,
+            scores in prop::array::uniform5(prop_oneof![-5.0f64..5.0, Just(f64::NAN)]),
+            seen in prop::collection::vec((0u8..11, 0u8..20), 0..60),
+        ) {
+            let here = Cell::new(usize::from(row), usize::from(col)).unwrap();
+            let mut visited = Visited::default();
+            visited.insert(here);
+            for (r, c) in seen {
+                visited.insert(Cell::new(usize::from(r), usize::from(c)).unwrap());
+            }
+            let d = decision(here, scores);
+            let a = admit(d, here, Revisit::Forbid, &visited);
+            prop_assert_eq!(a.target, here.apply(a.action));
+            prop_assert!(!a.target.same_viewpoint(here), "it always moves");
+            let key = |s: f64| if s.is_nan() { f64::NEG_INFINITY } else { s };
+            let fresh: Vec<usize> = (0..5)
+                .filter(|&i| !visited.contains(here.apply(Action::ALL[i])))
+                .collect();
+            let chosen = Action::ALL.iter().position(|&x| x == a.action).unwrap();
+            if fresh.is_empty() {
+                prop_assert!(visited.contains(a.target));
+            } else {
+                prop_assert!(fresh.contains(&chosen));
+                for &i in &fresh {
+                    prop_assert!(key(scores[i]) <= key(scores[chosen]));
+                }
+            }
         }
     }
 }
