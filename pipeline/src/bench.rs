@@ -5,8 +5,10 @@
 //! loop, a step limit of `warmup + frames`), starts the five stage processes
 //! (`aod stage NAME`), listens to the commands, arm states and heartbeats over the same
 //! transport, and records HDR histograms of every hop (`recv(stage) − sent(upstream)`, from
-//! the stamps every header carries), of end to end (frame capture → command sent) and of the
-//! pipeline overhead (end to end less the detector's processing). It samples the CPU time of
+//! the stamps every header carries), of end to end (frame capture started → command sent) and
+//! of the pipeline overhead: end to end less the two pieces of hardware time in it, the
+//! camera's readout (the frame source's fill of the sample, which the mock camera writes in
+//! place as a camera's DMA would) and the detector's processing. It samples the CPU time of
 //! every stage process (`/proc/<pid>/task/*/schedstat`) over the measured frames and over an
 //! idle interval after the loop has ended (every stage then waits for input), then stops the
 //! stages and removes what the case left in `/dev/shm` and on disk.
@@ -516,7 +518,17 @@ impl Measured {
             Self::record(&mut self.hops, HOPS[5], e2e);
             let d = h.stamp(StageId::Detect);
             let detect = d.sent_ns.saturating_sub(d.recv_ns);
-            Self::record(&mut self.hops, HOPS[6], e2e.saturating_sub(detect));
+            // The frame source's fill is the camera's readout (the mock writes in place,
+            // as a camera's DMA would): hardware time, like the detector's inference.
+            let readout = h
+                .stamp(StageId::Capture)
+                .sent_ns
+                .saturating_sub(h.capture_ns);
+            Self::record(
+                &mut self.hops,
+                HOPS[6],
+                e2e.saturating_sub(detect).saturating_sub(readout),
+            );
         }
     }
 
@@ -1316,8 +1328,9 @@ mod tests {
         assert_eq!(m.hops["arm->capture"].max(), 50);
         assert_eq!(m.hops["capture->detect"].max(), 100);
         assert_eq!(m.hops["end-to-end"].max(), 1_400);
-        // Overhead: end to end less the detector's 100 ns.
-        assert_eq!(m.hops["overhead"].max(), 1_300);
+        // Overhead: end to end less the camera's readout (capture sent 1 100 − frame
+        // started 1 000) and the detector's 100 ns.
+        assert_eq!(m.hops["overhead"].max(), 1_200);
         assert_eq!(header_hops(&h).len(), 4);
         let mut z = row(
             &Case {

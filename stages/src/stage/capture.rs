@@ -169,7 +169,7 @@ impl FrameSource for SyntheticPattern {
         let band_rows = (g.height as usize).div_ceil(SYNTHETIC_BANDS).max(1);
         let shift = (step as u8).wrapping_mul(7);
         for (b, band) in rgb.chunks_mut(band_rows * g.rgb_stride()).enumerate() {
-            band.fill((b as u8).wrapping_mul(16).wrapping_add(shift));
+            stream_fill(band, [(b as u8).wrapping_mul(16).wrapping_add(shift); 16]);
         }
         let [x, y, z, ..] = pose.0;
         let metres = (x * x + y * y + z * z).sqrt();
@@ -178,14 +178,57 @@ impl FrameSource for SyntheticPattern {
         } else {
             0
         };
-        // Four pixels at a time: an 8-byte pattern fill compiles to wide stores.
-        let quad = (u64::from(units) * 0x0001_0001_0001_0001).to_le_bytes();
-        let (quads, rest) = depth.as_chunks_mut::<8>();
-        quads.fill(quad);
-        for px in rest.chunks_exact_mut(2) {
+        let mut pattern = [0u8; 16];
+        for px in pattern.chunks_exact_mut(2) {
             px.copy_from_slice(&units.to_le_bytes());
         }
+        // The depth plane starts at an even offset, so the 16-byte pattern stays in phase.
+        stream_fill(depth, pattern);
         Ok(())
+    }
+}
+
+/// Fills `dst` with `pattern` repeated (phase taken from `dst`'s start), bypassing the CPU
+/// caches where the target has streaming stores: a camera's DMA does not evict the
+/// consumers' working set either, and a mock that did would add cache misses to every hop
+/// after it.
+fn stream_fill(dst: &mut [u8], pattern: [u8; 16]) {
+    #[cfg(target_arch = "x86_64")]
+    {
+        use std::arch::x86_64::{__m128i, _mm_loadu_si128, _mm_sfence, _mm_stream_si128};
+        let head = dst.as_ptr().align_offset(16).min(dst.len());
+        let (start, rest) = dst.split_at_mut(head);
+        for (i, b) in start.iter_mut().enumerate() {
+            *b = pattern[i % 16];
+        }
+        let mut rotated = [0u8; 16];
+        for (i, b) in rotated.iter_mut().enumerate() {
+            *b = pattern[(i + head) % 16];
+        }
+        let (blocks, tail) = rest.as_chunks_mut::<16>();
+        #[allow(unsafe_code)]
+        // SAFETY: SSE2 is part of the x86_64 baseline. `rotated` is a 16-byte array, read
+        // unaligned. Each `block` is a 16-byte chunk of `dst` (exclusively borrowed), 16-byte
+        // aligned because `rest` starts at `dst`'s first 16-byte boundary; the fence orders
+        // the streaming stores before anything the caller does next (the send).
+        unsafe {
+            let v = _mm_loadu_si128(rotated.as_ptr().cast::<__m128i>());
+            for block in blocks.iter_mut() {
+                _mm_stream_si128(block.as_mut_ptr().cast::<__m128i>(), v);
+            }
+            _mm_sfence();
+        }
+        for (i, b) in tail.iter_mut().enumerate() {
+            *b = rotated[i % 16];
+        }
+    }
+    #[cfg(not(target_arch = "x86_64"))]
+    {
+        let (blocks, tail) = dst.as_chunks_mut::<16>();
+        blocks.fill(pattern);
+        for (i, b) in tail.iter_mut().enumerate() {
+            *b = pattern[i % 16];
+        }
     }
 }
 
@@ -316,6 +359,26 @@ mod tests {
                 row.iter().all(|&v| usize::from(v) == 21 + 16 * b),
                 "row {b}"
             );
+        }
+    }
+
+    #[test]
+    fn stream_fill_repeats_the_pattern_at_any_alignment_and_length() {
+        let pattern: [u8; 16] = std::array::from_fn(|i| i as u8 + 1);
+        let mut buf = [0u8; 200];
+        for start in 0..17 {
+            for len in [0, 1, 15, 16, 17, 40, 150] {
+                buf.fill(0);
+                stream_fill(&mut buf[start..start + len], pattern);
+                for (i, &b) in buf.iter().enumerate() {
+                    let want = if (start..start + len).contains(&i) {
+                        pattern[(i - start) % 16]
+                    } else {
+                        0
+                    };
+                    assert_eq!(b, want, "start {start} len {len} at {i}");
+                }
+            }
         }
     }
 
