@@ -229,6 +229,11 @@ pub struct PlanConfig {
     /// The planner's variant (`expected`, `nominal`, `sampled` for DCEE).
     #[serde(default)]
     pub variant: Option<String>,
+    /// `allow` (default: all five actions, `stay` included) or `forbid` (the best-scoring
+    /// neighbour not visited yet, as `aod study` does by default). A restarted plan stage
+    /// starts with an empty visited set.
+    #[serde(default)]
+    pub revisit: aod_stages::plan::Revisit,
     /// Hosting.
     #[serde(default)]
     pub host: HostConfig,
@@ -723,6 +728,7 @@ mod tests {
         assert_eq!(c.file.arm.backend, ArmBackend::Ur);
         assert!(c.file.detect.detector.as_ref().unwrap().model.is_absolute());
         assert!(c.file.arm.ur.is_some());
+        assert_eq!(m.file.plan.revisit, aod_stages::plan::Revisit::Allow);
         let b = shipped("bench.toml");
         assert!(!b.file.stop_at_target);
         assert_ne!(b.file.ipc.prefix, m.file.ipc.prefix);
@@ -766,6 +772,12 @@ mod tests {
             t.insert("plan".into(), p.into());
         });
         assert!(e.contains("`plan.planner`"), "{e}");
+        let e = error(|t| {
+            let mut p = table(t, "plan");
+            p.insert("revisit".into(), "sometimes".into());
+            t.insert("plan".into(), p.into());
+        });
+        assert!(e.contains("revisit") && e.contains("sometimes"), "{e}");
         let e = error(|t| {
             let mut c = table(t, "capture");
             c.insert("backend".into(), "realsense9".into());

@@ -187,7 +187,8 @@ pub fn run_stage<T: Transport>(
                 },
                 max_steps: config.file.max_steps,
             };
-            let logic = PlanStage::new(planner, h, s.file.basis, s.sensor.noise_variance, rule);
+            let logic = PlanStage::new(planner, h, s.file.basis, s.sensor.noise_variance, rule)
+                .with_revisit(p.revisit);
             host::run_plan(transport, logic, h, hand_eye, t).map_err(port)
         }
     }

@@ -3,7 +3,7 @@
 
 use crate::domain::{Cell, Hemisphere};
 use crate::estimate::Belief;
-use crate::plan::{Decision, PlanContext, Planner};
+use crate::plan::{self, Decision, PlanContext, Planner, Revisit, Visited};
 use crate::reward::Basis;
 use crate::stage::StopReason;
 
@@ -46,6 +46,8 @@ pub struct PlanStage {
     noise_variance: f64,
     rule: StopRule,
     last_step: Option<u64>,
+    revisit: Revisit,
+    visited: Visited,
 }
 
 impl PlanStage {
@@ -64,7 +66,16 @@ impl PlanStage {
             noise_variance,
             rule,
             last_step: None,
+            revisit: Revisit::Allow,
+            visited: Visited::default(),
         }
+    }
+
+    /// The same stage under another revisit rule ([`plan::admit`]); the default admits
+    /// every action.
+    pub fn with_revisit(mut self, revisit: Revisit) -> Self {
+        self.revisit = revisit;
+        self
     }
 
     /// The planner's name.
@@ -85,6 +96,8 @@ impl PlanStage {
             return None;
         }
         self.last_step = Some(step);
+        // The measurement of this step was taken at `current`.
+        self.visited.insert(current);
         let stop = self.rule.decide(step, measured);
         let decision = if stop == StopReason::Continue {
             let ctx = PlanContext {
@@ -93,7 +106,8 @@ impl PlanStage {
                 noise_variance: self.noise_variance,
                 current,
             };
-            self.planner.plan(belief, &ctx)
+            let d = self.planner.plan(belief, &ctx);
+            plan::admit(d, current, self.revisit, &self.visited)
         } else {
             Decision {
                 action: crate::domain::Action::Stay,
@@ -109,6 +123,46 @@ impl PlanStage {
 #[allow(clippy::unwrap_used, clippy::expect_used, clippy::panic)]
 mod tests {
     use super::*;
+
+    /// A planner that always wants to stay.
+    struct Stayer;
+
+    impl Planner for Stayer {
+        fn name(&self) -> &'static str {
+            "stayer"
+        }
+        fn plan(&mut self, _belief: &dyn Belief, ctx: &PlanContext<'_>) -> Decision {
+            plan::choose(ctx, [1.0, 0.5, 0.4, 0.3, 0.2])
+        }
+    }
+
+    #[test]
+    fn the_revisit_rule_moves_a_planner_that_wants_to_stay() {
+        let thetas = [0.0; 6];
+        let weights = [1.0];
+        let belief = crate::estimate::ParticleView::new(6, &thetas, &weights).unwrap();
+        let rule = StopRule {
+            threshold: 2.0,
+            max_steps: 100,
+        };
+        let h = Hemisphere::new(3.0, nalgebra::Vector3::zeros()).unwrap();
+        let start = Cell::new(3, 3).unwrap();
+        let mut allow = PlanStage::new(Box::new(Stayer), h, Basis::Reduced, 0.5, rule);
+        let out = allow.plan(&belief, start, 0, Some(0.1)).unwrap();
+        assert_eq!(out.decision.target, start);
+        let mut forbid = PlanStage::new(Box::new(Stayer), h, Basis::Reduced, 0.5, rule)
+            .with_revisit(Revisit::Forbid);
+        let first = forbid.plan(&belief, start, 0, Some(0.1)).unwrap();
+        assert_eq!(
+            first.decision.target,
+            start.apply(crate::domain::Action::Up)
+        );
+        // One row up: stay is visited, up again is the best new viewpoint.
+        let second = forbid
+            .plan(&belief, first.decision.target, 1, Some(0.1))
+            .unwrap();
+        assert_eq!(second.decision.target, Cell::new(5, 3).unwrap());
+    }
 
     #[test]
     fn stop_rule() {
