@@ -2,7 +2,9 @@
 //!
 //! Every (method, run) pair is an independent closed-loop run ([`aod_stages::sim`]) with its
 //! own seeds derived from `(--seed, method, run index)`, so the result is the same for a seed
-//! whatever `--threads` is. Runs go in parallel on a local rayon pool.
+//! whatever `--threads` is. Runs go in parallel on a local rayon pool. By default a move may
+//! not return to a viewpoint already measured from while a new neighbour exists
+//! (`--revisit forbid`, the rule of the authors' code; `allow` admits all five actions).
 //!
 //! Per method it reports the convergence time (first step whose viewpoint has **true**
 //! confidence ≥ the scenario's threshold; the camera halts there and the curves hold their

@@ -7,7 +7,8 @@
 //!   converged at `k` (the convergence time, in steps = moves) and the camera halts there:
 //!   every later `D` and `P` holds its value.
 //! - Otherwise the sensor measures at `pₖ`, the estimator updates, `Pₖ` is the trace of the
-//!   posterior covariance, and (unless `k = steps`) the planner picks `uₖ`, `pₖ₊₁ = pₖ + uₖ`.
+//!   posterior covariance, and (unless `k = steps`) the planner picks `uₖ`, `pₖ₊₁ = pₖ + uₖ`,
+//!   subject to the run's [`Revisit`] rule ([`plan::admit`]).
 //!
 //! `Dₖ = ‖pₖ − p*‖` with `p*` the best grid viewpoint of the true model.
 //!
