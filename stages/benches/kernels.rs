@@ -197,13 +197,15 @@ fn benches(c: &mut Criterion) {
         current: s.start,
     };
     for method in plan::METHODS {
-        let Ok(mut p) = plan::build(method, None, 3) else {
-            continue;
-        };
-        g.bench_function(*method, |b| {
-            let (f, _) = prepared(&s, size(10_000), 15, 0.5);
-            b.iter(|| black_box(p.plan(&f, &ctx)))
-        });
+        for n in [1_000, 10_000, 100_000] {
+            let Ok(mut p) = plan::build(method, None, 3) else {
+                continue;
+            };
+            g.bench_with_input(BenchmarkId::new(*method, n), &n, |b, &n| {
+                let (f, _) = prepared(&s, size(n), 15, 0.5);
+                b.iter(|| black_box(p.plan(&f, &ctx)))
+            });
+        }
     }
     g.finish();
 
