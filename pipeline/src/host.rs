@@ -1,6 +1,6 @@
 //! The stage host: one loop per stage, over any [`Transport`].
 //!
-//! Each loop sleeps in its [`Waiter`] until its input is notified (or a heartbeat is due, or
+//! Each loop (one frame for all five, `serve`) sleeps in its [`Waiter`] until its input is notified (or a heartbeat is due, or
 //! the arm needs polling while it moves), drains its input, hands every message to the pure
 //! stage logic from `aod_stages::stage`, and publishes the result, written in place into a
 //! loaned sample for frames and beliefs. The host stamps receive and send times into the
@@ -126,6 +126,29 @@ impl Counters {
     }
 }
 
+/// The frame of every stage loop: a first heartbeat; on every wake-up but the stop, `turn`
+/// (drain and handle the input, refresh the outputs), then the heartbeat if one is due; a
+/// last heartbeat on the way out. `turn` may ask to be woken before the next heartbeat is
+/// due (the arm polls its driver while it moves).
+fn serve<W: Waiter, S: Sender<HeartbeatMsg>>(
+    waiter: &mut W,
+    beat: &mut Beat<S>,
+    turn: &mut dyn FnMut(&mut Counters) -> Result<Option<Duration>, PortError>,
+) -> Result<Counters, PortError> {
+    let mut c = Counters::default();
+    beat.send(&c, true)?;
+    waiter.run(Duration::ZERO, &mut |wake| {
+        if wake == Wake::Stop {
+            return Ok(None);
+        }
+        let early = turn(&mut c)?;
+        beat.send(&c, false)?;
+        Ok(Some(early.unwrap_or_else(|| beat.until_due())))
+    })?;
+    beat.send(&c, true)?;
+    Ok(c)
+}
+
 /// The sequence number of a loop message: one message per service and step, so `step + 1`.
 /// Derived from the step (not counted), a stage that restarts mid-run continues the sequence,
 /// and a replayed message (history after a restart) has the number of the original, which
@@ -167,17 +190,12 @@ pub fn run_arm<T: Transport>(
     let mut rx = t.receiver::<CommandMsg>(Service::Command, &mut waiter)?;
     let mut tx = t.sender::<ArmStateMsg>(Service::ArmState)?;
     let mut beat = Beat::new(t.sender(Service::Heartbeat)?, me, timing.heartbeat);
-    let mut c = Counters::default();
     // A restarted arm stage continues at the step after the last command it accepted (its
     // first state is that step's), and never executes that command again.
     let mut step = logic.last_seq();
     let mut upstream: Option<Header> = None;
     let mut stop_reported = false;
-    beat.send(&c, true)?;
-    waiter.run(Duration::ZERO, &mut |wake| {
-        if wake == Wake::Stop {
-            return Ok(None);
-        }
+    serve(&mut waiter, &mut beat, &mut |c| {
         while let Some(cmd) = rx.try_recv()? {
             let recv = now_ns();
             if let Err(e) = cmd.header.check() {
@@ -269,14 +287,10 @@ pub fn run_arm<T: Transport>(
                 warn!(stage = me.name(), "driver: {e}; holding");
             }
         }
-        beat.send(&c, false)?;
         tx.refresh();
         // A command may have started a move: poll the driver until it settles.
-        let moving = logic.is_moving();
-        Ok(Some(if moving { poll } else { beat.until_due() }))
-    })?;
-    beat.send(&c, true)?;
-    Ok(c)
+        Ok(logic.is_moving().then_some(poll))
+    })
 }
 
 /// The capture stage's loop.
@@ -291,12 +305,7 @@ pub fn run_capture<T: Transport>(
     let mut rx = t.receiver::<ArmStateMsg>(Service::ArmState, &mut waiter)?;
     let mut tx = t.slice_sender::<FrameHeader, u8>(Service::Frame, g.len())?;
     let mut beat = Beat::new(t.sender(Service::Heartbeat)?, me, timing.heartbeat);
-    let mut c = Counters::default();
-    beat.send(&c, true)?;
-    waiter.run(Duration::ZERO, &mut |wake| {
-        if wake == Wake::Stop {
-            return Ok(None);
-        }
+    serve(&mut waiter, &mut beat, &mut |c| {
         while let Some(state) = rx.try_recv()? {
             let recv = now_ns();
             if let Err(e) = state.header.check() {
@@ -352,12 +361,9 @@ pub fn run_capture<T: Transport>(
             }
             c.busy(me, recv, timing.deadline);
         }
-        beat.send(&c, false)?;
         tx.refresh();
-        Ok(Some(beat.until_due()))
-    })?;
-    beat.send(&c, true)?;
-    Ok(c)
+        Ok(None)
+    })
 }
 
 /// Checks a received frame against its header; returns the view on success.
@@ -410,12 +416,7 @@ pub fn run_detect<T: Transport>(
     let mut rx = t.slice_receiver::<FrameHeader, u8>(Service::Frame, &mut waiter)?;
     let mut tx = t.sender::<DetectionMsg>(Service::Detection)?;
     let mut beat = Beat::new(t.sender(Service::Heartbeat)?, me, timing.heartbeat);
-    let mut c = Counters::default();
-    beat.send(&c, true)?;
-    waiter.run(Duration::ZERO, &mut |wake| {
-        if wake == Wake::Stop {
-            return Ok(None);
-        }
+    serve(&mut waiter, &mut beat, &mut |c| {
         while let Some(sample) = rx.try_recv()? {
             let recv = now_ns();
             let fh = *sample.header();
@@ -485,12 +486,9 @@ pub fn run_detect<T: Transport>(
             drop(sample);
             c.busy(me, recv, timing.deadline);
         }
-        beat.send(&c, false)?;
         tx.refresh();
-        Ok(Some(beat.until_due()))
-    })?;
-    beat.send(&c, true)?;
-    Ok(c)
+        Ok(None)
+    })
 }
 
 /// A received detection as a measurement; `Err` names what is wrong (the estimator rejects
@@ -534,12 +532,7 @@ pub fn run_estimate<T: Transport>(
     let mut beat = Beat::new(t.sender(Service::Heartbeat)?, me, timing.heartbeat);
     // Whether this process has published a belief yet.
     let mut published = false;
-    let mut c = Counters::default();
-    beat.send(&c, true)?;
-    waiter.run(Duration::ZERO, &mut |wake| {
-        if wake == Wake::Stop {
-            return Ok(None);
-        }
+    serve(&mut waiter, &mut beat, &mut |c| {
         while let Some(d) = rx.try_recv()? {
             let recv = now_ns();
             if let Err(e) = d.header.check() {
@@ -646,12 +639,9 @@ pub fn run_estimate<T: Transport>(
             }
             c.busy(me, recv, timing.deadline);
         }
-        beat.send(&c, false)?;
         tx.refresh();
-        Ok(Some(beat.until_due()))
-    })?;
-    beat.send(&c, true)?;
-    Ok(c)
+        Ok(None)
+    })
 }
 
 /// The plan stage's loop; `hand_eye` turns the chosen viewpoint into a TCP pose.
@@ -667,12 +657,7 @@ pub fn run_plan<T: Transport>(
     let mut rx = t.slice_receiver::<BeliefHeader, f64>(Service::Belief, &mut waiter)?;
     let mut tx = t.sender::<CommandMsg>(Service::Command)?;
     let mut beat = Beat::new(t.sender(Service::Heartbeat)?, me, timing.heartbeat);
-    let mut c = Counters::default();
-    beat.send(&c, true)?;
-    waiter.run(Duration::ZERO, &mut |wake| {
-        if wake == Wake::Stop {
-            return Ok(None);
-        }
+    serve(&mut waiter, &mut beat, &mut |c| {
         while let Some(sample) = rx.try_recv()? {
             let recv = now_ns();
             let bh = *sample.header();
@@ -737,12 +722,9 @@ pub fn run_plan<T: Transport>(
             c.sent += 1;
             c.busy(me, recv, timing.deadline);
         }
-        beat.send(&c, false)?;
         tx.refresh();
-        Ok(Some(beat.until_due()))
-    })?;
-    beat.send(&c, true)?;
-    Ok(c)
+        Ok(None)
+    })
 }
 
 #[cfg(test)]

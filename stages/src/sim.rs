@@ -208,13 +208,15 @@ pub fn run(
     seed: u64,
     run: u64,
 ) -> Result<RunResult, SimError> {
-    let seeds = RunSeeds::derive(seed, method, run);
-    let config = ParticleFilterConfig {
+    run_ruled(
+        scenario,
+        method,
         particles,
-        seed: seeds.filter,
-        ..ParticleFilterConfig::default()
-    };
-    run_with(scenario, method, &config, steps, seeds, Rules::default())
+        steps,
+        seed,
+        run,
+        Rules::default(),
+    )
 }
 
 /// [`run`] under other [`Rules`].
