@@ -64,8 +64,8 @@ pub struct Args {
     /// the study's definition) or `measured` (a noisy detection reaches it).
     #[arg(long, value_enum, default_value_t = HaltArg::True)]
     pub halt: HaltArg,
-    /// Whether a move may return to a viewpoint already measured from: `forbid` (the
-    /// authors' code, which ran the paper's study: the best-scoring unvisited neighbour, the
+    /// Whether a move may return to a viewpoint already measured from: `forbid` (the rule of
+    /// the authors' published MATLAB planners: the best-scoring unvisited neighbour, the
     /// same rule for every method) or `allow` (all five actions of the paper's U, `stay`
     /// included).
     #[arg(long, value_enum, default_value_t = RevisitArg::Forbid)]
