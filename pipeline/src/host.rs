@@ -3,9 +3,10 @@
 //! Each loop (the five share one frame, `serve`) sleeps in its [`Waiter`] until its input is
 //! notified (or a heartbeat is due, or the arm needs polling while it moves), drains its
 //! input, hands every message to the pure stage logic from `aod_stages::stage`, and publishes
-//! the result, written in place into a loaned sample for frames and beliefs. The host stamps receive and send times into the
-//! header, counts deadline overruns, refuses messages of a foreign schema version, publishes
-//! a heartbeat, and returns on SIGTERM/SIGINT (or the in-process stop).
+//! the result, written in place into a loaned sample for frames and beliefs. The host stamps
+//! receive and send times into the header, counts deadline overruns, refuses messages of a
+//! foreign schema version, publishes a heartbeat, and returns on SIGTERM/SIGINT (or the
+//! in-process stop).
 
 use crate::msg::{
     ArmStateMsg, BeliefHeader, CommandMsg, DetectionMsg, FrameHeader, Header, HeartbeatMsg,

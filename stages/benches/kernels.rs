@@ -5,7 +5,7 @@
 //!   in N);
 //! - `history/resample_move/{10,1000}`: the same forced resample + move after 10 and after 1000
 //!   past measurements at N = 10 000 (cost independent of the history);
-//! - `plan/<method>`: one planning step of each planner at N = 10 000;
+//! - `plan/<method>/N`: one planning step of each planner at N = 1 000, 10 000, 100 000;
 //! - `step/dcee/N`: one estimate + plan step (DCEE) at the states of a real S1 run.
 //!
 //! Before criterion runs, the bench prints the per-step distribution (median, p90, mean) of

@@ -199,7 +199,8 @@ pub fn simulate_with(
 
 /// One run of `method` (a [`plan::build`] name) with a fresh particle filter of `particles`
 /// particles (default ESS threshold and MH steps), seeded from `(seed, method, run)`
-/// ([`RunSeeds`]).
+/// ([`RunSeeds`]), under the default [`Rules`]: every action admissible, unlike `aod study`,
+/// which forbids revisits unless told otherwise ([`run_ruled`]).
 pub fn run(
     scenario: &Scenario,
     method: &str,
@@ -332,7 +333,8 @@ mod tests {
         for (k, w) in walks.path.windows(2).enumerate() {
             assert!(!w[1].same_viewpoint(w[0]), "step {k} stayed");
         }
-        // No viewpoint twice while the walk is short enough to always find a new one.
+        // No viewpoint twice while the walk is short enough to always find a new one (this
+        // seed's first steps stay off the pole, where the only move may be back).
         let head = &walks.path[..walks.path.len().min(6)];
         for (i, a) in head.iter().enumerate() {
             assert!(!head[..i].iter().any(|b| b.same_viewpoint(*a)));

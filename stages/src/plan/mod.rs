@@ -189,7 +189,8 @@ pub enum Revisit {
     /// A move to a viewpoint the camera has already measured from (`stay` included) is
     /// taken only when every candidate has been visited; then the best-scoring action that
     /// moves the camera. The authors' MATLAB code applies this rule to every planner; it
-    /// keeps a one-step planner from settling at a local maximum.
+    /// keeps a one-step planner from settling at a local maximum. (From the pole the only
+    /// move is down, to a row-9 cell that may have been visited: then it goes back.)
     Forbid,
 }
 
@@ -217,14 +218,17 @@ impl Visited {
         }
     }
 
-    /// Marks `cell` visited.
+    /// Marks `cell` visited (a cell off the grid is ignored).
     pub fn insert(&mut self, cell: Cell) {
-        self.seen[Self::key(cell)] = true;
+        if let Some(seen) = self.seen.get_mut(Self::key(cell)) {
+            *seen = true;
+        }
     }
 
-    /// Whether the camera has measured from `cell`'s viewpoint.
+    /// Whether the camera has measured from `cell`'s viewpoint (never, for a cell off the
+    /// grid).
     pub fn contains(&self, cell: Cell) -> bool {
-        self.seen[Self::key(cell)]
+        self.seen.get(Self::key(cell)).copied().unwrap_or(false)
     }
 }
 
@@ -468,7 +472,17 @@ mod revisit_tests {
                 .collect();
             let chosen = Action::ALL.iter().position(|&x| x == a.action).unwrap();
             if fresh.is_empty() {
-                prop_assert!(visited.contains(a.target));
+                // The best-scoring action that moves (ties in Action::ALL order).
+                let moving: Vec<usize> = (0..5)
+                    .filter(|&i| !here.apply(Action::ALL[i]).same_viewpoint(here))
+                    .collect();
+                prop_assert!(moving.contains(&chosen));
+                for &i in &moving {
+                    prop_assert!(key(scores[i]) <= key(scores[chosen]));
+                    if key(scores[i]) == key(scores[chosen]) {
+                        prop_assert!(chosen <= i, "ties go to the earlier action");
+                    }
+                }
             } else {
                 prop_assert!(fresh.contains(&chosen));
                 for &i in &fresh {

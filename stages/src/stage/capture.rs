@@ -167,9 +167,10 @@ impl FrameSource for SyntheticPattern {
         let g = self.geometry;
         g.check_buffers(rgb, depth)?;
         let band_rows = (g.height as usize).div_ceil(SYNTHETIC_BANDS).max(1);
-        let shift = (step as u8).wrapping_mul(7);
         for (b, band) in rgb.chunks_mut(band_rows * g.rgb_stride()).enumerate() {
-            stream_fill(band, [(b as u8).wrapping_mul(16).wrapping_add(shift); 16]);
+            // Levels 1..=255: never a black band, so no frame reads as black (a miss).
+            let level = 1 + ((16 * b as u64 + 7 * step) % 255) as u8;
+            stream_fill(band, [level; 16]);
         }
         let [x, y, z, ..] = pose.0;
         let metres = (x * x + y * y + z * z).sqrt();
@@ -182,7 +183,7 @@ impl FrameSource for SyntheticPattern {
         for px in pattern.chunks_exact_mut(2) {
             px.copy_from_slice(&units.to_le_bytes());
         }
-        // The depth plane starts at an even offset, so the 16-byte pattern stays in phase.
+        // Whole pixels: the pattern's phase is taken from the plane's first byte.
         stream_fill(depth, pattern);
         Ok(())
     }
@@ -206,11 +207,13 @@ fn stream_fill(dst: &mut [u8], pattern: [u8; 16]) {
             *b = pattern[(i + head) % 16];
         }
         let (blocks, tail) = rest.as_chunks_mut::<16>();
+        debug_assert!(blocks.is_empty() || blocks.as_ptr().align_offset(16) == 0);
         #[allow(unsafe_code)]
-        // SAFETY: SSE2 is part of the x86_64 baseline. `rotated` is a 16-byte array, read
-        // unaligned. Each `block` is a 16-byte chunk of `dst` (exclusively borrowed), 16-byte
-        // aligned because `rest` starts at `dst`'s first 16-byte boundary; the fence orders
-        // the streaming stores before anything the caller does next (the send).
+        // SAFETY (the frame's write into the shared-memory loan): SSE2 is part of the x86_64
+        // baseline. `rotated` is a 16-byte array, read unaligned. Each `block` is a 16-byte
+        // chunk of `dst` (exclusively borrowed), 16-byte aligned because `rest` starts at
+        // `dst`'s first 16-byte boundary; the fence orders the streaming stores before
+        // anything the caller does next (the send).
         unsafe {
             let v = _mm_loadu_si128(rotated.as_ptr().cast::<__m128i>());
             for block in blocks.iter_mut() {
@@ -352,13 +355,22 @@ mod tests {
                 .chunks_exact(2)
                 .all(|px| u16::from_le_bytes([px[0], px[1]]) == 1500)
         );
-        // Three rows, one band each: levels 7·step + 16·band.
+        // Three rows, one band each: levels 1 + (16·band + 7·step) mod 255.
         let rows: Vec<&[u8]> = rgb.chunks_exact(g.rgb_stride()).collect();
         for (b, row) in rows.iter().enumerate() {
             assert!(
-                row.iter().all(|&v| usize::from(v) == 21 + 16 * b),
+                row.iter().all(|&v| usize::from(v) == 22 + 16 * b),
                 "row {b}"
             );
+        }
+        // No step makes a band black (a black frame reads as a missed detection).
+        let tall = FrameGeometry::new(8, 32, 60.0).unwrap();
+        let mut src = SyntheticPattern::new(tall);
+        let mut rgb = vec![0u8; tall.rgb_len()];
+        let mut depth = vec![0u8; tall.depth_len()];
+        for step in 0..600 {
+            src.fill(&pose, step, &mut rgb, &mut depth).unwrap();
+            assert!(rgb.iter().all(|&v| v != 0), "step {step}");
         }
     }
 
