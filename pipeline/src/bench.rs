@@ -175,6 +175,9 @@ pub struct BenchOptions {
     pub rt_priority: u8,
     /// CPUs every stage is pinned to (empty: each stage's own setting).
     pub cpus: Vec<usize>,
+    /// Hold the CPUs' wake-up latency at most this many microseconds during the run
+    /// ([`crate::rt::hold_cpu_dma_latency`]); `None`: leave the idle states alone.
+    pub cpu_dma_latency_us: Option<u32>,
 }
 
 /// Where the figures came from.
@@ -344,6 +347,9 @@ pub struct BenchReport {
     pub rt_priority: u8,
     /// CPUs the stages were pinned to (empty: not pinned).
     pub cpus: Vec<usize>,
+    /// The CPU wake-up latency held during the run, microseconds (`null`: none was held,
+    /// because none was asked or the request was refused).
+    pub cpu_dma_latency_us: Option<u32>,
     /// Load average (1 min) of the machine before the first case: other work competes.
     pub loadavg_before: f64,
     /// One per case.
@@ -905,6 +911,7 @@ pub fn run(o: &BenchOptions, progress: &mut dyn FnMut(&str)) -> BenchReport {
         planner: base.plan.planner.clone(),
         rt_priority: o.rt_priority,
         cpus: o.cpus.clone(),
+        cpu_dma_latency_us: None,
         loadavg_before: loadavg(),
         cases: Vec::new(),
         hops: Vec::new(),
@@ -915,6 +922,17 @@ pub fn run(o: &BenchOptions, progress: &mut dyn FnMut(&str)) -> BenchReport {
         complete: true,
         cdfs: Vec::new(),
     };
+    // Held until the function returns, so over every case.
+    let latency_hold =
+        o.cpu_dma_latency_us
+            .and_then(|us| match crate::rt::hold_cpu_dma_latency(us) {
+                Ok(hold) => Some(hold),
+                Err(e) => {
+                    warn!("{e}");
+                    None
+                }
+            });
+    report.cpu_dma_latency_us = latency_hold.as_ref().map(|h| h.us);
     if o.rt_priority > 0 {
         // The listener must keep up with the stages, or it loses their messages.
         let host = crate::config::HostConfig {
@@ -1130,7 +1148,7 @@ impl BenchReport {
             s,
             "Machine: {} CPUs, {}, Linux {} (load average {:.2} before the run). {} measured \
              frames per case after {} warm-up; detector `{}`, {} particles, planner `{}`, \
-             stages at {}.\n",
+             stages at {}{}.\n",
             m.nproc,
             m.cpu_model,
             m.kernel,
@@ -1149,6 +1167,10 @@ impl BenchReport {
                     p + 4,
                     self.cpus
                 ),
+            },
+            match self.cpu_dma_latency_us {
+                Some(us) => format!("; CPU wake-up latency held at ≤ {us} µs (PM QoS)"),
+                None => String::new(),
             }
         );
         if !self.complete {

@@ -47,6 +47,10 @@ pub struct Args {
     /// Pin every stage to these CPUs, comma-separated (default: each stage's config).
     #[arg(long, value_delimiter = ',')]
     pub cpus: Vec<usize>,
+    /// Hold every CPU's wake-up latency at most this many µs while the bench runs (writes
+    /// /dev/cpu_dma_latency, as cyclictest does; needs root; 0 keeps idle CPUs polling).
+    #[arg(long, value_name = "US")]
+    pub cpu_dma_latency: Option<u32>,
     /// Write the report as JSON to this file.
     #[arg(long)]
     pub json: Option<PathBuf>,
@@ -134,6 +138,7 @@ pub fn run(args: Args) -> anyhow::Result<u8> {
         watchdog: Duration::from_secs_f64(args.watchdog_s),
         rt_priority: args.rt_priority,
         cpus: args.cpus.clone(),
+        cpu_dma_latency_us: args.cpu_dma_latency,
     };
     let quiet = args.quiet;
     let report = bench::run(&options, &mut |line| {
