@@ -183,6 +183,38 @@ pub fn run_in_process(
     }
 }
 
+/// Waits until `p`'s stage has sent its first heartbeat (it sends it once its logic is
+/// built), it has exited, or `limit` has passed; the watch loop deals with the last two.
+fn await_ready<T: Transport>(
+    p: &mut StageProc,
+    monitor: &mut Monitor,
+    listen: &mut Listen<T>,
+    limit: Duration,
+    progress: &mut dyn FnMut(&Progress),
+) {
+    let index = p.stage.index();
+    while !monitor.alive_stages().contains(&index) {
+        let exited = p
+            .child
+            .as_mut()
+            .is_none_or(|c| !matches!(c.try_wait(), Ok(None)));
+        if exited || p.started.elapsed() > limit {
+            warn!(
+                stage = p.stage.name(),
+                "not ready after {:?}; starting the next stage anyway",
+                p.started.elapsed()
+            );
+            return;
+        }
+        if !matches!(
+            listen.pump(monitor, Duration::from_millis(10), progress),
+            Ok(true)
+        ) {
+            return;
+        }
+    }
+}
+
 struct StageProc {
     stage: StageId,
     child: Option<Child>,
@@ -406,6 +438,15 @@ pub fn supervise_with(
                 error = Some(e);
                 break;
             }
+        }
+        if stage != StageId::Arm
+            && let Some(p) = procs.last_mut()
+        {
+            // The loop starts when the arm sends its first state; a stage still loading its
+            // model or scene then would pick that state up late, and its first hop would
+            // measure its start-up.
+            let limit = Duration::from_millis(sup.heartbeat_timeout_ms);
+            await_ready(p, &mut monitor, &mut listen, limit, progress);
         }
     }
     if error.is_none() {
