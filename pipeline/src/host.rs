@@ -401,6 +401,7 @@ fn frame_view<'a>(h: &FrameHeader, payload: &'a [u8]) -> Result<FrameView<'a>, S
             intrinsics: aod_stages::stage::capture::Intrinsics { fx, fy, cx, cy },
         },
         pose: TcpPose(h.pose),
+        step: h.header.step,
         rgb,
         depth,
     })

@@ -20,6 +20,8 @@ pub struct FrameView<'a> {
     pub geometry: FrameGeometry,
     /// The TCP pose the frame was taken from.
     pub pose: TcpPose,
+    /// The loop step the frame belongs to.
+    pub step: u64,
     /// RGB8 rows.
     pub rgb: &'a [u8],
     /// Z16 depth, little-endian.
@@ -68,13 +70,15 @@ pub fn camera_position(pose: &TcpPose, hand_eye: &Isometry3<f64>) -> Vector3<f64
     (tcp_isometry(pose) * hand_eye).translation.vector
 }
 
-/// The paper's numerical sensor as a detector, seeded.
+/// The paper's numerical sensor as a detector, seeded. The noise of a frame is drawn from
+/// `(seed, step)`, so it is a function of the frame like a real detector's output: a
+/// restarted detect stage measures what the one it replaces would have.
 #[derive(Debug, Clone)]
 pub struct Oracle {
     sensor: SimulatedSensor,
     hemisphere: Hemisphere,
     hand_eye: Isometry3<f64>,
-    rng: Pcg64Mcg,
+    seed: u64,
 }
 
 impl Oracle {
@@ -90,7 +94,7 @@ impl Oracle {
             sensor,
             hemisphere,
             hand_eye,
-            rng: Pcg64Mcg::seed_from_u64(seed),
+            seed,
         }
     }
 }
@@ -110,7 +114,10 @@ impl Detector for Oracle {
         let position = camera_position(&frame.pose, &self.hand_eye);
         let relative = position - self.hemisphere.centre;
         let cell = self.hemisphere.nearest_cell(&position);
-        let m = self.sensor.measure(cell, relative, &mut self.rng);
+        let mut rng = Pcg64Mcg::seed_from_u64(crate::estimate::particle::mix64(
+            self.seed ^ mix_step(frame.step),
+        ));
+        let m = self.sensor.measure(cell, relative, &mut rng);
         let g = frame.geometry;
         let (w, h) = (g.width as f32, g.height as f32);
         let bbox = match m.outcome {
@@ -122,6 +129,11 @@ impl Detector for Oracle {
             bbox,
         })
     }
+}
+
+/// Spreads a step number over all 64 bits before it meets the seed.
+fn mix_step(step: u64) -> u64 {
+    step.wrapping_mul(0x9E37_79B9_7F4A_7C15)
 }
 
 /// One detection: where it was taken and what was seen.
@@ -228,6 +240,7 @@ mod tests {
         let frame = FrameView {
             geometry: g,
             pose: TcpPose([p.x, p.y, p.z, 0.0, 0.0, 0.0]),
+            step: 1,
             rgb: &[],
             depth: &[],
         };
@@ -243,5 +256,38 @@ mod tests {
             ..frame
         };
         assert!(s.detect(2, &bad).is_err());
+    }
+
+    #[test]
+    fn the_oracle_noise_is_a_function_of_the_step() {
+        let (_, h) = stage(3);
+        let sensor = || SimulatedSensor {
+            truth: RewardModel::new(Basis::Reduced, vec![0.0, 0.0, 0.0, 0.1, 0.0, 0.0]).unwrap(),
+            model: SensorModel {
+                noise_variance: 0.5,
+                detection: DetectionModel::ALWAYS,
+            },
+        };
+        let g = FrameGeometry::new(8, 8, 60.0).unwrap();
+        let p = h.position(Cell::new(5, 3).unwrap());
+        let at = |step| FrameView {
+            geometry: g,
+            pose: TcpPose([p.x, p.y, p.z, 0.0, 0.0, 0.0]),
+            step,
+            rgb: &[],
+            depth: &[],
+        };
+        let mut a = Oracle::new(sensor(), h, Isometry3::identity(), 9);
+        let first: Vec<_> = (0..4).map(|k| a.detect(&at(k)).unwrap().outcome).collect();
+        // A fresh oracle (a restarted stage) asked for step 2 sees what the first saw there.
+        let mut b = Oracle::new(sensor(), h, Isometry3::identity(), 9);
+        assert_eq!(b.detect(&at(2)).unwrap().outcome, first[2]);
+        assert_ne!(first[1], first[2], "the noise differs from step to step");
+        let mut c = Oracle::new(sensor(), h, Isometry3::identity(), 10);
+        assert_ne!(
+            c.detect(&at(2)).unwrap().outcome,
+            first[2],
+            "and with the seed"
+        );
     }
 }
