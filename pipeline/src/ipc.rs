@@ -559,5 +559,74 @@ pub fn remove_domain_leftovers(ipc: &IpcConfig) -> Result<bool, PortError> {
     // domain is one pipeline's own (the config's prefix), so no unrelated user shares it.
     let removed = unsafe { iceoryx2::testing::remove_global_mgmt_segment::<ipc::Service>(&config) };
     removed.map_err(|e| err("domain", "remove management segment", e))?;
+    let unfinished = remove_unfinished_segments(std::path::Path::new(SHM_DIR), &ipc.prefix);
+    if unfinished > 0 {
+        tracing::warn!(
+            "removed {unfinished} shared-memory segment(s) left unfinished by a killed process"
+        );
+    }
     Ok(true)
+}
+
+/// Where POSIX shared memory lives on Linux.
+const SHM_DIR: &str = "/dev/shm";
+
+/// Removes the domain's segments in `dir` whose creation a killed process did not finish:
+/// iceoryx2 creates a segment write-only and makes it readable once it is initialised, and no
+/// node owns one left write-only. Only names of the form `<prefix><40 hex digits>[_.]…` count,
+/// so a domain whose prefix extends this one is never touched. Call it only when no node of
+/// the domain is alive. Returns how many were removed.
+fn remove_unfinished_segments(dir: &std::path::Path, prefix: &str) -> usize {
+    use std::os::unix::fs::PermissionsExt;
+    let Ok(entries) = std::fs::read_dir(dir) else {
+        return 0;
+    };
+    let ours = |name: &str| {
+        name.strip_prefix(prefix).is_some_and(|rest| {
+            let b = rest.as_bytes();
+            b.len() > 40
+                && b[..40].iter().all(u8::is_ascii_hexdigit)
+                && matches!(b[40], b'_' | b'.')
+        })
+    };
+    let mut removed = 0;
+    for e in entries.filter_map(|e| e.ok()) {
+        let name = e.file_name().to_string_lossy().into_owned();
+        let Ok(meta) = e.metadata() else { continue };
+        let write_only = meta.permissions().mode() & 0o777 == 0o200;
+        if ours(&name) && write_only && std::fs::remove_file(e.path()).is_ok() {
+            removed += 1;
+        }
+    }
+    removed
+}
+
+#[cfg(test)]
+#[allow(clippy::unwrap_used, clippy::expect_used, clippy::panic)]
+mod tests {
+    use super::*;
+    use std::os::unix::fs::PermissionsExt;
+
+    #[test]
+    fn only_the_domains_unfinished_segments_are_removed() {
+        let dir = tempfile::tempdir().unwrap();
+        let hash = "33c1ac61b54bf6edd0a0a8390f0c2fd7cf74d745";
+        let make = |name: &str, mode: u32| {
+            let p = dir.path().join(name);
+            std::fs::write(&p, b"x").unwrap();
+            std::fs::set_permissions(&p, std::fs::Permissions::from_mode(mode)).unwrap();
+            p
+        };
+        let unfinished = make(&format!("dom_{hash}_1.event_mgmt"), 0o200);
+        let finished = make(&format!("dom_{hash}_2.event_mgmt"), 0o600);
+        let other_domain = make(&format!("dom_x_{hash}_3.event_mgmt"), 0o200);
+        let not_a_segment = make("dom_notes", 0o200);
+        assert_eq!(remove_unfinished_segments(dir.path(), "dom_"), 1);
+        assert!(!unfinished.exists());
+        assert!(finished.exists() && other_domain.exists() && not_a_segment.exists());
+        assert_eq!(
+            remove_unfinished_segments(&dir.path().join("missing"), "dom_"),
+            0
+        );
+    }
 }
