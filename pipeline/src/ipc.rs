@@ -578,9 +578,6 @@ const SHM_DIR: &str = "/dev/shm";
 /// the domain is alive. Returns how many were removed.
 fn remove_unfinished_segments(dir: &std::path::Path, prefix: &str) -> usize {
     use std::os::unix::fs::PermissionsExt;
-    let Ok(entries) = std::fs::read_dir(dir) else {
-        return 0;
-    };
     let ours = |name: &str| {
         name.strip_prefix(prefix).is_some_and(|rest| {
             let b = rest.as_bytes();
@@ -589,13 +586,27 @@ fn remove_unfinished_segments(dir: &std::path::Path, prefix: &str) -> usize {
                 && matches!(b[40], b'_' | b'.')
         })
     };
-    let mut removed = 0;
+    remove_files_where(dir, |name, meta| {
+        ours(name) && meta.permissions().mode() & 0o777 == 0o200
+    })
+    .len()
+}
+
+/// Removes the files directly in `dir` for which `doomed(name, metadata)` holds; returns the
+/// names removed (none when `dir` cannot be read).
+pub(crate) fn remove_files_where(
+    dir: &std::path::Path,
+    doomed: impl Fn(&str, &std::fs::Metadata) -> bool,
+) -> Vec<String> {
+    let Ok(entries) = std::fs::read_dir(dir) else {
+        return Vec::new();
+    };
+    let mut removed = Vec::new();
     for e in entries.filter_map(|e| e.ok()) {
         let name = e.file_name().to_string_lossy().into_owned();
         let Ok(meta) = e.metadata() else { continue };
-        let write_only = meta.permissions().mode() & 0o777 == 0o200;
-        if ours(&name) && write_only && std::fs::remove_file(e.path()).is_ok() {
-            removed += 1;
+        if doomed(&name, &meta) && std::fs::remove_file(e.path()).is_ok() {
+            removed.push(name);
         }
     }
     removed

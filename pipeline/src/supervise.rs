@@ -35,28 +35,20 @@ pub fn remove_services_hung_in_creation(
 ) -> usize {
     use std::os::unix::fs::PermissionsExt;
     let dir = Path::new(&ipc.root).join("services");
-    let Ok(entries) = std::fs::read_dir(&dir) else {
-        return 0;
-    };
-    let mut removed = 0;
-    for e in entries.filter_map(|e| e.ok()) {
-        let name = e.file_name().to_string_lossy().into_owned();
-        if !name.starts_with(ipc.prefix.as_str()) || !name.ends_with(".service") {
-            continue;
-        }
-        let Ok(meta) = e.metadata() else { continue };
+    let removed = crate::ipc::remove_files_where(&dir, |name, meta| {
+        let ours = name.starts_with(ipc.prefix.as_str()) && name.ends_with(".service");
         let unfinished = meta.permissions().mode() & 0o200 != 0;
         let old = meta
             .modified()
             .ok()
             .and_then(|m| m.elapsed().ok())
             .is_some_and(|age| age > older_than);
-        if unfinished && old && std::fs::remove_file(e.path()).is_ok() {
-            warn!("removed {name}: a service left unfinished by a killed process");
-            removed += 1;
-        }
+        ours && unfinished && old
+    });
+    for name in &removed {
+        warn!("removed {name}: a service left unfinished by a killed process");
     }
-    removed
+    removed.len()
 }
 
 /// What the arm stage records of each command it accepts for motion.
