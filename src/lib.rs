@@ -1,7 +1,9 @@
 //! # aod: active object detection with DCEE
 //!
 //! The `aod` binary's commands live in [`cli`]; each is a `run(args)` that tests can drive.
-//! The mathematics is in `aod-stages`, the runtime in `aod-pipeline`, the mocks in
-//! `aod-hw-mocks`.
+//! The mathematics is in `aod-stages`, the runtime in `aod-pipeline`, the real hardware in
+//! `aod-drivers`, the mocks in `aod-hw-mocks`; [`hardware`] wires the last two into the
+//! pipeline.
 
 pub mod cli;
+pub mod hardware;

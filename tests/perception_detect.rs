@@ -3,9 +3,8 @@
 
 #![allow(clippy::unwrap_used, clippy::expect_used, clippy::panic)]
 
-use aod_stages::detect::{
-    DetectError, DetectorConfig, FrameRef, Layout, PixelFormat, YoloDetector,
-};
+use aod_drivers::onnx::YoloDetector;
+use aod_stages::detect::{DetectError, DetectorConfig, FrameRef, Layout, PixelFormat};
 use std::path::{Path, PathBuf};
 
 fn root() -> PathBuf {

@@ -4,10 +4,11 @@
 
 #![allow(clippy::unwrap_used, clippy::expect_used, clippy::panic)]
 
+use aod_drivers::onnx::YoloDetector;
+use aod_drivers::recording::{ReplayReader, ReplaySource};
 use aod_hw_mocks::render::{Renderer, Resolution, SceneConfig, look_at_brick};
-use aod_hw_mocks::replay::{ReplayReader, ReplaySource};
 use aod_stages::arm::TcpPose;
-use aod_stages::detect::{DetectorConfig, FrameRef, Layout, PixelFormat, YoloDetector};
+use aod_stages::detect::{DetectorConfig, FrameRef, Layout, PixelFormat};
 use aod_stages::stage::capture::FrameSource;
 use std::path::PathBuf;
 use std::process::Command;

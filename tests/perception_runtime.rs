@@ -3,7 +3,8 @@
 
 #![allow(clippy::unwrap_used, clippy::expect_used, clippy::panic)]
 
-use aod_stages::detect::{DetectError, DetectorConfig, YoloDetector};
+use aod_drivers::onnx::YoloDetector;
+use aod_stages::detect::{DetectError, DetectorConfig};
 
 #[test]
 fn a_file_that_is_not_the_runtime_is_an_error() {

@@ -16,8 +16,19 @@ fn cell() -> toml::Table {
     toml::from_str(&std::fs::read_to_string(path).unwrap()).unwrap()
 }
 
+/// The template's `[arm.ur]` with the robot's address a user sets (the template's own
+/// placeholder is refused, see below).
 fn ur(root: &toml::Table) -> UrConfig {
-    root["arm"]["ur"].clone().try_into().unwrap()
+    let mut cfg: UrConfig = root["arm"]["ur"].clone().try_into().unwrap();
+    cfg.host = "127.0.0.1".into();
+    cfg
+}
+
+#[test]
+fn cell_toml_robot_host_is_refused_until_set() {
+    let cfg: UrConfig = cell()["arm"]["ur"].clone().try_into().unwrap();
+    let e = cfg.validate().unwrap_err();
+    assert!(e.contains("placeholder"), "{e}");
 }
 
 #[test]

@@ -1,11 +1,13 @@
 //! The pipeline configuration (`config/mock.toml` and friends): serde structs with
-//! `deny_unknown_fields`, validated after parsing with errors that name the file and the
-//! field. The scenario is referred to by a path relative to the config file.
+//! `deny_unknown_fields`; each section checks itself ([`Validate`]) and names its field, the
+//! loader adds the file. The scenario is referred to by a path relative to the config file.
 //!
-//! Environment overrides (for tests and parallel runs): `AOD_IPC_ROOT` replaces
-//! `ipc.root`, `AOD_IPC_PREFIX` replaces `ipc.prefix`.
+//! The pipeline knows no hardware: the backends' own tables (`[arm.ur]`, `[arm.mock_ur]`,
+//! `[capture.realsense]`, `[detect.detector]`) are carried as written and parsed into their
+//! owners' types by whoever wires the hardware (the CLI's `hardware` module).
 
-use aod_stages::config_file::{FileError, parse_toml, read_text};
+use crate::fault::Fault;
+use aod_stages::config_file::{FieldError, FileError, Validate, parse_toml, read_text};
 use aod_stages::estimate::particle::ParticleFilterConfig;
 use aod_stages::scenario::{Scenario, ScenarioError};
 use serde::{Deserialize, Serialize};
@@ -149,12 +151,10 @@ pub struct CaptureConfig {
     /// The recording directory of the `replay` backend, relative to the config file.
     #[serde(default)]
     pub replay: Option<PathBuf>,
-    /// Frame rate of the `realsense` backend.
+    /// `[capture.realsense]`: the RealSense backend's own table
+    /// (`aod_drivers::realsense::RealSenseConfig`).
     #[serde(default)]
-    pub fps: Option<usize>,
-    /// Serial number of the `realsense` camera to use (any when absent).
-    #[serde(default)]
-    pub serial: Option<String>,
+    pub realsense: Option<toml::Table>,
     /// Hosting.
     #[serde(default)]
     pub host: HostConfig,
@@ -186,9 +186,10 @@ pub enum DetectBackend {
 pub struct DetectConfig {
     /// The detector.
     pub backend: DetectBackend,
-    /// The YOLO detector (`yolo` backend); its paths are relative to the config file.
+    /// `[detect.detector]`: the YOLO backend's own table (`aod_stages::detect::DetectorConfig`;
+    /// its paths are relative to the config file).
     #[serde(default)]
-    pub detector: Option<aod_stages::detect::DetectorConfig>,
+    pub detector: Option<toml::Table>,
     /// Hosting.
     #[serde(default)]
     pub host: HostConfig,
@@ -269,11 +270,11 @@ pub struct ArmConfig {
     /// Accepted distance of a target from the hemisphere, in the scenario's unit.
     #[serde(default = "default_tolerance")]
     pub workspace_tolerance: f64,
-    /// The UR client (`ur` backend).
+    /// `[arm.ur]`: the UR client's own table (`aod_stages::ur::UrConfig`).
     #[serde(default)]
-    pub ur: Option<aod_stages::ur::UrConfig>,
-    /// An in-process mock UR controller for the `ur` backend (`aod_hw_mocks::ur_mock::
-    /// MockUrConfig`; checked by the hardware when the arm stage starts and by `aod run`).
+    pub ur: Option<toml::Table>,
+    /// `[arm.mock_ur]`: an in-process mock UR controller for the `ur` backend
+    /// (`aod_hw_mocks::ur_mock::MockUrConfig`).
     #[serde(default)]
     pub mock_ur: Option<toml::Table>,
     /// Hosting.
@@ -411,64 +412,213 @@ fn default_seed() -> u64 {
 /// A loaded and validated pipeline configuration.
 #[derive(Debug, Clone)]
 pub struct PipelineConfig {
-    /// As read (with environment overrides applied).
+    /// As read, relative paths resolved against the file's directory.
     pub file: PipelineFile,
     /// Where it was read from (absolute when possible).
     pub path: PathBuf,
     /// The scenario it names.
     pub scenario: Scenario,
+    /// The fault plan of `[[faults]]`, parsed once.
+    pub faults: Vec<Fault>,
 }
 
-fn invalid(file: &str, field: &str, message: impl Into<String>) -> ConfigError {
-    FileError::invalid(file, field, message).into()
-}
-
-fn check_host(file: &str, stage: &str, h: &HostConfig) -> Result<(), ConfigError> {
-    if let Some(d) = h.deadline_ms
-        && !(d.is_finite() && d > 0.0)
-    {
-        return Err(invalid(
-            file,
-            &format!("{stage}.host.deadline_ms"),
-            format!("must be positive, got {d}"),
-        ));
-    }
-    if h.rt_priority > 99 {
-        return Err(invalid(
-            file,
-            &format!("{stage}.host.rt_priority"),
-            format!("must be 0..=99, got {}", h.rt_priority),
-        ));
-    }
-    if let Some(c) = h.cpus.iter().find(|c| **c >= 1024) {
-        return Err(invalid(
-            file,
-            &format!("{stage}.host.cpus"),
-            format!("CPU {c} is out of range"),
-        ));
-    }
-    Ok(())
-}
-
-fn positive(file: &str, field: &str, v: f64) -> Result<(), ConfigError> {
+fn positive(field: &str, v: f64) -> Result<(), FieldError> {
     if v.is_finite() && v > 0.0 {
         Ok(())
     } else {
-        Err(invalid(file, field, format!("must be positive, got {v}")))
+        Err(FieldError::new(field, format!("must be positive, got {v}")))
+    }
+}
+
+fn at_least_one(field: &str, v: u64) -> Result<(), FieldError> {
+    if v == 0 {
+        Err(FieldError::new(field, "must be at least 1"))
+    } else {
+        Ok(())
+    }
+}
+
+impl Validate for HostConfig {
+    fn validate(&self) -> Result<(), FieldError> {
+        if let Some(d) = self.deadline_ms {
+            positive("deadline_ms", d)?;
+        }
+        if self.rt_priority > 99 {
+            return Err(FieldError::new(
+                "rt_priority",
+                format!("must be 0..=99, got {}", self.rt_priority),
+            ));
+        }
+        if let Some(c) = self.cpus.iter().find(|c| **c >= 1024) {
+            return Err(FieldError::new("cpus", format!("CPU {c} is out of range")));
+        }
+        Ok(())
+    }
+}
+
+impl Validate for IpcConfig {
+    fn validate(&self) -> Result<(), FieldError> {
+        let prefix_ok = !self.prefix.is_empty()
+            && self.prefix.len() <= 32
+            && self
+                .prefix
+                .bytes()
+                .all(|b| b.is_ascii_alphanumeric() || b == b'_' || b == b'-');
+        if !prefix_ok {
+            return Err(FieldError::new(
+                "prefix",
+                format!(
+                    "must be 1..=32 characters of [A-Za-z0-9_-], got {:?}",
+                    self.prefix
+                ),
+            ));
+        }
+        let svc_ok = !self.service_prefix.is_empty()
+            && self.service_prefix.len() <= 64
+            && self
+                .service_prefix
+                .bytes()
+                .all(|b| b.is_ascii_alphanumeric() || b"_-/.".contains(&b));
+        if !svc_ok {
+            return Err(FieldError::new(
+                "service_prefix",
+                format!(
+                    "must be 1..=64 characters of [A-Za-z0-9_-/.], got {:?}",
+                    self.service_prefix
+                ),
+            ));
+        }
+        if !self.root.is_absolute() {
+            return Err(FieldError::new(
+                "root",
+                format!("must be an absolute path, got {}", self.root.display()),
+            ));
+        }
+        at_least_one("heartbeat_ms", self.heartbeat_ms)
+    }
+}
+
+impl Validate for CaptureConfig {
+    fn validate(&self) -> Result<(), FieldError> {
+        if !(1..=8192).contains(&self.width) {
+            return Err(FieldError::new("width", "must be 1..=8192"));
+        }
+        if !(1..=8192).contains(&self.height) {
+            return Err(FieldError::new("height", "must be 1..=8192"));
+        }
+        if !(self.hfov_deg > 0.0 && self.hfov_deg < 180.0) {
+            return Err(FieldError::new("hfov_deg", "must be in (0, 180)"));
+        }
+        match self.backend {
+            CaptureBackend::Render if self.scene.is_none() => {
+                return Err(FieldError::new(
+                    "scene",
+                    "the render backend needs a scene file",
+                ));
+            }
+            CaptureBackend::Replay if self.replay.is_none() => {
+                return Err(FieldError::new(
+                    "replay",
+                    "the replay backend needs a recording directory",
+                ));
+            }
+            _ => {}
+        }
+        self.host.validate().map_err(|e| e.within("host"))
+    }
+}
+
+impl Validate for DetectConfig {
+    fn validate(&self) -> Result<(), FieldError> {
+        self.host.validate().map_err(|e| e.within("host"))
+    }
+}
+
+impl Validate for EstimateConfig {
+    fn validate(&self) -> Result<(), FieldError> {
+        if self.particles == Some(0) {
+            return Err(FieldError::new("particles", "must be at least 1"));
+        }
+        let ess = self.ess_threshold_fraction;
+        if !(ess > 0.0 && ess <= 1.0) {
+            return Err(FieldError::new(
+                "ess_threshold_fraction",
+                format!("must be in (0, 1], got {ess}"),
+            ));
+        }
+        self.host.validate().map_err(|e| e.within("host"))
+    }
+}
+
+impl Validate for PlanConfig {
+    fn validate(&self) -> Result<(), FieldError> {
+        if aod_stages::plan::build(&self.planner, self.variant.as_deref(), 0).is_err() {
+            let field = if self.variant.is_some() {
+                "variant"
+            } else {
+                "planner"
+            };
+            return Err(FieldError::new(
+                field,
+                format!(
+                    "unknown planner {:?} (variant {:?})",
+                    self.planner, self.variant
+                ),
+            ));
+        }
+        self.host.validate().map_err(|e| e.within("host"))
+    }
+}
+
+impl Validate for ArmConfig {
+    fn validate(&self) -> Result<(), FieldError> {
+        if !(self.move_time_ms.is_finite() && self.move_time_ms >= 0.0) {
+            return Err(FieldError::new("move_time_ms", "must be >= 0"));
+        }
+        positive("poll_ms", self.poll_ms)?;
+        positive("workspace_tolerance", self.workspace_tolerance)?;
+        self.host.validate().map_err(|e| e.within("host"))
+    }
+}
+
+impl Validate for SupervisorConfig {
+    fn validate(&self) -> Result<(), FieldError> {
+        at_least_one("stop_timeout_ms", self.stop_timeout_ms)?;
+        at_least_one("stall_timeout_ms", self.stall_timeout_ms)
+    }
+}
+
+impl Validate for PipelineFile {
+    fn validate(&self) -> Result<(), FieldError> {
+        at_least_one("max_steps", self.max_steps)?;
+        let sections: [(&str, &dyn Validate); 7] = [
+            ("ipc", &self.ipc),
+            ("supervisor", &self.supervisor),
+            ("capture", &self.capture),
+            ("detect", &self.detect),
+            ("estimate", &self.estimate),
+            ("plan", &self.plan),
+            ("arm", &self.arm),
+        ];
+        for (name, section) in sections {
+            section.validate().map_err(|e| e.within(name))?;
+        }
+        // The one check across sections: a hung stage is one that misses several beats.
+        if self.supervisor.heartbeat_timeout_ms <= self.ipc.heartbeat_ms {
+            return Err(FieldError::new(
+                "supervisor.heartbeat_timeout_ms",
+                format!("must exceed ipc.heartbeat_ms ({})", self.ipc.heartbeat_ms),
+            ));
+        }
+        Ok(())
     }
 }
 
 impl PipelineConfig {
-    /// Reads, overrides from the environment, and validates a config file.
+    /// Reads and validates a config file.
     pub fn load(path: &Path) -> Result<Self, ConfigError> {
         let file = path.display().to_string();
-        let mut parsed: PipelineFile = parse_toml(&read_text(path)?, &file)?;
-        if let Some(root) = std::env::var_os("AOD_IPC_ROOT") {
-            parsed.ipc.root = PathBuf::from(root);
-        }
-        if let Ok(prefix) = std::env::var("AOD_IPC_PREFIX") {
-            parsed.ipc.prefix = prefix;
-        }
+        let parsed: PipelineFile = parse_toml(&read_text(path)?, &file)?;
         let base = path.parent().unwrap_or(Path::new("."));
         Self::from_file(parsed, path, base)
     }
@@ -481,188 +631,26 @@ impl PipelineConfig {
             file: file.clone(),
             source,
         })?;
-        if f.max_steps == 0 {
-            return Err(invalid(&file, "max_steps", "must be at least 1"));
-        }
-        let ipc = &f.ipc;
-        let prefix_ok = !ipc.prefix.is_empty()
-            && ipc.prefix.len() <= 32
-            && ipc
-                .prefix
-                .bytes()
-                .all(|b| b.is_ascii_alphanumeric() || b == b'_' || b == b'-');
-        if !prefix_ok {
-            return Err(invalid(
-                &file,
-                "ipc.prefix",
-                format!(
-                    "must be 1..=32 characters of [A-Za-z0-9_-], got {:?}",
-                    ipc.prefix
-                ),
-            ));
-        }
-        let svc_ok = !ipc.service_prefix.is_empty()
-            && ipc.service_prefix.len() <= 64
-            && ipc
-                .service_prefix
-                .bytes()
-                .all(|b| b.is_ascii_alphanumeric() || b"_-/.".contains(&b));
-        if !svc_ok {
-            return Err(invalid(
-                &file,
-                "ipc.service_prefix",
-                format!(
-                    "must be 1..=64 characters of [A-Za-z0-9_-/.], got {:?}",
-                    ipc.service_prefix
-                ),
-            ));
-        }
-        if !ipc.root.is_absolute() {
-            return Err(invalid(
-                &file,
-                "ipc.root",
-                format!("must be an absolute path, got {}", ipc.root.display()),
-            ));
-        }
-        if ipc.heartbeat_ms == 0 {
-            return Err(invalid(&file, "ipc.heartbeat_ms", "must be at least 1"));
-        }
-        let c = &f.capture;
-        if !(1..=8192).contains(&c.width) {
-            return Err(invalid(&file, "capture.width", "must be 1..=8192"));
-        }
-        if !(1..=8192).contains(&c.height) {
-            return Err(invalid(&file, "capture.height", "must be 1..=8192"));
-        }
-        if !(c.hfov_deg > 0.0 && c.hfov_deg < 180.0) {
-            return Err(invalid(&file, "capture.hfov_deg", "must be in (0, 180)"));
-        }
-        match c.backend {
-            CaptureBackend::Render if c.scene.is_none() => {
-                return Err(invalid(
-                    &file,
-                    "capture.scene",
-                    "the render backend needs a scene file",
-                ));
-            }
-            CaptureBackend::Replay if c.replay.is_none() => {
-                return Err(invalid(
-                    &file,
-                    "capture.replay",
-                    "the replay backend needs a recording directory",
-                ));
-            }
-            _ => {}
-        }
-        if f.detect.backend == DetectBackend::Yolo {
-            match &f.detect.detector {
-                None => {
-                    return Err(invalid(
-                        &file,
-                        "detect.detector",
-                        "the yolo backend needs a [detect.detector] table",
-                    ));
-                }
-                Some(d) => {
-                    d.validate()
-                        .map_err(|e| invalid(&file, "detect.detector", e.to_string()))?;
-                }
-            }
-        }
-        if f.arm.backend == ArmBackend::Ur {
-            match &f.arm.ur {
-                None => {
-                    return Err(invalid(
-                        &file,
-                        "arm.ur",
-                        "the ur backend needs an [arm.ur] table",
-                    ));
-                }
-                Some(u) => {
-                    u.validate()
-                        .map_err(|e| invalid(&file, "arm.ur", e.to_string()))?;
-                }
-            }
-        }
-        if f.estimate.particles == Some(0) {
-            return Err(invalid(&file, "estimate.particles", "must be at least 1"));
-        }
-        let ess = f.estimate.ess_threshold_fraction;
-        if !(ess > 0.0 && ess <= 1.0) {
-            return Err(invalid(
-                &file,
-                "estimate.ess_threshold_fraction",
-                format!("must be in (0, 1], got {ess}"),
-            ));
-        }
-        if aod_stages::plan::build(&f.plan.planner, f.plan.variant.as_deref(), f.seed).is_err() {
-            let field = if f.plan.variant.is_some() {
-                "plan.variant"
-            } else {
-                "plan.planner"
-            };
-            return Err(invalid(
-                &file,
-                field,
-                format!(
-                    "unknown planner {:?} (variant {:?})",
-                    f.plan.planner, f.plan.variant
-                ),
-            ));
-        }
-        let a = &f.arm;
-        if !(a.move_time_ms.is_finite() && a.move_time_ms >= 0.0) {
-            return Err(invalid(&file, "arm.move_time_ms", "must be >= 0"));
-        }
-        positive(&file, "arm.poll_ms", a.poll_ms)?;
-        positive(&file, "arm.workspace_tolerance", a.workspace_tolerance)?;
-        for (name, h) in [
-            ("capture", &f.capture.host),
-            ("detect", &f.detect.host),
-            ("estimate", &f.estimate.host),
-            ("plan", &f.plan.host),
-            ("arm", &f.arm.host),
-        ] {
-            check_host(&file, name, h)?;
-        }
-        let s = &f.supervisor;
-        if s.stop_timeout_ms == 0 {
-            return Err(invalid(
-                &file,
-                "supervisor.stop_timeout_ms",
-                "must be at least 1",
-            ));
-        }
-        if s.stall_timeout_ms == 0 {
-            return Err(invalid(
-                &file,
-                "supervisor.stall_timeout_ms",
-                "must be at least 1",
-            ));
-        }
-        if s.heartbeat_timeout_ms <= f.ipc.heartbeat_ms {
-            return Err(invalid(
-                &file,
-                "supervisor.heartbeat_timeout_ms",
-                format!("must exceed ipc.heartbeat_ms ({})", f.ipc.heartbeat_ms),
-            ));
-        }
-        for (i, e) in f.faults.iter().enumerate() {
-            if let Err(e) = e.fault() {
-                return Err(invalid(&file, &format!("faults[{i}]"), e.to_string()));
-            }
-        }
+        f.validate().map_err(|e| e.in_file(&file))?;
+        let faults = f
+            .faults
+            .iter()
+            .enumerate()
+            .map(|(i, e)| {
+                e.fault().map_err(|e| {
+                    FieldError::new(format!("faults[{i}]"), e.to_string()).in_file(&file)
+                })
+            })
+            .collect::<Result<Vec<_>, _>>()?;
         let mut f = f;
         f.capture.scene = f.capture.scene.map(|p| base.join(p));
         f.capture.replay = f.capture.replay.map(|p| base.join(p));
-        if let Some(d) = &mut f.detect.detector {
-            d.resolve_paths(base);
-        }
         let path = std::fs::canonicalize(path).unwrap_or_else(|_| path.to_path_buf());
         Ok(PipelineConfig {
             file: f,
             path,
             scenario,
+            faults,
         })
     }
 
@@ -692,29 +680,40 @@ impl PipelineConfig {
 mod tests {
     use super::*;
 
+    fn config_dir() -> PathBuf {
+        Path::new(env!("CARGO_MANIFEST_DIR")).join("../config")
+    }
+
     fn shipped(name: &str) -> PipelineConfig {
-        let path = Path::new(env!("CARGO_MANIFEST_DIR"))
-            .join("../config")
-            .join(name);
-        PipelineConfig::load(&path).unwrap_or_else(|e| panic!("{e}"))
+        PipelineConfig::load(&config_dir().join(name)).unwrap_or_else(|e| panic!("{e}"))
     }
 
     #[test]
-    fn shipped_configs_load() {
-        let pixels = shipped("mock.toml");
-        assert_eq!(pixels.scenario.name(), "s1-render");
-        assert_eq!(pixels.file.capture.backend, CaptureBackend::Render);
-        assert_eq!(pixels.file.detect.backend, DetectBackend::Yolo);
-        assert!(
-            pixels
-                .file
-                .detect
-                .detector
-                .as_ref()
-                .unwrap()
-                .model
-                .is_file()
-        );
+    fn every_pipeline_file_in_config_loads() {
+        let mut n = 0;
+        for dir in [config_dir(), config_dir().join("faults")] {
+            for e in std::fs::read_dir(&dir).unwrap() {
+                let p = e.unwrap().path();
+                if p.extension().is_some_and(|x| x == "toml") {
+                    PipelineConfig::load(&p).unwrap_or_else(|e| panic!("{e}"));
+                    n += 1;
+                }
+            }
+        }
+        assert!(n >= 7, "only {n} pipeline files");
+    }
+
+    #[test]
+    fn mock_toml_is_the_rendered_cell_with_yolo() {
+        let c = shipped("mock.toml");
+        assert_eq!(c.scenario.name(), "s1-render");
+        assert_eq!(c.file.capture.backend, CaptureBackend::Render);
+        assert_eq!(c.file.detect.backend, DetectBackend::Yolo);
+        assert!(c.file.detect.detector.is_some());
+    }
+
+    #[test]
+    fn mock_oracle_toml_is_s1_at_720p() {
         let m = shipped("mock-oracle.toml");
         assert_eq!(m.scenario.name(), "s1");
         assert_eq!((m.file.capture.width, m.file.capture.height), (1280, 720));
@@ -722,82 +721,135 @@ mod tests {
         assert_eq!(m.file.supervisor.restart, RestartPolicy::OnFailure);
         assert!(m.file.stop_at_target);
         assert_eq!(m.filter_config().particles, 10_000);
+        assert_eq!(m.file.plan.revisit, aod_stages::plan::Revisit::Allow);
+    }
+
+    #[test]
+    fn cell_toml_is_a_realsense_yolo_ur_cell() {
         let c = shipped("cell.toml");
         assert_eq!(c.file.capture.backend, CaptureBackend::Realsense);
         assert_eq!(c.file.detect.backend, DetectBackend::Yolo);
         assert_eq!(c.file.arm.backend, ArmBackend::Ur);
-        assert!(c.file.detect.detector.as_ref().unwrap().model.is_absolute());
         assert!(c.file.arm.ur.is_some());
-        assert_eq!(m.file.plan.revisit, aod_stages::plan::Revisit::Allow);
-        let b = shipped("bench.toml");
-        assert!(!b.file.stop_at_target);
-        assert_ne!(b.file.ipc.prefix, m.file.ipc.prefix);
     }
 
-    fn error(edit: impl FnOnce(&mut toml::Table)) -> String {
+    #[test]
+    fn bench_toml_runs_every_step_in_a_domain_of_its_own() {
+        let b = shipped("bench.toml");
+        assert!(!b.file.stop_at_target);
+        assert_ne!(
+            b.file.ipc.prefix,
+            shipped("mock-oracle.toml").file.ipc.prefix
+        );
+    }
+
+    #[test]
+    fn faults_are_parsed_once_at_load() {
         let dir = tempfile::tempdir().unwrap();
-        let src = Path::new(env!("CARGO_MANIFEST_DIR")).join("../config/mock-oracle.toml");
+        let path = write(&dir, |t| {
+            let f: toml::Value = toml::from_str::<toml::Table>(
+                "[[faults]]\nkind = \"crash\"\nstage = \"plan\"\nstep = 2\n",
+            )
+            .unwrap()["faults"]
+                .clone();
+            t.insert("faults".into(), f);
+        });
+        let c = PipelineConfig::load(&path).unwrap();
+        assert_eq!(c.faults.len(), 1);
+        assert_eq!(c.faults[0].spec, "crash:plan@step=2");
+    }
+
+    /// mock-oracle.toml with `edit` applied, written to a temporary `bad.toml`.
+    fn write(dir: &tempfile::TempDir, edit: impl FnOnce(&mut toml::Table)) -> PathBuf {
+        let src = config_dir().join("mock-oracle.toml");
         let mut t: toml::Table = toml::from_str(&std::fs::read_to_string(&src).unwrap()).unwrap();
-        let scenario = src.parent().unwrap().join("scenarios/s1.toml");
+        let scenario = config_dir().join("scenarios/s1.toml");
         t.insert("scenario".into(), scenario.display().to_string().into());
         edit(&mut t);
         let path = dir.path().join("bad.toml");
         std::fs::write(&path, toml::to_string(&t).unwrap()).unwrap();
+        path
+    }
+
+    /// The error of loading mock-oracle.toml with `edit` applied.
+    fn error(edit: impl FnOnce(&mut toml::Table)) -> String {
+        let dir = tempfile::tempdir().unwrap();
+        let path = write(&dir, edit);
         match PipelineConfig::load(&path) {
-            Ok(_) => panic!("accepted: {t:?}"),
+            Ok(_) => panic!("accepted"),
             Err(e) => e.to_string(),
         }
     }
 
+    /// The error of setting `section.key = value` (`section` may be `a.b`).
+    fn error_at(section: &str, key: &str, value: toml::Value) -> String {
+        error(|t| {
+            let mut table = &mut *t;
+            for part in section.split('.') {
+                table = table
+                    .entry(part)
+                    .or_insert(toml::Value::Table(Default::default()))
+                    .as_table_mut()
+                    .unwrap();
+            }
+            table.insert(key.into(), value);
+        })
+    }
+
     #[test]
-    fn bad_configs_name_the_file_and_the_field() {
-        let table = |t: &mut toml::Table, k: &str| t[k].as_table_mut().unwrap().clone();
+    fn an_unknown_field_is_named_with_the_file() {
         let e = error(|t| {
             t.insert("bogus".into(), 1.into());
         });
         assert!(e.contains("bad.toml") && e.contains("bogus"), "{e}");
+    }
+
+    #[test]
+    fn zero_max_steps_is_refused() {
         let e = error(|t| {
             t.insert("max_steps".into(), 0.into());
         });
-        assert!(e.contains("`max_steps`"), "{e}");
-        let e = error(|t| {
-            let mut a = table(t, "arm");
-            a.insert("move_time_ms".into(), (-1.0).into());
-            t.insert("arm".into(), a.into());
-        });
+        assert!(e.contains("bad.toml: field `max_steps`"), "{e}");
+    }
+
+    #[test]
+    fn a_negative_move_time_names_the_arm_field() {
+        let e = error_at("arm", "move_time_ms", (-1.0).into());
         assert!(e.contains("`arm.move_time_ms`"), "{e}");
-        let e = error(|t| {
-            let mut p = table(t, "plan");
-            p.insert("planner".into(), "magic".into());
-            t.insert("plan".into(), p.into());
-        });
+    }
+
+    #[test]
+    fn an_unknown_planner_names_the_plan_field() {
+        let e = error_at("plan", "planner", "magic".into());
         assert!(e.contains("`plan.planner`"), "{e}");
-        let e = error(|t| {
-            let mut p = table(t, "plan");
-            p.insert("revisit".into(), "sometimes".into());
-            t.insert("plan".into(), p.into());
-        });
+    }
+
+    #[test]
+    fn an_unknown_revisit_rule_is_named() {
+        let e = error_at("plan", "revisit", "sometimes".into());
         assert!(e.contains("revisit") && e.contains("sometimes"), "{e}");
-        let e = error(|t| {
-            let mut c = table(t, "capture");
-            c.insert("backend".into(), "realsense9".into());
-            t.insert("capture".into(), c.into());
-        });
+    }
+
+    #[test]
+    fn an_unknown_capture_backend_is_named() {
+        let e = error_at("capture", "backend", "realsense9".into());
         assert!(e.contains("backend"), "{e}");
-        let e = error(|t| {
-            let mut c = table(t, "capture");
-            let mut h = c["host"].as_table().unwrap().clone();
-            h.insert("rt_priority".into(), 120.into());
-            c.insert("host".into(), h.into());
-            t.insert("capture".into(), c.into());
-        });
+    }
+
+    #[test]
+    fn a_bad_host_setting_names_the_nested_field() {
+        let e = error_at("capture.host", "rt_priority", 120.into());
         assert!(e.contains("`capture.host.rt_priority`"), "{e}");
-        let e = error(|t| {
-            let mut i = table(t, "ipc");
-            i.insert("root".into(), "relative/dir".into());
-            t.insert("ipc".into(), i.into());
-        });
+    }
+
+    #[test]
+    fn a_relative_ipc_root_is_refused() {
+        let e = error_at("ipc", "root", "relative/dir".into());
         assert!(e.contains("`ipc.root`"), "{e}");
+    }
+
+    #[test]
+    fn a_missing_scenario_names_the_field_and_the_file() {
         let e = error(|t| {
             t.insert("scenario".into(), "/no/such/scenario.toml".into());
         });
@@ -805,11 +857,32 @@ mod tests {
             e.contains("`scenario`") && e.contains("scenario.toml"),
             "{e}"
         );
-        let e = error(|t| {
-            let mut s = table(t, "estimate");
-            s.insert("ess_threshold_fraction".into(), 1.5.into());
-            t.insert("estimate".into(), s.into());
-        });
+    }
+
+    #[test]
+    fn an_ess_fraction_over_one_is_refused() {
+        let e = error_at("estimate", "ess_threshold_fraction", 1.5.into());
         assert!(e.contains("`estimate.ess_threshold_fraction`"), "{e}");
+    }
+
+    #[test]
+    fn a_heartbeat_timeout_under_the_period_is_refused() {
+        let e = error_at("supervisor", "heartbeat_timeout_ms", 10.into());
+        assert!(e.contains("`supervisor.heartbeat_timeout_ms`"), "{e}");
+    }
+
+    #[test]
+    fn a_bad_fault_names_its_index() {
+        let e = error(|t| {
+            let f: toml::Value =
+                toml::from_str::<toml::Table>("[[faults]]\nkind = \"explode\"\nstage = \"plan\"\n")
+                    .unwrap()["faults"]
+                    .clone();
+            t.insert("faults".into(), f);
+        });
+        assert!(
+            e.contains("`faults[0]`") && e.contains("unknown fault kind"),
+            "{e}"
+        );
     }
 }

@@ -18,21 +18,22 @@
 //! Injection is deterministic: step-bound faults fire at their steps, probabilistic ones draw
 //! from the config's seed and the step only. One-shot faults (crash, hang, protective stop,
 //! disconnect) fire once per run, not again in the restarted stage: each injection is appended
-//! to the run's fault log (`AOD_FAULT_LOG`, written by the supervisor), which the restarted
-//! stage reads, and from which the supervisor counts `faults_injected`.
+//! to the run's fault log (named by the supervisor, see [`crate::context`]), which the
+//! restarted stage reads, and from which the supervisor counts `faults_injected`.
+//!
+//! A stage's [`Injector`] is built once by `aod stage` (in its [`crate::context::StageContext`])
+//! and handed to the host, which asks it twice per input: [`Injector::disrupt`] acts on the
+//! process itself (crash, hang, delay) before the input is handled, [`Injector::actions`] only
+//! says what to do to the data (drop, blacken, corrupt) and hands robot faults to the
+//! [`RobotFaults`] the arm's driver holds.
 
 use crate::msg::StageId;
 use serde::{Deserialize, Serialize};
 use std::io::Write;
 use std::path::{Path, PathBuf};
-use std::sync::{Mutex, OnceLock};
+use std::sync::{Arc, Mutex};
 use std::time::Duration;
 use tracing::warn;
-
-/// Environment variable with extra fault specs (`;`-separated) for the stage processes.
-pub const ENV_FAULTS: &str = "AOD_FAULTS";
-/// Environment variable naming the run's fault log.
-pub const ENV_FAULT_LOG: &str = "AOD_FAULT_LOG";
 
 /// How a detection is corrupted.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -328,6 +329,42 @@ pub struct Actions {
     pub disconnect: bool,
 }
 
+/// Robot faults due at the arm stage's current step, shared between the arm's [`Injector`]
+/// (which sets them) and the mock robot's driver (which takes them when it sends the step's
+/// move and makes the mock controller act).
+#[derive(Debug, Default)]
+pub struct RobotFaults {
+    due: Mutex<RobotDue>,
+}
+
+/// The robot faults due now.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub struct RobotDue {
+    /// A protective stop.
+    pub protective_stop: bool,
+    /// Dropped connections.
+    pub disconnect: bool,
+}
+
+impl RobotFaults {
+    /// Takes (and clears) the faults due.
+    pub fn take(&self) -> RobotDue {
+        match self.due.lock() {
+            Ok(mut d) => std::mem::take(&mut *d),
+            Err(_) => RobotDue::default(),
+        }
+    }
+
+    fn add(&self, a: &Actions) {
+        if (a.protective_stop || a.disconnect)
+            && let Ok(mut d) = self.due.lock()
+        {
+            d.protective_stop |= a.protective_stop;
+            d.disconnect |= a.disconnect;
+        }
+    }
+}
+
 /// The faults of one stage process, with the run's fault log.
 #[derive(Debug)]
 pub struct Injector {
@@ -336,6 +373,7 @@ pub struct Injector {
     seed: u64,
     log: Option<PathBuf>,
     fired: Mutex<Vec<String>>,
+    robot: Arc<RobotFaults>,
 }
 
 /// The line a fault's injection writes to the log.
@@ -351,6 +389,21 @@ pub fn read_log(path: &Path) -> Vec<String> {
 }
 
 impl Injector {
+    /// An injector that injects nothing (in-process runs, benchmarks, tests).
+    pub fn none(stage: StageId) -> Self {
+        Injector::new(stage, Vec::new(), 0, None)
+    }
+
+    /// The robot faults this injector hands to the arm's driver.
+    pub fn robot_faults(&self) -> Arc<RobotFaults> {
+        Arc::clone(&self.robot)
+    }
+
+    /// Whether it has any fault for its stage.
+    pub fn is_empty(&self) -> bool {
+        self.faults.is_empty()
+    }
+
     /// The injector of `stage` for `faults`, logging to `log`.
     pub fn new(stage: StageId, faults: Vec<Fault>, seed: u64, log: Option<PathBuf>) -> Self {
         let faults: Vec<Fault> = faults
@@ -364,6 +417,7 @@ impl Injector {
             seed,
             log,
             fired: Mutex::new(fired),
+            robot: Arc::default(),
         }
     }
 
@@ -418,34 +472,38 @@ impl Injector {
         (x >> 11) as f64 / (1u64 << 53) as f64
     }
 
-    /// Called when the stage starts handling the input of `step`: crashes, hangs or delays
-    /// as planned, and says what else to do with it.
-    pub fn at(&self, step: u64) -> Actions {
+    /// Acts on the process before it handles the input of `step`, as planned: SIGKILLs it
+    /// (`crash`), stops it for good (`hang`) or sleeps (`delay`).
+    pub fn disrupt(&self, step: u64) {
+        for f in self.faults.iter().filter(|f| f.hits(self.stage, step)) {
+            match f.kind {
+                FaultKind::Crash if self.record(f, step) => {
+                    let _ = nix::sys::signal::kill(
+                        nix::unistd::Pid::this(),
+                        nix::sys::signal::Signal::SIGKILL,
+                    );
+                }
+                FaultKind::Hang if self.record(f, step) => loop {
+                    std::thread::sleep(Duration::from_secs(3600));
+                },
+                FaultKind::Delay(d) => {
+                    self.record(f, step);
+                    std::thread::sleep(d);
+                }
+                _ => {}
+            }
+        }
+    }
+
+    /// What to do to the data of `step` (drop, blacken, corrupt), as planned; robot faults
+    /// go to [`Injector::robot_faults`] as well. Touches nothing but the fault log.
+    pub fn actions(&self, step: u64) -> Actions {
         let mut a = Actions::default();
         for (i, f) in self.faults.iter().enumerate() {
             if !f.hits(self.stage, step) {
                 continue;
             }
             match f.kind {
-                FaultKind::Crash => {
-                    if self.record(f, step) {
-                        let _ = nix::sys::signal::kill(
-                            nix::unistd::Pid::this(),
-                            nix::sys::signal::Signal::SIGKILL,
-                        );
-                    }
-                }
-                FaultKind::Hang => {
-                    if self.record(f, step) {
-                        loop {
-                            std::thread::sleep(Duration::from_secs(3600));
-                        }
-                    }
-                }
-                FaultKind::Delay(d) => {
-                    self.record(f, step);
-                    std::thread::sleep(d);
-                }
                 FaultKind::Drop(p) => {
                     if self.draw(step, i) < p && self.record(f, step) {
                         a.dropped = true;
@@ -459,9 +517,10 @@ impl Injector {
                 FaultKind::BlackFrames => a.black |= self.record(f, step),
                 FaultKind::ProtectiveStop => a.protective_stop |= self.record(f, step),
                 FaultKind::Disconnect => a.disconnect |= self.record(f, step),
-                FaultKind::StaleShm => {}
+                FaultKind::Crash | FaultKind::Hang | FaultKind::Delay(_) | FaultKind::StaleShm => {}
             }
         }
+        self.robot.add(&a);
         a
     }
 }
@@ -519,67 +578,6 @@ pub fn corrupt(d: &mut crate::msg::DetectionMsg, how: Corruption) {
         Corruption::Cell => d.row = u8::MAX,
         Corruption::Flag => d.detected = 7,
     }
-}
-
-/// The faults of a loaded config's `[[faults]]` (validated when it was loaded).
-pub fn of_config(config: &crate::config::PipelineConfig) -> Vec<Fault> {
-    config
-        .file
-        .faults
-        .iter()
-        .filter_map(|e| e.fault().ok())
-        .collect()
-}
-
-static INJECTOR: OnceLock<Injector> = OnceLock::new();
-/// Robot faults of the arm stage's current step, for the driver to inject into the mock.
-static ROBOT: Mutex<Actions> = Mutex::new(Actions {
-    black: false,
-    dropped: false,
-    corrupt: None,
-    protective_stop: false,
-    disconnect: false,
-});
-
-/// Takes the robot faults (protective stop, disconnect) planned for the arm stage's current
-/// step: the driver wrapper of the mock UR calls this when it sends the step's move.
-pub fn take_robot_faults() -> Actions {
-    match ROBOT.lock() {
-        Ok(mut a) => std::mem::take(&mut *a),
-        Err(_) => Actions::default(),
-    }
-}
-
-/// Installs this process's injector (a stage process does once, before its loop).
-pub fn install(injector: Injector) {
-    let _ = INJECTOR.set(injector);
-}
-
-/// What the installed injector says for `stage` at `step` (nothing when none is installed,
-/// e.g. in-process runs and benchmarks).
-pub fn at(stage: StageId, step: u64) -> Actions {
-    match INJECTOR.get() {
-        Some(i) if i.stage == stage && !i.faults.is_empty() => {
-            let a = i.at(step);
-            if (a.protective_stop || a.disconnect)
-                && let Ok(mut r) = ROBOT.lock()
-            {
-                r.protective_stop |= a.protective_stop;
-                r.disconnect |= a.disconnect;
-            }
-            a
-        }
-        _ => Actions::default(),
-    }
-}
-
-/// The faults of a stage process: the config's `[[faults]]` plus `AOD_FAULTS`.
-pub fn from_env(config_faults: &[Fault]) -> Result<Vec<Fault>, FaultError> {
-    let mut all = config_faults.to_vec();
-    if let Ok(extra) = std::env::var(ENV_FAULTS) {
-        all.extend(parse_all(extra.split(';'))?);
-    }
-    Ok(all)
 }
 
 #[cfg(test)]
@@ -676,9 +674,9 @@ mod tests {
         let a = Injector::new(StageId::Capture, f.clone(), 7, None);
         let b = Injector::new(StageId::Capture, f.clone(), 7, None);
         let c = Injector::new(StageId::Capture, f, 8, None);
-        let da: Vec<bool> = (0..2000).map(|k| a.at(k).dropped).collect();
-        let db: Vec<bool> = (0..2000).map(|k| b.at(k).dropped).collect();
-        let dc: Vec<bool> = (0..2000).map(|k| c.at(k).dropped).collect();
+        let da: Vec<bool> = (0..2000).map(|k| a.actions(k).dropped).collect();
+        let db: Vec<bool> = (0..2000).map(|k| b.actions(k).dropped).collect();
+        let dc: Vec<bool> = (0..2000).map(|k| c.actions(k).dropped).collect();
         assert_eq!(da, db);
         assert_ne!(da, dc);
         let rate = da.iter().filter(|d| **d).count() as f64 / 2000.0;
@@ -691,12 +689,12 @@ mod tests {
         let log = dir.path().join("faults.log");
         let f = vec![Fault::parse("protective-stop:arm@step=3").unwrap()];
         let first = Injector::new(StageId::Arm, f.clone(), 1, Some(log.clone()));
-        assert!(!first.at(2).protective_stop);
-        assert!(first.at(3).protective_stop);
-        assert!(!first.at(3).protective_stop);
+        assert!(!first.actions(2).protective_stop);
+        assert!(first.actions(3).protective_stop);
+        assert!(!first.actions(3).protective_stop);
         // The restarted stage reads the log.
         let second = Injector::new(StageId::Arm, f, 1, Some(log.clone()));
-        assert!(!second.at(3).protective_stop);
+        assert!(!second.actions(3).protective_stop);
         assert_eq!(read_log(&log), ["3 protective-stop:arm@step=3"]);
     }
 }

@@ -8,6 +8,7 @@
 //! foreign schema version, publishes a heartbeat, and returns on SIGTERM/SIGINT (or the
 //! in-process stop).
 
+use crate::fault::Injector;
 use crate::msg::{
     ArmStateMsg, BeliefHeader, CommandMsg, DetectionMsg, FrameHeader, Header, HeartbeatMsg,
     MAX_DIM, StageId, now_ns,
@@ -184,6 +185,7 @@ pub fn run_arm<T: Transport>(
     t: &mut T,
     mut logic: ArmStage,
     timing: HostTiming,
+    faults: &Injector,
     poll: Duration,
 ) -> Result<Counters, PortError> {
     let me = StageId::Arm;
@@ -214,7 +216,9 @@ pub fn run_arm<T: Transport>(
             }
             c.processed += 1;
             c.last_step = cmd.header.step;
-            crate::fault::at(me, cmd.header.step);
+            faults.disrupt(cmd.header.step);
+            // Robot faults go to the driver through the injector's `RobotFaults`.
+            faults.actions(cmd.header.step);
             match logic.command(cmd.header.seq, &TcpPose(cmd.pose), stop) {
                 Ok(CommandOutcome::Moving) => {
                     let mut h = cmd.header;
@@ -299,6 +303,7 @@ pub fn run_capture<T: Transport>(
     t: &mut T,
     mut logic: CaptureStage,
     timing: HostTiming,
+    faults: &Injector,
 ) -> Result<Counters, PortError> {
     let me = StageId::Capture;
     let g = logic.geometry();
@@ -319,7 +324,8 @@ pub fn run_capture<T: Transport>(
             }
             c.processed += 1;
             c.last_step = step;
-            let fa = crate::fault::at(me, step);
+            faults.disrupt(step);
+            let fa = faults.actions(step);
             let pose = TcpPose(state.pose);
             let next = seq_of(step);
             let result = tx.send_with(g.len(), |h, buf| {
@@ -412,6 +418,7 @@ pub fn run_detect<T: Transport>(
     t: &mut T,
     mut logic: DetectStage,
     timing: HostTiming,
+    faults: &Injector,
 ) -> Result<Counters, PortError> {
     let me = StageId::Detect;
     let mut waiter = t.waiter()?;
@@ -434,21 +441,11 @@ pub fn run_detect<T: Transport>(
                 }
             };
             c.last_step = fh.header.step;
-            let fa = crate::fault::at(me, fh.header.step);
-            // A black (or empty) frame shows nothing: a missed detection, whatever the
-            // detector says about it.
-            let black = view.rgb.iter().all(|b| *b == 0);
+            faults.disrupt(fh.header.step);
+            let fa = faults.actions(fh.header.step);
             let t0 = now_ns();
             match logic.detect(fh.header.seq, &view) {
-                Ok(Some(mut d)) => {
-                    if black {
-                        debug!(
-                            stage = me.name(),
-                            frame = fh.header.seq,
-                            "black frame: missed"
-                        );
-                        d.measurement.outcome = Outcome::Missed;
-                    }
+                Ok(Some(d)) => {
                     c.processed += 1;
                     let infer_ns = now_ns().saturating_sub(t0);
                     let seq = seq_of(fh.header.step);
@@ -521,6 +518,7 @@ pub fn run_estimate<T: Transport>(
     t: &mut T,
     mut logic: EstimateStage,
     timing: HostTiming,
+    faults: &Injector,
 ) -> Result<Counters, PortError> {
     let me = StageId::Estimate;
     let (n, dim) = {
@@ -541,7 +539,7 @@ pub fn run_estimate<T: Transport>(
                 c.refuse(me, "detection", e);
                 continue;
             }
-            crate::fault::at(me, d.header.step);
+            faults.disrupt(d.header.step);
             let (m, rejected) = match measurement(&d) {
                 Ok(m) => (m, false),
                 Err(e) => {
@@ -653,6 +651,7 @@ pub fn run_plan<T: Transport>(
     hemisphere: Hemisphere,
     hand_eye: Isometry3<f64>,
     timing: HostTiming,
+    faults: &Injector,
 ) -> Result<Counters, PortError> {
     let me = StageId::Plan;
     let mut waiter = t.waiter()?;
@@ -696,7 +695,7 @@ pub fn run_plan<T: Transport>(
                 );
                 continue;
             };
-            crate::fault::at(me, bh.header.step);
+            faults.disrupt(bh.header.step);
             let measured = (bh.detected == 1).then_some(bh.confidence);
             let Some(out) = logic.plan(&view, current, bh.header.step, measured) else {
                 trace!(step = bh.header.step, "belief planned already");
@@ -786,7 +785,10 @@ mod tests {
         let mut beats = bus
             .receiver::<HeartbeatMsg>(Service::Heartbeat, &mut w)
             .unwrap();
-        let handle = std::thread::spawn(move || run_estimate(&mut stage_bus, logic, timing()));
+        let handle = std::thread::spawn(move || {
+            let none = crate::fault::Injector::none(StageId::Estimate);
+            run_estimate(&mut stage_bus, logic, timing(), &none)
+        });
         // The stage's first heartbeat says its ports are up.
         let up = Instant::now();
         while beats.try_recv().unwrap().is_none() {

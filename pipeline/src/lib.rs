@@ -1,21 +1,34 @@
 //! # aod-pipeline: the runtime of the AOD loop
 //!
+//! It knows no hardware: the CLI hands it a [`launch::Hardware`] (arm driver, camera,
+//! detector) and each stage process a [`context::StageContext`] (run directory, faults).
+//!
 //! - [`msg`]: the `#[repr(C)]`, zero-copy message types, with schema version and timing.
 //! - [`port`]: the port traits; [`ipc`] implements them on iceoryx2 shared memory,
-//!   [`inproc`] on crossbeam channels.
-//! - [`config`]: the pipeline configuration.
+//!   [`inproc`] on crossbeam channels, [`uds`] over Unix sockets (a copying comparison).
+//! - [`config`]: the pipeline configuration; [`fault`]: the fault plan.
+//! - [`host`]: the stage loops (decode → logic → encode); [`launch`]: a stage built from the
+//!   config and run by the host; [`resume`]: what a restarted stage resumes from.
+//! - [`supervisor`]: the stage processes started, watched, restarted and stopped;
+//!   [`monitor`]: progress and latency as seen on the services.
+//!
+//! ```
+//! use aod_pipeline::msg::StageId;
+//! assert_eq!(StageId::from_name("plan"), Some(StageId::Plan));
+//! ```
 
 pub mod bench;
 pub mod config;
+pub mod context;
 pub mod fault;
 pub mod host;
 pub mod inproc;
 pub mod ipc;
+pub mod launch;
 pub mod monitor;
 pub mod msg;
 pub mod port;
+pub mod resume;
 pub mod rt;
-pub mod run;
-pub mod stages;
-pub mod supervise;
+pub mod supervisor;
 pub mod uds;

@@ -8,7 +8,7 @@
 
 use anyhow::{Context, bail};
 use aod_pipeline::bench::{self, BenchOptions, BenchReport, Rate};
-use aod_pipeline::config::{PipelineConfig, TransportKind};
+use aod_pipeline::config::TransportKind;
 use plotters::prelude::*;
 use std::path::{Path, PathBuf};
 use std::time::Duration;
@@ -94,7 +94,7 @@ fn parse_transport(s: &str) -> anyhow::Result<TransportKind> {
 
 /// Runs the benchmark.
 pub fn run(args: Args) -> anyhow::Result<u8> {
-    let base = PipelineConfig::load(&args.config).context("loading the bench config")?;
+    let (base, _) = super::load(&args.config)?;
     if args.rt_priority > 95 {
         bail!("--rt-priority must be 0..=95 (the plan stage gets 4 more)");
     }

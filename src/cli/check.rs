@@ -3,8 +3,9 @@
 //! camera, and the detector model (exists and loads). Exits non-zero if any item fails.
 
 use anyhow::Context;
+use aod_drivers::ur::UrDriver;
 use aod_stages::detect::DetectorConfig;
-use aod_stages::ur::{UrConfig, UrDriver};
+use aod_stages::ur::UrConfig;
 use serde::Serialize;
 use std::path::{Path, PathBuf};
 
@@ -205,7 +206,7 @@ fn check_model(root: &toml::Table, base: &Path) -> Item {
 }
 
 fn load_model(cfg: &DetectorConfig, path: &str) -> Item {
-    match aod_stages::detect::YoloDetector::load(cfg) {
+    match aod_drivers::onnx::YoloDetector::load(cfg) {
         Ok(d) => item(
             "model",
             Outcome::Ok,

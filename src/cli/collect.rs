@@ -5,9 +5,10 @@
 //! map PNG of the confidences over the hemisphere.
 
 use anyhow::{Context, bail};
+use aod_drivers::onnx::YoloDetector;
+use aod_drivers::recording::ReplayWriter;
 use aod_hw_mocks::render::{Resolution, SceneConfig, SyntheticCamera};
-use aod_hw_mocks::replay::ReplayWriter;
-use aod_stages::detect::{DetectorConfig, FrameRef, PixelFormat, YoloDetector};
+use aod_stages::detect::{DetectorConfig, FrameRef, PixelFormat};
 use aod_stages::domain::{AZIMUTH_COLUMNS, Cell, ELEVATION_ROWS, Hemisphere};
 use aod_stages::identify::{CSV_HEADER, Row};
 use aod_stages::pose::tcp_pose;

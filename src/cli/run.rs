@@ -5,8 +5,7 @@
 //! robot made a safety stop (the loop halted, the arm holds), 1 on any other error.
 
 use anyhow::Context;
-use aod_pipeline::config::PipelineConfig;
-use aod_pipeline::run::{Outcome, run_in_process};
+use aod_pipeline::supervisor::{Outcome, run_in_process};
 use std::path::PathBuf;
 
 /// Arguments of `aod run`.
@@ -33,7 +32,8 @@ pub struct Args {
 
 /// Runs the loop.
 pub fn run(args: Args) -> anyhow::Result<u8> {
-    let config = PipelineConfig::load(&args.config).context("loading the pipeline config")?;
+    // Every table is checked (the hardware's by their backends) before a process starts.
+    let (config, hardware) = super::load(&args.config)?;
     // The supervisor listens over iceoryx2; the other transports are for `aod bench`.
     let transport = config.file.ipc.transport;
     if transport != aod_pipeline::config::TransportKind::Iceoryx2 && !args.in_process {
@@ -44,13 +44,6 @@ pub fn run(args: Args) -> anyhow::Result<u8> {
             transport.label()
         );
     }
-    {
-        use aod_pipeline::stages::Hardware;
-        super::stage::ConfiguredHardware
-            .validate(&config)
-            .map_err(anyhow::Error::msg)
-            .context("checking the hardware tables")?;
-    }
     let quiet = args.quiet;
     let mut progress = |p: &aod_pipeline::monitor::Progress| {
         if !quiet {
@@ -58,17 +51,24 @@ pub fn run(args: Args) -> anyhow::Result<u8> {
         }
     };
     let Outcome { summary, error } = if args.in_process {
-        run_in_process(&config, &super::stage::ConfiguredHardware, &mut progress)
+        run_in_process(&config, &hardware, &mut progress)
     } else {
         let exe = std::env::current_exe().context("locating the aod executable")?;
-        let mut on_start = |pids: &aod_pipeline::run::StagePids| {
+        let mut on_start = |pids: &aod_pipeline::supervisor::StagePids| {
             let list: Vec<String> = pids.iter().map(|(s, p)| format!("{s}={p}")).collect();
             tracing::info!("stages started: {}", list.join(" "));
         };
         let faults = aod_pipeline::fault::parse_all(args.faults.iter().map(String::as_str))
             .context("parsing --fault")?;
-        let extra = aod_pipeline::run::Supervision { faults };
-        aod_pipeline::run::supervise_with(&config, &exe, 0, &mut progress, &mut on_start, &extra)
+        let extra = aod_pipeline::supervisor::Supervision { faults };
+        aod_pipeline::supervisor::supervise_with(
+            &config,
+            &exe,
+            0,
+            &mut progress,
+            &mut on_start,
+            &extra,
+        )
     };
     print!("{}", summary.render());
     if let Some(path) = &args.json {
@@ -76,7 +76,7 @@ pub fn run(args: Args) -> anyhow::Result<u8> {
         std::fs::write(path, text + "\n")
             .with_context(|| format!("writing the summary to {}", path.display()))?;
     }
-    if let Some(e @ aod_pipeline::run::RunError::SafetyStop(_)) = error {
+    if let Some(e @ aod_pipeline::supervisor::RunError::SafetyStop(_)) = error {
         eprintln!("aod: {e}");
         return Ok(3);
     }

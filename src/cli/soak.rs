@@ -6,9 +6,8 @@
 //! command executed twice and none outside the workspace; 1 otherwise.
 
 use anyhow::Context;
-use aod_pipeline::config::PipelineConfig;
 use aod_pipeline::msg::StageId;
-use aod_pipeline::run::{Supervision, supervise_with};
+use aod_pipeline::supervisor::{Supervision, supervise_with};
 use serde::Serialize;
 use std::collections::BTreeMap;
 use std::path::PathBuf;
@@ -126,7 +125,7 @@ fn stage_pid(stage: StageId) -> Option<i32> {
 
 /// Runs the soak.
 pub fn run(args: Args) -> anyhow::Result<u8> {
-    let config = PipelineConfig::load(&args.config).context("loading the pipeline config")?;
+    let (config, _) = super::load(&args.config)?;
     anyhow::ensure!(
         args.min_gap_ms <= args.max_gap_ms,
         "--min-gap-ms must not exceed --max-gap-ms"
@@ -165,7 +164,7 @@ pub fn run(args: Args) -> anyhow::Result<u8> {
     let mut r = SoakReport::default();
     while kills.load(Ordering::Relaxed) < args.kills {
         r.missions += 1;
-        let mut on_start = |_: &aod_pipeline::run::StagePids| {};
+        let mut on_start = |_: &aod_pipeline::supervisor::StagePids| {};
         let out = supervise_with(
             &config,
             &exe,

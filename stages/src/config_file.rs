@@ -10,6 +10,8 @@
 //! assert!(e.to_string().starts_with("demo.toml: ") && e.to_string().contains("bogus"));
 //! let e = FileError::invalid("demo.toml", "radius", "must be positive");
 //! assert_eq!(e.to_string(), "demo.toml: field `radius`: must be positive");
+//! let e = aod_stages::config_file::FieldError::new("speed", "must be positive").within("arm.ur");
+//! assert_eq!(e.in_file("cell.toml").to_string(), "cell.toml: field `arm.ur.speed`: must be positive");
 //! ```
 
 use serde::de::DeserializeOwned;
@@ -55,6 +57,51 @@ impl FileError {
             message: message.into(),
         }
     }
+}
+
+/// A field of a section whose value is not acceptable. Each config section checks itself
+/// ([`Validate`]) and names its own field; the section above prefixes its name
+/// ([`FieldError::within`]) and the loader adds the file ([`FieldError::in_file`]).
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+#[error("field `{field}`: {message}")]
+pub struct FieldError {
+    /// The field, as a TOML path relative to the section that reported it.
+    pub field: String,
+    /// What is wrong with it.
+    pub message: String,
+}
+
+impl FieldError {
+    /// `field` is not acceptable because of `message`.
+    pub fn new(field: impl Into<String>, message: impl Into<String>) -> Self {
+        FieldError {
+            field: field.into(),
+            message: message.into(),
+        }
+    }
+
+    /// The same error seen from the enclosing section `section` (`ur` + `speed` →
+    /// `ur.speed`).
+    pub fn within(mut self, section: &str) -> Self {
+        self.field = if self.field.is_empty() {
+            section.to_string()
+        } else {
+            format!("{section}.{}", self.field)
+        };
+        self
+    }
+
+    /// The error as a [`FileError`] of `file`.
+    pub fn in_file(self, file: &str) -> FileError {
+        FileError::invalid(file, &self.field, self.message)
+    }
+}
+
+/// A config section that checks its own values.
+pub trait Validate {
+    /// `Ok` when every field is acceptable; else the first bad field, named relative to the
+    /// section.
+    fn validate(&self) -> Result<(), FieldError>;
 }
 
 /// Reads a file to a string; the error names the file.

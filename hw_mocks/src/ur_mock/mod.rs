@@ -22,12 +22,10 @@ use std::thread::JoinHandle;
 use std::time::{Duration, Instant};
 
 mod dashboard;
-mod driver;
 mod rtde;
 mod secondary;
 pub mod sim;
 
-pub use driver::MockedUrDriver;
 use sim::{RobotSim, Snapshot};
 
 /// Configuration of the mock controller.

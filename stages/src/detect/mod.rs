@@ -1,30 +1,18 @@
-//! YOLO detection on ONNX Runtime: letterbox, decode (YOLOv5 and YOLOv8 export layouts),
-//! class-wise NMS, and the `ort` session around them.
+//! YOLO detection, the pure part: letterbox, decode (YOLOv5 and YOLOv8 export layouts),
+//! class-wise NMS, metadata parsing, and the typed `[detect.detector]` table
+//! ([`DetectorConfig`]). The ONNX Runtime session that runs a model is
+//! `aod_drivers::onnx::YoloDetector`.
 //!
-//! The pure parts ([`letterbox`], [`decode`], [`parse_names`]) need no runtime; the
-//! [`YoloDetector`] (feature `onnx`, on by default) loads an unmodified ultralytics export
-//! and reports the target class's best confidence in a frame:
-//!
-//! ```no_run
-//! use aod_stages::detect::{DetectorConfig, FrameRef, PixelFormat, YoloDetector};
-//! let config = DetectorConfig::new("models/lego_brick.onnx");
-//! let mut det = YoloDetector::load(&config)?;
-//! let rgb = vec![0u8; 640 * 480 * 3];
-//! let frame = FrameRef { width: 640, height: 480, stride: 640 * 3, format: PixelFormat::Rgb8, rgb: &rgb };
-//! let r = det.detect(&frame)?;
-//! println!("{} {:.3} {:?} {:?}", r.detected, r.confidence, r.bbox, r.timings);
-//! # Ok::<(), aod_stages::detect::DetectError>(())
+//! ```
+//! use aod_stages::detect::parse_names;
+//! assert_eq!(parse_names("{0: 'brick'}").unwrap(), vec!["brick".to_string()]);
 //! ```
 
 pub mod decode;
 pub mod letterbox;
-#[cfg(feature = "onnx")]
-mod session;
 
 pub use decode::{Candidate, Layout};
 pub use letterbox::Letterbox;
-#[cfg(feature = "onnx")]
-pub use session::YoloDetector;
 
 use serde::{Deserialize, Serialize};
 use std::path::{Path, PathBuf};

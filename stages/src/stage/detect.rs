@@ -185,7 +185,14 @@ impl DetectStage {
         if self.last_frame.is_some_and(|last| frame_seq <= last) {
             return Ok(None);
         }
-        let out = self.detector.detect(frame)?;
+        let mut out = self.detector.detect(frame)?;
+        // A black frame (a lost or blacked-out image) shows nothing: a missed detection,
+        // whatever the detector says about it (the oracle never looks at the pixels). A view
+        // without pixels at all is the oracle's own test input, not a black frame.
+        if !frame.rgb.is_empty() && frame.rgb.iter().all(|b| *b == 0) {
+            out.outcome = Outcome::Missed;
+            out.bbox = [0.0; 4];
+        }
         let position = camera_position(&frame.pose, &self.hand_eye);
         let cell = self.hemisphere.nearest_cell(&position);
         self.last_frame = Some(frame_seq);
@@ -256,6 +263,30 @@ mod tests {
             ..frame
         };
         assert!(s.detect(2, &bad).is_err());
+    }
+
+    #[test]
+    fn a_black_frame_is_a_miss_whatever_the_detector_says() {
+        let (mut s, h) = stage(3);
+        let g = FrameGeometry::new(4, 2, 60.0).unwrap();
+        let p = h.position(Cell::new(10, 0).unwrap());
+        let black = vec![0u8; 4 * 2 * 3];
+        let frame = FrameView {
+            geometry: g,
+            pose: TcpPose([p.x, p.y, p.z, 0.0, 0.0, 0.0]),
+            step: 1,
+            rgb: &black,
+            depth: &[],
+        };
+        let d = s.detect(1, &frame).unwrap().unwrap();
+        assert_eq!(d.measurement.outcome, Outcome::Missed);
+        let mut lit = black.clone();
+        lit[5] = 9;
+        let d = s
+            .detect(2, &FrameView { rgb: &lit, ..frame })
+            .unwrap()
+            .unwrap();
+        assert!(d.measurement.outcome.confidence().is_some());
     }
 
     #[test]

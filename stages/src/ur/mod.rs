@@ -1,7 +1,8 @@
-//! A Universal Robots (e-Series) client over the controller's own TCP protocols: the dashboard
-//! server (29999, [`dashboard`]), URScript on the secondary interface (30002, [`urscript`]) and
-//! RTDE (30004, [`rtde`]). Plain `std::net`, no async runtime, no threads: [`UrDriver`] reads the
-//! RTDE stream whenever the arm stage polls it.
+//! What is pure about a Universal Robots (e-Series) controller: the wire codecs of its
+//! dashboard server (29999, [`dashboard`]), URScript on the secondary interface (30002,
+//! [`urscript`]) and RTDE (30004, [`rtde`], [`sample`]), the command gate, and the typed
+//! `[arm.ur]` table ([`UrConfig`]). The client that speaks them over TCP is
+//! `aod_drivers::ur::UrDriver`; the mock controller is `aod_hw_mocks::ur_mock`.
 //!
 //! Every command passes [`safety::CommandGate`] before a byte is sent: finite numbers, inside
 //! the workspace box and hemisphere band, speed and acceleration within the limits, a sequence
@@ -12,12 +13,11 @@ use crate::pose::HandEye;
 use serde::{Deserialize, Serialize};
 
 pub mod dashboard;
-pub mod driver;
 pub mod rtde;
 pub mod safety;
+pub mod sample;
 pub mod urscript;
 
-pub use driver::UrDriver;
 pub use safety::{CommandGate, Limits, Workspace, WorkspaceBand};
 
 /// The controller's robot mode (UR numbering).
@@ -310,6 +310,12 @@ impl UrConfig {
         if self.host.trim().is_empty() {
             return Err("host must not be empty".into());
         }
+        if self.host.contains(['<', '>']) {
+            return Err(format!(
+                "host {:?} is the template's placeholder: set it to the controller's address",
+                self.host
+            ));
+        }
         if !(self.rtde_frequency.is_finite()
             && self.rtde_frequency > 0.0
             && self.rtde_frequency <= rtde::MAX_FREQUENCY_HZ)
@@ -364,12 +370,10 @@ impl UrConfig {
     }
 }
 
-#[cfg(test)]
-pub(crate) mod test_config {
-    use super::*;
-
-    /// A valid config for tests around a hemisphere at (0.5, 0, 0.1), r = 0.3.
-    pub fn config() -> UrConfig {
+impl UrConfig {
+    /// A valid config for a controller on loopback (`127.0.0.1`, the standard ports) in front
+    /// of a hemisphere at (0.5, 0, 0.1) with r = 0.3: the fixture of the UR tests and examples.
+    pub fn example() -> UrConfig {
         UrConfig {
             host: "127.0.0.1".into(),
             ports: UrPorts::default(),
@@ -426,14 +430,14 @@ mod tests {
 
     #[test]
     fn config_validation_names_the_field() {
-        let mut c = test_config::config();
+        let mut c = UrConfig::example();
         assert_eq!(c.validate(), Ok(()));
         c.speed = 2.0;
         assert!(c.validate().unwrap_err().contains("speed"));
-        let mut c = test_config::config();
+        let mut c = UrConfig::example();
         c.rtde_frequency = 501.0;
         assert!(c.validate().unwrap_err().contains("rtde_frequency"));
-        let mut c = test_config::config();
+        let mut c = UrConfig::example();
         c.workspace.box_min[0] = 2.0;
         assert!(c.validate().unwrap_err().contains("workspace"));
     }

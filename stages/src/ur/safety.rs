@@ -215,7 +215,9 @@ mod tests {
     use super::*;
     use crate::domain::{Cell, Hemisphere};
     use crate::pose::{camera_pose, tcp_pose};
-    use crate::ur::test_config::config;
+    fn config() -> UrConfig {
+        UrConfig::example()
+    }
     use crate::ur::urscript::parse_move;
     use nalgebra::Vector3;
     use proptest::prelude::*;

@@ -1,12 +1,9 @@
-//! The `realsense` capture backend (cargo feature `realsense`): an Intel RealSense camera
-//! through realsense-rust (librealsense2). Colour RGB8 and depth Z16 at the same size and
+//! The live camera (cargo feature `realsense`): colour RGB8 and depth Z16 at the same size and
 //! rate, depth aligned to colour, the colour stream's intrinsics and the depth unit in the
 //! frame geometry. With no camera attached, [`RealSenseCamera::open`] returns
 //! [`RealSenseError::NoDevice`].
-//!
-//! CI type-checks it without librealsense:
-//! `cargo check -p aod-hw-mocks --features realsense,realsense-rust/docs-only`.
 
+use super::{RealSenseConfig, RealSenseError};
 use aod_stages::arm::TcpPose;
 use aod_stages::stage::capture::{CaptureError, FrameGeometry, FrameSource, Intrinsics};
 use realsense_rust::config::Config;
@@ -15,54 +12,18 @@ use realsense_rust::frame::{ColorFrame, DepthFrame, PixelKind};
 use realsense_rust::kind::{Rs2Format, Rs2StreamKind};
 use realsense_rust::pipeline::{ActivePipeline, InactivePipeline};
 use realsense_rust::processing_blocks::align::Align;
-use serde::{Deserialize, Serialize};
 use std::collections::HashSet;
 use std::ffi::CString;
 use std::time::Duration;
 
-/// Why the camera could not be opened or a frame not be read.
-#[derive(Debug, thiserror::Error)]
-pub enum RealSenseError {
-    /// No RealSense device is attached (or none with the requested serial number).
-    #[error("no RealSense camera attached{}", .0.as_ref().map(|s| format!(" with serial {s}")).unwrap_or_default())]
-    NoDevice(Option<String>),
-    /// librealsense refused a call.
-    #[error("RealSense: {0}")]
-    Device(String),
-    /// The configuration is invalid.
-    #[error("RealSense config: field `{field}`: {message}")]
-    Config {
-        /// The field.
-        field: &'static str,
-        /// What is wrong.
-        message: String,
-    },
-}
-
-fn default_fps() -> usize {
-    30
-}
-fn default_timeout() -> u64 {
-    2000
-}
-
-/// The RealSense backend's configuration.
-#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields)]
-pub struct RealSenseConfig {
-    /// Width of both streams, pixels.
-    pub width: u32,
-    /// Height of both streams, pixels.
-    pub height: u32,
-    /// Frame rate of both streams.
-    #[serde(default = "default_fps")]
-    pub fps: usize,
-    /// Serial number of the camera to use (any camera when absent).
-    #[serde(default)]
-    pub serial: Option<String>,
-    /// How long to wait for a frame, milliseconds.
-    #[serde(default = "default_timeout")]
-    pub timeout_ms: u64,
+/// What the camera thread opens: the table plus the frame size of `[capture]`.
+#[derive(Debug, Clone)]
+struct StreamSpec {
+    width: u32,
+    height: u32,
+    fps: usize,
+    serial: Option<String>,
+    timeout_ms: u64,
 }
 
 /// The librealsense objects; they are not `Send`, so they live on the camera's own thread.
@@ -99,7 +60,14 @@ impl std::fmt::Debug for RealSenseCamera {
 impl RealSenseCamera {
     /// Opens the camera (see [`RealSenseConfig`]) on its own thread; an error when no camera
     /// is attached or it cannot stream the configured size and rate.
-    pub fn open(config: &RealSenseConfig) -> Result<Self, RealSenseError> {
+    pub fn open(width: u32, height: u32, table: &RealSenseConfig) -> Result<Self, RealSenseError> {
+        let config = &StreamSpec {
+            width,
+            height,
+            fps: table.fps,
+            serial: table.serial.clone(),
+            timeout_ms: table.timeout_ms,
+        };
         let (req_tx, req_rx) = std::sync::mpsc::channel::<Request>();
         let (rep_tx, rep_rx) = std::sync::mpsc::channel::<Reply>();
         let (open_tx, open_rx) =
@@ -147,7 +115,7 @@ fn dev(e: impl std::fmt::Display) -> RealSenseError {
 impl Device {
     /// Opens the camera, starts colour and depth at the configured size and rate, and reads
     /// the colour intrinsics.
-    fn open(config: &RealSenseConfig) -> Result<Self, RealSenseError> {
+    fn open(config: &StreamSpec) -> Result<Self, RealSenseError> {
         if !(1..=4096).contains(&config.width) || !(1..=4096).contains(&config.height) {
             return Err(RealSenseError::Config {
                 field: "width/height",

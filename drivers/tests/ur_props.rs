@@ -3,21 +3,19 @@
 
 #![allow(clippy::unwrap_used, clippy::expect_used, clippy::panic)]
 
+use aod_drivers::ur::UrDriver;
 use aod_hw_mocks::ur_mock::{MockUrConfig, MockUrController};
 use aod_stages::arm::{ArmDriver, TcpPose};
 use aod_stages::domain::{Cell, Hemisphere};
 use aod_stages::pose::{HandEye, camera_pose, tcp_pose};
 use aod_stages::ur::urscript::parse_move;
-use aod_stages::ur::{
-    Backoff, Limits, MoveKind, Tolerances, UrConfig, UrDriver, UrPorts, Workspace, WorkspaceBand,
-};
+use aod_stages::ur::{Limits, Tolerances, UrConfig, UrPorts};
 use nalgebra::Vector3;
 use proptest::prelude::*;
 use std::time::Duration;
 
 fn config(ports: aod_hw_mocks::ur_mock::MockUrPorts, speed: f64, accel: f64) -> UrConfig {
     UrConfig {
-        host: "127.0.0.1".into(),
         ports: UrPorts {
             dashboard: ports.dashboard,
             secondary: ports.secondary,
@@ -26,24 +24,8 @@ fn config(ports: aod_hw_mocks::ur_mock::MockUrPorts, speed: f64, accel: f64) -> 
         rtde_frequency: 125.0,
         acceleration: accel,
         speed,
-        move_kind: MoveKind::Movel,
         tolerances: Tolerances::default(),
         stale_timeout_s: 1.0,
-        connect_timeout_s: 2.0,
-        poll_timeout_s: 0.02,
-        power_on: true,
-        power_timeout_s: 5.0,
-        backoff: Backoff::default(),
-        workspace: Workspace {
-            box_min: [-0.2, -0.6, 0.0],
-            box_max: [1.0, 0.6, 0.8],
-            band: Some(WorkspaceBand {
-                centre: [0.5, 0.0, 0.1],
-                min_radius: 0.2,
-                max_radius: 0.5,
-                min_height: -0.05,
-            }),
-        },
         limits: Limits {
             max_speed: 0.5,
             max_acceleration: 1.5,
@@ -52,6 +34,7 @@ fn config(ports: aod_hw_mocks::ur_mock::MockUrPorts, speed: f64, accel: f64) -> 
             translation: [0.0, 0.0, 0.05],
             rotation: [0.0, 0.0, 0.0],
         },
+        ..UrConfig::example()
     }
 }
 

@@ -3,7 +3,8 @@
 
 #![allow(clippy::unwrap_used, clippy::expect_used, clippy::panic)]
 
-use aod_hw_mocks::ur_mock::{Fault, MockUrConfig, MockedUrDriver};
+use aod::hardware::MockedUrDriver;
+use aod_hw_mocks::ur_mock::{Fault, MockUrConfig};
 use aod_stages::arm::{ArmError, SafetyStatus};
 use aod_stages::domain::{Action, Hemisphere};
 use aod_stages::stage::StopReason;

@@ -3,14 +3,15 @@
 //! transport (deterministic for a seed: every stage consumes its input in order).
 
 use crate::config::{PipelineConfig, RestartPolicy};
+use crate::context::{Handover, StageContext};
 use crate::inproc::Bus;
 use crate::ipc::{self, Ipc};
+use crate::launch::{Hardware, StageError, run_stage};
 use crate::monitor::{Monitor, Progress, Summary};
 use crate::msg::{ArmStateMsg, BeliefHeader, CommandMsg, DetectionMsg, HeartbeatMsg, StageId};
 use crate::port::{
     PortError, Receiver, Service, SliceReceiver, SliceSample, Transport, Waiter, Wake,
 };
-use crate::stages::{Hardware, StageError, run_stage};
 use std::path::Path;
 use std::process::{Child, Command, ExitStatus, Stdio};
 use std::time::{Duration, Instant};
@@ -142,7 +143,8 @@ pub fn run_in_process(
             let mut bus = bus.clone();
             let done = done_tx.clone();
             scope.spawn(move || {
-                let r = run_stage(stage, config, hardware, &mut bus);
+                let ctx = StageContext::standalone(stage);
+                let r = run_stage(stage, config, hardware, &ctx, &mut bus);
                 let _ = done.send((stage, r.err()));
             });
         }
@@ -233,9 +235,9 @@ pub struct Supervision {
     pub faults: Vec<crate::fault::Fault>,
 }
 
-/// The environment every stage process gets.
+/// What every stage process of a run is handed.
 struct ChildEnv {
-    faults: String,
+    handover: Handover,
     /// The run directory (fault log, estimator checkpoint), removed when the run ends.
     dir: std::path::PathBuf,
     log: std::path::PathBuf,
@@ -259,9 +261,7 @@ fn spawn(
     env: &ChildEnv,
 ) -> Result<Child, RunError> {
     let mut cmd = Command::new(exe);
-    cmd.env(crate::fault::ENV_FAULTS, &env.faults)
-        .env(crate::fault::ENV_FAULT_LOG, &env.log)
-        .env(crate::supervise::ENV_RUN_DIR, &env.dir);
+    env.handover.apply(&mut cmd);
     cmd.arg("stage")
         .arg(stage.name())
         .arg("--config")
@@ -269,8 +269,7 @@ fn spawn(
     if verbose > 0 {
         cmd.arg(format!("-{}", "v".repeat(usize::from(verbose))));
     }
-    cmd.env("AOD_SUPERVISOR_PID", std::process::id().to_string())
-        .stdin(Stdio::null())
+    cmd.stdin(Stdio::null())
         .stdout(Stdio::null())
         .stderr(Stdio::inherit())
         .spawn()
@@ -367,24 +366,25 @@ pub fn supervise_with(
     if let Err(e) = std::fs::create_dir_all(&dir) {
         warn!("cannot make the run directory {}: {e}", dir.display());
     }
+    let log = dir.join("faults.log");
     let env = ChildEnv {
-        faults: extra
-            .faults
-            .iter()
-            .map(|f| f.spec.as_str())
-            .collect::<Vec<_>>()
-            .join(";"),
-        log: dir.join("faults.log"),
+        handover: Handover {
+            faults: extra.faults.iter().map(|f| f.spec.clone()).collect(),
+            fault_log: Some(log.clone()),
+            run_dir: Some(dir.clone()),
+            supervisor_pid: i32::try_from(std::process::id()).ok(),
+        },
+        log,
         dir,
     };
-    let mut plan = crate::fault::of_config(config);
+    let mut plan = config.faults.clone();
     plan.extend(extra.faults.iter().cloned());
     let ipc_cfg = &config.file.ipc;
     match ipc::cleanup_dead_nodes(ipc_cfg) {
         Ok(n) if n > 0 => info!("removed the leftovers of {n} dead node(s)"),
         _ => {}
     }
-    crate::supervise::remove_services_hung_in_creation(ipc_cfg, Duration::from_millis(500));
+    crate::resume::remove_services_hung_in_creation(ipc_cfg, Duration::from_millis(500));
     let mut ipc = match Ipc::new(ipc_cfg, "aod-supervisor") {
         Ok(i) => i,
         Err(e) => {
@@ -482,7 +482,7 @@ pub fn supervise_with(
         Err(e) => warn!("cleaning up shared memory: {e}"),
     }
     monitor.faults.faults_injected = crate::fault::read_log(&env.log).len() as u64;
-    let (to_robot, twice) = crate::supervise::arm_log_figures(&env.dir);
+    let (to_robot, twice) = crate::resume::arm_log_figures(&env.dir);
     monitor.faults.commands_to_robot = to_robot;
     monitor.faults.commands_executed_twice = twice;
     let _ = std::fs::remove_dir_all(&env.dir);
@@ -592,7 +592,7 @@ fn watch<T: Transport>(
                     // The dead process's shared memory goes before its successor starts, and
                     // so do services it left half-created.
                     let n = ipc::cleanup_dead_nodes(&config.file.ipc).unwrap_or(0);
-                    let hung = crate::supervise::remove_services_hung_in_creation(
+                    let hung = crate::resume::remove_services_hung_in_creation(
                         &config.file.ipc,
                         Duration::from_millis(500),
                     );

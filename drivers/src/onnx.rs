@@ -1,6 +1,21 @@
-//! The `ort` session around a YOLO export.
+//! YOLO on ONNX Runtime: the `ort` session around an unmodified Ultralytics export (cargo
+//! feature `onnx`, on by default; the library is loaded at run time from the path the config
+//! or `ORT_DYLIB_PATH` names). Letterbox, decode and NMS are pure and live in
+//! `aod_stages::detect`.
+//!
+//! ```no_run
+//! use aod_drivers::onnx::YoloDetector;
+//! use aod_stages::detect::{DetectorConfig, FrameRef, PixelFormat};
+//! let config = DetectorConfig::new("models/lego_brick.onnx");
+//! let mut det = YoloDetector::load(&config)?;
+//! let rgb = vec![0u8; 640 * 480 * 3];
+//! let frame = FrameRef { width: 640, height: 480, stride: 640 * 3, format: PixelFormat::Rgb8, rgb: &rgb };
+//! let r = det.detect(&frame)?;
+//! println!("{} {:.3} {:?} {:?}", r.detected, r.confidence, r.bbox, r.timings);
+//! # Ok::<(), aod_stages::detect::DetectError>(())
+//! ```
 
-use super::{
+use aod_stages::detect::{
     DetectError, DetectionResult, DetectorConfig, FrameRef, Layout, Letterbox, parse_imgsz,
     parse_names, postprocess,
 };
@@ -175,14 +190,13 @@ impl YoloDetector {
         let output_name = output.name().to_string();
         let oshape = dims(output).unwrap_or_default();
         let classes = names.as_ref().map(Vec::len);
-        let (layout, boxes, nc) = super::decode::recognise(&oshape, classes).ok_or_else(|| {
-            DetectError::UnknownLayout {
+        let (layout, boxes, nc) = aod_stages::detect::decode::recognise(&oshape, classes)
+            .ok_or_else(|| DetectError::UnknownLayout {
                 path: model.clone(),
                 name: output_name.clone(),
                 shape: oshape.clone(),
                 classes,
-            }
-        })?;
+            })?;
         let names = names.unwrap_or_else(|| (0..nc).map(|i| format!("class{i}")).collect());
         let target = names
             .iter()
@@ -287,7 +301,7 @@ impl YoloDetector {
             &self.config,
         );
         let t3 = Instant::now();
-        result.timings = super::Timings {
+        result.timings = aod_stages::detect::Timings {
             pre: t1 - t0,
             infer: t2 - t1,
             post: t3 - t2,
@@ -302,21 +316,22 @@ impl YoloDetector {
 }
 
 /// The YOLO detector as the detect stage's `yolo` backend.
-impl crate::stage::detect::Detector for YoloDetector {
+impl aod_stages::stage::detect::Detector for YoloDetector {
     fn name(&self) -> &'static str {
         "yolo"
     }
 
     fn detect(
         &mut self,
-        frame: &crate::stage::detect::FrameView<'_>,
-    ) -> Result<crate::stage::detect::DetectorOutput, crate::stage::detect::DetectError> {
-        use crate::stage::detect::{DetectError as StageError, DetectorOutput};
+        frame: &aod_stages::stage::detect::FrameView<'_>,
+    ) -> Result<aod_stages::stage::detect::DetectorOutput, aod_stages::stage::detect::DetectError>
+    {
+        use aod_stages::stage::detect::{DetectError as StageError, DetectorOutput};
         let f = FrameRef {
             width: frame.geometry.width,
             height: frame.geometry.height,
             stride: frame.geometry.rgb_stride(),
-            format: super::PixelFormat::Rgb8,
+            format: aod_stages::detect::PixelFormat::Rgb8,
             rgb: frame.rgb,
         };
         let r = YoloDetector::detect(self, &f).map_err(|e| match e {
@@ -325,11 +340,11 @@ impl crate::stage::detect::Detector for YoloDetector {
         })?;
         Ok(DetectorOutput {
             outcome: if r.detected {
-                crate::sensor::Outcome::Detected {
+                aod_stages::sensor::Outcome::Detected {
                     confidence: f64::from(r.confidence),
                 }
             } else {
-                crate::sensor::Outcome::Missed
+                aod_stages::sensor::Outcome::Missed
             },
             bbox: r.bbox.unwrap_or([0.0; 4]),
         })

@@ -1,10 +1,13 @@
-//! Building each stage's logic from the configuration and running it on a transport.
+//! Launching a stage: its logic built from the configuration, run by the host on a
+//! transport.
 //!
-//! The hardware behind the arm and capture stages is supplied by the caller through
-//! [`Hardware`] (the CLI wires in `aod-hw-mocks` or the real drivers), so this crate depends
-//! on the stage logic only.
+//! The hardware behind the arm, capture and detect stages is supplied by the caller through
+//! [`Hardware`] (the CLI wires in `aod-hw-mocks` or `aod-drivers`), and the run's resources
+//! (run directory, fault injector) through [`StageContext`], so this crate depends on the
+//! stage logic only.
 
 use crate::config::{CaptureBackend, DetectBackend, HostConfig, PipelineConfig};
+use crate::context::StageContext;
 use crate::host::{self, Counters, HostTiming};
 use crate::msg::StageId;
 use crate::port::{PortError, Transport};
@@ -15,7 +18,6 @@ use aod_stages::stage::capture::{CaptureStage, FrameSource, SyntheticPattern};
 use aod_stages::stage::detect::{DetectStage, Oracle};
 use aod_stages::stage::plan::{PlanStage, StopRule};
 use nalgebra::Isometry3;
-use std::path::PathBuf;
 use std::time::Duration;
 
 /// Why a stage could not run.
@@ -39,7 +41,7 @@ pub enum StageError {
     },
 }
 
-/// What stands behind the arm and the camera.
+/// What stands behind the arm, the camera and the learned detector.
 pub trait Hardware {
     /// The arm driver, standing at `initial` when it is a mock.
     fn arm_driver(
@@ -49,11 +51,11 @@ pub trait Hardware {
     ) -> Result<Box<dyn ArmDriver>, String>;
     /// The camera, for backends this crate does not build itself.
     fn frame_source(&self, config: &PipelineConfig) -> Result<Box<dyn FrameSource>, String>;
-    /// Checks what only the hardware side can (its own config tables) before any stage
-    /// starts; the error names the field.
-    fn validate(&self, _config: &PipelineConfig) -> Result<(), String> {
-        Ok(())
-    }
+    /// The detector of the `yolo` backend (the oracle is pure and built here).
+    fn detector(
+        &self,
+        config: &PipelineConfig,
+    ) -> Result<Box<dyn aod_stages::stage::detect::Detector>, String>;
 }
 
 /// Default processing budget of each stage.
@@ -105,6 +107,7 @@ pub fn run_stage<T: Transport>(
     stage: StageId,
     config: &PipelineConfig,
     hardware: &dyn Hardware,
+    ctx: &StageContext,
     transport: &mut T,
 ) -> Result<Counters, StageError> {
     let build = |message: String| StageError::Build { stage, message };
@@ -115,8 +118,8 @@ pub fn run_stage<T: Transport>(
     let t = timing(config, stage);
     match stage {
         StageId::Arm => {
-            let run_dir = std::env::var_os(crate::supervise::ENV_RUN_DIR).map(PathBuf::from);
-            let resumed = run_dir.as_deref().and_then(crate::supervise::load_arm);
+            let run_dir = ctx.run_dir.as_deref();
+            let resumed = run_dir.and_then(crate::resume::load_arm);
             let initial = resumed.map_or_else(|| viewpoint_pose(&h, s.start, &hand_eye), |r| r.1);
             let driver = hardware.arm_driver(config, initial).map_err(build)?;
             let a = &config.file.arm;
@@ -126,10 +129,10 @@ pub fn run_stage<T: Transport>(
                 logic = logic.resume(seq);
             }
             if let Some(dir) = run_dir {
-                logic.on_accept(crate::supervise::arm_recorder(&dir));
+                logic.on_accept(crate::resume::arm_recorder(dir));
             }
             let poll = Duration::from_secs_f64(a.poll_ms / 1000.0);
-            host::run_arm(transport, logic, t, poll).map_err(port)
+            host::run_arm(transport, logic, t, &ctx.injector, poll).map_err(port)
         }
         StageId::Capture => {
             let source: Box<dyn FrameSource> = match config.file.capture.backend {
@@ -143,7 +146,7 @@ pub fn run_stage<T: Transport>(
                     hardware.frame_source(config).map_err(build)?
                 }
             };
-            host::run_capture(transport, CaptureStage::new(source), t).map_err(port)
+            host::run_capture(transport, CaptureStage::new(source), t, &ctx.injector).map_err(port)
         }
         StageId::Detect => {
             let detector: Box<dyn aod_stages::stage::detect::Detector> =
@@ -154,25 +157,17 @@ pub fn run_stage<T: Transport>(
                         hand_eye,
                         seed(config, stage),
                     )),
-                    DetectBackend::Yolo => {
-                        let d = config.file.detect.detector.as_ref().ok_or_else(|| {
-                            build("the yolo backend needs [detect.detector]".into())
-                        })?;
-                        Box::new(
-                            aod_stages::detect::YoloDetector::load(d)
-                                .map_err(|e| build(e.to_string()))?,
-                        )
-                    }
+                    DetectBackend::Yolo => hardware.detector(config).map_err(build)?,
                 };
-            host::run_detect(transport, DetectStage::new(detector, h, hand_eye), t).map_err(port)
+            let logic = DetectStage::new(detector, h, hand_eye);
+            host::run_detect(transport, logic, t, &ctx.injector).map_err(port)
         }
         StageId::Estimate => {
             let filter = ParticleFilter::from_scenario(&config.filter_config(), s)
                 .map_err(|e| build(e.to_string()))?;
-            let run_dir = std::env::var_os(crate::supervise::ENV_RUN_DIR).map(PathBuf::from);
             let logic =
-                crate::supervise::estimate_stage(filter, s.file.basis, h, run_dir.as_deref());
-            host::run_estimate(transport, logic, t).map_err(port)
+                crate::resume::estimate_stage(filter, s.file.basis, h, ctx.run_dir.as_deref());
+            host::run_estimate(transport, logic, t, &ctx.injector).map_err(port)
         }
         StageId::Plan => {
             let p = &config.file.plan;
@@ -189,7 +184,7 @@ pub fn run_stage<T: Transport>(
             };
             let logic = PlanStage::new(planner, h, s.file.basis, s.sensor.noise_variance, rule)
                 .with_revisit(p.revisit);
-            host::run_plan(transport, logic, h, hand_eye, t).map_err(port)
+            host::run_plan(transport, logic, h, hand_eye, t, &ctx.injector).map_err(port)
         }
     }
 }

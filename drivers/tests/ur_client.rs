@@ -3,15 +3,13 @@
 
 #![allow(clippy::unwrap_used, clippy::expect_used, clippy::panic)]
 
+use aod_drivers::ur::Dashboard;
+use aod_drivers::ur::UrDriver;
 use aod_hw_mocks::ur_mock::{Fault, MockUrConfig, MockUrController, MockUrHandle, MockUrPorts};
 use aod_stages::arm::{ArmDriver, ArmError, ArmStatus, SafetyStatus, TcpPose};
-use aod_stages::pose::{HandEye, pose_distance};
-use aod_stages::ur::dashboard::Dashboard;
+use aod_stages::pose::pose_distance;
 use aod_stages::ur::urscript::parse_move;
-use aod_stages::ur::{
-    Backoff, Limits, MoveKind, RobotMode, Tolerances, UrConfig, UrDriver, UrPorts, Workspace,
-    WorkspaceBand,
-};
+use aod_stages::ur::{Backoff, Limits, MoveKind, RobotMode, Tolerances, UrConfig, UrPorts};
 use std::net::SocketAddr;
 use std::sync::mpsc;
 use std::time::Duration;
@@ -49,16 +47,13 @@ fn mock(powered: bool) -> MockUrHandle {
 
 fn config(ports: MockUrPorts) -> UrConfig {
     UrConfig {
-        host: "127.0.0.1".into(),
         ports: UrPorts {
             dashboard: ports.dashboard,
             secondary: ports.secondary,
             rtde: ports.rtde,
         },
-        rtde_frequency: 250.0,
         acceleration: 1.0,
         speed: 0.5,
-        move_kind: MoveKind::Movel,
         tolerances: Tolerances {
             position_m: 1e-4,
             angle_rad: 1e-3,
@@ -67,29 +62,15 @@ fn config(ports: MockUrPorts) -> UrConfig {
             samples: 3,
         },
         stale_timeout_s: 1.0,
-        connect_timeout_s: 2.0,
-        poll_timeout_s: 0.02,
-        power_on: true,
-        power_timeout_s: 5.0,
         backoff: Backoff {
             initial_s: 0.05,
             max_s: 0.2,
-        },
-        workspace: Workspace {
-            box_min: [-0.2, -0.6, 0.0],
-            box_max: [1.0, 0.6, 0.8],
-            band: Some(WorkspaceBand {
-                centre: [0.5, 0.0, 0.1],
-                min_radius: 0.2,
-                max_radius: 0.5,
-                min_height: -0.05,
-            }),
         },
         limits: Limits {
             max_speed: 0.5,
             max_acceleration: 1.5,
         },
-        hand_eye: HandEye::default(),
+        ..UrConfig::example()
     }
 }
 

@@ -1,0 +1,167 @@
+//! The supervisor-to-stage contract: what `aod run` hands every stage process it starts, in
+//! one place.
+//!
+//! The supervisor writes a [`Handover`] into the child's environment ([`Handover::apply`]); the
+//! child reads it back once ([`Handover::from_env`], the only reader of these variables) and
+//! builds its [`StageContext`]: the run directory (checkpoint, arm log), the supervisor's pid
+//! (the stage stops when it goes away) and the fault injector. The context is then passed to
+//! the host; nothing below reaches for the environment or a global.
+//!
+//! ```
+//! use aod_pipeline::context::{Handover, StageContext};
+//! use aod_pipeline::msg::StageId;
+//! let ctx = StageContext::standalone(StageId::Plan);
+//! assert!(ctx.run_dir.is_none() && ctx.injector.is_empty());
+//! let h = Handover::default();
+//! assert!(h.faults.is_empty());
+//! ```
+
+use crate::config::{IpcConfig, PipelineConfig};
+use crate::fault::{Fault, FaultError, Injector, parse_all};
+use crate::msg::StageId;
+use std::path::PathBuf;
+use std::process::Command;
+
+/// Extra fault specs, `;`-separated.
+const FAULTS: &str = "AOD_FAULTS";
+/// The run's fault log.
+const FAULT_LOG: &str = "AOD_FAULT_LOG";
+/// The run directory.
+const RUN_DIR: &str = "AOD_RUN_DIR";
+/// The supervisor's pid.
+const SUPERVISOR_PID: &str = "AOD_SUPERVISOR_PID";
+/// Replaces `ipc.root` (tests and parallel runs isolate their domains with it).
+const IPC_ROOT: &str = "AOD_IPC_ROOT";
+/// Replaces `ipc.prefix`.
+const IPC_PREFIX: &str = "AOD_IPC_PREFIX";
+
+/// What the supervisor hands a stage process.
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct Handover {
+    /// Faults on top of the config's `[[faults]]` (`aod run --fault`).
+    pub faults: Vec<String>,
+    /// The run's fault log.
+    pub fault_log: Option<PathBuf>,
+    /// The run directory (estimator checkpoint, arm log), made and removed by the supervisor.
+    pub run_dir: Option<PathBuf>,
+    /// The supervisor's pid.
+    pub supervisor_pid: Option<i32>,
+}
+
+impl Handover {
+    /// Writes the handover into a child's environment.
+    pub fn apply(&self, cmd: &mut Command) {
+        cmd.env(FAULTS, self.faults.join(";"));
+        if let Some(p) = &self.fault_log {
+            cmd.env(FAULT_LOG, p);
+        }
+        if let Some(p) = &self.run_dir {
+            cmd.env(RUN_DIR, p);
+        }
+        if let Some(p) = self.supervisor_pid {
+            cmd.env(SUPERVISOR_PID, p.to_string());
+        }
+    }
+
+    /// Reads what the supervisor handed this process (nothing, when started alone).
+    pub fn from_env() -> Self {
+        let path = |k: &str| {
+            std::env::var_os(k)
+                .filter(|v| !v.is_empty())
+                .map(PathBuf::from)
+        };
+        Handover {
+            faults: std::env::var(FAULTS)
+                .map(|v| {
+                    v.split(';')
+                        .filter(|s| !s.trim().is_empty())
+                        .map(str::to_string)
+                        .collect()
+                })
+                .unwrap_or_default(),
+            fault_log: path(FAULT_LOG),
+            run_dir: path(RUN_DIR),
+            supervisor_pid: std::env::var(SUPERVISOR_PID)
+                .ok()
+                .and_then(|p| p.parse().ok()),
+        }
+    }
+}
+
+/// Applies `AOD_IPC_ROOT` and `AOD_IPC_PREFIX` to a loaded config (how tests and parallel
+/// runs give every process of a run its own iceoryx2 domain).
+pub fn ipc_overrides_from_env(ipc: &mut IpcConfig) {
+    if let Some(root) = std::env::var_os(IPC_ROOT) {
+        ipc.root = PathBuf::from(root);
+    }
+    if let Ok(prefix) = std::env::var(IPC_PREFIX) {
+        ipc.prefix = prefix;
+    }
+}
+
+/// What a stage process runs with besides its config.
+#[derive(Debug)]
+pub struct StageContext {
+    /// The run directory (estimator checkpoint, arm log), when supervised.
+    pub run_dir: Option<PathBuf>,
+    /// The supervisor's pid, when supervised.
+    pub supervisor_pid: Option<i32>,
+    /// The stage's fault injector (empty: no faults).
+    pub injector: Injector,
+}
+
+impl StageContext {
+    /// A stage that runs alone: no run directory, no supervisor, no faults.
+    pub fn standalone(stage: StageId) -> Self {
+        StageContext {
+            run_dir: None,
+            supervisor_pid: None,
+            injector: Injector::none(stage),
+        }
+    }
+
+    /// The context of `stage` from the supervisor's handover: the config's parsed
+    /// `[[faults]]` plus the handed-over specs.
+    pub fn new(
+        stage: StageId,
+        config: &PipelineConfig,
+        handover: &Handover,
+    ) -> Result<Self, FaultError> {
+        let mut faults: Vec<Fault> = config.faults.clone();
+        faults.extend(parse_all(handover.faults.iter().map(String::as_str))?);
+        Ok(StageContext {
+            run_dir: handover.run_dir.clone(),
+            supervisor_pid: handover.supervisor_pid,
+            injector: Injector::new(stage, faults, config.file.seed, handover.fault_log.clone()),
+        })
+    }
+}
+
+#[cfg(test)]
+#[allow(clippy::unwrap_used, clippy::expect_used, clippy::panic)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_handover_survives_the_environment_of_a_child() {
+        let h = Handover {
+            faults: vec!["crash:plan@step=2".into(), "delay:detect=1ms".into()],
+            fault_log: Some("/tmp/log".into()),
+            run_dir: Some("/tmp/run".into()),
+            supervisor_pid: Some(42),
+        };
+        let mut cmd = Command::new("env");
+        h.apply(&mut cmd);
+        let envs: Vec<(String, String)> = cmd
+            .get_envs()
+            .filter_map(|(k, v)| Some((k.to_str()?.to_string(), v?.to_str()?.to_string())))
+            .collect();
+        let get = |k: &str| envs.iter().find(|(n, _)| n == k).map(|(_, v)| v.clone());
+        assert_eq!(
+            get(FAULTS).as_deref(),
+            Some("crash:plan@step=2;delay:detect=1ms")
+        );
+        assert_eq!(get(RUN_DIR).as_deref(), Some("/tmp/run"));
+        assert_eq!(get(SUPERVISOR_PID).as_deref(), Some("42"));
+    }
+}

@@ -1,0 +1,327 @@
+//! The hardware behind a pipeline config: the CLI's wiring of `aod-drivers` (the real UR
+//! client, YOLO on ONNX Runtime, RealSense, recordings) and `aod-hw-mocks` (renderer, mock UR
+//! controller, kinematic arm) into the pipeline, which knows no hardware.
+//!
+//! Each backend owns its typed table; the pipeline config carries the tables as written, and
+//! [`HardwareConfig::from_pipeline`] parses and checks every one of them before any stage
+//! starts, naming the file and the field:
+//!
+//! | table | type | owner |
+//! |---|---|---|
+//! | `[arm.ur]` | [`UrConfig`] | `aod_stages::ur` (the client is `aod_drivers::ur`) |
+//! | `[arm.mock_ur]` | [`MockUrConfig`] | `aod_hw_mocks::ur_mock` |
+//! | `[capture.realsense]` | [`RealSenseConfig`] | `aod_drivers::realsense` |
+//! | `[detect.detector]` | [`DetectorConfig`] | `aod_stages::detect` (the session is `aod_drivers::onnx`) |
+
+use aod_drivers::realsense::RealSenseConfig;
+use aod_drivers::ur::UrDriver;
+use aod_hw_mocks::ur_mock::{Fault, MockUrConfig, MockUrController, MockUrHandle};
+use aod_pipeline::config::{ArmBackend, CaptureBackend, DetectBackend, PipelineConfig};
+use aod_pipeline::fault::RobotFaults;
+use aod_pipeline::launch::Hardware;
+use aod_stages::arm::{ArmDriver, ArmError, ArmStatus, TcpPose};
+use aod_stages::config_file::{FieldError, FileError};
+use aod_stages::detect::DetectorConfig;
+use aod_stages::stage::capture::FrameSource;
+use aod_stages::stage::detect::Detector;
+use aod_stages::ur::{UrConfig, UrPorts};
+use serde::de::DeserializeOwned;
+use std::path::Path;
+use std::sync::Arc;
+use std::time::Duration;
+
+/// Every hardware table of a config, parsed and checked.
+#[derive(Debug, Clone, Default)]
+pub struct HardwareConfig {
+    /// `[arm.ur]`: the UR client (`arm.backend = "ur"`).
+    pub ur: Option<UrConfig>,
+    /// `[arm.mock_ur]`: an in-process mock controller in place of the robot.
+    pub mock_ur: Option<MockUrConfig>,
+    /// `[capture.realsense]` (defaults when absent).
+    pub realsense: RealSenseConfig,
+    /// `[detect.detector]`: the YOLO model (`detect.backend = "yolo"`), paths resolved.
+    pub detector: Option<DetectorConfig>,
+}
+
+/// Parses one table into its backend's type; errors name the file and `field`.
+fn table<T: DeserializeOwned>(
+    file: &str,
+    field: &str,
+    t: Option<&toml::Table>,
+) -> Result<Option<T>, FileError> {
+    t.map(|t| {
+        toml::Value::Table(t.clone())
+            .try_into::<T>()
+            .map_err(|e| FileError::invalid(file, field, e.to_string().trim_end()))
+    })
+    .transpose()
+}
+
+fn needs(file: &str, field: &str, what: &str) -> FileError {
+    FieldError::new(field, format!("the {what} backend needs a [{field}] table")).in_file(file)
+}
+
+impl HardwareConfig {
+    /// Parses and checks the hardware tables of a loaded config.
+    pub fn from_pipeline(config: &PipelineConfig) -> Result<Self, FileError> {
+        let file = config.path.display().to_string();
+        let f = &config.file;
+        let base = config.path.parent().unwrap_or(Path::new("."));
+        let ur: Option<UrConfig> = table(&file, "arm.ur", f.arm.ur.as_ref())?;
+        if let Some(u) = &ur {
+            u.validate()
+                .map_err(|m| FieldError::new("arm.ur", m).in_file(&file))?;
+        }
+        if f.arm.backend == ArmBackend::Ur && ur.is_none() {
+            return Err(needs(&file, "arm.ur", "ur"));
+        }
+        let mock_ur = table(&file, "arm.mock_ur", f.arm.mock_ur.as_ref())?;
+        let realsense: RealSenseConfig =
+            table(&file, "capture.realsense", f.capture.realsense.as_ref())?.unwrap_or_default();
+        realsense
+            .validate()
+            .map_err(|e| e.within("capture.realsense").in_file(&file))?;
+        let mut detector: Option<DetectorConfig> =
+            table(&file, "detect.detector", f.detect.detector.as_ref())?;
+        if let Some(d) = &mut detector {
+            d.validate()
+                .map_err(|e| FieldError::new("detect.detector", e.to_string()).in_file(&file))?;
+            d.resolve_paths(base);
+        }
+        if f.detect.backend == DetectBackend::Yolo && detector.is_none() {
+            return Err(needs(&file, "detect.detector", "yolo"));
+        }
+        Ok(HardwareConfig {
+            ur,
+            mock_ur,
+            realsense,
+            detector,
+        })
+    }
+}
+
+/// The hardware of a config: the real drivers or the mocks its tables name, with the robot
+/// faults of the stage's fault plan handed to the mock controller.
+pub struct ConfiguredHardware {
+    tables: HardwareConfig,
+    robot_faults: Option<Arc<RobotFaults>>,
+}
+
+impl ConfiguredHardware {
+    /// The hardware of `config` (its tables parsed and checked).
+    pub fn new(config: &PipelineConfig) -> Result<Self, FileError> {
+        Ok(ConfiguredHardware {
+            tables: HardwareConfig::from_pipeline(config)?,
+            robot_faults: None,
+        })
+    }
+
+    /// Injects the fault plan's robot faults (`protective-stop:arm@step=N`,
+    /// `disconnect:arm@step=N`) into an in-process mock controller.
+    pub fn with_robot_faults(mut self, faults: Arc<RobotFaults>) -> Self {
+        self.robot_faults = Some(faults);
+        self
+    }
+
+    /// The parsed tables.
+    pub fn tables(&self) -> &HardwareConfig {
+        &self.tables
+    }
+}
+
+impl Hardware for ConfiguredHardware {
+    fn arm_driver(
+        &self,
+        config: &PipelineConfig,
+        initial: TcpPose,
+    ) -> Result<Box<dyn ArmDriver>, String> {
+        let a = &config.file.arm;
+        match a.backend {
+            ArmBackend::Kinematic => Ok(Box::new(aod_hw_mocks::kinematic_arm::KinematicArm::new(
+                initial,
+                Duration::from_secs_f64(a.move_time_ms / 1000.0),
+                aod_hw_mocks::kinematic_arm::MonotonicClock::new(),
+            ))),
+            ArmBackend::Ur => {
+                let ur = self
+                    .tables
+                    .ur
+                    .as_ref()
+                    .ok_or("the ur backend needs [arm.ur]")?;
+                match &self.tables.mock_ur {
+                    Some(mock) => MockedUrDriver::spawn(mock, ur, Some(initial))
+                        .map(|d| {
+                            Box::new(FaultyMockUr {
+                                driver: d,
+                                faults: self.robot_faults.clone(),
+                            }) as Box<dyn ArmDriver>
+                        })
+                        .map_err(|e| format!("[arm.mock_ur]: {e}")),
+                    None => UrDriver::connect(ur)
+                        .map(|d| Box::new(d) as Box<dyn ArmDriver>)
+                        .map_err(|e| format!("{}: {e}", ur.host)),
+                }
+            }
+        }
+    }
+
+    fn frame_source(&self, config: &PipelineConfig) -> Result<Box<dyn FrameSource>, String> {
+        let c = &config.file.capture;
+        match c.backend {
+            CaptureBackend::Synthetic => {
+                Ok(Box::new(aod_stages::stage::capture::SyntheticPattern::new(
+                    config.frame_geometry().ok_or("invalid frame geometry")?,
+                )))
+            }
+            CaptureBackend::Render => {
+                let path = c
+                    .scene
+                    .as_ref()
+                    .ok_or("the render backend needs capture.scene")?;
+                let scene =
+                    aod_hw_mocks::render::SceneConfig::load(path).map_err(|e| e.to_string())?;
+                let resolution = aod_hw_mocks::render::Resolution {
+                    width: c.width,
+                    height: c.height,
+                };
+                aod_hw_mocks::render::SyntheticCamera::new(
+                    &scene,
+                    resolution,
+                    nalgebra::Isometry3::identity(),
+                )
+                .map(|cam| Box::new(cam) as Box<dyn FrameSource>)
+                .map_err(|e| format!("{}: {e}", path.display()))
+            }
+            CaptureBackend::Replay => {
+                let dir = c
+                    .replay
+                    .as_ref()
+                    .ok_or("the replay backend needs capture.replay")?;
+                aod_drivers::recording::ReplaySource::open(dir)
+                    .map(|r| Box::new(r) as Box<dyn FrameSource>)
+                    .map_err(|e| format!("{}: {e}", dir.display()))
+            }
+            CaptureBackend::Realsense => realsense(c.width, c.height, &self.tables.realsense),
+        }
+    }
+
+    fn detector(&self, _config: &PipelineConfig) -> Result<Box<dyn Detector>, String> {
+        let d = self
+            .tables
+            .detector
+            .as_ref()
+            .ok_or("the yolo backend needs [detect.detector]")?;
+        aod_drivers::onnx::YoloDetector::load(d)
+            .map(|d| Box::new(d) as Box<dyn Detector>)
+            .map_err(|e| e.to_string())
+    }
+}
+
+#[cfg(feature = "realsense")]
+fn realsense(
+    width: u32,
+    height: u32,
+    table: &RealSenseConfig,
+) -> Result<Box<dyn FrameSource>, String> {
+    aod_drivers::realsense::RealSenseCamera::open(width, height, table)
+        .map(|cam| Box::new(cam) as Box<dyn FrameSource>)
+        .map_err(|e| e.to_string())
+}
+
+#[cfg(not(feature = "realsense"))]
+fn realsense(
+    _width: u32,
+    _height: u32,
+    _table: &RealSenseConfig,
+) -> Result<Box<dyn FrameSource>, String> {
+    Err(
+        "capture backend `realsense`: this aod was built without the `realsense` feature \
+         (cargo build --release --features realsense)"
+            .into(),
+    )
+}
+
+/// The in-process mock UR with the fault plan's robot faults injected into the controller
+/// right after the step's move is sent.
+struct FaultyMockUr {
+    driver: MockedUrDriver,
+    faults: Option<Arc<RobotFaults>>,
+}
+
+impl ArmDriver for FaultyMockUr {
+    fn move_to(&mut self, target: &TcpPose, seq: u64) -> Result<(), ArmError> {
+        self.driver.move_to(target, seq)?;
+        if let Some(f) = &self.faults {
+            let due = f.take();
+            if due.protective_stop {
+                self.driver.mock().inject(Fault::ProtectiveStop);
+            }
+            if due.disconnect {
+                self.driver.mock().inject(Fault::DropConnections);
+            }
+        }
+        Ok(())
+    }
+
+    fn poll(&mut self) -> Result<ArmStatus, ArmError> {
+        self.driver.poll()
+    }
+}
+
+/// The real UR client connected over loopback to a mock controller it owns; the mock lives as
+/// long as the driver (what the arm stage uses for `[arm.mock_ur]`: no robot).
+pub struct MockedUrDriver {
+    driver: UrDriver,
+    mock: MockUrHandle,
+}
+
+impl MockedUrDriver {
+    /// Starts the mock (at `initial` when given, else at its configured pose) and connects
+    /// the client to it: `ur.host` and `ur.ports` are replaced by the mock's address.
+    pub fn spawn(
+        mock: &MockUrConfig,
+        ur: &UrConfig,
+        initial: Option<TcpPose>,
+    ) -> Result<Self, ArmError> {
+        let mut mock_cfg = mock.clone();
+        if let Some(p) = initial {
+            mock_cfg.initial_pose = p.0;
+        }
+        let handle = MockUrController::spawn(mock_cfg).map_err(|e| {
+            ArmError::Disconnected(format!("cannot start the mock UR controller: {e}"))
+        })?;
+        let p = handle.ports();
+        let mut ur = ur.clone();
+        ur.host = mock.bind.to_string();
+        ur.ports = UrPorts {
+            dashboard: p.dashboard,
+            secondary: p.secondary,
+            rtde: p.rtde,
+        };
+        let driver = UrDriver::connect(&ur)?;
+        Ok(MockedUrDriver {
+            driver,
+            mock: handle,
+        })
+    }
+
+    /// The mock controller (to inject faults or read what it received).
+    pub fn mock(&self) -> &MockUrHandle {
+        &self.mock
+    }
+
+    /// The client.
+    pub fn driver(&self) -> &UrDriver {
+        &self.driver
+    }
+}
+
+impl ArmDriver for MockedUrDriver {
+    fn move_to(&mut self, target: &TcpPose, seq: u64) -> Result<(), ArmError> {
+        self.driver.move_to(target, seq)
+    }
+
+    fn poll(&mut self) -> Result<ArmStatus, ArmError> {
+        self.driver.poll()
+    }
+}
