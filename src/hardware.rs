@@ -11,7 +11,7 @@
 //! | `[arm.ur]` | [`UrConfig`] | `aod_stages::ur` (the client is `aod_drivers::ur`) |
 //! | `[arm.mock_ur]` | [`MockUrConfig`] | `aod_hw_mocks::ur_mock` |
 //! | `[capture.realsense]` | [`RealSenseConfig`] | `aod_drivers::realsense` |
-//! | `[detect.detector]` | [`DetectorConfig`] | `aod_stages::detect` (the session is `aod_drivers::onnx`) |
+//! | `[detect.detector]` | [`DetectorConfig`] | `aod_stages::yolo` (the session is `aod_drivers::onnx`) |
 
 use aod_drivers::realsense::RealSenseConfig;
 use aod_drivers::ur::UrDriver;
@@ -19,12 +19,13 @@ use aod_hw_mocks::ur_mock::{Fault, MockUrConfig, MockUrController, MockUrHandle}
 use aod_pipeline::config::{ArmBackend, CaptureBackend, DetectBackend, PipelineConfig};
 use aod_pipeline::fault::RobotFaults;
 use aod_pipeline::launch::Hardware;
-use aod_stages::arm::{ArmDriver, ArmError, ArmStatus, TcpPose};
 use aod_stages::config_file::{FieldError, FileError};
-use aod_stages::detect::DetectorConfig;
+use aod_stages::pose::TcpPose;
+use aod_stages::robot::{ArmDriver, ArmError, ArmStatus};
 use aod_stages::stage::capture::FrameSource;
 use aod_stages::stage::detect::Detector;
 use aod_stages::ur::{UrConfig, UrPorts};
+use aod_stages::yolo::DetectorConfig;
 use serde::de::DeserializeOwned;
 use std::path::Path;
 use std::sync::Arc;

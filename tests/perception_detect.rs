@@ -4,7 +4,7 @@
 #![allow(clippy::unwrap_used, clippy::expect_used, clippy::panic)]
 
 use aod_drivers::onnx::YoloDetector;
-use aod_stages::detect::{DetectError, DetectorConfig, FrameRef, Layout, PixelFormat};
+use aod_stages::yolo::{DetectError, DetectorConfig, FrameRef, Layout, PixelFormat};
 use std::path::{Path, PathBuf};
 
 fn root() -> PathBuf {

@@ -7,9 +7,9 @@
 use aod_drivers::onnx::YoloDetector;
 use aod_drivers::recording::{ReplayReader, ReplaySource};
 use aod_hw_mocks::render::{Renderer, Resolution, SceneConfig, look_at_brick};
-use aod_stages::arm::TcpPose;
-use aod_stages::detect::{DetectorConfig, FrameRef, Layout, PixelFormat};
+use aod_stages::pose::TcpPose;
 use aod_stages::stage::capture::FrameSource;
+use aod_stages::yolo::{DetectorConfig, FrameRef, Layout, PixelFormat};
 use std::path::PathBuf;
 use std::process::Command;
 use std::time::Duration;

@@ -4,7 +4,7 @@
 #![allow(clippy::unwrap_used, clippy::expect_used, clippy::panic)]
 
 use aod_drivers::onnx::YoloDetector;
-use aod_stages::detect::{DetectError, DetectorConfig};
+use aod_stages::yolo::{DetectError, DetectorConfig};
 
 #[test]
 fn a_file_that_is_not_the_runtime_is_an_error() {

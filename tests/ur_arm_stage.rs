@@ -5,8 +5,8 @@
 
 use aod::hardware::MockedUrDriver;
 use aod_hw_mocks::ur_mock::{Fault, MockUrConfig};
-use aod_stages::arm::{ArmError, SafetyStatus};
 use aod_stages::domain::{Action, Hemisphere};
+use aod_stages::robot::{ArmError, SafetyStatus};
 use aod_stages::stage::StopReason;
 use aod_stages::stage::arm::{ArmStage, CommandOutcome, Workspace, viewpoint_pose};
 use aod_stages::ur::{UrConfig, WorkspaceBand};
@@ -54,7 +54,7 @@ fn ur_config(h: &Hemisphere) -> UrConfig {
     cfg
 }
 
-fn poll_until_settled(stage: &mut ArmStage) -> aod_stages::arm::ArmStatus {
+fn poll_until_settled(stage: &mut ArmStage) -> aod_stages::robot::ArmStatus {
     for _ in 0..3000 {
         if let Some(s) = stage.poll().unwrap() {
             return s;
@@ -125,7 +125,7 @@ fn arm_stage_reports_a_protective_stop_from_the_controller() {
         )
         .unwrap();
         // Reach the mock before the stage owns the driver.
-        use aod_stages::arm::ArmDriver;
+        use aod_stages::robot::ArmDriver;
         for _ in 0..500 {
             if driver.poll().is_ok() {
                 break;

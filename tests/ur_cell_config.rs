@@ -4,9 +4,9 @@
 
 #![allow(clippy::unwrap_used, clippy::expect_used, clippy::panic)]
 
-use aod_stages::arm::ArmError;
 use aod_stages::domain::Hemisphere;
 use aod_stages::pose::{camera_pose, tcp_pose};
+use aod_stages::robot::ArmError;
 use aod_stages::ur::{CommandGate, UrConfig};
 use nalgebra::Vector3;
 use std::path::Path;

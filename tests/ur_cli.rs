@@ -3,7 +3,8 @@
 #![allow(clippy::unwrap_used, clippy::expect_used, clippy::panic)]
 
 use aod_drivers::ur::UrDriver;
-use aod_stages::arm::{ArmDriver, TcpPose};
+use aod_stages::pose::TcpPose;
+use aod_stages::robot::ArmDriver;
 use aod_stages::ur::UrConfig;
 use std::io::{BufRead, BufReader};
 use std::process::{Child, Command, Stdio};
@@ -163,7 +164,7 @@ fn check_reports_robot_camera_and_model() {
     // A model file: `aod check` says what the detector's loader says about it.
     let model = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("models/test/v8_const.onnx");
     let loads =
-        aod_drivers::onnx::YoloDetector::load(&aod_stages::detect::DetectorConfig::new(&model))
+        aod_drivers::onnx::YoloDetector::load(&aod_stages::yolo::DetectorConfig::new(&model))
             .is_ok();
     let with_model = ok.replace(
         "backend = \"oracle\"",

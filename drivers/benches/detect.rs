@@ -4,8 +4,8 @@
 //! `ORT_DYLIB_PATH=$PWD/.cache/onnxruntime/libonnxruntime.so cargo bench -p aod-stages --bench detect`
 
 use aod_drivers::onnx::YoloDetector;
-use aod_stages::detect::decode::{Layout, decode, nms};
-use aod_stages::detect::{DetectorConfig, FrameRef, Letterbox, PixelFormat};
+use aod_stages::yolo::decode::{Layout, decode, nms};
+use aod_stages::yolo::{DetectorConfig, FrameRef, Letterbox, PixelFormat};
 use criterion::{Criterion, criterion_group, criterion_main};
 use std::hint::black_box;
 use std::path::Path;

@@ -4,7 +4,7 @@
 //! `aod-stages` declares, so the stage logic never sees a socket or a dynamic library:
 //!
 //! - [`ur`]: the UR e-Series client over TCP (dashboard, URScript, RTDE), an
-//!   [`ArmDriver`](aod_stages::arm::ArmDriver);
+//!   [`ArmDriver`](aod_stages::robot::ArmDriver);
 //! - [`onnx`] (feature `onnx`, default): YOLO on ONNX Runtime, a
 //!   [`Detector`](aod_stages::stage::detect::Detector);
 //! - [`realsense`]: the RealSense camera (the camera behind feature `realsense`), a

@@ -1,21 +1,21 @@
 //! YOLO on ONNX Runtime: the `ort` session around an unmodified Ultralytics export (cargo
 //! feature `onnx`, on by default; the library is loaded at run time from the path the config
 //! or `ORT_DYLIB_PATH` names). Letterbox, decode and NMS are pure and live in
-//! `aod_stages::detect`.
+//! `aod_stages::yolo`.
 //!
 //! ```no_run
 //! use aod_drivers::onnx::YoloDetector;
-//! use aod_stages::detect::{DetectorConfig, FrameRef, PixelFormat};
+//! use aod_stages::yolo::{DetectorConfig, FrameRef, PixelFormat};
 //! let config = DetectorConfig::new("models/lego_brick.onnx");
 //! let mut det = YoloDetector::load(&config)?;
 //! let rgb = vec![0u8; 640 * 480 * 3];
 //! let frame = FrameRef { width: 640, height: 480, stride: 640 * 3, format: PixelFormat::Rgb8, rgb: &rgb };
 //! let r = det.detect(&frame)?;
 //! println!("{} {:.3} {:?} {:?}", r.detected, r.confidence, r.bbox, r.timings);
-//! # Ok::<(), aod_stages::detect::DetectError>(())
+//! # Ok::<(), aod_stages::yolo::DetectError>(())
 //! ```
 
-use aod_stages::detect::{
+use aod_stages::yolo::{
     DetectError, DetectionResult, DetectorConfig, FrameRef, Layout, Letterbox, parse_imgsz,
     parse_names, postprocess,
 };
@@ -190,7 +190,7 @@ impl YoloDetector {
         let output_name = output.name().to_string();
         let oshape = dims(output).unwrap_or_default();
         let classes = names.as_ref().map(Vec::len);
-        let (layout, boxes, nc) = aod_stages::detect::decode::recognise(&oshape, classes)
+        let (layout, boxes, nc) = aod_stages::yolo::decode::recognise(&oshape, classes)
             .ok_or_else(|| DetectError::UnknownLayout {
                 path: model.clone(),
                 name: output_name.clone(),
@@ -301,7 +301,7 @@ impl YoloDetector {
             &self.config,
         );
         let t3 = Instant::now();
-        result.timings = aod_stages::detect::Timings {
+        result.timings = aod_stages::yolo::Timings {
             pre: t1 - t0,
             infer: t2 - t1,
             post: t3 - t2,
@@ -331,7 +331,7 @@ impl aod_stages::stage::detect::Detector for YoloDetector {
             width: frame.geometry.width,
             height: frame.geometry.height,
             stride: frame.geometry.rgb_stride(),
-            format: aod_stages::detect::PixelFormat::Rgb8,
+            format: aod_stages::yolo::PixelFormat::Rgb8,
             rgb: frame.rgb,
         };
         let r = YoloDetector::detect(self, &f).map_err(|e| match e {

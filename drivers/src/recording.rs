@@ -12,7 +12,7 @@
 //! Indices start at 0 and have no gaps. The reader checks every header against the first
 //! (same geometry) and every payload's length against its header.
 
-use aod_stages::arm::TcpPose;
+use aod_stages::pose::TcpPose;
 use aod_stages::stage::capture::{CaptureError, FrameGeometry, FrameSource, Intrinsics};
 use serde::{Deserialize, Serialize};
 use std::path::{Path, PathBuf};

@@ -6,8 +6,9 @@
 use aod_drivers::ur::Dashboard;
 use aod_drivers::ur::UrDriver;
 use aod_hw_mocks::ur_mock::{Fault, MockUrConfig, MockUrController, MockUrHandle, MockUrPorts};
-use aod_stages::arm::{ArmDriver, ArmError, ArmStatus, SafetyStatus, TcpPose};
+use aod_stages::pose::TcpPose;
 use aod_stages::pose::pose_distance;
+use aod_stages::robot::{ArmDriver, ArmError, ArmStatus, SafetyStatus};
 use aod_stages::ur::urscript::parse_move;
 use aod_stages::ur::{Backoff, Limits, MoveKind, RobotMode, Tolerances, UrConfig, UrPorts};
 use std::net::SocketAddr;

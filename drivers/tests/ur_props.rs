@@ -5,9 +5,10 @@
 
 use aod_drivers::ur::UrDriver;
 use aod_hw_mocks::ur_mock::{MockUrConfig, MockUrController};
-use aod_stages::arm::{ArmDriver, TcpPose};
 use aod_stages::domain::{Cell, Hemisphere};
+use aod_stages::pose::TcpPose;
 use aod_stages::pose::{HandEye, camera_pose, tcp_pose};
+use aod_stages::robot::ArmDriver;
 use aod_stages::ur::urscript::parse_move;
 use aod_stages::ur::{Limits, Tolerances, UrConfig, UrPorts};
 use nalgebra::Vector3;

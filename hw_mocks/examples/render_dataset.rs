@@ -9,7 +9,7 @@
 //! Writes `OUT_DIR/images.u8` (COUNT×SIZE×SIZE×3 bytes, RGB) and `OUT_DIR/labels.csv`.
 
 use aod_hw_mocks::render::{ObstacleConfig, Renderer, Resolution, SceneConfig, look_at};
-use aod_stages::detect::Letterbox;
+use aod_stages::yolo::Letterbox;
 use nalgebra::{Point3, Vector3};
 use rand::{Rng, SeedableRng};
 use rand_pcg::Pcg64Mcg;

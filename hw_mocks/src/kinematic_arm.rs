@@ -2,7 +2,8 @@
 //! straight line, never faults, and reports through the same [`ArmDriver`] interface as the
 //! UR client. Time comes from a [`Clock`], so tests drive it with a [`ManualClock`].
 
-use aod_stages::arm::{ArmDriver, ArmError, ArmStatus, SafetyStatus, TcpPose};
+use aod_stages::pose::TcpPose;
+use aod_stages::robot::{ArmDriver, ArmError, ArmStatus, SafetyStatus};
 use std::sync::Arc;
 use std::sync::atomic::{AtomicU64, Ordering};
 use std::time::{Duration, Instant};

@@ -6,12 +6,13 @@
 //!   that writes straight into the loaned frame (the RealSense's stand-in);
 //! - [`ur_mock`]: a mock UR e-Series controller on real sockets (dashboard 29999, primary and
 //!   secondary 30001/30002, RTDE 30004), `aod mock-ur`;
-//! - [`kinematic_arm`]: an [`ArmDriver`](aod_stages::arm::ArmDriver) whose moves take a fixed
+//! - [`kinematic_arm`]: an [`ArmDriver`](aod_stages::robot::ArmDriver) whose moves take a fixed
 //!   time on an injected clock.
 //!
 //! ```
 //! use aod_hw_mocks::kinematic_arm::{KinematicArm, ManualClock};
-//! use aod_stages::arm::{ArmDriver, TcpPose};
+//! use aod_stages::pose::TcpPose;
+//! use aod_stages::robot::ArmDriver;
 //! let clock = ManualClock::default();
 //! let mut arm = KinematicArm::new(TcpPose([0.5, 0.0, 0.4, 0.0, 0.0, 0.0]), std::time::Duration::from_millis(100), clock.clone());
 //! assert!(arm.poll().unwrap().settled);

@@ -8,7 +8,7 @@
 
 use crate::fault::Fault;
 use aod_stages::config_file::{FieldError, FileError, Validate, parse_toml, read_text};
-use aod_stages::estimate::particle::ParticleFilterConfig;
+use aod_stages::filter::particle::ParticleFilterConfig;
 use aod_stages::scenario::{Scenario, ScenarioError};
 use serde::{Deserialize, Serialize};
 use std::path::{Path, PathBuf};
@@ -176,7 +176,7 @@ fn default_hfov() -> f64 {
 pub enum DetectBackend {
     /// The paper's numerical sensor on the scenario, driven by the pose in the frame header.
     Oracle,
-    /// YOLO on ONNX Runtime (`aod_stages::detect`): needs `[detect.detector]`.
+    /// YOLO on ONNX Runtime (`aod_stages::yolo`): needs `[detect.detector]`.
     Yolo,
 }
 
@@ -186,7 +186,7 @@ pub enum DetectBackend {
 pub struct DetectConfig {
     /// The detector.
     pub backend: DetectBackend,
-    /// `[detect.detector]`: the YOLO backend's own table (`aod_stages::detect::DetectorConfig`;
+    /// `[detect.detector]`: the YOLO backend's own table (`aod_stages::yolo::DetectorConfig`;
     /// its paths are relative to the config file).
     #[serde(default)]
     pub detector: Option<toml::Table>,
@@ -234,7 +234,7 @@ pub struct PlanConfig {
     /// neighbour not visited yet, as `aod study` does by default). A restarted plan stage
     /// starts with an empty visited set.
     #[serde(default)]
-    pub revisit: aod_stages::plan::Revisit,
+    pub revisit: aod_stages::planner::Revisit,
     /// Hosting.
     #[serde(default)]
     pub host: HostConfig,
@@ -552,7 +552,7 @@ impl Validate for EstimateConfig {
 
 impl Validate for PlanConfig {
     fn validate(&self) -> Result<(), FieldError> {
-        if aod_stages::plan::build(&self.planner, self.variant.as_deref(), 0).is_err() {
+        if aod_stages::planner::build(&self.planner, self.variant.as_deref(), 0).is_err() {
             let field = if self.variant.is_some() {
                 "variant"
             } else {
@@ -721,7 +721,7 @@ mod tests {
         assert_eq!(m.file.supervisor.restart, RestartPolicy::OnFailure);
         assert!(m.file.stop_at_target);
         assert_eq!(m.filter_config().particles, 10_000);
-        assert_eq!(m.file.plan.revisit, aod_stages::plan::Revisit::Allow);
+        assert_eq!(m.file.plan.revisit, aod_stages::planner::Revisit::Allow);
     }
 
     #[test]

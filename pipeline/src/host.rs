@@ -17,9 +17,9 @@ use crate::port::{
     PortError, Receiver, Sender, Service, SliceReceiver, SliceSample, SliceSender, Transport,
     Waiter, Wake,
 };
-use aod_stages::arm::TcpPose;
 use aod_stages::domain::{Cell, Hemisphere};
-use aod_stages::estimate::ParticleView;
+use aod_stages::filter::ParticleView;
+use aod_stages::pose::TcpPose;
 use aod_stages::sensor::{Measurement, Outcome};
 use aod_stages::stage::StopReason;
 use aod_stages::stage::arm::{ArmStage, CommandOutcome, viewpoint_pose};
@@ -164,8 +164,8 @@ fn cell_of(row: u8, col: u8) -> Option<Cell> {
 }
 
 /// The controller's code of a safety status (UR numbering).
-fn safety_code(s: aod_stages::arm::SafetyStatus) -> i32 {
-    use aod_stages::arm::SafetyStatus as S;
+fn safety_code(s: aod_stages::robot::SafetyStatus) -> i32 {
+    use aod_stages::robot::SafetyStatus as S;
     match s {
         S::Normal => 1,
         S::Reduced => 2,
@@ -264,7 +264,7 @@ pub fn run_arm<T: Transport>(
                 trace!(step, "arm settled");
             }
             Ok(None) => {}
-            Err(aod_stages::arm::ArmError::SafetyStop(s)) => {
+            Err(aod_stages::robot::ArmError::SafetyStop(s)) => {
                 // Reported once, then held: the arm never moves again by itself; an operator
                 // clears the stop (and the run is started again).
                 if !stop_reported {
@@ -734,7 +734,7 @@ mod tests {
     use super::*;
     use crate::inproc::Bus;
     use crate::msg::SCHEMA_VERSION;
-    use aod_stages::estimate::particle::{ParticleFilter, ParticleFilterConfig};
+    use aod_stages::filter::particle::{ParticleFilter, ParticleFilterConfig};
     use aod_stages::reward::Basis;
     use aod_stages::sensor::{DetectionModel, SensorModel};
 

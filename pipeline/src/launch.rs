@@ -11,8 +11,9 @@ use crate::context::StageContext;
 use crate::host::{self, Counters, HostTiming};
 use crate::msg::StageId;
 use crate::port::{PortError, Transport};
-use aod_stages::arm::{ArmDriver, TcpPose};
-use aod_stages::estimate::particle::ParticleFilter;
+use aod_stages::filter::particle::ParticleFilter;
+use aod_stages::pose::TcpPose;
+use aod_stages::robot::ArmDriver;
 use aod_stages::stage::arm::{ArmStage, Workspace, viewpoint_pose};
 use aod_stages::stage::capture::{CaptureStage, FrameSource, SyntheticPattern};
 use aod_stages::stage::detect::{DetectStage, Oracle};
@@ -172,7 +173,7 @@ pub fn run_stage<T: Transport>(
         StageId::Plan => {
             let p = &config.file.plan;
             let planner =
-                aod_stages::plan::build(&p.planner, p.variant.as_deref(), seed(config, stage))
+                aod_stages::planner::build(&p.planner, p.variant.as_deref(), seed(config, stage))
                     .map_err(|e| build(e.to_string()))?;
             let rule = StopRule {
                 threshold: if config.file.stop_at_target {

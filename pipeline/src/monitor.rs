@@ -254,7 +254,7 @@ impl Monitor {
         if StopReason::from_code(c.stop) == Some(StopReason::Continue) {
             self.faults.commands_sent += 1;
             if let Some(w) = &self.workspace
-                && w.check(&aod_stages::arm::TcpPose(c.pose)).is_err()
+                && w.check(&aod_stages::pose::TcpPose(c.pose)).is_err()
             {
                 self.faults.out_of_workspace_commands += 1;
             }
@@ -285,7 +285,7 @@ impl Monitor {
         if a.header.check().is_ok() && a.safety != 1 && self.faults.safety_stop.is_none() {
             self.faults.safety_stop = Some(format!(
                 "{:?}",
-                aod_stages::arm::SafetyStatus::from_code(a.safety)
+                aod_stages::robot::SafetyStatus::from_code(a.safety)
             ));
         }
         if a.header.check().is_ok() && a.settled == 1 && a.last_command_seq > self.last_executed {

@@ -10,8 +10,8 @@
 //! detect stage (whose publisher holds that history) was restarted in between.
 
 use aod_stages::domain::Hemisphere;
-use aod_stages::estimate::particle::{FilterState, ParticleFilter};
-use aod_stages::estimate::{Belief, Estimator, ParticleView, Predictive};
+use aod_stages::filter::particle::{FilterState, ParticleFilter};
+use aod_stages::filter::{Belief, Estimator, ParticleView, Predictive};
 use aod_stages::reward::{Basis, Features};
 use aod_stages::sensor::Measurement;
 use aod_stages::stage::estimate::EstimateStage;
@@ -86,10 +86,10 @@ pub fn arm_log_figures(run_dir: &Path) -> (u64, u64) {
 /// The last command the arm stage of this run accepted (sequence number, target), if any:
 /// a restarted arm stage never executes it again, and a mock robot restarted with the stage
 /// starts where that command took it (a real one reports its own pose).
-pub fn load_arm(run_dir: &Path) -> Option<(u64, aod_stages::arm::TcpPose)> {
+pub fn load_arm(run_dir: &Path) -> Option<(u64, aod_stages::pose::TcpPose)> {
     let text = std::fs::read_to_string(arm_path(run_dir)).ok()?;
     let r: ArmRecord = toml::from_str(&text).ok()?;
-    Some((r.seq, aod_stages::arm::TcpPose(r.target)))
+    Some((r.seq, aod_stages::pose::TcpPose(r.target)))
 }
 
 /// Records each accepted command in the run directory (write + rename) before it is sent.

@@ -4,8 +4,8 @@
 
 use anyhow::Context;
 use aod_drivers::ur::UrDriver;
-use aod_stages::detect::DetectorConfig;
 use aod_stages::ur::UrConfig;
+use aod_stages::yolo::DetectorConfig;
 use serde::Serialize;
 use std::path::{Path, PathBuf};
 

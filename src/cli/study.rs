@@ -20,7 +20,7 @@
 pub(crate) mod plot;
 
 use anyhow::{Context, bail};
-use aod_stages::plan::{self, Revisit};
+use aod_stages::planner::{self, Revisit};
 use aod_stages::scenario::Scenario;
 use aod_stages::sim::{self, Halt, Rules, RunResult};
 use rayon::prelude::*;
@@ -389,7 +389,7 @@ pub fn run(args: Args) -> anyhow::Result<u8> {
     let mut methods: Vec<String> = Vec::new();
     for m in &args.methods {
         let m = m.trim();
-        plan::build(m, None, 0).with_context(|| format!("--methods: `{m}`"))?;
+        planner::build(m, None, 0).with_context(|| format!("--methods: `{m}`"))?;
         if methods.iter().any(|x| x == m) {
             bail!("--methods: `{m}` given twice");
         }

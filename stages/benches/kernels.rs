@@ -13,9 +13,9 @@
 //! 100 000 (only under `cargo bench`; `AOD_BENCH_SKIP_STEPS=1` skips it there too).
 
 use aod_stages::domain::Action;
-use aod_stages::estimate::particle::{ParticleFilter, ParticleFilterConfig};
-use aod_stages::estimate::{Belief, Estimator};
-use aod_stages::plan::{self, PlanContext};
+use aod_stages::filter::particle::{ParticleFilter, ParticleFilterConfig};
+use aod_stages::filter::{Belief, Estimator};
+use aod_stages::planner::{self, PlanContext};
 use aod_stages::scenario::Scenario;
 use aod_stages::sensor::Measurement;
 use aod_stages::sim::RunSeeds;
@@ -113,7 +113,7 @@ fn step_distribution(s: &Scenario, n: usize, runs: u64) -> (f64, f64, f64, usize
         let Ok(mut f) = ParticleFilter::from_scenario(&cfg, s) else {
             return (0.0, 0.0, 0.0, 0);
         };
-        let Ok(mut p) = plan::build("dcee", None, seeds.planner) else {
+        let Ok(mut p) = planner::build("dcee", None, seeds.planner) else {
             return (0.0, 0.0, 0.0, 0);
         };
         let mut rng = Pcg64Mcg::seed_from_u64(seeds.sensor);
@@ -196,9 +196,9 @@ fn benches(c: &mut Criterion) {
         noise_variance: s.sensor.noise_variance,
         current: s.start,
     };
-    for method in plan::METHODS {
+    for method in planner::METHODS {
         for n in [1_000, 10_000, 100_000] {
-            let Ok(mut p) = plan::build(method, None, 3) else {
+            let Ok(mut p) = planner::build(method, None, 3) else {
                 continue;
             };
             g.bench_with_input(BenchmarkId::new(*method, n), &n, |b, &n| {
@@ -212,7 +212,7 @@ fn benches(c: &mut Criterion) {
     let mut g = c.benchmark_group("step");
     g.sample_size(20);
     for n in [1_000, 10_000, 100_000] {
-        let mut p = match plan::build("dcee", None, 1) {
+        let mut p = match planner::build("dcee", None, 1) {
             Ok(p) => p,
             Err(_) => continue,
         };

@@ -17,17 +17,17 @@
 //! assert!(c.is_finite());
 //! ```
 
-pub mod arm;
 pub mod config_file;
-pub mod detect;
 pub mod domain;
-pub mod estimate;
+pub mod filter;
 pub mod identify;
-pub mod plan;
+pub mod planner;
 pub mod pose;
 pub mod reward;
+pub mod robot;
 pub mod scenario;
 pub mod sensor;
 pub mod sim;
 pub mod stage;
 pub mod ur;
+pub mod yolo;

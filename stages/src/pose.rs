@@ -21,7 +21,11 @@
 //! cell's azimuth, so the pole cells keep the orientation they had when approached from their
 //! column.
 
-use crate::arm::TcpPose;
+/// A TCP pose as URScript writes it: `p[x, y, z, rx, ry, rz]`, metres and a rotation vector
+/// (unit axis × angle, radians) in the robot base frame.
+#[derive(Debug, Clone, Copy, PartialEq, Default, serde::Serialize, serde::Deserialize)]
+pub struct TcpPose(pub [f64; 6]);
+
 use crate::domain::{Cell, Hemisphere};
 use nalgebra::{Isometry3, Matrix3, Rotation3, Translation3, UnitQuaternion, Vector3};
 use serde::{Deserialize, Serialize};

@@ -8,7 +8,7 @@
 //!   every later `D` and `P` holds its value.
 //! - Otherwise the sensor measures at `pₖ`, the estimator updates, `Pₖ` is the trace of the
 //!   posterior covariance, and (unless `k = steps`) the planner picks `uₖ`, `pₖ₊₁ = pₖ + uₖ`,
-//!   subject to the run's [`Revisit`] rule ([`plan::admit`]).
+//!   subject to the run's [`Revisit`] rule ([`planner::admit`]).
 //!
 //! `Dₖ = ‖pₖ − p*‖` with `p*` the best grid viewpoint of the true model.
 //!
@@ -23,9 +23,9 @@
 //! ```
 
 use crate::domain::Cell;
-use crate::estimate::Estimator;
-use crate::estimate::particle::{FilterError, ParticleFilter, ParticleFilterConfig, mix64};
-use crate::plan::{self, PlanContext, PlanError, Planner, Revisit, Visited};
+use crate::filter::Estimator;
+use crate::filter::particle::{FilterError, ParticleFilter, ParticleFilterConfig, mix64};
+use crate::planner::{self, PlanContext, PlanError, Planner, Revisit, Visited};
 use crate::scenario::Scenario;
 use rand::SeedableRng;
 use rand_pcg::Pcg64Mcg;
@@ -186,7 +186,7 @@ pub fn simulate_with(
             current: cell,
         };
         let decision = planner.plan(&*estimator, &ctx);
-        cell = plan::admit(decision, cell, revisit, &visited).target;
+        cell = planner::admit(decision, cell, revisit, &visited).target;
     }
     RunResult {
         convergence,
@@ -197,7 +197,7 @@ pub fn simulate_with(
     }
 }
 
-/// One run of `method` (a [`plan::build`] name) with a fresh particle filter of `particles`
+/// One run of `method` (a [`planner::build`] name) with a fresh particle filter of `particles`
 /// particles (default ESS threshold and MH steps), seeded from `(seed, method, run)`
 /// ([`RunSeeds`]), under the default [`Rules`]: every action admissible, unlike `aod study`,
 /// which forbids revisits unless told otherwise ([`run_ruled`]).
@@ -249,7 +249,7 @@ pub fn run_with(
     seeds: RunSeeds,
     rules: Rules,
 ) -> Result<RunResult, SimError> {
-    let mut planner: Box<dyn Planner> = plan::build(method, None, seeds.planner)?;
+    let mut planner: Box<dyn Planner> = planner::build(method, None, seeds.planner)?;
     planner.set_sensor(&scenario.sensor);
     let mut filter = ParticleFilter::from_scenario(config, scenario)?;
     Ok(simulate_with(

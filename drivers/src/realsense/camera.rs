@@ -4,7 +4,7 @@
 //! [`RealSenseError::NoDevice`].
 
 use super::{RealSenseConfig, RealSenseError};
-use aod_stages::arm::TcpPose;
+use aod_stages::pose::TcpPose;
 use aod_stages::stage::capture::{CaptureError, FrameGeometry, FrameSource, Intrinsics};
 use realsense_rust::config::Config;
 use realsense_rust::context::Context;

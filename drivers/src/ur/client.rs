@@ -19,8 +19,9 @@
 //!   fresh command settles).
 
 use super::dashboard::Dashboard;
-use aod_stages::arm::{ArmDriver, ArmError, ArmStatus, SafetyStatus, TcpPose};
+use aod_stages::pose::TcpPose;
 use aod_stages::pose::pose_distance;
+use aod_stages::robot::{ArmDriver, ArmError, ArmStatus, SafetyStatus};
 use aod_stages::ur::rtde::{self, ClientMessage, Packet, ServerMessage, split_packet};
 use aod_stages::ur::sample::{OUTPUT_VARIABLES, RtdeSample, SampleDecoder};
 use aod_stages::ur::{CommandGate, RobotMode, UrConfig};

@@ -1,7 +1,7 @@
 //! The dashboard server's blocking client (TCP 29999): one command line, one reply line.
 //! The reply parsers are pure and live in `aod_stages::ur::dashboard`.
 
-use aod_stages::arm::{ArmError, SafetyStatus};
+use aod_stages::robot::{ArmError, SafetyStatus};
 use aod_stages::ur::RobotMode;
 use aod_stages::ur::dashboard::{
     BANNER_PREFIX, MAX_REPLY_LEN, expect_reply, parse_remote_control, parse_robot_mode,

@@ -2,9 +2,9 @@
 //! so the capture stage fills its loaned shared-memory frame straight from the ray caster.
 
 use super::{Renderer, Resolution, SceneConfig};
-use aod_stages::arm::TcpPose;
+use aod_stages::pose::TcpPose;
 use aod_stages::pose::camera_from_tcp;
-use aod_stages::stage::capture::{CaptureError, FrameGeometry, FrameSource, Intrinsics};
+use aod_stages::stage::capture::{CaptureError, FrameGeometry, FrameSource};
 use nalgebra::Isometry3;
 
 /// A synthetic RGB-D camera on the arm's flange: TCP pose in, rendered RGB8 + Z16 out.
@@ -36,18 +36,7 @@ impl SyntheticCamera {
 
 impl FrameSource for SyntheticCamera {
     fn geometry(&self) -> FrameGeometry {
-        let k = self.renderer.intrinsics();
-        FrameGeometry {
-            width: k.width,
-            height: k.height,
-            depth_scale: k.depth_scale,
-            intrinsics: Intrinsics {
-                fx: k.fx,
-                fy: k.fy,
-                cx: k.cx,
-                cy: k.cy,
-            },
-        }
+        self.renderer.geometry()
     }
 
     fn fill(

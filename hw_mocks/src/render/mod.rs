@@ -4,7 +4,7 @@
 //!
 //! It writes straight into caller-provided buffers (the pipeline passes the loaned shared
 //! memory): RGB8, row-major, 3 bytes a pixel, no row padding; depth Z16 (the camera-frame
-//! `z` in units of [`Intrinsics::depth_scale`] metres, 0 where a ray hits nothing, as on a
+//! `z` in units of [`FrameGeometry::depth_scale`] metres, 0 where a ray hits nothing, as on a
 //! RealSense). The pinhole model is OpenCV's: pixel `(u, v)` (integer coordinates at pixel
 //! centres) sees the camera-frame direction `((u − cx)/fx, (v − cy)/fy, 1)`, camera z forward,
 //! x right, y down. Poses are camera-to-base.
@@ -38,6 +38,7 @@ pub use scene::{
     SceneConfig, SceneError,
 };
 
+use aod_stages::stage::capture::{FrameGeometry, Intrinsics};
 use nalgebra::{Isometry3, Point3, Vector3};
 use rand::{Rng, SeedableRng};
 use rand_distr::{Distribution, StandardNormal};
@@ -100,46 +101,6 @@ impl Resolution {
     /// Number of pixels.
     pub fn pixels(self) -> usize {
         self.width as usize * self.height as usize
-    }
-}
-
-/// Pinhole intrinsics (OpenCV convention, no distortion) and the depth unit.
-#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
-pub struct Intrinsics {
-    /// Width, pixels.
-    pub width: u32,
-    /// Height, pixels.
-    pub height: u32,
-    /// Focal length along x, pixels.
-    pub fx: f64,
-    /// Focal length along y, pixels.
-    pub fy: f64,
-    /// Principal point x, pixels.
-    pub cx: f64,
-    /// Principal point y, pixels.
-    pub cy: f64,
-    /// Metres per depth count.
-    pub depth_scale: f64,
-}
-
-impl Intrinsics {
-    /// Square-pixel intrinsics for a horizontal field of view, principal point at the centre.
-    pub fn from_hfov(resolution: Resolution, hfov_deg: f64, depth_scale: f64) -> Self {
-        let fx = f64::from(resolution.width) / 2.0 / (hfov_deg.to_radians() / 2.0).tan();
-        Intrinsics {
-            width: resolution.width,
-            height: resolution.height,
-            fx,
-            fy: fx,
-            cx: (f64::from(resolution.width) - 1.0) / 2.0,
-            cy: (f64::from(resolution.height) - 1.0) / 2.0,
-            depth_scale,
-        }
-    }
-
-    /// Projects a camera-frame point to pixel coordinates, `None` behind the camera.
-    pub fn project(&self, p: &Point3<f64>) -> Option<(f64, f64)> {
-        (p.z > 0.0).then(|| (self.fx * p.x / p.z + self.cx, self.fy * p.y / p.z + self.cy))
     }
 }
 
@@ -219,7 +180,7 @@ struct Geometry {
 #[derive(Debug, Clone)]
 pub struct Renderer {
     scene: SceneConfig,
-    intrinsics: Intrinsics,
+    camera: FrameGeometry,
     rays: Vec<[f32; 3]>,
     geometry: Geometry,
     frame: u64,
@@ -513,7 +474,13 @@ impl Renderer {
         }
         scene.validate(&scene.name)?;
         let intrinsics =
-            Intrinsics::from_hfov(resolution, scene.camera.hfov_deg, scene.camera.depth_scale);
+            Intrinsics::from_hfov(resolution.width, resolution.height, scene.camera.hfov_deg);
+        let camera = FrameGeometry {
+            width: resolution.width,
+            height: resolution.height,
+            depth_scale: scene.camera.depth_scale,
+            intrinsics,
+        };
         let mut rays = Vec::with_capacity(resolution.pixels());
         for v in 0..height {
             for u in 0..width {
@@ -527,7 +494,7 @@ impl Renderer {
         Ok(Renderer {
             geometry: Geometry::new(scene),
             scene: scene.clone(),
-            intrinsics,
+            camera,
             rays,
             frame: 0,
             noise_table: {
@@ -539,9 +506,10 @@ impl Renderer {
         })
     }
 
-    /// The intrinsics every frame of this renderer has (what goes into the frame header).
-    pub fn intrinsics(&self) -> Intrinsics {
-        self.intrinsics
+    /// The size, intrinsics and depth unit of every frame of this renderer (what goes into
+    /// the frame header).
+    pub fn geometry(&self) -> FrameGeometry {
+        self.camera
     }
 
     /// The scene.
@@ -596,8 +564,8 @@ impl Renderer {
                 buffer,
                 got,
                 need,
-                width: self.intrinsics.width,
-                height: self.intrinsics.height,
+                width: self.camera.width,
+                height: self.camera.height,
             });
         }
         Ok(())
@@ -644,9 +612,9 @@ impl Renderer {
         };
         self.frame = self.frame.wrapping_add(1);
         let rgb_sigma = noise.rgb_sigma as f32;
-        let depth_sigma = (noise.depth_sigma_mm * 1e-3 / self.intrinsics.depth_scale) as f32;
-        let depth_k = (1.0 / self.intrinsics.depth_scale) as f32;
-        let width = self.intrinsics.width as usize;
+        let depth_sigma = (noise.depth_sigma_mm * 1e-3 / self.camera.depth_scale) as f32;
+        let depth_k = (1.0 / self.camera.depth_scale) as f32;
+        let width = self.camera.width as usize;
         let mut label = FrameLabel::default();
         let mut full = [
             f32::INFINITY,
@@ -773,7 +741,8 @@ size = [0.2, 0.02, 0.2]
         let (_, depth, label) = render(&s, res, 90.0, 0.0);
         assert_eq!(label.visible_pixels, label.total_pixels);
         let r = Renderer::new(&s, res).unwrap();
-        let k = r.intrinsics();
+        let g = r.geometry();
+        let k = g.intrinsics;
         let pose = look_at_brick(&s, 90.0, 0.0);
         let w = res.width as usize;
         // Every pixel's depth, back-projected, lands on a surface of the scene.
@@ -783,7 +752,7 @@ size = [0.2, 0.02, 0.2]
         let mut n = 0;
         for v in (0..res.height as usize).step_by(7) {
             for u in (0..w).step_by(7) {
-                let z = f64::from(depth[v * w + u]) * k.depth_scale;
+                let z = f64::from(depth[v * w + u]) * g.depth_scale;
                 let cam = Point3::new(
                     (u as f64 - k.cx) / k.fx * z,
                     (v as f64 - k.cy) / k.fy * z,
@@ -829,7 +798,8 @@ size = [0.2, 0.02, 0.2]
             s.radius = r;
             let res = Resolution { width: 80, height: 60 };
             let mut ren = Renderer::new(&s, res).unwrap();
-            let k = ren.intrinsics();
+            let g = ren.geometry();
+            let k = g.intrinsics;
             let pose = look_at_brick(&s, e, a);
             let mut rgb = vec![0; res.pixels() * 3];
             let mut depth = vec![0; res.pixels()];
@@ -844,7 +814,7 @@ size = [0.2, 0.02, 0.2]
                     if d == 0 {
                         continue;
                     }
-                    let z = f64::from(d) * k.depth_scale;
+                    let z = f64::from(d) * g.depth_scale;
                     let cam = Point3::new((u as f64 - k.cx) / k.fx * z, (v as f64 - k.cy) / k.fy * z, z);
                     let w = pose * cam;
                     let on_ground = (w.z - gz).abs() < tol;

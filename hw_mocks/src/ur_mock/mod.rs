@@ -11,7 +11,7 @@
 //! # let _ = ports;
 //! ```
 
-use aod_stages::arm::TcpPose;
+use aod_stages::pose::TcpPose;
 use aod_stages::ur::RobotMode;
 use serde::{Deserialize, Serialize};
 use std::collections::HashMap;

@@ -7,7 +7,7 @@
 //! `max(linear distance / 0.5 m/rad, angle)` in radians at the commanded rad/s and rad/s².
 //! `actual_q` is not kinematics: it is a smooth placeholder derived from the pose.
 
-use aod_stages::arm::TcpPose;
+use aod_stages::pose::TcpPose;
 use aod_stages::pose::{isometry_to_tcp, tcp_to_isometry};
 use aod_stages::ur::urscript::MoveCommand;
 use aod_stages::ur::{MoveKind, RobotMode};

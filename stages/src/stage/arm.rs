@@ -2,8 +2,9 @@
 //! reports once the arm has settled there. It only moves on a fresh, validated command; on a
 //! stop, a stale command or a safety stop it holds.
 
-use crate::arm::{ArmDriver, ArmError, ArmStatus, TcpPose};
 use crate::domain::{Cell, Hemisphere};
+use crate::pose::TcpPose;
+use crate::robot::{ArmDriver, ArmError, ArmStatus};
 use crate::stage::StopReason;
 use nalgebra::{Isometry3, Vector3};
 
@@ -270,7 +271,7 @@ impl ArmStage {
 #[allow(clippy::unwrap_used, clippy::expect_used, clippy::panic)]
 mod tests {
     use super::*;
-    use crate::arm::SafetyStatus;
+    use crate::robot::SafetyStatus;
 
     /// A driver that settles on the next poll.
     struct Instant {

@@ -6,13 +6,15 @@
 //! straight into the buffer it is given, which in the pipeline is the loaned shared-memory
 //! sample, so a frame is never copied.
 
-use crate::arm::TcpPose;
+use crate::pose::TcpPose;
 use serde::{Deserialize, Serialize};
 
 /// The pixel format code of an RGB8 image followed by a Z16 depth image in one buffer.
 pub const PIXEL_FORMAT_RGB8_Z16: u32 = 1;
 
-/// Pinhole intrinsics, pixels.
+/// Pinhole intrinsics in pixels (OpenCV convention: pixel centres at integer coordinates, no
+/// distortion). The one intrinsics type of the project: capture backends, the renderer and
+/// the frame header all use it.
 #[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize)]
 pub struct Intrinsics {
     /// Focal length along x.
@@ -23,6 +25,26 @@ pub struct Intrinsics {
     pub cx: f64,
     /// Principal point y.
     pub cy: f64,
+}
+
+impl Intrinsics {
+    /// Square pixels for a horizontal field of view, the principal point at the image's
+    /// centre, `((w − 1)/2, (h − 1)/2)` (the centre between the middle pixel centres).
+    pub fn from_hfov(width: u32, height: u32, hfov_deg: f64) -> Self {
+        let f = f64::from(width) / 2.0 / (hfov_deg.to_radians() / 2.0).tan();
+        Intrinsics {
+            fx: f,
+            fy: f,
+            cx: (f64::from(width) - 1.0) / 2.0,
+            cy: (f64::from(height) - 1.0) / 2.0,
+        }
+    }
+
+    /// Projects a camera-frame point `(x, y, z)` to pixel coordinates; `None` behind the
+    /// camera.
+    pub fn project(&self, x: f64, y: f64, z: f64) -> Option<(f64, f64)> {
+        (z > 0.0).then(|| (self.fx * x / z + self.cx, self.fy * y / z + self.cy))
+    }
 }
 
 /// Size and optics of a frame.
@@ -46,19 +68,11 @@ impl FrameGeometry {
             && (1..=8192).contains(&height)
             && hfov_deg > 0.0
             && hfov_deg < 180.0;
-        ok.then(|| {
-            let f = f64::from(width) / 2.0 / (hfov_deg.to_radians() / 2.0).tan();
-            FrameGeometry {
-                width,
-                height,
-                depth_scale: 0.001,
-                intrinsics: Intrinsics {
-                    fx: f,
-                    fy: f,
-                    cx: f64::from(width) / 2.0,
-                    cy: f64::from(height) / 2.0,
-                },
-            }
+        ok.then(|| FrameGeometry {
+            width,
+            height,
+            depth_scale: 0.001,
+            intrinsics: Intrinsics::from_hfov(width, height, hfov_deg),
         })
     }
 

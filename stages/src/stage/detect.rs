@@ -5,8 +5,8 @@
 //! position taken from the **pose in the frame's header**, so the whole loop can be tested
 //! without a renderer or a model.
 
-use crate::arm::TcpPose;
 use crate::domain::Hemisphere;
+use crate::pose::TcpPose;
 use crate::sensor::{Measurement, Outcome, SimulatedSensor};
 use crate::stage::capture::FrameGeometry;
 use nalgebra::{Isometry3, Translation3, UnitQuaternion, Vector3};
@@ -114,7 +114,7 @@ impl Detector for Oracle {
         let position = camera_position(&frame.pose, &self.hand_eye);
         let relative = position - self.hemisphere.centre;
         let cell = self.hemisphere.nearest_cell(&position);
-        let mut rng = Pcg64Mcg::seed_from_u64(crate::estimate::particle::mix64(
+        let mut rng = Pcg64Mcg::seed_from_u64(crate::filter::particle::mix64(
             self.seed ^ mix_step(frame.step),
         ));
         let m = self.sensor.measure(cell, relative, &mut rng);

@@ -2,7 +2,7 @@
 //! [`Estimator`], and says which detection it applied last.
 
 use crate::domain::{Cell, Hemisphere};
-use crate::estimate::Estimator;
+use crate::filter::Estimator;
 use crate::reward::{Basis, RewardModel};
 use crate::sensor::Measurement;
 

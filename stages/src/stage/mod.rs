@@ -4,11 +4,11 @@
 //!
 //! | stage | input | logic | output |
 //! |---|---|---|---|
-//! | [`arm::ArmStage`] | a command | validate, drive an [`crate::arm::ArmDriver`] | the settled pose |
+//! | [`arm::ArmStage`] | a command | validate, drive an [`crate::robot::ArmDriver`] | the settled pose |
 //! | [`capture::CaptureStage`] | the settled pose | fill a frame (a [`capture::FrameSource`]) | a frame |
 //! | [`detect::DetectStage`] | a frame | a [`detect::Detector`] (`oracle`, YOLO) | a detection |
-//! | [`estimate::EstimateStage`] | a detection | an [`crate::estimate::Estimator`] | the belief |
-//! | [`plan::PlanStage`] | the belief | a [`crate::plan::Planner`] | the next viewpoint |
+//! | [`estimate::EstimateStage`] | a detection | an [`crate::filter::Estimator`] | the belief |
+//! | [`plan::PlanStage`] | the belief | a [`crate::planner::Planner`] | the next viewpoint |
 
 pub mod arm;
 pub mod capture;

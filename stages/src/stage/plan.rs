@@ -2,8 +2,8 @@
 //! rule that ends the loop (measured confidence at the threshold, or the step limit).
 
 use crate::domain::{Cell, Hemisphere};
-use crate::estimate::Belief;
-use crate::plan::{self, Decision, PlanContext, Planner, Revisit, Visited};
+use crate::filter::Belief;
+use crate::planner::{self, Decision, PlanContext, Planner, Revisit, Visited};
 use crate::reward::Basis;
 use crate::stage::StopReason;
 
@@ -71,7 +71,7 @@ impl PlanStage {
         }
     }
 
-    /// The same stage under another revisit rule ([`plan::admit`]); the default admits
+    /// The same stage under another revisit rule ([`planner::admit`]); the default admits
     /// every action.
     pub fn with_revisit(mut self, revisit: Revisit) -> Self {
         self.revisit = revisit;
@@ -107,7 +107,7 @@ impl PlanStage {
                 current,
             };
             let d = self.planner.plan(belief, &ctx);
-            plan::admit(d, current, self.revisit, &self.visited)
+            planner::admit(d, current, self.revisit, &self.visited)
         } else {
             Decision {
                 action: crate::domain::Action::Stay,
@@ -132,7 +132,7 @@ mod tests {
             "stayer"
         }
         fn plan(&mut self, _belief: &dyn Belief, ctx: &PlanContext<'_>) -> Decision {
-            plan::choose(ctx, [1.0, 0.5, 0.4, 0.3, 0.2])
+            planner::choose(ctx, [1.0, 0.5, 0.4, 0.3, 0.2])
         }
     }
 
@@ -140,7 +140,7 @@ mod tests {
     fn the_revisit_rule_moves_a_planner_that_wants_to_stay() {
         let thetas = [0.0; 6];
         let weights = [1.0];
-        let belief = crate::estimate::ParticleView::new(6, &thetas, &weights).unwrap();
+        let belief = crate::filter::ParticleView::new(6, &thetas, &weights).unwrap();
         let rule = StopRule {
             threshold: 2.0,
             max_steps: 100,

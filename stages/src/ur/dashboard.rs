@@ -2,7 +2,7 @@
 //! Reply parsing, in pure functions; the blocking client is `aod_drivers::ur::Dashboard`.
 
 use super::{RobotMode, safety_status_from_name};
-use crate::arm::{ArmError, SafetyStatus};
+use crate::robot::{ArmError, SafetyStatus};
 use std::io::{BufRead, Read};
 
 /// The banner a controller sends on connect (the prefix every version shares).

@@ -8,8 +8,8 @@
 //! the workspace box and hemisphere band, speed and acceleration within the limits, a sequence
 //! number never executed before.
 
-use crate::arm::SafetyStatus;
 use crate::pose::HandEye;
+use crate::robot::SafetyStatus;
 use serde::{Deserialize, Serialize};
 
 pub mod dashboard;

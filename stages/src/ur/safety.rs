@@ -4,7 +4,8 @@
 
 use super::urscript::MoveCommand;
 use super::{MoveKind, UrConfig};
-use crate::arm::{ArmError, TcpPose};
+use crate::pose::TcpPose;
+use crate::robot::ArmError;
 use serde::{Deserialize, Serialize};
 
 /// A spherical shell around the object the TCP must stay in, above a height.

@@ -2,7 +2,7 @@
 //! the controller returned (pure; the client is `aod_drivers::ur::UrDriver`).
 
 use super::rtde::{RtdeType, Value, decode_data, parse_recipe_types};
-use crate::arm::ArmError;
+use crate::robot::ArmError;
 
 /// The RTDE outputs the driver subscribes to, in recipe order.
 pub const OUTPUT_VARIABLES: [&str; 7] = [

@@ -7,7 +7,8 @@
 //! decimal point and the fixed punctuation.
 
 use super::MoveKind;
-use crate::arm::{ArmError, TcpPose};
+use crate::pose::TcpPose;
+use crate::robot::ArmError;
 
 /// Decimals written for every number (1 µm, 1 µrad).
 pub const DECIMALS: usize = 6;

@@ -17,12 +17,12 @@
 //! `C̄`, `P` are the weighted mean and variance of `cⁱ = φ(p')ᵀθⁱ`. Build planners by name:
 //!
 //! ```
-//! use aod_stages::plan::{self, Planner};
-//! let p = plan::build("dcee", None, 7).unwrap();
+//! use aod_stages::planner::{self, Planner};
+//! let p = planner::build("dcee", None, 7).unwrap();
 //! assert_eq!(p.name(), "dcee");
-//! let p = plan::build("dcee", Some("sampled"), 7).unwrap();
+//! let p = planner::build("dcee", Some("sampled"), 7).unwrap();
 //! assert_eq!(p.name(), "dcee-sampled");
-//! assert!(plan::build("bogus", None, 7).is_err());
+//! assert!(planner::build("bogus", None, 7).is_err());
 //! ```
 
 // Small fixed-size matrix kernels read best with index loops.
@@ -34,7 +34,7 @@ pub mod entropy;
 mod hist;
 
 use crate::domain::{AZIMUTH_COLUMNS, Action, Cell, ELEVATION_ROWS, Hemisphere};
-use crate::estimate::{Belief, ParticleView};
+use crate::filter::{Belief, ParticleView};
 use crate::reward::{Basis, Features};
 use crate::sensor::SensorModel;
 
@@ -275,7 +275,7 @@ pub fn predict_all(view: &ParticleView<'_>, features: &[Features; 5], out: &mut 
             let phis: [&[f64]; 5] = [0, 1, 2, 3, 4].map(|j| features[j].as_slice());
             for (i, theta) in view.thetas.chunks_exact(dim).enumerate() {
                 for (j, phi) in phis.iter().enumerate() {
-                    out[j * n + i] = crate::estimate::dot(phi, theta);
+                    out[j * n + i] = crate::filter::dot(phi, theta);
                 }
             }
         }
@@ -316,7 +316,7 @@ fn predict_fixed<const D: usize>(
 #[allow(clippy::unwrap_used, clippy::expect_used, clippy::panic)]
 mod tests {
     use super::*;
-    use crate::estimate::ParticleView;
+    use crate::filter::ParticleView;
     use nalgebra::Vector3;
 
     pub(crate) fn ctx(h: &Hemisphere) -> PlanContext<'_> {

@@ -10,7 +10,7 @@
 //! (particles + weights) is a [`ParticleView`] and is a `Belief` too:
 //!
 //! ```
-//! use aod_stages::estimate::{Belief, ParticleView};
+//! use aod_stages::filter::{Belief, ParticleView};
 //! // Two particles in 2-D, row-major, with normalised weights.
 //! let thetas = [0.0, 1.0, 2.0, 3.0];
 //! let weights = [0.5, 0.5];
@@ -153,7 +153,7 @@ impl<'a> ParticleView<'a> {
     /// the moment-based planners (`dcee`, `mpc`, `ucb`) for a received belief.
     ///
     /// ```
-    /// use aod_stages::estimate::{Belief, ParticleView};
+    /// use aod_stages::filter::{Belief, ParticleView};
     /// let thetas = [0.0, 1.0, 2.0, 3.0];
     /// let weights = [0.25, 0.75];
     /// let view = ParticleView::new(2, &thetas, &weights).unwrap();

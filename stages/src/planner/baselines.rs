@@ -2,7 +2,7 @@
 //! planners, UCB on the predictive and Thompson sampling.
 
 use super::{Decision, PlanContext, Planner, candidates, choose};
-use crate::estimate::{Belief, dot};
+use crate::filter::{Belief, dot};
 use rand::{Rng, SeedableRng};
 use rand_pcg::Pcg64Mcg;
 

@@ -24,8 +24,8 @@
 //! `(seed, k)`, so [`ParticleFilter::state`] / [`ParticleFilter::restore`] resume exactly.
 //!
 //! ```
-//! use aod_stages::estimate::particle::{ParticleFilter, ParticleFilterConfig};
-//! use aod_stages::estimate::{Belief, Estimator};
+//! use aod_stages::filter::particle::{ParticleFilter, ParticleFilterConfig};
+//! use aod_stages::filter::{Belief, Estimator};
 //! use aod_stages::scenario::Scenario;
 //! # let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../config/scenarios/s1.toml");
 //! let scenario = Scenario::load(&path).unwrap();
@@ -88,7 +88,7 @@ pub enum FilterError {
 /// How to build a particle filter (the `[estimator]` table of a pipeline config).
 ///
 /// ```
-/// let c: aod_stages::estimate::particle::ParticleFilterConfig =
+/// let c: aod_stages::filter::particle::ParticleFilterConfig =
 ///     toml::from_str("particles = 10000\nseed = 7").unwrap();
 /// assert_eq!(c.ess_threshold_fraction, 0.5);
 /// assert_eq!(c.mh_steps, 1);

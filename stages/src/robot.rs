@@ -2,12 +2,8 @@
 //! the robot's state. Backends: the UR client (`ur` module, real TCP protocols) and whatever a
 //! test supplies. The arm stage never re-sends motion on its own after a safety stop.
 
+use crate::pose::TcpPose;
 use serde::{Deserialize, Serialize};
-
-/// A TCP pose as URScript writes it: `p[x, y, z, rx, ry, rz]`, metres and a rotation vector
-/// (unit axis × angle, radians) in the robot base frame.
-#[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize)]
-pub struct TcpPose(pub [f64; 6]);
 
 /// Safety status as the controller reports it (UR numbering).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]

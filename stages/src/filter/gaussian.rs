@@ -12,8 +12,8 @@
 //! `zⱼ` and exposes `m + L zⱼ` (`LLᵀ = Λ⁻¹`) with equal weights.
 //!
 //! ```
-//! use aod_stages::estimate::gaussian::GaussianEngine;
-//! use aod_stages::estimate::{Belief, Estimator};
+//! use aod_stages::filter::gaussian::GaussianEngine;
+//! use aod_stages::filter::{Belief, Estimator};
 //! use aod_stages::reward::Basis;
 //! let engine = GaussianEngine::new(Basis::Reduced, &[(-3.0, 3.0); 6], 0.5, 100, 1).unwrap();
 //! assert!((engine.covariance()[(0, 0)] - 3.0).abs() < 1e-12); // 6²/12
@@ -230,7 +230,7 @@ impl Estimator for GaussianEngine {
 mod tests {
     use super::*;
     use crate::domain::{Cell, Hemisphere};
-    use crate::estimate::particle::{ParticleFilter, ParticleFilterConfig};
+    use crate::filter::particle::{ParticleFilter, ParticleFilterConfig};
     use crate::reward::RewardModel;
     use crate::sensor::{DetectionModel, SensorModel, SimulatedSensor};
     use nalgebra::Vector3;

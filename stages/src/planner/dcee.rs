@@ -23,8 +23,8 @@
 
 use super::hist::MomentHistogram;
 use super::{PlanContext, Planner, candidates, choose, predict_all};
-use crate::estimate::Belief;
-use crate::plan::Decision;
+use crate::filter::Belief;
+use crate::planner::Decision;
 use crate::sensor::{DetectionModel, SensorModel};
 use rand::{Rng, SeedableRng};
 use rand_distr::{Distribution, StandardNormal};
@@ -199,7 +199,7 @@ impl Planner for Dcee {
 mod tests {
     use super::*;
     use crate::domain::{Cell, Hemisphere};
-    use crate::estimate::ParticleView;
+    use crate::filter::ParticleView;
     use crate::reward::Basis;
     use nalgebra::Vector3;
 

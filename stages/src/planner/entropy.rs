@@ -18,7 +18,7 @@
 
 use super::hist::{deposit_linear, layout, range};
 use super::{Decision, PlanContext, Planner, candidates, choose, predict_all};
-use crate::estimate::Belief;
+use crate::filter::Belief;
 use crate::sensor::{DetectionModel, SensorModel};
 
 const MAX_BINS: usize = 1024;

@@ -4,7 +4,7 @@
 //! `aod_drivers::onnx::YoloDetector`.
 //!
 //! ```
-//! use aod_stages::detect::parse_names;
+//! use aod_stages::yolo::parse_names;
 //! assert_eq!(parse_names("{0: 'brick'}").unwrap(), vec!["brick".to_string()]);
 //! ```
 
