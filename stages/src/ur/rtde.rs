@@ -523,23 +523,22 @@ fn utf8(bytes: &[u8], what: &str) -> Result<String, RtdeError> {
     String::from_utf8(bytes.to_vec()).map_err(|_| RtdeError::Invalid(format!("{what}: not UTF-8")))
 }
 
+/// Splits a comma-separated name list as a controller reads it. A list may end in a comma
+/// (ur_rtde always sends `a,b,`, and real controllers accept it): that one trailing empty name is
+/// a terminator and is dropped. Any other empty name stays (the controller answers `NOT_FOUND`
+/// for it); nothing is refused here but an empty or oversized list.
 fn split_names(bytes: &[u8], what: &str) -> Result<Vec<String>, RtdeError> {
     let text = utf8(bytes, what)?;
-    if text.is_empty() {
+    let body = text.strip_suffix(',').unwrap_or(&text);
+    if body.is_empty() {
         return Err(RtdeError::Invalid(format!("{what}: empty list")));
     }
-    let names: Vec<String> = text.split(',').map(str::to_owned).collect();
+    let names: Vec<String> = body.split(',').map(str::to_owned).collect();
     if names.len() > MAX_RECIPE_VARIABLES {
         return Err(RtdeError::Invalid(format!(
             "{what}: {} variables, at most {MAX_RECIPE_VARIABLES}",
             names.len()
         )));
-    }
-    if let Some(bad) = names
-        .iter()
-        .find(|n| n.is_empty() || n.len() > MAX_NAME_LEN)
-    {
-        return Err(RtdeError::Invalid(format!("{what}: bad name {bad:?}")));
     }
     Ok(names)
 }
@@ -795,6 +794,29 @@ mod tests {
         assert_eq!(&bytes[11..], b"timestamp,actual_TCP_pose");
         let back = ClientMessage::decode(&decode_packet(&bytes).unwrap()).unwrap();
         assert_eq!(back, m);
+    }
+
+    #[test]
+    fn a_trailing_comma_ends_the_list_and_other_empty_names_stay() {
+        let decode = |list: &[u8]| {
+            let mut p = 500.0f64.to_be_bytes().to_vec();
+            p.extend_from_slice(list);
+            let packet = decode_packet(&encode_packet(SETUP_OUTPUTS, &p).unwrap()).unwrap();
+            ClientMessage::decode(&packet).map(|m| match m {
+                ClientMessage::SetupOutputs { names, .. } => names,
+                other => panic!("{other:?}"),
+            })
+        };
+        // What ur_rtde sends: every name followed by a comma.
+        assert_eq!(
+            decode(b"timestamp,actual_q,").unwrap(),
+            ["timestamp", "actual_q"]
+        );
+        assert_eq!(decode(b"timestamp").unwrap(), ["timestamp"]);
+        assert_eq!(decode(b"a,,b").unwrap(), ["a", "", "b"]);
+        assert_eq!(decode(b"a,,").unwrap(), ["a", ""]);
+        assert!(decode(b",").is_err());
+        assert!(decode(b"").is_err());
     }
 
     #[test]
