@@ -1,6 +1,7 @@
 //! A Universal Robots (e-Series) client over the controller's own TCP protocols: the dashboard
 //! server (29999, [`dashboard`]), URScript on the secondary interface (30002, [`urscript`]) and
-//! RTDE (30004, [`rtde`]). Plain `std::net`, no async runtime, no threads: [`UrDriver`] reads the
+//! RTDE (30004, [`rtde`]); [`primary`] decodes the state messages of the primary/secondary
+//! interfaces (30001/30002). Plain `std::net`, no async runtime, no threads: [`UrDriver`] reads the
 //! RTDE stream whenever the arm stage polls it.
 //!
 //! Every command passes [`safety::CommandGate`] before a byte is sent: finite numbers, inside
@@ -13,6 +14,7 @@ use serde::{Deserialize, Serialize};
 
 pub mod dashboard;
 pub mod driver;
+pub mod primary;
 pub mod rtde;
 pub mod safety;
 pub mod urscript;

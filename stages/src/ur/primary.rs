@@ -1,0 +1,595 @@
+//! The primary (30001) and secondary (30002) client interfaces, e-Series (5.x) layout: pure
+//! encode/decode of the messages a controller sends. Nothing here does I/O but
+//! [`read_message`], which frames one message from any reader with its allocation bounded.
+//!
+//! Every message is `i32 size` (the whole message, size field included) + `u8 type` + body,
+//! big-endian. Type 20 (robot message) carries a `u64` timestamp, an `i8` source and a `u8`
+//! robot-message type; the version message (robot-message type 3) is what a controller sends
+//! first on every new connection. Type 16 (robot state) is a list of sub-packages, each
+//! `i32 size` (its own 5-byte header included) + `u8 type` + data; a reader skips the types it
+//! does not know by their size, which is how clients survive controller upgrades.
+
+use std::io::Read;
+
+/// Message type: robot state (sub-packages).
+pub const ROBOT_STATE: u8 = 16;
+/// Message type: robot message (version, text, error codes, ...).
+pub const ROBOT_MESSAGE: u8 = 20;
+/// Robot-message type: version.
+pub const VERSION_MESSAGE: u8 = 3;
+/// The source byte of the version message a controller sends (−2).
+pub const VERSION_SOURCE: i8 = -2;
+/// Sub-package type: robot mode data.
+pub const ROBOT_MODE_DATA: u8 = 0;
+/// Sub-package type: joint data.
+pub const JOINT_DATA: u8 = 1;
+/// Sub-package type: cartesian info.
+pub const CARTESIAN_INFO: u8 = 4;
+/// The largest message [`read_message`] accepts (real ones are a few kB).
+pub const MAX_MESSAGE_LEN: usize = 1 << 16;
+
+/// Size of the robot mode data sub-package on 5.x, header included.
+pub const ROBOT_MODE_DATA_LEN: usize = 47;
+/// Size of the joint data sub-package (6 joints × 41 bytes + header).
+pub const JOINT_DATA_LEN: usize = 5 + 6 * 41;
+/// Size of the cartesian info sub-package (pose and TCP offset + header).
+pub const CARTESIAN_INFO_LEN: usize = 5 + 12 * 8;
+
+/// Why bytes are not a valid primary/secondary message.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum PrimaryError {
+    /// The bytes end before the message or field does.
+    #[error("truncated primary-interface message: {0}")]
+    Truncated(String),
+    /// A size field is outside what the layout allows.
+    #[error("bad primary-interface size: {0}")]
+    BadSize(String),
+    /// A field has a value outside its domain.
+    #[error("invalid primary-interface field: {0}")]
+    Invalid(String),
+    /// An I/O error while reading a message.
+    #[error("primary interface I/O: {0}")]
+    Io(String),
+}
+
+/// The version message (robot message type 3).
+#[derive(Debug, Clone, PartialEq)]
+pub struct VersionMessage {
+    /// Controller time stamp.
+    pub timestamp: u64,
+    /// Message source (−2 on the controllers seen).
+    pub source: i8,
+    /// Project name (`URControl`).
+    pub project_name: String,
+    /// Major version.
+    pub major: u8,
+    /// Minor version.
+    pub minor: u8,
+    /// Bugfix version.
+    pub bugfix: i32,
+    /// Build number.
+    pub build: i32,
+    /// Build date, free text to the end of the message.
+    pub build_date: String,
+}
+
+/// Robot mode data (sub-package 0), 5.x layout.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct RobotModeData {
+    /// Controller time stamp.
+    pub timestamp: u64,
+    /// Whether a real robot is connected (false on URSim).
+    pub real_robot_connected: bool,
+    /// Whether the real robot is enabled.
+    pub real_robot_enabled: bool,
+    /// Whether the arm is powered.
+    pub power_on: bool,
+    /// Whether an emergency stop is active.
+    pub emergency_stopped: bool,
+    /// Whether a protective stop is active.
+    pub protective_stopped: bool,
+    /// Whether a program runs.
+    pub program_running: bool,
+    /// Whether the program is paused.
+    pub program_paused: bool,
+    /// Robot mode code (−1..=8, as RTDE's `robot_mode`).
+    pub robot_mode: i8,
+    /// Control mode (0 position, 1 teach, 2 force, 3 torque).
+    pub control_mode: u8,
+    /// Target speed fraction (the speed slider).
+    pub target_speed_fraction: f64,
+    /// Speed scaling.
+    pub speed_scaling: f64,
+    /// Target speed fraction limit.
+    pub target_speed_fraction_limit: f64,
+}
+
+/// One joint of the joint data sub-package.
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct Joint {
+    /// Actual position, rad.
+    pub q_actual: f64,
+    /// Target position, rad.
+    pub q_target: f64,
+    /// Actual velocity, rad/s.
+    pub qd_actual: f64,
+    /// Actual current, A.
+    pub current: f32,
+    /// Actual voltage, V.
+    pub voltage: f32,
+    /// Motor temperature, °C.
+    pub motor_temperature: f32,
+    /// Micro-controller temperature (deprecated, kept for the layout).
+    pub micro_temperature: f32,
+    /// Joint mode (253 running, 255 idle, 239 power off, ...).
+    pub mode: u8,
+}
+
+/// Cartesian info (sub-package 4): the TCP pose and the TCP offset on the flange.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct CartesianInfo {
+    /// TCP pose in the base frame (m, rotation vector).
+    pub pose: [f64; 6],
+    /// TCP offset (m, rotation vector).
+    pub tcp_offset: [f64; 6],
+}
+
+/// A robot-state sub-package.
+#[derive(Debug, Clone, PartialEq)]
+pub enum SubPackage {
+    /// Type 0.
+    RobotMode(RobotModeData),
+    /// Type 1.
+    Joints([Joint; 6]),
+    /// Type 4.
+    Cartesian(CartesianInfo),
+    /// Any other type, skipped by its size.
+    Other {
+        /// The sub-package type.
+        kind: u8,
+        /// Its data (after the 5-byte header).
+        data: Vec<u8>,
+    },
+}
+
+/// A decoded message.
+#[derive(Debug, Clone, PartialEq)]
+pub enum Message {
+    /// Type 20, robot-message type 3.
+    Version(VersionMessage),
+    /// Type 16.
+    RobotState(Vec<SubPackage>),
+    /// Any other message (type and body after the type byte).
+    Other {
+        /// Message type.
+        kind: u8,
+        /// Body.
+        body: Vec<u8>,
+    },
+}
+
+fn frame(kind: u8, body: &[u8]) -> Result<Vec<u8>, PrimaryError> {
+    let len = body.len() + 5;
+    let size = i32::try_from(len)
+        .map_err(|_| PrimaryError::BadSize(format!("{len} bytes do not fit the size field")))?;
+    let mut out = Vec::with_capacity(len);
+    out.extend_from_slice(&size.to_be_bytes());
+    out.push(kind);
+    out.extend_from_slice(body);
+    Ok(out)
+}
+
+fn short_string(s: &str, what: &str) -> Result<u8, PrimaryError> {
+    u8::try_from(s.len()).map_err(|_| PrimaryError::Invalid(format!("{what} over 255 bytes")))
+}
+
+impl VersionMessage {
+    /// The whole message, size header included.
+    pub fn encode(&self) -> Result<Vec<u8>, PrimaryError> {
+        let mut b = Vec::with_capacity(64);
+        b.extend_from_slice(&self.timestamp.to_be_bytes());
+        b.extend_from_slice(&self.source.to_be_bytes());
+        b.push(VERSION_MESSAGE);
+        b.push(short_string(&self.project_name, "project name")?);
+        b.extend_from_slice(self.project_name.as_bytes());
+        b.push(self.major);
+        b.push(self.minor);
+        b.extend_from_slice(&self.bugfix.to_be_bytes());
+        b.extend_from_slice(&self.build.to_be_bytes());
+        b.extend_from_slice(self.build_date.as_bytes());
+        frame(ROBOT_MESSAGE, &b)
+    }
+}
+
+impl SubPackage {
+    fn encode(&self, out: &mut Vec<u8>) -> Result<(), PrimaryError> {
+        let start = out.len();
+        out.extend_from_slice(&[0; 4]);
+        match self {
+            SubPackage::RobotMode(m) => {
+                out.push(ROBOT_MODE_DATA);
+                out.extend_from_slice(&m.timestamp.to_be_bytes());
+                for b in [
+                    m.real_robot_connected,
+                    m.real_robot_enabled,
+                    m.power_on,
+                    m.emergency_stopped,
+                    m.protective_stopped,
+                    m.program_running,
+                    m.program_paused,
+                ] {
+                    out.push(u8::from(b));
+                }
+                out.extend_from_slice(&m.robot_mode.to_be_bytes());
+                out.push(m.control_mode);
+                for v in [
+                    m.target_speed_fraction,
+                    m.speed_scaling,
+                    m.target_speed_fraction_limit,
+                ] {
+                    out.extend_from_slice(&v.to_be_bytes());
+                }
+                // 5.x appends one byte "reserved for internal use".
+                out.push(0);
+            }
+            SubPackage::Joints(joints) => {
+                out.push(JOINT_DATA);
+                for j in joints {
+                    for v in [j.q_actual, j.q_target, j.qd_actual] {
+                        out.extend_from_slice(&v.to_be_bytes());
+                    }
+                    for v in [
+                        j.current,
+                        j.voltage,
+                        j.motor_temperature,
+                        j.micro_temperature,
+                    ] {
+                        out.extend_from_slice(&v.to_be_bytes());
+                    }
+                    out.push(j.mode);
+                }
+            }
+            SubPackage::Cartesian(c) => {
+                out.push(CARTESIAN_INFO);
+                for v in c.pose.iter().chain(&c.tcp_offset) {
+                    out.extend_from_slice(&v.to_be_bytes());
+                }
+            }
+            SubPackage::Other { kind, data } => {
+                out.push(*kind);
+                out.extend_from_slice(data);
+            }
+        }
+        let len = out.len() - start;
+        let size = i32::try_from(len)
+            .map_err(|_| PrimaryError::BadSize(format!("sub-package of {len} bytes")))?;
+        out[start..start + 4].copy_from_slice(&size.to_be_bytes());
+        Ok(())
+    }
+}
+
+/// A robot-state message (type 16) with these sub-packages, size header included.
+pub fn encode_robot_state(packages: &[SubPackage]) -> Result<Vec<u8>, PrimaryError> {
+    let mut body = Vec::with_capacity(512);
+    for p in packages {
+        p.encode(&mut body)?;
+    }
+    frame(ROBOT_STATE, &body)
+}
+
+/// A bounds-checked big-endian reader.
+struct Cursor<'a> {
+    buf: &'a [u8],
+    what: &'static str,
+}
+
+impl<'a> Cursor<'a> {
+    fn take<const N: usize>(&mut self) -> Result<[u8; N], PrimaryError> {
+        let (head, rest) = self.buf.split_at_checked(N).ok_or_else(|| {
+            PrimaryError::Truncated(format!(
+                "{}: need {N} bytes, have {}",
+                self.what,
+                self.buf.len()
+            ))
+        })?;
+        self.buf = rest;
+        let mut out = [0u8; N];
+        out.copy_from_slice(head);
+        Ok(out)
+    }
+    fn u8(&mut self) -> Result<u8, PrimaryError> {
+        Ok(self.take::<1>()?[0])
+    }
+    fn bool(&mut self) -> Result<bool, PrimaryError> {
+        Ok(self.u8()? != 0)
+    }
+    fn i32(&mut self) -> Result<i32, PrimaryError> {
+        Ok(i32::from_be_bytes(self.take()?))
+    }
+    fn u64(&mut self) -> Result<u64, PrimaryError> {
+        Ok(u64::from_be_bytes(self.take()?))
+    }
+    fn f32(&mut self) -> Result<f32, PrimaryError> {
+        Ok(f32::from_be_bytes(self.take()?))
+    }
+    fn f64(&mut self) -> Result<f64, PrimaryError> {
+        Ok(f64::from_be_bytes(self.take()?))
+    }
+    fn bytes(&mut self, n: usize) -> Result<&'a [u8], PrimaryError> {
+        let (head, rest) = self.buf.split_at_checked(n).ok_or_else(|| {
+            PrimaryError::Truncated(format!(
+                "{}: need {n} bytes, have {}",
+                self.what,
+                self.buf.len()
+            ))
+        })?;
+        self.buf = rest;
+        Ok(head)
+    }
+    fn vec6(&mut self) -> Result<[f64; 6], PrimaryError> {
+        let mut v = [0.0; 6];
+        for x in &mut v {
+            *x = self.f64()?;
+        }
+        Ok(v)
+    }
+}
+
+fn text(bytes: &[u8], what: &str) -> Result<String, PrimaryError> {
+    String::from_utf8(bytes.to_vec())
+        .map_err(|_| PrimaryError::Invalid(format!("{what}: not UTF-8")))
+}
+
+fn decode_sub_package(kind: u8, data: &[u8]) -> Result<SubPackage, PrimaryError> {
+    let mut c = Cursor {
+        buf: data,
+        what: "robot state sub-package",
+    };
+    Ok(match kind {
+        // Older or newer controllers may append fields: read the known prefix, skip the rest.
+        ROBOT_MODE_DATA => SubPackage::RobotMode(RobotModeData {
+            timestamp: c.u64()?,
+            real_robot_connected: c.bool()?,
+            real_robot_enabled: c.bool()?,
+            power_on: c.bool()?,
+            emergency_stopped: c.bool()?,
+            protective_stopped: c.bool()?,
+            program_running: c.bool()?,
+            program_paused: c.bool()?,
+            robot_mode: i8::from_be_bytes(c.take()?),
+            control_mode: c.u8()?,
+            target_speed_fraction: c.f64()?,
+            speed_scaling: c.f64()?,
+            target_speed_fraction_limit: c.f64()?,
+        }),
+        JOINT_DATA => {
+            let mut joints = [Joint::default(); 6];
+            for j in &mut joints {
+                *j = Joint {
+                    q_actual: c.f64()?,
+                    q_target: c.f64()?,
+                    qd_actual: c.f64()?,
+                    current: c.f32()?,
+                    voltage: c.f32()?,
+                    motor_temperature: c.f32()?,
+                    micro_temperature: c.f32()?,
+                    mode: c.u8()?,
+                };
+            }
+            SubPackage::Joints(joints)
+        }
+        CARTESIAN_INFO => SubPackage::Cartesian(CartesianInfo {
+            pose: c.vec6()?,
+            tcp_offset: c.vec6()?,
+        }),
+        kind => SubPackage::Other {
+            kind,
+            data: data.to_vec(),
+        },
+    })
+}
+
+/// Decodes one whole message (size header included, no trailing bytes).
+pub fn decode_message(bytes: &[u8]) -> Result<Message, PrimaryError> {
+    let mut c = Cursor {
+        buf: bytes,
+        what: "message",
+    };
+    let size = c.i32()?;
+    if usize::try_from(size).ok() != Some(bytes.len()) {
+        return Err(PrimaryError::BadSize(format!(
+            "size field {size}, message of {} bytes",
+            bytes.len()
+        )));
+    }
+    let kind = c.u8()?;
+    let body = c.buf;
+    match kind {
+        ROBOT_STATE => {
+            let mut packages = Vec::new();
+            let mut rest = body;
+            while !rest.is_empty() {
+                let mut h = Cursor {
+                    buf: rest,
+                    what: "sub-package header",
+                };
+                let len = h.i32()?;
+                let sub_kind = h.u8()?;
+                let len = usize::try_from(len)
+                    .ok()
+                    .filter(|l| (5..=rest.len()).contains(l))
+                    .ok_or_else(|| {
+                        PrimaryError::BadSize(format!(
+                            "sub-package size {len} with {} bytes left",
+                            rest.len()
+                        ))
+                    })?;
+                packages.push(decode_sub_package(sub_kind, &rest[5..len])?);
+                rest = &rest[len..];
+            }
+            Ok(Message::RobotState(packages))
+        }
+        ROBOT_MESSAGE => {
+            let timestamp = c.u64()?;
+            let source = i8::from_be_bytes(c.take()?);
+            let message_type = c.u8()?;
+            if message_type != VERSION_MESSAGE {
+                return Ok(Message::Other {
+                    kind,
+                    body: body.to_vec(),
+                });
+            }
+            let n = usize::from(c.u8()?);
+            let project_name = text(c.bytes(n)?, "project name")?;
+            let major = c.u8()?;
+            let minor = c.u8()?;
+            let bugfix = c.i32()?;
+            let build = c.i32()?;
+            let build_date = text(c.buf, "build date")?;
+            Ok(Message::Version(VersionMessage {
+                timestamp,
+                source,
+                project_name,
+                major,
+                minor,
+                bugfix,
+                build,
+                build_date,
+            }))
+        }
+        kind => Ok(Message::Other {
+            kind,
+            body: body.to_vec(),
+        }),
+    }
+}
+
+/// Reads one whole message (size header included) from a stream; the allocation is bounded by
+/// [`MAX_MESSAGE_LEN`].
+pub fn read_message(reader: &mut impl Read) -> Result<Vec<u8>, PrimaryError> {
+    let io = |e: std::io::Error| PrimaryError::Io(e.to_string());
+    let mut size = [0u8; 4];
+    reader.read_exact(&mut size).map_err(io)?;
+    let len = i32::from_be_bytes(size);
+    let len = usize::try_from(len)
+        .ok()
+        .filter(|l| (5..=MAX_MESSAGE_LEN).contains(l))
+        .ok_or_else(|| PrimaryError::BadSize(format!("message size {len}")))?;
+    let mut out = vec![0u8; len];
+    out[..4].copy_from_slice(&size);
+    reader.read_exact(&mut out[4..]).map_err(io)?;
+    Ok(out)
+}
+
+#[cfg(test)]
+#[allow(clippy::unwrap_used, clippy::expect_used, clippy::panic)]
+mod tests {
+    use super::*;
+    use proptest::prelude::*;
+
+    fn state() -> Vec<SubPackage> {
+        let joint = Joint {
+            q_actual: 0.5,
+            q_target: 0.5,
+            qd_actual: 0.0,
+            current: 0.25,
+            voltage: 48.0,
+            motor_temperature: 30.0,
+            micro_temperature: 0.0,
+            mode: 253,
+        };
+        vec![
+            SubPackage::RobotMode(RobotModeData {
+                timestamp: 123_456,
+                real_robot_connected: true,
+                real_robot_enabled: true,
+                power_on: true,
+                emergency_stopped: false,
+                protective_stopped: true,
+                program_running: false,
+                program_paused: false,
+                robot_mode: 7,
+                control_mode: 0,
+                target_speed_fraction: 1.0,
+                speed_scaling: 1.0,
+                target_speed_fraction_limit: 1.0,
+            }),
+            SubPackage::Joints([joint; 6]),
+            SubPackage::Other {
+                kind: 3,
+                data: vec![1, 2, 3],
+            },
+            SubPackage::Cartesian(CartesianInfo {
+                pose: [0.5, 0.0, 0.45, 0.0, 3.14, 0.0],
+                tcp_offset: [0.0; 6],
+            }),
+        ]
+    }
+
+    #[test]
+    fn robot_state_layout_and_round_trip() {
+        let bytes = encode_robot_state(&state()).unwrap();
+        // Header, then sub-packages of the documented sizes.
+        assert_eq!(bytes[4], ROBOT_STATE);
+        assert_eq!(
+            bytes.len(),
+            5 + ROBOT_MODE_DATA_LEN + JOINT_DATA_LEN + (5 + 3) + CARTESIAN_INFO_LEN
+        );
+        assert_eq!(&bytes[5..9], &(ROBOT_MODE_DATA_LEN as i32).to_be_bytes());
+        assert_eq!(bytes[9], ROBOT_MODE_DATA);
+        // robot mode byte: after size, type, timestamp and 7 bools.
+        assert_eq!(bytes[5 + 5 + 8 + 7], 7);
+        // The TCP x of cartesian info: the last sub-package's first double.
+        let cart = bytes.len() - CARTESIAN_INFO_LEN;
+        assert_eq!(bytes[cart + 4], CARTESIAN_INFO);
+        assert_eq!(&bytes[cart + 5..cart + 13], &0.5f64.to_be_bytes());
+        assert_eq!(
+            decode_message(&bytes).unwrap(),
+            Message::RobotState(state())
+        );
+    }
+
+    #[test]
+    fn version_message_round_trips() {
+        let v = VersionMessage {
+            timestamp: 7,
+            source: VERSION_SOURCE,
+            project_name: "URControl".into(),
+            major: 5,
+            minor: 11,
+            bugfix: 1,
+            build: 108318,
+            build_date: "06-12-2021, 11:45:25".into(),
+        };
+        let bytes = v.encode().unwrap();
+        assert_eq!(bytes[4], ROBOT_MESSAGE);
+        assert_eq!(bytes[13] as i8, -2);
+        assert_eq!(bytes[14], VERSION_MESSAGE);
+        assert_eq!(decode_message(&bytes).unwrap(), Message::Version(v.clone()));
+        let mut r = bytes.as_slice();
+        assert_eq!(read_message(&mut r).unwrap(), bytes);
+    }
+
+    #[test]
+    fn bad_sizes_are_errors() {
+        let mut bytes = encode_robot_state(&state()).unwrap();
+        assert!(decode_message(&bytes[..bytes.len() - 1]).is_err());
+        // A sub-package claiming more than there is.
+        bytes[5..9].copy_from_slice(&10_000i32.to_be_bytes());
+        assert!(decode_message(&bytes).is_err());
+        let mut r: &[u8] = &[0x7f, 0, 0, 0, 16];
+        assert!(read_message(&mut r).is_err());
+    }
+
+    proptest! {
+        #[test]
+        fn arbitrary_bytes_never_panic(bytes in proptest::collection::vec(any::<u8>(), 0..600)) {
+            let _ = decode_message(&bytes);
+            let mut r = bytes.as_slice();
+            if let Ok(m) = read_message(&mut r) {
+                prop_assert!(m.len() <= bytes.len());
+                let _ = decode_message(&m);
+            }
+        }
+    }
+}
