@@ -1,6 +1,7 @@
-//! URScript generated from numbers only, and a strict parser for the one form this client
-//! sends (`movel`/`movej` with `p[...]`, `a=`, `v=`, optional `t=` and `r=`), which the mock
-//! controller uses to accept or reject what arrives on its secondary port.
+//! URScript generated from numbers only, a strict parser for the one form this client sends
+//! (`movel`/`movej` with `p[...]`, `a=`, `v=`, optional `t=` and `r=`), and a parser of the pose
+//! moves a controller reads with URScript's defaults and positional arguments, which the mock
+//! controller uses to accept or reject what arrives on its script ports.
 //!
 //! Numbers are formatted here with a fixed number of decimals, never by interpolating text
 //! from outside: a line can only contain a function name from [`MoveKind`], digits, signs, the
@@ -117,8 +118,29 @@ fn number(s: &str, line: &str) -> Result<f64, ScriptError> {
 }
 
 /// Parses `movel(p[...], a=.., v=..)` or `movej(p[...], ...)` (with optional `t=`, `r=`, which
-/// must be 0); anything else is an error.
+/// must be 0); anything else is an error. This is the one form [`MoveCommand::to_script`] writes.
 pub fn parse_move(line: &str) -> Result<MoveCommand, ScriptError> {
+    parse(line, false)
+}
+
+/// URScript's defaults for a move's acceleration and speed: `movel(pose, a=1.2, v=0.25, ...)`,
+/// `movej(q, a=1.4, v=1.05, ...)`.
+pub fn default_acceleration_speed(kind: MoveKind) -> (f64, f64) {
+    match kind {
+        MoveKind::Movel => (1.2, 0.25),
+        MoveKind::Movej => (1.4, 1.05),
+    }
+}
+
+/// Parses a pose move as a controller reads it: `movel(p[...])` with any of `a`, `v`, `t`, `r`
+/// given by position or by name and the rest at URScript's defaults
+/// ([`default_acceleration_speed`]); `t` and `r` must be 0 (a timed or blended move is not one
+/// this parser can execute). What the mock controller accepts on its script ports.
+pub fn parse_script_move(line: &str) -> Result<MoveCommand, ScriptError> {
+    parse(line, true)
+}
+
+fn parse(line: &str, script_defaults: bool) -> Result<MoveCommand, ScriptError> {
     if line.len() > MAX_LINE_LEN {
         return Err(ScriptError::TooLong(line.len()));
     }
@@ -149,27 +171,42 @@ pub fn parse_move(line: &str) -> Result<MoveCommand, ScriptError> {
     let pose: [f64; 6] = nums
         .try_into()
         .map_err(|_| syntax(line, "a pose has six numbers"))?;
-    let (mut a, mut v) = (None, None);
+    // a, v, t, r in URScript's positional order.
+    let mut values: [Option<f64>; 4] = [None; 4];
     let args = args.trim();
     if !args.is_empty() {
         let args = args
             .strip_prefix(',')
             .ok_or_else(|| syntax(line, "expected ',' after the pose"))?;
-        for arg in args.split(',') {
-            let (key, value) = arg
-                .split_once('=')
-                .ok_or_else(|| syntax(line, "arguments are key=value"))?;
-            let value = number(value, line)?;
-            match key.trim() {
-                "a" if a.is_none() => a = Some(value),
-                "v" if v.is_none() => v = Some(value),
-                "t" | "r" if value == 0.0 => {}
-                _ => return Err(syntax(line, "unknown or repeated argument")),
+        let mut named = false;
+        for (position, arg) in args.split(',').enumerate() {
+            let (slot, value) = match arg.split_once('=') {
+                Some((key, value)) => {
+                    named = true;
+                    let slot = ["a", "v", "t", "r"]
+                        .iter()
+                        .position(|k| *k == key.trim())
+                        .ok_or_else(|| syntax(line, "unknown argument"))?;
+                    (slot, value)
+                }
+                // Positional arguments only before named ones, and only where URScript has them.
+                None if script_defaults && !named && position < 4 => (position, arg),
+                None => return Err(syntax(line, "arguments are key=value")),
+            };
+            if values[slot].is_some() {
+                return Err(syntax(line, "repeated argument"));
             }
+            values[slot] = Some(number(value, line)?);
         }
     }
-    let (Some(acceleration), Some(speed)) = (a, v) else {
-        return Err(syntax(line, "a= and v= are required"));
+    if values[2..].iter().flatten().any(|v| *v != 0.0) {
+        return Err(syntax(line, "t and r must be 0"));
+    }
+    let (default_a, default_v) = default_acceleration_speed(kind);
+    let (acceleration, speed) = match (values[0], values[1]) {
+        (Some(a), Some(v)) => (a, v),
+        (a, v) if script_defaults => (a.unwrap_or(default_a), v.unwrap_or(default_v)),
+        _ => return Err(syntax(line, "a= and v= are required")),
     };
     if acceleration <= 0.0 || speed <= 0.0 {
         return Err(syntax(line, "a and v must be positive"));
@@ -251,10 +288,35 @@ mod tests {
         ));
     }
 
+    #[test]
+    fn script_moves_take_urscript_defaults_and_positions() {
+        let m = parse_script_move("movel(p[0.5,0,0.4,0,3.1,0])").unwrap();
+        assert_eq!((m.acceleration, m.speed), (1.2, 0.25));
+        let m = parse_script_move("movej(p[0.5,0,0.4,0,3.1,0], v=0.5)").unwrap();
+        assert_eq!((m.acceleration, m.speed), (1.4, 0.5));
+        let m = parse_script_move("movel(p[0.5,0,0.4,0,3.1,0], 0.3, 0.1, 0, 0)").unwrap();
+        assert_eq!((m.acceleration, m.speed), (0.3, 0.1));
+        let m = parse_script_move("movel(p[0.5,0,0.4,0,3.1,0], 0.3, v=0.1)").unwrap();
+        assert_eq!((m.acceleration, m.speed), (0.3, 0.1));
+        for bad in [
+            "movel(p[0.5,0,0.4,0,3.1,0], a=1, 0.1)",
+            "movel(p[0.5,0,0.4,0,3.1,0], 1, 1, 2)",
+            "movel(p[0.5,0,0.4,0,3.1,0], 1, 1, 0, 0, 0)",
+            "movel(p[0.5,0,0.4,0,3.1,0], v=1, v=2)",
+            "movel(p[0.5,0,0.4,0,3.1,0], x=1)",
+            "movel([0,0,0,0,0,0])",
+        ] {
+            assert!(parse_script_move(bad).is_err(), "{bad:?}");
+        }
+        // The strict form stays strict.
+        assert!(parse_move("movel(p[0.5,0,0.4,0,3.1,0])").is_err());
+    }
+
     proptest! {
         #[test]
         fn parser_never_panics(s in ".{0,200}") {
             let _ = parse_move(&s);
+            let _ = parse_script_move(&s);
         }
 
         #[test]
