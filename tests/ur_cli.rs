@@ -27,6 +27,8 @@ fn mock_ur(extra: &[&str]) -> (Killed, serde_json::Value) {
             "127.0.0.1",
             "--dashboard-port",
             "0",
+            "--primary-port",
+            "0",
             "--secondary-port",
             "0",
             "--rtde-port",

@@ -35,12 +35,16 @@ fn watchdog<F: FnOnce() + Send + 'static>(secs: u64, f: F) {
     }
 }
 
+/// The mock's wait before a protective stop may be unlocked (5 s on a real controller).
+const UNLOCK_DELAY_S: f64 = 0.2;
+
 const HOME: [f64; 6] = [0.5, 0.0, 0.45, 0.0, std::f64::consts::PI, 0.0];
 
 fn mock(powered: bool) -> MockUrHandle {
     MockUrController::spawn(MockUrConfig {
         powered,
         power_delay_s: 0.05,
+        protective_stop_unlock_delay_s: UNLOCK_DELAY_S,
         initial_pose: HOME,
         ..MockUrConfig::ephemeral()
     })
@@ -174,6 +178,9 @@ fn dashboard_replies_like_a_controller() {
         );
         m.inject(Fault::ProtectiveStop);
         assert_eq!(d.safety_status().unwrap(), SafetyStatus::ProtectiveStop);
+        // Refused until the controller's delay after the stop has passed.
+        assert!(d.unlock_protective_stop().is_err());
+        std::thread::sleep(Duration::from_secs_f64(UNLOCK_DELAY_S + 0.05));
         d.unlock_protective_stop().unwrap();
         assert_eq!(d.safety_status().unwrap(), SafetyStatus::Normal);
         assert_eq!(d.command("quit").unwrap(), "Disconnected");
@@ -293,6 +300,7 @@ fn protective_stop_stops_the_loop_and_nothing_is_resent() {
             Err(ArmError::SafetyStop(SafetyStatus::ProtectiveStop))
         ));
         // An operator clears the stop; the driver does not resend the interrupted move.
+        std::thread::sleep(Duration::from_secs_f64(UNLOCK_DELAY_S + 0.05));
         let addr = SocketAddr::from(([127, 0, 0, 1], m.ports().dashboard));
         Dashboard::connect(addr, Duration::from_secs(2))
             .unwrap()

@@ -4,7 +4,8 @@
 #![allow(clippy::unwrap_used, clippy::expect_used, clippy::panic)]
 
 use aod_hw_mocks::ur_mock::{MockUrConfig, MockUrController, MockUrHandle};
-use aod_stages::ur::rtde::{ClientMessage, ServerMessage, read_packet};
+use aod_stages::ur::primary::{Message, SubPackage, decode_message, read_message};
+use aod_stages::ur::rtde::{ClientMessage, ServerMessage, encode_packet, read_packet};
 use proptest::prelude::*;
 use std::io::{BufRead, BufReader, Read, Write};
 use std::net::{SocketAddr, TcpStream};
@@ -64,7 +65,8 @@ fn rtde_handshake_types_and_not_found() {
     let ServerMessage::OutputSetup { recipe_id, types } = reply else {
         panic!("{reply:?}")
     };
-    assert!(recipe_id > 0);
+    // Only a recipe the controller could set up gets an id.
+    assert_eq!(recipe_id, 0);
     assert_eq!(
         types,
         [
@@ -165,7 +167,7 @@ fn secondary_sends_a_version_message_and_rejects_what_it_cannot_parse() {
     s.read_exact(&mut body).unwrap();
     assert_eq!(body[0], 20, "robot message");
     assert_eq!(body[10], 3, "version message");
-    s.write_all(b"popup(\"hello\")\nmovel(p[0.5,0,0.4,0,3.1,0], a=1.2)\nmovel(p[0.5, 0.0, 0.4, 0.0, 3.1, 0.0], a=1.2, v=0.25)\n")
+    s.write_all(b"popup(\"hello\")\nmovel(p[0.5,0,0.4,0,3.1,0], a=1.2, t=2)\nmovel(p[0.5, 0.0, 0.4, 0.0, 3.1, 0.0], a=1.2, v=0.25)\n")
         .unwrap();
     for _ in 0..2000 {
         if m.scripts().len() >= 3 {
@@ -223,6 +225,132 @@ fn dashboard_banner_and_unknown_commands() {
     assert_eq!(r.read_line(&mut rest).unwrap(), 0, "closed after quit");
 }
 
+/// Sends raw bytes as one packet of `kind` and decodes the reply.
+fn raw_request(s: &mut TcpStream, kind: u8, payload: &[u8]) -> ServerMessage {
+    s.write_all(&encode_packet(kind, payload).unwrap()).unwrap();
+    ServerMessage::decode(&read_packet(s).unwrap()).unwrap()
+}
+
+#[test]
+fn rtde_takes_ur_rtde_style_lists_and_numbers_recipes_per_connection() {
+    let m = mock();
+    let mut a = connect(m.ports().rtde);
+    assert_eq!(
+        request(&mut a, ClientMessage::RequestProtocolVersion(2)),
+        ServerMessage::ProtocolVersion(true)
+    );
+    // ur_rtde ends every name with a comma.
+    let mut p = 500.0f64.to_be_bytes().to_vec();
+    p.extend_from_slice(b"timestamp,actual_q,input_int_register_20,");
+    assert_eq!(
+        raw_request(&mut a, b'O', &p),
+        ServerMessage::OutputSetup {
+            recipe_id: 1,
+            types: vec!["DOUBLE".into(), "VECTOR6D".into(), "INT32".into()]
+        }
+    );
+    let setup = |s: &mut TcpStream, names: &[&str]| match raw_request(
+        s,
+        b'I',
+        format!("{},", names.join(",")).as_bytes(),
+    ) {
+        ServerMessage::InputSetup { recipe_id, types } => (recipe_id, types),
+        other => panic!("{other:?}"),
+    };
+    // Input recipes count from 1 on each connection; one client may name a field twice.
+    assert_eq!(setup(&mut a, &["input_int_register_20"]).0, 1);
+    let (id, types) = setup(
+        &mut a,
+        &[
+            "input_int_register_20",
+            "standard_digital_output_mask",
+            "standard_digital_output",
+        ],
+    );
+    assert_eq!(id, 2);
+    assert_eq!(types, ["INT32", "UINT8", "UINT8"]);
+    let mut b = connect(m.ports().rtde);
+    request(&mut b, ClientMessage::RequestProtocolVersion(2));
+    let (id, types) = setup(
+        &mut b,
+        &["input_int_register_20", "input_double_register_1", "nope"],
+    );
+    assert_eq!(id, 0);
+    assert_eq!(types, ["IN_USE", "DOUBLE", "NOT_FOUND"]);
+    assert_eq!(setup(&mut b, &["input_double_register_1"]).0, 1);
+    // A's second recipe: int register 20 = 7, digital outputs 0 and 2 on.
+    let mut payload = vec![2u8];
+    payload.extend_from_slice(&7i32.to_be_bytes());
+    payload.extend_from_slice(&[0b101, 0xff]);
+    a.write_all(&encode_packet(b'U', &payload).unwrap())
+        .unwrap();
+    // A package for a recipe that does not exist: dropped, with a warning back.
+    a.write_all(&encode_packet(b'U', &[9, 1]).unwrap()).unwrap();
+    let ServerMessage::Text { level, .. } =
+        ServerMessage::decode(&read_packet(&mut a).unwrap()).unwrap()
+    else {
+        panic!("expected a text message")
+    };
+    assert_eq!(level, 2);
+    let io = m.io();
+    assert_eq!((io.input_int[20], io.standard_outputs), (7, 0b101));
+    // The stream shows the input register.
+    assert_eq!(
+        request(&mut a, ClientMessage::Start),
+        ServerMessage::Started(true)
+    );
+    let ServerMessage::Data { payload, .. } =
+        ServerMessage::decode(&read_packet(&mut a).unwrap()).unwrap()
+    else {
+        panic!()
+    };
+    assert_eq!(&payload[56..], &7i32.to_be_bytes());
+    // Once A is gone, its fields are free.
+    drop(a);
+    let mut c = connect(m.ports().rtde);
+    request(&mut c, ClientMessage::RequestProtocolVersion(2));
+    for _ in 0..200 {
+        if setup(&mut c, &["input_int_register_20"]).0 != 0 {
+            return;
+        }
+        std::thread::sleep(Duration::from_millis(5));
+    }
+    panic!("input_int_register_20 still in use after its client left");
+}
+
+#[test]
+fn secondary_streams_robot_state_and_runs_programs_whole_or_not_at_all() {
+    let m = mock();
+    let mut s = connect(m.ports().secondary);
+    let first = decode_message(&read_message(&mut s).unwrap()).unwrap();
+    assert!(matches!(first, Message::Version(v) if v.major == 5 && v.source == -2));
+    let Message::RobotState(subs) = decode_message(&read_message(&mut s).unwrap()).unwrap() else {
+        panic!("expected robot state")
+    };
+    let pose = subs.iter().find_map(|p| match p {
+        SubPackage::Cartesian(c) => Some(c.pose),
+        _ => None,
+    });
+    assert_eq!(pose, Some(MockUrConfig::default().initial_pose));
+    // A program the mock cannot run whole does not run in part.
+    s.write_all(b"def prog():\n  popup(\"x\")\n  movel(p[0.5,0,0.4,0,3.1,0])\nend\n")
+        .unwrap();
+    // One move in a program runs.
+    s.write_all(b"def one():\n  movel(p[0.5,0,0.4,0,3.1,0], a=1.2, v=0.25)\nend\n")
+        .unwrap();
+    for _ in 0..2000 {
+        if m.scripts().len() >= 2 {
+            break;
+        }
+        std::thread::sleep(Duration::from_millis(1));
+    }
+    let scripts = m.scripts();
+    assert_eq!(scripts.len(), 2, "{scripts:?}");
+    assert!(scripts[0].rejected.is_some() && scripts[0].text.starts_with("def prog"));
+    assert!(scripts[1].rejected.is_none(), "{:?}", scripts[1]);
+    assert!(m.is_moving());
+}
+
 /// The mock still serves a fresh client: dashboard banner and an RTDE version reply.
 fn still_serving(m: &MockUrHandle) -> bool {
     let s = connect(m.ports().dashboard);
@@ -258,8 +386,9 @@ proptest! {
         prop_assert!(still_serving(&m));
         for rec in m.scripts() {
             if rec.rejected.is_none() {
-                prop_assert!(aod_stages::ur::urscript::parse_move(&rec.text).is_ok()
-                    || rec.text.starts_with("stop"));
+                prop_assert!(aod_stages::ur::urscript::parse_script_move(&rec.text).is_ok()
+                    || rec.text.starts_with("stop") || rec.text.starts_with("def ")
+                    || rec.text.starts_with("sec "));
             }
         }
     }

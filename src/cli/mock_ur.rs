@@ -1,5 +1,5 @@
-//! `aod mock-ur`: a mock UR e-Series controller (dashboard 29999, URScript 30002, RTDE 30004)
-//! on real sockets, for running the pipeline or a UR client without a robot.
+//! `aod mock-ur`: a mock UR e-Series controller (dashboard 29999, primary 30001, secondary
+//! 30002, RTDE 30004) on real sockets, for running the pipeline or a UR client without a robot.
 
 use anyhow::Context;
 use aod_hw_mocks::ur_mock::{MockUrConfig, MockUrController, ScheduledFault};
@@ -20,6 +20,9 @@ pub struct Args {
     /// Dashboard port (0: a free one).
     #[arg(long)]
     pub dashboard_port: Option<u16>,
+    /// Primary interface port (0: a free one).
+    #[arg(long)]
+    pub primary_port: Option<u16>,
     /// Secondary (URScript) port (0: a free one).
     #[arg(long)]
     pub secondary_port: Option<u16>,
@@ -59,6 +62,9 @@ pub fn mock_config(args: &Args) -> anyhow::Result<MockUrConfig> {
     if let Some(p) = args.dashboard_port {
         cfg.dashboard_port = p;
     }
+    if let Some(p) = args.primary_port {
+        cfg.primary_port = p;
+    }
     if let Some(p) = args.secondary_port {
         cfg.secondary_port = p;
     }
@@ -71,6 +77,10 @@ pub fn mock_config(args: &Args) -> anyhow::Result<MockUrConfig> {
     }
     if !(cfg.power_delay_s.is_finite() && cfg.power_delay_s >= 0.0) {
         anyhow::bail!("power_delay_s must be >= 0, got {}", cfg.power_delay_s);
+    }
+    let unlock = cfg.protective_stop_unlock_delay_s;
+    if !(unlock.is_finite() && unlock >= 0.0) {
+        anyhow::bail!("protective_stop_unlock_delay_s must be >= 0, got {unlock}");
     }
     if !cfg.initial_pose.iter().all(|v| v.is_finite()) {
         anyhow::bail!("initial_pose must be finite, got {:?}", cfg.initial_pose);
@@ -95,13 +105,18 @@ pub fn run(args: Args) -> anyhow::Result<u8> {
         writeln!(
             out,
             "{}",
-            serde_json::json!({"dashboard": p.dashboard, "secondary": p.secondary, "rtde": p.rtde})
+            serde_json::json!({
+                "dashboard": p.dashboard,
+                "primary": p.primary,
+                "secondary": p.secondary,
+                "rtde": p.rtde,
+            })
         )?;
     } else {
         writeln!(
             out,
-            "mock UR controller on {bind}: dashboard {}, secondary {}, rtde {}",
-            p.dashboard, p.secondary, p.rtde
+            "mock UR controller on {bind}: dashboard {}, primary {}, secondary {}, rtde {}",
+            p.dashboard, p.primary, p.secondary, p.rtde
         )?;
     }
     out.flush()?;

@@ -32,8 +32,20 @@ pub(crate) fn serve(stream: TcpStream, shared: Arc<Shared>) {
     }
 }
 
+/// What a controller in local control answers to a command that would change its state.
+const LOCAL_CONTROL: &str = "Command is not allowed due to safety reasons";
+
 fn respond(shared: &Shared, command: &str) -> (String, bool) {
-    let delay = shared.config.power_delay_s;
+    let step = shared.config.power_delay_s;
+    let unlock_delay = shared.config.protective_stop_unlock_delay_s;
+    // Commands that change the robot's state are refused in local control.
+    let changes_state = matches!(
+        command,
+        "power on" | "power off" | "brake release" | "unlock protective stop" | "stop"
+    );
+    if changes_state && !shared.with_sim(|s, _| s.remote_control) {
+        return (LOCAL_CONTROL.into(), false);
+    }
     let reply = match command {
         "quit" => return ("Disconnected".into(), true),
         "robotmode" => shared.with_sim(|s, _| format!("Robotmode: {}", s.robot_mode.name())),
@@ -47,40 +59,51 @@ fn respond(shared: &Shared, command: &str) -> (String, bool) {
             }
         }
         "is in remote control" => shared.with_sim(|s, _| s.remote_control.to_string()),
+        // POWER_OFF -> POWER_ON at once, IDLE a step later (brakes still on).
         "power on" => shared.with_sim(|s, now| {
-            if !s.remote_control {
-                "Command is not allowed due to safety reasons".to_string()
-            } else {
-                if s.robot_mode == RobotMode::PowerOff {
-                    s.change_mode(RobotMode::PowerOn, RobotMode::Idle, now, delay);
-                }
-                "Powering on".to_string()
+            if s.robot_mode == RobotMode::PowerOff {
+                s.transition(RobotMode::PowerOn, &[RobotMode::Idle], now, step);
             }
+            "Powering on".to_string()
         }),
         "power off" => shared.with_sim(|s, now| {
-            s.halt(now);
-            s.robot_mode = RobotMode::PowerOff;
+            s.power_off(now);
             "Powering off".to_string()
         }),
+        // From IDLE to RUNNING a step later; from POWER_OFF the controller powers on first.
         "brake release" => shared.with_sim(|s, now| {
-            if !s.remote_control {
-                "Command is not allowed due to safety reasons".to_string()
-            } else {
-                if matches!(s.robot_mode, RobotMode::Idle | RobotMode::PowerOn) {
-                    s.change_mode(s.robot_mode, RobotMode::Running, now, delay);
-                }
-                "Brake releasing".to_string()
+            match s.robot_mode {
+                RobotMode::PowerOff => s.transition(
+                    RobotMode::PowerOn,
+                    &[RobotMode::Idle, RobotMode::Running],
+                    now,
+                    step,
+                ),
+                RobotMode::PowerOn if s.is_changing_mode() => s.transition(
+                    RobotMode::PowerOn,
+                    &[RobotMode::Idle, RobotMode::Running],
+                    now,
+                    step,
+                ),
+                RobotMode::Idle => s.transition(RobotMode::Idle, &[RobotMode::Running], now, step),
+                _ => {}
             }
+            "Brake releasing".to_string()
         }),
-        "unlock protective stop" => shared.with_sim(|s, _| {
-            if s.safety == 3 {
+        "unlock protective stop" => shared.with_sim(|s, now| {
+            if s.safety != 3 {
+                "Cannot unlock protective stop, robot is not in protective stop".to_string()
+            } else if now - s.safety_since < unlock_delay {
+                "Cannot unlock protective stop until 5s after occurrence. Always inspect cause \
+                 of protective stop before unlocking"
+                    .to_string()
+            } else {
                 s.safety = 1;
                 "Protective stop releasing".to_string()
-            } else {
-                "Cannot unlock protective stop, robot is not in protective stop".to_string()
             }
         }),
         "close safety popup" => "closing safety popup".into(),
+        "close popup" => "closing popup".into(),
         "stop" => shared.with_sim(|s, now| {
             s.halt(now);
             "Stopped".to_string()
@@ -93,9 +116,14 @@ fn respond(shared: &Shared, command: &str) -> (String, bool) {
                 "STOPPED <unnamed>".to_string()
             }
         }),
+        "get loaded program" => "No program loaded".into(),
         "PolyscopeVersion" => {
             let [a, b, c, d] = shared.config.controller_version;
             format!("URSoftware {a}.{b}.{c}.{d} (Dec 06 2021)")
+        }
+        "version" => {
+            let [a, b, c, d] = shared.config.controller_version;
+            format!("{a}.{b}.{c}.{d}")
         }
         "get robot model" => "UR5".into(),
         other => format!("could not understand: '{other}'"),

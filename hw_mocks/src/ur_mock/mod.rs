@@ -1,7 +1,9 @@
 //! A mock Universal Robots e-Series controller on real TCP sockets, speaking the real wire
-//! formats: the dashboard server (29999), the secondary interface accepting URScript (30002)
-//! and RTDE protocol 2 (30004). It simulates motion ([`sim`]), robot and safety modes, and
-//! takes injected faults ([`Fault`]). Threads and `std::net` only.
+//! formats: the dashboard server (29999), the primary and secondary interfaces (30001, 30002:
+//! version message and robot state out, URScript in) and RTDE protocol 2 (30004, every field
+//! of UR's RTDE guide). It simulates motion ([`sim`]), robot and safety modes, the I/O that
+//! RTDE inputs set, and takes injected faults ([`Fault`]). Threads and `std::net` only.
+//! Third-party clients check it: `tests/ur_third_party.rs` runs ur_rtde against it.
 //!
 //! ```no_run
 //! use aod_hw_mocks::ur_mock::{Fault, MockUrConfig, MockUrController};
@@ -23,7 +25,9 @@ use std::time::{Duration, Instant};
 
 mod dashboard;
 mod driver;
-mod rtde;
+pub mod fields;
+pub mod io;
+pub mod rtde;
 mod secondary;
 pub mod sim;
 
@@ -40,6 +44,9 @@ pub struct MockUrConfig {
     /// Dashboard port (29999; 0 picks a free one).
     #[serde(default = "default_dashboard")]
     pub dashboard_port: u16,
+    /// Primary interface port (30001; 0 picks a free one).
+    #[serde(default = "default_primary")]
+    pub primary_port: u16,
     /// Secondary (URScript) port (30002; 0 picks a free one).
     #[serde(default = "default_secondary")]
     pub secondary_port: u16,
@@ -58,6 +65,10 @@ pub struct MockUrConfig {
     /// Seconds from `power on` to IDLE and from `brake release` to RUNNING.
     #[serde(default = "default_delay")]
     pub power_delay_s: f64,
+    /// Seconds after a protective stop before `unlock protective stop` is allowed (5 on a
+    /// real e-Series controller).
+    #[serde(default = "default_unlock_delay")]
+    pub protective_stop_unlock_delay_s: f64,
     /// Controller version reported over RTDE (major, minor, bugfix, build).
     #[serde(default = "default_version")]
     pub controller_version: [u32; 4],
@@ -76,6 +87,12 @@ fn default_bind() -> IpAddr {
 }
 fn default_dashboard() -> u16 {
     29999
+}
+fn default_primary() -> u16 {
+    30001
+}
+fn default_unlock_delay() -> f64 {
+    5.0
 }
 fn default_secondary() -> u16 {
     30002
@@ -101,12 +118,14 @@ impl Default for MockUrConfig {
         MockUrConfig {
             bind: default_bind(),
             dashboard_port: default_dashboard(),
+            primary_port: default_primary(),
             secondary_port: default_secondary(),
             rtde_port: default_rtde(),
             initial_pose: default_pose(),
             powered: false,
             remote_control: true,
             power_delay_s: default_delay(),
+            protective_stop_unlock_delay_s: default_unlock_delay(),
             controller_version: default_version(),
             motion_time_scale: default_scale(),
         }
@@ -118,6 +137,7 @@ impl MockUrConfig {
     pub fn ephemeral() -> Self {
         MockUrConfig {
             dashboard_port: 0,
+            primary_port: 0,
             secondary_port: 0,
             rtde_port: 0,
             ..Self::default()
@@ -209,6 +229,8 @@ impl std::str::FromStr for ScheduledFault {
 pub struct MockUrPorts {
     /// Dashboard.
     pub dashboard: u16,
+    /// Primary interface (state out, URScript in).
+    pub primary: u16,
     /// Secondary (URScript).
     pub secondary: u16,
     /// RTDE.
@@ -232,12 +254,15 @@ pub(crate) struct Shared {
     pub(crate) stop: AtomicBool,
     pub(crate) rtde_frozen: AtomicBool,
     pub(crate) scripts: Mutex<Vec<ScriptRecord>>,
+    /// The I/O and registers RTDE inputs set.
+    pub(crate) io: Mutex<io::IoState>,
+    /// Input fields set up by a live RTDE connection: name → connection id.
+    pub(crate) input_owners: Mutex<HashMap<String, u64>>,
     conns: Mutex<HashMap<u64, TcpStream>>,
     next_conn: AtomicU64,
-    pub(crate) next_recipe: AtomicU64,
 }
 
-fn lock<T>(m: &Mutex<T>) -> MutexGuard<'_, T> {
+pub(crate) fn lock<T>(m: &Mutex<T>) -> MutexGuard<'_, T> {
     m.lock().unwrap_or_else(|e| e.into_inner())
 }
 
@@ -307,6 +332,13 @@ pub(crate) struct ConnGuard {
     id: u64,
 }
 
+impl ConnGuard {
+    /// The connection's id (unique for the controller's lifetime).
+    pub(crate) fn id(&self) -> u64 {
+        self.id
+    }
+}
+
 impl Drop for ConnGuard {
     fn drop(&mut self) {
         lock(&self.shared.conns).remove(&self.id);
@@ -333,6 +365,13 @@ impl MockUrController {
                 ),
             ));
         }
+        let delays = [config.power_delay_s, config.protective_stop_unlock_delay_s];
+        if !delays.iter().all(|d| d.is_finite() && *d >= 0.0) {
+            return Err(std::io::Error::new(
+                std::io::ErrorKind::InvalidInput,
+                format!("delays must be finite and >= 0, got {delays:?}"),
+            ));
+        }
         if !config.initial_pose.iter().all(|v| v.is_finite()) {
             return Err(std::io::Error::new(
                 std::io::ErrorKind::InvalidInput,
@@ -343,10 +382,12 @@ impl MockUrController {
         sim.slow_factor = config.motion_time_scale;
         let bind = |port| TcpListener::bind(SocketAddr::new(config.bind, port));
         let dash = bind(config.dashboard_port)?;
+        let primary = bind(config.primary_port)?;
         let sec = bind(config.secondary_port)?;
         let rtde = bind(config.rtde_port)?;
         let ports = MockUrPorts {
             dashboard: dash.local_addr()?.port(),
+            primary: primary.local_addr()?.port(),
             secondary: sec.local_addr()?.port(),
             rtde: rtde.local_addr()?.port(),
         };
@@ -357,12 +398,14 @@ impl MockUrController {
             stop: AtomicBool::new(false),
             rtde_frozen: AtomicBool::new(false),
             scripts: Mutex::new(Vec::new()),
+            io: Mutex::new(io::IoState::default()),
+            input_owners: Mutex::new(HashMap::new()),
             conns: Mutex::new(HashMap::new()),
             next_conn: AtomicU64::new(1),
-            next_recipe: AtomicU64::new(1),
         });
         let threads = vec![
             listen(dash, &shared, dashboard::serve)?,
+            listen(primary, &shared, secondary::serve)?,
             listen(sec, &shared, secondary::serve)?,
             listen(rtde, &shared, rtde::serve)?,
         ];
@@ -435,6 +478,11 @@ impl MockUrHandle {
     /// The robot right now.
     pub fn snapshot(&self) -> Snapshot {
         self.shared.snapshot()
+    }
+
+    /// The I/O and input registers right now.
+    pub fn io(&self) -> io::IoState {
+        lock(&self.shared.io).clone()
     }
 
     /// Whether a move is in progress.

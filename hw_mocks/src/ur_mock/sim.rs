@@ -118,9 +118,12 @@ pub struct RobotSim {
     pub remote_control: bool,
     /// Motion time multiplier (1 normal; > 1 slow motion).
     pub slow_factor: f64,
+    /// When the current safety stop began (controller seconds).
+    pub safety_since: f64,
     pose: Isometry3<f64>,
     motion: Option<Motion>,
-    pending_mode: Option<(RobotMode, f64)>,
+    /// Mode changes still to come, in time order: (mode, controller seconds).
+    pending_modes: Vec<(RobotMode, f64)>,
 }
 
 /// What the robot looks like at one instant.
@@ -136,6 +139,10 @@ pub struct Snapshot {
     pub speed: [f64; 6],
     /// Placeholder joint positions.
     pub q: [f64; 6],
+    /// Placeholder joint velocities (the time derivative of `q`).
+    pub qd: [f64; 6],
+    /// Placeholder joint positions of the target.
+    pub target_q: [f64; 6],
     /// Robot mode.
     pub robot_mode: RobotMode,
     /// Safety status code.
@@ -152,6 +159,8 @@ impl Default for Snapshot {
             target: TcpPose::default(),
             speed: [0.0; 6],
             q: [0.0; 6],
+            qd: [0.0; 6],
+            target_q: [0.0; 6],
             robot_mode: RobotMode::PowerOff,
             safety: 1,
             runtime_state: runtime::STOPPED,
@@ -179,19 +188,22 @@ impl RobotSim {
             safety: 1,
             remote_control,
             slow_factor: 1.0,
+            safety_since: 0.0,
             pose: tcp_to_isometry(&pose),
             motion: None,
-            pending_mode: None,
+            pending_modes: Vec::new(),
         }
     }
 
     /// Applies what has happened by `now` (finished moves, delayed mode changes).
     pub fn advance(&mut self, now: f64) {
-        if let Some((mode, at)) = self.pending_mode
-            && now >= at
-        {
+        let due = self
+            .pending_modes
+            .iter()
+            .take_while(|(_, at)| now >= *at)
+            .count();
+        for (mode, _) in self.pending_modes.drain(..due) {
             self.robot_mode = mode;
-            self.pending_mode = None;
         }
         if let Some(m) = self.motion
             && now - m.started >= m.profile.duration()
@@ -201,10 +213,28 @@ impl RobotSim {
         }
     }
 
-    /// Schedules a mode change `delay` seconds after `now`, through `via` at once.
-    pub fn change_mode(&mut self, via: RobotMode, then: RobotMode, now: f64, delay: f64) {
-        self.robot_mode = via;
-        self.pending_mode = Some((then, now + delay));
+    /// Enters `mode` now and then each of `then` in turn, `step` seconds apart (what a
+    /// controller does between `power on` and IDLE, or `brake release` and RUNNING). Replaces
+    /// any change still to come.
+    pub fn transition(&mut self, mode: RobotMode, then: &[RobotMode], now: f64, step: f64) {
+        self.robot_mode = mode;
+        self.pending_modes = then
+            .iter()
+            .enumerate()
+            .map(|(i, m)| (*m, now + step * (i + 1) as f64))
+            .collect();
+    }
+
+    /// Whether a mode change is still to come.
+    pub fn is_changing_mode(&self) -> bool {
+        !self.pending_modes.is_empty()
+    }
+
+    /// Powers off at once: halts, drops any mode change still to come.
+    pub fn power_off(&mut self, now: f64) {
+        self.halt(now);
+        self.pending_modes.clear();
+        self.robot_mode = RobotMode::PowerOff;
     }
 
     fn interpolate(&self, now: f64) -> (Isometry3<f64>, [f64; 6]) {
@@ -244,12 +274,23 @@ impl RobotSim {
         let (pose, speed) = self.interpolate(now);
         let pose = isometry_to_tcp(&pose);
         let target = self.motion.map_or(pose, |m| isometry_to_tcp(&m.to));
+        let q = fake_q(&pose);
+        // The joint velocity of the placeholder joints: a forward difference over 1 ms.
+        let qd = if self.motion.is_some() {
+            let h = 1e-3;
+            let ahead = fake_q(&isometry_to_tcp(&self.interpolate(now + h).0));
+            std::array::from_fn(|i| (ahead[i] - q[i]) / h)
+        } else {
+            [0.0; 6]
+        };
         Snapshot {
             timestamp: now,
             pose,
             target,
             speed,
-            q: fake_q(&pose),
+            q,
+            qd,
+            target_q: fake_q(&target),
             robot_mode: self.robot_mode,
             safety: self.safety,
             runtime_state: if self.motion.is_some() {
@@ -311,6 +352,7 @@ impl RobotSim {
     pub fn safety_stop(&mut self, code: i32, now: f64) {
         self.halt(now);
         self.safety = code;
+        self.safety_since = now;
     }
 }
 
