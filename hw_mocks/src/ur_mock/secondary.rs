@@ -152,10 +152,11 @@ fn handle_line(shared: &Shared, program: &mut Option<Vec<String>>, line: &str) {
                 _ => 0,
             })
             .sum();
-        if depth <= 0 || lines.len() > MAX_PROGRAM_LINES {
-            if let Some(lines) = program.take() {
-                run_program(shared, &lines);
-            }
+        // Closed, or too long to be a program the mock could run: judge it now.
+        if (depth <= 0 || lines.len() > MAX_PROGRAM_LINES)
+            && let Some(lines) = program.take()
+        {
+            run_program(shared, &lines);
         }
         return;
     }

@@ -520,7 +520,7 @@ mod tests {
                 data: vec![1, 2, 3],
             },
             SubPackage::Cartesian(CartesianInfo {
-                pose: [0.5, 0.0, 0.45, 0.0, 3.14, 0.0],
+                pose: [0.5, 0.0, 0.45, 0.0, 3.0, 0.0],
                 tcp_offset: [0.0; 6],
             }),
         ]
