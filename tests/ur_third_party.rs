@@ -151,6 +151,8 @@ fn address(slot: u8, attempt: u32) -> String {
 /// Starts `aod mock-ur` with RTDE on 30004 at an address of its own, everything else on free
 /// ports; `extra` are more arguments (`--powered`, `--fault ...`).
 fn mock(slot: u8, extra: &[&str]) -> Mock {
+    // The venv first: a mock's scheduled faults must not run out while pip installs.
+    python();
     let dir = tempfile::tempdir().unwrap();
     let config = dir.path().join("mock.toml");
     std::fs::write(
