@@ -273,7 +273,7 @@ fn increasing(v: &Value) -> bool {
 #[test]
 fn dashboard_client_powers_on_releases_brakes_and_unlocks() {
     // The stop comes once the client is done powering on and waits for it.
-    let m = mock(0, &["--fault", "protective-stop@2.5"]);
+    let m = mock(0, &["--fault", "protective-stop@3.5"]);
     let v = scenario(&m, "dashboard");
     assert_eq!(v["connected"], true, "{v}");
     assert_eq!(v["initial_mode"], "Robotmode: POWER_OFF");
