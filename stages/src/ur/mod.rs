@@ -1,6 +1,7 @@
 //! What is pure about a Universal Robots (e-Series) controller: the wire codecs of its
 //! dashboard server (29999, [`dashboard`]), URScript on the secondary interface (30002,
-//! [`urscript`]) and RTDE (30004, [`rtde`], [`sample`]), the command gate, and the typed
+//! [`urscript`]), RTDE (30004, [`rtde`], [`sample`]) and the state messages of the
+//! primary/secondary interfaces (30001/30002, [`primary`]), the command gate, and the typed
 //! `[arm.ur]` table ([`UrConfig`]). The client that speaks them over TCP is
 //! `aod_drivers::ur::UrDriver`; the mock controller is `aod_hw_mocks::ur_mock`.
 //!
@@ -13,6 +14,7 @@ use crate::robot::SafetyStatus;
 use serde::{Deserialize, Serialize};
 
 pub mod dashboard;
+pub mod primary;
 pub mod rtde;
 pub mod safety;
 pub mod sample;
