@@ -174,7 +174,7 @@ fn main() {
     let u = uc.clone();
     run(&mut c, "uds-copy", move || Uds::new(&u).expect("uds"));
     for d in [&zc, &mc, &uc] {
-        let _ = ipc::remove_domain_leftovers(d);
+        let _ = ipc::cleanup::remove_domain_leftovers(d);
         let _ = uds::remove_leftovers(d);
     }
     let _ = std::fs::remove_dir_all(&zc.root);

@@ -2,8 +2,11 @@
 //! be driven in a unit test and the whole loop can run in one process.
 //!
 //! Semantics follow the iceoryx2 services: every receiver gets every message sent after it
-//! subscribed, plus the last one sent before (history 1); a send wakes the receivers'
-//! waiters. Slices are shared between receivers through an `Arc` (no copy).
+//! subscribed, plus the service's history of what was sent before ([`Service::history`]); a
+//! send wakes the receivers' waiters. Slices are shared between receivers through an `Arc`
+//! (no copy). Unlike shared memory it has no limits: any number of publishers and
+//! subscribers, and queues that grow (a bus lives in one process, for tests and the
+//! deterministic loop).
 
 use crate::port::{
     Element, Payload, PortError, Receiver, Sender, Service, SliceReceiver, SliceSample,
@@ -11,7 +14,7 @@ use crate::port::{
 };
 use crossbeam_channel as cb;
 use std::any::Any;
-use std::collections::HashMap;
+use std::collections::{HashMap, VecDeque};
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::{Arc, Mutex};
 use std::time::Duration;
@@ -24,7 +27,8 @@ struct Sub<M> {
 #[derive(Default)]
 struct Slot {
     subs: Vec<Box<dyn Any + Send>>,
-    last: Option<Box<dyn Any + Send>>,
+    /// The last [`Service::history`] messages, oldest first.
+    history: VecDeque<Box<dyn Any + Send>>,
 }
 
 #[derive(Default)]
@@ -79,7 +83,12 @@ impl Bus {
                 let _ = sub.wake.try_send(());
             }
         }
-        slot.last = Some(Box::new(msg));
+        if service.history() > 0 {
+            if slot.history.len() == service.history() {
+                slot.history.pop_front();
+            }
+            slot.history.push_back(Box::new(msg));
+        }
         Ok(())
     }
 
@@ -93,11 +102,13 @@ impl Bus {
             PortError::IncompatibleType(format!("{}: bus poisoned", service.name()))
         })?;
         let slot = inner.slots.entry(service).or_default();
-        if let Some(last) = &slot.last {
-            let last = last
+        for old in &slot.history {
+            let old = old
                 .downcast_ref::<M>()
                 .ok_or_else(|| PortError::IncompatibleType(service.name().into()))?;
-            let _ = tx.send(last.clone());
+            let _ = tx.send(old.clone());
+        }
+        if !slot.history.is_empty() {
             let _ = waiter.tx.try_send(());
         }
         slot.subs.push(Box::new(Sub {
@@ -279,50 +290,5 @@ impl Transport for Bus {
         Ok(InprocSliceRx {
             rx: self.subscribe::<InprocSlice<H, T>>(service, waiter)?,
         })
-    }
-}
-
-#[cfg(test)]
-#[allow(clippy::unwrap_used, clippy::expect_used, clippy::panic)]
-mod tests {
-    use super::*;
-    use crate::msg::{CommandMsg, FrameHeader};
-
-    #[test]
-    fn messages_history_and_stop() {
-        let mut bus = Bus::new();
-        let mut tx = bus.sender::<CommandMsg>(Service::Command).unwrap();
-        let mut first = CommandMsg::default();
-        first.header.seq = 1;
-        tx.send(&first).unwrap();
-        let mut w = bus.waiter().unwrap();
-        let mut rx = bus
-            .receiver::<CommandMsg>(Service::Command, &mut w)
-            .unwrap();
-        assert_eq!(w.wait(Duration::from_secs(5)).unwrap(), Wake::Ready);
-        assert_eq!(rx.try_recv().unwrap().unwrap().header.seq, 1, "history");
-        assert!(rx.try_recv().unwrap().is_none());
-        assert_eq!(w.wait(Duration::from_millis(1)).unwrap(), Wake::Timeout);
-        let mut stx = bus
-            .slice_sender::<FrameHeader, u8>(Service::Frame, 8)
-            .unwrap();
-        let mut srx = bus
-            .slice_receiver::<FrameHeader, u8>(Service::Frame, &mut w)
-            .unwrap();
-        let r: Result<(), ()> = stx
-            .send_with(4, |h, p| {
-                h.width = 2;
-                p.copy_from_slice(&[1, 2, 3, 4]);
-                Ok(())
-            })
-            .unwrap();
-        assert!(r.is_ok());
-        assert!(stx.send_with(9, |_, _| Ok::<(), ()>(())).is_err());
-        let s = srx.try_recv().unwrap().unwrap();
-        assert_eq!((s.header().width, s.payload()), (2, &[1u8, 2, 3, 4][..]));
-        let mut wrong = bus.sender::<FrameHeader>(Service::Command).unwrap();
-        assert!(wrong.send(&FrameHeader::default()).is_err());
-        bus.stop();
-        assert_eq!(w.wait(Duration::from_secs(5)).unwrap(), Wake::Stop);
     }
 }

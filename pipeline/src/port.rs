@@ -1,11 +1,19 @@
-//! The port traits every stage host is written against, and the service names.
+//! The port traits every stage host is written against, the services and what each keeps.
 //!
-//! Two transports implement them: [`crate::ipc`] (iceoryx2 shared memory between processes,
-//! the real one) and [`crate::inproc`] (crossbeam channels in one process, for unit tests
-//! and the deterministic in-process loop). A copying transport (e.g. a Unix socket) would
-//! be a third [`Transport`].
+//! Three transports implement them: [`crate::ipc`] (iceoryx2 shared memory between processes,
+//! the real one), [`crate::inproc`] (crossbeam channels in one process, for unit tests and the
+//! deterministic in-process loop) and [`crate::uds`] (Unix sockets, the copying comparison);
+//! `Memcpy` wraps one to copy every slice into its sample. One conformance suite
+//! (`pipeline/tests/transport_conformance.rs`) runs against all of them.
+//!
+//! What a service keeps and admits ([`Service::history`], [`Service::buffer`],
+//! [`Service::max_publishers`], [`Service::max_subscribers`]) and what it is called
+//! ([`Service::path`]) is decided here, once, for every transport.
 
-use crate::msg::{ArmStateMsg, BeliefHeader, CommandMsg, DetectionMsg, FrameHeader, HeartbeatMsg};
+use crate::msg::{
+    ArmStateMsg, BeliefHeader, CommandMsg, DetectionMsg, FrameHeader, Header, HeartbeatMsg, Stamp,
+};
+use bytemuck::Pod;
 use iceoryx2::prelude::ZeroCopySend;
 use std::fmt::Debug;
 use std::time::Duration;
@@ -110,14 +118,90 @@ pub trait SliceReceiver<H, T> {
 }
 
 /// What a fixed-size payload or a user header must be.
-pub trait Payload: Copy + Debug + Default + ZeroCopySend + Send + 'static {}
-impl<T: Copy + Debug + Default + ZeroCopySend + Send + 'static> Payload for T {}
+///
+/// The transports' unsafe code relies on two promises about it: every byte of a value is
+/// initialised (no padding), so a value can be handed to a socket as its bytes; and every bit
+/// pattern is a valid value, so bytes read from a socket or found in shared memory can be
+/// taken as one. Those are exactly the promises of [`bytemuck::Pod`] (itself an `unsafe
+/// trait`), so that is the bound rather than an unsafe trait of our own: bytemuck (already in
+/// the dependency tree, now a workspace dependency) then does the byte views safely
+/// (`bytes_of`, `pod_read_unaligned`), and a type makes the promise with an `unsafe impl` that
+/// must say why it holds. The message types make it below, checked at compile time.
+pub trait Payload: Pod + Debug + Default + ZeroCopySend + Send + 'static {}
+impl<T: Pod + Debug + Default + ZeroCopySend + Send + 'static> Payload for T {}
 
-/// A slice element every bit pattern of which is a valid value (so that shared memory,
-/// which the OS hands out zeroed, can be written in place without initialising it first).
-pub trait Element: Copy + Debug + Default + ZeroCopySend + Send + Sync + 'static {}
-impl Element for u8 {}
-impl Element for f64 {}
+/// A slice element: [`bytemuck::Pod`] for the same reasons as [`Payload`]. Every bit pattern
+/// being valid is what lets [`crate::ipc`] hand a loaned sample (shared memory, which the OS
+/// hands out zeroed and which afterwards only holds elements written whole) to the producer
+/// without initialising it first, and lets [`crate::uds`] read elements straight off a socket.
+pub trait Element: Pod + Debug + Default + ZeroCopySend + Send + Sync + 'static {}
+impl<T: Pod + Debug + Default + ZeroCopySend + Send + Sync + 'static> Element for T {}
+
+/// The size of the field `f` selects, which must itself be [`Pod`] (for [`plain!`]).
+const fn field_size<T, F: Pod>(_f: fn(&T) -> &F) -> usize {
+    std::mem::size_of::<F>()
+}
+
+/// Makes message types [`Pod`], each with the list of all its fields in declaration order;
+/// a compile-time check proves the list is the type's whole layout: the first field starts at
+/// 0, each next one where the one before ends, and the last ends at the type's size. So the
+/// type has no padding and no field the list leaves out, and each field is `Pod` itself
+/// (`field_size` requires it).
+macro_rules! plain {
+    ($($t:ty { $($f:ident),+ $(,)? })*) => {$(
+        // SAFETY: the check below proves that `$t`'s bytes are exactly those of its fields,
+        // each of which is `Pod`; so every byte of a `$t` is initialised, every bit pattern
+        // (the all-zero one included) is a valid `$t`, and it holds no pointer. `$t` is
+        // `#[repr(C)]` (crate::msg) and `Copy + 'static`.
+        #[allow(unsafe_code)]
+        unsafe impl bytemuck::Zeroable for $t {}
+        // SAFETY: as for `Zeroable` just above.
+        #[allow(unsafe_code)]
+        unsafe impl bytemuck::Pod for $t {}
+        const _: () = {
+            let mut end = 0;
+            $(
+                assert!(
+                    std::mem::offset_of!($t, $f) == end,
+                    concat!(stringify!($t), ": padding before `", stringify!($f),
+                        "`, or the field list is not the declaration order")
+                );
+                end += field_size(|m: &$t| &m.$f);
+            )+
+            assert!(
+                end == std::mem::size_of::<$t>(),
+                concat!(stringify!($t), ": padding at the end, or a field not listed")
+            );
+        };
+    )*};
+}
+
+plain! {
+    Stamp { recv_ns, sent_ns }
+    Header { schema, stage, seq, step, capture_ns, stamps }
+    ArmStateMsg { header, pose, settled, _pad, safety, last_command_seq }
+    FrameHeader {
+        header, width, height, pixel_format, stride, depth_offset, depth_scale, intrinsics, pose,
+    }
+    DetectionMsg {
+        header, frame_seq, pose, position, row, col, detected, _pad, confidence, bbox, infer_ns,
+    }
+    BeliefHeader {
+        header, particles, dim, last_detection_seq, detections_applied, ess, mean, covariance,
+        row, col, detected, best_row, best_col, _pad, confidence, best_confidence,
+    }
+    CommandMsg { header, belief_seq, pose, scores, row, col, action, stop, _pad }
+    HeartbeatMsg {
+        header, pid, ready, processed, sent, deadline_misses, refused, errors, last_step,
+        max_busy_ns,
+    }
+}
+
+/// Detections the detection service keeps for late subscribers: a restarted estimator
+/// receives them all and replays them into a fresh filter (whose draws depend only on the
+/// seed and the measurement count), which rebuilds the lost state exactly for runs of up to
+/// this many steps.
+pub const DETECTION_HISTORY: usize = 1024;
 
 /// The services of the loop.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
@@ -157,6 +241,50 @@ impl Service {
             Service::Command => "command",
             Service::Heartbeat => "heartbeat",
         }
+    }
+
+    /// The service's full name, `<service_prefix>/<name>`, the same in every transport (an
+    /// iceoryx2 service name; a directory under a socket transport's root).
+    pub fn path(self, service_prefix: &str) -> String {
+        format!("{service_prefix}/{}", self.name())
+    }
+
+    /// Messages the service keeps for a subscriber that comes late (a stage started or
+    /// restarted after its input was sent): the last one of a data service; the detections of
+    /// a whole run ([`DETECTION_HISTORY`]), which a restarted estimator replays; none of the
+    /// heartbeats, which are periodic and only ever wanted fresh.
+    pub fn history(self) -> usize {
+        match self {
+            Service::Heartbeat => 0,
+            Service::Detection => DETECTION_HISTORY,
+            _ => 1,
+        }
+    }
+
+    /// Messages a subscriber's queue holds before the oldest is dropped (in a transport with
+    /// bounded queues): two frames (each a whole frame; a stage behind by more wants the
+    /// newest), the whole detection history, 16 of anything else.
+    pub fn buffer(self) -> usize {
+        match self {
+            Service::Frame => 2,
+            Service::Detection => DETECTION_HISTORY,
+            _ => 16,
+        }
+    }
+
+    /// Publishers the service admits (in a transport with limits): one stage, and a
+    /// restarted one that may overlap its predecessor; every stage sends heartbeats.
+    pub fn max_publishers(self) -> usize {
+        match self {
+            Service::Heartbeat => 8,
+            _ => 2,
+        }
+    }
+
+    /// Subscribers the service admits (in a transport with limits): the consumer stage, the
+    /// supervisor, a restarted stage, a tool such as `aod bench`.
+    pub fn max_subscribers(self) -> usize {
+        4
     }
 }
 

@@ -24,33 +24,6 @@ use tracing::{info, warn};
 /// Environment variable naming the run directory the supervisor made.
 pub const ENV_RUN_DIR: &str = "AOD_RUN_DIR";
 
-/// Removes the static configs of services that hang in creation: a process SIGKILLed while
-/// it created a service leaves the service's static config file unfinished (iceoryx2 writes
-/// it with mode 0600 and makes it 0400 when done), and every later open of that service fails
-/// with `HangsInCreation`. Only files unfinished for longer than `older_than` are removed
-/// (a live creator finishes in milliseconds). Returns how many were removed.
-pub fn remove_services_hung_in_creation(
-    ipc: &crate::config::IpcConfig,
-    older_than: std::time::Duration,
-) -> usize {
-    use std::os::unix::fs::PermissionsExt;
-    let dir = Path::new(&ipc.root).join("services");
-    let removed = crate::ipc::remove_files_where(&dir, |name, meta| {
-        let ours = name.starts_with(ipc.prefix.as_str()) && name.ends_with(".service");
-        let unfinished = meta.permissions().mode() & 0o200 != 0;
-        let old = meta
-            .modified()
-            .ok()
-            .and_then(|m| m.elapsed().ok())
-            .is_some_and(|age| age > older_than);
-        ours && unfinished && old
-    });
-    for name in &removed {
-        warn!("removed {name}: a service left unfinished by a killed process");
-    }
-    removed.len()
-}
-
 /// What the arm stage records of each command it accepts for motion.
 #[derive(Debug, Clone, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]

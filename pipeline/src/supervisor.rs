@@ -380,11 +380,11 @@ pub fn supervise_with(
     let mut plan = config.faults.clone();
     plan.extend(extra.faults.iter().cloned());
     let ipc_cfg = &config.file.ipc;
-    match ipc::cleanup_dead_nodes(ipc_cfg) {
+    match ipc::cleanup::cleanup_dead_nodes(ipc_cfg) {
         Ok(n) if n > 0 => info!("removed the leftovers of {n} dead node(s)"),
         _ => {}
     }
-    crate::resume::remove_services_hung_in_creation(ipc_cfg, Duration::from_millis(500));
+    ipc::cleanup::remove_services_hung_in_creation(ipc_cfg, Duration::from_millis(500));
     let mut ipc = match Ipc::new(ipc_cfg, "aod-supervisor") {
         Ok(i) => i,
         Err(e) => {
@@ -476,7 +476,7 @@ pub fn supervise_with(
     let _ = listen.pump(&mut monitor, Duration::ZERO, &mut |_| {});
     drop(listen);
     drop(ipc);
-    match ipc::remove_domain_leftovers(ipc_cfg) {
+    match ipc::cleanup::remove_domain_leftovers(ipc_cfg) {
         Ok(true) => {}
         Ok(false) => warn!("other nodes of this iceoryx2 domain are still alive"),
         Err(e) => warn!("cleaning up shared memory: {e}"),
@@ -547,7 +547,7 @@ fn stale_shm<T: Transport>(
         .append(true)
         .open(&env.log)
         .and_then(|mut f| std::io::Write::write_all(&mut f, line.as_bytes()));
-    let n = ipc::cleanup_dead_nodes(&config.file.ipc).unwrap_or(0);
+    let n = ipc::cleanup::cleanup_dead_nodes(&config.file.ipc).unwrap_or(0);
     event(
         monitor,
         t0,
@@ -591,8 +591,8 @@ fn watch<T: Transport>(
                 if Instant::now() >= at {
                     // The dead process's shared memory goes before its successor starts, and
                     // so do services it left half-created.
-                    let n = ipc::cleanup_dead_nodes(&config.file.ipc).unwrap_or(0);
-                    let hung = crate::resume::remove_services_hung_in_creation(
+                    let n = ipc::cleanup::cleanup_dead_nodes(&config.file.ipc).unwrap_or(0);
+                    let hung = ipc::cleanup::remove_services_hung_in_creation(
                         &config.file.ipc,
                         Duration::from_millis(500),
                     );

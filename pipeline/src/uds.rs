@@ -15,13 +15,19 @@
 //! what a real serialising middleware costs.
 //!
 //! Layout: every subscriber binds a socket `<root>/uds/<prefix>/<service_prefix>/<service>/
-//! <pid>-<n>.sock`; publishers connect to every socket of their service when they are
-//! created and whenever [`Sender::refresh`] is called (the stage host does so after every
-//! wake-up), and send a newly found subscriber the last message first (history 1, as the
-//! iceoryx2 services keep). Writes block (with a timeout) while a subscriber's socket is
-//! full, as a stream-based middleware's do; a subscriber that stops reading or goes away is
-//! dropped. A malformed or truncated stream gives a [`PortError`], never a panic, and that
-//! connection is dropped.
+//! <pid>-<n>.sock` (the directory is the service's [`Service::path`]); publishers connect to
+//! every socket of their service when they are created and whenever [`Sender::refresh`] is
+//! called (the stage host does so after every wake-up), and send a newly found subscriber the
+//! last message first where the service keeps a history ([`Service::history`] > 0). Writes
+//! block (with a timeout) while a subscriber's socket is full, as a stream-based
+//! middleware's do; a subscriber that stops reading or goes away is dropped. A malformed or
+//! truncated stream gives a [`PortError`], never a panic, and that connection is dropped.
+//!
+//! Limits: a history of at most [`MAX_HISTORY`] message (the detection service's longer
+//! history, which only a restarted estimator needs, is not kept: the comparison restarts no
+//! stage, and replaying a long history into a socket would block the publisher until the new
+//! subscriber reads); any number of publishers and subscribers; no queue limit of its own
+//! (a subscriber's socket buffer fills, then writes block, then the subscriber is dropped).
 //!
 //! Wire format of one message (native endianness: both ends are processes of one machine):
 //! `b"AODU"`, version `u32`, header length `u32`, element size `u32`, payload element count
@@ -56,6 +62,8 @@ pub const MAX_PAYLOAD_BYTES: u64 = 1 << 30;
 const IO_TIMEOUT: Duration = Duration::from_secs(2);
 /// Longest socket path the kernel accepts (`sun_path` less its NUL).
 const MAX_SOCKET_PATH: usize = 107;
+/// Messages a publisher keeps for a late subscriber, at most (see the module doc).
+pub const MAX_HISTORY: usize = 1;
 
 fn err(service: &str, op: &'static str, e: impl std::fmt::Display) -> PortError {
     PortError::Ipc {
@@ -82,26 +90,6 @@ pub fn remove_leftovers(ipc: &IpcConfig) -> std::io::Result<()> {
     }
 }
 
-/// Views elements as their bytes.
-fn bytes_of<T: Element>(v: &[T]) -> &[u8] {
-    #[allow(unsafe_code)]
-    // SAFETY: `T` is an `Element` (u8, f64): plain data without padding, so all
-    // `size_of_val(v)` bytes are initialised; u8 has alignment 1; the borrow keeps `v` alive.
-    unsafe {
-        std::slice::from_raw_parts(v.as_ptr().cast::<u8>(), std::mem::size_of_val(v))
-    }
-}
-
-/// Views elements as their bytes, to overwrite.
-fn bytes_of_mut<T: Element>(v: &mut [T]) -> &mut [u8] {
-    #[allow(unsafe_code)]
-    // SAFETY: as in `bytes_of`; and every bit pattern is a valid `T` (the `Element`
-    // contract), so any bytes written through the view leave valid values.
-    unsafe {
-        std::slice::from_raw_parts_mut(v.as_mut_ptr().cast::<u8>(), std::mem::size_of_val(v))
-    }
-}
-
 /// Encodes the prefix and the header of a message.
 fn encode_head<H: Payload>(out: &mut Vec<u8>, header: &H, elem_size: usize, len: usize) {
     out.clear();
@@ -110,31 +98,19 @@ fn encode_head<H: Payload>(out: &mut Vec<u8>, header: &H, elem_size: usize, len:
     out.extend_from_slice(&(std::mem::size_of::<H>() as u32).to_ne_bytes());
     out.extend_from_slice(&(elem_size as u32).to_ne_bytes());
     out.extend_from_slice(&(len as u64).to_ne_bytes());
-    #[allow(unsafe_code)]
-    // SAFETY: `H` is a `ZeroCopySend` message type: a self-contained `#[repr(C)]` value
-    // that iceoryx2 copies byte-wise into shared memory; the messages of this crate have no
-    // implicit padding (explicit `_pad` fields), so every byte is initialised. The view
-    // lives only for this copy.
-    let bytes = unsafe {
-        std::slice::from_raw_parts((header as *const H).cast::<u8>(), std::mem::size_of::<H>())
-    };
-    out.extend_from_slice(bytes);
+    out.extend_from_slice(bytemuck::bytes_of(header));
 }
 
-/// Decodes a header from its bytes (`bytes.len() == size_of::<H>()`, checked by the caller).
-fn decode_header<H: Payload>(bytes: &[u8]) -> H {
-    debug_assert_eq!(bytes.len(), std::mem::size_of::<H>());
-    let mut h = H::default();
-    let n = std::mem::size_of::<H>().min(bytes.len());
-    #[allow(unsafe_code)]
-    // SAFETY: copies at most `size_of::<H>()` bytes into a valid `H`. The bytes are a header
-    // a process of this program encoded from a valid `H` of the same `#[type_name]` and
-    // size (the prefix says so); they are trusted as iceoryx2 trusts a header in shared
-    // memory. The message types are plain data (integers, floats, byte flags).
-    unsafe {
-        std::ptr::copy_nonoverlapping(bytes.as_ptr(), (&mut h as *mut H).cast::<u8>(), n);
-    }
-    h
+/// Decodes a header from its bytes: any bytes of the right length are a valid `H` (a
+/// [`Payload`] is `bytemuck::Pod`), whoever wrote them.
+fn decode_header<H: Payload>(name: &str, bytes: &[u8]) -> Result<H, PortError> {
+    bytemuck::try_pod_read_unaligned(bytes).map_err(|e| {
+        err(
+            name,
+            "receive",
+            format!("a header of {} bytes: {e}", bytes.len()),
+        )
+    })
 }
 
 /// A descriptor for the WaitSet, borrowed from a socket that outlives it.
@@ -154,7 +130,9 @@ fn fd_of(s: &impl AsRawFd) -> Option<Fd> {
 
 /// One process's connection to a pipeline's sockets.
 pub struct Uds {
-    dir: PathBuf,
+    /// `<root>/uds/<prefix>`, under which each service has its [`Service::path`].
+    base: PathBuf,
+    service_prefix: String,
     next: u32,
 }
 
@@ -163,14 +141,19 @@ impl Uds {
     pub fn new(ipc: &IpcConfig) -> Result<Self, PortError> {
         let dir = socket_dir(ipc);
         std::fs::create_dir_all(&dir).map_err(|e| err(&dir.display().to_string(), "mkdir", e))?;
-        Ok(Uds { dir, next: 0 })
+        Ok(Uds {
+            base: ipc.root.join("uds").join(&ipc.prefix),
+            service_prefix: ipc.service_prefix.clone(),
+            next: 0,
+        })
     }
 
+    /// The service's name (for errors) and its directory, created if need be.
     fn service_dir(&self, service: Service) -> Result<(String, PathBuf), PortError> {
-        let dir = self.dir.join(service.name());
-        let name = dir.display().to_string();
+        let name = service.path(&self.service_prefix);
+        let dir = self.base.join(&name);
         std::fs::create_dir_all(&dir).map_err(|e| err(&name, "mkdir", e))?;
-        Ok((service.name().to_string(), dir))
+        Ok((name, dir))
     }
 
     fn subscribe(&mut self, service: Service) -> Result<Rc<RefCell<RxCore>>, PortError> {
@@ -209,6 +192,7 @@ impl Uds {
             name,
             dir,
             conns: Vec::new(),
+            keeps_last: service.history().min(MAX_HISTORY) > 0,
         };
         p.discover();
         Ok(p)
@@ -226,6 +210,8 @@ struct PubCore {
     name: String,
     dir: PathBuf,
     conns: Vec<PubConn>,
+    /// Whether the last message goes to a newly found subscriber (the service's history).
+    keeps_last: bool,
 }
 
 impl PubCore {
@@ -290,10 +276,13 @@ impl PubCore {
         }
     }
 
-    /// Finds new subscribers and sends them the last message, if there is one.
+    /// Finds new subscribers and sends them the last message, if there is one and the
+    /// service keeps it.
     fn refresh(&mut self, last: Option<(&[u8], &[u8])>) {
         let new = self.discover();
-        let Some((head, body)) = last else { return };
+        let Some((head, body)) = last.filter(|_| self.keeps_last) else {
+            return;
+        };
         let first = self.conns.len() - new;
         let mut i = first;
         while i < self.conns.len() {
@@ -455,7 +444,7 @@ fn read_message<T: Element>(
     read_exact(s, &mut header, "header")?;
     let mut payload = buf.take().unwrap_or_default();
     payload.resize(len as usize, T::default());
-    read_exact(s, bytes_of_mut(&mut payload), "payload")?;
+    read_exact(s, bytemuck::cast_slice_mut(&mut payload), "payload")?;
     Ok(Some(Raw { header, payload }))
 }
 
@@ -540,11 +529,11 @@ pub struct UdsRx<M: Payload> {
 
 impl<M: Payload> Receiver<M> for UdsRx<M> {
     fn try_recv(&mut self) -> Result<Option<M>, PortError> {
-        let raw = self
-            .core
-            .borrow_mut()
-            .recv::<u8>(std::mem::size_of::<M>(), true, None)?;
-        Ok(raw.map(|r| decode_header::<M>(&r.header)))
+        let mut core = self.core.borrow_mut();
+        match core.recv::<u8>(std::mem::size_of::<M>(), true, None)? {
+            Some(r) => decode_header::<M>(&core.name, &r.header).map(Some),
+            None => Ok(None),
+        }
     }
 }
 
@@ -580,14 +569,15 @@ impl<H: Payload, T: Element> SliceSender<H, T> for UdsSliceTx<H, T> {
         std::mem::swap(&mut self.scratch, &mut self.last);
         encode_head(&mut self.head, &header, std::mem::size_of::<T>(), len);
         self.has_last = true;
-        self.core.write_all(&self.head, bytes_of(&self.last));
+        self.core
+            .write_all(&self.head, bytemuck::cast_slice(&self.last));
         Ok(Ok(()))
     }
 
     fn refresh(&mut self) {
         let last = self
             .has_last
-            .then_some((&self.head[..], bytes_of(&self.last)));
+            .then_some((&self.head[..], bytemuck::cast_slice(&self.last)));
         self.core.refresh(last);
     }
 }
@@ -628,12 +618,12 @@ impl<H: Payload, T: Element> SliceReceiver<H, T> for UdsSliceRx<H, T> {
     type Sample = UdsSlice<H, T>;
     fn try_recv(&mut self) -> Result<Option<UdsSlice<H, T>>, PortError> {
         let buf = self.pool.borrow_mut().pop();
-        let raw = self
-            .core
-            .borrow_mut()
-            .recv::<T>(std::mem::size_of::<H>(), false, buf)?;
-        Ok(raw.map(|r| UdsSlice {
-            header: decode_header::<H>(&r.header),
+        let mut core = self.core.borrow_mut();
+        let Some(r) = core.recv::<T>(std::mem::size_of::<H>(), false, buf)? else {
+            return Ok(None);
+        };
+        Ok(Some(UdsSlice {
+            header: decode_header::<H>(&core.name, &r.header)?,
             data: r.payload,
             pool: self.pool.clone(),
         }))
@@ -735,7 +725,7 @@ pub fn sockets_under(dir: &Path) -> Vec<PathBuf> {
 #[allow(clippy::unwrap_used, clippy::expect_used, clippy::panic)]
 mod tests {
     use super::*;
-    use crate::msg::{BeliefHeader, CommandMsg, FrameHeader, Header, StageId};
+    use crate::msg::{CommandMsg, FrameHeader};
 
     fn config(dir: &Path) -> IpcConfig {
         IpcConfig {
@@ -754,49 +744,21 @@ mod tests {
         panic!("never woke");
     }
 
+    /// A frame larger than a socket's buffer: the writer blocks until the reader drains
+    /// (what the conformance suite, single-threaded, cannot exercise).
     #[test]
-    fn fixed_and_slice_messages_round_trip_with_history() {
+    fn frames_larger_than_the_socket_buffer_arrive_whole_and_in_order() {
         let tmp = tempfile::tempdir().unwrap();
         let cfg = config(tmp.path());
         let mut a = Uds::new(&cfg).unwrap();
         let mut b = Uds::new(&cfg).unwrap();
-        // A message sent before anyone subscribed reaches a late subscriber (history 1).
-        let mut tx = a.sender::<CommandMsg>(Service::Command).unwrap();
-        let first = CommandMsg {
-            header: Header::next(None, StageId::Plan, 1, 7),
-            pose: [1.0, 2.0, 3.0, 4.0, 5.0, 6.0],
-            row: 3,
-            ..CommandMsg::default()
-        };
-        tx.send(&first).unwrap();
         let mut w = b.waiter().unwrap();
-        let mut rx = b.receiver::<CommandMsg>(Service::Command, &mut w).unwrap();
-        assert_eq!(w.wait(Duration::from_millis(20)).unwrap(), Wake::Timeout);
-        tx.refresh();
-        wait_ready(&mut w);
-        assert_eq!(rx.try_recv().unwrap(), Some(first));
-        assert_eq!(rx.try_recv().unwrap(), None);
-        let mut second = first;
-        second.header.seq = 2;
-        tx.send(&second).unwrap();
-        wait_ready(&mut w);
-        assert_eq!(rx.try_recv().unwrap(), Some(second));
-
-        // Slices: frames of bytes and beliefs of f64, several in a row, in order.
         let mut frx = b
             .slice_receiver::<FrameHeader, u8>(Service::Frame, &mut w)
-            .unwrap();
-        let mut brx = b
-            .slice_receiver::<BeliefHeader, f64>(Service::Belief, &mut w)
             .unwrap();
         let mut ftx = a
             .slice_sender::<FrameHeader, u8>(Service::Frame, 1 << 20)
             .unwrap();
-        let mut btx = a
-            .slice_sender::<BeliefHeader, f64>(Service::Belief, 1000)
-            .unwrap();
-        // A large frame does not fit the socket buffer: the writer blocks while the reader
-        // drains, so write from a thread.
         let big: Vec<u8> = (0..(1 << 20)).map(|i| (i * 7 % 251) as u8).collect();
         let expect = big.clone();
         let writer = std::thread::spawn(move || {
@@ -811,13 +773,6 @@ mod tests {
                     .unwrap();
                 r.unwrap();
             }
-            // A failing fill sends nothing.
-            let r = ftx.send_with(4, |_, _| Err("no")).unwrap();
-            assert_eq!(r, Err("no"));
-            assert!(
-                ftx.send_with((1 << 20) + 1, |_, _| Ok::<(), ()>(()))
-                    .is_err()
-            );
             ftx
         });
         let mut got = 0u32;
@@ -831,20 +786,6 @@ mod tests {
             }
         }
         let _ftx = writer.join().unwrap();
-        let r: Result<(), ()> = btx
-            .send_with(6, |h, buf| {
-                h.particles = 3;
-                h.dim = 1;
-                h.ess = 2.5;
-                buf.copy_from_slice(&[0.5, -1.0, f64::MAX, 0.25, 0.25, 0.5]);
-                Ok(())
-            })
-            .unwrap();
-        r.unwrap();
-        wait_ready(&mut w);
-        let s = brx.try_recv().unwrap().unwrap();
-        assert_eq!((s.header().particles, s.header().ess), (3, 2.5));
-        assert_eq!(s.payload(), &[0.5, -1.0, f64::MAX, 0.25, 0.25, 0.5]);
         assert!(frx.try_recv().unwrap().is_none());
     }
 

@@ -90,7 +90,7 @@ pub fn run(args: Args) -> anyhow::Result<u8> {
     );
     // The last node of the domain to leave also removes iceoryx2's management segment, so a
     // stage run alone leaves nothing in /dev/shm either.
-    if let Err(e) = aod_pipeline::ipc::remove_domain_leftovers(&config.file.ipc) {
+    if let Err(e) = aod_pipeline::ipc::cleanup::remove_domain_leftovers(&config.file.ipc) {
         tracing::debug!("cleaning up shared memory: {e}");
     }
     Ok(0)

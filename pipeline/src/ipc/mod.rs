@@ -1,0 +1,468 @@
+//! The iceoryx2 transport: zero-copy shared memory between processes.
+//!
+//! Each [`Service`] is a publish-subscribe service (`<service_prefix>/<name>`) paired with an
+//! event service (`<service_prefix>/<name>.event`): a sender publishes, then notifies; a
+//! receiver's listener is attached to its [`IpcWaiter`], whose WaitSet sleeps until a
+//! notification, a timeout or SIGTERM/SIGINT. Slices (frames, beliefs) are written straight
+//! into the loaned sample and read in place by the receivers: never copied.
+//!
+//! What each service keeps and admits ([`Service::history`], [`Service::buffer`],
+//! [`Service::max_publishers`], [`Service::max_subscribers`]) is set on the iceoryx2 service
+//! from [`crate::port::Service`]: a stage that starts (or restarts) late still receives the
+//! last message of its input, and a restarted estimator the whole detection history.
+//!
+//! [`cleanup`] removes what killed processes leave behind in the domain.
+
+use crate::config::IpcConfig;
+use crate::port::{
+    Element, Payload, PortError, Receiver, Sender, Service, SliceReceiver, SliceSample,
+    SliceSender, Transport, Waiter, Wake,
+};
+use iceoryx2::port::listener::Listener;
+use iceoryx2::port::notifier::Notifier;
+use iceoryx2::port::publisher::Publisher;
+use iceoryx2::port::subscriber::Subscriber;
+use iceoryx2::port::update_connections::UpdateConnections;
+use iceoryx2::prelude::*;
+use iceoryx2::sample::Sample;
+use iceoryx2::waitset::WaitSetRunResult;
+use std::time::Duration;
+
+pub mod cleanup;
+
+/// The old path of [`cleanup::remove_domain_leftovers`], for callers outside this module's
+/// change (`bench`, `tests/run_mock.rs`) until they name `ipc::cleanup`.
+#[doc(no_inline)]
+pub use cleanup::remove_domain_leftovers;
+
+fn err(service: &str, op: &'static str, e: impl std::fmt::Debug) -> PortError {
+    PortError::Ipc {
+        service: service.to_string(),
+        op,
+        message: format!("{e:?}"),
+    }
+}
+
+/// The iceoryx2 configuration for a pipeline's root path and prefix.
+pub fn iceoryx_config(ipc: &IpcConfig) -> Result<Config, PortError> {
+    let mut c = Config::default();
+    let root = ipc.root.to_string_lossy();
+    let mut root = root.to_string();
+    if !root.ends_with('/') {
+        root.push('/');
+    }
+    let path = Path::new(root.as_bytes()).map_err(|e| err("config", "ipc.root", e))?;
+    c.global.set_root_path(&path);
+    c.global.prefix =
+        FileName::new(ipc.prefix.as_bytes()).map_err(|e| err("config", "ipc.prefix", e))?;
+    Ok(c)
+}
+
+/// A service's names: `<service_prefix>/<name>` (for errors), its data and its event service.
+struct Names {
+    full: String,
+    data: ServiceName,
+    event: ServiceName,
+}
+
+/// Sets what [`Service`] says a publish-subscribe service keeps and admits. A macro because
+/// the builder's type differs between fixed-size and slice payloads and the bound of its
+/// payload parameter is not public.
+macro_rules! limits {
+    ($builder:expr, $service:expr) => {
+        $builder
+            .max_publishers($service.max_publishers())
+            .max_subscribers($service.max_subscribers())
+            .subscriber_max_buffer_size($service.buffer())
+            .history_size($service.history())
+            .enable_safe_overflow(true)
+    };
+}
+
+type PortFactoryEvent = iceoryx2::service::port_factory::event::PortFactory<ipc::Service>;
+type PubSub<P, H> =
+    iceoryx2::service::port_factory::publish_subscribe::PortFactory<ipc::Service, P, H>;
+
+/// One process's connection to the shared memory: its node and service settings.
+pub struct Ipc {
+    node: Node<ipc::Service>,
+    service_prefix: String,
+}
+
+impl Ipc {
+    /// Creates the process's node `name` under the pipeline's root and prefix, after removing
+    /// the leftovers of dead nodes.
+    pub fn new(ipc: &IpcConfig, name: &str) -> Result<Self, PortError> {
+        let config = iceoryx_config(ipc)?;
+        let node_name = NodeName::new(name).map_err(|e| err(name, "node name", e))?;
+        let node = NodeBuilder::new()
+            .name(&node_name)
+            .config(&config)
+            .create::<ipc::Service>()
+            .map_err(|e| err(name, "create node", e))?;
+        let _ = node.try_cleanup_dead_nodes();
+        Ok(Ipc {
+            node,
+            service_prefix: ipc.service_prefix.clone(),
+        })
+    }
+
+    fn names(&self, service: Service) -> Result<Names, PortError> {
+        let full = service.path(&self.service_prefix);
+        let data = ServiceName::new(&full).map_err(|e| err(&full, "service name", e))?;
+        let event = ServiceName::new(&format!("{full}.event"))
+            .map_err(|e| err(&full, "service name", e))?;
+        Ok(Names { full, data, event })
+    }
+
+    /// The service's event service: one notifier per publisher, one listener per subscriber.
+    fn event(&self, n: &Names, service: Service) -> Result<PortFactoryEvent, PortError> {
+        self.node
+            .service_builder(&n.event)
+            .event()
+            .max_notifiers(service.max_publishers())
+            .max_listeners(service.max_subscribers())
+            .open_or_create()
+            .map_err(|e| err(&n.full, "open event service", e))
+    }
+
+    /// What a sender notifies after each publish.
+    fn notifier(&self, n: &Names, service: Service) -> Result<Notifier<ipc::Service>, PortError> {
+        self.event(n, service)?
+            .notifier_builder()
+            .create()
+            .map_err(|e| err(&n.full, "create notifier", e))
+    }
+
+    /// A listener on the service's event, attached to `waiter`: what wakes a receiver.
+    fn listen(&self, service: Service, waiter: &mut IpcWaiter) -> Result<(), PortError> {
+        let n = self.names(service)?;
+        let listener = self
+            .event(&n, service)?
+            .listener_builder()
+            .create()
+            .map_err(|e| err(&n.full, "create listener", e))?;
+        waiter.listeners.push(listener);
+        Ok(())
+    }
+
+    fn pubsub<M: Payload>(&self, n: &Names, service: Service) -> Result<PubSub<M, ()>, PortError> {
+        limits!(
+            self.node.service_builder(&n.data).publish_subscribe::<M>(),
+            service
+        )
+        .open_or_create()
+        .map_err(|e| err(&n.full, "open service", e))
+    }
+
+    fn slice_pubsub<H: Payload, T: Element>(
+        &self,
+        n: &Names,
+        service: Service,
+    ) -> Result<PubSub<[T], H>, PortError> {
+        limits!(
+            self.node
+                .service_builder(&n.data)
+                .publish_subscribe::<[T]>()
+                .user_header::<H>(),
+            service
+        )
+        .open_or_create()
+        .map_err(|e| err(&n.full, "open service", e))
+    }
+}
+
+/// Waits on the listeners of its receivers through a WaitSet.
+pub struct IpcWaiter {
+    waitset: WaitSet<ipc::Service>,
+    listeners: Vec<Listener<ipc::Service>>,
+}
+
+impl Waiter for IpcWaiter {
+    fn wait(&mut self, timeout: Duration) -> Result<Wake, PortError> {
+        // One turn of `run`: attach, wait once, detach.
+        let mut wake = Wake::Timeout;
+        self.run(timeout, &mut |w| {
+            wake = w;
+            Ok(None)
+        })?;
+        Ok(wake)
+    }
+
+    /// Attaches the listeners once for the whole loop (no attach/detach per wake).
+    fn run(
+        &mut self,
+        first: Duration,
+        body: &mut dyn FnMut(Wake) -> Result<Option<Duration>, PortError>,
+    ) -> Result<(), PortError> {
+        let mut guards = Vec::with_capacity(self.listeners.len());
+        for l in &self.listeners {
+            guards.push(
+                self.waitset
+                    .attach_notification(l)
+                    .map_err(|e| err("waitset", "attach", e))?,
+            );
+        }
+        let listeners = &self.listeners;
+        let mut timeout = first;
+        loop {
+            let mut woke = false;
+            let result = self
+                .waitset
+                .wait_and_process_once_with_timeout(
+                    |_| {
+                        woke = true;
+                        for l in listeners {
+                            // Drain, or the WaitSet would wake again at once.
+                            let _ = l.try_wait(|_| {});
+                        }
+                        CallbackProgression::Continue
+                    },
+                    timeout,
+                )
+                .map_err(|e| err("waitset", "wait", e))?;
+            let wake = wake_of(result, woke);
+            match body(wake)? {
+                Some(t) if wake != Wake::Stop => timeout = t,
+                _ => break,
+            }
+        }
+        drop(guards);
+        Ok(())
+    }
+}
+
+fn wake_of(result: WaitSetRunResult, woke: bool) -> Wake {
+    match result {
+        WaitSetRunResult::TerminationRequest | WaitSetRunResult::Interrupt => Wake::Stop,
+        _ if woke => Wake::Ready,
+        _ => Wake::Timeout,
+    }
+}
+
+/// Sends fixed-size messages: a publisher and its notifier.
+pub struct IpcTx<M: Payload> {
+    name: String,
+    publisher: Publisher<ipc::Service, M, ()>,
+    notifier: Notifier<ipc::Service>,
+}
+
+impl<M: Payload> Sender<M> for IpcTx<M> {
+    fn send(&mut self, msg: &M) -> Result<(), PortError> {
+        self.publisher
+            .send_copy(*msg)
+            .map_err(|e| err(&self.name, "send", e))?;
+        self.notifier
+            .notify()
+            .map_err(|e| err(&self.name, "notify", e))?;
+        Ok(())
+    }
+
+    fn refresh(&mut self) {
+        let _ = self.publisher.update_connections();
+    }
+}
+
+/// Receives fixed-size messages.
+pub struct IpcRx<M: Payload> {
+    name: String,
+    subscriber: Subscriber<ipc::Service, M, ()>,
+}
+
+impl<M: Payload> Receiver<M> for IpcRx<M> {
+    fn try_recv(&mut self) -> Result<Option<M>, PortError> {
+        let sample = self
+            .subscriber
+            .receive()
+            .map_err(|e| err(&self.name, "receive", e))?;
+        Ok(sample.map(|s| *s.payload()))
+    }
+}
+
+/// Sends slices, written in place into the loaned sample.
+pub struct IpcSliceTx<H: Payload, T: Element> {
+    name: String,
+    publisher: Publisher<ipc::Service, [T], H>,
+    notifier: Notifier<ipc::Service>,
+}
+
+impl<H: Payload, T: Element> SliceSender<H, T> for IpcSliceTx<H, T> {
+    fn send_with<E, F: FnOnce(&mut H, &mut [T]) -> Result<(), E>>(
+        &mut self,
+        len: usize,
+        fill: F,
+    ) -> Result<Result<(), E>, PortError> {
+        let mut sample = self
+            .publisher
+            .loan_slice_uninit(len)
+            .map_err(|e| err(&self.name, "loan", e))?;
+        *sample.user_header_mut() = H::default();
+        let uninit = sample.payload_mut();
+        let ptr = uninit.as_mut_ptr().cast::<T>();
+        let n = uninit.len();
+        #[allow(unsafe_code)]
+        // SAFETY: the payload is `n` elements of `T` (`loan_slice_uninit` sized and aligned
+        // it for `[T]`) in this process's mapping of the publisher's data segment, exclusively
+        // ours while loaned. Its bytes are always initialised: the segment is a shared-memory
+        // object the OS hands out zero-filled, and afterwards it only ever holds whole
+        // elements written through this function. `T` is an `Element`, hence
+        // `bytemuck::Pod`: every bit pattern of those bytes is a valid `T`.
+        let payload: &mut [T] = unsafe { std::slice::from_raw_parts_mut(ptr, n) };
+        let mut header = H::default();
+        if let Err(e) = fill(&mut header, payload) {
+            return Ok(Err(e));
+        }
+        *sample.user_header_mut() = header;
+        #[allow(unsafe_code)]
+        // SAFETY: every element was initialised (see above) and written by `fill`.
+        let sample = unsafe { sample.assume_init() };
+        sample.send().map_err(|e| err(&self.name, "send", e))?;
+        self.notifier
+            .notify()
+            .map_err(|e| err(&self.name, "notify", e))?;
+        Ok(Ok(()))
+    }
+
+    fn refresh(&mut self) {
+        let _ = self.publisher.update_connections();
+    }
+}
+
+/// A received slice, read in place in shared memory.
+pub struct IpcSlice<H: Payload, T: Element>(Sample<ipc::Service, [T], H>);
+
+impl<H: Payload, T: Element> SliceSample<H, T> for IpcSlice<H, T> {
+    fn header(&self) -> &H {
+        self.0.user_header()
+    }
+    fn payload(&self) -> &[T] {
+        self.0.payload()
+    }
+}
+
+/// Receives slices.
+pub struct IpcSliceRx<H: Payload, T: Element> {
+    name: String,
+    subscriber: Subscriber<ipc::Service, [T], H>,
+}
+
+impl<H: Payload, T: Element> SliceReceiver<H, T> for IpcSliceRx<H, T> {
+    type Sample = IpcSlice<H, T>;
+    fn try_recv(&mut self) -> Result<Option<IpcSlice<H, T>>, PortError> {
+        let s = self
+            .subscriber
+            .receive()
+            .map_err(|e| err(&self.name, "receive", e))?;
+        Ok(s.map(IpcSlice))
+    }
+}
+
+impl Transport for Ipc {
+    type Waiter = IpcWaiter;
+    type Tx<M: Payload> = IpcTx<M>;
+    type Rx<M: Payload> = IpcRx<M>;
+    type SliceTx<H: Payload, T: Element> = IpcSliceTx<H, T>;
+    type SliceRx<H: Payload, T: Element> = IpcSliceRx<H, T>;
+
+    fn waiter(&mut self) -> Result<IpcWaiter, PortError> {
+        let waitset = WaitSetBuilder::new()
+            .signal_handling_mode(SignalHandlingMode::HandleTerminationRequests)
+            .create::<ipc::Service>()
+            .map_err(|e| err("waitset", "create", e))?;
+        Ok(IpcWaiter {
+            waitset,
+            listeners: Vec::new(),
+        })
+    }
+
+    fn sender<M: Payload>(&mut self, service: Service) -> Result<IpcTx<M>, PortError> {
+        let n = self.names(service)?;
+        let publisher = self
+            .pubsub::<M>(&n, service)?
+            .publisher_builder()
+            .create()
+            .map_err(|e| err(&n.full, "create publisher", e))?;
+        Ok(IpcTx {
+            notifier: self.notifier(&n, service)?,
+            name: n.full,
+            publisher,
+        })
+    }
+
+    fn receiver<M: Payload>(
+        &mut self,
+        service: Service,
+        waiter: &mut IpcWaiter,
+    ) -> Result<IpcRx<M>, PortError> {
+        let rx = self.quiet_receiver(service, waiter)?;
+        self.listen(service, waiter)?;
+        Ok(rx)
+    }
+
+    /// A subscriber without a listener: nothing it receives wakes the waiter.
+    fn quiet_receiver<M: Payload>(
+        &mut self,
+        service: Service,
+        _waiter: &mut IpcWaiter,
+    ) -> Result<IpcRx<M>, PortError> {
+        let n = self.names(service)?;
+        let subscriber = self
+            .pubsub::<M>(&n, service)?
+            .subscriber_builder()
+            .buffer_size(service.buffer())
+            .create()
+            .map_err(|e| err(&n.full, "create subscriber", e))?;
+        Ok(IpcRx {
+            name: n.full,
+            subscriber,
+        })
+    }
+
+    fn quiet_slice_receiver<H: Payload, T: Element>(
+        &mut self,
+        service: Service,
+        _waiter: &mut IpcWaiter,
+    ) -> Result<IpcSliceRx<H, T>, PortError> {
+        let n = self.names(service)?;
+        let subscriber = self
+            .slice_pubsub::<H, T>(&n, service)?
+            .subscriber_builder()
+            .buffer_size(service.buffer())
+            .create()
+            .map_err(|e| err(&n.full, "create subscriber", e))?;
+        Ok(IpcSliceRx {
+            name: n.full,
+            subscriber,
+        })
+    }
+
+    fn slice_sender<H: Payload, T: Element>(
+        &mut self,
+        service: Service,
+        max_len: usize,
+    ) -> Result<IpcSliceTx<H, T>, PortError> {
+        let n = self.names(service)?;
+        let publisher = self
+            .slice_pubsub::<H, T>(&n, service)?
+            .publisher_builder()
+            .initial_max_slice_len(max_len.max(1))
+            .allocation_strategy(AllocationStrategy::Static)
+            .create()
+            .map_err(|e| err(&n.full, "create publisher", e))?;
+        Ok(IpcSliceTx {
+            notifier: self.notifier(&n, service)?,
+            name: n.full,
+            publisher,
+        })
+    }
+
+    fn slice_receiver<H: Payload, T: Element>(
+        &mut self,
+        service: Service,
+        waiter: &mut IpcWaiter,
+    ) -> Result<IpcSliceRx<H, T>, PortError> {
+        let rx = self.quiet_slice_receiver(service, waiter)?;
+        self.listen(service, waiter)?;
+        Ok(rx)
+    }
+}
