@@ -137,24 +137,50 @@ impl<T: Pod + Debug + Default + ZeroCopySend + Send + 'static> Payload for T {}
 pub trait Element: Pod + Debug + Default + ZeroCopySend + Send + Sync + 'static {}
 impl<T: Pod + Debug + Default + ZeroCopySend + Send + Sync + 'static> Element for T {}
 
-/// The size of the field `f` selects, which must itself be [`Pod`] (for [`plain!`]).
-const fn field_size<T, F: Pod>(_f: fn(&T) -> &F) -> usize {
+/// What a field of a message may be: plain data, every bit pattern of which is a valid value
+/// and every byte of which is initialised (for the check of [`plain!`]). Not bytemuck's
+/// `Pod` itself only because bytemuck implements that for arrays of some lengths alone (all
+/// of them behind a feature whose switch would rebuild half the dependency tree).
+///
+/// # Safety
+///
+/// Implement it only for such types.
+#[allow(unsafe_code)]
+unsafe trait Plain {}
+macro_rules! plain_numbers {
+    ($($t:ty),*) => {$(
+        // SAFETY: a primitive number: no padding, and every bit pattern is a value of it.
+        #[allow(unsafe_code)]
+        unsafe impl Plain for $t {}
+    )*};
+}
+plain_numbers!(u8, u32, i32, u64, f32, f64);
+// SAFETY: an array is its elements back to back (its size is `N * size_of::<T>()`, and the
+// size of a type is a multiple of its alignment), so it is plain when they are.
+#[allow(unsafe_code)]
+unsafe impl<T: Plain, const N: usize> Plain for [T; N] {}
+
+/// The size of the field `f` selects, which must itself be [`Plain`] (for [`plain!`]).
+const fn field_size<T, F: Plain>(_f: fn(&T) -> &F) -> usize {
     std::mem::size_of::<F>()
 }
 
 /// Makes message types [`Pod`], each with the list of all its fields in declaration order;
 /// a compile-time check proves the list is the type's whole layout: the first field starts at
 /// 0, each next one where the one before ends, and the last ends at the type's size. So the
-/// type has no padding and no field the list leaves out, and each field is `Pod` itself
-/// (`field_size` requires it).
+/// type has no padding and no field the list leaves out, and each field is [`Plain`] itself
+/// (`field_size` requires it); the type becomes `Plain` too, for the types that contain it.
 macro_rules! plain {
     ($($t:ty { $($f:ident),+ $(,)? })*) => {$(
         // SAFETY: the check below proves that `$t`'s bytes are exactly those of its fields,
-        // each of which is `Pod`; so every byte of a `$t` is initialised, every bit pattern
+        // each of which is `Plain`; so every byte of a `$t` is initialised, every bit pattern
         // (the all-zero one included) is a valid `$t`, and it holds no pointer. `$t` is
         // `#[repr(C)]` (crate::msg) and `Copy + 'static`.
         #[allow(unsafe_code)]
         unsafe impl bytemuck::Zeroable for $t {}
+        // SAFETY: as for `Zeroable` just above.
+        #[allow(unsafe_code)]
+        unsafe impl Plain for $t {}
         // SAFETY: as for `Zeroable` just above.
         #[allow(unsafe_code)]
         unsafe impl bytemuck::Pod for $t {}

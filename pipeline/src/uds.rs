@@ -39,7 +39,6 @@ use crate::port::{
     SliceSender, Transport, Waiter, Wake,
 };
 use iceoryx2::prelude::*;
-use iceoryx2::waitset::WaitSetRunResult;
 use std::cell::RefCell;
 use std::io::{ErrorKind, Read, Write};
 use std::os::fd::AsRawFd;
@@ -491,11 +490,7 @@ impl Waiter for UdsWaiter {
             .map_err(|e| err("waitset", "wait", format!("{e:?}")))?;
         drop(guards);
         drop(borrowed);
-        Ok(match result {
-            WaitSetRunResult::TerminationRequest | WaitSetRunResult::Interrupt => Wake::Stop,
-            _ if woke => Wake::Ready,
-            _ => Wake::Timeout,
-        })
+        Ok(crate::ipc::wake_of(result, woke))
     }
 }
 
@@ -638,12 +633,8 @@ impl Transport for Uds {
     type SliceRx<H: Payload, T: Element> = UdsSliceRx<H, T>;
 
     fn waiter(&mut self) -> Result<UdsWaiter, PortError> {
-        let waitset = WaitSetBuilder::new()
-            .signal_handling_mode(SignalHandlingMode::HandleTerminationRequests)
-            .create::<ipc::Service>()
-            .map_err(|e| err("waitset", "create", format!("{e:?}")))?;
         Ok(UdsWaiter {
-            waitset,
+            waitset: crate::ipc::waitset()?,
             cores: Vec::new(),
         })
     }

@@ -26,6 +26,7 @@ use iceoryx2::port::update_connections::UpdateConnections;
 use iceoryx2::prelude::*;
 use iceoryx2::sample::Sample;
 use iceoryx2::waitset::WaitSetRunResult;
+use std::fmt::Debug;
 use std::time::Duration;
 
 pub mod cleanup;
@@ -65,23 +66,46 @@ struct Names {
     event: ServiceName,
 }
 
-/// Sets what [`Service`] says a publish-subscribe service keeps and admits. A macro because
-/// the builder's type differs between fixed-size and slice payloads and the bound of its
-/// payload parameter is not public.
-macro_rules! limits {
-    ($builder:expr, $service:expr) => {
-        $builder
-            .max_publishers($service.max_publishers())
-            .max_subscribers($service.max_subscribers())
-            .subscriber_max_buffer_size($service.buffer())
-            .history_size($service.history())
-            .enable_safe_overflow(true)
-    };
-}
-
 type PortFactoryEvent = iceoryx2::service::port_factory::event::PortFactory<ipc::Service>;
 type PubSub<P, H> =
     iceoryx2::service::port_factory::publish_subscribe::PortFactory<ipc::Service, P, H>;
+type PubSubBuilder<P, H> =
+    iceoryx2::service::builder::publish_subscribe::Builder<P, H, ipc::Service>;
+
+/// Sets what [`Service`] says a publish-subscribe service keeps and admits (for fixed-size
+/// and slice payloads alike; opening differs between them).
+fn limits<P: Debug + IceoryxSend + ?Sized, H: Debug + ZeroCopySend>(
+    builder: PubSubBuilder<P, H>,
+    service: Service,
+) -> PubSubBuilder<P, H> {
+    builder
+        .max_publishers(service.max_publishers())
+        .max_subscribers(service.max_subscribers())
+        .subscriber_max_buffer_size(service.buffer())
+        .history_size(service.history())
+        .enable_safe_overflow(true)
+}
+
+/// A subscriber of `svc` with the service's queue.
+fn subscriber<P: Debug + IceoryxSend + ?Sized, H: Debug + ZeroCopySend>(
+    svc: &PubSub<P, H>,
+    n: &Names,
+    service: Service,
+) -> Result<Subscriber<ipc::Service, P, H>, PortError> {
+    svc.subscriber_builder()
+        .buffer_size(service.buffer())
+        .create()
+        .map_err(|e| err(&n.full, "create subscriber", e))
+}
+
+/// A WaitSet whose wait ends on SIGTERM/SIGINT: what [`IpcWaiter`] and the socket
+/// transport's waiter sleep in.
+pub(crate) fn waitset() -> Result<WaitSet<ipc::Service>, PortError> {
+    WaitSetBuilder::new()
+        .signal_handling_mode(SignalHandlingMode::HandleTerminationRequests)
+        .create::<ipc::Service>()
+        .map_err(|e| err("waitset", "create", e))
+}
 
 /// One process's connection to the shared memory: its node and service settings.
 pub struct Ipc {
@@ -147,9 +171,9 @@ impl Ipc {
     }
 
     fn pubsub<M: Payload>(&self, n: &Names, service: Service) -> Result<PubSub<M, ()>, PortError> {
-        limits!(
+        limits(
             self.node.service_builder(&n.data).publish_subscribe::<M>(),
-            service
+            service,
         )
         .open_or_create()
         .map_err(|e| err(&n.full, "open service", e))
@@ -160,12 +184,12 @@ impl Ipc {
         n: &Names,
         service: Service,
     ) -> Result<PubSub<[T], H>, PortError> {
-        limits!(
+        limits(
             self.node
                 .service_builder(&n.data)
                 .publish_subscribe::<[T]>()
                 .user_header::<H>(),
-            service
+            service,
         )
         .open_or_create()
         .map_err(|e| err(&n.full, "open service", e))
@@ -232,7 +256,8 @@ impl Waiter for IpcWaiter {
     }
 }
 
-fn wake_of(result: WaitSetRunResult, woke: bool) -> Wake {
+/// Why a WaitSet's wait returned: a stop request, a notification (`woke`), or the timeout.
+pub(crate) fn wake_of(result: WaitSetRunResult, woke: bool) -> Wake {
     match result {
         WaitSetRunResult::TerminationRequest | WaitSetRunResult::Interrupt => Wake::Stop,
         _ if woke => Wake::Ready,
@@ -365,12 +390,8 @@ impl Transport for Ipc {
     type SliceRx<H: Payload, T: Element> = IpcSliceRx<H, T>;
 
     fn waiter(&mut self) -> Result<IpcWaiter, PortError> {
-        let waitset = WaitSetBuilder::new()
-            .signal_handling_mode(SignalHandlingMode::HandleTerminationRequests)
-            .create::<ipc::Service>()
-            .map_err(|e| err("waitset", "create", e))?;
         Ok(IpcWaiter {
-            waitset,
+            waitset: waitset()?,
             listeners: Vec::new(),
         })
     }
@@ -406,12 +427,7 @@ impl Transport for Ipc {
         _waiter: &mut IpcWaiter,
     ) -> Result<IpcRx<M>, PortError> {
         let n = self.names(service)?;
-        let subscriber = self
-            .pubsub::<M>(&n, service)?
-            .subscriber_builder()
-            .buffer_size(service.buffer())
-            .create()
-            .map_err(|e| err(&n.full, "create subscriber", e))?;
+        let subscriber = subscriber(&self.pubsub::<M>(&n, service)?, &n, service)?;
         Ok(IpcRx {
             name: n.full,
             subscriber,
@@ -424,12 +440,7 @@ impl Transport for Ipc {
         _waiter: &mut IpcWaiter,
     ) -> Result<IpcSliceRx<H, T>, PortError> {
         let n = self.names(service)?;
-        let subscriber = self
-            .slice_pubsub::<H, T>(&n, service)?
-            .subscriber_builder()
-            .buffer_size(service.buffer())
-            .create()
-            .map_err(|e| err(&n.full, "create subscriber", e))?;
+        let subscriber = subscriber(&self.slice_pubsub::<H, T>(&n, service)?, &n, service)?;
         Ok(IpcSliceRx {
             name: n.full,
             subscriber,
