@@ -27,8 +27,8 @@ use aod_pipeline::msg::{
     ArmStateMsg, BeliefHeader, CommandMsg, DetectionMsg, FrameHeader, Header, HeartbeatMsg, StageId,
 };
 use aod_pipeline::port::{
-    PortError, Receiver, Sender, Service, SliceReceiver, SliceSample, SliceSender, Transport,
-    Waiter, Wake,
+    Payload, PortError, Receiver, Sender, Service, SliceReceiver, SliceSample, SliceSender,
+    Transport, Waiter, Wake,
 };
 use aod_pipeline::uds::Uds;
 use std::io::{BufRead, BufReader};
@@ -90,6 +90,15 @@ enum Quiet {
     Wakes(&'static str),
 }
 
+/// When a sender finds a subscriber that came after it.
+#[derive(Debug, Clone, Copy)]
+enum Discovery {
+    /// At its next send.
+    OnSend,
+    /// At its next [`Sender::refresh`] (why); what it sent before goes to the old ones only.
+    OnRefresh(&'static str),
+}
+
 /// Where `send_with`'s fill writes.
 #[derive(Debug, Clone, Copy)]
 enum Fill {
@@ -111,6 +120,7 @@ struct Caps {
     max_history: usize,
     quiet: Quiet,
     fill: Fill,
+    discovery: Discovery,
 }
 
 /// A transport under test.
@@ -140,6 +150,7 @@ impl Factory for IpcF {
         max_history: usize::MAX,
         quiet: Quiet::Silent,
         fill: Fill::SharedMemory,
+        discovery: Discovery::OnSend,
     };
     fn open(d: &Domain, name: &str) -> Ipc {
         Ipc::new(&d.cfg, name).unwrap()
@@ -160,6 +171,7 @@ impl Factory for BusF {
         max_history: usize::MAX,
         quiet: Quiet::Wakes("the bus has no quiet receivers of its own"),
         fill: Fill::SharedBuffer,
+        discovery: Discovery::OnSend,
     };
     fn open(d: &Domain, _name: &str) -> Bus {
         d.bus.clone()
@@ -181,6 +193,9 @@ impl Factory for UdsF {
         max_history: aod_pipeline::uds::MAX_HISTORY,
         quiet: Quiet::Wakes("the socket transport has no quiet receivers of its own"),
         fill: Fill::Copied("the send buffer is copied into each subscriber's socket"),
+        discovery: Discovery::OnRefresh(
+            "a publisher looks for new sockets when it refreshes (the stage host: every wake)",
+        ),
     };
     fn open(d: &Domain, _name: &str) -> Uds {
         Uds::new(&d.cfg).unwrap()
@@ -359,32 +374,6 @@ fn drain<M>(rx: &mut impl Receiver<M>) -> Vec<M> {
     std::iter::from_fn(|| rx.try_recv().unwrap()).collect()
 }
 
-/// Receives from a late subscriber, letting the publisher `refresh` between tries, until
-/// `want` messages have arrived; then refreshes and waits a few more times to catch any
-/// message beyond them.
-fn late<W: Waiter, M>(
-    w: &mut W,
-    tx: &mut impl Sender<M>,
-    rx: &mut impl Receiver<M>,
-    want: usize,
-) -> Vec<M> {
-    let mut got = Vec::new();
-    for _ in 0..ATTEMPTS {
-        tx.refresh();
-        got.extend(drain(rx));
-        if got.len() >= want {
-            break;
-        }
-        w.wait(SHORT).unwrap();
-    }
-    for _ in 0..5 {
-        tx.refresh();
-        w.wait(SHORT).unwrap();
-        got.extend(drain(rx));
-    }
-    got
-}
-
 fn seqs<M: aod_pipeline::msg::Message>(msgs: &[M]) -> Vec<u64> {
     msgs.iter().map(|m| m.header().seq).collect()
 }
@@ -408,17 +397,150 @@ fn mapping_of(addr: usize) -> Option<String> {
     })
 }
 
+/// A receiver on a service in one endpoint and a sender on it in another (the ports are
+/// declared first, so they go before their endpoints).
+struct Link<F: Factory, M: Payload> {
+    w: <F::T as Transport>::Waiter,
+    rx: <F::T as Transport>::Rx<M>,
+    tx: <F::T as Transport>::Tx<M>,
+    _ends: [F::T; 2],
+}
+
+/// A [`Link`] on `service`: with `before`, the receiver subscribes after the sender has sent
+/// those; without, the receiver comes first.
+fn connect<F: Factory, M: Payload>(
+    d: &Domain,
+    service: Service,
+    before: Option<&[M]>,
+) -> Link<F, M> {
+    let (mut a, mut b) = (F::open(d, "a"), F::open(d, "b"));
+    let mut w = a.waiter().unwrap();
+    let first = match before {
+        None => Some(a.receiver::<M>(service, &mut w).unwrap()),
+        Some(_) => None,
+    };
+    let mut tx = b.sender::<M>(service).unwrap();
+    for m in before.unwrap_or_default() {
+        tx.send(m).unwrap();
+    }
+    let rx = first.unwrap_or_else(|| a.receiver::<M>(service, &mut w).unwrap());
+    Link {
+        w,
+        rx,
+        tx,
+        _ends: [a, b],
+    }
+}
+
+/// A [`Link`] on `service`, the receiver first.
+fn link<F: Factory, M: Payload>(d: &Domain, service: Service) -> Link<F, M> {
+    connect(d, service, None)
+}
+
+/// A [`Link`] on `service` whose receiver subscribes after `before` was sent.
+fn link_late<F: Factory, M: Payload>(d: &Domain, service: Service, before: &[M]) -> Link<F, M> {
+    connect(d, service, Some(before))
+}
+
+/// A sender of frames on transport `F`.
+type FrameTx<F> = <<F as Factory>::T as Transport>::SliceTx<FrameHeader, u8>;
+
+/// The frame service's [`Link`]: slices of bytes, at most [`MAX_LEN`].
+struct FrameLink<F: Factory> {
+    w: <F::T as Transport>::Waiter,
+    rx: <F::T as Transport>::SliceRx<FrameHeader, u8>,
+    tx: FrameTx<F>,
+    _ends: [F::T; 2],
+}
+
+/// A [`FrameLink`]: when `late`, the receiver subscribes after the sender has run `before`;
+/// otherwise the receiver comes first.
+fn frame_connect<F: Factory>(
+    d: &Domain,
+    late: bool,
+    before: impl FnOnce(&mut FrameTx<F>),
+) -> FrameLink<F> {
+    let (mut a, mut b) = (F::open(d, "a"), F::open(d, "b"));
+    let mut w = a.waiter().unwrap();
+    let mut rx = || {
+        a.slice_receiver::<FrameHeader, u8>(Service::Frame, &mut w)
+            .unwrap()
+    };
+    let first = (!late).then(&mut rx);
+    let mut tx = b
+        .slice_sender::<FrameHeader, u8>(Service::Frame, MAX_LEN)
+        .unwrap();
+    before(&mut tx);
+    let rx = first.unwrap_or_else(rx);
+    FrameLink {
+        w,
+        rx,
+        tx,
+        _ends: [a, b],
+    }
+}
+
+/// A [`FrameLink`] whose receiver subscribes after `before` has sent.
+fn frame_link_late<F: Factory>(d: &Domain, before: impl FnOnce(&mut FrameTx<F>)) -> FrameLink<F> {
+    frame_connect(d, true, before)
+}
+
+/// A [`FrameLink`], the receiver first.
+fn frame_link<F: Factory>(d: &Domain) -> FrameLink<F> {
+    frame_connect(d, false, |_| {})
+}
+
+/// Receives until `want` messages have arrived.
+fn receive<F: Factory, M: Payload>(l: &mut Link<F, M>, want: usize) -> Vec<M> {
+    let mut got = Vec::new();
+    until(&mut l.w, || {
+        got.extend(drain(&mut l.rx));
+        (got.len() >= want).then_some(())
+    });
+    got
+}
+
+/// Receives on a late subscriber, letting the publisher `refresh` between tries, until `want`
+/// messages have arrived; then refreshes and waits a few more times to catch any message
+/// beyond them.
+fn late<F: Factory, M: Payload>(l: &mut Link<F, M>, want: usize) -> Vec<M> {
+    let mut got = Vec::new();
+    for _ in 0..ATTEMPTS {
+        l.tx.refresh();
+        got.extend(drain(&mut l.rx));
+        if got.len() >= want {
+            break;
+        }
+        l.w.wait(SHORT).unwrap();
+    }
+    for _ in 0..5 {
+        l.tx.refresh();
+        l.w.wait(SHORT).unwrap();
+        got.extend(drain(&mut l.rx));
+    }
+    got
+}
+
+/// A command [`Link`] and a thread that asks the domain to stop soon: most likely while the
+/// waiter sleeps (before, the waiter must see the stop all the same). For [`StopBy::Call`].
+fn stopped_soon<F: Factory>(d: &Domain) -> (Link<F, CommandMsg>, std::thread::JoinHandle<()>) {
+    let l = link::<F, CommandMsg>(d, Service::Command);
+    let stop = F::stopper(d);
+    let stopper = std::thread::spawn(move || {
+        std::thread::sleep(Duration::from_millis(50));
+        stop();
+    });
+    (l, stopper)
+}
+
 // ---------------------------------------------------------------------------------------------
 // Wake-up.
 
 fn a_notification_wakes_the_waiter<F: Factory>() {
     let d = Domain::new::<F>();
-    let (mut a, mut b) = (F::open(&d, "a"), F::open(&d, "b"));
-    let mut w = a.waiter().unwrap();
-    let _rx = a.receiver::<CommandMsg>(Service::Command, &mut w).unwrap();
-    let mut tx = b.sender::<CommandMsg>(Service::Command).unwrap();
-    tx.send(&command(1)).unwrap();
-    assert_eq!(w.wait(LONG).unwrap(), Wake::Ready);
+    let mut l = link::<F, CommandMsg>(&d, Service::Command);
+    l.tx.send(&command(1)).unwrap();
+    assert_eq!(l.w.wait(LONG).unwrap(), Wake::Ready);
 }
 
 fn a_waiter_wakes_for_any_of_its_receivers<F: Factory>() {
@@ -448,22 +570,21 @@ fn an_idle_waiter_times_out<F: Factory>() {
 
 fn a_drained_waiter_sleeps_until_the_next_message<F: Factory>() {
     let d = Domain::new::<F>();
-    let (mut a, mut b) = (F::open(&d, "a"), F::open(&d, "b"));
-    let mut w = a.waiter().unwrap();
-    let mut rx = a.receiver::<CommandMsg>(Service::Command, &mut w).unwrap();
-    let mut tx = b.sender::<CommandMsg>(Service::Command).unwrap();
-    tx.send(&command(1)).unwrap();
-    assert_eq!(w.wait(LONG).unwrap(), Wake::Ready);
-    assert_eq!(drain(&mut rx), vec![command(1)]);
-    assert_eq!(w.wait(SHORT).unwrap(), Wake::Timeout);
+    let mut l = link::<F, CommandMsg>(&d, Service::Command);
+    l.tx.send(&command(1)).unwrap();
+    assert_eq!(l.w.wait(LONG).unwrap(), Wake::Ready);
+    assert_eq!(drain(&mut l.rx), vec![command(1)]);
+    assert_eq!(l.w.wait(SHORT).unwrap(), Wake::Timeout);
 }
 
 fn run_calls_the_body_for_every_wake<F: Factory>() {
     let d = Domain::new::<F>();
-    let (mut a, mut b) = (F::open(&d, "a"), F::open(&d, "b"));
-    let mut w = a.waiter().unwrap();
-    let mut rx = a.receiver::<CommandMsg>(Service::Command, &mut w).unwrap();
-    let mut tx = b.sender::<CommandMsg>(Service::Command).unwrap();
+    let Link {
+        mut w,
+        mut rx,
+        mut tx,
+        ..
+    } = link::<F, CommandMsg>(&d, Service::Command);
     let mut wakes = Vec::new();
     let mut got = Vec::new();
     w.run(SHORT, &mut |wake| {
@@ -568,16 +689,8 @@ fn a_stop_request_wakes_a_waiting_waiter<F: Factory>() {
     let d = Domain::new::<F>();
     match F::CAPS.stop {
         StopBy::Call => {
-            let mut a = F::open(&d, "a");
-            let mut w = a.waiter().unwrap();
-            let _rx = a.receiver::<CommandMsg>(Service::Command, &mut w).unwrap();
-            let stop = F::stopper(&d);
-            let stopper = std::thread::spawn(move || {
-                // Most likely while the waiter sleeps; before, it must see the stop too.
-                std::thread::sleep(Duration::from_millis(50));
-                stop();
-            });
-            assert_eq!(w.wait(LONG).unwrap(), Wake::Stop);
+            let (mut l, stopper) = stopped_soon::<F>(&d);
+            assert_eq!(l.w.wait(LONG).unwrap(), Wake::Stop);
             stopper.join().unwrap();
         }
         StopBy::Signal => {
@@ -594,17 +707,10 @@ fn a_stop_request_ends_run<F: Factory>() {
     let d = Domain::new::<F>();
     match F::CAPS.stop {
         StopBy::Call => {
-            let mut a = F::open(&d, "a");
-            let mut w = a.waiter().unwrap();
-            let _rx = a.receiver::<CommandMsg>(Service::Command, &mut w).unwrap();
-            let stop = F::stopper(&d);
-            let stopper = std::thread::spawn(move || {
-                std::thread::sleep(Duration::from_millis(50));
-                stop();
-            });
-            let wakes = run_until_stopped(&mut w);
+            let (mut l, stopper) = stopped_soon::<F>(&d);
+            let ended = run_until_stopped(&mut l.w);
             stopper.join().unwrap();
-            assert_eq!(wakes, "ended at Some(Stop), 1 stop(s)");
+            assert_eq!(ended, "ended at Some(Stop), 1 stop(s)");
         }
         StopBy::Signal => {
             // SIGTERM to the child process, as the supervisor stops a stage.
@@ -619,86 +725,69 @@ fn a_stop_request_ends_run<F: Factory>() {
 
 fn a_subscriber_gets_everything_sent_after_it_subscribed_in_order<F: Factory>() {
     let d = Domain::new::<F>();
-    let (mut a, mut b) = (F::open(&d, "a"), F::open(&d, "b"));
-    let mut w = a.waiter().unwrap();
-    let mut rx = a.receiver::<CommandMsg>(Service::Command, &mut w).unwrap();
-    let mut tx = b.sender::<CommandMsg>(Service::Command).unwrap();
+    let mut l = link::<F, CommandMsg>(&d, Service::Command);
     let sent: Vec<_> = (1..=10).map(command).collect();
     for m in &sent {
-        tx.send(m).unwrap();
+        l.tx.send(m).unwrap();
     }
-    let mut got = Vec::new();
-    until(&mut w, || {
-        got.extend(drain(&mut rx));
-        (got.len() >= sent.len()).then_some(())
-    });
-    assert_eq!(got, sent);
+    assert_eq!(receive(&mut l, sent.len()), sent);
+}
+
+fn a_sender_finds_a_subscriber_that_came_after_it<F: Factory>() {
+    let d = Domain::new::<F>();
+    // Heartbeats keep no history, so only what a send delivers arrives.
+    let mut l = link_late::<F, HeartbeatMsg>(&d, Service::Heartbeat, &[]);
+    l.tx.send(&heartbeat(1)).unwrap();
+    let (want, why) = match F::CAPS.discovery {
+        Discovery::OnSend => (vec![1], "found at the send"),
+        Discovery::OnRefresh(why) => {
+            l.tx.refresh();
+            l.tx.send(&heartbeat(2)).unwrap();
+            (vec![2], why)
+        }
+    };
+    assert_eq!(seqs(&receive(&mut l, 1)), want, "{why}");
 }
 
 fn a_late_subscriber_gets_the_last_message<F: Factory>() {
     let d = Domain::new::<F>();
-    let (mut a, mut b) = (F::open(&d, "a"), F::open(&d, "b"));
-    let mut tx = b.sender::<CommandMsg>(Service::Command).unwrap();
-    for seq in 1..=3 {
-        tx.send(&command(seq)).unwrap();
-    }
-    let mut w = a.waiter().unwrap();
-    let mut rx = a.receiver::<CommandMsg>(Service::Command, &mut w).unwrap();
+    let sent: Vec<_> = (1..=3).map(command).collect();
+    let mut l = link_late::<F, CommandMsg>(&d, Service::Command, &sent);
     assert_eq!(history::<F>(Service::Command), 1);
-    assert_eq!(late(&mut w, &mut tx, &mut rx, 1), vec![command(3)]);
+    assert_eq!(late(&mut l, 1), vec![command(3)]);
 }
 
 fn a_late_subscriber_gets_the_detection_history<F: Factory>() {
     let d = Domain::new::<F>();
-    let (mut a, mut b) = (F::open(&d, "a"), F::open(&d, "b"));
-    let mut tx = b.sender::<DetectionMsg>(Service::Detection).unwrap();
     let sent = Service::Detection.history() as u64 + 3;
-    for seq in 1..=sent {
-        tx.send(&detection(seq)).unwrap();
-    }
-    let mut w = a.waiter().unwrap();
-    let mut rx = a
-        .receiver::<DetectionMsg>(Service::Detection, &mut w)
-        .unwrap();
+    let before: Vec<_> = (1..=sent).map(detection).collect();
+    let mut l = link_late::<F, DetectionMsg>(&d, Service::Detection, &before);
     let kept = history::<F>(Service::Detection);
-    let got = late(&mut w, &mut tx, &mut rx, kept);
     let want: Vec<u64> = (sent + 1 - kept as u64..=sent).collect();
-    assert_eq!(seqs(&got), want);
+    assert_eq!(seqs(&late(&mut l, kept)), want);
 }
 
 fn a_late_subscriber_gets_no_heartbeat_history<F: Factory>() {
     let d = Domain::new::<F>();
-    let (mut a, mut b) = (F::open(&d, "a"), F::open(&d, "b"));
-    let mut tx = b.sender::<HeartbeatMsg>(Service::Heartbeat).unwrap();
-    tx.send(&heartbeat(1)).unwrap();
-    let mut w = a.waiter().unwrap();
-    let mut rx = a
-        .receiver::<HeartbeatMsg>(Service::Heartbeat, &mut w)
-        .unwrap();
+    let mut l = link_late::<F, HeartbeatMsg>(&d, Service::Heartbeat, &[heartbeat(1)]);
     assert_eq!(history::<F>(Service::Heartbeat), 0);
-    let old = late(&mut w, &mut tx, &mut rx, 0);
+    let old = late(&mut l, 0);
     // Connected all the same: the next heartbeat arrives.
-    tx.send(&heartbeat(2)).unwrap();
-    let new = late(&mut w, &mut tx, &mut rx, 1);
+    l.tx.send(&heartbeat(2)).unwrap();
+    let new = late(&mut l, 1);
     assert_eq!((seqs(&old), seqs(&new)), (vec![], vec![2]));
 }
 
 fn a_late_subscriber_gets_the_last_slice<F: Factory>() {
     let d = Domain::new::<F>();
-    let (mut a, mut b) = (F::open(&d, "a"), F::open(&d, "b"));
-    let mut tx = b
-        .slice_sender::<FrameHeader, u8>(Service::Frame, MAX_LEN)
-        .unwrap();
-    send_frame(&mut tx, 1, 100);
-    send_frame(&mut tx, 2, 200);
-    let mut w = a.waiter().unwrap();
-    let mut rx = a
-        .slice_receiver::<FrameHeader, u8>(Service::Frame, &mut w)
-        .unwrap();
+    let mut l = frame_link_late::<F>(&d, |tx| {
+        send_frame(tx, 1, 100);
+        send_frame(tx, 2, 200);
+    });
     assert_eq!(history::<F>(Service::Frame), 1);
-    let (header, payload) = until(&mut w, || {
-        tx.refresh();
-        let s = rx.try_recv().unwrap()?;
+    let (header, payload) = until(&mut l.w, || {
+        l.tx.refresh();
+        let s = l.rx.try_recv().unwrap()?;
         Some((*s.header(), s.payload().to_vec()))
     });
     assert_eq!((header, payload), (frame_header(2, 200), pattern(2, 200)));
@@ -709,17 +798,10 @@ fn a_late_subscriber_gets_the_last_slice<F: Factory>() {
 
 fn slice_header_and_bytes_round_trip<F: Factory>() {
     let d = Domain::new::<F>();
-    let (mut a, mut b) = (F::open(&d, "a"), F::open(&d, "b"));
-    let mut w = a.waiter().unwrap();
-    let mut rx = a
-        .slice_receiver::<FrameHeader, u8>(Service::Frame, &mut w)
-        .unwrap();
-    let mut tx = b
-        .slice_sender::<FrameHeader, u8>(Service::Frame, MAX_LEN)
-        .unwrap();
-    send_frame(&mut tx, 5, MAX_LEN);
-    let (header, payload) = until(&mut w, || {
-        let s = rx.try_recv().unwrap()?;
+    let mut l = frame_link::<F>(&d);
+    send_frame(&mut l.tx, 5, MAX_LEN);
+    let (header, payload) = until(&mut l.w, || {
+        let s = l.rx.try_recv().unwrap()?;
         Some((*s.header(), s.payload().to_vec()))
     });
     assert_eq!(header, frame_header(5, MAX_LEN));
@@ -792,20 +874,13 @@ fn fill_gets_exactly_the_requested_length<F: Factory>() {
 
 fn slices_keep_their_own_lengths<F: Factory>() {
     let d = Domain::new::<F>();
-    let (mut a, mut b) = (F::open(&d, "a"), F::open(&d, "b"));
-    let mut w = a.waiter().unwrap();
-    let mut rx = a
-        .slice_receiver::<FrameHeader, u8>(Service::Frame, &mut w)
-        .unwrap();
-    let mut tx = b
-        .slice_sender::<FrameHeader, u8>(Service::Frame, MAX_LEN)
-        .unwrap();
+    let mut l = frame_link::<F>(&d);
     let mut got = Vec::new();
     // One at a time: the frame service queues only `Service::Frame.buffer()` frames.
     for (seq, len) in [(1, MAX_LEN), (2, 1), (3, 100)] {
-        send_frame(&mut tx, seq, len);
-        got.push(until(&mut w, || {
-            let s = rx.try_recv().unwrap()?;
+        send_frame(&mut l.tx, seq, len);
+        got.push(until(&mut l.w, || {
+            let s = l.rx.try_recv().unwrap()?;
             Some((s.payload().len(), s.payload() == pattern(seq, len)))
         }));
     }
@@ -814,25 +889,18 @@ fn slices_keep_their_own_lengths<F: Factory>() {
 
 fn a_failed_fill_sends_nothing<F: Factory>() {
     let d = Domain::new::<F>();
-    let (mut a, mut b) = (F::open(&d, "a"), F::open(&d, "b"));
-    let mut w = a.waiter().unwrap();
-    let mut rx = a
-        .slice_receiver::<FrameHeader, u8>(Service::Frame, &mut w)
-        .unwrap();
-    let mut tx = b
-        .slice_sender::<FrameHeader, u8>(Service::Frame, MAX_LEN)
-        .unwrap();
-    let failed = tx
-        .send_with(8, |h, buf| {
+    let mut l = frame_link::<F>(&d);
+    let failed =
+        l.tx.send_with(8, |h, buf| {
             *h = frame_header(1, 8);
             buf.fill(1);
             Err("the camera failed")
         })
         .unwrap();
-    send_frame(&mut tx, 2, 8);
+    send_frame(&mut l.tx, 2, 8);
     let mut got = Vec::new();
-    until(&mut w, || {
-        while let Some(s) = rx.try_recv().unwrap() {
+    until(&mut l.w, || {
+        while let Some(s) = l.rx.try_recv().unwrap() {
             got.push(s.header().header.seq);
         }
         (!got.is_empty()).then_some(())
@@ -842,24 +910,17 @@ fn a_failed_fill_sends_nothing<F: Factory>() {
 
 fn fill_writes_where_the_transport_says<F: Factory>() {
     let d = Domain::new::<F>();
-    let (mut a, mut b) = (F::open(&d, "a"), F::open(&d, "b"));
-    let mut w = a.waiter().unwrap();
-    let mut rx = a
-        .slice_receiver::<FrameHeader, u8>(Service::Frame, &mut w)
-        .unwrap();
-    let mut tx = b
-        .slice_sender::<FrameHeader, u8>(Service::Frame, MAX_LEN)
-        .unwrap();
+    let mut l = frame_link::<F>(&d);
     let mut filled = 0usize;
-    let r: Result<(), ()> = tx
-        .send_with(MAX_LEN, |_, buf| {
+    let r: Result<(), ()> =
+        l.tx.send_with(MAX_LEN, |_, buf| {
             filled = buf.as_ptr() as usize;
             Ok(())
         })
         .unwrap();
     r.unwrap();
-    let received = until(&mut w, || {
-        Some(rx.try_recv().unwrap()?.payload().as_ptr() as usize)
+    let received = until(&mut l.w, || {
+        Some(l.rx.try_recv().unwrap()?.payload().as_ptr() as usize)
     });
     match F::CAPS.fill {
         Fill::SharedMemory => {
@@ -885,15 +946,14 @@ fn a_slice_longer_than_the_maximum_is_refused<F: Factory>() {
 // ---------------------------------------------------------------------------------------------
 // Limits.
 
-fn publishers_beyond_the_service_limit<F: Factory>() {
-    let d = Domain::new::<F>();
-    let mut b = F::open(&d, "b");
-    let limit = Service::Command.max_publishers();
+/// Makes `limit + 1` ports with `make`: where the transport enforces limits, the last one is
+/// refused; where it has none, it is not. (The ports live until the end.)
+fn one_beyond<F: Factory, P>(limit: usize, mut make: impl FnMut() -> Result<P, PortError>) {
     let mut made = Vec::new();
     let mut refused = 0;
     for _ in 0..=limit {
-        match b.sender::<CommandMsg>(Service::Command) {
-            Ok(tx) => made.push(tx),
+        match make() {
+            Ok(p) => made.push(p),
             Err(_) => refused += 1,
         }
     }
@@ -901,48 +961,38 @@ fn publishers_beyond_the_service_limit<F: Factory>() {
         PortLimits::Enforced => assert_eq!((made.len(), refused), (limit, 1)),
         PortLimits::None(why) => assert_eq!((made.len(), refused), (limit + 1, 0), "{why}"),
     }
+}
+
+fn publishers_beyond_the_service_limit<F: Factory>() {
+    let d = Domain::new::<F>();
+    let mut b = F::open(&d, "b");
+    one_beyond::<F, _>(Service::Command.max_publishers(), || {
+        b.sender::<CommandMsg>(Service::Command)
+    });
 }
 
 fn subscribers_beyond_the_service_limit<F: Factory>() {
     let d = Domain::new::<F>();
     let mut a = F::open(&d, "a");
     let mut w = a.waiter().unwrap();
-    let limit = Service::Command.max_subscribers();
-    let mut made = Vec::new();
-    let mut refused = 0;
-    for _ in 0..=limit {
-        match a.receiver::<CommandMsg>(Service::Command, &mut w) {
-            Ok(rx) => made.push(rx),
-            Err(_) => refused += 1,
-        }
-    }
-    match F::CAPS.port_limits {
-        PortLimits::Enforced => assert_eq!((made.len(), refused), (limit, 1)),
-        PortLimits::None(why) => assert_eq!((made.len(), refused), (limit + 1, 0), "{why}"),
-    }
+    one_beyond::<F, _>(Service::Command.max_subscribers(), || {
+        a.receiver::<CommandMsg>(Service::Command, &mut w)
+    });
 }
 
 fn a_full_queue<F: Factory>() {
     let d = Domain::new::<F>();
-    let (mut a, mut b) = (F::open(&d, "a"), F::open(&d, "b"));
-    let mut w = a.waiter().unwrap();
-    let mut rx = a.receiver::<CommandMsg>(Service::Command, &mut w).unwrap();
-    let mut tx = b.sender::<CommandMsg>(Service::Command).unwrap();
+    let mut l = link::<F, CommandMsg>(&d, Service::Command);
     let buffer = Service::Command.buffer() as u64;
     let sent = buffer + 4;
     for seq in 1..=sent {
-        tx.send(&command(seq)).unwrap();
+        l.tx.send(&command(seq)).unwrap();
     }
     let (want, why): (Vec<u64>, _) = match F::CAPS.queue {
         Queue::DropsOldest => ((sent - buffer + 1..=sent).collect(), "drops the oldest"),
         Queue::Lossless(why) => ((1..=sent).collect(), why),
     };
-    let mut got = Vec::new();
-    until(&mut w, || {
-        got.extend(drain(&mut rx));
-        (got.len() >= want.len()).then_some(())
-    });
-    assert_eq!(seqs(&got), want, "{why}");
+    assert_eq!(seqs(&receive(&mut l, want.len())), want, "{why}");
 }
 
 // ---------------------------------------------------------------------------------------------
@@ -1008,16 +1058,9 @@ fn a_port_of_another_type_is_refused<F: Factory>() {
 fn nothing_stays_in_dev_shm<F: Factory>() {
     let d = Domain::new::<F>();
     {
-        let (mut a, mut b) = (F::open(&d, "a"), F::open(&d, "b"));
-        let mut w = a.waiter().unwrap();
-        let mut rx = a
-            .slice_receiver::<FrameHeader, u8>(Service::Frame, &mut w)
-            .unwrap();
-        let mut tx = b
-            .slice_sender::<FrameHeader, u8>(Service::Frame, MAX_LEN)
-            .unwrap();
-        send_frame(&mut tx, 1, 10);
-        until(&mut w, || rx.try_recv().unwrap().map(|_| ()));
+        let mut l = frame_link::<F>(&d);
+        send_frame(&mut l.tx, 1, 10);
+        until(&mut l.w, || l.rx.try_recv().unwrap().map(|_| ()));
     }
     F::teardown(&d);
     assert_eq!(d.shm_leftovers(), Vec::<String>::new());
@@ -1136,6 +1179,7 @@ macro_rules! conformance {
                 a_stop_request_wakes_a_waiting_waiter,
                 a_stop_request_ends_run,
                 a_subscriber_gets_everything_sent_after_it_subscribed_in_order,
+                a_sender_finds_a_subscriber_that_came_after_it,
                 a_late_subscriber_gets_the_last_message,
                 a_late_subscriber_gets_the_detection_history,
                 a_late_subscriber_gets_no_heartbeat_history,

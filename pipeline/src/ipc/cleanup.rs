@@ -184,11 +184,22 @@ mod tests {
         );
     }
 
-    #[test]
-    fn only_the_domains_old_unfinished_service_files_are_removed() {
+    /// A domain `dom_` under a temp root, and its services directory.
+    fn domain() -> (tempfile::TempDir, IpcConfig, std::path::PathBuf) {
         let root = tempfile::tempdir().unwrap();
         let services = root.path().join("services");
         std::fs::create_dir(&services).unwrap();
+        let ipc = IpcConfig {
+            root: root.path().to_path_buf(),
+            prefix: "dom_".into(),
+            ..IpcConfig::default()
+        };
+        (root, ipc, services)
+    }
+
+    #[test]
+    fn only_the_domains_old_unfinished_service_files_are_removed() {
+        let (_root, ipc, services) = domain();
         let hour_ago = std::time::SystemTime::now() - Duration::from_secs(3600);
         let hung = make(&services, "dom_abc.service", 0o600);
         let done = make(&services, "dom_def.service", 0o400);
@@ -199,11 +210,6 @@ mod tests {
             let f = f.or_else(|_| std::fs::File::open(p)).unwrap();
             f.set_modified(hour_ago).unwrap();
         }
-        let ipc = IpcConfig {
-            root: root.path().to_path_buf(),
-            prefix: "dom_".into(),
-            ..IpcConfig::default()
-        };
         assert_eq!(
             remove_services_hung_in_creation(&ipc, Duration::from_secs(60)),
             1
@@ -214,15 +220,8 @@ mod tests {
 
     #[test]
     fn a_service_file_within_the_grace_period_is_kept() {
-        let root = tempfile::tempdir().unwrap();
-        let services = root.path().join("services");
-        std::fs::create_dir(&services).unwrap();
+        let (_root, ipc, services) = domain();
         let fresh = make(&services, "dom_abc.service", 0o600);
-        let ipc = IpcConfig {
-            root: root.path().to_path_buf(),
-            prefix: "dom_".into(),
-            ..IpcConfig::default()
-        };
         assert_eq!(
             remove_services_hung_in_creation(&ipc, Duration::from_secs(3600)),
             0
