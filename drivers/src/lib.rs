@@ -9,7 +9,9 @@
 //!   [`Detector`](aod_stages::stage::detect::Detector);
 //! - [`realsense`]: the RealSense camera (the camera behind feature `realsense`), a
 //!   [`FrameSource`](aod_stages::stage::capture::FrameSource);
-//! - [`recording`]: recorded frames on disk and the `replay` frame source.
+//! - [`recording`]: recorded frames on disk and the `replay` frame source;
+//! - [`bag`]: RealSense recordings (ROS 1 `.bag` from librealsense's recorder), the `bag`
+//!   frame source.
 //!
 //! Each backend owns its typed config table (`[arm.ur]` is [`aod_stages::ur::UrConfig`],
 //! `[capture.realsense]` is [`realsense::RealSenseConfig`]).
@@ -20,6 +22,7 @@
 //! assert!(toml::from_str::<aod_drivers::realsense::RealSenseConfig>("fsp = 15").is_err());
 //! ```
 
+pub mod bag;
 #[cfg(feature = "onnx")]
 pub mod onnx;
 pub mod realsense;
