@@ -202,6 +202,12 @@ impl Hardware for ConfiguredHardware {
                     .map(|r| Box::new(r) as Box<dyn FrameSource>)
                     .map_err(|e| format!("{}: {e}", dir.display()))
             }
+            CaptureBackend::Bag => {
+                let path = c.bag.as_ref().ok_or("the bag backend needs capture.bag")?;
+                aod_drivers::bag::BagSource::open(path, c.width, c.height)
+                    .map(|b| Box::new(b) as Box<dyn FrameSource>)
+                    .map_err(|e| e.to_string())
+            }
             CaptureBackend::Realsense => realsense(c.width, c.height, &self.tables.realsense),
         }
     }

@@ -128,6 +128,9 @@ pub enum CaptureBackend {
     Realsense,
     /// Recorded frames: `capture.replay` names the recording's directory.
     Replay,
+    /// A RealSense recording (ROS 1 `.bag` from librealsense's recorder): `capture.bag` names
+    /// the file; its recorded intrinsics and depth units replace `hfov_deg`'s.
+    Bag,
 }
 
 /// `[capture]`.
@@ -151,6 +154,9 @@ pub struct CaptureConfig {
     /// The recording directory of the `replay` backend, relative to the config file.
     #[serde(default)]
     pub replay: Option<PathBuf>,
+    /// The `.bag` file of the `bag` backend, relative to the config file.
+    #[serde(default)]
+    pub bag: Option<PathBuf>,
     /// `[capture.realsense]`: the RealSense backend's own table
     /// (`aod_drivers::realsense::RealSenseConfig`).
     #[serde(default)]
@@ -522,6 +528,9 @@ impl Validate for CaptureConfig {
                     "the replay backend needs a recording directory",
                 ));
             }
+            CaptureBackend::Bag if self.bag.is_none() => {
+                return Err(FieldError::new("bag", "the bag backend needs a .bag file"));
+            }
             _ => {}
         }
         self.host.validate().map_err(|e| e.within("host"))
@@ -645,6 +654,7 @@ impl PipelineConfig {
         let mut f = f;
         f.capture.scene = f.capture.scene.map(|p| base.join(p));
         f.capture.replay = f.capture.replay.map(|p| base.join(p));
+        f.capture.bag = f.capture.bag.map(|p| base.join(p));
         let path = std::fs::canonicalize(path).unwrap_or_else(|_| path.to_path_buf());
         Ok(PipelineConfig {
             file: f,
@@ -834,6 +844,31 @@ mod tests {
     fn an_unknown_capture_backend_is_named() {
         let e = error_at("capture", "backend", "realsense9".into());
         assert!(e.contains("backend"), "{e}");
+    }
+
+    #[test]
+    fn the_bag_backend_without_a_file_names_the_field() {
+        let e = error_at("capture", "backend", "bag".into());
+        assert!(
+            e.contains("`capture.bag`") && e.contains(".bag file"),
+            "{e}"
+        );
+    }
+
+    #[test]
+    fn the_bag_path_is_relative_to_the_config_file() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = write(&dir, |t| {
+            let c = t["capture"].as_table_mut().unwrap();
+            c.insert("backend".into(), "bag".into());
+            c.insert("bag".into(), "recordings/d435.bag".into());
+        });
+        let c = PipelineConfig::load(&path).unwrap();
+        assert_eq!(c.file.capture.backend, CaptureBackend::Bag);
+        assert_eq!(
+            c.file.capture.bag.as_deref(),
+            Some(dir.path().join("recordings/d435.bag").as_path())
+        );
     }
 
     #[test]

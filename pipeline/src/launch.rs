@@ -143,9 +143,10 @@ pub fn run_stage<T: Transport>(
                         .ok_or_else(|| build("invalid frame geometry".into()))?;
                     Box::new(SyntheticPattern::new(g))
                 }
-                CaptureBackend::Render | CaptureBackend::Realsense | CaptureBackend::Replay => {
-                    hardware.frame_source(config).map_err(build)?
-                }
+                CaptureBackend::Render
+                | CaptureBackend::Realsense
+                | CaptureBackend::Replay
+                | CaptureBackend::Bag => hardware.frame_source(config).map_err(build)?,
             };
             host::run_capture(transport, CaptureStage::new(source), t, &ctx.injector).map_err(port)
         }
