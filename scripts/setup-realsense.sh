@@ -3,7 +3,8 @@
 # .cache/venv-pyrealsense2 with pyrealsense2 (librealsense's own recorder, bundled in the
 # wheel) and rosbags (a third-party bag writer, for the lz4/bz2 re-compressed copies).
 # pyrealsense2 loads Debian's libusb-1.0-0 at import, so that is installed when missing (CI
-# runs as root). Idempotent and safe to run from several tests at once (one flock); prints the
+# runs as root). pyrealsense2 stays at 2.57: the 2.58 and 2.59 wheels record only ROS 2 .db3
+# files. Idempotent and safe to run from several tests at once (one flock); prints the
 # venv's python on its last line.
 set -euo pipefail
 cd "$(dirname "$0")/.."

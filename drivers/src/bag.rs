@@ -1,7 +1,7 @@
 //! The `bag` capture backend: RealSense recordings, the ROS 1 `.bag` files librealsense's
 //! recorder writes (realsense-viewer, `rs-record`, `rs2::recorder`, `pyrealsense2.recorder`, up
-//! to librealsense 2.58.0; from 2.58.1 the SDK records ROS 2 `.db3` files instead, which this
-//! backend does not read). The bag is read with the `rosbag` crate (uncompressed, lz4 and bz2
+//! to librealsense 2.57; the 2.58 and 2.59 wheels on PyPI record only ROS 2 `.db3` files, which
+//! this backend does not read: docs/boundaries.md). The bag is read with the `rosbag` crate (uncompressed, lz4 and bz2
 //! chunks); the messages are decoded here.
 //!
 //! # What is read
@@ -203,7 +203,8 @@ impl BagSource {
         let mut depth = Vec::new();
         let mut colour_info = None;
         let mut depth_info = None;
-        let mut option_units: Option<f32> = None;
+        // The depth sensor's Depth_Units option: every value recorded, in file order.
+        let mut option_units: Vec<f32> = Vec::new();
         for (ci, &pos) in chunks.iter().enumerate() {
             let chunk = read_chunk(&bag, pos).map_err(|m| bad(format!("chunk {ci}: {m}")))?;
             for (ordinal, record) in chunk.messages().enumerate() {
@@ -246,15 +247,7 @@ impl BagSource {
                             at(&format!("{}/info/camera_info", streams.depth.1), e)
                         })?);
                 } else if Some(m.conn_id) == streams.depth_units {
-                    let v = parse_f32(m.data).map_err(|e| at("Depth_Units/value", e))?;
-                    if option_units.is_some_and(|u| u != v) {
-                        return Err(unsupported(format!(
-                            "the depth sensor's Depth_Units option changes during the \
-                             recording ({} then {v}); one depth unit per recording is supported",
-                            option_units.unwrap_or_default()
-                        )));
-                    }
-                    option_units = Some(v);
+                    option_units.push(parse_f32(m.data).map_err(|e| at("Depth_Units/value", e))?);
                 }
             }
         }
@@ -288,7 +281,7 @@ impl BagSource {
                 depth.len()
             )));
         }
-        let units = depth_units(&depth, option_units).map_err(unsupported)?;
+        let units = depth_units(&depth, &option_units).map_err(unsupported)?;
         let pairs = pair(colour, depth);
         tracing::info!(
             path = %path.display(),
@@ -344,7 +337,7 @@ impl BagSource {
         };
         let (w, h) = (self.geometry.width as usize, self.geometry.height as usize);
         // Colour and depth of one pair usually share a chunk: decompress it once.
-        let mut jobs = vec![(c, true), (d, false)];
+        let mut jobs = [(c, true), (d, false)];
         jobs.sort_by_key(|(f, _)| (f.loc.chunk, f.loc.ordinal));
         let mut i = 0;
         while i < jobs.len() {
@@ -614,8 +607,25 @@ fn index_image(
     })
 }
 
-/// The recording's one depth unit: every depth frame's own, else the sensor option's.
-fn depth_units(depth: &[Frame], option: Option<f32>) -> Result<f32, String> {
+/// The recording's one depth unit: every depth frame's own, else the sensor option's (which
+/// must then not change during the recording).
+fn depth_units(depth: &[Frame], option: &[f32]) -> Result<f32, String> {
+    let option = match option {
+        [] => None,
+        [first, rest @ ..] => match rest.iter().find(|u| *u != first) {
+            None => Some(*first),
+            Some(other) => {
+                if depth.iter().any(|f| f.units.is_none()) {
+                    return Err(format!(
+                        "the depth sensor's Depth_Units option changes during the recording \
+                         ({first} then {other}) and the depth frames carry no units of their \
+                         own; one depth unit per recording is supported"
+                    ));
+                }
+                None
+            }
+        },
+    };
     let mut units = None;
     for (i, f) in depth.iter().enumerate() {
         let Some(u) = f.units.or(option) else {
@@ -862,9 +872,8 @@ fn parse_camera_info(b: &[u8]) -> Result<CameraInfo, String> {
     }
     let [fx, _, cx, _, fy, cy, ..] = k;
     let intrinsics = Intrinsics { fx, fy, cx, cy };
-    if !(fx.is_finite() && fy.is_finite() && fx > 0.0 && fy > 0.0)
-        || !(cx.is_finite() && cy.is_finite())
-    {
+    let pinhole = fx.is_finite() && fy.is_finite() && fx > 0.0 && fy > 0.0;
+    if !(pinhole && cx.is_finite() && cy.is_finite()) {
         return Err(format!("CameraInfo.K: not a pinhole camera: {k:?}"));
     }
     if d.iter().any(|b| *b != 0) {

@@ -381,6 +381,17 @@ fn depth_units_that_change_are_refused() {
 }
 
 #[test]
+fn a_changing_option_without_per_frame_units_is_refused() {
+    let mut msgs = frames(2, |c, d| {
+        c.units = None;
+        d.units = None;
+    });
+    msgs.push((UNITS, 20, 0.0001f32.to_le_bytes().to_vec()));
+    let e = unsupported(&bag(&[msgs]));
+    assert!(e.contains("Depth_Units option changes"), "{e}");
+}
+
+#[test]
 fn each_colour_frame_takes_the_depth_frame_of_nearest_stamp() {
     // Depth frame 1 was dropped; colour 1 sits halfway between depth 0 and 2 (the earlier
     // wins) and colour 2 is 1 ms off depth 2.
