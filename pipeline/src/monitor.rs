@@ -5,8 +5,22 @@
 //! the headers: every stage copies the upstream's stamps and adds its own, so the last
 //! command of a step carries the arm → capture → detect → estimate → plan chain, and the
 //! next arm state carries plan → arm. End to end is frame capture → command sent.
+//!
+//! Every output names a hop by [`Hop::name`] (`arm_to_capture`, ..., `end_to_end`), and every
+//! latency is recorded by [`Histograms::record`], here and in `aod bench`.
+//!
+//! ```
+//! use aod_pipeline::monitor::{Histograms, Hop};
+//! use aod_pipeline::msg::StageId;
+//! assert_eq!(Hop::ending_at(StageId::Detect).name(), "capture_to_detect");
+//! let mut h = Histograms::new();
+//! h.record(Hop::EndToEnd, 1_500);
+//! assert_eq!(h.get(Hop::EndToEnd).map(|h| h.len()), Some(1));
+//! ```
 
-use crate::msg::{ArmStateMsg, BeliefHeader, CommandMsg, DetectionMsg, HeartbeatMsg, StageId};
+use crate::msg::{
+    ArmStateMsg, BeliefHeader, CommandMsg, DetectionMsg, Header, HeartbeatMsg, StageId,
+};
 use aod_stages::domain::Cell;
 use aod_stages::stage::StopReason;
 use hdrhistogram::Histogram;
@@ -45,6 +59,164 @@ impl std::fmt::Display for Progress {
             self.best_confidence,
             self.ess
         )
+    }
+}
+
+/// A hop of the loop, or a figure made of the stamps of a whole step; one name each, in every
+/// output (the run summary, the bench's JSON and tables).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord, Hash)]
+pub enum Hop {
+    /// Arm state sent → received by capture.
+    ArmToCapture,
+    /// Frame sent → received by detect.
+    CaptureToDetect,
+    /// Detection sent → received by estimate.
+    DetectToEstimate,
+    /// Belief sent → received by plan.
+    EstimateToPlan,
+    /// Command sent → received by the arm.
+    PlanToArm,
+    /// Frame capture started → command sent.
+    EndToEnd,
+    /// End to end less the camera's readout and the detector's processing (`aod bench` only).
+    Overhead,
+}
+
+impl Hop {
+    /// Every hop: the five of the loop in loop order, then end to end and overhead.
+    pub const ALL: [Hop; 7] = [
+        Hop::ArmToCapture,
+        Hop::CaptureToDetect,
+        Hop::DetectToEstimate,
+        Hop::EstimateToPlan,
+        Hop::PlanToArm,
+        Hop::EndToEnd,
+        Hop::Overhead,
+    ];
+
+    /// The hops a command carries the stamps of, in loop order (plan → arm is in the next
+    /// arm state).
+    pub const IN_COMMAND: [Hop; 4] = [
+        Hop::ArmToCapture,
+        Hop::CaptureToDetect,
+        Hop::DetectToEstimate,
+        Hop::EstimateToPlan,
+    ];
+
+    /// The name in every output: a JSON key, so `snake_case`.
+    pub const fn name(self) -> &'static str {
+        match self {
+            Hop::ArmToCapture => "arm_to_capture",
+            Hop::CaptureToDetect => "capture_to_detect",
+            Hop::DetectToEstimate => "detect_to_estimate",
+            Hop::EstimateToPlan => "estimate_to_plan",
+            Hop::PlanToArm => "plan_to_arm",
+            Hop::EndToEnd => "end_to_end",
+            Hop::Overhead => "overhead",
+        }
+    }
+
+    /// The hop that ends at stage `to` (its upstream's send → its receive).
+    pub const fn ending_at(to: StageId) -> Hop {
+        match to {
+            StageId::Capture => Hop::ArmToCapture,
+            StageId::Detect => Hop::CaptureToDetect,
+            StageId::Estimate => Hop::DetectToEstimate,
+            StageId::Plan => Hop::EstimateToPlan,
+            StageId::Arm => Hop::PlanToArm,
+        }
+    }
+
+    /// The stage a loop hop ends at (`None` for end to end and overhead).
+    pub const fn stage(self) -> Option<StageId> {
+        match self {
+            Hop::ArmToCapture => Some(StageId::Capture),
+            Hop::CaptureToDetect => Some(StageId::Detect),
+            Hop::DetectToEstimate => Some(StageId::Estimate),
+            Hop::EstimateToPlan => Some(StageId::Plan),
+            Hop::PlanToArm => Some(StageId::Arm),
+            Hop::EndToEnd | Hop::Overhead => None,
+        }
+    }
+}
+
+impl std::fmt::Display for Hop {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(self.name())
+    }
+}
+
+/// Frame capture started → command sent, nanoseconds, from a command's header (`None` when
+/// either stamp is missing or the clock went backwards).
+pub fn end_to_end_ns(h: &Header) -> Option<u64> {
+    let sent = h.stamp(StageId::Plan).sent_ns;
+    (h.capture_ns > 0 && sent >= h.capture_ns).then(|| sent - h.capture_ns)
+}
+
+/// HDR histograms of latencies in nanoseconds, one per key (1 ns .. 60 s at 3 significant
+/// figures; a longer latency counts as 60 s).
+#[derive(Clone)]
+pub struct Histograms<K> {
+    map: BTreeMap<K, Histogram<u64>>,
+}
+
+impl<K: Ord + Copy> Default for Histograms<K> {
+    fn default() -> Self {
+        Self::new()
+    }
+}
+
+impl<K: Ord + Copy> Histograms<K> {
+    /// No latencies yet.
+    pub fn new() -> Self {
+        Histograms {
+            map: BTreeMap::new(),
+        }
+    }
+
+    /// Records one latency of `key` (0 counts as 1 ns, the histogram's floor).
+    pub fn record(&mut self, key: K, ns: u64) {
+        use std::collections::btree_map::Entry;
+        let h = match self.map.entry(key) {
+            Entry::Occupied(e) => e.into_mut(),
+            // Valid bounds, so this never fails.
+            Entry::Vacant(e) => match Histogram::new_with_bounds(1, 60_000_000_000, 3) {
+                Ok(h) => e.insert(h),
+                Err(_) => return,
+            },
+        };
+        h.saturating_record(ns.max(1));
+    }
+
+    /// The histogram of `key`, if anything was recorded.
+    pub fn get(&self, key: K) -> Option<&Histogram<u64>> {
+        self.map.get(&key)
+    }
+
+    /// Every recorded key and its histogram, in key order.
+    pub fn iter(&self) -> impl Iterator<Item = (K, &Histogram<u64>)> {
+        self.map.iter().map(|(k, h)| (*k, h))
+    }
+}
+
+impl Histograms<Hop> {
+    /// The hops a command's header carries: [`Hop::IN_COMMAND`] and end to end.
+    pub fn record_command(&mut self, h: &Header) {
+        for hop in Hop::IN_COMMAND {
+            if let Some(ns) = hop.stage().and_then(|to| h.hop_ns(to)) {
+                self.record(hop, ns);
+            }
+        }
+        if let Some(ns) = end_to_end_ns(h) {
+            self.record(Hop::EndToEnd, ns);
+        }
+    }
+
+    /// The hop an arm state's header carries: plan → arm.
+    pub fn record_arm_state(&mut self, h: &Header) {
+        if let Some(ns) = h.hop_ns(StageId::Arm) {
+            self.record(Hop::PlanToArm, ns);
+        }
     }
 }
 
@@ -100,14 +272,16 @@ pub struct Summary {
     pub final_confidence: Option<f64>,
     /// The estimated best viewpoint at the end.
     pub estimated_best: Option<Viewpoint>,
-    /// Per hop (`arm_to_capture`, `capture_to_detect`, `detect_to_estimate`,
-    /// `estimate_to_plan`, `plan_to_arm`) and `end_to_end` (capture → command sent).
+    /// Per hop, by [`Hop::name`]: `arm_to_capture`, `capture_to_detect`,
+    /// `detect_to_estimate`, `estimate_to_plan`, `plan_to_arm`, and `end_to_end` (capture →
+    /// command sent).
     pub latency_us: BTreeMap<String, Latency>,
     /// Processing deadline overruns, all stages.
     pub deadline_misses: u64,
     /// Deadline overruns per stage.
     pub deadline_misses_by_stage: BTreeMap<String, u64>,
-    /// Detections the detect stage published.
+    /// Detections the detect stage published, as this monitor received them (distinct
+    /// sequence numbers, rejected ones excluded).
     pub detections_produced: u64,
     /// Detections the estimator applied (from its last belief).
     pub detections_applied: u64,
@@ -120,17 +294,27 @@ pub struct Summary {
     pub faults: crate::fault::FaultFigures,
 }
 
+/// What the monitor saw of one detection.
+#[derive(Debug, Clone, Copy, PartialEq)]
+enum Seen {
+    /// A measurement: where it was taken (when the cell is valid) and its confidence
+    /// (`None`: a miss).
+    Measurement(Option<Cell>, Option<f64>),
+    /// One the estimator refuses (not a measurement).
+    Rejected,
+}
+
 /// Collects what the services carry.
 pub struct Monitor {
-    hops: BTreeMap<&'static str, Histogram<u64>>,
-    last_detection: u64,
+    hops: Histograms<Hop>,
+    /// Every detection received, by sequence number: the source of `detections_produced`,
+    /// the trajectory and the final confidence.
+    detections: BTreeMap<u64, Seen>,
     last_belief: u64,
     last_command: u64,
     last_arm: u64,
     produced: u64,
     applied: u64,
-    trajectory: Vec<Cell>,
-    final_confidence: Option<f64>,
     best: Option<Cell>,
     stop: Option<StopReason>,
     beats: BTreeMap<(usize, u32), HeartbeatMsg>,
@@ -151,29 +335,17 @@ impl Default for Monitor {
     }
 }
 
-fn hop_name(to: StageId) -> &'static str {
-    match to {
-        StageId::Capture => "arm_to_capture",
-        StageId::Detect => "capture_to_detect",
-        StageId::Estimate => "detect_to_estimate",
-        StageId::Plan => "estimate_to_plan",
-        StageId::Arm => "plan_to_arm",
-    }
-}
-
 impl Monitor {
     /// An empty monitor.
     pub fn new() -> Self {
         Monitor {
-            hops: BTreeMap::new(),
-            last_detection: 0,
+            hops: Histograms::new(),
+            detections: BTreeMap::new(),
             last_belief: 0,
             last_command: 0,
             last_arm: 0,
             produced: 0,
             applied: 0,
-            trajectory: Vec::new(),
-            final_confidence: None,
             best: None,
             stop: None,
             beats: BTreeMap::new(),
@@ -185,37 +357,33 @@ impl Monitor {
         }
     }
 
-    fn record(&mut self, hop: &'static str, ns: u64) {
-        if !self.hops.contains_key(hop) {
-            // 1 ns .. 60 s at 3 significant figures: valid bounds, so this never fails.
-            match Histogram::new_with_bounds(1, 60_000_000_000, 3) {
-                Ok(h) => {
-                    self.hops.insert(hop, h);
-                }
-                Err(_) => return,
-            }
-        }
-        if let Some(h) = self.hops.get_mut(hop) {
-            h.saturating_record(ns.max(1));
-        }
-    }
-
-    /// A detection was published.
+    /// A detection was received. Each sequence number counts once: a detection replayed
+    /// from the service's history, or published again by a restarted detect stage, carries
+    /// the number of the one already seen.
     pub fn on_detection(&mut self, d: &DetectionMsg) {
-        if d.header.check().is_err() || d.header.seq <= self.last_detection {
+        if d.header.check().is_err() || self.detections.contains_key(&d.header.seq) {
             return;
         }
-        self.last_detection = d.header.seq;
-        if crate::host::measurement(d).is_err() {
+        let seen = if crate::host::measurement(d).is_err() {
             // The estimator rejects it: not a measurement.
             self.faults.detections_rejected += 1;
-            return;
-        }
-        self.produced += 1;
-        if let Some(c) = Cell::new(usize::from(d.row), usize::from(d.col)) {
-            self.trajectory.push(c);
-        }
-        self.final_confidence = (d.detected == 1).then_some(d.confidence);
+            Seen::Rejected
+        } else {
+            self.produced += 1;
+            Seen::Measurement(
+                Cell::new(usize::from(d.row), usize::from(d.col)),
+                (d.detected == 1).then_some(d.confidence),
+            )
+        };
+        self.detections.insert(d.header.seq, seen);
+    }
+
+    /// The measurements received, in sequence order.
+    fn measurements(&self) -> impl Iterator<Item = (Option<Cell>, Option<f64>)> + '_ {
+        self.detections.values().filter_map(|s| match s {
+            Seen::Measurement(cell, confidence) => Some((*cell, *confidence)),
+            Seen::Rejected => None,
+        })
     }
 
     /// A belief was published; returns the progress line it makes.
@@ -224,14 +392,8 @@ impl Monitor {
             return None;
         }
         self.last_belief = b.header.seq;
+        // The estimator's own count; what was produced is what this monitor received.
         self.applied = b.detections_applied;
-        if b.last_detection_seq > self.last_detection {
-            // Detections the estimator handled that never reached this monitor: a detect
-            // process killed right after publishing takes the samples this (slower) reader
-            // had not taken yet with it. They were produced all the same.
-            self.produced += b.last_detection_seq - self.last_detection;
-            self.last_detection = b.last_detection_seq;
-        }
         let viewpoint = Cell::new(usize::from(b.row), usize::from(b.col))?;
         let best = Cell::new(usize::from(b.best_row), usize::from(b.best_col))?;
         self.best = Some(best);
@@ -259,20 +421,7 @@ impl Monitor {
                 self.faults.out_of_workspace_commands += 1;
             }
         }
-        for to in [
-            StageId::Capture,
-            StageId::Detect,
-            StageId::Estimate,
-            StageId::Plan,
-        ] {
-            if let Some(ns) = c.header.hop_ns(to) {
-                self.record(hop_name(to), ns);
-            }
-        }
-        let sent = c.header.stamp(StageId::Plan).sent_ns;
-        if c.header.capture_ns > 0 && sent >= c.header.capture_ns {
-            self.record("end_to_end", sent - c.header.capture_ns);
-        }
+        self.hops.record_command(&c.header);
         if let Some(stop) = StopReason::from_code(c.stop)
             && stop != StopReason::Continue
         {
@@ -296,9 +445,7 @@ impl Monitor {
             return;
         }
         self.last_arm = a.header.seq;
-        if let Some(ns) = a.header.hop_ns(StageId::Arm) {
-            self.record(hop_name(StageId::Arm), ns);
-        }
+        self.hops.record_arm_state(&a.header);
     }
 
     /// A heartbeat arrived.
@@ -314,7 +461,7 @@ impl Monitor {
         self.stop
     }
 
-    /// Detections seen so far.
+    /// Detections received so far (distinct sequence numbers, rejected ones excluded).
     pub fn detections(&self) -> u64 {
         self.produced
     }
@@ -331,10 +478,10 @@ impl Monitor {
         let latency_us = self
             .hops
             .iter()
-            .map(|(k, h)| {
+            .map(|(hop, h)| {
                 let us = |ns: u64| ns as f64 / 1000.0;
                 (
-                    (*k).to_string(),
+                    hop.name().to_string(),
                     Latency {
                         p50: us(h.value_at_quantile(0.5)),
                         p99: us(h.value_at_quantile(0.99)),
@@ -360,8 +507,11 @@ impl Monitor {
             }
             .into(),
             steps: self.produced,
-            trajectory: self.trajectory.iter().map(|c| (*c).into()).collect(),
-            final_confidence: self.final_confidence,
+            trajectory: self
+                .measurements()
+                .filter_map(|(cell, _)| cell.map(Into::into))
+                .collect(),
+            final_confidence: self.measurements().last().and_then(|(_, c)| c),
             estimated_best: self.best.map(Into::into),
             latency_us,
             deadline_misses: by_stage.values().sum(),
@@ -415,15 +565,7 @@ impl Summary {
             self.restarts
         );
         let _ = writeln!(s, "latency (µs)          p50        p99        max   count");
-        let order = [
-            "arm_to_capture",
-            "capture_to_detect",
-            "detect_to_estimate",
-            "estimate_to_plan",
-            "plan_to_arm",
-            "end_to_end",
-        ];
-        for k in order {
+        for k in Hop::ALL.map(Hop::name) {
             if let Some(l) = self.latency_us.get(k) {
                 let _ = writeln!(
                     s,
@@ -433,5 +575,192 @@ impl Summary {
             }
         }
         s
+    }
+}
+
+#[cfg(test)]
+#[allow(clippy::unwrap_used, clippy::expect_used, clippy::panic)]
+pub(crate) mod tests {
+    use super::*;
+
+    fn detection(seq: u64, row: u8, col: u8, confidence: Option<f64>) -> DetectionMsg {
+        DetectionMsg {
+            header: Header::next(None, StageId::Detect, seq, seq - 1),
+            row,
+            col,
+            detected: u8::from(confidence.is_some()),
+            confidence: confidence.unwrap_or(0.0),
+            ..DetectionMsg::default()
+        }
+    }
+
+    fn belief(seq: u64, last_detection_seq: u64, detections_applied: u64) -> BeliefHeader {
+        BeliefHeader {
+            header: Header::next(None, StageId::Estimate, seq, seq - 1),
+            last_detection_seq,
+            detections_applied,
+            ..BeliefHeader::default()
+        }
+    }
+
+    /// The command of `step` (seq `step + 1`) whose stamps make the hops and the stages'
+    /// processing times different lengths, ns: arm → capture 50, capture → detect 100,
+    /// detect → estimate 50, estimate → plan 50, end to end 1 400; processing capture 150,
+    /// detect 100, estimate 650, plan 350 (also the bench's tests).
+    pub(crate) fn stamped_command(step: u64) -> CommandMsg {
+        let mut h = Header::next(None, StageId::Plan, step + 1, step);
+        h.capture_ns = 1_000;
+        let stamps = [
+            (0, 900),
+            (950, 1_100),
+            (1_200, 1_300),
+            (1_350, 2_000),
+            (2_050, 2_400),
+        ];
+        for (s, (recv, sent)) in StageId::ALL.into_iter().zip(stamps) {
+            h.stamp_mut(s).recv_ns = recv;
+            h.stamp_mut(s).sent_ns = sent;
+        }
+        CommandMsg {
+            header: h,
+            ..CommandMsg::default()
+        }
+    }
+
+    /// The arm state of `step` whose plan → arm hop is 30 ns.
+    pub(crate) fn stamped_arm_state(step: u64) -> ArmStateMsg {
+        let mut a = ArmStateMsg {
+            header: Header::next(None, StageId::Arm, step + 1, step),
+            ..ArmStateMsg::default()
+        };
+        a.header.stamp_mut(StageId::Plan).sent_ns = 2_400;
+        a.header.stamp_mut(StageId::Arm).recv_ns = 2_430;
+        a
+    }
+
+    #[test]
+    fn every_hop_has_its_own_snake_case_name() {
+        let names: std::collections::BTreeSet<&str> = Hop::ALL.map(Hop::name).into();
+        assert_eq!(names.len(), Hop::ALL.len());
+        for n in names {
+            assert!(n.chars().all(|c| c.is_ascii_lowercase() || c == '_'), "{n}");
+        }
+    }
+
+    #[test]
+    fn the_hop_ending_at_a_stage_ends_at_that_stage() {
+        for s in StageId::ALL {
+            assert_eq!(Hop::ending_at(s).stage(), Some(s));
+        }
+    }
+
+    #[test]
+    fn a_command_records_the_four_hops_it_carries_and_end_to_end() {
+        let mut h = Histograms::new();
+        h.record_command(&stamped_command(4).header);
+        let max = |hop| h.get(hop).map(|h| h.max());
+        assert_eq!(max(Hop::ArmToCapture), Some(50));
+        assert_eq!(max(Hop::CaptureToDetect), Some(100));
+        assert_eq!(max(Hop::DetectToEstimate), Some(50));
+        assert_eq!(max(Hop::EstimateToPlan), Some(50));
+        assert_eq!(max(Hop::EndToEnd), Some(1_400));
+        assert_eq!(max(Hop::PlanToArm), None);
+    }
+
+    #[test]
+    fn an_arm_state_records_plan_to_arm() {
+        let mut h = Histograms::new();
+        h.record_arm_state(&stamped_arm_state(5).header);
+        assert_eq!(h.get(Hop::PlanToArm).map(|h| h.max()), Some(30));
+    }
+
+    #[test]
+    fn a_zero_latency_is_recorded_at_the_histograms_floor() {
+        let mut h = Histograms::new();
+        h.record(Hop::EndToEnd, 0);
+        let e = h.get(Hop::EndToEnd).unwrap();
+        assert_eq!((e.len(), e.max()), (1, 1));
+    }
+
+    #[test]
+    fn detections_produced_count_the_detections_received_not_the_estimators_report() {
+        let mut m = Monitor::new();
+        m.on_detection(&detection(1, 2, 3, Some(0.5)));
+        m.on_detection(&detection(2, 2, 4, None));
+        // The estimator says it has applied up to detection 5, five in all: two of them
+        // reached this monitor.
+        m.on_belief(&belief(5, 5, 5));
+        let s = m.summary();
+        assert_eq!((s.detections_produced, s.steps, m.detections()), (2, 2, 2));
+    }
+
+    #[test]
+    fn detections_applied_come_from_the_last_belief() {
+        let mut m = Monitor::new();
+        m.on_detection(&detection(1, 2, 3, Some(0.5)));
+        m.on_belief(&belief(1, 1, 1));
+        m.on_belief(&belief(2, 4, 3));
+        assert_eq!(m.summary().detections_applied, 3);
+    }
+
+    #[test]
+    fn a_detection_received_twice_counts_once() {
+        let mut m = Monitor::new();
+        let d = detection(1, 2, 3, Some(0.5));
+        m.on_detection(&d);
+        m.on_detection(&d);
+        assert_eq!(m.summary().detections_produced, 1);
+    }
+
+    #[test]
+    fn a_detection_received_after_a_later_one_still_counts() {
+        let mut m = Monitor::new();
+        m.on_detection(&detection(2, 2, 4, Some(0.6)));
+        m.on_detection(&detection(1, 2, 3, Some(0.5)));
+        let s = m.summary();
+        assert_eq!(s.detections_produced, 2);
+        let cols: Vec<u8> = s.trajectory.iter().map(|v| v.col).collect();
+        assert_eq!(cols, [3, 4], "the trajectory is in sequence order");
+        assert_eq!(s.final_confidence, Some(0.6));
+    }
+
+    #[test]
+    fn a_rejected_detection_is_counted_as_rejected_not_produced() {
+        let mut m = Monitor::new();
+        m.on_detection(&detection(1, 2, 3, Some(f64::NAN)));
+        let s = m.summary();
+        assert_eq!(s.detections_produced, 0);
+        assert_eq!(s.faults.detections_rejected, 1);
+    }
+
+    #[test]
+    fn the_last_measurement_being_a_miss_leaves_no_final_confidence() {
+        let mut m = Monitor::new();
+        m.on_detection(&detection(1, 2, 3, Some(0.5)));
+        m.on_detection(&detection(2, 2, 4, None));
+        assert_eq!(m.summary().final_confidence, None);
+    }
+
+    #[test]
+    fn the_summary_keys_latencies_by_hop_name() {
+        let mut m = Monitor::new();
+        m.on_command(&stamped_command(4));
+        let s = m.summary();
+        let keys: Vec<&str> = s.latency_us.keys().map(String::as_str).collect();
+        assert_eq!(
+            keys,
+            [
+                "arm_to_capture",
+                "capture_to_detect",
+                "detect_to_estimate",
+                "end_to_end",
+                "estimate_to_plan"
+            ]
+        );
+        assert!(
+            s.render().contains("  capture_to_detect "),
+            "{}",
+            s.render()
+        );
     }
 }
