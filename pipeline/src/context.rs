@@ -99,6 +99,12 @@ pub fn ipc_overrides_from_env(ipc: &mut IpcConfig) {
     }
 }
 
+/// Keeps this process's `AOD_IPC_ROOT` and `AOD_IPC_PREFIX` out of a child's environment,
+/// for a child whose config names its domain already (`aod bench`'s case configs).
+pub fn without_ipc_overrides(cmd: &mut Command) {
+    cmd.env_remove(IPC_ROOT).env_remove(IPC_PREFIX);
+}
+
 /// What a stage process runs with besides its config.
 #[derive(Debug)]
 pub struct StageContext {

@@ -1,6 +1,32 @@
 //! Running the whole loop: [`supervise`] starts the five stages as child processes over
 //! iceoryx2 and watches them; [`run_in_process`] runs them as threads over the in-process
 //! transport (deterministic for a seed: every stage consumes its input in order).
+//!
+//! [`StageProcs`] is the one place stage processes are spawned (`aod stage NAME --config
+//! FILE`, the [`Handover`] in their environment, by a [`Launcher`]), polled for their exit,
+//! described, and stopped (SIGTERM, a grace period, SIGKILL); `aod run`, `aod soak` (through
+//! [`supervise_with`]) and `aod bench` all start their stages through it.
+//!
+//! ```no_run
+//! use aod_pipeline::context::Handover;
+//! use aod_pipeline::msg::StageId;
+//! use aod_pipeline::supervisor::{Domain, Launcher, StageProcs};
+//! use std::time::Duration;
+//! let mut procs = StageProcs::new(Launcher {
+//!     exe: "target/debug/aod".into(),
+//!     config: "config/mock.toml".into(),
+//!     handover: Handover::default(),
+//!     verbose: 0,
+//!     domain: Domain::Inherited,
+//!     quiet: false,
+//! });
+//! procs.start(StageId::Plan)?;
+//! if let Some(exit) = procs.exited() {
+//!     eprintln!("stage {} exited ({})", exit.stage, exit.describe());
+//! }
+//! procs.stop_all(Duration::from_secs(3), || std::thread::sleep(Duration::from_millis(20)));
+//! # Ok::<(), aod_pipeline::supervisor::RunError>(())
+//! ```
 
 use crate::config::{PipelineConfig, RestartPolicy};
 use crate::context::{Handover, StageContext};
@@ -12,8 +38,10 @@ use crate::msg::{ArmStateMsg, BeliefHeader, CommandMsg, DetectionMsg, HeartbeatM
 use crate::port::{
     PortError, Receiver, Service, SliceReceiver, SliceSample, Transport, Waiter, Wake,
 };
-use std::path::Path;
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
 use std::process::{Child, Command, ExitStatus, Stdio};
+use std::sync::{Arc, Mutex, MutexGuard};
 use std::time::{Duration, Instant};
 use tracing::{info, warn};
 
@@ -185,26 +213,335 @@ pub fn run_in_process(
     }
 }
 
-/// Waits until `p`'s stage has sent its first heartbeat (it sends it once its logic is
-/// built), it has exited, or `limit` has passed; the watch loop deals with the last two.
+/// Where a stage process takes its iceoryx2 domain (root and prefix) from.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Domain {
+    /// The config, with this process's `AOD_IPC_ROOT` / `AOD_IPC_PREFIX` passed on (the
+    /// stages apply them as this process did when it loaded the config: `aod run`).
+    Inherited,
+    /// The config alone: this process's overrides are not passed on (a config written for
+    /// the children that names its own domain: `aod bench`'s cases).
+    ConfigOnly,
+}
+
+/// How the stage processes of a run are started: `exe stage NAME --config FILE [-v…]`, the
+/// handover in their environment, stdin and stdout closed.
+#[derive(Debug, Clone)]
+pub struct Launcher {
+    /// The `aod` executable.
+    pub exe: PathBuf,
+    /// The pipeline config every stage loads.
+    pub config: PathBuf,
+    /// What every stage is handed (faults, fault log, run directory, the supervisor's pid).
+    pub handover: Handover,
+    /// How many `-v` the stages get.
+    pub verbose: u8,
+    /// Where the stages take their iceoryx2 domain from.
+    pub domain: Domain,
+    /// Their stderr goes to `/dev/null` instead of ours.
+    pub quiet: bool,
+}
+
+impl Launcher {
+    /// Starts one process of `stage`.
+    pub fn spawn(&self, stage: StageId) -> Result<Child, RunError> {
+        self.command(stage)
+            .spawn()
+            .map_err(|source| RunError::Spawn { stage, source })
+    }
+
+    /// The command line and environment of `stage`'s process.
+    fn command(&self, stage: StageId) -> Command {
+        let mut cmd = Command::new(&self.exe);
+        self.handover.apply(&mut cmd);
+        if self.domain == Domain::ConfigOnly {
+            crate::context::without_ipc_overrides(&mut cmd);
+        }
+        cmd.arg("stage")
+            .arg(stage.name())
+            .arg("--config")
+            .arg(&self.config);
+        if self.verbose > 0 {
+            cmd.arg(format!("-{}", "v".repeat(usize::from(self.verbose))));
+        }
+        cmd.stdin(Stdio::null())
+            .stdout(Stdio::null())
+            .stderr(if self.quiet {
+                Stdio::null()
+            } else {
+                Stdio::inherit()
+            });
+        cmd
+    }
+}
+
+/// How a stage process ended.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct Exit {
+    /// The stage.
+    pub stage: StageId,
+    /// Its pid.
+    pub pid: u32,
+    /// Its exit status.
+    pub status: ExitStatus,
+}
+
+impl Exit {
+    /// `exit status N` or `signal N`.
+    pub fn describe(&self) -> String {
+        describe(self.status)
+    }
+}
+
+fn describe(s: ExitStatus) -> String {
+    use std::os::unix::process::ExitStatusExt;
+    match (s.code(), s.signal()) {
+        (Some(c), _) => format!("exit status {c}"),
+        (None, Some(sig)) => format!("signal {sig}"),
+        _ => "unknown".into(),
+    }
+}
+
+/// The pids of a run's stage processes as they are now (restarts included), shared with
+/// another thread: `aod soak` signals its victims through it. A process leaves it when it is
+/// reaped, under the same lock as [`LivePids::signal`], so a signal never reaches a reused pid.
+#[derive(Debug, Clone, Default)]
+pub struct LivePids(Arc<Mutex<BTreeMap<StageId, u32>>>);
+
+impl LivePids {
+    fn lock(&self) -> MutexGuard<'_, BTreeMap<StageId, u32>> {
+        // A holder that panicked left a valid map: every update is one insert or remove.
+        self.0
+            .lock()
+            .unwrap_or_else(std::sync::PoisonError::into_inner)
+    }
+
+    /// The pid of `stage`'s process, if one is running.
+    pub fn get(&self, stage: StageId) -> Option<u32> {
+        self.lock().get(&stage).copied()
+    }
+
+    /// Sends `signal` to `stage`'s process if one is running and has not exited yet (an
+    /// exited one not yet reaped is passed over); its pid when the signal was delivered.
+    pub fn signal(&self, stage: StageId, signal: nix::sys::signal::Signal) -> Option<u32> {
+        use nix::sys::wait::{Id, WaitPidFlag, WaitStatus, waitid};
+        let live = self.lock();
+        let pid = *live.get(&stage)?;
+        let raw = nix::unistd::Pid::from_raw(i32::try_from(pid).ok()?);
+        // Looks at the child's state without reaping it (WNOWAIT).
+        let flags = WaitPidFlag::WEXITED | WaitPidFlag::WNOHANG | WaitPidFlag::WNOWAIT;
+        if !matches!(waitid(Id::Pid(raw), flags), Ok(WaitStatus::StillAlive)) {
+            return None;
+        }
+        nix::sys::signal::kill(raw, signal).ok().map(|()| pid)
+    }
+}
+
+/// One stage's process slot: the running child, if any, and the supervisor's restart
+/// bookkeeping.
+struct StageProc {
+    stage: StageId,
+    child: Option<Child>,
+    /// When the current process was started (the heartbeat deadline counts from here).
+    started: Instant,
+    restarts: u32,
+    restart_at: Option<Instant>,
+    /// When it was restarted (for the restart window).
+    restart_times: Vec<Instant>,
+}
+
+/// The stage processes of a run: started by one [`Launcher`], polled, stopped together, each
+/// reaped exactly once.
+pub struct StageProcs {
+    launcher: Launcher,
+    procs: Vec<StageProc>,
+    live: LivePids,
+}
+
+impl StageProcs {
+    /// No process yet.
+    pub fn new(launcher: Launcher) -> Self {
+        Self::with_live(launcher, LivePids::default())
+    }
+
+    /// The same, publishing the running pids into `live`.
+    pub fn with_live(launcher: Launcher, live: LivePids) -> Self {
+        StageProcs {
+            launcher,
+            procs: Vec::new(),
+            live,
+        }
+    }
+
+    /// Starts a process of `stage`, after those already started.
+    pub fn start(&mut self, stage: StageId) -> Result<(), RunError> {
+        let child = self.launcher.spawn(stage)?;
+        self.live.lock().insert(stage, child.id());
+        self.procs.push(StageProc {
+            stage,
+            child: Some(child),
+            started: Instant::now(),
+            restarts: 0,
+            restart_at: None,
+            restart_times: Vec::new(),
+        });
+        Ok(())
+    }
+
+    /// Starts a new process in slot `i` (its last one has been reaped); its pid.
+    fn restart(&mut self, i: usize) -> Result<u32, RunError> {
+        let stage = self.procs[i].stage;
+        let child = self.launcher.spawn(stage)?;
+        let pid = child.id();
+        self.live.lock().insert(stage, pid);
+        let p = &mut self.procs[i];
+        p.child = Some(child);
+        p.restart_at = None;
+        p.started = Instant::now();
+        Ok(pid)
+    }
+
+    /// The running processes' pids, in start order.
+    pub fn pids(&self) -> StagePids {
+        self.procs
+            .iter()
+            .filter_map(|p| p.child.as_ref().map(|c| (p.stage, c.id())))
+            .collect()
+    }
+
+    /// Whether slot `i`'s process has exited: if so it is reaped and the slot emptied, so
+    /// each exit is reported once.
+    fn poll(&mut self, i: usize) -> std::io::Result<Option<Exit>> {
+        let mut live = self.live.lock();
+        let p = &mut self.procs[i];
+        let Some(child) = &mut p.child else {
+            return Ok(None);
+        };
+        let pid = child.id();
+        let status = child.try_wait();
+        if !matches!(status, Ok(None)) {
+            p.child = None;
+            live.remove(&p.stage);
+        }
+        Ok(status?.map(|status| Exit {
+            stage: p.stage,
+            pid,
+            status,
+        }))
+    }
+
+    /// SIGKILLs slot `i`'s process and reaps it.
+    fn kill(&mut self, i: usize) -> std::io::Result<Option<Exit>> {
+        let mut live = self.live.lock();
+        let p = &mut self.procs[i];
+        let Some(mut child) = p.child.take() else {
+            return Ok(None);
+        };
+        live.remove(&p.stage);
+        let pid = child.id();
+        let _ = child.kill();
+        let status = child.wait()?;
+        Ok(Some(Exit {
+            stage: p.stage,
+            pid,
+            status,
+        }))
+    }
+
+    /// The first process found to have exited since the last look, reaped.
+    pub fn exited(&mut self) -> Option<Exit> {
+        (0..self.procs.len()).find_map(|i| self.poll(i).ok().flatten())
+    }
+
+    /// Whether `stage`'s process is still running. An exit found here is kept for
+    /// [`StageProcs::exited`] and the watch loop to report and act on (the child caches its
+    /// status); only its pid leaves the live pids, as it is reaped.
+    fn running(&mut self, stage: StageId) -> bool {
+        let mut live = self.live.lock();
+        let Some(p) = self.procs.iter_mut().find(|p| p.stage == stage) else {
+            return false;
+        };
+        let Some(child) = &mut p.child else {
+            return false;
+        };
+        if matches!(child.try_wait(), Ok(None)) {
+            return true;
+        }
+        live.remove(&stage);
+        false
+    }
+
+    /// SIGKILLs every process and reaps it.
+    pub fn kill_all(&mut self) {
+        for i in 0..self.procs.len() {
+            let _ = self.kill(i);
+        }
+    }
+
+    /// Sends SIGTERM to every process, waits up to `grace` (calling `pump` meanwhile; it
+    /// should wait a little), then SIGKILLs what is left, and reaps.
+    pub fn stop_all(&mut self, grace: Duration, mut pump: impl FnMut()) {
+        use nix::sys::signal::{Signal, kill};
+        use nix::unistd::Pid;
+        for p in &self.procs {
+            if let Some(c) = &p.child {
+                let _ = kill(Pid::from_raw(c.id() as i32), Signal::SIGTERM);
+            }
+        }
+        let deadline = Instant::now() + grace;
+        loop {
+            let mut running = 0;
+            for i in 0..self.procs.len() {
+                if matches!(self.poll(i), Ok(None)) && self.procs[i].child.is_some() {
+                    running += 1;
+                }
+            }
+            if running == 0 {
+                return;
+            }
+            if Instant::now() >= deadline {
+                break;
+            }
+            pump();
+        }
+        for i in 0..self.procs.len() {
+            if self.procs[i].child.is_some() {
+                warn!(
+                    "stage {} did not stop within {grace:?}: SIGKILL",
+                    self.procs[i].stage
+                );
+                let _ = self.kill(i);
+            }
+        }
+    }
+}
+
+impl Drop for StageProcs {
+    /// No stage outlives its owner, even on an early return.
+    fn drop(&mut self) {
+        self.kill_all();
+    }
+}
+
+/// Waits until the last started stage has sent its first heartbeat (it sends it once its
+/// logic is built), it has exited, or `limit` has passed; the watch loop deals with the
+/// last two.
 fn await_ready<T: Transport>(
-    p: &mut StageProc,
+    procs: &mut StageProcs,
     monitor: &mut Monitor,
     listen: &mut Listen<T>,
     limit: Duration,
     progress: &mut dyn FnMut(&Progress),
 ) {
-    let index = p.stage.index();
-    while !monitor.alive_stages().contains(&index) {
-        let exited = p
-            .child
-            .as_mut()
-            .is_none_or(|c| !matches!(c.try_wait(), Ok(None)));
-        if exited || p.started.elapsed() > limit {
+    let Some((stage, started)) = procs.procs.last().map(|p| (p.stage, p.started)) else {
+        return;
+    };
+    while !monitor.alive_stages().contains(&stage.index()) {
+        if !procs.running(stage) || started.elapsed() > limit {
             warn!(
-                stage = p.stage.name(),
+                stage = stage.name(),
                 "not ready after {:?}; starting the next stage anyway",
-                p.started.elapsed()
+                started.elapsed()
             );
             return;
         }
@@ -217,33 +554,24 @@ fn await_ready<T: Transport>(
     }
 }
 
-struct StageProc {
-    stage: StageId,
-    child: Option<Child>,
-    restarts: u32,
-    restart_at: Option<Instant>,
-    /// When the current process was started (the heartbeat deadline counts from here).
-    started: Instant,
-    /// When it was restarted (for the restart window).
-    restart_times: Vec<Instant>,
-}
-
 /// What the supervisor adds to a config's own settings.
 #[derive(Debug, Clone, Default)]
 pub struct Supervision {
     /// Faults on top of the config's `[[faults]]` (`aod run --fault SPEC`).
     pub faults: Vec<crate::fault::Fault>,
+    /// Where the running stages' pids are published (`aod soak` kills through it).
+    pub live: LivePids,
 }
 
 /// What every stage process of a run is handed.
 struct ChildEnv {
-    handover: Handover,
+    launcher: Launcher,
     /// The run directory (fault log, estimator checkpoint), removed when the run ends.
-    dir: std::path::PathBuf,
-    log: std::path::PathBuf,
+    dir: PathBuf,
+    log: PathBuf,
 }
 
-fn run_dir() -> std::path::PathBuf {
+fn run_dir() -> PathBuf {
     use std::sync::atomic::{AtomicU64, Ordering};
     static N: AtomicU64 = AtomicU64::new(0);
     std::env::temp_dir().join(format!(
@@ -251,76 +579,6 @@ fn run_dir() -> std::path::PathBuf {
         std::process::id(),
         N.fetch_add(1, Ordering::Relaxed)
     ))
-}
-
-fn spawn(
-    exe: &Path,
-    config: &Path,
-    stage: StageId,
-    verbose: u8,
-    env: &ChildEnv,
-) -> Result<Child, RunError> {
-    let mut cmd = Command::new(exe);
-    env.handover.apply(&mut cmd);
-    cmd.arg("stage")
-        .arg(stage.name())
-        .arg("--config")
-        .arg(config);
-    if verbose > 0 {
-        cmd.arg(format!("-{}", "v".repeat(usize::from(verbose))));
-    }
-    cmd.stdin(Stdio::null())
-        .stdout(Stdio::null())
-        .stderr(Stdio::inherit())
-        .spawn()
-        .map_err(|source| RunError::Spawn { stage, source })
-}
-
-fn describe(s: ExitStatus) -> String {
-    use std::os::unix::process::ExitStatusExt;
-    match (s.code(), s.signal()) {
-        (Some(c), _) => format!("exit status {c}"),
-        (None, Some(sig)) => format!("signal {sig}"),
-        _ => "unknown".into(),
-    }
-}
-
-/// Sends SIGTERM to every child, waits up to `grace`, then SIGKILLs what is left, and reaps.
-fn stop_children(procs: &mut [StageProc], grace: Duration, mut pump: impl FnMut()) {
-    use nix::sys::signal::{Signal, kill};
-    use nix::unistd::Pid;
-    for p in procs.iter_mut() {
-        if let Some(c) = &p.child {
-            let _ = kill(Pid::from_raw(c.id() as i32), Signal::SIGTERM);
-        }
-    }
-    let deadline = Instant::now() + grace;
-    loop {
-        let mut running = 0;
-        for p in procs.iter_mut() {
-            if let Some(c) = &mut p.child {
-                match c.try_wait() {
-                    Ok(Some(_)) | Err(_) => p.child = None,
-                    Ok(None) => running += 1,
-                }
-            }
-        }
-        if running == 0 {
-            return;
-        }
-        if Instant::now() >= deadline {
-            break;
-        }
-        pump();
-    }
-    for p in procs.iter_mut() {
-        if let Some(c) = &mut p.child {
-            warn!("stage {} did not stop within {grace:?}: SIGKILL", p.stage);
-            let _ = c.kill();
-            let _ = c.wait();
-            p.child = None;
-        }
-    }
 }
 
 /// The pids of the running stage processes (for tests and `ps`-like checks).
@@ -368,11 +626,18 @@ pub fn supervise_with(
     }
     let log = dir.join("faults.log");
     let env = ChildEnv {
-        handover: Handover {
-            faults: extra.faults.iter().map(|f| f.spec.clone()).collect(),
-            fault_log: Some(log.clone()),
-            run_dir: Some(dir.clone()),
-            supervisor_pid: i32::try_from(std::process::id()).ok(),
+        launcher: Launcher {
+            exe: exe.to_path_buf(),
+            config: config.path.clone(),
+            handover: Handover {
+                faults: extra.faults.iter().map(|f| f.spec.clone()).collect(),
+                fault_log: Some(log.clone()),
+                run_dir: Some(dir.clone()),
+                supervisor_pid: i32::try_from(std::process::id()).ok(),
+            },
+            verbose,
+            domain: Domain::Inherited,
+            quiet: false,
         },
         log,
         dir,
@@ -404,17 +669,17 @@ pub fn supervise_with(
         }
     };
     let sup = &config.file.supervisor;
-    let mut procs: Vec<StageProc> = Vec::new();
     if plan
         .iter()
         .any(|f| f.kind == crate::fault::FaultKind::StaleShm)
-        && let Err(e) = stale_shm(config, exe, &env, &mut monitor, &mut listen, t0)
+        && let Err(e) = stale_shm(config, &env, &mut monitor, &mut listen, t0)
     {
         return Outcome {
             summary: monitor.summary(),
             error: Some(e),
         };
     }
+    let mut procs = StageProcs::with_live(env.launcher.clone(), extra.live.clone());
     // Consumers first, so the producers' first messages find their subscribers.
     let order = [
         StageId::Plan,
@@ -425,44 +690,22 @@ pub fn supervise_with(
     ];
     let mut error = None;
     for stage in order {
-        match spawn(exe, &config.path, stage, verbose, &env) {
-            Ok(child) => procs.push(StageProc {
-                stage,
-                child: Some(child),
-                restarts: 0,
-                restart_at: None,
-                started: Instant::now(),
-                restart_times: Vec::new(),
-            }),
-            Err(e) => {
-                error = Some(e);
-                break;
-            }
+        if let Err(e) = procs.start(stage) {
+            error = Some(e);
+            break;
         }
-        if stage != StageId::Arm
-            && let Some(p) = procs.last_mut()
-        {
+        if stage != StageId::Arm {
             // The loop starts when the arm sends its first state; a stage still loading its
             // model or scene then would pick that state up late, and its first hop would
             // measure its start-up.
             let limit = Duration::from_millis(sup.heartbeat_timeout_ms);
-            await_ready(p, &mut monitor, &mut listen, limit, progress);
+            await_ready(&mut procs, &mut monitor, &mut listen, limit, progress);
         }
     }
     if error.is_none() {
-        let pids: StagePids = procs
-            .iter()
-            .filter_map(|p| p.child.as_ref().map(|c| (p.stage, c.id())))
-            .collect();
-        on_start(&pids);
+        on_start(&procs.pids());
         error = watch(
-            &Ctx {
-                config,
-                exe,
-                verbose,
-                env: &env,
-                t0,
-            },
+            &Ctx { config, t0 },
             &mut monitor,
             &mut listen,
             &mut procs,
@@ -470,7 +713,7 @@ pub fn supervise_with(
         );
     }
     let grace = Duration::from_millis(sup.stop_timeout_ms);
-    stop_children(&mut procs, grace, || {
+    procs.stop_all(grace, || {
         let _ = listen.pump(&mut monitor, Duration::from_millis(20), &mut |_| {});
     });
     let _ = listen.pump(&mut monitor, Duration::ZERO, &mut |_| {});
@@ -494,9 +737,6 @@ pub fn supervise_with(
 
 struct Ctx<'a> {
     config: &'a PipelineConfig,
-    exe: &'a Path,
-    verbose: u8,
-    env: &'a ChildEnv,
     t0: Instant,
 }
 
@@ -514,33 +754,26 @@ fn event(m: &mut Monitor, t0: Instant, stage: &str, what: &str, cause: String) {
 /// leaving its shared memory behind, and the supervisor cleans it up as at any start.
 fn stale_shm<T: Transport>(
     config: &PipelineConfig,
-    exe: &Path,
     env: &ChildEnv,
     monitor: &mut Monitor,
     listen: &mut Listen<T>,
     t0: Instant,
 ) -> Result<(), RunError> {
     let stage = StageId::Capture;
-    let mut child = Command::new(exe)
-        .arg("stage")
-        .arg(stage.name())
-        .arg("--config")
-        .arg(&config.path)
-        .stdin(Stdio::null())
-        .stdout(Stdio::null())
-        .stderr(Stdio::null())
-        .spawn()
-        .map_err(|source| RunError::Spawn { stage, source })?;
-    let pid = child.id();
+    let mut stale = StageProcs::new(Launcher {
+        quiet: true,
+        ..env.launcher.clone()
+    });
+    stale.start(stage)?;
+    let pid = stale.pids().first().map_or(0, |p| p.1);
     let watchdog = Instant::now();
     while !monitor.beat_at.contains_key(&pid) && watchdog.elapsed() < Duration::from_secs(60) {
-        if matches!(child.try_wait(), Ok(Some(_))) {
+        if !stale.running(stage) {
             break;
         }
         listen.pump(monitor, Duration::from_millis(20), &mut |_| {})?;
     }
-    let _ = child.kill();
-    let _ = child.wait();
+    stale.kill_all();
     let line = format!("0 stale-shm (pid {pid})\n");
     let _ = std::fs::OpenOptions::new()
         .create(true)
@@ -559,14 +792,36 @@ fn stale_shm<T: Transport>(
     Ok(())
 }
 
+/// Why a stage that exited may not be restarted, if it may not (`recent`: its restarts
+/// that count against the limit).
+fn refuse_restart(
+    sup: &crate::config::SupervisorConfig,
+    failed: bool,
+    recent: usize,
+) -> Option<String> {
+    let window = Duration::from_millis(sup.restart_window_ms);
+    match sup.restart {
+        RestartPolicy::Never => Some("restart policy `never`".to_string()),
+        RestartPolicy::OnFailure if !failed => {
+            Some("it exited cleanly and the policy is `on-failure`".into())
+        }
+        _ if recent >= sup.max_restarts as usize => Some(if window.is_zero() {
+            format!("{} restarts used up", sup.max_restarts)
+        } else {
+            format!("{} restarts within {window:?} used up", sup.max_restarts)
+        }),
+        _ => None,
+    }
+}
+
 fn watch<T: Transport>(
     ctx: &Ctx<'_>,
     monitor: &mut Monitor,
     listen: &mut Listen<T>,
-    procs: &mut [StageProc],
+    procs: &mut StageProcs,
     progress: &mut dyn FnMut(&Progress),
 ) -> Option<RunError> {
-    let (config, exe, verbose, t0) = (ctx.config, ctx.exe, ctx.verbose, ctx.t0);
+    let (config, t0) = (ctx.config, ctx.t0);
     let sup = &config.file.supervisor;
     let stall = Duration::from_millis(sup.stall_timeout_ms);
     let hung_after = Duration::from_millis(sup.heartbeat_timeout_ms);
@@ -586,8 +841,9 @@ fn watch<T: Transport>(
             event(monitor, t0, "arm", "safety-stop", s.clone());
             return Some(RunError::SafetyStop(s));
         }
-        for p in procs.iter_mut() {
-            if let Some(at) = p.restart_at {
+        for i in 0..procs.procs.len() {
+            let stage = procs.procs[i].stage;
+            if let Some(at) = procs.procs[i].restart_at {
                 if Instant::now() >= at {
                     // The dead process's shared memory goes before its successor starts, and
                     // so do services it left half-created.
@@ -596,78 +852,67 @@ fn watch<T: Transport>(
                         &config.file.ipc,
                         Duration::from_millis(500),
                     );
-                    match spawn(exe, &config.path, p.stage, verbose, ctx.env) {
-                        Ok(c) => {
-                            event(
-                                monitor,
-                                t0,
-                                p.stage.name(),
-                                "restarted",
-                                format!(
-                                    "restart {} as pid {} (removed {n} dead node(s), \
-                                     {hung} half-created service(s))",
-                                    p.restarts,
-                                    c.id()
-                                ),
-                            );
-                            p.child = Some(c);
-                            p.restart_at = None;
-                            p.started = Instant::now();
-                        }
+                    match procs.restart(i) {
+                        Ok(pid) => event(
+                            monitor,
+                            t0,
+                            stage.name(),
+                            "restarted",
+                            format!(
+                                "restart {} as pid {pid} (removed {n} dead node(s), \
+                                 {hung} half-created service(s))",
+                                procs.procs[i].restarts
+                            ),
+                        ),
                         Err(e) => return Some(e),
                     }
                 }
                 continue;
             }
-            let Some(child) = &mut p.child else { continue };
-            let mut cause = None;
-            let status = match child.try_wait() {
-                Ok(Some(s)) => s,
+            let Some(pid) = procs.procs[i].child.as_ref().map(Child::id) else {
+                continue;
+            };
+            let exit = match procs.poll(i) {
+                Ok(Some(exit)) => Ok(exit),
                 Ok(None) => {
                     // Alive as a process; hung if it stopped beating.
+                    let started = procs.procs[i].started;
                     let since = monitor
                         .beat_at
-                        .get(&child.id())
+                        .get(&pid)
                         .copied()
-                        .map_or(p.started, |b| b.max(p.started));
+                        .map_or(started, |b| b.max(started));
                     if since.elapsed() <= hung_after {
                         continue;
                     }
-                    let _ = child.kill();
-                    match child.wait() {
-                        Ok(s) => {
-                            cause = Some(format!(
+                    match procs.kill(i) {
+                        Ok(Some(exit)) => Err((
+                            exit,
+                            format!(
                                 "hung: no heartbeat for {} ms; SIGKILLed",
                                 since.elapsed().as_millis()
-                            ));
-                            s
-                        }
-                        Err(e) => {
-                            return Some(RunError::Spawn {
-                                stage: p.stage,
-                                source: e,
-                            });
-                        }
+                            ),
+                        )),
+                        Ok(None) => continue,
+                        Err(source) => return Some(RunError::Spawn { stage, source }),
                     }
                 }
-                Err(e) => {
-                    return Some(RunError::Spawn {
-                        stage: p.stage,
-                        source: e,
-                    });
-                }
+                Err(source) => return Some(RunError::Spawn { stage, source }),
             };
-            p.child = None;
-            let hung = cause.is_some();
-            let cause = cause.unwrap_or_else(|| describe(status));
+            // Exited by itself (`Ok`) or killed as hung (`Err`, with the cause).
+            let (hung, status, cause) = match exit {
+                Ok(exit) => (false, exit.status, exit.describe()),
+                Err((exit, cause)) => (true, exit.status, cause),
+            };
             event(
                 monitor,
                 t0,
-                p.stage.name(),
+                stage.name(),
                 if hung { "hung" } else { "exited" },
                 cause.clone(),
             );
             let failed = hung || !status.success();
+            let p = &mut procs.procs[i];
             let recent = if window.is_zero() {
                 p.restarts as usize
             } else {
@@ -676,35 +921,23 @@ fn watch<T: Transport>(
                     .filter(|t| t.elapsed() <= window)
                     .count()
             };
-            let allowed = match sup.restart {
-                RestartPolicy::Never => Err("restart policy `never`".to_string()),
-                RestartPolicy::OnFailure if !failed => {
-                    Err("it exited cleanly and the policy is `on-failure`".into())
-                }
-                _ if recent >= sup.max_restarts as usize => Err(if window.is_zero() {
-                    format!("{} restarts used up", sup.max_restarts)
-                } else {
-                    format!("{} restarts within {window:?} used up", sup.max_restarts)
-                }),
-                _ => Ok(()),
-            };
-            if let Err(why) = allowed {
-                event(monitor, t0, p.stage.name(), "gave-up", why.clone());
+            if let Some(why) = refuse_restart(sup, failed, recent) {
+                event(monitor, t0, stage.name(), "gave-up", why.clone());
                 return Some(RunError::StageExited {
-                    stage: p.stage,
+                    stage,
                     status: cause,
                     why,
                 });
             }
             let backoff = Duration::from_millis(sup.backoff_ms.saturating_mul(1 << recent.min(16)));
-            warn!("stage {} {cause}; restarting in {backoff:?}", p.stage,);
+            warn!("stage {stage} {cause}; restarting in {backoff:?}");
             p.restarts += 1;
             p.restart_times.push(Instant::now());
             monitor.restarts += 1;
             *monitor
                 .faults
                 .restarts_by_stage
-                .entry(p.stage.name().to_string())
+                .entry(stage.name().to_string())
                 .or_insert(0) += 1;
             p.restart_at = Some(Instant::now() + backoff);
         }
@@ -713,5 +946,307 @@ fn watch<T: Transport>(
         } else if last.1.elapsed() > stall {
             return Some(RunError::Stalled(stall, last.0));
         }
+    }
+}
+
+#[cfg(test)]
+#[allow(clippy::unwrap_used, clippy::expect_used, clippy::panic)]
+mod tests {
+    use super::*;
+
+    /// A stand-in for `aod`: a shell script that ignores its arguments and runs `body`.
+    struct FakeStage {
+        dir: tempfile::TempDir,
+    }
+
+    impl FakeStage {
+        fn new(body: &str) -> Self {
+            use std::os::unix::fs::PermissionsExt;
+            let dir = tempfile::tempdir().unwrap();
+            let exe = dir.path().join("aod");
+            std::fs::write(&exe, format!("#!/bin/sh\n{body}\n")).unwrap();
+            std::fs::set_permissions(&exe, std::fs::Permissions::from_mode(0o755)).unwrap();
+            FakeStage { dir }
+        }
+
+        fn launcher(&self) -> Launcher {
+            Launcher {
+                exe: self.dir.path().join("aod"),
+                config: self.dir.path().join("pipeline.toml"),
+                handover: Handover {
+                    supervisor_pid: Some(4242),
+                    ..Handover::default()
+                },
+                verbose: 0,
+                domain: Domain::Inherited,
+                quiet: true,
+            }
+        }
+    }
+
+    /// Waits (watchdog 30 s) until `done` holds.
+    fn wait_until(mut done: impl FnMut() -> bool) {
+        let start = Instant::now();
+        while !done() {
+            assert!(start.elapsed() < Duration::from_secs(30), "watchdog");
+            std::thread::sleep(Duration::from_millis(10));
+        }
+    }
+
+    /// The next exit `procs` reports (watchdog 30 s).
+    fn next_exit(procs: &mut StageProcs) -> Exit {
+        let mut exit = None;
+        wait_until(|| {
+            exit = procs.exited();
+            exit.is_some()
+        });
+        exit.unwrap()
+    }
+
+    /// `body` started as `stage`'s process, its pid published into `live`.
+    fn started(body: &str, stage: StageId, live: &LivePids) -> (FakeStage, StageProcs, u32) {
+        let f = FakeStage::new(body);
+        let mut procs = StageProcs::with_live(f.launcher(), live.clone());
+        procs.start(stage).unwrap();
+        let pid = procs.pids()[0].1;
+        (f, procs, pid)
+    }
+
+    fn gone(pid: u32) -> bool {
+        !Path::new(&format!("/proc/{pid}")).exists()
+    }
+
+    fn is_zombie(pid: u32) -> bool {
+        std::fs::read_to_string(format!("/proc/{pid}/stat"))
+            .ok()
+            .and_then(|s| {
+                s.rsplit_once(')')
+                    .map(|r| r.1.trim_start().starts_with('Z'))
+            })
+            .unwrap_or(false)
+    }
+
+    fn envs(cmd: &Command) -> Vec<(String, Option<String>)> {
+        cmd.get_envs()
+            .map(|(k, v)| {
+                (
+                    k.to_string_lossy().into_owned(),
+                    v.map(|v| v.to_string_lossy().into_owned()),
+                )
+            })
+            .collect()
+    }
+
+    #[test]
+    fn a_stage_is_started_as_aod_stage_name_with_the_config() {
+        let f = FakeStage::new("exit 0");
+        let cmd = f.launcher().command(StageId::Detect);
+        let args: Vec<String> = cmd
+            .get_args()
+            .map(|a| a.to_string_lossy().into_owned())
+            .collect();
+        let config = f.dir.path().join("pipeline.toml");
+        assert_eq!(
+            args,
+            ["stage", "detect", "--config", &config.to_string_lossy()]
+        );
+    }
+
+    #[test]
+    fn verbosity_is_passed_on_as_v_flags() {
+        let f = FakeStage::new("exit 0");
+        let cmd = Launcher {
+            verbose: 2,
+            ..f.launcher()
+        }
+        .command(StageId::Plan);
+        assert_eq!(cmd.get_args().last().unwrap(), "-vv");
+    }
+
+    #[test]
+    fn the_handover_is_in_the_stage_environment() {
+        let f = FakeStage::new("exit 0");
+        let env = envs(&f.launcher().command(StageId::Plan));
+        assert!(
+            env.contains(&("AOD_SUPERVISOR_PID".into(), Some("4242".into()))),
+            "{env:?}"
+        );
+    }
+
+    #[test]
+    fn a_config_only_domain_keeps_this_process_ipc_overrides_from_the_stage() {
+        let f = FakeStage::new("exit 0");
+        let cmd = Launcher {
+            domain: Domain::ConfigOnly,
+            ..f.launcher()
+        }
+        .command(StageId::Plan);
+        let env = envs(&cmd);
+        for k in ["AOD_IPC_ROOT", "AOD_IPC_PREFIX"] {
+            assert!(env.contains(&(k.into(), None)), "{k} not removed: {env:?}");
+        }
+    }
+
+    #[test]
+    fn an_inherited_domain_passes_the_ipc_overrides_on() {
+        let f = FakeStage::new("exit 0");
+        let env = envs(&f.launcher().command(StageId::Plan));
+        assert!(
+            !env.iter().any(|(k, _)| k.starts_with("AOD_IPC")),
+            "{env:?}"
+        );
+    }
+
+    #[test]
+    fn a_missing_executable_is_a_spawn_error_naming_the_stage() {
+        let f = FakeStage::new("exit 0");
+        let mut procs = StageProcs::new(Launcher {
+            exe: f.dir.path().join("no-such-aod"),
+            ..f.launcher()
+        });
+        let e = procs.start(StageId::Estimate).unwrap_err();
+        assert!(
+            matches!(
+                e,
+                RunError::Spawn {
+                    stage: StageId::Estimate,
+                    ..
+                }
+            ),
+            "{e}"
+        );
+    }
+
+    #[test]
+    fn a_stage_that_exits_is_reported_once_with_its_status() {
+        let (_f, mut procs, _) = started("exit 3", StageId::Capture, &LivePids::default());
+        let exit = next_exit(&mut procs);
+        assert_eq!(
+            (exit.stage, exit.describe().as_str()),
+            (StageId::Capture, "exit status 3")
+        );
+        assert!(procs.exited().is_none(), "reported twice");
+    }
+
+    #[test]
+    fn a_stage_killed_by_a_signal_is_described_by_the_signal() {
+        let (_f, mut procs, _) = started("kill -9 $$", StageId::Detect, &LivePids::default());
+        assert_eq!(next_exit(&mut procs).describe(), "signal 9");
+    }
+
+    #[test]
+    fn an_exit_seen_while_waiting_for_a_stage_is_still_reported() {
+        let (_f, mut procs, _) = started("exit 4", StageId::Detect, &LivePids::default());
+        wait_until(|| !procs.running(StageId::Detect));
+        assert_eq!(
+            procs.exited().map(|e| e.describe()).as_deref(),
+            Some("exit status 4")
+        );
+    }
+
+    #[test]
+    fn stop_all_ends_and_reaps_every_stage() {
+        let f = FakeStage::new("exec sleep 30");
+        let mut procs = StageProcs::new(f.launcher());
+        procs.start(StageId::Plan).unwrap();
+        procs.start(StageId::Arm).unwrap();
+        let pids: Vec<u32> = procs.pids().iter().map(|p| p.1).collect();
+        procs.stop_all(Duration::from_secs(10), || {
+            std::thread::sleep(Duration::from_millis(10));
+        });
+        assert!(procs.pids().is_empty());
+        for pid in pids {
+            assert!(gone(pid), "pid {pid} not reaped");
+        }
+    }
+
+    #[test]
+    fn a_stage_that_ignores_sigterm_is_killed_after_the_grace() {
+        let body = "trap '' TERM\nwhile :; do sleep 0.05; done";
+        let (_f, mut procs, pid) = started(body, StageId::Plan, &LivePids::default());
+        procs.stop_all(Duration::from_millis(100), || {
+            std::thread::sleep(Duration::from_millis(10));
+        });
+        assert!(gone(pid), "pid {pid} survived");
+    }
+
+    #[test]
+    fn dropping_the_stage_processes_kills_them() {
+        let (_f, procs, pid) = started("exec sleep 30", StageId::Plan, &LivePids::default());
+        drop(procs);
+        assert!(gone(pid), "pid {pid} outlived its owner");
+    }
+
+    #[test]
+    fn live_pids_signal_a_running_stage() {
+        let live = LivePids::default();
+        let (_f, mut procs, pid) = started("exec sleep 30", StageId::Estimate, &live);
+        assert_eq!(live.get(StageId::Estimate), Some(pid));
+        assert_eq!(
+            live.signal(StageId::Estimate, nix::sys::signal::Signal::SIGKILL),
+            Some(pid)
+        );
+        assert_eq!(next_exit(&mut procs).describe(), "signal 9");
+    }
+
+    #[test]
+    fn a_reaped_stage_leaves_the_live_pids() {
+        let live = LivePids::default();
+        let (_f, mut procs, _) = started("exit 0", StageId::Estimate, &live);
+        next_exit(&mut procs);
+        assert_eq!(live.get(StageId::Estimate), None);
+        assert_eq!(
+            live.signal(StageId::Estimate, nix::sys::signal::Signal::SIGKILL),
+            None
+        );
+    }
+
+    #[test]
+    fn an_exited_stage_not_yet_reaped_is_not_signalled() {
+        let live = LivePids::default();
+        let (_f, mut procs, pid) = started("exit 0", StageId::Arm, &live);
+        wait_until(|| is_zombie(pid));
+        assert_eq!(
+            live.signal(StageId::Arm, nix::sys::signal::Signal::SIGKILL),
+            None
+        );
+        assert_eq!(
+            procs.exited().map(|e| e.describe()).as_deref(),
+            Some("exit status 0")
+        );
+    }
+
+    fn policy(restart: RestartPolicy, max_restarts: u32) -> crate::config::SupervisorConfig {
+        crate::config::SupervisorConfig {
+            restart,
+            max_restarts,
+            ..Default::default()
+        }
+    }
+
+    #[test]
+    fn no_restart_under_the_never_policy() {
+        let why = refuse_restart(&policy(RestartPolicy::Never, 5), true, 0);
+        assert!(why.unwrap().contains("never"));
+    }
+
+    #[test]
+    fn a_clean_exit_is_not_restarted_on_failure_only() {
+        let why = refuse_restart(&policy(RestartPolicy::OnFailure, 5), false, 0);
+        assert!(why.unwrap().contains("cleanly"));
+    }
+
+    #[test]
+    fn a_failure_within_the_restart_budget_is_restarted() {
+        assert_eq!(
+            refuse_restart(&policy(RestartPolicy::OnFailure, 2), true, 1),
+            None
+        );
+    }
+
+    #[test]
+    fn a_failure_past_the_restart_budget_is_not_restarted() {
+        let why = refuse_restart(&policy(RestartPolicy::Always, 2), true, 2);
+        assert!(why.unwrap().contains("used up"));
     }
 }

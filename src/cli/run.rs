@@ -60,7 +60,10 @@ pub fn run(args: Args) -> anyhow::Result<u8> {
         };
         let faults = aod_pipeline::fault::parse_all(args.faults.iter().map(String::as_str))
             .context("parsing --fault")?;
-        let extra = aod_pipeline::supervisor::Supervision { faults };
+        let extra = aod_pipeline::supervisor::Supervision {
+            faults,
+            ..Default::default()
+        };
         aod_pipeline::supervisor::supervise_with(
             &config,
             &exe,

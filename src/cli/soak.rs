@@ -7,7 +7,7 @@
 
 use anyhow::Context;
 use aod_pipeline::msg::StageId;
-use aod_pipeline::supervisor::{Supervision, supervise_with};
+use aod_pipeline::supervisor::{LivePids, Supervision, supervise_with};
 use serde::Serialize;
 use std::collections::BTreeMap;
 use std::path::PathBuf;
@@ -95,34 +95,6 @@ impl SplitMix {
     }
 }
 
-/// The pid of our child `aod stage NAME`, if one is running.
-fn stage_pid(stage: StageId) -> Option<i32> {
-    let me = std::process::id();
-    let want = format!("stage\0{}\0", stage.name());
-    for e in std::fs::read_dir("/proc").ok()?.filter_map(|e| e.ok()) {
-        let Ok(pid) = e.file_name().to_string_lossy().parse::<i32>() else {
-            continue;
-        };
-        let Ok(stat) = std::fs::read_to_string(format!("/proc/{pid}/stat")) else {
-            continue;
-        };
-        let Some(rest) = stat.rsplit_once(')').map(|r| r.1) else {
-            continue;
-        };
-        let mut f = rest.split_whitespace();
-        let state = f.next().unwrap_or("");
-        let ppid: u32 = f.next().and_then(|p| p.parse().ok()).unwrap_or(0);
-        if ppid != me || state == "Z" {
-            continue;
-        }
-        let cmd = std::fs::read(format!("/proc/{pid}/cmdline")).unwrap_or_default();
-        if String::from_utf8_lossy(&cmd).contains(&want) {
-            return Some(pid);
-        }
-    }
-    None
-}
-
 /// Runs the soak.
 pub fn run(args: Args) -> anyhow::Result<u8> {
     let (config, _) = super::load(&args.config)?;
@@ -135,8 +107,11 @@ pub fn run(args: Args) -> anyhow::Result<u8> {
     let done = Arc::new(AtomicBool::new(false));
     let by_stage: Arc<std::sync::Mutex<BTreeMap<String, u64>>> = Arc::default();
     let start = Instant::now();
+    // The supervisor publishes its running stages' pids here; the killer picks from them.
+    let live = LivePids::default();
     let killer = {
         let (kills, done, by_stage) = (kills.clone(), done.clone(), by_stage.clone());
+        let live = live.clone();
         let (target, seed) = (args.kills, args.seed);
         let (lo, hi) = (args.min_gap_ms, args.max_gap_ms);
         std::thread::spawn(move || {
@@ -145,18 +120,12 @@ pub fn run(args: Args) -> anyhow::Result<u8> {
                 let gap = lo + rng.next() % (hi - lo + 1);
                 std::thread::sleep(Duration::from_millis(gap));
                 let stage = StageId::ALL[(rng.next() % 5) as usize];
-                if let Some(pid) = stage_pid(stage) {
-                    let killed = nix::sys::signal::kill(
-                        nix::unistd::Pid::from_raw(pid),
-                        nix::sys::signal::Signal::SIGKILL,
-                    );
-                    if killed.is_ok() {
-                        let n = kills.fetch_add(1, Ordering::Relaxed) + 1;
-                        if let Ok(mut m) = by_stage.lock() {
-                            *m.entry(stage.name().to_string()).or_insert(0) += 1;
-                        }
-                        tracing::info!("soak: kill {n}: {stage} (pid {pid})");
+                if let Some(pid) = live.signal(stage, nix::sys::signal::Signal::SIGKILL) {
+                    let n = kills.fetch_add(1, Ordering::Relaxed) + 1;
+                    if let Ok(mut m) = by_stage.lock() {
+                        *m.entry(stage.name().to_string()).or_insert(0) += 1;
                     }
+                    tracing::info!("soak: kill {n}: {stage} (pid {pid})");
                 }
             }
         })
@@ -171,7 +140,10 @@ pub fn run(args: Args) -> anyhow::Result<u8> {
             0,
             &mut |_| {},
             &mut on_start,
-            &Supervision::default(),
+            &Supervision {
+                faults: Vec::new(),
+                live: live.clone(),
+            },
         );
         let s = &out.summary;
         match &out.error {
