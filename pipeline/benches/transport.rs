@@ -10,9 +10,9 @@
 // A benchmark harness: a setup that fails aborts the run with its message.
 #![allow(clippy::expect_used, clippy::panic)]
 
-use aod_pipeline::bench::Memcpy;
 use aod_pipeline::config::IpcConfig;
 use aod_pipeline::ipc::{self, Ipc};
+use aod_pipeline::memcpy::Memcpy;
 use aod_pipeline::msg::{DetectionMsg, FrameHeader, Header, StageId};
 use aod_pipeline::port::{
     Receiver, Sender, Service, SliceReceiver, SliceSample, SliceSender, Transport, Waiter, Wake,

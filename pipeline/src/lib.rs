@@ -5,12 +5,13 @@
 //!
 //! - [`msg`]: the `#[repr(C)]`, zero-copy message types, with schema version and timing.
 //! - [`port`]: the port traits; [`ipc`] implements them on iceoryx2 shared memory,
-//!   [`inproc`] on crossbeam channels, [`uds`] over Unix sockets (a copying comparison).
+//!   [`inproc`] on crossbeam channels, [`uds`] over Unix sockets (a copying comparison),
+//!   [`memcpy`] over another transport with a copy into its samples (another one).
 //! - [`config`]: the pipeline configuration; [`fault`]: the fault plan.
 //! - [`host`]: the stage loops (decode → logic → encode); [`launch`]: a stage built from the
 //!   config and run by the host; [`resume`]: what a restarted stage resumes from.
 //! - [`supervisor`]: the stage processes started, watched, restarted and stopped;
-//!   [`monitor`]: progress and latency as seen on the services.
+//!   [`monitor`]: progress and latency as seen on the services; [`bench`]: `aod bench`.
 //!
 //! ```
 //! use aod_pipeline::msg::StageId;
@@ -25,6 +26,7 @@ pub mod host;
 pub mod inproc;
 pub mod ipc;
 pub mod launch;
+pub mod memcpy;
 pub mod monitor;
 pub mod msg;
 pub mod port;

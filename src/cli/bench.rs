@@ -174,7 +174,8 @@ pub fn run(args: Args) -> anyhow::Result<u8> {
     Ok(0)
 }
 
-/// The CDF of capture → detect and of end to end, one line per case, log latency axis.
+/// The CDF of each of [`bench::CDF_HOPS`] (capture → detect, end to end), one line per
+/// case, log latency axis.
 fn plot_cdf(path: &Path, report: &BenchReport) -> anyhow::Result<()> {
     if !super::study::plot::font_ready() {
         eprintln!("aod: warning: no font found (AOD_FONT, fonts-dejavu-core): plot skipped");
@@ -184,7 +185,7 @@ fn plot_cdf(path: &Path, report: &BenchReport) -> anyhow::Result<()> {
     let root = BitMapBackend::new(path, (1400, 560)).into_drawing_area();
     root.fill(&WHITE).map_err(|e| err(&e))?;
     let panels = root.split_evenly((1, 2));
-    for (panel, hop) in panels.iter().zip(["capture->detect", "end-to-end"]) {
+    for (panel, hop) in panels.iter().zip(bench::CDF_HOPS) {
         let cdfs: Vec<_> = report.cdfs.iter().filter(|c| c.hop == hop).collect();
         let (lo, hi) = cdfs
             .iter()
@@ -239,11 +240,27 @@ mod tests {
     use super::*;
 
     #[test]
-    fn sizes_and_transports_parse_or_say_why_not() {
+    fn a_size_is_width_x_height() {
         assert_eq!(parse_size("1280x720").unwrap(), (1280, 720));
+    }
+
+    #[test]
+    fn a_size_without_x_asks_for_wxh() {
         assert!(parse_size("1280").unwrap_err().to_string().contains("WxH"));
+    }
+
+    #[test]
+    fn a_size_of_zero_is_refused() {
         assert!(parse_size("0x5").is_err());
+    }
+
+    #[test]
+    fn uds_copy_is_the_socket_transport() {
         assert_eq!(parse_transport("uds-copy").unwrap(), TransportKind::Uds);
+    }
+
+    #[test]
+    fn an_unknown_transport_is_named_in_the_error() {
         assert!(
             parse_transport("dds")
                 .unwrap_err()

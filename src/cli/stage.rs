@@ -76,7 +76,7 @@ pub fn run(args: Args) -> anyhow::Result<u8> {
             &config,
             &hardware,
             &ctx,
-            &mut aod_pipeline::bench::Memcpy(connect()?),
+            &mut aod_pipeline::memcpy::Memcpy(connect()?),
         )?,
         TransportKind::Uds => {
             let mut uds = aod_pipeline::uds::Uds::new(&config.file.ipc)

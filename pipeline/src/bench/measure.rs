@@ -1,0 +1,270 @@
+//! What one case measured, from the stamps of the messages the bench's listener received:
+//! the hop latencies (recorded by the monitor's [`Histograms`], the same as `aod run`'s),
+//! each stage's processing time, the pipeline overhead, the frame counts; and the CPU time of
+//! the stage processes.
+
+use crate::monitor::{Histograms, Hop, end_to_end_ns};
+use crate::msg::{ArmStateMsg, CommandMsg, Header, HeartbeatMsg, StageId};
+use std::collections::BTreeMap;
+
+/// The stages whose receive → send time a command's header carries (the arm's is in the
+/// next arm state, which carries no processing of interest: the move).
+pub(super) const PROCESSING: [StageId; 4] = [
+    StageId::Capture,
+    StageId::Detect,
+    StageId::Estimate,
+    StageId::Plan,
+];
+
+/// CPU time samples of one stage process, nanoseconds: at the first measured frame, at the
+/// loop's end, at the start and at the end of the idle interval.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub(super) struct CpuSamples {
+    pub busy_start: u64,
+    pub busy_end: u64,
+    pub idle_start: u64,
+    pub idle_end: u64,
+}
+
+/// What one case measured.
+pub(super) struct Measured {
+    /// Per hop, after the warm-up.
+    pub hops: Histograms<Hop>,
+    /// Per stage, receive → send, after the warm-up.
+    pub processing: Histograms<StageId>,
+    /// Commands received (distinct sequence numbers), warm-up included.
+    pub commands: u64,
+    /// Commands measured (after the warm-up).
+    pub measured: u64,
+    /// Capture time of the first and the last measured frame, nanoseconds.
+    pub first_capture_ns: u64,
+    pub last_capture_ns: u64,
+    /// Each stage's last heartbeat, by stage index.
+    pub beats: BTreeMap<usize, HeartbeatMsg>,
+    pub cpu: BTreeMap<StageId, CpuSamples>,
+    /// Length of the idle interval, seconds.
+    pub idle_s: f64,
+    /// Why the case did not run as asked.
+    pub error: Option<String>,
+    /// The loop's last command (a stop) was received.
+    pub done: bool,
+    last_command: u64,
+    last_arm: u64,
+}
+
+impl Measured {
+    pub fn new() -> Self {
+        Measured {
+            hops: Histograms::new(),
+            processing: Histograms::new(),
+            commands: 0,
+            measured: 0,
+            first_capture_ns: 0,
+            last_capture_ns: 0,
+            beats: BTreeMap::new(),
+            cpu: BTreeMap::new(),
+            idle_s: 0.0,
+            error: None,
+            done: false,
+            last_command: 0,
+            last_arm: 0,
+        }
+    }
+
+    /// Nothing measured, for this reason.
+    pub fn failed(error: String) -> Self {
+        Measured {
+            error: Some(error),
+            ..Measured::new()
+        }
+    }
+
+    /// A command: the four hops it carries, end to end, overhead and the stages' processing,
+    /// once per sequence number and only after `warmup` steps.
+    pub fn on_command(&mut self, c: &CommandMsg, warmup: u64) {
+        if c.header.check().is_err() || c.header.seq <= self.last_command {
+            return;
+        }
+        self.last_command = c.header.seq;
+        self.commands += 1;
+        if c.stop != 0 {
+            self.done = true;
+        }
+        let h = &c.header;
+        if h.step < warmup {
+            return;
+        }
+        self.measured += 1;
+        if self.first_capture_ns == 0 {
+            self.first_capture_ns = h.capture_ns;
+        }
+        self.last_capture_ns = h.capture_ns;
+        self.hops.record_command(h);
+        for s in PROCESSING {
+            let st = h.stamp(s);
+            if st.recv_ns > 0 && st.sent_ns >= st.recv_ns {
+                self.processing.record(s, st.sent_ns - st.recv_ns);
+            }
+        }
+        if let Some(ns) = overhead_ns(h) {
+            self.hops.record(Hop::Overhead, ns);
+        }
+    }
+
+    /// An arm state: the plan → arm hop, once per sequence number and only for the commands
+    /// after the warm-up.
+    pub fn on_arm_state(&mut self, a: &ArmStateMsg, warmup: u64) {
+        if a.header.check().is_err() || a.header.seq <= self.last_arm {
+            return;
+        }
+        self.last_arm = a.header.seq;
+        // The arm state of step k answers the command of step k - 1.
+        if a.header.step > warmup {
+            self.hops.record_arm_state(&a.header);
+        }
+    }
+
+    /// A heartbeat: the stage's counters (the capture stage's frames sent).
+    pub fn on_heartbeat(&mut self, h: &HeartbeatMsg) {
+        if h.header.check().is_ok() {
+            self.beats.insert(h.header.stage as usize, *h);
+        }
+    }
+}
+
+/// End to end less the two pieces of hardware time in it: the camera's readout (frame
+/// started → capture's send) and the detector's processing.
+pub(super) fn overhead_ns(h: &Header) -> Option<u64> {
+    let e2e = end_to_end_ns(h)?;
+    let d = h.stamp(StageId::Detect);
+    let detect = d.sent_ns.saturating_sub(d.recv_ns);
+    // The frame source's fill is the camera's readout (the mock writes in place, as a
+    // camera's DMA would): hardware time, like the detector's inference.
+    let readout = h
+        .stamp(StageId::Capture)
+        .sent_ns
+        .saturating_sub(h.capture_ns);
+    Some(e2e.saturating_sub(detect).saturating_sub(readout))
+}
+
+/// CPU time of a process, all its threads, nanoseconds: `/proc/<pid>/task/*/schedstat`,
+/// else `/proc/<pid>/stat` (clock ticks). `None` when the process is gone.
+pub fn cpu_time_ns(pid: u32) -> Option<u64> {
+    let mut total = 0u64;
+    let mut any = false;
+    if let Ok(tasks) = std::fs::read_dir(format!("/proc/{pid}/task")) {
+        for t in tasks.flatten() {
+            let Ok(s) = std::fs::read_to_string(t.path().join("schedstat")) else {
+                continue;
+            };
+            if let Some(ns) = s
+                .split_whitespace()
+                .next()
+                .and_then(|v| v.parse::<u64>().ok())
+            {
+                total += ns;
+                any = true;
+            }
+        }
+    }
+    if any {
+        return Some(total);
+    }
+    let stat = std::fs::read_to_string(format!("/proc/{pid}/stat")).ok()?;
+    let rest = stat.rsplit_once(')')?.1;
+    let f: Vec<&str> = rest.split_whitespace().collect();
+    // After the command: state(0) ppid(1) ... utime(11) stime(12), in ticks.
+    let ticks: u64 = f.get(11)?.parse::<u64>().ok()? + f.get(12)?.parse::<u64>().ok()?;
+    Some(ticks * 10_000_000)
+}
+
+#[cfg(test)]
+#[allow(clippy::unwrap_used, clippy::expect_used, clippy::panic)]
+mod tests {
+    use super::*;
+    use crate::monitor::tests::{stamped_arm_state, stamped_command as command};
+
+    fn max<K: Ord + Copy>(h: &Histograms<K>, key: K) -> Option<u64> {
+        h.get(key).map(|h| h.max())
+    }
+
+    #[test]
+    fn a_measured_command_fills_every_hop_it_carries_and_end_to_end() {
+        let mut m = Measured::new();
+        m.on_command(&command(2), 2);
+        assert_eq!(max(&m.hops, Hop::ArmToCapture), Some(50));
+        assert_eq!(max(&m.hops, Hop::CaptureToDetect), Some(100));
+        assert_eq!(max(&m.hops, Hop::DetectToEstimate), Some(50));
+        assert_eq!(max(&m.hops, Hop::EstimateToPlan), Some(50));
+        assert_eq!(max(&m.hops, Hop::EndToEnd), Some(1_400));
+    }
+
+    #[test]
+    fn overhead_is_end_to_end_less_the_readout_and_the_detector() {
+        let mut m = Measured::new();
+        m.on_command(&command(2), 2);
+        // 1 400 − readout (capture sent 1 100 − frame started 1 000) − detector 100.
+        assert_eq!(max(&m.hops, Hop::Overhead), Some(1_200));
+    }
+
+    #[test]
+    fn processing_is_each_stages_receive_to_send() {
+        let mut m = Measured::new();
+        m.on_command(&command(2), 2);
+        assert_eq!(max(&m.processing, StageId::Capture), Some(150));
+        assert_eq!(max(&m.processing, StageId::Detect), Some(100));
+        assert_eq!(max(&m.processing, StageId::Estimate), Some(650));
+        assert_eq!(max(&m.processing, StageId::Plan), Some(350));
+        assert_eq!(max(&m.processing, StageId::Arm), None);
+    }
+
+    #[test]
+    fn a_command_received_twice_counts_once() {
+        let mut m = Measured::new();
+        m.on_command(&command(2), 2);
+        m.on_command(&command(2), 2);
+        assert_eq!((m.commands, m.measured), (1, 1));
+        assert_eq!(m.hops.get(Hop::EndToEnd).map(|h| h.len()), Some(1));
+    }
+
+    #[test]
+    fn a_warm_up_command_counts_but_is_not_measured() {
+        let mut m = Measured::new();
+        m.on_command(&command(1), 2);
+        assert_eq!((m.commands, m.measured), (1, 0));
+        assert!(m.hops.get(Hop::EndToEnd).is_none());
+    }
+
+    #[test]
+    fn a_stop_command_ends_the_case() {
+        let mut m = Measured::new();
+        let mut c = command(2);
+        c.stop = 2;
+        m.on_command(&c, 2);
+        assert!(m.done);
+    }
+
+    #[test]
+    fn the_arm_state_answering_a_measured_command_records_plan_to_arm() {
+        let mut m = Measured::new();
+        m.on_arm_state(&stamped_arm_state(3), 2);
+        assert_eq!(max(&m.hops, Hop::PlanToArm), Some(30));
+    }
+
+    #[test]
+    fn the_arm_state_answering_a_warm_up_command_is_not_measured() {
+        let mut m = Measured::new();
+        m.on_arm_state(&stamped_arm_state(2), 2);
+        assert!(m.hops.get(Hop::PlanToArm).is_none());
+    }
+
+    #[test]
+    fn this_process_has_used_cpu_time() {
+        assert!(cpu_time_ns(std::process::id()).unwrap() > 0);
+    }
+
+    #[test]
+    fn a_process_that_does_not_exist_has_no_cpu_time() {
+        assert!(cpu_time_ns(u32::MAX).is_none());
+    }
+}

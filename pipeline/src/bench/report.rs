@@ -1,0 +1,682 @@
+//! The report of a benchmark: one [`BenchReport`] with a row per case, per (case, hop) and
+//! per (case, stage), the copying transports' ratios to zero-copy, the CDFs for the plot,
+//! and its Markdown tables.
+
+use super::Case;
+use super::measure::{Measured, PROCESSING};
+use crate::config::TransportKind;
+use crate::monitor::Hop;
+use crate::msg::StageId;
+use hdrhistogram::Histogram;
+use serde::Serialize;
+
+/// Where the figures came from.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct Machine {
+    /// CPUs online (`nproc`).
+    pub nproc: usize,
+    /// `lscpu`'s model name (from `/proc/cpuinfo`).
+    pub cpu_model: String,
+    /// The kernel release.
+    pub kernel: String,
+}
+
+impl Machine {
+    /// This machine.
+    pub fn this() -> Machine {
+        let cpu_model = std::fs::read_to_string("/proc/cpuinfo")
+            .ok()
+            .and_then(|s| {
+                s.lines()
+                    .find(|l| l.starts_with("model name"))
+                    .and_then(|l| l.split_once(':'))
+                    .map(|(_, v)| v.trim().to_string())
+            })
+            .unwrap_or_else(|| "unknown".into());
+        let kernel = std::fs::read_to_string("/proc/sys/kernel/osrelease")
+            .map(|s| s.trim().to_string())
+            .unwrap_or_else(|_| "unknown".into());
+        Machine {
+            nproc: std::thread::available_parallelism().map_or(1, |n| n.get()),
+            cpu_model,
+            kernel,
+        }
+    }
+}
+
+/// Latency of one hop in one case, microseconds.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct HopRow {
+    /// `zero-copy`, `uds-copy`, `iceoryx2-memcpy`.
+    pub transport: String,
+    /// Frame width.
+    pub width: u32,
+    /// Frame height.
+    pub height: u32,
+    /// Frames a second asked (`null`: flat out).
+    pub rate_hz: Option<f64>,
+    /// The hop's [`Hop::name`] (`arm_to_capture`, ..., `plan_to_arm`, `end_to_end`,
+    /// `overhead`); or a stage's name for its processing time.
+    pub hop: String,
+    /// Samples.
+    pub samples: u64,
+    /// Median.
+    pub p50_us: f64,
+    /// 90th percentile.
+    pub p90_us: f64,
+    /// 99th percentile.
+    pub p99_us: f64,
+    /// 99.9th percentile.
+    pub p999_us: f64,
+    /// Largest.
+    pub max_us: f64,
+}
+
+/// CPU time of one stage process in one case.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct StageCpu {
+    /// The transport.
+    pub transport: String,
+    /// Frame width.
+    pub width: u32,
+    /// Frame height.
+    pub height: u32,
+    /// Frames a second asked (`null`: flat out).
+    pub rate_hz: Option<f64>,
+    /// The stage.
+    pub stage: String,
+    /// CPU time over the measured frames, milliseconds.
+    pub busy_cpu_ms: f64,
+    /// The same per frame, microseconds.
+    pub cpu_us_per_frame: f64,
+    /// CPU use while idle (loop ended, waiting for input), percent of one core.
+    pub idle_cpu_percent: f64,
+    /// Length of the idle interval, seconds.
+    pub idle_s: f64,
+}
+
+/// One case's outcome.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct CaseRow {
+    /// The transport.
+    pub transport: String,
+    /// Frame width.
+    pub width: u32,
+    /// Frame height.
+    pub height: u32,
+    /// Frames a second asked (`null`: flat out).
+    pub rate_hz: Option<f64>,
+    /// Frames asked (measured).
+    pub frames: u64,
+    /// Frames measured end to end.
+    pub measured: u64,
+    /// Frames a second achieved over the measured frames.
+    pub achieved_fps: f64,
+    /// Frames the capture stage sent (its heartbeat).
+    pub frames_captured: u64,
+    /// Frames that did not make it to a command.
+    pub frames_dropped: u64,
+    /// Whether the case ran as asked.
+    pub complete: bool,
+    /// Why it did not.
+    pub error: Option<String>,
+}
+
+/// The ratio of a copying transport's percentiles to zero-copy's, same case otherwise.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct Ratio {
+    /// `uds-copy / zero-copy` (or `iceoryx2-memcpy / zero-copy`).
+    pub versus: String,
+    /// Frame width.
+    pub width: u32,
+    /// Frame height.
+    pub height: u32,
+    /// Frames a second asked (`null`: flat out).
+    pub rate_hz: Option<f64>,
+    /// The hop.
+    pub hop: String,
+    /// p50 ratio.
+    pub p50: f64,
+    /// p90 ratio.
+    pub p90: f64,
+    /// p99 ratio.
+    pub p99: f64,
+    /// p99.9 ratio.
+    pub p999: f64,
+    /// max ratio.
+    pub max: f64,
+}
+
+/// A latency distribution for the CDF plot: (microseconds, cumulative fraction) points.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Cdf {
+    /// Transport, size and rate.
+    pub label: String,
+    /// The hop.
+    pub hop: Hop,
+    /// The points.
+    pub points: Vec<(f64, f64)>,
+}
+
+/// The whole benchmark's report (`aod bench --json`).
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct BenchReport {
+    /// Where it ran.
+    pub machine: Machine,
+    /// Measured frames asked per case.
+    pub frames: u64,
+    /// Warm-up frames per case.
+    pub warmup: u64,
+    /// Particles of the estimator.
+    pub particles: usize,
+    /// The detector backend.
+    pub detector: String,
+    /// The planner.
+    pub planner: String,
+    /// SCHED_FIFO priority of the arm stage (downstream stages +1 each; 0: normal).
+    pub rt_priority: u8,
+    /// CPUs the stages were pinned to (empty: not pinned).
+    pub cpus: Vec<usize>,
+    /// The CPU wake-up latency held during the run, microseconds (`null`: none was held,
+    /// because none was asked or the request was refused).
+    pub cpu_dma_latency_us: Option<u32>,
+    /// Load average (1 min) of the machine before the first case: other work competes.
+    pub loadavg_before: f64,
+    /// One per case.
+    pub cases: Vec<CaseRow>,
+    /// One per (transport, size, rate, hop).
+    pub hops: Vec<HopRow>,
+    /// Per stage processing time (its receive → send), same layout.
+    pub processing: Vec<HopRow>,
+    /// CPU time per stage and case.
+    pub cpu: Vec<StageCpu>,
+    /// Copying transports against zero-copy, per percentile.
+    pub ratios: Vec<Ratio>,
+    /// Frames dropped, all cases.
+    pub frames_dropped: u64,
+    /// Whether every case ran as asked.
+    pub complete: bool,
+    /// The distributions, for the plot.
+    #[serde(skip)]
+    pub cdfs: Vec<Cdf>,
+}
+
+/// The 1-minute load average (0 when unknown).
+pub fn loadavg() -> f64 {
+    std::fs::read_to_string("/proc/loadavg")
+        .ok()
+        .and_then(|s| s.split_whitespace().next().and_then(|v| v.parse().ok()))
+        .unwrap_or(0.0)
+}
+
+/// The hops whose distributions go into the CDF plot.
+pub const CDF_HOPS: [Hop; 2] = [Hop::CaptureToDetect, Hop::EndToEnd];
+
+impl BenchReport {
+    /// An empty report of a benchmark with these options, nothing measured yet.
+    pub fn new(o: &super::BenchOptions) -> Self {
+        let base = &o.base.file;
+        BenchReport {
+            machine: Machine::this(),
+            frames: o.frames,
+            warmup: o.warmup,
+            particles: o.base.filter_config().particles,
+            detector: format!("{:?}", base.detect.backend).to_lowercase(),
+            planner: base.plan.planner.clone(),
+            rt_priority: o.rt_priority,
+            cpus: o.cpus.clone(),
+            cpu_dma_latency_us: None,
+            loadavg_before: loadavg(),
+            cases: Vec::new(),
+            hops: Vec::new(),
+            processing: Vec::new(),
+            cpu: Vec::new(),
+            ratios: Vec::new(),
+            frames_dropped: 0,
+            complete: true,
+            cdfs: Vec::new(),
+        }
+    }
+
+    /// A benchmark that could not start, for this reason.
+    pub(super) fn failed_to_start(&mut self, error: String) {
+        self.complete = false;
+        self.cases.push(CaseRow {
+            transport: String::new(),
+            width: 0,
+            height: 0,
+            rate_hz: None,
+            frames: self.frames,
+            measured: 0,
+            achieved_fps: 0.0,
+            frames_captured: 0,
+            frames_dropped: 0,
+            complete: false,
+            error: Some(error),
+        });
+    }
+
+    /// Adds what one case measured: its case row, hop and processing rows, CDFs and CPU.
+    pub(super) fn add_case(&mut self, case: &Case, m: &Measured) -> &CaseRow {
+        let captured = m.beats.get(&StageId::Capture.index()).map_or(0, |b| b.sent);
+        let dropped = captured.saturating_sub(m.commands);
+        let fps = if m.measured > 1 && m.last_capture_ns > m.first_capture_ns {
+            (m.measured - 1) as f64 * 1e9 / (m.last_capture_ns - m.first_capture_ns) as f64
+        } else {
+            0.0
+        };
+        let complete = m.error.is_none();
+        self.complete &= complete;
+        self.frames_dropped += dropped;
+        for hop in Hop::ALL {
+            if let Some(h) = m.hops.get(hop) {
+                self.hops.push(row(case, hop.name(), h));
+                if CDF_HOPS.contains(&hop) {
+                    self.cdfs.push(cdf(case, hop, h));
+                }
+            }
+        }
+        for s in PROCESSING {
+            if let Some(h) = m.processing.get(s) {
+                self.processing.push(row(case, s.name(), h));
+            }
+        }
+        for (s, c) in &m.cpu {
+            let busy = c.busy_end.saturating_sub(c.busy_start) as f64;
+            self.cpu.push(StageCpu {
+                transport: case.transport.label().into(),
+                width: case.width,
+                height: case.height,
+                rate_hz: case.rate.hz(),
+                stage: s.name().into(),
+                busy_cpu_ms: busy / 1e6,
+                cpu_us_per_frame: if m.measured > 0 {
+                    busy / 1e3 / m.measured as f64
+                } else {
+                    0.0
+                },
+                idle_cpu_percent: if m.idle_s > 0.0 {
+                    c.idle_end.saturating_sub(c.idle_start) as f64 / 1e9 / m.idle_s * 100.0
+                } else {
+                    0.0
+                },
+                idle_s: m.idle_s,
+            });
+        }
+        self.cases.push(CaseRow {
+            transport: case.transport.label().into(),
+            width: case.width,
+            height: case.height,
+            rate_hz: case.rate.hz(),
+            frames: self.frames,
+            measured: m.measured,
+            achieved_fps: fps,
+            frames_captured: captured,
+            frames_dropped: dropped,
+            complete,
+            error: m.error.clone(),
+        });
+        &self.cases[self.cases.len() - 1]
+    }
+}
+
+/// Every copying transport's percentiles over zero-copy's, for the same size, rate and hop.
+pub fn ratios(hops: &[HopRow]) -> Vec<Ratio> {
+    let zero = TransportKind::Iceoryx2.label();
+    let mut out = Vec::new();
+    for r in hops.iter().filter(|r| r.transport != zero) {
+        let Some(z) = hops.iter().find(|z| {
+            z.transport == zero
+                && z.width == r.width
+                && z.height == r.height
+                && z.rate_hz == r.rate_hz
+                && z.hop == r.hop
+        }) else {
+            continue;
+        };
+        let q = |a: f64, b: f64| if b > 0.0 { a / b } else { 0.0 };
+        out.push(Ratio {
+            versus: format!("{} / {zero}", r.transport),
+            width: r.width,
+            height: r.height,
+            rate_hz: r.rate_hz,
+            hop: r.hop.clone(),
+            p50: q(r.p50_us, z.p50_us),
+            p90: q(r.p90_us, z.p90_us),
+            p99: q(r.p99_us, z.p99_us),
+            p999: q(r.p999_us, z.p999_us),
+            max: q(r.max_us, z.max_us),
+        });
+    }
+    out
+}
+
+fn rate_label(r: Option<f64>) -> String {
+    r.map_or("max".into(), |h| format!("{h}/s"))
+}
+
+impl BenchReport {
+    /// The report as Markdown tables.
+    pub fn markdown(&self) -> String {
+        use std::fmt::Write;
+        let mut s = String::new();
+        let m = &self.machine;
+        let _ = writeln!(
+            s,
+            "Machine: {} CPUs, {}, Linux {} (load average {:.2} before the run). {} measured \
+             frames per case after {} warm-up; detector `{}`, {} particles, planner `{}`, \
+             stages at {}{}.\n",
+            m.nproc,
+            m.cpu_model,
+            m.kernel,
+            self.loadavg_before,
+            self.frames,
+            self.warmup,
+            self.detector,
+            self.particles,
+            self.planner,
+            match (self.rt_priority, self.cpus.is_empty()) {
+                (0, true) => "normal priority, unpinned".to_string(),
+                (0, false) => format!("normal priority on CPUs {:?}", self.cpus),
+                (p, true) => format!("SCHED_FIFO {p}..{} along the loop, unpinned", p + 4),
+                (p, false) => format!(
+                    "SCHED_FIFO {p}..{} along the loop on CPUs {:?}",
+                    p + 4,
+                    self.cpus
+                ),
+            },
+            match self.cpu_dma_latency_us {
+                Some(us) => format!("; CPU wake-up latency held at ≤ {us} µs (PM QoS)"),
+                None => String::new(),
+            }
+        );
+        if !self.complete {
+            let _ = writeln!(
+                s,
+                "**INCOMPLETE: at least one case did not run as asked; its figures are partial.**\n"
+            );
+        }
+        let _ = writeln!(
+            s,
+            "| transport | frame | rate | frames | fps | dropped | complete |\n|---|---|---|---|---|---|---|"
+        );
+        for c in &self.cases {
+            let _ = writeln!(
+                s,
+                "| {} | {}x{} | {} | {}/{} | {:.1} | {} | {} |",
+                c.transport,
+                c.width,
+                c.height,
+                rate_label(c.rate_hz),
+                c.measured,
+                c.frames,
+                c.achieved_fps,
+                c.frames_dropped,
+                match &c.error {
+                    None => "yes".to_string(),
+                    Some(e) => format!("**no**: {e}"),
+                }
+            );
+        }
+        let table = |s: &mut String, title: &str, rows: &[HopRow]| {
+            let _ = writeln!(
+                s,
+                "\n{title} (µs)\n\n| transport | frame | rate | hop | n | p50 | p90 | p99 | p99.9 | max |\n|---|---|---|---|---|---|---|---|---|---|"
+            );
+            for r in rows {
+                let _ = writeln!(
+                    s,
+                    "| {} | {}x{} | {} | {} | {} | {:.1} | {:.1} | {:.1} | {:.1} | {:.1} |",
+                    r.transport,
+                    r.width,
+                    r.height,
+                    rate_label(r.rate_hz),
+                    r.hop,
+                    r.samples,
+                    r.p50_us,
+                    r.p90_us,
+                    r.p99_us,
+                    r.p999_us,
+                    r.max_us
+                );
+            }
+        };
+        table(&mut s, "Latency per hop", &self.hops);
+        if !self.ratios.is_empty() {
+            let _ = writeln!(
+                s,
+                "\nCopying over zero-copy, per percentile\n\n| ratio | frame | rate | hop | p50 | p90 | p99 | p99.9 | max |\n|---|---|---|---|---|---|---|---|---|"
+            );
+            for r in &self.ratios {
+                let _ = writeln!(
+                    s,
+                    "| {} | {}x{} | {} | {} | {:.1}× | {:.1}× | {:.1}× | {:.1}× | {:.1}× |",
+                    r.versus,
+                    r.width,
+                    r.height,
+                    rate_label(r.rate_hz),
+                    r.hop,
+                    r.p50,
+                    r.p90,
+                    r.p99,
+                    r.p999,
+                    r.max
+                );
+            }
+        }
+        table(
+            &mut s,
+            "Stage processing, receive to send",
+            &self.processing,
+        );
+        let _ = writeln!(
+            s,
+            "\nCPU per stage process\n\n| transport | frame | rate | stage | CPU ms | µs/frame | idle % of a core |\n|---|---|---|---|---|---|---|"
+        );
+        for c in &self.cpu {
+            let _ = writeln!(
+                s,
+                "| {} | {}x{} | {} | {} | {:.1} | {:.1} | {:.3} ({:.1} s) |",
+                c.transport,
+                c.width,
+                c.height,
+                rate_label(c.rate_hz),
+                c.stage,
+                c.busy_cpu_ms,
+                c.cpu_us_per_frame,
+                c.idle_cpu_percent,
+                c.idle_s
+            );
+        }
+        s
+    }
+}
+
+fn quantiles(h: &Histogram<u64>) -> [f64; 5] {
+    let us = |ns: u64| ns as f64 / 1000.0;
+    [
+        us(h.value_at_quantile(0.5)),
+        us(h.value_at_quantile(0.9)),
+        us(h.value_at_quantile(0.99)),
+        us(h.value_at_quantile(0.999)),
+        us(h.max()),
+    ]
+}
+
+fn row(case: &Case, hop: &str, h: &Histogram<u64>) -> HopRow {
+    let [p50, p90, p99, p999, max] = quantiles(h);
+    HopRow {
+        transport: case.transport.label().into(),
+        width: case.width,
+        height: case.height,
+        rate_hz: case.rate.hz(),
+        hop: hop.into(),
+        samples: h.len(),
+        p50_us: p50,
+        p90_us: p90,
+        p99_us: p99,
+        p999_us: p999,
+        max_us: max,
+    }
+}
+
+fn cdf(case: &Case, hop: Hop, h: &Histogram<u64>) -> Cdf {
+    let mut points = Vec::new();
+    for i in 0..=1000 {
+        let q = f64::from(i) / 1000.0;
+        points.push((h.value_at_quantile(q) as f64 / 1000.0, q));
+    }
+    Cdf {
+        label: format!(
+            "{} {}x{} {}",
+            case.transport.label(),
+            case.width,
+            case.height,
+            case.rate.label()
+        ),
+        hop,
+        points,
+    }
+}
+
+#[cfg(test)]
+#[allow(clippy::unwrap_used, clippy::expect_used, clippy::panic)]
+mod tests {
+    use super::*;
+    use crate::bench::Rate;
+    use crate::monitor::Histograms;
+
+    fn case(transport: TransportKind) -> Case {
+        Case {
+            transport,
+            width: 4,
+            height: 2,
+            rate: Rate::FlatOut,
+        }
+    }
+
+    /// A histogram with one sample of `ns`.
+    fn one(ns: u64) -> Histograms<Hop> {
+        let mut h = Histograms::new();
+        h.record(Hop::CaptureToDetect, ns);
+        h
+    }
+
+    fn hop_row(transport: TransportKind, ns: u64) -> HopRow {
+        let h = one(ns);
+        row(
+            &case(transport),
+            Hop::CaptureToDetect.name(),
+            h.get(Hop::CaptureToDetect).unwrap(),
+        )
+    }
+
+    #[test]
+    fn a_row_is_named_by_its_hop_and_given_in_microseconds() {
+        let r = hop_row(TransportKind::Iceoryx2, 2_000);
+        assert_eq!((r.hop.as_str(), r.samples), ("capture_to_detect", 1));
+        assert!(
+            (r.p50_us - 2.0).abs() < 0.01 && (r.max_us - 2.0).abs() < 0.01,
+            "{r:?}"
+        );
+    }
+
+    #[test]
+    fn a_copying_transports_row_is_divided_by_zero_copys() {
+        let r = ratios(&[
+            hop_row(TransportKind::Iceoryx2, 1_000),
+            hop_row(TransportKind::Uds, 20_000),
+        ]);
+        assert_eq!(r.len(), 1);
+        assert_eq!(r[0].versus, "uds-copy / zero-copy");
+        assert!((r[0].p99 - 20.0).abs() < 0.05, "{r:?}");
+    }
+
+    #[test]
+    fn a_row_without_a_zero_copy_partner_has_no_ratio() {
+        let mut other = hop_row(TransportKind::Iceoryx2, 1_000);
+        other.width = 8;
+        assert!(ratios(&[other, hop_row(TransportKind::Uds, 20_000)]).is_empty());
+    }
+
+    #[test]
+    fn a_cdf_climbs_from_zero_to_one() {
+        let h = one(5_000);
+        let c = cdf(
+            &case(TransportKind::Iceoryx2),
+            Hop::CaptureToDetect,
+            h.get(Hop::CaptureToDetect).unwrap(),
+        );
+        assert_eq!((c.points[0].1, c.points[c.points.len() - 1].1), (0.0, 1.0));
+        assert!(c.points.windows(2).all(|w| w[0].0 <= w[1].0), "{c:?}");
+        assert_eq!(c.label, "zero-copy 4x2 max");
+    }
+
+    #[test]
+    fn this_machine_has_at_least_one_cpu() {
+        assert!(Machine::this().nproc >= 1);
+    }
+
+    /// The report of a benchmark on `config/bench.toml` with one case, measured by `m`.
+    fn report_of(m: &Measured) -> BenchReport {
+        let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../config/bench.toml");
+        let o = crate::bench::BenchOptions {
+            base: crate::config::PipelineConfig::load(&path).unwrap(),
+            exe: "aod".into(),
+            frames: 1,
+            warmup: 0,
+            rates: vec![Rate::FlatOut],
+            sizes: vec![(4, 2)],
+            transports: vec![TransportKind::Iceoryx2],
+            idle: std::time::Duration::ZERO,
+            watchdog: std::time::Duration::from_secs(1),
+            rt_priority: 0,
+            cpus: Vec::new(),
+            cpu_dma_latency_us: None,
+        };
+        let mut r = BenchReport::new(&o);
+        r.add_case(&case(TransportKind::Iceoryx2), m);
+        r
+    }
+
+    #[test]
+    fn a_case_adds_a_row_for_every_hop_it_measured_in_loop_order() {
+        let mut m = Measured::new();
+        m.hops.record(Hop::EndToEnd, 10);
+        m.hops.record(Hop::ArmToCapture, 10);
+        let r = report_of(&m);
+        let hops: Vec<&str> = r.hops.iter().map(|h| h.hop.as_str()).collect();
+        assert_eq!(hops, ["arm_to_capture", "end_to_end"]);
+    }
+
+    #[test]
+    fn a_case_adds_the_cdfs_of_the_plotted_hops_only() {
+        let mut m = Measured::new();
+        for hop in Hop::ALL {
+            m.hops.record(hop, 10);
+        }
+        let r = report_of(&m);
+        let hops: Vec<Hop> = r.cdfs.iter().map(|c| c.hop).collect();
+        assert_eq!(hops, CDF_HOPS);
+    }
+
+    #[test]
+    fn frames_captured_but_not_commanded_are_dropped() {
+        let mut m = Measured::new();
+        let mut beat = crate::msg::HeartbeatMsg::default();
+        beat.header.stage = StageId::Capture.index() as u32;
+        beat.sent = 3;
+        m.beats.insert(StageId::Capture.index(), beat);
+        m.commands = 2;
+        let r = report_of(&m);
+        assert_eq!((r.cases[0].frames_captured, r.frames_dropped), (3, 1));
+    }
+
+    #[test]
+    fn a_case_with_an_error_makes_the_report_incomplete_and_says_so() {
+        let r = report_of(&Measured::failed("stage detect exited".into()));
+        assert!(!r.complete);
+        assert!(r.markdown().contains("**INCOMPLETE"), "{}", r.markdown());
+        assert!(r.markdown().contains("**no**: stage detect exited"));
+    }
+}
