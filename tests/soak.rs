@@ -1,7 +1,8 @@
-//! The soak (long; only with `AOD_SOAK=1`): `aod soak` kills random stages at random times
-//! over many missions; every mission completes, every detection is applied exactly once, no
-//! command is executed twice and none leaves the workspace. `AOD_SOAK_KILLS` sets the kill
-//! count (default 40). A 3-kill soak runs in the default suite.
+//! The soak: `aod soak` kills random stages at random times over many missions; every
+//! mission completes, every detection is applied exactly once, no command is executed twice
+//! and none leaves the workspace. A 3-kill soak runs in the default suite; the long one is
+//! ignored by default (`cargo nextest run -p aod --test soak --run-ignored only`), with
+//! `AOD_SOAK_KILLS` kills (default 40).
 
 #![allow(clippy::unwrap_used, clippy::expect_used, clippy::panic)]
 
@@ -43,22 +44,46 @@ fn soak(d: &Domain, kills: u64, limit: Duration) -> (Option<i32>, serde_json::Va
     (out.status.code(), j, stderr)
 }
 
+/// The soak's figures: at least `kills` kills, every mission completed, exactly once, no
+/// command twice, none outside the workspace, and the supervisor restarted stages.
 fn assert_figures(j: &serde_json::Value, kills: u64) {
-    assert!(j["kills"].as_u64().unwrap() >= kills, "{j}");
-    assert_eq!(j["missions"], j["missions_completed"], "{j}");
-    assert_eq!(j["detections_applied"], j["detections_produced"], "{j}");
-    assert_eq!(j["exactly_once_violations"], 0);
-    assert_eq!(j["commands_executed_twice"], 0);
-    assert_eq!(j["out_of_workspace_commands"], 0);
-    assert!(j["restarts"].as_u64().unwrap() > 0, "{j}");
+    assert!(
+        j["kills"].as_u64().unwrap() >= kills,
+        "fewer kills than asked: {j}"
+    );
+    assert_eq!(
+        j["missions"], j["missions_completed"],
+        "a mission did not complete: {j}"
+    );
+    assert_eq!(
+        j["detections_applied"], j["detections_produced"],
+        "a detection was lost or applied twice: {j}"
+    );
+    assert_eq!(j["exactly_once_violations"], 0, "{j}");
+    assert_eq!(
+        j["commands_executed_twice"], 0,
+        "a command was executed twice: {j}"
+    );
+    assert_eq!(
+        j["out_of_workspace_commands"], 0,
+        "a command left the workspace: {j}"
+    );
+    assert!(
+        j["restarts"].as_u64().unwrap() > 0,
+        "the kills restarted nothing: {j}"
+    );
 }
 
 #[test]
-fn the_shipped_soak_config_loads_and_a_short_soak_passes() {
+fn the_shipped_soak_config_runs_every_mission_to_its_step_limit() {
     let root = std::path::Path::new(env!("CARGO_MANIFEST_DIR"));
     let c =
         aod_pipeline::config::PipelineConfig::load(&root.join("config/faults/soak.toml")).unwrap();
     assert!(!c.file.stop_at_target);
+}
+
+#[test]
+fn a_short_soak_loses_and_repeats_nothing() {
     let d = Domain::new("soak3");
     let (code, j, stderr) = soak(&d, 3, Duration::from_secs(300));
     assert_eq!(code, Some(0), "{j}\n{stderr}");
@@ -66,11 +91,8 @@ fn the_shipped_soak_config_loads_and_a_short_soak_passes() {
 }
 
 #[test]
+#[ignore = "long (minutes): run with --run-ignored only, AOD_SOAK_KILLS kills (default 40)"]
 fn random_kills_never_lose_or_repeat_a_measurement_or_a_command() {
-    if std::env::var("AOD_SOAK").as_deref() != Ok("1") {
-        eprintln!("skipped: set AOD_SOAK=1 to run the soak");
-        return;
-    }
     let kills: u64 = std::env::var("AOD_SOAK_KILLS")
         .ok()
         .and_then(|k| k.parse().ok())
