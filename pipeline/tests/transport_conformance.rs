@@ -19,7 +19,7 @@
 
 #![allow(clippy::unwrap_used, clippy::expect_used, clippy::panic)]
 
-use aod_pipeline::bench::Memcpy;
+use aod_pipeline::memcpy::Memcpy;
 use aod_pipeline::config::IpcConfig;
 use aod_pipeline::inproc::Bus;
 use aod_pipeline::ipc::Ipc;
