@@ -7,3 +7,5 @@
 
 pub mod cli;
 pub mod hardware;
+pub mod record;
+pub mod replay;

@@ -20,6 +20,7 @@
 //! assert!(toml::from_str::<aod_drivers::realsense::RealSenseConfig>("fsp = 15").is_err());
 //! ```
 
+pub mod mcap;
 #[cfg(feature = "onnx")]
 pub mod onnx;
 pub mod realsense;

@@ -365,6 +365,18 @@ impl Default for SupervisorConfig {
     }
 }
 
+/// `[record]`: `aod run` records every message of the run into an MCAP file.
+#[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct RecordConfig {
+    /// The MCAP file, relative to the config file (absent: no recording).
+    #[serde(default)]
+    pub file: Option<PathBuf>,
+    /// Record the frame of every `every`-th step (0: no frames; absent: every frame).
+    #[serde(default)]
+    pub every: Option<u64>,
+}
+
 /// A pipeline config file as written on disk.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
@@ -399,6 +411,9 @@ pub struct PipelineFile {
     /// The fault plan (`[[faults]]`, see `crate::fault`).
     #[serde(default, skip_serializing_if = "Vec::is_empty")]
     pub faults: Vec<crate::fault::FaultEntry>,
+    /// Recording the run (`[record]`; `aod run --record FILE` overrides the file).
+    #[serde(default)]
+    pub record: RecordConfig,
 }
 
 fn default_true() -> bool {
@@ -645,6 +660,7 @@ impl PipelineConfig {
         let mut f = f;
         f.capture.scene = f.capture.scene.map(|p| base.join(p));
         f.capture.replay = f.capture.replay.map(|p| base.join(p));
+        f.record.file = f.record.file.map(|p| base.join(p));
         let path = std::fs::canonicalize(path).unwrap_or_else(|_| path.to_path_buf());
         Ok(PipelineConfig {
             file: f,

@@ -8,6 +8,8 @@ pub mod check;
 pub mod collect;
 pub mod identify;
 pub mod mock_ur;
+pub mod record;
+pub mod replay;
 pub mod run;
 pub mod soak;
 pub mod stage;
@@ -47,6 +49,10 @@ pub enum Command {
     Check(check::Args),
     /// Kills random stages at random times over a long mock run; exactly-once figures.
     Soak(soak::Args),
+    /// Records a running loop's services into an MCAP file (Foxglove's format).
+    Record(record::Args),
+    /// Re-runs estimate and plan on a recording's detections; every decision must match.
+    Replay(replay::Args),
 }
 
 /// Loads a pipeline config as every command does: parsed and checked, the environment's
@@ -77,6 +83,8 @@ pub fn dispatch(command: Command) -> anyhow::Result<u8> {
         Command::Stage(a) => stage::run(a),
         Command::Bench(a) => bench::run(a),
         Command::Soak(a) => soak::run(a),
+        Command::Record(a) => record::run(a),
+        Command::Replay(a) => replay::run(a),
     }
 }
 

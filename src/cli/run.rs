@@ -28,6 +28,12 @@ pub struct Args {
     /// `black-frames:capture@step=4..6`, `stale-shm` (see docs/faults.md).
     #[arg(long = "fault", value_name = "SPEC")]
     pub faults: Vec<String>,
+    /// Record every message of the run into this MCAP file (overrides `[record] file`).
+    #[arg(long, value_name = "FILE.mcap")]
+    pub record: Option<PathBuf>,
+    /// Record the frame of every N-th step (0: no frames; overrides `[record] every`).
+    #[arg(long, value_name = "N")]
+    pub record_every: Option<u64>,
 }
 
 /// Runs the loop.
@@ -50,6 +56,24 @@ pub fn run(args: Args) -> anyhow::Result<u8> {
             eprintln!("{p}");
         }
     };
+    let record_file = args.record.clone().or(config.file.record.file.clone());
+    let every = args.record_every.or(config.file.record.every).unwrap_or(1);
+    anyhow::ensure!(
+        record_file.is_none() || !args.in_process,
+        "--record needs the stages as processes (not --in-process)"
+    );
+    let recorder = match &record_file {
+        Some(out) => {
+            let exe = std::env::current_exe().context("locating the aod executable")?;
+            Some(super::record::Recorder::start(
+                &exe,
+                &config.path,
+                out,
+                every,
+            )?)
+        }
+        None => None,
+    };
     let Outcome { summary, error } = if args.in_process {
         run_in_process(&config, &hardware, &mut progress)
     } else {
@@ -70,9 +94,20 @@ pub fn run(args: Args) -> anyhow::Result<u8> {
             &extra,
         )
     };
+    let recorded = recorder.map(super::record::Recorder::finish).transpose()?;
     print!("{}", summary.render());
+    if let (Some(r), Some(out)) = (&recorded, &record_file) {
+        println!("recording {}: {}", out.display(), r.render());
+    }
     if let Some(path) = &args.json {
-        let text = serde_json::to_string_pretty(&summary).context("encoding the summary")?;
+        let mut value = serde_json::to_value(&summary).context("encoding the summary")?;
+        if let (Some(r), Some(map)) = (&recorded, value.as_object_mut()) {
+            map.insert(
+                "record".into(),
+                serde_json::to_value(r).context("encoding the recorder's figures")?,
+            );
+        }
+        let text = serde_json::to_string_pretty(&value).context("encoding the summary")?;
         std::fs::write(path, text + "\n")
             .with_context(|| format!("writing the summary to {}", path.display()))?;
     }

@@ -1,0 +1,499 @@
+//! MCAP recordings, the format Foxglove opens: a writer for recorders and a reader for replay.
+//!
+//! Channels use Foxglove's well-known schemas where one fits (protobuf encoding, the schema
+//! descriptors the Foxglove SDK ships: `foxglove.RawImage`, `foxglove.CameraCalibration`,
+//! `foxglove.FrameTransform`, `foxglove.ImageAnnotations`), and JSON with a JSON schema for
+//! everything else. Log times are whatever the caller passes (AOD passes the messages'
+//! `CLOCK_MONOTONIC` stamps). Chunks are lz4-compressed.
+//!
+//! ```
+//! use aod_drivers::mcap::{McapReader, McapSink};
+//! let dir = tempfile::tempdir().unwrap();
+//! let path = dir.path().join("demo.mcap");
+//! let mut sink = McapSink::create(&path, &[("config", "seed = 1")]).unwrap();
+//! let ch = sink.json_channel("/demo", "demo.Value", r#"{"type":"object"}"#).unwrap();
+//! sink.write(ch, 10, br#"{"x":1}"#).unwrap();
+//! sink.finish().unwrap();
+//! let r = McapReader::open(&path).unwrap();
+//! assert_eq!(r.metadata("aod", "config").as_deref(), Some("seed = 1"));
+//! assert_eq!(r.messages("/demo").unwrap()[0].log_time, 10);
+//! ```
+
+use foxglove::Encode;
+use foxglove::messages::{
+    CameraCalibration, Color, FrameTransform, ImageAnnotations, Point2, PointsAnnotation,
+    Quaternion, RawImage, Timestamp, Vector3,
+};
+use std::collections::BTreeMap;
+use std::fs::File;
+use std::io::BufWriter;
+use std::path::{Path, PathBuf};
+
+/// Why a recording could not be written or read.
+#[derive(Debug, thiserror::Error)]
+pub enum McapError {
+    /// The file could not be created, written or read.
+    #[error("{path}: {source}")]
+    Io {
+        /// The file.
+        path: PathBuf,
+        /// The OS error.
+        source: std::io::Error,
+    },
+    /// The MCAP library refused a record (or the file is not MCAP).
+    #[error("{path}: {message}")]
+    Format {
+        /// The file.
+        path: PathBuf,
+        /// What the MCAP library said.
+        message: String,
+    },
+    /// A message could not be encoded.
+    #[error("{path}: topic {topic}: cannot encode: {message}")]
+    Encode {
+        /// The file.
+        path: PathBuf,
+        /// The topic.
+        topic: String,
+        /// The encoder's message.
+        message: String,
+    },
+}
+
+/// An MCAP file being written.
+pub struct McapSink {
+    writer: ::mcap::Writer<BufWriter<File>>,
+    path: PathBuf,
+    /// Per channel id: its topic and the next sequence number.
+    channels: BTreeMap<u16, (String, u32)>,
+}
+
+impl std::fmt::Debug for McapSink {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("McapSink")
+            .field("path", &self.path)
+            .field("channels", &self.channels)
+            .finish()
+    }
+}
+
+/// A channel of an [`McapSink`].
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
+pub struct ChannelId(u16);
+
+/// What [`McapSink::finish`] wrote.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub struct Written {
+    /// Messages written.
+    pub messages: u64,
+    /// Channels.
+    pub channels: u64,
+}
+
+impl McapSink {
+    /// Creates `path` (truncating it) and writes `metadata` as one metadata record named
+    /// `aod` (AOD stores the run's config there, so a recording replays on its own).
+    pub fn create(path: &Path, metadata: &[(&str, &str)]) -> Result<Self, McapError> {
+        let io = |source| McapError::Io {
+            path: path.to_path_buf(),
+            source,
+        };
+        let file = File::create(path).map_err(io)?;
+        let fmt = |e: ::mcap::McapError| McapError::Format {
+            path: path.to_path_buf(),
+            message: e.to_string(),
+        };
+        let mut writer = ::mcap::WriteOptions::new()
+            .compression(Some(::mcap::Compression::Lz4))
+            .profile("")
+            .library(concat!("aod ", env!("CARGO_PKG_VERSION")))
+            .create(BufWriter::new(file))
+            .map_err(fmt)?;
+        let metadata = ::mcap::records::Metadata {
+            name: "aod".into(),
+            metadata: metadata
+                .iter()
+                .map(|(k, v)| (k.to_string(), v.to_string()))
+                .collect(),
+        };
+        writer.write_metadata(&metadata).map_err(fmt)?;
+        Ok(McapSink {
+            writer,
+            path: path.to_path_buf(),
+            channels: BTreeMap::new(),
+        })
+    }
+
+    fn fmt_err(&self, e: ::mcap::McapError) -> McapError {
+        McapError::Format {
+            path: self.path.clone(),
+            message: e.to_string(),
+        }
+    }
+
+    fn channel(
+        &mut self,
+        topic: &str,
+        schema: (&str, &str, &[u8]),
+        encoding: &str,
+    ) -> Result<ChannelId, McapError> {
+        let schema_id = self
+            .writer
+            .add_schema(schema.0, schema.1, schema.2)
+            .map_err(|e| self.fmt_err(e))?;
+        let id = self
+            .writer
+            .add_channel(schema_id, topic, encoding, &BTreeMap::new())
+            .map_err(|e| self.fmt_err(e))?;
+        self.channels.insert(id, (topic.to_string(), 0));
+        Ok(ChannelId(id))
+    }
+
+    /// A channel of a Foxglove well-known schema (`T` is one of `foxglove::messages`).
+    pub fn foxglove_channel<T: Encode>(&mut self, topic: &str) -> Result<ChannelId, McapError> {
+        let schema = T::get_schema().ok_or_else(|| McapError::Encode {
+            path: self.path.clone(),
+            topic: topic.into(),
+            message: "the type has no schema".into(),
+        })?;
+        let encoding = T::get_message_encoding();
+        self.channel(
+            topic,
+            (&schema.name, &schema.encoding, &schema.data),
+            &encoding,
+        )
+    }
+
+    /// A JSON channel with a JSON schema (`schema` is the schema's JSON text).
+    pub fn json_channel(
+        &mut self,
+        topic: &str,
+        name: &str,
+        schema: &str,
+    ) -> Result<ChannelId, McapError> {
+        self.channel(topic, (name, "jsonschema", schema.as_bytes()), "json")
+    }
+
+    /// Writes one message (already encoded for its channel) with `log_ns` as its log and
+    /// publish time.
+    pub fn write(&mut self, ch: ChannelId, log_ns: u64, data: &[u8]) -> Result<(), McapError> {
+        let sequence = self.channels.get(&ch.0).map_or(0, |c| c.1);
+        let header = ::mcap::records::MessageHeader {
+            channel_id: ch.0,
+            sequence,
+            log_time: log_ns,
+            publish_time: log_ns,
+        };
+        self.writer
+            .write_to_known_channel(&header, data)
+            .map_err(|e| self.fmt_err(e))?;
+        if let Some(c) = self.channels.get_mut(&ch.0) {
+            c.1 = c.1.wrapping_add(1);
+        }
+        Ok(())
+    }
+
+    /// Encodes and writes a Foxglove message.
+    pub fn write_foxglove<T: Encode>(
+        &mut self,
+        ch: ChannelId,
+        log_ns: u64,
+        msg: &T,
+    ) -> Result<(), McapError> {
+        let mut buf = Vec::with_capacity(msg.encoded_len().unwrap_or(256));
+        msg.encode(&mut buf).map_err(|e| McapError::Encode {
+            path: self.path.clone(),
+            topic: self
+                .channels
+                .get(&ch.0)
+                .map(|c| c.0.clone())
+                .unwrap_or_default(),
+            message: e.to_string(),
+        })?;
+        self.write(ch, log_ns, &buf)
+    }
+
+    /// Writes the summary and index and closes the file.
+    pub fn finish(mut self) -> Result<Written, McapError> {
+        let summary = self.writer.finish().map_err(|e| self.fmt_err(e))?;
+        let stats = summary.stats.unwrap_or_default();
+        Ok(Written {
+            messages: stats.message_count,
+            channels: u64::from(stats.channel_count),
+        })
+    }
+}
+
+/// A timestamp from monotonic nanoseconds.
+pub fn timestamp(ns: u64) -> Timestamp {
+    Timestamp::new(
+        u32::try_from(ns / 1_000_000_000).unwrap_or(u32::MAX),
+        (ns % 1_000_000_000) as u32,
+    )
+}
+
+/// An RGB8 image (`stride` bytes a row) as `foxglove.RawImage` (`rgb8`).
+pub fn rgb_image(
+    ns: u64,
+    frame_id: &str,
+    width: u32,
+    height: u32,
+    stride: u32,
+    rgb: &[u8],
+) -> RawImage {
+    RawImage {
+        timestamp: Some(timestamp(ns)),
+        frame_id: frame_id.into(),
+        width,
+        height,
+        encoding: "rgb8".into(),
+        step: stride,
+        data: foxglove::bytes::Bytes::copy_from_slice(rgb),
+    }
+}
+
+/// A little-endian Z16 depth image as `foxglove.RawImage` (`16UC1`, `2·width` bytes a row).
+pub fn depth_image(ns: u64, frame_id: &str, width: u32, height: u32, depth: &[u8]) -> RawImage {
+    RawImage {
+        timestamp: Some(timestamp(ns)),
+        frame_id: frame_id.into(),
+        width,
+        height,
+        encoding: "16UC1".into(),
+        step: width * 2,
+        data: foxglove::bytes::Bytes::copy_from_slice(depth),
+    }
+}
+
+/// Pinhole intrinsics `[fx, fy, cx, cy]` (no distortion) as `foxglove.CameraCalibration`.
+pub fn calibration(
+    ns: u64,
+    frame_id: &str,
+    width: u32,
+    height: u32,
+    k: [f64; 4],
+) -> CameraCalibration {
+    let [fx, fy, cx, cy] = k;
+    CameraCalibration {
+        timestamp: Some(timestamp(ns)),
+        frame_id: frame_id.into(),
+        width,
+        height,
+        distortion_model: "plumb_bob".into(),
+        d: vec![0.0; 5],
+        k: vec![fx, 0.0, cx, 0.0, fy, cy, 0.0, 0.0, 1.0],
+        r: vec![1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0],
+        p: vec![fx, 0.0, cx, 0.0, 0.0, fy, cy, 0.0, 0.0, 0.0, 1.0, 0.0],
+    }
+}
+
+/// A pose `[x, y, z, rx, ry, rz]` (metres, rotation vector) of `child` in `parent` as
+/// `foxglove.FrameTransform`.
+pub fn transform(ns: u64, parent: &str, child: &str, pose: [f64; 6]) -> FrameTransform {
+    let [x, y, z, rx, ry, rz] = pose;
+    let angle = (rx * rx + ry * ry + rz * rz).sqrt();
+    let (s, w) = if angle > 1e-12 {
+        ((angle / 2.0).sin() / angle, (angle / 2.0).cos())
+    } else {
+        (0.5, 1.0)
+    };
+    FrameTransform {
+        timestamp: Some(timestamp(ns)),
+        parent_frame_id: parent.into(),
+        child_frame_id: child.into(),
+        translation: Some(Vector3 { x, y, z }),
+        rotation: Some(Quaternion {
+            x: rx * s,
+            y: ry * s,
+            z: rz * s,
+            w,
+        }),
+    }
+}
+
+/// A detection box `[x0, y0, x1, y1]` (pixels) as a closed outline in
+/// `foxglove.ImageAnnotations`; no box (an empty annotation) when `bbox` is `None`.
+pub fn box_annotation(ns: u64, bbox: Option<[f32; 4]>) -> ImageAnnotations {
+    let points = bbox
+        .map(|[x0, y0, x1, y1]| {
+            let (x0, y0, x1, y1) = (f64::from(x0), f64::from(y0), f64::from(x1), f64::from(y1));
+            vec![PointsAnnotation {
+                timestamp: Some(timestamp(ns)),
+                r#type: 2, // LINE_LOOP
+                points: vec![
+                    Point2 { x: x0, y: y0 },
+                    Point2 { x: x1, y: y0 },
+                    Point2 { x: x1, y: y1 },
+                    Point2 { x: x0, y: y1 },
+                ],
+                outline_color: Some(Color {
+                    r: 1.0,
+                    g: 0.2,
+                    b: 0.1,
+                    a: 1.0,
+                }),
+                outline_colors: Vec::new(),
+                fill_color: None,
+                thickness: 2.0,
+                metadata: Vec::new(),
+            }]
+        })
+        .unwrap_or_default();
+    ImageAnnotations {
+        timestamp: Some(timestamp(ns)),
+        circles: Vec::new(),
+        points,
+        texts: Vec::new(),
+        metadata: Vec::new(),
+    }
+}
+
+/// One message read back.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Recorded {
+    /// Its log time, nanoseconds.
+    pub log_time: u64,
+    /// Its sequence number on its channel.
+    pub sequence: u32,
+    /// The encoded message.
+    pub data: Vec<u8>,
+}
+
+/// A recording read into memory.
+#[derive(Debug)]
+pub struct McapReader {
+    path: PathBuf,
+    bytes: Vec<u8>,
+}
+
+impl McapReader {
+    /// Reads `path` and checks that it is MCAP.
+    pub fn open(path: &Path) -> Result<Self, McapError> {
+        let bytes = std::fs::read(path).map_err(|source| McapError::Io {
+            path: path.to_path_buf(),
+            source,
+        })?;
+        let r = McapReader {
+            path: path.to_path_buf(),
+            bytes,
+        };
+        ::mcap::read::LinearReader::new(&r.bytes).map_err(|e| r.fmt_err(e))?;
+        Ok(r)
+    }
+
+    fn fmt_err(&self, e: ::mcap::McapError) -> McapError {
+        McapError::Format {
+            path: self.path.clone(),
+            message: e.to_string(),
+        }
+    }
+
+    /// The value `key` of the metadata record `name`, if present.
+    pub fn metadata(&self, name: &str, key: &str) -> Option<String> {
+        let reader = ::mcap::read::LinearReader::new(&self.bytes).ok()?;
+        reader.filter_map(Result::ok).find_map(|r| match r {
+            ::mcap::records::Record::Metadata(m) if m.name == name => m.metadata.get(key).cloned(),
+            _ => None,
+        })
+    }
+
+    /// Every message of `topic`, in log-time order.
+    pub fn messages(&self, topic: &str) -> Result<Vec<Recorded>, McapError> {
+        let stream = ::mcap::MessageStream::new(&self.bytes).map_err(|e| self.fmt_err(e))?;
+        let mut out = Vec::new();
+        for m in stream {
+            let m = m.map_err(|e| self.fmt_err(e))?;
+            if m.channel.topic == topic {
+                out.push(Recorded {
+                    log_time: m.log_time,
+                    sequence: m.sequence,
+                    data: m.data.into_owned(),
+                });
+            }
+        }
+        out.sort_by_key(|m| m.log_time);
+        Ok(out)
+    }
+
+    /// The topics of the recording with their schema names.
+    pub fn topics(&self) -> Result<BTreeMap<String, String>, McapError> {
+        let stream = ::mcap::MessageStream::new(&self.bytes).map_err(|e| self.fmt_err(e))?;
+        let mut out = BTreeMap::new();
+        for m in stream {
+            let m = m.map_err(|e| self.fmt_err(e))?;
+            out.entry(m.channel.topic.clone()).or_insert_with(|| {
+                m.channel
+                    .schema
+                    .as_ref()
+                    .map(|s| s.name.clone())
+                    .unwrap_or_default()
+            });
+        }
+        Ok(out)
+    }
+
+    /// The `foxglove.RawImage` messages of `topic`, decoded.
+    pub fn images(&self, topic: &str) -> Result<Vec<(u64, RawImage)>, McapError> {
+        use foxglove::Decode;
+        self.messages(topic)?
+            .into_iter()
+            .map(|m| {
+                RawImage::decode(m.data.as_slice())
+                    .map(|img| (m.log_time, img))
+                    .map_err(|e| McapError::Format {
+                        path: self.path.clone(),
+                        message: format!("topic {topic}: not a foxglove.RawImage: {e}"),
+                    })
+            })
+            .collect()
+    }
+}
+
+#[cfg(test)]
+#[allow(clippy::unwrap_used, clippy::expect_used, clippy::panic)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn an_rgb_frame_round_trips_through_a_file() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("f.mcap");
+        let mut sink = McapSink::create(&path, &[]).unwrap();
+        let ch = sink.foxglove_channel::<RawImage>("/rgb").unwrap();
+        let rgb: Vec<u8> = (0..4 * 2 * 3).map(|i| i as u8).collect();
+        sink.write_foxglove(ch, 7, &rgb_image(7, "camera", 4, 2, 12, &rgb))
+            .unwrap();
+        let w = sink.finish().unwrap();
+        assert_eq!(w.messages, 1);
+        let r = McapReader::open(&path).unwrap();
+        let imgs = r.images("/rgb").unwrap();
+        assert_eq!(imgs.len(), 1);
+        assert_eq!(imgs[0].1.data.as_ref(), rgb.as_slice());
+        assert_eq!(imgs[0].1.encoding, "rgb8");
+        assert_eq!(
+            r.topics().unwrap().get("/rgb").map(String::as_str),
+            Some("foxglove.RawImage")
+        );
+    }
+
+    #[test]
+    fn a_rotation_vector_becomes_a_unit_quaternion() {
+        let t = transform(
+            0,
+            "base",
+            "tcp",
+            [0.0, 0.0, 0.0, 0.0, 0.0, std::f64::consts::PI],
+        );
+        let q = t.rotation.unwrap();
+        assert!((q.z - 1.0).abs() < 1e-12 && q.w.abs() < 1e-12, "{q:?}");
+    }
+
+    #[test]
+    fn a_file_that_is_not_mcap_is_refused_with_its_name() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("junk.mcap");
+        std::fs::write(&path, b"not an mcap file at all").unwrap();
+        let e = McapReader::open(&path).unwrap_err().to_string();
+        assert!(e.contains("junk.mcap"), "{e}");
+    }
+}

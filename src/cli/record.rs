@@ -1,0 +1,152 @@
+//! `aod record --config FILE --out FILE.mcap`: records a running loop's services into MCAP
+//! (what `aod run --record` starts beside the stages; also usable alone, in another
+//! terminal, while `aod run` or `aod stage` processes run).
+
+use anyhow::Context;
+use aod_pipeline::ipc::Ipc;
+use std::path::PathBuf;
+
+/// Arguments of `aod record`.
+#[derive(Debug, clap::Args)]
+pub struct Args {
+    /// The pipeline configuration of the loop to record (its `[ipc]` domain).
+    #[arg(long, default_value = "config/mock.toml")]
+    pub config: PathBuf,
+    /// The MCAP file to write.
+    #[arg(long)]
+    pub out: PathBuf,
+    /// Record the frame of every N-th step (0: no frames).
+    #[arg(long, default_value_t = 1)]
+    pub every: u64,
+    /// Stop after this many commands (0: until SIGTERM/SIGINT).
+    #[arg(long, default_value_t = 0)]
+    pub commands: u64,
+}
+
+/// The line `aod record` prints once it is subscribed.
+pub const READY: &str = "recorder ready";
+
+/// A recorder process beside a run: started (and subscribed) before the stages, stopped
+/// after them.
+pub struct Recorder {
+    child: std::process::Child,
+    stdout: std::io::BufReader<std::process::ChildStdout>,
+    out: PathBuf,
+}
+
+impl Recorder {
+    /// Starts `exe record` on `config`'s domain writing `out`, and waits until it is
+    /// subscribed.
+    pub fn start(
+        exe: &std::path::Path,
+        config: &std::path::Path,
+        out: &std::path::Path,
+        every: u64,
+    ) -> anyhow::Result<Self> {
+        use std::io::BufRead;
+        let mut child = std::process::Command::new(exe)
+            .arg("record")
+            .arg("--config")
+            .arg(config)
+            .arg("--out")
+            .arg(out)
+            .arg("--every")
+            .arg(every.to_string())
+            .stdin(std::process::Stdio::null())
+            .stdout(std::process::Stdio::piped())
+            .stderr(std::process::Stdio::inherit())
+            .spawn()
+            .context("starting the recorder")?;
+        let stdout = child
+            .stdout
+            .take()
+            .context("the recorder's standard output")?;
+        let mut stdout = std::io::BufReader::new(stdout);
+        let mut line = String::new();
+        stdout
+            .read_line(&mut line)
+            .context("waiting for the recorder")?;
+        if line.trim() != READY {
+            let _ = child.kill();
+            let _ = child.wait();
+            anyhow::bail!("the recorder did not start (it said {:?})", line.trim());
+        }
+        Ok(Recorder {
+            child,
+            stdout,
+            out: out.to_path_buf(),
+        })
+    }
+
+    /// Stops the recorder (SIGTERM: it writes what it has received and closes the file) and
+    /// returns what it wrote.
+    pub fn finish(mut self) -> anyhow::Result<crate::record::RecordStats> {
+        use std::io::Read;
+        let pid = nix::unistd::Pid::from_raw(self.child.id() as i32);
+        let _ = nix::sys::signal::kill(pid, nix::sys::signal::Signal::SIGTERM);
+        let mut text = String::new();
+        self.stdout
+            .read_to_string(&mut text)
+            .context("reading the recorder's figures")?;
+        let status = self.child.wait().context("waiting for the recorder")?;
+        anyhow::ensure!(
+            status.success(),
+            "the recorder of {} failed ({status})",
+            self.out.display()
+        );
+        serde_json::from_str(text.trim())
+            .with_context(|| format!("the recorder's figures {:?}", text.trim()))
+    }
+}
+
+impl Drop for Recorder {
+    /// A run that ends early (an error before [`Recorder::finish`]) leaves no recorder behind.
+    fn drop(&mut self) {
+        if matches!(self.child.try_wait(), Ok(None)) {
+            let _ = self.child.kill();
+            let _ = self.child.wait();
+        }
+    }
+}
+
+/// Records until SIGTERM/SIGINT (or `--commands`), then prints what it wrote.
+pub fn run(args: Args) -> anyhow::Result<u8> {
+    let (config, _) = super::load(&args.config)?;
+    let text = std::fs::read_to_string(&config.path)
+        .with_context(|| format!("reading {}", config.path.display()))?;
+    let mut ipc = Ipc::new(&config.file.ipc, "aod-recorder")
+        .context("recorder: connecting to shared memory")?;
+    let options = crate::record::RecordOptions {
+        every: args.every,
+        ..Default::default()
+    };
+    let path = config.path.display().to_string();
+    let metadata = [("config", text.as_str()), ("config_path", path.as_str())];
+    let want = args.commands;
+    let mut ready = || {
+        // `aod run` waits for this line before it starts a stage.
+        println!("{READY}");
+        let _ = std::io::Write::flush(&mut std::io::stdout());
+    };
+    let stats = crate::record::record(
+        &mut ipc,
+        &args.out,
+        &metadata,
+        options,
+        &mut ready,
+        &mut |s| want > 0 && s.messages.get("/aod/command").copied().unwrap_or(0) >= want,
+    )
+    .with_context(|| format!("recording into {}", args.out.display()))?;
+    drop(ipc);
+    // The last node of the domain to leave removes its management segment (the recorder
+    // outlives the stages of `aod run`), so nothing stays in /dev/shm.
+    if let Err(e) = aod_pipeline::ipc::remove_domain_leftovers(&config.file.ipc) {
+        tracing::debug!("cleaning up shared memory: {e}");
+    }
+    eprintln!("{}: {}", args.out.display(), stats.render());
+    println!(
+        "{}",
+        serde_json::to_string(&stats).context("encoding the recorder's figures")?
+    );
+    Ok(0)
+}

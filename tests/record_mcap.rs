@@ -1,0 +1,247 @@
+//! `aod run --record FILE.mcap` read back by software AOD did not write: Foxglove's `mcap`
+//! reader and `mcap-protobuf-support` decoder from PyPI (tests/third_party/mcap_check.py, in
+//! the venv `.cache/venv-mcap`, made on first use); and `aod replay` of the recording.
+
+#![allow(clippy::unwrap_used, clippy::expect_used, clippy::panic)]
+
+mod support;
+
+use serde_json::Value;
+use std::path::{Path, PathBuf};
+use std::process::{Command, Stdio};
+use std::time::Duration;
+use support::{AOD, Domain, wait_with_watchdog};
+
+/// The reader's packages, pinned.
+const PACKAGES: [&str; 4] = [
+    "mcap==1.6.0",
+    "lz4==4.4.5",
+    "mcap-protobuf-support==0.6.0",
+    "protobuf==7.37.0",
+];
+const STEPS: u64 = 5;
+
+fn root() -> &'static Path {
+    Path::new(env!("CARGO_MANIFEST_DIR"))
+}
+
+/// The venv's python with the reader installed (made once, under a file lock: nextest runs
+/// the tests as parallel processes). A failed install fails the test: CI reaches PyPI.
+fn python() -> PathBuf {
+    let cache = root().join(".cache");
+    std::fs::create_dir_all(&cache).unwrap();
+    let venv = cache.join("venv-mcap");
+    let py = venv.join("bin/python");
+    let marker = venv.join(format!(".aod-{}", PACKAGES.join("+")));
+    let lock = std::fs::File::create(cache.join("venv-mcap.lock")).unwrap();
+    lock.lock().unwrap();
+    if !marker.exists() {
+        let made = Command::new("python3")
+            .args(["-m", "venv"])
+            .arg(&venv)
+            .status()
+            .unwrap();
+        assert!(made.success(), "python3 -m venv {} failed", venv.display());
+        let out = Command::new(&py)
+            .args(["-m", "pip", "install", "--quiet"])
+            .args(PACKAGES)
+            .output()
+            .unwrap();
+        assert!(
+            out.status.success(),
+            "pip install {PACKAGES:?} failed (is PyPI reachable? CI installs from it):\n{}",
+            String::from_utf8_lossy(&out.stderr)
+        );
+        std::fs::write(&marker, "").unwrap();
+    }
+    py
+}
+
+/// A short recorded run of the oracle cell (`every` frames); returns the recording's path.
+fn recorded(d: &Domain, every: u64) -> PathBuf {
+    let config = d.config(STEPS, |_| {});
+    let out = d.dir.path().join("run.mcap");
+    let run = d.run(
+        &config,
+        &[
+            "--quiet",
+            "--record",
+            out.to_str().unwrap(),
+            "--record-every",
+            &every.to_string(),
+        ],
+    );
+    assert_eq!(run.code, Some(2), "step limit expected:\n{}", run.stderr);
+    assert!(out.is_file(), "no recording:\n{}", run.stderr);
+    out
+}
+
+/// What the third-party reader found.
+fn read(recording: &Path) -> Value {
+    let py = python();
+    let child = Command::new(py)
+        .arg(root().join("tests/third_party/mcap_check.py"))
+        .arg(recording)
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    let out = wait_with_watchdog(child, Duration::from_secs(120));
+    assert!(
+        out.status.success(),
+        "the reader failed:\n{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    serde_json::from_slice(&out.stdout).unwrap()
+}
+
+#[test]
+fn every_channel_has_its_schema() {
+    let d = Domain::new("recs");
+    let v = read(&recorded(&d, 1));
+    let want = [
+        ("/camera/rgb", "foxglove.RawImage", "protobuf"),
+        ("/camera/depth", "foxglove.RawImage", "protobuf"),
+        (
+            "/camera/calibration",
+            "foxglove.CameraCalibration",
+            "protobuf",
+        ),
+        ("/tf", "foxglove.FrameTransform", "protobuf"),
+        ("/camera/detection", "foxglove.ImageAnnotations", "protobuf"),
+        ("/aod/detection", "aod.Detection", "jsonschema"),
+        ("/aod/belief", "aod.Belief", "jsonschema"),
+        ("/aod/command", "aod.Command", "jsonschema"),
+        ("/aod/arm_state", "aod.ArmState", "jsonschema"),
+        ("/aod/heartbeat", "aod.Heartbeat", "jsonschema"),
+        ("/aod/latency", "aod.Latency", "jsonschema"),
+    ];
+    for (topic, schema, encoding) in want {
+        let ch = &v["channels"][topic];
+        assert_eq!(ch["schema"], schema, "{topic}: {ch}");
+        assert_eq!(ch["schema_encoding"], encoding, "{topic}: {ch}");
+    }
+    assert_eq!(
+        v["metadata"]["aod"],
+        serde_json::json!(["config", "config_path"])
+    );
+}
+
+#[test]
+fn each_small_channel_has_one_message_per_step() {
+    let d = Domain::new("recn");
+    let v = read(&recorded(&d, 1));
+    for topic in [
+        "/aod/detection",
+        "/aod/belief",
+        "/aod/command",
+        "/aod/latency",
+        "/camera/rgb",
+        "/camera/depth",
+        "/camera/detection",
+    ] {
+        assert_eq!(
+            v["channels"][topic]["count"], STEPS,
+            "{topic}: {}",
+            v["channels"]
+        );
+    }
+    // The arm reports the start and then every settled move.
+    assert!(v["channels"]["/aod/arm_state"]["count"].as_u64().unwrap() >= STEPS);
+    assert!(v["channels"]["/aod/heartbeat"]["count"].as_u64().unwrap() >= 5);
+}
+
+#[test]
+fn frames_decode_as_the_camera_wrote_them() {
+    let d = Domain::new("recf");
+    let f = &read(&recorded(&d, 1))["first"];
+    // Domain::config makes 160×120 frames.
+    let rgb = &f["/camera/rgb"];
+    assert_eq!(
+        (&rgb["width"], &rgb["height"], &rgb["encoding"]),
+        (&Value::from(160), &Value::from(120), &Value::from("rgb8"))
+    );
+    assert_eq!(rgb["bytes"], 160 * 120 * 3);
+    let depth = &f["/camera/depth"];
+    assert_eq!(depth["encoding"], "16UC1");
+    assert_eq!(
+        (&depth["step"], &depth["bytes"]),
+        (&Value::from(320), &Value::from(160 * 120 * 2))
+    );
+    let k = f["/camera/calibration"]["k"].as_array().unwrap();
+    assert_eq!(k[2], 79.5, "principal point at (w − 1)/2");
+    let w2 = f["/tf"]["w2"].as_f64().unwrap();
+    assert!((w2 - 1.0).abs() < 1e-9, "a unit quaternion: {w2}");
+    assert_eq!(f["/aod/detection"]["step"], 0);
+}
+
+#[test]
+fn frames_can_be_left_out() {
+    let d = Domain::new("recx");
+    let v = read(&recorded(&d, 0));
+    assert_eq!(
+        v["channels"]["/camera/rgb"]["count"],
+        Value::Null,
+        "{}",
+        v["channels"]
+    );
+    assert_eq!(v["channels"]["/aod/detection"]["count"], STEPS);
+}
+
+#[test]
+fn replay_of_a_recording_makes_identical_decisions() {
+    let d = Domain::new("recr");
+    let rec = recorded(&d, 0);
+    let out = Command::new(AOD).arg("replay").arg(&rec).output().unwrap();
+    let text = String::from_utf8_lossy(&out.stdout);
+    assert_eq!(
+        out.status.code(),
+        Some(0),
+        "{text}\n{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    assert!(
+        text.contains(&format!("{STEPS} decisions, all identical")),
+        "{text}"
+    );
+}
+
+#[test]
+fn replay_reports_the_first_step_that_differs() {
+    use aod::record::CommandRecord;
+    use aod_drivers::mcap::{McapReader, McapSink};
+    let d = Domain::new("recd");
+    let rec = recorded(&d, 0);
+    // The same recording with the command of step 2 pointing elsewhere.
+    let r = McapReader::open(&rec).unwrap();
+    let config = r.metadata("aod", "config").unwrap();
+    let path = r.metadata("aod", "config_path").unwrap();
+    let tampered = d.dir.path().join("tampered.mcap");
+    let mut sink =
+        McapSink::create(&tampered, &[("config", &config), ("config_path", &path)]).unwrap();
+    for topic in ["/aod/detection", "/aod/command"] {
+        let ch = sink
+            .json_channel(topic, "x", r#"{"type":"object"}"#)
+            .unwrap();
+        for m in r.messages(topic).unwrap() {
+            let mut data = m.data.clone();
+            if topic == "/aod/command" {
+                let mut c: CommandRecord = serde_json::from_slice(&m.data).unwrap();
+                if c.step == 2 {
+                    c.row = (c.row + 1) % 11;
+                }
+                data = serde_json::to_vec(&c).unwrap();
+            }
+            sink.write(ch, m.log_time, &data).unwrap();
+        }
+    }
+    sink.finish().unwrap();
+    let out = Command::new(AOD)
+        .arg("replay")
+        .arg(&tampered)
+        .output()
+        .unwrap();
+    let text = String::from_utf8_lossy(&out.stdout);
+    assert_eq!(out.status.code(), Some(2), "{text}");
+    assert!(text.contains("differ from step 2: target"), "{text}");
+}
