@@ -449,6 +449,143 @@ impl McapReader {
     }
 }
 
+/// The `mcap` capture backend: the frames of a recording (`/camera/rgb`, `/camera/depth`,
+/// `/camera/calibration`, as `aod run --record` writes them) played back one per step in
+/// recorded order, into the capture stage's loaned frame. The pose asked for is ignored (a
+/// recording shows what it shows); after the last frame, capture fails with an error naming
+/// the file. So a new detector can be compared on a recorded cell run.
+#[derive(Debug)]
+pub struct McapFrames {
+    path: PathBuf,
+    geometry: aod_stages::stage::capture::FrameGeometry,
+    frames: Vec<(RawImage, RawImage)>,
+    next: usize,
+}
+
+impl McapFrames {
+    /// Opens a recording and checks every frame against the first: same size, `rgb8` colour,
+    /// `16UC1` depth, buffers of the size their rows say.
+    pub fn open(path: &Path) -> Result<Self, McapError> {
+        let r = McapReader::open(path)?;
+        let bad = |message: String| McapError::Format {
+            path: path.to_path_buf(),
+            message,
+        };
+        let rgb = r.images("/camera/rgb")?;
+        let depth = r.images("/camera/depth")?;
+        if rgb.is_empty() {
+            return Err(bad(
+                "no frames on /camera/rgb (recorded with `--record-every 0`?)".into(),
+            ));
+        }
+        if rgb.len() != depth.len() {
+            return Err(bad(format!(
+                "{} colour frames but {} depth frames",
+                rgb.len(),
+                depth.len()
+            )));
+        }
+        let calibration = r.messages("/camera/calibration")?;
+        let k = calibration
+            .first()
+            .map(|m| {
+                use foxglove::Decode;
+                CameraCalibration::decode(m.data.as_slice())
+                    .map_err(|e| bad(format!("/camera/calibration: {e}")))
+            })
+            .transpose()?
+            .ok_or_else(|| bad("no /camera/calibration".into()))?;
+        let (w, h) = (rgb[0].1.width, rgb[0].1.height);
+        if k.k.len() != 9 {
+            return Err(bad(format!(
+                "/camera/calibration: K has {} values",
+                k.k.len()
+            )));
+        }
+        let geometry = aod_stages::stage::capture::FrameGeometry {
+            width: w,
+            height: h,
+            // Z16 counts are millimetres in every AOD recording.
+            depth_scale: 0.001,
+            intrinsics: aod_stages::stage::capture::Intrinsics {
+                fx: k.k[0],
+                fy: k.k[4],
+                cx: k.k[2],
+                cy: k.k[5],
+            },
+        };
+        let mut frames = Vec::with_capacity(rgb.len());
+        for (i, ((_, c), (_, d))) in rgb.into_iter().zip(depth).enumerate() {
+            let ok = c.width == w
+                && c.height == h
+                && d.width == w
+                && d.height == h
+                && c.encoding == "rgb8"
+                && d.encoding == "16UC1"
+                && c.data.len() == c.step as usize * h as usize
+                && c.step as usize >= w as usize * 3
+                && d.data.len() == w as usize * h as usize * 2;
+            if !ok {
+                return Err(bad(format!(
+                    "frame {i}: {}x{} {} / {}x{} {} does not match the first frame ({w}x{h} rgb8 \
+                     + 16UC1)",
+                    c.width, c.height, c.encoding, d.width, d.height, d.encoding
+                )));
+            }
+            frames.push((c, d));
+        }
+        Ok(McapFrames {
+            path: path.to_path_buf(),
+            geometry,
+            frames,
+            next: 0,
+        })
+    }
+
+    /// Frames in the recording.
+    pub fn len(&self) -> usize {
+        self.frames.len()
+    }
+
+    /// Whether the recording has no frame (never: `open` refuses such a file).
+    pub fn is_empty(&self) -> bool {
+        self.frames.is_empty()
+    }
+}
+
+impl aod_stages::stage::capture::FrameSource for McapFrames {
+    fn geometry(&self) -> aod_stages::stage::capture::FrameGeometry {
+        self.geometry
+    }
+
+    fn fill(
+        &mut self,
+        _pose: &aod_stages::pose::TcpPose,
+        _step: u64,
+        rgb: &mut [u8],
+        depth: &mut [u8],
+    ) -> Result<(), aod_stages::stage::capture::CaptureError> {
+        self.geometry.check_buffers(rgb, depth)?;
+        let Some((c, d)) = self.frames.get(self.next) else {
+            return Err(aod_stages::stage::capture::CaptureError::Source(format!(
+                "{}: the recording ends after {} frames",
+                self.path.display(),
+                self.frames.len()
+            )));
+        };
+        let row = self.geometry.width as usize * 3;
+        for (dst, src) in rgb
+            .chunks_exact_mut(row)
+            .zip(c.data.chunks_exact(c.step as usize))
+        {
+            dst.copy_from_slice(&src[..row]);
+        }
+        depth.copy_from_slice(&d.data);
+        self.next += 1;
+        Ok(())
+    }
+}
+
 #[cfg(test)]
 #[allow(clippy::unwrap_used, clippy::expect_used, clippy::panic)]
 mod tests {
@@ -473,6 +610,51 @@ mod tests {
         assert_eq!(
             r.topics().unwrap().get("/rgb").map(String::as_str),
             Some("foxglove.RawImage")
+        );
+    }
+
+    #[test]
+    fn recorded_frames_play_back_in_order() {
+        use aod_stages::stage::capture::FrameSource;
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("f.mcap");
+        let mut sink = McapSink::create(&path, &[]).unwrap();
+        let rgb_ch = sink.foxglove_channel::<RawImage>("/camera/rgb").unwrap();
+        let depth_ch = sink.foxglove_channel::<RawImage>("/camera/depth").unwrap();
+        let k_ch = sink
+            .foxglove_channel::<CameraCalibration>("/camera/calibration")
+            .unwrap();
+        for i in 0..3u8 {
+            let t = u64::from(i) * 10;
+            let rgb = vec![i; 4 * 2 * 3];
+            let depth = vec![i + 1; 4 * 2 * 2];
+            sink.write_foxglove(rgb_ch, t, &rgb_image(t, "camera", 4, 2, 12, &rgb))
+                .unwrap();
+            sink.write_foxglove(depth_ch, t, &depth_image(t, "camera", 4, 2, &depth))
+                .unwrap();
+            sink.write_foxglove(
+                k_ch,
+                t,
+                &calibration(t, "camera", 4, 2, [3.0, 3.0, 1.5, 0.5]),
+            )
+            .unwrap();
+        }
+        sink.finish().unwrap();
+        let mut f = McapFrames::open(&path).unwrap();
+        assert_eq!(f.geometry().intrinsics.cx, 1.5);
+        let (mut rgb, mut depth) = (vec![0u8; 24], vec![0u8; 16]);
+        let pose = aod_stages::pose::TcpPose::default();
+        for i in 0..3u8 {
+            f.fill(&pose, 0, &mut rgb, &mut depth).unwrap();
+            assert!(rgb.iter().all(|b| *b == i) && depth.iter().all(|b| *b == i + 1));
+        }
+        let e = f
+            .fill(&pose, 3, &mut rgb, &mut depth)
+            .unwrap_err()
+            .to_string();
+        assert!(
+            e.contains("f.mcap") && e.contains("ends after 3 frames"),
+            "{e}"
         );
     }
 
