@@ -208,6 +208,26 @@ impl Hardware for ConfiguredHardware {
                     .map(|b| Box::new(b) as Box<dyn FrameSource>)
                     .map_err(|e| e.to_string())
             }
+            CaptureBackend::Mcap => {
+                let path = c
+                    .mcap
+                    .as_ref()
+                    .ok_or("the mcap backend needs capture.mcap")?;
+                let frames =
+                    aod_drivers::mcap::McapFrames::open(path).map_err(|e| e.to_string())?;
+                let g = aod_stages::stage::capture::FrameSource::geometry(&frames);
+                if (g.width, g.height) != (c.width, c.height) {
+                    return Err(format!(
+                        "{}: frames are {}x{}, [capture] says {}x{}",
+                        path.display(),
+                        g.width,
+                        g.height,
+                        c.width,
+                        c.height
+                    ));
+                }
+                Ok(Box::new(frames))
+            }
             CaptureBackend::Realsense => realsense(c.width, c.height, &self.tables.realsense),
         }
     }

@@ -23,6 +23,7 @@
 //! ```
 
 pub mod bag;
+pub mod mcap;
 #[cfg(feature = "onnx")]
 pub mod onnx;
 pub mod realsense;

@@ -131,6 +131,9 @@ pub enum CaptureBackend {
     /// A RealSense recording (ROS 1 `.bag` from librealsense's recorder): `capture.bag` names
     /// the file; its recorded intrinsics and depth units replace `hfov_deg`'s.
     Bag,
+    /// An AOD recording (`aod run --record FILE.mcap`): `capture.mcap` names the file; its
+    /// frames are played one per step, so a new detector can be compared on a recorded run.
+    Mcap,
 }
 
 /// `[capture]`.
@@ -157,6 +160,9 @@ pub struct CaptureConfig {
     /// The `.bag` file of the `bag` backend, relative to the config file.
     #[serde(default)]
     pub bag: Option<PathBuf>,
+    /// The MCAP recording of the `mcap` backend, relative to the config file.
+    #[serde(default)]
+    pub mcap: Option<PathBuf>,
     /// `[capture.realsense]`: the RealSense backend's own table
     /// (`aod_drivers::realsense::RealSenseConfig`).
     #[serde(default)]
@@ -371,6 +377,18 @@ impl Default for SupervisorConfig {
     }
 }
 
+/// `[record]`: `aod run` records every message of the run into an MCAP file.
+#[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct RecordConfig {
+    /// The MCAP file, relative to the config file (absent: no recording).
+    #[serde(default)]
+    pub file: Option<PathBuf>,
+    /// Record the frame of every `every`-th step (0: no frames; absent: every frame).
+    #[serde(default)]
+    pub every: Option<u64>,
+}
+
 /// A pipeline config file as written on disk.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
@@ -405,6 +423,9 @@ pub struct PipelineFile {
     /// The fault plan (`[[faults]]`, see `crate::fault`).
     #[serde(default, skip_serializing_if = "Vec::is_empty")]
     pub faults: Vec<crate::fault::FaultEntry>,
+    /// Recording the run (`[record]`; `aod run --record FILE` overrides the file).
+    #[serde(default)]
+    pub record: RecordConfig,
 }
 
 fn default_true() -> bool {
@@ -531,6 +552,12 @@ impl Validate for CaptureConfig {
             CaptureBackend::Bag if self.bag.is_none() => {
                 return Err(FieldError::new("bag", "the bag backend needs a .bag file"));
             }
+            CaptureBackend::Mcap if self.mcap.is_none() => {
+                return Err(FieldError::new(
+                    "mcap",
+                    "the mcap backend needs a recording (aod run --record FILE.mcap)",
+                ));
+            }
             _ => {}
         }
         self.host.validate().map_err(|e| e.within("host"))
@@ -655,6 +682,8 @@ impl PipelineConfig {
         f.capture.scene = f.capture.scene.map(|p| base.join(p));
         f.capture.replay = f.capture.replay.map(|p| base.join(p));
         f.capture.bag = f.capture.bag.map(|p| base.join(p));
+        f.capture.mcap = f.capture.mcap.map(|p| base.join(p));
+        f.record.file = f.record.file.map(|p| base.join(p));
         let path = std::fs::canonicalize(path).unwrap_or_else(|_| path.to_path_buf());
         Ok(PipelineConfig {
             file: f,

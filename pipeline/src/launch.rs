@@ -146,7 +146,8 @@ pub fn run_stage<T: Transport>(
                 CaptureBackend::Render
                 | CaptureBackend::Realsense
                 | CaptureBackend::Replay
-                | CaptureBackend::Bag => hardware.frame_source(config).map_err(build)?,
+                | CaptureBackend::Bag
+                | CaptureBackend::Mcap => hardware.frame_source(config).map_err(build)?,
             };
             host::run_capture(transport, CaptureStage::new(source), t, &ctx.injector).map_err(port)
         }

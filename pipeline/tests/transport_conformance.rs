@@ -19,10 +19,10 @@
 
 #![allow(clippy::unwrap_used, clippy::expect_used, clippy::panic)]
 
-use aod_pipeline::memcpy::Memcpy;
 use aod_pipeline::config::IpcConfig;
 use aod_pipeline::inproc::Bus;
 use aod_pipeline::ipc::Ipc;
+use aod_pipeline::memcpy::Memcpy;
 use aod_pipeline::msg::{
     ArmStateMsg, BeliefHeader, CommandMsg, DetectionMsg, FrameHeader, Header, HeartbeatMsg, StageId,
 };
