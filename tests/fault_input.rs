@@ -6,49 +6,58 @@
 #![allow(clippy::unwrap_used, clippy::expect_used, clippy::panic)]
 
 mod support;
-use support::Domain;
+use support::{Domain, Run};
+
+const ORACLE: &str = "mock-oracle.toml";
+
+/// A 10-step run whose detections of steps 2, 3 (non-finite), 5 (off the grid) and 7 (a bad
+/// flag) are corrupted.
+fn run_with_corrupt_detections(d: &Domain) -> Run {
+    d.fast(ORACLE).steps(10).run_with_faults(&[
+        "corrupt:detect@step=2..3=nan",
+        "corrupt:detect@step=5=cell",
+        "corrupt:detect@step=7=flag",
+    ])
+}
 
 #[test]
-fn corrupt_detections_are_rejected_counted_and_never_applied() {
+fn corrupt_detections_are_rejected_and_counted() {
     let d = Domain::new("corrupt");
-    let config = d.config(10, |_| {});
-    let r = d.run(
-        &config,
-        &[
-            "--fault",
-            "corrupt:detect@step=2..3=nan",
-            "--fault",
-            "corrupt:detect@step=5=cell",
-            "--fault",
-            "corrupt:detect@step=7=flag",
-        ],
-    );
-    assert_eq!(r.code, Some(2), "{}", r.stderr);
+    let r = run_with_corrupt_detections(&d);
+    r.assert_exit(2);
     r.assert_invariants();
     let j = &r.json;
+    assert_eq!(j["faults_injected"], 4, "{j}");
     assert_eq!(j["detections_rejected"], 4, "{j}");
     assert_eq!(j["detections_produced"], 6, "{j}");
-    assert_eq!(j["faults_injected"], 4, "{j}");
-    // The estimator refused them (heartbeat counters) and said why.
+    // The estimator refused them (heartbeat counters).
     assert_eq!(j["refused"], 4, "{j}");
-    assert!(r.stderr.contains("non-finite confidence"), "{}", r.stderr);
-    assert!(r.stderr.contains("off the grid"), "{}", r.stderr);
-    // A rejected detection is a step without a measurement.
-    let m = r.measured();
+}
+
+#[test]
+fn a_corrupt_detection_is_a_step_without_a_measurement() {
+    let d = Domain::new("corruptm");
+    let m = run_with_corrupt_detections(&d).measured();
     for k in [2, 3, 5, 7] {
         assert_eq!(m.get(&k), Some(&None), "step {k}: {m:?}");
     }
 }
 
 #[test]
+fn the_estimator_says_why_it_refused_a_detection() {
+    let d = Domain::new("corrupte");
+    let r = run_with_corrupt_detections(&d);
+    assert!(r.stderr.contains("non-finite confidence"), "{}", r.stderr);
+    assert!(r.stderr.contains("off the grid"), "{}", r.stderr);
+}
+
+#[test]
 fn black_frames_are_missed_detections() {
     let d = Domain::new("black");
-    let clean = d.run(&d.config(9, |_| {}), &[]);
-    let r = d.run(
-        &d.config(9, |_| {}),
-        &["--fault", "black-frames:capture@step=4..6"],
-    );
-    assert_eq!(r.code, Some(2), "{}", r.stderr);
+    let cell = d.fast(ORACLE).steps(9);
+    let clean = cell.run(&[]);
+    let r = cell.run_with_faults(&["black-frames:capture@step=4..6"]);
+    r.assert_exit(2);
     r.assert_invariants();
     assert_eq!(r.json["faults_injected"], 3, "{}", r.json);
     assert_eq!(r.json["detections_rejected"], 0, "{}", r.json);
@@ -68,50 +77,66 @@ fn black_frames_are_missed_detections() {
 }
 
 #[test]
-fn lost_frames_are_missed_detections_drawn_from_the_seed() {
+fn lost_frames_are_missed_detections() {
     let d = Domain::new("drop");
-    let config = d.config(20, |_| {});
-    let a = d.run(&config, &["--fault", "drop:capture=0.3"]);
-    assert_eq!(a.code, Some(2), "{}", a.stderr);
-    a.assert_invariants();
-    let dropped = a.json["faults_injected"].as_u64().unwrap();
-    assert!(dropped > 0 && dropped < 20, "{}", a.json);
-    let misses = a.measured().values().filter(|c| c.is_none()).count() as u64;
+    let r = d
+        .fast(ORACLE)
+        .steps(20)
+        .run_with_faults(&["drop:capture=0.3"]);
+    r.assert_exit(2);
+    r.assert_invariants();
+    let dropped = r.json["faults_injected"].as_u64().unwrap();
+    assert!(dropped > 0 && dropped < 20, "{}", r.json);
+    let misses = r.measured().values().filter(|c| c.is_none()).count() as u64;
     assert!(misses >= dropped, "{misses} misses, {dropped} frames lost");
-    // Deterministic for the seed: the same frames are lost again.
-    let b = d.run(&config, &["--fault", "drop:capture=0.3"]);
+}
+
+#[test]
+fn the_same_seed_loses_the_same_frames() {
+    let d = Domain::new("dropseed");
+    let cell = d.fast(ORACLE).steps(20);
+    let a = cell.run_with_faults(&["drop:capture=0.3"]);
+    let b = cell.run_with_faults(&["drop:capture=0.3"]);
+    assert!(a.json["faults_injected"].as_u64() > Some(0), "{}", a.json);
     assert_eq!(b.json["faults_injected"], a.json["faults_injected"]);
     assert_eq!(b.json["trajectory"], a.json["trajectory"]);
 }
 
+/// A 6-step run whose planner takes 40 ms a step against a 20 ms deadline.
+fn run_with_a_slow_planner(d: &Domain) -> Run {
+    d.fast(ORACLE)
+        .steps(6)
+        .set("plan.host.deadline_ms", 20.0)
+        .run_with_faults(&["delay:plan=40ms"])
+}
+
 #[test]
-fn a_slow_planner_misses_deadlines_but_the_loop_completes() {
+fn a_slow_planner_misses_its_deadlines_but_the_loop_completes() {
     let d = Domain::new("delay");
-    let config = d.config(6, |t| {
-        t["plan"]
-            .as_table_mut()
-            .unwrap()
-            .insert("host".into(), toml::toml! { deadline_ms = 20.0 }.into());
-    });
-    let r = d.run(&config, &["--fault", "delay:plan=40ms"]);
-    assert_eq!(r.code, Some(2), "{}", r.stderr);
+    let r = run_with_a_slow_planner(&d);
+    r.assert_exit(2);
     r.assert_invariants();
     assert_eq!(r.json["steps"], 6);
+    assert_eq!(r.json["faults_injected"], 6, "{}", r.json);
     assert!(
         r.json["deadline_misses_by_stage"]["plan"].as_u64().unwrap() >= 6,
         "{}",
         r.json
     );
-    assert_eq!(r.json["faults_injected"], 6, "{}", r.json);
-    assert_eq!(r.json["restarts"], 0, "a slow stage is not a hung one");
+}
+
+#[test]
+fn a_slow_stage_is_not_restarted_as_a_hung_one() {
+    let d = Domain::new("delayr");
+    let r = run_with_a_slow_planner(&d);
+    assert_eq!(r.json["restarts"], 0, "{}", r.json);
 }
 
 #[test]
 fn stale_shared_memory_of_a_killed_run_is_cleaned_up() {
     let d = Domain::new("stale");
-    let config = d.config(5, |_| {});
-    let r = d.run(&config, &["--fault", "stale-shm"]);
-    assert_eq!(r.code, Some(2), "{}", r.stderr);
+    let r = d.fast(ORACLE).steps(5).run_with_faults(&["stale-shm"]);
+    r.assert_exit(2);
     r.assert_invariants();
     let ev = r.events("supervisor", "stale-shm");
     assert_eq!(ev.len(), 1, "{}", r.json);
@@ -119,43 +144,34 @@ fn stale_shared_memory_of_a_killed_run_is_cleaned_up() {
     assert_eq!(r.json["faults_injected"], 1);
 }
 
+const PLAN: &str = "[[faults]]\nkind = \"crash\"\nstage = \"estimate\"\nstep = 3\n\
+                    [[faults]]\nkind = \"black-frames\"\nstage = \"capture\"\nstep = \"5..5\"\n";
+
 #[test]
-fn a_fault_plan_in_the_config_is_honoured_and_bad_specs_are_refused() {
+fn a_fault_plan_in_the_config_is_honoured() {
     let d = Domain::new("cfgplan");
-    let config = d.config(8, |t| {
-        let faults: toml::Value = toml::from_str::<toml::Table>(
-            "[[faults]]\nkind = \"crash\"\nstage = \"estimate\"\nstep = 3\n\
-             [[faults]]\nkind = \"black-frames\"\nstage = \"capture\"\nstep = \"5..5\"\n",
-        )
-        .unwrap()["faults"]
-            .clone();
-        t.insert("faults".into(), faults);
-    });
-    let r = d.run(&config, &[]);
-    assert_eq!(r.code, Some(2), "{}", r.stderr);
+    let r = d.fast(ORACLE).steps(8).faults(PLAN).run(&[]);
+    r.assert_exit(2);
     r.assert_invariants();
     assert_eq!(r.restarts_of("estimate"), 1, "{}", r.json);
-    assert_eq!(r.json["faults_injected"], 2);
-    let bad = d.run(&config, &["--fault", "crash:estimate"]);
-    assert_eq!(bad.code, Some(1));
-    assert!(
-        bad.stderr
-            .contains("fault `crash:estimate`: needs `@step=N`"),
-        "{}",
-        bad.stderr
-    );
-    let bad = d.config(8, |t| {
-        let faults: toml::Value =
-            toml::from_str::<toml::Table>("[[faults]]\nkind = \"explode\"\nstage = \"plan\"\n")
-                .unwrap()["faults"]
-                .clone();
-        t.insert("faults".into(), faults);
-    });
-    let r = d.run(&bad, &[]);
-    assert_eq!(r.code, Some(1));
-    assert!(
-        r.stderr.contains("faults[0]") && r.stderr.contains("unknown fault kind"),
-        "{}",
-        r.stderr
-    );
+    assert_eq!(r.json["faults_injected"], 2, "{}", r.json);
+}
+
+#[test]
+fn a_fault_spec_without_its_step_is_refused() {
+    let d = Domain::new("nostep");
+    d.fast(ORACLE)
+        .steps(8)
+        .run_with_faults(&["crash:estimate"])
+        .assert_refused(&["fault `crash:estimate`: needs `@step=N`"]);
+}
+
+#[test]
+fn an_unknown_fault_kind_in_the_config_is_refused_naming_the_entry() {
+    let d = Domain::new("badkind");
+    d.fast(ORACLE)
+        .steps(8)
+        .faults("[[faults]]\nkind = \"explode\"\nstage = \"plan\"\n")
+        .run(&[])
+        .assert_refused(&["faults[0]", "unknown fault kind"]);
 }

@@ -5,50 +5,51 @@
 #![allow(clippy::unwrap_used, clippy::expect_used, clippy::panic)]
 
 mod support;
-use support::Domain;
+use support::{Domain, Run};
+
+const ORACLE: &str = "mock-oracle.toml";
+
+/// A 12-step run whose estimator crashes at step 5.
+fn run_with_a_crashing_estimator(d: &Domain) -> Run {
+    d.fast(ORACLE)
+        .steps(12)
+        .run_with_faults(&["crash:estimate@step=5"])
+}
 
 #[test]
-fn a_crashed_estimator_is_restarted_and_resumes_exactly_once() {
+fn a_crashed_estimator_is_restarted_and_the_run_completes_exactly_once() {
     let d = Domain::new("crash");
-    let config = d.config(12, |_| {});
-    let r = d.run(&config, &["--fault", "crash:estimate@step=5"]);
-    assert_eq!(r.code, Some(2), "step limit\n{}", r.stderr);
+    let r = run_with_a_crashing_estimator(&d);
+    r.assert_exit(2);
     r.assert_invariants();
     assert_eq!(r.json["steps"], 12, "{}", r.json);
     assert_eq!(r.restarts_of("estimate"), 1, "{}", r.json);
-    assert_eq!(r.json["restarts"], 1);
-    assert_eq!(
-        r.json["faults_injected"], 1,
-        "the crash fires once, not after the restart"
-    );
-    let exits = r.events("estimate", "exited");
-    assert_eq!(exits, ["signal 9"], "{}", r.json);
-    assert_eq!(r.events("estimate", "restarted").len(), 1);
+    assert_eq!(r.json["restarts"], 1, "{}", r.json);
+    assert_eq!(r.events("estimate", "exited"), ["signal 9"], "{}", r.json);
+    assert_eq!(r.events("estimate", "restarted").len(), 1, "{}", r.json);
+}
+
+#[test]
+fn a_crash_fault_fires_once_not_again_after_the_restart() {
+    let d = Domain::new("crashonce");
+    let r = run_with_a_crashing_estimator(&d);
+    assert_eq!(r.json["faults_injected"], 1, "{}", r.json);
 }
 
 #[test]
 fn crashes_of_every_stage_are_survived() {
     let d = Domain::new("crashall");
-    let config = d.config(14, |_| {});
-    let r = d.run(
-        &config,
-        &[
-            "--fault",
-            "crash:plan@step=2",
-            "--fault",
-            "crash:detect@step=4",
-            "--fault",
-            "crash:capture@step=6",
-            "--fault",
-            "crash:estimate@step=8",
-            "--fault",
-            "crash:arm@step=10",
-        ],
-    );
-    assert_eq!(r.code, Some(2), "{}", r.stderr);
+    let r = d.fast(ORACLE).steps(14).run_with_faults(&[
+        "crash:plan@step=2",
+        "crash:detect@step=4",
+        "crash:capture@step=6",
+        "crash:estimate@step=8",
+        "crash:arm@step=10",
+    ]);
+    r.assert_exit(2);
     r.assert_invariants();
     assert_eq!(r.json["steps"], 14, "{}", r.json);
-    for s in ["plan", "detect", "capture", "estimate", "arm"] {
+    for s in support::STAGES {
         assert_eq!(r.restarts_of(s), 1, "{s}: {}", r.json);
     }
     assert_eq!(r.json["faults_injected"], 5);
@@ -57,9 +58,11 @@ fn crashes_of_every_stage_are_survived() {
 #[test]
 fn a_hung_detector_is_killed_on_its_missing_heartbeat_and_restarted() {
     let d = Domain::new("hang");
-    let config = d.config(10, |_| {});
-    let r = d.run(&config, &["--fault", "hang:detect@step=3"]);
-    assert_eq!(r.code, Some(2), "{}", r.stderr);
+    let r = d
+        .fast(ORACLE)
+        .steps(10)
+        .run_with_faults(&["hang:detect@step=3"]);
+    r.assert_exit(2);
     r.assert_invariants();
     assert_eq!(r.json["steps"], 10, "{}", r.json);
     assert_eq!(r.restarts_of("detect"), 1, "{}", r.json);
@@ -70,18 +73,13 @@ fn a_hung_detector_is_killed_on_its_missing_heartbeat_and_restarted() {
 }
 
 #[test]
-fn restarts_are_bounded_by_the_policy() {
-    // `never`: the crash ends the run with an error (exit 1) and a clear message.
+fn under_the_never_policy_a_crash_ends_the_run_with_an_error() {
     let d = Domain::new("never");
-    let config = d.config(10, |t| {
-        t["supervisor"]
-            .as_table_mut()
-            .unwrap()
-            .insert("restart".into(), "never".into());
-    });
-    let r = d.run(&config, &["--fault", "crash:plan@step=3"]);
-    assert_eq!(r.code, Some(1), "{}", r.stderr);
-    assert!(r.stderr.contains("stage plan exited"), "{}", r.stderr);
-    assert!(r.stderr.contains("restart policy `never`"), "{}", r.stderr);
+    let r = d
+        .fast(ORACLE)
+        .steps(10)
+        .set("supervisor.restart", "never")
+        .run_with_faults(&["crash:plan@step=3"]);
+    r.assert_refused(&["stage plan exited", "restart policy `never`"]);
     assert_eq!(r.events("plan", "gave-up").len(), 1, "{}", r.json);
 }

@@ -6,14 +6,22 @@
 #![allow(clippy::unwrap_used, clippy::expect_used, clippy::panic)]
 
 mod support;
-use support::Domain;
+use support::{Domain, Run};
+
+const UR: &str = "mock-ur.toml";
+
+/// A 10-step run on the mock UR controller, protectively stopped at step 3.
+fn run_stopped_at_step_3(d: &Domain) -> Run {
+    d.fast(UR)
+        .steps(10)
+        .run_with_faults(&["protective-stop:arm@step=3"])
+}
 
 #[test]
 fn a_protective_stop_halts_the_loop_with_exit_status_3() {
     let d = Domain::new("pstop");
-    let config = d.config_from("mock-ur.toml", 10, |_| {});
-    let r = d.run(&config, &["--fault", "protective-stop:arm@step=3"]);
-    assert_eq!(r.code, Some(3), "{}", r.stderr);
+    let r = run_stopped_at_step_3(&d);
+    r.assert_exit(3);
     assert!(
         r.stderr.contains("safety stop (ProtectiveStop)")
             && r.stderr.contains("an operator must clear the stop"),
@@ -25,33 +33,51 @@ fn a_protective_stop_halts_the_loop_with_exit_status_3() {
     assert_eq!(j["stop"], "incomplete", "{j}");
     assert_eq!(j["restarts"], 0, "{j}");
     assert_eq!(j["faults_injected"], 1, "{j}");
+    assert_eq!(r.events("arm", "safety-stop").len(), 1, "{j}");
+}
+
+#[test]
+fn nothing_moves_after_a_protective_stop() {
+    let d = Domain::new("pstopm");
+    let j = run_stopped_at_step_3(&d).json;
     // Steps 0..=3 were measured; the command of step 3 was cut short by the stop and nothing
     // moved after it.
     assert_eq!(j["steps"], 4, "{j}");
     assert_eq!(j["commands_sent"], 4, "{j}");
     assert_eq!(j["commands_executed"], 3, "{j}");
-    assert_eq!(j["detections_applied"], j["detections_produced"]);
-    assert_eq!(r.events("arm", "safety-stop").len(), 1, "{j}");
+    assert_eq!(j["detections_applied"], j["detections_produced"], "{j}");
+}
+
+/// An 8-step run on the mock UR controller whose connection drops at step 3.
+fn run_disconnected_at_step_3(d: &Domain) -> Run {
+    d.fast(UR)
+        .steps(8)
+        .run_with_faults(&["disconnect:arm@step=3"])
 }
 
 #[test]
-fn a_lost_robot_connection_is_retried_and_the_loop_goes_on_from_fresh_state() {
+fn a_lost_robot_connection_is_retried_and_the_loop_goes_on() {
     let d = Domain::new("disc");
-    let config = d.config_from("mock-ur.toml", 8, |_| {});
-    let r = d.run(&config, &["--fault", "disconnect:arm@step=3"]);
-    assert_eq!(r.code, Some(2), "{}", r.stderr);
+    let r = run_disconnected_at_step_3(&d);
+    r.assert_exit(2);
     let j = &r.json;
     assert!(r.stderr.contains("UR connection dropped"), "{}", r.stderr);
     assert_eq!(j["steps"], 8, "{j}");
     assert_eq!(j["detections_applied"], j["detections_produced"], "{j}");
-    assert_eq!(j["out_of_workspace_commands"], 0);
-    assert_eq!(j["faults_injected"], 1);
+    assert_eq!(j["out_of_workspace_commands"], 0, "{j}");
+    assert_eq!(j["faults_injected"], 1, "{j}");
     assert_eq!(j["restarts"], 0, "{j}");
-    // The move of step 3 was cancelled with the connection and never re-sent.
+    assert_eq!(j["safety_stop"], serde_json::Value::Null, "{j}");
+}
+
+#[test]
+fn the_move_cancelled_with_a_lost_connection_is_never_re_sent() {
+    let d = Domain::new("discm");
+    let j = run_disconnected_at_step_3(&d).json;
     assert_eq!(
         j["commands_executed"].as_u64().unwrap() + 1,
         j["commands_sent"].as_u64().unwrap(),
         "{j}"
     );
-    assert_eq!(j["safety_stop"], serde_json::Value::Null);
+    assert_eq!(j["commands_executed_twice"], 0, "{j}");
 }

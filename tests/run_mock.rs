@@ -4,296 +4,219 @@
 #![allow(clippy::unwrap_used, clippy::expect_used, clippy::panic)]
 
 mod support;
-use support::{Domain, children_of, processes_mentioning, wait_with_watchdog};
+use support::{Domain, Run, STAGES, aod, gone, onnx_runtime};
 
 use aod_pipeline::config::PipelineConfig;
-use aod_pipeline::ipc::Ipc;
-use aod_pipeline::msg::{FrameHeader, Header, SCHEMA_VERSION, StageId};
+use aod_pipeline::ipc::{Ipc, IpcSliceTx};
+use aod_pipeline::msg::{DetectionMsg, FrameHeader, Header, HeartbeatMsg, SCHEMA_VERSION, StageId};
 use aod_pipeline::port::{Receiver, Service, SliceSender, Transport, Waiter, Wake};
-use std::path::{Path, PathBuf};
-use std::process::{Child, Command, Stdio};
+use nix::sys::signal::Signal;
 use std::time::{Duration, Instant};
 
-const AOD: &str = env!("CARGO_BIN_EXE_aod");
+const ORACLE: &str = "mock-oracle.toml";
 
-/// What these tests make of a shipped config: small and fast, but stopping at the target.
-trait ShippedConfig {
-    fn fast_config(&self, edit: impl FnOnce(&mut toml::Table)) -> PathBuf;
-    fn fast_config_from(&self, name: &str, edit: impl FnOnce(&mut toml::Table)) -> PathBuf;
-}
-
-impl ShippedConfig for Domain {
-    /// config/mock-oracle.toml, made small and fast, with `edit` applied, written to the temp dir.
-    fn fast_config(&self, edit: impl FnOnce(&mut toml::Table)) -> PathBuf {
-        self.fast_config_from("mock-oracle.toml", edit)
-    }
-
-    /// A shipped config, made small and fast, with `edit` applied, written to the temp dir.
-    fn fast_config_from(&self, name: &str, edit: impl FnOnce(&mut toml::Table)) -> PathBuf {
-        let root = Path::new(env!("CARGO_MANIFEST_DIR"));
-        let text = std::fs::read_to_string(root.join("config").join(name)).unwrap();
-        let mut t: toml::Table = toml::from_str(&text).unwrap();
-        let scenario = root.join("config").join(t["scenario"].as_str().unwrap());
-        t.insert("scenario".into(), scenario.display().to_string().into());
-        let capture = t["capture"].as_table_mut().unwrap();
-        if let Some(scene) = capture.get("scene").and_then(|v| v.as_str()) {
-            let scene = root.join("config").join(scene);
-            capture.insert("scene".into(), scene.display().to_string().into());
-        }
-        let ipc = t["ipc"].as_table_mut().unwrap();
-        ipc.insert(
-            "root".into(),
-            format!("{}/iox/", self.dir.path().display()).into(),
-        );
-        ipc.insert("prefix".into(), self.prefix.clone().into());
-        t["estimate"]
-            .as_table_mut()
-            .unwrap()
-            .insert("particles".into(), 500.into());
-        t["arm"]
-            .as_table_mut()
-            .unwrap()
-            .insert("move_time_ms".into(), 5.0.into());
-        edit(&mut t);
-        let path = self.dir.path().join("pipeline.toml");
-        std::fs::write(&path, toml::to_string(&t).unwrap()).unwrap();
-        path
-    }
-}
-
-fn aod(args: &[&str]) -> Child {
-    Command::new(AOD)
-        .args(args)
-        .stdout(Stdio::piped())
-        .stderr(Stdio::piped())
-        .spawn()
-        .unwrap()
-}
+/// The hops of the summary's `latency_us`.
+const HOPS: [&str; 6] = [
+    "arm_to_capture",
+    "capture_to_detect",
+    "detect_to_estimate",
+    "estimate_to_plan",
+    "plan_to_arm",
+    "end_to_end",
+];
 
 #[test]
-fn mock_run_reaches_the_s1_target_over_shared_memory() {
+fn a_mock_run_reaches_the_s1_target_and_exits_with_0() {
     let d = Domain::new("reach");
-    let config = d.fast_config(|_| {});
-    let json = d.dir.path().join("summary.json");
-    let child = aod(&[
-        "run",
-        "--config",
-        config.to_str().unwrap(),
-        "--json",
-        json.to_str().unwrap(),
-    ]);
-    let out = wait_with_watchdog(child, Duration::from_secs(120));
-    let stderr = String::from_utf8_lossy(&out.stderr);
-    let stdout = String::from_utf8_lossy(&out.stdout);
-    assert_eq!(
-        out.status.code(),
-        Some(0),
-        "stdout:\n{stdout}\nstderr:\n{stderr}"
-    );
+    let r = d.fast(ORACLE).run(&[]);
+    r.assert_exit(0);
+    assert_eq!(r.json["reached"], true, "{}", r.json);
     assert!(
-        stderr.contains("step   0"),
-        "live progress on stderr:\n{stderr}"
+        r.json["final_confidence"].as_f64().unwrap() >= 0.95,
+        "S1's threshold: {}",
+        r.json
     );
-    assert!(stdout.contains("capture_to_detect"), "{stdout}");
-    let s: serde_json::Value =
-        serde_json::from_str(&std::fs::read_to_string(&json).unwrap()).unwrap();
-    assert_eq!(s["reached"], true, "{s}");
-    let steps = s["steps"].as_u64().unwrap();
-    assert!(steps >= 1);
-    assert_eq!(s["trajectory"].as_array().unwrap().len() as u64, steps);
-    // The first viewpoint is S1's start, e 45°, a 198°.
-    assert_eq!(s["trajectory"][0]["elevation_deg"], 45.0);
-    assert_eq!(s["trajectory"][0]["azimuth_deg"], 198.0);
-    let threshold = 0.95;
-    assert!(s["final_confidence"].as_f64().unwrap() >= threshold, "{s}");
-    assert_eq!(s["detections_applied"], s["detections_produced"], "{s}");
-    assert_eq!(s["detections_produced"].as_u64().unwrap(), steps);
-    for hop in [
-        "arm_to_capture",
-        "capture_to_detect",
-        "detect_to_estimate",
-        "estimate_to_plan",
-        "end_to_end",
-    ] {
-        let l = &s["latency_us"][hop];
-        assert!(l["p50"].as_f64().unwrap() > 0.0, "{hop}: {s}");
-        assert!(l["p99"].as_f64().unwrap() >= l["p50"].as_f64().unwrap());
-        assert!(l["max"].as_f64().unwrap() >= l["p99"].as_f64().unwrap());
-    }
-    assert!(s["deadline_misses"].is_u64());
-    assert!(d.shm_leftovers().is_empty(), "{:?}", d.shm_leftovers());
 }
 
 #[test]
-fn five_stage_processes_run_beside_the_supervisor_and_all_stop() {
-    let d = Domain::new("ps");
-    let config = d.fast_config(|t| {
-        t.insert("max_steps".into(), 3.into());
-        t["arm"]
-            .as_table_mut()
-            .unwrap()
-            .insert("move_time_ms".into(), 400.0.into());
-    });
-    let child = aod(&["run", "-q", "--config", config.to_str().unwrap()]);
-    let sup = child.id();
-    let start = Instant::now();
-    let mut seen = Vec::new();
-    while start.elapsed() < Duration::from_secs(60) {
-        // A child between fork and exec still shows the supervisor's command line.
-        seen = children_of(sup);
-        seen.retain(|(_, cmd)| cmd.contains(" stage "));
-        if seen.len() >= 5 {
-            break;
-        }
-        std::thread::sleep(Duration::from_millis(20));
+fn a_run_reports_each_step_live_on_stderr() {
+    let d = Domain::new("progress");
+    let r = d.fast(ORACLE).steps(2).run(&[]);
+    assert!(r.stderr.contains("step   0"), "{}", r.stderr);
+    assert!(r.stderr.contains("step   1"), "{}", r.stderr);
+}
+
+#[test]
+fn a_run_prints_the_latency_of_every_hop_on_stdout() {
+    let d = Domain::new("table");
+    let r = d.fast(ORACLE).steps(3).run(&[]);
+    for hop in HOPS {
+        assert!(r.stdout.contains(hop), "{hop}:\n{}", r.stdout);
     }
-    let stages: Vec<&str> = seen
+}
+
+#[test]
+fn the_trajectory_has_one_viewpoint_per_step() {
+    let d = Domain::new("traj");
+    let r = d.fast(ORACLE).steps(4).run(&[]);
+    assert_eq!(r.json["steps"], 4, "{}", r.json);
+    assert_eq!(r.json["trajectory"].as_array().unwrap().len(), 4, "{}", r.json);
+}
+
+#[test]
+fn the_first_viewpoint_is_the_scenario_start() {
+    let d = Domain::new("start");
+    let r = d.fast(ORACLE).steps(1).run(&[]);
+    // S1's start: e 45°, a 198°.
+    let first = &r.json["trajectory"][0];
+    assert_eq!(
+        (first["elevation_deg"].as_f64(), first["azimuth_deg"].as_f64()),
+        (Some(45.0), Some(198.0)),
+        "{}",
+        r.json
+    );
+}
+
+#[test]
+fn every_step_produces_one_detection_that_is_applied_once() {
+    let d = Domain::new("once");
+    let r = d.fast(ORACLE).steps(4).run(&[]);
+    assert_eq!(r.json["detections_produced"], 4, "{}", r.json);
+    assert_eq!(r.json["detections_applied"], 4, "{}", r.json);
+}
+
+#[test]
+fn every_hop_reports_ordered_latency_quantiles() {
+    let d = Domain::new("quant");
+    let r = d.fast(ORACLE).steps(3).run(&[]);
+    for hop in HOPS {
+        let l = &r.json["latency_us"][hop];
+        let q = |k: &str| l[k].as_f64().unwrap_or_else(|| panic!("{hop} {k}: {}", r.json));
+        assert!(q("p50") > 0.0, "{hop}: {l}");
+        assert!(q("p99") >= q("p50"), "{hop}: {l}");
+        assert!(q("max") >= q("p99"), "{hop}: {l}");
+    }
+}
+
+#[test]
+fn the_summary_counts_deadline_misses_of_every_stage() {
+    let d = Domain::new("misses");
+    let r = d.fast(ORACLE).steps(2).run(&[]);
+    assert!(r.json["deadline_misses"].is_u64(), "{}", r.json);
+    for s in STAGES {
+        assert!(
+            r.json["deadline_misses_by_stage"][s].is_u64(),
+            "{s}: {}",
+            r.json
+        );
+    }
+}
+
+#[test]
+fn the_supervisor_runs_each_stage_in_its_own_process() {
+    let d = Domain::new("ps");
+    // Slow moves: the stages are still up when the test looks at them.
+    let run = d.fast(ORACLE).steps(3).set("arm.move_time_ms", 400.0).spawn(&[]);
+    let mut names: Vec<String> = run
+        .stages()
         .iter()
         .filter_map(|(_, cmd)| cmd.split(" stage ").nth(1))
         .filter_map(|rest| rest.split_whitespace().next())
+        .map(str::to_string)
         .collect();
-    let pids: Vec<u32> = seen.iter().map(|(p, _)| *p).collect();
-    let out = wait_with_watchdog(child, Duration::from_secs(120));
-    let mut sorted = stages.clone();
-    sorted.sort();
-    assert_eq!(
-        sorted,
-        ["arm", "capture", "detect", "estimate", "plan"],
-        "{seen:?}"
-    );
-    let code = out.status.code();
-    assert!(
-        code == Some(0) || code == Some(2),
-        "{code:?}: {}",
-        String::from_utf8_lossy(&out.stderr)
-    );
-    for p in pids {
-        // Reaped by the supervisor: the process is gone, not reparented.
+    run.wait().assert_exit(2);
+    names.sort();
+    assert_eq!(names, STAGES);
+}
+
+#[test]
+fn the_supervisor_reaps_every_stage_when_the_run_ends() {
+    let d = Domain::new("reap");
+    let run = d.fast(ORACLE).steps(3).set("arm.move_time_ms", 400.0).spawn(&[]);
+    let stages = run.stages();
+    run.wait().assert_exit(2);
+    for (p, cmd) in stages {
+        // Reaped by the supervisor: the process is gone, not a zombie nor reparented.
         assert!(
-            !Path::new(&format!("/proc/{p}")).exists(),
-            "stage {p} left running"
+            !std::path::Path::new(&format!("/proc/{p}")).exists(),
+            "stage {p} ({cmd}) left behind"
         );
     }
-    assert!(d.shm_leftovers().is_empty(), "{:?}", d.shm_leftovers());
 }
 
 #[test]
-fn step_limit_exits_with_2() {
+fn the_step_limit_ends_a_run_short_of_the_target_with_exit_2() {
     let d = Domain::new("limit");
-    // A threshold no noise reaches quickly: the best viewpoint's confidence, with one step.
-    let config = d.fast_config(|t| {
-        t.insert("max_steps".into(), 1.into());
-    });
-    let json = d.dir.path().join("s.json");
-    let out = wait_with_watchdog(
-        aod(&[
-            "run",
-            "-q",
-            "--config",
-            config.to_str().unwrap(),
-            "--json",
-            json.to_str().unwrap(),
-        ]),
-        Duration::from_secs(120),
-    );
-    let s: serde_json::Value =
-        serde_json::from_str(&std::fs::read_to_string(&json).unwrap()).unwrap();
-    // One measurement at S1's start: reached only if its noisy score hit the threshold.
-    let expected = if s["reached"] == true { 0 } else { 2 };
-    assert_eq!(out.status.code(), Some(expected), "{s}");
-    assert_eq!(s["steps"], 1);
-    assert_eq!(s["detections_applied"], s["detections_produced"]);
-    assert!(d.shm_leftovers().is_empty());
+    // Stops at the target as shipped, but one step is too few to reach it.
+    let r = d.fast(ORACLE).set("max_steps", 1).run(&[]);
+    assert_eq!(r.json["reached"], false, "one step reached S1's target: {}", r.json);
+    r.assert_exit(2);
+    assert_eq!(r.json["steps"], 1, "{}", r.json);
 }
 
 #[test]
-fn bad_input_gives_a_clear_error_and_leaves_nothing_running() {
-    let d = Domain::new("bad");
-    // Missing file.
+fn a_missing_config_file_is_named_and_refused() {
+    let d = Domain::new("nofile");
     let missing = d.dir.path().join("nope.toml");
-    let out = wait_with_watchdog(
-        aod(&["run", "--config", missing.to_str().unwrap()]),
-        Duration::from_secs(60),
-    );
-    let e = String::from_utf8_lossy(&out.stderr);
-    assert_eq!(out.status.code(), Some(1), "{e}");
-    assert!(e.contains("nope.toml") && e.contains("cannot read"), "{e}");
-    // Unknown field.
-    let bad = d.fast_config(|t| {
-        t["arm"]
-            .as_table_mut()
-            .unwrap()
-            .insert("speed".into(), 1.into());
-    });
-    let out = wait_with_watchdog(
-        aod(&["run", "--config", bad.to_str().unwrap()]),
-        Duration::from_secs(60),
-    );
-    let e = String::from_utf8_lossy(&out.stderr);
-    assert_eq!(out.status.code(), Some(1), "{e}");
-    assert!(e.contains("pipeline.toml") && e.contains("speed"), "{e}");
-    assert!(!e.contains("panicked"), "{e}");
-    // Invalid value: the error names the field.
-    let bad = d.fast_config(|t| {
-        t["ipc"]
-            .as_table_mut()
-            .unwrap()
-            .insert("prefix".into(), "no spaces".into());
-    });
-    let out = wait_with_watchdog(
-        aod(&["run", "--config", bad.to_str().unwrap()]),
-        Duration::from_secs(60),
-    );
-    let e = String::from_utf8_lossy(&out.stderr);
-    assert_eq!(out.status.code(), Some(1), "{e}");
-    assert!(e.contains("`ipc.prefix`"), "{e}");
-    // A bad scenario reference names the config's field and the scenario file.
-    let bad = d.fast_config(|t| {
-        t.insert("scenario".into(), "/nonexistent/s9.toml".into());
-    });
-    let out = wait_with_watchdog(
-        aod(&["run", "--config", bad.to_str().unwrap()]),
-        Duration::from_secs(60),
-    );
-    let e = String::from_utf8_lossy(&out.stderr);
-    assert_eq!(out.status.code(), Some(1), "{e}");
-    assert!(e.contains("`scenario`") && e.contains("s9.toml"), "{e}");
-    // Unknown stage name.
-    let good = d.fast_config(|_| {});
-    let out = wait_with_watchdog(
-        aod(&["stage", "bogus", "--config", good.to_str().unwrap()]),
-        Duration::from_secs(60),
-    );
-    let e = String::from_utf8_lossy(&out.stderr);
-    assert_eq!(out.status.code(), Some(1), "{e}");
-    assert!(e.contains("unknown stage \"bogus\""), "{e}");
-    // Nothing of any of it is running, nothing is in /dev/shm.
-    assert!(processes_mentioning(d.dir.path().to_str().unwrap()).is_empty());
-    assert!(d.shm_leftovers().is_empty(), "{:?}", d.shm_leftovers());
+    d.run(&missing, &[])
+        .assert_refused(&["nope.toml", "cannot read"]);
 }
 
 #[test]
-fn a_stage_refuses_a_foreign_schema_version_and_goes_on() {
+fn an_unknown_config_field_is_named_and_refused() {
+    let d = Domain::new("field");
+    d.fast(ORACLE)
+        .set("arm.speed", 1)
+        .run(&[])
+        .assert_refused(&["pipeline.toml", "speed"]);
+}
+
+#[test]
+fn an_invalid_config_value_is_refused_naming_its_field() {
+    let d = Domain::new("value");
+    d.fast(ORACLE)
+        .set("ipc.prefix", "no spaces")
+        .run(&[])
+        .assert_refused(&["`ipc.prefix`"]);
+}
+
+#[test]
+fn a_missing_scenario_is_refused_naming_the_field_and_the_file() {
+    let d = Domain::new("scen");
+    d.fast(ORACLE)
+        .set("scenario", "/nonexistent/s9.toml")
+        .run(&[])
+        .assert_refused(&["`scenario`", "s9.toml"]);
+}
+
+#[test]
+fn an_unknown_stage_name_is_refused() {
+    let d = Domain::new("bogus");
+    let config = d.fast(ORACLE).write();
+    aod(&["stage", "bogus", "--config", config.to_str().unwrap()])
+        .assert_refused(&["unknown stage \"bogus\""]);
+}
+
+/// What a lone detect stage made of frames of the given schema versions, sent in order with
+/// sequence numbers 1, 2, ...: its detections, the count of refused inputs its heartbeats
+/// reported, and its stderr.
+fn feed_detect_stage(schemas: &[u32]) -> (Vec<DetectionMsg>, u64, String) {
     let d = Domain::new("schema");
-    let path = d.fast_config(|t| {
-        let c = t["capture"].as_table_mut().unwrap();
-        c.insert("width".into(), 64.into());
-        c.insert("height".into(), 48.into());
-    });
+    let path = d
+        .fast(ORACLE)
+        .set("capture.width", 64)
+        .set("capture.height", 48)
+        .write();
     let config = PipelineConfig::load(&path).unwrap();
     let g = config.frame_geometry().unwrap();
-    let stage = Command::new(AOD)
-        .args(["stage", "detect", "--config", path.to_str().unwrap()])
-        .stderr(Stdio::piped())
-        .spawn()
-        .unwrap();
+    let stage = d.stage("detect", &path);
     let mut ipc = Ipc::new(&config.file.ipc, "test-feeder").unwrap();
     let mut waiter = ipc.waiter().unwrap();
     let mut detections = ipc
-        .receiver::<aod_pipeline::msg::DetectionMsg>(Service::Detection, &mut waiter)
+        .receiver::<DetectionMsg>(Service::Detection, &mut waiter)
         .unwrap();
     let mut beats = ipc
-        .receiver::<aod_pipeline::msg::HeartbeatMsg>(Service::Heartbeat, &mut waiter)
+        .receiver::<HeartbeatMsg>(Service::Heartbeat, &mut waiter)
         .unwrap();
     let mut frames = ipc
         .slice_sender::<FrameHeader, u8>(Service::Frame, g.len())
@@ -301,43 +224,43 @@ fn a_stage_refuses_a_foreign_schema_version_and_goes_on() {
     // Wait until the detect stage is up (its first heartbeat).
     let start = Instant::now();
     let mut up = false;
-    while !up && start.elapsed() < Duration::from_secs(60) {
+    while !up {
+        assert!(start.elapsed() < Duration::from_secs(60), "detect stage never came up");
         let _ = waiter.wait(Duration::from_millis(100)).unwrap();
         while let Some(b) = beats.try_recv().unwrap() {
             up |= b.header.stage == StageId::Detect.index() as u32;
         }
     }
-    assert!(up, "detect stage never came up");
-    let h = config.scenario.hemisphere;
-    let p = h.position(config.scenario.start);
-    let send =
-        |frames: &mut aod_pipeline::ipc::IpcSliceTx<FrameHeader, u8>, seq: u64, schema: u32| {
-            frames
-                .send_with(g.len(), |fh, _buf| {
-                    let mut header = Header::next(None, StageId::Capture, seq, seq);
-                    header.schema = schema;
-                    *fh = FrameHeader {
-                        header,
-                        width: g.width,
-                        height: g.height,
-                        pixel_format: aod_stages::stage::capture::PIXEL_FORMAT_RGB8_Z16,
-                        stride: g.rgb_stride() as u32,
-                        depth_offset: g.rgb_len() as u64,
-                        depth_scale: g.depth_scale,
-                        intrinsics: [1.0; 4],
-                        pose: [p.x, p.y, p.z, 0.0, 0.0, 0.0],
-                    };
-                    Ok::<(), ()>(())
-                })
-                .unwrap()
-                .unwrap();
-        };
-    send(&mut frames, 1, SCHEMA_VERSION + 41);
-    send(&mut frames, 2, SCHEMA_VERSION);
-    let mut got = Vec::new();
-    let mut refused = 0;
+    let p = config.scenario.hemisphere.position(config.scenario.start);
+    let send = |frames: &mut IpcSliceTx<FrameHeader, u8>, seq: u64, schema: u32| {
+        frames
+            .send_with(g.len(), |fh, _buf| {
+                let mut header = Header::next(None, StageId::Capture, seq, seq);
+                header.schema = schema;
+                *fh = FrameHeader {
+                    header,
+                    width: g.width,
+                    height: g.height,
+                    pixel_format: aod_stages::stage::capture::PIXEL_FORMAT_RGB8_Z16,
+                    stride: g.rgb_stride() as u32,
+                    depth_offset: g.rgb_len() as u64,
+                    depth_scale: g.depth_scale,
+                    intrinsics: [1.0; 4],
+                    pose: [p.x, p.y, p.z, 0.0, 0.0, 0.0],
+                };
+                Ok::<(), ()>(())
+            })
+            .unwrap()
+            .unwrap();
+    };
+    for (seq, schema) in (1..).zip(schemas) {
+        send(&mut frames, seq, *schema);
+    }
+    let good = schemas.iter().filter(|s| **s == SCHEMA_VERSION).count();
+    let foreign = (schemas.len() - good) as u64;
+    let (mut got, mut refused) = (Vec::new(), 0);
     let start = Instant::now();
-    while (got.is_empty() || refused == 0) && start.elapsed() < Duration::from_secs(60) {
+    while (got.len() < good || refused < foreign) && start.elapsed() < Duration::from_secs(60) {
         if waiter.wait(Duration::from_millis(100)).unwrap() == Wake::Stop {
             break;
         }
@@ -348,210 +271,137 @@ fn a_stage_refuses_a_foreign_schema_version_and_goes_on() {
             refused = refused.max(b.refused);
         }
     }
-    nix::sys::signal::kill(
-        nix::unistd::Pid::from_raw(stage.id() as i32),
-        nix::sys::signal::Signal::SIGTERM,
-    )
-    .unwrap();
-    let out = wait_with_watchdog(stage, Duration::from_secs(30));
-    let e = String::from_utf8_lossy(&out.stderr);
-    assert_eq!(
-        got.len(),
-        1,
-        "only the frame of our schema is detected: {got:?}\n{e}"
-    );
-    assert_eq!(got[0].frame_seq, 2);
-    assert_eq!(refused, 1, "{e}");
-    assert!(e.contains("schema version 42 refused"), "{e}");
-    assert_eq!(out.status.code(), Some(0), "clean stop on SIGTERM: {e}");
-    drop((frames, detections, beats, waiter));
-    drop(ipc);
+    let stderr = stage.stop().stderr;
+    drop((frames, detections, beats, waiter, ipc));
     aod_pipeline::ipc::remove_domain_leftovers(&config.file.ipc).unwrap();
-    assert!(d.shm_leftovers().is_empty(), "{:?}", d.shm_leftovers());
-}
-
-/// Waits (bounded) until `sup` has `n` children; returns them.
-fn wait_for_children(sup: u32, n: usize) -> Vec<(u32, String)> {
-    let start = Instant::now();
-    loop {
-        let mut c = children_of(sup);
-        c.retain(|(_, cmd)| cmd.contains(" stage "));
-        if c.len() >= n || start.elapsed() > Duration::from_secs(60) {
-            return c;
-        }
-        std::thread::sleep(Duration::from_millis(20));
-    }
-}
-
-fn stage_pid(children: &[(u32, String)], stage: &str) -> u32 {
-    children
-        .iter()
-        .find(|(_, cmd)| cmd.contains(&format!(" stage {stage} ")))
-        .map(|(p, _)| *p)
-        .unwrap_or_else(|| panic!("no {stage} stage in {children:?}"))
-}
-
-fn gone(pid: u32) -> bool {
-    match std::fs::read_to_string(format!("/proc/{pid}/stat")) {
-        Err(_) => true,
-        Ok(s) => s
-            .rsplit_once(')')
-            .is_some_and(|(_, rest)| rest.trim_start().starts_with('Z')),
-    }
+    (got, refused, stderr)
 }
 
 #[test]
-fn a_killed_stage_is_restarted_on_failure_and_the_run_completes() {
-    let d = Domain::new("restart");
-    let config = d.fast_config(|t| {
-        t.insert("max_steps".into(), 30.into());
-        t.insert("stop_at_target".into(), false.into());
-        t["arm"]
-            .as_table_mut()
-            .unwrap()
-            .insert("move_time_ms".into(), 40.0.into());
-        t["supervisor"]
-            .as_table_mut()
-            .unwrap()
-            .insert("backoff_ms".into(), 50.into());
-    });
-    let json = d.dir.path().join("s.json");
-    let child = aod(&[
-        "run",
-        "-q",
-        "--config",
-        config.to_str().unwrap(),
-        "--json",
-        json.to_str().unwrap(),
-    ]);
-    let sup = child.id();
-    let children = wait_for_children(sup, 5);
+fn a_stage_drops_an_input_of_a_foreign_schema_and_handles_the_next() {
+    let (got, _, stderr) = feed_detect_stage(&[SCHEMA_VERSION + 41, SCHEMA_VERSION]);
+    let seqs: Vec<u64> = got.iter().map(|d| d.frame_seq).collect();
+    assert_eq!(seqs, [2], "only the frame of our schema is detected\n{stderr}");
+}
+
+#[test]
+fn a_stage_counts_inputs_of_a_foreign_schema_as_refused() {
+    let (_, refused, stderr) = feed_detect_stage(&[SCHEMA_VERSION + 41, SCHEMA_VERSION]);
+    assert_eq!(refused, 1, "{stderr}");
+}
+
+#[test]
+fn a_stage_logs_the_version_of_a_refused_schema() {
+    let (_, _, stderr) = feed_detect_stage(&[SCHEMA_VERSION + 41, SCHEMA_VERSION]);
+    assert!(stderr.contains("schema version 42 refused"), "{stderr}");
+}
+
+/// A 30-step run in `d` whose estimate, capture and detect stages are SIGKILLed one after the
+/// other. The estimator goes first: its state is rebuilt from the detection service's history,
+/// kept by the detect stage's publisher.
+fn run_killing_three_stages(d: &Domain) -> Run {
+    let run = d
+        .fast(ORACLE)
+        .steps(30)
+        .set("arm.move_time_ms", 40.0)
+        .set("supervisor.backoff_ms", 50)
+        .spawn(&[]);
     for victim in ["estimate", "capture", "detect"] {
-        // Let the loop run a little (no timing is asserted), then kill a stage. The
-        // estimator's state is rebuilt from the detection service's history on restart
-        // (kept by the detect stage's publisher: so the estimator goes first here).
+        // Let the loop run a little (no timing is asserted), then kill a stage.
         std::thread::sleep(Duration::from_millis(300));
-        let children = wait_for_children(sup, 5);
-        let pid = stage_pid(&children, victim);
-        nix::sys::signal::kill(
-            nix::unistd::Pid::from_raw(pid as i32),
-            nix::sys::signal::Signal::SIGKILL,
-        )
-        .unwrap();
+        run.kill_stage(victim);
     }
-    let out = wait_with_watchdog(child, Duration::from_secs(120));
-    let e = String::from_utf8_lossy(&out.stderr);
-    let s: serde_json::Value =
-        serde_json::from_str(&std::fs::read_to_string(&json).unwrap()).unwrap();
-    assert_eq!(out.status.code(), Some(2), "{s}\n{e}");
-    assert_eq!(s["restarts"], 3, "{s}");
-    assert!(e.contains("restarting"), "{e}");
-    assert_eq!(s["steps"], 30, "{s}");
-    assert_eq!(s["detections_applied"], s["detections_produced"], "{s}");
-    assert_eq!(children.len(), 5);
-    assert!(d.shm_leftovers().is_empty(), "{:?}", d.shm_leftovers());
+    run.wait()
 }
 
 #[test]
-fn after_sigkill_of_everything_the_next_run_cleans_up_and_works() {
+fn killed_stages_are_restarted() {
+    let d = Domain::new("restart");
+    let r = run_killing_three_stages(&d);
+    assert_eq!(r.json["restarts"], 3, "{}", r.json);
+    assert!(r.stderr.contains("restarting"), "{}", r.stderr);
+}
+
+#[test]
+fn a_run_whose_stages_are_killed_completes_its_steps() {
+    let d = Domain::new("complete");
+    let r = run_killing_three_stages(&d);
+    r.assert_exit(2);
+    assert_eq!(r.json["steps"], 30, "{}", r.json);
+}
+
+#[test]
+fn killed_stages_lose_and_repeat_no_detection() {
+    let d = Domain::new("exactly");
+    let r = run_killing_three_stages(&d);
+    assert_eq!(
+        r.json["detections_applied"], r.json["detections_produced"],
+        "{}",
+        r.json
+    );
+}
+
+#[test]
+fn after_a_sigkill_of_everything_the_next_run_cleans_up_and_works() {
     let d = Domain::new("kill9");
-    let long = d.fast_config(|t| {
-        t.insert("max_steps".into(), 100000.into());
-        t.insert("stop_at_target".into(), false.into());
-        t["arm"]
-            .as_table_mut()
-            .unwrap()
-            .insert("move_time_ms".into(), 20.0.into());
-    });
-    let mut child = aod(&["run", "-q", "--config", long.to_str().unwrap()]);
-    let sup = child.id();
-    let children = wait_for_children(sup, 5);
-    assert_eq!(children.len(), 5, "{children:?}");
+    let long = d.fast(ORACLE).steps(100_000).set("arm.move_time_ms", 20.0);
+    let run = long.spawn(&[]);
     std::thread::sleep(Duration::from_millis(300));
-    let kill = |pid: u32| {
-        let _ = nix::sys::signal::kill(
-            nix::unistd::Pid::from_raw(pid as i32),
-            nix::sys::signal::Signal::SIGKILL,
-        );
-    };
-    kill(sup);
-    for (p, _) in &children {
-        kill(*p);
-    }
-    child.wait().unwrap();
-    let start = Instant::now();
-    while !children.iter().all(|(p, _)| gone(*p)) {
-        assert!(
-            start.elapsed() < Duration::from_secs(30),
-            "stages survived SIGKILL"
-        );
-        std::thread::sleep(Duration::from_millis(20));
-    }
+    run.kill_all();
     assert!(
         !d.shm_leftovers().is_empty(),
-        "a SIGKILLed run leaves its shared memory behind"
+        "not a test of the clean-up: the SIGKILLed run left no shared memory behind"
     );
-    // The same domain again: the start removes the dead nodes' leftovers, the run works,
-    // and afterwards nothing is left.
-    let again = d.fast_config(|_| {});
-    let out = wait_with_watchdog(
-        aod(&["run", "-q", "--config", again.to_str().unwrap()]),
-        Duration::from_secs(120),
+    // The same domain again: the start removes the dead nodes' leftovers, the run works, and
+    // afterwards nothing is left (checked by `run`).
+    d.fast(ORACLE).steps(3).run(&[]).assert_exit(2);
+}
+
+/// A long run in `d` that gets `sig` once its stages are up: what it left, and its stages.
+fn interrupt(d: &Domain, sig: Signal) -> (Run, Vec<u32>) {
+    let run = d
+        .fast(ORACLE)
+        .steps(100_000)
+        .set("arm.move_time_ms", 20.0)
+        .spawn(&[]);
+    let stages: Vec<u32> = run.stages().iter().map(|(p, _)| *p).collect();
+    std::thread::sleep(Duration::from_millis(300));
+    run.signal(sig);
+    (run.wait(), stages)
+}
+
+fn assert_stopped_without_sigkill(r: &Run, stages: &[u32]) {
+    assert!(
+        !r.stderr.contains("SIGKILL"),
+        "every stage stopped on SIGTERM: {}",
+        r.stderr
     );
-    assert_eq!(
-        out.status.code(),
-        Some(0),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
-    assert!(d.shm_leftovers().is_empty(), "{:?}", d.shm_leftovers());
+    for p in stages {
+        assert!(gone(*p), "stage {p} still running");
+    }
 }
 
 #[test]
-fn sigterm_to_the_supervisor_stops_every_stage_cleanly() {
-    for (name, signal) in [
-        ("term", nix::sys::signal::Signal::SIGTERM),
-        ("int", nix::sys::signal::Signal::SIGINT),
-    ] {
-        let d = Domain::new(name);
-        let long = d.fast_config(|t| {
-            t.insert("max_steps".into(), 100000.into());
-            t.insert("stop_at_target".into(), false.into());
-            t["arm"]
-                .as_table_mut()
-                .unwrap()
-                .insert("move_time_ms".into(), 20.0.into());
-        });
-        let json = d.dir.path().join("s.json");
-        let child = aod(&[
-            "run",
-            "-q",
-            "--config",
-            long.to_str().unwrap(),
-            "--json",
-            json.to_str().unwrap(),
-        ]);
-        let sup = child.id();
-        let children = wait_for_children(sup, 5);
-        assert_eq!(children.len(), 5, "{children:?}");
-        std::thread::sleep(Duration::from_millis(300));
-        nix::sys::signal::kill(nix::unistd::Pid::from_raw(sup as i32), signal).unwrap();
-        let out = wait_with_watchdog(child, Duration::from_secs(60));
-        let e = String::from_utf8_lossy(&out.stderr);
-        assert_eq!(out.status.code(), Some(1), "{e}");
-        assert!(e.contains("interrupted"), "{e}");
-        assert!(
-            !e.contains("SIGKILL"),
-            "every stage stopped on SIGTERM: {e}"
-        );
-        for (p, _) in &children {
-            assert!(gone(*p), "stage {p} still running");
-        }
-        let s: serde_json::Value =
-            serde_json::from_str(&std::fs::read_to_string(&json).unwrap()).unwrap();
-        assert_eq!(s["reached"], false);
-        assert!(d.shm_leftovers().is_empty(), "{:?}", d.shm_leftovers());
-    }
+fn sigterm_to_the_supervisor_stops_every_stage_without_a_sigkill() {
+    let d = Domain::new("term");
+    let (r, stages) = interrupt(&d, Signal::SIGTERM);
+    assert_stopped_without_sigkill(&r, &stages);
+}
+
+#[test]
+fn sigint_to_the_supervisor_stops_every_stage_without_a_sigkill() {
+    let d = Domain::new("int");
+    let (r, stages) = interrupt(&d, Signal::SIGINT);
+    assert_stopped_without_sigkill(&r, &stages);
+}
+
+#[test]
+fn an_interrupted_run_exits_with_1_and_reports_it() {
+    let d = Domain::new("intr");
+    let (r, _) = interrupt(&d, Signal::SIGTERM);
+    r.assert_exit(1);
+    assert!(r.stderr.contains("interrupted"), "{}", r.stderr);
+    assert_eq!(r.json["reached"], false, "{}", r.json);
 }
 
 /// CPU time (user + system) of a process, in clock ticks.
@@ -566,75 +416,50 @@ fn cpu_ticks(pid: u32) -> u64 {
 #[test]
 fn an_idle_stage_sleeps_in_its_waitset() {
     let d = Domain::new("idle");
-    let config = d.fast_config(|_| {});
-    let stage = Command::new(AOD)
-        .args(["stage", "plan", "--config", config.to_str().unwrap()])
-        .stderr(Stdio::piped())
-        .spawn()
-        .unwrap();
-    let pid = stage.id();
+    let stage = d.stage("plan", &d.fast(ORACLE).write());
     // Past start-up, then over a while with no input: a busy-polling loop would burn a
     // whole CPU (about 100 ticks a second); a stage asleep in its WaitSet only heartbeats.
     std::thread::sleep(Duration::from_millis(1000));
-    let before = cpu_ticks(pid);
+    let before = cpu_ticks(stage.pid());
     std::thread::sleep(Duration::from_millis(2000));
-    let used = cpu_ticks(pid) - before;
-    nix::sys::signal::kill(
-        nix::unistd::Pid::from_raw(pid as i32),
-        nix::sys::signal::Signal::SIGTERM,
-    )
-    .unwrap();
-    let out = wait_with_watchdog(stage, Duration::from_secs(30));
-    assert_eq!(
-        out.status.code(),
-        Some(0),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
+    let used = cpu_ticks(stage.pid()) - before;
+    stage.stop();
     assert!(used <= 10, "an idle stage used {used} ticks of CPU");
-    // The last node of its domain, the stage removed everything on its way out.
+}
+
+#[test]
+fn a_lone_stage_exits_with_0_on_sigterm() {
+    let d = Domain::new("lone");
+    let stage = d.stage("plan", &d.fast(ORACLE).write());
+    std::thread::sleep(Duration::from_millis(500));
+    stage.stop().assert_exit(0);
+}
+
+#[test]
+fn the_last_stage_of_a_domain_removes_its_shared_memory_on_the_way_out() {
+    let d = Domain::new("last");
+    let stage = d.stage("plan", &d.fast(ORACLE).write());
+    std::thread::sleep(Duration::from_millis(500));
+    stage.stop();
     assert!(d.shm_leftovers().is_empty(), "{:?}", d.shm_leftovers());
 }
 
 #[test]
-fn the_render_and_ur_mock_cells_run_end_to_end() {
-    for (name, file) in [("render", "mock-render.toml"), ("urmock", "mock-ur.toml")] {
-        let d = Domain::new(name);
-        let config = d.fast_config_from(file, |t| {
-            t.insert("max_steps".into(), 8.into());
-            let c = t["capture"].as_table_mut().unwrap();
-            c.insert("width".into(), 160.into());
-            c.insert("height".into(), 120.into());
-        });
-        let json = d.dir.path().join("s.json");
-        let out = wait_with_watchdog(
-            aod(&[
-                "run",
-                "-q",
-                "--config",
-                config.to_str().unwrap(),
-                "--json",
-                json.to_str().unwrap(),
-            ]),
-            Duration::from_secs(180),
-        );
-        let e = String::from_utf8_lossy(&out.stderr);
-        let s: serde_json::Value =
-            serde_json::from_str(&std::fs::read_to_string(&json).unwrap()).unwrap();
-        let expected = if s["reached"] == true { 0 } else { 2 };
-        assert_eq!(out.status.code(), Some(expected), "{file}: {s}\n{e}");
-        assert!(s["steps"].as_u64().unwrap() >= 1, "{file}: {s}");
-        assert_eq!(
-            s["detections_applied"], s["detections_produced"],
-            "{file}: {s}"
-        );
-        assert_eq!(s["trajectory"][0]["azimuth_deg"], 198.0, "{file}: {s}");
-        assert!(
-            d.shm_leftovers().is_empty(),
-            "{file}: {:?}",
-            d.shm_leftovers()
-        );
-    }
+fn the_render_cell_runs_end_to_end() {
+    let d = Domain::new("render");
+    let r = d.fast("mock-render.toml").steps(8).run(&[]);
+    r.assert_exit(2);
+    r.assert_invariants();
+    assert_eq!(r.json["steps"], 8, "{}", r.json);
+}
+
+#[test]
+fn the_mock_ur_cell_runs_end_to_end() {
+    let d = Domain::new("urmock");
+    let r = d.fast("mock-ur.toml").steps(8).run(&[]);
+    r.assert_exit(2);
+    r.assert_invariants();
+    assert_eq!(r.json["steps"], 8, "{}", r.json);
 }
 
 #[test]
@@ -644,93 +469,51 @@ fn a_restarted_estimator_resumes_exactly_where_it_was() {
     // state bit for bit, so the planner makes the same decisions and the trajectory is equal.
     let run = |name: &str, kill: bool| {
         let d = Domain::new(name);
-        let config = d.fast_config(|t| {
-            t.insert("max_steps".into(), 24.into());
-            t.insert("stop_at_target".into(), false.into());
-            t["arm"]
-                .as_table_mut()
-                .unwrap()
-                .insert("move_time_ms".into(), 40.0.into());
-            t["supervisor"]
-                .as_table_mut()
-                .unwrap()
-                .insert("backoff_ms".into(), 50.into());
-        });
-        let json = d.dir.path().join("s.json");
-        let child = aod(&[
-            "run",
-            "-q",
-            "--config",
-            config.to_str().unwrap(),
-            "--json",
-            json.to_str().unwrap(),
-        ]);
+        let run = d
+            .fast(ORACLE)
+            .steps(24)
+            .set("arm.move_time_ms", 40.0)
+            .set("supervisor.backoff_ms", 50)
+            .spawn(&[]);
         if kill {
-            let sup = child.id();
             std::thread::sleep(Duration::from_millis(500));
-            let pid = stage_pid(&wait_for_children(sup, 5), "estimate");
-            nix::sys::signal::kill(
-                nix::unistd::Pid::from_raw(pid as i32),
-                nix::sys::signal::Signal::SIGKILL,
-            )
-            .unwrap();
+            run.kill_stage("estimate");
         }
-        let out = wait_with_watchdog(child, Duration::from_secs(120));
-        let s: serde_json::Value =
-            serde_json::from_str(&std::fs::read_to_string(&json).unwrap()).unwrap();
-        assert_eq!(
-            out.status.code(),
-            Some(2),
-            "{s}\n{}",
-            String::from_utf8_lossy(&out.stderr)
-        );
-        assert!(d.shm_leftovers().is_empty(), "{:?}", d.shm_leftovers());
-        s
+        let r = run.wait();
+        r.assert_exit(2);
+        r.json
     };
     let clean = run("clean", false);
     let killed = run("resumed", true);
-    assert_eq!(clean["restarts"], 0);
-    assert_eq!(killed["restarts"], 1, "{killed}");
-    assert_eq!(killed["detections_applied"], killed["detections_produced"]);
-    assert_eq!(killed["trajectory"], clean["trajectory"]);
-    assert_eq!(killed["final_confidence"], clean["final_confidence"]);
-    assert_eq!(killed["estimated_best"], clean["estimated_best"]);
+    assert_eq!(clean["restarts"], 0, "{clean}");
+    assert_eq!(killed["restarts"], 1, "not a test of a restart: {killed}");
+    let outcome = |s: &serde_json::Value| {
+        (
+            s["trajectory"].clone(),
+            s["final_confidence"].clone(),
+            s["estimated_best"].clone(),
+        )
+    };
+    assert_eq!(outcome(&killed), outcome(&clean));
 }
 
 /// The default cell, config/mock.toml as shipped (rendered 1280x720 frames through the trained
 /// ONNX model, 10 000 particles, DCEE), closes the loop on pixels: the run ends because the
-/// detector itself reported a confidence at or above the threshold. Needs `ORT_DYLIB_PATH`
-/// (scripts/test.sh sets it).
+/// detector itself reported a confidence at or above the threshold.
 #[test]
 fn the_default_cell_reaches_the_threshold_on_pixels_through_the_onnx_model() {
     let d = Domain::new("pixels");
-    let root = Path::new(env!("CARGO_MANIFEST_DIR"));
-    let config = d.fast_config_from("mock.toml", |t| {
-        // Undo the fast-test shrinking: this test is about the shipped cell.
-        let e = t["estimate"].as_table_mut().unwrap();
-        e.insert("particles".into(), 10_000.into());
-        let det = t["detect"]["detector"].as_table_mut().unwrap();
-        let model = root.join("config").join(det["model"].as_str().unwrap());
-        det.insert("model".into(), model.display().to_string().into());
-    });
-    let json = d.dir.path().join("s.json");
-    let out = wait_with_watchdog(
-        aod(&[
-            "run",
-            "-q",
-            "--config",
-            config.to_str().unwrap(),
-            "--json",
-            json.to_str().unwrap(),
-        ]),
-        Duration::from_secs(400),
+    let r = d
+        .shipped("mock.toml")
+        .set("detect.detector.runtime", onnx_runtime().display().to_string())
+        // The mock arm's motion time is wall time only: it changes no figure of the run.
+        .set("arm.move_time_ms", 5.0)
+        .run(&[]);
+    r.assert_exit(0);
+    assert_eq!(r.json["reached"], true, "{}", r.json);
+    assert!(
+        r.json["final_confidence"].as_f64().unwrap() >= 0.88,
+        "{}",
+        r.json
     );
-    let e = String::from_utf8_lossy(&out.stderr);
-    let s: serde_json::Value =
-        serde_json::from_str(&std::fs::read_to_string(&json).unwrap()).unwrap();
-    assert_eq!(out.status.code(), Some(0), "{s}\n{e}");
-    assert_eq!(s["reached"], true, "{s}");
-    assert!(s["final_confidence"].as_f64().unwrap() >= 0.88, "{s}");
-    assert_eq!(s["detections_applied"], s["detections_produced"], "{s}");
-    assert!(d.shm_leftovers().is_empty(), "{:?}", d.shm_leftovers());
 }

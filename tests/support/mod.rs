@@ -1,27 +1,66 @@
-//! What the end-to-end tests share: an isolated iceoryx2 domain per test, a fast config, `aod
-//! run` under a watchdog, the child processes of a pid, and the checks that nothing of a run stays
-//! behind.
+//! What the end-to-end tests share, so that each test reads set up → act → assert:
+//!
+//! - [`Domain`]: a test's own iceoryx2 domain (a temp dir and a unique prefix), removed with it;
+//! - [`CellConfig`]: a shipped config moved into a domain ([`Domain::shipped`]) and made small
+//!   and fast ([`Domain::fast`]), with the test's edits;
+//! - [`Running`]: `aod run --json` as a real process under a watchdog, its stage processes, and
+//!   [`Run`], what it left, after the checks that no process and no shared memory of it stays;
+//! - [`StageProcess`]: `aod stage NAME` on its own; [`aod`]: any other `aod` command;
+//! - [`onnx_runtime`]: the ONNX Runtime library scripts/setup.sh installs.
+//!
+//! ```ignore
+//! let d = Domain::new("crash");
+//! let r = d.fast("mock-oracle.toml").steps(12).run_with_faults(&["crash:estimate@step=5"]);
+//! r.assert_exit(2);
+//! assert_eq!(r.restarts_of("estimate"), 1, "{}", r.json);
+//! ```
 
 #![allow(clippy::unwrap_used, clippy::expect_used, clippy::panic, dead_code)]
 
+use nix::sys::signal::Signal;
+use std::io::Read;
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Output, Stdio};
+use std::sync::mpsc;
 use std::time::{Duration, Instant};
 
+/// The `aod` binary under test.
 pub const AOD: &str = env!("CARGO_BIN_EXE_aod");
 
-/// A test's own domain: a temp dir (config + iceoryx2 root) and a unique prefix.
+/// How long one `aod` command of a test may take before its watchdog kills it (a watchdog, not
+/// a timing assertion).
+pub const WATCHDOG: Duration = Duration::from_secs(240);
+
+/// How long a test waits for a state of the processes it drives (stages up, stages gone).
+const WAIT: Duration = Duration::from_secs(60);
+
+/// The five stages, as the CLI names them.
+pub const STAGES: [&str; 5] = ["arm", "capture", "detect", "estimate", "plan"];
+
+/// The repository root.
+pub fn root() -> &'static Path {
+    Path::new(env!("CARGO_MANIFEST_DIR"))
+}
+
+/// The ONNX Runtime library: `ORT_DYLIB_PATH`, else the cache scripts/setup.sh fills. A test
+/// that needs it fails here, naming what is missing, when neither is there.
+pub fn onnx_runtime() -> PathBuf {
+    let p = std::env::var_os("ORT_DYLIB_PATH")
+        .map(PathBuf::from)
+        .unwrap_or_else(|| root().join(".cache/onnxruntime/libonnxruntime.so"));
+    assert!(
+        p.is_file(),
+        "ONNX Runtime library {} missing: run scripts/setup.sh (it prints the path to set as \
+         ORT_DYLIB_PATH)",
+        p.display()
+    );
+    p
+}
+
+/// A test's own domain: a temp dir (configs, summaries, iceoryx2 root) and a unique prefix.
 pub struct Domain {
     pub dir: tempfile::TempDir,
     pub prefix: String,
-}
-
-/// What a finished `aod run` left.
-pub struct Run {
-    pub code: Option<i32>,
-    pub stdout: String,
-    pub stderr: String,
-    pub json: serde_json::Value,
 }
 
 impl Domain {
@@ -32,58 +71,51 @@ impl Domain {
         }
     }
 
-    /// `config/<name>`, made small and fast (few particles, small frames, short moves, quick
-    /// heartbeats and restarts), `stop_at_target = false` (a fixed number of steps), then
-    /// `edit` applied; written to the temp dir.
-    pub fn config_from(
-        &self,
-        name: &str,
-        steps: u64,
-        edit: impl FnOnce(&mut toml::Table),
-    ) -> PathBuf {
-        let root = Path::new(env!("CARGO_MANIFEST_DIR"));
-        let text = std::fs::read_to_string(root.join("config").join(name)).unwrap();
-        let mut t: toml::Table = toml::from_str(&text).unwrap();
-        let scenario = root.join("config").join(t["scenario"].as_str().unwrap());
-        t.insert("scenario".into(), scenario.display().to_string().into());
-        t.insert("max_steps".into(), (steps as i64).into());
-        t.insert("stop_at_target".into(), false.into());
-        let ipc = t["ipc"].as_table_mut().unwrap();
-        ipc.insert(
-            "root".into(),
-            format!("{}/iox/", self.dir.path().display()).into(),
-        );
-        ipc.insert("prefix".into(), self.prefix.clone().into());
-        ipc.insert("heartbeat_ms".into(), 50.into());
-        let cap = t["capture"].as_table_mut().unwrap();
-        cap.insert("width".into(), 160.into());
-        cap.insert("height".into(), 120.into());
-        t["estimate"]
-            .as_table_mut()
-            .unwrap()
-            .insert("particles".into(), 300.into());
-        t["arm"]
-            .as_table_mut()
-            .unwrap()
-            .insert("move_time_ms".into(), 5.0.into());
-        let sup = t
-            .entry("supervisor")
-            .or_insert(toml::Value::Table(Default::default()))
-            .as_table_mut()
-            .unwrap();
-        sup.insert("backoff_ms".into(), 20.into());
-        sup.insert("heartbeat_timeout_ms".into(), 3000.into());
-        sup.insert("stop_timeout_ms".into(), 3000.into());
-        edit(&mut t);
-        let path = self.dir.path().join("pipeline.toml");
-        std::fs::write(&path, toml::to_string(&t).unwrap()).unwrap();
-        path
+    /// The domain's iceoryx2 root.
+    pub fn ipc_root(&self) -> String {
+        format!("{}/iox/", self.dir.path().display())
     }
 
-    pub fn config(&self, steps: u64, edit: impl FnOnce(&mut toml::Table)) -> PathBuf {
-        self.config_from("mock-oracle.toml", steps, edit)
+    /// `config/<name>` as shipped, moved into this domain: its `[ipc]` root and prefix are the
+    /// domain's, and its relative paths (scenario, scene, replay, model) are made absolute.
+    pub fn shipped(&self, name: &str) -> CellConfig<'_> {
+        let config = root().join("config");
+        let text = std::fs::read_to_string(config.join(name)).unwrap();
+        let mut cell = CellConfig {
+            domain: self,
+            table: toml::from_str(&text).unwrap(),
+        };
+        for key in [
+            "scenario",
+            "capture.scene",
+            "capture.replay",
+            "detect.detector.model",
+        ] {
+            if let Some(relative) = cell.get(key).and_then(|v| v.as_str()) {
+                let absolute = config.join(relative).display().to_string();
+                cell = cell.set(key, absolute);
+            }
+        }
+        cell.set("ipc.root", self.ipc_root())
+            .set("ipc.prefix", self.prefix.clone())
     }
 
+    /// [`Domain::shipped`], made small and fast: 160x120 frames, 300 particles, 5 ms moves,
+    /// 50 ms heartbeats, quick restarts and stops. It still stops at the target as shipped;
+    /// [`CellConfig::steps`] fixes the number of steps instead.
+    pub fn fast(&self, name: &str) -> CellConfig<'_> {
+        self.shipped(name)
+            .set("ipc.heartbeat_ms", 50)
+            .set("capture.width", 160)
+            .set("capture.height", 120)
+            .set("estimate.particles", 300)
+            .set("arm.move_time_ms", 5.0)
+            .set("supervisor.backoff_ms", 20)
+            .set("supervisor.heartbeat_timeout_ms", 3000)
+            .set("supervisor.stop_timeout_ms", 3000)
+    }
+
+    /// What of this domain is in /dev/shm.
     pub fn shm_leftovers(&self) -> Vec<String> {
         std::fs::read_dir("/dev/shm")
             .unwrap()
@@ -93,47 +125,44 @@ impl Domain {
             .collect()
     }
 
-    /// `aod run --config CONFIG --json FILE ARGS...` under a watchdog; then checks that no
-    /// process of the run is left and nothing of its domain stays in /dev/shm.
-    pub fn run(&self, config: &Path, args: &[&str]) -> Run {
+    /// Starts `aod run --config CONFIG --json SUMMARY ARGS...`.
+    pub fn spawn(&self, config: &Path, args: &[&str]) -> Running<'_> {
         let json = self.dir.path().join("summary.json");
         let _ = std::fs::remove_file(&json);
-        let mut all = vec![
-            "run",
-            "--config",
-            config.to_str().unwrap(),
-            "--json",
-            json.to_str().unwrap(),
-        ];
-        all.extend_from_slice(args);
         let child = Command::new(AOD)
-            .args(&all)
+            .arg("run")
+            .arg("--config")
+            .arg(config)
+            .arg("--json")
+            .arg(&json)
+            .args(args)
             .stdout(Stdio::piped())
             .stderr(Stdio::piped())
             .spawn()
             .unwrap();
-        let out = wait_with_watchdog(child, Duration::from_secs(240));
-        let stderr = String::from_utf8_lossy(&out.stderr).into_owned();
-        let stdout = String::from_utf8_lossy(&out.stdout).into_owned();
-        let left = processes_mentioning(config.to_str().unwrap());
-        assert!(
-            left.is_empty(),
-            "processes left: {left:?}\nstderr:\n{stderr}"
-        );
-        let shm = self.shm_leftovers();
-        assert!(
-            shm.is_empty(),
-            "left in /dev/shm: {shm:?}\nstderr:\n{stderr}"
-        );
-        let json = std::fs::read_to_string(&json)
-            .map(|t| serde_json::from_str(&t).unwrap())
-            .unwrap_or(serde_json::Value::Null);
-        Run {
-            code: out.status.code(),
-            stdout,
-            stderr,
+        Running {
+            domain: self,
+            config: config.to_path_buf(),
             json,
+            child,
         }
+    }
+
+    /// `aod run` on `config` to the end ([`Running::wait`]).
+    pub fn run(&self, config: &Path, args: &[&str]) -> Run {
+        self.spawn(config, args).wait()
+    }
+
+    /// Starts `aod stage STAGE --config CONFIG` on its own.
+    pub fn stage(&self, stage: &str, config: &Path) -> StageProcess {
+        let child = Command::new(AOD)
+            .args(["stage", stage, "--config"])
+            .arg(config)
+            .stdout(Stdio::piped())
+            .stderr(Stdio::piped())
+            .spawn()
+            .unwrap();
+        StageProcess { child }
     }
 }
 
@@ -145,22 +174,301 @@ impl Drop for Domain {
     }
 }
 
-/// Waits for a child, killing it after `limit` (a watchdog, not a timing assertion).
+/// A pipeline config of a test, in its domain: a shipped file with the test's edits.
+pub struct CellConfig<'a> {
+    domain: &'a Domain,
+    table: toml::Table,
+}
+
+impl<'a> CellConfig<'a> {
+    /// A fixed number of steps: `max_steps = n` and `stop_at_target = false`.
+    pub fn steps(self, n: u64) -> Self {
+        self.set("max_steps", n as i64)
+            .set("stop_at_target", false)
+    }
+
+    /// Sets a dotted key (`"arm.move_time_ms"`), making the tables on the way.
+    pub fn set(mut self, key: &str, value: impl Into<toml::Value>) -> Self {
+        let (tables, last) = match key.rsplit_once('.') {
+            Some((tables, last)) => (Some(tables), last),
+            None => (None, key),
+        };
+        let mut t = &mut self.table;
+        for name in tables.into_iter().flat_map(|k| k.split('.')) {
+            t = t
+                .entry(name)
+                .or_insert(toml::Value::Table(Default::default()))
+                .as_table_mut()
+                .unwrap_or_else(|| panic!("`{name}` of `{key}` is not a table"));
+        }
+        t.insert(last.into(), value.into());
+        self
+    }
+
+    /// The value of a dotted key, if the config has one.
+    pub fn get(&self, key: &str) -> Option<&toml::Value> {
+        let mut parts = key.split('.');
+        let first = self.table.get(parts.next()?)?;
+        parts.try_fold(first, |v, k| v.get(k))
+    }
+
+    /// Adds a fault plan, given as the TOML of its `[[faults]]` entries.
+    pub fn faults(self, entries: &str) -> Self {
+        let t: toml::Table = toml::from_str(entries).unwrap();
+        self.set("faults", t["faults"].clone())
+    }
+
+    /// Writes the config to the domain's `pipeline.toml`; returns its path.
+    pub fn write(&self) -> PathBuf {
+        let path = self.domain.dir.path().join("pipeline.toml");
+        std::fs::write(&path, toml::to_string(&self.table).unwrap()).unwrap();
+        path
+    }
+
+    /// Writes the config and starts `aod run` on it ([`Domain::spawn`]).
+    pub fn spawn(&self, args: &[&str]) -> Running<'a> {
+        self.domain.spawn(&self.write(), args)
+    }
+
+    /// Writes the config and runs `aod run ARGS...` on it to the end ([`Running::wait`]).
+    pub fn run(&self, args: &[&str]) -> Run {
+        self.spawn(args).wait()
+    }
+
+    /// [`CellConfig::run`] with a `--fault SPEC` for each of `specs`.
+    pub fn run_with_faults(&self, specs: &[&str]) -> Run {
+        let args: Vec<&str> = specs.iter().flat_map(|s| ["--fault", s]).collect();
+        self.run(&args)
+    }
+}
+
+/// A started `aod run`.
+pub struct Running<'a> {
+    domain: &'a Domain,
+    config: PathBuf,
+    json: PathBuf,
+    child: Child,
+}
+
+impl Running<'_> {
+    /// The supervisor's process id.
+    pub fn pid(&self) -> u32 {
+        self.child.id()
+    }
+
+    /// The supervisor's five stage processes (pid, command line), once all are up; fails the
+    /// test when they are not up within a minute.
+    pub fn stages(&self) -> Vec<(u32, String)> {
+        let start = Instant::now();
+        loop {
+            // A child between fork and exec still shows the supervisor's command line.
+            let mut c = children_of(self.pid());
+            c.retain(|(_, cmd)| cmd.contains(" stage "));
+            if c.len() >= STAGES.len() {
+                return c;
+            }
+            assert!(
+                start.elapsed() < WAIT,
+                "the supervisor's five stages never came up: {c:?}"
+            );
+            std::thread::sleep(Duration::from_millis(20));
+        }
+    }
+
+    /// The process id of one stage.
+    pub fn stage_pid(&self, stage: &str) -> u32 {
+        let children = self.stages();
+        children
+            .iter()
+            .find(|(_, cmd)| cmd.contains(&format!(" stage {stage} ")))
+            .map(|(p, _)| *p)
+            .unwrap_or_else(|| panic!("no {stage} stage in {children:?}"))
+    }
+
+    /// SIGKILLs one stage.
+    pub fn kill_stage(&self, stage: &str) {
+        signal(self.stage_pid(stage), Signal::SIGKILL);
+    }
+
+    /// Sends `sig` to the supervisor.
+    pub fn signal(&self, sig: Signal) {
+        signal(self.pid(), sig);
+    }
+
+    /// Waits for the run to end under the watchdog; then checks that no process of it is left
+    /// and nothing of its domain stays in /dev/shm.
+    pub fn wait(self) -> Run {
+        let exit = Exit::of(wait_with_watchdog(self.child, WATCHDOG));
+        let left = processes_mentioning(self.config.to_str().unwrap());
+        assert!(
+            left.is_empty(),
+            "processes left: {left:?}\nstderr:\n{}",
+            exit.stderr
+        );
+        let shm = self.domain.shm_leftovers();
+        assert!(
+            shm.is_empty(),
+            "left in /dev/shm: {shm:?}\nstderr:\n{}",
+            exit.stderr
+        );
+        let json = std::fs::read_to_string(&self.json)
+            .map(|t| serde_json::from_str(&t).unwrap())
+            .unwrap_or(serde_json::Value::Null);
+        Run {
+            code: exit.code,
+            stdout: exit.stdout,
+            stderr: exit.stderr,
+            json,
+        }
+    }
+
+    /// SIGKILLs the supervisor and its stages at once, as a power cut would, and waits until
+    /// all of them are gone. What they leave behind stays.
+    pub fn kill_all(mut self) {
+        let stages = self.stages();
+        signal(self.pid(), Signal::SIGKILL);
+        for (p, _) in &stages {
+            signal(*p, Signal::SIGKILL);
+        }
+        self.child.wait().unwrap();
+        let start = Instant::now();
+        while !stages.iter().all(|(p, _)| gone(*p)) {
+            assert!(start.elapsed() < WAIT, "stages survived SIGKILL: {stages:?}");
+            std::thread::sleep(Duration::from_millis(20));
+        }
+    }
+}
+
+/// `aod stage NAME` started on its own.
+pub struct StageProcess {
+    child: Child,
+}
+
+impl StageProcess {
+    /// The stage's process id.
+    pub fn pid(&self) -> u32 {
+        self.child.id()
+    }
+
+    /// SIGTERMs the stage and waits for it under the watchdog.
+    pub fn stop(self) -> Exit {
+        signal(self.pid(), Signal::SIGTERM);
+        Exit::of(wait_with_watchdog(self.child, WATCHDOG))
+    }
+}
+
+/// What a finished `aod` command left.
+pub struct Exit {
+    pub code: Option<i32>,
+    pub stdout: String,
+    pub stderr: String,
+}
+
+impl Exit {
+    fn of(out: Output) -> Self {
+        Exit {
+            code: out.status.code(),
+            stdout: String::from_utf8_lossy(&out.stdout).into_owned(),
+            stderr: String::from_utf8_lossy(&out.stderr).into_owned(),
+        }
+    }
+
+    /// Fails the test, with the command's output, unless it exited with `code`.
+    pub fn assert_exit(&self, code: i32) {
+        let output = format!("stdout:\n{}\nstderr:\n{}", self.stdout, self.stderr);
+        assert_exit_status(self.code, code, &output);
+    }
+
+    /// Fails the test unless the command was refused: exit status 1, an error that says each of
+    /// `says`, and no panic.
+    pub fn assert_refused(&self, says: &[&str]) {
+        assert_refused_with(self.code, &self.stderr, says);
+    }
+}
+
+fn assert_exit_status(got: Option<i32>, want: i32, output: &str) {
+    assert_eq!(got, Some(want), "exit status\n{output}");
+}
+
+fn assert_refused_with(code: Option<i32>, stderr: &str, says: &[&str]) {
+    assert_exit_status(code, 1, stderr);
+    for s in says {
+        assert!(stderr.contains(s), "no {s:?} in:\n{stderr}");
+    }
+    assert!(!stderr.contains("panicked"), "{stderr}");
+}
+
+/// Runs `cmd` (its stdout and stderr piped) to the end under the watchdog.
+pub fn finish(cmd: &mut Command) -> Exit {
+    let child = cmd
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    Exit::of(wait_with_watchdog(child, WATCHDOG))
+}
+
+/// Runs `aod ARGS...` to the end under the watchdog.
+pub fn aod(args: &[&str]) -> Exit {
+    finish(Command::new(AOD).args(args))
+}
+
+/// Sends `sig` to `pid`; a process already gone is no error.
+pub fn signal(pid: u32, sig: Signal) {
+    let _ = nix::sys::signal::kill(nix::unistd::Pid::from_raw(pid as i32), sig);
+}
+
+/// Whether `pid` has exited (gone or a zombie).
+pub fn gone(pid: u32) -> bool {
+    match std::fs::read_to_string(format!("/proc/{pid}/stat")) {
+        Err(_) => true,
+        Ok(s) => s
+            .rsplit_once(')')
+            .is_some_and(|(_, rest)| rest.trim_start().starts_with('Z')),
+    }
+}
+
+/// Reads a pipe to its end on a thread, so that a chatty child never blocks on a full pipe.
+fn drain(pipe: Option<impl Read + Send + 'static>) -> mpsc::Receiver<Vec<u8>> {
+    let (tx, rx) = mpsc::channel();
+    std::thread::spawn(move || {
+        let mut buf = Vec::new();
+        if let Some(mut p) = pipe {
+            let _ = p.read_to_end(&mut buf);
+        }
+        let _ = tx.send(buf);
+    });
+    rx
+}
+
+/// Waits for a child, killing it after `limit` (a watchdog, not a timing assertion). Its piped
+/// output is read while it runs; a process it left holding the pipes fails the test.
 pub fn wait_with_watchdog(mut child: Child, limit: Duration) -> Output {
+    let (stdout, stderr) = (drain(child.stdout.take()), drain(child.stderr.take()));
     let start = Instant::now();
-    loop {
-        if child.try_wait().unwrap().is_some() {
-            return child.wait_with_output().unwrap();
+    let status = loop {
+        if let Some(status) = child.try_wait().unwrap() {
+            break status;
         }
         if start.elapsed() > limit {
             let _ = child.kill();
-            let out = child.wait_with_output().unwrap();
+            let _ = child.wait();
+            let e = stderr.recv_timeout(WAIT).unwrap_or_default();
             panic!(
                 "watchdog: killed after {limit:?}\nstderr:\n{}",
-                String::from_utf8_lossy(&out.stderr)
+                String::from_utf8_lossy(&e)
             );
         }
         std::thread::sleep(Duration::from_millis(20));
+    };
+    let read = |rx: mpsc::Receiver<Vec<u8>>, name: &str| {
+        rx.recv_timeout(WAIT)
+            .unwrap_or_else(|_| panic!("a process the child left still holds its {name}"))
+    };
+    Output {
+        status,
+        stdout: read(stdout, "stdout"),
+        stderr: read(stderr, "stderr"),
     }
 }
 
@@ -181,7 +489,28 @@ pub fn processes_mentioning(needle: &str) -> Vec<u32> {
     out
 }
 
+/// What a finished `aod run` left: its exit status, output and summary (`--json`; `Null`
+/// when it wrote none).
+pub struct Run {
+    pub code: Option<i32>,
+    pub stdout: String,
+    pub stderr: String,
+    pub json: serde_json::Value,
+}
+
 impl Run {
+    /// Fails the test, with the summary and stderr, unless the run exited with `code`.
+    pub fn assert_exit(&self, code: i32) {
+        let output = format!("summary: {}\nstderr:\n{}", self.json, self.stderr);
+        assert_exit_status(self.code, code, &output);
+    }
+
+    /// Fails the test unless `aod run` was refused: exit status 1, an error that says each of
+    /// `says`, and no panic.
+    pub fn assert_refused(&self, says: &[&str]) {
+        assert_refused_with(self.code, &self.stderr, says);
+    }
+
     /// The figures every run must satisfy, whatever was injected.
     pub fn assert_invariants(&self) {
         let j = &self.json;
@@ -203,10 +532,11 @@ impl Run {
         self.json["restarts_by_stage"][stage].as_u64().unwrap_or(0)
     }
 
+    /// The causes of the summary's events of `stage` named `event`.
     pub fn events(&self, stage: &str, event: &str) -> Vec<String> {
         self.json["events"]
             .as_array()
-            .unwrap()
+            .unwrap_or_else(|| panic!("no events in the summary: {}", self.json))
             .iter()
             .filter(|e| e["stage"] == stage && e["event"] == event)
             .map(|e| e["cause"].as_str().unwrap().to_string())
