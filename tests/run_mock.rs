@@ -60,7 +60,12 @@ fn the_trajectory_has_one_viewpoint_per_step() {
     let d = Domain::new("traj");
     let r = d.fast(ORACLE).steps(4).run(&[]);
     assert_eq!(r.json["steps"], 4, "{}", r.json);
-    assert_eq!(r.json["trajectory"].as_array().unwrap().len(), 4, "{}", r.json);
+    assert_eq!(
+        r.json["trajectory"].as_array().unwrap().len(),
+        4,
+        "{}",
+        r.json
+    );
 }
 
 #[test]
@@ -70,7 +75,10 @@ fn the_first_viewpoint_is_the_scenario_start() {
     // S1's start: e 45°, a 198°.
     let first = &r.json["trajectory"][0];
     assert_eq!(
-        (first["elevation_deg"].as_f64(), first["azimuth_deg"].as_f64()),
+        (
+            first["elevation_deg"].as_f64(),
+            first["azimuth_deg"].as_f64()
+        ),
         (Some(45.0), Some(198.0)),
         "{}",
         r.json
@@ -91,7 +99,10 @@ fn every_hop_reports_ordered_latency_quantiles() {
     let r = d.fast(ORACLE).steps(3).run(&[]);
     for hop in HOPS {
         let l = &r.json["latency_us"][hop];
-        let q = |k: &str| l[k].as_f64().unwrap_or_else(|| panic!("{hop} {k}: {}", r.json));
+        let q = |k: &str| {
+            l[k].as_f64()
+                .unwrap_or_else(|| panic!("{hop} {k}: {}", r.json))
+        };
         assert!(q("p50") > 0.0, "{hop}: {l}");
         assert!(q("p99") >= q("p50"), "{hop}: {l}");
         assert!(q("max") >= q("p99"), "{hop}: {l}");
@@ -116,7 +127,11 @@ fn the_summary_counts_deadline_misses_of_every_stage() {
 fn the_supervisor_runs_each_stage_in_its_own_process() {
     let d = Domain::new("ps");
     // Slow moves: the stages are still up when the test looks at them.
-    let run = d.fast(ORACLE).steps(3).set("arm.move_time_ms", 400.0).spawn(&[]);
+    let run = d
+        .fast(ORACLE)
+        .steps(3)
+        .set("arm.move_time_ms", 400.0)
+        .spawn(&[]);
     let mut names: Vec<String> = run
         .stages()
         .iter()
@@ -132,7 +147,11 @@ fn the_supervisor_runs_each_stage_in_its_own_process() {
 #[test]
 fn the_supervisor_reaps_every_stage_when_the_run_ends() {
     let d = Domain::new("reap");
-    let run = d.fast(ORACLE).steps(3).set("arm.move_time_ms", 400.0).spawn(&[]);
+    let run = d
+        .fast(ORACLE)
+        .steps(3)
+        .set("arm.move_time_ms", 400.0)
+        .spawn(&[]);
     let stages = run.stages();
     run.wait().assert_exit(2);
     for (p, cmd) in stages {
@@ -149,7 +168,11 @@ fn the_step_limit_ends_a_run_short_of_the_target_with_exit_2() {
     let d = Domain::new("limit");
     // Stops at the target as shipped, but one step is too few to reach it.
     let r = d.fast(ORACLE).set("max_steps", 1).run(&[]);
-    assert_eq!(r.json["reached"], false, "one step reached S1's target: {}", r.json);
+    assert_eq!(
+        r.json["reached"], false,
+        "one step reached S1's target: {}",
+        r.json
+    );
     r.assert_exit(2);
     assert_eq!(r.json["steps"], 1, "{}", r.json);
 }
@@ -225,7 +248,10 @@ fn feed_detect_stage(schemas: &[u32]) -> (Vec<DetectionMsg>, u64, String) {
     let start = Instant::now();
     let mut up = false;
     while !up {
-        assert!(start.elapsed() < Duration::from_secs(60), "detect stage never came up");
+        assert!(
+            start.elapsed() < Duration::from_secs(60),
+            "detect stage never came up"
+        );
         let _ = waiter.wait(Duration::from_millis(100)).unwrap();
         while let Some(b) = beats.try_recv().unwrap() {
             up |= b.header.stage == StageId::Detect.index() as u32;
@@ -281,7 +307,11 @@ fn feed_detect_stage(schemas: &[u32]) -> (Vec<DetectionMsg>, u64, String) {
 fn a_stage_drops_an_input_of_a_foreign_schema_and_handles_the_next() {
     let (got, _, stderr) = feed_detect_stage(&[SCHEMA_VERSION + 41, SCHEMA_VERSION]);
     let seqs: Vec<u64> = got.iter().map(|d| d.frame_seq).collect();
-    assert_eq!(seqs, [2], "only the frame of our schema is detected\n{stderr}");
+    assert_eq!(
+        seqs,
+        [2],
+        "only the frame of our schema is detected\n{stderr}"
+    );
 }
 
 #[test]
@@ -505,7 +535,10 @@ fn the_default_cell_reaches_the_threshold_on_pixels_through_the_onnx_model() {
     let d = Domain::new("pixels");
     let r = d
         .shipped("mock.toml")
-        .set("detect.detector.runtime", onnx_runtime().display().to_string())
+        .set(
+            "detect.detector.runtime",
+            onnx_runtime().display().to_string(),
+        )
         // The mock arm's motion time is wall time only: it changes no figure of the run.
         .set("arm.move_time_ms", 5.0)
         .run(&[]);

@@ -183,8 +183,7 @@ pub struct CellConfig<'a> {
 impl<'a> CellConfig<'a> {
     /// A fixed number of steps: `max_steps = n` and `stop_at_target = false`.
     pub fn steps(self, n: u64) -> Self {
-        self.set("max_steps", n as i64)
-            .set("stop_at_target", false)
+        self.set("max_steps", n as i64).set("stop_at_target", false)
     }
 
     /// Sets a dotted key (`"arm.move_time_ms"`), making the tables on the way.
@@ -333,7 +332,10 @@ impl Running<'_> {
         self.child.wait().unwrap();
         let start = Instant::now();
         while !stages.iter().all(|(p, _)| gone(*p)) {
-            assert!(start.elapsed() < WAIT, "stages survived SIGKILL: {stages:?}");
+            assert!(
+                start.elapsed() < WAIT,
+                "stages survived SIGKILL: {stages:?}"
+            );
             std::thread::sleep(Duration::from_millis(20));
         }
     }
