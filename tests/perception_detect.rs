@@ -3,27 +3,16 @@
 
 #![allow(clippy::unwrap_used, clippy::expect_used, clippy::panic)]
 
+mod support;
+use support::{onnx_runtime, root};
+
 use aod_drivers::onnx::YoloDetector;
 use aod_stages::yolo::{DetectError, DetectorConfig, FrameRef, Layout, PixelFormat};
-use std::path::{Path, PathBuf};
-
-fn root() -> PathBuf {
-    PathBuf::from(env!("CARGO_MANIFEST_DIR"))
-}
-
-/// The ONNX Runtime library: `ORT_DYLIB_PATH` (scripts/test.sh sets it) or the cache that
-/// scripts/setup.sh fills.
-fn runtime() -> PathBuf {
-    let p = std::env::var_os("ORT_DYLIB_PATH")
-        .map(PathBuf::from)
-        .unwrap_or_else(|| root().join(".cache/onnxruntime/libonnxruntime.so"));
-    assert!(p.is_file(), "{} missing: run scripts/setup.sh", p.display());
-    p
-}
+use std::path::Path;
 
 fn config(model: &str) -> DetectorConfig {
     let mut c = DetectorConfig::new(root().join("models/test").join(model));
-    c.runtime = Some(runtime());
+    c.runtime = Some(onnx_runtime());
     c
 }
 
@@ -41,44 +30,66 @@ fn frame(rgb: &[u8], w: u32, h: u32) -> FrameRef<'_> {
     }
 }
 
+/// A grey frame of `w`x`h` through the model.
+fn detect(model: &str, w: u32, h: u32) -> aod_stages::yolo::DetectionResult {
+    let mut d = load(model).unwrap();
+    let rgb = vec![90u8; (w * h * 3) as usize];
+    d.detect(&frame(&rgb, w, h)).unwrap()
+}
+
 fn close(a: [f32; 4], b: [f32; 4]) -> bool {
     a.iter().zip(b).all(|(x, y)| (x - y).abs() < 1e-3)
 }
 
 #[test]
-fn v5_export_decodes_with_nms_and_maps_boxes_back() {
-    let mut d = load("v5_const.onnx").unwrap();
+fn a_v5_export_reports_its_layout_classes_input_and_stride() {
+    let d = load("v5_const.onnx").unwrap();
     assert_eq!(d.layout(), Layout::V5);
     assert_eq!(d.names(), ["cat", "lego_brick"]);
     assert_eq!(d.input_size(), [64, 64]);
     assert_eq!(d.stride(), Some(32));
+}
+
+#[test]
+fn a_v5_export_detects_the_target_with_obj_times_cls_and_its_box() {
     // 128x128: gain 0.5, no padding.
-    let rgb = vec![90u8; 128 * 128 * 3];
-    let r = d.detect(&frame(&rgb, 128, 128)).unwrap();
-    assert!(r.detected);
+    let r = detect("v5_const.onnx", 128, 128);
+    assert!(r.detected, "{r:?}");
     assert!((r.confidence - 0.72).abs() < 1e-5, "{r:?}");
+    assert!((r.max_score - 0.72).abs() < 1e-5, "{r:?}");
     assert!(close(r.bbox.unwrap(), [48.0, 56.0, 80.0, 72.0]), "{r:?}");
+}
+
+#[test]
+fn nms_suppresses_the_duplicate_box_and_keeps_the_other_class() {
+    let r = detect("v5_const.onnx", 128, 128);
     // The cat (0.81) and the brick survive; the duplicate brick box is suppressed.
-    assert_eq!(r.detections.len(), 2, "{r:?}");
-    assert_eq!(r.detections[0].class, 0);
-    assert!((r.max_score - 0.72).abs() < 1e-5);
+    let classes: Vec<usize> = r.detections.iter().map(|x| x.class).collect();
+    assert_eq!(classes, [0, 1], "{r:?}");
+}
+
+#[test]
+fn boxes_map_back_through_the_letterbox_padding() {
     // 640x480 into 64x64: gain 0.1, 8 px of padding on top and bottom.
-    let rgb = vec![90u8; 640 * 480 * 3];
-    let r = d.detect(&frame(&rgb, 640, 480)).unwrap();
+    let r = detect("v5_const.onnx", 640, 480);
     assert!(
         close(r.bbox.unwrap(), [240.0, 200.0, 400.0, 280.0]),
         "{r:?}"
     );
-    assert!(r.timings.infer > std::time::Duration::ZERO);
 }
 
 #[test]
-fn v8_export_decodes_with_class_scores_only() {
-    let mut d = load("v8_const.onnx").unwrap();
+fn a_detection_reports_its_inference_time() {
+    let r = detect("v5_const.onnx", 128, 128);
+    assert!(r.timings.infer > std::time::Duration::ZERO, "{r:?}");
+}
+
+#[test]
+fn a_v8_export_decodes_with_class_scores_only() {
+    let d = load("v8_const.onnx").unwrap();
     assert_eq!(d.layout(), Layout::V8);
-    let rgb = vec![0u8; 64 * 64 * 3];
-    let r = d.detect(&frame(&rgb, 64, 64)).unwrap();
-    assert!(r.detected);
+    let r = detect("v8_const.onnx", 64, 64);
+    assert!(r.detected, "{r:?}");
     assert!((r.confidence - 0.6).abs() < 1e-6, "{r:?}");
     assert!(close(r.bbox.unwrap(), [24.0, 28.0, 40.0, 36.0]), "{r:?}");
     let bricks: Vec<f32> = r
@@ -88,14 +99,22 @@ fn v8_export_decodes_with_class_scores_only() {
         .map(|x| x.confidence)
         .collect();
     assert_eq!(bricks.len(), 2, "{r:?}");
-    assert!((bricks[1] - 0.3).abs() < 1e-6);
-    // A higher threshold leaves only the cat: the brick is then not detected.
+    assert!((bricks[1] - 0.3).abs() < 1e-6, "{r:?}");
+}
+
+#[test]
+fn below_the_confidence_threshold_the_target_is_not_detected() {
+    // A threshold above the brick's 0.6 leaves only the cat (0.81).
     let mut c = config("v8_const.onnx");
     c.conf_threshold = 0.7;
     let mut d = YoloDetector::load(&c).unwrap();
+    let rgb = vec![0u8; 64 * 64 * 3];
     let r = d.detect(&frame(&rgb, 64, 64)).unwrap();
-    assert!(!r.detected && r.bbox.is_none() && r.confidence == 0.0);
-    assert!((r.max_score - 0.6).abs() < 1e-6);
+    assert!(
+        !r.detected && r.bbox.is_none() && r.confidence == 0.0,
+        "{r:?}"
+    );
+    assert!((r.max_score - 0.6).abs() < 1e-6, "{r:?}");
 }
 
 fn err(model: &str) -> String {
@@ -115,12 +134,16 @@ fn a_model_of_neither_layout_is_refused() {
 }
 
 #[test]
-fn missing_and_corrupt_models_are_refused() {
+fn a_missing_model_is_refused() {
     let e = err("no_such_model.onnx");
     assert!(
         e.contains("no_such_model.onnx") && e.contains("cannot read"),
         "{e}"
     );
+}
+
+#[test]
+fn a_corrupt_model_is_refused() {
     let e = err("corrupt.onnx");
     assert!(
         e.contains("corrupt.onnx") && e.contains("not a valid ONNX model"),
@@ -137,9 +160,13 @@ fn an_unknown_target_class_is_refused() {
 }
 
 #[test]
-fn a_dynamic_input_needs_a_size() {
+fn a_dynamic_input_without_a_size_is_refused() {
     let e = err("dynamic_input.onnx");
     assert!(e.contains("imgsz") && e.contains("input_size"), "{e}");
+}
+
+#[test]
+fn a_dynamic_input_runs_at_the_configured_size() {
     let mut c = config("dynamic_input.onnx");
     c.input_size = Some([64, 64]);
     let mut d = YoloDetector::load(&c).unwrap();
@@ -147,24 +174,41 @@ fn a_dynamic_input_needs_a_size() {
     assert!(d.detect(&frame(&rgb, 64, 64)).unwrap().detected);
 }
 
-#[test]
-fn bad_frames_are_refused() {
+/// The error of the v5 model on a 100x100 frame changed by `bad`.
+fn frame_error(bad: impl FnOnce(FrameRef<'_>) -> FrameRef<'_>) -> String {
     let mut d = load("v5_const.onnx").unwrap();
     let rgb = vec![0u8; 100 * 100 * 3];
-    let e = d.detect(&frame(&rgb, 100, 101)).unwrap_err().to_string();
+    d.detect(&bad(frame(&rgb, 100, 100)))
+        .unwrap_err()
+        .to_string()
+}
+
+#[test]
+fn a_frame_larger_than_its_pixels_is_refused() {
+    let e = frame_error(|f| FrameRef { height: 101, ..f });
     assert!(e.contains("bad frame") && e.contains("100x101"), "{e}");
-    let f = FrameRef {
+}
+
+#[test]
+fn a_depth_frame_is_refused() {
+    let e = frame_error(|f| FrameRef {
         format: PixelFormat::Z16,
-        ..frame(&rgb, 100, 100)
-    };
-    let e = d.detect(&f).unwrap_err().to_string();
+        ..f
+    });
     assert!(e.contains("Z16"), "{e}");
-    let f = FrameRef {
-        stride: 10,
-        ..frame(&rgb, 100, 100)
-    };
-    assert!(d.detect(&f).unwrap_err().to_string().contains("stride"));
-    // A good frame still works after the bad ones.
+}
+
+#[test]
+fn a_stride_shorter_than_a_row_is_refused() {
+    let e = frame_error(|f| FrameRef { stride: 10, ..f });
+    assert!(e.contains("stride"), "{e}");
+}
+
+#[test]
+fn a_refused_frame_leaves_the_detector_working() {
+    let mut d = load("v5_const.onnx").unwrap();
+    let rgb = vec![0u8; 100 * 100 * 3];
+    assert!(d.detect(&frame(&rgb, 100, 101)).is_err());
     assert!(d.detect(&frame(&rgb, 100, 100)).unwrap().detected);
 }
 

@@ -3,38 +3,19 @@
 
 #![allow(clippy::unwrap_used, clippy::expect_used, clippy::panic)]
 
+mod support;
+use support::{Exit, aod};
+
 use aod_stages::domain::Hemisphere;
 use aod_stages::identify::{CSV_HEADER, Row};
 use aod_stages::reward::{Basis, RewardModel};
 use aod_stages::scenario::Scenario;
 use nalgebra::Vector3;
-use std::process::Command;
-use std::time::Duration;
+use std::path::{Path, PathBuf};
 
 const S1: [f64; 6] = [-0.0714, 0.0842, 0.0329, 0.0914, 0.2443, 0.0275];
 
-fn aod(args: &[&str]) -> std::process::Output {
-    let mut child = Command::new(env!("CARGO_BIN_EXE_aod"))
-        .args(args)
-        .stdout(std::process::Stdio::piped())
-        .stderr(std::process::Stdio::piped())
-        .spawn()
-        .unwrap();
-    // Watchdog: no command here should take more than a minute.
-    let start = std::time::Instant::now();
-    loop {
-        if child.try_wait().unwrap().is_some() {
-            break;
-        }
-        if start.elapsed() > Duration::from_secs(120) {
-            child.kill().unwrap();
-            panic!("aod {args:?} hung");
-        }
-        std::thread::sleep(Duration::from_millis(20));
-    }
-    child.wait_with_output().unwrap()
-}
-
+/// The noise-free S1 data set, as `aod collect` writes it.
 fn s1_csv() -> String {
     let truth = RewardModel::new(Basis::Reduced, S1.to_vec()).unwrap();
     let h = Hemisphere::new(3.0, Vector3::zeros()).unwrap();
@@ -60,13 +41,18 @@ fn s1_csv() -> String {
     text
 }
 
-#[test]
-fn identify_recovers_s1_and_writes_a_scenario_study_accepts() {
-    let dir = tempfile::tempdir().unwrap();
-    let data = dir.path().join("s1.csv");
+/// The S1 data set written into `dir`.
+fn s1_data(dir: &Path) -> PathBuf {
+    let data = dir.join("s1.csv");
     std::fs::write(&data, s1_csv()).unwrap();
-    let out = dir.path().join("s1-identified.toml");
-    let o = aod(&[
+    data
+}
+
+/// `aod identify` on the S1 data set in `dir`, writing `dir/s1-identified.toml`.
+fn identify_s1(dir: &Path) -> (Exit, PathBuf) {
+    let data = s1_data(dir);
+    let out = dir.join("s1-identified.toml");
+    let e = aod(&[
         "identify",
         data.to_str().unwrap(),
         "--out",
@@ -76,42 +62,56 @@ fn identify_recovers_s1_and_writes_a_scenario_study_accepts() {
         "--start",
         "45,198",
     ]);
-    let stdout = String::from_utf8_lossy(&o.stdout);
+    e.assert_exit(0);
+    (e, out)
+}
+
+#[test]
+fn identify_fits_noise_free_s1_exactly_in_both_bases() {
+    let dir = tempfile::tempdir().unwrap();
+    let (e, _) = identify_s1(dir.path());
     assert!(
-        o.status.success(),
-        "{stdout}\n{}",
-        String::from_utf8_lossy(&o.stderr)
+        e.stdout.contains("20-term basis: mean error 0.0000"),
+        "{}",
+        e.stdout
     );
     assert!(
-        stdout.contains("20-term basis: mean error 0.0000"),
-        "{stdout}"
+        e.stdout.contains("6-term basis: mean error 0.0000"),
+        "{}",
+        e.stdout
     );
-    assert!(
-        stdout.contains("6-term basis: mean error 0.0000"),
-        "{stdout}"
-    );
-    assert!(stdout.contains("z^2y"), "{stdout}");
+    assert!(e.stdout.contains("z^2y"), "{}", e.stdout);
+}
+
+#[test]
+fn identify_writes_a_scenario_with_s1s_theta_best_viewpoint_and_threshold() {
+    let dir = tempfile::tempdir().unwrap();
+    let (_, out) = identify_s1(dir.path());
     let s = Scenario::load(&out).unwrap();
     for (a, b) in s.file.theta.iter().zip(S1) {
         assert!((a - b).abs() < 1e-6, "{:?}", s.file.theta);
     }
-    assert_eq!(
-        (
-            s.best_cell().0.elevation_deg(),
-            s.best_cell().0.azimuth_deg()
-        ),
-        (36.0, 36.0)
-    );
+    let best = s.best_cell().0;
+    assert_eq!((best.elevation_deg(), best.azimuth_deg()), (36.0, 36.0));
     assert_eq!(s.file.threshold, 0.95);
+}
 
-    // The JSON form carries both fits.
-    let o = aod(&["identify", data.to_str().unwrap(), "--json"]);
-    let v: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
-    assert_eq!(v[0]["rank"], 16);
-    assert_eq!(v[1]["theta"].as_array().unwrap().len(), 6);
+#[test]
+fn identify_json_carries_both_fits() {
+    let dir = tempfile::tempdir().unwrap();
+    let data = s1_data(dir.path());
+    let e = aod(&["identify", data.to_str().unwrap(), "--json"]);
+    e.assert_exit(0);
+    let v: serde_json::Value = serde_json::from_str(&e.stdout).unwrap();
+    assert_eq!(v[0]["rank"], 16, "{v}");
+    assert_eq!(v[1]["theta"].as_array().unwrap().len(), 6, "{v}");
+}
 
-    // `aod study` runs the identified scenario.
-    let o = aod(&[
+#[test]
+fn study_runs_an_identified_scenario() {
+    let dir = tempfile::tempdir().unwrap();
+    let (_, out) = identify_s1(dir.path());
+    aod(&[
         "study",
         "--scenario",
         out.to_str().unwrap(),
@@ -125,12 +125,12 @@ fn identify_recovers_s1_and_writes_a_scenario_study_accepts() {
         "dcee",
         "--threads",
         "1",
-    ]);
-    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    ])
+    .assert_exit(0);
 }
 
 #[test]
-fn identify_refuses_a_bad_data_set() {
+fn identify_refuses_a_bad_row_naming_its_line_and_value() {
     let dir = tempfile::tempdir().unwrap();
     let data = dir.path().join("bad.csv");
     std::fs::write(
@@ -138,11 +138,11 @@ fn identify_refuses_a_bad_data_set() {
         format!("{CSV_HEADER}\ns1,0,0,0,0,x,0,0,0,0,0,1,0.5,0.5\n"),
     )
     .unwrap();
-    let o = aod(&["identify", data.to_str().unwrap()]);
-    assert!(!o.status.success());
-    let e = String::from_utf8_lossy(&o.stderr);
-    assert!(e.contains("bad.csv:2") && e.contains("`x`"), "{e}");
-    let o = aod(&["identify", dir.path().join("none.csv").to_str().unwrap()]);
-    assert!(!o.status.success());
-    assert!(String::from_utf8_lossy(&o.stderr).contains("none.csv"));
+    aod(&["identify", data.to_str().unwrap()]).assert_refused(&["bad.csv:2", "`x`"]);
+}
+
+#[test]
+fn identify_refuses_a_missing_data_set_naming_it() {
+    let dir = tempfile::tempdir().unwrap();
+    aod(&["identify", dir.path().join("none.csv").to_str().unwrap()]).assert_refused(&["none.csv"]);
 }

@@ -4,31 +4,21 @@
 
 #![allow(clippy::unwrap_used, clippy::expect_used, clippy::panic)]
 
+mod support;
+use support::{onnx_runtime, root};
+
 use aod_drivers::onnx::YoloDetector;
 use aod_drivers::recording::{ReplayReader, ReplaySource};
 use aod_hw_mocks::render::{Renderer, Resolution, SceneConfig, look_at_brick};
 use aod_stages::pose::TcpPose;
 use aod_stages::stage::capture::FrameSource;
 use aod_stages::yolo::{DetectorConfig, FrameRef, Layout, PixelFormat};
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 use std::process::Command;
-use std::time::Duration;
-
-fn root() -> PathBuf {
-    PathBuf::from(env!("CARGO_MANIFEST_DIR"))
-}
-
-fn runtime() -> PathBuf {
-    let p = std::env::var_os("ORT_DYLIB_PATH")
-        .map(PathBuf::from)
-        .unwrap_or_else(|| root().join(".cache/onnxruntime/libonnxruntime.so"));
-    assert!(p.is_file(), "{} missing: run scripts/setup.sh", p.display());
-    p
-}
 
 fn detector() -> YoloDetector {
     let mut c = DetectorConfig::new(root().join("models/lego_brick.onnx"));
-    c.runtime = Some(runtime());
+    c.runtime = Some(onnx_runtime());
     YoloDetector::load(&c).unwrap()
 }
 
@@ -60,92 +50,108 @@ fn the_model_is_an_ultralytics_style_v5_export() {
     assert_eq!(d.names(), ["lego_brick"]);
     assert_eq!(d.input_size(), [256, 256]);
     assert_eq!(d.stride(), Some(8));
+}
+
+#[test]
+fn the_committed_model_is_at_most_10_mib() {
     let size = std::fs::metadata(root().join("models/lego_brick.onnx"))
         .unwrap()
         .len();
     assert!(size <= 10 * 1024 * 1024, "{size} bytes");
 }
 
+/// The scenes with the azimuths of their open side and of the side behind the obstacle.
+const SCENES: [(&str, f64, f64); 3] =
+    [("s3", 180.0, 0.0), ("s1", 90.0, 270.0), ("s2", 270.0, 90.0)];
+
 #[test]
-fn confidence_follows_the_viewpoint() {
+fn from_the_open_side_the_brick_is_detected_confidently_at_the_image_centre() {
     let mut det = detector();
-    for (name, open, behind) in [("s3", 180.0, 0.0), ("s1", 90.0, 270.0), ("s2", 270.0, 90.0)] {
-        let s = scene(name);
-        // Facing the brick from the open side: detected, confidently, at the image centre.
-        let (hit, c, b) = look(&mut det, &s, 36.0, open);
+    for (name, open, _) in SCENES {
+        let (hit, c, b) = look(&mut det, &scene(name), 36.0, open);
         assert!(hit && c > 0.6, "{name} open side: {c}");
         let b = b.unwrap();
         assert!(
             b[0] < 320.0 && b[2] > 320.0 && b[1] < 240.0 && b[3] > 240.0,
             "{name}: {b:?}"
         );
-        // Low behind the obstacle: missed, or far less confident.
-        let (hit, c2, _) = look(&mut det, &s, 0.0, behind);
-        assert!(
-            !hit || c2 < 0.5 * c,
-            "{name} behind the obstacle: {hit} {c2}"
-        );
     }
 }
 
 #[test]
-fn collect_then_identify() {
-    let dir = tempfile::tempdir().unwrap();
-    let out = dir.path().join("s3");
-    let rec = dir.path().join("frames");
-    let run = |args: &[&str]| {
-        let mut child = Command::new(env!("CARGO_BIN_EXE_aod"))
-            .args(args)
-            .env("ORT_DYLIB_PATH", runtime())
-            .stdout(std::process::Stdio::piped())
-            .stderr(std::process::Stdio::piped())
-            .spawn()
-            .unwrap();
-        let start = std::time::Instant::now();
-        while child.try_wait().unwrap().is_none() {
-            if start.elapsed() > Duration::from_secs(300) {
-                child.kill().unwrap();
-                panic!("aod {args:?} hung");
-            }
-            std::thread::sleep(Duration::from_millis(50));
-        }
-        let o = child.wait_with_output().unwrap();
+fn low_behind_the_obstacle_the_brick_is_missed_or_far_less_confident() {
+    let mut det = detector();
+    for (name, open, behind) in SCENES {
+        let s = scene(name);
+        let (_, c, _) = look(&mut det, &s, 36.0, open);
+        let (hit, c2, _) = look(&mut det, &s, 0.0, behind);
         assert!(
-            o.status.success(),
-            "aod {args:?}: {}",
-            String::from_utf8_lossy(&o.stderr)
+            !hit || c2 < 0.5 * c,
+            "{name} behind the obstacle: {hit} {c2} (open side {c})"
         );
-        String::from_utf8_lossy(&o.stdout).to_string()
-    };
+    }
+}
+
+/// `aod ARGS...` with the ONNX Runtime library; its stdout, once it succeeded.
+fn aod(args: &[&str]) -> String {
+    let e = support::finish(
+        Command::new(support::AOD)
+            .args(args)
+            .env("ORT_DYLIB_PATH", onnx_runtime()),
+    );
+    e.assert_exit(0);
+    e.stdout
+}
+
+/// `aod collect` on S3 with the committed model, every 8th viewpoint, recording its frames
+/// into `dir/frames` and writing its data set into `dir/s3`; its stdout.
+fn collect(dir: &Path) -> String {
     let scene = root().join("config/scenes/s3.toml");
     let model = root().join("models/lego_brick.onnx");
-    let stdout = run(&[
+    let arg = |p: PathBuf| p.display().to_string();
+    aod(&[
         "collect",
         "--scene",
-        scene.to_str().unwrap(),
+        &arg(scene),
         "--model",
-        model.to_str().unwrap(),
+        &arg(model),
         "--every",
         "8",
         "--record",
-        rec.to_str().unwrap(),
+        &arg(dir.join("frames")),
         "--out",
-        out.to_str().unwrap(),
-    ]);
+        &arg(dir.join("s3")),
+    ])
+}
+
+fn collected_rows(dir: &Path) -> Vec<aod_stages::identify::Row> {
+    let csv = std::fs::read_to_string(dir.join("s3/dataset.csv")).unwrap();
+    aod_stages::identify::parse_csv(&csv, "d").unwrap()
+}
+
+#[test]
+fn collect_writes_a_row_per_viewpoint_and_a_heat_map() {
+    let dir = tempfile::tempdir().unwrap();
+    let stdout = collect(dir.path());
     assert!(stdout.contains("26 viewpoints"), "{stdout}");
-    let csv = out.join("dataset.csv");
-    let png = std::fs::read(out.join("heatmap.png")).unwrap();
-    assert_eq!(&png[..8], b"\x89PNG\r\n\x1a\n");
-    let rows =
-        aod_stages::identify::parse_csv(&std::fs::read_to_string(&csv).unwrap(), "d").unwrap();
+    let rows = collected_rows(dir.path());
     assert_eq!(rows.len(), 26);
     assert!(rows.iter().filter(|r| r.detected).count() >= 13, "{rows:?}");
-    // The recording plays back through the replay backend to the same detections.
+    let png = std::fs::read(dir.path().join("s3/heatmap.png")).unwrap();
+    assert_eq!(&png[..8], b"\x89PNG\r\n\x1a\n");
+}
+
+#[test]
+fn a_collected_recording_plays_back_to_the_same_detections_and_viewpoints() {
+    let dir = tempfile::tempdir().unwrap();
+    collect(dir.path());
+    let rows = collected_rows(dir.path());
+    let rec = dir.path().join("frames");
     let mut replay = ReplaySource::open(&rec).unwrap();
     let g = replay.geometry();
     assert_eq!((g.width, g.height), (640, 480));
     let reader = ReplayReader::open(&rec).unwrap();
-    assert_eq!(reader.headers().len(), 26);
+    assert_eq!(reader.headers().len(), rows.len());
     let (mut rgb, mut depth) = (vec![0u8; g.rgb_len()], vec![0u8; g.depth_len()]);
     let mut det = detector();
     let h =
@@ -162,19 +168,34 @@ fn collect_then_identify() {
             rgb: &rgb,
         };
         let r = det.detect(&f).unwrap();
-        assert_eq!(r.detected, row.detected);
-        assert!((f64::from(r.confidence) - row.confidence).abs() < 1e-5);
+        assert_eq!(r.detected, row.detected, "step {}", header.step);
+        assert!(
+            (f64::from(r.confidence) - row.confidence).abs() < 1e-5,
+            "step {}",
+            header.step
+        );
         let cell = h.nearest_cell(
             &aod_stages::pose::tcp_to_isometry(&TcpPose(header.pose))
                 .translation
                 .vector,
         );
-        assert!(cell.same_viewpoint(
-            aod_stages::domain::Cell::new(row.row.into(), row.col.into()).unwrap()
-        ));
+        assert!(
+            cell.same_viewpoint(
+                aod_stages::domain::Cell::new(row.row.into(), row.col.into()).unwrap()
+            ),
+            "step {}",
+            header.step
+        );
     }
+}
+
+#[test]
+fn identify_fits_a_collected_data_set_into_a_scenario_on_its_hemisphere() {
+    let dir = tempfile::tempdir().unwrap();
+    collect(dir.path());
     let toml = dir.path().join("s3-identified.toml");
-    let stdout = run(&[
+    let csv = dir.path().join("s3/dataset.csv");
+    let stdout = aod(&[
         "identify",
         csv.to_str().unwrap(),
         "--out",

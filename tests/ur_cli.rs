@@ -2,6 +2,8 @@
 
 #![allow(clippy::unwrap_used, clippy::expect_used, clippy::panic)]
 
+mod support;
+
 use aod_drivers::ur::UrDriver;
 use aod_stages::pose::TcpPose;
 use aod_stages::robot::ArmDriver;
@@ -99,21 +101,13 @@ fn mock_ur_process_serves_the_client() {
     worker.join().unwrap();
 }
 
-fn write_config(dir: &tempfile::TempDir, body: &str) -> std::path::PathBuf {
-    let p = dir.path().join("check.toml");
-    std::fs::write(&p, body).unwrap();
-    p
-}
-
-fn check(path: &std::path::Path) -> (i32, serde_json::Value) {
-    let out = Command::new(env!("CARGO_BIN_EXE_aod"))
-        .args(["check", "--json", "--config"])
-        .arg(path)
-        .output()
-        .unwrap();
-    let v = serde_json::from_slice(&out.stdout)
-        .unwrap_or_else(|e| panic!("{e}: {}", String::from_utf8_lossy(&out.stderr)));
-    (out.status.code().unwrap(), v)
+/// `aod check --json` on a config of `body`, written into `dir`: its exit status and report.
+fn check(dir: &tempfile::TempDir, body: &str) -> (i32, serde_json::Value) {
+    let path = dir.path().join("check.toml");
+    std::fs::write(&path, body).unwrap();
+    let e = support::aod(&["check", "--json", "--config", path.to_str().unwrap()]);
+    let v = serde_json::from_str(&e.stdout).unwrap_or_else(|err| panic!("{err}: {}", e.stderr));
+    (e.code.unwrap(), v)
 }
 
 fn outcome(v: &serde_json::Value, item: &str) -> String {
@@ -123,73 +117,113 @@ fn outcome(v: &serde_json::Value, item: &str) -> String {
         .iter()
         .find(|i| i["item"] == item)
         .map(|i| i["outcome"].as_str().unwrap().to_string())
+        .unwrap_or_else(|| panic!("no {item} in {v}"))
+}
+
+fn detail(v: &serde_json::Value, item: &str) -> String {
+    v["items"]
+        .as_array()
         .unwrap()
+        .iter()
+        .find(|i| i["item"] == item)
+        .map(|i| i["detail"].as_str().unwrap_or("").to_string())
+        .unwrap_or_else(|| panic!("no {item} in {v}"))
+}
+
+/// A config with the synthetic camera, the oracle detector, and the UR client on the mock's
+/// ports.
+fn synthetic_cell(ports: &serde_json::Value) -> String {
+    let ur = ur_table(ports).replace("\n[", "\n[arm.ur.");
+    format!(
+        "[capture]\nbackend = \"synthetic\"\n[detect]\nbackend = \"oracle\"\n[arm]\nbackend = \"ur\"\n[arm.ur]\n{ur}"
+    )
+}
+
+/// `synthetic_cell` with the YOLO detector of the `[detect.detector]` lines `detector`.
+fn with_detector(cell: &str, detector: &str) -> String {
+    cell.replace(
+        "backend = \"oracle\"",
+        &format!("backend = \"yolo\"\n[detect.detector]\n{detector}"),
+    )
 }
 
 #[test]
-fn check_reports_robot_camera_and_model() {
+fn check_finds_a_reachable_robot_and_skips_what_the_config_does_not_use() {
     let (_child, ports) = mock_ur(&["--powered"]);
     let dir = tempfile::tempdir().unwrap();
-    let ur = ur_table(&ports).replace("\n[", "\n[arm.ur.");
-    let ok = format!(
-        "[capture]\nbackend = \"synthetic\"\n[detect]\nbackend = \"oracle\"\n[arm]\nbackend = \"ur\"\n[arm.ur]\n{ur}"
-    );
-    let (code, v) = check(&write_config(&dir, &ok));
+    let (code, v) = check(&dir, &synthetic_cell(&ports));
     assert_eq!(outcome(&v, "robot"), "ok", "{v}");
-    assert_eq!(outcome(&v, "camera"), "skipped");
-    assert_eq!(outcome(&v, "model"), "skipped");
+    assert_eq!(outcome(&v, "camera"), "skipped", "{v}");
+    assert_eq!(outcome(&v, "model"), "skipped", "{v}");
     assert_eq!(code, 0, "{v}");
+}
 
-    // A missing model and a camera backend that is not compiled in fail.
-    let bad = ok
-        .replace("backend = \"synthetic\"", "backend = \"realsense\"")
-        .replace(
-            "backend = \"oracle\"",
-            "backend = \"yolo\"\n[detect.detector]\nmodel = \"missing.onnx\"",
-        );
-    let (code, v) = check(&write_config(&dir, &bad));
+#[test]
+fn check_fails_on_a_missing_model() {
+    let (_child, ports) = mock_ur(&["--powered"]);
+    let dir = tempfile::tempdir().unwrap();
+    let (code, v) = check(
+        &dir,
+        &with_detector(&synthetic_cell(&ports), "model = \"missing.onnx\""),
+    );
+    assert_eq!(outcome(&v, "model"), "fail", "{v}");
     assert_eq!(code, 1, "{v}");
-    assert_eq!(outcome(&v, "model"), "fail");
-    let camera = v["items"][1]["detail"].as_str().unwrap().to_string();
+}
+
+#[test]
+fn check_fails_on_a_camera_backend_that_is_not_compiled_in() {
+    let (_child, ports) = mock_ur(&["--powered"]);
+    let dir = tempfile::tempdir().unwrap();
+    let cell = synthetic_cell(&ports).replace("backend = \"synthetic\"", "backend = \"realsense\"");
+    let (code, v) = check(&dir, &cell);
     if cfg!(feature = "realsense") {
-        assert_eq!(outcome(&v, "camera"), "ok");
+        assert_eq!(outcome(&v, "camera"), "ok", "{v}");
     } else {
-        assert_eq!(outcome(&v, "camera"), "fail");
+        assert_eq!(outcome(&v, "camera"), "fail", "{v}");
         assert!(
-            camera.contains("realsense backend not compiled"),
-            "{camera}"
+            detail(&v, "camera").contains("realsense backend not compiled"),
+            "{v}"
         );
+        assert_eq!(code, 1, "{v}");
     }
+}
 
-    // A model file: `aod check` says what the detector's loader says about it.
-    let model = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("models/test/v8_const.onnx");
-    let loads =
-        aod_drivers::onnx::YoloDetector::load(&aod_stages::yolo::DetectorConfig::new(&model))
-            .is_ok();
-    let with_model = ok.replace(
-        "backend = \"oracle\"",
-        &format!(
-            "backend = \"yolo\"\n[detect.detector]\nmodel = {:?}",
-            model.display().to_string()
-        ),
+#[test]
+fn check_loads_a_model_through_the_onnx_runtime() {
+    let (_child, ports) = mock_ur(&["--powered"]);
+    let dir = tempfile::tempdir().unwrap();
+    let model = support::root().join("models/test/v8_const.onnx");
+    let detector = format!(
+        "model = {:?}\nruntime = {:?}",
+        model.display().to_string(),
+        support::onnx_runtime().display().to_string()
     );
-    let (code, v) = check(&write_config(&dir, &with_model));
-    assert_eq!(
-        outcome(&v, "model"),
-        if loads { "ok" } else { "fail" },
-        "{v}"
-    );
-    assert_eq!(code, i32::from(!loads), "{v}");
+    let cell = with_detector(&synthetic_cell(&ports), &detector);
+    let (code, v) = check(&dir, &cell);
+    assert_eq!(outcome(&v, "model"), "ok", "{v}");
+    assert_eq!(code, 0, "{v}");
+}
 
-    // The in-process mock controller has no robot to check.
-    let in_process = format!("{ok}\n[arm.mock_ur]\nmotion_time_scale = 0.1\n");
-    let (code, v) = check(&write_config(&dir, &in_process));
+#[test]
+fn check_skips_the_robot_of_an_in_process_mock_controller() {
+    let (_child, ports) = mock_ur(&["--powered"]);
+    let dir = tempfile::tempdir().unwrap();
+    let cell = format!(
+        "{}\n[arm.mock_ur]\nmotion_time_scale = 0.1\n",
+        synthetic_cell(&ports)
+    );
+    let (code, v) = check(&dir, &cell);
     assert_eq!(outcome(&v, "robot"), "skipped", "{v}");
     assert_eq!(code, 0, "{v}");
+}
 
-    // An unreachable robot fails (nothing listens on the mock's ports once it is gone).
-    drop(_child);
-    let (code, v) = check(&write_config(&dir, &ok));
-    assert_eq!(code, 1);
+#[test]
+fn check_fails_on_an_unreachable_robot() {
+    let (child, ports) = mock_ur(&["--powered"]);
+    // Nothing listens on the mock's ports once it is gone.
+    drop(child);
+    let dir = tempfile::tempdir().unwrap();
+    let (code, v) = check(&dir, &synthetic_cell(&ports));
     assert_eq!(outcome(&v, "robot"), "fail", "{v}");
+    assert_eq!(code, 1, "{v}");
 }
