@@ -1,0 +1,86 @@
+//! Every file shipped in config/ is loaded by its own loader: scenarios
+//! (`aod_stages::scenario::Scenario`), scenes (`aod_hw_mocks::render::SceneConfig`), and the
+//! hardware tables of every pipeline config (`aod::hardware::HardwareConfig`), the way `aod run`
+//! loads them. (The pipeline files themselves are loaded by
+//! `every_pipeline_file_in_config_loads` in pipeline/src/config.rs.)
+
+#![allow(clippy::unwrap_used, clippy::expect_used, clippy::panic)]
+
+use aod::hardware::HardwareConfig;
+use aod_hw_mocks::render::SceneConfig;
+use aod_pipeline::config::PipelineConfig;
+use aod_stages::scenario::Scenario;
+use std::path::{Path, PathBuf};
+
+/// The `*.toml` files of `config/<dir>`, sorted; fails when there are none (a moved folder
+/// must not pass as an empty one).
+fn shipped(dir: &str) -> Vec<PathBuf> {
+    let dir = Path::new(env!("CARGO_MANIFEST_DIR"))
+        .join("config")
+        .join(dir);
+    let mut files: Vec<PathBuf> = std::fs::read_dir(&dir)
+        .unwrap_or_else(|e| panic!("{}: {e}", dir.display()))
+        .map(|e| e.unwrap().path())
+        .filter(|p| p.extension().is_some_and(|x| x == "toml"))
+        .collect();
+    files.sort();
+    assert!(!files.is_empty(), "no config files in {}", dir.display());
+    files
+}
+
+/// Every pipeline config shipped: config/*.toml and config/faults/*.toml.
+fn pipeline_files() -> Vec<PathBuf> {
+    [shipped(""), shipped("faults")].concat()
+}
+
+fn is_cell_template(p: &Path) -> bool {
+    p.file_name().is_some_and(|n| n == "cell.toml")
+}
+
+#[test]
+fn every_shipped_scenario_loads() {
+    for p in shipped("scenarios") {
+        Scenario::load(&p).unwrap_or_else(|e| panic!("{e}"));
+    }
+}
+
+#[test]
+fn every_shipped_scene_loads() {
+    for p in shipped("scenes") {
+        SceneConfig::load(&p).unwrap_or_else(|e| panic!("{e}"));
+    }
+}
+
+#[test]
+fn the_hardware_tables_of_every_shipped_pipeline_config_parse() {
+    for p in pipeline_files().iter().filter(|p| !is_cell_template(p)) {
+        let config = PipelineConfig::load(p).unwrap_or_else(|e| panic!("{e}"));
+        HardwareConfig::from_pipeline(&config).unwrap_or_else(|e| panic!("{e}"));
+    }
+}
+
+#[test]
+fn the_cell_template_is_refused_until_its_robot_host_is_set() {
+    let p = Path::new(env!("CARGO_MANIFEST_DIR")).join("config/cell.toml");
+    let config = PipelineConfig::load(&p).unwrap();
+    let e = HardwareConfig::from_pipeline(&config)
+        .expect_err("config/cell.toml's placeholder robot host was accepted")
+        .to_string();
+    assert!(e.contains("cell.toml"), "names the file: {e}");
+    assert!(e.contains("arm.ur"), "names the table: {e}");
+    assert!(e.contains("<robot-ip>"), "names the placeholder: {e}");
+}
+
+#[test]
+fn the_cell_template_parses_once_its_robot_host_is_set() {
+    let p = Path::new(env!("CARGO_MANIFEST_DIR")).join("config/cell.toml");
+    let mut config = PipelineConfig::load(&p).unwrap();
+    config
+        .file
+        .arm
+        .ur
+        .as_mut()
+        .expect("config/cell.toml has an [arm.ur] table")
+        .insert("host".into(), "192.168.1.10".into());
+    HardwareConfig::from_pipeline(&config).unwrap_or_else(|e| panic!("{e}"));
+}
