@@ -610,8 +610,6 @@ mod tests {
         );
         let b = Fault::parse("black-frames:capture@step=4..6").unwrap();
         assert_eq!((b.kind, b.steps), (FaultKind::BlackFrames, Some((4, 6))));
-        assert!(b.hits(StageId::Capture, 4) && b.hits(StageId::Capture, 6));
-        assert!(!b.hits(StageId::Capture, 7) && !b.hits(StageId::Detect, 5));
         let c = Fault::parse("corrupt:detect@step=2..3=cell").unwrap();
         assert_eq!(
             (c.kind, c.steps),
@@ -626,6 +624,19 @@ mod tests {
             FaultKind::Disconnect
         );
         assert_eq!(Fault::parse("stale-shm").unwrap().stage, None);
+    }
+
+    #[test]
+    fn a_step_range_hits_its_stage_from_its_first_to_its_last_step() {
+        let b = Fault::parse("black-frames:capture@step=4..6").unwrap();
+        let hit: Vec<u64> = (0..10).filter(|k| b.hits(StageId::Capture, *k)).collect();
+        assert_eq!(hit, [4, 5, 6]);
+    }
+
+    #[test]
+    fn a_fault_hits_no_other_stage() {
+        let b = Fault::parse("black-frames:capture@step=4..6").unwrap();
+        assert!(!b.hits(StageId::Detect, 5));
     }
 
     #[test]
@@ -668,33 +679,59 @@ mod tests {
         assert!(entries.iter().all(|e| e.fault().is_ok()));
     }
 
-    #[test]
-    fn drops_are_deterministic_for_a_seed_and_near_their_rate() {
+    /// Which of steps 0..2000 a capture injector of `drop:capture=0.2` drops under `seed`.
+    fn drops(seed: u64) -> Vec<bool> {
         let f = vec![Fault::parse("drop:capture=0.2").unwrap()];
-        let a = Injector::new(StageId::Capture, f.clone(), 7, None);
-        let b = Injector::new(StageId::Capture, f.clone(), 7, None);
-        let c = Injector::new(StageId::Capture, f, 8, None);
-        let da: Vec<bool> = (0..2000).map(|k| a.actions(k).dropped).collect();
-        let db: Vec<bool> = (0..2000).map(|k| b.actions(k).dropped).collect();
-        let dc: Vec<bool> = (0..2000).map(|k| c.actions(k).dropped).collect();
-        assert_eq!(da, db);
-        assert_ne!(da, dc);
-        let rate = da.iter().filter(|d| **d).count() as f64 / 2000.0;
-        assert!((0.15..0.25).contains(&rate), "{rate}");
+        let i = Injector::new(StageId::Capture, f, seed, None);
+        (0..2000).map(|k| i.actions(k).dropped).collect()
     }
 
     #[test]
-    fn one_shot_faults_fire_once_across_restarts() {
+    fn drops_are_the_same_for_the_same_seed() {
+        assert_eq!(drops(7), drops(7));
+    }
+
+    #[test]
+    fn drops_differ_between_seeds() {
+        assert_ne!(drops(7), drops(8));
+    }
+
+    #[test]
+    fn drops_come_near_their_rate() {
+        let rate = drops(7).iter().filter(|d| **d).count() as f64 / 2000.0;
+        assert!((0.15..0.25).contains(&rate), "{rate}");
+    }
+
+    fn protective_stop_at_3(log: &std::path::Path) -> Injector {
+        let f = vec![Fault::parse("protective-stop:arm@step=3").unwrap()];
+        Injector::new(StageId::Arm, f, 1, Some(log.to_path_buf()))
+    }
+
+    #[test]
+    fn a_one_shot_fault_fires_at_its_step_only_once() {
+        let dir = tempfile::tempdir().unwrap();
+        let i = protective_stop_at_3(&dir.path().join("faults.log"));
+        let fired: Vec<bool> = [2, 3, 3]
+            .iter()
+            .map(|k| i.actions(*k).protective_stop)
+            .collect();
+        assert_eq!(fired, [false, true, false]);
+    }
+
+    #[test]
+    fn a_restarted_stage_does_not_fire_a_one_shot_fault_again() {
         let dir = tempfile::tempdir().unwrap();
         let log = dir.path().join("faults.log");
-        let f = vec![Fault::parse("protective-stop:arm@step=3").unwrap()];
-        let first = Injector::new(StageId::Arm, f.clone(), 1, Some(log.clone()));
-        assert!(!first.actions(2).protective_stop);
-        assert!(first.actions(3).protective_stop);
-        assert!(!first.actions(3).protective_stop);
+        assert!(protective_stop_at_3(&log).actions(3).protective_stop);
         // The restarted stage reads the log.
-        let second = Injector::new(StageId::Arm, f, 1, Some(log.clone()));
-        assert!(!second.actions(3).protective_stop);
+        assert!(!protective_stop_at_3(&log).actions(3).protective_stop);
+    }
+
+    #[test]
+    fn a_fired_fault_is_logged_with_its_step() {
+        let dir = tempfile::tempdir().unwrap();
+        let log = dir.path().join("faults.log");
+        protective_stop_at_3(&log).actions(3);
         assert_eq!(read_log(&log), ["3 protective-stop:arm@step=3"]);
     }
 }

@@ -761,9 +761,13 @@ mod tests {
         }
     }
 
-    #[test]
-    fn estimate_host_applies_each_detection_once_and_refuses_foreign_schemas() {
-        let h = Hemisphere::new(3.0, Vector3::zeros()).unwrap();
+    /// Runs the estimate stage (200 particles) on `detections`, in order, until it sent
+    /// `beliefs` beliefs (bounded); returns their headers and payloads, and its counters.
+    fn estimate(
+        detections: &[DetectionMsg],
+        beliefs: usize,
+    ) -> (Vec<(BeliefHeader, Vec<f64>)>, Counters) {
+        let h = hemisphere();
         let cfg = ParticleFilterConfig {
             particles: 200,
             seed: 1,
@@ -777,7 +781,7 @@ mod tests {
         let logic = EstimateStage::new(Box::new(filter), Basis::Reduced, h);
         let mut bus = Bus::new();
         let mut w = bus.waiter().unwrap();
-        let mut beliefs = bus
+        let mut rx = bus
             .slice_receiver::<BeliefHeader, f64>(Service::Belief, &mut w)
             .unwrap();
         let mut tx = bus.sender::<DetectionMsg>(Service::Detection).unwrap();
@@ -798,64 +802,110 @@ mod tests {
             );
             w.wait(Duration::from_millis(50)).unwrap();
         }
-        for d in [
-            detection(1, SCHEMA_VERSION, &h),
-            detection(1, SCHEMA_VERSION, &h),
-            detection(2, SCHEMA_VERSION + 1, &h),
-            detection(3, SCHEMA_VERSION, &h),
-        ] {
-            tx.send(&d).unwrap();
+        for d in detections {
+            tx.send(d).unwrap();
         }
         let mut got = Vec::new();
         let start = Instant::now();
-        while got.len() < 2 && start.elapsed() < Duration::from_secs(30) {
+        while got.len() < beliefs && start.elapsed() < Duration::from_secs(30) {
             w.wait(Duration::from_millis(50)).unwrap();
-            while let Some(b) = beliefs.try_recv().unwrap() {
-                let bh = *b.header();
-                assert_eq!(b.payload().len(), 200 * 6 + 200);
-                let weights: f64 = b.payload()[1200..].iter().sum();
-                assert!((weights - 1.0).abs() < 1e-9);
-                got.push(bh);
+            while let Some(b) = rx.try_recv().unwrap() {
+                got.push((*b.header(), b.payload().to_vec()));
             }
         }
         bus.stop();
-        let c = handle.join().unwrap().unwrap();
-        assert_eq!(got.len(), 2, "{got:?}");
-        assert_eq!(
-            (got[0].last_detection_seq, got[0].detections_applied),
-            (1, 1)
-        );
-        assert_eq!(
-            (got[1].last_detection_seq, got[1].detections_applied),
-            (3, 2)
-        );
-        assert!(got[1].header.stamp(StageId::Estimate).recv_ns > 0);
-        assert_eq!((c.processed, c.sent, c.refused), (2, 2, 1));
+        let counters = handle.join().unwrap().unwrap();
+        (got, counters)
+    }
+
+    fn hemisphere() -> Hemisphere {
+        Hemisphere::new(3.0, Vector3::zeros()).unwrap()
+    }
+
+    fn good(seq: u64) -> DetectionMsg {
+        detection(seq, SCHEMA_VERSION, &hemisphere())
     }
 
     #[test]
-    fn frames_are_checked_against_their_header() {
-        let mut h = FrameHeader {
+    fn the_estimate_host_applies_a_repeated_detection_once() {
+        let (got, c) = estimate(&[good(1), good(1), good(2)], 2);
+        let applied: Vec<(u64, u64)> = got
+            .iter()
+            .map(|(h, _)| (h.last_detection_seq, h.detections_applied))
+            .collect();
+        assert_eq!(applied, [(1, 1), (2, 2)]);
+        assert_eq!((c.processed, c.sent), (2, 2));
+    }
+
+    #[test]
+    fn the_estimate_host_refuses_a_detection_of_a_foreign_schema_and_goes_on() {
+        let foreign = detection(2, SCHEMA_VERSION + 1, &hemisphere());
+        let (got, c) = estimate(&[good(1), foreign, good(3)], 2);
+        let applied: Vec<(u64, u64)> = got
+            .iter()
+            .map(|(h, _)| (h.last_detection_seq, h.detections_applied))
+            .collect();
+        assert_eq!(applied, [(1, 1), (3, 2)]);
+        assert_eq!(c.refused, 1);
+    }
+
+    #[test]
+    fn a_belief_carries_the_particles_then_weights_that_sum_to_one() {
+        let (got, _) = estimate(&[good(1)], 1);
+        let (_, payload) = &got[0];
+        assert_eq!(payload.len(), 200 * 6 + 200);
+        let weights: f64 = payload[200 * 6..].iter().sum();
+        assert!((weights - 1.0).abs() < 1e-9, "{weights}");
+    }
+
+    #[test]
+    fn a_belief_is_stamped_when_the_estimator_received_its_detection() {
+        let (got, _) = estimate(&[good(1)], 1);
+        assert!(got[0].0.header.stamp(StageId::Estimate).recv_ns > 0);
+    }
+
+    /// A frame header of 4x2 RGB8 + Z16 pixels: 24 bytes of colour, then 16 of depth.
+    fn frame_header() -> FrameHeader {
+        FrameHeader {
             width: 4,
             height: 2,
             pixel_format: PIXEL_FORMAT_RGB8_Z16,
             stride: 12,
             depth_offset: 24,
             ..FrameHeader::default()
-        };
+        }
+    }
+
+    #[test]
+    fn a_frame_view_splits_colour_and_depth_where_the_header_says() {
         let payload = vec![0u8; 24 + 16];
-        let v = frame_view(&h, &payload).unwrap();
+        let v = frame_view(&frame_header(), &payload).unwrap();
         assert_eq!((v.rgb.len(), v.depth.len()), (24, 16));
-        assert!(frame_view(&h, &payload[..39]).is_err());
-        h.pixel_format = 7;
-        assert!(
-            frame_view(&h, &payload)
-                .unwrap_err()
-                .contains("pixel format")
-        );
-        h.pixel_format = PIXEL_FORMAT_RGB8_Z16;
-        h.stride = u32::MAX;
-        h.height = u32::MAX;
-        assert!(frame_view(&h, &payload).is_err());
+    }
+
+    #[test]
+    fn a_frame_shorter_than_its_header_is_refused() {
+        let payload = vec![0u8; 24 + 15];
+        assert!(frame_view(&frame_header(), &payload).is_err());
+    }
+
+    #[test]
+    fn a_frame_of_an_unknown_pixel_format_is_refused() {
+        let h = FrameHeader {
+            pixel_format: 7,
+            ..frame_header()
+        };
+        let e = frame_view(&h, &[0u8; 40]).unwrap_err();
+        assert!(e.contains("pixel format"), "{e}");
+    }
+
+    #[test]
+    fn a_frame_whose_size_overflows_is_refused() {
+        let h = FrameHeader {
+            stride: u32::MAX,
+            height: u32::MAX,
+            ..frame_header()
+        };
+        assert!(frame_view(&h, &[0u8; 40]).is_err());
     }
 }

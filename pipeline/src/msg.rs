@@ -406,22 +406,66 @@ mod tests {
     use super::*;
 
     #[test]
-    fn headers_carry_timing_along_and_refuse_foreign_schemas() {
+    fn a_header_carries_its_upstream_timing_into_the_hop_latency() {
         let mut a = Header::next(None, StageId::Arm, 1, 0);
         a.stamp_mut(StageId::Arm).sent_ns = 100;
         let mut c = Header::next(Some(&a), StageId::Capture, 1, 0);
         c.stamp_mut(StageId::Capture).recv_ns = 130;
         assert_eq!(c.hop_ns(StageId::Capture), Some(30));
+    }
+
+    #[test]
+    fn a_hop_not_yet_taken_has_no_latency() {
+        let c = Header::next(None, StageId::Capture, 1, 0);
         assert_eq!(c.hop_ns(StageId::Detect), None);
-        assert!(c.check().is_ok());
-        c.schema = 99;
-        let e = c.check().unwrap_err();
+    }
+
+    #[test]
+    fn a_hop_whose_clock_went_backwards_has_no_latency() {
+        let mut c = Header::next(None, StageId::Capture, 1, 0);
+        c.stamp_mut(StageId::Arm).sent_ns = 200;
+        c.stamp_mut(StageId::Capture).recv_ns = 130;
+        assert_eq!(c.hop_ns(StageId::Capture), None);
+    }
+
+    #[test]
+    fn a_header_of_this_build_passes_its_check() {
+        assert!(Header::next(None, StageId::Plan, 1, 0).check().is_ok());
+    }
+
+    #[test]
+    fn a_foreign_schema_is_refused_naming_its_version() {
+        let mut h = Header::next(None, StageId::Plan, 1, 0);
+        h.schema = 99;
+        let e = h.check().unwrap_err();
+        assert_eq!(e, SchemaMismatch { got: 99 });
         assert!(e.to_string().contains("99"), "{e}");
+    }
+
+    #[test]
+    fn stage_names_and_indices_round_trip() {
         for s in StageId::ALL {
             assert_eq!(StageId::from_name(s.name()), Some(s));
             assert_eq!(StageId::from_index(s.index()), Some(s));
         }
-        assert!(StageId::from_name("bogus").is_none());
+    }
+
+    #[test]
+    fn an_unknown_stage_name_or_index_is_none() {
+        assert_eq!(StageId::from_name("bogus"), None);
+        assert_eq!(StageId::from_index(StageId::ALL.len()), None);
+    }
+
+    #[test]
+    fn every_stage_is_fed_by_the_one_before_it_in_the_loop() {
+        for (i, s) in StageId::ALL.into_iter().enumerate() {
+            let before = StageId::ALL[(i + StageId::ALL.len() - 1) % StageId::ALL.len()];
+            assert_eq!(s.upstream(), before, "{s}");
+        }
+    }
+
+    #[test]
+    fn the_monotonic_clock_is_read() {
         assert!(now_ns() > 0);
     }
 }
