@@ -159,9 +159,13 @@ mod tests {
     use rand::SeedableRng;
 
     #[test]
-    fn always_never_misses_and_step_model_misses_below_midpoint() {
+    fn the_always_model_never_misses() {
         assert_eq!(DetectionModel::ALWAYS.probability(-10.0), 1.0);
         assert!(!DetectionModel::ALWAYS.can_miss());
+    }
+
+    #[test]
+    fn a_zero_width_model_is_a_step_at_its_midpoint() {
         let step = DetectionModel {
             max_probability: 1.0,
             midpoint: 0.3,
@@ -169,6 +173,10 @@ mod tests {
         };
         assert_eq!(step.probability(0.2), 0.0);
         assert_eq!(step.probability(0.4), 1.0);
+    }
+
+    #[test]
+    fn a_soft_model_detects_with_half_its_probability_at_its_midpoint() {
         let soft = DetectionModel {
             max_probability: 0.9,
             midpoint: 0.3,
@@ -177,8 +185,8 @@ mod tests {
         assert!((soft.probability(0.3) - 0.45).abs() < 1e-12);
     }
 
-    #[test]
-    fn simulated_sensor_is_seeded_and_has_the_right_noise() {
+    /// 4000 draws of a sensor with noise variance 0.5 where the true confidence is 0.4.
+    fn draws(seed: u64) -> Vec<f64> {
         let truth = RewardModel::new(Basis::Reduced, vec![0.0, 0.0, 0.0, 0.1, 0.0, 0.0]).unwrap();
         let model = SensorModel {
             noise_variance: 0.5,
@@ -187,35 +195,48 @@ mod tests {
         let s = SimulatedSensor { truth, model };
         let cell = Cell { row: 5, col: 0 };
         let p = Vector3::new(0.0, 0.0, 2.0);
-        let draw = |seed| {
-            let mut rng = rand_pcg::Pcg64Mcg::seed_from_u64(seed);
-            (0..4000)
-                .map(|_| s.measure(cell, p, &mut rng).outcome.confidence().unwrap())
-                .collect::<Vec<_>>()
-        };
-        let a = draw(7);
-        assert_eq!(a, draw(7));
+        let mut rng = rand_pcg::Pcg64Mcg::seed_from_u64(seed);
+        (0..4000)
+            .map(|_| s.measure(cell, p, &mut rng).outcome.confidence().unwrap())
+            .collect()
+    }
+
+    #[test]
+    fn the_simulated_sensor_draws_the_same_for_the_same_seed() {
+        assert_eq!(draws(7), draws(7));
+    }
+
+    #[test]
+    fn the_simulated_sensor_measures_the_truth_with_its_noise_variance() {
+        let a = draws(7);
         let mean = a.iter().sum::<f64>() / a.len() as f64;
         let var = a.iter().map(|v| (v - mean).powi(2)).sum::<f64>() / (a.len() - 1) as f64;
         assert!((mean - 0.4).abs() < 0.05, "{mean}");
         assert!((var - 0.5).abs() < 0.05, "{var}");
     }
 
-    #[test]
-    fn misses_are_events_with_their_own_likelihood() {
-        let model = SensorModel {
+    fn soft_misses() -> SensorModel {
+        SensorModel {
             noise_variance: 0.5,
             detection: DetectionModel {
                 max_probability: 0.95,
                 midpoint: 0.3,
                 width: 0.05,
             },
-        };
-        // A miss is more likely where the confidence is low.
+        }
+    }
+
+    #[test]
+    fn a_miss_is_more_likely_where_the_confidence_is_low() {
+        let model = soft_misses();
         assert!(
             model.log_likelihood(Outcome::Missed, 0.0) > model.log_likelihood(Outcome::Missed, 0.9)
         );
-        // It is not the same as measuring zero.
+    }
+
+    #[test]
+    fn a_miss_is_not_a_measurement_of_zero() {
+        let model = soft_misses();
         assert_ne!(
             model.log_likelihood(Outcome::Missed, 0.5),
             model.log_likelihood(Outcome::Detected { confidence: 0.0 }, 0.5)

@@ -273,31 +273,55 @@ mod tests {
             .unwrap()
     }
 
+    /// A DCEE run on S1: 800 particles, 80 steps, seed `seed`.
+    fn dcee(seed: u64) -> RunResult {
+        run(&s1(), "dcee", 800, 80, seed, 1).unwrap()
+    }
+
     #[test]
-    fn runs_are_deterministic_and_curves_hold_after_convergence() {
-        let s = s1();
-        let a = run(&s, "dcee", 800, 80, 3, 1).unwrap();
-        let b = run(&s, "dcee", 800, 80, 3, 1).unwrap();
-        assert_eq!(a, b);
+    fn a_run_is_the_same_for_the_same_seed() {
+        assert_eq!(dcee(3), dcee(3));
+    }
+
+    #[test]
+    fn another_seed_gives_another_run() {
+        assert_ne!(dcee(3), dcee(4));
+    }
+
+    #[test]
+    fn the_curves_have_the_prior_and_one_entry_per_step() {
+        let a = dcee(3);
         assert_eq!(a.distance.len(), 81);
         assert_eq!(a.variance.len(), 81);
+    }
+
+    #[test]
+    fn one_measurement_shrinks_the_prior_variance() {
         assert!(
-            a.variance[0] < 18.0,
+            dcee(3).variance[0] < 18.0,
             "one measurement shrinks the prior trace 18"
         );
-        if let Some(k) = a.convergence {
-            assert!(s.true_confidence(*a.path.last().unwrap()) >= s.file.threshold);
-            assert_eq!(a.path.len(), k + 1);
-            assert!(a.distance[k..].iter().all(|d| *d == a.distance[k]));
-        }
-        // Moves are one grid step at a time.
-        for w in a.path.windows(2) {
+    }
+
+    #[test]
+    fn a_converged_run_ends_over_the_threshold_and_stays_there() {
+        let s = s1();
+        let a = dcee(3);
+        let k = a
+            .convergence
+            .expect("not a test of convergence: seed 3 did not converge within 80 steps");
+        assert!(s.true_confidence(*a.path.last().unwrap()) >= s.file.threshold);
+        assert_eq!(a.path.len(), k + 1);
+        assert!(a.distance[k..].iter().all(|d| *d == a.distance[k]));
+    }
+
+    #[test]
+    fn moves_are_one_grid_step_at_a_time() {
+        for w in dcee(3).path.windows(2) {
             let dr = (i32::from(w[0].row) - i32::from(w[1].row)).abs();
             let dc = (i32::from(w[0].col) - i32::from(w[1].col)).rem_euclid(20);
-            assert!(dr + dc.min(20 - dc) <= 1);
+            assert!(dr + dc.min(20 - dc) <= 1, "{w:?}");
         }
-        let c = run(&s, "dcee", 800, 80, 4, 1).unwrap();
-        assert_ne!(a, c);
     }
 
     #[test]
@@ -342,25 +366,44 @@ mod tests {
     }
 
     #[test]
-    fn bad_inputs_are_errors() {
-        let s = s1();
+    fn an_unknown_method_is_a_planner_error() {
         assert!(matches!(
-            run(&s, "nope", 100, 5, 0, 0),
+            run(&s1(), "nope", 100, 5, 0, 0),
             Err(SimError::Plan(_))
         ));
+    }
+
+    #[test]
+    fn no_particles_is_a_filter_error() {
         assert!(matches!(
-            run(&s, "dcee", 0, 5, 0, 0),
+            run(&s1(), "dcee", 0, 5, 0, 0),
             Err(SimError::Filter(_))
         ));
     }
 
     #[test]
-    fn seeds_share_the_sensor_across_methods() {
-        let a = RunSeeds::derive(1, "dcee", 3);
-        let b = RunSeeds::derive(1, "mpc", 3);
-        assert_eq!(a.sensor, b.sensor);
-        assert_eq!(a.filter, b.filter);
+    fn methods_share_the_sensor_and_filter_seeds_of_a_run() {
+        let (a, b) = (
+            RunSeeds::derive(1, "dcee", 3),
+            RunSeeds::derive(1, "mpc", 3),
+        );
+        assert_eq!((a.sensor, a.filter), (b.sensor, b.filter));
+    }
+
+    #[test]
+    fn each_method_draws_its_own_planner_seed() {
+        let (a, b) = (
+            RunSeeds::derive(1, "dcee", 3),
+            RunSeeds::derive(1, "mpc", 3),
+        );
         assert_ne!(a.planner, b.planner);
-        assert_ne!(a.sensor, RunSeeds::derive(1, "dcee", 4).sensor);
+    }
+
+    #[test]
+    fn each_run_draws_its_own_sensor_seed() {
+        assert_ne!(
+            RunSeeds::derive(1, "dcee", 3).sensor,
+            RunSeeds::derive(1, "dcee", 4).sensor
+        );
     }
 }

@@ -297,43 +297,96 @@ mod tests {
         }
     }
 
-    #[test]
-    fn moves_on_fresh_valid_commands_only() {
-        let h = Hemisphere::new(3.0, Vector3::zeros()).unwrap();
+    fn hemisphere() -> Hemisphere {
+        Hemisphere::new(3.0, Vector3::zeros()).unwrap()
+    }
+
+    /// An arm stage on an [`Instant`] driver, its workspace 5 cm around the hemisphere.
+    fn arm() -> ArmStage {
         let driver = Instant {
             pose: TcpPose::default(),
             seq: 0,
             safety: SafetyStatus::Normal,
         };
-        let mut arm = ArmStage::new(Box::new(driver), Workspace::around(&h, 0.05));
+        ArmStage::new(Box::new(driver), Workspace::around(&hemisphere(), 0.05))
+    }
+
+    /// The pose of viewpoint (4, 2), in the workspace.
+    fn target() -> TcpPose {
+        viewpoint_pose(
+            &hemisphere(),
+            Cell::new(4, 2).unwrap(),
+            &Isometry3::identity(),
+        )
+    }
+
+    #[test]
+    fn the_initial_state_is_announced_once() {
+        let mut arm = arm();
         assert!(arm.poll().unwrap().is_some(), "initial state announced");
         assert!(arm.poll().unwrap().is_none(), "only once");
-        let cell = Cell::new(4, 2).unwrap();
-        let target = viewpoint_pose(&h, cell, &Isometry3::identity());
-        let p = h.position(cell);
-        assert!((Vector3::new(target.0[0], target.0[1], target.0[2]) - p).norm() < 1e-9);
+    }
+
+    #[test]
+    fn a_viewpoint_pose_is_at_the_viewpoint_position() {
+        let h = hemisphere();
+        let t = target();
+        let p = h.position(Cell::new(4, 2).unwrap());
+        assert!((Vector3::new(t.0[0], t.0[1], t.0[2]) - p).norm() < 1e-9);
+    }
+
+    #[test]
+    fn a_fresh_valid_command_moves_the_arm() {
+        let mut arm = arm();
+        arm.poll().unwrap();
         assert_eq!(
-            arm.command(1, &target, StopReason::Continue).unwrap(),
+            arm.command(1, &target(), StopReason::Continue).unwrap(),
             CommandOutcome::Moving
         );
-        let s = arm.poll().unwrap().unwrap();
-        assert_eq!(s.last_command_seq, 1);
+        assert_eq!(arm.poll().unwrap().unwrap().last_command_seq, 1);
+        assert_eq!(arm.moves(), 1);
+    }
+
+    #[test]
+    fn a_command_of_an_old_sequence_number_is_refused() {
+        let mut arm = arm();
+        arm.command(1, &target(), StopReason::Continue).unwrap();
+        arm.poll().unwrap();
         assert!(
-            arm.command(1, &target, StopReason::Continue).is_err(),
+            arm.command(1, &target(), StopReason::Continue).is_err(),
             "stale"
         );
+        assert_eq!(arm.moves(), 1);
+    }
+
+    #[test]
+    fn a_target_outside_the_workspace_is_refused() {
+        let mut arm = arm();
         let far = TcpPose([10.0, 0.0, 0.0, 0.0, 0.0, 0.0]);
         assert!(matches!(
             arm.command(2, &far, StopReason::Continue),
             Err(ArmError::Refused(_))
         ));
+        assert_eq!(arm.moves(), 0);
+    }
+
+    #[test]
+    fn a_non_finite_target_is_refused() {
+        let mut arm = arm();
         let nan = TcpPose([f64::NAN; 6]);
         assert!(arm.command(3, &nan, StopReason::Continue).is_err());
+        assert_eq!(arm.moves(), 0);
+    }
+
+    #[test]
+    fn a_command_that_reports_the_target_reached_holds_the_arm_whatever_its_pose() {
+        let mut arm = arm();
+        let nan = TcpPose([f64::NAN; 6]);
         assert_eq!(
             arm.command(4, &nan, StopReason::Reached).unwrap(),
             CommandOutcome::Held
         );
         assert!(arm.is_held());
-        assert_eq!(arm.moves(), 1);
+        assert_eq!(arm.moves(), 0);
     }
 }

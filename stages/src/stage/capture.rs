@@ -324,64 +324,108 @@ impl CaptureStage {
 mod tests {
     use super::*;
 
+    fn geometry() -> FrameGeometry {
+        FrameGeometry::new(64, 48, 60.0).unwrap()
+    }
+
+    fn stage() -> CaptureStage {
+        CaptureStage::new(Box::new(SyntheticPattern::new(geometry())))
+    }
+
+    const POSE: TcpPose = TcpPose([0.0, 0.0, 3.0, 0.0, 0.0, 0.0]);
+
     #[test]
-    fn captures_once_per_settled_step_into_the_buffer() {
-        let g = FrameGeometry::new(64, 48, 60.0).unwrap();
-        let mut stage = CaptureStage::new(Box::new(SyntheticPattern::new(g)));
+    fn a_step_is_captured_only_once_the_arm_settled() {
+        let stage = stage();
         assert!(!stage.wants(0, false));
         assert!(stage.wants(0, true));
+    }
+
+    #[test]
+    fn each_step_is_captured_once() {
+        let mut stage = stage();
+        let mut buf = vec![0u8; geometry().len()];
+        assert_eq!(stage.capture(0, &POSE, &mut buf).unwrap().step, 0);
+        assert!(!stage.wants(0, true), "step 0 again");
+        assert!(stage.wants(1, true), "the next step");
+        assert_eq!(stage.frames(), 1);
+    }
+
+    #[test]
+    fn the_synthetic_depth_plane_is_at_the_camera_height_in_millimetres() {
+        let g = geometry();
         let mut buf = vec![0u8; g.len()];
-        let pose = TcpPose([0.0, 0.0, 3.0, 0.0, 0.0, 0.0]);
-        let f = stage.capture(0, &pose, &mut buf).unwrap();
-        assert_eq!(f.step, 0);
-        assert!(!stage.wants(0, true));
-        assert!(stage.wants(1, true));
-        // Depth encodes 3 m in millimetres.
-        let d = u16::from_le_bytes([buf[g.rgb_len()], buf[g.rgb_len() + 1]]);
-        assert_eq!(d, 3000);
+        stage().capture(0, &POSE, &mut buf).unwrap();
         assert!(
             buf[g.rgb_len()..]
                 .chunks_exact(2)
                 .all(|px| u16::from_le_bytes([px[0], px[1]]) == 3000),
             "the whole depth plane is at 3 m"
         );
-        let before = buf.clone();
-        stage.capture(1, &pose, &mut buf).unwrap();
-        assert_ne!(before, buf, "the pattern changes with the step");
-        let mut short = vec![0u8; 10];
-        assert!(matches!(
-            stage.capture(2, &pose, &mut short),
-            Err(CaptureError::BufferSize { .. })
-        ));
-        assert_eq!(stage.frames(), 2);
     }
 
     #[test]
-    fn synthetic_depth_plane_covers_sizes_not_a_multiple_of_four_pixels() {
+    fn the_synthetic_pattern_changes_with_the_step() {
+        let mut stage = stage();
+        let mut buf = vec![0u8; geometry().len()];
+        stage.capture(0, &POSE, &mut buf).unwrap();
+        let before = buf.clone();
+        stage.capture(1, &POSE, &mut buf).unwrap();
+        assert_ne!(before, buf);
+    }
+
+    #[test]
+    fn a_buffer_of_the_wrong_size_is_refused_and_not_counted() {
+        let mut stage = stage();
+        let mut short = vec![0u8; 10];
+        assert!(matches!(
+            stage.capture(0, &POSE, &mut short),
+            Err(CaptureError::BufferSize { .. })
+        ));
+        assert_eq!(stage.frames(), 0);
+    }
+
+    /// A 3x3 synthetic frame at 1.5 m, step 3: (rgb, depth).
+    fn small_frame() -> (FrameGeometry, Vec<u8>, Vec<u8>) {
         let g = FrameGeometry::new(3, 3, 60.0).unwrap();
         let mut src = SyntheticPattern::new(g);
         let mut rgb = vec![0u8; g.rgb_len()];
         let mut depth = vec![0u8; g.depth_len()];
         let pose = TcpPose([0.0, 1.5, 0.0, 0.0, 0.0, 0.0]);
         src.fill(&pose, 3, &mut rgb, &mut depth).unwrap();
+        (g, rgb, depth)
+    }
+
+    #[test]
+    fn synthetic_depth_plane_covers_sizes_not_a_multiple_of_four_pixels() {
+        let (_, _, depth) = small_frame();
         assert!(
             depth
                 .chunks_exact(2)
                 .all(|px| u16::from_le_bytes([px[0], px[1]]) == 1500)
         );
+    }
+
+    #[test]
+    fn synthetic_bands_cover_sizes_not_a_multiple_of_four_pixels() {
+        let (g, rgb, _) = small_frame();
         // Three rows, one band each: levels 1 + (16·band + 7·step) mod 255.
-        let rows: Vec<&[u8]> = rgb.chunks_exact(g.rgb_stride()).collect();
-        for (b, row) in rows.iter().enumerate() {
+        for (b, row) in rgb.chunks_exact(g.rgb_stride()).enumerate() {
             assert!(
                 row.iter().all(|&v| usize::from(v) == 22 + 16 * b),
                 "row {b}"
             );
         }
-        // No step makes a band black (a black frame reads as a missed detection).
+    }
+
+    #[test]
+    fn no_step_makes_a_synthetic_band_black() {
+        // A black frame reads as a missed detection.
         let tall = FrameGeometry::new(8, 32, 60.0).unwrap();
         let mut src = SyntheticPattern::new(tall);
         let mut rgb = vec![0u8; tall.rgb_len()];
         let mut depth = vec![0u8; tall.depth_len()];
+        let pose = TcpPose([0.0, 1.5, 0.0, 0.0, 0.0, 0.0]);
         for step in 0..600 {
             src.fill(&pose, step, &mut rgb, &mut depth).unwrap();
             assert!(rgb.iter().all(|&v| v != 0), "step {step}");
@@ -409,10 +453,18 @@ mod tests {
     }
 
     #[test]
-    fn geometry_sizes() {
+    fn a_frame_is_five_bytes_a_pixel() {
         let g = FrameGeometry::new(1280, 720, 69.0).unwrap();
         assert_eq!(g.len(), 1280 * 720 * 5);
+    }
+
+    #[test]
+    fn an_empty_frame_is_no_geometry() {
         assert!(FrameGeometry::new(0, 720, 69.0).is_none());
+    }
+
+    #[test]
+    fn a_field_of_view_of_180_degrees_is_no_geometry() {
         assert!(FrameGeometry::new(10, 10, 180.0).is_none());
     }
 }

@@ -223,29 +223,77 @@ mod tests {
     use nalgebra::Vector3;
     use proptest::prelude::*;
 
+    fn gate() -> CommandGate {
+        CommandGate::new(&config()).unwrap()
+    }
+
+    /// A pose inside the example's workspace.
+    const OK: TcpPose = TcpPose([0.8, 0.0, 0.1, 0.0, 3.0, 0.0]);
+
+    /// The error of a gate that admitted nothing yet on `pose`.
+    fn refusal(pose: [f64; 6]) -> String {
+        gate().admit(&TcpPose(pose), 1).unwrap_err().to_string()
+    }
+
     #[test]
-    fn refuses_outside_box_band_and_old_seqs() {
-        let mut g = CommandGate::new(&config()).unwrap();
-        let ok = TcpPose([0.8, 0.0, 0.1, 0.0, 3.0, 0.0]);
-        assert!(g.admit(&ok, 1).is_ok());
-        assert!(matches!(g.admit(&ok, 1), Err(ArmError::Refused(_))));
-        assert!(matches!(g.admit(&ok, 0), Err(ArmError::Refused(_))));
-        let far = TcpPose([1.5, 0.0, 0.1, 0.0, 0.0, 0.0]);
-        assert!(g.admit(&far, 2).unwrap_err().to_string().contains("box"));
-        let close = TcpPose([0.55, 0.0, 0.1, 0.0, 0.0, 0.0]);
-        assert!(
-            g.admit(&close, 3)
-                .unwrap_err()
-                .to_string()
-                .contains("object")
-        );
-        let low = TcpPose([0.5, 0.4, 0.0, 0.0, 0.0, 0.0]);
-        assert!(g.admit(&low, 4).unwrap_err().to_string().contains("below"));
-        let nan = TcpPose([0.8, 0.0, f64::NAN, 0.0, 0.0, 0.0]);
-        assert!(g.admit(&nan, 5).is_err());
+    fn a_pose_in_the_workspace_is_admitted() {
+        let mut g = gate();
+        assert!(g.admit(&OK, 1).is_ok());
         assert_eq!(g.last_seq(), 1);
-        assert!(g.admit(&ok, 9).is_ok());
+    }
+
+    #[test]
+    fn a_repeated_sequence_number_is_refused() {
+        let mut g = gate();
+        g.admit(&OK, 1).unwrap();
+        assert!(matches!(g.admit(&OK, 1), Err(ArmError::Refused(_))));
+    }
+
+    #[test]
+    fn an_older_sequence_number_is_refused() {
+        let mut g = gate();
+        g.admit(&OK, 1).unwrap();
+        assert!(matches!(g.admit(&OK, 0), Err(ArmError::Refused(_))));
+    }
+
+    #[test]
+    fn a_refused_pose_does_not_advance_the_sequence() {
+        let mut g = gate();
+        g.admit(&OK, 1).unwrap();
+        assert!(
+            g.admit(&TcpPose([1.5, 0.0, 0.1, 0.0, 0.0, 0.0]), 2)
+                .is_err()
+        );
+        assert_eq!(g.last_seq(), 1);
+        assert!(g.admit(&OK, 9).is_ok(), "a later number after a gap");
         assert_eq!(g.last_seq(), 9);
+    }
+
+    #[test]
+    fn a_pose_outside_the_box_is_refused() {
+        let e = refusal([1.5, 0.0, 0.1, 0.0, 0.0, 0.0]);
+        assert!(e.contains("box"), "{e}");
+    }
+
+    #[test]
+    fn a_pose_too_close_to_the_object_is_refused() {
+        let e = refusal([0.55, 0.0, 0.1, 0.0, 0.0, 0.0]);
+        assert!(e.contains("object"), "{e}");
+    }
+
+    #[test]
+    fn a_pose_below_the_floor_band_is_refused() {
+        let e = refusal([0.5, 0.4, 0.0, 0.0, 0.0, 0.0]);
+        assert!(e.contains("below"), "{e}");
+    }
+
+    #[test]
+    fn a_non_finite_pose_is_refused() {
+        assert!(
+            gate()
+                .admit(&TcpPose([0.8, 0.0, f64::NAN, 0.0, 0.0, 0.0]), 1)
+                .is_err()
+        );
     }
 
     fn arb_pose() -> impl Strategy<Value = TcpPose> {
@@ -259,6 +307,21 @@ mod tests {
     }
 
     proptest! {
+        /// A config whose speed or acceleration is over its limits gets no gate.
+        #[test]
+        fn a_config_over_its_limits_is_refused(
+            over_speed in any::<bool>(),
+            excess in 1e-6f64..1.0,
+        ) {
+            let mut cfg = config();
+            if over_speed {
+                cfg.speed = cfg.limits.max_speed + excess;
+            } else {
+                cfg.acceleration = cfg.limits.max_acceleration + excess;
+            }
+            prop_assert!(CommandGate::new(&cfg).is_err());
+        }
+
         /// No sequence of planner outputs (arbitrary hemispheres, cells, raw poses, sequence
         /// numbers) gets a script line out of the gate that leaves the workspace or the limits.
         #[test]
@@ -267,18 +330,13 @@ mod tests {
                 (0usize..220, 0.05f64..1.0, proptest::array::uniform3(-1.0f64..1.0),
                  arb_pose(), any::<bool>(), 0u64..40),
                 1..30),
-            speed in 0.01f64..1.0, accel in 0.01f64..2.0,
+            speed in 0.01f64..=config().limits.max_speed,
+            accel in 0.01f64..=config().limits.max_acceleration,
         ) {
             let mut cfg = config();
             cfg.speed = speed;
             cfg.acceleration = accel;
-            // Configs over the limits are refused up front.
-            let gate = CommandGate::new(&cfg);
-            if speed > cfg.limits.max_speed || accel > cfg.limits.max_acceleration {
-                prop_assert!(gate.is_err());
-                return Ok(());
-            }
-            let mut gate = gate.unwrap();
+            let mut gate = CommandGate::new(&cfg).unwrap();
             let mut sent_seqs = Vec::new();
             for (index, r, c, raw, from_grid, seq) in steps {
                 let target = if from_grid {
