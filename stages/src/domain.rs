@@ -222,35 +222,51 @@ mod tests {
     }
 
     #[test]
-    fn paper_start_and_target_are_grid_cells() {
-        let h = s1();
-        let start = h.cell_at_degrees(45.0, 198.0);
-        let p = h.position(start);
+    fn the_paper_start_is_a_grid_cell() {
+        let p = s1().position(s1().cell_at_degrees(45.0, 198.0));
         assert!(
             (p - Vector3::new(-2.0175, -0.6555, 2.1213)).norm() < 1e-3,
             "{p}"
         );
-        let target = h.cell_at_degrees(36.0, 36.0);
-        let p = h.position(target);
+    }
+
+    #[test]
+    fn the_paper_target_is_a_grid_cell() {
+        let p = s1().position(s1().cell_at_degrees(36.0, 36.0));
         assert!(
             (p - Vector3::new(1.9635, 1.4266, 1.7634)).norm() < 1e-3,
             "{p}"
         );
+    }
+
+    #[test]
+    fn the_nearest_cell_of_the_paper_start_position_is_the_start() {
+        let h = s1();
         assert_eq!(
             h.nearest_cell(&Vector3::new(-2.0175, -0.6555, 2.1213)),
-            start
+            h.cell_at_degrees(45.0, 198.0)
         );
     }
 
     #[test]
-    fn actions_wrap_azimuth_and_clamp_elevation() {
+    fn actions_wrap_the_azimuth() {
         let c = Cell::new(0, 0).unwrap();
         assert_eq!(c.apply(Action::Left), Cell::new(0, 19).unwrap());
-        assert_eq!(c.apply(Action::Down), c);
         assert_eq!(Cell::new(0, 19).unwrap().apply(Action::Right), c);
+    }
+
+    #[test]
+    fn actions_clamp_the_elevation() {
+        let bottom = Cell::new(0, 0).unwrap();
+        assert_eq!(bottom.apply(Action::Down), bottom);
         let top = Cell::new(10, 3).unwrap();
         assert_eq!(top.apply(Action::Up), top);
         assert_eq!(top.apply(Action::Down), Cell::new(9, 3).unwrap());
+    }
+
+    #[test]
+    fn stay_stays() {
+        let c = Cell::new(4, 7).unwrap();
         assert_eq!(c.apply(Action::Stay), c);
     }
 

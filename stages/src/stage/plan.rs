@@ -136,44 +136,78 @@ mod tests {
         }
     }
 
-    #[test]
-    fn the_revisit_rule_moves_a_planner_that_wants_to_stay() {
-        let thetas = [0.0; 6];
-        let weights = [1.0];
-        let belief = crate::filter::ParticleView::new(6, &thetas, &weights).unwrap();
+    /// A plan stage of a planner that always wants to stay, on S1's hemisphere.
+    fn stayer(revisit: Revisit) -> PlanStage {
         let rule = StopRule {
             threshold: 2.0,
             max_steps: 100,
         };
         let h = Hemisphere::new(3.0, nalgebra::Vector3::zeros()).unwrap();
-        let start = Cell::new(3, 3).unwrap();
-        let mut allow = PlanStage::new(Box::new(Stayer), h, Basis::Reduced, 0.5, rule);
-        let out = allow.plan(&belief, start, 0, Some(0.1)).unwrap();
-        assert_eq!(out.decision.target, start);
-        let mut forbid = PlanStage::new(Box::new(Stayer), h, Basis::Reduced, 0.5, rule)
-            .with_revisit(Revisit::Forbid);
-        let first = forbid.plan(&belief, start, 0, Some(0.1)).unwrap();
-        assert_eq!(
-            first.decision.target,
-            start.apply(crate::domain::Action::Up)
-        );
-        // One row up: stay is visited, up again is the best new viewpoint.
-        let second = forbid
-            .plan(&belief, first.decision.target, 1, Some(0.1))
-            .unwrap();
-        assert_eq!(second.decision.target, Cell::new(5, 3).unwrap());
+        PlanStage::new(Box::new(Stayer), h, Basis::Reduced, 0.5, rule).with_revisit(revisit)
+    }
+
+    /// Plans from `at` at `step` on a belief of one particle at θ = 0.
+    fn plan(stage: &mut PlanStage, at: Cell, step: u64) -> Cell {
+        let thetas = [0.0; 6];
+        let weights = [1.0];
+        let belief = crate::filter::ParticleView::new(6, &thetas, &weights).unwrap();
+        stage
+            .plan(&belief, at, step, Some(0.1))
+            .unwrap()
+            .decision
+            .target
+    }
+
+    fn start() -> Cell {
+        Cell::new(3, 3).unwrap()
     }
 
     #[test]
-    fn stop_rule() {
-        let r = StopRule {
-            threshold: 0.9,
-            max_steps: 3,
-        };
-        assert_eq!(r.decide(0, Some(0.5)), StopReason::Continue);
-        assert_eq!(r.decide(0, None), StopReason::Continue);
-        assert_eq!(r.decide(0, Some(0.95)), StopReason::Reached);
-        assert_eq!(r.decide(2, Some(0.5)), StopReason::StepLimit);
-        assert_eq!(r.decide(2, Some(0.91)), StopReason::Reached);
+    fn a_planner_allowed_to_revisit_may_stay() {
+        let mut allow = stayer(Revisit::Allow);
+        assert_eq!(plan(&mut allow, start(), 0), start());
+    }
+
+    #[test]
+    fn the_revisit_rule_moves_a_planner_that_wants_to_stay() {
+        let mut forbid = stayer(Revisit::Forbid);
+        assert_eq!(
+            plan(&mut forbid, start(), 0),
+            start().apply(crate::domain::Action::Up)
+        );
+    }
+
+    #[test]
+    fn the_revisit_rule_takes_the_best_viewpoint_not_yet_visited() {
+        let mut forbid = stayer(Revisit::Forbid);
+        let first = plan(&mut forbid, start(), 0);
+        // One row up: stay is visited, up again is the best new viewpoint.
+        assert_eq!(plan(&mut forbid, first, 1), Cell::new(5, 3).unwrap());
+    }
+
+    const RULE: StopRule = StopRule {
+        threshold: 0.9,
+        max_steps: 3,
+    };
+
+    #[test]
+    fn below_the_threshold_or_on_a_miss_the_loop_continues() {
+        assert_eq!(RULE.decide(0, Some(0.5)), StopReason::Continue);
+        assert_eq!(RULE.decide(0, None), StopReason::Continue);
+    }
+
+    #[test]
+    fn a_measurement_over_the_threshold_reaches_the_target() {
+        assert_eq!(RULE.decide(0, Some(0.95)), StopReason::Reached);
+    }
+
+    #[test]
+    fn the_last_step_below_the_threshold_is_the_step_limit() {
+        assert_eq!(RULE.decide(2, Some(0.5)), StopReason::StepLimit);
+    }
+
+    #[test]
+    fn reaching_the_target_on_the_last_step_is_reaching_it() {
+        assert_eq!(RULE.decide(2, Some(0.91)), StopReason::Reached);
     }
 }

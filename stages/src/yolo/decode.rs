@@ -154,7 +154,7 @@ mod tests {
     use proptest::prelude::*;
 
     #[test]
-    fn layouts_are_recognised() {
+    fn v5_and_v8_shapes_are_recognised_with_the_metadata_class_count() {
         assert_eq!(
             recognise(&[1, 25200, 85], Some(80)),
             Some((Layout::V5, 25200, 80))
@@ -171,6 +171,10 @@ mod tests {
             recognise(&[1, 5, 1344], Some(1)),
             Some((Layout::V8, 1344, 1))
         );
+    }
+
+    #[test]
+    fn without_metadata_the_class_count_comes_from_the_shape() {
         assert_eq!(
             recognise(&[1, 25200, 85], None),
             Some((Layout::V5, 25200, 80))
@@ -179,26 +183,40 @@ mod tests {
             recognise(&[1, 84, 8400], None),
             Some((Layout::V8, 8400, 80))
         );
-        // Matches neither with the metadata's class count, or has the wrong rank.
+    }
+
+    #[test]
+    fn a_shape_that_disagrees_with_the_metadata_class_count_is_not_recognised() {
         assert_eq!(recognise(&[1, 25200, 85], Some(3)), None);
+    }
+
+    #[test]
+    fn a_shape_of_the_wrong_rank_or_a_dynamic_size_is_not_recognised() {
         assert_eq!(recognise(&[1, 3, 224, 224], None), None);
         assert_eq!(recognise(&[1, 1000], Some(1)), None);
         assert_eq!(recognise(&[1, -1, 6], Some(1)), None);
     }
 
     #[test]
-    fn v5_rows_decode_with_obj_times_cls() {
-        // Two boxes, two classes.
-        let data = [
-            100.0, 50.0, 20.0, 10.0, 0.9, 0.2, 0.8, // class 1, 0.72
-            10.0, 10.0, 4.0, 4.0, 0.2, 0.9, 0.1, // obj below conf 0.25
-        ];
-        let c = decode(Layout::V5, &data, 2, 2, 0.25);
+    fn v5_rows_score_obj_times_cls_and_turn_centres_into_corners() {
+        // One box, two classes: class 1 at 0.9 x 0.8.
+        let data = [100.0, 50.0, 20.0, 10.0, 0.9, 0.2, 0.8];
+        let c = decode(Layout::V5, &data, 1, 2, 0.25);
         assert_eq!(c.len(), 1);
         assert_eq!(c[0].class, 1);
         assert!((c[0].score - 0.72).abs() < 1e-6);
         assert_eq!(c[0].bbox, [90.0, 45.0, 110.0, 55.0]);
-        // obj × cls below conf although obj passes.
+    }
+
+    #[test]
+    fn a_v5_row_whose_objectness_is_below_the_threshold_is_dropped() {
+        let data = [10.0, 10.0, 4.0, 4.0, 0.2, 0.9, 0.1];
+        assert!(decode(Layout::V5, &data, 1, 2, 0.25).is_empty());
+    }
+
+    #[test]
+    fn a_v5_row_whose_obj_times_cls_is_below_the_threshold_is_dropped() {
+        // obj (0.5) passes, obj x cls (0.2) does not.
         let data = [1.0, 1.0, 2.0, 2.0, 0.5, 0.4];
         assert!(decode(Layout::V5, &data, 1, 1, 0.25).is_empty());
     }
@@ -219,32 +237,33 @@ mod tests {
         assert!((c[1].score - 0.3).abs() < 1e-6);
     }
 
+    /// Two overlapping boxes of class 0 (0.9, 0.8), one of class 1 over them (0.7), and a
+    /// distant one of class 0 (0.6).
+    fn boxes() -> [Candidate; 4] {
+        let c = |bbox, score, class| Candidate { bbox, score, class };
+        [
+            c([0.0, 0.0, 10.0, 10.0], 0.9, 0),
+            c([1.0, 1.0, 11.0, 11.0], 0.8, 0),
+            c([1.0, 1.0, 11.0, 11.0], 0.7, 1),
+            c([50.0, 50.0, 60.0, 60.0], 0.6, 0),
+        ]
+    }
+
     #[test]
-    fn nms_is_class_wise() {
-        let a = Candidate {
-            bbox: [0.0, 0.0, 10.0, 10.0],
-            score: 0.9,
-            class: 0,
-        };
-        let b = Candidate {
-            bbox: [1.0, 1.0, 11.0, 11.0],
-            score: 0.8,
-            class: 0,
-        };
-        let c = Candidate {
-            bbox: [1.0, 1.0, 11.0, 11.0],
-            score: 0.7,
-            class: 1,
-        };
-        let d = Candidate {
-            bbox: [50.0, 50.0, 60.0, 60.0],
-            score: 0.6,
-            class: 0,
-        };
-        let kept = nms(vec![d, c, b, a], 0.45, 300);
-        assert_eq!(kept, vec![a, c, d]);
+    fn nms_suppresses_overlaps_within_a_class_only_best_first() {
+        let [a, b, c, d] = boxes();
+        assert_eq!(nms(vec![d, c, b, a], 0.45, 300), vec![a, c, d]);
+    }
+
+    #[test]
+    fn nms_keeps_at_most_its_limit() {
+        let [a, b, c, d] = boxes();
         assert_eq!(nms(vec![a, b, c, d], 0.45, 2), vec![a, c]);
-        // A loose threshold keeps the overlapping box.
+    }
+
+    #[test]
+    fn a_loose_nms_threshold_keeps_overlapping_boxes() {
+        let [a, b, _, _] = boxes();
         assert_eq!(nms(vec![a, b], 0.9, 300).len(), 2);
     }
 

@@ -164,7 +164,7 @@ mod tests {
     use proptest::prelude::*;
 
     #[test]
-    fn vga_into_640_and_256() {
+    fn a_frame_is_scaled_to_fit_and_padded_on_its_short_side() {
         let l = Letterbox::new(640, 480, 640, 640);
         assert_eq!((l.new_w, l.new_h, l.pad_left, l.pad_top), (640, 480, 0, 80));
         let l = Letterbox::new(640, 480, 256, 256);
@@ -174,15 +174,18 @@ mod tests {
             (l.new_w, l.new_h, l.pad_left, l.pad_top),
             (640, 360, 0, 140)
         );
-        // An odd padding: 2·r pad split 0 before / 1 after as ultralytics does.
+    }
+
+    #[test]
+    fn an_odd_padding_goes_after_the_frame_as_ultralytics_does() {
+        // 2·r pad split 0 before / 1 after.
         let l = Letterbox::new(100, 99, 64, 64);
         assert_eq!((l.new_w, l.new_h), (64, 63));
         assert_eq!(l.pad_top, 0);
     }
 
-    #[test]
-    fn pixels_land_where_the_geometry_says() {
-        // A white square on black, letterboxed: its box maps back onto itself.
+    /// A white square (300..380, 100..180) on a black VGA frame, letterboxed into 256x256.
+    fn square() -> (Letterbox, Vec<u8>) {
         let (w, h) = (640usize, 480usize);
         let mut src = vec![0u8; w * h * 3];
         for y in 100..180 {
@@ -193,9 +196,21 @@ mod tests {
         let l = Letterbox::new(640, 480, 256, 256);
         let mut dst = vec![0u8; 256 * 256 * 3];
         l.apply_rgb8(&src, w * 3, false, &mut dst);
+        (l, dst)
+    }
+
+    #[test]
+    fn the_padding_is_grey_114_up_to_the_frame() {
+        let (_, dst) = square();
         assert_eq!(&dst[..3], &[114, 114, 114]);
-        assert_eq!(dst[(31 * 256) * 3], 114);
-        assert_eq!(dst[(32 * 256) * 3], 0);
+        assert_eq!(dst[(31 * 256) * 3], 114, "the last padding row");
+        assert_eq!(dst[(32 * 256) * 3], 0, "the first frame row");
+    }
+
+    #[test]
+    fn pixels_land_where_the_geometry_says() {
+        // The square's box in the input maps back onto the square in the frame.
+        let (l, dst) = square();
         let (mut x0, mut y0, mut x1, mut y1) = (usize::MAX, usize::MAX, 0, 0);
         for y in 0..256 {
             for x in 0..256 {
@@ -213,16 +228,29 @@ mod tests {
         }
     }
 
+    /// A 16x16 frame of one BGR-or-RGB colour (10, 20, 30).
+    fn flat() -> (Letterbox, Vec<u8>) {
+        (
+            Letterbox::new(16, 16, 16, 16),
+            [10u8, 20, 30].repeat(16 * 16),
+        )
+    }
+
     #[test]
     fn bgr_is_swapped() {
-        let src = [10u8, 20, 30].repeat(16 * 16);
-        let l = Letterbox::new(16, 16, 16, 16);
+        let (l, src) = flat();
         let mut dst = vec![0u8; 16 * 16 * 3];
         l.apply_rgb8(&src, 48, true, &mut dst);
         assert_eq!(&dst[..3], &[30, 20, 10]);
+    }
+
+    #[test]
+    fn the_chw_tensor_holds_each_channel_as_a_plane_scaled_to_1() {
+        let (l, src) = flat();
         let mut t = vec![0f32; 3 * 256];
         l.apply_chw(&src, 48, false, &mut t);
-        assert!((t[0] - 10.0 / 255.0).abs() < 1e-6 && (t[512] - 30.0 / 255.0).abs() < 1e-6);
+        assert!((t[0] - 10.0 / 255.0).abs() < 1e-6, "{}", t[0]);
+        assert!((t[512] - 30.0 / 255.0).abs() < 1e-6, "{}", t[512]);
     }
 
     proptest! {

@@ -473,18 +473,25 @@ mod tests {
     use super::*;
 
     #[test]
-    fn names_parse_in_both_styles() {
+    fn names_parse_from_a_dict_or_a_list_in_index_order() {
         assert_eq!(
             parse_names("{0: 'person', 1: \"bi cycle\", 2: 'it\\'s'}").unwrap(),
             vec!["person", "bi cycle", "it's"]
         );
         assert_eq!(parse_names("['a', 'b']").unwrap(), vec!["a", "b"]);
         assert_eq!(parse_names("{1: 'b', 0: 'a'}").unwrap(), vec!["a", "b"]);
+    }
+
+    #[test]
+    fn names_with_a_gap_in_their_indices_are_refused() {
         assert!(parse_names("{0: 'a', 2: 'c'}").is_err());
-        assert!(parse_names("lego_brick").is_err());
-        assert!(parse_names("{}").is_err());
-        assert!(parse_names("{x: 'a'}").is_err());
-        assert!(parse_names("{0: 'a").is_err());
+    }
+
+    #[test]
+    fn names_that_are_no_dict_nor_list_are_refused() {
+        for bad in ["lego_brick", "{}", "{x: 'a'}", "{0: 'a"] {
+            assert!(parse_names(bad).is_err(), "{bad}");
+        }
     }
 
     #[test]
@@ -495,87 +502,151 @@ mod tests {
         assert!(parse_imgsz("[a]").is_err());
     }
 
-    #[test]
-    fn frames_are_checked() {
-        let buf = vec![0u8; 100 * 50 * 3];
-        let f = |w, h, stride, format| FrameRef {
-            width: w,
-            height: h,
+    /// A 100x50 colour buffer.
+    const BUF: [u8; 100 * 50 * 3] = [0u8; 100 * 50 * 3];
+
+    fn frame(width: u32, height: u32, stride: usize, format: PixelFormat) -> FrameRef<'static> {
+        FrameRef {
+            width,
+            height,
             stride,
             format,
-            rgb: &buf,
-        };
-        assert!(!f(100, 50, 300, PixelFormat::Rgb8).validate().unwrap());
-        assert!(f(100, 50, 300, PixelFormat::Bgr8).validate().unwrap());
-        let e = f(100, 51, 300, PixelFormat::Rgb8)
-            .validate()
-            .unwrap_err()
-            .to_string();
+            rgb: &BUF,
+        }
+    }
+
+    fn refusal(f: FrameRef<'_>) -> String {
+        f.validate().unwrap_err().to_string()
+    }
+
+    #[test]
+    fn an_rgb_frame_passes_as_it_is_and_a_bgr_one_asks_for_a_swap() {
+        assert!(!frame(100, 50, 300, PixelFormat::Rgb8).validate().unwrap());
+        assert!(frame(100, 50, 300, PixelFormat::Bgr8).validate().unwrap());
+    }
+
+    #[test]
+    fn a_frame_larger_than_its_buffer_is_refused_with_its_sizes() {
+        let e = refusal(frame(100, 51, 300, PixelFormat::Rgb8));
         assert!(e.contains("100x51") && e.contains("15300"), "{e}");
-        let e = f(100, 50, 299, PixelFormat::Rgb8)
-            .validate()
-            .unwrap_err()
-            .to_string();
+    }
+
+    #[test]
+    fn a_stride_shorter_than_a_row_is_refused() {
+        let e = refusal(frame(100, 50, 299, PixelFormat::Rgb8));
         assert!(e.contains("stride 299"), "{e}");
-        let e = f(100, 50, 300, PixelFormat::Z16)
-            .validate()
-            .unwrap_err()
-            .to_string();
+    }
+
+    #[test]
+    fn a_depth_frame_is_refused() {
+        let e = refusal(frame(100, 50, 300, PixelFormat::Z16));
         assert!(e.contains("Z16"), "{e}");
-        let e = f(0, 50, 300, PixelFormat::Rgb8)
-            .validate()
-            .unwrap_err()
-            .to_string();
+    }
+
+    #[test]
+    fn an_empty_frame_is_refused() {
+        let e = refusal(frame(0, 50, 300, PixelFormat::Rgb8));
         assert!(e.contains("0x50"), "{e}");
     }
 
     #[test]
-    fn config_is_validated() {
-        let mut c = DetectorConfig::new("m.onnx");
-        c.validate().unwrap();
-        c.conf_threshold = 1.5;
-        assert!(
-            c.validate()
-                .unwrap_err()
-                .to_string()
-                .contains("conf_threshold")
-        );
-        let mut c = DetectorConfig::new("m.onnx");
-        c.threads = 0;
-        assert!(c.validate().unwrap_err().to_string().contains("threads"));
-        let t: DetectorConfig = toml::from_str("model = 'a.onnx'\niou_threshold = 0.7\n").unwrap();
-        assert_eq!(t.iou_threshold, 0.7);
-        assert!(toml::from_str::<DetectorConfig>("model = 'a'\nbogus = 1\n").is_err());
+    fn the_default_detector_config_is_valid() {
+        DetectorConfig::new("m.onnx").validate().unwrap();
     }
 
     #[test]
-    fn postprocess_maps_the_target_into_the_frame() {
-        let lb = Letterbox::new(640, 480, 256, 256);
-        // Two classes; the target (1) box centred at input (128, 128) = frame (320, 240).
+    fn a_confidence_threshold_over_1_is_refused() {
+        let mut c = DetectorConfig::new("m.onnx");
+        c.conf_threshold = 1.5;
+        let e = c.validate().unwrap_err().to_string();
+        assert!(e.contains("conf_threshold"), "{e}");
+    }
+
+    #[test]
+    fn zero_threads_are_refused() {
+        let mut c = DetectorConfig::new("m.onnx");
+        c.threads = 0;
+        let e = c.validate().unwrap_err().to_string();
+        assert!(e.contains("threads"), "{e}");
+    }
+
+    #[test]
+    fn a_detector_table_sets_what_it_names() {
+        let t: DetectorConfig = toml::from_str("model = 'a.onnx'\niou_threshold = 0.7\n").unwrap();
+        assert_eq!(t.iou_threshold, 0.7);
+    }
+
+    #[test]
+    fn an_unknown_detector_field_is_refused() {
+        assert!(toml::from_str::<DetectorConfig>("model = 'a'\nbogus = 1\n").is_err());
+    }
+
+    /// 640x480 letterboxed into 256x256.
+    fn letterbox() -> Letterbox {
+        Letterbox::new(640, 480, 256, 256)
+    }
+
+    /// Three v5 rows of two classes: the target (class 1) centred at input (128, 128) = frame
+    /// (320, 240) with 0.9 x 0.9, a box of the other class, and a suppressed duplicate.
+    fn three_rows() -> DetectionResult {
         let data = [
             128.0, 128.0, 20.0, 20.0, 0.9, 0.1, 0.9, // target, 0.81
             50.0, 60.0, 10.0, 10.0, 0.95, 0.9, 0.1, // other class
             128.0, 129.0, 20.0, 20.0, 0.8, 0.1, 0.8, // suppressed duplicate
         ];
-        let c = DetectorConfig::new("m");
-        let r = postprocess(Layout::V5, &data, 3, 2, 1, &lb, &c);
-        assert!(r.detected);
-        assert!((r.confidence - 0.81).abs() < 1e-6);
-        assert_eq!(r.detections.len(), 2);
-        let b = r.bbox.unwrap();
+        postprocess(
+            Layout::V5,
+            &data,
+            3,
+            2,
+            1,
+            &letterbox(),
+            &DetectorConfig::new("m"),
+        )
+    }
+
+    #[test]
+    fn postprocess_reports_the_target_with_its_score() {
+        let r = three_rows();
+        assert!(r.detected, "{r:?}");
+        assert!((r.confidence - 0.81).abs() < 1e-6, "{r:?}");
+        assert!((r.max_score - 0.81).abs() < 1e-6, "{r:?}");
+    }
+
+    #[test]
+    fn postprocess_keeps_every_class_after_nms() {
+        let r = three_rows();
+        let classes: Vec<usize> = r.detections.iter().map(|d| d.class).collect();
+        assert_eq!(classes.len(), 2, "{r:?}");
+        assert!(classes.contains(&0) && classes.contains(&1), "{r:?}");
+    }
+
+    #[test]
+    fn postprocess_maps_the_target_box_back_into_the_frame() {
+        let b = three_rows().bbox.unwrap();
+        let want = [295.0, 215.0, 345.0, 265.0];
         assert!(
-            (b[0] - 295.0).abs() < 1e-3 && (b[1] - 215.0).abs() < 1e-3,
+            b.iter().zip(want).all(|(x, y)| (x - y).abs() < 1e-3),
             "{b:?}"
         );
-        assert!(
-            (b[2] - 345.0).abs() < 1e-3 && (b[3] - 265.0).abs() < 1e-3,
-            "{b:?}"
-        );
-        assert!((r.max_score - 0.81).abs() < 1e-6);
-        // Below threshold: not detected, but the raw score is still reported.
+    }
+
+    #[test]
+    fn below_the_threshold_the_target_is_not_detected_but_its_score_is_reported() {
         let data = [128.0, 128.0, 20.0, 20.0, 0.3, 0.1, 0.5];
-        let r = postprocess(Layout::V5, &data, 1, 2, 1, &lb, &c);
-        assert!(!r.detected && r.bbox.is_none() && r.confidence == 0.0);
-        assert!((r.max_score - 0.15).abs() < 1e-6);
+        let r = postprocess(
+            Layout::V5,
+            &data,
+            1,
+            2,
+            1,
+            &letterbox(),
+            &DetectorConfig::new("m"),
+        );
+        assert!(
+            !r.detected && r.bbox.is_none() && r.confidence == 0.0,
+            "{r:?}"
+        );
+        assert!((r.max_score - 0.15).abs() < 1e-6, "{r:?}");
     }
 }
