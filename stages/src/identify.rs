@@ -294,63 +294,99 @@ mod tests {
             .collect()
     }
 
-    #[test]
-    fn noise_free_s1_is_recovered_through_the_csv() {
+    /// The noise-free S1 rows, written as CSV and parsed back, as samples.
+    fn s1_samples_through_the_csv() -> Vec<Sample> {
         let mut text = format!("{CSV_HEADER}\n");
         for r in rows(&S1) {
             text.push_str(&r.to_csv());
             text.push('\n');
         }
-        let parsed = parse_csv(&text, "s1.csv").unwrap();
-        assert_eq!(parsed.len(), 201);
-        let samples: Vec<Sample> = parsed.iter().map(Row::sample).collect();
-        let f = fit(Basis::Reduced, &samples, false).unwrap();
+        parse_csv(&text, "s1.csv")
+            .unwrap()
+            .iter()
+            .map(Row::sample)
+            .collect()
+    }
+
+    #[test]
+    fn every_distinct_viewpoint_survives_the_csv() {
+        assert_eq!(s1_samples_through_the_csv().len(), 201);
+    }
+
+    #[test]
+    fn noise_free_s1_is_recovered_through_the_csv() {
+        let f = fit(Basis::Reduced, &s1_samples_through_the_csv(), false).unwrap();
         for (a, b) in f.theta.iter().zip(S1) {
             assert!((a - b).abs() < 1e-6, "{:?}", f.theta);
         }
-        assert!(f.mean_error < 1e-6 && f.rank == 6);
-        // The 20-term basis fits the same data exactly, but is rank-deficient on a sphere.
-        let f20 = fit(Basis::Full, &samples, false).unwrap();
+        assert!(f.mean_error < 1e-6 && f.rank == 6, "{f:?}");
+    }
+
+    #[test]
+    fn the_full_basis_fits_s1_exactly_but_is_rank_deficient_on_a_sphere() {
+        let f20 = fit(Basis::Full, &s1_samples_through_the_csv(), false).unwrap();
         assert!(f20.mean_error < 1e-6, "{}", f20.mean_error);
         assert_eq!(f20.rank, 16);
     }
 
-    #[test]
-    fn misses_count_as_zero_unless_excluded() {
+    /// S1's samples with every third a miss.
+    fn s1_with_misses() -> Vec<Sample> {
         let mut rs = rows(&S1);
         for r in rs.iter_mut().step_by(3) {
             r.detected = false;
         }
-        let samples: Vec<Sample> = rs.iter().map(Row::sample).collect();
-        let only = fit(Basis::Reduced, &samples, true).unwrap();
-        assert_eq!(only.samples, 134);
-        assert!(only.mean_error < 1e-6);
-        let all = fit(Basis::Reduced, &samples, false).unwrap();
-        assert_eq!(all.samples, 201);
-        assert!(all.mean_error > 1e-3);
+        rs.iter().map(Row::sample).collect()
     }
 
     #[test]
-    fn bad_csv_names_line_and_field() {
-        let e = parse_csv("a,b\n", "d.csv").unwrap_err().to_string();
+    fn excluded_misses_leave_an_exact_fit_of_the_rest() {
+        let only = fit(Basis::Reduced, &s1_with_misses(), true).unwrap();
+        assert_eq!(only.samples, 134);
+        assert!(only.mean_error < 1e-6, "{only:?}");
+    }
+
+    #[test]
+    fn misses_count_as_zero_unless_excluded() {
+        let all = fit(Basis::Reduced, &s1_with_misses(), false).unwrap();
+        assert_eq!(all.samples, 201);
+        assert!(all.mean_error > 1e-3, "{all:?}");
+    }
+
+    fn csv_error(text: &str) -> String {
+        parse_csv(text, "d.csv").unwrap_err().to_string()
+    }
+
+    #[test]
+    fn a_csv_without_the_header_is_refused_at_line_1() {
+        let e = csv_error("a,b\n");
         assert!(e.contains("d.csv:1") && e.contains("header"), "{e}");
+    }
+
+    #[test]
+    fn a_bad_value_is_refused_naming_its_line_and_column() {
         let good = rows(&S1)[0].to_csv();
-        let e = parse_csv(
-            &format!("{CSV_HEADER}\n{good}\n{}\n", good.replace(",1,", ",x,")),
-            "d.csv",
-        )
-        .unwrap_err()
-        .to_string();
+        let e = csv_error(&format!(
+            "{CSV_HEADER}\n{good}\n{}\n",
+            good.replace(",1,", ",x,")
+        ));
         assert!(e.contains("d.csv:3") && e.contains("detected"), "{e}");
-        let e = parse_csv(&format!("{CSV_HEADER}\n1,2\n"), "d.csv")
-            .unwrap_err()
-            .to_string();
+    }
+
+    #[test]
+    fn a_short_row_is_refused_naming_its_line_and_the_column_count() {
+        let e = csv_error(&format!("{CSV_HEADER}\n1,2\n"));
         assert!(e.contains("d.csv:2") && e.contains("14"), "{e}");
-        let bad = good.replacen("s1,0,0", "s1,11,0", 1);
-        let e = parse_csv(&format!("{CSV_HEADER}\n{bad}\n"), "d.csv")
-            .unwrap_err()
-            .to_string();
+    }
+
+    #[test]
+    fn a_cell_off_the_grid_is_refused() {
+        let bad = rows(&S1)[0].to_csv().replacen("s1,0,0", "s1,11,0", 1);
+        let e = csv_error(&format!("{CSV_HEADER}\n{bad}\n"));
         assert!(e.contains("`row`"), "{e}");
+    }
+
+    #[test]
+    fn too_few_samples_for_the_basis_are_refused() {
         assert!(matches!(
             fit(Basis::Full, &[], false),
             Err(IdentifyError::TooFew { need: 20, .. })

@@ -324,34 +324,69 @@ prior = { kind = "box", low = -3.0, high = 3.0 }
     }
 
     #[test]
-    fn good_scenario_loads_and_round_trips() {
+    fn a_good_scenario_starts_at_its_start_cell() {
         let s = Scenario::from_toml_str(GOOD, "good.toml").unwrap();
         assert_eq!(s.start, Cell { row: 5, col: 11 });
+    }
+
+    #[test]
+    fn a_scenario_round_trips_through_its_toml() {
+        let s = Scenario::from_toml_str(GOOD, "good.toml").unwrap();
         let again = Scenario::from_toml_str(&s.to_toml().unwrap(), "again.toml").unwrap();
         assert_eq!(again, s);
     }
 
+    /// Fails unless `text` is refused with an error that names the file and says `says`.
+    fn assert_refused(text: &str, says: &str) {
+        let e = err(text);
+        assert!(e.contains("bad.toml") && e.contains(says), "{e}");
+    }
+
     #[test]
-    fn bad_scenarios_name_file_and_field() {
-        let e = err(&format!("{GOOD}\nbogus = 1\n"));
-        assert!(e.contains("bad.toml") && e.contains("bogus"), "{e}");
-        let e = err(&GOOD.replace("radius = 3.0", "radius = \"three\""));
-        assert!(e.contains("bad.toml") && e.contains("radius"), "{e}");
-        let e = err(&GOOD.replace("radius = 3.0", "radius = -1.0"));
-        assert!(e.contains("bad.toml") && e.contains("`radius`"), "{e}");
-        let e = err(&GOOD.replace("0.0914", "nan"));
-        assert!(e.contains("theta[3]"), "{e}");
-        let e = err(&format!("{GOOD}\nparticles = 0\n"));
-        assert!(e.contains("`particles`"), "{e}");
+    fn an_unknown_field_is_refused() {
+        assert_refused(&format!("{GOOD}\nbogus = 1\n"), "bogus");
+    }
+
+    #[test]
+    fn a_field_of_the_wrong_type_is_refused() {
+        assert_refused(
+            &GOOD.replace("radius = 3.0", "radius = \"three\""),
+            "radius",
+        );
+    }
+
+    #[test]
+    fn a_negative_radius_is_refused() {
+        assert_refused(&GOOD.replace("radius = 3.0", "radius = -1.0"), "`radius`");
+    }
+
+    #[test]
+    fn a_non_finite_theta_is_refused_naming_its_index() {
+        assert_refused(&GOOD.replace("0.0914", "nan"), "theta[3]");
+    }
+
+    #[test]
+    fn zero_particles_are_refused() {
+        assert_refused(&format!("{GOOD}\nparticles = 0\n"), "`particles`");
+    }
+
+    #[test]
+    fn a_threshold_no_viewpoint_reaches_is_refused() {
         let e = err(&GOOD.replace("threshold = 0.95", "threshold = 1.5"));
         assert!(
             e.contains("`threshold`") && e.contains("never be reached"),
             "{e}"
         );
-        let e = err(&GOOD.replace("0.0275]", "0.0275, 1.0]"));
-        assert!(e.contains("`theta`"), "{e}");
-        let e = err(&GOOD.replace("low = -3.0", "low = 4.0"));
-        assert!(e.contains("`prior`"), "{e}");
+    }
+
+    #[test]
+    fn a_theta_of_the_wrong_length_for_its_basis_is_refused() {
+        assert_refused(&GOOD.replace("0.0275]", "0.0275, 1.0]"), "`theta`");
+    }
+
+    #[test]
+    fn an_empty_prior_box_is_refused() {
+        assert_refused(&GOOD.replace("low = -3.0", "low = 4.0"), "`prior`");
     }
 }
 
@@ -368,28 +403,43 @@ mod shipped {
     }
 
     #[test]
-    fn shipped_scenarios_match_the_paper() {
+    fn s1_peaks_at_the_papers_target() {
+        let best = load("s1.toml").best_cell().0;
+        assert_eq!((best.elevation_deg(), best.azimuth_deg()), (36.0, 36.0));
+    }
+
+    #[test]
+    fn s1_starts_at_the_papers_start() {
         let s1 = load("s1.toml");
-        assert_eq!(
-            (
-                s1.best_cell().0.elevation_deg(),
-                s1.best_cell().0.azimuth_deg()
-            ),
-            (36.0, 36.0)
-        );
         let p = s1.hemisphere.position(s1.start);
-        assert!((p - Vector3::new(-2.0175, -0.6555, 2.1213)).norm() < 1e-3);
+        assert!(
+            (p - Vector3::new(-2.0175, -0.6555, 2.1213)).norm() < 1e-3,
+            "{p}"
+        );
+    }
+
+    #[test]
+    fn s2s_threshold_is_reachable() {
         let s2 = load("s2.toml");
         assert!(s2.best_cell().1 >= s2.file.threshold);
+    }
+
+    #[test]
+    fn s3_starts_at_the_papers_start() {
         let s3 = load("s3.toml");
         let p = s3.hemisphere.position(s3.start);
         assert!(
             (p - Vector3::new(0.3341, -0.3, 0.1702)).norm() < 1e-3,
             "{p}"
         );
+    }
+
+    #[test]
+    fn s3_peaks_where_its_printed_theta_does() {
         // The paper prints p* = [0.0937, -0.5885, 0.2204] (e 36°, a 288°) for S3, but its
         // printed θ peaks elsewhere on this grid (relative or absolute coordinates alike):
         // recorded in docs/results.md. The metrics use the best cell of the θ we simulate.
+        let s3 = load("s3.toml");
         let (best, c) = s3.best_cell();
         assert_eq!(
             (best.elevation_deg(), best.azimuth_deg()),

@@ -238,29 +238,49 @@ mod tests {
         )
     }
 
-    #[test]
-    fn oracle_measures_at_the_pose_in_the_frame() {
-        let (mut s, h) = stage(3);
-        let g = FrameGeometry::new(8, 8, 60.0).unwrap();
-        let cell = Cell::new(10, 0).unwrap();
-        let p = h.position(cell);
-        let frame = FrameView {
-            geometry: g,
+    /// An 8x8 frame without pixels at the pole of radius 3, at step 1.
+    fn frame_at_the_pole(h: &Hemisphere) -> FrameView<'static> {
+        let p = h.position(Cell::new(10, 0).unwrap());
+        FrameView {
+            geometry: FrameGeometry::new(8, 8, 60.0).unwrap(),
             pose: TcpPose([p.x, p.y, p.z, 0.0, 0.0, 0.0]),
             step: 1,
             rgb: &[],
             depth: &[],
-        };
-        let d = s.detect(1, &frame).unwrap().unwrap();
-        assert!(d.measurement.cell.same_viewpoint(cell));
+        }
+    }
+
+    #[test]
+    fn the_oracle_measures_at_the_cell_of_the_pose_in_the_frame() {
+        let (mut s, h) = stage(3);
+        let d = s.detect(1, &frame_at_the_pole(&h)).unwrap().unwrap();
+        assert!(d.measurement.cell.same_viewpoint(Cell::new(10, 0).unwrap()));
+    }
+
+    #[test]
+    fn the_oracle_measures_the_true_confidence_there() {
+        let (mut s, h) = stage(3);
+        let d = s.detect(1, &frame_at_the_pole(&h)).unwrap().unwrap();
         // C = 0.1 z² = 0.9 at the pole of radius 3.
         let c = d.measurement.outcome.confidence().unwrap();
         assert!((c - 0.9).abs() < 0.01, "{c}");
+    }
+
+    #[test]
+    fn the_same_frame_is_measured_once() {
+        let (mut s, h) = stage(3);
+        let frame = frame_at_the_pole(&h);
+        s.detect(1, &frame).unwrap().unwrap();
         assert!(s.detect(1, &frame).unwrap().is_none(), "same frame twice");
         assert_eq!(s.produced(), 1);
+    }
+
+    #[test]
+    fn a_frame_of_a_non_finite_pose_is_an_error() {
+        let (mut s, h) = stage(3);
         let bad = FrameView {
             pose: TcpPose([f64::NAN; 6]),
-            ..frame
+            ..frame_at_the_pole(&h)
         };
         assert!(s.detect(2, &bad).is_err());
     }
@@ -289,10 +309,10 @@ mod tests {
         assert!(d.measurement.outcome.confidence().is_some());
     }
 
-    #[test]
-    fn the_oracle_noise_is_a_function_of_the_step() {
+    /// What an oracle of `seed` (noise variance 0.5) measures at viewpoint (5, 3) at `steps`.
+    fn oracle(seed: u64, steps: &[u64]) -> Vec<Outcome> {
         let (_, h) = stage(3);
-        let sensor = || SimulatedSensor {
+        let sensor = SimulatedSensor {
             truth: RewardModel::new(Basis::Reduced, vec![0.0, 0.0, 0.0, 0.1, 0.0, 0.0]).unwrap(),
             model: SensorModel {
                 noise_variance: 0.5,
@@ -301,24 +321,36 @@ mod tests {
         };
         let g = FrameGeometry::new(8, 8, 60.0).unwrap();
         let p = h.position(Cell::new(5, 3).unwrap());
-        let at = |step| FrameView {
-            geometry: g,
-            pose: TcpPose([p.x, p.y, p.z, 0.0, 0.0, 0.0]),
-            step,
-            rgb: &[],
-            depth: &[],
-        };
-        let mut a = Oracle::new(sensor(), h, Isometry3::identity(), 9);
-        let first: Vec<_> = (0..4).map(|k| a.detect(&at(k)).unwrap().outcome).collect();
-        // A fresh oracle (a restarted stage) asked for step 2 sees what the first saw there.
-        let mut b = Oracle::new(sensor(), h, Isometry3::identity(), 9);
-        assert_eq!(b.detect(&at(2)).unwrap().outcome, first[2]);
-        assert_ne!(first[1], first[2], "the noise differs from step to step");
-        let mut c = Oracle::new(sensor(), h, Isometry3::identity(), 10);
-        assert_ne!(
-            c.detect(&at(2)).unwrap().outcome,
-            first[2],
-            "and with the seed"
-        );
+        let mut o = Oracle::new(sensor, h, Isometry3::identity(), seed);
+        steps
+            .iter()
+            .map(|&step| {
+                let f = FrameView {
+                    geometry: g,
+                    pose: TcpPose([p.x, p.y, p.z, 0.0, 0.0, 0.0]),
+                    step,
+                    rgb: &[],
+                    depth: &[],
+                };
+                o.detect(&f).unwrap().outcome
+            })
+            .collect()
+    }
+
+    #[test]
+    fn a_restarted_oracle_measures_at_a_step_what_the_first_measured_there() {
+        let first = oracle(9, &[0, 1, 2, 3]);
+        assert_eq!(oracle(9, &[2]), [first[2]]);
+    }
+
+    #[test]
+    fn the_oracle_noise_differs_from_step_to_step() {
+        let first = oracle(9, &[1, 2]);
+        assert_ne!(first[0], first[1]);
+    }
+
+    #[test]
+    fn the_oracle_noise_differs_with_the_seed() {
+        assert_ne!(oracle(10, &[2]), oracle(9, &[2]));
     }
 }
