@@ -423,23 +423,39 @@ mod tests {
     use nalgebra::Vector3;
 
     #[test]
-    fn views_are_validated() {
+    fn a_view_of_zero_dimensions_is_refused() {
         assert_eq!(
             ParticleView::new(0, &[], &[1.0]).unwrap_err(),
             BeliefError::ZeroDimension
         );
+    }
+
+    #[test]
+    fn a_view_of_no_particles_is_refused() {
         assert_eq!(
             ParticleView::new(2, &[], &[]).unwrap_err(),
             BeliefError::Empty
         );
+    }
+
+    #[test]
+    fn a_view_whose_values_and_weights_disagree_in_count_is_refused() {
         assert!(matches!(
             ParticleView::new(2, &[1.0, 2.0, 3.0], &[0.5, 0.5]),
             Err(BeliefError::Shape { .. })
         ));
+    }
+
+    #[test]
+    fn a_view_of_a_non_finite_value_is_refused() {
         assert!(matches!(
             ParticleView::new(1, &[1.0, f64::NAN], &[0.5, 0.5]),
             Err(BeliefError::BadValue { what: "thetas", .. })
         ));
+    }
+
+    #[test]
+    fn a_view_of_a_negative_weight_is_refused() {
         assert!(matches!(
             ParticleView::new(1, &[1.0, 2.0], &[1.5, -0.5]),
             Err(BeliefError::BadValue {
@@ -447,43 +463,78 @@ mod tests {
                 ..
             })
         ));
+    }
+
+    #[test]
+    fn a_view_whose_weights_do_not_sum_to_1_is_refused() {
         assert!(matches!(
             ParticleView::new(1, &[1.0, 2.0], &[0.5, 0.6]),
             Err(BeliefError::NotNormalised(_))
         ));
     }
 
-    #[test]
-    fn view_moments_and_predictive_agree() {
-        // Six-dimensional particles so that real features apply.
+    /// 50 six-dimensional particles (so that real features apply) of unequal weights.
+    fn particles() -> (Vec<f64>, Vec<f64>) {
         let n = 50;
         let thetas: Vec<f64> = (0..n * 6)
             .map(|i| ((i * 37 % 101) as f64) / 50.0 - 1.0)
             .collect();
         let raw: Vec<f64> = (0..n).map(|i| 1.0 + (i % 7) as f64).collect();
         let s: f64 = raw.iter().sum();
-        let weights: Vec<f64> = raw.iter().map(|w| w / s).collect();
+        (thetas, raw.iter().map(|w| w / s).collect())
+    }
+
+    fn features() -> Features {
+        Basis::Reduced.features(&Vector3::new(1.0, -2.0, 0.5))
+    }
+
+    fn assert_same_predictive(a: Predictive, b: Predictive) {
+        assert!((a.mean - b.mean).abs() < 1e-12, "{a:?} {b:?}");
+        assert!(
+            (a.variance - b.variance).abs() < 1e-10 * (1.0 + a.variance),
+            "{a:?} {b:?}"
+        );
+    }
+
+    #[test]
+    fn the_predictive_from_the_moments_is_the_particles_predictive() {
+        let (thetas, weights) = particles();
         let view = ParticleView::new(6, &thetas, &weights).unwrap();
-        let f: Features = Basis::Reduced.features(&Vector3::new(1.0, -2.0, 0.5));
-        let direct = view.predictive(&f);
-        let mean = view.mean();
         let cov = view.covariance();
-        let mut flat = vec![0.0; 36];
-        for i in 0..6 {
-            for j in 0..6 {
-                flat[i * 6 + j] = cov[(i, j)];
-            }
-        }
-        let via = predictive_from_moments(f.as_slice(), &mean, &flat);
-        assert!((direct.mean - via.mean).abs() < 1e-12);
-        assert!((direct.variance - via.variance).abs() < 1e-10 * (1.0 + direct.variance));
-        assert!((view.covariance_trace() - cov.trace()).abs() < 1e-12);
-        let summary = view.summarise();
-        let cached = summary.predictive(&f);
-        assert!((cached.mean - direct.mean).abs() < 1e-12);
-        assert!((cached.variance - direct.variance).abs() < 1e-10 * (1.0 + direct.variance));
-        assert!((summary.covariance_trace() - cov.trace()).abs() < 1e-12);
-        assert_eq!(summary.ess(), view.ess());
-        assert!(view.ess() > 1.0 && view.ess() <= n as f64);
+        let flat: Vec<f64> = (0..36).map(|k| cov[(k / 6, k % 6)]).collect();
+        let f = features();
+        let via = predictive_from_moments(f.as_slice(), &view.mean(), &flat);
+        assert_same_predictive(view.predictive(&f), via);
+    }
+
+    #[test]
+    fn the_covariance_trace_is_the_trace_of_the_covariance() {
+        let (thetas, weights) = particles();
+        let view = ParticleView::new(6, &thetas, &weights).unwrap();
+        let trace = view.covariance().trace();
+        assert!((view.covariance_trace() - trace).abs() < 1e-12);
+        assert!((view.summarise().covariance_trace() - trace).abs() < 1e-12);
+    }
+
+    #[test]
+    fn a_summary_predicts_as_its_particles_do() {
+        let (thetas, weights) = particles();
+        let view = ParticleView::new(6, &thetas, &weights).unwrap();
+        let f = features();
+        assert_same_predictive(view.predictive(&f), view.summarise().predictive(&f));
+    }
+
+    #[test]
+    fn a_summary_keeps_the_effective_sample_size_of_its_view() {
+        let (thetas, weights) = particles();
+        let view = ParticleView::new(6, &thetas, &weights).unwrap();
+        assert_eq!(view.summarise().ess(), view.ess());
+    }
+
+    #[test]
+    fn the_effective_sample_size_of_unequal_weights_is_between_1_and_their_count() {
+        let (thetas, weights) = particles();
+        let ess = ParticleView::new(6, &thetas, &weights).unwrap().ess();
+        assert!(ess > 1.0 && ess <= 50.0, "{ess}");
     }
 }

@@ -93,7 +93,7 @@ mod tests {
     use proptest::prelude::*;
 
     #[test]
-    fn replies_parse() {
+    fn robot_mode_replies_parse() {
         assert_eq!(
             parse_robot_mode("Robotmode: RUNNING\n").unwrap(),
             RobotMode::Running
@@ -102,8 +102,16 @@ mod tests {
             parse_robot_mode("Robotmode: POWER_OFF").unwrap(),
             RobotMode::PowerOff
         );
+    }
+
+    #[test]
+    fn an_unknown_robot_mode_or_a_refusal_is_an_error() {
         assert!(parse_robot_mode("Robotmode: FLYING").is_err());
         assert!(parse_robot_mode("could not understand: 'robotmode'").is_err());
+    }
+
+    #[test]
+    fn safety_replies_parse_under_either_name() {
         assert_eq!(
             parse_safety_status("Safetystatus: PROTECTIVE_STOP").unwrap(),
             SafetyStatus::ProtectiveStop
@@ -112,24 +120,48 @@ mod tests {
             parse_safety_status("Safetymode: NORMAL").unwrap(),
             SafetyStatus::Normal
         );
+    }
+
+    #[test]
+    fn remote_control_replies_parse() {
         assert_eq!(parse_remote_control("true").unwrap(), Some(true));
         assert_eq!(parse_remote_control("false").unwrap(), Some(false));
+    }
+
+    #[test]
+    fn a_controller_without_remote_control_says_nothing_about_it() {
         assert_eq!(
             parse_remote_control("could not understand: 'is in remote control'").unwrap(),
             None
         );
+    }
+
+    #[test]
+    fn the_expected_reply_passes() {
         assert!(expect_reply("power on", "Powering on", "Powering on").is_ok());
+    }
+
+    #[test]
+    fn another_reply_than_the_expected_one_is_an_error() {
         assert!(expect_reply("power on", "Robot is in local control", "Powering on").is_err());
     }
 
     #[test]
-    fn lines_are_bounded() {
+    fn a_line_longer_than_the_bound_is_refused() {
         let long = format!("{}\n", "x".repeat(100));
         assert!(read_line_bounded(&mut long.as_bytes(), 10).is_err());
+    }
+
+    #[test]
+    fn a_line_ends_at_its_newline_without_the_carriage_return() {
         assert_eq!(
             read_line_bounded(&mut "ok\r\n".as_bytes(), 10).unwrap(),
             "ok"
         );
+    }
+
+    #[test]
+    fn a_reply_cut_before_its_newline_is_refused() {
         assert!(read_line_bounded(&mut "no newline".as_bytes(), 100).is_err());
         assert!(read_line_bounded(&mut "".as_bytes(), 100).is_err());
     }

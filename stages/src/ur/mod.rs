@@ -413,38 +413,60 @@ mod tests {
     use super::*;
 
     #[test]
-    fn robot_modes_and_safety_names_round_trip() {
+    fn robot_modes_round_trip_through_codes_and_names() {
         for (m, c, n) in RobotMode::TABLE {
             assert_eq!(RobotMode::from_code(i64::from(c)), Some(m));
             assert_eq!(RobotMode::from_name(n), Some(m));
             assert_eq!(m.name(), n);
             assert_eq!(m.code(), c);
         }
+    }
+
+    #[test]
+    fn safety_statuses_have_the_controllers_names_and_codes() {
         assert_eq!(
             safety_status_from_name("PROTECTIVE_STOP"),
             Some(SafetyStatus::ProtectiveStop)
         );
         assert_eq!(safety_status_name(1), Some("NORMAL"));
+    }
+
+    #[test]
+    fn an_unknown_safety_code_has_no_name() {
         assert_eq!(safety_status_name(42), None);
     }
 
     #[test]
-    fn config_validation_names_the_field() {
+    fn the_example_config_is_valid() {
+        assert_eq!(UrConfig::example().validate(), Ok(()));
+    }
+
+    /// The error of the example config changed by `bad`.
+    fn refusal(bad: impl FnOnce(&mut UrConfig)) -> String {
         let mut c = UrConfig::example();
-        assert_eq!(c.validate(), Ok(()));
-        c.speed = 2.0;
-        assert!(c.validate().unwrap_err().contains("speed"));
-        let mut c = UrConfig::example();
-        c.rtde_frequency = 501.0;
-        assert!(c.validate().unwrap_err().contains("rtde_frequency"));
-        let mut c = UrConfig::example();
-        c.workspace.box_min[0] = 2.0;
-        assert!(c.validate().unwrap_err().contains("workspace"));
+        bad(&mut c);
+        c.validate().unwrap_err()
     }
 
     #[test]
-    fn config_parses_from_toml_and_refuses_unknown_fields() {
-        let text = r#"
+    fn a_speed_over_its_limit_is_refused() {
+        let e = refusal(|c| c.speed = 2.0);
+        assert!(e.contains("speed"), "{e}");
+    }
+
+    #[test]
+    fn an_rtde_frequency_over_500_hz_is_refused() {
+        let e = refusal(|c| c.rtde_frequency = 501.0);
+        assert!(e.contains("rtde_frequency"), "{e}");
+    }
+
+    #[test]
+    fn an_empty_workspace_box_is_refused() {
+        let e = refusal(|c| c.workspace.box_min[0] = 2.0);
+        assert!(e.contains("workspace"), "{e}");
+    }
+
+    const MINIMAL: &str = r#"
             host = "192.168.0.10"
             acceleration = 0.5
             speed = 0.2
@@ -455,11 +477,18 @@ mod tests {
             max_speed = 0.5
             max_acceleration = 1.0
         "#;
-        let c: UrConfig = toml::from_str(text).unwrap();
+
+    #[test]
+    fn a_minimal_config_parses_with_the_default_ports_and_moves() {
+        let c: UrConfig = toml::from_str(MINIMAL).unwrap();
         assert_eq!(c.ports, UrPorts::default());
         assert_eq!(c.move_kind, MoveKind::Movel);
         assert_eq!(c.validate(), Ok(()));
-        let bad = format!("{text}\nbogus = 1\n");
+    }
+
+    #[test]
+    fn an_unknown_config_field_is_refused() {
+        let bad = format!("{MINIMAL}\nbogus = 1\n");
         assert!(toml::from_str::<UrConfig>(&bad).is_err());
     }
 }

@@ -105,10 +105,9 @@ mod tests {
         .collect()
     }
 
-    #[test]
-    fn decoder_follows_the_controller_types() {
-        let d = SampleDecoder::new(1, &types()).unwrap();
-        let payload = encode_data(&[
+    /// A sample of the recipe [`types`]: timestamp 2.5, robot mode 7, safety status 3.
+    fn payload() -> Vec<u8> {
+        encode_data(&[
             Value::Double(2.5),
             Value::Vector6D([1.0; 6]),
             Value::Vector6D([2.0; 6]),
@@ -116,23 +115,41 @@ mod tests {
             Value::Int32(7),
             Value::Int32(3),
             Value::Uint32(2),
-        ]);
-        let s = d.decode(&payload).unwrap();
-        assert_eq!(s.timestamp, 2.5);
-        assert_eq!(s.robot_mode, 7);
-        assert_eq!(s.safety_status, 3);
-        assert!(d.decode(&payload[1..]).is_err());
+        ])
+    }
+
+    #[test]
+    fn the_decoder_reads_each_field_by_the_controller_types() {
+        let s = SampleDecoder::new(1, &types())
+            .unwrap()
+            .decode(&payload())
+            .unwrap();
+        assert_eq!((s.timestamp, s.robot_mode, s.safety_status), (2.5, 7, 3));
+    }
+
+    #[test]
+    fn a_short_sample_is_an_error() {
+        let d = SampleDecoder::new(1, &types()).unwrap();
+        assert!(d.decode(&payload()[1..]).is_err());
+    }
+
+    #[test]
+    fn a_field_the_controller_does_not_know_is_refused_by_name() {
         let mut t = types();
         t[5] = "NOT_FOUND".into();
-        assert!(
-            SampleDecoder::new(1, &t)
-                .unwrap_err()
-                .to_string()
-                .contains("safety_status")
-        );
+        let e = SampleDecoder::new(1, &t).unwrap_err().to_string();
+        assert!(e.contains("safety_status"), "{e}");
+    }
+
+    #[test]
+    fn a_field_of_another_type_is_refused() {
         let mut t = types();
         t[1] = "DOUBLE".into();
         assert!(SampleDecoder::new(1, &t).is_err());
+    }
+
+    #[test]
+    fn recipe_0_is_refused() {
         assert!(SampleDecoder::new(0, &types()).is_err());
     }
 
