@@ -208,6 +208,10 @@ mod tests {
         assert!((tcp.0[0] - 0.5).abs() < 1e-12 && (tcp.0[2] - 0.3).abs() < 1e-12);
         let k = PI / 2f64.sqrt();
         assert!(rot_close(&tcp, [k, k, 0.0]), "{tcp:?}");
+    }
+
+    #[test]
+    fn pole_cell_of_azimuth_90_worked_by_hand() {
         // Cell (e 90°, a 90°): image up (0, −1, 0): y = (0,1,0), x = y × z = (−1,0,0).
         let cam = camera_pose(&hemi(), Cell::new(10, 5).unwrap(), &Vector3::z()).unwrap();
         let r = cam.rotation.to_rotation_matrix();
@@ -226,32 +230,48 @@ mod tests {
         assert!((cam.translation.vector - Vector3::new(0.5, 0.3, 0.0)).norm() < 1e-12);
     }
 
-    #[test]
-    fn hand_eye_offset_worked_by_hand() {
-        // Camera 0.1 m along the flange's z, rotated 90° about the flange's z.
-        let he = HandEye {
+    /// A camera 0.1 m along the flange's z, rotated 90° about the flange's z.
+    fn hand_eye() -> Isometry3<f64> {
+        HandEye {
             translation: [0.0, 0.0, 0.1],
             rotation: [0.0, 0.0, FRAC_PI_2],
         }
         .isometry()
-        .unwrap();
+        .unwrap()
+    }
+
+    #[test]
+    fn hand_eye_offset_worked_by_hand() {
         let cam = camera_pose(&hemi(), Cell::new(0, 0).unwrap(), &Vector3::z()).unwrap();
-        let tcp = tcp_pose(&cam, &he);
+        let tcp = tcp_pose(&cam, &hand_eye());
         // The flange's z equals the camera's z = (−1,0,0): the TCP sits 0.1 m behind, at x = 0.9.
         assert!(
             (tcp.0[0] - 0.9).abs() < 1e-12 && tcp.0[1].abs() < 1e-12,
             "{tcp:?}"
         );
-        let back = camera_from_tcp(&tcp, &he);
+    }
+
+    #[test]
+    fn the_camera_of_a_tcp_pose_is_the_camera_it_was_made_from() {
+        let cam = camera_pose(&hemi(), Cell::new(0, 0).unwrap(), &Vector3::z()).unwrap();
+        let back = camera_from_tcp(&tcp_pose(&cam, &hand_eye()), &hand_eye());
         assert!((back.translation.vector - cam.translation.vector).norm() < 1e-12);
         assert!(back.rotation.angle_to(&cam.rotation) < 1e-12);
     }
 
     #[test]
-    fn bad_inputs_are_errors() {
+    fn a_zero_up_vector_is_an_error() {
         assert!(camera_pose(&hemi(), Cell::new(1, 1).unwrap(), &Vector3::zeros()).is_err());
+    }
+
+    #[test]
+    fn a_non_finite_up_vector_is_an_error() {
         let nan = Vector3::new(f64::NAN, 0.0, 1.0);
         assert!(camera_pose(&hemi(), Cell::new(1, 1).unwrap(), &nan).is_err());
+    }
+
+    #[test]
+    fn a_non_finite_hand_eye_transform_is_an_error() {
         let he = HandEye {
             translation: [f64::INFINITY, 0.0, 0.0],
             rotation: [0.0; 3],

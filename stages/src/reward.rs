@@ -324,25 +324,36 @@ mod tests {
     }
 
     #[test]
-    fn paper_closed_form_is_not_stationary_but_the_numerical_point_is() {
-        let m = s1();
+    fn the_papers_closed_form_optimum_is_not_stationary() {
         let closed = paper_closed_form_optimum(&S1).unwrap();
         assert!(
             (closed - Vector3::new(-0.84, -47.6, 5.13)).norm() < 0.1,
             "{closed}"
         );
         assert!(
-            m.gradient(&closed).norm() > 1.0,
+            s1().gradient(&closed).norm() > 1.0,
             "closed form unexpectedly stationary"
         );
+    }
 
+    #[test]
+    fn the_numerical_stationary_points_include_the_papers_point() {
+        let m = s1();
         let roots = m.stationary_points(3.0);
         let expected = Vector3::new(-0.643, 2.208, 3.938);
-        let found = roots.iter().find(|r| (*r - expected).norm() < 5e-3);
-        let root = found.unwrap_or_else(|| panic!("no root near {expected}: {roots:?}"));
-        assert!(m.gradient(root).norm() < 1e-9);
+        assert!(
+            roots.iter().any(|r| (*r - expected).norm() < 5e-3),
+            "no root near {expected}: {roots:?}"
+        );
+    }
+
+    #[test]
+    fn every_numerical_stationary_point_is_stationary() {
+        let m = s1();
+        let roots = m.stationary_points(3.0);
+        assert!(!roots.is_empty());
         for r in &roots {
-            assert!(m.gradient(r).norm() < 1e-9);
+            assert!(m.gradient(r).norm() < 1e-9, "{r}");
         }
     }
 

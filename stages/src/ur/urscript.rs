@@ -189,23 +189,34 @@ mod tests {
     use super::*;
     use proptest::prelude::*;
 
-    #[test]
-    fn script_text_is_exact() {
-        let cmd = MoveCommand {
+    fn movel() -> MoveCommand {
+        MoveCommand {
             kind: MoveKind::Movel,
             pose: TcpPose([0.8, -0.0, 0.1, -1.2092, 1e-9, 3.0]),
             acceleration: 0.5,
             speed: 0.25,
-        };
+        }
+    }
+
+    #[test]
+    fn script_text_is_exact() {
         assert_eq!(
-            cmd.to_script().unwrap(),
+            movel().to_script().unwrap(),
             "movel(p[0.800000, 0.000000, 0.100000, -1.209200, 0.000000, 3.000000], a=0.500000, v=0.250000)\n"
         );
-        let back = parse_move(&cmd.to_script().unwrap()).unwrap();
-        assert_eq!(back, cmd.rounded().unwrap());
+    }
+
+    #[test]
+    fn a_script_line_parses_back_to_its_rounded_command() {
+        let back = parse_move(&movel().to_script().unwrap()).unwrap();
+        assert_eq!(back, movel().rounded().unwrap());
+    }
+
+    #[test]
+    fn a_joint_move_is_a_movej_to_a_pose() {
         let j = MoveCommand {
             kind: MoveKind::Movej,
-            ..cmd
+            ..movel()
         };
         assert!(j.to_script().unwrap().starts_with("movej(p["));
     }
@@ -213,13 +224,15 @@ mod tests {
     #[test]
     fn non_finite_numbers_are_refused() {
         let cmd = MoveCommand {
-            kind: MoveKind::Movel,
             pose: TcpPose([f64::NAN, 0.0, 0.0, 0.0, 0.0, 0.0]),
-            acceleration: 0.5,
-            speed: 0.25,
+            ..movel()
         };
         assert!(cmd.to_script().is_err());
         assert!(fmt_num(f64::INFINITY).is_err());
+    }
+
+    #[test]
+    fn numbers_too_large_for_the_script_are_refused() {
         assert!(fmt_num(1e12).is_err());
     }
 
@@ -243,9 +256,17 @@ mod tests {
         ] {
             assert!(parse_move(bad).is_err(), "{bad:?}");
         }
+    }
+
+    #[test]
+    fn the_parser_reads_spacing_and_zero_time_and_blend_as_the_controller_does() {
         let ok = parse_move("  movej(p[0.1, 0.2,0.3,0,0,0],a=1.4, v=1.05, t=0, r=0)\n").unwrap();
         assert_eq!(ok.kind, MoveKind::Movej);
         assert_eq!(ok.speed, 1.05);
+    }
+
+    #[test]
+    fn an_overlong_line_is_refused_before_it_is_read() {
         assert!(matches!(
             parse_move(&"x".repeat(5000)),
             Err(ScriptError::TooLong(_))
