@@ -235,29 +235,53 @@ mod tests {
     use crate::sensor::{DetectionModel, SensorModel, SimulatedSensor};
     use nalgebra::Vector3;
 
-    #[test]
-    fn one_dimensional_update_matches_the_textbook() {
-        // With one measurement the posterior variance along φ is (1/P + φ²/σ²)⁻¹, per term.
-        let mut e = GaussianEngine::new(Basis::Reduced, &[(-3.0, 3.0); 6], 0.5, 10, 0).unwrap();
+    /// A measurement of 0.8 at the pole of a unit hemisphere, where of the features only
+    /// z² = 1 is non-zero.
+    fn at_the_pole() -> Measurement {
         let cell = Cell { row: 10, col: 0 };
         let h = Hemisphere::new(1.0, Vector3::zeros()).unwrap();
-        // At the pole of a unit hemisphere only z² = 1 is non-zero.
-        let m = Measurement {
+        Measurement {
             cell,
             position: h.relative_position(cell),
             outcome: Outcome::Detected { confidence: 0.8 },
-        };
-        e.update(&m);
+        }
+    }
+
+    /// An engine of prior variance 3 per term and noise variance 0.5, after `m`.
+    fn updated(m: &Measurement) -> GaussianEngine {
+        let mut e = GaussianEngine::new(Basis::Reduced, &[(-3.0, 3.0); 6], 0.5, 10, 0).unwrap();
+        e.update(m);
+        e
+    }
+
+    #[test]
+    fn one_dimensional_update_matches_the_textbook() {
+        // With one measurement the posterior variance along φ is (1/P + φ²/σ²)⁻¹, per term.
+        let e = updated(&at_the_pole());
         let post_var = 1.0 / (1.0 / 3.0 + 1.0 / 0.5);
         let cov = e.covariance();
         assert!((cov[(3, 3)] - post_var).abs() < 1e-9, "{}", cov[(3, 3)]);
         assert!((e.mean()[3] - post_var * 0.8 / 0.5).abs() < 1e-9);
-        assert!((cov[(1, 1)] - 3.0).abs() < 1e-9);
-        e.update(&Measurement {
+    }
+
+    #[test]
+    fn a_term_the_measurement_does_not_see_keeps_its_prior() {
+        let cov = updated(&at_the_pole()).covariance();
+        assert!((cov[(1, 1)] - 3.0).abs() < 1e-9, "{}", cov[(1, 1)]);
+    }
+
+    #[test]
+    fn a_miss_is_skipped_and_counted() {
+        let missed = Measurement {
             outcome: Outcome::Missed,
-            ..m
-        });
+            ..at_the_pole()
+        };
+        let e = updated(&missed);
         assert_eq!(e.skipped_misses(), 1);
+        assert!(
+            (e.covariance()[(3, 3)] - 3.0).abs() < 1e-9,
+            "the prior stays"
+        );
     }
 
     #[test]

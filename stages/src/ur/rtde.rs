@@ -777,39 +777,55 @@ mod tests {
     use proptest::prelude::*;
 
     #[test]
-    fn protocol_version_request_bytes() {
+    fn a_protocol_version_request_is_its_documented_bytes() {
         let bytes = ClientMessage::RequestProtocolVersion(2).encode().unwrap();
         assert_eq!(bytes, vec![0, 5, b'V', 0, 2]);
+    }
+
+    #[test]
+    fn a_protocol_version_reply_is_its_documented_bytes() {
         let bytes = ServerMessage::ProtocolVersion(true).encode().unwrap();
         assert_eq!(bytes, vec![0, 4, b'V', 1]);
     }
 
-    #[test]
-    fn setup_outputs_round_trip() {
-        let m = ClientMessage::SetupOutputs {
+    fn setup_outputs() -> ClientMessage {
+        ClientMessage::SetupOutputs {
             frequency: 125.0,
             names: vec!["timestamp".into(), "actual_TCP_pose".into()],
-        };
-        let bytes = m.encode().unwrap();
-        assert_eq!(&bytes[3..11], &125.0f64.to_be_bytes());
-        assert_eq!(&bytes[11..], b"timestamp,actual_TCP_pose");
-        let back = ClientMessage::decode(&decode_packet(&bytes).unwrap()).unwrap();
-        assert_eq!(back, m);
+        }
     }
 
     #[test]
-    fn recipe_reply_with_not_found_is_refused() {
+    fn setup_outputs_carry_the_frequency_then_the_comma_separated_names() {
+        let bytes = setup_outputs().encode().unwrap();
+        assert_eq!(&bytes[3..11], &125.0f64.to_be_bytes());
+        assert_eq!(&bytes[11..], b"timestamp,actual_TCP_pose");
+    }
+
+    #[test]
+    fn setup_outputs_round_trip() {
+        let bytes = setup_outputs().encode().unwrap();
+        let back = ClientMessage::decode(&decode_packet(&bytes).unwrap()).unwrap();
+        assert_eq!(back, setup_outputs());
+    }
+
+    #[test]
+    fn a_recipe_reply_with_not_found_is_refused_naming_the_field() {
         let names = vec!["timestamp".to_string(), "bogus".to_string()];
         let types = vec!["DOUBLE".to_string(), "NOT_FOUND".to_string()];
         let err = parse_recipe_types(&names, &types).unwrap_err();
         assert!(err.to_string().contains("bogus"), "{err}");
-        let ok = parse_recipe_types(&names[..1], &types[..1]).unwrap();
-        assert_eq!(ok, vec![RtdeType::Double]);
     }
 
     #[test]
-    fn data_round_trip_all_types() {
-        let values = vec![
+    fn a_recipe_reply_gives_the_types_of_the_fields() {
+        let ok = parse_recipe_types(&["timestamp".to_string()], &["DOUBLE".to_string()]).unwrap();
+        assert_eq!(ok, vec![RtdeType::Double]);
+    }
+
+    /// One value of each type.
+    fn every_type() -> Vec<Value> {
+        vec![
             Value::Double(1.5),
             Value::Vector6D([1.0, 2.0, 3.0, 4.0, 5.0, 6.0]),
             Value::Vector3D([-1.0, 0.0, 1.0]),
@@ -820,19 +836,34 @@ mod tests {
             Value::Bool(true),
             Value::Vector6Int32([1, -2, 3, -4, 5, -6]),
             Value::Vector6Uint32([1, 2, 3, 4, 5, 6]),
-        ];
+        ]
+    }
+
+    #[test]
+    fn data_of_every_type_round_trips() {
+        let values = every_type();
+        let types: Vec<_> = values.iter().map(Value::rtde_type).collect();
+        assert_eq!(decode_data(&encode_data(&values), &types).unwrap(), values);
+    }
+
+    #[test]
+    fn data_short_of_its_types_is_an_error() {
+        let values = every_type();
         let types: Vec<_> = values.iter().map(Value::rtde_type).collect();
         let bytes = encode_data(&values);
-        assert_eq!(decode_data(&bytes, &types).unwrap(), values);
         assert!(decode_data(&bytes[..bytes.len() - 1], &types).is_err());
     }
 
     #[test]
-    fn oversized_packets_are_refused() {
+    fn an_oversized_packet_is_refused() {
         assert!(matches!(
             encode_packet(b'U', &vec![0; MAX_PACKET_LEN]),
             Err(RtdeError::TooLarge(_))
         ));
+    }
+
+    #[test]
+    fn a_packet_size_below_its_header_is_refused() {
         assert!(matches!(
             split_packet(&[0, 2, b'U']),
             Err(RtdeError::BadSize(2))
