@@ -72,22 +72,33 @@ fn arb_target() -> impl Strategy<Value = Option<TcpPose>> {
     prop_oneof![2 => raw, 1 => grid, 3 => cell]
 }
 
+/// A config over its speed or acceleration limit is refused before anything is sent.
+#[test]
+fn a_config_over_its_limits_is_refused() {
+    let m = MockUrController::spawn(MockUrConfig {
+        powered: true,
+        ..MockUrConfig::ephemeral()
+    })
+    .unwrap();
+    for (speed, accel) in [(0.6, 1.0), (0.3, 1.8)] {
+        let d = UrDriver::connect(&config(m.ports(), speed, accel));
+        assert!(d.is_err(), "speed {speed}, acceleration {accel} accepted");
+    }
+    assert!(m.scripts().is_empty());
+}
+
 proptest! {
     #![proptest_config(ProptestConfig { cases: 12, ..ProptestConfig::default() })]
 
     #[test]
     fn the_controller_never_receives_an_unsafe_move(
         steps in proptest::collection::vec((arb_target(), 0u64..3), 1..15),
-        speed in 0.05f64..0.6, accel in 0.05f64..1.8,
+        // Within the limits of `config` (over them: `a_config_over_its_limits_is_refused`).
+        speed in 0.05f64..=0.5, accel in 0.05f64..=1.5,
     ) {
         let m = MockUrController::spawn(MockUrConfig { powered: true, ..MockUrConfig::ephemeral() }).unwrap();
         let cfg = config(m.ports(), speed, accel);
-        let d = UrDriver::connect(&cfg);
-        if speed > cfg.limits.max_speed || accel > cfg.limits.max_acceleration {
-            prop_assert!(d.is_err(), "a config over the limits must be refused");
-            return Ok(());
-        }
-        let mut d = d.unwrap();
+        let mut d = UrDriver::connect(&cfg).unwrap();
         for _ in 0..200 {
             if d.poll().is_ok() { break; }
         }
