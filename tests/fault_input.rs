@@ -8,12 +8,10 @@
 mod support;
 use support::{Domain, Run};
 
-const ORACLE: &str = "mock-oracle.toml";
-
 /// A 10-step run whose detections of steps 2, 3 (non-finite), 5 (off the grid) and 7 (a bad
 /// flag) are corrupted.
 fn run_with_corrupt_detections(d: &Domain) -> Run {
-    d.fast(ORACLE).steps(10).run_with_faults(&[
+    d.oracle(10).run_with_faults(&[
         "corrupt:detect@step=2..3=nan",
         "corrupt:detect@step=5=cell",
         "corrupt:detect@step=7=flag",
@@ -24,8 +22,7 @@ fn run_with_corrupt_detections(d: &Domain) -> Run {
 fn corrupt_detections_are_rejected_and_counted() {
     let d = Domain::new("corrupt");
     let r = run_with_corrupt_detections(&d);
-    r.assert_exit(2);
-    r.assert_invariants();
+    r.assert_completed();
     let j = &r.json;
     assert_eq!(j["faults_injected"], 4, "{j}");
     assert_eq!(j["detections_rejected"], 4, "{j}");
@@ -54,11 +51,10 @@ fn the_estimator_says_why_it_refused_a_detection() {
 #[test]
 fn black_frames_are_missed_detections() {
     let d = Domain::new("black");
-    let cell = d.fast(ORACLE).steps(9);
+    let cell = d.oracle(9);
     let clean = cell.run(&[]);
     let r = cell.run_with_faults(&["black-frames:capture@step=4..6"]);
-    r.assert_exit(2);
-    r.assert_invariants();
+    r.assert_completed();
     assert_eq!(r.json["faults_injected"], 3, "{}", r.json);
     assert_eq!(r.json["detections_rejected"], 0, "{}", r.json);
     let (m, c) = (r.measured(), clean.measured());
@@ -79,12 +75,8 @@ fn black_frames_are_missed_detections() {
 #[test]
 fn lost_frames_are_missed_detections() {
     let d = Domain::new("drop");
-    let r = d
-        .fast(ORACLE)
-        .steps(20)
-        .run_with_faults(&["drop:capture=0.3"]);
-    r.assert_exit(2);
-    r.assert_invariants();
+    let r = d.oracle(20).run_with_faults(&["drop:capture=0.3"]);
+    r.assert_completed();
     let dropped = r.json["faults_injected"].as_u64().unwrap();
     assert!(dropped > 0 && dropped < 20, "{}", r.json);
     let misses = r.measured().values().filter(|c| c.is_none()).count() as u64;
@@ -94,7 +86,7 @@ fn lost_frames_are_missed_detections() {
 #[test]
 fn the_same_seed_loses_the_same_frames() {
     let d = Domain::new("dropseed");
-    let cell = d.fast(ORACLE).steps(20);
+    let cell = d.oracle(20);
     let a = cell.run_with_faults(&["drop:capture=0.3"]);
     let b = cell.run_with_faults(&["drop:capture=0.3"]);
     assert!(a.json["faults_injected"].as_u64() > Some(0), "{}", a.json);
@@ -104,8 +96,7 @@ fn the_same_seed_loses_the_same_frames() {
 
 /// A 6-step run whose planner takes 40 ms a step against a 20 ms deadline.
 fn run_with_a_slow_planner(d: &Domain) -> Run {
-    d.fast(ORACLE)
-        .steps(6)
+    d.oracle(6)
         .set("plan.host.deadline_ms", 20.0)
         .run_with_faults(&["delay:plan=40ms"])
 }
@@ -114,8 +105,7 @@ fn run_with_a_slow_planner(d: &Domain) -> Run {
 fn a_slow_planner_misses_its_deadlines_but_the_loop_completes() {
     let d = Domain::new("delay");
     let r = run_with_a_slow_planner(&d);
-    r.assert_exit(2);
-    r.assert_invariants();
+    r.assert_completed();
     assert_eq!(r.json["steps"], 6);
     assert_eq!(r.json["faults_injected"], 6, "{}", r.json);
     assert!(
@@ -135,9 +125,8 @@ fn a_slow_stage_is_not_restarted_as_a_hung_one() {
 #[test]
 fn stale_shared_memory_of_a_killed_run_is_cleaned_up() {
     let d = Domain::new("stale");
-    let r = d.fast(ORACLE).steps(5).run_with_faults(&["stale-shm"]);
-    r.assert_exit(2);
-    r.assert_invariants();
+    let r = d.oracle(5).run_with_faults(&["stale-shm"]);
+    r.assert_completed();
     let ev = r.events("supervisor", "stale-shm");
     assert_eq!(ev.len(), 1, "{}", r.json);
     assert!(!ev[0].contains("leftovers of 0 dead"), "{ev:?}");
@@ -150,9 +139,8 @@ const PLAN: &str = "[[faults]]\nkind = \"crash\"\nstage = \"estimate\"\nstep = 3
 #[test]
 fn a_fault_plan_in_the_config_is_honoured() {
     let d = Domain::new("cfgplan");
-    let r = d.fast(ORACLE).steps(8).faults(PLAN).run(&[]);
-    r.assert_exit(2);
-    r.assert_invariants();
+    let r = d.oracle(8).faults(PLAN).run(&[]);
+    r.assert_completed();
     assert_eq!(r.restarts_of("estimate"), 1, "{}", r.json);
     assert_eq!(r.json["faults_injected"], 2, "{}", r.json);
 }
@@ -160,8 +148,7 @@ fn a_fault_plan_in_the_config_is_honoured() {
 #[test]
 fn a_fault_spec_without_its_step_is_refused() {
     let d = Domain::new("nostep");
-    d.fast(ORACLE)
-        .steps(8)
+    d.oracle(8)
         .run_with_faults(&["crash:estimate"])
         .assert_refused(&["fault `crash:estimate`: needs `@step=N`"]);
 }
@@ -169,8 +156,7 @@ fn a_fault_spec_without_its_step_is_refused() {
 #[test]
 fn an_unknown_fault_kind_in_the_config_is_refused_naming_the_entry() {
     let d = Domain::new("badkind");
-    d.fast(ORACLE)
-        .steps(8)
+    d.oracle(8)
         .faults("[[faults]]\nkind = \"explode\"\nstage = \"plan\"\n")
         .run(&[])
         .assert_refused(&["faults[0]", "unknown fault kind"]);

@@ -7,21 +7,16 @@
 mod support;
 use support::{Domain, Run};
 
-const ORACLE: &str = "mock-oracle.toml";
-
 /// A 12-step run whose estimator crashes at step 5.
 fn run_with_a_crashing_estimator(d: &Domain) -> Run {
-    d.fast(ORACLE)
-        .steps(12)
-        .run_with_faults(&["crash:estimate@step=5"])
+    d.oracle(12).run_with_faults(&["crash:estimate@step=5"])
 }
 
 #[test]
 fn a_crashed_estimator_is_restarted_and_the_run_completes_exactly_once() {
     let d = Domain::new("crash");
     let r = run_with_a_crashing_estimator(&d);
-    r.assert_exit(2);
-    r.assert_invariants();
+    r.assert_completed();
     assert_eq!(r.json["steps"], 12, "{}", r.json);
     assert_eq!(r.restarts_of("estimate"), 1, "{}", r.json);
     assert_eq!(r.json["restarts"], 1, "{}", r.json);
@@ -39,15 +34,14 @@ fn a_crash_fault_fires_once_not_again_after_the_restart() {
 #[test]
 fn crashes_of_every_stage_are_survived() {
     let d = Domain::new("crashall");
-    let r = d.fast(ORACLE).steps(14).run_with_faults(&[
+    let r = d.oracle(14).run_with_faults(&[
         "crash:plan@step=2",
         "crash:detect@step=4",
         "crash:capture@step=6",
         "crash:estimate@step=8",
         "crash:arm@step=10",
     ]);
-    r.assert_exit(2);
-    r.assert_invariants();
+    r.assert_completed();
     assert_eq!(r.json["steps"], 14, "{}", r.json);
     for s in support::STAGES {
         assert_eq!(r.restarts_of(s), 1, "{s}: {}", r.json);
@@ -58,12 +52,8 @@ fn crashes_of_every_stage_are_survived() {
 #[test]
 fn a_hung_detector_is_killed_on_its_missing_heartbeat_and_restarted() {
     let d = Domain::new("hang");
-    let r = d
-        .fast(ORACLE)
-        .steps(10)
-        .run_with_faults(&["hang:detect@step=3"]);
-    r.assert_exit(2);
-    r.assert_invariants();
+    let r = d.oracle(10).run_with_faults(&["hang:detect@step=3"]);
+    r.assert_completed();
     assert_eq!(r.json["steps"], 10, "{}", r.json);
     assert_eq!(r.restarts_of("detect"), 1, "{}", r.json);
     let hung = r.events("detect", "hung");
@@ -76,8 +66,7 @@ fn a_hung_detector_is_killed_on_its_missing_heartbeat_and_restarted() {
 fn under_the_never_policy_a_crash_ends_the_run_with_an_error() {
     let d = Domain::new("never");
     let r = d
-        .fast(ORACLE)
-        .steps(10)
+        .oracle(10)
         .set("supervisor.restart", "never")
         .run_with_faults(&["crash:plan@step=3"]);
     r.assert_refused(&["stage plan exited", "restart policy `never`"]);

@@ -15,13 +15,12 @@ use std::time::{Duration, Instant};
 
 const ORACLE: &str = "mock-oracle.toml";
 
-/// The hops of the summary's `latency_us`.
-const HOPS: [&str; 6] = [
+/// The hops of the summary's `latency_us` that every step takes.
+const HOPS: [&str; 5] = [
     "arm_to_capture",
     "capture_to_detect",
     "detect_to_estimate",
     "estimate_to_plan",
-    "plan_to_arm",
     "end_to_end",
 ];
 
@@ -41,7 +40,7 @@ fn a_mock_run_reaches_the_s1_target_and_exits_with_0() {
 #[test]
 fn a_run_reports_each_step_live_on_stderr() {
     let d = Domain::new("progress");
-    let r = d.fast(ORACLE).steps(2).run(&[]);
+    let r = d.oracle(2).run(&[]);
     assert!(r.stderr.contains("step   0"), "{}", r.stderr);
     assert!(r.stderr.contains("step   1"), "{}", r.stderr);
 }
@@ -49,7 +48,7 @@ fn a_run_reports_each_step_live_on_stderr() {
 #[test]
 fn a_run_prints_the_latency_of_every_hop_on_stdout() {
     let d = Domain::new("table");
-    let r = d.fast(ORACLE).steps(3).run(&[]);
+    let r = d.oracle(3).run(&[]);
     for hop in HOPS {
         assert!(r.stdout.contains(hop), "{hop}:\n{}", r.stdout);
     }
@@ -58,7 +57,7 @@ fn a_run_prints_the_latency_of_every_hop_on_stdout() {
 #[test]
 fn the_trajectory_has_one_viewpoint_per_step() {
     let d = Domain::new("traj");
-    let r = d.fast(ORACLE).steps(4).run(&[]);
+    let r = d.oracle(4).run(&[]);
     assert_eq!(r.json["steps"], 4, "{}", r.json);
     assert_eq!(
         r.json["trajectory"].as_array().unwrap().len(),
@@ -71,7 +70,7 @@ fn the_trajectory_has_one_viewpoint_per_step() {
 #[test]
 fn the_first_viewpoint_is_the_scenario_start() {
     let d = Domain::new("start");
-    let r = d.fast(ORACLE).steps(1).run(&[]);
+    let r = d.oracle(1).run(&[]);
     // S1's start: e 45°, a 198°.
     let first = &r.json["trajectory"][0];
     assert_eq!(
@@ -88,7 +87,7 @@ fn the_first_viewpoint_is_the_scenario_start() {
 #[test]
 fn every_step_produces_one_detection_that_is_applied_once() {
     let d = Domain::new("once");
-    let r = d.fast(ORACLE).steps(4).run(&[]);
+    let r = d.oracle(4).run(&[]);
     assert_eq!(r.json["detections_produced"], 4, "{}", r.json);
     assert_eq!(r.json["detections_applied"], 4, "{}", r.json);
 }
@@ -96,7 +95,7 @@ fn every_step_produces_one_detection_that_is_applied_once() {
 #[test]
 fn every_hop_reports_ordered_latency_quantiles() {
     let d = Domain::new("quant");
-    let r = d.fast(ORACLE).steps(3).run(&[]);
+    let r = d.oracle(3).run(&[]);
     for hop in HOPS {
         let l = &r.json["latency_us"][hop];
         let q = |k: &str| {
@@ -112,7 +111,7 @@ fn every_hop_reports_ordered_latency_quantiles() {
 #[test]
 fn the_summary_counts_deadline_misses_of_every_stage() {
     let d = Domain::new("misses");
-    let r = d.fast(ORACLE).steps(2).run(&[]);
+    let r = d.oracle(2).run(&[]);
     assert!(r.json["deadline_misses"].is_u64(), "{}", r.json);
     for s in STAGES {
         assert!(
@@ -127,11 +126,7 @@ fn the_summary_counts_deadline_misses_of_every_stage() {
 fn the_supervisor_runs_each_stage_in_its_own_process() {
     let d = Domain::new("ps");
     // Slow moves: the stages are still up when the test looks at them.
-    let run = d
-        .fast(ORACLE)
-        .steps(3)
-        .set("arm.move_time_ms", 400.0)
-        .spawn(&[]);
+    let run = d.oracle(3).set("arm.move_time_ms", 400.0).spawn(&[]);
     let mut names: Vec<String> = run
         .stages()
         .iter()
@@ -147,11 +142,7 @@ fn the_supervisor_runs_each_stage_in_its_own_process() {
 #[test]
 fn the_supervisor_reaps_every_stage_when_the_run_ends() {
     let d = Domain::new("reap");
-    let run = d
-        .fast(ORACLE)
-        .steps(3)
-        .set("arm.move_time_ms", 400.0)
-        .spawn(&[]);
+    let run = d.oracle(3).set("arm.move_time_ms", 400.0).spawn(&[]);
     let stages = run.stages();
     run.wait().assert_exit(2);
     for (p, cmd) in stages {
@@ -331,8 +322,7 @@ fn a_stage_logs_the_version_of_a_refused_schema() {
 /// kept by the detect stage's publisher.
 fn run_killing_three_stages(d: &Domain) -> Run {
     let run = d
-        .fast(ORACLE)
-        .steps(30)
+        .oracle(30)
         .set("arm.move_time_ms", 40.0)
         .set("supervisor.backoff_ms", 50)
         .spawn(&[]);
@@ -374,7 +364,7 @@ fn killed_stages_lose_and_repeat_no_detection() {
 #[test]
 fn after_a_sigkill_of_everything_the_next_run_cleans_up_and_works() {
     let d = Domain::new("kill9");
-    let long = d.fast(ORACLE).steps(100_000).set("arm.move_time_ms", 20.0);
+    let long = d.oracle(100_000).set("arm.move_time_ms", 20.0);
     let run = long.spawn(&[]);
     std::thread::sleep(Duration::from_millis(300));
     run.kill_all();
@@ -384,16 +374,12 @@ fn after_a_sigkill_of_everything_the_next_run_cleans_up_and_works() {
     );
     // The same domain again: the start removes the dead nodes' leftovers, the run works, and
     // afterwards nothing is left (checked by `run`).
-    d.fast(ORACLE).steps(3).run(&[]).assert_exit(2);
+    d.oracle(3).run(&[]).assert_exit(2);
 }
 
 /// A long run in `d` that gets `sig` once its stages are up: what it left, and its stages.
 fn interrupt(d: &Domain, sig: Signal) -> (Run, Vec<u32>) {
-    let run = d
-        .fast(ORACLE)
-        .steps(100_000)
-        .set("arm.move_time_ms", 20.0)
-        .spawn(&[]);
+    let run = d.oracle(100_000).set("arm.move_time_ms", 20.0).spawn(&[]);
     let stages: Vec<u32> = run.stages().iter().map(|(p, _)| *p).collect();
     std::thread::sleep(Duration::from_millis(300));
     run.signal(sig);
@@ -443,13 +429,20 @@ fn cpu_ticks(pid: u32) -> u64 {
     f[11].parse::<u64>().unwrap() + f[12].parse::<u64>().unwrap()
 }
 
+/// A plan stage started on its own in `d`, past its start-up (no timing is asserted).
+fn lone_plan_stage(d: &Domain) -> support::StageProcess {
+    let stage = d.stage("plan", &d.fast(ORACLE).write());
+    std::thread::sleep(Duration::from_millis(500));
+    stage
+}
+
 #[test]
 fn an_idle_stage_sleeps_in_its_waitset() {
     let d = Domain::new("idle");
-    let stage = d.stage("plan", &d.fast(ORACLE).write());
-    // Past start-up, then over a while with no input: a busy-polling loop would burn a
-    // whole CPU (about 100 ticks a second); a stage asleep in its WaitSet only heartbeats.
-    std::thread::sleep(Duration::from_millis(1000));
+    let stage = lone_plan_stage(&d);
+    // Further past start-up, then over a while with no input: a busy-polling loop would burn
+    // a whole CPU (about 100 ticks a second); a stage asleep in its WaitSet only heartbeats.
+    std::thread::sleep(Duration::from_millis(500));
     let before = cpu_ticks(stage.pid());
     std::thread::sleep(Duration::from_millis(2000));
     let used = cpu_ticks(stage.pid()) - before;
@@ -460,36 +453,32 @@ fn an_idle_stage_sleeps_in_its_waitset() {
 #[test]
 fn a_lone_stage_exits_with_0_on_sigterm() {
     let d = Domain::new("lone");
-    let stage = d.stage("plan", &d.fast(ORACLE).write());
-    std::thread::sleep(Duration::from_millis(500));
-    stage.stop().assert_exit(0);
+    lone_plan_stage(&d).stop().assert_exit(0);
 }
 
 #[test]
 fn the_last_stage_of_a_domain_removes_its_shared_memory_on_the_way_out() {
     let d = Domain::new("last");
-    let stage = d.stage("plan", &d.fast(ORACLE).write());
-    std::thread::sleep(Duration::from_millis(500));
-    stage.stop();
+    lone_plan_stage(&d).stop();
     assert!(d.shm_leftovers().is_empty(), "{:?}", d.shm_leftovers());
+}
+
+/// Fails unless config/`name`, made fast, completes 8 steps.
+fn assert_runs_end_to_end(name: &str) {
+    let d = Domain::new(name.trim_end_matches(".toml"));
+    let r = d.fast(name).steps(8).run(&[]);
+    r.assert_completed();
+    assert_eq!(r.json["steps"], 8, "{}", r.json);
 }
 
 #[test]
 fn the_render_cell_runs_end_to_end() {
-    let d = Domain::new("render");
-    let r = d.fast("mock-render.toml").steps(8).run(&[]);
-    r.assert_exit(2);
-    r.assert_invariants();
-    assert_eq!(r.json["steps"], 8, "{}", r.json);
+    assert_runs_end_to_end("mock-render.toml");
 }
 
 #[test]
 fn the_mock_ur_cell_runs_end_to_end() {
-    let d = Domain::new("urmock");
-    let r = d.fast("mock-ur.toml").steps(8).run(&[]);
-    r.assert_exit(2);
-    r.assert_invariants();
-    assert_eq!(r.json["steps"], 8, "{}", r.json);
+    assert_runs_end_to_end("mock-ur.toml");
 }
 
 #[test]
@@ -500,8 +489,7 @@ fn a_restarted_estimator_resumes_exactly_where_it_was() {
     let run = |name: &str, kill: bool| {
         let d = Domain::new(name);
         let run = d
-            .fast(ORACLE)
-            .steps(24)
+            .oracle(24)
             .set("arm.move_time_ms", 40.0)
             .set("supervisor.backoff_ms", 50)
             .spawn(&[]);

@@ -147,11 +147,16 @@ fn with_detector(cell: &str, detector: &str) -> String {
     )
 }
 
-#[test]
-fn check_finds_a_reachable_robot_and_skips_what_the_config_does_not_use() {
+/// `aod check` on `synthetic_cell` of a powered mock UR process, changed by `edit`.
+fn check_cell(edit: impl FnOnce(String) -> String) -> (i32, serde_json::Value) {
     let (_child, ports) = mock_ur(&["--powered"]);
     let dir = tempfile::tempdir().unwrap();
-    let (code, v) = check(&dir, &synthetic_cell(&ports));
+    check(&dir, &edit(synthetic_cell(&ports)))
+}
+
+#[test]
+fn check_finds_a_reachable_robot_and_skips_what_the_config_does_not_use() {
+    let (code, v) = check_cell(|cell| cell);
     assert_eq!(outcome(&v, "robot"), "ok", "{v}");
     assert_eq!(outcome(&v, "camera"), "skipped", "{v}");
     assert_eq!(outcome(&v, "model"), "skipped", "{v}");
@@ -160,22 +165,15 @@ fn check_finds_a_reachable_robot_and_skips_what_the_config_does_not_use() {
 
 #[test]
 fn check_fails_on_a_missing_model() {
-    let (_child, ports) = mock_ur(&["--powered"]);
-    let dir = tempfile::tempdir().unwrap();
-    let (code, v) = check(
-        &dir,
-        &with_detector(&synthetic_cell(&ports), "model = \"missing.onnx\""),
-    );
+    let (code, v) = check_cell(|cell| with_detector(&cell, "model = \"missing.onnx\""));
     assert_eq!(outcome(&v, "model"), "fail", "{v}");
     assert_eq!(code, 1, "{v}");
 }
 
 #[test]
 fn check_fails_on_a_camera_backend_that_is_not_compiled_in() {
-    let (_child, ports) = mock_ur(&["--powered"]);
-    let dir = tempfile::tempdir().unwrap();
-    let cell = synthetic_cell(&ports).replace("backend = \"synthetic\"", "backend = \"realsense\"");
-    let (code, v) = check(&dir, &cell);
+    let (code, v) =
+        check_cell(|cell| cell.replace("backend = \"synthetic\"", "backend = \"realsense\""));
     if cfg!(feature = "realsense") {
         assert_eq!(outcome(&v, "camera"), "ok", "{v}");
     } else {
@@ -190,29 +188,20 @@ fn check_fails_on_a_camera_backend_that_is_not_compiled_in() {
 
 #[test]
 fn check_loads_a_model_through_the_onnx_runtime() {
-    let (_child, ports) = mock_ur(&["--powered"]);
-    let dir = tempfile::tempdir().unwrap();
     let model = support::root().join("models/test/v8_const.onnx");
     let detector = format!(
         "model = {:?}\nruntime = {:?}",
         model.display().to_string(),
         support::onnx_runtime().display().to_string()
     );
-    let cell = with_detector(&synthetic_cell(&ports), &detector);
-    let (code, v) = check(&dir, &cell);
+    let (code, v) = check_cell(|cell| with_detector(&cell, &detector));
     assert_eq!(outcome(&v, "model"), "ok", "{v}");
     assert_eq!(code, 0, "{v}");
 }
 
 #[test]
 fn check_skips_the_robot_of_an_in_process_mock_controller() {
-    let (_child, ports) = mock_ur(&["--powered"]);
-    let dir = tempfile::tempdir().unwrap();
-    let cell = format!(
-        "{}\n[arm.mock_ur]\nmotion_time_scale = 0.1\n",
-        synthetic_cell(&ports)
-    );
-    let (code, v) = check(&dir, &cell);
+    let (code, v) = check_cell(|cell| format!("{cell}\n[arm.mock_ur]\nmotion_time_scale = 0.1\n"));
     assert_eq!(outcome(&v, "robot"), "skipped", "{v}");
     assert_eq!(code, 0, "{v}");
 }

@@ -687,13 +687,9 @@ mod tests {
     }
 
     #[test]
-    fn drops_are_the_same_for_the_same_seed() {
-        assert_eq!(drops(7), drops(7));
-    }
-
-    #[test]
-    fn drops_differ_between_seeds() {
-        assert_ne!(drops(7), drops(8));
+    fn drops_are_a_function_of_the_seed() {
+        assert_eq!(drops(7), drops(7), "the same seed");
+        assert_ne!(drops(7), drops(8), "another seed");
     }
 
     #[test]

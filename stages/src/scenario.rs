@@ -336,38 +336,20 @@ prior = { kind = "box", low = -3.0, high = 3.0 }
         assert_eq!(again, s);
     }
 
-    /// Fails unless `text` is refused with an error that names the file and says `says`.
-    fn assert_refused(text: &str, says: &str) {
-        let e = err(text);
-        assert!(e.contains("bad.toml") && e.contains(says), "{e}");
-    }
-
     #[test]
-    fn an_unknown_field_is_refused() {
-        assert_refused(&format!("{GOOD}\nbogus = 1\n"), "bogus");
-    }
-
-    #[test]
-    fn a_field_of_the_wrong_type_is_refused() {
-        assert_refused(
-            &GOOD.replace("radius = 3.0", "radius = \"three\""),
-            "radius",
-        );
-    }
-
-    #[test]
-    fn a_negative_radius_is_refused() {
-        assert_refused(&GOOD.replace("radius = 3.0", "radius = -1.0"), "`radius`");
-    }
-
-    #[test]
-    fn a_non_finite_theta_is_refused_naming_its_index() {
-        assert_refused(&GOOD.replace("0.0914", "nan"), "theta[3]");
-    }
-
-    #[test]
-    fn zero_particles_are_refused() {
-        assert_refused(&format!("{GOOD}\nparticles = 0\n"), "`particles`");
+    fn a_bad_field_is_refused_naming_the_file_and_the_field() {
+        for (bad, says) in [
+            (format!("{GOOD}\nbogus = 1\n"), "bogus"),
+            (GOOD.replace("radius = 3.0", "radius = \"three\""), "radius"),
+            (GOOD.replace("radius = 3.0", "radius = -1.0"), "`radius`"),
+            (GOOD.replace("0.0914", "nan"), "theta[3]"),
+            (format!("{GOOD}\nparticles = 0\n"), "`particles`"),
+            (GOOD.replace("0.0275]", "0.0275, 1.0]"), "`theta`"),
+            (GOOD.replace("low = -3.0", "low = 4.0"), "`prior`"),
+        ] {
+            let e = err(&bad);
+            assert!(e.contains("bad.toml") && e.contains(says), "{says}: {e}");
+        }
     }
 
     #[test]
@@ -377,16 +359,6 @@ prior = { kind = "box", low = -3.0, high = 3.0 }
             e.contains("`threshold`") && e.contains("never be reached"),
             "{e}"
         );
-    }
-
-    #[test]
-    fn a_theta_of_the_wrong_length_for_its_basis_is_refused() {
-        assert_refused(&GOOD.replace("0.0275]", "0.0275, 1.0]"), "`theta`");
-    }
-
-    #[test]
-    fn an_empty_prior_box_is_refused() {
-        assert_refused(&GOOD.replace("low = -3.0", "low = 4.0"), "`prior`");
     }
 }
 

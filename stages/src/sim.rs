@@ -279,13 +279,9 @@ mod tests {
     }
 
     #[test]
-    fn a_run_is_the_same_for_the_same_seed() {
-        assert_eq!(dcee(3), dcee(3));
-    }
-
-    #[test]
-    fn another_seed_gives_another_run() {
-        assert_ne!(dcee(3), dcee(4));
+    fn a_run_is_a_function_of_its_seed() {
+        assert_eq!(dcee(3), dcee(3), "the same seed");
+        assert_ne!(dcee(3), dcee(4), "another seed");
     }
 
     #[test]

@@ -10,8 +10,8 @@
 //!
 //! ```ignore
 //! let d = Domain::new("crash");
-//! let r = d.fast("mock-oracle.toml").steps(12).run_with_faults(&["crash:estimate@step=5"]);
-//! r.assert_exit(2);
+//! let r = d.oracle(12).run_with_faults(&["crash:estimate@step=5"]);
+//! r.assert_completed();
 //! assert_eq!(r.restarts_of("estimate"), 1, "{}", r.json);
 //! ```
 
@@ -113,6 +113,11 @@ impl Domain {
             .set("supervisor.backoff_ms", 20)
             .set("supervisor.heartbeat_timeout_ms", 3000)
             .set("supervisor.stop_timeout_ms", 3000)
+    }
+
+    /// config/mock-oracle.toml, [fast](Domain::fast), for `steps` steps.
+    pub fn oracle(&self, steps: u64) -> CellConfig<'_> {
+        self.fast("mock-oracle.toml").steps(steps)
     }
 
     /// What of this domain is in /dev/shm.
@@ -511,6 +516,13 @@ impl Run {
     /// `says`, and no panic.
     pub fn assert_refused(&self, says: &[&str]) {
         assert_refused_with(self.code, &self.stderr, says);
+    }
+
+    /// Fails the test unless the run ended at its step limit (exit status 2) with the figures
+    /// every run must satisfy ([`Run::assert_invariants`]).
+    pub fn assert_completed(&self) {
+        self.assert_exit(2);
+        self.assert_invariants();
     }
 
     /// The figures every run must satisfy, whatever was injected.

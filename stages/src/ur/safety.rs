@@ -270,21 +270,15 @@ mod tests {
     }
 
     #[test]
-    fn a_pose_outside_the_box_is_refused() {
-        let e = refusal([1.5, 0.0, 0.1, 0.0, 0.0, 0.0]);
-        assert!(e.contains("box"), "{e}");
-    }
-
-    #[test]
-    fn a_pose_too_close_to_the_object_is_refused() {
-        let e = refusal([0.55, 0.0, 0.1, 0.0, 0.0, 0.0]);
-        assert!(e.contains("object"), "{e}");
-    }
-
-    #[test]
-    fn a_pose_below_the_floor_band_is_refused() {
-        let e = refusal([0.5, 0.4, 0.0, 0.0, 0.0, 0.0]);
-        assert!(e.contains("below"), "{e}");
+    fn a_pose_outside_the_workspace_is_refused_saying_where() {
+        for (pose, says) in [
+            ([1.5, 0.0, 0.1, 0.0, 0.0, 0.0], "box"),
+            ([0.55, 0.0, 0.1, 0.0, 0.0, 0.0], "object"),
+            ([0.5, 0.4, 0.0, 0.0, 0.0, 0.0], "below"),
+        ] {
+            let e = refusal(pose);
+            assert!(e.contains(says), "{says}: {e}");
+        }
     }
 
     #[test]
