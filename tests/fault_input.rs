@@ -6,22 +6,25 @@
 #![allow(clippy::unwrap_used, clippy::expect_used, clippy::panic)]
 
 mod support;
-use support::{Domain, Run};
+use support::{Domain, Run, oracle_run};
 
 /// A 10-step run whose detections of steps 2, 3 (non-finite), 5 (off the grid) and 7 (a bad
 /// flag) are corrupted.
-fn run_with_corrupt_detections(d: &Domain) -> Run {
-    d.oracle(10).run_with_faults(&[
-        "corrupt:detect@step=2..3=nan",
-        "corrupt:detect@step=5=cell",
-        "corrupt:detect@step=7=flag",
-    ])
+fn run_with_corrupt_detections(name: &str) -> Run {
+    oracle_run(
+        name,
+        10,
+        &[
+            "corrupt:detect@step=2..3=nan",
+            "corrupt:detect@step=5=cell",
+            "corrupt:detect@step=7=flag",
+        ],
+    )
 }
 
 #[test]
 fn corrupt_detections_are_rejected_and_counted() {
-    let d = Domain::new("corrupt");
-    let r = run_with_corrupt_detections(&d);
+    let r = run_with_corrupt_detections("corrupt");
     r.assert_completed();
     let j = &r.json;
     assert_eq!(j["faults_injected"], 4, "{j}");
@@ -33,8 +36,7 @@ fn corrupt_detections_are_rejected_and_counted() {
 
 #[test]
 fn a_corrupt_detection_is_a_step_without_a_measurement() {
-    let d = Domain::new("corruptm");
-    let m = run_with_corrupt_detections(&d).measured();
+    let m = run_with_corrupt_detections("corruptm").measured();
     for k in [2, 3, 5, 7] {
         assert_eq!(m.get(&k), Some(&None), "step {k}: {m:?}");
     }
@@ -42,8 +44,7 @@ fn a_corrupt_detection_is_a_step_without_a_measurement() {
 
 #[test]
 fn the_estimator_says_why_it_refused_a_detection() {
-    let d = Domain::new("corrupte");
-    let r = run_with_corrupt_detections(&d);
+    let r = run_with_corrupt_detections("corrupte");
     assert!(r.stderr.contains("non-finite confidence"), "{}", r.stderr);
     assert!(r.stderr.contains("off the grid"), "{}", r.stderr);
 }
@@ -74,8 +75,7 @@ fn black_frames_are_missed_detections() {
 
 #[test]
 fn lost_frames_are_missed_detections() {
-    let d = Domain::new("drop");
-    let r = d.oracle(20).run_with_faults(&["drop:capture=0.3"]);
+    let r = oracle_run("drop", 20, &["drop:capture=0.3"]);
     r.assert_completed();
     let dropped = r.json["faults_injected"].as_u64().unwrap();
     assert!(dropped > 0 && dropped < 20, "{}", r.json);
@@ -124,8 +124,7 @@ fn a_slow_stage_is_not_restarted_as_a_hung_one() {
 
 #[test]
 fn stale_shared_memory_of_a_killed_run_is_cleaned_up() {
-    let d = Domain::new("stale");
-    let r = d.oracle(5).run_with_faults(&["stale-shm"]);
+    let r = oracle_run("stale", 5, &["stale-shm"]);
     r.assert_completed();
     let ev = r.events("supervisor", "stale-shm");
     assert_eq!(ev.len(), 1, "{}", r.json);

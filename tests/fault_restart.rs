@@ -5,17 +5,16 @@
 #![allow(clippy::unwrap_used, clippy::expect_used, clippy::panic)]
 
 mod support;
-use support::{Domain, Run};
+use support::{Domain, Run, oracle_run};
 
 /// A 12-step run whose estimator crashes at step 5.
-fn run_with_a_crashing_estimator(d: &Domain) -> Run {
-    d.oracle(12).run_with_faults(&["crash:estimate@step=5"])
+fn run_with_a_crashing_estimator(name: &str) -> Run {
+    oracle_run(name, 12, &["crash:estimate@step=5"])
 }
 
 #[test]
 fn a_crashed_estimator_is_restarted_and_the_run_completes_exactly_once() {
-    let d = Domain::new("crash");
-    let r = run_with_a_crashing_estimator(&d);
+    let r = run_with_a_crashing_estimator("crash");
     r.assert_completed();
     assert_eq!(r.json["steps"], 12, "{}", r.json);
     assert_eq!(r.restarts_of("estimate"), 1, "{}", r.json);
@@ -26,21 +25,23 @@ fn a_crashed_estimator_is_restarted_and_the_run_completes_exactly_once() {
 
 #[test]
 fn a_crash_fault_fires_once_not_again_after_the_restart() {
-    let d = Domain::new("crashonce");
-    let r = run_with_a_crashing_estimator(&d);
+    let r = run_with_a_crashing_estimator("crashonce");
     assert_eq!(r.json["faults_injected"], 1, "{}", r.json);
 }
 
 #[test]
 fn crashes_of_every_stage_are_survived() {
-    let d = Domain::new("crashall");
-    let r = d.oracle(14).run_with_faults(&[
-        "crash:plan@step=2",
-        "crash:detect@step=4",
-        "crash:capture@step=6",
-        "crash:estimate@step=8",
-        "crash:arm@step=10",
-    ]);
+    let r = oracle_run(
+        "crashall",
+        14,
+        &[
+            "crash:plan@step=2",
+            "crash:detect@step=4",
+            "crash:capture@step=6",
+            "crash:estimate@step=8",
+            "crash:arm@step=10",
+        ],
+    );
     r.assert_completed();
     assert_eq!(r.json["steps"], 14, "{}", r.json);
     for s in support::STAGES {
@@ -51,8 +52,7 @@ fn crashes_of_every_stage_are_survived() {
 
 #[test]
 fn a_hung_detector_is_killed_on_its_missing_heartbeat_and_restarted() {
-    let d = Domain::new("hang");
-    let r = d.oracle(10).run_with_faults(&["hang:detect@step=3"]);
+    let r = oracle_run("hang", 10, &["hang:detect@step=3"]);
     r.assert_completed();
     assert_eq!(r.json["steps"], 10, "{}", r.json);
     assert_eq!(r.restarts_of("detect"), 1, "{}", r.json);

@@ -4,7 +4,7 @@
 #![allow(clippy::unwrap_used, clippy::expect_used, clippy::panic)]
 
 mod support;
-use support::{Domain, Run, STAGES, aod, gone, onnx_runtime};
+use support::{Domain, Run, STAGES, aod, gone, onnx_runtime, oracle_run};
 
 use aod_pipeline::config::PipelineConfig;
 use aod_pipeline::ipc::{Ipc, IpcSliceTx};
@@ -27,28 +27,20 @@ const HOPS: [&str; 5] = [
 #[test]
 fn a_mock_run_reaches_the_s1_target_and_exits_with_0() {
     let d = Domain::new("reach");
-    let r = d.fast(ORACLE).run(&[]);
-    r.assert_exit(0);
-    assert_eq!(r.json["reached"], true, "{}", r.json);
-    assert!(
-        r.json["final_confidence"].as_f64().unwrap() >= 0.95,
-        "S1's threshold: {}",
-        r.json
-    );
+    // S1's threshold.
+    d.fast(ORACLE).run(&[]).assert_reached(0.95);
 }
 
 #[test]
 fn a_run_reports_each_step_live_on_stderr() {
-    let d = Domain::new("progress");
-    let r = d.oracle(2).run(&[]);
+    let r = oracle_run("progress", 2, &[]);
     assert!(r.stderr.contains("step   0"), "{}", r.stderr);
     assert!(r.stderr.contains("step   1"), "{}", r.stderr);
 }
 
 #[test]
 fn a_run_prints_the_latency_of_every_hop_on_stdout() {
-    let d = Domain::new("table");
-    let r = d.oracle(3).run(&[]);
+    let r = oracle_run("table", 3, &[]);
     for hop in HOPS {
         assert!(r.stdout.contains(hop), "{hop}:\n{}", r.stdout);
     }
@@ -56,8 +48,7 @@ fn a_run_prints_the_latency_of_every_hop_on_stdout() {
 
 #[test]
 fn the_trajectory_has_one_viewpoint_per_step() {
-    let d = Domain::new("traj");
-    let r = d.oracle(4).run(&[]);
+    let r = oracle_run("traj", 4, &[]);
     assert_eq!(r.json["steps"], 4, "{}", r.json);
     assert_eq!(
         r.json["trajectory"].as_array().unwrap().len(),
@@ -69,8 +60,7 @@ fn the_trajectory_has_one_viewpoint_per_step() {
 
 #[test]
 fn the_first_viewpoint_is_the_scenario_start() {
-    let d = Domain::new("start");
-    let r = d.oracle(1).run(&[]);
+    let r = oracle_run("start", 1, &[]);
     // S1's start: e 45°, a 198°.
     let first = &r.json["trajectory"][0];
     assert_eq!(
@@ -86,16 +76,14 @@ fn the_first_viewpoint_is_the_scenario_start() {
 
 #[test]
 fn every_step_produces_one_detection_that_is_applied_once() {
-    let d = Domain::new("once");
-    let r = d.oracle(4).run(&[]);
+    let r = oracle_run("once", 4, &[]);
     assert_eq!(r.json["detections_produced"], 4, "{}", r.json);
     assert_eq!(r.json["detections_applied"], 4, "{}", r.json);
 }
 
 #[test]
 fn every_hop_reports_ordered_latency_quantiles() {
-    let d = Domain::new("quant");
-    let r = d.oracle(3).run(&[]);
+    let r = oracle_run("quant", 3, &[]);
     for hop in HOPS {
         let l = &r.json["latency_us"][hop];
         let q = |k: &str| {
@@ -110,8 +98,7 @@ fn every_hop_reports_ordered_latency_quantiles() {
 
 #[test]
 fn the_summary_counts_deadline_misses_of_every_stage() {
-    let d = Domain::new("misses");
-    let r = d.oracle(2).run(&[]);
+    let r = oracle_run("misses", 2, &[]);
     assert!(r.json["deadline_misses"].is_u64(), "{}", r.json);
     for s in STAGES {
         assert!(
@@ -521,20 +508,13 @@ fn a_restarted_estimator_resumes_exactly_where_it_was() {
 #[test]
 fn the_default_cell_reaches_the_threshold_on_pixels_through_the_onnx_model() {
     let d = Domain::new("pixels");
-    let r = d
-        .shipped("mock.toml")
+    d.shipped("mock.toml")
         .set(
             "detect.detector.runtime",
             onnx_runtime().display().to_string(),
         )
         // The mock arm's motion time is wall time only: it changes no figure of the run.
         .set("arm.move_time_ms", 5.0)
-        .run(&[]);
-    r.assert_exit(0);
-    assert_eq!(r.json["reached"], true, "{}", r.json);
-    assert!(
-        r.json["final_confidence"].as_f64().unwrap() >= 0.88,
-        "{}",
-        r.json
-    );
+        .run(&[])
+        .assert_reached(0.88);
 }

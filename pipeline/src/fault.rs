@@ -688,7 +688,9 @@ mod tests {
 
     #[test]
     fn drops_are_a_function_of_the_seed() {
-        assert_eq!(drops(7), drops(7), "the same seed");
+        for seed in [7, 8] {
+            assert_eq!(drops(seed), drops(seed), "seed {seed} again");
+        }
         assert_ne!(drops(7), drops(8), "another seed");
     }
 

@@ -405,6 +405,12 @@ fn assert_refused_with(code: Option<i32>, stderr: &str, says: &[&str]) {
     assert!(!stderr.contains("panicked"), "{stderr}");
 }
 
+/// A [fast](Domain::fast) mock-oracle run of `steps` steps with a `--fault` for each of
+/// `faults`, in its own domain named `name`, to the end ([`Running::wait`]).
+pub fn oracle_run(name: &str, steps: u64, faults: &[&str]) -> Run {
+    Domain::new(name).oracle(steps).run_with_faults(faults)
+}
+
 /// Runs `cmd` (its stdout and stderr piped) to the end under the watchdog.
 pub fn finish(cmd: &mut Command) -> Exit {
     let child = cmd
@@ -516,6 +522,19 @@ impl Run {
     /// `says`, and no panic.
     pub fn assert_refused(&self, says: &[&str]) {
         assert_refused_with(self.code, &self.stderr, says);
+    }
+
+    /// Fails the test unless the run reached its target (exit status 0) with a final measured
+    /// confidence of at least `threshold`.
+    pub fn assert_reached(&self, threshold: f64) {
+        self.assert_exit(0);
+        assert_eq!(self.json["reached"], true, "{}", self.json);
+        let c = self.json["final_confidence"].as_f64();
+        assert!(
+            c.is_some_and(|c| c >= threshold),
+            "final confidence under {threshold}: {}",
+            self.json
+        );
     }
 
     /// Fails the test unless the run ended at its step limit (exit status 2) with the figures
