@@ -8,19 +8,23 @@
 mod support;
 use support::{Domain, Run};
 
-const UR: &str = "mock-ur.toml";
+/// A run of `steps` steps on config/mock-ur.toml, made fast, in its own domain `name`, with
+/// the fault `spec`.
+fn ur_run(name: &str, steps: u64, spec: &str) -> Run {
+    Domain::new(name)
+        .fast("mock-ur.toml")
+        .steps(steps)
+        .run_with_faults(&[spec])
+}
 
 /// A 10-step run on the mock UR controller, protectively stopped at step 3.
-fn run_stopped_at_step_3(d: &Domain) -> Run {
-    d.fast(UR)
-        .steps(10)
-        .run_with_faults(&["protective-stop:arm@step=3"])
+fn run_stopped_at_step_3(name: &str) -> Run {
+    ur_run(name, 10, "protective-stop:arm@step=3")
 }
 
 #[test]
 fn a_protective_stop_halts_the_loop_with_exit_status_3() {
-    let d = Domain::new("pstop");
-    let r = run_stopped_at_step_3(&d);
+    let r = run_stopped_at_step_3("pstop");
     r.assert_exit(3);
     assert!(
         r.stderr.contains("safety stop (ProtectiveStop)")
@@ -38,8 +42,7 @@ fn a_protective_stop_halts_the_loop_with_exit_status_3() {
 
 #[test]
 fn nothing_moves_after_a_protective_stop() {
-    let d = Domain::new("pstopm");
-    let j = run_stopped_at_step_3(&d).json;
+    let j = run_stopped_at_step_3("pstopm").json;
     // Steps 0..=3 were measured; the command of step 3 was cut short by the stop and nothing
     // moved after it.
     assert_eq!(j["steps"], 4, "{j}");
@@ -49,16 +52,13 @@ fn nothing_moves_after_a_protective_stop() {
 }
 
 /// An 8-step run on the mock UR controller whose connection drops at step 3.
-fn run_disconnected_at_step_3(d: &Domain) -> Run {
-    d.fast(UR)
-        .steps(8)
-        .run_with_faults(&["disconnect:arm@step=3"])
+fn run_disconnected_at_step_3(name: &str) -> Run {
+    ur_run(name, 8, "disconnect:arm@step=3")
 }
 
 #[test]
 fn a_lost_robot_connection_is_retried_and_the_loop_goes_on() {
-    let d = Domain::new("disc");
-    let r = run_disconnected_at_step_3(&d);
+    let r = run_disconnected_at_step_3("disc");
     r.assert_exit(2);
     let j = &r.json;
     assert!(r.stderr.contains("UR connection dropped"), "{}", r.stderr);
@@ -72,8 +72,7 @@ fn a_lost_robot_connection_is_retried_and_the_loop_goes_on() {
 
 #[test]
 fn the_move_cancelled_with_a_lost_connection_is_never_re_sent() {
-    let d = Domain::new("discm");
-    let j = run_disconnected_at_step_3(&d).json;
+    let j = run_disconnected_at_step_3("discm").json;
     assert_eq!(
         j["commands_executed"].as_u64().unwrap() + 1,
         j["commands_sent"].as_u64().unwrap(),

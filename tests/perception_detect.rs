@@ -124,31 +124,28 @@ fn err(model: &str) -> String {
     }
 }
 
+/// Fails unless `model` is refused with an error that names it and says each of `says`.
+fn assert_refused(model: &str, says: &[&str]) {
+    let e = err(model);
+    assert!(e.contains(model), "names the model: {e}");
+    for s in says {
+        assert!(e.contains(s), "no {s:?} in: {e}");
+    }
+}
+
 #[test]
 fn a_model_of_neither_layout_is_refused() {
-    let e = err("bad_layout.onnx");
-    assert!(
-        e.contains("bad_layout.onnx") && e.contains("[1, 3, 8, 8]") && e.contains("YOLOv5"),
-        "{e}"
-    );
+    assert_refused("bad_layout.onnx", &["[1, 3, 8, 8]", "YOLOv5"]);
 }
 
 #[test]
 fn a_missing_model_is_refused() {
-    let e = err("no_such_model.onnx");
-    assert!(
-        e.contains("no_such_model.onnx") && e.contains("cannot read"),
-        "{e}"
-    );
+    assert_refused("no_such_model.onnx", &["cannot read"]);
 }
 
 #[test]
 fn a_corrupt_model_is_refused() {
-    let e = err("corrupt.onnx");
-    assert!(
-        e.contains("corrupt.onnx") && e.contains("not a valid ONNX model"),
-        "{e}"
-    );
+    assert_refused("corrupt.onnx", &["not a valid ONNX model"]);
 }
 
 #[test]
@@ -161,8 +158,7 @@ fn an_unknown_target_class_is_refused() {
 
 #[test]
 fn a_dynamic_input_without_a_size_is_refused() {
-    let e = err("dynamic_input.onnx");
-    assert!(e.contains("imgsz") && e.contains("input_size"), "{e}");
+    assert_refused("dynamic_input.onnx", &["imgsz", "input_size"]);
 }
 
 #[test]

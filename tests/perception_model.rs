@@ -26,20 +26,24 @@ fn scene(name: &str) -> SceneConfig {
     SceneConfig::load(&root().join("config/scenes").join(format!("{name}.toml"))).unwrap()
 }
 
+/// A 640x480 RGB8 frame of `rgb`.
+fn vga(rgb: &[u8]) -> FrameRef<'_> {
+    FrameRef {
+        width: 640,
+        height: 480,
+        stride: 640 * 3,
+        format: PixelFormat::Rgb8,
+        rgb,
+    }
+}
+
 /// (detected, confidence, box) at a viewpoint of a scene.
 fn look(det: &mut YoloDetector, s: &SceneConfig, e: f64, a: f64) -> (bool, f32, Option<[f32; 4]>) {
     let mut r = Renderer::new(s, Resolution::VGA).unwrap();
     let mut rgb = vec![0u8; 640 * 480 * 3];
     r.render_rgb_into(&mut rgb, &look_at_brick(s, e, a))
         .unwrap();
-    let f = FrameRef {
-        width: 640,
-        height: 480,
-        stride: 640 * 3,
-        format: PixelFormat::Rgb8,
-        rgb: &rgb,
-    };
-    let out = det.detect(&f).unwrap();
+    let out = det.detect(&vga(&rgb)).unwrap();
     (out.detected, out.confidence, out.bbox)
 }
 
@@ -160,14 +164,7 @@ fn a_collected_recording_plays_back_to_the_same_detections_and_viewpoints() {
         replay
             .fill(&TcpPose([0.0; 6]), header.step, &mut rgb, &mut depth)
             .unwrap();
-        let f = FrameRef {
-            width: 640,
-            height: 480,
-            stride: 640 * 3,
-            format: PixelFormat::Rgb8,
-            rgb: &rgb,
-        };
-        let r = det.detect(&f).unwrap();
+        let r = det.detect(&vga(&rgb)).unwrap();
         assert_eq!(r.detected, row.detected, "step {}", header.step);
         assert!(
             (f64::from(r.confidence) - row.confidence).abs() < 1e-5,

@@ -95,6 +95,14 @@ fn first_status(d: &mut UrDriver) -> ArmStatus {
     poll_until(d, 500, |r| r.is_ok()).unwrap()
 }
 
+/// A powered mock controller and a driver connected to it that has its first status.
+fn connected() -> (MockUrHandle, UrDriver) {
+    let m = mock(true);
+    let mut d = UrDriver::connect(&config(m.ports())).unwrap();
+    first_status(&mut d);
+    (m, d)
+}
+
 /// The accepted script lines, once the mock has received at least `n` lines in all (bounded
 /// wait: the mock reads the socket on its own thread).
 fn accepted_after(m: &MockUrHandle, n: usize) -> Vec<String> {
@@ -219,9 +227,7 @@ fn movej_is_sent_as_movej() {
 #[test]
 fn refusals_send_nothing() {
     watchdog(30, || {
-        let m = mock(true);
-        let mut d = UrDriver::connect(&config(m.ports())).unwrap();
-        first_status(&mut d);
+        let (m, mut d) = connected();
         let outside = TcpPose([0.5, 0.0, 0.9, 0.0, 3.0, 0.0]);
         assert!(matches!(d.move_to(&outside, 1), Err(ArmError::Refused(_))));
         let nan = TcpPose([f64::NAN, 0.0, 0.4, 0.0, 3.0, 0.0]);
@@ -298,9 +304,7 @@ fn protective_stop_stops_the_loop_and_nothing_is_resent() {
 #[test]
 fn emergency_stop_is_reported() {
     watchdog(30, || {
-        let m = mock(true);
-        let mut d = UrDriver::connect(&config(m.ports())).unwrap();
-        first_status(&mut d);
+        let (m, mut d) = connected();
         m.inject(Fault::EmergencyStop);
         let e = poll_until(&mut d, 500, |r| r.is_err()).unwrap_err();
         assert_eq!(e, ArmError::SafetyStop(SafetyStatus::RobotEmergencyStop));
@@ -310,9 +314,7 @@ fn emergency_stop_is_reported() {
 #[test]
 fn dropped_connection_reconnects_with_backoff_and_does_not_resend() {
     watchdog(60, || {
-        let m = mock(true);
-        let mut d = UrDriver::connect(&config(m.ports())).unwrap();
-        first_status(&mut d);
+        let (m, mut d) = connected();
         d.move_to(&TARGET, 1).unwrap();
         assert_eq!(accepted_after(&m, 1).len(), 1);
         m.inject(Fault::DropConnections);
@@ -335,9 +337,7 @@ fn dropped_connection_reconnects_with_backoff_and_does_not_resend() {
 #[test]
 fn frozen_rtde_stream_is_stale() {
     watchdog(60, || {
-        let m = mock(true);
-        let mut d = UrDriver::connect(&config(m.ports())).unwrap();
-        first_status(&mut d);
+        let (m, mut d) = connected();
         m.inject(Fault::FreezeRtde);
         let e = poll_until(&mut d, 2000, |r| r.is_err()).unwrap_err();
         assert!(matches!(e, ArmError::Stale(_)), "{e}");
@@ -353,9 +353,7 @@ fn frozen_rtde_stream_is_stale() {
 #[test]
 fn slow_motion_is_not_mistaken_for_settled() {
     watchdog(60, || {
-        let m = mock(true);
-        let mut d = UrDriver::connect(&config(m.ports())).unwrap();
-        first_status(&mut d);
+        let (m, mut d) = connected();
         m.inject(Fault::SlowMotion(4.0));
         d.move_to(&TARGET, 1).unwrap();
         let mut unsettled_mid_path = 0;
