@@ -16,14 +16,13 @@ use support::Domain;
 #[test]
 fn a_run_on_a_realsense_bag_captures_one_recorded_frame_per_step() {
     let d = Domain::new("bagrun");
-    // Domain::config makes the frames 160x120, make_bag.py's default size.
+    // Domain::oracle makes the frames 160x120, make_bag.py's default size.
     let bag = fixture::make_bag(d.dir.path(), "rec.bag", &["--frames", "4"]);
-    let config = d.config(3, |t| {
-        let c = t["capture"].as_table_mut().unwrap();
-        c.insert("backend".into(), "bag".into());
-        c.insert("bag".into(), bag.display().to_string().into());
-    });
-    let r = d.run(&config, &[]);
+    let r = d
+        .oracle(3)
+        .set("capture.backend", "bag")
+        .set("capture.bag", bag.display().to_string())
+        .run(&[]);
     assert_eq!(r.code, Some(2), "{}", r.stderr);
     r.assert_invariants();
     assert!(!r.stderr.contains("capture failed"), "{}", r.stderr);
@@ -36,17 +35,13 @@ fn a_run_on_a_realsense_bag_captures_one_recorded_frame_per_step() {
 fn a_run_longer_than_the_recording_says_where_it_ended() {
     let d = Domain::new("bagend");
     let bag = fixture::make_bag(d.dir.path(), "short.bag", &["--frames", "2"]);
-    let config = d.config(4, |t| {
-        let c = t["capture"].as_table_mut().unwrap();
-        c.insert("backend".into(), "bag".into());
-        c.insert("bag".into(), bag.display().to_string().into());
-        // No frame comes after the recording's last: the supervisor gives up soon.
-        t["supervisor"]
-            .as_table_mut()
-            .unwrap()
-            .insert("stall_timeout_ms".into(), 2000.into());
-    });
-    let r = d.run(&config, &[]);
+    // No frame comes after the recording's last: the supervisor gives up soon.
+    let r = d
+        .oracle(4)
+        .set("capture.backend", "bag")
+        .set("capture.bag", bag.display().to_string())
+        .set("supervisor.stall_timeout_ms", 2000)
+        .run(&[]);
     assert_ne!(r.code, Some(0), "{}", r.stderr);
     assert!(
         r.stderr.contains("short.bag") && r.stderr.contains("ends after 2 frames"),

@@ -10,7 +10,7 @@ use serde_json::Value;
 use std::path::{Path, PathBuf};
 use std::process::{Command, Stdio};
 use std::time::Duration;
-use support::{AOD, Domain, wait_with_watchdog};
+use support::{Domain, aod, wait_with_watchdog};
 
 /// The reader's packages, pinned.
 const PACKAGES: [&str; 4] = [
@@ -59,18 +59,14 @@ fn python() -> PathBuf {
 
 /// A short recorded run of the oracle cell (`every` frames); returns the recording's path.
 fn recorded(d: &Domain, every: u64) -> PathBuf {
-    let config = d.config(STEPS, |_| {});
     let out = d.dir.path().join("run.mcap");
-    let run = d.run(
-        &config,
-        &[
-            "--quiet",
-            "--record",
-            out.to_str().unwrap(),
-            "--record-every",
-            &every.to_string(),
-        ],
-    );
+    let run = d.oracle(STEPS).run(&[
+        "--quiet",
+        "--record",
+        out.to_str().unwrap(),
+        "--record-every",
+        &every.to_string(),
+    ]);
     assert_eq!(run.code, Some(2), "step limit expected:\n{}", run.stderr);
     assert!(out.is_file(), "no recording:\n{}", run.stderr);
     out
@@ -192,17 +188,13 @@ fn frames_can_be_left_out() {
 fn replay_of_a_recording_makes_identical_decisions() {
     let d = Domain::new("recr");
     let rec = recorded(&d, 0);
-    let out = Command::new(AOD).arg("replay").arg(&rec).output().unwrap();
-    let text = String::from_utf8_lossy(&out.stdout);
-    assert_eq!(
-        out.status.code(),
-        Some(0),
-        "{text}\n{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
+    let out = aod(&["replay", rec.to_str().unwrap()]);
+    out.assert_exit(0);
     assert!(
-        text.contains(&format!("{STEPS} decisions, all identical")),
-        "{text}"
+        out.stdout
+            .contains(&format!("{STEPS} decisions, all identical")),
+        "{}",
+        out.stdout
     );
 }
 
@@ -236,14 +228,13 @@ fn replay_reports_the_first_step_that_differs() {
         }
     }
     sink.finish().unwrap();
-    let out = Command::new(AOD)
-        .arg("replay")
-        .arg(&tampered)
-        .output()
-        .unwrap();
-    let text = String::from_utf8_lossy(&out.stdout);
-    assert_eq!(out.status.code(), Some(2), "{text}");
-    assert!(text.contains("differ from step 2: target"), "{text}");
+    let out = aod(&["replay", tampered.to_str().unwrap()]);
+    out.assert_exit(2);
+    assert!(
+        out.stdout.contains("differ from step 2: target"),
+        "{}",
+        out.stdout
+    );
 }
 
 #[test]
@@ -252,17 +243,19 @@ fn recorded_frames_feed_a_live_pipeline() {
     let d = Domain::new("recl");
     // A rendered run (the scene renderer as the camera) ...
     let first = d.dir.path().join("rendered.mcap");
-    let config = d.config_from("mock-render.toml", STEPS, |_| {});
-    let run = d.run(&config, &["--quiet", "--record", first.to_str().unwrap()]);
+    let run = d.fast("mock-render.toml").steps(STEPS).run(&[
+        "--quiet",
+        "--record",
+        first.to_str().unwrap(),
+    ]);
     assert_eq!(run.code, Some(2), "{}", run.stderr);
     // ... played back as the camera of a second run, itself recorded.
     let second = d.dir.path().join("replayed.mcap");
-    let config = d.config(STEPS, |t| {
-        let c = t["capture"].as_table_mut().unwrap();
-        c.insert("backend".into(), "mcap".into());
-        c.insert("mcap".into(), first.display().to_string().into());
-    });
-    let run = d.run(&config, &["--quiet", "--record", second.to_str().unwrap()]);
+    let run = d
+        .oracle(STEPS)
+        .set("capture.backend", "mcap")
+        .set("capture.mcap", first.display().to_string())
+        .run(&["--quiet", "--record", second.to_str().unwrap()]);
     assert_eq!(run.code, Some(2), "{}", run.stderr);
     let frames = |p: &Path| -> Vec<Vec<u8>> {
         McapReader::open(p)
