@@ -63,3 +63,73 @@ fn in_process_loop_stops_at_the_step_limit() {
     assert_eq!(o.summary.steps, 2);
     assert_eq!(o.summary.detections_applied, 2);
 }
+
+/// `aod run --in-process` and the study's loop on the stage logic (`aod study --sensor
+/// oracle`, `aod_stages::sim::staged`) decide alike: with the same config and seed, the same
+/// viewpoints and the same measurements. The sensor misses (a detection model), and the
+/// planners are two that model the misses, so the plan stage must have the scenario's sensor
+/// model in both; the revisit rule is the study's.
+#[test]
+fn the_study_loop_with_the_oracle_makes_the_decisions_of_aod_run() {
+    use aod_stages::planner::Revisit;
+    use aod_stages::sensor::DetectionModel;
+    use aod_stages::sim::staged::{self, LoopSeeds, Mission};
+    use aod_stages::sim::{Halt, Rules};
+    use aod_stages::stage::capture::SyntheticPattern;
+    use aod_stages::stage::detect::Oracle;
+    use nalgebra::Isometry3;
+
+    for planner in ["entropy", "dcee-sampled"] {
+        let mut c = config(11);
+        c.file.max_steps = 30;
+        c.file.plan.planner = planner.to_string();
+        c.file.plan.revisit = Revisit::Forbid;
+        // Only the step limit ends the run: 30 decisions to compare.
+        c.scenario.file.threshold = f64::INFINITY;
+        let misses = DetectionModel {
+            max_probability: 0.9,
+            midpoint: 0.3,
+            width: 0.1,
+        };
+        c.scenario.file.detection = Some(misses);
+        c.scenario.sensor.detection = misses;
+        let live = run_in_process(&c, &ConfiguredHardware::new(&c).unwrap(), &mut |_| {});
+        assert!(
+            live.error.is_none(),
+            "{:?}",
+            live.error.map(|e| e.to_string())
+        );
+        let live = live.summary;
+        assert_eq!(live.steps, 30);
+
+        let rules = Rules {
+            halt: Halt::Measured,
+            revisit: Revisit::Forbid,
+        };
+        let particles = c.filter_config().particles;
+        let mission = Mission::seeded(&c.scenario, planner, particles, c.file.seed, 29, rules);
+        assert_eq!(mission.filter, c.filter_config());
+        let seeds = LoopSeeds::derive(c.file.seed);
+        let oracle = Oracle::new(
+            c.scenario.simulated_sensor(),
+            c.scenario.hemisphere,
+            Isometry3::identity(),
+            seeds.detector,
+        );
+        let camera = SyntheticPattern::new(c.frame_geometry().unwrap());
+        let study = staged::run(&mission, Box::new(camera), Box::new(oracle)).unwrap();
+
+        let study_cells: Vec<(u8, u8)> = study.run.path.iter().map(|c| (c.row, c.col)).collect();
+        let live_cells: Vec<(u8, u8)> = live.trajectory.iter().map(|v| (v.row, v.col)).collect();
+        assert_eq!(study_cells, live_cells, "{planner}");
+        assert!(
+            study.measured.iter().any(Option::is_none),
+            "{planner}: the sensor missed at least once"
+        );
+        assert_eq!(
+            study.measured.last().copied().flatten(),
+            live.final_confidence
+        );
+        assert_eq!(study.run.measurements, live.detections_applied);
+    }
+}

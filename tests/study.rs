@@ -19,6 +19,7 @@ prior = { kind = "box", low = -3.0, high = 3.0 }
 /// Runs `aod study ARGS` with a watchdog (the child is killed after 120 s).
 fn study(args: &[&str], cwd: &Path) -> Output {
     let mut child = Command::new(env!("CARGO_BIN_EXE_aod"))
+        .env("ORT_DYLIB_PATH", runtime_path())
         .arg("study")
         .args(args)
         .current_dir(cwd)
@@ -37,6 +38,14 @@ fn study(args: &[&str], cwd: &Path) -> Output {
         }
         std::thread::sleep(Duration::from_millis(20));
     }
+}
+
+/// The ONNX Runtime library: `ORT_DYLIB_PATH` (scripts/test.sh sets it) or the cache that
+/// scripts/setup.sh fills (`--sensor render` loads it).
+fn runtime_path() -> std::path::PathBuf {
+    std::env::var_os("ORT_DYLIB_PATH")
+        .map(std::path::PathBuf::from)
+        .unwrap_or_else(|| repo().join(".cache/onnxruntime/libonnxruntime.so"))
 }
 
 fn repo() -> &'static Path {
@@ -146,10 +155,11 @@ fn study_writes_plots() {
         String::from_utf8_lossy(&out.stderr)
     );
     let stderr = String::from_utf8_lossy(&out.stderr);
-    if stderr.contains("no font found") {
-        // Degraded mode (documented): no plots, still a success.
-        return;
-    }
+    // Without a font the study skips its plots (and still succeeds); this test needs them.
+    assert!(
+        !stderr.contains("no font found"),
+        "no font for the plots: run scripts/setup.sh (fonts-dejavu-core) or set AOD_FONT\n{stderr}"
+    );
     for name in ["distance", "variance", "trajectory", "confidence_map"] {
         for ext in ["png", "svg"] {
             let p = out_dir.join(format!("{name}.{ext}"));
@@ -227,4 +237,83 @@ fn bad_input_is_refused_naming_the_file_and_the_field() {
     let out = study(&["--scenario", "no-such-scenario"], d);
     assert!(!out.status.success());
     assert!(String::from_utf8_lossy(&out.stderr).contains("no-such-scenario"));
+}
+
+/// A short rendered study (the S1 scene through the shipped YOLO model on the stage logic of
+/// `aod run`) gives the same runs for a seed, whatever the number of worker threads.
+#[test]
+fn a_rendered_study_is_deterministic_for_a_seed() {
+    let ort = runtime_path();
+    assert!(
+        ort.is_file(),
+        "{} missing: run scripts/setup.sh",
+        ort.display()
+    );
+    let dir = tempfile::tempdir().unwrap();
+    let json = |name: &str, threads: &str| {
+        let path = dir.path().join(name);
+        let out = study(
+            &[
+                "--sensor",
+                "render",
+                "--scenario",
+                "s1-render",
+                "--methods",
+                "dcee,entropy",
+                "--runs",
+                "2",
+                "--steps",
+                "3",
+                "--particles",
+                "500",
+                "--seed",
+                "4",
+                "--threads",
+                threads,
+                "--json",
+                path.to_str().unwrap(),
+            ],
+            repo(),
+        );
+        assert!(
+            out.status.success(),
+            "{}",
+            String::from_utf8_lossy(&out.stderr)
+        );
+        let v: serde_json::Value =
+            serde_json::from_str(&std::fs::read_to_string(&path).unwrap()).unwrap();
+        v
+    };
+    let a = json("a.json", "1");
+    let b = json("b.json", "2");
+    assert_eq!(
+        a["halt"], "measured",
+        "a rendered study halts on the detector"
+    );
+    let runs = a["staged"]["runs"].as_array().unwrap();
+    assert_eq!(runs.len(), 4);
+    for r in runs {
+        let measured = r["measured"].as_array().unwrap();
+        assert!(!measured.is_empty() && measured.len() <= 4, "{r}");
+        assert_eq!(r["path"][0], serde_json::json!([45.0, 198.0]), "{r}");
+    }
+    // Wall-clock figures aside, identical.
+    let strip = |mut v: serde_json::Value| {
+        v["wall_seconds"] = serde_json::Value::Null;
+        v["staged"]["timing"] = serde_json::Value::Null;
+        v
+    };
+    assert_eq!(strip(a), strip(b));
+}
+
+/// `--sensor render` needs a scenario with a `[render]` world, and says so.
+#[test]
+fn a_rendered_study_of_a_numerical_scenario_is_refused() {
+    let out = study(
+        &["--sensor", "render", "--scenario", "s1", "--runs", "1"],
+        repo(),
+    );
+    assert!(!out.status.success());
+    let e = String::from_utf8_lossy(&out.stderr);
+    assert!(e.contains("[render]") && e.contains("s1.toml"), "{e}");
 }

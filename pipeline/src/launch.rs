@@ -94,13 +94,10 @@ pub fn timing(config: &PipelineConfig, stage: StageId) -> HostTiming {
     }
 }
 
-/// Seeds of the stages' random draws, derived from the config's seed.
+/// Seeds of the stages' random draws, derived from the config's seed (the derivation the
+/// study's loop on the stage logic shares, `aod_stages::sim::staged::stage_seed`).
 fn seed(config: &PipelineConfig, stage: StageId) -> u64 {
-    config
-        .file
-        .seed
-        .wrapping_mul(0x9E37_79B9_7F4A_7C15)
-        .wrapping_add(stage.index() as u64)
+    aod_stages::sim::staged::stage_seed(config.file.seed, stage.index())
 }
 
 /// Runs one stage until it is asked to stop.
@@ -183,8 +180,8 @@ pub fn run_stage<T: Transport>(
                 },
                 max_steps: config.file.max_steps,
             };
-            let logic = PlanStage::new(planner, h, s.file.basis, s.sensor.noise_variance, rule)
-                .with_revisit(p.revisit);
+            // The scenario's sensor model goes to the planner, as in the study.
+            let logic = PlanStage::for_scenario(planner, s, rule).with_revisit(p.revisit);
             host::run_plan(transport, logic, h, hand_eye, t, &ctx.injector).map_err(port)
         }
     }

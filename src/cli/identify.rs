@@ -139,6 +139,7 @@ pub fn scenario_toml(
         start,
         prior,
         particles: None,
+        render: None,
     };
     // The threshold must be reachable: cap it just under the fit's best viewpoint.
     let model = f.model().context("fit gave an invalid model")?;

@@ -16,12 +16,22 @@
 //! Outputs: a table on stdout, `--json FILE`, and with `--out DIR` the plots
 //! `distance.{png,svg}`, `variance.{png,svg}`, `trajectory.{png,svg}` and
 //! `confidence_map.{png,svg}`.
+//!
+//! `--sensor` chooses what measures. `analytic` (the default) is the paper's numerical
+//! sensor in the closed loop of [`aod_stages::sim`]. `render` runs every run on the stage
+//! logic of `aod run` ([`aod_stages::sim::staged`]): the renderer draws the frame at the
+//! camera pose, the scenario's YOLO detector measures on it (one ONNX Runtime session per
+//! worker thread), the estimate and plan stages act; it halts on the detector's measured
+//! confidence unless `--halt true` ([`staged`]). `oracle` is that loop with `aod run`'s
+//! oracle detector (the numerical sensor read at the frame's pose): the control that
+//! separates what the pixels change from what the loop changes.
 
 pub(crate) mod plot;
+pub(crate) mod staged;
 
 use anyhow::{Context, bail};
 use aod_stages::planner::{self, Revisit};
-use aod_stages::scenario::Scenario;
+use aod_stages::scenario::{RenderWorld, Scenario};
 use aod_stages::sim::{self, Halt, Rules, RunResult};
 use rayon::prelude::*;
 use serde::Serialize;
@@ -61,9 +71,17 @@ pub struct Args {
     #[arg(long)]
     pub out: Option<PathBuf>,
     /// What ends a run: `true` (the true confidence at the viewpoint reaches the threshold,
-    /// the study's definition) or `measured` (a noisy detection reaches it).
-    #[arg(long, value_enum, default_value_t = HaltArg::True)]
-    pub halt: HaltArg,
+    /// the study's definition; for a rendered scenario the confidence of its identified
+    /// model) or `measured` (a noisy detection reaches it). Default: `measured` with
+    /// `--sensor render` (as the paper's experiments and `aod run` halt), else `true`.
+    #[arg(long, value_enum)]
+    pub halt: Option<HaltArg>,
+    /// What measures: `analytic` (the paper's numerical sensor, `aod_stages::sim`),
+    /// `render` (the scenario's `[render]` scene drawn at the camera pose, its YOLO detector
+    /// on the frames, on the stage logic of `aod run`), or `oracle` (the numerical sensor as
+    /// `aod run`'s oracle detector, on that same stage logic).
+    #[arg(long, value_enum, default_value_t = SensorArg::Analytic)]
+    pub sensor: SensorArg,
     /// Whether a move may return to a viewpoint already measured from: `forbid` (the rule of
     /// the authors' published MATLAB planners: the best-scoring unvisited neighbour, the
     /// same rule for every method) or `allow` (all five actions of the paper's U, `stay`
@@ -86,6 +104,39 @@ impl From<RevisitArg> for Revisit {
         match r {
             RevisitArg::Allow => Revisit::Allow,
             RevisitArg::Forbid => Revisit::Forbid,
+        }
+    }
+}
+
+/// `--sensor`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub enum SensorArg {
+    /// The paper's numerical sensor in the study's own closed loop.
+    Analytic,
+    /// Rendered frames through the scenario's YOLO detector, on `aod run`'s stage logic.
+    Render,
+    /// The numerical sensor as the oracle detector, on `aod run`'s stage logic.
+    Oracle,
+}
+
+/// What measures in a study: [`SensorArg`] with the rendered world resolved.
+#[derive(Debug, Clone, PartialEq)]
+pub enum Sensor {
+    /// The paper's numerical sensor ([`aod_stages::sim`]).
+    Analytic,
+    /// The oracle detector on the stage logic ([`aod_stages::sim::staged`]).
+    Oracle,
+    /// The scenario's rendered world (paths resolved) on the stage logic.
+    Render(RenderWorld),
+}
+
+impl Sensor {
+    /// The name `--sensor` spells.
+    pub fn name(&self) -> &'static str {
+        match self {
+            Sensor::Analytic => "analytic",
+            Sensor::Oracle => "oracle",
+            Sensor::Render(_) => "render",
         }
     }
 }
@@ -154,6 +205,10 @@ pub struct StudyReport {
     pub wall_seconds: f64,
     /// Per method, in the order asked.
     pub methods: Vec<MethodSummary>,
+    /// The loop on the stage logic (`--sensor render` or `oracle`): the sensor, where the
+    /// time went, every run; absent for the analytic sensor.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub staged: Option<staged::StagedReport>,
 }
 
 /// Finds a scenario: an existing file, else `config/scenarios/NAME.toml` under the current
@@ -249,6 +304,8 @@ pub struct StudyPlan {
     pub threads: usize,
     /// What ends a run and which moves are admissible.
     pub rules: Rules,
+    /// What measures.
+    pub sensor: Sensor,
 }
 
 /// Everything `aod study` computes, without printing or writing: the report and every run
@@ -257,33 +314,21 @@ pub fn compute(
     scenario: &Scenario,
     plan: &StudyPlan,
 ) -> anyhow::Result<(StudyReport, Vec<Vec<RunResult>>)> {
+    if plan.sensor != Sensor::Analytic {
+        return staged::compute(scenario, plan);
+    }
     let StudyPlan {
         ref methods,
         runs,
         steps,
         particles,
         seed,
-        threads,
         rules,
+        ..
     } = *plan;
-    let pool = rayon::ThreadPoolBuilder::new()
-        .num_threads(threads)
-        .build()
-        .context("cannot start the worker threads")?;
-    let tasks: Vec<(usize, usize)> = (0..methods.len())
-        .flat_map(|m| (0..runs).map(move |r| (m, r)))
-        .collect();
-    let bar = if std::io::stderr().is_terminal() {
-        let b = indicatif::ProgressBar::new(tasks.len() as u64);
-        if let Ok(style) = indicatif::ProgressStyle::with_template(
-            "{elapsed_precise} [{bar:40}] {pos}/{len} runs ({eta} left)",
-        ) {
-            b.set_style(style);
-        }
-        b
-    } else {
-        indicatif::ProgressBar::hidden()
-    };
+    let pool = pool(plan.threads)?;
+    let tasks = tasks(methods.len(), runs);
+    let bar = progress_bar(tasks.len());
     let start = std::time::Instant::now();
     let results: Vec<Result<RunResult, sim::SimError>> = pool.install(|| {
         tasks
@@ -309,28 +354,71 @@ pub fn compute(
     for (&(m, _), r) in tasks.iter().zip(results) {
         grouped[m].push(r.with_context(|| format!("method {}", methods[m]))?);
     }
-    let summaries = methods
-        .iter()
-        .zip(&grouped)
-        .map(|(m, rs)| summarise(m, rs, steps))
-        .collect();
     Ok((
-        StudyReport {
-            scenario: scenario.name().to_string(),
-            particles,
-            seed,
-            runs,
-            steps,
-            revisit: rules.revisit,
-            halt: match rules.halt {
-                Halt::TrueConfidence => "true",
-                Halt::Measured => "measured",
-            },
-            wall_seconds,
-            methods: summaries,
-        },
+        report(scenario, plan, wall_seconds, &grouped, None),
         grouped,
     ))
+}
+
+/// The worker pool (`threads` 0: one per core).
+fn pool(threads: usize) -> anyhow::Result<rayon::ThreadPool> {
+    rayon::ThreadPoolBuilder::new()
+        .num_threads(threads)
+        .build()
+        .context("cannot start the worker threads")
+}
+
+/// Every (method, run) pair, method after method.
+fn tasks(methods: usize, runs: usize) -> Vec<(usize, usize)> {
+    (0..methods)
+        .flat_map(|m| (0..runs).map(move |r| (m, r)))
+        .collect()
+}
+
+/// A progress bar over `len` runs on stderr when it is a terminal, else a hidden one.
+fn progress_bar(len: usize) -> indicatif::ProgressBar {
+    if std::io::stderr().is_terminal() {
+        let b = indicatif::ProgressBar::new(len as u64);
+        if let Ok(style) = indicatif::ProgressStyle::with_template(
+            "{elapsed_precise} [{bar:40}] {pos}/{len} runs ({eta} left)",
+        ) {
+            b.set_style(style);
+        }
+        b
+    } else {
+        indicatif::ProgressBar::hidden()
+    }
+}
+
+/// The report of a study from its runs, grouped by method.
+fn report(
+    scenario: &Scenario,
+    plan: &StudyPlan,
+    wall_seconds: f64,
+    grouped: &[Vec<RunResult>],
+    staged: Option<staged::StagedReport>,
+) -> StudyReport {
+    let methods = plan
+        .methods
+        .iter()
+        .zip(grouped)
+        .map(|(m, rs)| summarise(m, rs, plan.steps))
+        .collect();
+    StudyReport {
+        scenario: scenario.name().to_string(),
+        particles: plan.particles,
+        seed: plan.seed,
+        runs: plan.runs,
+        steps: plan.steps,
+        revisit: plan.rules.revisit,
+        halt: match plan.rules.halt {
+            Halt::TrueConfidence => "true",
+            Halt::Measured => "measured",
+        },
+        wall_seconds,
+        methods,
+        staged,
+    }
 }
 
 /// The table printed on stdout.
@@ -369,6 +457,9 @@ pub fn table(report: &StudyReport) -> String {
             m.final_variance
         ));
     }
+    if let Some(st) = &report.staged {
+        s.push_str(&staged::table_lines(st));
+    }
     s
 }
 
@@ -398,12 +489,31 @@ pub fn run(args: Args) -> anyhow::Result<u8> {
     if methods.is_empty() {
         bail!("--methods: none given");
     }
+    let sensor = match args.sensor {
+        SensorArg::Analytic => Sensor::Analytic,
+        SensorArg::Oracle => Sensor::Oracle,
+        SensorArg::Render => {
+            let world = scenario.file.render.as_ref().with_context(|| {
+                format!(
+                    "--sensor render: {} has no [render] table (the rendered scenarios are \
+                     s1-render, s2-render and s3-render)",
+                    path.display()
+                )
+            })?;
+            Sensor::Render(world.resolved(path.parent().unwrap_or(Path::new("."))))
+        }
+    };
+    let halt = args.halt.unwrap_or(match args.sensor {
+        SensorArg::Render => HaltArg::Measured,
+        SensorArg::Analytic | SensorArg::Oracle => HaltArg::True,
+    });
     tracing::info!(
-        "study {} ({}): {} x {} runs, N = {particles}",
+        "study {} ({}): {} x {} runs, N = {particles}, sensor {}",
         scenario.name(),
         path.display(),
         methods.join(","),
-        args.runs
+        args.runs,
+        sensor.name()
     );
     let plan = StudyPlan {
         methods,
@@ -413,9 +523,10 @@ pub fn run(args: Args) -> anyhow::Result<u8> {
         seed: args.seed,
         threads: args.threads,
         rules: Rules {
-            halt: args.halt.into(),
+            halt: halt.into(),
             revisit: args.revisit.into(),
         },
+        sensor,
     };
     let (report, runs) = compute(&scenario, &plan)?;
     print!("{}", table(&report));
@@ -470,6 +581,7 @@ mod tests {
             seed,
             threads,
             rules: Rules::default(),
+            sensor: Sensor::Analytic,
         };
         let (a, ra) = compute(&s, &plan(9, 1)).unwrap();
         let (b, rb) = compute(&s, &plan(9, 2)).unwrap();

@@ -23,9 +23,10 @@ use crate::config_file::{FileError, parse_toml, read_text};
 use crate::domain::{Cell, Hemisphere};
 use crate::reward::{Basis, RewardModel};
 use crate::sensor::{DetectionModel, SensorModel, SimulatedSensor};
+use crate::yolo::DetectorConfig;
 use nalgebra::Vector3;
 use serde::{Deserialize, Serialize};
-use std::path::Path;
+use std::path::{Path, PathBuf};
 
 /// Why a scenario could not be loaded (names the file and the field).
 pub type ScenarioError = FileError;
@@ -108,6 +109,38 @@ pub struct ScenarioFile {
     /// Number of particles, when the scenario fixes it (the CLI may override).
     #[serde(default)]
     pub particles: Option<usize>,
+    /// The camera world of a rendered scenario (`aod study --sensor render`); absent for the
+    /// numerical scenarios.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub render: Option<RenderWorld>,
+}
+
+/// What a rendered scenario is seen through: the scene the renderer draws, the frame size and
+/// the detector that measures the confidence on the frames.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct RenderWorld {
+    /// The scene (`config/scenes/*.toml`), relative to the scenario file.
+    pub scene: PathBuf,
+    /// Frame width, pixels (16..=4096).
+    pub width: u32,
+    /// Frame height, pixels (16..=4096).
+    pub height: u32,
+    /// The detector; its paths are relative to the scenario file.
+    pub detector: DetectorConfig,
+}
+
+impl RenderWorld {
+    /// The same world with relative paths (scene, model, runtime) taken against `base`, the
+    /// scenario file's directory.
+    pub fn resolved(&self, base: &Path) -> RenderWorld {
+        let mut w = self.clone();
+        if w.scene.is_relative() {
+            w.scene = base.join(&w.scene);
+        }
+        w.detector.resolve_paths(base);
+        w
+    }
 }
 
 /// A validated scenario.
@@ -240,6 +273,20 @@ impl Scenario {
         }
         if f.particles == Some(0) {
             return Err(invalid(file, "particles", "must be at least 1"));
+        }
+        if let Some(r) = &f.render {
+            for (field, v) in [("render.width", r.width), ("render.height", r.height)] {
+                if !(16..=4096).contains(&v) {
+                    return Err(invalid(
+                        file,
+                        field,
+                        format!("must be within 16..=4096, got {v}"),
+                    ));
+                }
+            }
+            r.detector
+                .validate()
+                .map_err(|e| invalid(file, "render.detector", e.to_string()))?;
         }
         let scenario = Scenario {
             sensor: SensorModel {

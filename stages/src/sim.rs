@@ -12,6 +12,10 @@
 //!
 //! `Dₖ = ‖pₖ − p*‖` with `p*` the best grid viewpoint of the true model.
 //!
+//! [`staged`] is the same closed loop on the stage logic of `aod run` (capture, detect,
+//! estimate and plan stages, a camera and a detector behind their traits): what the study
+//! runs with rendered frames and the YOLO detector.
+//!
 //! ```
 //! use aod_stages::scenario::Scenario;
 //! use aod_stages::sim;
@@ -21,6 +25,8 @@
 //! assert_eq!(r.distance.len(), 61);
 //! assert_eq!(r, sim::run(&scenario, "dcee", 1000, 60, 42, 0).unwrap());
 //! ```
+
+pub mod staged;
 
 use crate::domain::Cell;
 use crate::filter::Estimator;

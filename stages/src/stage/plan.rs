@@ -5,6 +5,7 @@ use crate::domain::{Cell, Hemisphere};
 use crate::filter::Belief;
 use crate::planner::{self, Decision, PlanContext, Planner, Revisit, Visited};
 use crate::reward::Basis;
+use crate::scenario::Scenario;
 use crate::stage::StopReason;
 
 /// The stage's rule for ending a run.
@@ -69,6 +70,25 @@ impl PlanStage {
             revisit: Revisit::Allow,
             visited: Visited::default(),
         }
+    }
+
+    /// The plan stage of a scenario: its grid, basis and noise variance, and its sensor model
+    /// handed to the planner ([`Planner::set_sensor`]: the entropy planner and the DCEE
+    /// variants with hypothetical measurements model the misses with it). What `aod run`'s
+    /// plan stage and the study's loop on the stage logic ([`crate::sim::staged`]) both build.
+    pub fn for_scenario(
+        mut planner: Box<dyn Planner>,
+        scenario: &Scenario,
+        rule: StopRule,
+    ) -> Self {
+        planner.set_sensor(&scenario.sensor);
+        Self::new(
+            planner,
+            scenario.hemisphere,
+            scenario.file.basis,
+            scenario.sensor.noise_variance,
+            rule,
+        )
     }
 
     /// The same stage under another revisit rule ([`planner::admit`]); the default admits
@@ -162,6 +182,50 @@ mod tests {
             .plan(&belief, first.decision.target, 1, Some(0.1))
             .unwrap();
         assert_eq!(second.decision.target, Cell::new(5, 3).unwrap());
+    }
+
+    /// A planner that tells what sensor model it was given.
+    struct Told(std::sync::Arc<std::sync::Mutex<Option<crate::sensor::SensorModel>>>);
+
+    impl Planner for Told {
+        fn name(&self) -> &'static str {
+            "told"
+        }
+        fn plan(&mut self, _belief: &dyn Belief, ctx: &PlanContext<'_>) -> Decision {
+            planner::choose(ctx, [0.0; 5])
+        }
+        fn set_sensor(&mut self, sensor: &crate::sensor::SensorModel) {
+            *self.0.lock().unwrap() = Some(*sensor);
+        }
+    }
+
+    #[test]
+    fn the_plan_stage_of_a_scenario_hands_its_sensor_model_to_the_planner() {
+        let s = Scenario::from_toml_str(
+            r#"
+            name = "t"
+            radius = 3.0
+            basis = "reduced"
+            theta = [-0.0714, 0.0842, 0.0329, 0.0914, 0.2443, 0.0275]
+            noise_variance = 0.3
+            detection = { max_probability = 0.9, midpoint = 0.2, width = 0.05 }
+            threshold = 0.95
+            start = { elevation_deg = 45.0, azimuth_deg = 198.0 }
+            prior = { kind = "box", low = -3.0, high = 3.0 }
+            "#,
+            "t.toml",
+        )
+        .unwrap();
+        let told = std::sync::Arc::new(std::sync::Mutex::new(None));
+        let rule = StopRule {
+            threshold: 0.95,
+            max_steps: 10,
+        };
+        let stage = PlanStage::for_scenario(Box::new(Told(told.clone())), &s, rule);
+        assert_eq!(*told.lock().unwrap(), Some(s.sensor));
+        assert!(s.sensor.detection.can_miss());
+        assert_eq!(stage.noise_variance, 0.3);
+        assert_eq!(stage.planner(), "told");
     }
 
     #[test]
