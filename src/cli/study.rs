@@ -537,7 +537,11 @@ pub fn run(args: Args) -> anyhow::Result<u8> {
     }
     if let Some(dir) = &args.out {
         std::fs::create_dir_all(dir).with_context(|| format!("cannot create {}", dir.display()))?;
-        plot::all(dir, &scenario, &report, &runs)?;
+        let map = match &plan.sensor {
+            Sensor::Render(world) => Some(staged::detector_map(world)?),
+            Sensor::Analytic | Sensor::Oracle => None,
+        };
+        plot::all(dir, &scenario, &report, &runs, map.as_ref())?;
     }
     Ok(0)
 }

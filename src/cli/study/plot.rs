@@ -6,6 +6,10 @@
 //!   azimuth × elevation;
 //! - `confidence_map`: the true confidence over the grid, the best cell and the start marked.
 //!
+//! A rendered study (`--sensor render`) draws its maps from the detector's confidence at every
+//! viewpoint (the data set `aod collect` makes, misses grey), the map its halting rule sees,
+//! instead of the identified model's; `p*` (the cross) stays the identified model's best cell.
+//!
 //! Text needs a font: the first of `$AOD_FONT`, DejaVu Sans (Debian `fonts-dejavu-core`,
 //! which `scripts/setup.sh` installs), Liberation Sans is loaded at run time; nothing is
 //! embedded. Without one the plots are skipped with a warning and the study still succeeds.
@@ -63,12 +67,37 @@ fn err<E: std::fmt::Display>(e: E) -> anyhow::Error {
     anyhow!("plot: {e}")
 }
 
-/// Writes every figure into `dir`.
+/// The confidence a map shows at every cell (by [`Cell::index`]; `None` a missed detection)
+/// and what it is.
+pub struct Map {
+    /// Per cell.
+    pub values: Vec<Option<f64>>,
+    /// What the values are, for the titles ("true confidence C(p, θ)").
+    pub label: String,
+}
+
+impl Map {
+    /// The true confidence of the scenario's model.
+    pub fn truth(scenario: &Scenario) -> Self {
+        Map {
+            values: scenario
+                .truth
+                .confidence_map(&scenario.hemisphere)
+                .into_iter()
+                .map(Some)
+                .collect(),
+            label: "true confidence C(p, θ)".to_string(),
+        }
+    }
+}
+
+/// Writes every figure into `dir`; the maps show `map` (default: [`Map::truth`]).
 pub fn all(
     dir: &Path,
     scenario: &Scenario,
     report: &StudyReport,
     runs: &[Vec<RunResult>],
+    map: Option<&Map>,
 ) -> anyhow::Result<()> {
     if !font_ready() {
         tracing::warn!("no font found (set AOD_FONT or install fonts-dejavu-core): plots skipped");
@@ -92,6 +121,14 @@ pub fn all(
         "{}: mean estimation variance tr(P) ({} runs)",
         report.scenario, report.runs
     );
+    let truth;
+    let map = match map {
+        Some(m) => m,
+        None => {
+            truth = Map::truth(scenario);
+            &truth
+        }
+    };
     let reps: Vec<(String, Vec<Cell>)> = report
         .methods
         .iter()
@@ -121,16 +158,19 @@ pub fn all(
         draw!("trajectory", 1000, 560, |r| map_chart(
             r,
             scenario,
+            map,
             &format!(
-                "{}: representative trajectories over the true confidence",
-                report.scenario
+                "{}: representative trajectories over the {}",
+                report.scenario,
+                map.label.split(" C(").next().unwrap_or(&map.label)
             ),
             &reps
         ));
         draw!("confidence_map", 1000, 560, |r| map_chart(
             r,
             scenario,
-            &format!("{}: true confidence C(p, θ) over the grid", report.scenario),
+            map,
+            &format!("{}: {} over the grid", report.scenario, map.label),
             &[]
         ));
     }
@@ -246,17 +286,22 @@ fn line_chart<DB: DrawingBackend>(
 fn map_chart<DB: DrawingBackend>(
     root: DrawingArea<DB, Shift>,
     scenario: &Scenario,
+    map: &Map,
     title: &str,
     paths: &[(String, Vec<Cell>)],
 ) -> anyhow::Result<()> {
     root.fill(&WHITE).map_err(err)?;
     let (main, bar) = root.split_horizontally(880);
-    let map = scenario.truth.confidence_map(&scenario.hemisphere);
-    let (lo, hi) = map
+    let map = &map.values;
+    let (mut lo, mut hi) = map
         .iter()
+        .flatten()
         .fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), v| {
             (a.min(*v), b.max(*v))
         });
+    if !(lo.is_finite() && hi.is_finite()) {
+        (lo, hi) = (0.0, 1.0);
+    }
     let (ha, he) = (AZIMUTH_STEP_DEG / 2.0, ELEVATION_STEP_DEG / 2.0);
     let mut c = ChartBuilder::on(&main)
         .caption(title, ("sans-serif", 20))
@@ -274,8 +319,11 @@ fn map_chart<DB: DrawingBackend>(
     let threshold = scenario.file.threshold;
     c.draw_series(scenario.hemisphere.cells().map(|cell| {
         let (a, e) = (cell.azimuth_deg(), cell.elevation_deg());
-        let v = map[cell.index()];
-        let color = ViridisRGB::get_color_normalized(v, lo, hi);
+        let color = match map.get(cell.index()).copied().flatten() {
+            Some(v) => ViridisRGB::get_color_normalized(v, lo, hi),
+            // A missed detection.
+            None => RGBColor(200, 200, 200),
+        };
         Rectangle::new([(a - ha, e - he), (a + ha, e + he)], color.filled())
     }))
     .map_err(err)?;
@@ -284,7 +332,12 @@ fn map_chart<DB: DrawingBackend>(
         scenario
             .hemisphere
             .cells()
-            .filter(|cell| map[cell.index()] >= threshold)
+            .filter(|cell| {
+                map.get(cell.index())
+                    .copied()
+                    .flatten()
+                    .is_some_and(|v| v >= threshold)
+            })
             .map(|cell| {
                 let (a, e) = (cell.azimuth_deg(), cell.elevation_deg());
                 Rectangle::new(

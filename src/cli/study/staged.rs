@@ -21,8 +21,9 @@ use super::{Sensor, StudyPlan, StudyReport, pool, progress_bar, report, tasks};
 use anyhow::Context;
 use aod_drivers::onnx::YoloDetector;
 use aod_hw_mocks::render::{Resolution, SceneConfig, SyntheticCamera};
+use aod_stages::domain::{AZIMUTH_COLUMNS, Cell, ELEVATION_ROWS};
 use aod_stages::pose::TcpPose;
-use aod_stages::scenario::Scenario;
+use aod_stages::scenario::{RenderWorld, Scenario};
 use aod_stages::sim::RunResult;
 use aod_stages::sim::staged::{self, LoopSeeds, Mission, StagedRun};
 use aod_stages::stage::StopReason;
@@ -341,6 +342,35 @@ pub fn compute(
         report(scenario, plan, wall_seconds, &grouped, Some(staged)),
         grouped,
     ))
+}
+
+/// The detector's confidence at every viewpoint of a rendered world (the data set of
+/// `aod collect`, one frame per viewpoint), for the plots.
+pub fn detector_map(world: &RenderWorld) -> anyhow::Result<super::plot::Map> {
+    let scene = SceneConfig::load(&world.scene)?;
+    let mut detector = YoloDetector::load(&world.detector)
+        .with_context(|| format!("loading the detector {}", world.detector.model.display()))?;
+    let resolution = Resolution {
+        width: world.width,
+        height: world.height,
+    };
+    let (rows, _) = crate::cli::collect::collect(&scene, resolution, &mut detector, 1, None)?;
+    let mut values = vec![None; ELEVATION_ROWS * AZIMUTH_COLUMNS];
+    for r in &rows {
+        let v = r.detected.then_some(r.confidence);
+        if usize::from(r.row) == ELEVATION_ROWS - 1 {
+            // The pole is one viewpoint: every pole cell shows it.
+            for col in 0..AZIMUTH_COLUMNS {
+                values[(ELEVATION_ROWS - 1) * AZIMUTH_COLUMNS + col] = v;
+            }
+        } else if let Some(c) = Cell::new(usize::from(r.row), usize::from(r.col)) {
+            values[c.index()] = v;
+        }
+    }
+    Ok(super::plot::Map {
+        values,
+        label: "detector confidence (aod collect)".to_string(),
+    })
 }
 
 /// The lines the table adds for the loop on the stage logic.
