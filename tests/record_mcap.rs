@@ -175,9 +175,9 @@ fn frames_decode_as_the_camera_wrote_them() {
 fn frames_can_be_left_out() {
     let d = Domain::new("recx");
     let v = read(&recorded(&d, 0));
+    // The channel is declared (its schema is there for a viewer) but holds no frame.
     assert_eq!(
-        v["channels"]["/camera/rgb"]["count"],
-        Value::Null,
+        v["channels"]["/camera/rgb"]["count"], 0,
         "{}",
         v["channels"]
     );
