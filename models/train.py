@@ -6,7 +6,13 @@ frames rendered at 640x480 from random viewpoints of the shipped scenes with ran
 colours, obstacles, ground, light and noise, letterboxed to 256x256 exactly as the Rust
 detector letterboxes. See docs/perception.md for the whole procedure and the figures.
 
-    python models/train.py --data .cache/ds/train --val .cache/ds/val --out models/lego_brick.onnx
+    bash models/rebuild.sh        # renders the data, pins the environment, runs this script
+
+Reproducible: a fixed seed for torch and numpy, a fixed number of epochs (the one-cycle
+schedule runs to its end), deterministic torch algorithms, a fixed thread count, no data
+loader workers, and an export without timestamps. On the same CPU type and thread count the
+output is bit for bit the same; see models/rebuild.sh for the tolerance elsewhere.
+This is AOD's own code (Apache-2.0) and imports nothing from Ultralytics.
 
 The network ("tiny-yolo-lego"): six 3x3 conv + BN + SiLU layers to stride 8, one 1x1 head
 with one anchor (16x16 px) per cell, YOLOv5's box parametrisation (xy = 2s - 0.5 + grid,
@@ -22,7 +28,6 @@ not labelled. Training runs on random 128x128 crops (stride-aligned) for speed.
 """
 
 import argparse
-import json
 import math
 import time
 
@@ -165,83 +170,35 @@ def loss_fn(raw, idx, cells, tbox, tvis):
     return 0.05 * lbox + 1.0 * lobj * 4.0 + 0.5 * lcls, (lbox.item(), lobj.item(), lcls.item())
 
 
-def evaluate(onnx_path, images, boxes, vis, has, conf=0.25, iou_t=0.5):
-    """Precision/recall of the exported model through ONNX Runtime: a detection is a true
-    positive when its box overlaps the labelled (>= 15 % visible) brick by IoU >= 0.5."""
-    import onnxruntime as ort
-
-    sess = ort.InferenceSession(onnx_path, providers=["CPUExecutionProvider"])
-    tp = fp = fn = 0
-    scores_pos, scores_neg = [], []
-    for i in range(len(images)):
-        x = images[i].transpose(2, 0, 1)[None].astype(np.float32) / 255.0
-        out = sess.run(None, {"images": x})[0][0]
-        score = out[:, 4] * out[:, 5]
-        j = int(np.argmax(score))
-        s = float(score[j])
-        cx, cy, w, h = out[j, :4]
-        pb = np.array([cx - w / 2, cy - h / 2, cx + w / 2, cy + h / 2])
-        if has[i]:
-            scores_pos.append(s)
-        else:
-            scores_neg.append(s)
-        if s > conf:
-            if has[i]:
-                t = boxes[i]
-                iw = max(0.0, min(pb[2], t[2]) - max(pb[0], t[0]))
-                ih = max(0.0, min(pb[3], t[3]) - max(pb[1], t[1]))
-                inter = iw * ih
-                u = (pb[2] - pb[0]) * (pb[3] - pb[1]) + (t[2] - t[0]) * (t[3] - t[1]) - inter
-                if inter / max(u, 1e-9) >= iou_t:
-                    tp += 1
-                else:
-                    fp += 1
-                    fn += 1
-            else:
-                fp += 1
-        elif has[i]:
-            fn += 1
-    precision = tp / max(tp + fp, 1)
-    recall = tp / max(tp + fn, 1)
-    return {
-        "images": int(len(images)),
-        "positives": int(has.sum()),
-        "tp": tp,
-        "fp": fp,
-        "fn": fn,
-        "precision": precision,
-        "recall": recall,
-        "mean_score_positive": float(np.mean(scores_pos)) if scores_pos else 0.0,
-        "mean_score_negative": float(np.mean(scores_neg)) if scores_neg else 0.0,
-    }
-
-
 def main():
     ap = argparse.ArgumentParser()
     ap.add_argument("--data", required=True)
-    ap.add_argument("--val", required=True)
     ap.add_argument("--out", default="models/lego_brick.onnx")
-    ap.add_argument("--minutes", type=float, default=12.0, help="training time budget")
-    ap.add_argument("--epochs", type=int, default=40)
+    ap.add_argument("--epochs", type=int, default=8)
     ap.add_argument("--batch", type=int, default=32)
     ap.add_argument("--crop", type=int, default=128)
     ap.add_argument("--threads", type=int, default=2)
     ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--limit", type=int, default=0, help="use only the first N frames (quick determinism checks)")
     args = ap.parse_args()
+    # Determinism: seeded generators, deterministic kernels, a fixed thread count (a CPU
+    # reduction's order depends on how the work is split).
     torch.manual_seed(args.seed)
     np.random.seed(args.seed)
     torch.set_num_threads(args.threads)
+    torch.set_num_interop_threads(1)
+    torch.use_deterministic_algorithms(True)
 
     images, boxes, vis, has, _ = load(args.data)
-    vimages, vboxes, vvis, vhas, _ = load(args.val)
-    print(f"train {len(images)} images ({has.sum()} labelled), val {len(vimages)} ({vhas.sum()} labelled)")
+    if args.limit:
+        images, boxes, vis, has = images[:args.limit], boxes[:args.limit], vis[:args.limit], has[:args.limit]
+    print(f"train {len(images)} images ({has.sum()} labelled), torch {torch.__version__}, {args.threads} threads")
     net = Net()
     opt = torch.optim.AdamW(net.parameters(), lr=3e-3, weight_decay=1e-4)
     steps_per_epoch = len(images) // args.batch
     total = steps_per_epoch * args.epochs
     sched = torch.optim.lr_scheduler.OneCycleLR(opt, max_lr=3e-3, total_steps=total, pct_start=0.1)
     start = time.time()
-    step = 0
     c = args.crop
     for epoch in range(args.epochs):
         net.train()
@@ -274,13 +231,9 @@ def main():
             loss.backward()
             opt.step()
             sched.step()
-            step += 1
             acc += parts
         el = time.time() - start
         print(f"epoch {epoch + 1}/{args.epochs} box {acc[0] / steps_per_epoch:.4f} obj {acc[1] / steps_per_epoch:.5f} cls {acc[2] / steps_per_epoch:.4f}  {el:.0f}s", flush=True)
-        if el > args.minutes * 60:
-            print("time budget reached")
-            break
 
     net.eval()
     model = Export(net)
@@ -296,19 +249,15 @@ def main():
         "task": "detect",
         "description": "AOD tiny-yolo-lego: 2x2 LEGO brick detector trained on the project's renderer (YOLOv5 output layout)",
         "author": "aod models/train.py",
+        "license": "Apache-2.0",
+        "training": f"seed {args.seed}, {args.epochs} epochs, batch {args.batch}, crop {c}, {args.threads} threads, torch {torch.__version__}",
     }
     for k, v in meta.items():
         p = m.metadata_props.add()
         p.key, p.value = k, v
     onnx.checker.check_model(m)
     onnx.save(m, args.out)
-    print(f"wrote {args.out}")
-    report = evaluate(args.out, vimages, vboxes, vvis, vhas)
-    report["train_seconds"] = round(time.time() - start, 1)
-    report["epochs"] = epoch + 1
-    print(json.dumps(report, indent=2))
-    with open(args.out.replace(".onnx", ".eval.json"), "w") as f:
-        json.dump(report, f, indent=2)
+    print(f"wrote {args.out} after {time.time() - start:.0f}s")
 
 
 if __name__ == "__main__":

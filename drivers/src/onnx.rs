@@ -3,6 +3,10 @@
 //! or `ORT_DYLIB_PATH` names). Letterbox, decode and NMS are pure and live in
 //! `aod_stages::yolo`.
 //!
+//! Static and `dynamic=True` exports load alike: a symbolic input size comes from the
+//! `imgsz` metadata (or the config), and an output with symbolic axes is resolved by one
+//! inference on a blank input at load, whose shape then fixes the layout.
+//!
 //! ```no_run
 //! use aod_drivers::onnx::YoloDetector;
 //! use aod_stages::yolo::{DetectorConfig, FrameRef, PixelFormat};
@@ -96,6 +100,25 @@ fn dims(outlet: &ort::value::Outlet) -> Option<Vec<i64>> {
     outlet.dtype().tensor_shape().map(|s| s.to_vec())
 }
 
+/// Runs the model once on `tensor` and returns the shape of its output.
+fn run_once(
+    session: &mut Session,
+    input: &str,
+    output: &str,
+    [h, w]: [u32; 2],
+    tensor: &[f32],
+) -> Result<Vec<i64>, String> {
+    let value = TensorRef::from_array_view(([1usize, 3, h as usize, w as usize], tensor))
+        .map_err(|e| e.to_string())?;
+    let outputs = session
+        .run(ort::inputs![input => value])
+        .map_err(|e| e.to_string())?;
+    let (shape, _) = outputs[output]
+        .try_extract_tensor::<f32>()
+        .map_err(|e| e.to_string())?;
+    Ok(shape.to_vec())
+}
+
 impl YoloDetector {
     /// Loads the runtime and the model, checks the input, recognises the output layout from
     /// its shape and the `names` metadata, and finds the target class.
@@ -126,7 +149,7 @@ impl YoloDetector {
             key: key.into(),
             message,
         };
-        let (names, imgsz, stride) = {
+        let (names, imgsz, stride, end2end) = {
             let meta = session.metadata().map_err(|e| invalid(&e))?;
             let names = match meta.custom("names") {
                 Some(text) => Some(parse_names(&text).map_err(|m| meta_err("names", m))?),
@@ -139,7 +162,16 @@ impl YoloDetector {
             let stride = meta
                 .custom("stride")
                 .and_then(|s| s.trim().parse::<u32>().ok());
-            (names, imgsz, stride)
+            // End-to-end as Ultralytics' own loader decides it: an NMS-free head
+            // (`end2end: True`) or NMS embedded at export (`nms=True` in the export args).
+            // Ultralytics writes Python's `True`/`False` and a dict literal.
+            let end2end = meta
+                .custom("end2end")
+                .is_some_and(|s| s.trim().eq_ignore_ascii_case("true"))
+                || meta
+                    .custom("args")
+                    .is_some_and(|s| s.contains("'nms': True"));
+            (names, imgsz, stride, end2end)
         };
 
         let bad_input = |message: String| DetectError::BadInput {
@@ -188,9 +220,25 @@ impl YoloDetector {
             });
         };
         let output_name = output.name().to_string();
-        let oshape = dims(output).unwrap_or_default();
+        let declared = dims(output).unwrap_or_default();
         let classes = names.as_ref().map(Vec::len);
-        let (layout, boxes, nc) = aod_stages::yolo::decode::recognise(&oshape, classes)
+        let mut session = session;
+        let mut tensor = vec![0.0; 3 * input_hw[0] as usize * input_hw[1] as usize];
+        // Symbolic output axes (`dynamic=True`): one inference on a blank input gives the
+        // concrete shape for this input size.
+        let oshape = if declared.iter().any(|d| *d <= 0) {
+            tensor.fill(f32::from(aod_stages::yolo::letterbox::PAD_VALUE) / 255.0);
+            let shape = run_once(&mut session, &input_name, &output_name, input_hw, &tensor)
+                .map_err(|message| DetectError::ModelInvalid {
+                    path: model.clone(),
+                    message: format!("first inference to resolve output {declared:?}: {message}"),
+                })?;
+            tracing::debug!(?declared, ?shape, "dynamic output resolved");
+            shape
+        } else {
+            declared
+        };
+        let (layout, boxes, nc) = aod_stages::yolo::decode::recognise(&oshape, classes, end2end)
             .ok_or_else(|| DetectError::UnknownLayout {
                 path: model.clone(),
                 name: output_name.clone(),
@@ -198,9 +246,9 @@ impl YoloDetector {
                 classes,
             })?;
         let names = names.unwrap_or_else(|| (0..nc).map(|i| format!("class{i}")).collect());
-        let target = names
-            .iter()
-            .position(|n| *n == config.target_class)
+        let target = config
+            .target_class
+            .find(&names)
             .ok_or_else(|| DetectError::UnknownClass {
                 path: model.clone(),
                 class: config.target_class.clone(),
@@ -222,7 +270,7 @@ impl YoloDetector {
             target,
             input_hw,
             stride,
-            tensor: vec![0.0; 3 * input_hw[0] as usize * input_hw[1] as usize],
+            tensor,
             letterbox: None,
         })
     }
@@ -279,10 +327,7 @@ impl YoloDetector {
             .map_err(|e| DetectError::Inference(e.to_string()))?;
         let t2 = Instant::now();
         let nc = self.names.len();
-        let expected = match self.layout {
-            Layout::V5 => self.boxes * (5 + nc),
-            Layout::V8 => self.boxes * (4 + nc),
-        };
+        let expected = self.boxes * self.layout.values_per_box(nc);
         if data.len() != expected {
             return Err(DetectError::Inference(format!(
                 "output `{}` has shape {:?}, expected {} values",

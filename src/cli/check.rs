@@ -211,7 +211,7 @@ fn load_model(cfg: &DetectorConfig, path: &str) -> Item {
             "model",
             Outcome::Ok,
             format!(
-                "{path}: loads; input {:?}, {} classes, target {:?}",
+                "{path}: loads; input {:?}, {} classes, target {}",
                 d.input_size(),
                 d.names().len(),
                 cfg.target_class

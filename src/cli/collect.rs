@@ -12,7 +12,7 @@ use aod_stages::domain::{AZIMUTH_COLUMNS, Cell, ELEVATION_ROWS, Hemisphere};
 use aod_stages::identify::{CSV_HEADER, Row};
 use aod_stages::pose::tcp_pose;
 use aod_stages::stage::capture::CaptureStage;
-use aod_stages::yolo::{DetectorConfig, FrameRef, PixelFormat};
+use aod_stages::yolo::{DetectorConfig, FrameRef, PixelFormat, TargetClass};
 use nalgebra::{Isometry3, Vector3};
 use serde::Serialize;
 use std::path::{Path, PathBuf};
@@ -24,15 +24,15 @@ pub struct Args {
     /// The scene to render (config/scenes/*.toml).
     #[arg(long, default_value = "config/scenes/s3.toml")]
     pub scene: PathBuf,
-    /// The detector (an ultralytics YOLOv5/YOLOv8 ONNX export).
+    /// The detector (an ultralytics ONNX export: YOLOv5, YOLOv8/11, YOLOv10/26 end-to-end).
     #[arg(long, default_value = "models/lego_brick.onnx")]
     pub model: PathBuf,
     /// The ONNX Runtime library (default: $ORT_DYLIB_PATH).
     #[arg(long)]
     pub runtime: Option<PathBuf>,
-    /// Target class name in the model's metadata.
+    /// Target class: a name in the model's metadata, or a class index.
     #[arg(long, default_value = "lego_brick")]
-    pub class: String,
+    pub class: TargetClass,
     /// Confidence threshold.
     #[arg(long, default_value_t = 0.25)]
     pub conf: f32,

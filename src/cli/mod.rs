@@ -6,6 +6,7 @@ use clap::{Parser, Subcommand};
 pub mod bench;
 pub mod check;
 pub mod collect;
+pub mod eval;
 pub mod identify;
 pub mod mock_ur;
 pub mod run;
@@ -33,6 +34,8 @@ pub enum Command {
     Study(study::Args),
     /// The paper's data set: every grid viewpoint of a rendered scene through the detector.
     Collect(collect::Args),
+    /// A model's precision, recall and mAP@0.5 on a labelled set, through the Rust detector.
+    Eval(eval::Args),
     /// Least-squares identification of the reward model from a data set.
     Identify(identify::Args),
     /// The whole loop: five stage processes over shared memory, live progress, a summary.
@@ -70,6 +73,7 @@ pub fn dispatch(command: Command) -> anyhow::Result<u8> {
     match command {
         Command::Study(a) => study::run(a),
         Command::Collect(a) => collect::run(a),
+        Command::Eval(a) => eval::run(a),
         Command::Identify(a) => identify::run(a),
         Command::MockUr(a) => mock_ur::run(a),
         Command::Check(a) => check::run(a),

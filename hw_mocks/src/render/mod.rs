@@ -29,6 +29,7 @@
 //! ```
 
 mod camera;
+pub mod dataset;
 mod scene;
 
 pub use camera::{RenderSourceConfig, SyntheticCamera};

@@ -3,8 +3,10 @@
 //!
 //! - YOLOv5 layout `[1, N, 5+nc]`: rows `(cx, cy, w, h, obj, cls…)`; candidates need
 //!   `obj > conf`, the score is `obj × cls` of the best class, kept when `> conf`.
-//! - YOLOv8 layout `[1, 4+nc, N]`: columns `(cx, cy, w, h, cls…)`; the score is the best
-//!   class score, kept when `> conf`.
+//! - YOLOv8 / YOLO11 layout `[1, 4+nc, N]`: columns `(cx, cy, w, h, cls…)`; the score is the
+//!   best class score, kept when `> conf`.
+//! - End-to-end (NMS-free) layout `[1, K, 6]` (YOLOv10, YOLO26, any export with `nms=True`):
+//!   rows `(x0, y0, x1, y1, score, class)`, already suppressed; kept when `score > conf`.
 //!
 //! Boxes are in network-input pixels; NMS is greedy by descending score, per class.
 
@@ -13,8 +15,31 @@
 pub enum Layout {
     /// `[1, N, 5+nc]`, objectness then class scores.
     V5,
-    /// `[1, 4+nc, N]`, class scores only.
+    /// `[1, 4+nc, N]`, class scores only (YOLOv8, YOLO11, YOLO26's one-to-many head).
     V8,
+    /// `[1, K, 6]`, corner boxes with score and class, already suppressed (no NMS here).
+    EndToEnd,
+}
+
+impl Layout {
+    /// The NMS IoU threshold ultralytics uses for this family when the config gives none:
+    /// YOLOv5's `detect.py` 0.45, ultralytics' predictor 0.7 (end-to-end outputs skip NMS).
+    pub fn default_iou(self) -> f32 {
+        match self {
+            Layout::V5 => 0.45,
+            Layout::V8 | Layout::EndToEnd => 0.7,
+        }
+    }
+
+    /// How many values one box takes for `nc` classes (the length of the output is this
+    /// times the number of boxes).
+    pub fn values_per_box(self, nc: usize) -> usize {
+        match self {
+            Layout::V5 => 5 + nc,
+            Layout::V8 => 4 + nc,
+            Layout::EndToEnd => 6,
+        }
+    }
 }
 
 /// A box with its class and score, `[x0, y0, x1, y1]` in network-input pixels.
@@ -22,25 +47,39 @@ pub enum Layout {
 pub struct Candidate {
     /// Corners `[x0, y0, x1, y1]`.
     pub bbox: [f32; 4],
-    /// Confidence (`obj × cls` or `cls`).
+    /// Confidence (`obj × cls`, `cls`, or the end-to-end score).
     pub score: f32,
     /// Class index.
     pub class: usize,
 }
 
-/// Recognises the layout from an output shape and the number of classes (when known from the
-/// metadata). Returns the layout, the number of boxes N and the number of classes.
-pub fn recognise(shape: &[i64], classes: Option<usize>) -> Option<(Layout, usize, usize)> {
-    let dims: Vec<i64> = match shape {
-        [1, a, b] => vec![*a, *b],
-        [a, b] => vec![*a, *b],
+/// Recognises the layout from a concrete output shape, the number of classes (when known
+/// from the metadata) and whether the metadata says the export is end-to-end. Returns the
+/// layout, the number of boxes and the number of classes.
+///
+/// `[1, K, 6]` is ambiguous: a one-class YOLOv5 export has that shape too. It is read as
+/// end-to-end when the metadata says `end2end`, or when the metadata's class count is not 1;
+/// a one-class model without `end2end` is read as YOLOv5 (the project's own model).
+/// A symbolic axis (`-1`) matches nothing: the session resolves it from a first inference.
+pub fn recognise(
+    shape: &[i64],
+    classes: Option<usize>,
+    end2end: bool,
+) -> Option<(Layout, usize, usize)> {
+    let (a, b) = match shape {
+        [1, a, b] | [a, b] => (*a, *b),
         _ => return None,
     };
-    let (a, b) = (dims[0], dims[1]);
     if a <= 0 || b <= 0 {
         return None;
     }
     let (a, b) = (a as usize, b as usize);
+    if b == 6 && (end2end || classes.is_some_and(|nc| nc != 1)) {
+        return classes.map(|nc| (Layout::EndToEnd, a, nc));
+    }
+    if end2end {
+        return None;
+    }
     match classes {
         Some(nc) => match (b == 5 + nc, a == 4 + nc) {
             // Both readings fit (`[1, 4+nc, 5+nc]`): boxes are the longer axis.
@@ -61,12 +100,23 @@ pub fn recognise(shape: &[i64], classes: Option<usize>) -> Option<(Layout, usize
     }
 }
 
+/// The number of anchor points of an anchor-free (YOLOv8-style) head on an `h × w` input:
+/// `Σ ⌈h/s⌉·⌈w/s⌉` over the head's strides (8, 16, 32 for every ultralytics detect model).
+pub fn anchor_points(h: u32, w: u32, strides: &[u32]) -> usize {
+    strides
+        .iter()
+        .filter(|s| **s > 0)
+        .map(|s| h.div_ceil(*s) as usize * w.div_ceil(*s) as usize)
+        .sum()
+}
+
 fn xyxy(cx: f32, cy: f32, w: f32, h: f32) -> [f32; 4] {
     [cx - w / 2.0, cy - h / 2.0, cx + w / 2.0, cy + h / 2.0]
 }
 
 /// Decodes an output tensor of `n` boxes and `nc` classes into candidates above `conf`
-/// (best class per box, as ultralytics with `multi_label = False`).
+/// (best class per box, as ultralytics with `multi_label = False`). A tensor shorter than
+/// `n` boxes yields the boxes it holds.
 pub fn decode(layout: Layout, data: &[f32], n: usize, nc: usize, conf: f32) -> Vec<Candidate> {
     let mut out = Vec::new();
     match layout {
@@ -100,6 +150,19 @@ pub fn decode(layout: Layout, data: &[f32], n: usize, nc: usize, conf: f32) -> V
                         bbox: xyxy(at(0, i), at(1, i), at(2, i), at(3, i)),
                         score,
                         class,
+                    });
+                }
+            }
+        }
+        Layout::EndToEnd => {
+            for r in data.chunks_exact(6).take(n) {
+                let (score, class) = (r[4], r[5]);
+                // The class comes as a float; anything that is not a class index is dropped.
+                if score > conf && class >= 0.0 && class.fract() == 0.0 && (class as usize) < nc {
+                    out.push(Candidate {
+                        bbox: [r[0], r[1], r[2], r[3]],
+                        score,
+                        class: class as usize,
                     });
                 }
             }
@@ -155,35 +218,82 @@ mod tests {
 
     #[test]
     fn layouts_are_recognised() {
-        assert_eq!(
-            recognise(&[1, 25200, 85], Some(80)),
-            Some((Layout::V5, 25200, 80))
-        );
-        assert_eq!(
-            recognise(&[1, 84, 8400], Some(80)),
-            Some((Layout::V8, 8400, 80))
-        );
-        assert_eq!(
-            recognise(&[1, 1024, 6], Some(1)),
-            Some((Layout::V5, 1024, 1))
-        );
-        assert_eq!(
-            recognise(&[1, 5, 1344], Some(1)),
-            Some((Layout::V8, 1344, 1))
-        );
-        assert_eq!(
-            recognise(&[1, 25200, 85], None),
-            Some((Layout::V5, 25200, 80))
-        );
-        assert_eq!(
-            recognise(&[1, 84, 8400], None),
-            Some((Layout::V8, 8400, 80))
-        );
+        let r = |shape: &[i64], nc| recognise(shape, nc, false);
+        assert_eq!(r(&[1, 25200, 85], Some(80)), Some((Layout::V5, 25200, 80)));
+        assert_eq!(r(&[1, 84, 8400], Some(80)), Some((Layout::V8, 8400, 80)));
+        assert_eq!(r(&[1, 1024, 6], Some(1)), Some((Layout::V5, 1024, 1)));
+        assert_eq!(r(&[1, 5, 1344], Some(1)), Some((Layout::V8, 1344, 1)));
+        assert_eq!(r(&[1, 25200, 85], None), Some((Layout::V5, 25200, 80)));
+        assert_eq!(r(&[1, 84, 8400], None), Some((Layout::V8, 8400, 80)));
         // Matches neither with the metadata's class count, or has the wrong rank.
-        assert_eq!(recognise(&[1, 25200, 85], Some(3)), None);
-        assert_eq!(recognise(&[1, 3, 224, 224], None), None);
-        assert_eq!(recognise(&[1, 1000], Some(1)), None);
-        assert_eq!(recognise(&[1, -1, 6], Some(1)), None);
+        assert_eq!(r(&[1, 25200, 85], Some(3)), None);
+        assert_eq!(r(&[1, 3, 224, 224], None), None);
+        assert_eq!(r(&[1, 1000], Some(1)), None);
+        // A symbolic axis is resolved by the session, never guessed here.
+        assert_eq!(r(&[1, -1, 6], Some(1)), None);
+        assert_eq!(r(&[-1, -1, -1], Some(1)), None);
+    }
+
+    #[test]
+    fn end_to_end_outputs_are_recognised_by_metadata_or_class_count() {
+        // `end2end` in the metadata decides, whatever the class count.
+        assert_eq!(
+            recognise(&[1, 300, 6], Some(1), true),
+            Some((Layout::EndToEnd, 300, 1))
+        );
+        assert_eq!(
+            recognise(&[1, 300, 6], Some(80), true),
+            Some((Layout::EndToEnd, 300, 80))
+        );
+        // Without it, `[1, K, 6]` is end-to-end only when it cannot be a YOLOv5 export.
+        assert_eq!(
+            recognise(&[1, 300, 6], Some(80), false),
+            Some((Layout::EndToEnd, 300, 80))
+        );
+        assert_eq!(
+            recognise(&[1, 300, 6], Some(1), false),
+            Some((Layout::V5, 300, 1))
+        );
+        // End-to-end needs the class names (the output has no class axis) and six columns.
+        assert_eq!(recognise(&[1, 300, 6], None, true), None);
+        assert_eq!(recognise(&[1, 300, 7], Some(2), true), None);
+    }
+
+    #[test]
+    fn anchor_points_follow_the_input_size() {
+        assert_eq!(anchor_points(640, 640, &[8, 16, 32]), 8400);
+        assert_eq!(anchor_points(320, 320, &[8, 16, 32]), 2100);
+        assert_eq!(
+            anchor_points(256, 320, &[8, 16, 32]),
+            32 * 40 + 16 * 20 + 8 * 10
+        );
+        // Sides that are not a multiple of the stride round up, as the convolutions do.
+        assert_eq!(anchor_points(100, 100, &[32]), 16);
+    }
+
+    #[test]
+    fn end_to_end_rows_decode_without_nms() {
+        let data = [
+            10.0, 20.0, 30.0, 40.0, 0.9, 1.0, // class 1
+            12.0, 22.0, 32.0, 42.0, 0.8, 1.0, // overlapping, kept (already suppressed)
+            0.0, 0.0, 5.0, 5.0, 0.1, 0.0, // below conf
+            0.0, 0.0, 5.0, 5.0, 0.9, 7.0, // not a class of the model
+            0.0, 0.0, 5.0, 5.0, 0.9, 0.5, // not an index
+        ];
+        let c = decode(Layout::EndToEnd, &data, 5, 2, 0.25);
+        assert_eq!(c.len(), 2);
+        assert_eq!(c[0].bbox, [10.0, 20.0, 30.0, 40.0]);
+        assert_eq!(c[1].class, 1);
+        assert!((c[1].score - 0.8).abs() < 1e-6);
+    }
+
+    #[test]
+    fn family_iou_defaults() {
+        assert_eq!(Layout::V5.default_iou(), 0.45);
+        assert_eq!(Layout::V8.default_iou(), 0.7);
+        assert_eq!(Layout::V5.values_per_box(80), 85);
+        assert_eq!(Layout::V8.values_per_box(80), 84);
+        assert_eq!(Layout::EndToEnd.values_per_box(80), 6);
     }
 
     #[test]

@@ -1,5 +1,5 @@
-//! YOLO detection, the pure part: letterbox, decode (YOLOv5 and YOLOv8 export layouts),
-//! class-wise NMS, metadata parsing, and the typed `[detect.detector]` table
+//! YOLO detection, the pure part: letterbox, decode (the YOLOv5, YOLOv8/11 and end-to-end
+//! export layouts), class-wise NMS, metadata parsing, and the typed `[detect.detector]` table
 //! ([`DetectorConfig`]). The ONNX Runtime session that runs a model is
 //! `aod_drivers::onnx::YoloDetector`.
 //!
@@ -10,6 +10,7 @@
 
 pub mod decode;
 pub mod letterbox;
+pub mod metrics;
 
 pub use decode::{Candidate, Layout};
 pub use letterbox::Letterbox;
@@ -67,8 +68,8 @@ pub enum DetectError {
         /// What is wrong.
         message: String,
     },
-    /// The model's output matches neither the YOLOv5 nor the YOLOv8 layout.
-    #[error("model {path}: output `{name}` has shape {shape:?}, which is neither YOLOv5 [1, N, 5+nc] nor YOLOv8 [1, 4+nc, N]{}", classes.map(|n| format!(" for nc = {n} (metadata `names`)")).unwrap_or_default())]
+    /// The model's output matches none of the YOLOv5, YOLOv8 and end-to-end layouts.
+    #[error("model {path}: output `{name}` has shape {shape:?}, which is neither YOLOv5 [1, N, 5+nc] nor YOLOv8 [1, 4+nc, N] nor end-to-end [1, K, 6]{}", classes.map(|n| format!(" for nc = {n} (metadata `names`)")).unwrap_or_default())]
     UnknownLayout {
         /// The model path.
         path: PathBuf,
@@ -90,12 +91,12 @@ pub enum DetectError {
         message: String,
     },
     /// The target class is not among the model's classes.
-    #[error("model {path}: no class named `{class}` (the model has {names:?})")]
+    #[error("model {path}: no class {class} (the model has {names:?})")]
     UnknownClass {
         /// The model path.
         path: PathBuf,
         /// The class asked for.
-        class: String,
+        class: TargetClass,
         /// The model's classes.
         names: Vec<String>,
     },
@@ -223,14 +224,58 @@ pub struct DetectionResult {
     pub timings: Timings,
 }
 
-fn default_target() -> String {
-    "lego_brick".to_string()
+/// The class the detector reports on: a name from the model's `names` metadata, or a class
+/// index. In TOML a string is a name and an integer an index (`target_class = 0`); parsed from
+/// text (the CLI's `--class`), digits are an index and anything else a name.
+#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(untagged)]
+pub enum TargetClass {
+    /// The class index (the key of the `names` dict).
+    Id(usize),
+    /// The class name.
+    Name(String),
+}
+
+impl TargetClass {
+    /// The index of this class among `names`, if the model has it.
+    pub fn find(&self, names: &[String]) -> Option<usize> {
+        match self {
+            TargetClass::Id(i) => (*i < names.len()).then_some(*i),
+            TargetClass::Name(n) => names.iter().position(|x| x == n),
+        }
+    }
+}
+
+impl std::fmt::Display for TargetClass {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match self {
+            TargetClass::Id(i) => write!(f, "#{i}"),
+            TargetClass::Name(n) => write!(f, "`{n}`"),
+        }
+    }
+}
+
+impl std::str::FromStr for TargetClass {
+    type Err = std::convert::Infallible;
+    fn from_str(s: &str) -> Result<Self, Self::Err> {
+        Ok(match s.parse::<usize>() {
+            Ok(i) => TargetClass::Id(i),
+            Err(_) => TargetClass::Name(s.to_string()),
+        })
+    }
+}
+
+impl From<&str> for TargetClass {
+    fn from(s: &str) -> Self {
+        TargetClass::Name(s.to_string())
+    }
+}
+
+fn default_target() -> TargetClass {
+    TargetClass::Name("lego_brick".to_string())
 }
 fn default_conf() -> f32 {
     0.25
-}
-fn default_iou() -> f32 {
-    0.45
 }
 fn default_max_det() -> usize {
     300
@@ -243,20 +288,23 @@ fn default_threads() -> usize {
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct DetectorConfig {
-    /// The ONNX model file (an ultralytics YOLOv5 or YOLOv8 export).
+    /// The ONNX model file (an ultralytics YOLOv5, YOLOv8/11, YOLOv10 or YOLO26 export,
+    /// static or `dynamic=True`).
     pub model: PathBuf,
     /// The ONNX Runtime shared library; absent means `ORT_DYLIB_PATH`.
     #[serde(default)]
     pub runtime: Option<PathBuf>,
-    /// Name of the target class in the model's `names` metadata.
+    /// The target class: a name in the model's `names` metadata, or a class index.
     #[serde(default = "default_target")]
-    pub target_class: String,
+    pub target_class: TargetClass,
     /// Confidence threshold (ultralytics `conf_thres`).
     #[serde(default = "default_conf")]
     pub conf_threshold: f32,
-    /// NMS IoU threshold (ultralytics `iou_thres`).
-    #[serde(default = "default_iou")]
-    pub iou_threshold: f32,
+    /// NMS IoU threshold (ultralytics `iou_thres`); absent means the model family's default
+    /// ([`Layout::default_iou`]: YOLOv5 0.45, YOLOv8 and later 0.7). End-to-end exports are
+    /// already suppressed and ignore it.
+    #[serde(default)]
+    pub iou_threshold: Option<f32>,
     /// Most detections kept after NMS.
     #[serde(default = "default_max_det")]
     pub max_det: usize,
@@ -269,15 +317,15 @@ pub struct DetectorConfig {
 }
 
 impl DetectorConfig {
-    /// Defaults for a model path: target `lego_brick`, conf 0.25, IoU 0.45, 300 boxes,
-    /// one thread, runtime from `ORT_DYLIB_PATH`.
+    /// Defaults for a model path: target `lego_brick`, conf 0.25, the family's IoU, 300
+    /// boxes, one thread, runtime from `ORT_DYLIB_PATH`.
     pub fn new(model: impl Into<PathBuf>) -> Self {
         DetectorConfig {
             model: model.into(),
             runtime: None,
             target_class: default_target(),
             conf_threshold: default_conf(),
-            iou_threshold: default_iou(),
+            iou_threshold: None,
             max_det: default_max_det(),
             threads: default_threads(),
             input_size: None,
@@ -295,7 +343,10 @@ impl DetectorConfig {
         if !(0.0..1.0).contains(&self.conf_threshold) {
             return bad("conf_threshold", "must be within [0, 1)");
         }
-        if !(0.0..=1.0).contains(&self.iou_threshold) {
+        if self
+            .iou_threshold
+            .is_some_and(|t| !(0.0..=1.0).contains(&t))
+        {
             return bad("iou_threshold", "must be within [0, 1]");
         }
         if self.max_det == 0 {
@@ -304,7 +355,7 @@ impl DetectorConfig {
         if !(1..=64).contains(&self.threads) {
             return bad("threads", "must be within 1..=64");
         }
-        if self.target_class.is_empty() {
+        if self.target_class == TargetClass::Name(String::new()) {
             return bad("target_class", "must not be empty");
         }
         if let Some([h, w]) = self.input_size
@@ -313,6 +364,11 @@ impl DetectorConfig {
             return bad("input_size", "each side must be within 16..=4096");
         }
         Ok(())
+    }
+
+    /// The NMS IoU threshold for a model of this layout: the config's, else the family's.
+    pub fn iou_for(&self, layout: Layout) -> f32 {
+        self.iou_threshold.unwrap_or(layout.default_iou())
     }
 
     /// The runtime library path: the config's, else `ORT_DYLIB_PATH`.
@@ -422,8 +478,8 @@ pub fn parse_imgsz(text: &str) -> Result<[u32; 2], String> {
     }
 }
 
-/// Post-processing shared by the session and the tests: decode, NMS, pick the target,
-/// map boxes back into the frame.
+/// Post-processing shared by the session and the tests: decode, NMS (not for end-to-end
+/// outputs, which come suppressed), pick the target, map boxes back into the frame.
 pub fn postprocess(
     layout: Layout,
     data: &[f32],
@@ -445,9 +501,24 @@ pub fn postprocess(
                 max_score = row.iter().copied().fold(0.0, f32::max);
             }
         }
+        Layout::EndToEnd => {
+            for r in data.chunks_exact(6).take(boxes) {
+                if r[5] == target as f32 {
+                    max_score = max_score.max(r[4]);
+                }
+            }
+        }
     }
     let candidates = decode::decode(layout, data, boxes, classes, config.conf_threshold);
-    let kept = decode::nms(candidates, config.iou_threshold, config.max_det);
+    let kept = match layout {
+        Layout::EndToEnd => {
+            let mut c = candidates;
+            c.sort_by(|a, b| b.score.total_cmp(&a.score));
+            c.truncate(config.max_det);
+            c
+        }
+        Layout::V5 | Layout::V8 => decode::nms(candidates, config.iou_for(layout), config.max_det),
+    };
     let detections: Vec<Detection> = kept
         .iter()
         .map(|c| Detection {
@@ -543,8 +614,9 @@ mod tests {
         let mut c = DetectorConfig::new("m.onnx");
         c.threads = 0;
         assert!(c.validate().unwrap_err().to_string().contains("threads"));
-        let t: DetectorConfig = toml::from_str("model = 'a.onnx'\niou_threshold = 0.7\n").unwrap();
-        assert_eq!(t.iou_threshold, 0.7);
+        let t: DetectorConfig = toml::from_str("model = 'a.onnx'\niou_threshold = 0.5\n").unwrap();
+        assert_eq!(t.iou_threshold, Some(0.5));
+        assert_eq!(t.iou_for(Layout::V8), 0.5);
         assert!(toml::from_str::<DetectorConfig>("model = 'a'\nbogus = 1\n").is_err());
     }
 
@@ -577,5 +649,67 @@ mod tests {
         let r = postprocess(Layout::V5, &data, 1, 2, 1, &lb, &c);
         assert!(!r.detected && r.bbox.is_none() && r.confidence == 0.0);
         assert!((r.max_score - 0.15).abs() < 1e-6);
+    }
+
+    #[test]
+    fn the_iou_default_follows_the_family() {
+        let c: DetectorConfig = toml::from_str("model = 'a.onnx'\n").unwrap();
+        assert_eq!(c.iou_threshold, None);
+        assert_eq!(c.iou_for(Layout::V5), 0.45);
+        assert_eq!(c.iou_for(Layout::V8), 0.7);
+    }
+
+    #[test]
+    fn the_target_is_a_name_or_an_index() {
+        let names = vec!["cat".to_string(), "lego_brick".to_string()];
+        let t = |text: &str| toml::from_str::<DetectorConfig>(text).unwrap().target_class;
+        assert_eq!(t("model = 'a'\ntarget_class = 1\n"), TargetClass::Id(1));
+        assert_eq!(
+            t("model = 'a'\ntarget_class = 'cat'\n"),
+            TargetClass::from("cat")
+        );
+        assert_eq!(t("model = 'a'\n"), TargetClass::from("lego_brick"));
+        assert_eq!(TargetClass::Id(1).find(&names), Some(1));
+        assert_eq!(TargetClass::Id(2).find(&names), None);
+        assert_eq!(TargetClass::from("cat").find(&names), Some(0));
+        assert_eq!(TargetClass::from("dog").find(&names), None);
+        assert_eq!("0".parse::<TargetClass>().unwrap(), TargetClass::Id(0));
+        assert_eq!(
+            "lego_brick".parse::<TargetClass>().unwrap(),
+            TargetClass::from("lego_brick")
+        );
+        let mut c = DetectorConfig::new("m");
+        c.target_class = TargetClass::from("");
+        assert!(
+            c.validate()
+                .unwrap_err()
+                .to_string()
+                .contains("target_class")
+        );
+    }
+
+    #[test]
+    fn end_to_end_output_is_not_suppressed_again() {
+        let lb = Letterbox::new(256, 256, 256, 256);
+        // Two overlapping target boxes: an end-to-end model keeps both, as it says.
+        let data = [
+            10.0, 10.0, 50.0, 50.0, 0.9, 1.0, //
+            12.0, 12.0, 52.0, 52.0, 0.6, 1.0, //
+            0.0, 0.0, 9.0, 9.0, 0.2, 1.0, // below conf, still the raw score of a target box
+        ];
+        let mut c = DetectorConfig::new("m");
+        c.iou_threshold = Some(0.1);
+        let r = postprocess(Layout::EndToEnd, &data, 3, 2, 1, &lb, &c);
+        assert!(r.detected);
+        assert_eq!(r.detections.len(), 2);
+        assert!((r.confidence - 0.9).abs() < 1e-6);
+        assert!((r.max_score - 0.9).abs() < 1e-6);
+        c.max_det = 1;
+        assert_eq!(
+            postprocess(Layout::EndToEnd, &data, 3, 2, 1, &lb, &c)
+                .detections
+                .len(),
+            1
+        );
     }
 }

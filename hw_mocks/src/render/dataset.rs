@@ -1,0 +1,536 @@
+//! Labelled detection data sets from the renderer: randomised scenes, cameras and light, each
+//! frame labelled with the visible brick's box from [`FrameLabel`].
+//!
+//! Two splits that share nothing but the camera model:
+//! - [`Split::Train`]: the shipped scenes (`config/scenes/*.toml`, the ones the loop's
+//!   scenarios use) with randomised colours, obstacles, ground, light, noise and camera. What
+//!   `models/train.py` and the Ultralytics fixtures are trained on.
+//! - [`Split::HeldOut`]: scenes made up here (radius, brick position and size, obstacles,
+//!   ground, light, background), none of them a shipped scene, seen from random off-grid
+//!   poses; what `aod eval` measures a model on.
+//!
+//! [`write_yolo`] writes a split in the Ultralytics data set layout (`images/NNNNNN.png`,
+//! `labels/NNNNNN.txt` with `class cx cy w h` normalised, `data.yaml`), which both
+//! `yolo train` and `aod eval` read.
+//!
+//! ```
+//! use aod_hw_mocks::render::dataset::{Split, Samples};
+//! use aod_hw_mocks::render::Resolution;
+//! let mut s = Samples::new(Split::HeldOut, Vec::new(), 7, Resolution { width: 160, height: 120 }).unwrap();
+//! let sample = s.next().unwrap().unwrap();
+//! assert_eq!(sample.rgb.len(), 160 * 120 * 3);
+//! ```
+
+use super::{FrameLabel, ObstacleConfig, RenderError, Renderer, Resolution, SceneConfig, look_at};
+use nalgebra::{Point3, Vector3};
+use rand::{Rng, SeedableRng};
+use rand_pcg::Pcg64Mcg;
+use std::io::Write;
+use std::path::Path;
+
+/// Bricks less visible than this share of their projection are not labelled (they are too
+/// hidden to ask a detector for).
+pub const MIN_VISIBLE: f64 = 0.15;
+
+/// The class name every label carries (class index 0).
+pub const CLASS_NAME: &str = "lego_brick";
+
+const PALETTE: [[u8; 3]; 6] = [
+    [201, 26, 9],
+    [180, 20, 20],
+    [0, 85, 191],
+    [245, 205, 47],
+    [35, 120, 65],
+    [230, 230, 230],
+];
+
+/// Which scenes a data set is drawn from.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Split {
+    /// The shipped scenes, randomised (needs them as `bases`).
+    Train,
+    /// Made-up scenes and off-grid poses that the loop's scenarios never use.
+    HeldOut,
+}
+
+/// Why a data set could not be made or written.
+#[derive(Debug, thiserror::Error)]
+pub enum DatasetError {
+    /// The train split was asked for without base scenes.
+    #[error("the train split needs the shipped scenes as bases")]
+    NoBases,
+    /// Rendering failed.
+    #[error(transparent)]
+    Render(#[from] RenderError),
+    /// Writing a file failed.
+    #[error("{path}: {message}")]
+    Io {
+        /// The file.
+        path: String,
+        /// The OS or encoder error.
+        message: String,
+    },
+}
+
+/// One rendered, labelled frame.
+#[derive(Debug, Clone)]
+pub struct Sample {
+    /// The scene's name (a shipped scene's, or `held-out-N`).
+    pub scene: String,
+    /// Camera elevation over the brick, degrees.
+    pub elevation_deg: f64,
+    /// Camera azimuth around the brick, degrees.
+    pub azimuth_deg: f64,
+    /// The frame, RGB8 without row padding.
+    pub rgb: Vec<u8>,
+    /// The brick's pixels and boxes in this frame.
+    pub label: FrameLabel,
+}
+
+impl Sample {
+    /// The labelled box `[x0, y0, x1, y1]` (frame pixels), when the brick is visible enough
+    /// ([`MIN_VISIBLE`]) and at least 2 px on each side.
+    pub fn labelled_box(&self) -> Option<[f32; 4]> {
+        self.label
+            .visible_box
+            .filter(|b| b[2] - b[0] >= 2.0 && b[3] - b[1] >= 2.0)
+            .filter(|_| self.label.visible_fraction() >= MIN_VISIBLE)
+    }
+}
+
+/// An endless, seeded stream of samples of one split.
+#[derive(Debug)]
+pub struct Samples {
+    split: Split,
+    bases: Vec<SceneConfig>,
+    rng: Pcg64Mcg,
+    resolution: Resolution,
+    index: usize,
+}
+
+impl Samples {
+    /// The samples of `split` from `seed`; `bases` are the shipped scenes (train split only).
+    pub fn new(
+        split: Split,
+        bases: Vec<SceneConfig>,
+        seed: u64,
+        resolution: Resolution,
+    ) -> Result<Self, DatasetError> {
+        if split == Split::Train && bases.is_empty() {
+            return Err(DatasetError::NoBases);
+        }
+        Ok(Samples {
+            split,
+            bases,
+            rng: Pcg64Mcg::seed_from_u64(seed),
+            resolution,
+            index: 0,
+        })
+    }
+
+    fn draw(&mut self) -> Result<Sample, DatasetError> {
+        let (scene, e, a, pose) = match self.split {
+            Split::Train => train_view(&mut self.rng, &self.bases)?,
+            Split::HeldOut => held_out_view(&mut self.rng, &self.bases, self.index)?,
+        };
+        let mut renderer = Renderer::new(&scene, self.resolution)?;
+        let mut rgb = vec![0u8; self.resolution.pixels() * 3];
+        let label = renderer.render_rgb_into(&mut rgb, &pose)?;
+        self.index += 1;
+        Ok(Sample {
+            scene: scene.name,
+            elevation_deg: e,
+            azimuth_deg: a,
+            rgb,
+            label,
+        })
+    }
+}
+
+impl Iterator for Samples {
+    type Item = Result<Sample, DatasetError>;
+    fn next(&mut self) -> Option<Self::Item> {
+        Some(self.draw())
+    }
+}
+
+fn brick_colour(rng: &mut Pcg64Mcg) -> [u8; 3] {
+    if rng.random_bool(0.7) {
+        let c = PALETTE[0];
+        [
+            (f64::from(c[0]) + rng.random_range(-30.0..30.0)).clamp(0.0, 255.0) as u8,
+            (f64::from(c[1]) + rng.random_range(-15.0..25.0)).clamp(0.0, 255.0) as u8,
+            (f64::from(c[2]) + rng.random_range(-8.0..25.0)).clamp(0.0, 255.0) as u8,
+        ]
+    } else {
+        PALETTE[rng.random_range(0..PALETTE.len())]
+    }
+}
+
+type View = (SceneConfig, f64, f64, nalgebra::Isometry3<f64>);
+
+/// A shipped scene, randomised, and a camera near it (the draw order is the one the shipped
+/// model's training set was made with: the same seed gives the same frames).
+fn train_view(rng: &mut Pcg64Mcg, bases: &[SceneConfig]) -> Result<View, DatasetError> {
+    let k = rng.random_range(0..bases.len());
+    let mut s = bases[k].clone();
+    let p = s.brick.stud_pitch;
+    s.brick.colour = brick_colour(rng);
+    // Keep the scene's obstacle half of the time, add up to two random ones.
+    if rng.random_bool(0.5) {
+        s.obstacles.clear();
+    }
+    for _ in 0..rng.random_range(0..3) {
+        let a: f64 = rng.random_range(0.0..std::f64::consts::TAU);
+        let d = rng.random_range(5.0..30.0) * p;
+        let size = [
+            rng.random_range(2.0..20.0) * p,
+            rng.random_range(1.0..20.0) * p,
+            rng.random_range(2.0..12.0) * p,
+        ];
+        let b = s.brick.position;
+        s.obstacles.push(ObstacleConfig {
+            centre: [
+                b[0] + d * a.cos(),
+                b[1] + d * a.sin(),
+                s.ground_height() + size[2] / 2.0,
+            ],
+            size,
+            colour: [rng.random(), rng.random(), rng.random()],
+        });
+    }
+    let g = rng.random_range(90.0..210.0);
+    s.ground.colour = [
+        (g + rng.random_range(-20.0..20.0)) as u8,
+        (g + rng.random_range(-20.0..20.0)) as u8,
+        (g + rng.random_range(-20.0..20.0)) as u8,
+    ];
+    let dark = rng.random_range(0.7..1.0);
+    s.ground.colour2 = s.ground.colour.map(|c| (f64::from(c) * dark) as u8);
+    s.ground.checker = if rng.random_bool(0.5) {
+        rng.random_range(3.0..40.0) * p
+    } else {
+        0.0
+    };
+    let la: f64 = rng.random_range(0.0..std::f64::consts::TAU);
+    let le: f64 = rng.random_range(0.3..1.5);
+    s.lighting.direction = [le.cos() * la.cos(), le.cos() * la.sin(), le.sin()];
+    s.lighting.ambient = rng.random_range(0.2..0.55);
+    s.lighting.diffuse = rng.random_range(0.4..0.9);
+    let bgv: f64 = rng.random_range(120.0..240.0);
+    s.lighting.background = [
+        bgv as u8,
+        (bgv * 1.03).min(255.0) as u8,
+        (bgv * 1.08).min(255.0) as u8,
+    ];
+    s.noise.rgb_sigma = rng.random_range(0.0..5.0);
+    s.noise.seed = rng.random();
+    // Camera: on a jittered hemisphere, aimed near the brick.
+    let e: f64 = rng.random_range(0.0f64..90.0).to_radians();
+    let a: f64 = rng.random_range(0.0f64..360.0).to_radians();
+    let r = s.radius * rng.random_range(0.75..1.3);
+    let c = Point3::from(s.brick.position);
+    let dir = Vector3::new(e.cos() * a.cos(), e.cos() * a.sin(), e.sin());
+    let eye = c + dir * r;
+    let spread = if rng.random_bool(0.1) { 1.2 } else { 0.42 };
+    let off = Vector3::new(
+        rng.random_range(-1.0..1.0),
+        rng.random_range(-1.0..1.0),
+        rng.random_range(-0.75..0.75),
+    ) * (r * spread);
+    let target = c + off;
+    let up = Vector3::z() - Vector3::new(a.cos(), a.sin(), 0.0) * 1e-3;
+    let pose = look_at(&eye, &target, &up)?;
+    // A third of the time, an obstacle on the line of sight, shifted sideways so that it
+    // hides anything from none to all of the brick.
+    if rng.random_bool(0.33) {
+        let f = rng.random_range(0.15..0.6);
+        let mid = c + (eye - c) * f;
+        let side = (eye - c).cross(&Vector3::z());
+        let side = if side.norm() > 1e-9 {
+            side.normalize()
+        } else {
+            Vector3::x()
+        };
+        let width = rng.random_range(3.0..12.0) * p;
+        let shift = rng.random_range(-1.0..1.0) * (width / 2.0 + 1.5 * p);
+        let centre = mid + side * shift;
+        let top = centre.z + rng.random_range(-2.0..2.0) * p;
+        let bottom = s.ground_height();
+        if top > bottom + p {
+            let sz = [width, width, top - bottom];
+            s.obstacles.push(ObstacleConfig {
+                centre: [centre.x, centre.y, (top + bottom) / 2.0],
+                size: sz,
+                colour: [rng.random(), rng.random(), rng.random()],
+            });
+        }
+    }
+    Ok((s, e.to_degrees(), a.to_degrees(), pose))
+}
+
+/// A made-up scene: its own radius, brick place and size, obstacles, ground, light and
+/// background; a camera at a random off-grid pose. `template` only lends the camera model
+/// when given (else the built-in S1-like template is used).
+fn held_out_view(
+    rng: &mut Pcg64Mcg,
+    template: &[SceneConfig],
+    index: usize,
+) -> Result<View, DatasetError> {
+    let mut s = match template.first() {
+        Some(t) => t.clone(),
+        None => SceneConfig::from_toml_str(TEMPLATE, "held-out template")
+            .map_err(|e| RenderError::Pose(e.to_string()))?,
+    };
+    s.name = format!("held-out-{index}");
+    s.description = "made-up scene for held-out evaluation".into();
+    // Radii between and around the shipped ones (0.375 and 3).
+    s.radius = rng.random_range(0.5f64..2.5);
+    // The brick spans 25-60 px at 640x480 from the hemisphere (the shipped scenes: ~40).
+    let p = s.radius * rng.random_range(0.028..0.06);
+    s.brick.stud_pitch = p;
+    s.brick.position = [
+        rng.random_range(-0.5..0.5) * s.radius,
+        rng.random_range(-0.5..0.5) * s.radius,
+        rng.random_range(-0.1..0.1) * s.radius,
+    ];
+    s.brick.colour = brick_colour(rng);
+    s.ground.height = None;
+    s.obstacles.clear();
+    for _ in 0..rng.random_range(0..4) {
+        let a: f64 = rng.random_range(0.0..std::f64::consts::TAU);
+        let d = rng.random_range(4.0..25.0) * p;
+        let size = [
+            rng.random_range(1.5..15.0) * p,
+            rng.random_range(1.5..15.0) * p,
+            rng.random_range(1.0..10.0) * p,
+        ];
+        let b = s.brick.position;
+        s.obstacles.push(ObstacleConfig {
+            centre: [
+                b[0] + d * a.cos(),
+                b[1] + d * a.sin(),
+                s.ground_height() + size[2] / 2.0,
+            ],
+            size,
+            colour: [rng.random(), rng.random(), rng.random()],
+        });
+    }
+    s.ground.colour = [
+        rng.random_range(70..230),
+        rng.random_range(70..230),
+        rng.random_range(70..230),
+    ];
+    let dark = rng.random_range(0.6..0.95);
+    s.ground.colour2 = s.ground.colour.map(|c| (f64::from(c) * dark) as u8);
+    s.ground.checker = if rng.random_bool(0.4) {
+        rng.random_range(2.0..30.0) * p
+    } else {
+        0.0
+    };
+    let la: f64 = rng.random_range(0.0..std::f64::consts::TAU);
+    let le: f64 = rng.random_range(0.25..1.55);
+    s.lighting.direction = [le.cos() * la.cos(), le.cos() * la.sin(), le.sin()];
+    s.lighting.ambient = rng.random_range(0.18..0.6);
+    s.lighting.diffuse = rng.random_range(0.35..0.95);
+    s.lighting.background = [
+        rng.random_range(100..250),
+        rng.random_range(100..250),
+        rng.random_range(100..250),
+    ];
+    s.noise.rgb_sigma = rng.random_range(0.0..4.0);
+    s.noise.seed = rng.random();
+    s.validate(&s.name.clone())
+        .map_err(|e| RenderError::Pose(e.to_string()))?;
+    // Any elevation and azimuth (the grid's are multiples of 9° and 18°; a continuous draw
+    // never lands on them), 0.8-1.25 radii away, aimed near the brick, 10 % aimed far off.
+    let e: f64 = rng.random_range(2.0f64..88.0).to_radians();
+    let a: f64 = rng.random_range(0.0f64..360.0).to_radians();
+    let r = s.radius * rng.random_range(0.8..1.25);
+    let c = Point3::from(s.brick.position);
+    let dir = Vector3::new(e.cos() * a.cos(), e.cos() * a.sin(), e.sin());
+    let eye = c + dir * r;
+    let spread = if rng.random_bool(0.1) { 1.2 } else { 0.35 };
+    let off = Vector3::new(
+        rng.random_range(-1.0..1.0),
+        rng.random_range(-1.0..1.0),
+        rng.random_range(-0.6..0.6),
+    ) * (r * spread);
+    let up = Vector3::z() - Vector3::new(a.cos(), a.sin(), 0.0) * 1e-3;
+    let pose = look_at(&eye, &(c + off), &up)?;
+    Ok((s, e.to_degrees(), a.to_degrees(), pose))
+}
+
+/// The held-out scenes' template: only its camera, shadows and depth settings survive the
+/// randomisation.
+const TEMPLATE: &str = r#"
+name = "held-out"
+radius = 1.0
+[brick]
+position = [0.0, 0.0, 0.0]
+colour = [201, 26, 9]
+stud_pitch = 0.04
+[ground]
+colour = [150, 150, 150]
+[lighting]
+direction = [0.3, 0.2, 1.0]
+ambient = 0.35
+diffuse = 0.7
+shadows = true
+background = [200, 210, 220]
+[noise]
+rgb_sigma = 1.0
+depth_sigma_mm = 0.0
+seed = 1
+[camera]
+hfov_deg = 69.0
+depth_scale = 0.001
+"#;
+
+/// Encodes an RGB8 frame as PNG.
+pub fn encode_png(rgb: &[u8], width: u32, height: u32) -> Result<Vec<u8>, String> {
+    let mut out = Vec::new();
+    {
+        let mut enc = png::Encoder::new(&mut out, width, height);
+        enc.set_color(png::ColorType::Rgb);
+        enc.set_depth(png::BitDepth::Eight);
+        let mut w = enc.write_header().map_err(|e| e.to_string())?;
+        w.write_image_data(rgb).map_err(|e| e.to_string())?;
+    }
+    Ok(out)
+}
+
+/// Writes `count` samples in the Ultralytics data set layout under `dir`: `images/NNNNNN.png`,
+/// `labels/NNNNNN.txt` (one `0 cx cy w h` line, normalised to the frame, when the brick is
+/// labelled; empty otherwise), `data.yaml` (`path`, `train`, `val`, `names`) and `index.csv`
+/// (scene, elevation, azimuth, visible fraction per frame). Returns how many are labelled.
+pub fn write_yolo(dir: &Path, samples: &mut Samples, count: usize) -> Result<usize, DatasetError> {
+    let io = |path: &Path, e: &dyn std::fmt::Display| DatasetError::Io {
+        path: path.display().to_string(),
+        message: e.to_string(),
+    };
+    let (images, labels) = (dir.join("images"), dir.join("labels"));
+    for d in [&images, &labels] {
+        std::fs::create_dir_all(d).map_err(|e| io(d, &e))?;
+    }
+    let Resolution { width, height } = samples.resolution;
+    let index_path = dir.join("index.csv");
+    let mut index = String::from("image,scene,elevation_deg,azimuth_deg,visible_fraction\n");
+    let mut labelled = 0;
+    for i in 0..count {
+        let s = match samples.next() {
+            Some(s) => s?,
+            None => break,
+        };
+        let png_path = images.join(format!("{i:06}.png"));
+        let bytes = encode_png(&s.rgb, width, height).map_err(|e| io(&png_path, &e))?;
+        std::fs::write(&png_path, bytes).map_err(|e| io(&png_path, &e))?;
+        let mut line = String::new();
+        if let Some(b) = s.labelled_box() {
+            let (w, h) = (f64::from(width), f64::from(height));
+            let (x0, y0, x1, y1) = (
+                f64::from(b[0]),
+                f64::from(b[1]),
+                f64::from(b[2]),
+                f64::from(b[3]),
+            );
+            line = format!(
+                "0 {:.6} {:.6} {:.6} {:.6}\n",
+                (x0 + x1) / 2.0 / w,
+                (y0 + y1) / 2.0 / h,
+                (x1 - x0) / w,
+                (y1 - y0) / h
+            );
+            labelled += 1;
+        }
+        let txt = labels.join(format!("{i:06}.txt"));
+        std::fs::write(&txt, line).map_err(|e| io(&txt, &e))?;
+        index.push_str(&format!(
+            "{i:06},{},{:.2},{:.2},{:.4}\n",
+            s.scene,
+            s.elevation_deg,
+            s.azimuth_deg,
+            s.label.visible_fraction()
+        ));
+    }
+    std::fs::write(&index_path, index).map_err(|e| io(&index_path, &e))?;
+    let yaml = dir.join("data.yaml");
+    let mut f = std::fs::File::create(&yaml).map_err(|e| io(&yaml, &e))?;
+    write!(
+        f,
+        "# Rendered by aod-hw-mocks (render::dataset); Ultralytics data set layout.\n\
+         path: .\ntrain: images\nval: images\nnames: {{0: '{CLASS_NAME}'}}\n"
+    )
+    .map_err(|e| io(&yaml, &e))?;
+    Ok(labelled)
+}
+
+#[cfg(test)]
+#[allow(clippy::unwrap_used, clippy::expect_used, clippy::panic)]
+mod tests {
+    use super::*;
+
+    const SMALL: Resolution = Resolution {
+        width: 160,
+        height: 120,
+    };
+
+    #[test]
+    fn the_same_seed_gives_the_same_frames() {
+        let a: Vec<Sample> = Samples::new(Split::HeldOut, Vec::new(), 3, SMALL)
+            .unwrap()
+            .take(3)
+            .map(Result::unwrap)
+            .collect();
+        let b: Vec<Sample> = Samples::new(Split::HeldOut, Vec::new(), 3, SMALL)
+            .unwrap()
+            .take(3)
+            .map(Result::unwrap)
+            .collect();
+        for (x, y) in a.iter().zip(&b) {
+            assert_eq!(x.rgb, y.rgb);
+            assert_eq!(x.scene, y.scene);
+        }
+    }
+
+    #[test]
+    fn held_out_scenes_are_none_of_the_shipped_ones() {
+        let mut s = Samples::new(Split::HeldOut, Vec::new(), 5, SMALL).unwrap();
+        let mut shown = 0;
+        for i in 0..20 {
+            let x = s.next().unwrap().unwrap();
+            assert_eq!(x.scene, format!("held-out-{i}"));
+            shown += usize::from(x.labelled_box().is_some());
+        }
+        // Most frames show the brick; some do not (aimed off, hidden).
+        assert!(shown >= 10, "{shown}");
+    }
+
+    #[test]
+    fn the_train_split_needs_bases() {
+        assert!(matches!(
+            Samples::new(Split::Train, Vec::new(), 1, SMALL),
+            Err(DatasetError::NoBases)
+        ));
+    }
+
+    #[test]
+    fn yolo_layout_is_written() {
+        let dir = tempfile::tempdir().unwrap();
+        let mut s = Samples::new(Split::HeldOut, Vec::new(), 9, SMALL).unwrap();
+        let labelled = write_yolo(dir.path(), &mut s, 4).unwrap();
+        let png = std::fs::read(dir.path().join("images/000003.png")).unwrap();
+        assert_eq!(&png[..8], b"\x89PNG\r\n\x1a\n");
+        let lines: usize = (0..4)
+            .map(|i| {
+                std::fs::read_to_string(dir.path().join(format!("labels/{i:06}.txt")))
+                    .unwrap()
+                    .lines()
+                    .count()
+            })
+            .sum();
+        assert_eq!(lines, labelled);
+        let yaml = std::fs::read_to_string(dir.path().join("data.yaml")).unwrap();
+        assert!(yaml.contains("names: {0: 'lego_brick'}"), "{yaml}");
+    }
+}
