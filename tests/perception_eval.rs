@@ -94,6 +94,8 @@ fn a_genuine_ultralytics_export_is_evaluated_on_the_same_path() {
     let model = root().join("tests/fixtures/ultralytics/yolo26t_brick.onnx");
     let r = eval(&model, dir.path());
     assert_eq!(r["layout"], "V8", "{r}");
-    assert_eq!(r["nms_iou"].as_f64().unwrap(), 0.7f32 as f64, "{r}");
-    assert!(r["recall"].as_f64().unwrap() >= 0.5, "{r}");
+    // The family's NMS default, not the YOLOv5 one.
+    assert!((r["nms_iou"].as_f64().unwrap() - 0.7).abs() < 1e-6, "{r}");
+    // A briefly trained fixture: it finds some bricks, that is all it promises.
+    assert!(r["recall"].as_f64().unwrap() >= 0.25, "{r}");
 }

@@ -1,7 +1,7 @@
 //! Detector figures: letterbox, decode + NMS, and the whole YOLO detection (pre / infer /
 //! post) of a 640×480 frame with the committed model, on one ONNX Runtime thread.
 //!
-//! `ORT_DYLIB_PATH=$PWD/.cache/onnxruntime/libonnxruntime.so cargo bench -p aod-stages --bench detect`
+//! `ORT_DYLIB_PATH=$PWD/.cache/onnxruntime/libonnxruntime.so cargo bench -p aod-drivers --bench detect`
 
 use aod_drivers::onnx::YoloDetector;
 use aod_stages::yolo::decode::{Layout, decode, nms};

@@ -9,7 +9,7 @@
 use anyhow::{Context, bail};
 use aod_drivers::onnx::YoloDetector;
 use aod_stages::yolo::metrics::{Evaluation, Metrics};
-use aod_stages::yolo::{DetectorConfig, FrameRef, PixelFormat, TargetClass, parse_names};
+use aod_stages::yolo::{DetectorConfig, FrameRef, Layout, PixelFormat, TargetClass, parse_names};
 use serde::Serialize;
 use sha2::{Digest, Sha256};
 use std::path::{Path, PathBuf};
@@ -54,8 +54,9 @@ pub struct Report {
     pub layout: String,
     /// The confidence threshold of precision and recall.
     pub conf: f32,
-    /// The NMS IoU threshold the detector used.
-    pub nms_iou: f32,
+    /// The NMS IoU threshold the detector used (none for an end-to-end model, whose
+    /// output comes suppressed).
+    pub nms_iou: Option<f32>,
     /// The figures.
     #[serde(flatten)]
     pub metrics: Metrics,
@@ -244,7 +245,7 @@ pub fn run(args: Args) -> anyhow::Result<u8> {
         class: detector.names()[target].clone(),
         layout: format!("{:?}", detector.layout()),
         conf: args.conf,
-        nms_iou: config.iou_for(detector.layout()),
+        nms_iou: (detector.layout() != Layout::EndToEnd).then(|| config.iou_for(detector.layout())),
         metrics: eval.summary(args.conf),
     };
     if args.json {
@@ -257,13 +258,17 @@ pub fn run(args: Args) -> anyhow::Result<u8> {
             report.sha256
         );
         println!(
-            "data {}: {} images, {} labelled `{}` boxes; layout {}, NMS IoU {}",
+            "data {}: {} images, {} labelled `{}` boxes; layout {}, {}",
             report.data.display(),
             report.images,
             m.labels,
             report.class,
             report.layout,
-            report.nms_iou
+            report
+                .nms_iou
+                .map_or("no NMS (end-to-end)".to_string(), |t| format!(
+                    "NMS IoU {t}"
+                ))
         );
         println!(
             "precision {:.3}  recall {:.3}  (conf > {}: TP {}, FP {}, FN {})  mAP@0.5 {:.3}",

@@ -2,7 +2,8 @@
 //! class: detections matched greedily by score to the labelled boxes at IoU ≥ 0.5 (each
 //! label at most once), precision and recall at a confidence threshold, and AP@0.5 as the
 //! area under the precision envelope sampled at 101 recall points (`compute_ap`, whose
-//! sentinel at recall 1 caps a perfect detector at 0.995).
+//! sentinel at recall 1 caps a perfect detector at 0.995; precision is 0 past the last
+//! recall reached).
 //!
 //! ```
 //! use aod_stages::yolo::metrics::Evaluation;
@@ -102,8 +103,9 @@ fn ratio(a: usize, b: usize) -> f64 {
 }
 
 /// AP from scored detections and the number of labels: Ultralytics' `compute_ap` (recall
-/// and precision curves by descending score, sentinels `(0, 1)` and `(1, 0)`, the precision
-/// envelope, the trapezoid over 101 recall points of `np.interp`).
+/// and precision curves by descending score, sentinels `(0, 1)` before and `(r_last, 0)`,
+/// `(1, 0)` after, the precision envelope, the trapezoid over 101 recall points of
+/// `np.interp`).
 pub fn average_precision(scored: &[(f32, bool)], labels: usize) -> f64 {
     if labels == 0 || scored.is_empty() {
         return 0.0;
@@ -119,8 +121,10 @@ pub fn average_precision(scored: &[(f32, bool)], labels: usize) -> f64 {
         rec.push(tp as f64 / labels as f64);
         pre.push(tp as f64 / n as f64);
     }
-    rec.push(1.0);
-    pre.push(0.0);
+    // Past the last recall reached, precision is 0 (Ultralytics 8.4's sentinels).
+    let last = rec[rec.len() - 1];
+    rec.extend([last, 1.0]);
+    pre.extend([0.0, 0.0]);
     for i in (0..pre.len() - 1).rev() {
         pre[i] = pre[i].max(pre[i + 1]);
     }
