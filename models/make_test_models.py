@@ -8,7 +8,10 @@ Each takes `images` float32 [1, 3, 64, 64] and returns a constant tensor plus
 - v5_const.onnx: YOLOv5 layout [1, 4, 7] (nc = 2, names {0: 'cat', 1: 'lego_brick'}),
 - v8_const.onnx: YOLOv8 layout [1, 6, 4] (nc = 2, same names, imgsz [64, 64]),
 - bad_layout.onnx: [1, 3, 8, 8], which is neither layout,
-- dynamic_input.onnx: v5 with a dynamic input size and no imgsz metadata.
+- dynamic_input.onnx: v5 with a dynamic input size and no imgsz metadata,
+- dynamic_output.onnx: v8 with every axis symbolic, input [batch, 3, height, width] and
+  output [batch, dim_1, anchors], as `yolo export format=onnx dynamic=True` declares them,
+  and the imgsz metadata (the detector must resolve the output by a first inference).
 """
 
 import numpy as np
@@ -85,4 +88,29 @@ def dynamic():
 
 
 dynamic()
+
+
+def dynamic_output():
+    inp = helper.make_tensor_value_info("images", TensorProto.FLOAT, ["batch", 3, "height", "width"])
+    out = helper.make_tensor_value_info("output0", TensorProto.FLOAT, ["batch", "Concatoutput0_dim_1", "anchors"])
+    nodes = [
+        helper.make_node("ReduceMean", ["images"], ["m"], keepdims=0),
+        helper.make_node("Mul", ["m", "zero"], ["z"]),
+        helper.make_node("Add", ["table", "z"], ["output0"]),
+    ]
+    inits = [
+        helper.make_tensor("zero", TensorProto.FLOAT, [], [0.0]),
+        helper.make_tensor("table", TensorProto.FLOAT, v8.shape, v8.flatten().tolist()),
+    ]
+    g = helper.make_graph(nodes, "dynamic_output", [inp], [out], inits)
+    m = helper.make_model(g, opset_imports=[helper.make_opsetid("", 17)], producer_name="aod-tests")
+    m.ir_version = 8
+    for k, v in {"names": names, "stride": "32", "imgsz": "[64, 64]"}.items():
+        p = m.metadata_props.add()
+        p.key, p.value = k, v
+    onnx.checker.check_model(m)
+    onnx.save(m, f"{OUT}/dynamic_output.onnx")
+
+
+dynamic_output()
 print("wrote", OUT)

@@ -148,6 +148,18 @@ fn a_dynamic_input_needs_a_size() {
 }
 
 #[test]
+fn an_output_with_every_axis_symbolic_is_resolved_at_load() {
+    // `[batch, dim_1, anchors]`, as a `dynamic=True` export declares it: refused before,
+    // now read from a first inference.
+    let mut d = load("dynamic_output.onnx").unwrap();
+    assert_eq!(d.layout(), Layout::V8);
+    assert_eq!(d.input_size(), [64, 64]);
+    let rgb = vec![0u8; 64 * 64 * 3];
+    let r = d.detect(&frame(&rgb, 64, 64)).unwrap();
+    assert!(r.detected && (r.confidence - 0.6).abs() < 1e-6, "{r:?}");
+}
+
+#[test]
 fn bad_frames_are_refused() {
     let mut d = load("v5_const.onnx").unwrap();
     let rgb = vec![0u8; 100 * 100 * 3];
