@@ -516,5 +516,5 @@ fn the_default_cell_reaches_the_threshold_on_pixels_through_the_onnx_model() {
         // The mock arm's motion time is wall time only: it changes no figure of the run.
         .set("arm.move_time_ms", 5.0)
         .run(&[])
-        .assert_reached(0.88);
+        .assert_reached(0.89);
 }
