@@ -16,7 +16,9 @@
 use aod_drivers::realsense::RealSenseConfig;
 use aod_drivers::ur::UrDriver;
 use aod_hw_mocks::ur_mock::{Fault, MockUrConfig, MockUrController, MockUrHandle};
-use aod_pipeline::config::{ArmBackend, CaptureBackend, DetectBackend, PipelineConfig};
+use aod_pipeline::config::{
+    ArmBackend, CaptureBackend, DetectBackend, PipelineConfig, PipelineFile,
+};
 use aod_pipeline::fault::RobotFaults;
 use aod_pipeline::launch::Hardware;
 use aod_stages::config_file::{FieldError, FileError};
@@ -58,6 +60,11 @@ fn table<T: DeserializeOwned>(
     .transpose()
 }
 
+/// The table of `r`, or `None` with its error added to `problems`.
+fn keep<T>(problems: &mut Vec<FileError>, r: Result<Option<T>, FileError>) -> Option<T> {
+    r.map_err(|e| problems.push(e)).ok().flatten()
+}
+
 fn needs(file: &str, field: &str, what: &str) -> FileError {
     FieldError::new(field, format!("the {what} backend needs a [{field}] table")).in_file(file)
 }
@@ -65,37 +72,65 @@ fn needs(file: &str, field: &str, what: &str) -> FileError {
 impl HardwareConfig {
     /// Parses and checks the hardware tables of a loaded config.
     pub fn from_pipeline(config: &PipelineConfig) -> Result<Self, FileError> {
-        let file = config.path.display().to_string();
-        let f = &config.file;
-        let base = config.path.parent().unwrap_or(Path::new("."));
-        let ur: Option<UrConfig> = table(&file, "arm.ur", f.arm.ur.as_ref())?;
-        if let Some(u) = &ur {
-            u.validate()
-                .map_err(|m| FieldError::new("arm.ur", m).in_file(&file))?;
+        Self::from_file(&config.file, &config.path).map_err(|mut problems| problems.swap_remove(0))
+    }
+
+    /// Parses and checks every hardware table of the config file `f` read from `path`,
+    /// reporting every bad table (never an empty list).
+    pub fn from_file(f: &PipelineFile, path: &Path) -> Result<Self, Vec<FileError>> {
+        let file = path.display().to_string();
+        let base = path.parent().unwrap_or(Path::new("."));
+        let mut problems = Vec::new();
+        let ur: Option<UrConfig> = keep(
+            &mut problems,
+            table(&file, "arm.ur", f.arm.ur.as_ref()).and_then(|u| {
+                u.map(|u: UrConfig| {
+                    u.validate()
+                        .map_err(|m| FieldError::new("arm.ur", m).in_file(&file))
+                        .map(|()| u)
+                })
+                .transpose()
+            }),
+        );
+        let mock_ur = keep(
+            &mut problems,
+            table(&file, "arm.mock_ur", f.arm.mock_ur.as_ref()),
+        );
+        let realsense: Option<RealSenseConfig> = keep(
+            &mut problems,
+            table(&file, "capture.realsense", f.capture.realsense.as_ref()).and_then(|r| {
+                let r: RealSenseConfig = r.unwrap_or_default();
+                r.validate()
+                    .map_err(|e| e.within("capture.realsense").in_file(&file))
+                    .map(|()| Some(r))
+            }),
+        );
+        let detector = keep(
+            &mut problems,
+            table(&file, "detect.detector", f.detect.detector.as_ref()).and_then(|d| {
+                d.map(|mut d: DetectorConfig| {
+                    d.validate().map_err(|e| {
+                        FieldError::new("detect.detector", e.to_string()).in_file(&file)
+                    })?;
+                    d.resolve_paths(base);
+                    Ok(d)
+                })
+                .transpose()
+            }),
+        );
+        if f.arm.backend == ArmBackend::Ur && f.arm.ur.is_none() {
+            problems.push(needs(&file, "arm.ur", "ur"));
         }
-        if f.arm.backend == ArmBackend::Ur && ur.is_none() {
-            return Err(needs(&file, "arm.ur", "ur"));
+        if f.detect.backend == DetectBackend::Yolo && f.detect.detector.is_none() {
+            problems.push(needs(&file, "detect.detector", "yolo"));
         }
-        let mock_ur = table(&file, "arm.mock_ur", f.arm.mock_ur.as_ref())?;
-        let realsense: RealSenseConfig =
-            table(&file, "capture.realsense", f.capture.realsense.as_ref())?.unwrap_or_default();
-        realsense
-            .validate()
-            .map_err(|e| e.within("capture.realsense").in_file(&file))?;
-        let mut detector: Option<DetectorConfig> =
-            table(&file, "detect.detector", f.detect.detector.as_ref())?;
-        if let Some(d) = &mut detector {
-            d.validate()
-                .map_err(|e| FieldError::new("detect.detector", e.to_string()).in_file(&file))?;
-            d.resolve_paths(base);
-        }
-        if f.detect.backend == DetectBackend::Yolo && detector.is_none() {
-            return Err(needs(&file, "detect.detector", "yolo"));
+        if !problems.is_empty() {
+            return Err(problems);
         }
         Ok(HardwareConfig {
             ur,
             mock_ur,
-            realsense,
+            realsense: realsense.unwrap_or_default(),
             detector,
         })
     }
@@ -115,6 +150,14 @@ impl ConfiguredHardware {
             tables: HardwareConfig::from_pipeline(config)?,
             robot_faults: None,
         })
+    }
+
+    /// The hardware of tables already parsed and checked.
+    pub fn from_tables(tables: HardwareConfig) -> Self {
+        ConfiguredHardware {
+            tables,
+            robot_faults: None,
+        }
     }
 
     /// Injects the fault plan's robot faults (`protective-stop:arm@step=N`,

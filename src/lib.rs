@@ -7,5 +7,6 @@
 
 pub mod cli;
 pub mod hardware;
+pub mod preflight;
 pub mod record;
 pub mod replay;

@@ -136,8 +136,10 @@ fn detail(v: &serde_json::Value, item: &str) -> String {
 /// ports.
 fn synthetic_cell(ports: &serde_json::Value) -> String {
     let ur = ur_table(ports).replace("\n[", "\n[arm.ur.");
+    let scenario = support::root().join("config/scenarios/s1.toml");
     format!(
-        "[capture]\nbackend = \"synthetic\"\n[detect]\nbackend = \"oracle\"\n[arm]\nbackend = \"ur\"\n[arm.ur]\n{ur}"
+        "scenario = {:?}\nmax_steps = 5\n[capture]\nbackend = \"synthetic\"\n[detect]\nbackend = \"oracle\"\n[estimate]\n[plan]\n[arm]\nbackend = \"ur\"\n[arm.ur]\n{ur}",
+        scenario.display().to_string()
     )
 }
 

@@ -449,6 +449,16 @@ pub struct PipelineConfig {
     pub faults: Vec<Fault>,
 }
 
+/// The first of a non-empty list of problems (the loaders that report one).
+fn first_problem(mut problems: Vec<ConfigError>) -> ConfigError {
+    if problems.is_empty() {
+        // Not reached: the `_all` loaders fail only with at least one problem.
+        FieldError::new("", "invalid").in_file("?").into()
+    } else {
+        problems.swap_remove(0)
+    }
+}
+
 fn positive(field: &str, v: f64) -> Result<(), FieldError> {
     if v.is_finite() && v > 0.0 {
         Ok(())
@@ -624,9 +634,14 @@ impl Validate for SupervisorConfig {
     }
 }
 
-impl Validate for PipelineFile {
-    fn validate(&self) -> Result<(), FieldError> {
-        at_least_one("max_steps", self.max_steps)?;
+impl PipelineFile {
+    /// Every bad field of the file, at most one per section (a section reports its first), named
+    /// from the file's top: what `aod run` and `aod check` list all at once.
+    pub fn problems(&self) -> Vec<FieldError> {
+        let mut out = Vec::new();
+        if let Err(e) = at_least_one("max_steps", self.max_steps) {
+            out.push(e);
+        }
         let sections: [(&str, &dyn Validate); 7] = [
             ("ipc", &self.ipc),
             ("supervisor", &self.supervisor),
@@ -637,47 +652,85 @@ impl Validate for PipelineFile {
             ("arm", &self.arm),
         ];
         for (name, section) in sections {
-            section.validate().map_err(|e| e.within(name))?;
+            if let Err(e) = section.validate() {
+                out.push(e.within(name));
+            }
         }
         // The one check across sections: a hung stage is one that misses several beats.
         if self.supervisor.heartbeat_timeout_ms <= self.ipc.heartbeat_ms {
-            return Err(FieldError::new(
+            out.push(FieldError::new(
                 "supervisor.heartbeat_timeout_ms",
                 format!("must exceed ipc.heartbeat_ms ({})", self.ipc.heartbeat_ms),
             ));
         }
-        Ok(())
+        out
+    }
+}
+
+impl Validate for PipelineFile {
+    fn validate(&self) -> Result<(), FieldError> {
+        self.problems().into_iter().next().map_or(Ok(()), Err)
     }
 }
 
 impl PipelineConfig {
-    /// Reads and validates a config file.
+    /// Reads and validates a config file (the first problem found is the error).
     pub fn load(path: &Path) -> Result<Self, ConfigError> {
+        Self::load_all(path).map_err(first_problem)
+    }
+
+    /// Reads and validates a config file, reporting every problem found: the scenario, each
+    /// section's first bad field, each bad fault. A file that cannot be read or parsed is
+    /// one problem.
+    pub fn load_all(path: &Path) -> Result<Self, Vec<ConfigError>> {
         let file = path.display().to_string();
-        let parsed: PipelineFile = parse_toml(&read_text(path)?, &file)?;
+        let text = read_text(path).map_err(|e| vec![e.into()])?;
+        let parsed: PipelineFile = parse_toml(&text, &file).map_err(|e| vec![e.into()])?;
         let base = path.parent().unwrap_or(Path::new("."));
-        Self::from_file(parsed, path, base)
+        Self::from_file_all(parsed, path, base)
     }
 
     /// Validates a parsed file; `base` is the directory relative paths start from.
     pub fn from_file(f: PipelineFile, path: &Path, base: &Path) -> Result<Self, ConfigError> {
+        Self::from_file_all(f, path, base).map_err(first_problem)
+    }
+
+    /// [`Self::from_file`], reporting every problem found.
+    pub fn from_file_all(
+        f: PipelineFile,
+        path: &Path,
+        base: &Path,
+    ) -> Result<Self, Vec<ConfigError>> {
         let file = path.display().to_string();
+        let mut problems = Vec::new();
         let scenario_path = base.join(&f.scenario);
-        let scenario = Scenario::load(&scenario_path).map_err(|source| ConfigError::Scenario {
-            file: file.clone(),
-            source,
-        })?;
-        f.validate().map_err(|e| e.in_file(&file))?;
-        let faults = f
-            .faults
-            .iter()
-            .enumerate()
-            .map(|(i, e)| {
-                e.fault().map_err(|e| {
-                    FieldError::new(format!("faults[{i}]"), e.to_string()).in_file(&file)
-                })
+        let scenario = Scenario::load(&scenario_path)
+            .map_err(|source| {
+                problems.push(ConfigError::Scenario {
+                    file: file.clone(),
+                    source,
+                });
             })
-            .collect::<Result<Vec<_>, _>>()?;
+            .ok();
+        problems.extend(
+            f.problems()
+                .into_iter()
+                .map(|e| ConfigError::from(e.in_file(&file))),
+        );
+        let mut faults = Vec::new();
+        for (i, e) in f.faults.iter().enumerate() {
+            match e.fault() {
+                Ok(fault) => faults.push(fault),
+                Err(e) => problems.push(
+                    FieldError::new(format!("faults[{i}]"), e.to_string())
+                        .in_file(&file)
+                        .into(),
+                ),
+            }
+        }
+        let Some(scenario) = scenario.filter(|_| problems.is_empty()) else {
+            return Err(problems);
+        };
         let mut f = f;
         f.capture.scene = f.capture.scene.map(|p| base.join(p));
         f.capture.replay = f.capture.replay.map(|p| base.join(p));

@@ -22,6 +22,12 @@ use crate::msg::StageId;
 use std::path::PathBuf;
 use std::process::Command;
 
+/// The exit status of a stage process whose configuration does not let it start (a model
+/// that does not load, a scene that is not there): sysexits' `EX_CONFIG`. The supervisor
+/// never restarts a stage that exits with it, since the same configuration would stop it the
+/// same way.
+pub const EXIT_CONFIG: u8 = 78;
+
 /// Extra fault specs, `;`-separated.
 const FAULTS: &str = "AOD_FAULTS";
 /// The run's fault log.

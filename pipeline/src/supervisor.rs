@@ -792,15 +792,46 @@ fn stale_shm<T: Transport>(
     Ok(())
 }
 
+/// How a stage process ended, as far as restarting it goes.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum Ending {
+    /// Exit status 0.
+    Clean,
+    /// A crash, a signal, a hang, or a non-zero status other than the configuration's.
+    Failed,
+    /// [`crate::context::EXIT_CONFIG`]: its configuration does not let it start.
+    Config,
+}
+
+impl Ending {
+    fn of(status: ExitStatus, hung: bool) -> Ending {
+        if hung {
+            Ending::Failed
+        } else if status.code() == Some(i32::from(crate::context::EXIT_CONFIG)) {
+            Ending::Config
+        } else if status.success() {
+            Ending::Clean
+        } else {
+            Ending::Failed
+        }
+    }
+}
+
 /// Why a stage that exited may not be restarted, if it may not (`recent`: its restarts
 /// that count against the limit).
 fn refuse_restart(
     sup: &crate::config::SupervisorConfig,
-    failed: bool,
+    ending: Ending,
     recent: usize,
 ) -> Option<String> {
     let window = Duration::from_millis(sup.restart_window_ms);
+    let failed = ending != Ending::Clean;
     match sup.restart {
+        // The same configuration would stop it the same way.
+        _ if ending == Ending::Config => Some(format!(
+            "it exited because of its configuration (exit status {})",
+            crate::context::EXIT_CONFIG
+        )),
         RestartPolicy::Never => Some("restart policy `never`".to_string()),
         RestartPolicy::OnFailure if !failed => {
             Some("it exited cleanly and the policy is `on-failure`".into())
@@ -911,7 +942,7 @@ fn watch<T: Transport>(
                 if hung { "hung" } else { "exited" },
                 cause.clone(),
             );
-            let failed = hung || !status.success();
+            let ending = Ending::of(status, hung);
             let p = &mut procs.procs[i];
             let recent = if window.is_zero() {
                 p.restarts as usize
@@ -921,7 +952,7 @@ fn watch<T: Transport>(
                     .filter(|t| t.elapsed() <= window)
                     .count()
             };
-            if let Some(why) = refuse_restart(sup, failed, recent) {
+            if let Some(why) = refuse_restart(sup, ending, recent) {
                 event(monitor, t0, stage.name(), "gave-up", why.clone());
                 return Some(RunError::StageExited {
                     stage,
@@ -1226,27 +1257,47 @@ mod tests {
 
     #[test]
     fn no_restart_under_the_never_policy() {
-        let why = refuse_restart(&policy(RestartPolicy::Never, 5), true, 0);
+        let why = refuse_restart(&policy(RestartPolicy::Never, 5), Ending::Failed, 0);
         assert!(why.unwrap().contains("never"));
     }
 
     #[test]
     fn a_clean_exit_is_not_restarted_on_failure_only() {
-        let why = refuse_restart(&policy(RestartPolicy::OnFailure, 5), false, 0);
+        let why = refuse_restart(&policy(RestartPolicy::OnFailure, 5), Ending::Clean, 0);
         assert!(why.unwrap().contains("cleanly"));
     }
 
     #[test]
     fn a_failure_within_the_restart_budget_is_restarted() {
         assert_eq!(
-            refuse_restart(&policy(RestartPolicy::OnFailure, 2), true, 1),
+            refuse_restart(&policy(RestartPolicy::OnFailure, 2), Ending::Failed, 1),
             None
         );
     }
 
     #[test]
     fn a_failure_past_the_restart_budget_is_not_restarted() {
-        let why = refuse_restart(&policy(RestartPolicy::Always, 2), true, 2);
+        let why = refuse_restart(&policy(RestartPolicy::Always, 2), Ending::Failed, 2);
         assert!(why.unwrap().contains("used up"));
+    }
+
+    #[test]
+    fn a_stage_stopped_by_its_configuration_is_not_restarted_even_under_always() {
+        let why = refuse_restart(&policy(RestartPolicy::Always, 5), Ending::Config, 0);
+        assert!(why.unwrap().contains("configuration"));
+    }
+
+    #[test]
+    fn the_configuration_exit_status_is_told_apart_from_a_failure() {
+        use std::os::unix::process::ExitStatusExt;
+        let code = i32::from(crate::context::EXIT_CONFIG);
+        assert_eq!(
+            Ending::of(ExitStatus::from_raw(code << 8), false),
+            Ending::Config
+        );
+        assert_eq!(
+            Ending::of(ExitStatus::from_raw(1 << 8), false),
+            Ending::Failed
+        );
     }
 }

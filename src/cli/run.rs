@@ -38,8 +38,24 @@ pub struct Args {
 
 /// Runs the loop.
 pub fn run(args: Args) -> anyhow::Result<u8> {
-    // Every table is checked (the hardware's by their backends) before a process starts.
-    let (config, hardware) = super::load(&args.config)?;
+    // Everything the config names is checked before a process starts, and every problem is
+    // reported at once (what `aod check` prints).
+    let preflight = crate::preflight::check(&args.config);
+    let (config, hardware) = match preflight.loaded {
+        Some(loaded) if preflight.failures().next().is_none() => loaded,
+        _ => {
+            let failures: Vec<String> = preflight
+                .failures()
+                .map(|i| format!("  {}: {}", i.item, i.detail))
+                .collect();
+            anyhow::bail!(
+                "{}: {} problem(s), nothing was started:\n{}",
+                args.config.display(),
+                failures.len(),
+                failures.join("\n")
+            );
+        }
+    };
     // The supervisor listens over iceoryx2; the other transports are for `aod bench`.
     let transport = config.file.ipc.transport;
     if transport != aod_pipeline::config::TransportKind::Iceoryx2 && !args.in_process {

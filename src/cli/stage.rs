@@ -5,7 +5,7 @@ use anyhow::{Context, anyhow};
 use aod_pipeline::config::TransportKind;
 use aod_pipeline::context::{Handover, StageContext};
 use aod_pipeline::ipc::Ipc;
-use aod_pipeline::launch::{host_config, run_stage};
+use aod_pipeline::launch::{StageError, host_config, run_stage};
 use aod_pipeline::msg::StageId;
 use std::path::PathBuf;
 use std::time::Duration;
@@ -45,7 +45,16 @@ fn watch_supervisor(supervisor: Option<i32>) {
     }
 }
 
-/// Runs one stage until SIGTERM/SIGINT.
+/// Reports why the configuration does not let the stage start, and gives the exit status that
+/// tells the supervisor not to restart it.
+fn config_exit(e: &anyhow::Error) -> u8 {
+    eprintln!("aod: error: {e:#}");
+    aod_pipeline::context::EXIT_CONFIG
+}
+
+/// Runs one stage until SIGTERM/SIGINT (exit status
+/// [`EXIT_CONFIG`](aod_pipeline::context::EXIT_CONFIG) when its configuration does not let
+/// it start).
 pub fn run(args: Args) -> anyhow::Result<u8> {
     let stage = StageId::from_name(&args.name).ok_or_else(|| {
         anyhow!(
@@ -53,8 +62,14 @@ pub fn run(args: Args) -> anyhow::Result<u8> {
             args.name
         )
     })?;
-    let (config, hardware) = crate::cli::load(&args.config)
-        .with_context(|| format!("loading the pipeline config for stage {stage}"))?;
+    let (config, hardware) = match crate::cli::load(&args.config) {
+        Ok(loaded) => loaded,
+        Err(e) => {
+            return Ok(config_exit(&e.context(format!(
+                "loading the pipeline config for stage {stage}"
+            ))));
+        }
+    };
     for w in aod_pipeline::rt::apply(stage.name(), host_config(&config, stage)) {
         warn!("{w}");
     }
@@ -69,20 +84,27 @@ pub fn run(args: Args) -> anyhow::Result<u8> {
     };
     info!("stage {stage} up (pid {})", std::process::id());
     // The transport (`[ipc] transport`; `aod bench` compares them).
-    let c = match config.file.ipc.transport {
-        TransportKind::Iceoryx2 => run_stage(stage, &config, &hardware, &ctx, &mut connect()?)?,
+    let ran = match config.file.ipc.transport {
+        TransportKind::Iceoryx2 => run_stage(stage, &config, &hardware, &ctx, &mut connect()?),
         TransportKind::Iceoryx2Memcpy => run_stage(
             stage,
             &config,
             &hardware,
             &ctx,
             &mut aod_pipeline::memcpy::Memcpy(connect()?),
-        )?,
+        ),
         TransportKind::Uds => {
             let mut uds = aod_pipeline::uds::Uds::new(&config.file.ipc)
                 .with_context(|| format!("stage {stage}: opening the socket directory"))?;
-            run_stage(stage, &config, &hardware, &ctx, &mut uds)?
+            run_stage(stage, &config, &hardware, &ctx, &mut uds)
         }
+    };
+    let c = match ran {
+        Ok(c) => c,
+        // Its logic or hardware could not be built from the configuration: not worth a
+        // restart, and the supervisor knows it by the exit status.
+        Err(e @ StageError::Build { .. }) => return Ok(config_exit(&anyhow::Error::new(e))),
+        Err(e) => return Err(e.into()),
     };
     info!(
         "stage {stage} stopped: {} in, {} out, {} deadline misses, {} refused",

@@ -357,6 +357,11 @@ impl StageProcess {
         self.child.id()
     }
 
+    /// Waits for the stage to exit by itself, under the watchdog.
+    pub fn wait(self) -> Exit {
+        Exit::of(wait_with_watchdog(self.child, WATCHDOG))
+    }
+
     /// SIGTERMs the stage and waits for it under the watchdog.
     pub fn stop(self) -> Exit {
         signal(self.pid(), Signal::SIGTERM);
