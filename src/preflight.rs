@@ -311,7 +311,16 @@ fn check_model(backend: DetectBackend, t: &HardwareConfig) -> Item {
                 cfg.target_class
             ),
         ),
-        Err(e) => item("model", Outcome::Fail, format!("{path}: {e}")),
+        Err(e) => {
+            let e = e.to_string();
+            // Most of the loader's errors name the model already.
+            let detail = if e.contains(&path) {
+                e
+            } else {
+                format!("{path}: {e}")
+            };
+            item("model", Outcome::Fail, detail)
+        }
     }
 }
 
