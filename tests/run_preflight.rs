@@ -12,11 +12,15 @@ use support::Domain;
 /// config/mock-oracle.toml with three independent problems: a field out of range, a scene
 /// file that is not there, and a YOLO model file that is not there.
 fn three_problems(d: &Domain) -> support::CellConfig<'_> {
-    d.oracle(3)
+    missing_model(d.oracle(3))
         .set("estimate.ess_threshold_fraction", 7.0)
         .set("capture.backend", "render")
         .set("capture.scene", "/nonexistent/scene.toml")
-        .set("detect.backend", "yolo")
+}
+
+/// `cell` with the YOLO detector on a model file that is not there.
+fn missing_model(cell: support::CellConfig<'_>) -> support::CellConfig<'_> {
+    cell.set("detect.backend", "yolo")
         .set("detect.detector.model", "/nonexistent/model.onnx")
         .set("detect.detector.target_class", "lego_brick")
         .set(
@@ -53,16 +57,7 @@ fn aod_run_starts_no_process_when_its_config_has_a_problem() {
 #[test]
 fn a_stage_whose_model_does_not_load_exits_with_the_configuration_status() {
     let d = Domain::new("preflight_stage");
-    let config = d
-        .oracle(3)
-        .set("detect.backend", "yolo")
-        .set("detect.detector.model", "/nonexistent/model.onnx")
-        .set("detect.detector.target_class", "lego_brick")
-        .set(
-            "detect.detector.runtime",
-            support::onnx_runtime().display().to_string(),
-        )
-        .write();
+    let config = missing_model(d.oracle(3)).write();
     let e = d.stage("detect", &config).wait();
     // sysexits' EX_CONFIG (aod_pipeline::context::EXIT_CONFIG): the supervisor does not
     // restart it.

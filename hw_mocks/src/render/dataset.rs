@@ -169,25 +169,23 @@ fn brick_colour(rng: &mut Pcg64Mcg) -> [u8; 3] {
 
 type View = (SceneConfig, f64, f64, nalgebra::Isometry3<f64>);
 
-/// A shipped scene, randomised, and a camera near it (the draw order is the one the shipped
-/// model's training set was made with: the same seed gives the same frames).
-fn train_view(rng: &mut Pcg64Mcg, bases: &[SceneConfig]) -> Result<View, DatasetError> {
-    let k = rng.random_range(0..bases.len());
-    let mut s = bases[k].clone();
-    let p = s.brick.stud_pitch;
-    s.brick.colour = brick_colour(rng);
-    // Keep the scene's obstacle half of the time, add up to two random ones.
-    if rng.random_bool(0.5) {
-        s.obstacles.clear();
-    }
-    for _ in 0..rng.random_range(0..3) {
+/// How random box obstacles are scattered around the brick: how many, how far and how large
+/// (both in stud pitches).
+struct Scatter {
+    count: std::ops::Range<i32>,
+    distance: std::ops::Range<f64>,
+    size: [std::ops::Range<f64>; 3],
+}
+
+/// Adds `how.count` random boxes standing on the ground around the brick, each at a random
+/// bearing and distance, of a random size and colour. The draws come in a fixed order
+/// (count, then per box: bearing, distance, size x y z, colour), which the training set's
+/// frames depend on: the same seed must keep giving the same frames.
+fn scatter_obstacles(rng: &mut Pcg64Mcg, s: &mut SceneConfig, p: f64, how: &Scatter) {
+    for _ in 0..rng.random_range(how.count.clone()) {
         let a: f64 = rng.random_range(0.0..std::f64::consts::TAU);
-        let d = rng.random_range(5.0..30.0) * p;
-        let size = [
-            rng.random_range(2.0..20.0) * p,
-            rng.random_range(1.0..20.0) * p,
-            rng.random_range(2.0..12.0) * p,
-        ];
+        let d = rng.random_range(how.distance.clone()) * p;
+        let size = how.size.clone().map(|r| rng.random_range(r) * p);
         let b = s.brick.position;
         s.obstacles.push(ObstacleConfig {
             centre: [
@@ -199,6 +197,29 @@ fn train_view(rng: &mut Pcg64Mcg, bases: &[SceneConfig]) -> Result<View, Dataset
             colour: [rng.random(), rng.random(), rng.random()],
         });
     }
+}
+
+/// A shipped scene, randomised, and a camera near it (the draw order is the one the shipped
+/// model's training set was made with: the same seed gives the same frames).
+fn train_view(rng: &mut Pcg64Mcg, bases: &[SceneConfig]) -> Result<View, DatasetError> {
+    let k = rng.random_range(0..bases.len());
+    let mut s = bases[k].clone();
+    let p = s.brick.stud_pitch;
+    s.brick.colour = brick_colour(rng);
+    // Keep the scene's obstacle half of the time, add up to two random ones.
+    if rng.random_bool(0.5) {
+        s.obstacles.clear();
+    }
+    scatter_obstacles(
+        rng,
+        &mut s,
+        p,
+        &Scatter {
+            count: 0..3,
+            distance: 5.0..30.0,
+            size: [2.0..20.0, 1.0..20.0, 2.0..12.0],
+        },
+    );
     let g = rng.random_range(90.0..210.0);
     s.ground.colour = [
         (g + rng.random_range(-20.0..20.0)) as u8,
@@ -297,25 +318,16 @@ fn held_out_view(
     s.brick.colour = brick_colour(rng);
     s.ground.height = None;
     s.obstacles.clear();
-    for _ in 0..rng.random_range(0..4) {
-        let a: f64 = rng.random_range(0.0..std::f64::consts::TAU);
-        let d = rng.random_range(4.0..25.0) * p;
-        let size = [
-            rng.random_range(1.5..15.0) * p,
-            rng.random_range(1.5..15.0) * p,
-            rng.random_range(1.0..10.0) * p,
-        ];
-        let b = s.brick.position;
-        s.obstacles.push(ObstacleConfig {
-            centre: [
-                b[0] + d * a.cos(),
-                b[1] + d * a.sin(),
-                s.ground_height() + size[2] / 2.0,
-            ],
-            size,
-            colour: [rng.random(), rng.random(), rng.random()],
-        });
-    }
+    scatter_obstacles(
+        rng,
+        &mut s,
+        p,
+        &Scatter {
+            count: 0..4,
+            distance: 4.0..25.0,
+            size: [1.5..15.0, 1.5..15.0, 1.0..10.0],
+        },
+    );
     s.ground.colour = [
         rng.random_range(70..230),
         rng.random_range(70..230),
