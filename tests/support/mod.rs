@@ -141,6 +141,9 @@ impl Domain {
             .arg("--json")
             .arg(&json)
             .args(args)
+            // The run directory (checkpoints, arm log) goes into the domain, so that a run
+            // killed as a power cut would leave nothing in the machine's /tmp.
+            .env("TMPDIR", self.dir.path())
             .stdout(Stdio::piped())
             .stderr(Stdio::piped())
             .spawn()
