@@ -45,6 +45,7 @@ pub struct YoloDetector {
     stride: Option<u32>,
     tensor: Vec<f32>,
     letterbox: Option<Letterbox>,
+    last_timings: Option<aod_stages::yolo::Timings>,
 }
 
 impl std::fmt::Debug for YoloDetector {
@@ -272,6 +273,7 @@ impl YoloDetector {
             stride,
             tensor,
             letterbox: None,
+            last_timings: None,
         })
     }
 
@@ -298,6 +300,24 @@ impl YoloDetector {
     /// The configuration it was loaded with.
     pub fn config(&self) -> &DetectorConfig {
         &self.config
+    }
+
+    /// ONNX Runtime's own time for this model: one bare `Session::run` on the input tensor
+    /// as the last [`YoloDetector::detect`] left it (its outputs dropped unread), for
+    /// comparison with the `infer` of [`aod_stages::yolo::Timings`].
+    pub fn time_session_run(&mut self) -> Result<std::time::Duration, DetectError> {
+        let [h, w] = self.input_hw;
+        let input =
+            TensorRef::from_array_view(([1usize, 3, h as usize, w as usize], &self.tensor[..]))
+                .map_err(|e| DetectError::Inference(e.to_string()))?;
+        let t0 = Instant::now();
+        let outputs = self
+            .session
+            .run(ort::inputs![self.input_name.as_str() => input])
+            .map_err(|e| DetectError::Inference(e.to_string()))?;
+        let elapsed = t0.elapsed();
+        drop(outputs);
+        Ok(elapsed)
     }
 
     /// Detects the target class in one frame.
@@ -351,6 +371,7 @@ impl YoloDetector {
             infer: t2 - t1,
             post: t3 - t2,
         };
+        self.last_timings = Some(result.timings);
         tracing::trace!(
             detected = result.detected,
             confidence = result.confidence,
@@ -364,6 +385,10 @@ impl YoloDetector {
 impl aod_stages::stage::detect::Detector for YoloDetector {
     fn name(&self) -> &'static str {
         "yolo"
+    }
+
+    fn last_timings(&self) -> Option<aod_stages::yolo::Timings> {
+        self.last_timings
     }
 
     fn detect(

@@ -100,7 +100,8 @@ impl Default for IpcConfig {
     }
 }
 
-/// How a stage process is hosted: its deadline and real-time settings.
+/// How a stage process is hosted: its processing deadline. (Its CPUs and priority are the
+/// run's, in [`RtConfig`].)
 #[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct HostConfig {
@@ -108,12 +109,106 @@ pub struct HostConfig {
     /// (absent: the stage's default).
     #[serde(default)]
     pub deadline_ms: Option<f64>,
-    /// CPUs to pin the stage to (empty: no pinning).
+}
+
+/// `[rt]`: the real-time settings `aod run`, `aod stage` and `aod bench` share. Each one
+/// that the process is not permitted falls back (see [`crate::rt::decide`]) with one warning
+/// naming the missing capability; the run goes on.
+#[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct RtConfig {
+    /// SCHED_FIFO priority of the arm stage; each stage downstream gets one more (capture
+    /// +1, detect +2, estimate +3, plan +4), so a stage preempts its producer as soon as its
+    /// input arrives on a shared core. 0: the normal scheduler. At most 95.
     #[serde(default)]
-    pub cpus: Vec<usize>,
-    /// SCHED_FIFO priority 1..=99 (0: the normal scheduler).
+    pub priority: u8,
+    /// The CPUs each stage is pinned to (`[rt.cpus]`).
     #[serde(default)]
-    pub rt_priority: u8,
+    pub cpus: StageCpus,
+    /// Hold every CPU's wake-up latency at most this many microseconds while the run lasts
+    /// (PM QoS, `/dev/cpu_dma_latency`; 0 keeps idle CPUs polling). Absent: idle states
+    /// are left alone.
+    #[serde(default)]
+    pub cpu_dma_latency_us: Option<u32>,
+    /// Lock every stage process's memory (`mlockall`), so no page fault stalls a step.
+    #[serde(default)]
+    pub mlockall: bool,
+}
+
+/// `[rt.cpus]`: CPU sets per stage; a stage not named takes `default` (empty: unpinned).
+#[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct StageCpus {
+    /// The CPUs of every stage not named below.
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub default: Vec<usize>,
+    /// The arm stage's CPUs.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub arm: Option<Vec<usize>>,
+    /// The capture stage's CPUs.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub capture: Option<Vec<usize>>,
+    /// The detect stage's CPUs.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub detect: Option<Vec<usize>>,
+    /// The estimate stage's CPUs.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub estimate: Option<Vec<usize>>,
+    /// The plan stage's CPUs.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub plan: Option<Vec<usize>>,
+}
+
+impl StageCpus {
+    /// Every stage on `cpus`.
+    pub fn all(cpus: Vec<usize>) -> Self {
+        StageCpus {
+            default: cpus,
+            ..StageCpus::default()
+        }
+    }
+
+    /// The CPUs of `stage` (empty: unpinned).
+    pub fn of(&self, stage: crate::msg::StageId) -> &[usize] {
+        use crate::msg::StageId;
+        let own = match stage {
+            StageId::Arm => &self.arm,
+            StageId::Capture => &self.capture,
+            StageId::Detect => &self.detect,
+            StageId::Estimate => &self.estimate,
+            StageId::Plan => &self.plan,
+        };
+        own.as_deref().unwrap_or(&self.default)
+    }
+}
+
+impl RtConfig {
+    /// The SCHED_FIFO priority of `stage` (0: normal scheduler): the arm's `priority`, one
+    /// more per stage downstream.
+    pub fn priority_of(&self, stage: crate::msg::StageId) -> u8 {
+        use crate::msg::StageId;
+        if self.priority == 0 {
+            return 0;
+        }
+        let offset = match stage {
+            StageId::Arm => 0,
+            StageId::Capture => 1,
+            StageId::Detect => 2,
+            StageId::Estimate => 3,
+            StageId::Plan => 4,
+        };
+        self.priority.saturating_add(offset)
+    }
+
+    /// Whether the section asks for anything.
+    pub fn any(&self) -> bool {
+        self.priority > 0
+            || self.mlockall
+            || self.cpu_dma_latency_us.is_some()
+            || crate::msg::StageId::ALL
+                .iter()
+                .any(|s| !self.cpus.of(*s).is_empty())
+    }
 }
 
 /// The capture backend.
@@ -426,6 +521,9 @@ pub struct PipelineFile {
     /// Recording the run (`[record]`; `aod run --record FILE` overrides the file).
     #[serde(default)]
     pub record: RecordConfig,
+    /// The real-time settings of the run (`[rt]`; absent: none).
+    #[serde(default)]
+    pub rt: RtConfig,
 }
 
 fn default_true() -> bool {
@@ -470,14 +568,45 @@ impl Validate for HostConfig {
         if let Some(d) = self.deadline_ms {
             positive("deadline_ms", d)?;
         }
-        if self.rt_priority > 99 {
+        Ok(())
+    }
+}
+
+impl Validate for RtConfig {
+    fn validate(&self) -> Result<(), FieldError> {
+        if self.priority > 95 {
             return Err(FieldError::new(
-                "rt_priority",
-                format!("must be 0..=99, got {}", self.rt_priority),
+                "priority",
+                format!(
+                    "must be 0..=95 (the plan stage gets 4 more, at most 99), got {}",
+                    self.priority
+                ),
             ));
         }
-        if let Some(c) = self.cpus.iter().find(|c| **c >= 1024) {
-            return Err(FieldError::new("cpus", format!("CPU {c} is out of range")));
+        if let Some(us) = self.cpu_dma_latency_us
+            && i32::try_from(us).is_err()
+        {
+            return Err(FieldError::new(
+                "cpu_dma_latency_us",
+                format!("{us} µs is too large"),
+            ));
+        }
+        let c = &self.cpus;
+        let sets = [
+            ("default", Some(&c.default)),
+            ("arm", c.arm.as_ref()),
+            ("capture", c.capture.as_ref()),
+            ("detect", c.detect.as_ref()),
+            ("estimate", c.estimate.as_ref()),
+            ("plan", c.plan.as_ref()),
+        ];
+        for (name, set) in sets {
+            if let Some(cpu) = set.into_iter().flatten().find(|c| **c >= 1024) {
+                return Err(FieldError::new(
+                    format!("cpus.{name}"),
+                    format!("CPU {cpu} is out of range (0..1024)"),
+                ));
+            }
         }
         Ok(())
     }
@@ -627,8 +756,9 @@ impl Validate for SupervisorConfig {
 impl Validate for PipelineFile {
     fn validate(&self) -> Result<(), FieldError> {
         at_least_one("max_steps", self.max_steps)?;
-        let sections: [(&str, &dyn Validate); 7] = [
+        let sections: [(&str, &dyn Validate); 8] = [
             ("ipc", &self.ipc),
+            ("rt", &self.rt),
             ("supervisor", &self.supervisor),
             ("capture", &self.capture),
             ("detect", &self.detect),
@@ -902,8 +1032,70 @@ mod tests {
 
     #[test]
     fn a_bad_host_setting_names_the_nested_field() {
-        let e = error_at("capture.host", "rt_priority", 120.into());
-        assert!(e.contains("`capture.host.rt_priority`"), "{e}");
+        let e = error_at("capture.host", "deadline_ms", (-1.0).into());
+        assert!(e.contains("`capture.host.deadline_ms`"), "{e}");
+    }
+
+    #[test]
+    fn an_rt_priority_over_95_names_the_field() {
+        let e = error_at("rt", "priority", 96.into());
+        assert!(e.contains("`rt.priority`") && e.contains("0..=95"), "{e}");
+    }
+
+    #[test]
+    fn an_impossible_rt_cpu_names_the_stage_set() {
+        let e = error(|t| {
+            let rt: toml::Table = toml::from_str("[cpus]\ndetect = [4096]\n").unwrap();
+            t.insert("rt".into(), rt.into());
+        });
+        assert!(e.contains("`rt.cpus.detect`"), "{e}");
+    }
+
+    #[test]
+    fn an_unknown_rt_field_is_refused() {
+        let e = error_at("rt", "priorty", 50.into());
+        assert!(e.contains("priorty"), "{e}");
+    }
+
+    #[test]
+    fn rt_priorities_climb_one_per_stage_downstream() {
+        use crate::msg::StageId;
+        let rt = RtConfig {
+            priority: 50,
+            ..RtConfig::default()
+        };
+        let p: Vec<u8> = StageId::ALL.iter().map(|s| rt.priority_of(*s)).collect();
+        let want: Vec<u8> = StageId::ALL
+            .iter()
+            .map(|s| match s {
+                StageId::Arm => 50,
+                StageId::Capture => 51,
+                StageId::Detect => 52,
+                StageId::Estimate => 53,
+                StageId::Plan => 54,
+            })
+            .collect();
+        assert_eq!(p, want);
+    }
+
+    #[test]
+    fn a_stage_not_named_in_rt_cpus_takes_the_default() {
+        use crate::msg::StageId;
+        let cpus = StageCpus {
+            default: vec![1],
+            detect: Some(vec![0]),
+            ..StageCpus::default()
+        };
+        assert_eq!(
+            (cpus.of(StageId::Detect), cpus.of(StageId::Plan)),
+            (&[0][..], &[1][..])
+        );
+    }
+
+    #[test]
+    fn cell_toml_uses_the_rt_section() {
+        let c = shipped("cell.toml");
+        assert!(c.file.rt.priority > 0 && c.file.rt.cpu_dma_latency_us.is_some());
     }
 
     #[test]

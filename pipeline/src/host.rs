@@ -57,6 +57,32 @@ pub struct Counters {
     pub last_step: u64,
     /// Worst processing time, nanoseconds.
     pub max_busy_ns: u64,
+    /// The detector's split, summed over the frames it was reported for.
+    pub detector: DetectorTotals,
+}
+
+/// The detector's time split, summed: what the detect stage's heartbeat carries.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub struct DetectorTotals {
+    /// Frames counted.
+    pub frames: u64,
+    /// Pre-processing, nanoseconds.
+    pub pre_ns: u64,
+    /// Inference, nanoseconds.
+    pub infer_ns: u64,
+    /// Post-processing, nanoseconds.
+    pub post_ns: u64,
+}
+
+impl DetectorTotals {
+    /// Adds one frame's split.
+    pub fn add(&mut self, t: &aod_stages::yolo::Timings) {
+        let ns = |d: Duration| u64::try_from(d.as_nanos()).unwrap_or(u64::MAX);
+        self.frames += 1;
+        self.pre_ns = self.pre_ns.saturating_add(ns(t.pre));
+        self.infer_ns = self.infer_ns.saturating_add(ns(t.infer));
+        self.post_ns = self.post_ns.saturating_add(ns(t.post));
+    }
 }
 
 struct Beat<S: Sender<HeartbeatMsg>> {
@@ -100,6 +126,10 @@ impl<S: Sender<HeartbeatMsg>> Beat<S> {
             errors: c.errors,
             last_step: c.last_step,
             max_busy_ns: c.max_busy_ns,
+            timed: c.detector.frames,
+            pre_ns: c.detector.pre_ns,
+            infer_ns: c.detector.infer_ns,
+            post_ns: c.detector.post_ns,
         })?;
         self.tx.refresh();
         self.next = Instant::now() + self.every;
@@ -448,6 +478,9 @@ pub fn run_detect<T: Transport>(
                 Ok(Some(d)) => {
                     c.processed += 1;
                     let infer_ns = now_ns().saturating_sub(t0);
+                    if let Some(t) = logic.last_timings() {
+                        c.detector.add(&t);
+                    }
                     let seq = seq_of(fh.header.step);
                     let mut header = Header::next(Some(&fh.header), me, seq, fh.header.step);
                     header.stamp_mut(me).recv_ns = recv;

@@ -292,6 +292,25 @@ pub struct Summary {
     /// Supervision and fault figures (restarts per stage, faults, commands, events).
     #[serde(flatten)]
     pub faults: crate::fault::FaultFigures,
+    /// The real-time settings that were in force (`[rt]`, after the fallbacks).
+    pub rt: crate::rt::InForce,
+    /// Where the detector's time went, mean per frame (`null`: the detector reported no
+    /// split, e.g. the oracle).
+    pub detector_ms: Option<DetectorSplit>,
+}
+
+/// The detector's time per frame, milliseconds, mean over the frames the detect stage's
+/// heartbeats counted: letterbox into the input tensor, inference, decode + NMS.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+pub struct DetectorSplit {
+    /// Pre-processing (letterbox from the frame into the input tensor).
+    pub pre: f64,
+    /// Inference (the ONNX Runtime session).
+    pub infer: f64,
+    /// Post-processing (decode + NMS).
+    pub post: f64,
+    /// Frames these means are over.
+    pub frames: u64,
 }
 
 /// What the monitor saw of one detection.
@@ -320,6 +339,8 @@ pub struct Monitor {
     beats: BTreeMap<(usize, u32), HeartbeatMsg>,
     /// Stage restarts, counted by the supervisor.
     pub restarts: u64,
+    /// The real-time settings in force for the run (set by the supervisor).
+    pub rt: crate::rt::InForce,
     /// Supervision and fault figures; the supervisor fills in what it knows.
     pub faults: crate::fault::FaultFigures,
     /// Commands outside this workspace are counted in `faults.out_of_workspace_commands`.
@@ -350,6 +371,7 @@ impl Monitor {
             stop: None,
             beats: BTreeMap::new(),
             restarts: 0,
+            rt: Default::default(),
             faults: Default::default(),
             workspace: None,
             beat_at: BTreeMap::new(),
@@ -493,7 +515,15 @@ impl Monitor {
             .collect();
         let mut by_stage = BTreeMap::new();
         let mut refused = 0;
+        let mut split = [0u64; 4];
         for ((stage, _), b) in &self.beats {
+            if *stage == StageId::Detect.index() {
+                // One beat per detect process (a restarted one starts counting afresh).
+                split[0] += b.timed;
+                split[1] += b.pre_ns;
+                split[2] += b.infer_ns;
+                split[3] += b.post_ns;
+            }
             let name = StageId::from_index(*stage).map_or("unknown", |s| s.name());
             *by_stage.entry(name.to_string()).or_insert(0) += b.deadline_misses;
             refused += b.refused;
@@ -521,6 +551,16 @@ impl Monitor {
             refused,
             restarts: self.restarts,
             faults: self.faults.clone(),
+            rt: self.rt.clone(),
+            detector_ms: (split[0] > 0).then(|| {
+                let ms = |ns: u64| ns as f64 / 1e6 / split[0] as f64;
+                DetectorSplit {
+                    pre: ms(split[1]),
+                    infer: ms(split[2]),
+                    post: ms(split[3]),
+                    frames: split[0],
+                }
+            }),
         }
     }
 }
@@ -564,6 +604,17 @@ impl Summary {
             self.refused,
             self.restarts
         );
+        let _ = writeln!(s, "real-time settings: {}", self.rt.describe());
+        for w in &self.rt.fallbacks {
+            let _ = writeln!(s, "  fell back: {w}");
+        }
+        if let Some(d) = self.detector_ms {
+            let _ = writeln!(
+                s,
+                "detector (mean of {} frames): pre {:.3} ms, infer {:.2} ms, post {:.3} ms",
+                d.frames, d.pre, d.infer, d.post
+            );
+        }
         let _ = writeln!(s, "latency (µs)          p50        p99        max   count");
         for k in Hop::ALL.map(Hop::name) {
             if let Some(l) = self.latency_us.get(k) {

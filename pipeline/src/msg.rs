@@ -387,6 +387,16 @@ pub struct HeartbeatMsg {
     pub last_step: u64,
     /// Worst processing time so far, nanoseconds.
     pub max_busy_ns: u64,
+    /// The detect stage: frames whose detector time is split below (0 elsewhere).
+    pub timed: u64,
+    /// The detect stage: detector pre-processing (letterbox into the input tensor) summed
+    /// over the `timed` frames, nanoseconds.
+    pub pre_ns: u64,
+    /// The detect stage: inference summed over the `timed` frames, nanoseconds.
+    pub infer_ns: u64,
+    /// The detect stage: post-processing (decode + NMS) summed over the `timed` frames,
+    /// nanoseconds.
+    pub post_ns: u64,
 }
 message!(HeartbeatMsg);
 

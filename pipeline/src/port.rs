@@ -219,7 +219,7 @@ plain! {
     CommandMsg { header, belief_seq, pose, scores, row, col, action, stop, _pad }
     HeartbeatMsg {
         header, pid, ready, processed, sent, deadline_misses, refused, errors, last_step,
-        max_busy_ns,
+        max_busy_ns, timed, pre_ns, infer_ns, post_ns,
     }
 }
 

@@ -615,6 +615,19 @@ pub fn supervise_with(
 ) -> Outcome {
     let t0 = Instant::now();
     let mut monitor = Monitor::new();
+    // `[rt]`: decided once for the run, each fallback warned about once here (the stages
+    // make the same decision and only log it); the PM QoS request is held while this runs.
+    let (in_force, fallbacks) =
+        crate::rt::decide(&config.file.rt, &crate::rt::Probe::this_process());
+    for w in &fallbacks {
+        warn!("{w}");
+    }
+    let _latency_hold = in_force.cpu_dma_latency_us.and_then(|us| {
+        crate::rt::hold_cpu_dma_latency(us)
+            .map_err(|e| warn!("{e}"))
+            .ok()
+    });
+    monitor.rt = in_force;
     monitor.workspace = Some(aod_stages::stage::arm::Workspace::around(
         &config.scenario.hemisphere,
         config.file.arm.workspace_tolerance,

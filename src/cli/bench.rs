@@ -10,6 +10,9 @@ use anyhow::{Context, bail};
 use aod_pipeline::bench::{self, BenchOptions, BenchReport, Rate};
 use aod_pipeline::config::TransportKind;
 use plotters::prelude::*;
+
+mod detector;
+mod load;
 use std::path::{Path, PathBuf};
 use std::time::Duration;
 
@@ -40,17 +43,33 @@ pub struct Args {
     /// A case fails when no frame completes for this long, seconds.
     #[arg(long, default_value_t = 10.0)]
     pub watchdog_s: f64,
+    /// Run each case with the real-time settings (`on`: the config's `[rt]` as amended by
+    /// the options below), without them (`off`), or both ways in the same run.
+    #[arg(long, default_value = "on", value_parser = ["on", "off", "both"])]
+    pub rt: String,
     /// SCHED_FIFO priority 1..=95 of the arm stage and the bench's listener; each stage
-    /// downstream gets one more (0: each stage's config).
-    #[arg(long, default_value_t = 0)]
-    pub rt_priority: u8,
-    /// Pin every stage to these CPUs, comma-separated (default: each stage's config).
+    /// downstream gets one more (default: the config's `[rt] priority`).
+    #[arg(long)]
+    pub rt_priority: Option<u8>,
+    /// Pin every stage to these CPUs, comma-separated (default: the config's `[rt.cpus]`).
     #[arg(long, value_delimiter = ',')]
     pub cpus: Vec<usize>,
-    /// Hold every CPU's wake-up latency at most this many µs while the bench runs (writes
-    /// /dev/cpu_dma_latency, as cyclictest does; needs root; 0 keeps idle CPUs polling).
+    /// Hold every CPU's wake-up latency at most this many µs while a case with the
+    /// real-time settings runs (writes /dev/cpu_dma_latency, as cyclictest does; needs
+    /// write access to it; 0 keeps idle CPUs polling). Default: the config's.
     #[arg(long, value_name = "US")]
     pub cpu_dma_latency: Option<u32>,
+    /// Loads, comma-separated: every case is also run under each, in the same run.
+    /// `cpu:N` (N busy threads), `memory:N` (N threads streaming through a buffer twice
+    /// the last-level cache), `detector:MODEL` (the YOLO detector on ONNX Runtime running
+    /// flat out on 1280x720 frames, one intra-op thread per CPU of the stages).
+    #[arg(long, value_delimiter = ',', value_name = "SPEC")]
+    pub load: Vec<String>,
+    /// Instead of the pipeline: the detector alone on MODEL (1280x720 -> its input size,
+    /// one intra-op thread), pre-processing / inference / post-processing per frame against
+    /// a bare `Session::run` on the same input (`--frames` frames).
+    #[arg(long, value_name = "MODEL")]
+    pub detector: Option<PathBuf>,
     /// Write the report as JSON to this file.
     #[arg(long)]
     pub json: Option<PathBuf>,
@@ -94,8 +113,11 @@ fn parse_transport(s: &str) -> anyhow::Result<TransportKind> {
 
 /// Runs the benchmark.
 pub fn run(args: Args) -> anyhow::Result<u8> {
+    if let Some(model) = &args.detector {
+        return detector::run(model, &args);
+    }
     let (base, _) = super::load(&args.config)?;
-    if args.rt_priority > 95 {
+    if args.rt_priority.is_some_and(|p| p > 95) {
         bail!("--rt-priority must be 0..=95 (the plan stage gets 4 more)");
     }
     let online = std::thread::available_parallelism().map_or(1, |n| n.get());
@@ -126,6 +148,26 @@ pub fn run(args: Args) -> anyhow::Result<u8> {
         .iter()
         .map(|t| parse_transport(t))
         .collect::<anyhow::Result<Vec<_>>>()?;
+    let mut rt = base.file.rt.clone();
+    if let Some(p) = args.rt_priority {
+        rt.priority = p;
+    }
+    if !args.cpus.is_empty() {
+        rt.cpus = aod_pipeline::config::StageCpus::all(args.cpus.clone());
+    }
+    if let Some(us) = args.cpu_dma_latency {
+        rt.cpu_dma_latency_us = Some(us);
+    }
+    let rt_modes = match args.rt.as_str() {
+        "off" => vec![false],
+        "both" => vec![false, true],
+        _ => vec![true],
+    };
+    let loads = args
+        .load
+        .iter()
+        .map(|spec| load::parse(spec.trim(), &args.config))
+        .collect::<anyhow::Result<Vec<_>>>()?;
     let options = BenchOptions {
         base,
         exe: std::env::current_exe().context("locating the aod executable")?,
@@ -136,9 +178,9 @@ pub fn run(args: Args) -> anyhow::Result<u8> {
         transports,
         idle: Duration::from_secs_f64(args.idle_s),
         watchdog: Duration::from_secs_f64(args.watchdog_s),
-        rt_priority: args.rt_priority,
-        cpus: args.cpus.clone(),
-        cpu_dma_latency_us: args.cpu_dma_latency,
+        rt,
+        rt_modes,
+        loads,
     };
     let quiet = args.quiet;
     let report = bench::run(&options, &mut |line| {
@@ -164,9 +206,16 @@ pub fn run(args: Args) -> anyhow::Result<u8> {
             .cases
             .iter()
             .filter_map(|c| {
-                c.error
-                    .as_ref()
-                    .map(|e| format!("{}x{} {}: {e}", c.width, c.height, c.transport))
+                c.error.as_ref().map(|e| {
+                    format!(
+                        "{}x{} {} (RT {}, load {}): {e}",
+                        c.width,
+                        c.height,
+                        c.transport,
+                        if c.rt { "on" } else { "off" },
+                        c.load
+                    )
+                })
             })
             .collect();
         bail!("the benchmark did not run as asked: {}", why.join("; "));

@@ -5,11 +5,12 @@ use anyhow::{Context, anyhow};
 use aod_pipeline::config::TransportKind;
 use aod_pipeline::context::{Handover, StageContext};
 use aod_pipeline::ipc::Ipc;
-use aod_pipeline::launch::{host_config, run_stage};
+use aod_pipeline::launch::run_stage;
 use aod_pipeline::msg::StageId;
+use aod_pipeline::rt;
 use std::path::PathBuf;
 use std::time::Duration;
-use tracing::{info, warn};
+use tracing::{debug, info, warn};
 
 /// Arguments of `aod stage`.
 #[derive(Debug, clap::Args)]
@@ -55,12 +56,29 @@ pub fn run(args: Args) -> anyhow::Result<u8> {
     })?;
     let (config, hardware) = crate::cli::load(&args.config)
         .with_context(|| format!("loading the pipeline config for stage {stage}"))?;
-    for w in aod_pipeline::rt::apply(stage.name(), host_config(&config, stage)) {
-        warn!("{w}");
-    }
     // What the supervisor handed over (nothing when started alone): run directory, faults.
     let ctx = StageContext::new(stage, &config, &Handover::from_env())
         .context("reading the faults handed over by the supervisor")?;
+    // `[rt]`: the same decision the supervisor made, from the same privileges; it has warned
+    // about each fallback once for the run, so a supervised stage only logs them.
+    let (in_force, fallbacks) = rt::decide(&config.file.rt, &rt::Probe::this_process());
+    for w in fallbacks {
+        if ctx.supervisor_pid.is_some() {
+            debug!("{w}");
+        } else {
+            warn!("{w}");
+        }
+    }
+    for w in rt::apply(stage, &in_force) {
+        warn!("{w}");
+    }
+    // Run alone, the stage holds the PM QoS request itself while it runs.
+    let _latency_hold = match in_force.cpu_dma_latency_us {
+        Some(us) if ctx.supervisor_pid.is_none() => {
+            rt::hold_cpu_dma_latency(us).map_err(|e| warn!("{e}")).ok()
+        }
+        _ => None,
+    };
     watch_supervisor(ctx.supervisor_pid);
     let hardware = hardware.with_robot_faults(ctx.injector.robot_faults());
     let connect = || {

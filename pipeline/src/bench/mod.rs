@@ -29,17 +29,23 @@
 //! assert_eq!(Rate::parse("30").map(Rate::hz), Ok(Some(30.0)));
 //! ```
 
+mod load;
 mod measure;
 mod report;
 mod run;
 
+pub use load::{
+    CpuLoad, Load, MemoryLoad, Running, Stopped, Worker, last_level_cache_bytes, parse_builtin,
+};
 pub use measure::cpu_time_ns;
 pub use report::{
-    BenchReport, CDF_HOPS, CaseRow, Cdf, HopRow, Machine, Ratio, StageCpu, loadavg, ratios,
+    BenchReport, CDF_HOPS, CaseRow, Cdf, HopRow, LoadRatio, Machine, Ratio, StageCpu, load_ratios,
+    loadavg, ratios,
 };
 
-use crate::config::{PipelineConfig, TransportKind};
+use crate::config::{PipelineConfig, RtConfig, TransportKind};
 use std::path::PathBuf;
+use std::sync::Arc;
 use std::time::Duration;
 use tracing::{info, warn};
 
@@ -103,15 +109,15 @@ pub struct BenchOptions {
     pub idle: Duration,
     /// A case fails when no frame completes for this long.
     pub watchdog: Duration,
-    /// SCHED_FIFO priority of the arm stage, and of the bench's listener; each stage
-    /// downstream gets one more (capture +1 ... plan +4), so that on a shared core a stage
-    /// preempts its producer as soon as its input arrives (0: each stage's own setting).
-    pub rt_priority: u8,
-    /// CPUs every stage is pinned to (empty: each stage's own setting).
-    pub cpus: Vec<usize>,
-    /// Hold the CPUs' wake-up latency at most this many microseconds during the run
-    /// ([`crate::rt::hold_cpu_dma_latency`]); `None`: leave the idle states alone.
-    pub cpu_dma_latency_us: Option<u32>,
+    /// The real-time settings of a case run with them (`[rt]` of the base config, as the
+    /// command line amended it): the stages' CPUs and SCHED_FIFO priorities (arm lowest, the
+    /// bench's listener at the arm's), memory locked, the PM QoS hold while such a case runs.
+    pub rt: RtConfig,
+    /// Run every case without the real-time settings (`false`), with them (`true`), or both,
+    /// in this order.
+    pub rt_modes: Vec<bool>,
+    /// Loads: every case is run unloaded, then under each of these in turn.
+    pub loads: Vec<Arc<dyn Load>>,
 }
 
 /// One case of the benchmark.
@@ -121,43 +127,47 @@ struct Case {
     width: u32,
     height: u32,
     rate: Rate,
+    /// Run with the real-time settings.
+    rt: bool,
+    /// The load beside it (an index into [`BenchOptions::loads`]; `None`: unloaded).
+    load: Option<usize>,
 }
 
 impl Case {
     fn describe(&self) -> String {
         format!(
-            "{} {}x{} at {}",
+            "{} {}x{} at {}{}{}",
             self.transport.label(),
             self.width,
             self.height,
-            self.rate.label()
+            self.rate.label(),
+            if self.rt { ", RT" } else { "" },
+            match self.load {
+                Some(i) => format!(", load #{}", i + 1),
+                None => String::new(),
+            }
         )
     }
+}
+
+/// The label of a case's load in the report (`none` when unloaded).
+fn load_label(o: &BenchOptions, case: &Case) -> String {
+    case.load
+        .and_then(|i| o.loads.get(i))
+        .map_or_else(|| "none".to_string(), |l| l.label())
 }
 
 /// Runs the benchmark. `progress` is told about each case as it starts and ends.
 pub fn run(o: &BenchOptions, progress: &mut dyn FnMut(&str)) -> BenchReport {
     let mut report = BenchReport::new(o);
-    // Held until the function returns, so over every case.
-    let latency_hold =
-        o.cpu_dma_latency_us
-            .and_then(|us| match crate::rt::hold_cpu_dma_latency(us) {
-                Ok(hold) => Some(hold),
-                Err(e) => {
-                    warn!("{e}");
-                    None
-                }
-            });
-    report.cpu_dma_latency_us = latency_hold.as_ref().map(|h| h.us);
-    if o.rt_priority > 0 {
-        // The listener must keep up with the stages, or it loses their messages.
-        let host = crate::config::HostConfig {
-            rt_priority: o.rt_priority,
-            ..crate::config::HostConfig::default()
-        };
-        for w in crate::rt::apply("bench", &host) {
+    // Decided once; each fallback is warned about once (the stages only log it).
+    let (in_force, fallbacks) = crate::rt::decide(&o.rt, &crate::rt::Probe::this_process());
+    if o.rt_modes.contains(&true) {
+        for w in &fallbacks {
             warn!("{w}");
         }
+        report.cpu_dma_latency_us = in_force.cpu_dma_latency_us;
+        report.rt_in_force = Some(in_force.clone());
     }
     let dir = o
         .base
@@ -173,20 +183,49 @@ pub fn run(o: &BenchOptions, progress: &mut dyn FnMut(&str)) -> BenchReport {
     for &rate in &o.rates {
         for &(width, height) in &o.sizes {
             for &transport in &o.transports {
-                cases.push(Case {
-                    transport,
-                    width,
-                    height,
-                    rate,
-                });
+                for &rt in &o.rt_modes {
+                    for load in std::iter::once(None).chain((0..o.loads.len()).map(Some)) {
+                        cases.push(Case {
+                            transport,
+                            width,
+                            height,
+                            rate,
+                            rt,
+                            load,
+                        });
+                    }
+                }
             }
         }
     }
     for (i, case) in cases.iter().enumerate() {
         let n = cases.len();
         progress(&format!("case {}/{n}: {} ...", i + 1, case.describe()));
-        let m = run::case(o, case, i, &dir);
-        let row = report.add_case(case, &m);
+        let setting = Setting::enter(case, &in_force);
+        // On the stages' CPUs: the load competes with the loop for them.
+        let started = case
+            .load
+            .and_then(|l| o.loads.get(l))
+            .map(|l| l.start(&setting.cpus));
+        let mut m = match &started {
+            Some(Err(e)) => measure::Measured::failed(format!("starting the load: {e}")),
+            _ => run::case(o, case, i, &dir),
+        };
+        let load_work = match started {
+            Some(Ok(running)) => {
+                let stopped = running.stop();
+                if let Some(e) = stopped.errors.first()
+                    && m.error.is_none()
+                {
+                    m.error = Some(e.clone());
+                }
+                Some(stopped.work)
+            }
+            _ => None,
+        };
+        drop(setting);
+        let label = load_label(o, case);
+        let row = report.add_case(case, &label, load_work, &m);
         progress(&match &row.error {
             None => format!(
                 "case {}/{n}: {}: {} frames at {:.1}/s, {} dropped",
@@ -205,7 +244,45 @@ pub fn run(o: &BenchOptions, progress: &mut dyn FnMut(&str)) -> BenchReport {
     }
     let _ = std::fs::remove_dir_all(&dir);
     report.ratios = ratios(&report.hops);
+    report.load_ratios = load_ratios(&report.hops);
     report
+}
+
+/// The bench process's side of a case's real-time setting, for as long as the case runs:
+/// its listener's priority (it must keep up with the stages, or it loses their messages)
+/// and the PM QoS hold.
+struct Setting {
+    /// The CPUs of the stages (a load runs there; empty: anywhere).
+    cpus: Vec<usize>,
+    _hold: Option<crate::rt::CpuLatencyHold>,
+}
+
+impl Setting {
+    fn enter(case: &Case, f: &crate::rt::InForce) -> Setting {
+        let on = case.rt;
+        let priority = if on {
+            f.priorities.get("arm").copied().unwrap_or(0)
+        } else {
+            0
+        };
+        if let Err(e) = crate::rt::set_priority(priority) {
+            warn!("bench listener: {e}");
+        }
+        let hold = match f.cpu_dma_latency_us {
+            Some(us) if on => crate::rt::hold_cpu_dma_latency(us)
+                .map_err(|e| warn!("{e}"))
+                .ok(),
+            _ => None,
+        };
+        let mut cpus: Vec<usize> = if on {
+            f.cpus.values().flatten().copied().collect()
+        } else {
+            Vec::new()
+        };
+        cpus.sort_unstable();
+        cpus.dedup();
+        Setting { cpus, _hold: hold }
+    }
 }
 
 #[cfg(test)]
@@ -240,7 +317,22 @@ mod tests {
             width: 64,
             height: 48,
             rate: Rate::Hz(50.0),
+            rt: false,
+            load: None,
         };
         assert_eq!(c.describe(), "uds-copy 64x48 at 50/s");
+    }
+
+    #[test]
+    fn a_case_with_rt_and_a_load_says_so() {
+        let c = Case {
+            transport: TransportKind::Iceoryx2,
+            width: 64,
+            height: 48,
+            rate: Rate::FlatOut,
+            rt: true,
+            load: Some(0),
+        };
+        assert_eq!(c.describe(), "zero-copy 64x48 at max, RT, load #1");
     }
 }

@@ -55,6 +55,10 @@ pub struct HopRow {
     pub height: u32,
     /// Frames a second asked (`null`: flat out).
     pub rate_hz: Option<f64>,
+    /// Whether the case ran with the real-time settings.
+    pub rt: bool,
+    /// The load beside the loop (`none`, `cpu:2`, ...).
+    pub load: String,
     /// The hop's [`Hop::name`] (`arm_to_capture`, ..., `plan_to_arm`, `end_to_end`,
     /// `overhead`); or a stage's name for its processing time.
     pub hop: String,
@@ -83,6 +87,10 @@ pub struct StageCpu {
     pub height: u32,
     /// Frames a second asked (`null`: flat out).
     pub rate_hz: Option<f64>,
+    /// Whether the case ran with the real-time settings.
+    pub rt: bool,
+    /// The load beside the loop.
+    pub load: String,
     /// The stage.
     pub stage: String,
     /// CPU time over the measured frames, milliseconds.
@@ -106,6 +114,12 @@ pub struct CaseRow {
     pub height: u32,
     /// Frames a second asked (`null`: flat out).
     pub rate_hz: Option<f64>,
+    /// Whether the case ran with the real-time settings.
+    pub rt: bool,
+    /// The load beside the loop.
+    pub load: String,
+    /// Units of work the load did while the case ran (`null`: unloaded): shows it ran.
+    pub load_work: Option<u64>,
     /// Frames asked (measured).
     pub frames: u64,
     /// Frames measured end to end.
@@ -139,6 +153,42 @@ pub struct Ratio {
     pub p50: f64,
     /// p90 ratio.
     pub p90: f64,
+    /// p99 ratio.
+    pub p99: f64,
+    /// p99.9 ratio.
+    pub p999: f64,
+    /// max ratio.
+    pub max: f64,
+}
+
+/// A loaded case's percentiles over the same case unloaded (same transport, size, rate and
+/// real-time setting), for one hop.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct LoadRatio {
+    /// The transport.
+    pub transport: String,
+    /// Frame width.
+    pub width: u32,
+    /// Frame height.
+    pub height: u32,
+    /// Frames a second asked (`null`: flat out).
+    pub rate_hz: Option<f64>,
+    /// Whether both ran with the real-time settings.
+    pub rt: bool,
+    /// The load.
+    pub load: String,
+    /// The hop.
+    pub hop: String,
+    /// Loaded and unloaded p50, µs.
+    pub p50_us: [f64; 2],
+    /// Loaded and unloaded p99, µs.
+    pub p99_us: [f64; 2],
+    /// Loaded and unloaded p99.9, µs.
+    pub p999_us: [f64; 2],
+    /// Loaded and unloaded max, µs.
+    pub max_us: [f64; 2],
+    /// p50 ratio (loaded / unloaded).
+    pub p50: f64,
     /// p99 ratio.
     pub p99: f64,
     /// p99.9 ratio.
@@ -192,6 +242,13 @@ pub struct BenchReport {
     pub cpu: Vec<StageCpu>,
     /// Copying transports against zero-copy, per percentile.
     pub ratios: Vec<Ratio>,
+    /// The real-time settings of the cases run with them, after the fallbacks (`null`: no
+    /// case ran with them).
+    pub rt_in_force: Option<crate::rt::InForce>,
+    /// The loads, as labelled in the rows.
+    pub loads: Vec<String>,
+    /// Every loaded case against the same case unloaded, per hop.
+    pub load_ratios: Vec<LoadRatio>,
     /// Frames dropped, all cases.
     pub frames_dropped: u64,
     /// Whether every case ran as asked.
@@ -223,8 +280,22 @@ impl BenchReport {
             particles: o.base.filter_config().particles,
             detector: format!("{:?}", base.detect.backend).to_lowercase(),
             planner: base.plan.planner.clone(),
-            rt_priority: o.rt_priority,
-            cpus: o.cpus.clone(),
+            rt_priority: if o.rt_modes.contains(&true) {
+                o.rt.priority
+            } else {
+                0
+            },
+            cpus: if o.rt_modes.contains(&true) {
+                let mut c: Vec<usize> = crate::msg::StageId::ALL
+                    .iter()
+                    .flat_map(|s| o.rt.cpus.of(*s).to_vec())
+                    .collect();
+                c.sort_unstable();
+                c.dedup();
+                c
+            } else {
+                Vec::new()
+            },
             cpu_dma_latency_us: None,
             loadavg_before: loadavg(),
             cases: Vec::new(),
@@ -232,6 +303,9 @@ impl BenchReport {
             processing: Vec::new(),
             cpu: Vec::new(),
             ratios: Vec::new(),
+            rt_in_force: None,
+            loads: o.loads.iter().map(|l| l.label()).collect(),
+            load_ratios: Vec::new(),
             frames_dropped: 0,
             complete: true,
             cdfs: Vec::new(),
@@ -246,6 +320,9 @@ impl BenchReport {
             width: 0,
             height: 0,
             rate_hz: None,
+            rt: false,
+            load: "none".into(),
+            load_work: None,
             frames: self.frames,
             measured: 0,
             achieved_fps: 0.0,
@@ -257,7 +334,13 @@ impl BenchReport {
     }
 
     /// Adds what one case measured: its case row, hop and processing rows, CDFs and CPU.
-    pub(super) fn add_case(&mut self, case: &Case, m: &Measured) -> &CaseRow {
+    pub(super) fn add_case(
+        &mut self,
+        case: &Case,
+        load: &str,
+        load_work: Option<u64>,
+        m: &Measured,
+    ) -> &CaseRow {
         let captured = m.beats.get(&StageId::Capture.index()).map_or(0, |b| b.sent);
         let dropped = captured.saturating_sub(m.commands);
         let fps = if m.measured > 1 && m.last_capture_ns > m.first_capture_ns {
@@ -270,15 +353,15 @@ impl BenchReport {
         self.frames_dropped += dropped;
         for hop in Hop::ALL {
             if let Some(h) = m.hops.get(hop) {
-                self.hops.push(row(case, hop.name(), h));
+                self.hops.push(row(case, load, hop.name(), h));
                 if CDF_HOPS.contains(&hop) {
-                    self.cdfs.push(cdf(case, hop, h));
+                    self.cdfs.push(cdf(case, load, hop, h));
                 }
             }
         }
         for s in PROCESSING {
             if let Some(h) = m.processing.get(s) {
-                self.processing.push(row(case, s.name(), h));
+                self.processing.push(row(case, load, s.name(), h));
             }
         }
         for (s, c) in &m.cpu {
@@ -288,6 +371,8 @@ impl BenchReport {
                 width: case.width,
                 height: case.height,
                 rate_hz: case.rate.hz(),
+                rt: case.rt,
+                load: load.into(),
                 stage: s.name().into(),
                 busy_cpu_ms: busy / 1e6,
                 cpu_us_per_frame: if m.measured > 0 {
@@ -308,6 +393,9 @@ impl BenchReport {
             width: case.width,
             height: case.height,
             rate_hz: case.rate.hz(),
+            rt: case.rt,
+            load: load.into(),
+            load_work,
             frames: self.frames,
             measured: m.measured,
             achieved_fps: fps,
@@ -330,6 +418,8 @@ pub fn ratios(hops: &[HopRow]) -> Vec<Ratio> {
                 && z.width == r.width
                 && z.height == r.height
                 && z.rate_hz == r.rate_hz
+                && z.rt == r.rt
+                && z.load == r.load
                 && z.hop == r.hop
         }) else {
             continue;
@@ -349,6 +439,48 @@ pub fn ratios(hops: &[HopRow]) -> Vec<Ratio> {
         });
     }
     out
+}
+
+/// Every loaded row's percentiles over the unloaded row of the same transport, size, rate,
+/// real-time setting and hop.
+pub fn load_ratios(hops: &[HopRow]) -> Vec<LoadRatio> {
+    let mut out = Vec::new();
+    for r in hops.iter().filter(|r| r.load != "none") {
+        let Some(u) = hops.iter().find(|u| {
+            u.load == "none"
+                && u.transport == r.transport
+                && u.width == r.width
+                && u.height == r.height
+                && u.rate_hz == r.rate_hz
+                && u.rt == r.rt
+                && u.hop == r.hop
+        }) else {
+            continue;
+        };
+        let q = |a: f64, b: f64| if b > 0.0 { a / b } else { 0.0 };
+        out.push(LoadRatio {
+            transport: r.transport.clone(),
+            width: r.width,
+            height: r.height,
+            rate_hz: r.rate_hz,
+            rt: r.rt,
+            load: r.load.clone(),
+            hop: r.hop.clone(),
+            p50_us: [r.p50_us, u.p50_us],
+            p99_us: [r.p99_us, u.p99_us],
+            p999_us: [r.p999_us, u.p999_us],
+            max_us: [r.max_us, u.max_us],
+            p50: q(r.p50_us, u.p50_us),
+            p99: q(r.p99_us, u.p99_us),
+            p999: q(r.p999_us, u.p999_us),
+            max: q(r.max_us, u.max_us),
+        });
+    }
+    out
+}
+
+fn rt_label(rt: bool) -> &'static str {
+    if rt { "on" } else { "off" }
 }
 
 fn rate_label(r: Option<f64>) -> String {
@@ -398,16 +530,18 @@ impl BenchReport {
         }
         let _ = writeln!(
             s,
-            "| transport | frame | rate | frames | fps | dropped | complete |\n|---|---|---|---|---|---|---|"
+            "| transport | frame | rate | RT | load | frames | fps | dropped | complete |\n|---|---|---|---|---|---|---|---|---|"
         );
         for c in &self.cases {
             let _ = writeln!(
                 s,
-                "| {} | {}x{} | {} | {}/{} | {:.1} | {} | {} |",
+                "| {} | {}x{} | {} | {} | {} | {}/{} | {:.1} | {} | {} |",
                 c.transport,
                 c.width,
                 c.height,
                 rate_label(c.rate_hz),
+                rt_label(c.rt),
+                c.load,
                 c.measured,
                 c.frames,
                 c.achieved_fps,
@@ -421,16 +555,18 @@ impl BenchReport {
         let table = |s: &mut String, title: &str, rows: &[HopRow]| {
             let _ = writeln!(
                 s,
-                "\n{title} (µs)\n\n| transport | frame | rate | hop | n | p50 | p90 | p99 | p99.9 | max |\n|---|---|---|---|---|---|---|---|---|---|"
+                "\n{title} (µs)\n\n| transport | frame | rate | RT | load | hop | n | p50 | p90 | p99 | p99.9 | max |\n|---|---|---|---|---|---|---|---|---|---|---|---|"
             );
             for r in rows {
                 let _ = writeln!(
                     s,
-                    "| {} | {}x{} | {} | {} | {} | {:.1} | {:.1} | {:.1} | {:.1} | {:.1} |",
+                    "| {} | {}x{} | {} | {} | {} | {} | {} | {:.1} | {:.1} | {:.1} | {:.1} | {:.1} |",
                     r.transport,
                     r.width,
                     r.height,
                     rate_label(r.rate_hz),
+                    rt_label(r.rt),
+                    r.load,
                     r.hop,
                     r.samples,
                     r.p50_us,
@@ -464,6 +600,30 @@ impl BenchReport {
                 );
             }
         }
+        if !self.load_ratios.is_empty() {
+            let _ = writeln!(
+                s,
+                "\nUnder load: loaded / unloaded, same case otherwise (µs loaded / unloaded, ratio)\n\n| load | RT | transport | frame | rate | hop | p50 | p99 | p99.9 | max |\n|---|---|---|---|---|---|---|---|---|---|"
+            );
+            let cell = |v: [f64; 2], r: f64| format!("{:.1} / {:.1} ({r:.2}×)", v[0], v[1]);
+            for r in &self.load_ratios {
+                let _ = writeln!(
+                    s,
+                    "| {} | {} | {} | {}x{} | {} | {} | {} | {} | {} | {} |",
+                    r.load,
+                    rt_label(r.rt),
+                    r.transport,
+                    r.width,
+                    r.height,
+                    rate_label(r.rate_hz),
+                    r.hop,
+                    cell(r.p50_us, r.p50),
+                    cell(r.p99_us, r.p99),
+                    cell(r.p999_us, r.p999),
+                    cell(r.max_us, r.max)
+                );
+            }
+        }
         table(
             &mut s,
             "Stage processing, receive to send",
@@ -471,16 +631,18 @@ impl BenchReport {
         );
         let _ = writeln!(
             s,
-            "\nCPU per stage process\n\n| transport | frame | rate | stage | CPU ms | µs/frame | idle % of a core |\n|---|---|---|---|---|---|---|"
+            "\nCPU per stage process\n\n| transport | frame | rate | RT | load | stage | CPU ms | µs/frame | idle % of a core |\n|---|---|---|---|---|---|---|---|---|"
         );
         for c in &self.cpu {
             let _ = writeln!(
                 s,
-                "| {} | {}x{} | {} | {} | {:.1} | {:.1} | {:.3} ({:.1} s) |",
+                "| {} | {}x{} | {} | {} | {} | {} | {:.1} | {:.1} | {:.3} ({:.1} s) |",
                 c.transport,
                 c.width,
                 c.height,
                 rate_label(c.rate_hz),
+                rt_label(c.rt),
+                c.load,
                 c.stage,
                 c.busy_cpu_ms,
                 c.cpu_us_per_frame,
@@ -503,13 +665,15 @@ fn quantiles(h: &Histogram<u64>) -> [f64; 5] {
     ]
 }
 
-fn row(case: &Case, hop: &str, h: &Histogram<u64>) -> HopRow {
+fn row(case: &Case, load: &str, hop: &str, h: &Histogram<u64>) -> HopRow {
     let [p50, p90, p99, p999, max] = quantiles(h);
     HopRow {
         transport: case.transport.label().into(),
         width: case.width,
         height: case.height,
         rate_hz: case.rate.hz(),
+        rt: case.rt,
+        load: load.into(),
         hop: hop.into(),
         samples: h.len(),
         p50_us: p50,
@@ -520,7 +684,7 @@ fn row(case: &Case, hop: &str, h: &Histogram<u64>) -> HopRow {
     }
 }
 
-fn cdf(case: &Case, hop: Hop, h: &Histogram<u64>) -> Cdf {
+fn cdf(case: &Case, load: &str, hop: Hop, h: &Histogram<u64>) -> Cdf {
     let mut points = Vec::new();
     for i in 0..=1000 {
         let q = f64::from(i) / 1000.0;
@@ -528,11 +692,17 @@ fn cdf(case: &Case, hop: Hop, h: &Histogram<u64>) -> Cdf {
     }
     Cdf {
         label: format!(
-            "{} {}x{} {}",
+            "{} {}x{} {}{}{}",
             case.transport.label(),
             case.width,
             case.height,
-            case.rate.label()
+            case.rate.label(),
+            if case.rt { " RT" } else { "" },
+            if load == "none" {
+                String::new()
+            } else {
+                format!(" {load}")
+            }
         ),
         hop,
         points,
@@ -552,6 +722,8 @@ mod tests {
             width: 4,
             height: 2,
             rate: Rate::FlatOut,
+            rt: false,
+            load: None,
         }
     }
 
@@ -566,6 +738,7 @@ mod tests {
         let h = one(ns);
         row(
             &case(transport),
+            "none",
             Hop::CaptureToDetect.name(),
             h.get(Hop::CaptureToDetect).unwrap(),
         )
@@ -604,6 +777,7 @@ mod tests {
         let h = one(5_000);
         let c = cdf(
             &case(TransportKind::Iceoryx2),
+            "none",
             Hop::CaptureToDetect,
             h.get(Hop::CaptureToDetect).unwrap(),
         );
@@ -630,13 +804,50 @@ mod tests {
             transports: vec![TransportKind::Iceoryx2],
             idle: std::time::Duration::ZERO,
             watchdog: std::time::Duration::from_secs(1),
-            rt_priority: 0,
-            cpus: Vec::new(),
-            cpu_dma_latency_us: None,
+            rt: crate::config::RtConfig::default(),
+            rt_modes: vec![false],
+            loads: Vec::new(),
         };
         let mut r = BenchReport::new(&o);
-        r.add_case(&case(TransportKind::Iceoryx2), m);
+        r.add_case(&case(TransportKind::Iceoryx2), "none", None, m);
         r
+    }
+
+    #[test]
+    fn a_loaded_row_is_divided_by_the_same_case_unloaded() {
+        let unloaded = hop_row(TransportKind::Iceoryx2, 10_000);
+        let mut loaded = hop_row(TransportKind::Iceoryx2, 15_000);
+        loaded.load = "cpu:2".into();
+        let r = load_ratios(&[unloaded, loaded]);
+        assert_eq!(r.len(), 1);
+        assert_eq!((r[0].load.as_str(), r[0].rt), ("cpu:2", false));
+        assert!((r[0].p99 - 1.5).abs() < 0.01, "{r:?}");
+    }
+
+    #[test]
+    fn a_loaded_row_is_not_divided_by_an_unloaded_row_of_the_other_rt_setting() {
+        let mut unloaded = hop_row(TransportKind::Iceoryx2, 10_000);
+        unloaded.rt = true;
+        let mut loaded = hop_row(TransportKind::Iceoryx2, 15_000);
+        loaded.load = "cpu:2".into();
+        assert!(load_ratios(&[unloaded, loaded]).is_empty());
+    }
+
+    #[test]
+    fn the_markdown_has_an_under_load_table_when_loads_ran() {
+        let mut m = Measured::new();
+        m.hops.record(Hop::CaptureToDetect, 10_000);
+        let mut r = report_of(&m);
+        let mut loaded = r.hops[0].clone();
+        loaded.load = "memory:1".into();
+        loaded.p99_us *= 3.0;
+        r.hops.push(loaded);
+        r.load_ratios = load_ratios(&r.hops);
+        let md = r.markdown();
+        assert!(
+            md.contains("Under load") && md.contains("| memory:1 | off |"),
+            "{md}"
+        );
     }
 
     #[test]

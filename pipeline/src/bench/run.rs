@@ -5,7 +5,7 @@
 
 use super::measure::{CpuSamples, Measured, cpu_time_ns};
 use super::{BenchOptions, Case, Rate};
-use crate::config::{PipelineConfig, RestartPolicy, TransportKind};
+use crate::config::{PipelineConfig, RestartPolicy, RtConfig, TransportKind};
 use crate::context::Handover;
 use crate::ipc::{self, Ipc};
 use crate::msg::{ArmStateMsg, CommandMsg, DetectionMsg, HeartbeatMsg, StageId};
@@ -64,23 +64,15 @@ fn case_config(
     f.capture.width = case.width;
     f.capture.height = case.height;
     f.supervisor.restart = RestartPolicy::Never;
-    for (i, h) in [
-        &mut f.arm.host,
-        &mut f.capture.host,
-        &mut f.detect.host,
-        &mut f.estimate.host,
-        &mut f.plan.host,
-    ]
-    .into_iter()
-    .enumerate()
-    {
-        if o.rt_priority > 0 {
-            h.rt_priority = o.rt_priority.saturating_add(i as u8).min(99);
+    // The stages apply `[rt]` themselves; the bench holds the PM QoS request for them.
+    f.rt = if case.rt {
+        RtConfig {
+            cpu_dma_latency_us: None,
+            ..o.rt.clone()
         }
-        if !o.cpus.is_empty() {
-            h.cpus = o.cpus.clone();
-        }
-    }
+    } else {
+        RtConfig::default()
+    };
     f.arm.move_time_ms = match case.rate {
         Rate::FlatOut => 0.0,
         // The loop adds the arm's polling and the pipeline's own latency to the move.

@@ -54,6 +54,11 @@ pub trait Detector: Send {
     fn name(&self) -> &'static str;
     /// Detects the target in a frame.
     fn detect(&mut self, frame: &FrameView<'_>) -> Result<DetectorOutput, DetectError>;
+    /// Where the last [`Detector::detect`] spent its time (pre-processing, inference,
+    /// post-processing), for backends that split it; `None` otherwise.
+    fn last_timings(&self) -> Option<crate::yolo::Timings> {
+        None
+    }
 }
 
 /// The TCP pose as an isometry (*TCP → base*).
@@ -173,6 +178,11 @@ impl DetectStage {
     /// The backend's name.
     pub fn backend(&self) -> &'static str {
         self.detector.name()
+    }
+
+    /// The backend's split of its last detection ([`Detector::last_timings`]).
+    pub fn last_timings(&self) -> Option<crate::yolo::Timings> {
+        self.detector.last_timings()
     }
 
     /// Detects in frame number `frame_seq`; `Ok(None)` for a frame already seen (a replay
