@@ -163,8 +163,16 @@ impl InForce {
         } else {
             parts.push("normal scheduler".into());
         }
+        let first = self.cpus.values().next();
         if self.cpus.is_empty() {
             parts.push("unpinned".into());
+        } else if self.cpus.len() == StageId::ALL.len()
+            && self.cpus.values().all(|c| Some(c) == first)
+        {
+            parts.push(format!(
+                "every stage on CPUs {:?}",
+                first.cloned().unwrap_or_default()
+            ));
         } else {
             let sets: Vec<String> = self
                 .cpus
