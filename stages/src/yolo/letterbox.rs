@@ -98,12 +98,90 @@ impl Letterbox {
     }
 
     /// Letterboxes into a planar CHW float tensor scaled to 0..1 (`3·dst_w·dst_h` values),
-    /// what the network takes.
+    /// what the network takes: straight from the frame (the loaned sample in the detect
+    /// stage) into the tensor, no intermediate image. The same values as the generic path
+    /// ([`Letterbox::apply_rgb8`] scaled by 1/255), written plane by plane: the padding is
+    /// filled in runs and each picture row is interpolated once into the three planes.
     pub fn apply_chw(&self, src: &[u8], stride: usize, bgr: bool, dst: &mut [f32]) {
-        let plane = self.dst_w as usize * self.dst_h as usize;
-        self.apply(src, stride, bgr, |i, c, v| {
-            dst[c * plane + i] = f32::from(v) * (1.0 / 255.0)
-        });
+        let (dw, dh) = (self.dst_w as usize, self.dst_h as usize);
+        let (nw, nh) = (self.new_w as usize, self.new_h as usize);
+        let (pl, pt) = (self.pad_left as usize, self.pad_top as usize);
+        let (sw, sh) = (self.src_w as usize, self.src_h as usize);
+        let plane = dw * dh;
+        let scale = |v: u8| f32::from(v) * (1.0 / 255.0);
+        let pad = scale(PAD_VALUE);
+        let Some(dst) = dst.get_mut(..3 * plane) else {
+            return;
+        };
+        let (p0, rest) = dst.split_at_mut(plane);
+        let (p1, p2) = rest.split_at_mut(plane);
+        let mut planes = [p0, p1, p2];
+        if bgr {
+            planes.swap(0, 2);
+        }
+        let [r, g, b] = planes;
+        let sx = sw as f32 / nw as f32;
+        let sy = sh as f32 / nh as f32;
+        let cols: Vec<(usize, usize, f32)> = (0..nw)
+            .map(|x| {
+                let fx = ((x as f32 + 0.5) * sx - 0.5).max(0.0);
+                let x0 = (fx.floor() as usize).min(sw - 1);
+                let x1 = (x0 + 1).min(sw - 1);
+                (x0 * 3, x1 * 3, fx - x0 as f32)
+            })
+            .collect();
+        for p in [&mut *r, &mut *g, &mut *b] {
+            p[..pt * dw].fill(pad);
+            p[((pt + nh) * dw).min(plane)..].fill(pad);
+        }
+        for y in pt..(pt + nh).min(dh) {
+            let fy = (((y - pt) as f32 + 0.5) * sy - 0.5).max(0.0);
+            let y0 = (fy.floor() as usize).min(sh - 1);
+            let y1 = (y0 + 1).min(sh - 1);
+            let wy = fy - y0 as f32;
+            let (Some(row0), Some(row1)) = (
+                src.get(y0 * stride..y0 * stride + sw * 3),
+                src.get(y1 * stride..y1 * stride + sw * 3),
+            ) else {
+                return;
+            };
+            let line = y * dw..(y + 1) * dw;
+            let (r, g, b) = (&mut r[line.clone()], &mut g[line.clone()], &mut b[line]);
+            for p in [&mut *r, &mut *g, &mut *b] {
+                p[..pl].fill(pad);
+                p[(pl + nw).min(dw)..].fill(pad);
+            }
+            let picture = pl..(pl + nw).min(dw);
+            let (r, g, b) = (
+                &mut r[picture.clone()],
+                &mut g[picture.clone()],
+                &mut b[picture],
+            );
+            for (x, &(c0, c1, wx)) in cols.iter().enumerate().take(r.len()) {
+                let (a, bb, d, e) = (
+                    &row0[c0..c0 + 3],
+                    &row0[c1..c1 + 3],
+                    &row1[c0..c0 + 3],
+                    &row1[c1..c1 + 3],
+                );
+                let mut v = [0u8; 3];
+                for c in 0..3 {
+                    let (a, bb, d, e) = (
+                        f32::from(a[c]),
+                        f32::from(bb[c]),
+                        f32::from(d[c]),
+                        f32::from(e[c]),
+                    );
+                    let top = a + (bb - a) * wx;
+                    let bot = d + (e - d) * wx;
+                    let t = top + (bot - top) * wy;
+                    v[c] = (t + 0.5).clamp(0.0, 255.0) as u8;
+                }
+                r[x] = scale(v[0]);
+                g[x] = scale(v[1]);
+                b[x] = scale(v[2]);
+            }
+        }
     }
 
     fn apply(&self, src: &[u8], stride: usize, bgr: bool, mut put: impl FnMut(usize, usize, u8)) {
@@ -253,7 +331,33 @@ mod tests {
         assert!((t[512] - 30.0 / 255.0).abs() < 1e-6, "{}", t[512]);
     }
 
+    /// The tensor of the generic path: [`Letterbox::apply`] into CHW, scaled by 1/255.
+    fn generic_chw(l: &Letterbox, src: &[u8], stride: usize, bgr: bool) -> Vec<f32> {
+        let plane = l.dst_w as usize * l.dst_h as usize;
+        let mut out = vec![0f32; 3 * plane];
+        l.apply(src, stride, bgr, |i, c, v| {
+            out[c * plane + i] = f32::from(v) * (1.0 / 255.0)
+        });
+        out
+    }
+
     proptest! {
+        #[test]
+        fn the_planar_tensor_is_the_generic_letterbox_bit_for_bit(
+            sw in 1u32..96, sh in 1u32..96, dw in 1u32..64, dh in 1u32..64,
+            extra in 0usize..5, bgr in proptest::bool::ANY, seed in 0u64..1000,
+        ) {
+            let l = Letterbox::new(sw, sh, dw, dh);
+            let stride = sw as usize * 3 + extra;
+            let src: Vec<u8> = (0..stride * sh as usize)
+                .map(|i| ((i as u64).wrapping_mul(2_654_435_761).wrapping_add(seed) >> 7) as u8)
+                .collect();
+            let mut fast = vec![-1f32; 3 * (dw * dh) as usize];
+            l.apply_chw(&src, stride, bgr, &mut fast);
+            let want = generic_chw(&l, &src, stride, bgr);
+            prop_assert!(fast.iter().zip(&want).all(|(a, b)| a.to_bits() == b.to_bits()));
+        }
+
         #[test]
         fn boxes_round_trip(sw in 16u32..2000, sh in 16u32..2000, s in 32u32..1280,
                             fx0 in 0.0f32..1.0, fy0 in 0.0f32..1.0, fw in 0.0f32..1.0, fh in 0.0f32..1.0) {
