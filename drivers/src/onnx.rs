@@ -197,7 +197,8 @@ impl YoloDetector {
             [b, 3, h, w] if (*b == 1 || *b == -1) => {
                 if *h > 0 && *w > 0 {
                     [*h as u32, *w as u32]
-                } else if let Some(s) = imgsz.or(config.input_size) {
+                } else if let Some(s) = config.input_size.or(imgsz) {
+                    // A size the config asks for wins over the export's `imgsz`.
                     s
                 } else {
                     return Err(meta_err(

@@ -70,6 +70,10 @@ pub struct Args {
     /// a bare `Session::run` on the same input (`--frames` frames).
     #[arg(long, value_name = "MODEL")]
     pub detector: Option<PathBuf>,
+    /// With `--detector`: the input size `WxH` for a model whose input size is symbolic
+    /// (`dynamic=True` exports; default: its `imgsz` metadata).
+    #[arg(long, value_name = "WxH", requires = "detector")]
+    pub detector_input: Option<String>,
     /// Write the report as JSON to this file.
     #[arg(long)]
     pub json: Option<PathBuf>,
@@ -84,7 +88,7 @@ pub struct Args {
     pub quiet: bool,
 }
 
-fn parse_size(s: &str) -> anyhow::Result<(u32, u32)> {
+pub(crate) fn parse_size(s: &str) -> anyhow::Result<(u32, u32)> {
     let (w, h) = s
         .split_once('x')
         .with_context(|| format!("frame size {s:?}: expected WxH, e.g. 1280x720"))?;

@@ -127,6 +127,10 @@ pub fn run(model: &Path, args: &super::Args) -> anyhow::Result<u8> {
     let frame = Frame::rendered(&args.config, 1280, 720)?;
     let mut config = DetectorConfig::new(model);
     config.threads = 1;
+    if let Some(size) = &args.detector_input {
+        let (w, h) = super::parse_size(size).context("--detector-input")?;
+        config.input_size = Some([h, w]);
+    }
     let mut det =
         YoloDetector::load(&config).with_context(|| format!("loading {}", model.display()))?;
     let new_hist = || Histogram::<u64>::new_with_bounds(1, 60_000_000_000, 3);

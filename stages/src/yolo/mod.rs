@@ -311,7 +311,8 @@ pub struct DetectorConfig {
     /// ONNX Runtime intra-op threads.
     #[serde(default = "default_threads")]
     pub threads: usize,
-    /// Input size `[height, width]` when the model has a dynamic input and no `imgsz`.
+    /// Input size `[height, width]` for a model with a dynamic input (absent: its `imgsz`
+    /// metadata; a model with a fixed input ignores it).
     #[serde(default)]
     pub input_size: Option<[u32; 2]>,
 }
