@@ -314,6 +314,17 @@ pub fn set_priority(priority: u8) -> Result<(), String> {
     })
 }
 
+/// Moves the calling thread from a real-time policy to the normal scheduler; a thread
+/// already under a normal policy keeps its policy and nice value.
+pub fn leave_realtime() -> Result<(), String> {
+    use thread_priority::ThreadSchedulePolicy;
+    match thread_priority::unix::thread_schedule_policy() {
+        Ok(ThreadSchedulePolicy::Realtime(_)) => set_priority(0),
+        Ok(ThreadSchedulePolicy::Normal(_)) => Ok(()),
+        Err(e) => Err(format!("reading the scheduling policy: {e:?}")),
+    }
+}
+
 /// Locks the process's memory, present and future (`mlockall`).
 pub fn lock_memory() -> Result<(), String> {
     use nix::sys::mman::{MlockAllFlags, mlockall};
@@ -501,6 +512,19 @@ mod tests {
         // Whatever it finds: the probe itself never fails.
         let p = Probe::this_process();
         assert!(p.cpus.len() <= nix::sched::CpuSet::count());
+    }
+
+    #[test]
+    fn a_normal_thread_stays_as_it_is_when_leaving_realtime() {
+        use thread_priority::ThreadSchedulePolicy;
+        let before = thread_priority::unix::thread_schedule_policy().unwrap();
+        leave_realtime().unwrap();
+        let after = thread_priority::unix::thread_schedule_policy().unwrap();
+        assert!(
+            matches!(before, ThreadSchedulePolicy::Normal(_)),
+            "{before:?}"
+        );
+        assert_eq!(before, after);
     }
 
     #[test]

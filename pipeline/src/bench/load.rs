@@ -79,7 +79,7 @@ impl Running {
                 .name(format!("load-{label}-{i}"))
                 .spawn(move || {
                     // Never a real-time busy loop: leave SCHED_FIFO before any work.
-                    crate::rt::set_priority(0)?;
+                    crate::rt::leave_realtime()?;
                     crate::rt::pin(&cpus)?;
                     worker(i, &stop, &work)
                 })

@@ -260,12 +260,12 @@ struct Setting {
 impl Setting {
     fn enter(case: &Case, f: &crate::rt::InForce) -> Setting {
         let on = case.rt;
-        let priority = if on {
-            f.priorities.get("arm").copied().unwrap_or(0)
-        } else {
-            0
+        let priority = f.priorities.get("arm").copied().filter(|_| on);
+        let set = match priority {
+            Some(p) => crate::rt::set_priority(p),
+            None => crate::rt::leave_realtime(),
         };
-        if let Err(e) = crate::rt::set_priority(priority) {
+        if let Err(e) = set {
             warn!("bench listener: {e}");
         }
         let hold = match f.cpu_dma_latency_us {
