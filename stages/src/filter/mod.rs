@@ -23,7 +23,10 @@
 #![allow(clippy::needless_range_loop)]
 
 pub mod gaussian;
+mod lanes;
 pub mod particle;
+
+pub use lanes::Isa;
 
 use crate::reward::Features;
 use crate::sensor::Measurement;
@@ -216,8 +219,11 @@ impl Belief for SummarisedView<'_> {
 }
 
 /// Weighted mean (`dim`) and covariance (row-major `dim × dim`) of row-major particles.
-/// Two passes (centred), so large means do not cancel the spread. Specialised (unrolled) for
-/// the basis dimensions 6 and 20.
+/// One pass, shifted by the first particle with positive weight (`cov = S − (m−k)(m−k)ᵀ`
+/// with `k` inside the cloud, so large means do not cancel the spread). For the basis
+/// dimensions 6 and 20 the sums run in 8 partial sums (particle `p` in sum `p mod 8`,
+/// combined in a fixed order), vectorised, with the same bits on every CPU; the particle
+/// filter recomputes its moments this way after resampling.
 pub fn weighted_moments(
     dim: usize,
     thetas: &[f64],
@@ -226,58 +232,24 @@ pub fn weighted_moments(
     cov: &mut [f64],
 ) {
     match dim {
-        6 => moments_fixed::<6>(thetas, weights, mean, cov),
-        20 => moments_fixed::<20>(thetas, weights, mean, cov),
+        6 => row_moments::<6>(thetas, weights, mean, cov),
+        20 => row_moments::<20>(thetas, weights, mean, cov),
         _ => moments_dyn(dim, thetas, weights, mean, cov),
     }
 }
 
-fn moments_fixed<const D: usize>(
-    thetas: &[f64],
-    weights: &[f64],
-    mean: &mut [f64],
-    cov: &mut [f64],
-) {
-    // One pass, shifted by a particle of the cloud (K): Σw(θ−K) and Σw(θ−K)(θ−K)ᵀ, then
-    // cov = S − (m−K)(m−K)ᵀ. With K inside the cloud |m − K| is of the order of the spread,
-    // so the subtraction loses no significant digits.
-    let first = weights.iter().position(|w| *w > 0.0).unwrap_or(0);
-    let mut k = [0.0; D];
-    if let Some(t) = thetas.get(first * D..(first + 1) * D) {
-        k.copy_from_slice(t);
-    }
-    let mut m = [0.0; D];
-    let mut c = [[0.0; D]; D];
-    let mut total = 0.0;
-    for (theta, &w) in thetas.chunks_exact(D).zip(weights) {
-        if w == 0.0 {
-            continue;
-        }
-        total += w;
-        let mut d = [0.0; D];
-        for j in 0..D {
-            d[j] = theta[j] - k[j];
-            m[j] += w * d[j];
-        }
-        for i in 0..D {
-            let wdi = w * d[i];
-            for j in i..D {
-                c[i][j] += wdi * d[j];
-            }
-        }
-    }
-    let inv = if total > 0.0 { 1.0 / total } else { 0.0 };
-    for j in 0..D {
-        m[j] *= inv;
-        mean[j] = k[j] + m[j];
-    }
-    for i in 0..D {
-        for j in i..D {
-            let v = c[i][j] * inv - m[i] * m[j];
-            cov[i * D + j] = v;
-            cov[j * D + i] = v;
-        }
-    }
+fn row_moments<const D: usize>(thetas: &[f64], weights: &[f64], mean: &mut [f64], cov: &mut [f64]) {
+    lanes::run_on(
+        Isa::best(),
+        lanes::RowMoments::<D> {
+            rows: thetas,
+            weights,
+            out: lanes::Moments {
+                mean: &mut mean[..D],
+                cov: &mut cov[..D * D],
+            },
+        },
+    );
 }
 
 fn moments_dyn(dim: usize, thetas: &[f64], weights: &[f64], mean: &mut [f64], cov: &mut [f64]) {
@@ -327,9 +299,10 @@ pub fn predictive_from_moments(features: &[f64], mean: &[f64], cov: &[f64]) -> P
     }
 }
 
-/// Effective sample size `1/Σw²` of normalised weights.
+/// Effective sample size `1/Σw²` of normalised weights (`Σw²` in 8 partial sums, as
+/// [`weighted_moments`]: the same bits as the particle filter's ESS of the same weights).
 pub fn ess(weights: &[f64]) -> f64 {
-    let s: f64 = weights.iter().map(|w| w * w).sum();
+    let s = lanes::run_on(Isa::best(), lanes::SumSquares { weights });
     if s > 0.0 { 1.0 / s } else { 0.0 }
 }
 

@@ -1,11 +1,19 @@
 //! The particle filter over θ.
 //!
-//! - N particles, row-major in one flat `Vec<f64>` (`n · dim`), drawn from the uniform prior
-//!   (a box, or between factors of a nominal θ: [`crate::scenario::Prior::bounds`]).
+//! - N particles, row-major in one flat `Vec<f64>` (`n · dim`, what [`Belief::particles`]
+//!   and the pipeline's belief message carry), drawn from the uniform prior (a box, or
+//!   between factors of a nominal θ: [`crate::scenario::Prior::bounds`]). The update reads a
+//!   second copy in blocks of 8 particles stored component by component, rebuilt after each
+//!   resampling (the lane kernels of `filter::lanes`: vectorised, compiled for the
+//!   [`Isa`] the filter is given, by default the best the CPU has, with the same bits on
+//!   every instruction set: [`ParticleFilter::with_isa`]).
 //! - Log-domain weights: each measurement adds its log-likelihood
 //!   ([`SensorModel::log_likelihood`] semantics: a detection is Gaussian noise times the
 //!   detection probability, a miss has probability `1 − P_D(c)`), then the log weights are
-//!   renormalised by a log-sum-exp (one `exp` per particle and update, one `ln` in all).
+//!   renormalised by a log-sum-exp (one `exp` per particle and update, one `ln` in all). One
+//!   pass over the particles computes the log-likelihoods, the weights and their moments,
+//!   a second over the weights normalises them; sums over the particles run in 8 partial
+//!   sums, so results differ from a sequential sum in the last bits, not from run to run.
 //! - When the ESS `1/Σw²` falls under `ess_threshold_fraction · N`: systematic resampling, then
 //!   `mh_steps` Metropolis–Hastings moves. The proposal is a random walk
 //!   `θ' = θ + h·L·z`, `z ~ N(0, I)`, with `LLᵀ` the covariance of the resampled cloud
@@ -21,7 +29,8 @@
 //!   [`Belief::predictive`] is `O(d²)`.
 //!
 //! Randomness is reproducible and restartable: the RNG of the `k`-th update is seeded from
-//! `(seed, k)`, so [`ParticleFilter::state`] / [`ParticleFilter::restore`] resume exactly.
+//! `(seed, k)`, so [`ParticleFilter::state`] / [`ParticleFilter::restore`] resume exactly
+//! (the state carries the cached moments too: see [`FilterState::mean`]).
 //!
 //! ```
 //! use aod_stages::filter::particle::{ParticleFilter, ParticleFilterConfig};
@@ -43,6 +52,7 @@
 //! assert_eq!(again.measurements(), 1);
 //! ```
 
+use super::lanes::{self, Isa, Moments};
 use super::{Belief, BeliefError, Estimator, ParticleView, Predictive, dot, weighted_moments};
 use crate::domain::{AZIMUTH_COLUMNS, ELEVATION_ROWS};
 use crate::reward::{Basis, Features};
@@ -56,6 +66,14 @@ use serde::{Deserialize, Serialize};
 
 /// Largest subsample the MH proposal's covariance is estimated from.
 const PROPOSAL_SAMPLE: usize = 4096;
+
+/// The smallest `Σ e^lw` (`e^−64`) for which the update's first pass, with the weights
+/// shifted by 0, is kept. Above it, a weight `e^lw` underflows to 0 only where the
+/// normalised log weight is below `−745 + 64`, where the sequential code, shifting by the
+/// maximum, already rounds weights to 0 or nearly (`−745`); the largest weight and its
+/// square stay normal numbers. Only an update that all particles disagree with (an outlier)
+/// takes the shifted path.
+const SUM_FITS_FROM: f64 = 1.603_810_890_548_638e-28;
 
 /// Number of grid cells the miss counts are indexed by.
 const CELLS: usize = ELEVATION_ROWS * AZIMUTH_COLUMNS;
@@ -288,6 +306,16 @@ pub struct FilterState {
     pub measurements: u64,
     /// Resamplings so far.
     pub resamples: u64,
+    /// The cached posterior mean (`dim`). An update computes the moments in its pass over
+    /// the particles, from the weights before they are normalised; recomputed from the
+    /// normalised weights they can differ in the last bits, so the state carries them and
+    /// a restored filter plans exactly as the original. Empty (a state written before this
+    /// field existed): recomputed.
+    #[serde(default)]
+    pub mean: Vec<f64>,
+    /// The cached posterior covariance, row-major `dim × dim`; see `mean`.
+    #[serde(default)]
+    pub covariance: Vec<f64>,
 }
 
 /// Counters of what the filter did (for logs and benchmarks).
@@ -310,6 +338,12 @@ pub struct ParticleFilter {
     bounds: Vec<(f64, f64)>,
     sensor: SensorModel,
     particles: Vec<f64>,
+    // The same particles in blocks of `lanes::LANES` (`lanes::to_blocks`), what the
+    // update's lane kernels read; rebuilt whenever `particles` changes (resampling, moves).
+    blocks: Vec<f64>,
+    // What the lane kernels are compiled for: a speed choice, never part of the state (every
+    // choice gives the same bits).
+    isa: Isa,
     log_weights: Vec<f64>,
     weights: Vec<f64>,
     stats: SufficientStats,
@@ -382,6 +416,8 @@ impl ParticleFilter {
             bounds: bounds.to_vec(),
             sensor,
             particles,
+            blocks: Vec::new(),
+            isa: Isa::best(),
             log_weights: vec![lw; n],
             weights: vec![1.0 / n as f64; n],
             stats: SufficientStats::new(dim),
@@ -396,6 +432,7 @@ impl ParticleFilter {
             scratch_lt: Vec::new(),
             counts: Vec::new(),
         };
+        filter.rebuild_blocks();
         filter.refresh_moments();
         Ok(filter)
     }
@@ -414,6 +451,30 @@ impl ParticleFilter {
         )
     }
 
+    /// The filter with its update's kernels compiled for `isa` (or the best instruction set
+    /// the CPU has below it: [`Isa::supported`]). Every choice gives the same bits, so this
+    /// changes the speed only; a new or restored filter uses [`Isa::best`].
+    ///
+    /// ```
+    /// use aod_stages::filter::Isa;
+    /// use aod_stages::filter::particle::{ParticleFilter, ParticleFilterConfig};
+    /// use aod_stages::scenario::Scenario;
+    /// # let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../config/scenarios/s1.toml");
+    /// let scenario = Scenario::load(&path).unwrap();
+    /// let cfg = ParticleFilterConfig { particles: 100, ..ParticleFilterConfig::default() };
+    /// let f = ParticleFilter::from_scenario(&cfg, &scenario).unwrap().with_isa(Isa::Baseline);
+    /// assert_eq!(f.isa(), Isa::Baseline);
+    /// ```
+    pub fn with_isa(mut self, isa: Isa) -> Self {
+        self.isa = isa.supported();
+        self
+    }
+
+    /// The instruction set the update's kernels run on.
+    pub fn isa(&self) -> Isa {
+        self.isa
+    }
+
     /// The complete state, to persist or ship; [`ParticleFilter::restore`] resumes from it
     /// bit for bit.
     pub fn state(&self) -> FilterState {
@@ -430,6 +491,8 @@ impl ParticleFilter {
             cells: self.cells.clone(),
             measurements: self.measurements,
             resamples: self.counters.resamples,
+            mean: self.mean.clone(),
+            covariance: self.cov.clone(),
         }
     }
 
@@ -483,6 +546,7 @@ impl ParticleFilter {
         {
             return Err(FilterError::State("cell counts malformed".into()));
         }
+        let cached = (state.mean, state.covariance);
         let mut filter = ParticleFilter {
             config: state.config,
             basis: state.basis,
@@ -490,6 +554,8 @@ impl ParticleFilter {
             bounds: state.bounds,
             sensor: state.sensor,
             particles: state.particles,
+            blocks: Vec::new(),
+            isa: Isa::best(),
             log_weights: state.log_weights,
             weights,
             stats: state.stats,
@@ -507,7 +573,20 @@ impl ParticleFilter {
             scratch_lt: Vec::new(),
             counts: Vec::new(),
         };
+        filter.rebuild_blocks();
         filter.refresh_moments();
+        match cached {
+            (mean, cov) if mean.is_empty() && cov.is_empty() => {}
+            (mean, cov) => {
+                if !moments_agree(&mean, &cov, &filter.mean, &filter.cov) {
+                    return Err(FilterError::State(
+                        "cached mean and covariance disagree with the particles".into(),
+                    ));
+                }
+                filter.mean = mean;
+                filter.cov = cov;
+            }
+        }
         Ok(filter)
     }
 
@@ -586,7 +665,6 @@ impl ParticleFilter {
                 .add(cell as u16, phi, m.outcome.confidence().is_some());
         }
         self.measurements += 1;
-        self.ess = super::ess(&self.weights);
         let n = self.weights.len() as f64;
         if self.ess < self.config.ess_threshold_fraction * n {
             let mut rng = Pcg64Mcg::seed_from_u64(mix64(
@@ -603,31 +681,98 @@ impl ParticleFilter {
                     proposal_cholesky(&self.cov, self.dim, bandwidth(self.weights.len(), self.dim));
                 self.move_particles(&chol, &mut rng);
             }
+            self.rebuild_blocks();
+            self.refresh_moments();
         }
-        self.refresh_moments();
         Ok(())
     }
 
+    /// Adds the measurement's log-likelihood to the log weights and targets, renormalises
+    /// (`lw −= ln Σ e^lw`, `w = e^lw`: one `exp` per particle, one `ln`), and refreshes the
+    /// cached moments and ESS from the new weights: one lane-parallel pass over the particles
+    /// and one over the weights.
     fn reweight(&mut self, phi: &[f64], outcome: Outcome) {
-        let max = match self.dim {
-            6 => reweight_fixed::<6>(
-                &self.particles,
-                &mut self.log_weights,
-                &mut self.log_target,
-                phi,
+        match self.dim {
+            6 => self.reweight_fixed::<6>(phi, outcome),
+            _ => self.reweight_fixed::<20>(phi, outcome),
+        }
+    }
+
+    fn reweight_fixed<const D: usize>(&mut self, phi: &[f64], outcome: Outcome) {
+        let mut f = [0.0; D];
+        f.copy_from_slice(&phi[..D]);
+        // The moments are shifted by the previous mean, a point inside the cloud.
+        let mut k = [0.0; D];
+        k.copy_from_slice(&self.mean[..D]);
+        // Weights shifted by 0, an upper bound of the new log weights (`lanes::Update`).
+        let sums = lanes::run_on(
+            self.isa,
+            lanes::Update::<D> {
+                blocks: &self.blocks,
+                log_weights: &mut self.log_weights,
+                log_targets: &mut self.log_target,
+                weights: &mut self.weights,
+                phi: f,
                 outcome,
-                self.sensor,
-            ),
-            _ => reweight_fixed::<20>(
-                &self.particles,
-                &mut self.log_weights,
-                &mut self.log_target,
-                phi,
-                outcome,
-                self.sensor,
-            ),
+                sensor: self.sensor,
+                shift: 0.0,
+                k,
+            },
+        );
+        let out = Moments {
+            mean: &mut self.mean,
+            cov: &mut self.cov,
         };
-        normalise(&mut self.log_weights, &mut self.weights, max);
+        let sum = sums.total();
+        if sum >= SUM_FITS_FROM && sum.is_finite() {
+            sums.finish(out);
+            let squares = lanes::run_on(
+                self.isa,
+                lanes::Rescale {
+                    log_weights: &mut self.log_weights,
+                    weights: &mut self.weights,
+                    shift: sum.ln(),
+                    scale: 1.0 / sum,
+                },
+            );
+            self.ess = if squares > 0.0 { 1.0 / squares } else { 0.0 };
+        } else {
+            // The log weights are all far below 0 (the weights e^lw lose precision or
+            // underflow), or some above it (overflow): redo the weights shifted by the
+            // largest (an exact maximum, the same in any order).
+            let max = self
+                .log_weights
+                .iter()
+                .fold(f64::NEG_INFINITY, |a, &b| if b > a { b } else { a });
+            let sum = lanes::run_on(
+                self.isa,
+                lanes::ExpSum {
+                    log_weights: &self.log_weights,
+                    weights: &mut self.weights,
+                    max,
+                },
+            );
+            self.ess = lanes::run_on(
+                self.isa,
+                lanes::NormaliseMoments::<D> {
+                    blocks: &self.blocks,
+                    log_weights: &mut self.log_weights,
+                    weights: &mut self.weights,
+                    shift: max + sum.ln(),
+                    inv: 1.0 / sum,
+                    k,
+                    out,
+                },
+            );
+        }
+    }
+
+    /// `blocks` from `particles`.
+    fn rebuild_blocks(&mut self) {
+        match self.dim {
+            6 => lanes::to_blocks::<6>(&self.particles, &mut self.blocks),
+            _ => lanes::to_blocks::<20>(&self.particles, &mut self.blocks),
+        }
     }
 
     /// Systematic resampling: N ordered positions `(u + i)/N`, one uniform `u`.
@@ -724,33 +869,53 @@ impl ParticleFilter {
         self.counters.accepted += accepted as u64;
     }
 
+    /// The cached moments and ESS from `blocks` and the weights (the same bits as
+    /// [`weighted_moments`] and [`super::ess`] of `particles` and `weights`).
     fn refresh_moments(&mut self) {
-        weighted_moments(
-            self.dim,
-            &self.particles,
-            &self.weights,
-            &mut self.mean,
-            &mut self.cov,
-        );
-        self.ess = super::ess(&self.weights);
+        let out = Moments {
+            mean: &mut self.mean,
+            cov: &mut self.cov,
+        };
+        self.ess = match self.dim {
+            6 => lanes::run_on(
+                self.isa,
+                lanes::BlockMoments::<6> {
+                    blocks: &self.blocks,
+                    weights: &self.weights,
+                    out,
+                },
+            ),
+            _ => lanes::run_on(
+                self.isa,
+                lanes::BlockMoments::<20> {
+                    blocks: &self.blocks,
+                    weights: &self.weights,
+                    out,
+                },
+            ),
+        };
     }
 }
 
-/// `lw -= max + ln Σ exp(lw − max)` and `w = exp(lw)`: one `exp` per particle, one `ln`.
-fn normalise(log_weights: &mut [f64], weights: &mut [f64], max: f64) {
-    let mut sum = 0.0;
-    for (w, lw) in weights.iter_mut().zip(log_weights.iter()) {
-        let d = lw - max;
-        // exp underflows to 0 below about −745: skip the call.
-        *w = if d > -745.0 { d.exp() } else { 0.0 };
-        sum += *w;
+/// Whether cached moments (`mean`, `cov`) are those recomputed from the particles up to
+/// rounding: the same shapes, finite, every difference within `1e-9` of the scale of the
+/// value (`|m| + σ` for a mean, `σᵢσⱼ + |c|` for a covariance, `σ` from the recomputed
+/// diagonal).
+fn moments_agree(mean: &[f64], cov: &[f64], want_mean: &[f64], want_cov: &[f64]) -> bool {
+    let dim = want_mean.len();
+    if mean.len() != dim || cov.len() != want_cov.len() {
+        return false;
     }
-    let shift = max + sum.ln();
-    let inv = 1.0 / sum;
-    for (w, lw) in weights.iter_mut().zip(log_weights.iter_mut()) {
-        *lw -= shift;
-        *w *= inv;
-    }
+    let sd: Vec<f64> = (0..dim)
+        .map(|i| want_cov[i * dim + i].max(0.0).sqrt())
+        .collect();
+    let close =
+        |a: f64, b: f64, scale: f64| a.is_finite() && (a - b).abs() <= 1e-9 * scale + 1e-300;
+    (0..dim).all(|i| close(mean[i], want_mean[i], want_mean[i].abs() + sd[i]))
+        && (0..dim * dim).all(|k| {
+            let (i, j) = (k / dim, k % dim);
+            close(cov[k], want_cov[k], sd[i] * sd[j] + want_cov[k].abs())
+        })
 }
 
 /// The regularised particle filter's optimal bandwidth `(4/(N(d+2)))^{1/(d+4)}`.
@@ -867,63 +1032,6 @@ pub fn mh_sweep<F: Fn(&[f64]) -> f64, R: Rng>(
         }
     }
     accepted
-}
-
-/// Adds the log-likelihood of `outcome` at features `phi` to every log weight; returns the
-/// new maximum. `D` is the basis dimension (6 or 20), known at compile time so the dot
-/// products unroll.
-fn reweight_fixed<const D: usize>(
-    particles: &[f64],
-    log_weights: &mut [f64],
-    log_target: &mut [f64],
-    phi: &[f64],
-    outcome: Outcome,
-    sensor: SensorModel,
-) -> f64 {
-    let mut f = [0.0; D];
-    f.copy_from_slice(&phi[..D]);
-    let can_miss = sensor.detection.can_miss();
-    let mut max = f64::NEG_INFINITY;
-    match outcome {
-        Outcome::Detected { confidence } => {
-            let k = -0.5 / sensor.noise_variance;
-            for ((theta, lw), lt) in particles
-                .chunks_exact(D)
-                .zip(log_weights.iter_mut())
-                .zip(log_target.iter_mut())
-            {
-                let mut c = 0.0;
-                for j in 0..D {
-                    c += f[j] * theta[j];
-                }
-                let r = confidence - c;
-                let mut ll = k * r * r;
-                if can_miss {
-                    ll += sensor.detection.probability(c).max(1e-300).ln();
-                }
-                *lw += ll;
-                *lt += ll;
-                max = max.max(*lw);
-            }
-        }
-        Outcome::Missed => {
-            for ((theta, lw), lt) in particles
-                .chunks_exact(D)
-                .zip(log_weights.iter_mut())
-                .zip(log_target.iter_mut())
-            {
-                let mut c = 0.0;
-                for j in 0..D {
-                    c += f[j] * theta[j];
-                }
-                let ll = sensor.log_likelihood(Outcome::Missed, c);
-                *lw += ll;
-                *lt += ll;
-                max = max.max(*lw);
-            }
-        }
-    }
-    max
 }
 
 /// `steps` MH sweeps with dimension `D` known at compile time (same kernel as
@@ -1475,6 +1583,220 @@ mod tests {
                 .map(|c| u64::from(c.detections))
                 .sum::<u64>()
         );
+    }
+
+    /// The sequential update the lane kernels replace: the same log-likelihood arithmetic,
+    /// log weights normalised by a log-sum-exp shifted by the maximum, `f64::exp`, one
+    /// particle after another.
+    fn reference_update(f: &ParticleFilter, lw: &mut [f64], m: &Measurement) {
+        let phi = f.basis.features(&m.position);
+        let k = -0.5 / f.sensor.noise_variance;
+        for (theta, l) in f.particle_values().chunks_exact(f.dim).zip(lw.iter_mut()) {
+            let mut c = 0.0;
+            for (p, t) in phi.as_slice().iter().zip(theta) {
+                c += p * t;
+            }
+            *l += match m.outcome {
+                Outcome::Detected { confidence } => {
+                    let r = confidence - c;
+                    let g = k * r * r;
+                    if f.sensor.detection.can_miss() {
+                        g + f.sensor.detection.probability(c).max(1e-300).ln()
+                    } else {
+                        g
+                    }
+                }
+                Outcome::Missed => f.sensor.log_likelihood(Outcome::Missed, c),
+            };
+        }
+        let max = lw.iter().fold(f64::NEG_INFINITY, |a, &b| a.max(b));
+        let sum: f64 = lw.iter().map(|l| (l - max).exp()).sum();
+        let shift = max + sum.ln();
+        lw.iter_mut().for_each(|l| *l -= shift);
+    }
+
+    #[test]
+    fn update_matches_the_sequential_reference() {
+        // No resampling: the weights and moments of every update, against the reference,
+        // through detections, misses and an absurd detection (which takes the shifted
+        // fallback: all weights e^lw underflow).
+        for (can_miss, n) in [(false, 1003), (true, 1003), (false, 8), (true, 21)] {
+            let cfg = ParticleFilterConfig {
+                particles: n,
+                ess_threshold_fraction: 1e-12,
+                mh_steps: 1,
+                seed: 5,
+            };
+            let mut f =
+                ParticleFilter::new(&cfg, Basis::Reduced, &[(-3.0, 3.0); 6], sensor(can_miss))
+                    .unwrap();
+            let mut lw = f.log_weights().to_vec();
+            let mut ms = measurements(12, 6, can_miss);
+            ms[7].outcome = Outcome::Detected { confidence: 1e5 };
+            for m in &ms {
+                f.update(m);
+                reference_update(&f, &mut lw, m);
+                for (a, b) in f.log_weights().iter().zip(&lw) {
+                    assert!((a - b).abs() < 1e-9 * (1.0 + b.abs()), "{a} vs {b}");
+                }
+                for (a, b) in f.weights().iter().zip(&lw) {
+                    // Below e^(−745 + 64) a weight may be 0 (`SUM_FITS_FROM`).
+                    let zero_ok = *a == 0.0 && *b < -681.0;
+                    let close = (a - b.exp()).abs() <= 1e-12 * b.exp() + 1e-300;
+                    assert!(zero_ok || close, "{a} vs {}", b.exp());
+                }
+                let w: Vec<f64> = lw.iter().map(|l| l.exp()).collect();
+                let (mut mean, mut cov) = (vec![0.0; 6], vec![0.0; 36]);
+                super::super::moments_dyn(6, f.particle_values(), &w, &mut mean, &mut cov);
+                for (a, b) in f.mean_slice().iter().zip(&mean) {
+                    assert!((a - b).abs() < 1e-10, "mean {a} vs {b}");
+                }
+                for (a, b) in f.covariance_slice().iter().zip(&cov) {
+                    assert!((a - b).abs() < 1e-10, "cov {a} vs {b}");
+                }
+                let ess = 1.0 / w.iter().map(|v| v * v).sum::<f64>();
+                assert!((f.ess() - ess).abs() < 1e-9 * ess);
+                // The cached ESS is the ESS of the published weights, bit for bit.
+                assert_eq!(f.ess().to_bits(), super::super::ess(f.weights()).to_bits());
+            }
+            assert_eq!(f.counters().resamples, 0);
+        }
+    }
+
+    #[test]
+    fn seeded_filter_and_planner_are_bit_identical_run_to_run() {
+        use crate::domain::Action;
+        use crate::planner::{self, PlanContext};
+        let h = Hemisphere::new(3.0, Vector3::zeros()).unwrap();
+        let truth = SimulatedSensor {
+            truth: RewardModel::new(Basis::Reduced, S1.to_vec()).unwrap(),
+            model: sensor(false),
+        };
+        // Decisions (scores as bits), then particles, weights and mean as bits; with the
+        // filter replaced, before step `restart`, by one restored from its state (a
+        // restarted estimate stage).
+        let run = |restart: Option<usize>| {
+            let mut f = filter(3000, 9, false);
+            let mut p = planner::build("dcee", None, 2).unwrap();
+            let mut rng = Pcg64Mcg::seed_from_u64(4);
+            let mut cell = Cell::new(4, 11).unwrap();
+            let mut decisions = Vec::new();
+            for k in 0..40 {
+                let m = truth.measure(cell, h.relative_position(cell), &mut rng);
+                if restart == Some(k) {
+                    f = ParticleFilter::restore(f.state()).unwrap();
+                }
+                f.update(&m);
+                let ctx = PlanContext {
+                    hemisphere: &h,
+                    basis: Basis::Reduced,
+                    noise_variance: 0.5,
+                    current: cell,
+                };
+                let d = p.plan(&f, &ctx);
+                decisions.push(d.scores.map(f64::to_bits));
+                cell = if d.action == Action::Stay {
+                    cell.apply(Action::ALL[1 + k % 4])
+                } else {
+                    d.target
+                };
+            }
+            let bits = |v: &[f64]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
+            (
+                decisions,
+                bits(f.particle_values()),
+                bits(f.weights()),
+                bits(f.mean_slice()),
+                f.counters().resamples,
+            )
+        };
+        let a = run(None);
+        let b = run(None);
+        assert!(a.4 > 0, "the runs resample");
+        assert_eq!(a.0, b.0);
+        assert_eq!((&a.1, &a.2, &a.3), (&b.1, &b.2, &b.3));
+        // Restarted from its state before step 21 (and before step 0): the same decisions,
+        // the same final filter.
+        for restart in [21, 0] {
+            let c = run(Some(restart));
+            assert_eq!(a.0, c.0);
+            assert_eq!((&a.1, &a.2, &a.3), (&c.1, &c.2, &c.3));
+        }
+    }
+
+    /// Particles, weights, log weights, mean and covariance of a filter, as bits, after
+    /// `ms` (with resamplings), its kernels compiled for `isa`.
+    fn run_on_isa(isa: Isa, can_miss: bool, ms: &[Measurement]) -> (Vec<u64>, u64) {
+        let mut f = filter(2003, 8, can_miss).with_isa(isa);
+        for m in ms {
+            f.update(m);
+        }
+        let bits = f
+            .particle_values()
+            .iter()
+            .chain(f.weights())
+            .chain(f.log_weights())
+            .chain(f.mean_slice())
+            .chain(f.covariance_slice())
+            .map(|x| x.to_bits())
+            .collect();
+        (bits, f.counters().resamples)
+    }
+
+    #[test]
+    fn every_instruction_set_gives_the_same_filter_bit_for_bit() {
+        for can_miss in [false, true] {
+            let ms = measurements(30, 12, can_miss);
+            let (want, resamples) = run_on_isa(Isa::Baseline, can_miss, &ms);
+            assert!(resamples > 0, "the run resamples");
+            for isa in Isa::ALL {
+                assert!(
+                    run_on_isa(isa, can_miss, &ms).0 == want,
+                    "{isa}, misses {can_miss}"
+                );
+            }
+        }
+    }
+
+    #[test]
+    fn a_filter_runs_on_the_instruction_set_it_is_given_where_the_cpu_has_it() {
+        for isa in Isa::ALL {
+            assert_eq!(filter(10, 1, false).with_isa(isa).isa(), isa.supported());
+        }
+        assert_eq!(filter(10, 1, false).isa(), Isa::best());
+    }
+
+    #[test]
+    fn restore_keeps_or_checks_the_cached_moments() {
+        let mut f = filter(999, 3, true);
+        for m in &measurements(9, 4, true) {
+            f.update(m);
+        }
+        let state = f.state();
+        let g = ParticleFilter::restore(state.clone()).unwrap();
+        assert!(g.mean_slice() == f.mean_slice() && g.covariance_slice() == f.covariance_slice());
+        // A state without them (written before they were kept): recomputed, equal up to
+        // rounding.
+        let mut old = state.clone();
+        old.mean.clear();
+        old.covariance.clear();
+        let g = ParticleFilter::restore(old).unwrap();
+        for (a, b) in g.mean_slice().iter().zip(f.mean_slice()) {
+            assert!((a - b).abs() < 1e-12);
+        }
+        // Moments that do not belong to the particles are refused.
+        let mut bad = state.clone();
+        bad.mean[2] += 1e-3;
+        assert!(matches!(
+            ParticleFilter::restore(bad),
+            Err(FilterError::State(_))
+        ));
+        let mut bad = state.clone();
+        bad.covariance[7] = f64::NAN;
+        assert!(ParticleFilter::restore(bad).is_err());
+        let mut bad = state;
+        bad.covariance.pop();
+        assert!(ParticleFilter::restore(bad).is_err());
     }
 
     proptest! {
