@@ -760,6 +760,139 @@ impl<const D: usize> Kernel for NormaliseMoments<'_, D> {
     }
 }
 
+/// Particles `8g .. 8g + 8` of row-major `rows` as one block (in registers or on the stack).
+#[inline(always)]
+fn transpose<const D: usize>(group: &[[f64; D]; LANES]) -> [Lanes; D] {
+    std::array::from_fn(|j| std::array::from_fn(|l| group[l][j]))
+}
+
+/// The predictions of the five candidate viewpoints, `cⁱⱼ = φⱼᵀθⁱ`, of row-major particles:
+/// the planners' `predict_all`. Per particle the sequential arithmetic (`φⱼᵀθ` summed in term
+/// order from 0), so the same bits as a particle-by-particle loop, eight particles at a time.
+pub struct Predict5<'a, const D: usize> {
+    /// The particles, particle after particle (`n · D`).
+    pub rows: &'a [f64],
+    /// The five feature vectors.
+    pub phis: [[f64; D]; 5],
+    /// Candidate-major output, `out[j·n + i]`: `5 · n` values, written (extra values are left
+    /// alone).
+    pub out: &'a mut [f64],
+}
+
+impl<const D: usize> Kernel for Predict5<'_, D> {
+    type Output = ();
+
+    #[inline(always)]
+    fn run<const W: usize>(self) {
+        let n = (self.rows.len() / D).min(self.out.len() / 5);
+        let (rows, _) = self.rows[..n * D].as_chunks::<D>();
+        let (o0, rest) = self.out.split_at_mut(n);
+        let (o1, rest) = rest.split_at_mut(n);
+        let (o2, rest) = rest.split_at_mut(n);
+        let (o3, rest) = rest.split_at_mut(n);
+        let o4 = &mut rest[..n];
+        let mut outs: [&mut [f64]; 5] = [o0, o1, o2, o3, o4];
+        let (groups, tail) = rows.as_chunks::<LANES>();
+        for (g, group) in groups.iter().enumerate() {
+            let block = transpose(group);
+            let mut c = [[0.0; LANES]; 5];
+            for k in 0..D {
+                let k = opaque::<D>(k);
+                for j in 0..5 {
+                    for l in 0..LANES {
+                        c[j][l] += self.phis[j][k] * block[k][l];
+                    }
+                }
+            }
+            for (o, c) in outs.iter_mut().zip(&c) {
+                o[g * LANES..(g + 1) * LANES].copy_from_slice(c);
+            }
+        }
+        let done = groups.len() * LANES;
+        for (i, theta) in tail.iter().enumerate() {
+            for (o, phi) in outs.iter_mut().zip(&self.phis) {
+                let mut c = 0.0;
+                for k in 0..D {
+                    c += phi[k] * theta[k];
+                }
+                o[done + i] = c;
+            }
+        }
+    }
+}
+
+/// The predictive mean and variance of `c = φᵀθ` over row-major particles with normalised
+/// weights: `C̄ = Σwc`, then `P = Σw(c − C̄)²` (two passes, so a large mean does not cancel
+/// the spread), each sum in [`LANES`] partial sums; `c` per particle as [`Predict5`] has it.
+pub struct RowPredictive<'a, const D: usize> {
+    /// The particles, particle after particle.
+    pub rows: &'a [f64],
+    /// `n` weights (extra values on either side are ignored).
+    pub weights: &'a [f64],
+    /// The features.
+    pub phi: [f64; D],
+}
+
+impl<const D: usize> RowPredictive<'_, D> {
+    /// `φᵀθ` of one block.
+    #[inline(always)]
+    fn block(&self, block: &[Lanes; D]) -> Lanes {
+        let mut c = [0.0; LANES];
+        for k in 0..D {
+            let k = opaque::<D>(k);
+            for l in 0..LANES {
+                c[l] += self.phi[k] * block[k][l];
+            }
+        }
+        c
+    }
+
+    /// `Σ w·f(c)` over the particles, in lanes (padding lanes weigh 0).
+    #[inline(always)]
+    fn sum(&self, f: impl Fn(f64) -> f64) -> f64 {
+        let n = self.weights.len().min(self.rows.len() / D);
+        let (rows, _) = self.rows[..n * D].as_chunks::<D>();
+        let (groups, rest) = rows.as_chunks::<LANES>();
+        let (w_chunks, w_tail) = self.weights[..n].as_chunks::<LANES>();
+        let mut s = [0.0; LANES];
+        for (group, w) in groups.iter().zip(w_chunks) {
+            let c = self.block(&transpose(group));
+            for l in 0..LANES {
+                s[l] += w[l] * f(c[l]);
+            }
+        }
+        if !w_tail.is_empty() {
+            let mut block = [[0.0; LANES]; D];
+            for (l, row) in rest.iter().enumerate() {
+                for j in 0..D {
+                    block[j][l] = row[j];
+                }
+            }
+            let c = self.block(&block);
+            let w = pad(w_tail, 0.0);
+            for l in 0..LANES {
+                s[l] += w[l] * f(c[l]);
+            }
+        }
+        lane_sum(&s)
+    }
+}
+
+impl<const D: usize> Kernel for RowPredictive<'_, D> {
+    /// `(C̄, P)`.
+    type Output = (f64, f64);
+
+    #[inline(always)]
+    fn run<const W: usize>(self) -> (f64, f64) {
+        let mean = self.sum(|c| c);
+        let var = self.sum(|c| {
+            let d = c - mean;
+            d * d
+        });
+        (mean, var)
+    }
+}
+
 /// `Σw²` in lanes.
 pub struct SumSquares<'a> {
     /// The weights.
@@ -1138,6 +1271,91 @@ mod tests {
                     assert!((s - 1.0).abs() < 1e-12, "{s}");
                 }
             }
+        }
+    }
+
+    const PHIS: [[f64; 6]; 5] = [
+        [0.3, -0.2, 0.5, 0.1, 0.7, -0.4],
+        [1.0, 0.0, -1.0, 0.25, 0.5, 2.0],
+        [-0.7, 0.3, 0.3, 0.9, -0.1, 0.0],
+        [0.0, 0.0, 0.0, 0.0, 0.0, 1.0],
+        [2.5, -1.5, 0.125, 0.4, -0.6, 0.8],
+    ];
+
+    fn predict5(isa: Isa, rows: &[f64]) -> Vec<f64> {
+        let mut out = vec![f64::NAN; 5 * (rows.len() / 6)];
+        run_on(
+            isa,
+            Predict5::<6> {
+                rows,
+                phis: PHIS,
+                out: &mut out,
+            },
+        );
+        out
+    }
+
+    #[test]
+    fn the_predictions_are_the_particle_by_particle_dot_products_bit_for_bit() {
+        for n in [1, 7, 8, 9, 64, 1003] {
+            let (rows, _) = cloud(n, 6, 40 + n as u64);
+            let mut want = vec![0.0; 5 * n];
+            for (i, theta) in rows.chunks_exact(6).enumerate() {
+                for (j, phi) in PHIS.iter().enumerate() {
+                    let mut c = 0.0;
+                    for k in 0..6 {
+                        c += phi[k] * theta[k];
+                    }
+                    want[j * n + i] = c;
+                }
+            }
+            for isa in Isa::ALL {
+                assert!(same_bits(&predict5(isa, &rows), &want), "{isa} n {n}");
+            }
+        }
+    }
+
+    fn row_predictive(isa: Isa, rows: &[f64], w: &[f64]) -> (f64, f64) {
+        run_on(
+            isa,
+            RowPredictive::<6> {
+                rows,
+                weights: w,
+                phi: PHIS[0],
+            },
+        )
+    }
+
+    #[test]
+    fn the_predictive_moments_are_the_same_bits_on_every_instruction_set() {
+        for n in [1, 7, 8, 9, 64, 1003] {
+            let (rows, w) = cloud(n, 6, 70 + n as u64);
+            let first = row_predictive(Isa::Baseline, &rows, &w);
+            for isa in Isa::ALL {
+                let got = row_predictive(isa, &rows, &w);
+                assert_eq!(got.0.to_bits(), first.0.to_bits(), "{isa} n {n}: mean");
+                assert_eq!(got.1.to_bits(), first.1.to_bits(), "{isa} n {n}: variance");
+            }
+        }
+    }
+
+    proptest! {
+        #![proptest_config(ProptestConfig { cases: 32, ..ProptestConfig::default() })]
+        #[test]
+        fn the_predictive_moments_match_the_sequential_two_pass_sums(
+            n in 1usize..300,
+            seed in 0u64..1000,
+        ) {
+            let (rows, w) = cloud(n, 6, seed);
+            let c: Vec<f64> = rows
+                .chunks_exact(6)
+                .map(|t| t.iter().zip(&PHIS[0]).map(|(a, b)| a * b).sum())
+                .collect();
+            let mean: f64 = c.iter().zip(&w).map(|(c, w)| w * c).sum();
+            let var: f64 = c.iter().zip(&w).map(|(c, w)| w * (c - mean) * (c - mean)).sum();
+            let got = row_predictive(Isa::best(), &rows, &w);
+            prop_assert!((got.0 - mean).abs() <= 1e-13, "{} vs {}", got.0, mean);
+            prop_assert!((got.1 - var).abs() <= 1e-12 * (1.0 + var), "{} vs {}", got.1, var);
         }
     }
 

@@ -23,7 +23,7 @@
 #![allow(clippy::needless_range_loop)]
 
 pub mod gaussian;
-mod lanes;
+pub(crate) mod lanes;
 pub mod particle;
 
 pub use lanes::Isa;
@@ -143,6 +143,24 @@ impl<'a> ParticleView<'a> {
     /// Particle `i` (`dim` values).
     pub fn particle(&self, i: usize) -> &'a [f64] {
         &self.thetas[i * self.dim..(i + 1) * self.dim]
+    }
+
+    /// [`Belief::predictive`] for the basis dimensions 6 and 20 (`D = dim`): the lane
+    /// kernel, two passes of 8 partial sums each.
+    fn row_predictive<const D: usize>(&self, phi: &[f64]) -> Predictive {
+        let mut f = [0.0; D];
+        for (a, b) in f.iter_mut().zip(phi) {
+            *a = *b;
+        }
+        let (mean, variance) = lanes::run_on(
+            Isa::best(),
+            lanes::RowPredictive::<D> {
+                rows: self.thetas,
+                weights: self.weights,
+                phi: f,
+            },
+        );
+        Predictive { mean, variance }
     }
 
     /// Weighted mean and covariance (row-major `dim × dim`) into caller buffers; one pass,
@@ -354,6 +372,11 @@ impl Belief for ParticleView<'_> {
 
     fn predictive(&self, features: &Features) -> Predictive {
         let phi = features.as_slice();
+        match self.dim {
+            6 => return self.row_predictive::<6>(phi),
+            20 => return self.row_predictive::<20>(phi),
+            _ => {}
+        }
         let mut mean = 0.0;
         for (theta, &w) in self.thetas.chunks_exact(self.dim).zip(self.weights) {
             mean += w * dot(phi, theta);

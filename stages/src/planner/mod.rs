@@ -34,7 +34,7 @@ pub mod entropy;
 mod hist;
 
 use crate::domain::{AZIMUTH_COLUMNS, Action, Cell, ELEVATION_ROWS, Hemisphere};
-use crate::filter::{Belief, ParticleView};
+use crate::filter::{Belief, Isa, ParticleView, lanes};
 use crate::reward::{Basis, Features};
 use crate::sensor::SensorModel;
 
@@ -282,34 +282,27 @@ pub fn predict_all(view: &ParticleView<'_>, features: &[Features; 5], out: &mut 
     }
 }
 
+/// [`predict_all`] for `D = view.dim`: eight particles at a time in the lanes of one
+/// register ([`crate::filter::lanes::Predict5`]), the same bits as one particle after another.
 fn predict_fixed<const D: usize>(
     view: &ParticleView<'_>,
     features: &[Features; 5],
     out: &mut [f64],
 ) {
-    let n = view.len();
     let mut phis = [[0.0; D]; 5];
     for (p, f) in phis.iter_mut().zip(features) {
-        p.copy_from_slice(&f.as_slice()[..D]);
-    }
-    let (o0, rest) = out.split_at_mut(n);
-    let (o1, rest) = rest.split_at_mut(n);
-    let (o2, rest) = rest.split_at_mut(n);
-    let (o3, o4) = rest.split_at_mut(n);
-    for (i, theta) in view.thetas.chunks_exact(D).enumerate() {
-        let mut c = [0.0; 5];
-        for k in 0..D {
-            let t = theta[k];
-            for j in 0..5 {
-                c[j] += phis[j][k] * t;
-            }
+        for (a, b) in p.iter_mut().zip(f.as_slice()) {
+            *a = *b;
         }
-        o0[i] = c[0];
-        o1[i] = c[1];
-        o2[i] = c[2];
-        o3[i] = c[3];
-        o4[i] = c[4];
     }
+    lanes::run_on(
+        Isa::best(),
+        lanes::Predict5::<D> {
+            rows: view.thetas,
+            phis,
+            out,
+        },
+    );
 }
 
 #[cfg(test)]
