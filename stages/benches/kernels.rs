@@ -10,11 +10,14 @@
 //!
 //! Before criterion runs, the bench prints the per-step distribution (median, p90, mean) of
 //! real closed-loop steps — estimate + plan, one core — over S1 runs at N = 1 000, 10 000 and
-//! 100 000 (only under `cargo bench`; `AOD_BENCH_SKIP_STEPS=1` skips it there too).
+//! 100 000 (only under `cargo bench`; `AOD_BENCH_SKIP_STEPS=1` skips it there too), with the
+//! instruction set the filter's kernels ran on (the best the CPU has), then the N = 10 000
+//! distribution again on each instruction set the CPU has
+//! ([`aod_stages::filter::Isa`], passed to each filter).
 
 use aod_stages::domain::Action;
 use aod_stages::filter::particle::{ParticleFilter, ParticleFilterConfig};
-use aod_stages::filter::{Belief, Estimator};
+use aod_stages::filter::{Belief, Estimator, Isa};
 use aod_stages::planner::{self, PlanContext};
 use aod_stages::scenario::Scenario;
 use aod_stages::sensor::Measurement;
@@ -100,7 +103,7 @@ fn prepared(s: &Scenario, n: usize, history: usize, ess: f64) -> (ParticleFilter
 }
 
 /// Per-step timings of real closed-loop DCEE runs on S1 (estimate + plan), one core.
-fn step_distribution(s: &Scenario, n: usize, runs: u64) -> (f64, f64, f64, usize) {
+fn step_distribution(s: &Scenario, n: usize, runs: u64, isa: Isa) -> (f64, f64, f64, usize) {
     let sensor = s.simulated_sensor();
     let mut times = Vec::new();
     for run in 0..runs {
@@ -110,9 +113,10 @@ fn step_distribution(s: &Scenario, n: usize, runs: u64) -> (f64, f64, f64, usize
             seed: seeds.filter,
             ..ParticleFilterConfig::default()
         };
-        let Ok(mut f) = ParticleFilter::from_scenario(&cfg, s) else {
+        let Ok(f) = ParticleFilter::from_scenario(&cfg, s) else {
             return (0.0, 0.0, 0.0, 0);
         };
+        let mut f = f.with_isa(isa);
         let Ok(mut p) = planner::build("dcee", None, seeds.planner) else {
             return (0.0, 0.0, 0.0, 0);
         };
@@ -257,11 +261,23 @@ fn main() {
     let benching = args.iter().any(|a| a == "--bench") && !args.iter().any(|a| a == "--list");
     BENCHING.store(benching, std::sync::atomic::Ordering::Relaxed);
     if std::env::var_os("AOD_BENCH_SKIP_STEPS").is_none() && benching {
-        println!("closed-loop DCEE steps on S1 (estimate + plan, one core):");
+        println!(
+            "closed-loop DCEE steps on S1 (estimate + plan, one core, {} kernels):",
+            Isa::best()
+        );
         for (n, runs) in [(1_000, 20), (10_000, 20), (100_000, 3)] {
-            let (median, p90, mean, k) = step_distribution(&s, n, runs);
+            let (median, p90, mean, k) = step_distribution(&s, n, runs, Isa::best());
             println!(
                 "  N = {n:>6}: median {median:8.1} us, p90 {p90:8.1} us, mean {mean:8.1} us over {k} steps"
+            );
+        }
+        // Every instruction set the CPU has, side by side (the same bits on each: tested).
+        println!("the same at N = 10 000 on each instruction set the CPU has:");
+        for isa in Isa::ALL.into_iter().filter(|i| i.is_supported()) {
+            let (median, p90, mean, k) = step_distribution(&s, 10_000, 20, isa);
+            println!(
+                "  {:>8}: median {median:8.1} us, p90 {p90:8.1} us, mean {mean:8.1} us over {k} steps",
+                isa.name()
             );
         }
     }
