@@ -1766,37 +1766,50 @@ mod tests {
         assert_eq!(filter(10, 1, false).isa(), Isa::best());
     }
 
-    #[test]
-    fn restore_keeps_or_checks_the_cached_moments() {
+    /// A filter after 9 updates, with misses, and its state.
+    fn updated_state() -> (ParticleFilter, FilterState) {
         let mut f = filter(999, 3, true);
         for m in &measurements(9, 4, true) {
             f.update(m);
         }
         let state = f.state();
-        let g = ParticleFilter::restore(state.clone()).unwrap();
+        (f, state)
+    }
+
+    #[test]
+    fn a_restored_filter_keeps_the_cached_moments_bit_for_bit() {
+        let (f, state) = updated_state();
+        let g = ParticleFilter::restore(state).unwrap();
         assert!(g.mean_slice() == f.mean_slice() && g.covariance_slice() == f.covariance_slice());
-        // A state without them (written before they were kept): recomputed, equal up to
-        // rounding.
-        let mut old = state.clone();
+    }
+
+    #[test]
+    fn a_state_without_cached_moments_restores_with_them_recomputed() {
+        // As a state written before they were kept: equal up to rounding.
+        let (f, mut old) = updated_state();
         old.mean.clear();
         old.covariance.clear();
         let g = ParticleFilter::restore(old).unwrap();
         for (a, b) in g.mean_slice().iter().zip(f.mean_slice()) {
-            assert!((a - b).abs() < 1e-12);
+            assert!((a - b).abs() < 1e-12, "{a} vs {b}");
         }
-        // Moments that do not belong to the particles are refused.
-        let mut bad = state.clone();
-        bad.mean[2] += 1e-3;
-        assert!(matches!(
-            ParticleFilter::restore(bad),
-            Err(FilterError::State(_))
-        ));
-        let mut bad = state.clone();
-        bad.covariance[7] = f64::NAN;
-        assert!(ParticleFilter::restore(bad).is_err());
-        let mut bad = state;
-        bad.covariance.pop();
-        assert!(ParticleFilter::restore(bad).is_err());
+    }
+
+    #[test]
+    fn cached_moments_that_do_not_belong_to_the_particles_are_refused() {
+        let (_, state) = updated_state();
+        let mut shifted = state.clone();
+        shifted.mean[2] += 1e-3;
+        let mut nan = state.clone();
+        nan.covariance[7] = f64::NAN;
+        let mut short = state;
+        short.covariance.pop();
+        for bad in [shifted, nan, short] {
+            assert!(matches!(
+                ParticleFilter::restore(bad),
+                Err(FilterError::State(_))
+            ));
+        }
     }
 
     proptest! {
