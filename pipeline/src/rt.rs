@@ -13,7 +13,8 @@
 //! use aod_pipeline::config::RtConfig;
 //! use aod_pipeline::rt::{Probe, decide};
 //! let rt = RtConfig { priority: 50, mlockall: true, ..RtConfig::default() };
-//! let (in_force, warnings) = decide(&rt, &Probe { sys_nice: false, ..Probe::everything() });
+//! let no_rt = Probe { sys_nice: false, rtprio_limit: 0, ..Probe::everything() };
+//! let (in_force, warnings) = decide(&rt, &no_rt);
 //! assert!(!in_force.sched_fifo && in_force.mlockall);
 //! assert!(warnings[0].contains("CAP_SYS_NICE"));
 //! ```
