@@ -5,5 +5,8 @@ cd "$(dirname "$0")/.."
 # Property tests draw from a fixed seed so a CI run is repeatable (vary it locally to explore).
 export PROPTEST_RNG_SEED="${PROPTEST_RNG_SEED:-20261213}"
 export ORT_DYLIB_PATH="$(bash scripts/setup.sh | tail -n 1)"
-cargo nextest run --workspace --no-fail-fast
-cargo test --workspace --doc
+# The dora CLI of the peer benchmark's smoke test (tests/bench_peers.rs, feature `peers`).
+bash scripts/setup-peers.sh >/dev/null \
+  || echo "test: the dora CLI could not be installed; tests/bench_peers.rs skips its dora case" >&2
+cargo nextest run --workspace --features peers,aod-bench-peers/transports --no-fail-fast
+cargo test --workspace --features peers,aod-bench-peers/transports --doc

@@ -31,7 +31,8 @@ pub struct Args {
     /// Frame sizes, comma-separated `WxH` (RGB8 + Z16).
     #[arg(long, default_value = "640x480,1280x720", value_delimiter = ',')]
     pub sizes: Vec<String>,
-    /// Transports, comma-separated: `zero-copy`, `uds-copy`, `iceoryx2-memcpy`.
+    /// Transports, comma-separated: `zero-copy`, `uds-copy`, `iceoryx2-memcpy`; with the
+    /// `peers` feature also `dora` and `zenoh-shm` (the frame hop on those systems).
     #[arg(long, default_value = "zero-copy,uds-copy", value_delimiter = ',')]
     pub transports: Vec<String>,
     /// Idle interval after each case, seconds (idle CPU of the stages).
@@ -65,6 +66,104 @@ pub struct Args {
     pub quiet: bool,
 }
 
+/// The peer transports (`dora`, `zenoh-shm`) among `--transports`, when built with them.
+#[cfg(feature = "peers")]
+mod peers {
+    use aod_bench_peers::{Peer, PeerCase};
+    use aod_pipeline::bench::{BenchOptions, BenchReport, ExternalCase, ratios};
+    use std::time::Duration;
+
+    /// A peer named by a `--transports` entry.
+    pub fn parse(s: &str) -> Option<Peer> {
+        Peer::parse(s)
+    }
+
+    /// Runs every peer case (rate × size × peer, AOD's order) under the bench's pinning,
+    /// priorities and PM QoS hold, and adds them to `report`; the node processes are the
+    /// `aod-bench-peers` binary (`node_bin`).
+    pub fn run(
+        o: &BenchOptions,
+        list: &[Peer],
+        node_bin: &std::path::Path,
+        report: &mut BenchReport,
+        progress: &mut dyn FnMut(&str),
+    ) {
+        let _hold = o.cpu_dma_latency_us.and_then(|us| {
+            aod_pipeline::rt::hold_cpu_dma_latency(us)
+                .map_err(|e| tracing::warn!("{e}"))
+                .ok()
+        });
+        let dir = o
+            .base
+            .file
+            .ipc
+            .root
+            .join(format!("bench-peers-{}", std::process::id()));
+        let mut cases = Vec::new();
+        for &rate in &o.rates {
+            for &(width, height) in &o.sizes {
+                for &peer in list {
+                    cases.push((peer, width, height, rate));
+                }
+            }
+        }
+        let n = cases.len();
+        for (i, (peer, width, height, rate)) in cases.into_iter().enumerate() {
+            let what = format!("{} {width}x{height} at {}", peer.label(), rate.label());
+            progress(&format!("peer case {}/{n}: {what} ...", i + 1));
+            let c = PeerCase {
+                peer,
+                width,
+                height,
+                rate_hz: rate.hz(),
+                frames: o.frames,
+                warmup: o.warmup,
+                rt_priority: o.rt_priority,
+                cpus: o.cpus.clone(),
+                watchdog: o.watchdog.max(Duration::from_secs(1)),
+                exe: node_bin.to_path_buf(),
+                dir: dir.join(format!("case{i}")),
+            };
+            let m = aod_bench_peers::run_case(&c);
+            let row = report.add_external_case(&ExternalCase {
+                transport: peer.label(),
+                width,
+                height,
+                rate,
+                hops: &m.hops,
+                received: m.received,
+                measured: m.measured,
+                achieved_fps: m.fps,
+                error: m.error.as_deref(),
+            });
+            progress(&match &row.error {
+                None => format!(
+                    "peer case {}/{n}: {what}: {} frames at {:.1}/s",
+                    i + 1,
+                    row.measured,
+                    row.achieved_fps
+                ),
+                Some(e) => format!("peer case {}/{n}: {what}: INCOMPLETE: {e}", i + 1),
+            });
+            // As for AOD's cases: no figures are taken past an incomplete case.
+            if !row.complete {
+                break;
+            }
+        }
+        let _ = std::fs::remove_dir_all(&dir);
+        report.ratios = ratios(&report.hops);
+    }
+}
+
+/// Without the `peers` feature no peer transport is known.
+#[cfg(not(feature = "peers"))]
+mod peers {
+    /// No peer: this build has none.
+    pub fn parse(_: &str) -> Option<std::convert::Infallible> {
+        None
+    }
+}
+
 fn parse_size(s: &str) -> anyhow::Result<(u32, u32)> {
     let (w, h) = s
         .split_once('x')
@@ -88,6 +187,9 @@ fn parse_transport(s: &str) -> anyhow::Result<TransportKind> {
         "zero-copy" | "iceoryx2" => TransportKind::Iceoryx2,
         "uds-copy" | "uds" => TransportKind::Uds,
         "iceoryx2-memcpy" | "memcpy" => TransportKind::Iceoryx2Memcpy,
+        other @ ("dora" | "zenoh-shm") => {
+            bail!("transport {other:?}: this aod was built without the `peers` cargo feature")
+        }
         other => bail!("transport {other:?}: expected zero-copy, uds-copy or iceoryx2-memcpy"),
     })
 }
@@ -121,14 +223,33 @@ pub fn run(args: Args) -> anyhow::Result<u8> {
         .iter()
         .map(|s| parse_size(s))
         .collect::<anyhow::Result<Vec<_>>>()?;
+    let peer_list: Vec<_> = args
+        .transports
+        .iter()
+        .filter_map(|t| peers::parse(t.trim()))
+        .collect();
     let transports = args
         .transports
         .iter()
+        .filter(|t| peers::parse(t.trim()).is_none())
         .map(|t| parse_transport(t))
         .collect::<anyhow::Result<Vec<_>>>()?;
+    let exe = std::env::current_exe().context("locating the aod executable")?;
+    // Before any case runs: a missing node binary or dora CLI is a refusal, not a case.
+    #[cfg(feature = "peers")]
+    let node_bin = match peer_list.is_empty() {
+        true => None,
+        false => {
+            let bin = aod_bench_peers::node_binary(&exe)?;
+            if peer_list.contains(&aod_bench_peers::Peer::Dora) {
+                aod_bench_peers::dora_cli(&bin)?;
+            }
+            Some(bin)
+        }
+    };
     let options = BenchOptions {
         base,
-        exe: std::env::current_exe().context("locating the aod executable")?,
+        exe,
         frames: args.frames,
         warmup: args.warmup,
         rates,
@@ -141,11 +262,19 @@ pub fn run(args: Args) -> anyhow::Result<u8> {
         cpu_dma_latency_us: args.cpu_dma_latency,
     };
     let quiet = args.quiet;
-    let report = bench::run(&options, &mut |line| {
+    let mut progress = |line: &str| {
         if !quiet {
             eprintln!("{line}");
         }
-    });
+    };
+    #[allow(unused_mut)]
+    let mut report = bench::run(&options, &mut progress);
+    #[cfg(feature = "peers")]
+    if let Some(bin) = node_bin.filter(|_| report.complete) {
+        peers::run(&options, &peer_list, &bin, &mut report, &mut progress);
+    }
+    #[cfg(not(feature = "peers"))]
+    let _ = peer_list;
     let md = report.markdown();
     print!("{md}");
     if let Some(path) = &args.json {

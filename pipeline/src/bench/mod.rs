@@ -35,7 +35,8 @@ mod run;
 
 pub use measure::cpu_time_ns;
 pub use report::{
-    BenchReport, CDF_HOPS, CaseRow, Cdf, HopRow, Machine, Ratio, StageCpu, loadavg, ratios,
+    BenchReport, CDF_HOPS, CaseRow, Cdf, ExternalCase, HopRow, Machine, Ratio, StageCpu, loadavg,
+    ratios,
 };
 
 use crate::config::{PipelineConfig, TransportKind};
@@ -74,7 +75,8 @@ impl Rate {
         }
     }
 
-    fn label(self) -> String {
+    /// `max` or `30/s`, as the report writes it.
+    pub fn label(self) -> String {
         match self {
             Rate::FlatOut => "max".into(),
             Rate::Hz(h) => format!("{h}/s"),

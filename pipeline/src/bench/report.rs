@@ -201,6 +201,31 @@ pub struct BenchReport {
     pub cdfs: Vec<Cdf>,
 }
 
+/// A case measured outside the pipeline's own loop: a peer transport's frame hop
+/// (`aod bench --transports dora,zenoh-shm`, the `aod-bench-peers` crate), added to the
+/// report beside AOD's cases by [`BenchReport::add_external_case`].
+#[derive(Clone, Copy)]
+pub struct ExternalCase<'a> {
+    /// The transport's name in the report (`dora`, `zenoh-shm`).
+    pub transport: &'a str,
+    /// Frame width.
+    pub width: u32,
+    /// Frame height.
+    pub height: u32,
+    /// The rate asked.
+    pub rate: super::Rate,
+    /// The hops it measured, named as AOD's.
+    pub hops: &'a crate::monitor::Histograms<Hop>,
+    /// Frames received, warm-up included.
+    pub received: u64,
+    /// Frames measured.
+    pub measured: u64,
+    /// Frames a second achieved over the measured frames.
+    pub achieved_fps: f64,
+    /// Why it did not run as asked.
+    pub error: Option<&'a str>,
+}
+
 /// The 1-minute load average (0 when unknown).
 pub fn loadavg() -> f64 {
     std::fs::read_to_string("/proc/loadavg")
@@ -315,6 +340,54 @@ impl BenchReport {
             frames_dropped: dropped,
             complete,
             error: m.error.clone(),
+        });
+        &self.cases[self.cases.len() - 1]
+    }
+}
+
+impl BenchReport {
+    /// Adds a case measured outside the pipeline's loop: its case row, its hop rows and
+    /// CDFs (no processing or CPU rows: its processes are not AOD's stages). Call
+    /// [`ratios`] again afterwards.
+    pub fn add_external_case(&mut self, e: &ExternalCase<'_>) -> &CaseRow {
+        let case = Case {
+            transport: crate::config::TransportKind::Iceoryx2,
+            width: e.width,
+            height: e.height,
+            rate: e.rate,
+        };
+        for hop in Hop::ALL {
+            if let Some(h) = e.hops.get(hop) {
+                let mut r = row(&case, hop.name(), h);
+                r.transport = e.transport.into();
+                self.hops.push(r);
+                if CDF_HOPS.contains(&hop) {
+                    let mut c = cdf(&case, hop, h);
+                    c.label = format!(
+                        "{} {}x{} {}",
+                        e.transport,
+                        e.width,
+                        e.height,
+                        e.rate.label()
+                    );
+                    self.cdfs.push(c);
+                }
+            }
+        }
+        let complete = e.error.is_none();
+        self.complete &= complete;
+        self.cases.push(CaseRow {
+            transport: e.transport.into(),
+            width: e.width,
+            height: e.height,
+            rate_hz: e.rate.hz(),
+            frames: self.frames,
+            measured: e.measured,
+            achieved_fps: e.achieved_fps,
+            frames_captured: e.received,
+            frames_dropped: 0,
+            complete,
+            error: e.error.map(str::to_string),
         });
         &self.cases[self.cases.len() - 1]
     }
@@ -670,6 +743,38 @@ mod tests {
         m.commands = 2;
         let r = report_of(&m);
         assert_eq!((r.cases[0].frames_captured, r.frames_dropped), (3, 1));
+    }
+
+    #[test]
+    fn an_external_case_adds_its_hop_under_its_own_transport() {
+        let mut r = report_of(&Measured::new());
+        let hops = one(3_000);
+        r.add_external_case(&ExternalCase {
+            transport: "zenoh-shm",
+            width: 4,
+            height: 2,
+            rate: Rate::FlatOut,
+            hops: &hops,
+            received: 1,
+            measured: 1,
+            achieved_fps: 0.0,
+            error: None,
+        });
+        let row = r.hops.iter().find(|h| h.transport == "zenoh-shm").unwrap();
+        assert_eq!(
+            (row.hop.as_str(), r.cases[1].complete),
+            ("capture_to_detect", true)
+        );
+    }
+
+    #[test]
+    fn an_external_case_gets_its_ratio_to_zero_copy() {
+        let peer = HopRow {
+            transport: "dora".into(),
+            ..hop_row(TransportKind::Iceoryx2, 30_000)
+        };
+        let r = ratios(&[hop_row(TransportKind::Iceoryx2, 1_000), peer]);
+        assert_eq!(r[0].versus, "dora / zero-copy");
     }
 
     #[test]
