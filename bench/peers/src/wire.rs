@@ -363,7 +363,8 @@ mod tests {
 
     #[test]
     fn a_spec_without_a_field_names_it() {
-        let e = NodeSpec::parse("role=zenoh-sub").unwrap_err().to_string();
+        let without_w = spec().encode().replace(";w=64", "");
+        let e = NodeSpec::parse(&without_w).unwrap_err().to_string();
         assert!(e.contains("no `w`"), "{e}");
     }
 
