@@ -8,5 +8,8 @@ export ORT_DYLIB_PATH="$(bash scripts/setup.sh | tail -n 1)"
 # The dora CLI of the peer benchmark's smoke test (tests/bench_peers.rs, feature `peers`).
 bash scripts/setup-peers.sh >/dev/null \
   || echo "test: the dora CLI could not be installed; tests/bench_peers.rs skips its dora case" >&2
+# The peers' node binary, which tests/bench_peers.rs starts beside `aod` (a test run builds the
+# binaries of packages with integration tests only); --all-targets: the test run's features.
+cargo build --workspace --all-targets --features peers,aod-bench-peers/transports
 cargo nextest run --workspace --features peers,aod-bench-peers/transports --no-fail-fast
 cargo test --workspace --features peers,aod-bench-peers/transports --doc
