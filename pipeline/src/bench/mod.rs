@@ -39,8 +39,8 @@ pub use load::{
 };
 pub use measure::cpu_time_ns;
 pub use report::{
-    BenchReport, CDF_HOPS, CaseRow, Cdf, HopRow, LoadRatio, Machine, Ratio, StageCpu, load_ratios,
-    loadavg, ratios,
+    BenchReport, CDF_HOPS, CaseRow, Cdf, ExternalCase, HopRow, LoadRatio, Machine, Ratio, StageCpu,
+    load_ratios, loadavg, ratios,
 };
 
 use crate::config::{PipelineConfig, RtConfig, TransportKind};
@@ -80,7 +80,8 @@ impl Rate {
         }
     }
 
-    fn label(self) -> String {
+    /// `max` or `30/s`, as the report writes it.
+    pub fn label(self) -> String {
         match self {
             Rate::FlatOut => "max".into(),
             Rate::Hz(h) => format!("{h}/s"),
