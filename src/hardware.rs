@@ -193,15 +193,6 @@ impl Hardware for ConfiguredHardware {
                 .map(|cam| Box::new(cam) as Box<dyn FrameSource>)
                 .map_err(|e| format!("{}: {e}", path.display()))
             }
-            CaptureBackend::Replay => {
-                let dir = c
-                    .replay
-                    .as_ref()
-                    .ok_or("the replay backend needs capture.replay")?;
-                aod_drivers::recording::ReplaySource::open(dir)
-                    .map(|r| Box::new(r) as Box<dyn FrameSource>)
-                    .map_err(|e| format!("{}: {e}", dir.display()))
-            }
             CaptureBackend::Bag => {
                 let path = c.bag.as_ref().ok_or("the bag backend needs capture.bag")?;
                 aod_drivers::bag::BagSource::open(path, c.width, c.height)

@@ -164,7 +164,8 @@ pub struct HeartbeatRecord {
     pub max_busy_ns: u64,
 }
 
-/// One step's hop latencies, nanoseconds, from the command's stamps.
+/// One step's hop latencies, nanoseconds, from the command's stamps (the four hops it
+/// carries and `end_to_end`).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct LatencyRecord {
     /// The step.
@@ -260,17 +261,6 @@ fn belief_record(b: &BeliefHeader) -> BeliefRecord {
     }
 }
 
-/// The hop into `to` and its name.
-fn hop_name(to: StageId) -> &'static str {
-    match to {
-        StageId::Capture => "arm_to_capture",
-        StageId::Detect => "capture_to_detect",
-        StageId::Estimate => "detect_to_estimate",
-        StageId::Plan => "estimate_to_plan",
-        StageId::Arm => "plan_to_arm",
-    }
-}
-
 fn latency_record(h: &Header) -> LatencyRecord {
     let hops_ns = [
         StageId::Capture,
@@ -279,7 +269,18 @@ fn latency_record(h: &Header) -> LatencyRecord {
         StageId::Plan,
     ]
     .into_iter()
-    .filter_map(|s| h.hop_ns(s).map(|ns| (hop_name(s).to_string(), ns)))
+    .filter_map(|s| {
+        h.hop_ns(s).map(|ns| {
+            (
+                aod_pipeline::monitor::Hop::ending_at(s).name().to_string(),
+                ns,
+            )
+        })
+    })
+    .chain(
+        aod_pipeline::monitor::end_to_end_ns(h)
+            .map(|ns| (aod_pipeline::monitor::Hop::EndToEnd.name().to_string(), ns)),
+    )
     .collect();
     LatencyRecord {
         step: h.step,
@@ -305,6 +306,15 @@ fn schema(title: &str, fields: &[(&str, &str)]) -> String {
         r#"{{"title":"{title}","type":"object","properties":{{{}}}}}"#,
         props.join(",")
     )
+}
+
+/// The JSON schema name and schema of a service's records (`detection`, `belief`, ...), as
+/// the recorder declares them; `None` for a service without JSON records.
+pub fn json_schema_of(service: &str) -> Option<(String, String)> {
+    json_channels()
+        .into_iter()
+        .find(|(topic, _, _)| topic.strip_prefix("/aod/") == Some(service))
+        .map(|(_, name, schema)| (name.to_string(), schema))
 }
 
 /// The JSON channels: topic, schema name, schema.
@@ -417,23 +427,51 @@ fn json_channels() -> Vec<(&'static str, &'static str, String)> {
     ]
 }
 
-/// One thing for the writer thread.
-enum Item {
+/// One message for an observer's output thread, copied out of shared memory.
+#[derive(Debug)]
+pub enum Item {
+    /// A JSON record: its topic (`/aod/<service>`, the table above), its log time, its bytes.
     Json(&'static str, u64, Vec<u8>),
+    /// A frame.
     Frame(Box<Frame>),
+    /// The `base → tcp` pose of an arm state at a time.
     Transform(u64, [f64; 6]),
+    /// A detection's box (`None`: a miss) at its frame's capture time.
     Annotation(u64, Option<[f32; 4]>),
 }
 
 /// A frame copied out of its sample.
-struct Frame {
-    ns: u64,
-    header: FrameHeader,
-    payload: Vec<u8>,
+#[derive(Debug)]
+pub struct Frame {
+    /// The capture time, nanoseconds.
+    pub ns: u64,
+    /// The frame's header as published.
+    pub header: FrameHeader,
+    /// RGB rows then depth, the shared-memory layout.
+    pub payload: Vec<u8>,
 }
 
-/// The writer side: the MCAP file and its channels.
-struct Writer {
+/// Where an observer process sends what it received: the MCAP file of the recorder, the
+/// Zenoh session of the bridge. Runs on the observer's output thread, never on the thread
+/// that reads shared memory.
+pub trait Output: Send + 'static {
+    /// Why an item could not be put out.
+    type Error: std::error::Error + Send + Sync + 'static;
+    /// Puts out one item.
+    fn put(&mut self, item: Item) -> Result<(), Self::Error>;
+}
+
+impl Output for Writer {
+    type Error = McapError;
+    fn put(&mut self, item: Item) -> Result<(), McapError> {
+        self.write(item)
+    }
+}
+
+/// The writer side: the MCAP file and its channels (every topic of the table above). The
+/// recorder's writer thread owns one; `aod collect` writes its frames and detections through
+/// one too, so both make the same file.
+pub struct Writer {
     sink: McapSink,
     json: BTreeMap<&'static str, ChannelId>,
     rgb: ChannelId,
@@ -444,8 +482,18 @@ struct Writer {
     stats: RecordStats,
 }
 
+impl std::fmt::Debug for Writer {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("Writer")
+            .field("sink", &self.sink)
+            .field("stats", &self.stats)
+            .finish_non_exhaustive()
+    }
+}
+
 impl Writer {
-    fn new(path: &Path, metadata: &[(&str, &str)]) -> Result<Self, McapError> {
+    /// Creates `path` with every channel declared and `metadata` in its `aod` record.
+    pub fn new(path: &Path, metadata: &[(&str, &str)]) -> Result<Self, McapError> {
         let mut sink = McapSink::create(path, metadata)?;
         let mut json = BTreeMap::new();
         for (topic, name, schema) in json_channels() {
@@ -485,56 +533,112 @@ impl Writer {
                 self.sink.write_foxglove(self.annotation, ns, &a)?;
                 self.count("/camera/detection");
             }
-            Item::Frame(f) => {
-                let h = &f.header;
-                let rgb_len = (h.depth_offset as usize).min(f.payload.len());
-                let (rgb, depth) = f.payload.split_at(rgb_len);
-                let img = rec::rgb_image(f.ns, "camera", h.width, h.height, h.stride, rgb);
-                self.sink.write_foxglove(self.rgb, f.ns, &img)?;
-                let d = rec::depth_image(f.ns, "camera", h.width, h.height, depth);
-                self.sink.write_foxglove(self.depth, f.ns, &d)?;
-                let k = rec::calibration(f.ns, "camera", h.width, h.height, h.intrinsics);
-                self.sink.write_foxglove(self.calibration, f.ns, &k)?;
-                let tf = rec::transform(f.ns, "base", "tcp", h.pose);
-                self.sink.write_foxglove(self.tf, f.ns, &tf)?;
-                for t in ["/camera/rgb", "/camera/depth", "/camera/calibration", "/tf"] {
-                    self.count(t);
-                }
-                self.stats.frames_recorded += 1;
-            }
+            Item::Frame(f) => self.frame(f.ns, &f.header, &f.payload)?,
         }
         Ok(())
     }
+
+    /// Writes one frame (the shared-memory layout: RGB rows, then depth from
+    /// `header.depth_offset`) as colour, depth, calibration and `base → tcp` at `ns`.
+    pub fn frame(&mut self, ns: u64, h: &FrameHeader, payload: &[u8]) -> Result<(), McapError> {
+        let rgb_len = (h.depth_offset as usize).min(payload.len());
+        let (rgb, depth) = payload.split_at(rgb_len);
+        let img = rec::rgb_image(ns, "camera", h.width, h.height, h.stride, rgb);
+        self.sink.write_foxglove(self.rgb, ns, &img)?;
+        let d = rec::depth_image(ns, "camera", h.width, h.height, depth);
+        self.sink.write_foxglove(self.depth, ns, &d)?;
+        let k = rec::calibration(ns, "camera", h.width, h.height, h.intrinsics);
+        self.sink.write_foxglove(self.calibration, ns, &k)?;
+        let tf = rec::transform(ns, "base", "tcp", h.pose);
+        self.sink.write_foxglove(self.tf, ns, &tf)?;
+        for t in ["/camera/rgb", "/camera/depth", "/camera/calibration", "/tf"] {
+            self.count(t);
+        }
+        self.stats.frames_recorded += 1;
+        Ok(())
+    }
+
+    /// Writes one detection: all its fields on `/aod/detection`, its box on
+    /// `/camera/detection` (at the frame's capture time, so Foxglove draws it on that frame).
+    pub fn detection(&mut self, ns: u64, d: &DetectionMsg) -> Result<(), McapError> {
+        let json = serde_json::to_vec(&DetectionRecord::of(d)).map_err(|e| McapError::Encode {
+            path: self.sink.path().to_path_buf(),
+            topic: "/aod/detection".into(),
+            message: e.to_string(),
+        })?;
+        self.write(Item::Json("/aod/detection", ns, json))?;
+        let bbox = (d.detected == 1).then_some(d.bbox);
+        self.write(Item::Annotation(d.header.capture_ns, bbox))?;
+        Ok(())
+    }
+
+    /// Writes the summary and index and closes the file; what was written.
+    pub fn finish(self) -> Result<RecordStats, McapError> {
+        let stats = self.stats.clone();
+        self.sink.finish()?;
+        Ok(stats)
+    }
 }
 
-/// Why recording failed.
+/// Why an observer (the recorder, the bridge) failed.
 #[derive(Debug, thiserror::Error)]
-pub enum RecordError {
+pub enum ObserveError<E: std::error::Error + 'static> {
     /// The shared-memory side failed.
-    #[error("recorder: {0}")]
+    #[error("{0}")]
     Port(#[from] PortError),
-    /// The file could not be written.
-    #[error("recorder: {0}")]
-    File(#[from] McapError),
+    /// The output (file, network session) failed.
+    #[error("{0}")]
+    Output(#[source] E),
     /// A record could not be encoded as JSON.
-    #[error("recorder: encoding a record: {0}")]
+    #[error("encoding a record: {0}")]
     Json(#[from] serde_json::Error),
-    /// The writer thread could not start or stopped unexpectedly.
-    #[error("recorder: writer thread: {0}")]
+    /// The output thread could not start or stopped unexpectedly.
+    #[error("output thread: {0}")]
     Thread(String),
 }
 
-/// Records every message on `t` into `path` until a stop request (SIGTERM/SIGINT for
-/// iceoryx2) or until `until` says so; `metadata` goes into the file's `aod` record.
-pub fn record<T: Transport>(
+/// Why recording failed.
+pub type RecordError = ObserveError<McapError>;
+
+/// How an observer queues what it receives for its output thread.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct ObserveOptions {
+    /// Take the frame of every `every`-th step (0: no frames).
+    pub every: u64,
+    /// Frames waiting for the output at most; a frame that finds the queue full is dropped.
+    pub frame_queue: usize,
+    /// Small messages waiting at most (`None`: unbounded, never dropped, as the recorder
+    /// wants; the bridge bounds them, so an absent network costs memory never).
+    pub small_queue: Option<usize>,
+}
+
+/// What an observer did besides its output's own figures.
+#[derive(Debug)]
+pub struct Observed<O> {
+    /// The output, handed back for its figures and to be closed.
+    pub output: O,
+    /// Frames dropped because the output fell behind.
+    pub frames_dropped: u64,
+    /// Frames left out by `every`.
+    pub frames_skipped: u64,
+    /// Small messages dropped because the output fell behind (0 when unbounded).
+    pub small_dropped: u64,
+    /// Messages received per topic (`/aod/<service>`), whatever became of them.
+    pub received: BTreeMap<String, u64>,
+}
+
+/// Subscribes to every service of the loop on `t`, then calls `ready`, and hands each
+/// message to `output` (on a thread of its own, through bounded or unbounded queues) until a
+/// stop request (SIGTERM/SIGINT for iceoryx2) or until `until` says so. The thread reading
+/// shared memory never waits for the output: what does not fit the queues is dropped and
+/// counted. `until` sees the messages received so far per topic.
+pub fn observe<T: Transport, O: Output>(
     t: &mut T,
-    path: &Path,
-    metadata: &[(&str, &str)],
-    options: RecordOptions,
+    mut output: O,
+    options: ObserveOptions,
     ready: &mut dyn FnMut(),
-    until: &mut dyn FnMut(&RecordStats) -> bool,
-) -> Result<RecordStats, RecordError> {
-    let mut writer = Writer::new(path, metadata)?;
+    until: &mut dyn FnMut(&BTreeMap<String, u64>) -> bool,
+) -> Result<Observed<O>, ObserveError<O::Error>> {
     let mut waiter = t.waiter()?;
     let mut arm = t.receiver::<ArmStateMsg>(Service::ArmState, &mut waiter)?;
     let mut frame = t.slice_receiver::<FrameHeader, u8>(Service::Frame, &mut waiter)?;
@@ -542,38 +646,50 @@ pub fn record<T: Transport>(
     let mut belief = t.slice_receiver::<BeliefHeader, f64>(Service::Belief, &mut waiter)?;
     let mut cmd = t.receiver::<CommandMsg>(Service::Command, &mut waiter)?;
     let mut beat = t.quiet_receiver::<HeartbeatMsg>(Service::Heartbeat, &mut waiter)?;
-    // Subscribed: what is published from now on reaches the recorder.
+    // Subscribed: what is published from now on reaches the observer.
     ready();
-    // Small messages: never dropped (unbounded, a few hundred bytes a step). Frames: bounded.
-    let (small_tx, small_rx) = crossbeam_channel::unbounded::<Item>();
+    let (small_tx, small_rx) = match options.small_queue {
+        Some(n) => crossbeam_channel::bounded::<Item>(n.max(1)),
+        None => crossbeam_channel::unbounded::<Item>(),
+    };
     let (frame_tx, frame_rx) = crossbeam_channel::bounded::<Item>(options.frame_queue.max(1));
     let handle = std::thread::Builder::new()
-        .name("mcap-writer".into())
-        .spawn(move || -> Result<Writer, McapError> {
+        .name("observer-output".into())
+        .spawn(move || -> Result<O, O::Error> {
             let mut small_open = true;
             let mut frames_open = true;
             while small_open || frames_open {
                 crossbeam_channel::select! {
                     recv(small_rx) -> m => match m {
-                        Ok(item) => writer.write(item)?,
+                        Ok(item) => output.put(item)?,
                         Err(_) => small_open = false,
                     },
                     recv(frame_rx) -> m => match m {
-                        Ok(item) => writer.write(item)?,
+                        Ok(item) => output.put(item)?,
                         Err(_) => frames_open = false,
                     },
                 }
             }
-            Ok(writer)
+            Ok(output)
         })
-        .map_err(|e| RecordError::Thread(e.to_string()))?;
+        .map_err(|e| ObserveError::Thread(e.to_string()))?;
     let mut dropped = 0u64;
     let mut skipped = 0u64;
-    let json = |topic: &'static str, ns: u64, v: &dyn erased::Json| -> Result<Item, RecordError> {
-        Ok(Item::Json(topic, ns, v.to_json()?))
+    let mut small_dropped = 0u64;
+    let mut received: BTreeMap<String, u64> = BTreeMap::new();
+    // Full (bounded) or closed: dropped and counted, never waited for.
+    let offer = |tx: &crossbeam_channel::Sender<Item>, item: Item, dropped: &mut u64| {
+        if tx.try_send(item).is_err() {
+            *dropped += 1;
+        }
     };
-    let mut live = RecordStats::default();
-    let result = (|| -> Result<(), RecordError> {
+    let json = |topic: &'static str, ns: u64, v: &dyn erased::Json| {
+        Ok::<_, ObserveError<O::Error>>(Item::Json(topic, ns, v.to_json()?))
+    };
+    let count = |received: &mut BTreeMap<String, u64>, topic: &str| {
+        *received.entry(topic.to_string()).or_insert(0) += 1;
+    };
+    let result = (|| -> Result<(), ObserveError<O::Error>> {
         loop {
             let wake = waiter.wait(Duration::from_millis(100))?;
             while let Some(a) = arm.try_recv()? {
@@ -586,14 +702,25 @@ pub fn record<T: Transport>(
                     safety: a.safety,
                     last_command_seq: a.last_command_seq,
                 };
-                let _ = small_tx.send(json("/aod/arm_state", ns, &r)?);
-                let _ = small_tx.send(Item::Transform(ns, a.pose));
+                offer(
+                    &small_tx,
+                    json("/aod/arm_state", ns, &r)?,
+                    &mut small_dropped,
+                );
+                offer(&small_tx, Item::Transform(ns, a.pose), &mut small_dropped);
+                count(&mut received, "/aod/arm_state");
             }
             while let Some(s) = frame.try_recv()? {
                 let h = *s.header();
                 let step = h.header.step;
+                count(&mut received, "/aod/frame");
                 if options.every == 0 || step % options.every != 0 {
                     skipped += 1;
+                    continue;
+                }
+                // A full queue is known before the copy: a dropped frame costs no copy.
+                if frame_tx.is_full() {
+                    dropped += 1;
                     continue;
                 }
                 let item = Item::Frame(Box::new(Frame {
@@ -608,22 +735,45 @@ pub fn record<T: Transport>(
             }
             while let Some(d) = det.try_recv()? {
                 let ns = d.header.stamp(StageId::Detect).sent_ns;
-                let _ = small_tx.send(json("/aod/detection", ns, &DetectionRecord::of(&d))?);
+                offer(
+                    &small_tx,
+                    json("/aod/detection", ns, &DetectionRecord::of(&d))?,
+                    &mut small_dropped,
+                );
                 let bbox = (d.detected == 1).then_some(d.bbox);
-                let _ = small_tx.send(Item::Annotation(d.header.capture_ns, bbox));
-                *live.messages.entry("/aod/detection".into()).or_insert(0) += 1;
+                offer(
+                    &small_tx,
+                    Item::Annotation(d.header.capture_ns, bbox),
+                    &mut small_dropped,
+                );
+                count(&mut received, "/aod/detection");
             }
             while let Some(s) = belief.try_recv()? {
                 let b = *s.header();
                 drop(s);
                 let ns = b.header.stamp(StageId::Estimate).sent_ns;
-                let _ = small_tx.send(json("/aod/belief", ns, &belief_record(&b))?);
+                offer(
+                    &small_tx,
+                    json("/aod/belief", ns, &belief_record(&b))?,
+                    &mut small_dropped,
+                );
+                count(&mut received, "/aod/belief");
             }
             while let Some(c) = cmd.try_recv()? {
                 let ns = c.header.stamp(StageId::Plan).sent_ns;
-                let _ = small_tx.send(json("/aod/command", ns, &CommandRecord::of(&c))?);
-                let _ = small_tx.send(json("/aod/latency", ns, &latency_record(&c.header))?);
-                *live.messages.entry("/aod/command".into()).or_insert(0) += 1;
+                // The step's latencies first: a listener that stops at the last command
+                // (`aod monitor --runs`) has them all by then.
+                offer(
+                    &small_tx,
+                    json("/aod/latency", ns, &latency_record(&c.header))?,
+                    &mut small_dropped,
+                );
+                offer(
+                    &small_tx,
+                    json("/aod/command", ns, &CommandRecord::of(&c))?,
+                    &mut small_dropped,
+                );
+                count(&mut received, "/aod/command");
             }
             while let Some(h) = beat.try_recv()? {
                 let stage = StageId::from_index(h.header.stage as usize)
@@ -642,23 +792,60 @@ pub fn record<T: Transport>(
                     last_step: h.last_step,
                     max_busy_ns: h.max_busy_ns,
                 };
-                let _ = small_tx.send(json("/aod/heartbeat", ns, &r)?);
+                offer(
+                    &small_tx,
+                    json("/aod/heartbeat", ns, &r)?,
+                    &mut small_dropped,
+                );
+                count(&mut received, "/aod/heartbeat");
             }
-            if wake == Wake::Stop || until(&live) {
+            if wake == Wake::Stop || until(&received) {
                 return Ok(());
             }
         }
     })();
     drop(small_tx);
     drop(frame_tx);
-    let writer = handle
+    let output = handle
         .join()
-        .map_err(|_| RecordError::Thread("the writer thread panicked".into()))??;
+        .map_err(|_| ObserveError::Thread("the output thread panicked".into()))?
+        .map_err(ObserveError::Output)?;
     result?;
-    let mut stats = writer.stats.clone();
-    stats.frames_dropped = dropped;
-    stats.frames_skipped = skipped;
-    writer.sink.finish()?;
+    Ok(Observed {
+        output,
+        frames_dropped: dropped,
+        frames_skipped: skipped,
+        small_dropped,
+        received,
+    })
+}
+
+/// Records every message on `t` into `path` until a stop request (SIGTERM/SIGINT for
+/// iceoryx2) or until `until` says so; `metadata` goes into the file's `aod` record. Small
+/// messages are never dropped; frames are when the disk falls behind.
+pub fn record<T: Transport>(
+    t: &mut T,
+    path: &Path,
+    metadata: &[(&str, &str)],
+    options: RecordOptions,
+    ready: &mut dyn FnMut(),
+    until: &mut dyn FnMut(&BTreeMap<String, u64>) -> bool,
+) -> Result<RecordStats, RecordError> {
+    let writer = Writer::new(path, metadata).map_err(ObserveError::Output)?;
+    let observed = observe(
+        t,
+        writer,
+        ObserveOptions {
+            every: options.every,
+            frame_queue: options.frame_queue,
+            small_queue: None,
+        },
+        ready,
+        until,
+    )?;
+    let mut stats = observed.output.finish().map_err(ObserveError::Output)?;
+    stats.frames_dropped = observed.frames_dropped;
+    stats.frames_skipped = observed.frames_skipped;
     Ok(stats)
 }
 

@@ -7,8 +7,8 @@
 mod support;
 use support::{onnx_runtime, root};
 
+use aod_drivers::mcap::{McapFrames, McapReader};
 use aod_drivers::onnx::YoloDetector;
-use aod_drivers::recording::{ReplayReader, ReplaySource};
 use aod_hw_mocks::render::{Renderer, Resolution, SceneConfig, look_at_brick};
 use aod_stages::pose::TcpPose;
 use aod_stages::stage::capture::FrameSource;
@@ -108,7 +108,7 @@ fn aod(args: &[&str]) -> String {
 }
 
 /// `aod collect` on S3 with the committed model, every 8th viewpoint, recording its frames
-/// into `dir/frames` and writing its data set into `dir/s3`; its stdout.
+/// into `dir/frames.mcap` and writing its data set into `dir/s3`; its stdout.
 fn collect(dir: &Path) -> String {
     let scene = root().join("config/scenes/s3.toml");
     let model = root().join("models/lego_brick.onnx");
@@ -122,7 +122,7 @@ fn collect(dir: &Path) -> String {
         "--every",
         "8",
         "--record",
-        &arg(dir.join("frames")),
+        &arg(dir.join("frames.mcap")),
         "--out",
         &arg(dir.join("s3")),
     ])
@@ -150,29 +150,37 @@ fn a_collected_recording_plays_back_to_the_same_detections_and_viewpoints() {
     let dir = tempfile::tempdir().unwrap();
     collect(dir.path());
     let rows = collected_rows(dir.path());
-    let rec = dir.path().join("frames");
-    let mut replay = ReplaySource::open(&rec).unwrap();
+    let rec = dir.path().join("frames.mcap");
+    let mut replay = McapFrames::open(&rec).unwrap();
     let g = replay.geometry();
     assert_eq!((g.width, g.height), (640, 480));
-    let reader = ReplayReader::open(&rec).unwrap();
-    assert_eq!(reader.headers().len(), rows.len());
+    // The pose each frame was taken from, from its detection record.
+    let detections: Vec<serde_json::Value> = McapReader::open(&rec)
+        .unwrap()
+        .messages("/aod/detection")
+        .unwrap()
+        .iter()
+        .map(|m| serde_json::from_slice(&m.data).unwrap())
+        .collect();
+    assert_eq!(replay.len(), rows.len());
+    assert_eq!(detections.len(), rows.len());
     let (mut rgb, mut depth) = (vec![0u8; g.rgb_len()], vec![0u8; g.depth_len()]);
     let mut det = detector();
     let h =
         aod_stages::domain::Hemisphere::new(0.375, nalgebra::Vector3::new(0.0, -0.3, 0.0)).unwrap();
-    for (row, header) in rows.iter().zip(reader.headers()) {
+    for (step, (row, d)) in rows.iter().zip(&detections).enumerate() {
         replay
-            .fill(&TcpPose([0.0; 6]), header.step, &mut rgb, &mut depth)
+            .fill(&TcpPose([0.0; 6]), step as u64, &mut rgb, &mut depth)
             .unwrap();
         let r = det.detect(&vga(&rgb)).unwrap();
-        assert_eq!(r.detected, row.detected, "step {}", header.step);
+        assert_eq!(r.detected, row.detected, "step {step}");
         assert!(
             (f64::from(r.confidence) - row.confidence).abs() < 1e-5,
-            "step {}",
-            header.step
+            "step {step}"
         );
+        let pose: [f64; 6] = serde_json::from_value(d["pose"].clone()).unwrap();
         let cell = h.nearest_cell(
-            &aod_stages::pose::tcp_to_isometry(&TcpPose(header.pose))
+            &aod_stages::pose::tcp_to_isometry(&TcpPose(pose))
                 .translation
                 .vector,
         );
@@ -180,8 +188,7 @@ fn a_collected_recording_plays_back_to_the_same_detections_and_viewpoints() {
             cell.same_viewpoint(
                 aod_stages::domain::Cell::new(row.row.into(), row.col.into()).unwrap()
             ),
-            "step {}",
-            header.step
+            "step {step}"
         );
     }
 }

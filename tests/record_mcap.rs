@@ -12,49 +12,15 @@ use std::process::{Command, Stdio};
 use std::time::Duration;
 use support::{Domain, aod, wait_with_watchdog};
 
-/// The reader's packages, pinned.
-const PACKAGES: [&str; 4] = [
-    "mcap==1.6.0",
-    "lz4==4.4.5",
-    "mcap-protobuf-support==0.6.0",
-    "protobuf==7.37.0",
-];
 const STEPS: u64 = 5;
 
 fn root() -> &'static Path {
     Path::new(env!("CARGO_MANIFEST_DIR"))
 }
 
-/// The venv's python with the reader installed (made once, under a file lock: nextest runs
-/// the tests as parallel processes). A failed install fails the test: CI reaches PyPI.
+/// The venv's python with the reader installed (made on first use).
 fn python() -> PathBuf {
-    let cache = root().join(".cache");
-    std::fs::create_dir_all(&cache).unwrap();
-    let venv = cache.join("venv-mcap");
-    let py = venv.join("bin/python");
-    let marker = venv.join(format!(".aod-{}", PACKAGES.join("+")));
-    let lock = std::fs::File::create(cache.join("venv-mcap.lock")).unwrap();
-    lock.lock().unwrap();
-    if !marker.exists() {
-        let made = Command::new("python3")
-            .args(["-m", "venv"])
-            .arg(&venv)
-            .status()
-            .unwrap();
-        assert!(made.success(), "python3 -m venv {} failed", venv.display());
-        let out = Command::new(&py)
-            .args(["-m", "pip", "install", "--quiet"])
-            .args(PACKAGES)
-            .output()
-            .unwrap();
-        assert!(
-            out.status.success(),
-            "pip install {PACKAGES:?} failed (is PyPI reachable? CI installs from it):\n{}",
-            String::from_utf8_lossy(&out.stderr)
-        );
-        std::fs::write(&marker, "").unwrap();
-    }
-    py
+    support::venv("mcap", &support::MCAP_READER)
 }
 
 /// A short recorded run of the oracle cell (`every` frames); returns the recording's path.

@@ -9,7 +9,8 @@
 //!   [`Detector`](aod_stages::stage::detect::Detector);
 //! - [`realsense`]: the RealSense camera (the camera behind feature `realsense`), a
 //!   [`FrameSource`](aod_stages::stage::capture::FrameSource);
-//! - [`recording`]: recorded frames on disk and the `replay` frame source;
+//! - [`mcap`]: MCAP recordings (what `aod run --record` and `aod collect --record` write)
+//!   and the `mcap` frame source;
 //! - [`bag`]: RealSense recordings (ROS 1 `.bag` from librealsense's recorder), the `bag`
 //!   frame source.
 //!
@@ -27,5 +28,4 @@ pub mod mcap;
 #[cfg(feature = "onnx")]
 pub mod onnx;
 pub mod realsense;
-pub mod recording;
 pub mod ur;

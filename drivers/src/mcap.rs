@@ -124,6 +124,11 @@ impl McapSink {
         })
     }
 
+    /// The file being written.
+    pub fn path(&self) -> &Path {
+        &self.path
+    }
+
     fn fmt_err(&self, e: ::mcap::McapError) -> McapError {
         McapError::Format {
             path: self.path.clone(),

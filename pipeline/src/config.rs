@@ -126,13 +126,13 @@ pub enum CaptureBackend {
     Render,
     /// An Intel RealSense camera (needs the `realsense` cargo feature).
     Realsense,
-    /// Recorded frames: `capture.replay` names the recording's directory.
-    Replay,
     /// A RealSense recording (ROS 1 `.bag` from librealsense's recorder): `capture.bag` names
     /// the file; its recorded intrinsics and depth units replace `hfov_deg`'s.
     Bag,
-    /// An AOD recording (`aod run --record FILE.mcap`): `capture.mcap` names the file; its
-    /// frames are played one per step, so a new detector can be compared on a recorded run.
+    /// An AOD recording (`aod run --record FILE.mcap`, `aod collect --record FILE.mcap`):
+    /// `capture.mcap` names the file; its frames are played one per step, so a new detector
+    /// can be compared on a recorded run. (The old frame folders of the `replay` backend are
+    /// gone: MCAP is the one recording format.)
     Mcap,
 }
 
@@ -154,9 +154,6 @@ pub struct CaptureConfig {
     /// The scene file of the `render` backend, relative to the config file.
     #[serde(default)]
     pub scene: Option<PathBuf>,
-    /// The recording directory of the `replay` backend, relative to the config file.
-    #[serde(default)]
-    pub replay: Option<PathBuf>,
     /// The `.bag` file of the `bag` backend, relative to the config file.
     #[serde(default)]
     pub bag: Option<PathBuf>,
@@ -389,6 +386,143 @@ pub struct RecordConfig {
     pub every: Option<u64>,
 }
 
+/// `[bridge]`: `aod run` starts `aod bridge`, which publishes the run on Zenoh under
+/// `aod/<cell>/<service>` (docs/remote.md). Nothing from the network reaches a stage.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct BridgeConfig {
+    /// The cell's name, the second segment of every key (`aod/<cell>/...`): letters, digits,
+    /// `-` and `_`.
+    pub cell: String,
+    /// Peer (talks to other peers and routers directly) or client (through a router).
+    #[serde(default)]
+    pub mode: BridgeMode,
+    /// Endpoints to connect to (`tcp/HOST:PORT`: a router, or a peer listening there).
+    #[serde(default)]
+    pub connect: Vec<String>,
+    /// Endpoints to listen on (`tcp/HOST:PORT`; peer mode only). Nothing is listened on
+    /// unless named here, and multicast scouting is off: the bridge reaches only the
+    /// addresses the config names.
+    #[serde(default)]
+    pub listen: Vec<String>,
+    /// Small messages waiting for the network at most; more are dropped and counted.
+    #[serde(default = "default_bridge_queue")]
+    pub queue: usize,
+    /// Sub-sampled compressed frames (absent: none).
+    #[serde(default)]
+    pub frames: BridgeFrames,
+}
+
+/// `[bridge] mode`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum BridgeMode {
+    /// A Zenoh peer: works on loopback without a router.
+    #[default]
+    Peer,
+    /// A Zenoh client: needs a router in `connect`.
+    Client,
+}
+
+/// How the bridge compresses the frames it publishes.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum FrameCompression {
+    /// No frames.
+    #[default]
+    Off,
+    /// JPEG (quality 80) of the colour image.
+    Jpeg,
+    /// PNG (lossless) of the colour image.
+    Png,
+}
+
+/// `[bridge.frames]`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct BridgeFrames {
+    /// Publish the frame of every `every`-th step.
+    #[serde(default = "default_bridge_every")]
+    pub every: u64,
+    /// Compression (`off`: no frames).
+    #[serde(default)]
+    pub compression: FrameCompression,
+}
+
+impl Default for BridgeFrames {
+    fn default() -> Self {
+        BridgeFrames {
+            every: default_bridge_every(),
+            compression: FrameCompression::Off,
+        }
+    }
+}
+
+fn default_bridge_queue() -> usize {
+    256
+}
+
+fn default_bridge_every() -> u64 {
+    10
+}
+
+/// Whether `e` is an endpoint the bridge can use: `tcp/HOST:PORT` (TCP is the one Zenoh
+/// transport AOD builds), the port a number.
+fn tcp_endpoint(e: &str) -> bool {
+    let Some(addr) = e.strip_prefix("tcp/") else {
+        return false;
+    };
+    // Zenoh endpoints may carry `#config` or `?metadata` after the address.
+    let addr = addr.split(['#', '?']).next().unwrap_or("");
+    match addr.rsplit_once(':') {
+        Some((host, port)) => !host.is_empty() && port.parse::<u16>().is_ok(),
+        None => false,
+    }
+}
+
+impl Validate for BridgeConfig {
+    fn validate(&self) -> Result<(), FieldError> {
+        let ok = |c: char| c.is_ascii_alphanumeric() || c == '-' || c == '_';
+        if self.cell.is_empty() || !self.cell.chars().all(ok) {
+            return Err(FieldError::new(
+                "cell",
+                format!(
+                    "must be letters, digits, `-` or `_` (a key segment), got {:?}",
+                    self.cell
+                ),
+            ));
+        }
+        for (field, list) in [("connect", &self.connect), ("listen", &self.listen)] {
+            if let Some(bad) = list.iter().find(|e| !tcp_endpoint(e)) {
+                return Err(FieldError::new(
+                    field,
+                    format!("`{bad}` is not a tcp/HOST:PORT endpoint"),
+                ));
+            }
+        }
+        match self.mode {
+            BridgeMode::Client if self.connect.is_empty() => {
+                return Err(FieldError::new(
+                    "connect",
+                    "client mode needs a router endpoint to connect to",
+                ));
+            }
+            BridgeMode::Client if !self.listen.is_empty() => {
+                return Err(FieldError::new("listen", "a client listens on nothing"));
+            }
+            BridgeMode::Peer if self.connect.is_empty() && self.listen.is_empty() => {
+                return Err(FieldError::new(
+                    "listen",
+                    "a peer needs an endpoint to listen on or connect to (none is chosen for it)",
+                ));
+            }
+            _ => {}
+        }
+        at_least_one("queue", self.queue as u64)?;
+        at_least_one("frames.every", self.frames.every)
+    }
+}
+
 /// A pipeline config file as written on disk.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
@@ -426,6 +560,9 @@ pub struct PipelineFile {
     /// Recording the run (`[record]`; `aod run --record FILE` overrides the file).
     #[serde(default)]
     pub record: RecordConfig,
+    /// Publishing the run on Zenoh (`[bridge]`; absent: no bridge).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub bridge: Option<BridgeConfig>,
 }
 
 fn default_true() -> bool {
@@ -543,12 +680,6 @@ impl Validate for CaptureConfig {
                     "the render backend needs a scene file",
                 ));
             }
-            CaptureBackend::Replay if self.replay.is_none() => {
-                return Err(FieldError::new(
-                    "replay",
-                    "the replay backend needs a recording directory",
-                ));
-            }
             CaptureBackend::Bag if self.bag.is_none() => {
                 return Err(FieldError::new("bag", "the bag backend needs a .bag file"));
             }
@@ -639,6 +770,9 @@ impl Validate for PipelineFile {
         for (name, section) in sections {
             section.validate().map_err(|e| e.within(name))?;
         }
+        if let Some(b) = &self.bridge {
+            b.validate().map_err(|e| e.within("bridge"))?;
+        }
         // The one check across sections: a hung stage is one that misses several beats.
         if self.supervisor.heartbeat_timeout_ms <= self.ipc.heartbeat_ms {
             return Err(FieldError::new(
@@ -680,7 +814,6 @@ impl PipelineConfig {
             .collect::<Result<Vec<_>, _>>()?;
         let mut f = f;
         f.capture.scene = f.capture.scene.map(|p| base.join(p));
-        f.capture.replay = f.capture.replay.map(|p| base.join(p));
         f.capture.bag = f.capture.bag.map(|p| base.join(p));
         f.capture.mcap = f.capture.mcap.map(|p| base.join(p));
         f.record.file = f.record.file.map(|p| base.join(p));
@@ -740,6 +873,60 @@ mod tests {
             }
         }
         assert!(n >= 7, "only {n} pipeline files");
+    }
+
+    fn bridge(text: &str) -> Result<(), String> {
+        let b: BridgeConfig = toml::from_str(text).map_err(|e| e.to_string())?;
+        b.validate().map_err(|e| e.to_string())
+    }
+
+    #[test]
+    fn a_peer_bridge_on_loopback_is_accepted() {
+        bridge("cell = \"c1\"\nlisten = [\"tcp/127.0.0.1:7447\"]").unwrap();
+    }
+
+    #[test]
+    fn a_bridge_with_no_endpoint_is_refused() {
+        let e = bridge("cell = \"c1\"").unwrap_err();
+        assert!(e.contains("listen"), "{e}");
+    }
+
+    #[test]
+    fn a_client_bridge_needs_a_router() {
+        let e = bridge("cell = \"c1\"\nmode = \"client\"").unwrap_err();
+        assert!(e.contains("router"), "{e}");
+    }
+
+    #[test]
+    fn a_bridge_endpoint_other_than_tcp_is_refused() {
+        let e = bridge("cell = \"c1\"\nconnect = [\"udp/127.0.0.1:7447\"]").unwrap_err();
+        assert!(e.contains("udp/127.0.0.1:7447"), "{e}");
+    }
+
+    #[test]
+    fn a_cell_name_that_is_not_a_key_segment_is_refused() {
+        let e = bridge("cell = \"a/b\"\nlisten = [\"tcp/127.0.0.1:7447\"]").unwrap_err();
+        assert!(e.contains("cell"), "{e}");
+    }
+
+    #[test]
+    fn an_unknown_bridge_field_is_refused() {
+        assert!(bridge("cell = \"c1\"\nlisten = [\"tcp/127.0.0.1:1\"]\nqeue = 3").is_err());
+        assert!(
+            bridge("cell = \"c\"\nlisten = [\"tcp/127.0.0.1:1\"]\n[frames]\nevry = 3").is_err()
+        );
+    }
+
+    #[test]
+    fn bridge_frames_are_off_unless_asked_for() {
+        let b: BridgeConfig = toml::from_str("cell = \"c1\"\nlisten = []").unwrap();
+        assert_eq!(b.frames.compression, FrameCompression::Off);
+        let b: BridgeConfig =
+            toml::from_str("cell = \"c\"\n[frames]\nevery = 5\ncompression = \"jpeg\"").unwrap();
+        assert_eq!(
+            (b.frames.every, b.frames.compression),
+            (5, FrameCompression::Jpeg)
+        );
     }
 
     #[test]

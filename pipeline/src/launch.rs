@@ -142,7 +142,6 @@ pub fn run_stage<T: Transport>(
                 }
                 CaptureBackend::Render
                 | CaptureBackend::Realsense
-                | CaptureBackend::Replay
                 | CaptureBackend::Bag
                 | CaptureBackend::Mcap => hardware.frame_source(config).map_err(build)?,
             };

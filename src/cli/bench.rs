@@ -60,9 +60,49 @@ pub struct Args {
     /// Write the latency CDF plot (PNG) to this file.
     #[arg(long)]
     pub plot: Option<PathBuf>,
+    /// Observer processes to run every case with, comma-separated, back to back: `none`,
+    /// `record` (`aod record`, every frame, into the bench's scratch directory), `bridge`
+    /// (`aod bridge` publishing to an `aod monitor --zenoh` on loopback).
+    #[arg(long, default_value = "none", value_delimiter = ',')]
+    pub observers: Vec<String>,
     /// No progress lines.
     #[arg(long, short)]
     pub quiet: bool,
+}
+
+/// The observer processes of `--observers NAME`, as `aod bench` starts them from this
+/// executable (placeholders: see `aod_pipeline::bench::ObserverSpec`).
+fn observer(name: &str) -> anyhow::Result<bench::ObserverSpec> {
+    let args = |a: &[&str]| a.iter().map(|s| s.to_string()).collect::<Vec<_>>();
+    let processes = match name.trim() {
+        "none" => Vec::new(),
+        "record" => vec![args(&[
+            "record",
+            "--config",
+            "{config}",
+            "--out",
+            "{dir}/case{case}.mcap",
+            "--every",
+            "1",
+        ])],
+        "bridge" => vec![
+            args(&["monitor", "--zenoh", "--listen", "tcp/127.0.0.1:{port}"]),
+            args(&[
+                "bridge",
+                "--config",
+                "{config}",
+                "--cell",
+                "bench",
+                "--connect",
+                "tcp/127.0.0.1:{port}",
+            ]),
+        ],
+        other => bail!("observer {other:?}: expected none, record or bridge"),
+    };
+    Ok(bench::ObserverSpec {
+        name: name.trim().to_string(),
+        processes,
+    })
 }
 
 fn parse_size(s: &str) -> anyhow::Result<(u32, u32)> {
@@ -126,6 +166,11 @@ pub fn run(args: Args) -> anyhow::Result<u8> {
         .iter()
         .map(|t| parse_transport(t))
         .collect::<anyhow::Result<Vec<_>>>()?;
+    let observers = args
+        .observers
+        .iter()
+        .map(|o| observer(o))
+        .collect::<anyhow::Result<Vec<_>>>()?;
     let options = BenchOptions {
         base,
         exe: std::env::current_exe().context("locating the aod executable")?,
@@ -139,6 +184,7 @@ pub fn run(args: Args) -> anyhow::Result<u8> {
         rt_priority: args.rt_priority,
         cpus: args.cpus.clone(),
         cpu_dma_latency_us: args.cpu_dma_latency,
+        observers,
     };
     let quiet = args.quiet;
     let report = bench::run(&options, &mut |line| {

@@ -2,11 +2,12 @@
 //! viewpoint is captured by the capture stage over the synthetic camera and run through the
 //! YOLO detector, in-process (the same stage, camera and detector code as `aod run`);
 //! the result is a CSV (position, cell, detected, confidence) for `aod identify` and a heat
-//! map PNG of the confidences over the hemisphere.
+//! map PNG of the confidences over the hemisphere. With `--record FILE.mcap` every frame and
+//! its detection also go into an MCAP recording with the channels of `aod run --record`
+//! (docs/recording.md), which `[capture] backend = "mcap"` plays back.
 
 use anyhow::{Context, bail};
 use aod_drivers::onnx::YoloDetector;
-use aod_drivers::recording::ReplayWriter;
 use aod_hw_mocks::render::{Resolution, SceneConfig, SyntheticCamera};
 use aod_stages::domain::{AZIMUTH_COLUMNS, Cell, ELEVATION_ROWS, Hemisphere};
 use aod_stages::identify::{CSV_HEADER, Row};
@@ -42,7 +43,8 @@ pub struct Args {
     /// Visit only every Nth distinct viewpoint (1 = all 201; for quick checks).
     #[arg(long, default_value_t = 1, value_parser = clap::value_parser!(u32).range(1..))]
     pub every: u32,
-    /// Also record every frame into this directory (the replay format, see docs/perception.md).
+    /// Also record every frame and its detection into this MCAP file (the channels of
+    /// `aod run --record`; see docs/recording.md).
     #[arg(long)]
     pub record: Option<PathBuf>,
     /// Output directory: dataset.csv and heatmap.png go there.
@@ -99,8 +101,8 @@ pub fn parse_resolution(text: &str) -> anyhow::Result<Resolution> {
 
 /// Visits every distinct viewpoint of `scene` (every `every`-th of them) the way the loop
 /// does: the TCP pose of the viewpoint (camera at the TCP) goes to the capture stage over the
-/// synthetic camera, the frame to the detector. With `record`, every frame is also written to
-/// a replay recording. Returns the rows in grid order and the render/pre/infer/post times.
+/// synthetic camera, the frame to the detector. With `record`, every frame and its detection
+/// are also written to an MCAP recording. Returns the rows in grid order and the render/pre/infer/post times.
 pub fn collect(
     scene: &SceneConfig,
     resolution: Resolution,
@@ -115,13 +117,15 @@ pub fn collect(
     let mut capture = CaptureStage::new(Box::new(camera));
     let geometry = capture.geometry();
     let mut recorder = match record {
-        Some(dir) => Some(ReplayWriter::create(dir, geometry)?),
+        Some(path) => Some(crate::record::Writer::new(
+            path,
+            &[("tool", "aod collect"), ("scene", scene.name.as_str())],
+        )?),
         None => None,
     };
     let mut buf = vec![0u8; geometry.len()];
     let mut times = [Duration::ZERO; 4];
     let mut rows = Vec::new();
-    let t0 = Instant::now();
     for (step, cell) in hemisphere
         .distinct_cells()
         .step_by(every.max(1))
@@ -131,18 +135,10 @@ pub fn collect(
             .with_context(|| format!("pose of {cell}"))?;
         let tcp = tcp_pose(&camera_pose, &hand_eye);
         let t = Instant::now();
+        let captured_ns = aod_pipeline::msg::now_ns();
         let frame = capture.capture(step as u64, &tcp, &mut buf)?;
         times[0] += t.elapsed();
-        let (rgb, depth) = buf.split_at(geometry.rgb_len());
-        if let Some(w) = recorder.as_mut() {
-            w.write(
-                step as u64,
-                &frame.pose,
-                t0.elapsed().as_nanos() as u64,
-                rgb,
-                depth,
-            )?;
-        }
+        let rgb = &buf[..geometry.rgb_len()];
         let r = detector.detect(&FrameRef {
             width: geometry.width,
             height: geometry.height,
@@ -154,6 +150,10 @@ pub fn collect(
         times[2] += r.timings.infer;
         times[3] += r.timings.post;
         tracing::debug!(%cell, detected = r.detected, confidence = r.confidence, "viewpoint");
+        if let Some(w) = recorder.as_mut() {
+            let ns = (captured_ns, aod_pipeline::msg::now_ns());
+            record_viewpoint(w, step as u64, ns, &frame, &buf, (cell, &hemisphere), &r)?;
+        }
         rows.push(Row {
             scene: scene.name.clone(),
             row: cell.row,
@@ -167,7 +167,61 @@ pub fn collect(
             max_score: f64::from(r.max_score),
         });
     }
+    if let Some(w) = recorder {
+        let stats = w.finish()?;
+        tracing::info!("{}", stats.render());
+    }
     Ok((rows, times))
+}
+
+/// Writes one viewpoint into the recording: the frame as the capture stage publishes it
+/// (sequence number `step + 1`, as in the loop) and the detection as the detect stage does;
+/// `(captured_ns, detected_ns)`: when the capture started and the detection was made.
+fn record_viewpoint(
+    w: &mut crate::record::Writer,
+    step: u64,
+    (captured_ns, detected_ns): (u64, u64),
+    frame: &aod_stages::stage::capture::CapturedFrame,
+    payload: &[u8],
+    (cell, hemisphere): (Cell, &Hemisphere),
+    r: &aod_stages::yolo::DetectionResult,
+) -> anyhow::Result<()> {
+    use aod_pipeline::msg::{DetectionMsg, FrameHeader, Header, StageId};
+    let g = frame.geometry;
+    let i = g.intrinsics;
+    let seq = aod_pipeline::host::seq_of(step);
+    let mut header = Header::next(None, StageId::Capture, seq, step);
+    header.capture_ns = captured_ns;
+    let fh = FrameHeader {
+        header,
+        width: g.width,
+        height: g.height,
+        pixel_format: aod_stages::stage::capture::PIXEL_FORMAT_RGB8_Z16,
+        stride: g.rgb_stride() as u32,
+        depth_offset: g.rgb_len() as u64,
+        depth_scale: g.depth_scale,
+        intrinsics: [i.fx, i.fy, i.cx, i.cy],
+        pose: frame.pose.0,
+    };
+    w.frame(captured_ns, &fh, payload)?;
+    let position = hemisphere.relative_position(cell);
+    let mut dh = Header::next(Some(&header), StageId::Detect, seq, step);
+    dh.capture_ns = captured_ns;
+    let d = DetectionMsg {
+        header: dh,
+        frame_seq: seq,
+        pose: frame.pose.0,
+        position: [position.x, position.y, position.z],
+        row: cell.row,
+        col: cell.col,
+        detected: u8::from(r.detected),
+        confidence: f64::from(r.confidence),
+        bbox: r.bbox.unwrap_or_default(),
+        infer_ns: r.timings.infer.as_nanos() as u64,
+        ..DetectionMsg::default()
+    };
+    w.detection(detected_ns, &d)?;
+    Ok(())
 }
 
 /// Writes the data set CSV.
@@ -282,6 +336,9 @@ pub fn run(args: Args) -> anyhow::Result<u8> {
         args.every as usize,
         args.record.as_deref(),
     )?;
+    if let Some(path) = &args.record {
+        tracing::info!("recorded the frames into {}", path.display());
+    }
     std::fs::create_dir_all(&args.out)
         .with_context(|| format!("creating {}", args.out.display()))?;
     let csv = args.out.join("dataset.csv");

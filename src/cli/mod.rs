@@ -4,11 +4,13 @@
 use clap::{Parser, Subcommand};
 
 pub mod bench;
+pub mod bridge;
 pub mod check;
 pub mod collect;
 pub mod eval;
 pub mod identify;
 pub mod mock_ur;
+pub mod monitor;
 pub mod record;
 pub mod replay;
 pub mod run;
@@ -56,6 +58,10 @@ pub enum Command {
     Record(record::Args),
     /// Re-runs estimate and plan on a recording's detections; every decision must match.
     Replay(replay::Args),
+    /// Publishes a running loop's services on Zenoh (`aod/<cell>/<service>`; docs/remote.md).
+    Bridge(bridge::Args),
+    /// Watches cells from afar: the progress and latencies of every cell heard on Zenoh.
+    Monitor(monitor::Args),
 }
 
 /// Loads a pipeline config as every command does: parsed and checked, the environment's
@@ -89,6 +95,8 @@ pub fn dispatch(command: Command) -> anyhow::Result<u8> {
         Command::Soak(a) => soak::run(a),
         Command::Record(a) => record::run(a),
         Command::Replay(a) => replay::run(a),
+        Command::Bridge(a) => bridge::run(a),
+        Command::Monitor(a) => monitor::run(a),
     }
 }
 

@@ -26,15 +26,104 @@ pub struct Args {
 /// The line `aod record` prints once it is subscribed.
 pub const READY: &str = "recorder ready";
 
-/// A recorder process beside a run: started (and subscribed) before the stages, stopped
-/// after them.
-pub struct Recorder {
+/// An observer process beside a run (`aod record`, `aod bridge`): started (and subscribed)
+/// before the stages, stopped after them. Its contract: it prints `ready` on its first line
+/// once subscribed, and on SIGTERM it finishes its output and prints its figures as one JSON
+/// line.
+pub struct Observer {
     child: std::process::Child,
     stdout: std::io::BufReader<std::process::ChildStdout>,
-    out: PathBuf,
+    what: String,
 }
 
+impl Observer {
+    /// Starts `exe ARGS...` (`what` names it in errors) and waits for its `ready` line.
+    pub fn start(
+        exe: &std::path::Path,
+        args: &[std::ffi::OsString],
+        what: &str,
+        ready: &str,
+    ) -> anyhow::Result<Self> {
+        use std::io::BufRead;
+        let mut child = std::process::Command::new(exe)
+            .args(args)
+            .stdin(std::process::Stdio::null())
+            .stdout(std::process::Stdio::piped())
+            .stderr(std::process::Stdio::inherit())
+            .spawn()
+            .with_context(|| format!("starting the {what}"))?;
+        let stdout = child
+            .stdout
+            .take()
+            .with_context(|| format!("the {what}'s standard output"))?;
+        let mut stdout = std::io::BufReader::new(stdout);
+        let mut line = String::new();
+        stdout
+            .read_line(&mut line)
+            .with_context(|| format!("waiting for the {what}"))?;
+        if line.trim() != ready {
+            let _ = child.kill();
+            let _ = child.wait();
+            anyhow::bail!("the {what} did not start (it said {:?})", line.trim());
+        }
+        Ok(Observer {
+            child,
+            stdout,
+            what: what.to_string(),
+        })
+    }
+
+    /// Stops the observer (SIGTERM: it puts out what it has received) and returns its
+    /// figures.
+    pub fn finish<T: serde::de::DeserializeOwned>(mut self) -> anyhow::Result<T> {
+        use std::io::Read;
+        let pid = nix::unistd::Pid::from_raw(self.child.id() as i32);
+        let _ = nix::sys::signal::kill(pid, nix::sys::signal::Signal::SIGTERM);
+        let mut text = String::new();
+        self.stdout
+            .read_to_string(&mut text)
+            .with_context(|| format!("reading the {}'s figures", self.what))?;
+        let status = self
+            .child
+            .wait()
+            .with_context(|| format!("waiting for the {}", self.what))?;
+        anyhow::ensure!(status.success(), "the {} failed ({status})", self.what);
+        serde_json::from_str(text.trim())
+            .with_context(|| format!("the {}'s figures {:?}", self.what, text.trim()))
+    }
+}
+
+impl Drop for Observer {
+    /// A run that ends early (an error before [`Observer::finish`]) leaves no observer behind.
+    fn drop(&mut self) {
+        if matches!(self.child.try_wait(), Ok(None)) {
+            let _ = self.child.kill();
+            let _ = self.child.wait();
+        }
+    }
+}
+
+/// A recorder process beside a run.
+pub struct Recorder(Observer);
+
 impl Recorder {
+    /// The arguments of `aod record` on `config`'s domain writing `out`.
+    pub fn args(
+        config: &std::path::Path,
+        out: &std::path::Path,
+        every: u64,
+    ) -> Vec<std::ffi::OsString> {
+        vec![
+            "record".into(),
+            "--config".into(),
+            config.into(),
+            "--out".into(),
+            out.into(),
+            "--every".into(),
+            every.to_string().into(),
+        ]
+    }
+
     /// Starts `exe record` on `config`'s domain writing `out`, and waits until it is
     /// subscribed.
     pub fn start(
@@ -43,69 +132,14 @@ impl Recorder {
         out: &std::path::Path,
         every: u64,
     ) -> anyhow::Result<Self> {
-        use std::io::BufRead;
-        let mut child = std::process::Command::new(exe)
-            .arg("record")
-            .arg("--config")
-            .arg(config)
-            .arg("--out")
-            .arg(out)
-            .arg("--every")
-            .arg(every.to_string())
-            .stdin(std::process::Stdio::null())
-            .stdout(std::process::Stdio::piped())
-            .stderr(std::process::Stdio::inherit())
-            .spawn()
-            .context("starting the recorder")?;
-        let stdout = child
-            .stdout
-            .take()
-            .context("the recorder's standard output")?;
-        let mut stdout = std::io::BufReader::new(stdout);
-        let mut line = String::new();
-        stdout
-            .read_line(&mut line)
-            .context("waiting for the recorder")?;
-        if line.trim() != READY {
-            let _ = child.kill();
-            let _ = child.wait();
-            anyhow::bail!("the recorder did not start (it said {:?})", line.trim());
-        }
-        Ok(Recorder {
-            child,
-            stdout,
-            out: out.to_path_buf(),
-        })
+        let what = format!("recorder of {}", out.display());
+        Observer::start(exe, &Self::args(config, out, every), &what, READY).map(Recorder)
     }
 
     /// Stops the recorder (SIGTERM: it writes what it has received and closes the file) and
     /// returns what it wrote.
-    pub fn finish(mut self) -> anyhow::Result<crate::record::RecordStats> {
-        use std::io::Read;
-        let pid = nix::unistd::Pid::from_raw(self.child.id() as i32);
-        let _ = nix::sys::signal::kill(pid, nix::sys::signal::Signal::SIGTERM);
-        let mut text = String::new();
-        self.stdout
-            .read_to_string(&mut text)
-            .context("reading the recorder's figures")?;
-        let status = self.child.wait().context("waiting for the recorder")?;
-        anyhow::ensure!(
-            status.success(),
-            "the recorder of {} failed ({status})",
-            self.out.display()
-        );
-        serde_json::from_str(text.trim())
-            .with_context(|| format!("the recorder's figures {:?}", text.trim()))
-    }
-}
-
-impl Drop for Recorder {
-    /// A run that ends early (an error before [`Recorder::finish`]) leaves no recorder behind.
-    fn drop(&mut self) {
-        if matches!(self.child.try_wait(), Ok(None)) {
-            let _ = self.child.kill();
-            let _ = self.child.wait();
-        }
+    pub fn finish(self) -> anyhow::Result<crate::record::RecordStats> {
+        self.0.finish()
     }
 }
 
@@ -134,7 +168,7 @@ pub fn run(args: Args) -> anyhow::Result<u8> {
         &metadata,
         options,
         &mut ready,
-        &mut |s| want > 0 && s.messages.get("/aod/command").copied().unwrap_or(0) >= want,
+        &mut |s| want > 0 && s.get("/aod/command").copied().unwrap_or(0) >= want,
     )
     .with_context(|| format!("recording into {}", args.out.display()))?;
     drop(ipc);

@@ -74,6 +74,17 @@ pub fn run(args: Args) -> anyhow::Result<u8> {
         }
         None => None,
     };
+    anyhow::ensure!(
+        config.file.bridge.is_none() || !args.in_process,
+        "[bridge] needs the stages as processes (not --in-process)"
+    );
+    let bridge = match &config.file.bridge {
+        Some(_) => {
+            let exe = std::env::current_exe().context("locating the aod executable")?;
+            Some(super::bridge::Bridge::start(&exe, &config.path)?)
+        }
+        None => None,
+    };
     let Outcome { summary, error } = if args.in_process {
         run_in_process(&config, &hardware, &mut progress)
     } else {
@@ -98,7 +109,11 @@ pub fn run(args: Args) -> anyhow::Result<u8> {
         )
     };
     let recorded = recorder.map(super::record::Recorder::finish).transpose()?;
+    let bridged = bridge.map(super::bridge::Bridge::finish).transpose()?;
     print!("{}", summary.render());
+    if let (Some(b), Some(c)) = (&bridged, &config.file.bridge) {
+        println!("bridge aod/{}/*: {}", c.cell, b.render());
+    }
     if let (Some(r), Some(out)) = (&recorded, &record_file) {
         println!("recording {}: {}", out.display(), r.render());
     }
@@ -108,6 +123,12 @@ pub fn run(args: Args) -> anyhow::Result<u8> {
             map.insert(
                 "record".into(),
                 serde_json::to_value(r).context("encoding the recorder's figures")?,
+            );
+        }
+        if let (Some(b), Some(map)) = (&bridged, value.as_object_mut()) {
+            map.insert(
+                "bridge".into(),
+                serde_json::to_value(b).context("encoding the bridge's figures")?,
             );
         }
         let text = serde_json::to_string_pretty(&value).context("encoding the summary")?;

@@ -88,7 +88,7 @@ impl Domain {
         for key in [
             "scenario",
             "capture.scene",
-            "capture.replay",
+            "capture.mcap",
             "detect.detector.model",
         ] {
             if let Some(relative) = cell.get(key).and_then(|v| v.as_str()) {
@@ -623,4 +623,60 @@ pub fn children_of(pid: u32) -> Vec<(u32, String)> {
         }
     }
     out
+}
+
+/// Foxglove's MCAP reader and protobuf decoder from PyPI, pinned: the venv of
+/// tests/third_party/mcap_check.py.
+pub const MCAP_READER: [&str; 4] = [
+    "mcap==1.6.0",
+    "lz4==4.4.5",
+    "mcap-protobuf-support==0.6.0",
+    "protobuf==7.37.0",
+];
+
+/// The python of the venv `.cache/venv-NAME` with `packages` (pinned: `name==version`)
+/// installed from PyPI, made on first use with `$AOD_PYTHON` (default `python3`). One test
+/// process installs under a file lock (nextest runs tests as parallel processes), the others
+/// wait for it; a marker naming the packages makes a changed pin reinstall. A failed install
+/// fails the test, naming the packages: CI reaches PyPI.
+pub fn venv(name: &str, packages: &[&str]) -> PathBuf {
+    let cache = root().join(".cache");
+    std::fs::create_dir_all(&cache).unwrap();
+    let venv = cache.join(format!("venv-{name}"));
+    let py = venv.join("bin/python");
+    let marker = venv.join(".aod-installed");
+    let lock = std::fs::File::create(cache.join(format!("venv-{name}.lock"))).unwrap();
+    lock.lock().unwrap();
+    let want = packages.join(" ");
+    if std::fs::read_to_string(&marker).is_ok_and(|m| m.trim() == want) {
+        return py;
+    }
+    let base = std::env::var("AOD_PYTHON").unwrap_or_else(|_| "python3".into());
+    let step = |cmd: &mut Command, what: &str| {
+        let child = cmd
+            .stdin(Stdio::null())
+            .stdout(Stdio::piped())
+            .stderr(Stdio::piped())
+            .spawn()
+            .unwrap_or_else(|e| panic!("{what}: cannot start: {e}"));
+        let out = wait_with_watchdog(child, Duration::from_secs(600));
+        assert!(
+            out.status.success(),
+            "{what} failed (is PyPI reachable? CI installs from it):\n{}\n{}",
+            String::from_utf8_lossy(&out.stdout),
+            String::from_utf8_lossy(&out.stderr)
+        );
+    };
+    step(
+        Command::new(&base).args(["-m", "venv"]).arg(&venv),
+        &format!("{base} -m venv {}", venv.display()),
+    );
+    step(
+        Command::new(&py)
+            .args(["-m", "pip", "install", "--quiet"])
+            .args(packages),
+        &format!("pip install {want}"),
+    );
+    std::fs::write(&marker, &want).unwrap();
+    py
 }

@@ -46,6 +46,8 @@ pub(super) struct Measured {
     pub idle_s: f64,
     /// Why the case did not run as asked.
     pub error: Option<String>,
+    /// What each observer process printed after its ready line (its figures).
+    pub observer_said: Vec<String>,
     /// The loop's last command (a stop) was received.
     pub done: bool,
     last_command: u64,
@@ -65,6 +67,7 @@ impl Measured {
             cpu: BTreeMap::new(),
             idle_s: 0.0,
             error: None,
+            observer_said: Vec::new(),
             done: false,
             last_command: 0,
             last_arm: 0,

@@ -19,6 +19,12 @@
 //! way the report says `complete: false` and the caller exits non-zero: figures of an
 //! incomplete run are never passed off as complete.
 //!
+//! With observers (`aod bench --observers none,record,bridge`), every case is run once per
+//! observer, back to back: the same stages without extra processes and with a recorder or a
+//! bridge subscribed beside them ([`ObserverSpec`]: the bench starts them from the `aod`
+//! executable and knows nothing else of them), and the report divides each observer's
+//! percentiles by the baseline's ([`BenchReport::observer_ratios`]).
+//!
 //! Hops are named by [`Hop::name`](crate::monitor::Hop::name) in the JSON and the tables.
 //! `run` starts a case's stages and drives its frames, `measure` makes the histograms from
 //! the stamps, `report` the [`BenchReport`], its tables, ratios and CDFs.
@@ -30,8 +36,11 @@
 //! ```
 
 mod measure;
+mod observers;
 mod report;
 mod run;
+
+pub use observers::ObserverSpec;
 
 pub use measure::cpu_time_ns;
 pub use report::{
@@ -112,6 +121,19 @@ pub struct BenchOptions {
     /// Hold the CPUs' wake-up latency at most this many microseconds during the run
     /// ([`crate::rt::hold_cpu_dma_latency`]); `None`: leave the idle states alone.
     pub cpu_dma_latency_us: Option<u32>,
+    /// Each case is run once per observer, in this order (empty: once, with none).
+    pub observers: Vec<ObserverSpec>,
+}
+
+impl BenchOptions {
+    /// The observers every case runs with (`[none]` when none were asked for).
+    pub fn observer_list(&self) -> Vec<ObserverSpec> {
+        if self.observers.is_empty() {
+            vec![ObserverSpec::none()]
+        } else {
+            self.observers.clone()
+        }
+    }
 }
 
 /// One case of the benchmark.
@@ -121,6 +143,8 @@ struct Case {
     width: u32,
     height: u32,
     rate: Rate,
+    /// Index into [`BenchOptions::observer_list`].
+    observer: usize,
 }
 
 impl Case {
@@ -173,30 +197,44 @@ pub fn run(o: &BenchOptions, progress: &mut dyn FnMut(&str)) -> BenchReport {
     for &rate in &o.rates {
         for &(width, height) in &o.sizes {
             for &transport in &o.transports {
-                cases.push(Case {
-                    transport,
-                    width,
-                    height,
-                    rate,
-                });
+                // Innermost, so a case with and without its observers runs back to back.
+                for observer in 0..o.observer_list().len() {
+                    cases.push(Case {
+                        transport,
+                        width,
+                        height,
+                        rate,
+                        observer,
+                    });
+                }
             }
         }
     }
+    let observers = o.observer_list();
     for (i, case) in cases.iter().enumerate() {
         let n = cases.len();
-        progress(&format!("case {}/{n}: {} ...", i + 1, case.describe()));
+        let with = match observers.get(case.observer) {
+            Some(s) if !s.processes.is_empty() => format!(" with {}", s.name),
+            _ => String::new(),
+        };
+        progress(&format!(
+            "case {}/{n}: {}{with} ...",
+            i + 1,
+            case.describe()
+        ));
         let m = run::case(o, case, i, &dir);
         let row = report.add_case(case, &m);
+        let describe = format!("{}{with}", case.describe());
         progress(&match &row.error {
             None => format!(
                 "case {}/{n}: {}: {} frames at {:.1}/s, {} dropped",
                 i + 1,
-                case.describe(),
+                describe,
                 row.measured,
                 row.achieved_fps,
                 row.frames_dropped
             ),
-            Some(e) => format!("case {}/{n}: {}: INCOMPLETE: {e}", i + 1, case.describe()),
+            Some(e) => format!("case {}/{n}: {describe}: INCOMPLETE: {e}", i + 1),
         });
         if !row.complete {
             info!("stopping the benchmark after an incomplete case");
@@ -205,6 +243,7 @@ pub fn run(o: &BenchOptions, progress: &mut dyn FnMut(&str)) -> BenchReport {
     }
     let _ = std::fs::remove_dir_all(&dir);
     report.ratios = ratios(&report.hops);
+    report.observer_ratios = report::observer_ratios(&report.hops);
     report
 }
 
@@ -240,6 +279,7 @@ mod tests {
             width: 64,
             height: 48,
             rate: Rate::Hz(50.0),
+            observer: 0,
         };
         assert_eq!(c.describe(), "uds-copy 64x48 at 50/s");
     }

@@ -58,6 +58,8 @@ pub struct HopRow {
     /// The hop's [`Hop::name`] (`arm_to_capture`, ..., `plan_to_arm`, `end_to_end`,
     /// `overhead`); or a stage's name for its processing time.
     pub hop: String,
+    /// The observer processes beside the stages ([`super::ObserverSpec`]; `none`).
+    pub observer: String,
     /// Samples.
     pub samples: u64,
     /// Median.
@@ -120,6 +122,11 @@ pub struct CaseRow {
     pub complete: bool,
     /// Why it did not.
     pub error: Option<String>,
+    /// The observer processes beside the stages (`none`).
+    pub observer: String,
+    /// What each observer process reported (its figures: what it wrote, what it dropped).
+    #[serde(skip_serializing_if = "Vec::is_empty")]
+    pub observer_said: Vec<String>,
 }
 
 /// The ratio of a copying transport's percentiles to zero-copy's, same case otherwise.
@@ -192,6 +199,12 @@ pub struct BenchReport {
     pub cpu: Vec<StageCpu>,
     /// Copying transports against zero-copy, per percentile.
     pub ratios: Vec<Ratio>,
+    /// Each observer against none, same case otherwise, per percentile.
+    #[serde(skip_serializing_if = "Vec::is_empty")]
+    pub observer_ratios: Vec<Ratio>,
+    /// The observers' names, by a case's observer index.
+    #[serde(skip)]
+    pub observer_names: Vec<String>,
     /// Frames dropped, all cases.
     pub frames_dropped: u64,
     /// Whether every case ran as asked.
@@ -232,6 +245,8 @@ impl BenchReport {
             processing: Vec::new(),
             cpu: Vec::new(),
             ratios: Vec::new(),
+            observer_ratios: Vec::new(),
+            observer_names: o.observer_list().into_iter().map(|s| s.name).collect(),
             frames_dropped: 0,
             complete: true,
             cdfs: Vec::new(),
@@ -253,6 +268,8 @@ impl BenchReport {
             frames_dropped: 0,
             complete: false,
             error: Some(error),
+            observer: "none".into(),
+            observer_said: Vec::new(),
         });
     }
 
@@ -266,13 +283,24 @@ impl BenchReport {
             0.0
         };
         let complete = m.error.is_none();
+        let observer = self
+            .observer_names
+            .get(case.observer)
+            .cloned()
+            .unwrap_or_else(|| "none".into());
+        let row = |case: &Case, hop: &str, h: &Histogram<u64>| HopRow {
+            observer: observer.clone(),
+            ..row(case, hop, h)
+        };
         self.complete &= complete;
         self.frames_dropped += dropped;
         for hop in Hop::ALL {
             if let Some(h) = m.hops.get(hop) {
                 self.hops.push(row(case, hop.name(), h));
                 if CDF_HOPS.contains(&hop) {
-                    self.cdfs.push(cdf(case, hop, h));
+                    let mut c = cdf(case, hop, h);
+                    c.label = with_observer(&c.label, &observer);
+                    self.cdfs.push(c);
                 }
             }
         }
@@ -315,6 +343,8 @@ impl BenchReport {
             frames_dropped: dropped,
             complete,
             error: m.error.clone(),
+            observer: observer.clone(),
+            observer_said: m.observer_said.clone(),
         });
         &self.cases[self.cases.len() - 1]
     }
@@ -331,6 +361,7 @@ pub fn ratios(hops: &[HopRow]) -> Vec<Ratio> {
                 && z.height == r.height
                 && z.rate_hz == r.rate_hz
                 && z.hop == r.hop
+                && z.observer == r.observer
         }) else {
             continue;
         };
@@ -349,6 +380,46 @@ pub fn ratios(hops: &[HopRow]) -> Vec<Ratio> {
         });
     }
     out
+}
+
+/// Every observer's percentiles over the same case's without one (`none`), per hop.
+pub fn observer_ratios(hops: &[HopRow]) -> Vec<Ratio> {
+    let mut out = Vec::new();
+    for r in hops.iter().filter(|r| r.observer != "none") {
+        let Some(z) = hops.iter().find(|z| {
+            z.observer == "none"
+                && z.transport == r.transport
+                && z.width == r.width
+                && z.height == r.height
+                && z.rate_hz == r.rate_hz
+                && z.hop == r.hop
+        }) else {
+            continue;
+        };
+        let q = |a: f64, b: f64| if b > 0.0 { a / b } else { 0.0 };
+        out.push(Ratio {
+            versus: format!("{} / none ({})", r.observer, r.transport),
+            width: r.width,
+            height: r.height,
+            rate_hz: r.rate_hz,
+            hop: r.hop.clone(),
+            p50: q(r.p50_us, z.p50_us),
+            p90: q(r.p90_us, z.p90_us),
+            p99: q(r.p99_us, z.p99_us),
+            p999: q(r.p999_us, z.p999_us),
+            max: q(r.max_us, z.max_us),
+        });
+    }
+    out
+}
+
+/// A transport's label, with the observer beside the stages when there was one.
+fn with_observer(transport: &str, observer: &str) -> String {
+    if observer == "none" {
+        transport.to_string()
+    } else {
+        format!("{transport} + {observer}")
+    }
 }
 
 fn rate_label(r: Option<f64>) -> String {
@@ -404,7 +475,7 @@ impl BenchReport {
             let _ = writeln!(
                 s,
                 "| {} | {}x{} | {} | {}/{} | {:.1} | {} | {} |",
-                c.transport,
+                with_observer(&c.transport, &c.observer),
                 c.width,
                 c.height,
                 rate_label(c.rate_hz),
@@ -427,7 +498,7 @@ impl BenchReport {
                 let _ = writeln!(
                     s,
                     "| {} | {}x{} | {} | {} | {} | {:.1} | {:.1} | {:.1} | {:.1} | {:.1} |",
-                    r.transport,
+                    with_observer(&r.transport, &r.observer),
                     r.width,
                     r.height,
                     rate_label(r.rate_hz),
@@ -451,6 +522,28 @@ impl BenchReport {
                 let _ = writeln!(
                     s,
                     "| {} | {}x{} | {} | {} | {:.1}× | {:.1}× | {:.1}× | {:.1}× | {:.1}× |",
+                    r.versus,
+                    r.width,
+                    r.height,
+                    rate_label(r.rate_hz),
+                    r.hop,
+                    r.p50,
+                    r.p90,
+                    r.p99,
+                    r.p999,
+                    r.max
+                );
+            }
+        }
+        if !self.observer_ratios.is_empty() {
+            let _ = writeln!(
+                s,
+                "\nObservers over none, per percentile\n\n| ratio | frame | rate | hop | p50 | p90 | p99 | p99.9 | max |\n|---|---|---|---|---|---|---|---|---|"
+            );
+            for r in &self.observer_ratios {
+                let _ = writeln!(
+                    s,
+                    "| {} | {}x{} | {} | {} | {:.2}× | {:.2}× | {:.2}× | {:.2}× | {:.2}× |",
                     r.versus,
                     r.width,
                     r.height,
@@ -511,6 +604,7 @@ fn row(case: &Case, hop: &str, h: &Histogram<u64>) -> HopRow {
         height: case.height,
         rate_hz: case.rate.hz(),
         hop: hop.into(),
+        observer: "none".into(),
         samples: h.len(),
         p50_us: p50,
         p90_us: p90,
@@ -552,6 +646,7 @@ mod tests {
             width: 4,
             height: 2,
             rate: Rate::FlatOut,
+            observer: 0,
         }
     }
 
@@ -600,6 +695,28 @@ mod tests {
     }
 
     #[test]
+    fn an_observers_row_is_divided_by_the_same_case_without_one() {
+        let base = hop_row(TransportKind::Iceoryx2, 1_000);
+        let with = HopRow {
+            observer: "record".into(),
+            ..hop_row(TransportKind::Iceoryx2, 1_050)
+        };
+        let r = observer_ratios(&[base, with]);
+        assert_eq!(r.len(), 1);
+        assert_eq!(r[0].versus, "record / none (zero-copy)");
+        assert!((r[0].p99 - 1.05).abs() < 0.01, "{r:?}");
+    }
+
+    #[test]
+    fn an_observers_row_is_no_transport_ratio_partner_of_a_baseline() {
+        let with = HopRow {
+            observer: "record".into(),
+            ..hop_row(TransportKind::Iceoryx2, 1_000)
+        };
+        assert!(ratios(&[with, hop_row(TransportKind::Uds, 20_000)]).is_empty());
+    }
+
+    #[test]
     fn a_cdf_climbs_from_zero_to_one() {
         let h = one(5_000);
         let c = cdf(
@@ -633,6 +750,7 @@ mod tests {
             rt_priority: 0,
             cpus: Vec::new(),
             cpu_dma_latency_us: None,
+            observers: Vec::new(),
         };
         let mut r = BenchReport::new(&o);
         r.add_case(&case(TransportKind::Iceoryx2), m);

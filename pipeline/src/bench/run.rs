@@ -4,6 +4,7 @@
 //! stopped and the case's shared memory and sockets removed.
 
 use super::measure::{CpuSamples, Measured, cpu_time_ns};
+use super::observers::{self, ObserverSpec};
 use super::{BenchOptions, Case, Rate};
 use crate::config::{PipelineConfig, RestartPolicy, TransportKind};
 use crate::context::Handover;
@@ -24,14 +25,24 @@ pub(super) fn case(o: &BenchOptions, case: &Case, index: usize, dir: &Path) -> M
         Err(e) => return Measured::failed(e),
     };
     let ipc_cfg = &config.file.ipc;
+    let observer = o
+        .observer_list()
+        .get(case.observer)
+        .cloned()
+        .unwrap_or_else(ObserverSpec::none);
+    let extra = Extra {
+        observer: &observer,
+        dir,
+        index,
+    };
     let m = match case.transport {
         TransportKind::Uds => match Uds::new(ipc_cfg) {
-            Ok(mut t) => drive(&mut t, o, &config),
+            Ok(mut t) => drive(&mut t, o, &config, &extra),
             Err(e) => Measured::failed(e.to_string()),
         },
         TransportKind::Iceoryx2 | TransportKind::Iceoryx2Memcpy => {
             match Ipc::new(ipc_cfg, "aod-bench") {
-                Ok(mut t) => drive(&mut t, o, &config),
+                Ok(mut t) => drive(&mut t, o, &config, &extra),
                 Err(e) => Measured::failed(e.to_string()),
             }
         }
@@ -157,15 +168,33 @@ fn stage_exited(procs: &mut StageProcs, m: &Measured, total: u64) -> Option<Stri
     })
 }
 
-/// Starts the case's stages (config already written) and drives frames through them over
+/// The observer processes of a case and where they are started.
+struct Extra<'a> {
+    observer: &'a ObserverSpec,
+    dir: &'a Path,
+    index: usize,
+}
+
+/// Starts the case's observers, then its stages (config already written) and drives frames through them over
 /// transport `t` (the bench's own ports) until the loop ends, a stage exits or the watchdog
 /// trips; then the idle interval, and the stages are stopped.
-fn drive<T: Transport>(t: &mut T, o: &BenchOptions, config: &PipelineConfig) -> Measured {
+fn drive<T: Transport>(
+    t: &mut T,
+    o: &BenchOptions,
+    config: &PipelineConfig,
+    extra: &Extra<'_>,
+) -> Measured {
     let mut m = Measured::new();
     let mut ports = match Ports::new(t) {
         Ok(p) => p,
         Err(e) => return Measured::failed(format!("bench ports: {e}")),
     };
+    // Subscribed before the first stage starts, as `aod run` starts its recorder.
+    let observing =
+        match observers::start(extra.observer, &o.exe, &config.path, extra.dir, extra.index) {
+            Ok(r) => r,
+            Err(e) => return Measured::failed(e),
+        };
     let mut procs = StageProcs::new(Launcher {
         exe: o.exe.clone(),
         config: config.path.clone(),
@@ -268,6 +297,7 @@ fn drive<T: Transport>(t: &mut T, o: &BenchOptions, config: &PipelineConfig) -> 
         let _ = ports.pump(&mut m, warmup, Duration::from_millis(20));
     });
     let _ = ports.pump(&mut m, warmup, Duration::ZERO);
+    m.observer_said = observing.stop(Duration::from_secs(10));
     if m.error.is_none() && m.measured < o.frames {
         m.error = Some(format!(
             "the loop ended after {} of {} measured frames",

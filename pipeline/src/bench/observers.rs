@@ -1,0 +1,199 @@
+//! Extra processes a case starts beside its stages: what the recorder or the bridge costs the
+//! loop is measured by running the same case without them and with them, back to back.
+//!
+//! The bench knows nothing of what they are. An [`ObserverSpec`] is a name and the argument
+//! lists of its processes, each started as `exe ARGS...` in order, with `{config}` replaced by
+//! the case's config file, `{dir}` by the bench's scratch directory, `{case}` by the case's
+//! index and `{port}` by a TCP port free on 127.0.0.1 (one per case). Each process says it is
+//! ready (subscribed) with its first line on stdout, before the stages start; after the stages
+//! have stopped it gets SIGTERM, and what it printed after its first line is kept in the report.
+
+use std::io::{BufRead, BufReader, Read};
+use std::path::Path;
+use std::process::{Child, Command, Stdio};
+use std::time::{Duration, Instant};
+
+/// One kind of extra process set of a case: `none` (no process), `record`, `bridge`, ...
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct ObserverSpec {
+    /// The name in the report (`none` for no observer).
+    pub name: String,
+    /// The argument list of each process, started in this order.
+    pub processes: Vec<Vec<String>>,
+}
+
+impl ObserverSpec {
+    /// No observer: the baseline.
+    pub fn none() -> Self {
+        ObserverSpec {
+            name: "none".into(),
+            processes: Vec::new(),
+        }
+    }
+}
+
+/// The processes of one case's observer, running.
+pub(super) struct Running {
+    children: Vec<(Child, std::thread::JoinHandle<String>)>,
+}
+
+/// A TCP port free on 127.0.0.1 now.
+fn free_port() -> Result<u16, String> {
+    std::net::TcpListener::bind(("127.0.0.1", 0))
+        .and_then(|l| l.local_addr())
+        .map(|a| a.port())
+        .map_err(|e| format!("finding a free port: {e}"))
+}
+
+/// `args` with the placeholders replaced.
+fn expand(args: &[String], config: &Path, dir: &Path, case: usize, port: u16) -> Vec<String> {
+    args.iter()
+        .map(|a| {
+            a.replace("{config}", &config.display().to_string())
+                .replace("{dir}", &dir.display().to_string())
+                .replace("{case}", &case.to_string())
+                .replace("{port}", &port.to_string())
+        })
+        .collect()
+}
+
+/// Starts `spec`'s processes for case `case` and waits for each one's first line.
+pub(super) fn start(
+    spec: &ObserverSpec,
+    exe: &Path,
+    config: &Path,
+    dir: &Path,
+    case: usize,
+) -> Result<Running, String> {
+    let port = if spec.processes.is_empty() {
+        0
+    } else {
+        free_port()?
+    };
+    let mut running = Running {
+        children: Vec::new(),
+    };
+    for args in &spec.processes {
+        let args = expand(args, config, dir, case, port);
+        let mut cmd = Command::new(exe);
+        // The case config names its own domain, as for the stages.
+        crate::context::without_ipc_overrides(&mut cmd);
+        let mut child = cmd
+            .args(&args)
+            .stdin(Stdio::null())
+            .stdout(Stdio::piped())
+            .stderr(Stdio::inherit())
+            .spawn()
+            .map_err(|e| format!("observer {}: starting {args:?}: {e}", spec.name))?;
+        let Some(stdout) = child.stdout.take() else {
+            let _ = child.kill();
+            let _ = child.wait();
+            return Err(format!("observer {}: no stdout", spec.name));
+        };
+        let mut stdout = BufReader::new(stdout);
+        let mut first = String::new();
+        let ready = stdout.read_line(&mut first).map_err(|e| e.to_string());
+        if !matches!(ready, Ok(n) if n > 0) {
+            let _ = child.kill();
+            let _ = child.wait();
+            return Err(format!(
+                "observer {}: {args:?} exited before it was ready",
+                spec.name
+            ));
+        }
+        // The rest is read on a thread, so a chatty observer never blocks on a full pipe.
+        let rest = std::thread::spawn(move || {
+            let mut text = String::new();
+            let _ = stdout.read_to_string(&mut text);
+            text
+        });
+        running.children.push((child, rest));
+    }
+    Ok(running)
+}
+
+impl Running {
+    /// SIGTERM to every process, last started first; each gets `limit` to exit before it is
+    /// killed. Returns what they printed after their first line, one entry each.
+    pub(super) fn stop(self, limit: Duration) -> Vec<String> {
+        let mut said = Vec::new();
+        for (mut child, rest) in self.children.into_iter().rev() {
+            if let Ok(pid) = i32::try_from(child.id()) {
+                let _ = nix::sys::signal::kill(
+                    nix::unistd::Pid::from_raw(pid),
+                    nix::sys::signal::Signal::SIGTERM,
+                );
+            }
+            let until = Instant::now() + limit;
+            while matches!(child.try_wait(), Ok(None)) && Instant::now() < until {
+                std::thread::sleep(Duration::from_millis(10));
+            }
+            if matches!(child.try_wait(), Ok(None)) {
+                let _ = child.kill();
+            }
+            let _ = child.wait();
+            said.push(rest.join().unwrap_or_default().trim().to_string());
+        }
+        said.reverse();
+        said
+    }
+}
+
+#[cfg(test)]
+#[allow(clippy::unwrap_used, clippy::expect_used, clippy::panic)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn every_placeholder_is_replaced() {
+        let args = [
+            "--config={config}",
+            "{dir}/{case}.mcap",
+            "tcp/127.0.0.1:{port}",
+        ]
+        .map(String::from);
+        let got = expand(&args, Path::new("/c.toml"), Path::new("/d"), 3, 7447);
+        assert_eq!(got, ["--config=/c.toml", "/d/3.mcap", "tcp/127.0.0.1:7447"]);
+    }
+
+    #[test]
+    fn an_observer_that_says_nothing_is_not_ready() {
+        let spec = ObserverSpec {
+            name: "mute".into(),
+            processes: vec![vec!["-c".into(), "exit 0".into()]],
+        };
+        let e = start(
+            &spec,
+            Path::new("/bin/sh"),
+            Path::new("c"),
+            Path::new("d"),
+            0,
+        )
+        .err()
+        .unwrap();
+        assert!(
+            e.contains("mute") && e.contains("before it was ready"),
+            "{e}"
+        );
+    }
+
+    #[test]
+    fn an_observer_stopped_hands_back_what_it_printed_after_its_ready_line() {
+        let spec = ObserverSpec {
+            name: "echo".into(),
+            processes: vec![vec![
+                "-c".into(),
+                "trap 'echo figures; exit 0' TERM; echo ready; while :; do sleep 0.01; done".into(),
+            ]],
+        };
+        let r = start(
+            &spec,
+            Path::new("/bin/sh"),
+            Path::new("c"),
+            Path::new("d"),
+            0,
+        )
+        .unwrap();
+        assert_eq!(r.stop(Duration::from_secs(10)), ["figures"]);
+    }
+}

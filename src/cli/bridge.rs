@@ -1,0 +1,131 @@
+//! `aod bridge --config FILE`: publishes a running loop's services on Zenoh as its
+//! `[bridge]` section says (what `aod run` starts beside the stages when the section is
+//! there; also usable alone, in another terminal). See docs/remote.md.
+
+use anyhow::Context;
+use aod_pipeline::ipc::Ipc;
+use std::path::PathBuf;
+
+/// Arguments of `aod bridge`.
+#[derive(Debug, clap::Args)]
+pub struct Args {
+    /// The pipeline configuration of the loop to publish (its `[ipc]` domain and `[bridge]`).
+    #[arg(long, default_value = "config/mock.toml")]
+    pub config: PathBuf,
+    /// The cell's name (instead of `[bridge] cell`; with it, a config without `[bridge]`
+    /// serves, a peer with the endpoints given here).
+    #[arg(long)]
+    pub cell: Option<String>,
+    /// Connect to this endpoint (repeatable; instead of `[bridge] connect`).
+    #[arg(long, value_name = "tcp/HOST:PORT")]
+    pub connect: Vec<String>,
+    /// Listen on this endpoint (repeatable; instead of `[bridge] listen`).
+    #[arg(long, value_name = "tcp/HOST:PORT")]
+    pub listen: Vec<String>,
+}
+
+/// The `[bridge]` section with the command line's overrides, checked as the config is.
+fn section(
+    args: &Args,
+    config: &aod_pipeline::config::PipelineConfig,
+) -> anyhow::Result<aod_pipeline::config::BridgeConfig> {
+    use aod_stages::config_file::Validate;
+    let mut b = match (&config.file.bridge, &args.cell) {
+        (Some(b), _) => b.clone(),
+        (None, Some(cell)) => aod_pipeline::config::BridgeConfig {
+            cell: cell.clone(),
+            mode: Default::default(),
+            connect: Vec::new(),
+            listen: Vec::new(),
+            queue: 256,
+            frames: Default::default(),
+        },
+        (None, None) => anyhow::bail!(
+            "{}: no [bridge] section (cell, listen or connect) and no --cell",
+            config.path.display()
+        ),
+    };
+    if let Some(cell) = &args.cell {
+        b.cell = cell.clone();
+    }
+    if !args.connect.is_empty() || !args.listen.is_empty() {
+        b.connect = args.connect.clone();
+        b.listen = args.listen.clone();
+    }
+    b.validate()
+        .map_err(|e| anyhow::anyhow!("bridge: {}", e.within("bridge")))?;
+    Ok(b)
+}
+
+/// The line `aod bridge` prints once it is subscribed and its Zenoh session is open.
+pub const READY: &str = "bridge ready";
+
+/// How long the bridge waits for a subscriber at the endpoints it connects to before the
+/// stages start.
+const CONNECT_WAIT: std::time::Duration = std::time::Duration::from_secs(3);
+
+/// A bridge process beside a run.
+pub struct Bridge(super::record::Observer);
+
+impl Bridge {
+    /// Starts `exe bridge` on `config` and waits until it is subscribed.
+    pub fn start(exe: &std::path::Path, config: &std::path::Path) -> anyhow::Result<Self> {
+        let args: [std::ffi::OsString; 3] = ["bridge".into(), "--config".into(), config.into()];
+        super::record::Observer::start(exe, &args, "bridge", READY).map(Bridge)
+    }
+
+    /// Stops the bridge (SIGTERM: it publishes what it has queued) and returns its figures.
+    pub fn finish(self) -> anyhow::Result<crate::bridge::BridgeStats> {
+        self.0.finish()
+    }
+}
+
+/// Publishes until SIGTERM/SIGINT, then prints what it published.
+pub fn run(args: Args) -> anyhow::Result<u8> {
+    let (config, _) = super::load(&args.config)?;
+    let bridge = section(&args, &config)?;
+    let session = crate::bridge::Endpoints::of(&bridge)
+        .open()
+        .context("bridge: opening the Zenoh session")?;
+    let output = crate::bridge::ZenohOutput::new(session, &bridge.cell, bridge.frames.compression);
+    // Connecting is done in the background; give a desk or router named in `connect` a
+    // moment to be reached before the stages start (never more than this).
+    if !bridge.connect.is_empty() && !output.wait_for_subscriber(CONNECT_WAIT) {
+        tracing::warn!(
+            "bridge: no subscriber reached at {:?} yet; publishing anyway (nobody hears it until \
+             one connects)",
+            bridge.connect
+        );
+    }
+    let mut ipc =
+        Ipc::new(&config.file.ipc, "aod-bridge").context("bridge: connecting to shared memory")?;
+    let frames_on = bridge.frames.compression != aod_pipeline::config::FrameCompression::Off;
+    let options = crate::record::ObserveOptions {
+        every: if frames_on { bridge.frames.every } else { 0 },
+        // One frame in compression, one waiting: more would only be older.
+        frame_queue: 2,
+        small_queue: Some(bridge.queue),
+    };
+    let mut ready = || {
+        // `aod run` waits for this line before it starts a stage.
+        println!("{READY}");
+        let _ = std::io::Write::flush(&mut std::io::stdout());
+    };
+    let observed = crate::record::observe(&mut ipc, output, options, &mut ready, &mut |_| false)
+        .context("bridge")?;
+    drop(ipc);
+    // The last node of the domain to leave removes its management segment.
+    if let Err(e) = aod_pipeline::ipc::remove_domain_leftovers(&config.file.ipc) {
+        tracing::debug!("cleaning up shared memory: {e}");
+    }
+    let mut stats = observed.output.finish();
+    stats.dropped = observed.small_dropped;
+    stats.frames_dropped = observed.frames_dropped;
+    stats.frames_skipped = observed.frames_skipped;
+    eprintln!("bridge {}: {}", bridge.cell, stats.render());
+    println!(
+        "{}",
+        serde_json::to_string(&stats).context("encoding the bridge's figures")?
+    );
+    Ok(0)
+}
