@@ -251,7 +251,6 @@ fn check_camera_files(f: &PipelineFile, base: &Path) -> Item {
     let c = &f.capture;
     let file = match c.backend {
         CaptureBackend::Render => c.scene.as_ref(),
-        CaptureBackend::Replay => c.replay.as_ref(),
         CaptureBackend::Bag => c.bag.as_ref(),
         CaptureBackend::Mcap => c.mcap.as_ref(),
         CaptureBackend::Synthetic | CaptureBackend::Realsense => None,

@@ -84,6 +84,11 @@ pub struct Args {
     /// Write the latency CDF plot (PNG) to this file.
     #[arg(long)]
     pub plot: Option<PathBuf>,
+    /// Observer processes to run every case with, comma-separated, back to back: `none`,
+    /// `record` (`aod record`, every frame, into the bench's scratch directory), `bridge`
+    /// (`aod bridge` publishing to an `aod monitor --zenoh` on loopback).
+    #[arg(long, default_value = "none", value_delimiter = ',')]
+    pub observers: Vec<String>,
     /// No progress lines.
     #[arg(long, short)]
     pub quiet: bool,
@@ -185,6 +190,41 @@ mod peers {
     pub fn parse(_: &str) -> Option<std::convert::Infallible> {
         None
     }
+}
+
+/// The observer processes of `--observers NAME`, as `aod bench` starts them from this
+/// executable (placeholders: see `aod_pipeline::bench::ObserverSpec`).
+fn observer(name: &str) -> anyhow::Result<bench::ObserverSpec> {
+    let args = |a: &[&str]| a.iter().map(|s| s.to_string()).collect::<Vec<_>>();
+    let processes = match name.trim() {
+        "none" => Vec::new(),
+        "record" => vec![args(&[
+            "record",
+            "--config",
+            "{config}",
+            "--out",
+            "{dir}/case{case}.mcap",
+            "--every",
+            "1",
+        ])],
+        "bridge" => vec![
+            args(&["monitor", "--zenoh", "--listen", "tcp/127.0.0.1:{port}"]),
+            args(&[
+                "bridge",
+                "--config",
+                "{config}",
+                "--cell",
+                "bench",
+                "--connect",
+                "tcp/127.0.0.1:{port}",
+            ]),
+        ],
+        other => bail!("observer {other:?}: expected none, record or bridge"),
+    };
+    Ok(bench::ObserverSpec {
+        name: name.trim().to_string(),
+        processes,
+    })
 }
 
 pub(crate) fn parse_size(s: &str) -> anyhow::Result<(u32, u32)> {
@@ -293,6 +333,11 @@ pub fn run(args: Args) -> anyhow::Result<u8> {
             Some(bin)
         }
     };
+    let observers = args
+        .observers
+        .iter()
+        .map(|o| observer(o))
+        .collect::<anyhow::Result<Vec<_>>>()?;
     let options = BenchOptions {
         base,
         exe,
@@ -306,6 +351,7 @@ pub fn run(args: Args) -> anyhow::Result<u8> {
         rt,
         rt_modes,
         loads,
+        observers,
     };
     let quiet = args.quiet;
     let mut progress = |line: &str| {

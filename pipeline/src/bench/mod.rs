@@ -19,6 +19,12 @@
 //! way the report says `complete: false` and the caller exits non-zero: figures of an
 //! incomplete run are never passed off as complete.
 //!
+//! With observers (`aod bench --observers none,record,bridge`), every case is run once per
+//! observer, back to back: the same stages without extra processes and with a recorder or a
+//! bridge subscribed beside them ([`ObserverSpec`]: the bench starts them from the `aod`
+//! executable and knows nothing else of them), and the report divides each observer's
+//! percentiles by the baseline's ([`BenchReport::observer_ratios`]).
+//!
 //! Hops are named by [`Hop::name`](crate::monitor::Hop::name) in the JSON and the tables.
 //! `run` starts a case's stages and drives its frames, `measure` makes the histograms from
 //! the stamps, `report` the [`BenchReport`], its tables, ratios and CDFs.
@@ -31,12 +37,15 @@
 
 mod load;
 mod measure;
+mod observers;
 mod report;
 mod run;
 
 pub use load::{
     CpuLoad, Load, MemoryLoad, Running, Stopped, Worker, last_level_cache_bytes, parse_builtin,
 };
+pub use observers::ObserverSpec;
+
 pub use measure::cpu_time_ns;
 pub use report::{
     BenchReport, CDF_HOPS, CaseRow, Cdf, ExternalCase, HopRow, LoadRatio, Machine, Ratio, StageCpu,
@@ -119,6 +128,19 @@ pub struct BenchOptions {
     pub rt_modes: Vec<bool>,
     /// Loads: every case is run unloaded, then under each of these in turn.
     pub loads: Vec<Arc<dyn Load>>,
+    /// Each case is run once per observer, in this order (empty: once, with none).
+    pub observers: Vec<ObserverSpec>,
+}
+
+impl BenchOptions {
+    /// The observers every case runs with (`[none]` when none were asked for).
+    pub fn observer_list(&self) -> Vec<ObserverSpec> {
+        if self.observers.is_empty() {
+            vec![ObserverSpec::none()]
+        } else {
+            self.observers.clone()
+        }
+    }
 }
 
 /// One case of the benchmark.
@@ -132,6 +154,8 @@ struct Case {
     rt: bool,
     /// The load beside it (an index into [`BenchOptions::loads`]; `None`: unloaded).
     load: Option<usize>,
+    /// Index into [`BenchOptions::observer_list`].
+    observer: usize,
 }
 
 impl Case {
@@ -186,22 +210,36 @@ pub fn run(o: &BenchOptions, progress: &mut dyn FnMut(&str)) -> BenchReport {
             for &transport in &o.transports {
                 for &rt in &o.rt_modes {
                     for load in std::iter::once(None).chain((0..o.loads.len()).map(Some)) {
-                        cases.push(Case {
-                            transport,
-                            width,
-                            height,
-                            rate,
-                            rt,
-                            load,
-                        });
+                        // Innermost, so a case with and without its observers runs back to
+                        // back.
+                        for observer in 0..o.observer_list().len() {
+                            cases.push(Case {
+                                transport,
+                                width,
+                                height,
+                                rate,
+                                rt,
+                                load,
+                                observer,
+                            });
+                        }
                     }
                 }
             }
         }
     }
+    let observers = o.observer_list();
     for (i, case) in cases.iter().enumerate() {
         let n = cases.len();
-        progress(&format!("case {}/{n}: {} ...", i + 1, case.describe()));
+        let with = match observers.get(case.observer) {
+            Some(s) if !s.processes.is_empty() => format!(" with {}", s.name),
+            _ => String::new(),
+        };
+        progress(&format!(
+            "case {}/{n}: {}{with} ...",
+            i + 1,
+            case.describe()
+        ));
         let setting = Setting::enter(case, &in_force);
         // On the stages' CPUs: the load competes with the loop for them.
         let started = case
@@ -227,16 +265,17 @@ pub fn run(o: &BenchOptions, progress: &mut dyn FnMut(&str)) -> BenchReport {
         drop(setting);
         let label = load_label(o, case);
         let row = report.add_case(case, &label, load_work, &m);
+        let describe = format!("{}{with}", case.describe());
         progress(&match &row.error {
             None => format!(
                 "case {}/{n}: {}: {} frames at {:.1}/s, {} dropped",
                 i + 1,
-                case.describe(),
+                describe,
                 row.measured,
                 row.achieved_fps,
                 row.frames_dropped
             ),
-            Some(e) => format!("case {}/{n}: {}: INCOMPLETE: {e}", i + 1, case.describe()),
+            Some(e) => format!("case {}/{n}: {describe}: INCOMPLETE: {e}", i + 1),
         });
         if !row.complete {
             info!("stopping the benchmark after an incomplete case");
@@ -246,6 +285,7 @@ pub fn run(o: &BenchOptions, progress: &mut dyn FnMut(&str)) -> BenchReport {
     let _ = std::fs::remove_dir_all(&dir);
     report.ratios = ratios(&report.hops);
     report.load_ratios = load_ratios(&report.hops);
+    report.observer_ratios = report::observer_ratios(&report.hops);
     report
 }
 
@@ -320,6 +360,7 @@ mod tests {
             rate: Rate::Hz(50.0),
             rt: false,
             load: None,
+            observer: 0,
         };
         assert_eq!(c.describe(), "uds-copy 64x48 at 50/s");
     }
@@ -333,6 +374,7 @@ mod tests {
             rate: Rate::FlatOut,
             rt: true,
             load: Some(0),
+            observer: 0,
         };
         assert_eq!(c.describe(), "zero-copy 64x48 at max, RT, load #1");
     }

@@ -62,6 +62,8 @@ pub struct HopRow {
     /// The hop's [`Hop::name`] (`arm_to_capture`, ..., `plan_to_arm`, `end_to_end`,
     /// `overhead`); or a stage's name for its processing time.
     pub hop: String,
+    /// The observer processes beside the stages ([`super::ObserverSpec`]; `none`).
+    pub observer: String,
     /// Samples.
     pub samples: u64,
     /// Median.
@@ -134,6 +136,11 @@ pub struct CaseRow {
     pub complete: bool,
     /// Why it did not.
     pub error: Option<String>,
+    /// The observer processes beside the stages (`none`).
+    pub observer: String,
+    /// What each observer process reported (its figures: what it wrote, what it dropped).
+    #[serde(skip_serializing_if = "Vec::is_empty")]
+    pub observer_said: Vec<String>,
 }
 
 /// The ratio of a copying transport's percentiles to zero-copy's, same case otherwise.
@@ -249,6 +256,12 @@ pub struct BenchReport {
     pub loads: Vec<String>,
     /// Every loaded case against the same case unloaded, per hop.
     pub load_ratios: Vec<LoadRatio>,
+    /// Each observer against none, same case otherwise, per percentile.
+    #[serde(skip_serializing_if = "Vec::is_empty")]
+    pub observer_ratios: Vec<Ratio>,
+    /// The observers' names, by a case's observer index.
+    #[serde(skip)]
+    pub observer_names: Vec<String>,
     /// Frames dropped, all cases.
     pub frames_dropped: u64,
     /// Whether every case ran as asked.
@@ -331,6 +344,8 @@ impl BenchReport {
             rt_in_force: None,
             loads: o.loads.iter().map(|l| l.label()).collect(),
             load_ratios: Vec::new(),
+            observer_ratios: Vec::new(),
+            observer_names: o.observer_list().into_iter().map(|s| s.name).collect(),
             frames_dropped: 0,
             complete: true,
             cdfs: Vec::new(),
@@ -355,6 +370,8 @@ impl BenchReport {
             frames_dropped: 0,
             complete: false,
             error: Some(error),
+            observer: "none".into(),
+            observer_said: Vec::new(),
         });
     }
 
@@ -374,13 +391,24 @@ impl BenchReport {
             0.0
         };
         let complete = m.error.is_none();
+        let observer = self
+            .observer_names
+            .get(case.observer)
+            .cloned()
+            .unwrap_or_else(|| "none".into());
+        let row = |case: &Case, load: &str, hop: &str, h: &Histogram<u64>| HopRow {
+            observer: observer.clone(),
+            ..row(case, load, hop, h)
+        };
         self.complete &= complete;
         self.frames_dropped += dropped;
         for hop in Hop::ALL {
             if let Some(h) = m.hops.get(hop) {
                 self.hops.push(row(case, load, hop.name(), h));
                 if CDF_HOPS.contains(&hop) {
-                    self.cdfs.push(cdf(case, load, hop, h));
+                    let mut c = cdf(case, load, hop, h);
+                    c.label = with_observer(&c.label, &observer);
+                    self.cdfs.push(c);
                 }
             }
         }
@@ -428,6 +456,8 @@ impl BenchReport {
             frames_dropped: dropped,
             complete,
             error: m.error.clone(),
+            observer: observer.clone(),
+            observer_said: m.observer_said.clone(),
         });
         &self.cases[self.cases.len() - 1]
     }
@@ -443,9 +473,11 @@ impl BenchReport {
             width: e.width,
             height: e.height,
             rate: e.rate,
-            // A peer runs under the bench's real-time settings, with no load beside it.
+            // A peer runs under the bench's real-time settings, with no load or observer
+            // beside it.
             rt: true,
             load: None,
+            observer: 0,
         };
         for hop in Hop::ALL {
             if let Some(h) = e.hops.get(hop) {
@@ -475,6 +507,8 @@ impl BenchReport {
             rt: true,
             load: "none".into(),
             load_work: None,
+            observer: "none".into(),
+            observer_said: Vec::new(),
             frames: self.frames,
             measured: e.measured,
             achieved_fps: e.achieved_fps,
@@ -500,6 +534,7 @@ pub fn ratios(hops: &[HopRow]) -> Vec<Ratio> {
                 && z.rt == r.rt
                 && z.load == r.load
                 && z.hop == r.hop
+                && z.observer == r.observer
         }) else {
             continue;
         };
@@ -532,6 +567,7 @@ pub fn load_ratios(hops: &[HopRow]) -> Vec<LoadRatio> {
                 && u.height == r.height
                 && u.rate_hz == r.rate_hz
                 && u.rt == r.rt
+                && u.observer == r.observer
                 && u.hop == r.hop
         }) else {
             continue;
@@ -558,8 +594,50 @@ pub fn load_ratios(hops: &[HopRow]) -> Vec<LoadRatio> {
     out
 }
 
+/// Every observer's percentiles over the same case's without one (`none`), per hop.
+pub fn observer_ratios(hops: &[HopRow]) -> Vec<Ratio> {
+    let mut out = Vec::new();
+    for r in hops.iter().filter(|r| r.observer != "none") {
+        let Some(z) = hops.iter().find(|z| {
+            z.observer == "none"
+                && z.transport == r.transport
+                && z.width == r.width
+                && z.height == r.height
+                && z.rate_hz == r.rate_hz
+                && z.rt == r.rt
+                && z.load == r.load
+                && z.hop == r.hop
+        }) else {
+            continue;
+        };
+        let q = |a: f64, b: f64| if b > 0.0 { a / b } else { 0.0 };
+        out.push(Ratio {
+            versus: format!("{} / none ({})", r.observer, r.transport),
+            width: r.width,
+            height: r.height,
+            rate_hz: r.rate_hz,
+            hop: r.hop.clone(),
+            p50: q(r.p50_us, z.p50_us),
+            p90: q(r.p90_us, z.p90_us),
+            p99: q(r.p99_us, z.p99_us),
+            p999: q(r.p999_us, z.p999_us),
+            max: q(r.max_us, z.max_us),
+        });
+    }
+    out
+}
+
 fn rt_label(rt: bool) -> &'static str {
     if rt { "on" } else { "off" }
+}
+
+/// A transport's label, with the observer beside the stages when there was one.
+fn with_observer(transport: &str, observer: &str) -> String {
+    if observer == "none" {
+        transport.to_string()
+    } else {
+        format!("{transport} + {observer}")
+    }
 }
 
 fn rate_label(r: Option<f64>) -> String {
@@ -615,7 +693,7 @@ impl BenchReport {
             let _ = writeln!(
                 s,
                 "| {} | {}x{} | {} | {} | {} | {}/{} | {:.1} | {} | {} |",
-                c.transport,
+                with_observer(&c.transport, &c.observer),
                 c.width,
                 c.height,
                 rate_label(c.rate_hz),
@@ -640,7 +718,7 @@ impl BenchReport {
                 let _ = writeln!(
                     s,
                     "| {} | {}x{} | {} | {} | {} | {} | {} | {:.1} | {:.1} | {:.1} | {:.1} | {:.1} |",
-                    r.transport,
+                    with_observer(&r.transport, &r.observer),
                     r.width,
                     r.height,
                     rate_label(r.rate_hz),
@@ -703,6 +781,28 @@ impl BenchReport {
                 );
             }
         }
+        if !self.observer_ratios.is_empty() {
+            let _ = writeln!(
+                s,
+                "\nObservers over none, per percentile\n\n| ratio | frame | rate | hop | p50 | p90 | p99 | p99.9 | max |\n|---|---|---|---|---|---|---|---|---|"
+            );
+            for r in &self.observer_ratios {
+                let _ = writeln!(
+                    s,
+                    "| {} | {}x{} | {} | {} | {:.2}× | {:.2}× | {:.2}× | {:.2}× | {:.2}× |",
+                    r.versus,
+                    r.width,
+                    r.height,
+                    rate_label(r.rate_hz),
+                    r.hop,
+                    r.p50,
+                    r.p90,
+                    r.p99,
+                    r.p999,
+                    r.max
+                );
+            }
+        }
         table(
             &mut s,
             "Stage processing, receive to send",
@@ -754,6 +854,7 @@ fn row(case: &Case, load: &str, hop: &str, h: &Histogram<u64>) -> HopRow {
         rt: case.rt,
         load: load.into(),
         hop: hop.into(),
+        observer: "none".into(),
         samples: h.len(),
         p50_us: p50,
         p90_us: p90,
@@ -803,6 +904,7 @@ mod tests {
             rate: Rate::FlatOut,
             rt: false,
             load: None,
+            observer: 0,
         }
     }
 
@@ -852,6 +954,28 @@ mod tests {
     }
 
     #[test]
+    fn an_observers_row_is_divided_by_the_same_case_without_one() {
+        let base = hop_row(TransportKind::Iceoryx2, 1_000);
+        let with = HopRow {
+            observer: "record".into(),
+            ..hop_row(TransportKind::Iceoryx2, 1_050)
+        };
+        let r = observer_ratios(&[base, with]);
+        assert_eq!(r.len(), 1);
+        assert_eq!(r[0].versus, "record / none (zero-copy)");
+        assert!((r[0].p99 - 1.05).abs() < 0.01, "{r:?}");
+    }
+
+    #[test]
+    fn an_observers_row_is_no_transport_ratio_partner_of_a_baseline() {
+        let with = HopRow {
+            observer: "record".into(),
+            ..hop_row(TransportKind::Iceoryx2, 1_000)
+        };
+        assert!(ratios(&[with, hop_row(TransportKind::Uds, 20_000)]).is_empty());
+    }
+
+    #[test]
     fn a_cdf_climbs_from_zero_to_one() {
         let h = one(5_000);
         let c = cdf(
@@ -886,6 +1010,7 @@ mod tests {
             rt: crate::config::RtConfig::default(),
             rt_modes: vec![false],
             loads: Vec::new(),
+            observers: Vec::new(),
         };
         let mut r = BenchReport::new(&o);
         r.add_case(&case(TransportKind::Iceoryx2), "none", None, m);
