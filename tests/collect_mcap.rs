@@ -10,9 +10,8 @@ mod support;
 use aod_drivers::mcap::McapReader;
 use serde_json::Value;
 use std::path::{Path, PathBuf};
-use std::process::{Command, Stdio};
-use std::time::Duration;
-use support::{Domain, onnx_runtime, root, wait_with_watchdog};
+use std::process::Command;
+use support::{Domain, onnx_runtime, root};
 
 /// Viewpoints `aod collect --every 8` visits (of 201).
 const VIEWPOINTS: u64 = 26;
@@ -40,21 +39,7 @@ fn collected(dir: &Path) -> PathBuf {
 
 /// What the third-party reader found.
 fn read(recording: &Path) -> Value {
-    let py = support::venv("mcap", &support::MCAP_READER);
-    let child = Command::new(py)
-        .arg(root().join("tests/third_party/mcap_check.py"))
-        .arg(recording)
-        .stdout(Stdio::piped())
-        .stderr(Stdio::piped())
-        .spawn()
-        .unwrap();
-    let out = wait_with_watchdog(child, Duration::from_secs(120));
-    assert!(
-        out.status.success(),
-        "the reader failed:\n{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
-    serde_json::from_slice(&out.stdout).unwrap()
+    support::mcap_check(recording)
 }
 
 #[test]

@@ -8,20 +8,9 @@ mod support;
 
 use serde_json::Value;
 use std::path::{Path, PathBuf};
-use std::process::{Command, Stdio};
-use std::time::Duration;
-use support::{Domain, aod, wait_with_watchdog};
+use support::{Domain, aod};
 
 const STEPS: u64 = 5;
-
-fn root() -> &'static Path {
-    Path::new(env!("CARGO_MANIFEST_DIR"))
-}
-
-/// The venv's python with the reader installed (made on first use).
-fn python() -> PathBuf {
-    support::venv("mcap", &support::MCAP_READER)
-}
 
 /// A short recorded run of the oracle cell (`every` frames); returns the recording's path.
 fn recorded(d: &Domain, every: u64) -> PathBuf {
@@ -40,21 +29,7 @@ fn recorded(d: &Domain, every: u64) -> PathBuf {
 
 /// What the third-party reader found.
 fn read(recording: &Path) -> Value {
-    let py = python();
-    let child = Command::new(py)
-        .arg(root().join("tests/third_party/mcap_check.py"))
-        .arg(recording)
-        .stdout(Stdio::piped())
-        .stderr(Stdio::piped())
-        .spawn()
-        .unwrap();
-    let out = wait_with_watchdog(child, Duration::from_secs(120));
-    assert!(
-        out.status.success(),
-        "the reader failed:\n{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
-    serde_json::from_slice(&out.stdout).unwrap()
+    support::mcap_check(recording)
 }
 
 #[test]

@@ -688,3 +688,23 @@ pub fn venv(name: &str, packages: &[&str]) -> PathBuf {
     std::fs::write(&marker, &want).unwrap();
     py
 }
+
+/// What Python's `mcap` package (the third-party reader, in its venv) finds in a recording:
+/// `tests/third_party/mcap_check.py`'s JSON. Fails the test when the reader fails.
+pub fn mcap_check(recording: &Path) -> serde_json::Value {
+    let py = venv("mcap", &MCAP_READER);
+    let child = Command::new(py)
+        .arg(root().join("tests/third_party/mcap_check.py"))
+        .arg(recording)
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    let out = wait_with_watchdog(child, Duration::from_secs(120));
+    assert!(
+        out.status.success(),
+        "the reader failed:\n{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    serde_json::from_slice(&out.stdout).unwrap()
+}

@@ -157,19 +157,19 @@ pub enum PeerError {
 #[cfg(feature = "transports")]
 pub fn node_main(spec: &str) -> Result<(), PeerError> {
     let spec = wire::NodeSpec::parse(spec)?;
-    let host = aod_pipeline::config::HostConfig {
-        rt_priority: if spec.rt_priority > 0 {
-            spec.rt_priority
-                .saturating_add(spec.role.priority_offset())
-                .min(99)
-        } else {
-            0
-        },
-        cpus: spec.cpus.clone(),
-        ..aod_pipeline::config::HostConfig::default()
-    };
-    for w in aod_pipeline::rt::apply(spec.role.name(), &host) {
-        tracing::warn!("{w}");
+    if !spec.cpus.is_empty()
+        && let Err(e) = aod_pipeline::rt::pin(&spec.cpus)
+    {
+        tracing::warn!("{}: {e}; running unpinned", spec.role.name());
+    }
+    if spec.rt_priority > 0 {
+        let p = spec
+            .rt_priority
+            .saturating_add(spec.role.priority_offset())
+            .min(99);
+        if let Err(e) = aod_pipeline::rt::set_priority(p) {
+            tracing::warn!("{}: {e}; running at normal priority", spec.role.name());
+        }
     }
     match spec.role {
         Role::ZenohPub => zenoh_shm::producer(&spec),

@@ -640,6 +640,36 @@ fn with_observer(transport: &str, observer: &str) -> String {
     }
 }
 
+/// A table of ratios per percentile under `title` (nothing when there are none), with
+/// `digits` decimals.
+fn ratio_table(s: &mut String, title: &str, ratios: &[Ratio], digits: usize) {
+    use std::fmt::Write;
+    if ratios.is_empty() {
+        return;
+    }
+    let _ = writeln!(
+        s,
+        "\n{title}\n\n| ratio | frame | rate | hop | p50 | p90 | p99 | p99.9 | max |\n|---|---|---|---|---|---|---|---|---|"
+    );
+    for r in ratios {
+        let x = |v: f64| format!("{v:.digits$}×");
+        let _ = writeln!(
+            s,
+            "| {} | {}x{} | {} | {} | {} | {} | {} | {} | {} |",
+            r.versus,
+            r.width,
+            r.height,
+            rate_label(r.rate_hz),
+            r.hop,
+            x(r.p50),
+            x(r.p90),
+            x(r.p99),
+            x(r.p999),
+            x(r.max)
+        );
+    }
+}
+
 fn rate_label(r: Option<f64>) -> String {
     r.map_or("max".into(), |h| format!("{h}/s"))
 }
@@ -735,28 +765,12 @@ impl BenchReport {
             }
         };
         table(&mut s, "Latency per hop", &self.hops);
-        if !self.ratios.is_empty() {
-            let _ = writeln!(
-                s,
-                "\nCopying over zero-copy, per percentile\n\n| ratio | frame | rate | hop | p50 | p90 | p99 | p99.9 | max |\n|---|---|---|---|---|---|---|---|---|"
-            );
-            for r in &self.ratios {
-                let _ = writeln!(
-                    s,
-                    "| {} | {}x{} | {} | {} | {:.1}× | {:.1}× | {:.1}× | {:.1}× | {:.1}× |",
-                    r.versus,
-                    r.width,
-                    r.height,
-                    rate_label(r.rate_hz),
-                    r.hop,
-                    r.p50,
-                    r.p90,
-                    r.p99,
-                    r.p999,
-                    r.max
-                );
-            }
-        }
+        ratio_table(
+            &mut s,
+            "Copying over zero-copy, per percentile",
+            &self.ratios,
+            1,
+        );
         if !self.load_ratios.is_empty() {
             let _ = writeln!(
                 s,
@@ -781,28 +795,12 @@ impl BenchReport {
                 );
             }
         }
-        if !self.observer_ratios.is_empty() {
-            let _ = writeln!(
-                s,
-                "\nObservers over none, per percentile\n\n| ratio | frame | rate | hop | p50 | p90 | p99 | p99.9 | max |\n|---|---|---|---|---|---|---|---|---|"
-            );
-            for r in &self.observer_ratios {
-                let _ = writeln!(
-                    s,
-                    "| {} | {}x{} | {} | {} | {:.2}× | {:.2}× | {:.2}× | {:.2}× | {:.2}× |",
-                    r.versus,
-                    r.width,
-                    r.height,
-                    rate_label(r.rate_hz),
-                    r.hop,
-                    r.p50,
-                    r.p90,
-                    r.p99,
-                    r.p999,
-                    r.max
-                );
-            }
-        }
+        ratio_table(
+            &mut s,
+            "Observers over none, per percentile",
+            &self.observer_ratios,
+            2,
+        );
         table(
             &mut s,
             "Stage processing, receive to send",
