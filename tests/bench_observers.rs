@@ -32,6 +32,10 @@ fn bench(d: &Domain, observers: &str) -> serde_json::Value {
             "--idle-s",
             "0",
             "--quiet",
+            // Without SCHED_FIFO stages: an observer at normal priority beside them on one
+            // CPU can lose samples before it reads them (see BENCHMARKS.md's observers).
+            "--rt",
+            "off",
             "--observers",
             observers,
             "--json",
