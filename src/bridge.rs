@@ -117,6 +117,9 @@ pub struct BridgeStats {
     pub dropped: u64,
     /// Frames dropped because the network fell behind.
     pub frames_dropped: u64,
+    /// Frames the bridge never read: overwritten in shared memory while it was off the CPU.
+    #[serde(default)]
+    pub frames_missed: u64,
     /// Frames left out by `[bridge.frames]` (every N, or off).
     pub frames_skipped: u64,
 }
@@ -127,11 +130,12 @@ impl BridgeStats {
         let total: u64 = self.published.values().sum();
         format!(
             "published {total} messages; dropped {} (network behind), {} refused; frames: {} \
-             published, {} dropped, {} left out",
+             published, {} dropped, {} missed (bridge behind), {} left out",
             self.dropped,
             self.failed,
             self.published.get("frame").copied().unwrap_or(0),
             self.frames_dropped,
+            self.frames_missed,
             self.frames_skipped
         )
     }

@@ -45,6 +45,9 @@ pub struct RecordOptions {
     pub every: u64,
     /// Frames waiting for the disk at most; a frame that finds the queue full is dropped.
     pub frame_queue: usize,
+    /// The loop starts after the recorder is subscribed (as under `aod run` and `aod bench`),
+    /// so frames missing before the first one received are counted as missed too.
+    pub from_start: bool,
 }
 
 impl Default for RecordOptions {
@@ -52,6 +55,7 @@ impl Default for RecordOptions {
         RecordOptions {
             every: 1,
             frame_queue: 4,
+            from_start: false,
         }
     }
 }
@@ -65,6 +69,10 @@ pub struct RecordStats {
     pub frames_recorded: u64,
     /// Frames dropped because the disk fell behind.
     pub frames_dropped: u64,
+    /// Frames the recorder never read: overwritten in shared memory while it was off the CPU
+    /// (the frame service keeps only the newest few for each subscriber).
+    #[serde(default)]
+    pub frames_missed: u64,
     /// Frames left out by `every`.
     pub frames_skipped: u64,
 }
@@ -74,8 +82,9 @@ impl RecordStats {
     pub fn render(&self) -> String {
         let total: u64 = self.messages.values().sum();
         format!(
-            "recorded {total} messages; frames: {} written, {} dropped (disk behind), {} left out",
-            self.frames_recorded, self.frames_dropped, self.frames_skipped
+            "recorded {total} messages; frames: {} written, {} dropped (disk behind), {} missed \
+             (recorder behind), {} left out",
+            self.frames_recorded, self.frames_dropped, self.frames_missed, self.frames_skipped
         )
     }
 }
@@ -610,6 +619,52 @@ pub struct ObserveOptions {
     /// Small messages waiting at most (`None`: unbounded, never dropped, as the recorder
     /// wants; the bridge bounds them, so an absent network costs memory never).
     pub small_queue: Option<usize>,
+    /// The loop starts after the observer is subscribed: frames missing before the first one
+    /// received are counted as missed too.
+    pub from_start: bool,
+}
+
+/// Frames an observer never saw, found from gaps in the frames' sequence numbers. The frame
+/// service keeps only the newest few samples for each subscriber and overwrites older ones
+/// (the loop never waits for an observer), so an observer the scheduler keeps off the CPU
+/// loses frames before it can read them; this counts them.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub struct FrameGaps {
+    /// The highest sequence number seen.
+    last: Option<u64>,
+    /// Whether sequence numbers before the first one seen were published after subscribing.
+    from_start: bool,
+    /// Frames missed so far.
+    missed: u64,
+}
+
+impl FrameGaps {
+    /// No frame seen yet; with `from_start`, the first frame expected is number 1 (step 0).
+    pub fn new(from_start: bool) -> Self {
+        FrameGaps {
+            last: None,
+            from_start,
+            missed: 0,
+        }
+    }
+
+    /// Notes frame `seq` (from 1, one per step: a restarted capture continues the sequence
+    /// and may send its last frame again, which is no gap).
+    pub fn see(&mut self, seq: u64) {
+        let expected = match self.last {
+            Some(last) if seq <= last => return,
+            Some(last) => last + 1,
+            None if self.from_start => 1,
+            None => seq,
+        };
+        self.missed += seq - expected;
+        self.last = Some(seq);
+    }
+
+    /// Frames missed so far.
+    pub fn missed(&self) -> u64 {
+        self.missed
+    }
 }
 
 /// What an observer did besides its output's own figures.
@@ -619,6 +674,8 @@ pub struct Observed<O> {
     pub output: O,
     /// Frames dropped because the output fell behind.
     pub frames_dropped: u64,
+    /// Frames never read: overwritten in shared memory before the observer got to them.
+    pub frames_missed: u64,
     /// Frames left out by `every`.
     pub frames_skipped: u64,
     /// Small messages dropped because the output fell behind (0 when unbounded).
@@ -675,6 +732,7 @@ pub fn observe<T: Transport, O: Output>(
         .map_err(|e| ObserveError::Thread(e.to_string()))?;
     let mut dropped = 0u64;
     let mut skipped = 0u64;
+    let mut gaps = FrameGaps::new(options.from_start);
     let mut small_dropped = 0u64;
     let mut received: BTreeMap<String, u64> = BTreeMap::new();
     // Full (bounded) or closed: dropped and counted, never waited for.
@@ -714,6 +772,7 @@ pub fn observe<T: Transport, O: Output>(
                 let h = *s.header();
                 let step = h.header.step;
                 count(&mut received, "/aod/frame");
+                gaps.see(h.header.seq);
                 if options.every == 0 || step % options.every != 0 {
                     skipped += 1;
                     continue;
@@ -814,6 +873,7 @@ pub fn observe<T: Transport, O: Output>(
     Ok(Observed {
         output,
         frames_dropped: dropped,
+        frames_missed: gaps.missed(),
         frames_skipped: skipped,
         small_dropped,
         received,
@@ -839,12 +899,14 @@ pub fn record<T: Transport>(
             every: options.every,
             frame_queue: options.frame_queue,
             small_queue: None,
+            from_start: options.from_start,
         },
         ready,
         until,
     )?;
     let mut stats = observed.output.finish().map_err(ObserveError::Output)?;
     stats.frames_dropped = observed.frames_dropped;
+    stats.frames_missed = observed.frames_missed;
     stats.frames_skipped = observed.frames_skipped;
     Ok(stats)
 }
@@ -909,5 +971,49 @@ mod tests {
                 serde_json::from_str(&s).unwrap_or_else(|e| panic!("{topic}: {e}"));
             assert_eq!(v["type"], "object");
         }
+    }
+
+    proptest::proptest! {
+        /// From the start, every frame up to the last one seen is either seen or missed,
+        /// whichever frames the observer lost and however often the last one is sent again.
+        #[test]
+        fn from_the_start_every_frame_is_seen_or_missed(
+            kept in proptest::collection::vec(proptest::bool::ANY, 1..200),
+            resent in proptest::collection::vec(0usize..200, 0..5),
+        ) {
+            let mut g = FrameGaps::new(true);
+            let mut seen = 0u64;
+            let mut last = 0u64;
+            for (i, k) in kept.iter().enumerate() {
+                let seq = i as u64 + 1;
+                if *k {
+                    g.see(seq);
+                    seen += 1;
+                    last = seq;
+                    if resent.contains(&i) {
+                        g.see(seq);
+                    }
+                }
+            }
+            proptest::prop_assert_eq!(seen + g.missed(), last);
+        }
+    }
+
+    #[test]
+    fn attached_to_a_running_loop_the_frames_before_the_first_are_not_missed() {
+        let mut g = FrameGaps::new(false);
+        g.see(1000);
+        g.see(1001);
+        g.see(1004);
+        assert_eq!(g.missed(), 2);
+    }
+
+    #[test]
+    fn a_frame_sent_again_after_a_restart_is_no_gap() {
+        let mut g = FrameGaps::new(true);
+        for seq in [1, 2, 3, 3, 4] {
+            g.see(seq);
+        }
+        assert_eq!(g.missed(), 0);
     }
 }

@@ -32,8 +32,8 @@ fn bench(d: &Domain, observers: &str) -> serde_json::Value {
             "--idle-s",
             "0",
             "--quiet",
-            // Without SCHED_FIFO stages: an observer at normal priority beside them on one
-            // CPU can lose samples before it reads them (see BENCHMARKS.md's observers).
+            // Without SCHED_FIFO stages, as a shared machine runs tests best; an observer
+            // kept off the CPU loses frames either way, and counts them as missed.
             "--rt",
             "off",
             "--observers",
@@ -69,12 +69,12 @@ fn a_case_runs_once_per_observer_and_the_recorder_reports_what_it_wrote() {
     assert_eq!(observers, ["none", "record"]);
     let said: serde_json::Value =
         serde_json::from_str(cases[1]["observer_said"][0].as_str().unwrap()).unwrap();
-    let frames =
-        said["frames_recorded"].as_u64().unwrap() + said["frames_dropped"].as_u64().unwrap();
-    assert!(
-        frames >= 12,
-        "every measured frame recorded or counted as dropped: {said}"
-    );
+    let frames = ["frames_recorded", "frames_dropped", "frames_missed"]
+        .iter()
+        .map(|k| said[*k].as_u64().unwrap())
+        .sum::<u64>();
+    // 3 warm-up frames and 12 measured: each one written or counted as lost.
+    assert_eq!(frames, 15, "every frame recorded or counted: {said}");
 }
 
 #[test]

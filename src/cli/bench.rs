@@ -206,6 +206,7 @@ fn observer(name: &str) -> anyhow::Result<bench::ObserverSpec> {
             "{dir}/case{case}.mcap",
             "--every",
             "1",
+            "--from-start",
         ])],
         "bridge" => vec![
             args(&["monitor", "--zenoh", "--listen", "tcp/127.0.0.1:{port}"]),
@@ -217,6 +218,7 @@ fn observer(name: &str) -> anyhow::Result<bench::ObserverSpec> {
                 "bench",
                 "--connect",
                 "tcp/127.0.0.1:{port}",
+                "--from-start",
             ]),
         ],
         other => bail!("observer {other:?}: expected none, record or bridge"),

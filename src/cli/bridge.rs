@@ -22,6 +22,10 @@ pub struct Args {
     /// Listen on this endpoint (repeatable; instead of `[bridge] listen`).
     #[arg(long, value_name = "tcp/HOST:PORT")]
     pub listen: Vec<String>,
+    /// The loop starts after the bridge is ready (`aod run` and `aod bench` say so): frames
+    /// missing before the first one received count as missed too.
+    #[arg(long)]
+    pub from_start: bool,
 }
 
 /// The `[bridge]` section with the command line's overrides, checked as the config is.
@@ -70,7 +74,12 @@ pub struct Bridge(super::record::Observer);
 impl Bridge {
     /// Starts `exe bridge` on `config` and waits until it is subscribed.
     pub fn start(exe: &std::path::Path, config: &std::path::Path) -> anyhow::Result<Self> {
-        let args: [std::ffi::OsString; 3] = ["bridge".into(), "--config".into(), config.into()];
+        let args: [std::ffi::OsString; 4] = [
+            "bridge".into(),
+            "--config".into(),
+            config.into(),
+            "--from-start".into(),
+        ];
         super::record::Observer::start(exe, &args, "bridge", READY).map(Bridge)
     }
 
@@ -105,6 +114,7 @@ pub fn run(args: Args) -> anyhow::Result<u8> {
         // One frame in compression, one waiting: more would only be older.
         frame_queue: 2,
         small_queue: Some(bridge.queue),
+        from_start: args.from_start,
     };
     let mut ready = || {
         // `aod run` waits for this line before it starts a stage.
@@ -121,6 +131,7 @@ pub fn run(args: Args) -> anyhow::Result<u8> {
     let mut stats = observed.output.finish();
     stats.dropped = observed.small_dropped;
     stats.frames_dropped = observed.frames_dropped;
+    stats.frames_missed = observed.frames_missed;
     stats.frames_skipped = observed.frames_skipped;
     eprintln!("bridge {}: {}", bridge.cell, stats.render());
     println!(

@@ -21,6 +21,10 @@ pub struct Args {
     /// Stop after this many commands (0: until SIGTERM/SIGINT).
     #[arg(long, default_value_t = 0)]
     pub commands: u64,
+    /// The loop starts after the recorder is ready (`aod run` and `aod bench` say so): frames
+    /// missing before the first one received count as missed too.
+    #[arg(long)]
+    pub from_start: bool,
 }
 
 /// The line `aod record` prints once it is subscribed.
@@ -121,6 +125,7 @@ impl Recorder {
             out.into(),
             "--every".into(),
             every.to_string().into(),
+            "--from-start".into(),
         ]
     }
 
@@ -152,6 +157,7 @@ pub fn run(args: Args) -> anyhow::Result<u8> {
         .context("recorder: connecting to shared memory")?;
     let options = crate::record::RecordOptions {
         every: args.every,
+        from_start: args.from_start,
         ..Default::default()
     };
     let path = config.path.display().to_string();
