@@ -3,6 +3,32 @@
 //! bilinearly (pixel centres at half-integers, as `cv2.INTER_LINEAR`), pad with grey 114 split
 //! evenly (`round(d/2 − 0.1)` before, `round(d/2 + 0.1)` after), and map boxes back by
 //! removing the pad and dividing by the gain (`scale_boxes`).
+//!
+//! The reference is the generic per-pixel float bilinear behind [`Letterbox::apply_rgb8`].
+//! What the detector runs, [`Letterbox::apply_chw`] into the network's planar 0..1 tensor,
+//! gives its values bit for bit (tested, by proptest over random geometries) with three
+//! kernels: a copy at gain 1 (640×480 into 640×640); for an exact 2× downscale (the
+//! deployment case, 1280×720 into 640×640) the integer 2×2 mean `(a+b+c+d+2)>>2`, which is
+//! what the float bilinear gives there and what OpenCV's `INTER_LINEAR` does for it (its
+//! `INTER_AREA` fast path); and otherwise a separable bilinear with the reference's float
+//! operations in its order, each source row interpolated once. The padding is the same in
+//! every frame of one geometry, so a caller that keeps its tensor fills it once
+//! ([`Letterbox::apply_chw`] or [`Letterbox::fill_pad_chw`]) and then writes only the picture
+//! ([`Letterbox::apply_chw_picture`]). `cargo bench -p aod-stages --bench letterbox` times
+//! them against the old scalar `apply_chw`.
+//!
+//! ```
+//! use aod_stages::yolo::Letterbox;
+//!
+//! let l = Letterbox::new(1280, 720, 640, 640);
+//! assert_eq!((l.new_w, l.new_h, l.pad_top), (640, 360, 140));
+//! let frame = vec![0u8; 1280 * 720 * 3];
+//! let mut tensor = vec![0f32; 3 * 640 * 640];
+//! // The first frame: padding and picture. The next ones of this size: the picture only.
+//! l.apply_chw(&frame, 1280 * 3, false, &mut tensor);
+//! l.apply_chw_picture(&frame, 1280 * 3, false, &mut tensor);
+//! assert!(tensor[0] > 0.44 && tensor[140 * 640] == 0.0);
+//! ```
 
 /// The geometry of one letterbox: from a `src_w × src_h` frame to a `dst_w × dst_h` input.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -100,29 +126,88 @@ impl Letterbox {
     /// Letterboxes into a planar CHW float tensor scaled to 0..1 (`3·dst_w·dst_h` values),
     /// what the network takes: straight from the frame (the loaned sample in the detect
     /// stage) into the tensor, no intermediate image. The same values as the generic path
-    /// ([`Letterbox::apply_rgb8`] scaled by 1/255), written plane by plane: the padding is
-    /// filled in runs and each picture row is interpolated once into the three planes.
+    /// ([`Letterbox::apply_rgb8`] scaled by 1/255, bit for bit): the padding is filled in
+    /// runs, then [`Letterbox::apply_chw_picture`] writes the picture. Correct for any buffer,
+    /// a fresh one included.
     pub fn apply_chw(&self, src: &[u8], stride: usize, bgr: bool, dst: &mut [f32]) {
+        let plane = self.dst_w as usize * self.dst_h as usize;
+        let Some(dst) = dst.get_mut(..3 * plane) else {
+            return;
+        };
+        self.fill_pad_chw(dst);
+        self.apply_chw_picture(src, stride, bgr, dst);
+    }
+
+    /// Fills the padding of a CHW tensor (`3·dst_w·dst_h` values; a shorter one is left
+    /// alone) with grey 114 scaled to 0..1, leaving the picture area as it is.
+    pub fn fill_pad_chw(&self, dst: &mut [f32]) {
         let (dw, dh) = (self.dst_w as usize, self.dst_h as usize);
         let (nw, nh) = (self.new_w as usize, self.new_h as usize);
         let (pl, pt) = (self.pad_left as usize, self.pad_top as usize);
-        let (sw, sh) = (self.src_w as usize, self.src_h as usize);
         let plane = dw * dh;
-        let scale = |v: u8| f32::from(v) * (1.0 / 255.0);
         let pad = scale(PAD_VALUE);
         let Some(dst) = dst.get_mut(..3 * plane) else {
             return;
         };
+        for p in dst.chunks_exact_mut(plane.max(1)) {
+            p[..(pt * dw).min(plane)].fill(pad);
+            p[((pt + nh) * dw).min(plane)..].fill(pad);
+            for line in p.chunks_exact_mut(dw.max(1)).take(pt + nh).skip(pt) {
+                line[..pl.min(dw)].fill(pad);
+                line[(pl + nw).min(dw)..].fill(pad);
+            }
+        }
+    }
+
+    /// Writes only the picture part of the CHW tensor of [`Letterbox::apply_chw`], the
+    /// padding untouched: for a tensor whose padding the caller has already filled for this
+    /// geometry (by [`Letterbox::apply_chw`] or [`Letterbox::fill_pad_chw`]), since the
+    /// padding is the same in every frame. Three kernels, each giving the generic path's
+    /// values bit for bit: a copy for gain 1, the 2×2 box `(a+b+c+d+2)>>2` for an exact 2×
+    /// downscale (the deployment case, 1280×720 into 640×640), and a separable bilinear for
+    /// the rest (the generic path's float operations in its order, rows cached).
+    pub fn apply_chw_picture(&self, src: &[u8], stride: usize, bgr: bool, dst: &mut [f32]) {
+        let (dw, dh) = (self.dst_w as usize, self.dst_h as usize);
+        let plane = dw * dh;
+        let Some(dst) = dst.get_mut(..3 * plane) else {
+            return;
+        };
+        if self.new_w == 0 || self.new_h == 0 || self.src_w == 0 || self.src_h == 0 {
+            return;
+        }
         let (p0, rest) = dst.split_at_mut(plane);
         let (p1, p2) = rest.split_at_mut(plane);
         let mut planes = [p0, p1, p2];
         if bgr {
             planes.swap(0, 2);
         }
-        let [r, g, b] = planes;
+        let (sw, sh) = (self.src_w as usize, self.src_h as usize);
+        let (nw, nh) = (self.new_w as usize, self.new_h as usize);
+        // Below 2^22 the float taps of the generic path are exact: x + 0.5, times 1 or 2,
+        // minus 0.5, so gain 1 samples pixel x and gain 1/2 averages pixels 2x and 2x + 1.
+        let exact = nw < 1 << 22 && nh < 1 << 22;
+        let mut out = Rows::new(self, planes);
+        if exact && sw == nw && sh == nh {
+            copy_rows(&mut out, src, stride, sw);
+        } else if exact && sw == 2 * nw && sh == 2 * nh {
+            halve_rows(&mut out, src, stride, sw);
+        } else {
+            self.bilinear_rows(&mut out, src, stride);
+        }
+    }
+
+    /// The general case: per output row, each of the two source rows it reads is
+    /// interpolated horizontally into three planar f32 rows (kept while the next output row
+    /// reads the same source row), then blended vertically, rounded and scaled in one loop
+    /// per plane that the compiler vectorises. The float operations are the generic path's,
+    /// in its order, so the values are its values.
+    fn bilinear_rows(&self, out: &mut Rows<'_>, src: &[u8], stride: usize) {
+        let (sw, sh) = (self.src_w as usize, self.src_h as usize);
+        let (nw, nh) = (self.new_w as usize, self.new_h as usize);
         let sx = sw as f32 / nw as f32;
         let sy = sh as f32 / nh as f32;
-        let cols: Vec<(usize, usize, f32)> = (0..nw)
+        let width = out.width;
+        let cols: Vec<(usize, usize, f32)> = (0..width)
             .map(|x| {
                 let fx = ((x as f32 + 0.5) * sx - 0.5).max(0.0);
                 let x0 = (fx.floor() as usize).min(sw - 1);
@@ -130,56 +215,51 @@ impl Letterbox {
                 (x0 * 3, x1 * 3, fx - x0 as f32)
             })
             .collect();
-        for p in [&mut *r, &mut *g, &mut *b] {
-            p[..pt * dw].fill(pad);
-            p[((pt + nh) * dw).min(plane)..].fill(pad);
-        }
-        for y in pt..(pt + nh).min(dh) {
-            let fy = (((y - pt) as f32 + 0.5) * sy - 0.5).max(0.0);
+        // Two cached horizontal passes: (source row, three planar rows).
+        let mut cache: [(usize, [Vec<f32>; 3]); 2] = [
+            (usize::MAX, std::array::from_fn(|_| vec![0f32; width])),
+            (usize::MAX, std::array::from_fn(|_| vec![0f32; width])),
+        ];
+        for y in 0..out.height {
+            let fy = ((y as f32 + 0.5) * sy - 0.5).max(0.0);
             let y0 = (fy.floor() as usize).min(sh - 1);
             let y1 = (y0 + 1).min(sh - 1);
             let wy = fy - y0 as f32;
-            let (Some(row0), Some(row1)) = (
-                src.get(y0 * stride..y0 * stride + sw * 3),
-                src.get(y1 * stride..y1 * stride + sw * 3),
-            ) else {
-                return;
-            };
-            let line = y * dw..(y + 1) * dw;
-            let (r, g, b) = (&mut r[line.clone()], &mut g[line.clone()], &mut b[line]);
-            for p in [&mut *r, &mut *g, &mut *b] {
-                p[..pl].fill(pad);
-                p[(pl + nw).min(dw)..].fill(pad);
-            }
-            let picture = pl..(pl + nw).min(dw);
-            let (r, g, b) = (
-                &mut r[picture.clone()],
-                &mut g[picture.clone()],
-                &mut b[picture],
-            );
-            for (x, &(c0, c1, wx)) in cols.iter().enumerate().take(r.len()) {
-                let (a, bb, d, e) = (
-                    &row0[c0..c0 + 3],
-                    &row0[c1..c1 + 3],
-                    &row1[c0..c0 + 3],
-                    &row1[c1..c1 + 3],
-                );
-                let mut v = [0u8; 3];
-                for c in 0..3 {
-                    let (a, bb, d, e) = (
-                        f32::from(a[c]),
-                        f32::from(bb[c]),
-                        f32::from(d[c]),
-                        f32::from(e[c]),
-                    );
-                    let top = a + (bb - a) * wx;
-                    let bot = d + (e - d) * wx;
-                    let t = top + (bot - top) * wy;
-                    v[c] = (t + 0.5).clamp(0.0, 255.0) as u8;
+            for want in [y0, y1] {
+                if cache.iter().any(|(r, _)| *r == want) {
+                    continue;
                 }
-                r[x] = scale(v[0]);
-                g[x] = scale(v[1]);
-                b[x] = scale(v[2]);
+                // Evict the slot that is neither y0 nor y1.
+                let slot = usize::from(cache[0].0 == y0 || cache[0].0 == y1);
+                let Some(row) = src.get(want * stride..want * stride + sw * 3) else {
+                    return;
+                };
+                let (r, [h0, h1, h2]) = &mut cache[slot];
+                *r = want;
+                for (((&(c0, c1, wx), h0), h1), h2) in cols
+                    .iter()
+                    .zip(h0.iter_mut())
+                    .zip(h1.iter_mut())
+                    .zip(h2.iter_mut())
+                {
+                    let (a, b) = (&row[c0..c0 + 3], &row[c1..c1 + 3]);
+                    let lerp = |c: usize| {
+                        let (a, b) = (f32::from(a[c]), f32::from(b[c]));
+                        a + (b - a) * wx
+                    };
+                    *h0 = lerp(0);
+                    *h1 = lerp(1);
+                    *h2 = lerp(2);
+                }
+            }
+            let top = if cache[0].0 == y0 { 0 } else { 1 };
+            let bot = if cache[0].0 == y1 { 0 } else { 1 };
+            let (top, bot) = (&cache[top].1, &cache[bot].1);
+            for (c, p) in out.line(y).into_iter().enumerate() {
+                for ((o, &t), &b) in p.iter_mut().zip(&top[c]).zip(&bot[c]) {
+                    let v = t + (b - t) * wy;
+                    *o = scale((v + 0.5).clamp(0.0, 255.0) as u8);
+                }
             }
         }
     }
@@ -231,6 +311,88 @@ impl Letterbox {
                     put(i, c, (v + 0.5).clamp(0.0, 255.0) as u8);
                 }
             }
+        }
+    }
+}
+
+/// The u8 → 0..1 conversion the network input uses (bit for bit the same everywhere).
+#[inline(always)]
+fn scale(v: u8) -> f32 {
+    f32::from(v) * (1.0 / 255.0)
+}
+
+/// The picture rows of the three output planes (in RGB order, whatever the source order).
+struct Rows<'a> {
+    planes: [&'a mut [f32]; 3],
+    /// Output row width, `dst_w`.
+    stride: usize,
+    /// First picture column and row.
+    left: usize,
+    top: usize,
+    /// Picture width and height, clipped to the input.
+    width: usize,
+    height: usize,
+}
+
+impl<'a> Rows<'a> {
+    fn new(l: &Letterbox, planes: [&'a mut [f32]; 3]) -> Self {
+        let (dw, dh) = (l.dst_w as usize, l.dst_h as usize);
+        let (left, top) = (l.pad_left as usize, l.pad_top as usize);
+        Rows {
+            planes,
+            stride: dw,
+            left,
+            top,
+            width: (l.new_w as usize).min(dw.saturating_sub(left)),
+            height: (l.new_h as usize).min(dh.saturating_sub(top)),
+        }
+    }
+
+    /// Picture row `y` (0 = the first picture row) of the three planes.
+    fn line(&mut self, y: usize) -> [&mut [f32]; 3] {
+        let start = (self.top + y) * self.stride + self.left;
+        let range = start..start + self.width;
+        let [r, g, b] = &mut self.planes;
+        [&mut r[range.clone()], &mut g[range.clone()], &mut b[range]]
+    }
+}
+
+/// Gain 1: each picture row is its source row, split into planes and scaled.
+fn copy_rows(out: &mut Rows<'_>, src: &[u8], stride: usize, sw: usize) {
+    for y in 0..out.height {
+        let Some(row) = src.get(y * stride..y * stride + sw * 3) else {
+            return;
+        };
+        let [r, g, b] = out.line(y);
+        for (((px, r), g), b) in row.chunks_exact(3).zip(r).zip(g).zip(b) {
+            *r = scale(px[0]);
+            *g = scale(px[1]);
+            *b = scale(px[2]);
+        }
+    }
+}
+
+/// An exact 2× downscale: each output pixel is the rounded mean `(a+b+c+d+2)>>2` of its 2×2
+/// block, which is what the generic path's float bilinear gives there (weights ½, every
+/// sum exact) and what OpenCV's `INTER_LINEAR` does for it (its `INTER_AREA` fast path).
+/// The two source rows are summed into one u16 row first (a loop that vectorises), then
+/// pairs of pixels are added, rounded, split into planes and scaled.
+fn halve_rows(out: &mut Rows<'_>, src: &[u8], stride: usize, sw: usize) {
+    let mut sums = vec![0u16; sw * 3];
+    for y in 0..out.height {
+        let (r0, r1) = (2 * y * stride, (2 * y + 1) * stride);
+        let (Some(row0), Some(row1)) = (src.get(r0..r0 + sw * 3), src.get(r1..r1 + sw * 3)) else {
+            return;
+        };
+        for ((s, &a), &b) in sums.iter_mut().zip(row0).zip(row1) {
+            *s = u16::from(a) + u16::from(b);
+        }
+        let [r, g, b] = out.line(y);
+        for (((s, r), g), b) in sums.chunks_exact(6).zip(r).zip(g).zip(b) {
+            let mean = |c: usize| ((s[c] + s[c + 3] + 2) >> 2) as u8;
+            *r = scale(mean(0));
+            *g = scale(mean(1));
+            *b = scale(mean(2));
         }
     }
 }
@@ -341,21 +503,129 @@ mod tests {
         out
     }
 
+    /// A frame of `stride·h` bytes of fixed pseudo-random noise.
+    fn noise(stride: usize, h: u32, seed: u64) -> Vec<u8> {
+        (0..stride * h as usize)
+            .map(|i| ((i as u64).wrapping_mul(2_654_435_761).wrapping_add(seed) >> 7) as u8)
+            .collect()
+    }
+
+    /// The letterbox and a noise frame of the deployment case, 1280x720 into 640x640.
+    fn hd() -> (Letterbox, Vec<u8>) {
+        (Letterbox::new(1280, 720, 640, 640), noise(1280 * 3, 720, 7))
+    }
+
+    #[test]
+    fn an_exact_2x_downscale_is_the_rounded_mean_of_each_2x2_block() {
+        // OpenCV's INTER_LINEAR takes its INTER_AREA fast path for an exact 2x downscale of
+        // an 8-bit image: (a+b+c+d+2)>>2. The generic float bilinear gives the same.
+        let (l, src) = hd();
+        let mut dst = vec![0u8; 640 * 640 * 3];
+        l.apply_rgb8(&src, 1280 * 3, false, &mut dst);
+        for y in 0..360 {
+            for x in 0..640 {
+                for c in 0..3 {
+                    let at = |yy: usize, xx: usize| u16::from(src[yy * 1280 * 3 + xx * 3 + c]);
+                    let s = at(2 * y, 2 * x)
+                        + at(2 * y, 2 * x + 1)
+                        + at(2 * y + 1, 2 * x)
+                        + at(2 * y + 1, 2 * x + 1);
+                    let got = dst[((y + 140) * 640 + x) * 3 + c];
+                    assert_eq!(u16::from(got), (s + 2) >> 2, "({x}, {y}) channel {c}");
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn the_deployment_tensor_is_the_generic_letterbox_bit_for_bit() {
+        let (l, src) = hd();
+        let mut fast = vec![-1f32; 3 * 640 * 640];
+        l.apply_chw(&src, 1280 * 3, true, &mut fast);
+        let want = generic_chw(&l, &src, 1280 * 3, true);
+        assert!(
+            fast.iter()
+                .zip(&want)
+                .all(|(a, b)| a.to_bits() == b.to_bits())
+        );
+    }
+
+    #[test]
+    fn at_gain_1_the_picture_is_the_frame_scaled_to_1() {
+        let l = Letterbox::new(640, 480, 640, 640);
+        let src = noise(640 * 3, 480, 3);
+        let mut t = vec![-1f32; 3 * 640 * 640];
+        l.apply_chw(&src, 640 * 3, false, &mut t);
+        for (i, px) in src.chunks_exact(3).enumerate() {
+            for (c, &v) in px.iter().enumerate() {
+                let got = t[c * 640 * 640 + 80 * 640 + i];
+                assert_eq!(got.to_bits(), (f32::from(v) * (1.0 / 255.0)).to_bits());
+            }
+        }
+    }
+
+    #[test]
+    fn the_picture_path_leaves_the_padding_as_it_is() {
+        let (l, src) = hd();
+        let mut t = vec![-1f32; 3 * 640 * 640];
+        l.apply_chw_picture(&src, 1280 * 3, false, &mut t);
+        let picture = |i: usize| (140 * 640..500 * 640).contains(&(i % (640 * 640)));
+        assert!(t.iter().enumerate().all(|(i, v)| picture(i) || *v == -1.0));
+    }
+
+    #[test]
+    fn the_picture_path_over_a_padded_tensor_is_the_whole_letterbox() {
+        let (l, src) = hd();
+        let mut full = vec![-1f32; 3 * 640 * 640];
+        l.apply_chw(&src, 1280 * 3, false, &mut full);
+        let mut t = vec![-1f32; 3 * 640 * 640];
+        l.fill_pad_chw(&mut t);
+        l.apply_chw_picture(&src, 1280 * 3, false, &mut t);
+        assert!(t.iter().zip(&full).all(|(a, b)| a.to_bits() == b.to_bits()));
+    }
+
+    /// Whether the CHW tensor of `l` on noise is the generic path's, bit for bit.
+    fn chw_is_generic(l: &Letterbox, extra: usize, bgr: bool, seed: u64) -> bool {
+        let stride = l.src_w as usize * 3 + extra;
+        let src = noise(stride, l.src_h, seed);
+        let mut fast = vec![-1f32; 3 * (l.dst_w * l.dst_h) as usize];
+        l.apply_chw(&src, stride, bgr, &mut fast);
+        let want = generic_chw(l, &src, stride, bgr);
+        fast.iter()
+            .zip(&want)
+            .all(|(a, b)| a.to_bits() == b.to_bits())
+    }
+
     proptest! {
+        #[test]
+        fn an_exact_halving_is_the_generic_letterbox_bit_for_bit(
+            w in 1u32..48, h in 1u32..48, pad in 0u32..8, tall in proptest::bool::ANY,
+            extra in 0usize..5, bgr in proptest::bool::ANY, seed in 0u64..1000,
+        ) {
+            // Padding one axis of a (w, h) input keeps the gain at exactly 1/2.
+            let (dw, dh) = if tall { (w, h + pad) } else { (w + pad, h) };
+            let l = Letterbox::new(2 * w, 2 * h, dw, dh);
+            prop_assert_eq!((l.new_w, l.new_h), (w, h));
+            prop_assert!(chw_is_generic(&l, extra, bgr, seed));
+        }
+
+        #[test]
+        fn gain_1_is_the_generic_letterbox_bit_for_bit(
+            w in 1u32..64, h in 1u32..64, pad in 0u32..8, tall in proptest::bool::ANY,
+            extra in 0usize..5, bgr in proptest::bool::ANY, seed in 0u64..1000,
+        ) {
+            let (dw, dh) = if tall { (w, h + pad) } else { (w + pad, h) };
+            let l = Letterbox::new(w, h, dw, dh);
+            prop_assert_eq!((l.new_w, l.new_h), (w, h));
+            prop_assert!(chw_is_generic(&l, extra, bgr, seed));
+        }
+
         #[test]
         fn the_planar_tensor_is_the_generic_letterbox_bit_for_bit(
             sw in 1u32..96, sh in 1u32..96, dw in 1u32..64, dh in 1u32..64,
             extra in 0usize..5, bgr in proptest::bool::ANY, seed in 0u64..1000,
         ) {
-            let l = Letterbox::new(sw, sh, dw, dh);
-            let stride = sw as usize * 3 + extra;
-            let src: Vec<u8> = (0..stride * sh as usize)
-                .map(|i| ((i as u64).wrapping_mul(2_654_435_761).wrapping_add(seed) >> 7) as u8)
-                .collect();
-            let mut fast = vec![-1f32; 3 * (dw * dh) as usize];
-            l.apply_chw(&src, stride, bgr, &mut fast);
-            let want = generic_chw(&l, &src, stride, bgr);
-            prop_assert!(fast.iter().zip(&want).all(|(a, b)| a.to_bits() == b.to_bits()));
+            prop_assert!(chw_is_generic(&Letterbox::new(sw, sh, dw, dh), extra, bgr, seed));
         }
 
         #[test]
