@@ -327,14 +327,20 @@ impl YoloDetector {
         let bgr = frame.validate()?;
         let [h, w] = self.input_hw;
         let lb = match self.letterbox {
-            Some(l) if l.src_w == frame.width && l.src_h == frame.height => l,
+            // The same geometry as the last frame: its padding is still in the tensor (ONNX
+            // Runtime only reads it), so only the picture is written.
+            Some(l) if l.src_w == frame.width && l.src_h == frame.height => {
+                l.apply_chw_picture(frame.rgb, frame.stride, bgr, &mut self.tensor);
+                l
+            }
+            // A first frame or a new frame size: the whole tensor, padding included.
             _ => {
                 let l = Letterbox::new(frame.width, frame.height, w, h);
                 self.letterbox = Some(l);
+                l.apply_chw(frame.rgb, frame.stride, bgr, &mut self.tensor);
                 l
             }
         };
-        lb.apply_chw(frame.rgb, frame.stride, bgr, &mut self.tensor);
         let t1 = Instant::now();
         let input =
             TensorRef::from_array_view(([1usize, 3, h as usize, w as usize], &self.tensor[..]))
