@@ -207,6 +207,7 @@ impl Letterbox {
         let sx = sw as f32 / nw as f32;
         let sy = sh as f32 / nh as f32;
         let width = out.width;
+        // Per-column source taps (cv2: half-pixel centres, clamped at the edges).
         let cols: Vec<(usize, usize, f32)> = (0..width)
             .map(|x| {
                 let fx = ((x as f32 + 0.5) * sx - 0.5).max(0.0);
@@ -258,7 +259,9 @@ impl Letterbox {
             for (c, p) in out.line(y).into_iter().enumerate() {
                 for ((o, &t), &b) in p.iter_mut().zip(&top[c]).zip(&bot[c]) {
                     let v = t + (b - t) * wy;
-                    *o = scale((v + 0.5).clamp(0.0, 255.0) as u8);
+                    // The reference's `as u8` on a value clamped to 0..=255: the same
+                    // truncation through i32, which vectorises.
+                    *o = ((v + 0.5).clamp(0.0, 255.0) as i32) as f32 * (1.0 / 255.0);
                 }
             }
         }
@@ -389,10 +392,11 @@ fn halve_rows(out: &mut Rows<'_>, src: &[u8], stride: usize, sw: usize) {
         }
         let [r, g, b] = out.line(y);
         for (((s, r), g), b) in sums.chunks_exact(6).zip(r).zip(g).zip(b) {
-            let mean = |c: usize| ((s[c] + s[c + 3] + 2) >> 2) as u8;
-            *r = scale(mean(0));
-            *g = scale(mean(1));
-            *b = scale(mean(2));
+            // A mean is at most 255: the same float as `scale` of it as a u8.
+            let mean = |c: usize| f32::from((s[c] + s[c + 3] + 2) >> 2) * (1.0 / 255.0);
+            *r = mean(0);
+            *g = mean(1);
+            *b = mean(2);
         }
     }
 }
