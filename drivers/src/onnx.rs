@@ -427,3 +427,73 @@ impl aod_stages::stage::detect::Detector for YoloDetector {
         })
     }
 }
+
+#[cfg(test)]
+#[allow(clippy::unwrap_used, clippy::expect_used, clippy::panic)]
+mod tests {
+    use super::*;
+    use aod_stages::yolo::PixelFormat;
+    use std::path::Path;
+
+    /// The committed model on ONNX Runtime (`ORT_DYLIB_PATH`, else the cache that
+    /// scripts/setup.sh fills); fails, naming the library, when neither is there.
+    fn detector() -> YoloDetector {
+        let root = Path::new(env!("CARGO_MANIFEST_DIR")).join("..");
+        let mut config = DetectorConfig::new(root.join("models/lego_brick.onnx"));
+        if std::env::var_os("ORT_DYLIB_PATH").is_none() {
+            config.runtime = Some(root.join(".cache/onnxruntime/libonnxruntime.so"));
+        }
+        YoloDetector::load(&config).expect("the model on ONNX Runtime (run scripts/setup.sh)")
+    }
+
+    /// A `w × h` RGB8 frame of fixed noise.
+    fn noise(w: u32, h: u32, seed: u64) -> Vec<u8> {
+        (0..w as usize * h as usize * 3)
+            .map(|i| ((i as u64).wrapping_mul(2_654_435_761).wrapping_add(seed) >> 7) as u8)
+            .collect()
+    }
+
+    /// Detects on a `w × h` noise frame and returns the input tensor it left.
+    fn tensor_after(det: &mut YoloDetector, w: u32, h: u32, seed: u64) -> Vec<f32> {
+        let rgb = noise(w, h, seed);
+        let frame = FrameRef {
+            width: w,
+            height: h,
+            stride: w as usize * 3,
+            format: PixelFormat::Rgb8,
+            rgb: &rgb,
+        };
+        det.detect(&frame).unwrap();
+        det.tensor.clone()
+    }
+
+    /// The tensor a fresh letterbox of that frame gives.
+    fn fresh(det: &YoloDetector, w: u32, h: u32, seed: u64) -> Vec<f32> {
+        let [ih, iw] = det.input_hw;
+        let mut t = vec![-1f32; det.tensor.len()];
+        Letterbox::new(w, h, iw, ih).apply_chw(&noise(w, h, seed), w as usize * 3, false, &mut t);
+        t
+    }
+
+    fn same_bits(a: &[f32], b: &[f32]) -> bool {
+        a.len() == b.len() && a.iter().zip(b).all(|(a, b)| a.to_bits() == b.to_bits())
+    }
+
+    #[test]
+    fn a_new_frame_size_gets_its_own_padding() {
+        let mut det = detector();
+        // 640x480 fills more rows of a square input than 1280x720: what it leaves there
+        // must become padding.
+        tensor_after(&mut det, 640, 480, 1);
+        let t = tensor_after(&mut det, 1280, 720, 2);
+        assert!(same_bits(&t, &fresh(&det, 1280, 720, 2)));
+    }
+
+    #[test]
+    fn the_next_frame_of_one_size_gives_the_tensor_of_a_fresh_letterbox() {
+        let mut det = detector();
+        tensor_after(&mut det, 1280, 720, 1);
+        let t = tensor_after(&mut det, 1280, 720, 2);
+        assert!(same_bits(&t, &fresh(&det, 1280, 720, 2)));
+    }
+}
