@@ -259,9 +259,7 @@ impl Letterbox {
             for (c, p) in out.line(y).into_iter().enumerate() {
                 for ((o, &t), &b) in p.iter_mut().zip(&top[c]).zip(&bot[c]) {
                     let v = t + (b - t) * wy;
-                    // The reference's `as u8` on a value clamped to 0..=255: the same
-                    // truncation through i32, which vectorises.
-                    *o = ((v + 0.5).clamp(0.0, 255.0) as i32) as f32 * (1.0 / 255.0);
+                    *o = floor_u8((v + 0.5).clamp(0.0, 255.0)) * (1.0 / 255.0);
                 }
             }
         }
@@ -322,6 +320,17 @@ impl Letterbox {
 #[inline(always)]
 fn scale(v: u8) -> f32 {
     f32::from(v) * (1.0 / 255.0)
+}
+
+/// `q as u8` as an f32 for `0 ≤ q ≤ 255` (the reference's rounding after its clamp), in
+/// operations that vectorise on any x86-64: `as` to an integer saturates, which the compiler
+/// turns into scalar code, and `floor` is a libm call without SSE4.1. Adding 2^23 rounds `q`
+/// to the nearest integer (its ulp there is 1), which is one too many when it rounded up.
+#[inline(always)]
+fn floor_u8(q: f32) -> f32 {
+    const ROUND: f32 = 8_388_608.0;
+    let r = (q + ROUND) - ROUND;
+    if r > q { r - 1.0 } else { r }
 }
 
 /// The picture rows of the three output planes (in RGB order, whatever the source order).
@@ -586,6 +595,16 @@ mod tests {
         l.fill_pad_chw(&mut t);
         l.apply_chw_picture(&src, 1280 * 3, false, &mut t);
         assert!(t.iter().zip(&full).all(|(a, b)| a.to_bits() == b.to_bits()));
+    }
+
+    #[test]
+    fn floor_u8_is_the_u8_cast_from_0_to_255() {
+        // Every 7th float of 0..=255, ties and their neighbours among them.
+        let end = 255f32.to_bits();
+        for bits in (0..=end).step_by(7).chain([end]) {
+            let q = f32::from_bits(bits);
+            assert_eq!(floor_u8(q).to_bits(), f32::from(q as u8).to_bits(), "{q}");
+        }
     }
 
     /// Whether the CHW tensor of `l` on noise is the generic path's, bit for bit.
