@@ -335,14 +335,17 @@ fn floor_u8(q: f32) -> f32 {
 
 /// The picture rows of the three output planes (in RGB order, whatever the source order).
 struct Rows<'a> {
+    /// The R, G and B planes, `dst_w·dst_h` values each.
     planes: [&'a mut [f32]; 3],
     /// Output row width, `dst_w`.
     stride: usize,
-    /// First picture column and row.
+    /// First picture column (the left padding).
     left: usize,
+    /// First picture row (the top padding).
     top: usize,
-    /// Picture width and height, clipped to the input.
+    /// Picture width, clipped to the input.
     width: usize,
+    /// Picture height, clipped to the input.
     height: usize,
 }
 
