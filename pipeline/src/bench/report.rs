@@ -524,107 +524,119 @@ impl BenchReport {
 /// Every copying transport's percentiles over zero-copy's, for the same size, rate and hop.
 pub fn ratios(hops: &[HopRow]) -> Vec<Ratio> {
     let zero = TransportKind::Iceoryx2.label();
-    let mut out = Vec::new();
-    for r in hops.iter().filter(|r| r.transport != zero) {
-        let Some(z) = hops.iter().find(|z| {
-            z.transport == zero
-                && z.width == r.width
-                && z.height == r.height
-                && z.rate_hz == r.rate_hz
-                && z.rt == r.rt
-                && z.load == r.load
-                && z.hop == r.hop
-                && z.observer == r.observer
-        }) else {
-            continue;
-        };
-        let q = |a: f64, b: f64| if b > 0.0 { a / b } else { 0.0 };
-        out.push(Ratio {
-            versus: format!("{} / {zero}", r.transport),
-            width: r.width,
-            height: r.height,
-            rate_hz: r.rate_hz,
-            hop: r.hop.clone(),
-            p50: q(r.p50_us, z.p50_us),
-            p90: q(r.p90_us, z.p90_us),
-            p99: q(r.p99_us, z.p99_us),
-            p999: q(r.p999_us, z.p999_us),
-            max: q(r.max_us, z.max_us),
-        });
-    }
-    out
+    hops.iter()
+        .filter(|r| r.transport != zero)
+        .filter_map(|r| {
+            baseline_of(hops, r, Along::Transport, zero)
+                .map(|z| Ratio::of(format!("{} / {zero}", r.transport), r, z))
+        })
+        .collect()
 }
 
 /// Every loaded row's percentiles over the unloaded row of the same transport, size, rate,
 /// real-time setting and hop.
 pub fn load_ratios(hops: &[HopRow]) -> Vec<LoadRatio> {
-    let mut out = Vec::new();
-    for r in hops.iter().filter(|r| r.load != "none") {
-        let Some(u) = hops.iter().find(|u| {
-            u.load == "none"
-                && u.transport == r.transport
-                && u.width == r.width
-                && u.height == r.height
-                && u.rate_hz == r.rate_hz
-                && u.rt == r.rt
-                && u.observer == r.observer
-                && u.hop == r.hop
-        }) else {
-            continue;
-        };
-        let q = |a: f64, b: f64| if b > 0.0 { a / b } else { 0.0 };
-        out.push(LoadRatio {
-            transport: r.transport.clone(),
-            width: r.width,
-            height: r.height,
-            rate_hz: r.rate_hz,
-            rt: r.rt,
-            load: r.load.clone(),
-            hop: r.hop.clone(),
-            p50_us: [r.p50_us, u.p50_us],
-            p99_us: [r.p99_us, u.p99_us],
-            p999_us: [r.p999_us, u.p999_us],
-            max_us: [r.max_us, u.max_us],
-            p50: q(r.p50_us, u.p50_us),
-            p99: q(r.p99_us, u.p99_us),
-            p999: q(r.p999_us, u.p999_us),
-            max: q(r.max_us, u.max_us),
-        });
-    }
-    out
+    hops.iter()
+        .filter(|r| r.load != "none")
+        .filter_map(|r| {
+            let u = baseline_of(hops, r, Along::Load, "none")?;
+            Some(LoadRatio {
+                transport: r.transport.clone(),
+                width: r.width,
+                height: r.height,
+                rate_hz: r.rate_hz,
+                rt: r.rt,
+                load: r.load.clone(),
+                hop: r.hop.clone(),
+                p50_us: [r.p50_us, u.p50_us],
+                p99_us: [r.p99_us, u.p99_us],
+                p999_us: [r.p999_us, u.p999_us],
+                max_us: [r.max_us, u.max_us],
+                p50: quotient(r.p50_us, u.p50_us),
+                p99: quotient(r.p99_us, u.p99_us),
+                p999: quotient(r.p999_us, u.p999_us),
+                max: quotient(r.max_us, u.max_us),
+            })
+        })
+        .collect()
 }
 
 /// Every observer's percentiles over the same case's without one (`none`), per hop.
 pub fn observer_ratios(hops: &[HopRow]) -> Vec<Ratio> {
-    let mut out = Vec::new();
-    for r in hops.iter().filter(|r| r.observer != "none") {
-        let Some(z) = hops.iter().find(|z| {
-            z.observer == "none"
-                && z.transport == r.transport
-                && z.width == r.width
-                && z.height == r.height
-                && z.rate_hz == r.rate_hz
-                && z.rt == r.rt
-                && z.load == r.load
-                && z.hop == r.hop
-        }) else {
-            continue;
-        };
-        let q = |a: f64, b: f64| if b > 0.0 { a / b } else { 0.0 };
-        out.push(Ratio {
-            versus: format!("{} / none ({})", r.observer, r.transport),
+    hops.iter()
+        .filter(|r| r.observer != "none")
+        .filter_map(|r| {
+            baseline_of(hops, r, Along::Observer, "none")
+                .map(|z| Ratio::of(format!("{} / none ({})", r.observer, r.transport), r, z))
+        })
+        .collect()
+}
+
+/// The case dimension a ratio divides along.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum Along {
+    /// Another transport over zero-copy.
+    Transport,
+    /// A load over none.
+    Load,
+    /// An observer over none.
+    Observer,
+}
+
+impl Along {
+    /// `r`'s value in this dimension.
+    fn of(self, r: &HopRow) -> &str {
+        match self {
+            Along::Transport => &r.transport,
+            Along::Load => &r.load,
+            Along::Observer => &r.observer,
+        }
+    }
+}
+
+/// The row `r` is divided by: the same size, rate, real-time setting and hop, the same value
+/// in every other dimension, and `baseline` along `along`.
+fn baseline_of<'a>(
+    hops: &'a [HopRow],
+    r: &HopRow,
+    along: Along,
+    baseline: &str,
+) -> Option<&'a HopRow> {
+    let same = |d: Along, z: &HopRow| d == along || d.of(z) == d.of(r);
+    hops.iter().find(|z| {
+        along.of(z) == baseline
+            && same(Along::Transport, z)
+            && same(Along::Load, z)
+            && same(Along::Observer, z)
+            && z.width == r.width
+            && z.height == r.height
+            && z.rate_hz == r.rate_hz
+            && z.rt == r.rt
+            && z.hop == r.hop
+    })
+}
+
+/// `a / b`, 0 where `b` is not positive (an empty baseline).
+fn quotient(a: f64, b: f64) -> f64 {
+    if b > 0.0 { a / b } else { 0.0 }
+}
+
+impl Ratio {
+    /// `r`'s percentiles over `z`'s, named `versus`.
+    fn of(versus: String, r: &HopRow, z: &HopRow) -> Self {
+        Ratio {
+            versus,
             width: r.width,
             height: r.height,
             rate_hz: r.rate_hz,
             hop: r.hop.clone(),
-            p50: q(r.p50_us, z.p50_us),
-            p90: q(r.p90_us, z.p90_us),
-            p99: q(r.p99_us, z.p99_us),
-            p999: q(r.p999_us, z.p999_us),
-            max: q(r.max_us, z.max_us),
-        });
+            p50: quotient(r.p50_us, z.p50_us),
+            p90: quotient(r.p90_us, z.p90_us),
+            p99: quotient(r.p99_us, z.p99_us),
+            p999: quotient(r.p999_us, z.p999_us),
+            max: quotient(r.max_us, z.max_us),
+        }
     }
-    out
 }
 
 fn rt_label(rt: bool) -> &'static str {
