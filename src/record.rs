@@ -48,7 +48,14 @@ pub struct RecordOptions {
     /// The loop starts after the recorder is subscribed (as under `aod run` and `aod bench`),
     /// so frames missing before the first one received are counted as missed too.
     pub from_start: bool,
+    /// How often the services are read ([`ObserveOptions::poll`]).
+    pub poll: Duration,
 }
+
+/// How often an observer reads the services by default: a frame service holding 2 frames
+/// loses none at up to ~1 000 frames a second, the small services (16 deep) none at 8 000
+/// steps a second.
+pub const POLL: Duration = Duration::from_millis(2);
 
 impl Default for RecordOptions {
     fn default() -> Self {
@@ -56,6 +63,7 @@ impl Default for RecordOptions {
             every: 1,
             frame_queue: 4,
             from_start: false,
+            poll: POLL,
         }
     }
 }
@@ -622,6 +630,10 @@ pub struct ObserveOptions {
     /// The loop starts after the observer is subscribed: frames missing before the first one
     /// received are counted as missed too.
     pub from_start: bool,
+    /// How often the services are read. An observer is never notified of a message: a
+    /// stage's send wakes the next stage only, and no observer process on another CPU (in a
+    /// VM, every cross-CPU wake-up costs the sender an exit to the hypervisor).
+    pub poll: Duration,
 }
 
 /// Frames an observer never saw, found from gaps in the frames' sequence numbers. The frame
@@ -688,7 +700,8 @@ pub struct Observed<O> {
 /// message to `output` (on a thread of its own, through bounded or unbounded queues) until a
 /// stop request (SIGTERM/SIGINT for iceoryx2) or until `until` says so. The thread reading
 /// shared memory never waits for the output: what does not fit the queues is dropped and
-/// counted. `until` sees the messages received so far per topic.
+/// counted. It reads every `options.poll` rather than being woken by each message, so the
+/// loop's sends never wake it. `until` sees the messages received so far per topic.
 pub fn observe<T: Transport, O: Output>(
     t: &mut T,
     mut output: O,
@@ -697,12 +710,15 @@ pub fn observe<T: Transport, O: Output>(
     until: &mut dyn FnMut(&BTreeMap<String, u64>) -> bool,
 ) -> Result<Observed<O>, ObserveError<O::Error>> {
     let mut waiter = t.waiter()?;
-    let mut arm = t.receiver::<ArmStateMsg>(Service::ArmState, &mut waiter)?;
-    let mut frame = t.slice_receiver::<FrameHeader, u8>(Service::Frame, &mut waiter)?;
-    let mut det = t.receiver::<DetectionMsg>(Service::Detection, &mut waiter)?;
-    let mut belief = t.slice_receiver::<BeliefHeader, f64>(Service::Belief, &mut waiter)?;
-    let mut cmd = t.receiver::<CommandMsg>(Service::Command, &mut waiter)?;
-    let mut beat = t.quiet_receiver::<HeartbeatMsg>(Service::Heartbeat, &mut waiter)?;
+    // Quiet subscribers, read every `poll`: the loop's sends notify its stages only. The
+    // heartbeats (a few a second) keep a listener so that the waiter has one to wait on
+    // besides the timeout and the stop request.
+    let mut arm = t.quiet_receiver::<ArmStateMsg>(Service::ArmState, &mut waiter)?;
+    let mut frame = t.quiet_slice_receiver::<FrameHeader, u8>(Service::Frame, &mut waiter)?;
+    let mut det = t.quiet_receiver::<DetectionMsg>(Service::Detection, &mut waiter)?;
+    let mut belief = t.quiet_slice_receiver::<BeliefHeader, f64>(Service::Belief, &mut waiter)?;
+    let mut cmd = t.quiet_receiver::<CommandMsg>(Service::Command, &mut waiter)?;
+    let mut beat = t.receiver::<HeartbeatMsg>(Service::Heartbeat, &mut waiter)?;
     // Subscribed: what is published from now on reaches the observer.
     ready();
     let (small_tx, small_rx) = match options.small_queue {
@@ -749,7 +765,7 @@ pub fn observe<T: Transport, O: Output>(
     };
     let result = (|| -> Result<(), ObserveError<O::Error>> {
         loop {
-            let wake = waiter.wait(Duration::from_millis(100))?;
+            let wake = waiter.wait(options.poll)?;
             while let Some(a) = arm.try_recv()? {
                 let ns = a.header.stamp(StageId::Arm).sent_ns;
                 let r = ArmStateRecord {
@@ -900,6 +916,7 @@ pub fn record<T: Transport>(
             frame_queue: options.frame_queue,
             small_queue: None,
             from_start: options.from_start,
+            poll: options.poll,
         },
         ready,
         until,

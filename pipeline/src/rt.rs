@@ -272,6 +272,43 @@ pub fn decide(rt: &RtConfig, probe: &Probe) -> (InForce, Vec<String>) {
     (f, warnings)
 }
 
+/// The CPUs left to the processes beside the stages (a recorder, a bridge): those of
+/// `online` that no pinned stage uses. Empty (run anywhere) when no stage is pinned or the
+/// stages use every CPU. An observer on the stages' CPUs at normal priority is preempted by
+/// them, but still shares their caches and wakes them from their idle; on the others it
+/// costs them nothing.
+pub fn housekeeping_cpus(f: &InForce, online: &[usize]) -> Vec<usize> {
+    let used: std::collections::BTreeSet<usize> = f.cpus.values().flatten().copied().collect();
+    if used.is_empty() {
+        return Vec::new();
+    }
+    online
+        .iter()
+        .copied()
+        .filter(|c| !used.contains(c))
+        .collect()
+}
+
+/// A CPU list as the command line gives it (`0,2,3`; empty: none).
+pub fn parse_cpus(text: &str) -> Result<Vec<usize>, String> {
+    text.split(',')
+        .map(str::trim)
+        .filter(|t| !t.is_empty())
+        .map(|t| {
+            t.parse::<usize>()
+                .map_err(|_| format!("CPU list {text:?}: {t:?} is not a CPU number"))
+        })
+        .collect()
+}
+
+/// `cpus` as the command line takes it (`0,2,3`; empty: none).
+pub fn cpu_list(cpus: &[usize]) -> String {
+    cpus.iter()
+        .map(usize::to_string)
+        .collect::<Vec<_>>()
+        .join(",")
+}
+
 /// Pins the calling thread to `cpus` (empty: nothing to do).
 pub fn pin(cpus: &[usize]) -> Result<(), String> {
     if cpus.is_empty() {
@@ -531,5 +568,37 @@ mod tests {
     #[test]
     fn an_impossible_cpu_is_refused_by_pin() {
         assert!(pin(&[100_000]).unwrap_err().contains("100000"));
+    }
+
+    #[test]
+    fn housekeeping_is_what_the_pinned_stages_leave() {
+        let mut f = InForce::default();
+        f.cpus.insert("detect".into(), vec![1]);
+        f.cpus.insert("plan".into(), vec![1, 2]);
+        assert_eq!(housekeeping_cpus(&f, &[0, 1, 2, 3]), [0, 3]);
+    }
+
+    #[test]
+    fn with_no_stage_pinned_an_observer_runs_anywhere() {
+        assert!(housekeeping_cpus(&InForce::default(), &[0, 1]).is_empty());
+    }
+
+    #[test]
+    fn a_cpu_list_prints_as_it_parses() {
+        let cpus = parse_cpus("0, 2,3").unwrap();
+        assert_eq!(
+            (cpus.as_slice(), cpu_list(&cpus).as_str()),
+            (&[0, 2, 3][..], "0,2,3")
+        );
+    }
+
+    #[test]
+    fn an_empty_cpu_list_is_no_cpu() {
+        assert!(parse_cpus("").unwrap().is_empty());
+    }
+
+    #[test]
+    fn a_cpu_list_with_a_word_names_it() {
+        assert!(parse_cpus("0,x").unwrap_err().contains("\"x\""));
     }
 }

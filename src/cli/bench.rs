@@ -207,9 +207,18 @@ fn observer(name: &str) -> anyhow::Result<bench::ObserverSpec> {
             "--every",
             "1",
             "--from-start",
+            "--cpus",
+            "{cpus}",
         ])],
         "bridge" => vec![
-            args(&["monitor", "--zenoh", "--listen", "tcp/127.0.0.1:{port}"]),
+            args(&[
+                "monitor",
+                "--zenoh",
+                "--listen",
+                "tcp/127.0.0.1:{port}",
+                "--cpus",
+                "{cpus}",
+            ]),
             args(&[
                 "bridge",
                 "--config",
@@ -219,6 +228,8 @@ fn observer(name: &str) -> anyhow::Result<bench::ObserverSpec> {
                 "--connect",
                 "tcp/127.0.0.1:{port}",
                 "--from-start",
+                "--cpus",
+                "{cpus}",
             ]),
         ],
         other => bail!("observer {other:?}: expected none, record or bridge"),

@@ -26,6 +26,10 @@ pub struct Args {
     /// missing before the first one received count as missed too.
     #[arg(long)]
     pub from_start: bool,
+    /// Run on these CPUs only, comma-separated (`aod run` and `aod bench` pass the CPUs
+    /// their pinned stages leave free; empty: anywhere).
+    #[arg(long, default_value = "", value_name = "LIST")]
+    pub cpus: String,
 }
 
 /// The `[bridge]` section with the command line's overrides, checked as the config is.
@@ -72,13 +76,20 @@ const CONNECT_WAIT: std::time::Duration = std::time::Duration::from_secs(3);
 pub struct Bridge(super::record::Observer);
 
 impl Bridge {
-    /// Starts `exe bridge` on `config` and waits until it is subscribed.
-    pub fn start(exe: &std::path::Path, config: &std::path::Path) -> anyhow::Result<Self> {
-        let args: [std::ffi::OsString; 4] = [
+    /// Starts `exe bridge` on `config` (on `cpus`; empty: anywhere) and waits until it is
+    /// subscribed.
+    pub fn start(
+        exe: &std::path::Path,
+        config: &std::path::Path,
+        cpus: &[usize],
+    ) -> anyhow::Result<Self> {
+        let args: [std::ffi::OsString; 6] = [
             "bridge".into(),
             "--config".into(),
             config.into(),
             "--from-start".into(),
+            "--cpus".into(),
+            aod_pipeline::rt::cpu_list(cpus).into(),
         ];
         super::record::Observer::start(exe, &args, "bridge", READY).map(Bridge)
     }
@@ -91,6 +102,7 @@ impl Bridge {
 
 /// Publishes until SIGTERM/SIGINT, then prints what it published.
 pub fn run(args: Args) -> anyhow::Result<u8> {
+    super::record::pin_to(&args.cpus)?;
     let (config, _) = super::load(&args.config)?;
     let bridge = section(&args, &config)?;
     let session = crate::bridge::Endpoints::of(&bridge)
@@ -115,6 +127,7 @@ pub fn run(args: Args) -> anyhow::Result<u8> {
         frame_queue: 2,
         small_queue: Some(bridge.queue),
         from_start: args.from_start,
+        poll: crate::record::POLL,
     };
     let mut ready = || {
         // `aod run` waits for this line before it starts a stage.

@@ -33,6 +33,10 @@ pub struct Args {
     /// Exit after this many runs have ended (a command with a stop code; 0: until SIGINT).
     #[arg(long, default_value_t = 0)]
     pub runs: u64,
+    /// Run on these CPUs only, comma-separated (`aod run` and `aod bench` pass the CPUs
+    /// their pinned stages leave free; empty: anywhere).
+    #[arg(long, default_value = "", value_name = "LIST")]
+    pub cpus: String,
 }
 
 /// The line printed once the subscriber is declared.
@@ -94,6 +98,7 @@ impl Recording {
 
 /// Listens until SIGINT/SIGTERM (or `--runs`), printing what it hears.
 pub fn run(args: Args) -> anyhow::Result<u8> {
+    super::record::pin_to(&args.cpus)?;
     anyhow::ensure!(args.zenoh, "aod monitor: only --zenoh is supported");
     anyhow::ensure!(
         !args.connect.is_empty() || !args.listen.is_empty(),

@@ -25,6 +25,29 @@ pub struct Args {
     /// missing before the first one received count as missed too.
     #[arg(long)]
     pub from_start: bool,
+    /// Run on these CPUs only, comma-separated (`aod run` and `aod bench` pass the CPUs
+    /// their pinned stages leave free; empty: anywhere).
+    #[arg(long, default_value = "", value_name = "LIST")]
+    pub cpus: String,
+}
+
+/// Pins this process to `--cpus` (empty: nothing to do), before it starts any thread: an
+/// observer beside pinned stages runs off their CPUs.
+pub fn pin_to(cpus: &str) -> anyhow::Result<()> {
+    let list = aod_pipeline::rt::parse_cpus(cpus)
+        .map_err(anyhow::Error::msg)
+        .context("--cpus")?;
+    aod_pipeline::rt::pin(&list)
+        .map_err(anyhow::Error::msg)
+        .context("--cpus")
+}
+
+/// The CPUs `aod run`'s stages leave to its observers under `config`'s `[rt]` (empty:
+/// anywhere).
+pub fn housekeeping(config: &aod_pipeline::config::PipelineConfig) -> Vec<usize> {
+    let probe = aod_pipeline::rt::Probe::this_process();
+    let (in_force, _) = aod_pipeline::rt::decide(&config.file.rt, &probe);
+    aod_pipeline::rt::housekeeping_cpus(&in_force, &probe.cpus)
 }
 
 /// The line `aod record` prints once it is subscribed.
@@ -116,6 +139,7 @@ impl Recorder {
         config: &std::path::Path,
         out: &std::path::Path,
         every: u64,
+        cpus: &[usize],
     ) -> Vec<std::ffi::OsString> {
         vec![
             "record".into(),
@@ -126,6 +150,8 @@ impl Recorder {
             "--every".into(),
             every.to_string().into(),
             "--from-start".into(),
+            "--cpus".into(),
+            aod_pipeline::rt::cpu_list(cpus).into(),
         ]
     }
 
@@ -136,9 +162,10 @@ impl Recorder {
         config: &std::path::Path,
         out: &std::path::Path,
         every: u64,
+        cpus: &[usize],
     ) -> anyhow::Result<Self> {
         let what = format!("recorder of {}", out.display());
-        Observer::start(exe, &Self::args(config, out, every), &what, READY).map(Recorder)
+        Observer::start(exe, &Self::args(config, out, every, cpus), &what, READY).map(Recorder)
     }
 
     /// Stops the recorder (SIGTERM: it writes what it has received and closes the file) and
@@ -150,6 +177,7 @@ impl Recorder {
 
 /// Records until SIGTERM/SIGINT (or `--commands`), then prints what it wrote.
 pub fn run(args: Args) -> anyhow::Result<u8> {
+    pin_to(&args.cpus)?;
     let (config, _) = super::load(&args.config)?;
     let text = std::fs::read_to_string(&config.path)
         .with_context(|| format!("reading {}", config.path.display()))?;

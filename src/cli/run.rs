@@ -78,6 +78,8 @@ pub fn run(args: Args) -> anyhow::Result<u8> {
         record_file.is_none() || !args.in_process,
         "--record needs the stages as processes (not --in-process)"
     );
+    // The observers run off the pinned stages' CPUs.
+    let free = super::record::housekeeping(&config);
     let recorder = match &record_file {
         Some(out) => {
             let exe = std::env::current_exe().context("locating the aod executable")?;
@@ -86,6 +88,7 @@ pub fn run(args: Args) -> anyhow::Result<u8> {
                 &config.path,
                 out,
                 every,
+                &free,
             )?)
         }
         None => None,
@@ -97,7 +100,7 @@ pub fn run(args: Args) -> anyhow::Result<u8> {
     let bridge = match &config.file.bridge {
         Some(_) => {
             let exe = std::env::current_exe().context("locating the aod executable")?;
-            Some(super::bridge::Bridge::start(&exe, &config.path)?)
+            Some(super::bridge::Bridge::start(&exe, &config.path, &free)?)
         }
         None => None,
     };

@@ -229,6 +229,7 @@ pub fn run(o: &BenchOptions, progress: &mut dyn FnMut(&str)) -> BenchReport {
         }
     }
     let observers = o.observer_list();
+    let online = crate::rt::Probe::this_process().cpus;
     for (i, case) in cases.iter().enumerate() {
         let n = cases.len();
         let with = match observers.get(case.observer) {
@@ -248,7 +249,15 @@ pub fn run(o: &BenchOptions, progress: &mut dyn FnMut(&str)) -> BenchReport {
             .map(|l| l.start(&setting.cpus));
         let mut m = match &started {
             Some(Err(e)) => measure::Measured::failed(format!("starting the load: {e}")),
-            _ => run::case(o, case, i, &dir),
+            _ => {
+                // Observers off the stages' CPUs, as `aod run` starts them.
+                let free = if case.rt {
+                    crate::rt::housekeeping_cpus(&in_force, &online)
+                } else {
+                    Vec::new()
+                };
+                run::case(o, case, i, &dir, &free)
+            }
         };
         let load_work = match started {
             Some(Ok(running)) => {

@@ -4,7 +4,8 @@
 //! The bench knows nothing of what they are. An [`ObserverSpec`] is a name and the argument
 //! lists of its processes, each started as `exe ARGS...` in order, with `{config}` replaced by
 //! the case's config file, `{dir}` by the bench's scratch directory, `{case}` by the case's
-//! index and `{port}` by a TCP port free on 127.0.0.1 (one per case). Each process says it is
+//! index, `{port}` by a TCP port free on 127.0.0.1 (one per case) and `{cpus}` by the CPUs
+//! the case's pinned stages leave free (`0,2`; empty when the stages are not pinned). Each process says it is
 //! ready (subscribed) with its first line on stdout, before the stages start; after the stages
 //! have stopped it gets SIGTERM, and what it printed after its first line is kept in the report.
 
@@ -45,26 +46,33 @@ fn free_port() -> Result<u16, String> {
         .map_err(|e| format!("finding a free port: {e}"))
 }
 
+/// Where a case's observers run: what the placeholders stand for.
+pub(super) struct Place<'a> {
+    /// `{config}`: the case's config file.
+    pub config: &'a Path,
+    /// `{dir}`: the bench's scratch directory.
+    pub dir: &'a Path,
+    /// `{case}`: the case's index.
+    pub case: usize,
+    /// `{cpus}`: the CPUs the stages leave free.
+    pub cpus: &'a [usize],
+}
+
 /// `args` with the placeholders replaced.
-fn expand(args: &[String], config: &Path, dir: &Path, case: usize, port: u16) -> Vec<String> {
+fn expand(args: &[String], place: &Place<'_>, port: u16) -> Vec<String> {
     args.iter()
         .map(|a| {
-            a.replace("{config}", &config.display().to_string())
-                .replace("{dir}", &dir.display().to_string())
-                .replace("{case}", &case.to_string())
+            a.replace("{config}", &place.config.display().to_string())
+                .replace("{dir}", &place.dir.display().to_string())
+                .replace("{case}", &place.case.to_string())
                 .replace("{port}", &port.to_string())
+                .replace("{cpus}", &crate::rt::cpu_list(place.cpus))
         })
         .collect()
 }
 
-/// Starts `spec`'s processes for case `case` and waits for each one's first line.
-pub(super) fn start(
-    spec: &ObserverSpec,
-    exe: &Path,
-    config: &Path,
-    dir: &Path,
-    case: usize,
-) -> Result<Running, String> {
+/// Starts `spec`'s processes for a case and waits for each one's first line.
+pub(super) fn start(spec: &ObserverSpec, exe: &Path, place: &Place<'_>) -> Result<Running, String> {
     let port = if spec.processes.is_empty() {
         0
     } else {
@@ -74,7 +82,7 @@ pub(super) fn start(
         children: Vec::new(),
     };
     for args in &spec.processes {
-        let args = expand(args, config, dir, case, port);
+        let args = expand(args, place, port);
         let mut cmd = Command::new(exe);
         // The case config names its own domain, as for the stages.
         crate::context::without_ipc_overrides(&mut cmd);
@@ -144,16 +152,41 @@ impl Running {
 mod tests {
     use super::*;
 
+    /// A place whose paths are never opened (the observers here are shell scripts).
+    fn nowhere() -> Place<'static> {
+        Place {
+            config: Path::new("c"),
+            dir: Path::new("d"),
+            case: 0,
+            cpus: &[],
+        }
+    }
+
     #[test]
     fn every_placeholder_is_replaced() {
         let args = [
             "--config={config}",
             "{dir}/{case}.mcap",
             "tcp/127.0.0.1:{port}",
+            "--cpus={cpus}",
         ]
         .map(String::from);
-        let got = expand(&args, Path::new("/c.toml"), Path::new("/d"), 3, 7447);
-        assert_eq!(got, ["--config=/c.toml", "/d/3.mcap", "tcp/127.0.0.1:7447"]);
+        let place = Place {
+            config: Path::new("/c.toml"),
+            dir: Path::new("/d"),
+            case: 3,
+            cpus: &[0, 2],
+        };
+        let got = expand(&args, &place, 7447);
+        assert_eq!(
+            got,
+            [
+                "--config=/c.toml",
+                "/d/3.mcap",
+                "tcp/127.0.0.1:7447",
+                "--cpus=0,2"
+            ]
+        );
     }
 
     #[test]
@@ -162,15 +195,9 @@ mod tests {
             name: "mute".into(),
             processes: vec![vec!["-c".into(), "exit 0".into()]],
         };
-        let e = start(
-            &spec,
-            Path::new("/bin/sh"),
-            Path::new("c"),
-            Path::new("d"),
-            0,
-        )
-        .err()
-        .unwrap();
+        let e = start(&spec, Path::new("/bin/sh"), &nowhere())
+            .err()
+            .unwrap();
         assert!(
             e.contains("mute") && e.contains("before it was ready"),
             "{e}"
@@ -186,14 +213,7 @@ mod tests {
                 "trap 'echo figures; exit 0' TERM; echo ready; while :; do sleep 0.01; done".into(),
             ]],
         };
-        let r = start(
-            &spec,
-            Path::new("/bin/sh"),
-            Path::new("c"),
-            Path::new("d"),
-            0,
-        )
-        .unwrap();
+        let r = start(&spec, Path::new("/bin/sh"), &nowhere()).unwrap();
         assert_eq!(r.stop(Duration::from_secs(10)), ["figures"]);
     }
 }

@@ -19,7 +19,14 @@ use std::time::{Duration, Instant};
 use tracing::warn;
 
 /// Runs case `index` (its config and domain under `dir`) and cleans up after it.
-pub(super) fn case(o: &BenchOptions, case: &Case, index: usize, dir: &Path) -> Measured {
+/// `free`: the CPUs the stages leave to the observers (empty: anywhere).
+pub(super) fn case(
+    o: &BenchOptions,
+    case: &Case,
+    index: usize,
+    dir: &Path,
+    free: &[usize],
+) -> Measured {
     let config = match case_config(o, case, index, dir) {
         Ok(c) => c,
         Err(e) => return Measured::failed(e),
@@ -34,6 +41,7 @@ pub(super) fn case(o: &BenchOptions, case: &Case, index: usize, dir: &Path) -> M
         observer: &observer,
         dir,
         index,
+        free,
     };
     let m = match case.transport {
         TransportKind::Uds => match Uds::new(ipc_cfg) {
@@ -165,6 +173,8 @@ struct Extra<'a> {
     observer: &'a ObserverSpec,
     dir: &'a Path,
     index: usize,
+    /// The CPUs the stages leave free (`{cpus}`).
+    free: &'a [usize],
 }
 
 /// Starts the case's observers, then its stages (config already written) and drives frames through them over
@@ -182,11 +192,19 @@ fn drive<T: Transport>(
         Err(e) => return Measured::failed(format!("bench ports: {e}")),
     };
     // Subscribed before the first stage starts, as `aod run` starts its recorder.
-    let observing =
-        match observers::start(extra.observer, &o.exe, &config.path, extra.dir, extra.index) {
-            Ok(r) => r,
-            Err(e) => return Measured::failed(e),
-        };
+    let observing = match observers::start(
+        extra.observer,
+        &o.exe,
+        &observers::Place {
+            config: &config.path,
+            dir: extra.dir,
+            case: extra.index,
+            cpus: extra.free,
+        },
+    ) {
+        Ok(r) => r,
+        Err(e) => return Measured::failed(e),
+    };
     let mut procs = StageProcs::new(Launcher {
         exe: o.exe.clone(),
         config: config.path.clone(),
