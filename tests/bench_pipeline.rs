@@ -174,6 +174,51 @@ fn every_case_measures_every_frame_and_drops_none() {
 }
 
 #[test]
+fn a_case_run_in_two_rounds_pools_both_runs() {
+    let d = Domain::new("brnd");
+    let json = d.dir.path().join("bench.json");
+    let out = wait_with_watchdog(
+        d.bench(&[
+            "--frames",
+            "12",
+            "--warmup",
+            "3",
+            "--rates",
+            "max",
+            "--sizes",
+            "64x48",
+            "--transports",
+            "zero-copy",
+            "--idle-s",
+            "0",
+            "--rounds",
+            "2",
+            "--json",
+            json.to_str().unwrap(),
+        ]),
+        Duration::from_secs(180),
+    );
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let r: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(&json).unwrap()).unwrap();
+    let c = &r["cases"][0];
+    assert_eq!(
+        (
+            r["rounds"].as_u64(),
+            r["cases"].as_array().map(Vec::len),
+            c["measured"].as_u64(),
+            c["frames_captured"].as_u64()
+        ),
+        (Some(2), Some(1), Some(24), Some(30)),
+        "{r}"
+    );
+}
+
+#[test]
 fn every_stage_of_every_case_has_its_cpu_busy_and_idle() {
     let d = Domain::new("bcpu");
     let r = small_bench(&d, "zero-copy", "max").json;

@@ -174,6 +174,20 @@ impl<K: Ord + Copy> Histograms<K> {
         }
     }
 
+    /// Adds `other`'s latencies to these, key by key (the same case run again, pooled).
+    pub fn absorb(&mut self, other: &Histograms<K>) {
+        use std::collections::btree_map::Entry;
+        for (k, h) in &other.map {
+            match self.map.entry(*k) {
+                Entry::Vacant(e) => {
+                    e.insert(h.clone());
+                }
+                // The same bounds on both sides, so every value fits.
+                Entry::Occupied(e) => e.into_mut().add(h).unwrap_or(()),
+            }
+        }
+    }
+
     /// Records one latency of `key` (0 counts as 1 ns, the histogram's floor).
     pub fn record(&mut self, key: K, ns: u64) {
         use std::collections::btree_map::Entry;

@@ -89,6 +89,11 @@ pub struct Args {
     /// (`aod bridge` publishing to an `aod monitor --zenoh` on loopback).
     #[arg(long, default_value = "none", value_delimiter = ',')]
     pub observers: Vec<String>,
+    /// Run the whole list of AOD's cases N times, round after round, and pool each case's
+    /// latencies over its N runs (`--frames` each): a drift of a shared machine weighs on
+    /// every case alike. Peer cases run once.
+    #[arg(long, default_value_t = 1, value_parser = clap::value_parser!(u16).range(1..))]
+    pub rounds: u16,
     /// No progress lines.
     #[arg(long, short)]
     pub quiet: bool,
@@ -365,6 +370,7 @@ pub fn run(args: Args) -> anyhow::Result<u8> {
         rt_modes,
         loads,
         observers,
+        rounds: usize::from(args.rounds),
     };
     let quiet = args.quiet;
     let mut progress = |line: &str| {

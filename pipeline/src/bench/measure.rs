@@ -36,13 +36,19 @@ pub(super) struct Measured {
     pub commands: u64,
     /// Commands measured (after the warm-up).
     pub measured: u64,
-    /// Capture time of the first and the last measured frame, nanoseconds.
-    pub first_capture_ns: u64,
-    pub last_capture_ns: u64,
-    /// Each stage's last heartbeat, by stage index.
+    /// Capture time of the last measured frame, nanoseconds.
+    last_capture_ns: u64,
+    /// Capture-to-capture intervals between measured frames, and their sum (ns): the
+    /// achieved rate, over every run of the case.
+    intervals: u64,
+    span_ns: u64,
+    /// Frames the capture stage sent in the earlier runs of the case (pooled).
+    captured_earlier: u64,
+    /// Each stage's last heartbeat, by stage index (of the last run).
     pub beats: BTreeMap<usize, HeartbeatMsg>,
+    /// CPU samples per stage (of the last run).
     pub cpu: BTreeMap<StageId, CpuSamples>,
-    /// Length of the idle interval, seconds.
+    /// Length of the idle interval, seconds (of the last run).
     pub idle_s: f64,
     /// Why the case did not run as asked.
     pub error: Option<String>,
@@ -61,8 +67,10 @@ impl Measured {
             processing: Histograms::new(),
             commands: 0,
             measured: 0,
-            first_capture_ns: 0,
             last_capture_ns: 0,
+            intervals: 0,
+            span_ns: 0,
+            captured_earlier: 0,
             beats: BTreeMap::new(),
             cpu: BTreeMap::new(),
             idle_s: 0.0,
@@ -98,8 +106,9 @@ impl Measured {
             return;
         }
         self.measured += 1;
-        if self.first_capture_ns == 0 {
-            self.first_capture_ns = h.capture_ns;
+        if self.last_capture_ns > 0 && h.capture_ns > self.last_capture_ns {
+            self.intervals += 1;
+            self.span_ns += h.capture_ns - self.last_capture_ns;
         }
         self.last_capture_ns = h.capture_ns;
         self.hops.record_command(h);
@@ -125,6 +134,48 @@ impl Measured {
         if a.header.step > warmup {
             self.hops.record_arm_state(&a.header);
         }
+    }
+
+    /// Frames the capture stage sent, over every run of the case.
+    pub fn captured(&self) -> u64 {
+        self.captured_earlier
+            + self
+                .beats
+                .get(&StageId::Capture.index())
+                .map_or(0, |b| b.sent)
+    }
+
+    /// Frames captured that never came back as a command.
+    pub fn dropped(&self) -> u64 {
+        self.captured().saturating_sub(self.commands)
+    }
+
+    /// Frames a second achieved between measured frames (0 with fewer than two).
+    pub fn fps(&self) -> f64 {
+        if self.span_ns == 0 {
+            0.0
+        } else {
+            self.intervals as f64 * 1e9 / self.span_ns as f64
+        }
+    }
+
+    /// Pools `later`, the same case run again, into this: latencies and counts add up;
+    /// heartbeats, CPU samples and the idle interval are the later run's; the first error
+    /// stays.
+    pub fn absorb(&mut self, later: Measured) {
+        self.hops.absorb(&later.hops);
+        self.processing.absorb(&later.processing);
+        self.captured_earlier = self.captured() + later.captured_earlier;
+        self.beats = later.beats;
+        self.cpu = later.cpu;
+        self.idle_s = later.idle_s;
+        self.commands += later.commands;
+        self.measured += later.measured;
+        self.intervals += later.intervals;
+        self.span_ns += later.span_ns;
+        self.error = self.error.take().or(later.error);
+        self.observer_said.extend(later.observer_said);
+        self.done &= later.done;
     }
 
     /// A heartbeat: the stage's counters (the capture stage's frames sent).
@@ -228,6 +279,17 @@ mod tests {
         m.on_command(&command(2), 2);
         assert_eq!((m.commands, m.measured), (1, 1));
         assert_eq!(m.hops.get(Hop::EndToEnd).map(|h| h.len()), Some(1));
+    }
+
+    #[test]
+    fn a_case_run_again_pools_its_latencies_and_counts() {
+        let mut m = Measured::new();
+        m.on_command(&command(2), 2);
+        let mut again = Measured::new();
+        again.on_command(&command(2), 2);
+        m.absorb(again);
+        assert_eq!((m.commands, m.measured), (2, 2));
+        assert_eq!(m.hops.get(Hop::EndToEnd).map(|h| h.len()), Some(2));
     }
 
     #[test]

@@ -130,6 +130,10 @@ pub struct BenchOptions {
     pub loads: Vec<Arc<dyn Load>>,
     /// Each case is run once per observer, in this order (empty: once, with none).
     pub observers: Vec<ObserverSpec>,
+    /// The whole list of cases is run this many times, one round after the other, and each
+    /// case's latencies are pooled over its rounds (0 counts as 1): a drift of a shared
+    /// machine then weighs on every case alike, and the percentiles rest on more frames.
+    pub rounds: usize,
 }
 
 impl BenchOptions {
@@ -230,65 +234,91 @@ pub fn run(o: &BenchOptions, progress: &mut dyn FnMut(&str)) -> BenchReport {
     }
     let observers = o.observer_list();
     let online = crate::rt::Probe::this_process().cpus;
-    for (i, case) in cases.iter().enumerate() {
-        let n = cases.len();
-        let with = match observers.get(case.observer) {
-            Some(s) if !s.processes.is_empty() => format!(" with {}", s.name),
-            _ => String::new(),
-        };
-        progress(&format!(
-            "case {}/{n}: {}{with} ...",
-            i + 1,
-            case.describe()
-        ));
-        let setting = Setting::enter(case, &in_force);
-        // On the stages' CPUs: the load competes with the loop for them.
-        let started = case
-            .load
-            .and_then(|l| o.loads.get(l))
-            .map(|l| l.start(&setting.cpus));
-        let mut m = match &started {
-            Some(Err(e)) => measure::Measured::failed(format!("starting the load: {e}")),
-            _ => {
-                // Observers off the stages' CPUs, as `aod run` starts them.
-                let free = if case.rt {
-                    crate::rt::housekeeping_cpus(&in_force, &online)
-                } else {
-                    Vec::new()
-                };
-                run::case(o, case, i, &dir, &free)
-            }
-        };
-        let load_work = match started {
-            Some(Ok(running)) => {
-                let stopped = running.stop();
-                if let Some(e) = stopped.errors.first()
-                    && m.error.is_none()
-                {
-                    m.error = Some(e.clone());
-                }
-                Some(stopped.work)
-            }
-            _ => None,
-        };
-        drop(setting);
-        let label = load_label(o, case);
-        let row = report.add_case(case, &label, load_work, &m);
-        let describe = format!("{}{with}", case.describe());
-        progress(&match &row.error {
-            None => format!(
-                "case {}/{n}: {}: {} frames at {:.1}/s, {} dropped",
+    let rounds = o.rounds.max(1);
+    // Each case's runs so far, pooled, with its load's work.
+    let mut pooled: Vec<Option<(measure::Measured, Option<u64>)>> =
+        (0..cases.len()).map(|_| None).collect();
+    'rounds: for round in 0..rounds {
+        for (i, case) in cases.iter().enumerate() {
+            let n = cases.len();
+            let with = match observers.get(case.observer) {
+                Some(s) if !s.processes.is_empty() => format!(" with {}", s.name),
+                _ => String::new(),
+            };
+            let of = if rounds > 1 {
+                format!("round {}/{rounds}, ", round + 1)
+            } else {
+                String::new()
+            };
+            progress(&format!(
+                "{of}case {}/{n}: {}{with} ...",
                 i + 1,
-                describe,
-                row.measured,
-                row.achieved_fps,
-                row.frames_dropped
-            ),
-            Some(e) => format!("case {}/{n}: {describe}: INCOMPLETE: {e}", i + 1),
-        });
-        if !row.complete {
-            info!("stopping the benchmark after an incomplete case");
-            break;
+                case.describe()
+            ));
+            let setting = Setting::enter(case, &in_force);
+            // On the stages' CPUs: the load competes with the loop for them.
+            let started = case
+                .load
+                .and_then(|l| o.loads.get(l))
+                .map(|l| l.start(&setting.cpus));
+            let mut m = match &started {
+                Some(Err(e)) => measure::Measured::failed(format!("starting the load: {e}")),
+                _ => {
+                    // Observers off the stages' CPUs, as `aod run` starts them.
+                    let free = if case.rt {
+                        crate::rt::housekeeping_cpus(&in_force, &online)
+                    } else {
+                        Vec::new()
+                    };
+                    run::case(o, case, i, &dir, &free)
+                }
+            };
+            let load_work = match started {
+                Some(Ok(running)) => {
+                    let stopped = running.stop();
+                    if let Some(e) = stopped.errors.first()
+                        && m.error.is_none()
+                    {
+                        m.error = Some(e.clone());
+                    }
+                    Some(stopped.work)
+                }
+                _ => None,
+            };
+            drop(setting);
+            let describe = format!("{}{with}", case.describe());
+            progress(&match &m.error {
+                None => format!(
+                    "{of}case {}/{n}: {}: {} frames at {:.1}/s, {} dropped",
+                    i + 1,
+                    describe,
+                    m.measured,
+                    m.fps(),
+                    m.dropped()
+                ),
+                Some(e) => format!("{of}case {}/{n}: {describe}: INCOMPLETE: {e}", i + 1),
+            });
+            let complete = m.error.is_none();
+            pooled[i] = Some(match pooled[i].take() {
+                None => (m, load_work),
+                Some((mut p, work)) => {
+                    p.absorb(m);
+                    let work = match (work, load_work) {
+                        (Some(a), Some(b)) => Some(a + b),
+                        (a, b) => a.or(b),
+                    };
+                    (p, work)
+                }
+            });
+            if !complete {
+                info!("stopping the benchmark after an incomplete case");
+                break 'rounds;
+            }
+        }
+    }
+    for (case, p) in cases.iter().zip(pooled) {
+        if let Some((m, work)) = p {
+            report.add_case(case, &load_label(o, case), work, &m);
         }
     }
     let _ = std::fs::remove_dir_all(&dir);

@@ -6,7 +6,6 @@ use super::Case;
 use super::measure::{Measured, PROCESSING};
 use crate::config::TransportKind;
 use crate::monitor::Hop;
-use crate::msg::StageId;
 use hdrhistogram::Histogram;
 use serde::Serialize;
 
@@ -222,6 +221,8 @@ pub struct BenchReport {
     pub machine: Machine,
     /// Measured frames asked per case.
     pub frames: u64,
+    /// Rounds each case ran, its figures pooled over them (`--rounds`; peer cases: 1).
+    pub rounds: usize,
     /// Warm-up frames per case.
     pub warmup: u64,
     /// Particles of the estimator.
@@ -314,6 +315,7 @@ impl BenchReport {
         BenchReport {
             machine: Machine::this(),
             frames: o.frames,
+            rounds: o.rounds.max(1),
             warmup: o.warmup,
             particles: o.base.filter_config().particles,
             detector: format!("{:?}", base.detect.backend).to_lowercase(),
@@ -383,13 +385,9 @@ impl BenchReport {
         load_work: Option<u64>,
         m: &Measured,
     ) -> &CaseRow {
-        let captured = m.beats.get(&StageId::Capture.index()).map_or(0, |b| b.sent);
-        let dropped = captured.saturating_sub(m.commands);
-        let fps = if m.measured > 1 && m.last_capture_ns > m.first_capture_ns {
-            (m.measured - 1) as f64 * 1e9 / (m.last_capture_ns - m.first_capture_ns) as f64
-        } else {
-            0.0
-        };
+        let captured = m.captured();
+        let dropped = m.dropped();
+        let fps = m.fps();
         let complete = m.error.is_none();
         let observer = self
             .observer_names
@@ -905,6 +903,7 @@ mod tests {
     use super::*;
     use crate::bench::Rate;
     use crate::monitor::Histograms;
+    use crate::msg::StageId;
 
     fn case(transport: TransportKind) -> Case {
         Case {
@@ -1021,6 +1020,7 @@ mod tests {
             rt_modes: vec![false],
             loads: Vec::new(),
             observers: Vec::new(),
+            rounds: 1,
         };
         let mut r = BenchReport::new(&o);
         r.add_case(&case(TransportKind::Iceoryx2), "none", None, m);
