@@ -73,29 +73,33 @@ impl Finished {
 /// A small complete bench in `d`: 12 measured frames after 3 of warm-up, 64×48 frames, the
 /// given transports and rates; it must exit 0.
 fn small_bench(d: &Domain, transports: &str, rates: &str) -> Finished {
+    small_bench_with(d, transports, rates, &[])
+}
+
+/// [`small_bench`] with `extra` options.
+fn small_bench_with(d: &Domain, transports: &str, rates: &str, extra: &[&str]) -> Finished {
     let json = d.dir.path().join("bench.json");
     let md = d.dir.path().join("bench.md");
-    let out = wait_with_watchdog(
-        d.bench(&[
-            "--frames",
-            "12",
-            "--warmup",
-            "3",
-            "--rates",
-            rates,
-            "--sizes",
-            "64x48",
-            "--transports",
-            transports,
-            "--idle-s",
-            "0.3",
-            "--json",
-            json.to_str().unwrap(),
-            "--markdown",
-            md.to_str().unwrap(),
-        ]),
-        Duration::from_secs(180),
-    );
+    let mut args = vec![
+        "--frames",
+        "12",
+        "--warmup",
+        "3",
+        "--rates",
+        rates,
+        "--sizes",
+        "64x48",
+        "--transports",
+        transports,
+        "--idle-s",
+        "0.3",
+        "--json",
+        json.to_str().unwrap(),
+        "--markdown",
+        md.to_str().unwrap(),
+    ];
+    args.extend_from_slice(extra);
+    let out = wait_with_watchdog(d.bench(&args), Duration::from_secs(180));
     assert_eq!(
         out.status.code(),
         Some(0),
@@ -176,35 +180,7 @@ fn every_case_measures_every_frame_and_drops_none() {
 #[test]
 fn a_case_run_in_two_rounds_pools_both_runs() {
     let d = Domain::new("brnd");
-    let json = d.dir.path().join("bench.json");
-    let out = wait_with_watchdog(
-        d.bench(&[
-            "--frames",
-            "12",
-            "--warmup",
-            "3",
-            "--rates",
-            "max",
-            "--sizes",
-            "64x48",
-            "--transports",
-            "zero-copy",
-            "--idle-s",
-            "0",
-            "--rounds",
-            "2",
-            "--json",
-            json.to_str().unwrap(),
-        ]),
-        Duration::from_secs(180),
-    );
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
-    let r: serde_json::Value =
-        serde_json::from_str(&std::fs::read_to_string(&json).unwrap()).unwrap();
+    let r = small_bench_with(&d, "zero-copy", "max", &["--rounds", "2"]).json;
     let c = &r["cases"][0];
     assert_eq!(
         (
