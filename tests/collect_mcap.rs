@@ -7,11 +7,10 @@
 
 mod support;
 
-use aod_drivers::mcap::McapReader;
 use serde_json::Value;
 use std::path::{Path, PathBuf};
 use std::process::Command;
-use support::{Domain, onnx_runtime, root};
+use support::{Domain, onnx_runtime, recorded_rgb, root};
 
 /// Viewpoints `aod collect --every 8` visits (of 201).
 const VIEWPOINTS: u64 = 26;
@@ -72,16 +71,7 @@ fn a_collected_recording_is_the_camera_of_a_live_run() {
         .set("capture.mcap", collect.display().to_string())
         .run(&["--quiet", "--record", replayed.to_str().unwrap()]);
     run.assert_exit(2);
-    let frames = |p: &Path| -> Vec<Vec<u8>> {
-        McapReader::open(p)
-            .unwrap()
-            .images("/camera/rgb")
-            .unwrap()
-            .into_iter()
-            .map(|(_, img)| img.data.to_vec())
-            .collect()
-    };
-    let (a, b) = (frames(&collect), frames(&replayed));
+    let (a, b) = (recorded_rgb(&collect), recorded_rgb(&replayed));
     assert_eq!(b.len() as u64, STEPS);
     assert_eq!(
         a[..STEPS as usize],

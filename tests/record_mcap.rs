@@ -8,7 +8,7 @@ mod support;
 
 use serde_json::Value;
 use std::path::{Path, PathBuf};
-use support::{Domain, aod};
+use support::{Domain, aod, recorded_rgb};
 
 const STEPS: u64 = 5;
 
@@ -180,7 +180,6 @@ fn replay_reports_the_first_step_that_differs() {
 
 #[test]
 fn recorded_frames_feed_a_live_pipeline() {
-    use aod_drivers::mcap::McapReader;
     let d = Domain::new("recl");
     // A rendered run (the scene renderer as the camera) ...
     let first = d.dir.path().join("rendered.mcap");
@@ -198,16 +197,7 @@ fn recorded_frames_feed_a_live_pipeline() {
         .set("capture.mcap", first.display().to_string())
         .run(&["--quiet", "--record", second.to_str().unwrap()]);
     assert_eq!(run.code, Some(2), "{}", run.stderr);
-    let frames = |p: &Path| -> Vec<Vec<u8>> {
-        McapReader::open(p)
-            .unwrap()
-            .images("/camera/rgb")
-            .unwrap()
-            .into_iter()
-            .map(|(_, img)| img.data.to_vec())
-            .collect()
-    };
-    let (a, b) = (frames(&first), frames(&second));
+    let (a, b) = (recorded_rgb(&first), recorded_rgb(&second));
     assert_eq!(a.len() as u64, STEPS);
     assert_eq!(a, b, "the second run's camera showed the recorded frames");
 }

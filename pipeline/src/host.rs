@@ -373,18 +373,7 @@ pub fn run_capture<T: Transport>(
                 header.capture_ns = captured_ns;
                 header.stamp_mut(me).recv_ns = recv;
                 header.stamp_mut(me).sent_ns = now_ns();
-                let i = frame.geometry.intrinsics;
-                *h = FrameHeader {
-                    header,
-                    width: g.width,
-                    height: g.height,
-                    pixel_format: PIXEL_FORMAT_RGB8_Z16,
-                    stride: g.rgb_stride() as u32,
-                    depth_offset: g.rgb_len() as u64,
-                    depth_scale: g.depth_scale,
-                    intrinsics: [i.fx, i.fy, i.cx, i.cy],
-                    pose: pose.0,
-                };
+                *h = FrameHeader::rgb8_z16(header, &frame.geometry, pose.0);
                 Ok::<(), aod_stages::stage::capture::CaptureError>(())
             })?;
             match result {

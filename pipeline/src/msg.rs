@@ -242,6 +242,29 @@ pub struct FrameHeader {
 }
 message!(FrameHeader);
 
+impl FrameHeader {
+    /// The header of an RGB8 + Z16 frame of geometry `g` taken from the TCP pose `pose`,
+    /// behind `header`.
+    pub fn rgb8_z16(
+        header: Header,
+        g: &aod_stages::stage::capture::FrameGeometry,
+        pose: [f64; 6],
+    ) -> Self {
+        let i = g.intrinsics;
+        FrameHeader {
+            header,
+            width: g.width,
+            height: g.height,
+            pixel_format: aod_stages::stage::capture::PIXEL_FORMAT_RGB8_Z16,
+            stride: g.rgb_stride() as u32,
+            depth_offset: g.rgb_len() as u64,
+            depth_scale: g.depth_scale,
+            intrinsics: [i.fx, i.fy, i.cx, i.cy],
+            pose,
+        }
+    }
+}
+
 /// One detection (or a miss) in one frame.
 #[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend)]
 #[repr(C)]

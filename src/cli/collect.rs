@@ -187,22 +187,10 @@ fn record_viewpoint(
     r: &aod_stages::yolo::DetectionResult,
 ) -> anyhow::Result<()> {
     use aod_pipeline::msg::{DetectionMsg, FrameHeader, Header, StageId};
-    let g = frame.geometry;
-    let i = g.intrinsics;
     let seq = aod_pipeline::host::seq_of(step);
     let mut header = Header::next(None, StageId::Capture, seq, step);
     header.capture_ns = captured_ns;
-    let fh = FrameHeader {
-        header,
-        width: g.width,
-        height: g.height,
-        pixel_format: aod_stages::stage::capture::PIXEL_FORMAT_RGB8_Z16,
-        stride: g.rgb_stride() as u32,
-        depth_offset: g.rgb_len() as u64,
-        depth_scale: g.depth_scale,
-        intrinsics: [i.fx, i.fy, i.cx, i.cy],
-        pose: frame.pose.0,
-    };
+    let fh = FrameHeader::rgb8_z16(header, &frame.geometry, frame.pose.0);
     w.frame(captured_ns, &fh, payload)?;
     let position = hemisphere.relative_position(cell);
     let mut dh = Header::next(Some(&header), StageId::Detect, seq, step);

@@ -689,6 +689,17 @@ pub fn venv(name: &str, packages: &[&str]) -> PathBuf {
     py
 }
 
+/// The RGB image of every frame of a recording, in order, read by AOD's own MCAP reader.
+pub fn recorded_rgb(recording: &Path) -> Vec<Vec<u8>> {
+    aod_drivers::mcap::McapReader::open(recording)
+        .unwrap()
+        .images("/camera/rgb")
+        .unwrap()
+        .into_iter()
+        .map(|(_, img)| img.data.to_vec())
+        .collect()
+}
+
 /// What Python's `mcap` package (the third-party reader, in its venv) finds in a recording:
 /// `tests/third_party/mcap_check.py`'s JSON. Fails the test when the reader fails.
 pub fn mcap_check(recording: &Path) -> serde_json::Value {

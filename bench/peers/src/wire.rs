@@ -6,9 +6,7 @@
 use crate::{PeerError, Role};
 use aod_pipeline::msg::{FrameHeader, Header, StageId, now_ns};
 use aod_stages::pose::TcpPose;
-use aod_stages::stage::capture::{
-    FrameGeometry, FrameSource, PIXEL_FORMAT_RGB8_Z16, SyntheticPattern,
-};
+use aod_stages::stage::capture::{FrameGeometry, FrameSource, SyntheticPattern};
 use std::path::{Path, PathBuf};
 use std::time::Duration;
 
@@ -171,23 +169,11 @@ impl FrameWriter {
         self.source
             .fill(&pose, step, rgb, depth)
             .map_err(|e| PeerError::Frame(e.to_string()))?;
-        let g = self.geometry;
-        let mut h = FrameHeader {
-            header: Header::next(None, StageId::Capture, self.seq, step),
-            width: g.width,
-            height: g.height,
-            pixel_format: PIXEL_FORMAT_RGB8_Z16,
-            stride: g.rgb_stride() as u32,
-            depth_offset: g.rgb_len() as u64,
-            depth_scale: g.depth_scale,
-            intrinsics: [
-                g.intrinsics.fx,
-                g.intrinsics.fy,
-                g.intrinsics.cx,
-                g.intrinsics.cy,
-            ],
-            pose: pose.0,
-        };
+        let mut h = FrameHeader::rgb8_z16(
+            Header::next(None, StageId::Capture, self.seq, step),
+            &self.geometry,
+            pose.0,
+        );
         h.header.capture_ns = started;
         h.header.stamp_mut(StageId::Capture).recv_ns = started;
         h.header.stamp_mut(StageId::Capture).sent_ns = now_ns();
