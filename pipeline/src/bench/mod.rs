@@ -190,7 +190,8 @@ fn load_label(o: &BenchOptions, case: &Case) -> String {
 pub fn run(o: &BenchOptions, progress: &mut dyn FnMut(&str)) -> BenchReport {
     let mut report = BenchReport::new(o);
     // Decided once; each fallback is warned about once (the stages only log it).
-    let (in_force, fallbacks) = crate::rt::decide(&o.rt, &crate::rt::Probe::this_process());
+    let probe = crate::rt::Probe::this_process();
+    let (in_force, fallbacks) = crate::rt::decide(&o.rt, &probe);
     if o.rt_modes.contains(&true) {
         for w in &fallbacks {
             warn!("{w}");
@@ -233,7 +234,6 @@ pub fn run(o: &BenchOptions, progress: &mut dyn FnMut(&str)) -> BenchReport {
         }
     }
     let observers = o.observer_list();
-    let online = crate::rt::Probe::this_process().cpus;
     let rounds = o.rounds.max(1);
     // Each case's runs so far, pooled, with its load's work.
     let mut pooled: Vec<Option<(measure::Measured, Option<u64>)>> =
@@ -266,7 +266,7 @@ pub fn run(o: &BenchOptions, progress: &mut dyn FnMut(&str)) -> BenchReport {
                 _ => {
                     // Observers off the stages' CPUs, as `aod run` starts them.
                     let free = if case.rt {
-                        crate::rt::housekeeping_cpus(&in_force, &online)
+                        crate::rt::housekeeping_cpus(&in_force, &probe.cpus)
                     } else {
                         Vec::new()
                     };
