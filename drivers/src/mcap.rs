@@ -4,7 +4,9 @@
 //! descriptors the Foxglove SDK ships: `foxglove.RawImage`, `foxglove.CameraCalibration`,
 //! `foxglove.FrameTransform`, `foxglove.ImageAnnotations`), and JSON with a JSON schema for
 //! everything else. Log times are whatever the caller passes (AOD passes the messages'
-//! `CLOCK_MONOTONIC` stamps). Chunks are lz4-compressed.
+//! `CLOCK_MONOTONIC` stamps). Chunks are lz4-compressed. The file writes its own pages back
+//! every 16 MiB ([`flush_behind`]), so a recording at a camera's rate leaves no backlog of
+//! dirty pages for the kernel to flush on the loop's CPUs.
 //!
 //! ```
 //! use aod_drivers::mcap::{McapReader, McapSink};
@@ -28,6 +30,9 @@ use std::collections::BTreeMap;
 use std::fs::File;
 use std::io::BufWriter;
 use std::path::{Path, PathBuf};
+
+pub mod flush_behind;
+use flush_behind::{FLUSH_EVERY, FlushBehind};
 
 /// Why a recording could not be written or read.
 #[derive(Debug, thiserror::Error)]
@@ -62,10 +67,13 @@ pub enum McapError {
 
 /// An MCAP file being written.
 pub struct McapSink {
-    writer: ::mcap::Writer<BufWriter<File>>,
+    writer: ::mcap::Writer<BufWriter<FlushBehind>>,
     path: PathBuf,
     /// Per channel id: its topic and the next sequence number.
     channels: BTreeMap<u16, (String, u32)>,
+    /// The encoding buffer, kept between messages: a frame's megabytes are not allocated
+    /// (and faulted in) afresh for every frame.
+    buf: Vec<u8>,
 }
 
 impl std::fmt::Debug for McapSink {
@@ -107,7 +115,7 @@ impl McapSink {
             .compression(Some(::mcap::Compression::Lz4))
             .profile("")
             .library(concat!("aod ", env!("CARGO_PKG_VERSION")))
-            .create(BufWriter::new(file))
+            .create(BufWriter::new(FlushBehind::new(file, FLUSH_EVERY)))
             .map_err(fmt)?;
         let metadata = ::mcap::records::Metadata {
             name: "aod".into(),
@@ -121,6 +129,7 @@ impl McapSink {
             writer,
             path: path.to_path_buf(),
             channels: BTreeMap::new(),
+            buf: Vec::new(),
         })
     }
 
@@ -205,17 +214,22 @@ impl McapSink {
         log_ns: u64,
         msg: &T,
     ) -> Result<(), McapError> {
-        let mut buf = Vec::with_capacity(msg.encoded_len().unwrap_or(256));
-        msg.encode(&mut buf).map_err(|e| McapError::Encode {
-            path: self.path.clone(),
-            topic: self
-                .channels
-                .get(&ch.0)
-                .map(|c| c.0.clone())
-                .unwrap_or_default(),
-            message: e.to_string(),
-        })?;
-        self.write(ch, log_ns, &buf)
+        let mut buf = std::mem::take(&mut self.buf);
+        buf.clear();
+        let written = match msg.encode(&mut buf) {
+            Ok(_) => self.write(ch, log_ns, &buf),
+            Err(e) => Err(McapError::Encode {
+                path: self.path.clone(),
+                topic: self
+                    .channels
+                    .get(&ch.0)
+                    .map(|c| c.0.clone())
+                    .unwrap_or_default(),
+                message: e.to_string(),
+            }),
+        };
+        self.buf = buf;
+        written
     }
 
     /// Writes the summary and index and closes the file.
