@@ -241,17 +241,7 @@ fn feed_detect_stage(schemas: &[u32]) -> (Vec<DetectionMsg>, u64, String) {
             .send_with(g.len(), |fh, _buf| {
                 let mut header = Header::next(None, StageId::Capture, seq, seq);
                 header.schema = schema;
-                *fh = FrameHeader {
-                    header,
-                    width: g.width,
-                    height: g.height,
-                    pixel_format: aod_stages::stage::capture::PIXEL_FORMAT_RGB8_Z16,
-                    stride: g.rgb_stride() as u32,
-                    depth_offset: g.rgb_len() as u64,
-                    depth_scale: g.depth_scale,
-                    intrinsics: [1.0; 4],
-                    pose: [p.x, p.y, p.z, 0.0, 0.0, 0.0],
-                };
+                *fh = FrameHeader::rgb8_z16(header, &g, [p.x, p.y, p.z, 0.0, 0.0, 0.0]);
                 Ok::<(), ()>(())
             })
             .unwrap()
