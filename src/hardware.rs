@@ -92,6 +92,22 @@ impl HardwareConfig {
                 .transpose()
             }),
         );
+        // The arm stage starts the in-process mock at the scenario's start viewpoint, so a
+        // pose given here would never take effect: refused rather than ignored.
+        if f.arm
+            .mock_ur
+            .as_ref()
+            .is_some_and(|t| t.contains_key("initial_pose"))
+        {
+            problems.push(
+                FieldError::new(
+                    "arm.mock_ur.initial_pose",
+                    "the mock arm starts at the scenario's start viewpoint; remove this field \
+                     (it applies to `aod mock-ur --config` only)",
+                )
+                .in_file(&file),
+            );
+        }
         let mock_ur = keep(
             &mut problems,
             table(&file, "arm.mock_ur", f.arm.mock_ur.as_ref()),
@@ -224,17 +240,24 @@ impl Hardware for ConfiguredHardware {
                     .ok_or("the render backend needs capture.scene")?;
                 let scene =
                     aod_hw_mocks::render::SceneConfig::load(path).map_err(|e| e.to_string())?;
+                // The scene's camera draws the frame; a different field of view in the config
+                // would be one the loop believes and the camera does not have.
+                if (scene.camera.hfov_deg - c.hfov_deg).abs() > 1e-9 {
+                    return Err(format!(
+                        "{}: capture.hfov_deg ({}) differs from the scene's camera.hfov_deg ({}) \
+                         that the render backend draws with",
+                        config.path.display(),
+                        c.hfov_deg,
+                        scene.camera.hfov_deg
+                    ));
+                }
                 let resolution = aod_hw_mocks::render::Resolution {
                     width: c.width,
                     height: c.height,
                 };
-                aod_hw_mocks::render::SyntheticCamera::new(
-                    &scene,
-                    resolution,
-                    nalgebra::Isometry3::identity(),
-                )
-                .map(|cam| Box::new(cam) as Box<dyn FrameSource>)
-                .map_err(|e| format!("{}: {e}", path.display()))
+                aod_hw_mocks::render::SyntheticCamera::new(&scene, resolution)
+                    .map(|cam| Box::new(cam) as Box<dyn FrameSource>)
+                    .map_err(|e| format!("{}: {e}", path.display()))
             }
             CaptureBackend::Bag => {
                 let path = c.bag.as_ref().ok_or("the bag backend needs capture.bag")?;
@@ -272,10 +295,25 @@ impl Hardware for ConfiguredHardware {
             .detector
             .as_ref()
             .ok_or("the yolo backend needs [detect.detector]")?;
-        aod_drivers::onnx::YoloDetector::load(d)
+        load_detector(d)
             .map(|d| Box::new(d) as Box<dyn Detector>)
             .map_err(|e| e.to_string())
     }
+}
+
+/// Loads the YOLO detector a `[detect.detector]`-style table names. A table that names no
+/// runtime library gets `ORT_DYLIB_PATH` (what scripts/setup.sh prints): the one place AOD
+/// reads it, so the stages and drivers below are handed the path.
+pub fn load_detector(
+    config: &DetectorConfig,
+) -> Result<aod_drivers::onnx::YoloDetector, aod_stages::yolo::DetectError> {
+    let mut config = config.clone();
+    if config.runtime.is_none() {
+        config.runtime = std::env::var_os(aod_stages::yolo::ORT_DYLIB_ENV)
+            .filter(|v| !v.is_empty())
+            .map(std::path::PathBuf::from);
+    }
+    aod_drivers::onnx::YoloDetector::load(&config)
 }
 
 #[cfg(feature = "realsense")]

@@ -31,10 +31,6 @@ fn config(ports: aod_hw_mocks::ur_mock::MockUrPorts, speed: f64, accel: f64) -> 
             max_speed: 0.5,
             max_acceleration: 1.5,
         },
-        hand_eye: HandEye {
-            translation: [0.0, 0.0, 0.05],
-            rotation: [0.0, 0.0, 0.0],
-        },
         ..UrConfig::example()
     }
 }

@@ -10,6 +10,7 @@ use crate::fault::Fault;
 use aod_stages::config_file::{FieldError, FileError, Validate, parse_toml, read_text};
 use aod_stages::filter::particle::ParticleFilterConfig;
 use aod_stages::scenario::{Scenario, ScenarioError};
+use nalgebra::Isometry3;
 use serde::{Deserialize, Serialize};
 use std::path::{Path, PathBuf};
 
@@ -243,7 +244,9 @@ pub struct CaptureConfig {
     /// Height, pixels.
     #[serde(default = "default_height")]
     pub height: u32,
-    /// Horizontal field of view, degrees.
+    /// Horizontal field of view, degrees: the `synthetic` camera's; the `render` backend
+    /// refuses a value other than its scene's `camera.hfov_deg`; `realsense`, `bag` and
+    /// `mcap` take the device's or the recording's intrinsics instead.
     #[serde(default = "default_hfov")]
     pub hfov_deg: f64,
     /// The scene file of the `render` backend, relative to the config file.
@@ -371,9 +374,15 @@ pub struct ArmConfig {
     /// How often the driver is polled while moving, milliseconds.
     #[serde(default = "default_poll_ms")]
     pub poll_ms: f64,
-    /// Accepted distance of a target from the hemisphere, in the scenario's unit.
+    /// Accepted distance of the camera from the hemisphere, in the scenario's unit.
     #[serde(default = "default_tolerance")]
     pub workspace_tolerance: f64,
+    /// `[arm.hand_eye]`: the camera's pose in the TCP frame (*camera → TCP*), as a hand–eye
+    /// calibration gives it. Every backend uses it: a viewpoint's camera pose becomes the
+    /// commanded TCP pose `T_base_cam · hand_eye⁻¹`, a frame's TCP pose becomes the camera
+    /// pose `T_base_tcp · hand_eye`. Default: the camera at the TCP.
+    #[serde(default)]
+    pub hand_eye: aod_stages::pose::HandEye,
     /// `[arm.ur]`: the UR client's own table (`aod_stages::ur::UrConfig`).
     #[serde(default)]
     pub ur: Option<toml::Table>,
@@ -682,6 +691,9 @@ pub struct PipelineConfig {
     pub scenario: Scenario,
     /// The fault plan of `[[faults]]`, parsed once.
     pub faults: Vec<Fault>,
+    /// `[arm.hand_eye]` as a transform (*camera → TCP*), resolved once: what every stage
+    /// that turns a camera pose into a TCP pose or back is handed.
+    pub hand_eye: Isometry3<f64>,
 }
 
 /// The first of a non-empty list of problems (the loaders that report one).
@@ -883,6 +895,9 @@ impl Validate for ArmConfig {
         }
         positive("poll_ms", self.poll_ms)?;
         positive("workspace_tolerance", self.workspace_tolerance)?;
+        if let Err(e) = self.hand_eye.isometry() {
+            return Err(FieldError::new("hand_eye", e.to_string()));
+        }
         self.host.validate().map_err(|e| e.within("host"))
     }
 }
@@ -1001,11 +1016,18 @@ impl PipelineConfig {
         f.capture.mcap = f.capture.mcap.map(|p| base.join(p));
         f.record.file = f.record.file.map(|p| base.join(p));
         let path = std::fs::canonicalize(path).unwrap_or_else(|_| path.to_path_buf());
+        // Validated above (`arm.hand_eye`); the identity only if that check is ever skipped.
+        let hand_eye = f
+            .arm
+            .hand_eye
+            .isometry()
+            .unwrap_or_else(|_| Isometry3::identity());
         Ok(PipelineConfig {
             file: f,
             path,
             scenario,
             faults,
+            hand_eye,
         })
     }
 

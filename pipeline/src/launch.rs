@@ -18,7 +18,6 @@ use aod_stages::stage::arm::{ArmStage, Workspace, viewpoint_pose};
 use aod_stages::stage::capture::{CaptureStage, FrameSource, SyntheticPattern};
 use aod_stages::stage::detect::{DetectStage, Oracle};
 use aod_stages::stage::plan::{PlanStage, StopRule};
-use nalgebra::Isometry3;
 use std::time::Duration;
 
 /// Why a stage could not run.
@@ -112,7 +111,7 @@ pub fn run_stage<T: Transport>(
     let port = |source: PortError| StageError::Port { stage, source };
     let s = &config.scenario;
     let h = s.hemisphere;
-    let hand_eye = Isometry3::identity();
+    let hand_eye = config.hand_eye;
     let t = timing(config, stage);
     match stage {
         StageId::Arm => {
@@ -121,7 +120,10 @@ pub fn run_stage<T: Transport>(
             let initial = resumed.map_or_else(|| viewpoint_pose(&h, s.start, &hand_eye), |r| r.1);
             let driver = hardware.arm_driver(config, initial).map_err(build)?;
             let a = &config.file.arm;
-            let mut logic = ArmStage::new(driver, Workspace::around(&h, a.workspace_tolerance));
+            let mut logic = ArmStage::new(
+                driver,
+                Workspace::around(&h, a.workspace_tolerance, hand_eye),
+            );
             if let Some((seq, _)) = resumed {
                 tracing::info!("arm stage resumed after command {seq}: it is not executed again");
                 logic = logic.resume(seq);

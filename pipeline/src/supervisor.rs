@@ -631,6 +631,7 @@ pub fn supervise_with(
     monitor.workspace = Some(aod_stages::stage::arm::Workspace::around(
         &config.scenario.hemisphere,
         config.file.arm.workspace_tolerance,
+        config.hand_eye,
     ));
     let dir = run_dir();
     let _ = std::fs::remove_dir_all(&dir);

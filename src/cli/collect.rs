@@ -14,7 +14,7 @@ use aod_stages::identify::{CSV_HEADER, Row};
 use aod_stages::pose::tcp_pose;
 use aod_stages::stage::capture::CaptureStage;
 use aod_stages::yolo::{DetectorConfig, FrameRef, PixelFormat, TargetClass};
-use nalgebra::{Isometry3, Vector3};
+use nalgebra::Vector3;
 use serde::Serialize;
 use std::path::{Path, PathBuf};
 use std::time::{Duration, Instant};
@@ -100,7 +100,7 @@ pub fn parse_resolution(text: &str) -> anyhow::Result<Resolution> {
 }
 
 /// Visits every distinct viewpoint of `scene` (every `every`-th of them) the way the loop
-/// does: the TCP pose of the viewpoint (camera at the TCP) goes to the capture stage over the
+/// does: the TCP pose that puts the camera (mounted as the scene says) at the viewpoint goes to the capture stage over the
 /// synthetic camera, the frame to the detector. With `record`, every frame and its detection
 /// are also written to an MCAP recording. Returns the rows in grid order and the render/pre/infer/post times.
 pub fn collect(
@@ -112,8 +112,9 @@ pub fn collect(
 ) -> anyhow::Result<(Vec<Row>, [Duration; 4])> {
     let centre = Vector3::from(scene.brick.position);
     let hemisphere = Hemisphere::new(scene.radius, centre).context("scene radius")?;
-    let hand_eye = Isometry3::identity();
-    let camera = SyntheticCamera::new(scene, resolution, hand_eye)?;
+    let camera = SyntheticCamera::new(scene, resolution)?;
+    // The camera is calibrated as the scene mounts it: its viewpoints are where it goes.
+    let hand_eye = camera.mount();
     let mut capture = CaptureStage::new(Box::new(camera));
     let geometry = capture.geometry();
     let mut recorder = match record {
@@ -315,7 +316,7 @@ pub fn run(args: Args) -> anyhow::Result<u8> {
     config.runtime = args.runtime.clone();
     config.target_class = args.class.clone();
     config.conf_threshold = args.conf;
-    let mut detector = YoloDetector::load(&config)
+    let mut detector = crate::hardware::load_detector(&config)
         .with_context(|| format!("loading the detector {}", args.model.display()))?;
     let (rows, times) = collect(
         &scene,

@@ -7,25 +7,32 @@ use aod_stages::pose::camera_from_tcp;
 use aod_stages::stage::capture::{CaptureError, FrameGeometry, FrameSource};
 use nalgebra::Isometry3;
 
-/// A synthetic RGB-D camera on the arm's flange: TCP pose in, rendered RGB8 + Z16 out.
+/// A synthetic RGB-D camera mounted on the arm's flange as the scene's `[camera] mount` says:
+/// TCP pose in, the world rendered from TCP × mount out (RGB8 + Z16).
 #[derive(Debug, Clone)]
 pub struct SyntheticCamera {
     renderer: Renderer,
-    hand_eye: Isometry3<f64>,
+    mount: Isometry3<f64>,
 }
 
 impl SyntheticCamera {
-    /// A camera rendering `scene` at `resolution`; `hand_eye` is the camera's pose in the TCP
-    /// frame (*camera → TCP*, identity when the TCP is the optical centre).
-    pub fn new(
-        scene: &SceneConfig,
-        resolution: Resolution,
-        hand_eye: Isometry3<f64>,
-    ) -> Result<Self, super::RenderError> {
+    /// A camera rendering `scene` at `resolution`, mounted as the scene says (validated
+    /// scenes always have a finite mount).
+    pub fn new(scene: &SceneConfig, resolution: Resolution) -> Result<Self, super::RenderError> {
+        let mount = scene
+            .camera
+            .mount
+            .isometry()
+            .map_err(|e| super::RenderError::Pose(format!("camera.mount: {e}")))?;
         Ok(SyntheticCamera {
             renderer: Renderer::new(scene, resolution)?,
-            hand_eye,
+            mount,
         })
+    }
+
+    /// The camera's pose in the TCP frame (*camera → TCP*).
+    pub fn mount(&self) -> Isometry3<f64> {
+        self.mount
     }
 
     /// The renderer inside.
@@ -46,7 +53,7 @@ impl FrameSource for SyntheticCamera {
         rgb: &mut [u8],
         depth: &mut [u8],
     ) -> Result<(), CaptureError> {
-        let camera = camera_from_tcp(pose, &self.hand_eye);
+        let camera = camera_from_tcp(pose, &self.mount);
         self.renderer.set_frame_index(step);
         self.renderer
             .render_into_bytes(rgb, depth, &camera)
@@ -71,12 +78,14 @@ mod tests {
     #[test]
     fn fills_a_frame_from_a_tcp_pose() {
         let scene = SceneConfig::from_toml_str(
-            "name = 't'\nradius = 0.375\nbrick = { position = [0.0, -0.3, 0.0], stud_pitch = 0.016 }\n",
+            "name = 't'\nradius = 0.375\nbrick = { position = [0.0, -0.3, 0.0], stud_pitch = 0.016 }\n\
+             camera = { mount = { translation = [0.0, 0.07, 0.05], rotation = [0.0, 0.0, 0.1] } }\n",
             "t.toml",
         )
         .unwrap();
-        let hand_eye = Isometry3::translation(0.0, 0.0, 0.05);
-        let mut cam = SyntheticCamera::new(&scene, Resolution::VGA, hand_eye).unwrap();
+        let hand_eye = scene.camera.mount.isometry().unwrap();
+        let mut cam = SyntheticCamera::new(&scene, Resolution::VGA).unwrap();
+        assert_eq!(cam.mount(), hand_eye);
         let g = cam.geometry();
         assert_eq!((g.width, g.height), (640, 480));
         let h = Hemisphere::new(0.375, Vector3::new(0.0, -0.3, 0.0)).unwrap();
@@ -127,11 +136,7 @@ fn default_height() -> u32 {
 
 impl RenderSourceConfig {
     /// Loads the scene (relative paths against `base`) and builds the camera.
-    pub fn build(
-        &self,
-        base: &std::path::Path,
-        hand_eye: Isometry3<f64>,
-    ) -> Result<SyntheticCamera, super::RenderError> {
+    pub fn build(&self, base: &std::path::Path) -> Result<SyntheticCamera, super::RenderError> {
         let path = if self.scene.is_relative() {
             base.join(&self.scene)
         } else {
@@ -144,7 +149,6 @@ impl RenderSourceConfig {
                 width: self.width,
                 height: self.height,
             },
-            hand_eye,
         )
     }
 }
@@ -158,14 +162,11 @@ mod config_tests {
     fn builds_from_a_config_table() {
         let c: RenderSourceConfig = toml::from_str("scene = 'scenes/s3.toml'\n").unwrap();
         let base = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../config");
-        let cam = c.build(&base, Isometry3::identity()).unwrap();
+        let cam = c.build(&base).unwrap();
         assert_eq!((cam.geometry().width, cam.geometry().height), (640, 480));
         assert_eq!(cam.renderer().scene().name, "s3");
         let missing: RenderSourceConfig = toml::from_str("scene = 'nope.toml'\n").unwrap();
-        let e = missing
-            .build(&base, Isometry3::identity())
-            .unwrap_err()
-            .to_string();
+        let e = missing.build(&base).unwrap_err().to_string();
         assert!(e.contains("nope.toml"), "{e}");
         assert!(toml::from_str::<RenderSourceConfig>("scene = 'a'\nfov = 3\n").is_err());
     }

@@ -5,6 +5,7 @@
 //! centre of its body and the centre of the viewpoint hemisphere.
 
 use aod_stages::config_file::{FileError, parse_toml, read_text};
+use aod_stages::pose::HandEye;
 use serde::{Deserialize, Serialize};
 use std::path::Path;
 
@@ -169,6 +170,12 @@ pub struct CameraConfig {
     /// Depth unit, metres per Z16 count (RealSense: 0.001).
     #[serde(default = "default_depth_scale")]
     pub depth_scale: f64,
+    /// How the camera is mounted on the arm's flange in this world: its pose in the TCP frame
+    /// (*camera → TCP*, the same convention as a pipeline's `[arm.hand_eye]`). This is the
+    /// mock hardware's truth; a pipeline's `[arm.hand_eye]` is the calibration the loop
+    /// believes, and the shipped mock cells set it equal to this. Default: at the flange.
+    #[serde(default)]
+    pub mount: HandEye,
 }
 
 fn default_hfov() -> f64 {
@@ -183,6 +190,7 @@ impl Default for CameraConfig {
         CameraConfig {
             hfov_deg: default_hfov(),
             depth_scale: default_depth_scale(),
+            mount: HandEye::default(),
         }
     }
 }
@@ -305,6 +313,9 @@ impl SceneConfig {
                 "camera.depth_scale",
                 "must be positive and finite",
             ));
+        }
+        if let Err(e) = self.camera.mount.isometry() {
+            return Err(invalid(file, "camera.mount", e.to_string()));
         }
         Ok(())
     }

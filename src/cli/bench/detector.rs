@@ -6,14 +6,13 @@
 //! frame by frame so both see the same machine.
 
 use anyhow::Context;
-use aod_drivers::onnx::YoloDetector;
 use aod_hw_mocks::render::{Resolution, SceneConfig, SyntheticCamera};
 use aod_stages::domain::Hemisphere;
 use aod_stages::pose::tcp_pose;
 use aod_stages::stage::capture::CaptureStage;
 use aod_stages::yolo::{DetectorConfig, FrameRef, PixelFormat};
 use hdrhistogram::Histogram;
-use nalgebra::{Isometry3, Vector3};
+use nalgebra::Vector3;
 use serde::Serialize;
 use std::path::Path;
 use std::time::Duration;
@@ -39,8 +38,8 @@ impl Frame {
         let scene = SceneConfig::load(&path).with_context(|| format!("{}", path.display()))?;
         let hemisphere = Hemisphere::new(scene.radius, Vector3::from(scene.brick.position))
             .context("scene radius")?;
-        let hand_eye = Isometry3::identity();
-        let camera = SyntheticCamera::new(&scene, Resolution { width, height }, hand_eye)?;
+        let camera = SyntheticCamera::new(&scene, Resolution { width, height })?;
+        let hand_eye = camera.mount();
         let mut capture = CaptureStage::new(Box::new(camera));
         let geometry = capture.geometry();
         let cell = hemisphere
@@ -131,8 +130,8 @@ pub fn run(model: &Path, args: &super::Args) -> anyhow::Result<u8> {
         let (w, h) = super::parse_size(size).context("--detector-input")?;
         config.input_size = Some([h, w]);
     }
-    let mut det =
-        YoloDetector::load(&config).with_context(|| format!("loading {}", model.display()))?;
+    let mut det = crate::hardware::load_detector(&config)
+        .with_context(|| format!("loading {}", model.display()))?;
     let new_hist = || Histogram::<u64>::new_with_bounds(1, 60_000_000_000, 3);
     let names = ["pre", "infer", "post", "pre+post", "session.run"];
     let mut hists = names

@@ -197,6 +197,16 @@ pub fn compute(
         Sensor::Oracle => None,
         Sensor::Analytic => anyhow::bail!("the analytic sensor has no stage loop"),
     };
+    // The loop believes the camera is mounted as the rendered world mounts it (no calibration
+    // error); the oracle's camera is at the TCP.
+    let hand_eye = match &world {
+        Some((w, scene)) => scene
+            .camera
+            .mount
+            .isometry()
+            .with_context(|| format!("{}: camera.mount", w.scene.display()))?,
+        None => Isometry3::identity(),
+    };
     let clocks = Clocks::default();
     let slots: Vec<OnceLock<Result<Worker, String>>> =
         (0..threads).map(|_| OnceLock::new()).collect();
@@ -212,10 +222,9 @@ pub fn compute(
                     width: w.width,
                     height: w.height,
                 },
-                Isometry3::identity(),
             )
             .map_err(|e| format!("{}: {e}", w.scene.display()))?;
-            let detector = YoloDetector::load(&w.detector)
+            let detector = crate::hardware::load_detector(&w.detector)
                 .map_err(|e| format!("loading the detector {}: {e}", w.detector.model.display()))?;
             clocks
                 .setup
@@ -258,8 +267,10 @@ pub fn compute(
                             Box::new(Lent::new(oracle, clocks.detect.clone())),
                         )
                     };
-                let mission =
-                    Mission::seeded(scenario, method, plan.particles, seed, plan.steps, plan.rules);
+                let mission = Mission {
+                    hand_eye,
+                    ..Mission::seeded(scenario, method, plan.particles, seed, plan.steps, plan.rules)
+                };
                 let t = Instant::now();
                 let out = staged::run(&mission, source, detector)
                     .with_context(|| format!("method {method}, run {r} (seed {seed})"))?;
@@ -348,7 +359,7 @@ pub fn compute(
 /// `aod collect`, one frame per viewpoint), for the plots.
 pub fn detector_map(world: &RenderWorld) -> anyhow::Result<super::plot::Map> {
     let scene = SceneConfig::load(&world.scene)?;
-    let mut detector = YoloDetector::load(&world.detector)
+    let mut detector = crate::hardware::load_detector(&world.detector)
         .with_context(|| format!("loading the detector {}", world.detector.model.display()))?;
     let resolution = Resolution {
         width: world.width,

@@ -31,31 +31,37 @@ pub enum CommandOutcome {
     Held,
 }
 
-/// The workspace the arm stage accepts targets in: a spherical shell around the object.
+/// The workspace the arm stage accepts targets in: a spherical shell around the object that
+/// the camera's optical centre (the TCP pose times the hand–eye transform) must lie in.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Workspace {
     /// The object (the hemisphere's centre), base frame.
     pub centre: Vector3<f64>,
-    /// The smallest allowed distance of the TCP from the centre.
+    /// The smallest allowed distance of the camera from the centre.
     pub min_distance: f64,
-    /// The largest allowed distance of the TCP from the centre.
+    /// The largest allowed distance of the camera from the centre.
     pub max_distance: f64,
-    /// The lowest allowed TCP height (base z).
+    /// The lowest allowed camera height (base z).
     pub min_z: f64,
+    /// The camera's pose in the TCP frame (*camera → TCP*): a target is a TCP pose, the shell
+    /// is where the camera goes.
+    pub hand_eye: Isometry3<f64>,
 }
 
 impl Workspace {
-    /// The shell `radius ± tolerance` around the hemisphere's centre, above `centre.z − tolerance`.
-    pub fn around(hemisphere: &Hemisphere, tolerance: f64) -> Self {
+    /// The shell `radius ± tolerance` around the hemisphere's centre, above `centre.z − tolerance`,
+    /// for a camera mounted at `hand_eye` on the flange.
+    pub fn around(hemisphere: &Hemisphere, tolerance: f64, hand_eye: Isometry3<f64>) -> Self {
         Workspace {
             centre: hemisphere.centre,
             min_distance: hemisphere.radius - tolerance,
             max_distance: hemisphere.radius + tolerance,
             min_z: hemisphere.centre.z - tolerance,
+            hand_eye,
         }
     }
 
-    /// Checks a target; the error says what is wrong.
+    /// Checks a target TCP pose; the error says what is wrong.
     pub fn check(&self, target: &TcpPose) -> Result<(), ArmError> {
         if !target.0.iter().all(|v| v.is_finite()) {
             return Err(ArmError::Refused(format!(
@@ -63,17 +69,19 @@ impl Workspace {
                 target.0
             )));
         }
-        let p = Vector3::new(target.0[0], target.0[1], target.0[2]);
+        let p = crate::pose::camera_from_tcp(target, &self.hand_eye)
+            .translation
+            .vector;
         let d = (p - self.centre).norm();
         if d < self.min_distance || d > self.max_distance {
             return Err(ArmError::Refused(format!(
-                "target {p:?} is {d:.4} from the object, outside [{:.4}, {:.4}]",
+                "target puts the camera at {p:?}, {d:.4} from the object, outside [{:.4}, {:.4}]",
                 self.min_distance, self.max_distance
             )));
         }
         if p.z < self.min_z {
             return Err(ArmError::Refused(format!(
-                "target z {:.4} is below {:.4}",
+                "target puts the camera at z {:.4}, below {:.4}",
                 p.z, self.min_z
             )));
         }
@@ -308,7 +316,32 @@ mod tests {
             seq: 0,
             safety: SafetyStatus::Normal,
         };
-        ArmStage::new(Box::new(driver), Workspace::around(&hemisphere(), 0.05))
+        ArmStage::new(
+            Box::new(driver),
+            Workspace::around(&hemisphere(), 0.05, Isometry3::identity()),
+        )
+    }
+
+    #[test]
+    fn the_workspace_holds_the_camera_not_the_flange() {
+        // The camera 8.6 cm off the flange: the TCP of a viewpoint lies outside a 5 cm shell,
+        // the camera inside it.
+        let he = crate::pose::HandEye {
+            translation: [0.0, 0.07, 0.05],
+            rotation: [0.0; 3],
+        }
+        .isometry()
+        .unwrap();
+        let h = hemisphere();
+        let tcp = viewpoint_pose(&h, Cell::new(4, 2).unwrap(), &he);
+        let flange = Vector3::new(tcp.0[0], tcp.0[1], tcp.0[2]);
+        assert!((flange - h.centre).norm() > h.radius + 0.05);
+        Workspace::around(&h, 0.05, he).check(&tcp).unwrap();
+        assert!(
+            Workspace::around(&h, 0.05, Isometry3::identity())
+                .check(&tcp)
+                .is_err()
+        );
     }
 
     /// The pose of viewpoint (4, 2), in the workspace.

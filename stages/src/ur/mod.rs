@@ -9,7 +9,6 @@
 //! the workspace box and hemisphere band, speed and acceleration within the limits, a sequence
 //! number never executed before.
 
-use crate::pose::HandEye;
 use crate::robot::SafetyStatus;
 use serde::{Deserialize, Serialize};
 
@@ -278,9 +277,6 @@ pub struct UrConfig {
     pub workspace: Workspace,
     /// Speed and acceleration limits.
     pub limits: Limits,
-    /// The camera's pose on the flange.
-    #[serde(default)]
-    pub hand_eye: HandEye,
 }
 
 fn default_frequency() -> f64 {
@@ -365,9 +361,6 @@ impl UrConfig {
                 self.acceleration, self.limits.max_acceleration
             ));
         }
-        self.hand_eye
-            .isometry()
-            .map_err(|e| format!("hand_eye: {e}"))?;
         Ok(())
     }
 }
@@ -404,7 +397,6 @@ impl UrConfig {
                 max_speed: 0.5,
                 max_acceleration: 1.0,
             },
-            hand_eye: HandEye::default(),
         }
     }
 }
