@@ -648,7 +648,7 @@ impl Summary {
 pub(crate) mod tests {
     use super::*;
 
-    fn detection(seq: u64, row: u8, col: u8, confidence: Option<f64>) -> DetectionMsg {
+    pub(crate) fn detection(seq: u64, row: u8, col: u8, confidence: Option<f64>) -> DetectionMsg {
         DetectionMsg {
             header: Header::next(None, StageId::Detect, seq, seq - 1),
             row,
@@ -659,7 +659,11 @@ pub(crate) mod tests {
         }
     }
 
-    fn belief(seq: u64, last_detection_seq: u64, detections_applied: u64) -> BeliefHeader {
+    pub(crate) fn belief(
+        seq: u64,
+        last_detection_seq: u64,
+        detections_applied: u64,
+    ) -> BeliefHeader {
         BeliefHeader {
             header: Header::next(None, StageId::Estimate, seq, seq - 1),
             last_detection_seq,

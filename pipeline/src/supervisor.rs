@@ -126,6 +126,16 @@ impl<T: Transport> Listen<T> {
         progress: &mut dyn FnMut(&Progress),
     ) -> Result<bool, PortError> {
         let wake = self.waiter.wait(timeout)?;
+        // Commands first. A step's command is its last message: its detection and belief were
+        // published before it, so once a command is read they are queued and the drains below
+        // find them. Read last (as this did once), a belief that arrived between the belief
+        // drain and the command drain was left behind by a run that ends on that command's
+        // stop: the summary then said one detection fewer applied than produced (about one
+        // soak mission in 150).
+        let mut commands = Vec::new();
+        while let Some(c) = self.cmd.try_recv()? {
+            commands.push(c);
+        }
         while let Some(d) = self.det.try_recv()? {
             m.on_detection(&d);
         }
@@ -137,8 +147,8 @@ impl<T: Transport> Listen<T> {
         while let Some(a) = self.arm.try_recv()? {
             m.on_arm_state(&a);
         }
-        while let Some(c) = self.cmd.try_recv()? {
-            m.on_command(&c);
+        for c in &commands {
+            m.on_command(c);
         }
         while let Some(h) = self.beat.try_recv()? {
             m.on_heartbeat(&h);
@@ -998,6 +1008,127 @@ fn watch<T: Transport>(
 #[allow(clippy::unwrap_used, clippy::expect_used, clippy::panic)]
 mod tests {
     use super::*;
+
+    mod late_belief {
+        //! The listener against a belief that arrives while it drains: a transport over the
+        //! in-process bus whose belief receiver, the first time it runs dry, lets the
+        //! estimator and the planner run (publishes the step's belief and its stop command).
+        use super::*;
+        use crate::inproc::{InprocRx, InprocSliceRx, InprocSliceTx, InprocTx, InprocWaiter};
+        use crate::monitor::tests::{belief, detection};
+        use crate::port::{Element, Payload, Sender, SliceReceiver, SliceSender};
+        use std::sync::{Arc, Mutex};
+
+        type Late = Arc<Mutex<Option<Box<dyn FnOnce() + Send>>>>;
+
+        struct Racy {
+            bus: Bus,
+            late: Late,
+        }
+
+        struct RacySliceRx<H, T> {
+            inner: InprocSliceRx<H, T>,
+            late: Late,
+        }
+
+        impl<H: Payload, T: Element> SliceReceiver<H, T> for RacySliceRx<H, T> {
+            type Sample = <InprocSliceRx<H, T> as SliceReceiver<H, T>>::Sample;
+            fn try_recv(&mut self) -> Result<Option<Self::Sample>, PortError> {
+                let got = self.inner.try_recv()?;
+                if got.is_none()
+                    && let Some(run) = self.late.lock().unwrap().take()
+                {
+                    run();
+                }
+                Ok(got)
+            }
+        }
+
+        impl Transport for Racy {
+            type Waiter = InprocWaiter;
+            type Tx<M: Payload> = InprocTx<M>;
+            type Rx<M: Payload> = InprocRx<M>;
+            type SliceTx<H: Payload, T: Element> = InprocSliceTx<H, T>;
+            type SliceRx<H: Payload, T: Element> = RacySliceRx<H, T>;
+            fn waiter(&mut self) -> Result<InprocWaiter, PortError> {
+                self.bus.waiter()
+            }
+            fn sender<M: Payload>(&mut self, service: Service) -> Result<InprocTx<M>, PortError> {
+                self.bus.sender(service)
+            }
+            fn receiver<M: Payload>(
+                &mut self,
+                service: Service,
+                waiter: &mut InprocWaiter,
+            ) -> Result<InprocRx<M>, PortError> {
+                self.bus.receiver(service, waiter)
+            }
+            fn slice_sender<H: Payload, T: Element>(
+                &mut self,
+                service: Service,
+                max_len: usize,
+            ) -> Result<InprocSliceTx<H, T>, PortError> {
+                self.bus.slice_sender(service, max_len)
+            }
+            fn slice_receiver<H: Payload, T: Element>(
+                &mut self,
+                service: Service,
+                waiter: &mut InprocWaiter,
+            ) -> Result<RacySliceRx<H, T>, PortError> {
+                Ok(RacySliceRx {
+                    inner: self.bus.slice_receiver(service, waiter)?,
+                    late: self.late.clone(),
+                })
+            }
+        }
+
+        #[test]
+        fn a_belief_that_arrives_during_the_drain_is_counted_before_the_run_ends() {
+            let mut bus = Bus::new();
+            let mut det = bus.sender::<DetectionMsg>(Service::Detection).unwrap();
+            let mut bel = bus
+                .slice_sender::<BeliefHeader, f64>(Service::Belief, 4)
+                .unwrap();
+            let mut cmd = bus.sender::<CommandMsg>(Service::Command).unwrap();
+            let late: Late = Arc::new(Mutex::new(None));
+            let mut racy = Racy {
+                bus: bus.clone(),
+                late: late.clone(),
+            };
+            let mut listen = Listen::new(&mut racy).unwrap();
+            // Step 0: the detection is queued; its belief and the stop command it leads to
+            // are published while the listener drains (after it found no belief yet).
+            det.send(&detection(1, 3, 4, Some(0.9))).unwrap();
+            *late.lock().unwrap() = Some(Box::new(move || {
+                bel.send_with::<PortError, _>(0, |h, _| {
+                    *h = belief(1, 1, 1);
+                    Ok(())
+                })
+                .unwrap()
+                .unwrap();
+                let mut stop = CommandMsg {
+                    header: crate::msg::Header::next(None, StageId::Plan, 1, 0),
+                    ..CommandMsg::default()
+                };
+                stop.stop = aod_stages::stage::StopReason::StepLimit.code();
+                cmd.send(&stop).unwrap();
+            }));
+            let mut m = Monitor::new();
+            // The run loop: pump until the monitor has seen the stop (watchdog: 20 pumps).
+            for _ in 0..20 {
+                listen
+                    .pump(&mut m, Duration::from_millis(10), &mut |_| {})
+                    .unwrap();
+                if m.stop().is_some() {
+                    break;
+                }
+            }
+            let s = m.summary();
+            assert_eq!(s.stop, "step_limit");
+            assert_eq!(s.detections_produced, 1);
+            assert_eq!(s.detections_applied, 1, "the late belief was left behind");
+        }
+    }
 
     /// A stand-in for `aod`: a shell script that ignores its arguments and runs `body`.
     struct FakeStage {
