@@ -184,6 +184,21 @@ mod tests {
         );
     }
 
+    #[test]
+    fn iceoryx2s_global_configuration_is_the_pipelines_once_a_config_is_made() {
+        // Where iceoryx2 is handed no configuration (cleaning up a dead node whose details it
+        // cannot read) it takes its global one; set from ours, it neither searches for config
+        // files and warns that it found none, nor looks under its default root.
+        let (_root, ipc, _) = domain();
+        iceoryx_config(&ipc).unwrap();
+        let global = Config::global_config();
+        assert_ne!(
+            global.global.root_path(),
+            Config::default().global.root_path(),
+            "iceoryx2's global configuration is still its default"
+        );
+    }
+
     /// A domain `dom_` under a temp root, and its services directory.
     fn domain() -> (tempfile::TempDir, IpcConfig, std::path::PathBuf) {
         let root = tempfile::tempdir().unwrap();

@@ -32,7 +32,7 @@ use std::time::Duration;
 pub mod cleanup;
 
 /// The old path of [`cleanup::remove_domain_leftovers`], for callers outside this module's
-/// change (`bench`, `tests/run_mock.rs`) until they name `ipc::cleanup`.
+/// change (`bench`, `tests/e2e/run_mock.rs`) until they name `ipc::cleanup`.
 #[doc(no_inline)]
 pub use cleanup::remove_domain_leftovers;
 
@@ -44,7 +44,8 @@ fn err(service: &str, op: &'static str, e: impl std::fmt::Debug) -> PortError {
     }
 }
 
-/// The iceoryx2 configuration for a pipeline's root path and prefix.
+/// The iceoryx2 configuration for a pipeline's root path and prefix; the first one a process
+/// makes also becomes iceoryx2's global configuration (see [`install_global_config`]).
 pub fn iceoryx_config(ipc: &IpcConfig) -> Result<Config, PortError> {
     let mut c = Config::default();
     let root = ipc.root.to_string_lossy();
@@ -56,7 +57,45 @@ pub fn iceoryx_config(ipc: &IpcConfig) -> Result<Config, PortError> {
     c.global.set_root_path(&path);
     c.global.prefix =
         FileName::new(ipc.prefix.as_bytes()).map_err(|e| err("config", "ipc.prefix", e))?;
+    install_global_config(&c, &ipc.root);
     Ok(c)
+}
+
+/// Makes `config` iceoryx2's process-wide configuration, once per process, before any node
+/// exists. iceoryx2 falls back to its global configuration where it is handed none (cleaning up
+/// a dead node whose details it cannot read); left unset, that fallback looks for config files
+/// and warns on every process start that it found none, and would look under iceoryx2's
+/// default root instead of the pipeline's. iceoryx2 takes a global configuration only from a
+/// file: the config is written to a private file under the root, loaded and removed.
+fn install_global_config(config: &Config, root: &std::path::Path) {
+    static ONCE: std::sync::Once = std::sync::Once::new();
+    ONCE.call_once(|| {
+        let text = match toml::to_string(config) {
+            Ok(t) => t,
+            Err(e) => {
+                tracing::warn!("iceoryx2's configuration does not serialise: {e}");
+                return;
+            }
+        };
+        let file = root.join(format!(".aod-iceoryx2-{}.toml", std::process::id()));
+        let written = std::fs::create_dir_all(root).and_then(|()| std::fs::write(&file, text));
+        if let Err(e) = written {
+            tracing::warn!(
+                "cannot write iceoryx2's configuration {}: {e}",
+                file.display()
+            );
+            return;
+        }
+        match FilePath::new(file.as_os_str().as_encoded_bytes()) {
+            Ok(path) => {
+                if let Err(e) = Config::setup_global_config_from_file(&path) {
+                    tracing::warn!("iceoryx2 did not take its configuration: {e:?}");
+                }
+            }
+            Err(e) => tracing::warn!("{}: not a file path for iceoryx2: {e:?}", file.display()),
+        }
+        let _ = std::fs::remove_file(&file);
+    });
 }
 
 /// A service's names: `<service_prefix>/<name>` (for errors), its data and its event service.
