@@ -86,7 +86,7 @@ impl Preflight {
 }
 
 /// Checks every item of the config at `path` (with the environment's iceoryx2 overrides
-/// applied, as [`crate::cli::load`] does).
+/// applied, as [`crate::cli::resolve::load`] does).
 pub fn check(path: &Path) -> Preflight {
     let mut items = Vec::new();
     let file = path.display().to_string();
@@ -299,7 +299,7 @@ fn check_model(backend: DetectBackend, t: &HardwareConfig) -> Item {
         );
     };
     let path = cfg.model.display().to_string();
-    match aod_drivers::onnx::YoloDetector::load(cfg) {
+    match crate::hardware::load_detector(cfg) {
         Ok(d) => item(
             "model",
             Outcome::Ok,

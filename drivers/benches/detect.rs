@@ -60,9 +60,11 @@ fn bench(c: &mut Criterion) {
 
     let root = Path::new(env!("CARGO_MANIFEST_DIR")).join("..");
     let mut config = DetectorConfig::new(root.join("models/lego_brick.onnx"));
-    if std::env::var_os("ORT_DYLIB_PATH").is_none() {
-        config.runtime = Some(root.join(".cache/onnxruntime/libonnxruntime.so"));
-    }
+    config.runtime = Some(
+        std::env::var_os("ORT_DYLIB_PATH")
+            .map(std::path::PathBuf::from)
+            .unwrap_or_else(|| root.join(".cache/onnxruntime/libonnxruntime.so")),
+    );
     let mut det = match YoloDetector::load(&config) {
         Ok(d) => d,
         Err(e) => {

@@ -1,6 +1,7 @@
 //! YOLO on ONNX Runtime: the `ort` session around an unmodified Ultralytics export (cargo
-//! feature `onnx`, on by default; the library is loaded at run time from the path the config
-//! or `ORT_DYLIB_PATH` names). Letterbox, decode and NMS are pure and live in
+//! feature `onnx`, on by default; the library is loaded at run time from the path the config's
+//! `runtime` names: the CLI fills it from `ORT_DYLIB_PATH` where a config names none, this
+//! crate reads no environment). Letterbox, decode and NMS are pure and live in
 //! `aod_stages::yolo`.
 //!
 //! Static and `dynamic=True` exports load alike: a symbolic input size comes from the
@@ -10,7 +11,8 @@
 //! ```no_run
 //! use aod_drivers::onnx::YoloDetector;
 //! use aod_stages::yolo::{DetectorConfig, FrameRef, PixelFormat};
-//! let config = DetectorConfig::new("models/lego_brick.onnx");
+//! let mut config = DetectorConfig::new("models/lego_brick.onnx");
+//! config.runtime = Some(".cache/onnxruntime/libonnxruntime.so".into());
 //! let mut det = YoloDetector::load(&config)?;
 //! let rgb = vec![0u8; 640 * 480 * 3];
 //! let frame = FrameRef { width: 640, height: 480, stride: 640 * 3, format: PixelFormat::Rgb8, rgb: &rgb };
@@ -440,9 +442,11 @@ mod tests {
     fn detector() -> YoloDetector {
         let root = Path::new(env!("CARGO_MANIFEST_DIR")).join("..");
         let mut config = DetectorConfig::new(root.join("models/lego_brick.onnx"));
-        if std::env::var_os("ORT_DYLIB_PATH").is_none() {
-            config.runtime = Some(root.join(".cache/onnxruntime/libonnxruntime.so"));
-        }
+        config.runtime = Some(
+            std::env::var_os("ORT_DYLIB_PATH")
+                .map(std::path::PathBuf::from)
+                .unwrap_or_else(|| root.join(".cache/onnxruntime/libonnxruntime.so")),
+        );
         YoloDetector::load(&config).expect("the model on ONNX Runtime (run scripts/setup.sh)")
     }
 

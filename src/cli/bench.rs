@@ -280,7 +280,7 @@ pub fn run(args: Args) -> anyhow::Result<u8> {
     if let Some(model) = &args.detector {
         return detector::run(model, &args);
     }
-    let (base, _) = super::load(&args.config)?;
+    let (base, _) = super::resolve::load(&args.config)?;
     if args.rt_priority.is_some_and(|p| p > 95) {
         bail!("--rt-priority must be 0..=95 (the plan stage gets 4 more)");
     }

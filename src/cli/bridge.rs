@@ -103,7 +103,7 @@ impl Bridge {
 /// Publishes until SIGTERM/SIGINT, then prints what it published.
 pub fn run(args: Args) -> anyhow::Result<u8> {
     super::record::pin_to(&args.cpus)?;
-    let (config, _) = super::load(&args.config)?;
+    let (config, _) = super::resolve::load(&args.config)?;
     let bridge = section(&args, &config)?;
     let session = crate::bridge::Endpoints::of(&bridge)
         .open()

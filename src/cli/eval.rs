@@ -230,7 +230,7 @@ pub fn run(args: Args) -> anyhow::Result<u8> {
     config.target_class = args.class.clone();
     // Every detection counts for mAP, as `yolo val` keeps them from 0.001.
     config.conf_threshold = 0.001;
-    let mut detector = YoloDetector::load(&config)
+    let mut detector = crate::hardware::load_detector(&config)
         .with_context(|| format!("loading the detector {}", args.model.display()))?;
     let target = args
         .class

@@ -11,9 +11,10 @@ use std::time::{Duration, Instant};
 /// Arguments of `aod mock-ur`.
 #[derive(Debug, clap::Args)]
 pub struct Args {
-    /// Address to listen on (keep it on loopback unless the robot network is isolated).
-    #[arg(long, default_value = "127.0.0.1")]
-    pub bind: IpAddr,
+    /// Address to listen on (keep it on loopback unless the robot network is isolated);
+    /// default: the config's `bind`, else 127.0.0.1.
+    #[arg(long)]
+    pub bind: Option<IpAddr>,
     /// A mock controller TOML (`MockUrConfig`); the flags below override it.
     #[arg(long)]
     pub config: Option<PathBuf>,
@@ -58,7 +59,9 @@ pub fn mock_config(args: &Args) -> anyhow::Result<MockUrConfig> {
         }
         None => MockUrConfig::default(),
     };
-    cfg.bind = args.bind;
+    if let Some(bind) = args.bind {
+        cfg.bind = bind;
+    }
     if let Some(p) = args.dashboard_port {
         cfg.dashboard_port = p;
     }

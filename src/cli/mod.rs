@@ -13,6 +13,7 @@ pub mod mock_ur;
 pub mod monitor;
 pub mod record;
 pub mod replay;
+pub mod resolve;
 pub mod run;
 pub mod soak;
 pub mod stage;
@@ -62,22 +63,6 @@ pub enum Command {
     Bridge(bridge::Args),
     /// Watches cells from afar: the progress and latencies of every cell heard on Zenoh.
     Monitor(monitor::Args),
-}
-
-/// Loads a pipeline config as every command does: parsed and checked, the environment's
-/// iceoryx2 domain overrides applied, and its hardware tables parsed by their backends.
-pub fn load(
-    path: &std::path::Path,
-) -> anyhow::Result<(
-    aod_pipeline::config::PipelineConfig,
-    crate::hardware::ConfiguredHardware,
-)> {
-    use anyhow::Context;
-    let mut config = aod_pipeline::config::PipelineConfig::load(path)
-        .with_context(|| format!("loading {}", path.display()))?;
-    aod_pipeline::context::ipc_overrides_from_env(&mut config.file.ipc);
-    let hardware = crate::hardware::ConfiguredHardware::new(&config)?;
-    Ok((config, hardware))
 }
 
 /// Runs a command; the `u8` is the exit status.

@@ -178,7 +178,7 @@ impl Recorder {
 /// Records until SIGTERM/SIGINT (or `--commands`), then prints what it wrote.
 pub fn run(args: Args) -> anyhow::Result<u8> {
     pin_to(&args.cpus)?;
-    let (config, _) = super::load(&args.config)?;
+    let (config, _) = super::resolve::load(&args.config)?;
     let text = std::fs::read_to_string(&config.path)
         .with_context(|| format!("reading {}", config.path.display()))?;
     let mut ipc = Ipc::new(&config.file.ipc, "aod-recorder")

@@ -97,7 +97,7 @@ impl SplitMix {
 
 /// Runs the soak.
 pub fn run(args: Args) -> anyhow::Result<u8> {
-    let (config, _) = super::load(&args.config)?;
+    let (config, _) = super::resolve::load(&args.config)?;
     anyhow::ensure!(
         args.min_gap_ms <= args.max_gap_ms,
         "--min-gap-ms must not exceed --max-gap-ms"

@@ -63,7 +63,7 @@ pub fn run(args: Args) -> anyhow::Result<u8> {
             args.name
         )
     })?;
-    let (config, hardware) = match crate::cli::load(&args.config) {
+    let (config, hardware) = match crate::cli::resolve::load(&args.config) {
         Ok(loaded) => loaded,
         Err(e) => {
             return Ok(config_exit(&e.context(format!(

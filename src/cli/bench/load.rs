@@ -3,7 +3,6 @@
 //! knows no detector) running flat out on a rendered 1280x720 frame beside the loop.
 
 use anyhow::{Context, bail};
-use aod_drivers::onnx::YoloDetector;
 use aod_pipeline::bench::{Load, Running, parse_builtin};
 use aod_stages::yolo::DetectorConfig;
 use std::path::{Path, PathBuf};
@@ -38,7 +37,7 @@ impl DetectorLoad {
     fn new(model: PathBuf, config: &Path) -> anyhow::Result<Self> {
         let frame = super::detector::Frame::rendered(config, 1280, 720)?;
         // Refused here rather than in a case: the runtime and the model must load.
-        YoloDetector::load(&DetectorConfig::new(&model))
+        crate::hardware::load_detector(&DetectorConfig::new(&model))
             .with_context(|| format!("loading {}", model.display()))?;
         Ok(DetectorLoad {
             model,
@@ -72,7 +71,7 @@ impl Load for DetectorLoad {
             Arc::new(move |_, stop, work| {
                 // Loaded in the worker, so ONNX Runtime's threads inherit its normal priority
                 // and its CPUs.
-                let mut det = YoloDetector::load(&config).map_err(|e| e.to_string())?;
+                let mut det = crate::hardware::load_detector(&config).map_err(|e| e.to_string())?;
                 while !stop.load(Ordering::Relaxed) {
                     det.detect(&frame.view()).map_err(|e| e.to_string())?;
                     work.fetch_add(1, Ordering::Relaxed);

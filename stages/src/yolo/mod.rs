@@ -19,7 +19,9 @@ use serde::{Deserialize, Serialize};
 use std::path::{Path, PathBuf};
 use std::time::Duration;
 
-/// The environment variable naming the ONNX Runtime library when the config does not.
+/// The environment variable naming the ONNX Runtime library when the config does not: read by
+/// the CLI (`aod::hardware::load_detector`) and written into [`DetectorConfig::runtime`],
+/// never here.
 pub const ORT_DYLIB_ENV: &str = "ORT_DYLIB_PATH";
 
 /// Why the detector could not be built or could not run.
@@ -319,7 +321,7 @@ pub struct DetectorConfig {
 
 impl DetectorConfig {
     /// Defaults for a model path: target `lego_brick`, conf 0.25, the family's IoU, 300
-    /// boxes, one thread, runtime from `ORT_DYLIB_PATH`.
+    /// boxes, one thread, no runtime library named (the CLI fills in `ORT_DYLIB_PATH`).
     pub fn new(model: impl Into<PathBuf>) -> Self {
         DetectorConfig {
             model: model.into(),
@@ -372,15 +374,12 @@ impl DetectorConfig {
         self.iou_threshold.unwrap_or(layout.default_iou())
     }
 
-    /// The runtime library path: the config's, else `ORT_DYLIB_PATH`.
+    /// The runtime library path; an error when none was configured (the CLI fills it from
+    /// `ORT_DYLIB_PATH` when the config names none).
     pub fn runtime_path(&self) -> Result<PathBuf, DetectError> {
-        match &self.runtime {
-            Some(p) => Ok(p.clone()),
-            None => std::env::var_os(ORT_DYLIB_ENV)
-                .filter(|v| !v.is_empty())
-                .map(PathBuf::from)
-                .ok_or(DetectError::RuntimeNotConfigured),
-        }
+        self.runtime
+            .clone()
+            .ok_or(DetectError::RuntimeNotConfigured)
     }
 
     /// Resolves relative `model` and `runtime` paths against a directory (the config's).
