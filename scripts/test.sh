@@ -5,10 +5,10 @@ cd "$(dirname "$0")/.."
 # Property tests draw from a fixed seed so a CI run is repeatable (vary it locally to explore).
 export PROPTEST_RNG_SEED="${PROPTEST_RNG_SEED:-20261213}"
 export ORT_DYLIB_PATH="$(bash scripts/setup.sh | tail -n 1)"
-# The dora CLI of the peer benchmark's smoke test (tests/bench_peers.rs, feature `peers`).
+# The dora CLI of the peer benchmark's smoke test (tests/e2e/bench_peers.rs, feature `peers`).
 bash scripts/setup-peers.sh >/dev/null \
-  || echo "test: the dora CLI could not be installed; tests/bench_peers.rs skips its dora case" >&2
-# The peers' node binary, which tests/bench_peers.rs starts beside `aod` (a test run builds the
+  || echo "test: the dora CLI could not be installed; tests/e2e/bench_peers.rs skips its dora case" >&2
+# The peers' node binary, which tests/e2e/bench_peers.rs starts beside `aod` (a test run builds the
 # binaries of packages with integration tests only); --all-targets: the test run's features.
 cargo build --workspace --all-targets --features peers,aod-bench-peers/transports
 cargo nextest run --workspace --features peers,aod-bench-peers/transports --no-fail-fast

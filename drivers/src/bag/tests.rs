@@ -1,5 +1,5 @@
 //! The bag reader against bags written here, record by record, in librealsense's layout (the
-//! bags librealsense itself writes are checked in tests/bag_fixture.rs).
+//! bags librealsense itself writes are checked in tests/e2e/bag_fixture.rs).
 
 #![allow(clippy::unwrap_used, clippy::expect_used, clippy::panic)]
 

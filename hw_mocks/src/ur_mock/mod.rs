@@ -3,7 +3,7 @@
 //! version message and robot state out, URScript in) and RTDE protocol 2 (30004, every field
 //! of UR's RTDE guide). It simulates motion ([`sim`]), robot and safety modes, the I/O that
 //! RTDE inputs set, and takes injected faults ([`Fault`]). Threads and `std::net` only.
-//! Third-party clients check it: `tests/ur_third_party.rs` runs ur_rtde against it.
+//! Third-party clients check it: `tests/e2e/ur_third_party.rs` runs ur_rtde against it.
 //!
 //! ```no_run
 //! use aod_hw_mocks::ur_mock::{Fault, MockUrConfig, MockUrController};

@@ -22,7 +22,7 @@
 //! `D` and `P` hold their last values after convergence, and [`StagedRun::run`] is a
 //! [`RunResult`] like the numerical study's. The seeds are `aod run`'s ([`LoopSeeds`]), so a
 //! run with the oracle makes the decisions `aod run` makes with the same config and seed
-//! (`tests/run_inproc.rs`).
+//! (`tests/e2e/run_inproc.rs`).
 //!
 //! ```
 //! use aod_stages::scenario::Scenario;

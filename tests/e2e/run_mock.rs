@@ -3,7 +3,7 @@
 
 #![allow(clippy::unwrap_used, clippy::expect_used, clippy::panic)]
 
-mod support;
+use crate::support;
 use support::{Domain, Run, STAGES, aod, gone, onnx_runtime, oracle_run};
 
 use aod_pipeline::config::PipelineConfig;
@@ -303,9 +303,9 @@ fn run_killing_three_stages(d: &Domain) -> Run {
         .set("arm.move_time_ms", 40.0)
         .set("supervisor.backoff_ms", 50)
         .spawn(&[]);
-    for victim in ["estimate", "capture", "detect"] {
-        // Let the loop run a little (no timing is asserted), then kill a stage.
-        std::thread::sleep(Duration::from_millis(300));
+    // Each kill lands mid-run, after the step the run reports, whatever the machine's speed.
+    for (step, victim) in [(4, "estimate"), (10, "capture"), (16, "detect")] {
+        run.wait_for_step(step);
         run.kill_stage(victim);
     }
     run.wait()
@@ -343,7 +343,7 @@ fn after_a_sigkill_of_everything_the_next_run_cleans_up_and_works() {
     let d = Domain::new("kill9");
     let long = d.oracle(100_000).set("arm.move_time_ms", 20.0);
     let run = long.spawn(&[]);
-    std::thread::sleep(Duration::from_millis(300));
+    run.wait_for_step(3);
     run.kill_all();
     assert!(
         !d.shm_leftovers().is_empty(),
@@ -358,7 +358,7 @@ fn after_a_sigkill_of_everything_the_next_run_cleans_up_and_works() {
 fn interrupt(d: &Domain, sig: Signal) -> (Run, Vec<u32>) {
     let run = d.oracle(100_000).set("arm.move_time_ms", 20.0).spawn(&[]);
     let stages: Vec<u32> = run.stages().iter().map(|(p, _)| *p).collect();
-    std::thread::sleep(Duration::from_millis(300));
+    run.wait_for_step(2);
     run.signal(sig);
     (run.wait(), stages)
 }
@@ -428,6 +428,20 @@ fn an_idle_stage_sleeps_in_its_waitset() {
 }
 
 #[test]
+fn a_run_carries_no_iceoryx2_configuration_warning() {
+    // iceoryx2 is handed the pipeline's configuration as its global one, so no stage process
+    // (nor the supervisor) looks for config files and warns that it found none.
+    let r = oracle_run("quiet", 2, &[]);
+    assert!(r.stderr.contains("step   1"), "{}", r.stderr);
+    assert!(
+        !r.stderr.contains("No config file was loaded"),
+        "{}",
+        r.stderr
+    );
+    assert!(!r.stderr.contains("global_config"), "{}", r.stderr);
+}
+
+#[test]
 fn a_lone_stage_exits_with_0_on_sigterm() {
     let d = Domain::new("lone");
     lone_plan_stage(&d).stop().assert_exit(0);
@@ -458,6 +472,55 @@ fn the_mock_ur_cell_runs_end_to_end() {
     assert_runs_end_to_end("mock-ur.toml");
 }
 
+/// The commands `aod run` recorded on `/aod/command`: (cell, commanded TCP pose) per step.
+fn recorded_commands(recording: &std::path::Path) -> Vec<((u8, u8), [f64; 6])> {
+    let r = aod_drivers::mcap::McapReader::open(recording).unwrap();
+    r.messages("/aod/command")
+        .unwrap()
+        .iter()
+        .map(|m| {
+            let c: aod::record::CommandRecord = serde_json::from_slice(&m.data).unwrap();
+            ((c.row, c.col), c.pose)
+        })
+        .collect()
+}
+
+#[test]
+fn the_hand_eye_moves_the_commanded_tcp_and_leaves_the_camera_where_it_was() {
+    // The mock UR cell as shipped (camera 8.6 cm off the flange) and with the camera at the
+    // flange: the same viewpoints, TCP poses apart by the offset, camera poses equal.
+    let run = |name: &str, at_flange: bool| {
+        let d = Domain::new(name);
+        let out = d.dir.path().join("run.mcap");
+        let mut cell = d.fast("mock-ur.toml").steps(6);
+        if at_flange {
+            cell = cell.set(
+                "arm.hand_eye.translation",
+                toml::Value::try_from([0.0; 3]).unwrap(),
+            );
+        }
+        let r = cell.run(&["--quiet", "--record", out.to_str().unwrap()]);
+        r.assert_completed();
+        let config = PipelineConfig::load(&cell.write()).unwrap();
+        (recorded_commands(&out), config.hand_eye)
+    };
+    let (mounted, he) = run("hem", false);
+    let (flange, identity) = run("hef", true);
+    assert!((he.translation.vector.norm() - 0.086).abs() < 0.001, "{he}");
+    assert_eq!(identity, nalgebra::Isometry3::identity());
+    assert_eq!(mounted.len(), flange.len());
+    assert!(mounted.len() >= 6, "{mounted:?}");
+    for ((cell_m, tcp_m), (cell_f, tcp_f)) in mounted.iter().zip(&flange) {
+        assert_eq!(cell_m, cell_f, "the same viewpoints");
+        let position = |p: &[f64; 6]| nalgebra::Vector3::new(p[0], p[1], p[2]);
+        let apart = (position(tcp_m) - position(tcp_f)).norm();
+        assert!((apart - 0.086).abs() < 0.001, "TCPs {apart} m apart");
+        let camera = aod_stages::pose::camera_from_tcp(&aod_stages::pose::TcpPose(*tcp_m), &he);
+        let moved = (camera.translation.vector - position(tcp_f)).norm();
+        assert!(moved < 0.001, "the camera moved {moved} m");
+    }
+}
+
 #[test]
 fn a_restarted_estimator_resumes_exactly_where_it_was() {
     // The same seeded run twice, the second with the estimator SIGKILLed halfway: the
@@ -471,7 +534,7 @@ fn a_restarted_estimator_resumes_exactly_where_it_was() {
             .set("supervisor.backoff_ms", 50)
             .spawn(&[]);
         if kill {
-            std::thread::sleep(Duration::from_millis(500));
+            run.wait_for_step(12);
             run.kill_stage("estimate");
         }
         let r = run.wait();

@@ -3,7 +3,7 @@
 
 #![allow(clippy::unwrap_used, clippy::expect_used, clippy::panic)]
 
-mod support;
+use crate::support;
 use support::{onnx_runtime, root};
 
 use aod_drivers::onnx::YoloDetector;

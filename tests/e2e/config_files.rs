@@ -84,3 +84,50 @@ fn the_cell_template_parses_once_its_robot_host_is_set() {
         .insert("host".into(), "192.168.1.10".into());
     HardwareConfig::from_pipeline(&config).unwrap_or_else(|e| panic!("{e}"));
 }
+
+/// Every mock cell but the numerical reference (mock-oracle.toml) mounts its camera off the
+/// flange, as a real cell does, and a rendered one is calibrated to the mount its scene draws
+/// from: ignoring `[arm.hand_eye]` would move every viewpoint.
+#[test]
+fn the_mock_cells_mount_their_camera_off_the_flange_as_their_scene_does() {
+    for p in pipeline_files().iter().filter(|p| !is_cell_template(p)) {
+        let config = PipelineConfig::load(p).unwrap_or_else(|e| panic!("{e}"));
+        let offset = config.hand_eye.translation.vector.norm();
+        if p.file_name().is_some_and(|n| n == "mock-oracle.toml") {
+            assert_eq!(offset, 0.0, "{}", p.display());
+            continue;
+        }
+        assert!(offset > 0.05, "{}: camera at the flange", p.display());
+        if let Some(scene) = &config.file.capture.scene {
+            let scene = SceneConfig::load(scene).unwrap_or_else(|e| panic!("{e}"));
+            assert_eq!(
+                scene.camera.mount,
+                config.file.arm.hand_eye,
+                "{}: [arm.hand_eye] differs from its scene's camera.mount",
+                p.display()
+            );
+        }
+    }
+}
+
+#[test]
+fn a_start_pose_for_the_in_process_mock_ur_is_refused_as_never_taking_effect() {
+    let p = Path::new(env!("CARGO_MANIFEST_DIR")).join("config/mock-ur.toml");
+    let mut config = PipelineConfig::load(&p).unwrap();
+    let pose = toml::Value::try_from([0.5, 0.0, 0.4, 0.0, 3.0, 0.0]).unwrap();
+    config
+        .file
+        .arm
+        .mock_ur
+        .as_mut()
+        .expect("config/mock-ur.toml has an [arm.mock_ur] table")
+        .insert("initial_pose".into(), pose);
+    let e = HardwareConfig::from_pipeline(&config)
+        .expect_err("an [arm.mock_ur] initial_pose was accepted")
+        .to_string();
+    assert!(
+        e.contains("arm.mock_ur.initial_pose"),
+        "names the field: {e}"
+    );
+    assert!(e.contains("mock-ur.toml"), "names the file: {e}");
+}

@@ -4,45 +4,26 @@
 
 #![allow(clippy::unwrap_used, clippy::expect_used, clippy::panic)]
 
+use crate::support::{self, root};
 use aod_hw_mocks::render::Resolution;
 use aod_hw_mocks::render::dataset::{Samples, Split, write_yolo};
-use std::path::{Path, PathBuf};
+use std::path::Path;
 use std::process::{Command, Stdio};
-use std::time::{Duration, Instant};
+use std::time::Duration;
 
-fn root() -> PathBuf {
-    PathBuf::from(env!("CARGO_MANIFEST_DIR"))
-}
-
-fn runtime() -> PathBuf {
-    let p = std::env::var_os("ORT_DYLIB_PATH")
-        .map(PathBuf::from)
-        .unwrap_or_else(|| root().join(".cache/onnxruntime/libonnxruntime.so"));
-    assert!(p.is_file(), "{} missing: run scripts/setup.sh", p.display());
-    p
-}
-
-/// `aod eval --json` on `model` over `data`, with a watchdog.
+/// `aod eval --json` on `model` over `data`, under the shared watchdog.
 fn eval(model: &Path, data: &Path) -> serde_json::Value {
-    let mut child = Command::new(env!("CARGO_BIN_EXE_aod"))
+    let child = Command::new(env!("CARGO_BIN_EXE_aod"))
         .args(["eval", "--json", "--model"])
         .arg(model)
         .arg("--data")
         .arg(data)
-        .env("ORT_DYLIB_PATH", runtime())
+        .env("ORT_DYLIB_PATH", support::onnx_runtime())
         .stdout(Stdio::piped())
         .stderr(Stdio::piped())
         .spawn()
         .unwrap();
-    let start = Instant::now();
-    while child.try_wait().unwrap().is_none() {
-        if start.elapsed() > Duration::from_secs(300) {
-            child.kill().unwrap();
-            panic!("aod eval hung");
-        }
-        std::thread::sleep(Duration::from_millis(50));
-    }
-    let o = child.wait_with_output().unwrap();
+    let o = support::wait_with_watchdog(child, Duration::from_secs(300));
     assert!(
         o.status.success(),
         "aod eval: {}",

@@ -1,6 +1,7 @@
 //! End-to-end tests of `aod study`: the real binary, small N and few runs.
 #![allow(clippy::unwrap_used, clippy::expect_used, clippy::panic)]
 
+use crate::support;
 use std::path::Path;
 use std::process::{Command, Output};
 use std::time::Duration;
@@ -16,10 +17,10 @@ start = { elevation_deg = 45.0, azimuth_deg = 198.0 }
 prior = { kind = "box", low = -3.0, high = 3.0 }
 "#;
 
-/// Runs `aod study ARGS` with a watchdog (the child is killed after 120 s).
+/// Runs `aod study ARGS` under the shared watchdog (the child is killed after 120 s).
 fn study(args: &[&str], cwd: &Path) -> Output {
-    let mut child = Command::new(env!("CARGO_BIN_EXE_aod"))
-        .env("ORT_DYLIB_PATH", runtime_path())
+    let child = Command::new(env!("CARGO_BIN_EXE_aod"))
+        .env("ORT_DYLIB_PATH", support::onnx_runtime())
         .arg("study")
         .args(args)
         .current_dir(cwd)
@@ -27,29 +28,11 @@ fn study(args: &[&str], cwd: &Path) -> Output {
         .stderr(std::process::Stdio::piped())
         .spawn()
         .unwrap();
-    let start = std::time::Instant::now();
-    loop {
-        if child.try_wait().unwrap().is_some() {
-            return child.wait_with_output().unwrap();
-        }
-        if start.elapsed() > Duration::from_secs(120) {
-            child.kill().unwrap();
-            panic!("aod study {args:?} hung");
-        }
-        std::thread::sleep(Duration::from_millis(20));
-    }
-}
-
-/// The ONNX Runtime library: `ORT_DYLIB_PATH` (scripts/test.sh sets it) or the cache that
-/// scripts/setup.sh fills (`--sensor render` loads it).
-fn runtime_path() -> std::path::PathBuf {
-    std::env::var_os("ORT_DYLIB_PATH")
-        .map(std::path::PathBuf::from)
-        .unwrap_or_else(|| repo().join(".cache/onnxruntime/libonnxruntime.so"))
+    support::wait_with_watchdog(child, Duration::from_secs(120))
 }
 
 fn repo() -> &'static Path {
-    Path::new(env!("CARGO_MANIFEST_DIR"))
+    support::root()
 }
 
 #[test]
@@ -243,7 +226,7 @@ fn bad_input_is_refused_naming_the_file_and_the_field() {
 /// `aod run`) gives the same runs for a seed, whatever the number of worker threads.
 #[test]
 fn a_rendered_study_is_deterministic_for_a_seed() {
-    let ort = runtime_path();
+    let ort = support::onnx_runtime();
     assert!(
         ort.is_file(),
         "{} missing: run scripts/setup.sh",

@@ -148,11 +148,14 @@ impl Domain {
             .stderr(Stdio::piped())
             .spawn()
             .unwrap();
+        let mut child = child;
+        let stderr = Stderr::read(child.stderr.take());
         Running {
             domain: self,
             config: config.to_path_buf(),
             json,
             child,
+            stderr,
         }
     }
 
@@ -249,12 +252,57 @@ impl<'a> CellConfig<'a> {
     }
 }
 
+/// A child's stderr, read line by line on a thread as it comes, so that a test can wait for
+/// what the child says (`aod run`'s progress lines) instead of sleeping.
+#[derive(Clone)]
+struct Stderr(std::sync::Arc<(std::sync::Mutex<(String, bool)>, std::sync::Condvar)>);
+
+impl Stderr {
+    fn read(pipe: Option<impl Read + Send + 'static>) -> Self {
+        let shared = Stderr(Default::default());
+        let writer = shared.clone();
+        std::thread::spawn(move || {
+            if let Some(pipe) = pipe {
+                for line in std::io::BufRead::lines(std::io::BufReader::new(pipe)) {
+                    let Ok(line) = line else { break };
+                    let (text, signal) = &*writer.0;
+                    let mut t = text.lock().unwrap();
+                    t.0.push_str(&line);
+                    t.0.push('\n');
+                    signal.notify_all();
+                }
+            }
+            let (text, signal) = &*writer.0;
+            text.lock().unwrap().1 = true;
+            signal.notify_all();
+        });
+        shared
+    }
+
+    /// Waits (at most [`WAIT`]) until `done(text so far, at its end)` holds; its last answer.
+    fn wait_until(&self, done: impl Fn(&str, bool) -> bool) -> (bool, String) {
+        let (text, signal) = &*self.0;
+        let start = Instant::now();
+        let mut t = text.lock().unwrap();
+        loop {
+            if done(&t.0, t.1) || t.1 || start.elapsed() > WAIT {
+                return (done(&t.0, t.1), t.0.clone());
+            }
+            t = signal
+                .wait_timeout(t, Duration::from_millis(100))
+                .unwrap()
+                .0;
+        }
+    }
+}
+
 /// A started `aod run`.
 pub struct Running<'a> {
     domain: &'a Domain,
     config: PathBuf,
     json: PathBuf,
     child: Child,
+    stderr: Stderr,
 }
 
 impl Running<'_> {
@@ -302,10 +350,24 @@ impl Running<'_> {
         signal(self.pid(), sig);
     }
 
+    /// Waits until the run has reported step `step` on its progress lines (so it needs no
+    /// `--quiet`); fails the test when the run ends first or not within a minute.
+    pub fn wait_for_step(&self, step: u64) {
+        let line = format!("step {step:>3} ");
+        let (seen, text) = self.stderr.wait_until(|t, _| t.contains(&line));
+        assert!(seen, "the run never reported step {step}:\n{text}");
+    }
+
     /// Waits for the run to end under the watchdog; then checks that no process of it is left
     /// and nothing of its domain stays in /dev/shm.
     pub fn wait(self) -> Run {
-        let exit = Exit::of(wait_with_watchdog(self.child, WATCHDOG));
+        let mut exit = Exit::of(wait_with_watchdog(self.child, WATCHDOG));
+        let (ended, stderr) = self.stderr.wait_until(|_, end| end);
+        assert!(
+            ended,
+            "a process the run left still holds its stderr:\n{stderr}"
+        );
+        exit.stderr = stderr;
         let left = processes_mentioning(self.config.to_str().unwrap());
         assert!(
             left.is_empty(),
@@ -460,6 +522,18 @@ fn drain(pipe: Option<impl Read + Send + 'static>) -> mpsc::Receiver<Vec<u8>> {
         let _ = tx.send(buf);
     });
     rx
+}
+
+/// Runs `cmd` (no stdin, output piped) under [`wait_with_watchdog`]; `what` names it when it
+/// cannot start.
+pub fn run_with_watchdog(cmd: &mut Command, limit: Duration, what: &str) -> Output {
+    let child = cmd
+        .stdin(Stdio::null())
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap_or_else(|e| panic!("{what}: cannot start: {e}"));
+    wait_with_watchdog(child, limit)
 }
 
 /// Waits for a child, killing it after `limit` (a watchdog, not a timing assertion). Its piped
@@ -661,13 +735,7 @@ pub fn venv(name: &str, packages: &[&str]) -> PathBuf {
     }
     let base = std::env::var("AOD_PYTHON").unwrap_or_else(|_| "python3".into());
     let step = |cmd: &mut Command, what: &str| {
-        let child = cmd
-            .stdin(Stdio::null())
-            .stdout(Stdio::piped())
-            .stderr(Stdio::piped())
-            .spawn()
-            .unwrap_or_else(|e| panic!("{what}: cannot start: {e}"));
-        let out = wait_with_watchdog(child, Duration::from_secs(600));
+        let out = run_with_watchdog(cmd, Duration::from_secs(600), what);
         assert!(
             out.status.success(),
             "{what} failed (is PyPI reachable? CI installs from it):\n{}\n{}",

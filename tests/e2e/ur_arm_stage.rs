@@ -6,6 +6,7 @@
 use aod::hardware::MockedUrDriver;
 use aod_hw_mocks::ur_mock::{Fault, MockUrConfig};
 use aod_stages::domain::{Action, Hemisphere};
+use aod_stages::pose::HandEye;
 use aod_stages::robot::{ArmError, SafetyStatus};
 use aod_stages::stage::StopReason;
 use aod_stages::stage::arm::{ArmStage, CommandOutcome, Workspace, viewpoint_pose};
@@ -78,7 +79,7 @@ fn arm_stage_walks_viewpoints_through_the_ur_client() {
             ..MockUrConfig::ephemeral()
         };
         let driver = MockedUrDriver::spawn(&mock, &ur_config(&h), Some(start)).unwrap();
-        let mut stage = ArmStage::new(Box::new(driver), Workspace::around(&h, 0.02));
+        let mut stage = ArmStage::new(Box::new(driver), Workspace::around(&h, 0.02, he));
         // The arm announces itself once at rest at the start pose.
         let s = poll_until_settled(&mut stage);
         assert_eq!(s.last_command_seq, 0);
@@ -132,7 +133,7 @@ fn arm_stage_reports_a_protective_stop_from_the_controller() {
             }
         }
         driver.mock().inject(Fault::ProtectiveStop);
-        let mut stage = ArmStage::new(Box::new(driver), Workspace::around(&h, 0.02));
+        let mut stage = ArmStage::new(Box::new(driver), Workspace::around(&h, 0.02, he));
         let mut got = None;
         for _ in 0..500 {
             match stage.poll() {
@@ -159,8 +160,7 @@ fn arm_stage_reports_a_protective_stop_from_the_controller() {
 fn proposed_pipeline_tables_walk_s1_viewpoints() {
     let (tx, rx) = std::sync::mpsc::channel();
     std::thread::spawn(move || {
-        let path =
-            std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/data/mock_ur_arm.toml");
+        let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("config/mock-ur.toml");
         let root: toml::Table = toml::from_str(&std::fs::read_to_string(path).unwrap()).unwrap();
         let arm = &root["arm"];
         let ur: UrConfig = arm["ur"].clone().try_into().unwrap();
@@ -169,11 +169,12 @@ fn proposed_pipeline_tables_walk_s1_viewpoints() {
         let tolerance = arm["workspace_tolerance"].as_float().unwrap();
         // S1: radius 3 at the origin, start at (e 45°, a 198°).
         let h = Hemisphere::new(3.0, Vector3::zeros()).unwrap();
-        let he = ur.hand_eye.isometry().unwrap();
+        let he: HandEye = arm["hand_eye"].clone().try_into().unwrap();
+        let he = he.isometry().unwrap();
         let mut cell = h.cell_at_degrees(45.0, 198.0);
         let driver =
             MockedUrDriver::spawn(&mock, &ur, Some(viewpoint_pose(&h, cell, &he))).unwrap();
-        let mut stage = ArmStage::new(Box::new(driver), Workspace::around(&h, tolerance));
+        let mut stage = ArmStage::new(Box::new(driver), Workspace::around(&h, tolerance, he));
         poll_until_settled(&mut stage);
         for (seq, action) in [
             Action::Right,

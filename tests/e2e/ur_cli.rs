@@ -2,7 +2,7 @@
 
 #![allow(clippy::unwrap_used, clippy::expect_used, clippy::panic)]
 
-mod support;
+use crate::support;
 
 use aod_drivers::ur::UrDriver;
 use aod_stages::pose::TcpPose;

@@ -4,7 +4,7 @@
 
 #![allow(clippy::unwrap_used, clippy::expect_used, clippy::panic)]
 
-mod support;
+use crate::support;
 use support::{Domain, Run, oracle_run};
 
 /// A 12-step run whose estimator crashes at step 5.

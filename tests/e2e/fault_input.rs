@@ -5,7 +5,7 @@
 
 #![allow(clippy::unwrap_used, clippy::expect_used, clippy::panic)]
 
-mod support;
+use crate::support;
 use support::{Domain, Run, oracle_run};
 
 /// A 10-step run whose detections of steps 2, 3 (non-finite), 5 (off the grid) and 7 (a bad

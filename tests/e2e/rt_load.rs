@@ -6,7 +6,7 @@
 
 #![allow(clippy::unwrap_used, clippy::expect_used, clippy::panic)]
 
-mod support;
+use crate::support;
 use support::{AOD, Domain, WATCHDOG, onnx_runtime, root, wait_with_watchdog};
 
 use std::process::{Command, Stdio};

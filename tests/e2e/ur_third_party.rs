@@ -4,20 +4,19 @@
 //! (`tests/third_party/ur_rtde_client.py`). Each test starts its own mock process and runs one
 //! scenario of the script, which reports what it saw as JSON; the assertions are here.
 //!
-//! The venv `.cache/venv-ur-rtde` is made once (under a file lock, as nextest runs tests as
-//! parallel processes) with `pip install ur-rtde==1.6.5`; a failed install fails the tests (CI
-//! installs from PyPI). ur_rtde hard-codes the RTDE port 30004, so each mock listens on a
+//! The venv `.cache/venv-ur-rtde` is made once by [`support::venv`] with
+//! `pip install ur-rtde==1.6.5`; a failed install fails the tests (CI installs from PyPI). ur_rtde hard-codes the RTDE port 30004, so each mock listens on a
 //! loopback address of its own (127.x.y.z) with RTDE on 30004 and every other port picked by the
 //! OS.
 
 #![allow(clippy::unwrap_used, clippy::expect_used, clippy::panic)]
 
+use crate::support::{self, root};
 use serde_json::Value;
 use std::io::{BufRead, BufReader, Read};
-use std::path::{Path, PathBuf};
-use std::process::{Child, Command, Output, Stdio};
-use std::sync::OnceLock;
-use std::time::{Duration, Instant};
+use std::path::PathBuf;
+use std::process::{Child, Command, Stdio};
+use std::time::Duration;
 
 const UR_RTDE: &str = "ur-rtde==1.6.5";
 const HOME: [f64; 6] = [0.5, 0.0, 0.45, 0.0, std::f64::consts::PI, 0.0];
@@ -26,102 +25,9 @@ const HOME: [f64; 6] = [0.5, 0.0, 0.45, 0.0, std::f64::consts::PI, 0.0];
 const POWER_STEP_S: f64 = 0.2;
 const UNLOCK_DELAY_S: f64 = 1.5;
 
-fn root() -> &'static Path {
-    Path::new(env!("CARGO_MANIFEST_DIR"))
-}
-
-/// Runs `cmd` with a watchdog: killed after `secs`, which fails the test.
-fn run_with_timeout(cmd: &mut Command, secs: u64, what: &str) -> Output {
-    let mut child = cmd
-        .stdin(Stdio::null())
-        .stdout(Stdio::piped())
-        .stderr(Stdio::piped())
-        .spawn()
-        .unwrap_or_else(|e| panic!("{what}: cannot start: {e}"));
-    let drain = |r: Option<Box<dyn Read + Send>>| {
-        std::thread::spawn(move || {
-            let mut buf = Vec::new();
-            if let Some(mut r) = r {
-                let _ = r.read_to_end(&mut buf);
-            }
-            buf
-        })
-    };
-    let out = drain(
-        child
-            .stdout
-            .take()
-            .map(|s| Box::new(s) as Box<dyn Read + Send>),
-    );
-    let err = drain(
-        child
-            .stderr
-            .take()
-            .map(|s| Box::new(s) as Box<dyn Read + Send>),
-    );
-    let deadline = Instant::now() + Duration::from_secs(secs);
-    let status = loop {
-        if let Some(status) = child.try_wait().unwrap() {
-            break status;
-        }
-        if Instant::now() >= deadline {
-            let _ = child.kill();
-            let _ = child.wait();
-            let stderr = String::from_utf8_lossy(&err.join().unwrap_or_default()).into_owned();
-            panic!("{what}: still running after {secs} s, killed; stderr:\n{stderr}");
-        }
-        std::thread::sleep(Duration::from_millis(20));
-    };
-    Output {
-        status,
-        stdout: out.join().unwrap_or_default(),
-        stderr: err.join().unwrap_or_default(),
-    }
-}
-
-/// The venv's python with ur_rtde installed; made on first use.
-fn python() -> &'static Path {
-    static PYTHON: OnceLock<PathBuf> = OnceLock::new();
-    PYTHON.get_or_init(|| {
-        let cache = root().join(".cache");
-        std::fs::create_dir_all(&cache).unwrap();
-        let venv = cache.join("venv-ur-rtde");
-        let py = venv.join("bin").join("python");
-        let marker = venv.join(".aod-installed");
-        // One test process installs, the others wait for it.
-        let lock = std::fs::File::create(cache.join("venv-ur-rtde.lock")).unwrap();
-        lock.lock().unwrap();
-        let ready = std::fs::read_to_string(&marker).is_ok_and(|m| m.trim() == UR_RTDE);
-        if !ready {
-            let base = std::env::var("AOD_PYTHON").unwrap_or_else(|_| "python3".into());
-            let o = run_with_timeout(
-                Command::new(&base).args(["-m", "venv"]).arg(&venv),
-                300,
-                "python -m venv",
-            );
-            assert!(
-                o.status.success(),
-                "cannot make the venv {} with {base}: {}",
-                venv.display(),
-                String::from_utf8_lossy(&o.stderr)
-            );
-            let o = run_with_timeout(
-                Command::new(&py).args(["-m", "pip", "install", "--quiet", UR_RTDE]),
-                600,
-                "pip install",
-            );
-            assert!(
-                o.status.success(),
-                "`pip install {UR_RTDE}` failed (is the package registry reachable? these tests \
-                 need it once):\n{}\n{}",
-                String::from_utf8_lossy(&o.stdout),
-                String::from_utf8_lossy(&o.stderr)
-            );
-            std::fs::write(&marker, UR_RTDE).unwrap();
-        }
-        drop(lock);
-        py
-    })
+/// The python of the venv `.cache/venv-ur-rtde` with ur_rtde installed ([`support::venv`]).
+fn python() -> PathBuf {
+    support::venv("ur-rtde", &[UR_RTDE])
 }
 
 /// A running `aod mock-ur`, killed when dropped.
@@ -218,7 +124,7 @@ fn scenario(m: &Mock, name: &str) -> Value {
     let py = python();
     let out = m.dir.path().join(format!("{name}.json"));
     let port = |k: &str| m.ports[k].as_u64().unwrap().to_string();
-    let o = run_with_timeout(
+    let o = support::run_with_watchdog(
         Command::new(py)
             .arg(root().join("tests/third_party/ur_rtde_client.py"))
             .arg(name)
@@ -229,7 +135,7 @@ fn scenario(m: &Mock, name: &str) -> Value {
             .args(["--unlock-delay", &UNLOCK_DELAY_S.to_string()])
             .arg("--out")
             .arg(&out),
-        60,
+        Duration::from_secs(60),
         &format!("ur_rtde_client.py {name}"),
     );
     let text = std::fs::read_to_string(&out).unwrap_or_else(|e| {

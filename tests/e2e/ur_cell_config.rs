@@ -62,7 +62,8 @@ fn every_s3_viewpoint_fits_the_cell_workspace() {
         .map(|v| v.as_float().unwrap())
         .collect();
     let h = Hemisphere::new(radius, Vector3::new(c[0], c[1], c[2])).unwrap();
-    let he = cfg.hand_eye.isometry().unwrap();
+    let he: aod_stages::pose::HandEye = root["arm"]["hand_eye"].clone().try_into().unwrap();
+    let he = he.isometry().unwrap();
     let gate = CommandGate::new(&cfg).unwrap();
     for cell in h.cells() {
         let cam = camera_pose(&h, cell, &Vector3::z()).unwrap();

@@ -1,12 +1,12 @@
 //! The soak: `aod soak` kills random stages at random times over many missions; every
 //! mission completes, every detection is applied exactly once, no command is executed twice
 //! and none leaves the workspace. A 3-kill soak runs in the default suite; the long one is
-//! ignored by default (`cargo nextest run -p aod --test soak --run-ignored only`), with
+//! ignored by default (`cargo nextest run -p aod --test e2e --run-ignored only -E 'test(/^soak::/)'`), with
 //! `AOD_SOAK_KILLS` kills (default 40).
 
 #![allow(clippy::unwrap_used, clippy::expect_used, clippy::panic)]
 
-mod support;
+use crate::support;
 use std::process::{Command, Stdio};
 use std::time::Duration;
 use support::{AOD, Domain, processes_mentioning, wait_with_watchdog};
@@ -88,6 +88,9 @@ fn a_short_soak_loses_and_repeats_nothing() {
     let (code, j, stderr) = soak(&d, 3, Duration::from_secs(300));
     assert_eq!(code, Some(0), "{j}\n{stderr}");
     assert_figures(&j, 3);
+    // Restarted stages clean up dead nodes; iceoryx2 does that on the pipeline's configuration
+    // (before, often on a default one it warned about finding no file for).
+    assert!(!stderr.contains("No config file was loaded"), "{stderr}");
 }
 
 #[test]

@@ -3,7 +3,7 @@
 
 #![allow(clippy::unwrap_used, clippy::expect_used, clippy::panic)]
 
-mod support;
+use crate::support;
 use support::{AOD, Domain, wait_with_watchdog};
 
 use std::path::Path;

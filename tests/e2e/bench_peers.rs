@@ -7,7 +7,7 @@
 #![cfg(feature = "peers")]
 #![allow(clippy::unwrap_used, clippy::expect_used, clippy::panic)]
 
-mod support;
+use crate::support;
 use support::{Domain, wait_with_watchdog};
 
 use std::collections::BTreeSet;

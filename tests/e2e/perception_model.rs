@@ -4,7 +4,7 @@
 
 #![allow(clippy::unwrap_used, clippy::expect_used, clippy::panic)]
 
-mod support;
+use crate::support;
 use support::{onnx_runtime, root};
 
 use aod_drivers::mcap::{McapFrames, McapReader};
@@ -168,6 +168,8 @@ fn a_collected_recording_plays_back_to_the_same_detections_and_viewpoints() {
     let mut det = detector();
     let h =
         aod_stages::domain::Hemisphere::new(0.375, nalgebra::Vector3::new(0.0, -0.3, 0.0)).unwrap();
+    let scene = aod_hw_mocks::render::SceneConfig::load(&root().join("config/scenes/s3.toml"));
+    let mount = scene.unwrap().camera.mount.isometry().unwrap();
     for (step, (row, d)) in rows.iter().zip(&detections).enumerate() {
         replay
             .fill(&TcpPose([0.0; 6]), step as u64, &mut rgb, &mut depth)
@@ -178,9 +180,10 @@ fn a_collected_recording_plays_back_to_the_same_detections_and_viewpoints() {
             (f64::from(r.confidence) - row.confidence).abs() < 1e-5,
             "step {step}"
         );
+        // The recorded pose is the TCP's; the camera is where the scene mounts it.
         let pose: [f64; 6] = serde_json::from_value(d["pose"].clone()).unwrap();
         let cell = h.nearest_cell(
-            &aod_stages::pose::tcp_to_isometry(&TcpPose(pose))
+            &aod_stages::pose::camera_from_tcp(&TcpPose(pose), &mount)
                 .translation
                 .vector,
         );

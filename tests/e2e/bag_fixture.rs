@@ -6,9 +6,7 @@
 
 #![allow(clippy::unwrap_used, clippy::expect_used, clippy::panic)]
 
-#[path = "fixtures/realsense/fixture.rs"]
-mod fixture;
-mod support;
+use crate::realsense_fixture as fixture;
 
 use aod_drivers::bag::BagSource;
 use aod_stages::pose::TcpPose;

@@ -7,9 +7,8 @@
 
 #![allow(clippy::unwrap_used, clippy::expect_used, clippy::panic)]
 
-#[path = "fixtures/realsense/fixture.rs"]
-mod fixture;
-mod support;
+use crate::realsense_fixture as fixture;
+use crate::support;
 
 use support::Domain;
 
