@@ -442,11 +442,8 @@ mod tests {
     fn detector() -> YoloDetector {
         let root = Path::new(env!("CARGO_MANIFEST_DIR")).join("..");
         let mut config = DetectorConfig::new(root.join("models/lego_brick.onnx"));
-        config.runtime = Some(
-            std::env::var_os("ORT_DYLIB_PATH")
-                .map(std::path::PathBuf::from)
-                .unwrap_or_else(|| root.join(".cache/onnxruntime/libonnxruntime.so")),
-        );
+        let cache = root.join(".cache/onnxruntime/libonnxruntime.so");
+        config.runtime = Some(std::env::var_os("ORT_DYLIB_PATH").map_or(cache, Into::into));
         YoloDetector::load(&config).expect("the model on ONNX Runtime (run scripts/setup.sh)")
     }
 

@@ -185,17 +185,17 @@ mod tests {
     }
 
     #[test]
-    fn iceoryx2s_global_configuration_is_the_pipelines_once_a_config_is_made() {
-        // Where iceoryx2 is handed no configuration (cleaning up a dead node whose details it
-        // cannot read) it takes its global one; set from ours, it neither searches for config
-        // files and warns that it found none, nor looks under its default root.
-        let (_root, ipc, _) = domain();
+    fn iceoryx2s_global_configuration_points_at_an_empty_root_of_the_pipelines_own() {
+        // iceoryx2 falls back to its global configuration to clean up a dead node whose details
+        // it cannot read: set from ours, it searches for no config file (and warns of none),
+        // and its root is a directory of the pipeline's where nothing lives.
+        let (root, ipc, _) = domain();
         iceoryx_config(&ipc).unwrap();
         let global = Config::global_config();
-        assert_ne!(
-            global.global.root_path(),
-            Config::default().global.root_path(),
-            "iceoryx2's global configuration is still its default"
+        let fallback = format!("{}/{}/", root.path().display(), super::super::FALLBACK_DIR);
+        assert_eq!(
+            String::from_utf8_lossy(global.global.root_path().as_bytes()),
+            fallback
         );
     }
 

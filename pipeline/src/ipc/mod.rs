@@ -45,35 +45,51 @@ fn err(service: &str, op: &'static str, e: impl std::fmt::Debug) -> PortError {
 }
 
 /// The iceoryx2 configuration for a pipeline's root path and prefix; the first one a process
-/// makes also becomes iceoryx2's global configuration (see [`install_global_config`]).
+/// makes also sets iceoryx2's global configuration (see [`install_fallback_config`]).
 pub fn iceoryx_config(ipc: &IpcConfig) -> Result<Config, PortError> {
+    let c = config_at(&ipc.root, &ipc.prefix)?;
+    install_fallback_config(&c, &ipc.root);
+    Ok(c)
+}
+
+/// The default iceoryx2 configuration with root path `root` and prefix `prefix`.
+fn config_at(root: &std::path::Path, prefix: &str) -> Result<Config, PortError> {
     let mut c = Config::default();
-    let root = ipc.root.to_string_lossy();
-    let mut root = root.to_string();
+    let mut root = root.to_string_lossy().to_string();
     if !root.ends_with('/') {
         root.push('/');
     }
     let path = Path::new(root.as_bytes()).map_err(|e| err("config", "ipc.root", e))?;
     c.global.set_root_path(&path);
     c.global.prefix =
-        FileName::new(ipc.prefix.as_bytes()).map_err(|e| err("config", "ipc.prefix", e))?;
-    install_global_config(&c, &ipc.root);
+        FileName::new(prefix.as_bytes()).map_err(|e| err("config", "ipc.prefix", e))?;
     Ok(c)
 }
 
-/// Makes `config` iceoryx2's process-wide configuration, once per process, before any node
-/// exists. iceoryx2 falls back to its global configuration where it is handed none (cleaning up
-/// a dead node whose details it cannot read); left unset, that fallback looks for config files
-/// and warns on every process start that it found none, and would look under iceoryx2's
-/// default root instead of the pipeline's. iceoryx2 takes a global configuration only from a
-/// file: the config is written to a private file under the root, loaded and removed.
-fn install_global_config(config: &Config, root: &std::path::Path) {
+/// The directory under a pipeline's root that iceoryx2's global configuration points at.
+pub const FALLBACK_DIR: &str = ".iceoryx2-fallback";
+
+/// Gives iceoryx2 its process-wide configuration explicitly, once per process, before any node
+/// exists. iceoryx2 uses it only where it is handed none: cleaning up a dead node whose details
+/// it cannot read. Left unset, that fallback searched for config files and warned on every
+/// stage restart that it found none (124 times in a 40-kill soak), then cleaned up under
+/// iceoryx2's default root, where nothing of the pipeline is, so it did nothing. It is set to
+/// the pipeline's configuration rooted in an empty directory of its own, [`FALLBACK_DIR`]:
+/// still nothing to clean up, and no warning. (Rooted at the pipeline's own root, the fallback
+/// cleaned up for real and could wait forever opening a connection its dead creator had left
+/// half-made: a soak's supervisor hung there.) iceoryx2 takes a global configuration only from
+/// a file: the config is written to a private file under the root, loaded and removed.
+fn install_fallback_config(config: &Config, root: &std::path::Path) {
     static ONCE: std::sync::Once = std::sync::Once::new();
     ONCE.call_once(|| {
-        let text = match toml::to_string(config) {
+        let prefix = String::from_utf8_lossy(config.global.prefix.as_bytes()).into_owned();
+        let text = config_at(&root.join(FALLBACK_DIR), &prefix)
+            .map_err(|e| e.to_string())
+            .and_then(|c| toml::to_string(&c).map_err(|e| e.to_string()));
+        let text = match text {
             Ok(t) => t,
             Err(e) => {
-                tracing::warn!("iceoryx2's configuration does not serialise: {e}");
+                tracing::warn!("iceoryx2's fallback configuration: {e}");
                 return;
             }
         };
