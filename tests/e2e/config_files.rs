@@ -131,3 +131,18 @@ fn a_start_pose_for_the_in_process_mock_ur_is_refused_as_never_taking_effect() {
     );
     assert!(e.contains("mock-ur.toml"), "names the file: {e}");
 }
+
+#[test]
+fn a_render_cell_whose_field_of_view_differs_from_its_scenes_is_refused() {
+    use aod_pipeline::launch::Hardware;
+    let p = Path::new(env!("CARGO_MANIFEST_DIR")).join("config/mock-render.toml");
+    let mut config = PipelineConfig::load(&p).unwrap();
+    config.file.capture.hfov_deg = 60.0;
+    let hardware = aod::hardware::ConfiguredHardware::new(&config).unwrap();
+    let e = hardware
+        .frame_source(&config)
+        .err()
+        .expect("a field of view the scene's camera does not have was accepted");
+    assert!(e.contains("capture.hfov_deg (60)"), "names the field: {e}");
+    assert!(e.contains("camera.hfov_deg (69)"), "names the scene's: {e}");
+}
