@@ -8,9 +8,17 @@
 
 use crate::config::{CaptureBackend, DetectBackend, HostConfig, PipelineConfig};
 use crate::context::StageContext;
-use crate::host::{self, Counters, HostTiming};
-use crate::msg::StageId;
+use crate::host::{self, HostTiming};
+use crate::msg::{HeartbeatMsg, StageId};
 use crate::port::{PortError, Transport};
+use crate::resume::ArmStore;
+use crate::stage::arm::Arm;
+use crate::stage::capture::Capture;
+use crate::stage::detect::Detect;
+use crate::stage::estimate::Estimate;
+use crate::stage::plan::Plan;
+use crate::stage::{Store, resume};
+use aod_stages::seed::LoopSeeds;
 use aod_stages::filter::particle::ParticleFilter;
 use aod_stages::pose::TcpPose;
 use aod_stages::robot::ArmDriver;
@@ -93,46 +101,53 @@ pub fn timing(config: &PipelineConfig, stage: StageId) -> HostTiming {
     }
 }
 
-/// Seeds of the stages' random draws, derived from the config's seed (the derivation the
-/// study's loop on the stage logic shares, `aod_stages::sim::staged::stage_seed`).
-fn seed(config: &PipelineConfig, stage: StageId) -> u64 {
-    aod_stages::sim::staged::stage_seed(config.file.seed, stage.index())
+/// The rule that ends a run of this config: the scenario's threshold (when `stop_at_target`),
+/// or `max_steps` measurements.
+pub fn stop_rule(config: &PipelineConfig) -> StopRule {
+    StopRule::of(
+        &config.scenario,
+        config.file.stop_at_target,
+        config.file.max_steps,
+    )
 }
 
-/// Runs one stage until it is asked to stop.
+/// Runs one stage until it is asked to stop; the counters of its last heartbeat.
 pub fn run_stage<T: Transport>(
     stage: StageId,
     config: &PipelineConfig,
     hardware: &dyn Hardware,
     ctx: &StageContext,
     transport: &mut T,
-) -> Result<Counters, StageError> {
+) -> Result<HeartbeatMsg, StageError> {
     let build = |message: String| StageError::Build { stage, message };
     let port = |source: PortError| StageError::Port { stage, source };
     let s = &config.scenario;
     let h = s.hemisphere;
     let hand_eye = config.hand_eye;
+    let seeds = LoopSeeds::derive(config.file.seed);
     let t = timing(config, stage);
+    let faults = &ctx.injector;
+    let run_dir = ctx.run_dir.as_deref();
     match stage {
         StageId::Arm => {
-            let run_dir = ctx.run_dir.as_deref();
-            let resumed = run_dir.and_then(crate::resume::load_arm);
-            let initial = resumed.map_or_else(|| viewpoint_pose(&h, s.start, &hand_eye), |r| r.1);
+            let store = run_dir.map(ArmStore::new);
+            // A mock robot restarted with the stage starts where the last accepted command
+            // took it (a real one reports its own pose).
+            let resumed = store.as_ref().and_then(|s| s.load());
+            let initial = resumed.map_or_else(
+                || viewpoint_pose(&h, s.start, &hand_eye),
+                |r| TcpPose(r.target),
+            );
             let driver = hardware.arm_driver(config, initial).map_err(build)?;
             let a = &config.file.arm;
-            let mut logic = ArmStage::new(
+            let logic = ArmStage::new(
                 driver,
                 Workspace::around(&h, a.workspace_tolerance, hand_eye),
             );
-            if let Some((seq, _)) = resumed {
-                tracing::info!("arm stage resumed after command {seq}: it is not executed again");
-                logic = logic.resume(seq);
-            }
-            if let Some(dir) = run_dir {
-                logic.on_accept(crate::resume::arm_recorder(dir));
-            }
             let poll = Duration::from_secs_f64(a.poll_ms / 1000.0);
-            host::run_arm(transport, logic, t, &ctx.injector, poll).map_err(port)
+            let mut arm = Arm::new(logic, poll);
+            resume(&mut arm, store.as_ref().map(|s| s as &dyn Store<_>));
+            host::run(transport, arm, t, faults, boxed(store)).map_err(port)
         }
         StageId::Capture => {
             let source: Box<dyn FrameSource> = match config.file.capture.backend {
@@ -147,7 +162,8 @@ pub fn run_stage<T: Transport>(
                 | CaptureBackend::Bag
                 | CaptureBackend::Mcap => hardware.frame_source(config).map_err(build)?,
             };
-            host::run_capture(transport, CaptureStage::new(source), t, &ctx.injector).map_err(port)
+            let capture = Capture::new(CaptureStage::new(source));
+            host::run(transport, capture, t, faults, None).map_err(port)
         }
         StageId::Detect => {
             let detector: Box<dyn aod_stages::stage::detect::Detector> =
@@ -156,36 +172,32 @@ pub fn run_stage<T: Transport>(
                         s.simulated_sensor(),
                         h,
                         hand_eye,
-                        seed(config, stage),
+                        seeds.detector,
                     )),
                     DetectBackend::Yolo => hardware.detector(config).map_err(build)?,
                 };
-            let logic = DetectStage::new(detector, h, hand_eye);
-            host::run_detect(transport, logic, t, &ctx.injector).map_err(port)
+            let detect = Detect::new(DetectStage::new(detector, h, hand_eye));
+            host::run(transport, detect, t, faults, None).map_err(port)
         }
         StageId::Estimate => {
             let filter = ParticleFilter::from_scenario(&config.filter_config(), s)
                 .map_err(|e| build(e.to_string()))?;
-            let logic =
-                crate::resume::estimate_stage(filter, s.file.basis, h, ctx.run_dir.as_deref());
-            host::run_estimate(transport, logic, t, &ctx.injector).map_err(port)
+            let store = run_dir.map(crate::resume::estimate_store);
+            let mut estimate = Estimate::new(filter, s.file.basis, h, store.is_some());
+            resume(&mut estimate, store.as_ref().map(|s| s as &dyn Store<_>));
+            host::run(transport, estimate, t, faults, boxed(store)).map_err(port)
         }
         StageId::Plan => {
             let p = &config.file.plan;
-            let planner =
-                aod_stages::planner::build(&p.planner, p.variant.as_deref(), seed(config, stage))
-                    .map_err(|e| build(e.to_string()))?;
-            let rule = StopRule {
-                threshold: if config.file.stop_at_target {
-                    s.file.threshold
-                } else {
-                    f64::INFINITY
-                },
-                max_steps: config.file.max_steps,
-            };
+            let planner = aod_stages::planner::build(&p.planner, p.variant.as_deref(), seeds.planner)
+                .map_err(|e| build(e.to_string()))?;
             // The scenario's sensor model goes to the planner, as in the study.
-            let logic = PlanStage::for_scenario(planner, s, rule).with_revisit(p.revisit);
-            host::run_plan(transport, logic, h, hand_eye, t, &ctx.injector).map_err(port)
+            let logic = PlanStage::for_scenario(planner, s, stop_rule(config)).with_revisit(p.revisit);
+            host::run(transport, Plan::new(logic, h, hand_eye), t, faults, None).map_err(port)
         }
     }
+}
+
+fn boxed<S, T: Store<S> + 'static>(store: Option<T>) -> Option<Box<dyn Store<S>>> {
+    store.map(|s| Box::new(s) as Box<dyn Store<S>>)
 }

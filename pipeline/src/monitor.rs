@@ -400,7 +400,7 @@ impl Monitor {
         if d.header.check().is_err() || self.detections.contains_key(&d.header.seq) {
             return;
         }
-        let seen = if crate::host::measurement(d).is_err() {
+        let seen = if aod_stages::sensor::Measurement::try_from(d).is_err() {
             // The estimator rejects it: not a measurement.
             self.faults.detections_rejected += 1;
             Seen::Rejected

@@ -16,6 +16,8 @@
 
 use iceoryx2::prelude::ZeroCopySend;
 
+pub mod convert;
+
 /// The schema version of every message defined here. A receiver refuses any other.
 pub const SCHEMA_VERSION: u32 = 1;
 

@@ -188,7 +188,7 @@ fn record_viewpoint(
     r: &aod_stages::yolo::DetectionResult,
 ) -> anyhow::Result<()> {
     use aod_pipeline::msg::{DetectionMsg, FrameHeader, Header, StageId};
-    let seq = aod_pipeline::host::seq_of(step);
+    let seq = aod_stages::stage::seq_of(step);
     let mut header = Header::next(None, StageId::Capture, seq, step);
     header.capture_ns = captured_ns;
     let fh = FrameHeader::rgb8_z16(header, &frame.geometry, frame.pose.0);

@@ -28,6 +28,9 @@ pub struct Cell {
 }
 
 impl Cell {
+    /// Row 0, column 0: a viewpoint on the horizon.
+    pub const ORIGIN: Cell = Cell { row: 0, col: 0 };
+
     /// A cell, or `None` when the row or column is off the grid.
     pub fn new(row: usize, col: usize) -> Option<Self> {
         (row < ELEVATION_ROWS && col < AZIMUTH_COLUMNS).then_some(Cell {

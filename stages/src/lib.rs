@@ -26,6 +26,7 @@ pub mod pose;
 pub mod reward;
 pub mod robot;
 pub mod scenario;
+pub mod seed;
 pub mod sensor;
 pub mod sim;
 pub mod stage;

@@ -12,9 +12,9 @@
 //!
 //! `Dₖ = ‖pₖ − p*‖` with `p*` the best grid viewpoint of the true model.
 //!
-//! [`staged`] is the same closed loop on the stage logic of `aod run` (capture, detect,
-//! estimate and plan stages, a camera and a detector behind their traits): what the study
-//! runs with rendered frames and the YOLO detector.
+//! The same closed loop on the stages of `aod run` (a camera and a detector behind their
+//! traits, the five stages on the pipeline's host) is `aod_pipeline::lockstep`: what the
+//! study runs with rendered frames and the YOLO detector.
 //!
 //! ```
 //! use aod_stages::scenario::Scenario;
@@ -26,11 +26,10 @@
 //! assert_eq!(r, sim::run(&scenario, "dcee", 1000, 60, 42, 0).unwrap());
 //! ```
 
-pub mod staged;
-
 use crate::domain::Cell;
 use crate::filter::Estimator;
-use crate::filter::particle::{FilterError, ParticleFilter, ParticleFilterConfig, mix64};
+use crate::filter::particle::{FilterError, ParticleFilter, ParticleFilterConfig};
+use crate::seed::{fnv1a, mix64};
 use crate::planner::{self, PlanContext, PlanError, Planner, Revisit, Visited};
 use crate::scenario::Scenario;
 use rand::SeedableRng;
@@ -76,13 +75,6 @@ pub struct RunSeeds {
     pub filter: u64,
     /// The planner's seed.
     pub planner: u64,
-}
-
-/// FNV-1a of a string: a stable hash for method names.
-fn fnv1a(s: &str) -> u64 {
-    s.bytes().fold(0xcbf2_9ce4_8422_2325, |h, b| {
-        (h ^ u64::from(b)).wrapping_mul(0x0100_0000_01b3)
-    })
 }
 
 impl RunSeeds {

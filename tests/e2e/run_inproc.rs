@@ -64,8 +64,8 @@ fn in_process_loop_stops_at_the_step_limit() {
     assert_eq!(o.summary.detections_applied, 2);
 }
 
-/// `aod run --in-process` and the study's loop on the stage logic (`aod study --sensor
-/// oracle`, `aod_stages::sim::staged`) decide alike: with the same config and seed, the same
+/// `aod run --in-process` and the study's loop in lock step (`aod study --sensor oracle`,
+/// `aod_pipeline::lockstep`) decide alike: with the same config and seed, the same
 /// viewpoints and the same measurements. The sensor misses (a detection model), and the
 /// planners are two that model the misses, so the plan stage must have the scenario's sensor
 /// model in both; the revisit rule is the study's.
@@ -73,7 +73,10 @@ fn in_process_loop_stops_at_the_step_limit() {
 fn the_study_loop_with_the_oracle_makes_the_decisions_of_aod_run() {
     use aod_stages::planner::Revisit;
     use aod_stages::sensor::DetectionModel;
-    use aod_stages::sim::staged::{self, LoopSeeds, Mission};
+    use aod_hw_mocks::kinematic_arm::{KinematicArm, ManualClock};
+    use aod_pipeline::lockstep::{self, Mission};
+    use aod_stages::robot::ArmDriver;
+    use aod_stages::seed::LoopSeeds;
     use aod_stages::sim::{Halt, Rules};
     use aod_stages::stage::capture::SyntheticPattern;
     use aod_stages::stage::detect::Oracle;
@@ -117,7 +120,14 @@ fn the_study_loop_with_the_oracle_makes_the_decisions_of_aod_run() {
             seeds.detector,
         );
         let camera = SyntheticPattern::new(c.frame_geometry().unwrap());
-        let study = staged::run(&mission, Box::new(camera), Box::new(oracle)).unwrap();
+        let arm = |start| {
+            Box::new(KinematicArm::new(
+                start,
+                std::time::Duration::ZERO,
+                ManualClock::new(),
+            )) as Box<dyn ArmDriver>
+        };
+        let study = lockstep::run(&mission, Box::new(camera), Box::new(oracle), arm).unwrap();
 
         let study_cells: Vec<(u8, u8)> = study.run.path.iter().map(|c| (c.row, c.col)).collect();
         let live_cells: Vec<(u8, u8)> = live.trajectory.iter().map(|v| (v.row, v.col)).collect();

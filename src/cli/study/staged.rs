@@ -1,6 +1,7 @@
 //! The study on the stage logic of `aod run` (`--sensor render`, `--sensor oracle`): every
-//! (method, run) pair is one [`aod_stages::sim::staged::run`], the loop `aod run` closes,
-//! without its transport, run in parallel on the study's rayon pool.
+//! (method, run) pair is one [`aod_pipeline::lockstep::run`]: the five stages of `aod run` on
+//! the same host code, turned in lock step in one thread, run in parallel on the study's rayon
+//! pool. The arm is `aod-hw-mocks`' kinematic arm, settling at once.
 //!
 //! - `render`: the scenario's `[render]` world. Each worker thread builds, the first time it
 //!   takes a run, one renderer of the scene at the world's frame size (`aod_hw_mocks`) and
@@ -25,7 +26,10 @@ use aod_stages::domain::{AZIMUTH_COLUMNS, Cell, ELEVATION_ROWS};
 use aod_stages::pose::TcpPose;
 use aod_stages::scenario::{RenderWorld, Scenario};
 use aod_stages::sim::RunResult;
-use aod_stages::sim::staged::{self, LoopSeeds, Mission, StagedRun};
+use aod_hw_mocks::kinematic_arm::{KinematicArm, ManualClock};
+use aod_pipeline::lockstep::{self, Mission, StagedRun};
+use aod_stages::robot::ArmDriver;
+use aod_stages::seed::{LoopSeeds, mission_seed};
 use aod_stages::stage::StopReason;
 use aod_stages::stage::capture::{CaptureError, FrameGeometry, FrameSource, SyntheticPattern};
 use aod_stages::stage::detect::{DetectError, Detector, DetectorOutput, FrameView, Oracle};
@@ -247,7 +251,7 @@ pub fn compute(
             .par_iter()
             .map(|&(m, r)| {
                 let method = &plan.methods[m];
-                let seed = staged::mission_seed(plan.seed, r as u64);
+                let seed = mission_seed(plan.seed, r as u64);
                 let seeds = LoopSeeds::derive(seed);
                 let (source, detector): (Box<dyn FrameSource>, Box<dyn Detector>) =
                     if world.is_some() {
@@ -272,7 +276,11 @@ pub fn compute(
                     ..Mission::seeded(scenario, method, plan.particles, seed, plan.steps, plan.rules)
                 };
                 let t = Instant::now();
-                let out = staged::run(&mission, source, detector)
+                let arm = |start| {
+                    Box::new(KinematicArm::new(start, Duration::ZERO, ManualClock::new()))
+                        as Box<dyn ArmDriver>
+                };
+                let out = lockstep::run(&mission, source, detector, arm)
                     .with_context(|| format!("method {method}, run {r} (seed {seed})"))?;
                 clocks.runs.fetch_add(nanos(t.elapsed()), Ordering::Relaxed);
                 bar.inc(1);

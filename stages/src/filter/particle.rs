@@ -360,13 +360,7 @@ pub struct ParticleFilter {
     counts: Vec<u32>,
 }
 
-/// SplitMix64 finaliser: a good 64-bit mix for deriving seeds.
-pub fn mix64(mut z: u64) -> u64 {
-    z = z.wrapping_add(0x9e37_79b9_7f4a_7c15);
-    z = (z ^ (z >> 30)).wrapping_mul(0xbf58_476d_1ce4_e5b9);
-    z = (z ^ (z >> 27)).wrapping_mul(0x94d0_49bb_1331_11eb);
-    z ^ (z >> 31)
-}
+pub use crate::seed::mix64;
 
 fn check_bounds(basis: Basis, bounds: &[(f64, f64)]) -> Result<(), FilterError> {
     if bounds.len() != basis.len() {

@@ -5,7 +5,7 @@
 use crate::domain::{Cell, Hemisphere};
 use crate::pose::TcpPose;
 use crate::robot::{ArmDriver, ArmError, ArmStatus};
-use crate::stage::StopReason;
+use crate::stage::{Sequence, StopReason};
 use nalgebra::{Isometry3, Vector3};
 
 /// The TCP pose that puts the camera at `cell`, facing the hemisphere's centre, with the
@@ -93,7 +93,10 @@ impl Workspace {
 pub struct ArmStage {
     driver: Box<dyn ArmDriver>,
     workspace: Workspace,
-    last_seq: u64,
+    seq: Sequence,
+    /// A command accepted but not yet sent to the driver: the next [`ArmStage::poll`] sends
+    /// it, so that whoever drives the stage can checkpoint the acceptance first.
+    pending: Option<(u64, TcpPose)>,
     moving: Option<u64>,
     announced_initial: bool,
     held: bool,
@@ -106,12 +109,9 @@ pub struct ArmStage {
     interrupted_moves: u64,
     /// The last command whose move completed.
     completed: u64,
-    /// Told each command accepted for motion (sequence number, target) before it is sent.
-    on_accept: Option<AcceptHook>,
+    /// The last command accepted for motion (sequence number, target).
+    accepted: Option<(u64, TcpPose)>,
 }
-
-/// Called with each command accepted for motion, before it goes to the driver.
-pub type AcceptHook = Box<dyn FnMut(u64, &TcpPose) + Send>;
 
 /// Fresh polls at one pose after a lost connection before the arm counts as standing still.
 const STILL_POLLS: u32 = 3;
@@ -122,7 +122,8 @@ impl ArmStage {
         ArmStage {
             driver,
             workspace,
-            last_seq: 0,
+            seq: Sequence::default(),
+            pending: None,
             moving: None,
             announced_initial: false,
             held: false,
@@ -131,56 +132,57 @@ impl ArmStage {
             still: (None, 0),
             interrupted_moves: 0,
             completed: 0,
-            on_accept: None,
+            accepted: None,
         }
     }
 
     /// A stage restarted after it had accepted command `last_seq`: commands up to that
     /// number (replayed from the command service's history) are never executed again.
-    pub fn resume(mut self, last_seq: u64) -> Self {
-        self.last_seq = last_seq;
+    pub fn resume(&mut self, last_seq: u64) {
+        self.seq = Sequence::resumed(last_seq);
         self.completed = last_seq;
-        self
     }
 
-    /// Calls `hook` with every command accepted for motion, before it is sent (e.g. to
-    /// record it, so that a restarted stage never executes it twice).
-    pub fn on_accept(&mut self, hook: AcceptHook) {
-        self.on_accept = Some(hook);
+    /// Whether command number `seq` is new (not a replay of one handled already).
+    pub fn is_new(&self, seq: u64) -> bool {
+        self.seq.is_new(seq)
+    }
+
+    /// The last command accepted for motion (sequence number, target): what a restarted
+    /// stage must never execute again, and where a mock robot restarted with it stands.
+    pub fn accepted(&self) -> Option<(u64, TcpPose)> {
+        self.accepted
     }
 
     /// Handles command number `seq`: a stale number is refused, a stop holds, anything else
-    /// is validated and sent to the driver.
+    /// is validated and accepted; the next [`ArmStage::poll`] sends it to the driver.
     pub fn command(
         &mut self,
         seq: u64,
         target: &TcpPose,
         stop: StopReason,
     ) -> Result<CommandOutcome, ArmError> {
-        if seq <= self.last_seq {
+        if !self.seq.is_new(seq) {
             return Err(ArmError::Refused(format!(
                 "stale command {seq} (last was {})",
-                self.last_seq
+                self.seq.last()
             )));
         }
         if self.moving.is_some() {
             return Err(ArmError::Refused(format!(
                 "command {seq} while still moving for {}",
-                self.last_seq
+                self.seq.last()
             )));
         }
-        self.last_seq = seq;
+        self.seq.advance(seq);
         if stop != StopReason::Continue {
             self.held = true;
             return Ok(CommandOutcome::Held);
         }
         self.workspace.check(target)?;
-        if let Some(h) = &mut self.on_accept {
-            h(seq, target);
-        }
-        self.driver.move_to(target, seq)?;
+        self.pending = Some((seq, *target));
+        self.accepted = Some((seq, *target));
         self.moving = Some(seq);
-        self.moves += 1;
         Ok(CommandOutcome::Moving)
     }
 
@@ -193,6 +195,13 @@ impl ArmStage {
     /// actually is, settled, with `last_command_seq` left at the last command that completed:
     /// the loop carries on from the real pose, and the cancelled command is not re-sent.
     pub fn poll(&mut self) -> Result<Option<ArmStatus>, ArmError> {
+        if let Some((seq, target)) = self.pending.take() {
+            if let Err(e) = self.driver.move_to(&target, seq) {
+                self.moving = None;
+                return Err(e);
+            }
+            self.moves += 1;
+        }
         let status = match self.driver.poll() {
             Ok(s) => s,
             Err(e @ (ArmError::Disconnected(_) | ArmError::Stale(_))) => {
@@ -261,7 +270,7 @@ impl ArmStage {
 
     /// The last command's sequence number.
     pub fn last_seq(&self) -> u64 {
-        self.last_seq
+        self.seq.last()
     }
 
     /// Moves sent to the driver.

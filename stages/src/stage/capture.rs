@@ -7,6 +7,7 @@
 //! sample, so a frame is never copied.
 
 use crate::pose::TcpPose;
+use crate::stage::{Sequence, seq_of};
 use serde::{Deserialize, Serialize};
 
 /// The pixel format code of an RGB8 image followed by a Z16 depth image in one buffer.
@@ -263,7 +264,7 @@ pub struct CapturedFrame {
 /// The capture stage.
 pub struct CaptureStage {
     source: Box<dyn FrameSource>,
-    last_step: Option<u64>,
+    seq: Sequence,
     frames: u64,
 }
 
@@ -272,7 +273,7 @@ impl CaptureStage {
     pub fn new(source: Box<dyn FrameSource>) -> Self {
         CaptureStage {
             source,
-            last_step: None,
+            seq: Sequence::default(),
             frames: 0,
         }
     }
@@ -285,7 +286,7 @@ impl CaptureStage {
     /// Whether an arm state at `step` calls for a frame: the arm has settled and no frame
     /// has been taken at this step yet.
     pub fn wants(&self, step: u64, settled: bool) -> bool {
-        settled && self.last_step.is_none_or(|last| step > last)
+        settled && self.seq.is_new(seq_of(step))
     }
 
     /// Fills `buf` (RGB then depth) with the frame seen from `pose` at `step`.
@@ -304,7 +305,7 @@ impl CaptureStage {
         }
         let (rgb, depth) = buf.split_at_mut(geometry.rgb_len());
         self.source.fill(pose, step, rgb, depth)?;
-        self.last_step = Some(step);
+        self.seq.advance(seq_of(step));
         self.frames += 1;
         Ok(CapturedFrame {
             step,

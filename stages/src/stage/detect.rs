@@ -8,6 +8,7 @@
 use crate::domain::Hemisphere;
 use crate::pose::TcpPose;
 use crate::sensor::{Measurement, Outcome, SimulatedSensor};
+use crate::stage::Sequence;
 use crate::stage::capture::FrameGeometry;
 use nalgebra::{Isometry3, Translation3, UnitQuaternion, Vector3};
 use rand::SeedableRng;
@@ -119,9 +120,7 @@ impl Detector for Oracle {
         let position = camera_position(&frame.pose, &self.hand_eye);
         let relative = position - self.hemisphere.centre;
         let cell = self.hemisphere.nearest_cell(&position);
-        let mut rng = Pcg64Mcg::seed_from_u64(crate::filter::particle::mix64(
-            self.seed ^ mix_step(frame.step),
-        ));
+        let mut rng = Pcg64Mcg::seed_from_u64(crate::seed::oracle_draw(self.seed, frame.step));
         let m = self.sensor.measure(cell, relative, &mut rng);
         let g = frame.geometry;
         let (w, h) = (g.width as f32, g.height as f32);
@@ -134,11 +133,6 @@ impl Detector for Oracle {
             bbox,
         })
     }
-}
-
-/// Spreads a step number over all 64 bits before it meets the seed.
-fn mix_step(step: u64) -> u64 {
-    step.wrapping_mul(0x9E37_79B9_7F4A_7C15)
 }
 
 /// One detection: where it was taken and what was seen.
@@ -155,7 +149,7 @@ pub struct DetectStage {
     detector: Box<dyn Detector>,
     hemisphere: Hemisphere,
     hand_eye: Isometry3<f64>,
-    last_frame: Option<u64>,
+    seq: Sequence,
     produced: u64,
 }
 
@@ -170,9 +164,14 @@ impl DetectStage {
             detector,
             hemisphere,
             hand_eye,
-            last_frame: None,
+            seq: Sequence::default(),
             produced: 0,
         }
+    }
+
+    /// Whether frame number `frame_seq` is new (not a replay of one seen already).
+    pub fn is_new(&self, frame_seq: u64) -> bool {
+        self.seq.is_new(frame_seq)
     }
 
     /// The backend's name.
@@ -192,7 +191,7 @@ impl DetectStage {
         frame_seq: u64,
         frame: &FrameView<'_>,
     ) -> Result<Option<Detection>, DetectError> {
-        if self.last_frame.is_some_and(|last| frame_seq <= last) {
+        if !self.seq.is_new(frame_seq) {
             return Ok(None);
         }
         let mut out = self.detector.detect(frame)?;
@@ -205,7 +204,7 @@ impl DetectStage {
         }
         let position = camera_position(&frame.pose, &self.hand_eye);
         let cell = self.hemisphere.nearest_cell(&position);
-        self.last_frame = Some(frame_seq);
+        self.seq.advance(frame_seq);
         self.produced += 1;
         Ok(Some(Detection {
             measurement: Measurement {

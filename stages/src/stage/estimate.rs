@@ -5,6 +5,7 @@ use crate::domain::{Cell, Hemisphere};
 use crate::filter::Estimator;
 use crate::reward::{Basis, RewardModel};
 use crate::sensor::Measurement;
+use crate::stage::Sequence;
 
 /// What became of a detection handed to the stage.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -23,15 +24,11 @@ pub struct EstimateStage {
     estimator: Box<dyn Estimator>,
     basis: Basis,
     hemisphere: Hemisphere,
-    last_seq: u64,
+    seq: Sequence,
     applied: u64,
     missed: u64,
     last: Option<Measurement>,
-    on_handled: Option<HandledHook>,
 }
-
-/// Called with (last handled sequence number, detections applied) after each new detection.
-pub type HandledHook = Box<dyn FnMut(u64, u64) + Send>;
 
 impl EstimateStage {
     /// A fresh stage: nothing applied yet (sequence numbers start at 1).
@@ -52,51 +49,44 @@ impl EstimateStage {
             estimator,
             basis,
             hemisphere,
-            last_seq,
+            seq: Sequence::resumed(last_seq),
             applied,
             missed: 0,
             last: None,
-            on_handled: None,
         }
     }
 
     /// Applies detection number `seq` unless it was applied already.
     pub fn apply(&mut self, seq: u64, measurement: &Measurement) -> Applied {
-        if seq <= self.last_seq {
+        let Some(missed) = self.seq.advance(seq) else {
             return Applied::Duplicate;
-        }
-        let missed = seq - self.last_seq - 1;
+        };
         self.estimator.update(measurement);
-        self.last_seq = seq;
         self.applied += 1;
         self.missed += missed;
         self.last = Some(*measurement);
-        self.handled();
         Applied::Applied { missed }
     }
 
-    /// Marks detection number `seq` as handled without applying it (a rejected, corrupt
-    /// detection); `false` when it was handled already.
-    pub fn skip(&mut self, seq: u64) -> bool {
-        if seq <= self.last_seq {
-            return false;
-        }
-        self.missed += seq - self.last_seq - 1;
-        self.last_seq = seq;
-        self.handled();
-        true
+    /// Detection number `seq` could not be decoded to a measurement (a corrupt detection):
+    /// it is never applied, and the step goes on as after a miss without a measurement, at
+    /// the viewpoint the detection names (`cell`, when it is on the grid), else at the last
+    /// measured one, else at (0, 0). `None` when `seq` was handled already.
+    pub fn reject(&mut self, seq: u64, cell: Option<Cell>) -> Option<Measurement> {
+        self.missed += self.seq.advance(seq)?;
+        Some(self.unchanged(cell))
     }
 
-    /// Calls `hook` after every newly handled detection (applied or skipped), e.g. to
-    /// checkpoint the estimator.
-    pub fn on_handled(&mut self, hook: HandledHook) {
-        self.on_handled = Some(hook);
-    }
-
-    fn handled(&mut self) {
-        let (seq, applied) = (self.last_seq, self.applied);
-        if let Some(h) = &mut self.on_handled {
-            h(seq, applied);
+    /// What a rejected detection at `cell` stands for in the belief: a miss, not applied
+    /// ([`EstimateStage::reject`]); also what a belief re-sent after a restart carries.
+    pub fn unchanged(&self, cell: Option<Cell>) -> Measurement {
+        let cell = cell
+            .or(self.last.map(|l| l.cell))
+            .unwrap_or(Cell::ORIGIN);
+        Measurement {
+            cell,
+            position: nalgebra::Vector3::zeros(),
+            outcome: crate::sensor::Outcome::Missed,
         }
     }
 
@@ -105,9 +95,9 @@ impl EstimateStage {
         self.estimator.as_ref()
     }
 
-    /// The sequence number of the last applied detection (0: none).
+    /// The sequence number of the last handled detection, applied or rejected (0: none).
     pub fn last_seq(&self) -> u64 {
-        self.last_seq
+        self.seq.last()
     }
 
     /// Detections applied so far.

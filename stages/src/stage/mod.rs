@@ -16,6 +16,58 @@ pub mod detect;
 pub mod estimate;
 pub mod plan;
 
+/// The sequence number of a loop message: one message per service and step, so `step + 1`.
+/// Derived from the step (not counted), a stage that restarts mid-run continues the sequence,
+/// and a replayed message (history after a restart) has the number of the original, which
+/// the receiver recognises as handled already ([`Sequence`]).
+pub fn seq_of(step: u64) -> u64 {
+    step.saturating_add(1)
+}
+
+/// The last sequence number a stage handled: what makes every input count once. Every stage
+/// keeps one; a replayed input (the history a restarted peer publishes again) is not new.
+///
+/// ```
+/// use aod_stages::stage::Sequence;
+/// let mut s = Sequence::default();
+/// assert_eq!(s.advance(1), Some(0));
+/// assert_eq!(s.advance(1), None, "a replay");
+/// assert_eq!(s.advance(4), Some(2), "2 and 3 never arrived");
+/// assert_eq!(s.last(), 4);
+/// ```
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub struct Sequence {
+    last: u64,
+}
+
+impl Sequence {
+    /// A sequence that has handled everything up to `last` already (a resumed stage).
+    pub fn resumed(last: u64) -> Self {
+        Sequence { last }
+    }
+
+    /// Whether `seq` is newer than the last handled number.
+    pub fn is_new(&self, seq: u64) -> bool {
+        seq > self.last
+    }
+
+    /// Marks `seq` handled: the count of numbers skipped since the last one, or `None` when
+    /// `seq` is not new (nothing changes then).
+    pub fn advance(&mut self, seq: u64) -> Option<u64> {
+        if !self.is_new(seq) {
+            return None;
+        }
+        let skipped = seq - self.last - 1;
+        self.last = seq;
+        Some(skipped)
+    }
+
+    /// The last handled number (0: none).
+    pub fn last(&self) -> u64 {
+        self.last
+    }
+}
+
 /// Why the loop ends: carried by the plan stage's last command.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
 #[serde(rename_all = "snake_case")]

@@ -6,7 +6,7 @@ use crate::filter::Belief;
 use crate::planner::{self, Decision, PlanContext, Planner, Revisit, Visited};
 use crate::reward::Basis;
 use crate::scenario::Scenario;
-use crate::stage::StopReason;
+use crate::stage::{Sequence, StopReason, seq_of};
 
 /// The stage's rule for ending a run.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -18,6 +18,21 @@ pub struct StopRule {
 }
 
 impl StopRule {
+    /// The rule of a run of `scenario`: it ends when a measured confidence reaches the
+    /// scenario's threshold (if `at_threshold`; otherwise only the step limit ends it), and
+    /// after `max_steps` measurements at the latest. What `aod run` and the study's runs on
+    /// the stage loop both use.
+    pub fn of(scenario: &Scenario, at_threshold: bool, max_steps: u64) -> Self {
+        StopRule {
+            threshold: if at_threshold {
+                scenario.file.threshold
+            } else {
+                f64::INFINITY
+            },
+            max_steps,
+        }
+    }
+
     /// Whether the run ends after the measurement of step `step` (counted from 0).
     pub fn decide(&self, step: u64, measured: Option<f64>) -> StopReason {
         if measured.is_some_and(|c| c >= self.threshold) {
@@ -46,7 +61,7 @@ pub struct PlanStage {
     basis: Basis,
     noise_variance: f64,
     rule: StopRule,
-    last_step: Option<u64>,
+    seq: Sequence,
     revisit: Revisit,
     visited: Visited,
 }
@@ -66,7 +81,7 @@ impl PlanStage {
             basis,
             noise_variance,
             rule,
-            last_step: None,
+            seq: Sequence::default(),
             revisit: Revisit::Allow,
             visited: Visited::default(),
         }
@@ -98,6 +113,11 @@ impl PlanStage {
         self
     }
 
+    /// Whether the belief of step `step` is new (not planned already).
+    pub fn is_new(&self, step: u64) -> bool {
+        self.seq.is_new(seq_of(step))
+    }
+
     /// The planner's name.
     pub fn planner(&self) -> &'static str {
         self.planner.name()
@@ -112,10 +132,7 @@ impl PlanStage {
         step: u64,
         measured: Option<f64>,
     ) -> Option<PlanOutput> {
-        if self.last_step.is_some_and(|last| step <= last) {
-            return None;
-        }
-        self.last_step = Some(step);
+        self.seq.advance(seq_of(step))?;
         // The measurement of this step was taken at `current`.
         self.visited.insert(current);
         let stop = self.rule.decide(step, measured);

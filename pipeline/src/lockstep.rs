@@ -1,15 +1,17 @@
-//! One closed-loop run on the stage logic of `aod run`, in one thread and without a
-//! transport: what `aod study --sensor render` (and `--sensor oracle`) runs many of in
-//! parallel.
+//! The loop in lock step, in one thread: the five stages of `aod run`, built from the same
+//! logic and served by the same [`Host`] code over an in-process [`Bus`], turned one after
+//! the other (arm, capture, detect, estimate, plan) until the plan stage's command of each
+//! step. What `aod study --sensor render` (and `--sensor oracle`) runs many of in parallel:
+//! a run decides exactly as `aod run` with the same config and seed does, because it is the
+//! same code path from message to message (`tests/e2e/run_inproc.rs`), only without
+//! processes, threads and clocks in between.
 //!
-//! Step `k = 0, 1, …, steps`, the camera at the TCP pose of the viewpoint
-//! ([`viewpoint_pose`], as the plan stage commands it and the kinematic arm settles there):
-//! the [`CaptureStage`] fills a frame from the [`FrameSource`] (the renderer), the
-//! [`DetectStage`] measures on it with the [`Detector`] (YOLO, or the oracle), the
-//! [`EstimateStage`] applies the detection to the particle filter, and the [`PlanStage`]
-//! (built by [`PlanStage::for_scenario`], the sensor model handed to the planner) plans on
-//! the filter's particles exactly as the plan process receives them, decides the next
-//! viewpoint under the [`Revisit`](crate::planner::Revisit) rule, or ends the run.
+//! Step `k = 0, 1, …, steps`: the arm stands at the viewpoint (a kinematic arm the caller
+//! builds, settling at once), the capture stage fills a frame from the [`FrameSource`] (the
+//! renderer), the detect stage measures on it with the [`Detector`] (YOLO, or the oracle),
+//! the estimate stage applies the detection to the particle filter, and the plan stage
+//! (built by [`PlanStage::for_scenario`]) decides the next viewpoint under the
+//! [`Revisit`](aod_stages::planner::Revisit) rule, or ends the run.
 //!
 //! - [`Halt::Measured`]: the plan stage's own rule: the run has converged at `k` when the
 //!   confidence measured there reaches the scenario's threshold (what `aod run` does).
@@ -18,105 +20,83 @@
 //!   definition; for a rendered scenario θ is the model identified from the detector, not the
 //!   detector itself).
 //!
-//! The step limit is `steps` moves (`steps + 1` measurements), as in [`super::simulate_with`];
-//! `D` and `P` hold their last values after convergence, and [`StagedRun::run`] is a
-//! [`RunResult`] like the numerical study's. The seeds are `aod run`'s ([`LoopSeeds`]), so a
-//! run with the oracle makes the decisions `aod run` makes with the same config and seed
-//! (`tests/e2e/run_inproc.rs`).
+//! The step limit is `steps` moves (`steps + 1` measurements), as in
+//! [`aod_stages::sim::simulate_with`]; `D` and `P` hold their last values after convergence,
+//! and [`StagedRun::run`] is a [`RunResult`] like the numerical study's. The seeds are
+//! `aod run`'s ([`LoopSeeds`]).
 //!
 //! ```
+//! use aod_pipeline::lockstep::{self, Mission};
 //! use aod_stages::scenario::Scenario;
-//! use aod_stages::sim::staged::{self, LoopSeeds, Mission};
+//! use aod_stages::seed::LoopSeeds;
 //! use aod_stages::sim::{Halt, Rules};
 //! use aod_stages::stage::capture::{FrameGeometry, SyntheticPattern};
 //! use aod_stages::stage::detect::Oracle;
-//! use aod_stages::filter::particle::ParticleFilterConfig;
+//! # use aod_stages::robot::{ArmDriver, ArmError, ArmStatus, SafetyStatus};
+//! # use aod_stages::pose::TcpPose;
+//! # struct At(TcpPose, u64);
+//! # impl ArmDriver for At {
+//! #     fn move_to(&mut self, t: &TcpPose, seq: u64) -> Result<(), ArmError> { self.0 = *t; self.1 = seq; Ok(()) }
+//! #     fn poll(&mut self) -> Result<ArmStatus, ArmError> {
+//! #         Ok(ArmStatus { timestamp: 0.0, pose: self.0, settled: true, safety: SafetyStatus::Normal, last_command_seq: self.1 })
+//! #     }
+//! # }
 //! use nalgebra::Isometry3;
 //! # let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../config/scenarios/s1.toml");
 //! let scenario = Scenario::load(&path).unwrap();
-//! let seeds = LoopSeeds::derive(7);
-//! let mission = Mission {
-//!     scenario: &scenario,
-//!     planner: "dcee",
-//!     variant: None,
-//!     filter: ParticleFilterConfig { particles: 500, seed: seeds.filter, ..Default::default() },
-//!     planner_seed: seeds.planner,
-//!     steps: 20,
-//!     rules: Rules { halt: Halt::TrueConfidence, ..Rules::default() },
-//!     hand_eye: Isometry3::identity(),
-//! };
+//! let rules = Rules { halt: Halt::TrueConfidence, ..Rules::default() };
+//! let mission = Mission::seeded(&scenario, "dcee", 500, 7, 20, rules);
 //! let fly = || {
 //!     let camera = SyntheticPattern::new(FrameGeometry::new(32, 24, 69.0).unwrap());
 //!     let oracle = Oracle::new(scenario.simulated_sensor(), scenario.hemisphere,
-//!                              Isometry3::identity(), seeds.detector);
-//!     staged::run(&mission, Box::new(camera), Box::new(oracle)).unwrap()
+//!                              Isometry3::identity(), LoopSeeds::derive(7).detector);
+//!     // A kinematic arm that settles at once (the CLI uses aod-hw-mocks' KinematicArm).
+//!     let arm = |start| Box::new(At(start, 0)) as Box<dyn ArmDriver>;
+//!     lockstep::run(&mission, Box::new(camera), Box::new(oracle), arm).unwrap()
 //! };
 //! let a = fly();
 //! assert_eq!(a.run.path[0], scenario.start);
 //! assert_eq!(a, fly());
 //! ```
 
-use super::{Halt, Rules, RunResult, SimError};
-use crate::domain::Cell;
-use crate::filter::particle::{ParticleFilter, ParticleFilterConfig, mix64};
-use crate::planner;
-use crate::scenario::Scenario;
-use crate::stage::StopReason;
-use crate::stage::arm::viewpoint_pose;
-use crate::stage::capture::{CaptureError, CaptureStage, FrameSource};
-use crate::stage::detect::{DetectError, DetectStage, Detector, FrameView};
-use crate::stage::estimate::EstimateStage;
-use crate::stage::plan::{PlanStage, StopRule};
+use crate::fault::Injector;
+use crate::host::{Host, HostTiming};
+use crate::inproc::Bus;
+use crate::msg::{BeliefHeader, CommandMsg, StageId};
+use crate::port::{PortError, Receiver, Service, SliceReceiver, SliceSample, Transport};
+use crate::stage::arm::Arm;
+use crate::stage::capture::Capture;
+use crate::stage::detect::Detect;
+use crate::stage::estimate::Estimate;
+use crate::stage::plan::Plan;
+use aod_stages::domain::Cell;
+use aod_stages::filter::particle::{ParticleFilter, ParticleFilterConfig};
+use aod_stages::planner;
+use aod_stages::pose::TcpPose;
+use aod_stages::robot::ArmDriver;
+use aod_stages::scenario::Scenario;
+use aod_stages::seed::LoopSeeds;
+use aod_stages::sim::{Halt, Rules, RunResult, SimError};
+use aod_stages::stage::StopReason;
+use aod_stages::stage::arm::{ArmStage, Workspace, viewpoint_pose};
+use aod_stages::stage::capture::{CaptureStage, FrameSource};
+use aod_stages::stage::detect::{DetectStage, Detector};
+use aod_stages::stage::plan::{PlanStage, StopRule};
 use nalgebra::Isometry3;
+use std::time::Duration;
 
-/// The index of the detect stage in `aod run`'s stage order (arm, capture, detect, estimate,
-/// plan): what its seed is derived with.
-pub const DETECT_STAGE: usize = 2;
-/// The index of the plan stage in the same order.
-pub const PLAN_STAGE: usize = 4;
+/// The arm stage's workspace shell around the hemisphere (as `aod run`'s default).
+const WORKSPACE_TOLERANCE: f64 = 0.05;
 
-/// The seed of stage number `stage_index` of a loop whose config seed is `seed`: the one
-/// derivation `aod run` (`aod_pipeline::launch`) and this loop use.
-pub fn stage_seed(seed: u64, stage_index: usize) -> u64 {
-    seed.wrapping_mul(0x9E37_79B9_7F4A_7C15)
-        .wrapping_add(stage_index as u64)
-}
-
-/// The seeds of one loop, derived from its config seed as `aod run` derives them.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub struct LoopSeeds {
-    /// The particle filter's: the config seed itself (`PipelineConfig::filter_config`).
-    pub filter: u64,
-    /// The oracle detector's (the `Oracle` draws its noise from it and the step).
-    pub detector: u64,
-    /// The planner's.
-    pub planner: u64,
-}
-
-impl LoopSeeds {
-    /// The seeds of a loop whose config says `seed = seed`.
-    pub fn derive(seed: u64) -> Self {
-        LoopSeeds {
-            filter: seed,
-            detector: stage_seed(seed, DETECT_STAGE),
-            planner: stage_seed(seed, PLAN_STAGE),
-        }
-    }
-}
-
-/// The config seed of run `run` of a study seeded with `seed`: the same for every method
-/// (every method meets the same prior particles and detector noise: a paired comparison),
-/// and below 2³² so that it can be written as `seed = …` in a pipeline config to replay the
-/// run with `aod run`.
-pub fn mission_seed(seed: u64, run: u64) -> u64 {
-    mix64(seed ^ mix64(run)) >> 32
-}
+/// Rounds of the five stages one step may take before the loop counts as stalled (a step
+/// takes one: the arm settles at once).
+const ROUNDS_PER_STEP: usize = 8;
 
 /// Everything a run needs besides the camera and the detector.
 pub struct Mission<'a> {
     /// The scenario: grid, start, threshold, prior, sensor model, reference θ.
     pub scenario: &'a Scenario,
-    /// The planner's name ([`planner::build`]).
+    /// The planner's name ([`aod_stages::planner::build`]).
     pub planner: &'a str,
     /// The planner's variant, if any.
     pub variant: Option<&'a str>,
@@ -182,60 +162,64 @@ pub enum StagedError {
     /// The planner or the filter could not be built.
     #[error(transparent)]
     Build(#[from] SimError),
-    /// The camera failed.
-    #[error("step {step}: {source}")]
-    Capture {
+    /// A stage failed or published nothing (its error is in the log): the loop came to a
+    /// halt before the step's command.
+    #[error("step {step}: the loop stopped before the plan stage's command ({why})")]
+    Stalled {
         /// The step.
         step: u64,
-        /// The capture stage's error.
-        source: CaptureError,
+        /// What the stages' counters say.
+        why: String,
     },
-    /// The detector failed.
-    #[error("step {step}: detect: {source}")]
-    Detect {
-        /// The step.
-        step: u64,
-        /// The detect stage's error.
-        source: DetectError,
-    },
-    /// A stage refused an input the loop gave it once only (cannot happen: every step has a
-    /// new sequence number).
-    #[error("step {step}: the {stage} stage saw this step already")]
-    Replayed {
-        /// The step.
-        step: u64,
-        /// The stage.
-        stage: &'static str,
-    },
+    /// A port of the in-thread bus failed.
+    #[error("the in-thread transport: {0}")]
+    Port(#[from] PortError),
 }
 
-/// Runs one mission with this camera and detector (see the module docs).
+/// Runs one mission with this camera and detector; `arm` builds the robot, standing at the
+/// pose it is given (the start viewpoint's TCP pose), that settles at each target at once.
 pub fn run(
     mission: &Mission<'_>,
     source: Box<dyn FrameSource>,
     detector: Box<dyn Detector>,
+    arm: impl FnOnce(TcpPose) -> Box<dyn ArmDriver>,
 ) -> Result<StagedRun, StagedError> {
     let s = mission.scenario;
     let h = s.hemisphere;
     let steps = mission.steps;
     let Rules { halt, revisit } = mission.rules;
     let threshold = s.file.threshold;
+    let hand_eye = mission.hand_eye;
     let planner = planner::build(mission.planner, mission.variant, mission.planner_seed)
         .map_err(SimError::from)?;
-    let rule = StopRule {
-        threshold: match halt {
-            Halt::Measured => threshold,
-            Halt::TrueConfidence => f64::INFINITY,
-        },
-        max_steps: steps as u64 + 1,
-    };
-    let mut plan = PlanStage::for_scenario(planner, s, rule).with_revisit(revisit);
+    let rule = StopRule::of(s, halt == Halt::Measured, steps as u64 + 1);
+    let plan = PlanStage::for_scenario(planner, s, rule).with_revisit(revisit);
     let filter = ParticleFilter::from_scenario(&mission.filter, s).map_err(SimError::from)?;
-    let mut estimate = EstimateStage::new(Box::new(filter), s.file.basis, h);
-    let mut capture = CaptureStage::new(source);
-    let mut detect = DetectStage::new(detector, h, mission.hand_eye);
-    let geometry = capture.geometry();
-    let mut frame = vec![0u8; geometry.len()];
+    let driver = arm(viewpoint_pose(&h, s.start, &hand_eye));
+    let arm = ArmStage::new(driver, Workspace::around(&h, WORKSPACE_TOLERANCE, hand_eye));
+
+    let mut bus = Bus::new();
+    let mut w = bus.waiter()?;
+    // Heartbeats and deadlines mean nothing without a clock between the stages.
+    let timing = HostTiming {
+        deadline: Duration::MAX,
+        heartbeat: Duration::from_secs(3600),
+    };
+    let faults = StageId::ALL.map(Injector::none);
+    let [fa, fc, fd, fe, fp] = &faults;
+    let mut arm = Host::open(&mut bus, &mut w, Arm::new(arm, Duration::ZERO), timing, fa, None)?;
+    let capture = Capture::new(CaptureStage::new(source));
+    let mut capture = Host::open(&mut bus, &mut w, capture, timing, fc, None)?;
+    let detect = Detect::new(DetectStage::new(detector, h, hand_eye));
+    let mut detect = Host::open(&mut bus, &mut w, detect, timing, fd, None)?;
+    let estimate = Estimate::new(filter, s.file.basis, h, false);
+    let mut estimate = Host::open(&mut bus, &mut w, estimate, timing, fe, None)?;
+    let mut plan = Host::open(&mut bus, &mut w, Plan::new(plan, h, hand_eye), timing, fp, None)?;
+    // What the study records of each step: the belief the plan stage planned on, and its
+    // command.
+    let mut beliefs = bus.quiet_slice_receiver::<BeliefHeader, f64>(Service::Belief, &mut w)?;
+    let mut commands = bus.quiet_receiver::<CommandMsg>(Service::Command, &mut w)?;
+
     let target = h.position(s.best_cell().0);
     let mut cell: Cell = s.start;
     let mut distance = Vec::with_capacity(steps + 1);
@@ -244,7 +228,8 @@ pub fn run(
     let mut measured = Vec::new();
     let mut convergence = None;
     let mut stop = StopReason::StepLimit;
-    let mut last_variance = estimate.estimator().covariance_trace();
+    let trace = |e: &Estimate| e.logic().estimator().covariance_trace();
+    let mut last_variance = trace(estimate.stage());
     for k in 0..=steps {
         let step = k as u64;
         if halt == Halt::TrueConfidence && s.true_confidence(cell) >= threshold {
@@ -255,56 +240,50 @@ pub fn run(
             variance.resize(steps + 1, last_variance);
             break;
         }
-        // The arm has settled at the commanded pose (the kinematic arm's exact target).
-        let pose = viewpoint_pose(&h, cell, &mission.hand_eye);
-        let captured = capture
-            .capture(step, &pose, &mut frame)
-            .map_err(|source| StagedError::Capture { step, source })?;
-        let (rgb, depth) = frame.split_at(geometry.rgb_len());
-        let view = FrameView {
-            geometry: captured.geometry,
-            pose: captured.pose,
-            step,
-            rgb,
-            depth,
-        };
-        // One message per service and step: sequence number step + 1 (`host::seq_of`).
-        let seq = step + 1;
-        let detection = detect
-            .detect(seq, &view)
-            .map_err(|source| StagedError::Detect { step, source })?
-            .ok_or(StagedError::Replayed {
+        let mut belief = None;
+        let mut command = None;
+        for _ in 0..ROUNDS_PER_STEP {
+            arm.turn()?;
+            capture.turn()?;
+            detect.turn()?;
+            estimate.turn()?;
+            plan.turn()?;
+            while let Some(b) = beliefs.try_recv()? {
+                belief = Some(*b.header());
+            }
+            command = commands.try_recv()?;
+            if command.is_some() {
+                break;
+            }
+        }
+        let (Some(b), Some(cmd)) = (belief, command) else {
+            let c = |n: &crate::msg::HeartbeatMsg| (n.sent, n.errors);
+            return Err(StagedError::Stalled {
                 step,
-                stage: "detect",
-            })?;
-        let m = detection.measurement;
-        // The estimate process rejects what does not decode to a finite measurement
-        // (`host::measurement`) and plans on the unchanged belief as after a miss.
-        let finite = m.position.iter().all(|v| v.is_finite())
-            && m.outcome.confidence().is_none_or(f64::is_finite);
-        let confidence = if finite {
-            estimate.apply(seq, &m);
-            m.outcome.confidence()
-        } else {
-            estimate.skip(seq);
-            None
+                why: format!(
+                    "(sent, errors): arm {:?}, capture {:?}, detect {:?}, estimate {:?}, plan {:?}",
+                    c(arm.counters()),
+                    c(capture.counters()),
+                    c(detect.counters()),
+                    c(estimate.counters()),
+                    c(plan.counters())
+                ),
+            });
         };
-        path.push(m.cell);
-        measured.push(confidence);
-        last_variance = estimate.estimator().covariance_trace();
-        let d = (h.position(m.cell) - target).norm();
+        // The step's viewpoint as the detect stage measured it, and what it measured (`None`
+        // for a miss, and for a detection the estimator rejected).
+        let at = Cell::new(usize::from(b.row), usize::from(b.col)).unwrap_or(cell);
+        path.push(at);
+        measured.push((b.detected == 1).then_some(b.confidence));
+        last_variance = trace(estimate.stage());
+        let d = (h.position(at) - target).norm();
         distance.push(d);
         variance.push(last_variance);
-        // The plan process sees the particles and weights the estimator published.
-        let belief = estimate.estimator().particles();
-        let out = plan
-            .plan(&belief, m.cell, step, confidence)
-            .ok_or(StagedError::Replayed {
-                step,
-                stage: "plan",
-            })?;
-        match out.stop {
-            StopReason::Continue => cell = out.decision.target,
+        match cmd.stop_reason().map_err(|e| StagedError::Stalled {
+            step,
+            why: e.to_string(),
+        })? {
+            StopReason::Continue => cell = cmd.target().unwrap_or(cell),
             StopReason::Reached => {
                 convergence = Some(k);
                 stop = StopReason::Reached;
@@ -315,13 +294,14 @@ pub fn run(
             StopReason::StepLimit => break,
         }
     }
+    let measurements = estimate.stage().logic().estimator().measurements();
     Ok(StagedRun {
         run: RunResult {
             convergence,
             distance,
             variance,
             path,
-            measurements: estimate.estimator().measurements(),
+            measurements,
         },
         measured,
         stop,
@@ -332,10 +312,35 @@ pub fn run(
 #[allow(clippy::unwrap_used, clippy::expect_used, clippy::panic)]
 mod tests {
     use super::*;
-    use crate::planner::Revisit;
-    use crate::stage::capture::{FrameGeometry, SyntheticPattern};
-    use crate::stage::detect::Oracle;
+    use aod_stages::planner::Revisit;
+    use aod_stages::robot::{ArmError, ArmStatus, SafetyStatus};
+    use aod_stages::stage::capture::{FrameGeometry, SyntheticPattern};
+    use aod_stages::stage::detect::Oracle;
     use std::path::Path;
+
+    /// A robot that settles at each target at once.
+    struct At(TcpPose, u64);
+
+    impl ArmDriver for At {
+        fn move_to(&mut self, t: &TcpPose, seq: u64) -> Result<(), ArmError> {
+            self.0 = *t;
+            self.1 = seq;
+            Ok(())
+        }
+        fn poll(&mut self) -> Result<ArmStatus, ArmError> {
+            Ok(ArmStatus {
+                timestamp: 0.0,
+                pose: self.0,
+                settled: true,
+                safety: SafetyStatus::Normal,
+                last_command_seq: self.1,
+            })
+        }
+    }
+
+    fn settling(start: TcpPose) -> Box<dyn ArmDriver> {
+        Box::new(At(start, 0))
+    }
 
     fn s1() -> Scenario {
         Scenario::load(&Path::new(env!("CARGO_MANIFEST_DIR")).join("../config/scenarios/s1.toml"))
@@ -352,7 +357,7 @@ mod tests {
             Isometry3::identity(),
             seeds.detector,
         );
-        run(&mission, Box::new(camera), Box::new(oracle)).unwrap()
+        run(&mission, Box::new(camera), Box::new(oracle), settling).unwrap()
     }
 
     #[test]
@@ -431,16 +436,5 @@ mod tests {
         let s3 = Scenario::load(&dir.join("s3-render.toml")).unwrap();
         assert_eq!(s3.hemisphere.radius, 0.375);
         assert_eq!(s3.hemisphere.centre, nalgebra::Vector3::new(0.0, -0.3, 0.0));
-    }
-
-    #[test]
-    fn seeds_follow_the_config_seed() {
-        let a = LoopSeeds::derive(1);
-        assert_eq!(a.filter, 1);
-        assert_ne!(a.detector, a.planner);
-        assert_eq!(a.planner, stage_seed(1, PLAN_STAGE));
-        assert_ne!(mission_seed(1, 0), mission_seed(1, 1));
-        assert_ne!(mission_seed(1, 0), mission_seed(2, 0));
-        assert!(mission_seed(u64::MAX, 7) < 1 << 32);
     }
 }
