@@ -18,10 +18,10 @@ use crate::stage::detect::Detect;
 use crate::stage::estimate::Estimate;
 use crate::stage::plan::Plan;
 use crate::stage::{Store, resume};
-use aod_stages::seed::LoopSeeds;
 use aod_stages::filter::particle::ParticleFilter;
 use aod_stages::pose::TcpPose;
 use aod_stages::robot::ArmDriver;
+use aod_stages::seed::LoopSeeds;
 use aod_stages::stage::arm::{ArmStage, Workspace, viewpoint_pose};
 use aod_stages::stage::capture::{CaptureStage, FrameSource, SyntheticPattern};
 use aod_stages::stage::detect::{DetectStage, Oracle};
@@ -189,10 +189,12 @@ pub fn run_stage<T: Transport>(
         }
         StageId::Plan => {
             let p = &config.file.plan;
-            let planner = aod_stages::planner::build(&p.planner, p.variant.as_deref(), seeds.planner)
-                .map_err(|e| build(e.to_string()))?;
+            let planner =
+                aod_stages::planner::build(&p.planner, p.variant.as_deref(), seeds.planner)
+                    .map_err(|e| build(e.to_string()))?;
             // The scenario's sensor model goes to the planner, as in the study.
-            let logic = PlanStage::for_scenario(planner, s, stop_rule(config)).with_revisit(p.revisit);
+            let logic =
+                PlanStage::for_scenario(planner, s, stop_rule(config)).with_revisit(p.revisit);
             host::run(transport, Plan::new(logic, h, hand_eye), t, faults, None).map_err(port)
         }
     }

@@ -207,14 +207,28 @@ pub fn run(
     };
     let faults = StageId::ALL.map(Injector::none);
     let [fa, fc, fd, fe, fp] = &faults;
-    let mut arm = Host::open(&mut bus, &mut w, Arm::new(arm, Duration::ZERO), timing, fa, None)?;
+    let mut arm = Host::open(
+        &mut bus,
+        &mut w,
+        Arm::new(arm, Duration::ZERO),
+        timing,
+        fa,
+        None,
+    )?;
     let capture = Capture::new(CaptureStage::new(source));
     let mut capture = Host::open(&mut bus, &mut w, capture, timing, fc, None)?;
     let detect = Detect::new(DetectStage::new(detector, h, hand_eye));
     let mut detect = Host::open(&mut bus, &mut w, detect, timing, fd, None)?;
     let estimate = Estimate::new(filter, s.file.basis, h, false);
     let mut estimate = Host::open(&mut bus, &mut w, estimate, timing, fe, None)?;
-    let mut plan = Host::open(&mut bus, &mut w, Plan::new(plan, h, hand_eye), timing, fp, None)?;
+    let mut plan = Host::open(
+        &mut bus,
+        &mut w,
+        Plan::new(plan, h, hand_eye),
+        timing,
+        fp,
+        None,
+    )?;
     // What the study records of each step: the belief the plan stage planned on, and its
     // command.
     let mut beliefs = bus.quiet_slice_receiver::<BeliefHeader, f64>(Service::Belief, &mut w)?;

@@ -29,9 +29,9 @@
 use crate::domain::Cell;
 use crate::filter::Estimator;
 use crate::filter::particle::{FilterError, ParticleFilter, ParticleFilterConfig};
-use crate::seed::{fnv1a, mix64};
 use crate::planner::{self, PlanContext, PlanError, Planner, Revisit, Visited};
 use crate::scenario::Scenario;
+use crate::seed::{fnv1a, mix64};
 use rand::SeedableRng;
 use rand_pcg::Pcg64Mcg;
 

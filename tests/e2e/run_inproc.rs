@@ -71,12 +71,12 @@ fn in_process_loop_stops_at_the_step_limit() {
 /// model in both; the revisit rule is the study's.
 #[test]
 fn the_study_loop_with_the_oracle_makes_the_decisions_of_aod_run() {
-    use aod_stages::planner::Revisit;
-    use aod_stages::sensor::DetectionModel;
     use aod_hw_mocks::kinematic_arm::{KinematicArm, ManualClock};
     use aod_pipeline::lockstep::{self, Mission};
+    use aod_stages::planner::Revisit;
     use aod_stages::robot::ArmDriver;
     use aod_stages::seed::LoopSeeds;
+    use aod_stages::sensor::DetectionModel;
     use aod_stages::sim::{Halt, Rules};
     use aod_stages::stage::capture::SyntheticPattern;
     use aod_stages::stage::detect::Oracle;

@@ -156,10 +156,7 @@ impl TryFrom<&DetectionMsg> for Measurement {
                 confidence: d.confidence,
             },
             1 => {
-                return Err(Malformed(format!(
-                    "non-finite confidence {}",
-                    d.confidence
-                )));
+                return Err(Malformed(format!("non-finite confidence {}", d.confidence)));
             }
             0 => Outcome::Missed,
             other => return Err(Malformed(format!("detected flag {other}"))),

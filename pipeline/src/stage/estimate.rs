@@ -193,13 +193,8 @@ impl Stage for Estimate {
             *s = filter.state();
         }
         let estimator = Self::estimator(filter, &self.latest);
-        self.logic = EstimateStage::resume(
-            estimator,
-            self.basis,
-            self.hemisphere,
-            last_seq,
-            applied,
-        );
+        self.logic =
+            EstimateStage::resume(estimator, self.basis, self.hemisphere, last_seq, applied);
         info!(
             "estimator resumed from its checkpoint: {applied} detections applied, \
              the last handled number {last_seq}"

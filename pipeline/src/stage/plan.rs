@@ -56,9 +56,9 @@ impl Stage for Plan {
             return Ok(());
         }
         cx.handled(step);
-        let Some(plan) =
-            self.logic
-                .plan(&belief.particles, belief.current, step, belief.measured)
+        let Some(plan) = self
+            .logic
+            .plan(&belief.particles, belief.current, step, belief.measured)
         else {
             return Ok(());
         };

@@ -80,9 +80,7 @@ impl EstimateStage {
     /// What a rejected detection at `cell` stands for in the belief: a miss, not applied
     /// ([`EstimateStage::reject`]); also what a belief re-sent after a restart carries.
     pub fn unchanged(&self, cell: Option<Cell>) -> Measurement {
-        let cell = cell
-            .or(self.last.map(|l| l.cell))
-            .unwrap_or(Cell::ORIGIN);
+        let cell = cell.or(self.last.map(|l| l.cell)).unwrap_or(Cell::ORIGIN);
         Measurement {
             cell,
             position: nalgebra::Vector3::zeros(),
