@@ -217,3 +217,275 @@ pub fn resume<S: Stage>(stage: &mut S, store: Option<&dyn Store<S::State>>) {
         );
     }
 }
+
+/// The conformance suite of [`Stage`]: every stage, on the one host, answers a new input with
+/// one output numbered after its step, ignores the same input again (a replay after a
+/// restart), and refuses an input of a foreign schema.
+#[cfg(test)]
+#[allow(clippy::unwrap_used, clippy::expect_used, clippy::panic)]
+mod conformance {
+    use super::*;
+    use crate::host::{Host, HostTiming};
+    use crate::inproc::Bus;
+    use crate::msg::SCHEMA_VERSION;
+    use crate::port::{Receiver, Sender, SliceReceiver, SliceSample, SliceSender, Transport};
+    use aod_stages::domain::{Cell, Hemisphere};
+    use aod_stages::filter::particle::{ParticleFilter, ParticleFilterConfig};
+    use aod_stages::pose::TcpPose;
+    use aod_stages::reward::Basis;
+    use aod_stages::robot::{ArmDriver, ArmError, ArmStatus, SafetyStatus};
+    use aod_stages::sensor::{DetectionModel, SensorModel};
+    use aod_stages::stage::arm::{ArmStage, Workspace, viewpoint_pose};
+    use aod_stages::stage::capture::{CaptureStage, FrameGeometry, SyntheticPattern};
+    use aod_stages::stage::detect::{DetectStage, Oracle};
+    use aod_stages::stage::plan::{PlanStage, StopRule};
+    use aod_stages::stage::seq_of;
+    use nalgebra::{Isometry3, Vector3};
+    use std::time::Duration;
+
+    fn hemisphere() -> Hemisphere {
+        Hemisphere::new(3.0, Vector3::zeros()).unwrap()
+    }
+
+    fn cell() -> Cell {
+        Cell::new(5, 11).unwrap()
+    }
+
+    fn sensor() -> SensorModel {
+        SensorModel {
+            noise_variance: 0.5,
+            detection: DetectionModel::ALWAYS,
+        }
+    }
+
+    fn geometry() -> FrameGeometry {
+        FrameGeometry::new(16, 12, 69.0).unwrap()
+    }
+
+    fn filter() -> ParticleFilter {
+        let cfg = ParticleFilterConfig {
+            particles: 50,
+            seed: 1,
+            ..ParticleFilterConfig::default()
+        };
+        ParticleFilter::new(&cfg, Basis::Reduced, &[(-3.0, 3.0); 6], sensor()).unwrap()
+    }
+
+    /// A robot that settles at each target at once.
+    struct At(TcpPose, u64);
+
+    impl ArmDriver for At {
+        fn move_to(&mut self, t: &TcpPose, seq: u64) -> Result<(), ArmError> {
+            (self.0, self.1) = (*t, seq);
+            Ok(())
+        }
+        fn poll(&mut self) -> Result<ArmStatus, ArmError> {
+            Ok(ArmStatus {
+                timestamp: 0.0,
+                pose: self.0,
+                settled: true,
+                safety: SafetyStatus::Normal,
+                last_command_seq: self.1,
+            })
+        }
+    }
+
+    fn pose() -> TcpPose {
+        viewpoint_pose(&hemisphere(), cell(), &Isometry3::identity())
+    }
+
+    fn header(stage: StageId, step: u64) -> Header {
+        Header::next(None, stage, seq_of(step), step)
+    }
+
+    /// Sends a message (and its slice) on the stage's input service.
+    fn send<M: Wire>(bus: &mut Bus, msg: &M, slice: &[M::Elem]) {
+        if M::SLICE {
+            let mut tx = bus
+                .slice_sender::<M, M::Elem>(M::SERVICE, slice.len())
+                .unwrap();
+            tx.send_with(slice.len(), |h, buf| {
+                *h = *msg;
+                buf.copy_from_slice(slice);
+                Ok::<(), ()>(())
+            })
+            .unwrap()
+            .unwrap();
+        } else {
+            bus.sender::<M>(M::SERVICE).unwrap().send(msg).unwrap();
+        }
+    }
+
+    /// Every message on the stage's output service since the last call.
+    fn outputs<M: Wire>(rx: &mut Outputs<M>) -> Vec<M> {
+        let mut got = Vec::new();
+        match rx {
+            Outputs::Fixed(r) => {
+                while let Some(m) = r.try_recv().unwrap() {
+                    got.push(m);
+                }
+            }
+            Outputs::Slice(r) => {
+                while let Some(s) = r.try_recv().unwrap() {
+                    got.push(*s.header());
+                }
+            }
+        }
+        got
+    }
+
+    enum Outputs<M: Wire> {
+        Fixed(<Bus as Transport>::Rx<M>),
+        Slice(<Bus as Transport>::SliceRx<M, M::Elem>),
+    }
+
+    /// Runs the suite on `stage` with `input`, a new input of step `step`.
+    fn conforms<S: Stage>(stage: S, input: S::In, slice: &[<S::In as Wire>::Elem]) {
+        let mut bus = Bus::new();
+        let mut w = bus.waiter().unwrap();
+        let mut rx = if <S::Out as Wire>::SLICE {
+            Outputs::Slice(
+                bus.slice_receiver::<S::Out, <S::Out as Wire>::Elem>(
+                    <S::Out as Wire>::SERVICE,
+                    &mut w,
+                )
+                .unwrap(),
+            )
+        } else {
+            Outputs::Fixed(
+                bus.receiver::<S::Out>(<S::Out as Wire>::SERVICE, &mut w)
+                    .unwrap(),
+            )
+        };
+        let timing = HostTiming {
+            deadline: Duration::from_secs(10),
+            heartbeat: Duration::from_secs(10),
+        };
+        let none = Injector::none(S::ID);
+        let mut host = Host::open(&mut bus, &mut w, stage, timing, &none, None).unwrap();
+        host.turn().unwrap();
+        // The arm announces where it stands before any command: not an answer to one.
+        outputs(&mut rx);
+
+        send(&mut bus, &input, slice);
+        host.turn().unwrap();
+        let got = outputs(&mut rx);
+        assert_eq!(got.len(), 1, "{}: one output for a new input", S::ID);
+        let h = got[0].header();
+        assert_eq!(h.seq, seq_of(h.step), "{}: numbered after its step", S::ID);
+        assert_eq!(h.stage as usize, S::ID.index());
+        let stamp = h.stamp(S::ID);
+        assert!(
+            stamp.recv_ns > 0 && stamp.sent_ns >= stamp.recv_ns,
+            "{}: {stamp:?}",
+            S::ID
+        );
+        assert_eq!(host.counters().processed, 1, "{}", S::ID);
+
+        send(&mut bus, &input, slice);
+        host.turn().unwrap();
+        assert!(
+            outputs(&mut rx).is_empty(),
+            "{}: a replay is ignored",
+            S::ID
+        );
+        assert_eq!(host.counters().processed, 1, "{}", S::ID);
+
+        let mut foreign = input;
+        foreign.header_mut().schema = SCHEMA_VERSION + 1;
+        foreign.header_mut().seq += 10;
+        foreign.header_mut().step += 10;
+        send(&mut bus, &foreign, slice);
+        host.turn().unwrap();
+        assert!(outputs(&mut rx).is_empty(), "{}: a foreign schema", S::ID);
+        assert_eq!(host.counters().refused, 1, "{}", S::ID);
+    }
+
+    #[test]
+    fn the_arm_stage_conforms() {
+        let logic = ArmStage::new(
+            Box::new(At(pose(), 0)),
+            Workspace::around(&hemisphere(), 0.05, Isometry3::identity()),
+        );
+        let cmd = CommandMsg {
+            header: header(StageId::Plan, 0),
+            pose: pose().0,
+            ..CommandMsg::default()
+        };
+        conforms(arm::Arm::new(logic, Duration::ZERO), cmd, &[]);
+    }
+
+    #[test]
+    fn the_capture_stage_conforms() {
+        let logic = CaptureStage::new(Box::new(SyntheticPattern::new(geometry())));
+        let state = ArmStateMsg {
+            header: header(StageId::Arm, 0),
+            pose: pose().0,
+            settled: 1,
+            ..ArmStateMsg::default()
+        };
+        conforms(capture::Capture::new(logic), state, &[]);
+    }
+
+    #[test]
+    fn the_detect_stage_conforms() {
+        let oracle = Oracle::new(
+            aod_stages::sensor::SimulatedSensor {
+                truth: aod_stages::reward::RewardModel::new(
+                    Basis::Reduced,
+                    vec![-0.0714, 0.0842, 0.0329, 0.0914, 0.2443, 0.0275],
+                )
+                .unwrap(),
+                model: sensor(),
+            },
+            hemisphere(),
+            Isometry3::identity(),
+            1,
+        );
+        let logic = DetectStage::new(Box::new(oracle), hemisphere(), Isometry3::identity());
+        let g = geometry();
+        let frame = FrameHeader::rgb8_z16(header(StageId::Capture, 0), &g, pose().0);
+        let pixels = vec![7u8; g.len()];
+        conforms(detect::Detect::new(logic), frame, &pixels);
+    }
+
+    #[test]
+    fn the_estimate_stage_conforms() {
+        let p = hemisphere().relative_position(cell());
+        let d = DetectionMsg {
+            header: header(StageId::Detect, 0),
+            position: [p.x, p.y, p.z],
+            row: cell().row,
+            col: cell().col,
+            detected: 1,
+            confidence: 0.3,
+            ..DetectionMsg::default()
+        };
+        let stage = estimate::Estimate::new(filter(), Basis::Reduced, hemisphere(), false);
+        conforms(stage, d, &[]);
+    }
+
+    #[test]
+    fn the_plan_stage_conforms() {
+        let planner = aod_stages::planner::build("dcee", None, 1).unwrap();
+        let rule = StopRule {
+            threshold: f64::INFINITY,
+            max_steps: 100,
+        };
+        let logic = PlanStage::new(planner, hemisphere(), Basis::Reduced, 0.5, rule);
+        let f = filter();
+        let view = aod_stages::filter::Belief::particles(&f);
+        let mut slice = view.thetas.to_vec();
+        slice.extend_from_slice(view.weights);
+        let belief = BeliefHeader {
+            header: header(StageId::Estimate, 0),
+            particles: view.weights.len() as u32,
+            dim: view.dim as u32,
+            row: cell().row,
+            col: cell().col,
+            ..BeliefHeader::default()
+        };
+        let stage = plan::Plan::new(logic, hemisphere(), Isometry3::identity());
+        conforms(stage, belief, &slice);
+    }
+}
