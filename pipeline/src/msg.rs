@@ -16,6 +16,8 @@
 
 use iceoryx2::prelude::ZeroCopySend;
 
+pub mod record;
+
 /// The schema version of every message defined here. A receiver refuses any other.
 pub const SCHEMA_VERSION: u32 = 1;
 
@@ -109,23 +111,25 @@ pub struct Stamp {
     pub sent_ns: u64,
 }
 
-/// The header every message starts with.
-#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, ZeroCopySend)]
-#[repr(C)]
-#[type_name("aod::Header")]
-pub struct Header {
-    /// [`SCHEMA_VERSION`] of the sender.
-    pub schema: u32,
-    /// The sending stage's [`StageId::index`].
-    pub stage: u32,
-    /// The sender's sequence number on this service, from 1.
-    pub seq: u64,
-    /// The loop step `k` the message belongs to.
-    pub step: u64,
-    /// When the step's frame was captured (0 before capture).
-    pub capture_ns: u64,
-    /// Per stage ([`StageId::index`]): receive and send times along the loop.
-    pub stamps: [Stamp; 5],
+crate::record_struct! {
+    /// The header every message starts with.
+    #[derive(Debug, Clone, Copy, Default, PartialEq, Eq, ZeroCopySend)]
+    #[repr(C)]
+    #[type_name("aod::Header")]
+    pub struct Header {
+        /// [`SCHEMA_VERSION`] of the sender.
+        pub schema: u32,
+        /// The sending stage's [`StageId::index`].
+        pub stage: u32 as record::StageName,
+        /// The sender's sequence number on this service, from 1.
+        pub seq: u64,
+        /// The loop step `k` the message belongs to.
+        pub step: u64,
+        /// When the step's frame was captured (0 before capture).
+        pub capture_ns: u64,
+        /// Per stage ([`StageId::index`]): receive and send times along the loop.
+        pub stamps: [Stamp; 5] as record::Skip,
+    }
 }
 
 /// A message of a schema this build does not know.
@@ -196,49 +200,53 @@ macro_rules! message {
     };
 }
 
-/// The arm's state: published once at start and each time the arm settles after a move.
-#[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend)]
-#[repr(C)]
-#[type_name("aod::ArmStateMsg")]
-pub struct ArmStateMsg {
-    /// The header (`step` = the step the arm now stands at).
-    pub header: Header,
-    /// TCP pose `[x, y, z, rx, ry, rz]`.
-    pub pose: [f64; 6],
-    /// 1 when the arm has settled at the commanded pose.
-    pub settled: u8,
-    /// Padding.
-    pub _pad: [u8; 3],
-    /// The controller's safety status code (UR numbering, 1 = normal).
-    pub safety: i32,
-    /// The sequence number of the command the arm executed last (0: none).
-    pub last_command_seq: u64,
+crate::record_struct! {
+    /// The arm's state: published once at start and each time the arm settles after a move.
+    #[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend)]
+    #[repr(C)]
+    #[type_name("aod::ArmStateMsg")]
+    pub struct ArmStateMsg {
+        /// The header (`step` = the step the arm now stands at).
+        pub header: Header as record::Flatten,
+        /// TCP pose `[x, y, z, rx, ry, rz]`.
+        pub pose: [f64; 6],
+        /// 1 when the arm has settled at the commanded pose.
+        pub settled: u8,
+        /// Padding.
+        pub _pad: [u8; 3] as record::Skip,
+        /// The controller's safety status code (UR numbering, 1 = normal).
+        pub safety: i32,
+        /// The sequence number of the command the arm executed last (0: none).
+        pub last_command_seq: u64,
+    }
 }
 message!(ArmStateMsg);
 
-/// The header of a frame: what the pixels are and where they were taken from.
-#[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend)]
-#[repr(C)]
-#[type_name("aod::FrameHeader")]
-pub struct FrameHeader {
-    /// The header.
-    pub header: Header,
-    /// Width, pixels.
-    pub width: u32,
-    /// Height, pixels.
-    pub height: u32,
-    /// Pixel format (`aod_stages::stage::capture::PIXEL_FORMAT_RGB8_Z16`).
-    pub pixel_format: u32,
-    /// Bytes per RGB row.
-    pub stride: u32,
-    /// Offset of the depth image in the slice, bytes.
-    pub depth_offset: u64,
-    /// Metres per depth unit.
-    pub depth_scale: f64,
-    /// Intrinsics `[fx, fy, cx, cy]`, pixels.
-    pub intrinsics: [f64; 4],
-    /// The TCP pose the frame was taken from.
-    pub pose: [f64; 6],
+crate::record_struct! {
+    /// The header of a frame: what the pixels are and where they were taken from.
+    #[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend)]
+    #[repr(C)]
+    #[type_name("aod::FrameHeader")]
+    pub struct FrameHeader {
+        /// The header.
+        pub header: Header as record::Flatten,
+        /// Width, pixels.
+        pub width: u32,
+        /// Height, pixels.
+        pub height: u32,
+        /// Pixel format (`aod_stages::stage::capture::PIXEL_FORMAT_RGB8_Z16`).
+        pub pixel_format: u32,
+        /// Bytes per RGB row.
+        pub stride: u32,
+        /// Offset of the depth image in the slice, bytes.
+        pub depth_offset: u64,
+        /// Metres per depth unit.
+        pub depth_scale: f64,
+        /// Intrinsics `[fx, fy, cx, cy]`, pixels.
+        pub intrinsics: [f64; 4],
+        /// The TCP pose the frame was taken from.
+        pub pose: [f64; 6],
+    }
 }
 message!(FrameHeader);
 
@@ -265,161 +273,147 @@ impl FrameHeader {
     }
 }
 
-/// One detection (or a miss) in one frame.
-#[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend)]
-#[repr(C)]
-#[type_name("aod::DetectionMsg")]
-pub struct DetectionMsg {
-    /// The header (`seq` = the detection's sequence number).
-    pub header: Header,
-    /// The frame's sequence number.
-    pub frame_seq: u64,
-    /// The pose the frame was taken from.
-    pub pose: [f64; 6],
-    /// The camera position relative to the object.
-    pub position: [f64; 3],
-    /// Viewpoint cell row.
-    pub row: u8,
-    /// Viewpoint cell column.
-    pub col: u8,
-    /// 1 when the target was detected, 0 on a miss.
-    pub detected: u8,
-    /// Padding.
-    pub _pad: [u8; 5],
-    /// The measured confidence (meaningless on a miss).
-    pub confidence: f64,
-    /// Bounding box `[x0, y0, x1, y1]`, pixels.
-    pub bbox: [f32; 4],
-    /// Time the detector took, nanoseconds.
-    pub infer_ns: u64,
+crate::record_struct! {
+    /// One detection (or a miss) in one frame.
+    #[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend)]
+    #[repr(C)]
+    #[type_name("aod::DetectionMsg")]
+    pub struct DetectionMsg {
+        /// The header (`seq` = the detection's sequence number).
+        pub header: Header as record::Flatten,
+        /// The frame's sequence number.
+        pub frame_seq: u64,
+        /// The pose the frame was taken from.
+        pub pose: [f64; 6],
+        /// The camera position relative to the object.
+        pub position: [f64; 3],
+        /// Viewpoint cell row.
+        pub row: u8,
+        /// Viewpoint cell column.
+        pub col: u8,
+        /// 1 when the target was detected, 0 on a miss.
+        pub detected: u8,
+        /// Padding.
+        pub _pad: [u8; 5] as record::Skip,
+        /// The measured confidence (meaningless on a miss).
+        pub confidence: f64 as record::Exact,
+        /// Bounding box `[x0, y0, x1, y1]`, pixels.
+        pub bbox: [f32; 4],
+        /// Time the detector took, nanoseconds.
+        pub infer_ns: u64,
+    }
 }
 message!(DetectionMsg);
 
-/// The header of a belief: its shape and a summary. The particles and weights follow as
-/// the `[f64]` payload.
-#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
-#[repr(C)]
-#[type_name("aod::BeliefHeader")]
-pub struct BeliefHeader {
-    /// The header.
-    pub header: Header,
-    /// Number of particles `n`.
-    pub particles: u32,
-    /// Dimension of θ.
-    pub dim: u32,
-    /// The sequence number of the last detection applied.
-    pub last_detection_seq: u64,
-    /// Detections applied in all.
-    pub detections_applied: u64,
-    /// Effective sample size.
-    pub ess: f64,
-    /// Posterior mean (first `dim` used).
-    pub mean: [f64; MAX_DIM],
-    /// Posterior covariance, row-major `dim × dim` in the first `dim²` entries.
-    pub covariance: [f64; MAX_DIM * MAX_DIM],
-    /// The viewpoint of the last measurement: row.
-    pub row: u8,
-    /// The viewpoint of the last measurement: column.
-    pub col: u8,
-    /// 1 when the last measurement was a detection.
-    pub detected: u8,
-    /// The estimated best viewpoint (under the mean θ): row.
-    pub best_row: u8,
-    /// The estimated best viewpoint: column.
-    pub best_col: u8,
-    /// Padding.
-    pub _pad: [u8; 3],
-    /// The last measured confidence (meaningless on a miss).
-    pub confidence: f64,
-    /// The predicted confidence at the estimated best viewpoint.
-    pub best_confidence: f64,
+crate::record_struct! {
+    @default
+    /// The header of a belief: its shape and a summary. The particles and weights follow as
+    /// the `[f64]` payload.
+    #[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
+    #[repr(C)]
+    #[type_name("aod::BeliefHeader")]
+    pub struct BeliefHeader {
+        /// The header.
+        pub header: Header as record::Flatten,
+        /// Number of particles `n`.
+        pub particles: u32,
+        /// Dimension of θ.
+        pub dim: u32,
+        /// The sequence number of the last detection applied.
+        pub last_detection_seq: u64,
+        /// Detections applied in all.
+        pub detections_applied: u64,
+        /// Effective sample size.
+        pub ess: f64,
+        /// Posterior mean (first `dim` used).
+        pub mean: [f64; MAX_DIM] as record::UsedMean,
+        /// Posterior covariance, row-major `dim × dim` in the first `dim²` entries.
+        pub covariance: [f64; MAX_DIM * MAX_DIM] as record::UsedCovariance,
+        /// The viewpoint of the last measurement: row.
+        pub row: u8,
+        /// The viewpoint of the last measurement: column.
+        pub col: u8,
+        /// 1 when the last measurement was a detection.
+        pub detected: u8,
+        /// The estimated best viewpoint (under the mean θ): row.
+        pub best_row: u8,
+        /// The estimated best viewpoint: column.
+        pub best_col: u8,
+        /// Padding.
+        pub _pad: [u8; 3] as record::Skip,
+        /// The last measured confidence (meaningless on a miss).
+        pub confidence: f64,
+        /// The predicted confidence at the estimated best viewpoint.
+        pub best_confidence: f64,
+    }
 }
 message!(BeliefHeader);
 
-impl Default for BeliefHeader {
-    fn default() -> Self {
-        BeliefHeader {
-            header: Header::default(),
-            particles: 0,
-            dim: 0,
-            last_detection_seq: 0,
-            detections_applied: 0,
-            ess: 0.0,
-            mean: [0.0; MAX_DIM],
-            covariance: [0.0; MAX_DIM * MAX_DIM],
-            row: 0,
-            col: 0,
-            detected: 0,
-            best_row: 0,
-            best_col: 0,
-            _pad: [0; 3],
-            confidence: 0.0,
-            best_confidence: 0.0,
-        }
+crate::record_struct! {
+    /// The next viewpoint, or the end of the run.
+    #[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend)]
+    #[repr(C)]
+    #[type_name("aod::CommandMsg")]
+    pub struct CommandMsg {
+        /// The header (`seq` = the command's sequence number).
+        pub header: Header as record::Flatten,
+        /// The belief it was planned from.
+        pub belief_seq: u64,
+        /// The TCP pose to move to.
+        pub pose: [f64; 6],
+        /// The planner's scores, in `Action::ALL` order.
+        pub scores: [f64; 5],
+        /// Target cell row.
+        pub row: u8,
+        /// Target cell column.
+        pub col: u8,
+        /// `Action::code` of the chosen action.
+        pub action: u8,
+        /// `StopReason::code`: 0 go on, 1 target reached, 2 step limit.
+        pub stop: u8,
+        /// Padding.
+        pub _pad: [u8; 4] as record::Skip,
     }
-}
-
-/// The next viewpoint, or the end of the run.
-#[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend)]
-#[repr(C)]
-#[type_name("aod::CommandMsg")]
-pub struct CommandMsg {
-    /// The header (`seq` = the command's sequence number).
-    pub header: Header,
-    /// The belief it was planned from.
-    pub belief_seq: u64,
-    /// The TCP pose to move to.
-    pub pose: [f64; 6],
-    /// The planner's scores, in `Action::ALL` order.
-    pub scores: [f64; 5],
-    /// Target cell row.
-    pub row: u8,
-    /// Target cell column.
-    pub col: u8,
-    /// `Action::code` of the chosen action.
-    pub action: u8,
-    /// `StopReason::code`: 0 go on, 1 target reached, 2 step limit.
-    pub stop: u8,
-    /// Padding.
-    pub _pad: [u8; 4],
 }
 message!(CommandMsg);
 
-/// A stage's periodic sign of life, with its counters.
-#[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend)]
-#[repr(C)]
-#[type_name("aod::HeartbeatMsg")]
-pub struct HeartbeatMsg {
-    /// The header (`stage` = who beats).
-    pub header: Header,
-    /// The stage's process id.
-    pub pid: u32,
-    /// 1 once the stage's ports are up.
-    pub ready: u32,
-    /// Inputs processed.
-    pub processed: u64,
-    /// Outputs sent.
-    pub sent: u64,
-    /// Steps whose processing overran the stage's deadline.
-    pub deadline_misses: u64,
-    /// Inputs refused (foreign schema, malformed).
-    pub refused: u64,
-    /// Errors of the stage logic.
-    pub errors: u64,
-    /// The step of the last input.
-    pub last_step: u64,
-    /// Worst processing time so far, nanoseconds.
-    pub max_busy_ns: u64,
-    /// The detect stage: frames whose detector time is split below (0 elsewhere).
-    pub timed: u64,
-    /// The detect stage: detector pre-processing (letterbox into the input tensor) summed
-    /// over the `timed` frames, nanoseconds.
-    pub pre_ns: u64,
-    /// The detect stage: inference summed over the `timed` frames, nanoseconds.
-    pub infer_ns: u64,
-    /// The detect stage: post-processing (decode + NMS) summed over the `timed` frames,
-    /// nanoseconds.
-    pub post_ns: u64,
+crate::record_struct! {
+    /// A stage's periodic sign of life, with its counters.
+    #[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend)]
+    #[repr(C)]
+    #[type_name("aod::HeartbeatMsg")]
+    pub struct HeartbeatMsg {
+        /// The header (`stage` = who beats).
+        pub header: Header as record::Flatten,
+        /// The stage's process id.
+        pub pid: u32,
+        /// 1 once the stage's ports are up.
+        pub ready: u32,
+        /// Inputs processed.
+        pub processed: u64,
+        /// Outputs sent.
+        pub sent: u64,
+        /// Steps whose processing overran the stage's deadline.
+        pub deadline_misses: u64,
+        /// Inputs refused (foreign schema, malformed).
+        pub refused: u64,
+        /// Errors of the stage logic.
+        pub errors: u64,
+        /// The step of the last input.
+        pub last_step: u64,
+        /// Worst processing time so far, nanoseconds.
+        pub max_busy_ns: u64,
+        /// The detect stage: frames whose detector time is split below (0 elsewhere).
+        pub timed: u64,
+        /// The detect stage: detector pre-processing (letterbox into the input tensor) summed
+        /// over the `timed` frames, nanoseconds.
+        pub pre_ns: u64,
+        /// The detect stage: inference summed over the `timed` frames, nanoseconds.
+        pub infer_ns: u64,
+        /// The detect stage: post-processing (decode + NMS) summed over the `timed` frames,
+        /// nanoseconds.
+        pub post_ns: u64,
+    }
 }
 message!(HeartbeatMsg);
 
