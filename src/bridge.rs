@@ -16,9 +16,10 @@
 //! assert_eq!(service_of("elsewhere/x/y"), None);
 //! ```
 
-use crate::record::{BeliefRecord, CommandRecord, Item, LatencyRecord, Output};
+use crate::record::{Item, LatencyRecord, Output};
 use aod_pipeline::config::{BridgeConfig, BridgeMode, FrameCompression};
 use aod_pipeline::monitor::{Histograms, Hop, Progress};
+use aod_pipeline::msg::{BeliefHeader, CommandMsg, FrameHeader};
 use aod_stages::domain::Cell;
 use serde::{Deserialize, Serialize};
 use std::collections::BTreeMap;
@@ -158,25 +159,15 @@ impl std::fmt::Debug for ZenohOutput {
     }
 }
 
-/// A published frame's attachment: what the compressed image does not say.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-pub struct FrameInfo {
-    /// The loop step.
-    pub step: u64,
-    /// The frame's sequence number.
-    pub seq: u64,
-    /// Width, pixels.
-    pub width: u32,
-    /// Height, pixels.
-    pub height: u32,
+/// A published frame's attachment: what the compressed image does not say, the frame header's
+/// record (`aod_pipeline::msg::record`) and the image's format.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+pub struct FrameInfo<'a> {
+    /// The frame's header as published, its fields inline.
+    #[serde(flatten)]
+    pub header: &'a FrameHeader,
     /// `jpeg` or `png`.
-    pub format: String,
-    /// The TCP pose the frame was taken from.
-    pub pose: [f64; 6],
-    /// Intrinsics `[fx, fy, cx, cy]`.
-    pub intrinsics: [f64; 4],
-    /// The capture time, `CLOCK_MONOTONIC` nanoseconds of the cell.
-    pub capture_ns: u64,
+    pub format: &'static str,
 }
 
 /// The colour image of a frame (`stride` bytes a row) compressed.
@@ -310,16 +301,7 @@ impl Output for ZenohOutput {
                     FrameCompression::Png => (zenoh::bytes::Encoding::IMAGE_PNG, "png"),
                 };
                 let image = compress(rgb, h.width, h.height, h.stride as usize, self.compression)?;
-                let info = FrameInfo {
-                    step: h.header.step,
-                    seq: h.header.seq,
-                    width: h.width,
-                    height: h.height,
-                    format: format.into(),
-                    pose: h.pose,
-                    intrinsics: h.intrinsics,
-                    capture_ns: h.header.capture_ns,
-                };
+                let info = FrameInfo { header: h, format };
                 let attachment = serde_json::to_vec(&info).ok();
                 self.publish("frame", image, encoding, attachment);
             }
@@ -371,11 +353,11 @@ impl RemoteMonitor {
         let mut lines = Vec::new();
         match service {
             "belief" => {
-                if let Ok(b) = serde_json::from_slice::<BeliefRecord>(payload)
+                if let Ok(b) = serde_json::from_slice::<BeliefHeader>(payload)
                     && let Some(p) = progress(&b)
                 {
                     state.last_beliefs += 1;
-                    state.steps = state.steps.max(b.step + 1);
+                    state.steps = state.steps.max(b.header.step + 1);
                     lines.push(format!("[{cell}] {p}"));
                 }
             }
@@ -389,11 +371,11 @@ impl RemoteMonitor {
                 }
             }
             "command" => {
-                if let Ok(c) = serde_json::from_slice::<CommandRecord>(payload)
+                if let Ok(c) = serde_json::from_slice::<CommandMsg>(payload)
                     && c.stop != 0
                     && state.ended.is_none()
                 {
-                    state.ended = Some((c.stop, c.step));
+                    state.ended = Some((c.stop, c.header.step));
                     self.runs_ended += 1;
                     let why = match aod_stages::stage::StopReason::from_code(c.stop) {
                         Some(aod_stages::stage::StopReason::Reached) => "target reached",
@@ -432,10 +414,10 @@ impl RemoteMonitor {
     }
 }
 
-/// The progress line of a belief record, as `aod run` prints it.
-fn progress(b: &BeliefRecord) -> Option<Progress> {
+/// The progress line of a belief, as `aod run` prints it.
+fn progress(b: &BeliefHeader) -> Option<Progress> {
     Some(Progress {
-        step: b.step,
+        step: b.header.step,
         viewpoint: Cell::new(usize::from(b.row), usize::from(b.col))?,
         confidence: (b.detected == 1).then_some(b.confidence),
         best: Cell::new(usize::from(b.best_row), usize::from(b.best_col))?,
@@ -469,6 +451,7 @@ fn latency_table(cell: &str, hops: &Histograms<Hop>) -> String {
 #[allow(clippy::unwrap_used, clippy::expect_used, clippy::panic)]
 mod tests {
     use super::*;
+    use aod_pipeline::msg::{Header, StageId};
 
     #[test]
     fn a_key_of_another_depth_names_no_service() {
@@ -479,13 +462,21 @@ mod tests {
     #[test]
     fn a_belief_makes_a_progress_line_named_by_its_cell() {
         let mut m = RemoteMonitor::new();
-        let b = serde_json::json!({
-            "seq": 1, "step": 0, "particles": 10, "dim": 2, "last_detection_seq": 1,
-            "detections_applied": 1, "ess": 9.0, "mean": [], "covariance": [], "row": 3,
-            "col": 4, "detected": 1, "confidence": 0.5, "best_row": 5, "best_col": 6,
-            "best_confidence": 0.9
-        });
-        let lines = m.on_sample("aod/c7/belief", b.to_string().as_bytes());
+        let b = BeliefHeader {
+            header: Header::next(None, StageId::Estimate, 1, 0),
+            particles: 10,
+            dim: 2,
+            ess: 9.0,
+            row: 3,
+            col: 4,
+            detected: 1,
+            confidence: 0.5,
+            best_row: 5,
+            best_col: 6,
+            best_confidence: 0.9,
+            ..BeliefHeader::default()
+        };
+        let lines = m.on_sample("aod/c7/belief", &serde_json::to_vec(&b).unwrap());
         assert_eq!(lines.len(), 1, "{lines:?}");
         assert!(lines[0].starts_with("[c7] step   0"), "{}", lines[0]);
     }
@@ -493,13 +484,17 @@ mod tests {
     #[test]
     fn a_stop_command_ends_the_run_with_its_latency_table() {
         let mut m = RemoteMonitor::new();
-        let l = serde_json::json!({"step": 0, "hops_ns": {"capture_to_detect": 5000}});
-        m.on_sample("aod/c1/latency", l.to_string().as_bytes());
-        let c = serde_json::json!({
-            "seq": 1, "step": 0, "belief_seq": 1, "pose": [0.0, 0.0, 0.0, 0.0, 0.0, 0.0], "scores": [0.0, 0.0, 0.0, 0.0, 0.0],
-            "row": 0, "col": 0, "action": 0, "stop": 2
-        });
-        let lines = m.on_sample("aod/c1/command", c.to_string().as_bytes());
+        let l = LatencyRecord {
+            step: 0,
+            hops_ns: [("capture_to_detect".to_string(), 5000)].into(),
+        };
+        m.on_sample("aod/c1/latency", &serde_json::to_vec(&l).unwrap());
+        let c = CommandMsg {
+            header: Header::next(None, StageId::Plan, 1, 0),
+            stop: 2,
+            ..CommandMsg::default()
+        };
+        let lines = m.on_sample("aod/c1/command", &serde_json::to_vec(&c).unwrap());
         assert_eq!(m.runs_ended(), 1);
         assert!(lines[0].contains("run ended"), "{lines:?}");
         assert!(lines[1].contains("capture_to_detect"), "{lines:?}");

@@ -21,11 +21,16 @@
 //! | `/aod/heartbeat` | JSON `aod.Heartbeat` | every heartbeat's counters |
 //! | `/aod/latency` | JSON `aod.Latency` | per step, each hop's latency from the stamps |
 //!
+//! Each JSON record is the message itself as its one field list records it
+//! ([`aod_pipeline::msg::record`]), and each channel's schema follows from the same list.
+//!
 //! Log times are the messages' own `CLOCK_MONOTONIC` send stamps (frames: the capture time).
 //! The metadata record `aod` holds the config text and its path, so `aod replay` needs
 //! nothing else.
 
 use aod_drivers::mcap::{self as rec, ChannelId, McapError, McapSink};
+use aod_pipeline::monitor::{Hop, end_to_end_ns};
+use aod_pipeline::msg::record::Record;
 use aod_pipeline::msg::{
     ArmStateMsg, BeliefHeader, CommandMsg, DetectionMsg, FrameHeader, Header, HeartbeatMsg, StageId,
 };
@@ -97,232 +102,40 @@ impl RecordStats {
     }
 }
 
-/// A detection as recorded (every field; `confidence_bits` keeps a NaN or ∞ exactly).
-#[allow(missing_docs)]
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-pub struct DetectionRecord {
-    pub seq: u64,
-    pub step: u64,
-    pub frame_seq: u64,
-    pub pose: [f64; 6],
-    pub position: [f64; 3],
-    pub row: u8,
-    pub col: u8,
-    pub detected: u8,
-    pub confidence: Option<f64>,
-    pub confidence_bits: u64,
-    pub bbox: [f32; 4],
-    pub infer_ns: u64,
-    pub capture_ns: u64,
-}
-
-/// A belief's summary as recorded (the particles themselves are not recorded).
-#[allow(missing_docs)]
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-pub struct BeliefRecord {
-    pub seq: u64,
-    pub step: u64,
-    pub particles: u32,
-    pub dim: u32,
-    pub last_detection_seq: u64,
-    pub detections_applied: u64,
-    pub ess: f64,
-    pub mean: Vec<f64>,
-    pub covariance: Vec<f64>,
-    pub row: u8,
-    pub col: u8,
-    pub detected: u8,
-    pub confidence: f64,
-    pub best_row: u8,
-    pub best_col: u8,
-    pub best_confidence: f64,
-}
-
-/// A command as recorded.
-#[allow(missing_docs)]
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-pub struct CommandRecord {
-    pub seq: u64,
-    pub step: u64,
-    pub belief_seq: u64,
-    pub pose: [f64; 6],
-    pub scores: [f64; 5],
-    pub row: u8,
-    pub col: u8,
-    pub action: u8,
-    pub stop: u8,
-}
-
-/// An arm state as recorded.
-#[allow(missing_docs)]
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-pub struct ArmStateRecord {
-    pub seq: u64,
-    pub step: u64,
-    pub pose: [f64; 6],
-    pub settled: u8,
-    pub safety: i32,
-    pub last_command_seq: u64,
-}
-
-/// A heartbeat as recorded.
-#[allow(missing_docs)]
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-pub struct HeartbeatRecord {
-    pub stage: String,
-    pub seq: u64,
-    pub pid: u32,
-    pub processed: u64,
-    pub sent: u64,
-    pub deadline_misses: u64,
-    pub refused: u64,
-    pub errors: u64,
-    pub last_step: u64,
-    pub max_busy_ns: u64,
-}
-
-/// One step's hop latencies, nanoseconds, from the command's stamps (the four hops it
-/// carries and `end_to_end`).
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-pub struct LatencyRecord {
-    /// The step.
-    pub step: u64,
-    /// Hop name (`arm_to_capture`, ...) → nanoseconds.
-    pub hops_ns: BTreeMap<String, u64>,
-}
-
-impl DetectionRecord {
-    /// The record of a detection.
-    pub fn of(d: &DetectionMsg) -> Self {
-        DetectionRecord {
-            seq: d.header.seq,
-            step: d.header.step,
-            frame_seq: d.frame_seq,
-            pose: d.pose,
-            position: d.position,
-            row: d.row,
-            col: d.col,
-            detected: d.detected,
-            confidence: d.confidence.is_finite().then_some(d.confidence),
-            confidence_bits: d.confidence.to_bits(),
-            bbox: d.bbox,
-            infer_ns: d.infer_ns,
-            capture_ns: d.header.capture_ns,
-        }
-    }
-
-    /// The message again, as the estimator receives it (stamps other than capture are 0).
-    pub fn message(&self) -> DetectionMsg {
-        let mut header = Header::next(None, StageId::Detect, self.seq, self.step);
-        header.capture_ns = self.capture_ns;
-        DetectionMsg {
-            header,
-            frame_seq: self.frame_seq,
-            pose: self.pose,
-            position: self.position,
-            row: self.row,
-            col: self.col,
-            detected: self.detected,
-            _pad: [0; 5],
-            confidence: f64::from_bits(self.confidence_bits),
-            bbox: self.bbox,
-            infer_ns: self.infer_ns,
-        }
+aod_pipeline::record_struct! {
+    /// One step's hop latencies, nanoseconds, from the command's stamps (the four hops it
+    /// carries and `end_to_end`). The other JSON records are the messages themselves
+    /// ([`aod_pipeline::msg::record`]).
+    #[derive(Debug, Clone, PartialEq)]
+    pub struct LatencyRecord {
+        /// The step.
+        pub step: u64,
+        /// Hop name (`arm_to_capture`, ...) → nanoseconds.
+        pub hops_ns: BTreeMap<String, u64>,
     }
 }
 
-impl CommandRecord {
-    /// The record of a command.
-    pub fn of(c: &CommandMsg) -> Self {
-        CommandRecord {
-            seq: c.header.seq,
-            step: c.header.step,
-            belief_seq: c.belief_seq,
-            pose: c.pose,
-            scores: c.scores,
-            row: c.row,
-            col: c.col,
-            action: c.action,
-            stop: c.stop,
-        }
-    }
-}
-
-fn belief_record(b: &BeliefHeader) -> BeliefRecord {
-    let k = (b.dim as usize).min(aod_pipeline::msg::MAX_DIM);
-    let dim = b.dim as usize;
-    BeliefRecord {
-        seq: b.header.seq,
-        step: b.header.step,
-        particles: b.particles,
-        dim: b.dim,
-        last_detection_seq: b.last_detection_seq,
-        detections_applied: b.detections_applied,
-        ess: b.ess,
-        mean: b.mean[..k].to_vec(),
-        covariance: (0..k * k)
-            .map(|i| {
-                b.covariance
-                    .get((i / k) * dim + i % k)
-                    .copied()
-                    .unwrap_or(0.0)
-            })
-            .collect(),
-        row: b.row,
-        col: b.col,
-        detected: b.detected,
-        confidence: b.confidence,
-        best_row: b.best_row,
-        best_col: b.best_col,
-        best_confidence: b.best_confidence,
-    }
-}
-
-fn latency_record(h: &Header) -> LatencyRecord {
-    let hops_ns = [
-        StageId::Capture,
-        StageId::Detect,
-        StageId::Estimate,
-        StageId::Plan,
-    ]
-    .into_iter()
-    .filter_map(|s| {
-        h.hop_ns(s).map(|ns| {
-            (
-                aod_pipeline::monitor::Hop::ending_at(s).name().to_string(),
-                ns,
-            )
+impl LatencyRecord {
+    /// The latencies a message's stamps carry.
+    pub fn of(h: &Header) -> Self {
+        let hops_ns = [
+            StageId::Capture,
+            StageId::Detect,
+            StageId::Estimate,
+            StageId::Plan,
+        ]
+        .into_iter()
+        .filter_map(|s| {
+            h.hop_ns(s)
+                .map(|ns| (Hop::ending_at(s).name().to_string(), ns))
         })
-    })
-    .chain(
-        aod_pipeline::monitor::end_to_end_ns(h)
-            .map(|ns| (aod_pipeline::monitor::Hop::EndToEnd.name().to_string(), ns)),
-    )
-    .collect();
-    LatencyRecord {
-        step: h.step,
-        hops_ns,
-    }
-}
-
-/// A JSON schema of an object with these `(field, JSON type)` properties.
-fn schema(title: &str, fields: &[(&str, &str)]) -> String {
-    let props: Vec<String> = fields
-        .iter()
-        .map(|(name, ty)| match *ty {
-            "number[]" | "integer[]" => format!(
-                r#""{name}":{{"type":"array","items":{{"type":"{}"}}}}"#,
-                ty.trim_end_matches("[]")
-            ),
-            "object" => format!(r#""{name}":{{"type":"object"}}"#),
-            "number?" => format!(r#""{name}":{{"type":["number","null"]}}"#),
-            t => format!(r#""{name}":{{"type":"{t}"}}"#),
-        })
+        .chain(end_to_end_ns(h).map(|ns| (Hop::EndToEnd.name().to_string(), ns)))
         .collect();
-    format!(
-        r#"{{"title":"{title}","type":"object","properties":{{{}}}}}"#,
-        props.join(",")
-    )
+        LatencyRecord {
+            step: h.step,
+            hops_ns,
+        }
+    }
 }
 
 /// The JSON schema name and schema of a service's records (`detection`, `belief`, ...), as
@@ -334,113 +147,22 @@ pub fn json_schema_of(service: &str) -> Option<(String, String)> {
         .map(|(_, name, schema)| (name.to_string(), schema))
 }
 
-/// The JSON channels: topic, schema name, schema.
+/// The JSON channels: topic, schema name, and the schema, which follows from the record
+/// type's field list.
 fn json_channels() -> Vec<(&'static str, &'static str, String)> {
+    fn channel<R: Record>(
+        topic: &'static str,
+        name: &'static str,
+    ) -> (&'static str, &'static str, String) {
+        (topic, name, R::schema(name).to_string())
+    }
     vec![
-        (
-            "/aod/detection",
-            "aod.Detection",
-            schema(
-                "aod.Detection",
-                &[
-                    ("seq", "integer"),
-                    ("step", "integer"),
-                    ("frame_seq", "integer"),
-                    ("pose", "number[]"),
-                    ("position", "number[]"),
-                    ("row", "integer"),
-                    ("col", "integer"),
-                    ("detected", "integer"),
-                    ("confidence", "number?"),
-                    ("confidence_bits", "integer"),
-                    ("bbox", "number[]"),
-                    ("infer_ns", "integer"),
-                    ("capture_ns", "integer"),
-                ],
-            ),
-        ),
-        (
-            "/aod/belief",
-            "aod.Belief",
-            schema(
-                "aod.Belief",
-                &[
-                    ("seq", "integer"),
-                    ("step", "integer"),
-                    ("particles", "integer"),
-                    ("dim", "integer"),
-                    ("last_detection_seq", "integer"),
-                    ("detections_applied", "integer"),
-                    ("ess", "number"),
-                    ("mean", "number[]"),
-                    ("covariance", "number[]"),
-                    ("row", "integer"),
-                    ("col", "integer"),
-                    ("detected", "integer"),
-                    ("confidence", "number"),
-                    ("best_row", "integer"),
-                    ("best_col", "integer"),
-                    ("best_confidence", "number"),
-                ],
-            ),
-        ),
-        (
-            "/aod/command",
-            "aod.Command",
-            schema(
-                "aod.Command",
-                &[
-                    ("seq", "integer"),
-                    ("step", "integer"),
-                    ("belief_seq", "integer"),
-                    ("pose", "number[]"),
-                    ("scores", "number[]"),
-                    ("row", "integer"),
-                    ("col", "integer"),
-                    ("action", "integer"),
-                    ("stop", "integer"),
-                ],
-            ),
-        ),
-        (
-            "/aod/arm_state",
-            "aod.ArmState",
-            schema(
-                "aod.ArmState",
-                &[
-                    ("seq", "integer"),
-                    ("step", "integer"),
-                    ("pose", "number[]"),
-                    ("settled", "integer"),
-                    ("safety", "integer"),
-                    ("last_command_seq", "integer"),
-                ],
-            ),
-        ),
-        (
-            "/aod/heartbeat",
-            "aod.Heartbeat",
-            schema(
-                "aod.Heartbeat",
-                &[
-                    ("stage", "string"),
-                    ("seq", "integer"),
-                    ("pid", "integer"),
-                    ("processed", "integer"),
-                    ("sent", "integer"),
-                    ("deadline_misses", "integer"),
-                    ("refused", "integer"),
-                    ("errors", "integer"),
-                    ("last_step", "integer"),
-                    ("max_busy_ns", "integer"),
-                ],
-            ),
-        ),
-        (
-            "/aod/latency",
-            "aod.Latency",
-            schema("aod.Latency", &[("step", "integer"), ("hops_ns", "object")]),
-        ),
+        channel::<DetectionMsg>("/aod/detection", "aod.Detection"),
+        channel::<BeliefHeader>("/aod/belief", "aod.Belief"),
+        channel::<CommandMsg>("/aod/command", "aod.Command"),
+        channel::<ArmStateMsg>("/aod/arm_state", "aod.ArmState"),
+        channel::<HeartbeatMsg>("/aod/heartbeat", "aod.Heartbeat"),
+        channel::<LatencyRecord>("/aod/latency", "aod.Latency"),
     ]
 }
 
@@ -578,7 +300,7 @@ impl Writer {
     /// Writes one detection: all its fields on `/aod/detection`, its box on
     /// `/camera/detection` (at the frame's capture time, so Foxglove draws it on that frame).
     pub fn detection(&mut self, ns: u64, d: &DetectionMsg) -> Result<(), McapError> {
-        let json = serde_json::to_vec(&DetectionRecord::of(d)).map_err(|e| McapError::Encode {
+        let json = serde_json::to_vec(d).map_err(|e| McapError::Encode {
             path: self.sink.path().to_path_buf(),
             topic: "/aod/detection".into(),
             message: e.to_string(),
@@ -768,17 +490,9 @@ pub fn observe<T: Transport, O: Output>(
             let wake = waiter.wait(options.poll)?;
             while let Some(a) = arm.try_recv()? {
                 let ns = a.header.stamp(StageId::Arm).sent_ns;
-                let r = ArmStateRecord {
-                    seq: a.header.seq,
-                    step: a.header.step,
-                    pose: a.pose,
-                    settled: a.settled,
-                    safety: a.safety,
-                    last_command_seq: a.last_command_seq,
-                };
                 offer(
                     &small_tx,
-                    json("/aod/arm_state", ns, &r)?,
+                    json("/aod/arm_state", ns, &a)?,
                     &mut small_dropped,
                 );
                 offer(&small_tx, Item::Transform(ns, a.pose), &mut small_dropped);
@@ -812,7 +526,7 @@ pub fn observe<T: Transport, O: Output>(
                 let ns = d.header.stamp(StageId::Detect).sent_ns;
                 offer(
                     &small_tx,
-                    json("/aod/detection", ns, &DetectionRecord::of(&d))?,
+                    json("/aod/detection", ns, &d)?,
                     &mut small_dropped,
                 );
                 let bbox = (d.detected == 1).then_some(d.bbox);
@@ -827,11 +541,7 @@ pub fn observe<T: Transport, O: Output>(
                 let b = *s.header();
                 drop(s);
                 let ns = b.header.stamp(StageId::Estimate).sent_ns;
-                offer(
-                    &small_tx,
-                    json("/aod/belief", ns, &belief_record(&b))?,
-                    &mut small_dropped,
-                );
+                offer(&small_tx, json("/aod/belief", ns, &b)?, &mut small_dropped);
                 count(&mut received, "/aod/belief");
             }
             while let Some(c) = cmd.try_recv()? {
@@ -840,36 +550,18 @@ pub fn observe<T: Transport, O: Output>(
                 // (`aod monitor --runs`) has them all by then.
                 offer(
                     &small_tx,
-                    json("/aod/latency", ns, &latency_record(&c.header))?,
+                    json("/aod/latency", ns, &LatencyRecord::of(&c.header))?,
                     &mut small_dropped,
                 );
-                offer(
-                    &small_tx,
-                    json("/aod/command", ns, &CommandRecord::of(&c))?,
-                    &mut small_dropped,
-                );
+                offer(&small_tx, json("/aod/command", ns, &c)?, &mut small_dropped);
                 count(&mut received, "/aod/command");
             }
             while let Some(h) = beat.try_recv()? {
-                let stage = StageId::from_index(h.header.stage as usize)
-                    .map_or_else(|| h.header.stage.to_string(), |s| s.name().to_string());
                 let ns = StageId::from_index(h.header.stage as usize)
                     .map_or(0, |s| h.header.stamp(s).sent_ns);
-                let r = HeartbeatRecord {
-                    stage,
-                    seq: h.header.seq,
-                    pid: h.pid,
-                    processed: h.processed,
-                    sent: h.sent,
-                    deadline_misses: h.deadline_misses,
-                    refused: h.refused,
-                    errors: h.errors,
-                    last_step: h.last_step,
-                    max_busy_ns: h.max_busy_ns,
-                };
                 offer(
                     &small_tx,
-                    json("/aod/heartbeat", ns, &r)?,
+                    json("/aod/heartbeat", ns, &h)?,
                     &mut small_dropped,
                 );
                 count(&mut received, "/aod/heartbeat");
@@ -948,46 +640,38 @@ mod tests {
     use super::*;
 
     #[test]
-    fn a_detection_record_gives_back_the_message_bit_for_bit() {
-        let mut d = DetectionMsg {
-            header: Header::next(None, StageId::Detect, 4, 3),
-            frame_seq: 4,
-            position: [0.1, -0.2, 1.0 / 3.0],
-            row: 5,
-            col: 11,
-            detected: 1,
-            confidence: 0.123_456_789_012_345_67,
-            ..DetectionMsg::default()
-        };
-        d.header.capture_ns = 99;
-        let text = serde_json::to_string(&DetectionRecord::of(&d)).unwrap();
-        let back: DetectionRecord = serde_json::from_str(&text).unwrap();
-        let m = back.message();
-        assert_eq!(m.confidence.to_bits(), d.confidence.to_bits());
-        assert_eq!(m.position, d.position);
-        assert_eq!((m.header.seq, m.header.step), (4, 3));
-    }
-
-    #[test]
-    fn a_nan_confidence_survives_the_record() {
-        let d = DetectionMsg {
-            header: Header::next(None, StageId::Detect, 1, 0),
-            detected: 1,
-            confidence: f64::NAN,
-            ..DetectionMsg::default()
-        };
-        let text = serde_json::to_string(&DetectionRecord::of(&d)).unwrap();
-        let back: DetectionRecord = serde_json::from_str(&text).unwrap();
-        assert!(back.message().confidence.is_nan());
-    }
-
-    #[test]
-    fn every_json_schema_parses() {
-        for (topic, _, s) in json_channels() {
+    fn every_channel_publishes_the_schema_of_its_record_type_under_its_name() {
+        for (topic, name, s) in json_channels() {
             let v: serde_json::Value =
                 serde_json::from_str(&s).unwrap_or_else(|e| panic!("{topic}: {e}"));
-            assert_eq!(v["type"], "object");
+            assert_eq!(v["title"], name, "{topic}");
+            assert_eq!(v["type"], "object", "{topic}");
         }
+    }
+
+    #[test]
+    fn a_command_records_its_hops_and_the_end_to_end_latency() {
+        let mut h = Header::next(None, StageId::Plan, 1, 3);
+        h.stamp_mut(StageId::Arm).sent_ns = 100;
+        h.stamp_mut(StageId::Capture).recv_ns = 130;
+        let l = LatencyRecord::of(&h);
+        assert_eq!(l.step, 3);
+        assert_eq!(
+            l.hops_ns.get(Hop::ending_at(StageId::Capture).name()),
+            Some(&30)
+        );
+    }
+
+    #[test]
+    fn a_latency_record_has_exactly_the_fields_its_schema_lists() {
+        let mut h = Header::next(None, StageId::Plan, 1, 0);
+        h.stamp_mut(StageId::Arm).sent_ns = 100;
+        h.stamp_mut(StageId::Capture).recv_ns = 130;
+        let rec = LatencyRecord::of(&h).to_record();
+        let schema = LatencyRecord::schema("aod.Latency");
+        let keys: Vec<&String> = rec.as_object().unwrap().keys().collect();
+        let listed: Vec<&String> = schema["properties"].as_object().unwrap().keys().collect();
+        assert_eq!(keys, listed);
     }
 
     proptest::proptest! {

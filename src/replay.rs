@@ -23,8 +23,6 @@ use serde::Serialize;
 use std::path::Path;
 use std::time::{Duration, Instant};
 
-use crate::record::{CommandRecord, DetectionRecord};
-
 /// Why a replay could not run (a difference is not an error: see [`ReplayReport`]).
 #[derive(Debug, thiserror::Error)]
 pub enum ReplayError {
@@ -152,7 +150,7 @@ pub fn recorded_config(r: &McapReader, path: &Path) -> Result<PipelineConfig, Re
         .map_err(|source| ReplayError::Config { path: p, source })
 }
 
-fn compare(step: u64, rec: &CommandRecord, got: &CommandMsg) -> Option<Difference> {
+fn compare(step: u64, rec: &CommandMsg, got: &CommandMsg) -> Option<Difference> {
     let diff = |field: &str, a: String, b: String| {
         Some(Difference {
             step,
@@ -193,8 +191,8 @@ pub fn replay(path: &Path, limit: Duration) -> Result<ReplayReport, ReplayError>
     let p = path.display().to_string();
     let r = McapReader::open(path)?;
     let config = recorded_config(&r, path)?;
-    let detections: Vec<DetectionRecord> = json_records(&r, &p, "/aod/detection")?;
-    let commands: Vec<CommandRecord> = json_records(&r, &p, "/aod/command")?;
+    let detections: Vec<DetectionMsg> = json_records(&r, &p, "/aod/detection")?;
+    let commands: Vec<CommandMsg> = json_records(&r, &p, "/aod/command")?;
     if detections.is_empty() {
         return Err(ReplayError::Recording {
             path: p,
@@ -248,14 +246,14 @@ pub fn replay(path: &Path, limit: Duration) -> Result<ReplayReport, ReplayError>
             };
             for d in &detections {
                 det_tx
-                    .send(&d.message())
+                    .send(d)
                     .map_err(|e| ReplayError::Stage(e.to_string()))?;
                 report.detections += 1;
-                let recorded = commands.iter().find(|c| c.step == d.step);
+                let recorded = commands.iter().find(|c| c.header.step == d.header.step);
                 let t0 = Instant::now();
                 let got = loop {
                     if let Ok(Some(c)) = cmd_rx.try_recv() {
-                        if c.header.step == d.step {
+                        if c.header.step == d.header.step {
                             break Some(c);
                         }
                         continue;
@@ -268,9 +266,9 @@ pub fn replay(path: &Path, limit: Duration) -> Result<ReplayReport, ReplayError>
                 let Some(rec) = recorded else { continue };
                 report.decisions_compared += 1;
                 let difference = match got {
-                    Some(c) => compare(d.step, rec, &c),
+                    Some(c) => compare(d.header.step, rec, &c),
                     None => Some(Difference {
-                        step: d.step,
+                        step: d.header.step,
                         field: "missing".into(),
                         recorded: format!("({}, {})", rec.row, rec.col),
                         replayed: "no decision".into(),

@@ -1,6 +1,8 @@
 //! `aod run --record FILE.mcap` read back by software AOD did not write: Foxglove's `mcap`
 //! reader and `mcap-protobuf-support` decoder from PyPI (tests/third_party/mcap_check.py, in
-//! the venv `.cache/venv-mcap`, made on first use); and `aod replay` of the recording.
+//! the venv `.cache/venv-mcap`, made on first use); every JSON message validated against the
+//! schema its channel carries by Python's `jsonschema` (tests/third_party/mcap_schema_check.py,
+//! venv `.cache/venv-mcap-schema`); and `aod replay` of the recording.
 
 #![allow(clippy::unwrap_used, clippy::expect_used, clippy::panic)]
 
@@ -8,6 +10,8 @@ use crate::support;
 
 use serde_json::Value;
 use std::path::{Path, PathBuf};
+use std::process::Command;
+use std::time::Duration;
 use support::{Domain, aod, recorded_rgb};
 
 const STEPS: u64 = 5;
@@ -30,6 +34,58 @@ fn recorded(d: &Domain, every: u64) -> PathBuf {
 /// What the third-party reader found.
 fn read(recording: &Path) -> Value {
     support::mcap_check(recording)
+}
+
+/// Python's JSON-schema validator and what it needs, pinned.
+const JSON_SCHEMA: [&str; 6] = [
+    "jsonschema==4.26.0",
+    "jsonschema-specifications==2025.9.1",
+    "referencing==0.37.0",
+    "rpds-py==0.30.0",
+    "attrs==26.1.0",
+    "typing-extensions==4.15.0",
+];
+
+/// What Python's `jsonschema` found validating each JSON channel's messages against the
+/// schema the channel carries.
+fn validated(recording: &Path) -> Value {
+    let py = support::venv(
+        "mcap-schema",
+        &[&support::MCAP_READER[..], &JSON_SCHEMA[..]].concat(),
+    );
+    let script = support::root().join("tests/third_party/mcap_schema_check.py");
+    let out = support::run_with_watchdog(
+        Command::new(py).arg(script).arg(recording),
+        Duration::from_secs(120),
+        "mcap_schema_check.py",
+    );
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(out.status.success(), "the validator failed:\n{stderr}");
+    serde_json::from_slice(&out.stdout).unwrap()
+}
+
+#[test]
+fn every_json_record_validates_against_the_schema_its_channel_publishes() {
+    let d = Domain::new("recv");
+    let v = validated(&recorded(&d, 0));
+    let topics = [
+        "/aod/detection",
+        "/aod/belief",
+        "/aod/command",
+        "/aod/arm_state",
+        "/aod/heartbeat",
+        "/aod/latency",
+    ];
+    for topic in topics {
+        let ch = &v[topic];
+        assert_eq!(ch["encoding"], "jsonschema", "{topic}: {ch}");
+        assert_eq!(ch["schema_valid"], true, "{topic}: {ch}");
+        assert!(ch["messages"].as_u64().unwrap() > 0, "{topic}: {ch}");
+        assert_eq!(ch["invalid"], 0, "{topic}: {ch}");
+        assert_eq!(ch["unlisted"], serde_json::json!([]), "{topic}: {ch}");
+    }
+    let all: Vec<&String> = v.as_object().unwrap().keys().collect();
+    assert_eq!(all.len(), topics.len(), "JSON channels: {all:?}");
 }
 
 #[test]
@@ -141,8 +197,8 @@ fn replay_of_a_recording_makes_identical_decisions() {
 
 #[test]
 fn replay_reports_the_first_step_that_differs() {
-    use aod::record::CommandRecord;
     use aod_drivers::mcap::{McapReader, McapSink};
+    use aod_pipeline::msg::CommandMsg;
     let d = Domain::new("recd");
     let rec = recorded(&d, 0);
     // The same recording with the command of step 2 pointing elsewhere.
@@ -159,8 +215,8 @@ fn replay_reports_the_first_step_that_differs() {
         for m in r.messages(topic).unwrap() {
             let mut data = m.data.clone();
             if topic == "/aod/command" {
-                let mut c: CommandRecord = serde_json::from_slice(&m.data).unwrap();
-                if c.step == 2 {
+                let mut c: CommandMsg = serde_json::from_slice(&m.data).unwrap();
+                if c.header.step == 2 {
                     c.row = (c.row + 1) % 11;
                 }
                 data = serde_json::to_vec(&c).unwrap();

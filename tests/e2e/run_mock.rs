@@ -479,7 +479,7 @@ fn recorded_commands(recording: &std::path::Path) -> Vec<((u8, u8), [f64; 6])> {
         .unwrap()
         .iter()
         .map(|m| {
-            let c: aod::record::CommandRecord = serde_json::from_slice(&m.data).unwrap();
+            let c: aod_pipeline::msg::CommandMsg = serde_json::from_slice(&m.data).unwrap();
             ((c.row, c.col), c.pose)
         })
         .collect()
