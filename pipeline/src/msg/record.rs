@@ -503,10 +503,26 @@ pub fn deserialize<'de, R: Record, D: serde::Deserializer<'de>>(d: D) -> Result<
 /// Declares a struct from its one field list and implements [`Record`] (and serde's
 /// `Serialize` and `Deserialize`, as the record) from the same list. Each field may name its
 /// [`Encoding`] after its type (`pub header: Header as Flatten`); the default is [`Plain`].
-/// A field's doc comment becomes its description in the schema.
+/// A field's doc comment becomes its description in the schema. A leading `@default` also
+/// implements `Default`, every field zero.
 #[macro_export]
 macro_rules! record_struct {
+    (@encoding) => { $crate::msg::record::Plain };
+    (@encoding $enc:ty) => { $enc };
+    (@default [] $name:ident { $($field:ident)* }) => {};
+    // `@default`: every field zero (std has no `Default` for arrays longer than 32, such as a
+    // belief's covariance).
+    (@default [default] $name:ident { $($field:ident)* }) => {
+        impl ::std::default::Default for $name {
+            fn default() -> Self {
+                $name {
+                    $($field: $crate::msg::record::Zero::zero(),)*
+                }
+            }
+        }
+    };
     (
+        $(@$default:ident)?
         $(#[$meta:meta])*
         $vis:vis struct $name:ident {
             $(
@@ -522,6 +538,8 @@ macro_rules! record_struct {
                 $fvis $field: $ty,
             )*
         }
+
+        $crate::record_struct!(@default [$($default)?] $name { $($field)* });
 
         impl $crate::msg::record::Record for $name {
             fn write(&self, out: &mut $crate::msg::record::Fields) {
@@ -571,38 +589,6 @@ macro_rules! record_struct {
             }
         }
     };
-    // `@default` also implements `Default` with every field zero (std has no `Default` for
-    // arrays longer than 32, such as a belief's covariance).
-    (
-        @default
-        $(#[$meta:meta])*
-        $vis:vis struct $name:ident {
-            $(
-                $(#[doc = $doc:literal])*
-                $fvis:vis $field:ident : $ty:ty $(as $enc:ty)?
-            ),* $(,)?
-        }
-    ) => {
-        $crate::record_struct! {
-            $(#[$meta])*
-            $vis struct $name {
-                $(
-                    $(#[doc = $doc])*
-                    $fvis $field: $ty $(as $enc)?,
-                )*
-            }
-        }
-
-        impl ::std::default::Default for $name {
-            fn default() -> Self {
-                $name {
-                    $($field: $crate::msg::record::Zero::zero(),)*
-                }
-            }
-        }
-    };
-    (@encoding) => { $crate::msg::record::Plain };
-    (@encoding $enc:ty) => { $enc };
 }
 
 #[cfg(test)]
