@@ -84,8 +84,8 @@ impl Schema {
     }
 }
 
-/// A type whose JSON record follows from its one field list ([`record_struct!`]
-/// (crate::record_struct) implements it).
+/// A type whose JSON record follows from its one field list: what
+/// [`record_struct!`](crate::record_struct) implements.
 pub trait Record: Sized {
     /// Writes the record's properties into `out`.
     fn write(&self, out: &mut Fields);
