@@ -44,13 +44,13 @@ pub struct HostTiming {
 }
 
 /// A stage's input port: a fixed-size message, or a message with a slice.
-enum Inbox<T: Transport, M: Wire> {
+pub(crate) enum Inbox<T: Transport, M: Wire> {
     Fixed(T::Rx<M>),
     Slice(T::SliceRx<M, M::Elem>),
 }
 
 impl<T: Transport, M: Wire> Inbox<T, M> {
-    fn open(t: &mut T, waiter: &mut T::Waiter) -> Result<Self, PortError> {
+    pub(crate) fn open(t: &mut T, waiter: &mut T::Waiter) -> Result<Self, PortError> {
         Ok(if M::SLICE {
             Inbox::Slice(t.slice_receiver(M::SERVICE, waiter)?)
         } else {
@@ -60,7 +60,10 @@ impl<T: Transport, M: Wire> Inbox<T, M> {
 
     /// Hands the next message and its slice to `f`, if one is waiting; the sample is
     /// released when `f` returns.
-    fn next<R>(&mut self, f: impl FnOnce(&M, &[M::Elem]) -> R) -> Result<Option<R>, PortError> {
+    pub(crate) fn next<R>(
+        &mut self,
+        f: impl FnOnce(&M, &[M::Elem]) -> R,
+    ) -> Result<Option<R>, PortError> {
         Ok(match self {
             Inbox::Fixed(rx) => rx.try_recv()?.map(|m| f(&m, &[])),
             Inbox::Slice(rx) => rx.try_recv()?.map(|s| f(s.header(), s.payload())),
@@ -365,9 +368,11 @@ mod tests {
         detection(seq, SCHEMA_VERSION)
     }
 
-    fn estimate_stage() -> Estimate {
+    /// The estimate stage over `particles` particles (its filter state kept for the
+    /// checkpoint when `checkpointed`).
+    fn estimate_stage(particles: usize, checkpointed: bool) -> Estimate {
         let cfg = ParticleFilterConfig {
-            particles: 200,
+            particles,
             seed: 1,
             ..ParticleFilterConfig::default()
         };
@@ -376,7 +381,7 @@ mod tests {
             detection: DetectionModel::ALWAYS,
         };
         let filter = ParticleFilter::new(&cfg, Basis::Reduced, &[(-3.0, 3.0); 6], sensor).unwrap();
-        Estimate::new(filter, Basis::Reduced, hemisphere(), false)
+        Estimate::new(filter, Basis::Reduced, hemisphere(), checkpointed)
     }
 
     /// Serves the estimate stage (200 particles) on its own thread, hands it `detections` in
@@ -398,7 +403,13 @@ mod tests {
         let mut stage_bus = bus.clone();
         let handle = std::thread::spawn(move || {
             let none = Injector::none(StageId::Estimate);
-            run(&mut stage_bus, estimate_stage(), timing(), &none, None)
+            run(
+                &mut stage_bus,
+                estimate_stage(200, false),
+                timing(),
+                &none,
+                None,
+            )
         });
         // The stage's first heartbeat says its ports are up.
         let up = Instant::now();
@@ -490,17 +501,7 @@ mod tests {
     #[test]
     fn the_host_stores_a_checkpoint_after_each_new_input_and_none_after_a_replay() {
         let kept = std::sync::Arc::new(std::sync::Mutex::new(Vec::new()));
-        let cfg = ParticleFilterConfig {
-            particles: 50,
-            seed: 1,
-            ..ParticleFilterConfig::default()
-        };
-        let sensor = SensorModel {
-            noise_variance: 0.5,
-            detection: DetectionModel::ALWAYS,
-        };
-        let filter = ParticleFilter::new(&cfg, Basis::Reduced, &[(-3.0, 3.0); 6], sensor).unwrap();
-        let stage = Estimate::new(filter, Basis::Reduced, hemisphere(), true);
+        let stage = estimate_stage(50, true);
         let mut bus = Bus::new();
         let mut w = bus.waiter().unwrap();
         let none = Injector::none(StageId::Estimate);

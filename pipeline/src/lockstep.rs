@@ -327,33 +327,12 @@ pub fn run(
 mod tests {
     use super::*;
     use aod_stages::planner::Revisit;
-    use aod_stages::robot::{ArmError, ArmStatus, SafetyStatus};
     use aod_stages::stage::capture::{FrameGeometry, SyntheticPattern};
     use aod_stages::stage::detect::Oracle;
     use std::path::Path;
 
-    /// A robot that settles at each target at once.
-    struct At(TcpPose, u64);
-
-    impl ArmDriver for At {
-        fn move_to(&mut self, t: &TcpPose, seq: u64) -> Result<(), ArmError> {
-            self.0 = *t;
-            self.1 = seq;
-            Ok(())
-        }
-        fn poll(&mut self) -> Result<ArmStatus, ArmError> {
-            Ok(ArmStatus {
-                timestamp: 0.0,
-                pose: self.0,
-                settled: true,
-                safety: SafetyStatus::Normal,
-                last_command_seq: self.1,
-            })
-        }
-    }
-
     fn settling(start: TcpPose) -> Box<dyn ArmDriver> {
-        Box::new(At(start, 0))
+        Box::new(crate::stage::testing::At(start, 0))
     }
 
     fn s1() -> Scenario {
@@ -361,7 +340,20 @@ mod tests {
             .unwrap()
     }
 
-    fn fly(s: &Scenario, seed: u64, steps: usize, rules: Rules) -> StagedRun {
+    /// A DCEE run of 400 particles, revisits forbidden, ending under `halt`; the step at
+    /// which it converged (it must).
+    fn converged(s: &Scenario, seed: u64, steps: usize, halt: Halt) -> (StagedRun, usize) {
+        let r = fly(s, seed, steps, halt);
+        let k = r.run.convergence.expect("this seed converges");
+        assert_eq!(r.stop, StopReason::Reached);
+        (r, k)
+    }
+
+    fn fly(s: &Scenario, seed: u64, steps: usize, halt: Halt) -> StagedRun {
+        let rules = Rules {
+            halt,
+            revisit: Revisit::Forbid,
+        };
         let seeds = LoopSeeds::derive(seed);
         let mission = Mission::seeded(s, "dcee", 400, seed, steps, rules);
         let camera = SyntheticPattern::new(FrameGeometry::new(16, 12, 69.0).unwrap());
@@ -377,16 +369,8 @@ mod tests {
     #[test]
     fn measured_halting_stops_at_the_first_measurement_over_the_threshold() {
         let s = s1();
-        let rules = Rules {
-            halt: Halt::Measured,
-            revisit: Revisit::Forbid,
-        };
-        let r = fly(&s, 3, 60, rules);
-        let k = r
-            .run
-            .convergence
-            .expect("σ² = 0.5 passes 0.95 within 60 steps");
-        assert_eq!(r.stop, StopReason::Reached);
+        // σ² = 0.5 passes 0.95 within 60 steps.
+        let (r, k) = converged(&s, 3, 60, Halt::Measured);
         assert_eq!(r.measured.len(), k + 1);
         assert!(r.measured[k].unwrap() >= s.file.threshold);
         assert!(
@@ -402,16 +386,7 @@ mod tests {
     #[test]
     fn true_halting_stops_before_measuring_in_the_region_and_the_limit_counts_moves() {
         let s = s1();
-        let rules = Rules {
-            halt: Halt::TrueConfidence,
-            revisit: Revisit::Forbid,
-        };
-        let r = fly(&s, 5, 80, rules);
-        let k = r
-            .run
-            .convergence
-            .expect("this seed gets there within 80 moves");
-        assert_eq!(r.stop, StopReason::Reached);
+        let (r, k) = converged(&s, 5, 80, Halt::TrueConfidence);
         assert_eq!(r.run.path.len(), k + 1);
         assert_eq!(r.run.measurements, k as u64);
         assert!(s.true_confidence(r.run.path[k]) >= s.file.threshold);
@@ -421,7 +396,7 @@ mod tests {
             assert!(!w[1].same_viewpoint(w[0]));
         }
         // The S1 region is more than three moves from the start.
-        let short = fly(&s, 5, 3, rules);
+        let short = fly(&s, 5, 3, Halt::TrueConfidence);
         assert_eq!(short.run.convergence, None);
         assert_eq!(short.stop, StopReason::StepLimit);
         assert_eq!(short.run.measurements, 4, "3 moves, 4 measurements");

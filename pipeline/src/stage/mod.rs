@@ -218,6 +218,32 @@ pub fn resume<S: Stage>(stage: &mut S, store: Option<&dyn Store<S::State>>) {
     }
 }
 
+/// Test doubles shared by the crate's tests.
+#[cfg(test)]
+pub(crate) mod testing {
+    use aod_stages::pose::TcpPose;
+    use aod_stages::robot::{ArmDriver, ArmError, ArmStatus, SafetyStatus};
+
+    /// A robot that settles at each target at once: (its pose, the last command).
+    pub(crate) struct At(pub TcpPose, pub u64);
+
+    impl ArmDriver for At {
+        fn move_to(&mut self, t: &TcpPose, seq: u64) -> Result<(), ArmError> {
+            (self.0, self.1) = (*t, seq);
+            Ok(())
+        }
+        fn poll(&mut self) -> Result<ArmStatus, ArmError> {
+            Ok(ArmStatus {
+                timestamp: 0.0,
+                pose: self.0,
+                settled: true,
+                safety: SafetyStatus::Normal,
+                last_command_seq: self.1,
+            })
+        }
+    }
+}
+
 /// The conformance suite of [`Stage`]: every stage, on the one host, answers a new input with
 /// one output numbered after its step, ignores the same input again (a replay after a
 /// restart), and refuses an input of a foreign schema.
@@ -228,12 +254,11 @@ mod conformance {
     use crate::host::{Host, HostTiming};
     use crate::inproc::Bus;
     use crate::msg::SCHEMA_VERSION;
-    use crate::port::{Receiver, Sender, SliceReceiver, SliceSample, SliceSender, Transport};
+    use crate::port::{Sender, SliceSender, Transport};
     use aod_stages::domain::{Cell, Hemisphere};
     use aod_stages::filter::particle::{ParticleFilter, ParticleFilterConfig};
     use aod_stages::pose::TcpPose;
     use aod_stages::reward::Basis;
-    use aod_stages::robot::{ArmDriver, ArmError, ArmStatus, SafetyStatus};
     use aod_stages::sensor::{DetectionModel, SensorModel};
     use aod_stages::stage::arm::{ArmStage, Workspace, viewpoint_pose};
     use aod_stages::stage::capture::{CaptureStage, FrameGeometry, SyntheticPattern};
@@ -271,25 +296,6 @@ mod conformance {
         ParticleFilter::new(&cfg, Basis::Reduced, &[(-3.0, 3.0); 6], sensor()).unwrap()
     }
 
-    /// A robot that settles at each target at once.
-    struct At(TcpPose, u64);
-
-    impl ArmDriver for At {
-        fn move_to(&mut self, t: &TcpPose, seq: u64) -> Result<(), ArmError> {
-            (self.0, self.1) = (*t, seq);
-            Ok(())
-        }
-        fn poll(&mut self) -> Result<ArmStatus, ArmError> {
-            Ok(ArmStatus {
-                timestamp: 0.0,
-                pose: self.0,
-                settled: true,
-                safety: SafetyStatus::Normal,
-                last_command_seq: self.1,
-            })
-        }
-    }
-
     fn pose() -> TcpPose {
         viewpoint_pose(&hemisphere(), cell(), &Isometry3::identity())
     }
@@ -317,46 +323,19 @@ mod conformance {
     }
 
     /// Every message on the stage's output service since the last call.
-    fn outputs<M: Wire>(rx: &mut Outputs<M>) -> Vec<M> {
+    fn outputs<M: Wire>(rx: &mut crate::host::Inbox<Bus, M>) -> Vec<M> {
         let mut got = Vec::new();
-        match rx {
-            Outputs::Fixed(r) => {
-                while let Some(m) = r.try_recv().unwrap() {
-                    got.push(m);
-                }
-            }
-            Outputs::Slice(r) => {
-                while let Some(s) = r.try_recv().unwrap() {
-                    got.push(*s.header());
-                }
-            }
+        while let Some(m) = rx.next(|m, _| *m).unwrap() {
+            got.push(m);
         }
         got
-    }
-
-    enum Outputs<M: Wire> {
-        Fixed(<Bus as Transport>::Rx<M>),
-        Slice(<Bus as Transport>::SliceRx<M, M::Elem>),
     }
 
     /// Runs the suite on `stage` with `input`, a new input of step `step`.
     fn conforms<S: Stage>(stage: S, input: S::In, slice: &[<S::In as Wire>::Elem]) {
         let mut bus = Bus::new();
         let mut w = bus.waiter().unwrap();
-        let mut rx = if <S::Out as Wire>::SLICE {
-            Outputs::Slice(
-                bus.slice_receiver::<S::Out, <S::Out as Wire>::Elem>(
-                    <S::Out as Wire>::SERVICE,
-                    &mut w,
-                )
-                .unwrap(),
-            )
-        } else {
-            Outputs::Fixed(
-                bus.receiver::<S::Out>(<S::Out as Wire>::SERVICE, &mut w)
-                    .unwrap(),
-            )
-        };
+        let mut rx = crate::host::Inbox::<Bus, S::Out>::open(&mut bus, &mut w).unwrap();
         let timing = HostTiming {
             deadline: Duration::from_secs(10),
             heartbeat: Duration::from_secs(10),
@@ -404,7 +383,7 @@ mod conformance {
     #[test]
     fn the_arm_stage_conforms() {
         let logic = ArmStage::new(
-            Box::new(At(pose(), 0)),
+            Box::new(testing::At(pose(), 0)),
             Workspace::around(&hemisphere(), 0.05, Isometry3::identity()),
         );
         let cmd = CommandMsg {
