@@ -15,6 +15,7 @@ use aod_stages::ur::rtde::{
     ClientMessage, RtdeType, ServerMessage, Value, decode_data, decode_packet, encode_data,
     split_packet,
 };
+use aod_stages::ur::sample::OUTPUT_VARIABLES;
 use criterion::{Criterion, Throughput};
 use std::hint::black_box;
 
@@ -120,20 +121,12 @@ fn benches(c: &mut Criterion) {
         })
     });
     g.throughput(Throughput::Elements(1));
-    let names: Vec<String> = [
-        "timestamp",
-        "actual_TCP_pose",
-        "actual_q",
-        "actual_TCP_speed",
-        "robot_mode",
-        "safety_status",
-        "runtime_state",
-        "output_int_register_0",
-        "output_bit_register_64",
-    ]
-    .iter()
-    .map(|s| s.to_string())
-    .collect();
+    // The driver's recipe and two registers.
+    let names: Vec<String> = OUTPUT_VARIABLES
+        .iter()
+        .chain(&["output_int_register_0", "output_bit_register_64"])
+        .map(|s| s.to_string())
+        .collect();
     g.bench_function("setup/encode_decode", |b| {
         b.iter(|| {
             let msg = ClientMessage::SetupOutputs {

@@ -18,6 +18,7 @@ pub mod rtde;
 pub mod safety;
 pub mod sample;
 pub mod urscript;
+mod wire;
 
 pub use safety::{CommandGate, Limits, Workspace, WorkspaceBand};
 

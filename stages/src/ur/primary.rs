@@ -9,6 +9,7 @@
 //! `i32 size` (its own 5-byte header included) + `u8 type` + data; a reader skips the types it
 //! does not know by their size, which is how clients survive controller upgrades.
 
+use super::wire::{ReadError, Reader};
 use std::io::Read;
 
 /// Message type: robot state (sub-packages).
@@ -277,62 +278,18 @@ pub fn encode_robot_state(packages: &[SubPackage]) -> Result<Vec<u8>, PrimaryErr
     frame(ROBOT_STATE, &body)
 }
 
-/// A bounds-checked big-endian reader.
-struct Cursor<'a> {
-    buf: &'a [u8],
-    what: &'static str,
+impl From<ReadError> for PrimaryError {
+    fn from(e: ReadError) -> Self {
+        match e {
+            ReadError::Short { .. } => PrimaryError::Truncated(e.to_string()),
+            ReadError::Trailing { .. } => PrimaryError::Invalid(e.to_string()),
+        }
+    }
 }
 
-impl<'a> Cursor<'a> {
-    fn take<const N: usize>(&mut self) -> Result<[u8; N], PrimaryError> {
-        let (head, rest) = self.buf.split_at_checked(N).ok_or_else(|| {
-            PrimaryError::Truncated(format!(
-                "{}: need {N} bytes, have {}",
-                self.what,
-                self.buf.len()
-            ))
-        })?;
-        self.buf = rest;
-        let mut out = [0u8; N];
-        out.copy_from_slice(head);
-        Ok(out)
-    }
-    fn u8(&mut self) -> Result<u8, PrimaryError> {
-        Ok(self.take::<1>()?[0])
-    }
-    fn bool(&mut self) -> Result<bool, PrimaryError> {
-        Ok(self.u8()? != 0)
-    }
-    fn i32(&mut self) -> Result<i32, PrimaryError> {
-        Ok(i32::from_be_bytes(self.take()?))
-    }
-    fn u64(&mut self) -> Result<u64, PrimaryError> {
-        Ok(u64::from_be_bytes(self.take()?))
-    }
-    fn f32(&mut self) -> Result<f32, PrimaryError> {
-        Ok(f32::from_be_bytes(self.take()?))
-    }
-    fn f64(&mut self) -> Result<f64, PrimaryError> {
-        Ok(f64::from_be_bytes(self.take()?))
-    }
-    fn bytes(&mut self, n: usize) -> Result<&'a [u8], PrimaryError> {
-        let (head, rest) = self.buf.split_at_checked(n).ok_or_else(|| {
-            PrimaryError::Truncated(format!(
-                "{}: need {n} bytes, have {}",
-                self.what,
-                self.buf.len()
-            ))
-        })?;
-        self.buf = rest;
-        Ok(head)
-    }
-    fn vec6(&mut self) -> Result<[f64; 6], PrimaryError> {
-        let mut v = [0.0; 6];
-        for x in &mut v {
-            *x = self.f64()?;
-        }
-        Ok(v)
-    }
+/// `Ok(v != 0)`: the primary interface's booleans are one byte.
+fn bool(c: &mut Reader<'_>) -> Result<bool, ReadError> {
+    Ok(c.u8()? != 0)
 }
 
 fn text(bytes: &[u8], what: &str) -> Result<String, PrimaryError> {
@@ -341,22 +298,19 @@ fn text(bytes: &[u8], what: &str) -> Result<String, PrimaryError> {
 }
 
 fn decode_sub_package(kind: u8, data: &[u8]) -> Result<SubPackage, PrimaryError> {
-    let mut c = Cursor {
-        buf: data,
-        what: "robot state sub-package",
-    };
+    let mut c = Reader::new(data, "robot state sub-package");
     Ok(match kind {
         // Older or newer controllers may append fields: read the known prefix, skip the rest.
         ROBOT_MODE_DATA => SubPackage::RobotMode(RobotModeData {
             timestamp: c.u64()?,
-            real_robot_connected: c.bool()?,
-            real_robot_enabled: c.bool()?,
-            power_on: c.bool()?,
-            emergency_stopped: c.bool()?,
-            protective_stopped: c.bool()?,
-            program_running: c.bool()?,
-            program_paused: c.bool()?,
-            robot_mode: i8::from_be_bytes(c.take()?),
+            real_robot_connected: bool(&mut c)?,
+            real_robot_enabled: bool(&mut c)?,
+            power_on: bool(&mut c)?,
+            emergency_stopped: bool(&mut c)?,
+            protective_stopped: bool(&mut c)?,
+            program_running: bool(&mut c)?,
+            program_paused: bool(&mut c)?,
+            robot_mode: c.i8()?,
             control_mode: c.u8()?,
             target_speed_fraction: c.f64()?,
             speed_scaling: c.f64()?,
@@ -379,8 +333,8 @@ fn decode_sub_package(kind: u8, data: &[u8]) -> Result<SubPackage, PrimaryError>
             SubPackage::Joints(joints)
         }
         CARTESIAN_INFO => SubPackage::Cartesian(CartesianInfo {
-            pose: c.vec6()?,
-            tcp_offset: c.vec6()?,
+            pose: c.array(Reader::f64)?,
+            tcp_offset: c.array(Reader::f64)?,
         }),
         kind => SubPackage::Other {
             kind,
@@ -391,10 +345,7 @@ fn decode_sub_package(kind: u8, data: &[u8]) -> Result<SubPackage, PrimaryError>
 
 /// Decodes one whole message (size header included, no trailing bytes).
 pub fn decode_message(bytes: &[u8]) -> Result<Message, PrimaryError> {
-    let mut c = Cursor {
-        buf: bytes,
-        what: "message",
-    };
+    let mut c = Reader::new(bytes, "message");
     let size = c.i32()?;
     if usize::try_from(size).ok() != Some(bytes.len()) {
         return Err(PrimaryError::BadSize(format!(
@@ -403,16 +354,13 @@ pub fn decode_message(bytes: &[u8]) -> Result<Message, PrimaryError> {
         )));
     }
     let kind = c.u8()?;
-    let body = c.buf;
+    let body = c.remaining();
     match kind {
         ROBOT_STATE => {
             let mut packages = Vec::new();
             let mut rest = body;
             while !rest.is_empty() {
-                let mut h = Cursor {
-                    buf: rest,
-                    what: "sub-package header",
-                };
+                let mut h = Reader::new(rest, "sub-package header");
                 let len = h.i32()?;
                 let sub_kind = h.u8()?;
                 let len = usize::try_from(len)
@@ -431,7 +379,7 @@ pub fn decode_message(bytes: &[u8]) -> Result<Message, PrimaryError> {
         }
         ROBOT_MESSAGE => {
             let timestamp = c.u64()?;
-            let source = i8::from_be_bytes(c.take()?);
+            let source = c.i8()?;
             let message_type = c.u8()?;
             if message_type != VERSION_MESSAGE {
                 return Ok(Message::Other {
@@ -445,7 +393,7 @@ pub fn decode_message(bytes: &[u8]) -> Result<Message, PrimaryError> {
             let minor = c.u8()?;
             let bugfix = c.i32()?;
             let build = c.i32()?;
-            let build_date = text(c.buf, "build date")?;
+            let build_date = text(c.rest(), "build date")?;
             Ok(Message::Version(VersionMessage {
                 timestamp,
                 source,

@@ -6,6 +6,7 @@
 //! so they can be benchmarked and property-tested. Both directions are here: the client's
 //! requests (the mock controller decodes them) and the controller's replies.
 
+use super::wire::{ReadError, Reader};
 use std::io::Read;
 
 /// Size of the packet header: `u16 size` + `u8 type`.
@@ -242,122 +243,33 @@ impl Value {
     }
 }
 
-/// A bounds-checked big-endian reader over a byte slice.
-struct Cursor<'a> {
-    buf: &'a [u8],
-    what: &'static str,
+impl From<ReadError> for RtdeError {
+    fn from(e: ReadError) -> Self {
+        match e {
+            ReadError::Short { .. } => RtdeError::Truncated(e.to_string()),
+            ReadError::Trailing { .. } => RtdeError::Invalid(e.to_string()),
+        }
+    }
 }
 
-impl<'a> Cursor<'a> {
-    fn new(buf: &'a [u8], what: &'static str) -> Self {
-        Cursor { buf, what }
-    }
-
-    fn take<const N: usize>(&mut self) -> Result<[u8; N], RtdeError> {
-        if self.buf.len() < N {
-            return Err(RtdeError::Truncated(format!(
-                "{}: need {N} more bytes, have {}",
-                self.what,
-                self.buf.len()
-            )));
-        }
-        let (head, rest) = self.buf.split_at(N);
-        self.buf = rest;
-        let mut out = [0u8; N];
-        out.copy_from_slice(head);
-        Ok(out)
-    }
-
-    fn u8(&mut self) -> Result<u8, RtdeError> {
-        Ok(self.take::<1>()?[0])
-    }
-    fn u16(&mut self) -> Result<u16, RtdeError> {
-        Ok(u16::from_be_bytes(self.take()?))
-    }
-    fn u32(&mut self) -> Result<u32, RtdeError> {
-        Ok(u32::from_be_bytes(self.take()?))
-    }
-    fn i32(&mut self) -> Result<i32, RtdeError> {
-        Ok(i32::from_be_bytes(self.take()?))
-    }
-    fn u64(&mut self) -> Result<u64, RtdeError> {
-        Ok(u64::from_be_bytes(self.take()?))
-    }
-    fn f64(&mut self) -> Result<f64, RtdeError> {
-        Ok(f64::from_be_bytes(self.take()?))
-    }
-
-    fn bytes(&mut self, n: usize) -> Result<&'a [u8], RtdeError> {
-        if self.buf.len() < n {
-            return Err(RtdeError::Truncated(format!(
-                "{}: need {n} bytes, have {}",
-                self.what,
-                self.buf.len()
-            )));
-        }
-        let (head, rest) = self.buf.split_at(n);
-        self.buf = rest;
-        Ok(head)
-    }
-
-    fn rest(&mut self) -> &'a [u8] {
-        std::mem::take(&mut self.buf)
-    }
-
-    fn finish(&self) -> Result<(), RtdeError> {
-        if self.buf.is_empty() {
-            Ok(())
-        } else {
-            Err(RtdeError::Invalid(format!(
-                "{}: {} trailing bytes",
-                self.what,
-                self.buf.len()
-            )))
-        }
-    }
-
-    fn value(&mut self, t: RtdeType) -> Result<Value, RtdeError> {
-        Ok(match t {
-            RtdeType::Double => Value::Double(self.f64()?),
-            RtdeType::Vector6D => {
-                let mut v = [0.0; 6];
-                for x in &mut v {
-                    *x = self.f64()?;
-                }
-                Value::Vector6D(v)
-            }
-            RtdeType::Vector3D => {
-                let mut v = [0.0; 3];
-                for x in &mut v {
-                    *x = self.f64()?;
-                }
-                Value::Vector3D(v)
-            }
-            RtdeType::Int32 => Value::Int32(self.i32()?),
-            RtdeType::Uint32 => Value::Uint32(self.u32()?),
-            RtdeType::Uint64 => Value::Uint64(self.u64()?),
-            RtdeType::Uint8 => Value::Uint8(self.u8()?),
-            RtdeType::Bool => match self.u8()? {
-                0 => Value::Bool(false),
-                1 => Value::Bool(true),
-                b => return Err(RtdeError::Invalid(format!("BOOL byte {b}"))),
-            },
-            RtdeType::Vector6Int32 => {
-                let mut v = [0; 6];
-                for x in &mut v {
-                    *x = self.i32()?;
-                }
-                Value::Vector6Int32(v)
-            }
-            RtdeType::Vector6Uint32 => {
-                let mut v = [0; 6];
-                for x in &mut v {
-                    *x = self.u32()?;
-                }
-                Value::Vector6Uint32(v)
-            }
-        })
-    }
+/// The next value of type `t`.
+fn value(c: &mut Reader<'_>, t: RtdeType) -> Result<Value, RtdeError> {
+    Ok(match t {
+        RtdeType::Double => Value::Double(c.f64()?),
+        RtdeType::Vector6D => Value::Vector6D(c.array(Reader::f64)?),
+        RtdeType::Vector3D => Value::Vector3D(c.array(Reader::f64)?),
+        RtdeType::Int32 => Value::Int32(c.i32()?),
+        RtdeType::Uint32 => Value::Uint32(c.u32()?),
+        RtdeType::Uint64 => Value::Uint64(c.u64()?),
+        RtdeType::Uint8 => Value::Uint8(c.u8()?),
+        RtdeType::Bool => match c.u8()? {
+            0 => Value::Bool(false),
+            1 => Value::Bool(true),
+            b => return Err(RtdeError::Invalid(format!("BOOL byte {b}"))),
+        },
+        RtdeType::Vector6Int32 => Value::Vector6Int32(c.array(Reader::i32)?),
+        RtdeType::Vector6Uint32 => Value::Vector6Uint32(c.array(Reader::u32)?),
+    })
 }
 
 /// Frames `payload` as a packet of type `kind`.
@@ -587,7 +499,7 @@ impl ClientMessage {
 
     /// Decodes a packet a client sent (what the controller reads).
     pub fn decode(packet: &Packet) -> Result<Self, RtdeError> {
-        let mut c = Cursor::new(&packet.payload, "client packet");
+        let mut c = Reader::new(&packet.payload, "client packet");
         let msg = match packet.kind {
             REQUEST_PROTOCOL_VERSION => ClientMessage::RequestProtocolVersion(c.u16()?),
             GET_URCONTROL_VERSION => ClientMessage::GetControllerVersion,
@@ -676,7 +588,7 @@ impl ServerMessage {
 
     /// Decodes a packet the controller sent (what the client reads).
     pub fn decode(packet: &Packet) -> Result<Self, RtdeError> {
-        let mut c = Cursor::new(&packet.payload, "controller packet");
+        let mut c = Reader::new(&packet.payload, "controller packet");
         let msg = match packet.kind {
             REQUEST_PROTOCOL_VERSION => ServerMessage::ProtocolVersion(c.u8()? != 0),
             GET_URCONTROL_VERSION => ServerMessage::ControllerVersion {
@@ -760,10 +672,10 @@ pub fn decode_data(payload: &[u8], types: &[RtdeType]) -> Result<Vec<Value>, Rtd
             payload.len()
         )));
     }
-    let mut c = Cursor::new(payload, "data package");
+    let mut c = Reader::new(payload, "data package");
     let values = types
         .iter()
-        .map(|t| c.value(*t))
+        .map(|t| value(&mut c, *t))
         .collect::<Result<Vec<_>, _>>()?;
     c.finish()?;
     Ok(values)
