@@ -19,13 +19,15 @@ use criterion::{BenchmarkId, Criterion};
 use std::hint::black_box;
 use std::time::{Duration, Instant};
 
-/// The old `Letterbox::apply_chw`, verbatim but for `self` → `l`: the baseline.
+/// The old `Letterbox::apply_chw`, verbatim but for `self` → `l` and its source taps, which
+/// are the library's ([`Letterbox::column_taps`], [`Letterbox::row_taps`]: the same float
+/// operations, computed once per call and row as before): the baseline.
 #[allow(clippy::needless_range_loop)]
 fn old_apply_chw(l: &Letterbox, src: &[u8], stride: usize, bgr: bool, dst: &mut [f32]) {
     let (dw, dh) = (l.dst_w as usize, l.dst_h as usize);
     let (nw, nh) = (l.new_w as usize, l.new_h as usize);
     let (pl, pt) = (l.pad_left as usize, l.pad_top as usize);
-    let (sw, sh) = (l.src_w as usize, l.src_h as usize);
+    let sw = l.src_w as usize;
     let plane = dw * dh;
     let scale = |v: u8| f32::from(v) * (1.0 / 255.0);
     let pad = scale(PAD_VALUE);
@@ -39,25 +41,13 @@ fn old_apply_chw(l: &Letterbox, src: &[u8], stride: usize, bgr: bool, dst: &mut 
         planes.swap(0, 2);
     }
     let [r, g, b] = planes;
-    let sx = sw as f32 / nw as f32;
-    let sy = sh as f32 / nh as f32;
-    let cols: Vec<(usize, usize, f32)> = (0..nw)
-        .map(|x| {
-            let fx = ((x as f32 + 0.5) * sx - 0.5).max(0.0);
-            let x0 = (fx.floor() as usize).min(sw - 1);
-            let x1 = (x0 + 1).min(sw - 1);
-            (x0 * 3, x1 * 3, fx - x0 as f32)
-        })
-        .collect();
+    let cols = l.column_taps(nw);
     for p in [&mut *r, &mut *g, &mut *b] {
         p[..pt * dw].fill(pad);
         p[((pt + nh) * dw).min(plane)..].fill(pad);
     }
     for y in pt..(pt + nh).min(dh) {
-        let fy = (((y - pt) as f32 + 0.5) * sy - 0.5).max(0.0);
-        let y0 = (fy.floor() as usize).min(sh - 1);
-        let y1 = (y0 + 1).min(sh - 1);
-        let wy = fy - y0 as f32;
+        let (y0, y1, wy) = l.row_taps(y - pt);
         let (Some(row0), Some(row1)) = (
             src.get(y0 * stride..y0 * stride + sw * 3),
             src.get(y1 * stride..y1 * stride + sw * 3),

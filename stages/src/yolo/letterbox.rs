@@ -202,30 +202,16 @@ impl Letterbox {
     /// per plane that the compiler vectorises. The float operations are the generic path's,
     /// in its order, so the values are its values.
     fn bilinear_rows(&self, out: &mut Rows<'_>, src: &[u8], stride: usize) {
-        let (sw, sh) = (self.src_w as usize, self.src_h as usize);
-        let (nw, nh) = (self.new_w as usize, self.new_h as usize);
-        let sx = sw as f32 / nw as f32;
-        let sy = sh as f32 / nh as f32;
+        let sw = self.src_w as usize;
         let width = out.width;
-        // Per-column source taps (cv2: half-pixel centres, clamped at the edges).
-        let cols: Vec<(usize, usize, f32)> = (0..width)
-            .map(|x| {
-                let fx = ((x as f32 + 0.5) * sx - 0.5).max(0.0);
-                let x0 = (fx.floor() as usize).min(sw - 1);
-                let x1 = (x0 + 1).min(sw - 1);
-                (x0 * 3, x1 * 3, fx - x0 as f32)
-            })
-            .collect();
+        let cols = self.column_taps(width);
         // Two cached horizontal passes: (source row, three planar rows).
         let mut cache: [(usize, [Vec<f32>; 3]); 2] = [
             (usize::MAX, std::array::from_fn(|_| vec![0f32; width])),
             (usize::MAX, std::array::from_fn(|_| vec![0f32; width])),
         ];
         for y in 0..out.height {
-            let fy = ((y as f32 + 0.5) * sy - 0.5).max(0.0);
-            let y0 = (fy.floor() as usize).min(sh - 1);
-            let y1 = (y0 + 1).min(sh - 1);
-            let wy = fy - y0 as f32;
+            let (y0, y1, wy) = self.row_taps(y);
             for want in [y0, y1] {
                 if cache.iter().any(|(r, _)| *r == want) {
                     continue;
@@ -265,30 +251,39 @@ impl Letterbox {
         }
     }
 
+    /// The source taps of the picture's columns `0..n`: the byte offsets in a source row of
+    /// the two RGB8 pixels each blends, and the weight of the second.
+    pub fn column_taps(&self, n: usize) -> Vec<(usize, usize, f32)> {
+        let scale = self.src_w as f32 / self.new_w as f32;
+        (0..n)
+            .map(|x| {
+                let (x0, x1, w) = tap(x, scale, self.src_w as usize);
+                (x0 * 3, x1 * 3, w)
+            })
+            .collect()
+    }
+
+    /// The source taps of the picture's row `y`: the two source rows it blends and the weight
+    /// of the second.
+    pub fn row_taps(&self, y: usize) -> (usize, usize, f32) {
+        tap(
+            y,
+            self.src_h as f32 / self.new_h as f32,
+            self.src_h as usize,
+        )
+    }
+
     fn apply(&self, src: &[u8], stride: usize, bgr: bool, mut put: impl FnMut(usize, usize, u8)) {
         let (dw, dh) = (self.dst_w as usize, self.dst_h as usize);
         let (nw, nh) = (self.new_w as usize, self.new_h as usize);
         let (pl, pt) = (self.pad_left as usize, self.pad_top as usize);
-        let (sw, sh) = (self.src_w as usize, self.src_h as usize);
-        let sx = sw as f32 / nw as f32;
-        let sy = sh as f32 / nh as f32;
-        // Per-column source taps (cv2: half-pixel centres, clamped at the edges).
-        let cols: Vec<(usize, usize, f32)> = (0..nw)
-            .map(|x| {
-                let fx = ((x as f32 + 0.5) * sx - 0.5).max(0.0);
-                let x0 = (fx.floor() as usize).min(sw - 1);
-                let x1 = (x0 + 1).min(sw - 1);
-                (x0 * 3, x1 * 3, fx - x0 as f32)
-            })
-            .collect();
+        let cols = self.column_taps(nw);
         let order: [usize; 3] = if bgr { [2, 1, 0] } else { [0, 1, 2] };
         for y in 0..dh {
             let inside_y = y >= pt && y < pt + nh;
             let (r0, r1, wy) = if inside_y {
-                let fy = (((y - pt) as f32 + 0.5) * sy - 0.5).max(0.0);
-                let y0 = (fy.floor() as usize).min(sh - 1);
-                let y1 = (y0 + 1).min(sh - 1);
-                (y0 * stride, y1 * stride, fy - y0 as f32)
+                let (y0, y1, wy) = self.row_taps(y - pt);
+                (y0 * stride, y1 * stride, wy)
             } else {
                 (0, 0, 0.0)
             };
@@ -314,6 +309,17 @@ impl Letterbox {
             }
         }
     }
+}
+
+/// The bilinear taps of output sample `i` along an axis of `n` source samples, `scale` source
+/// samples per output sample, as cv2 takes them (half-pixel centres, clamped at the edges):
+/// the two source indices and the weight of the second.
+#[inline(always)]
+fn tap(i: usize, scale: f32, n: usize) -> (usize, usize, f32) {
+    let f = ((i as f32 + 0.5) * scale - 0.5).max(0.0);
+    let i0 = (f.floor() as usize).min(n - 1);
+    let i1 = (i0 + 1).min(n - 1);
+    (i0, i1, f - i0 as f32)
 }
 
 /// The u8 → 0..1 conversion the network input uses (bit for bit the same everywhere).
