@@ -20,8 +20,8 @@
 //! assert_eq!(engine.measurements(), 0);
 //! ```
 
-use super::{Belief, Estimator, ParticleView, Predictive, predictive_from_moments};
-use crate::reward::{Basis, Features};
+use super::{Estimator, ParticleView};
+use crate::reward::Basis;
 use crate::sensor::{Measurement, Outcome};
 use nalgebra::{DMatrix, DVector};
 use rand::SeedableRng;
@@ -165,36 +165,10 @@ impl GaussianEngine {
     }
 }
 
-impl Belief for GaussianEngine {
-    fn dim(&self) -> usize {
-        self.dim
-    }
-
-    fn mean(&self) -> Vec<f64> {
-        self.mean.clone()
-    }
-
-    fn covariance(&self) -> DMatrix<f64> {
-        DMatrix::from_row_slice(self.dim, self.dim, &self.cov)
-    }
-
-    /// The number of exposed samples.
-    fn ess(&self) -> f64 {
-        self.weights.len() as f64
-    }
-
-    fn predictive(&self, features: &Features) -> Predictive {
-        predictive_from_moments(features.as_slice(), &self.mean, &self.cov)
-    }
-
-    fn particles(&self) -> ParticleView<'_> {
-        ParticleView {
-            dim: self.dim,
-            thetas: &self.samples,
-            weights: &self.weights,
-        }
-    }
-}
+// Its ESS is the number of samples it exposes.
+belief_of_moments!(GaussianEngine, |s| dim: s.dim, mean: &s.mean, cov: &s.cov,
+    ess: s.weights.len() as f64,
+    particles: ParticleView { dim: s.dim, thetas: &s.samples, weights: &s.weights });
 
 impl Estimator for GaussianEngine {
     fn update(&mut self, m: &Measurement) {
@@ -230,6 +204,7 @@ impl Estimator for GaussianEngine {
 mod tests {
     use super::*;
     use crate::domain::{Cell, Hemisphere};
+    use crate::filter::Belief;
     use crate::filter::particle::{ParticleFilter, ParticleFilterConfig};
     use crate::reward::RewardModel;
     use crate::sensor::{DetectionModel, SensorModel, SimulatedSensor};

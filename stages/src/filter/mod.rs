@@ -22,6 +22,50 @@
 // Small fixed-size matrix kernels read best with index loops.
 #![allow(clippy::needless_range_loop)]
 
+/// `impl Belief` for a belief that keeps its moments (the particle filter, the exact engine,
+/// a summarised view): `mean` (`dim`) and `cov` (row-major `dim × dim`) are slices it holds,
+/// from which the mean, covariance, predictive and trace are read one way for all three;
+/// `dim`, `ess` and `particles` are expressions of `$s` (the belief).
+macro_rules! belief_of_moments {
+    ($ty:ty, |$s:ident| dim: $dim:expr, mean: $mean:expr, cov: $cov:expr, ess: $ess:expr,
+     particles: $particles:expr $(,)?) => {
+        impl $crate::filter::Belief for $ty {
+            fn dim(&self) -> usize {
+                let $s = self;
+                $dim
+            }
+            fn mean(&self) -> Vec<f64> {
+                let $s = self;
+                $mean.to_vec()
+            }
+            fn covariance(&self) -> ::nalgebra::DMatrix<f64> {
+                let $s = self;
+                ::nalgebra::DMatrix::from_row_slice($dim, $dim, $cov)
+            }
+            fn ess(&self) -> f64 {
+                let $s = self;
+                $ess
+            }
+            fn predictive(
+                &self,
+                features: &$crate::reward::Features,
+            ) -> $crate::filter::Predictive {
+                let $s = self;
+                $crate::filter::predictive_from_moments(features.as_slice(), $mean, $cov)
+            }
+            fn particles(&self) -> $crate::filter::ParticleView<'_> {
+                let $s = self;
+                $particles
+            }
+            fn covariance_trace(&self) -> f64 {
+                let $s = self;
+                let (dim, cov): (usize, &[f64]) = ($dim, $cov);
+                (0..dim).map(|i| cov[i * dim + i]).sum()
+            }
+        }
+    };
+}
+
 pub mod gaussian;
 pub(crate) mod lanes;
 pub mod particle;
@@ -204,37 +248,8 @@ pub struct SummarisedView<'a> {
     ess: f64,
 }
 
-impl Belief for SummarisedView<'_> {
-    fn dim(&self) -> usize {
-        self.view.dim
-    }
-
-    fn mean(&self) -> Vec<f64> {
-        self.mean.clone()
-    }
-
-    fn covariance(&self) -> DMatrix<f64> {
-        DMatrix::from_row_slice(self.view.dim, self.view.dim, &self.cov)
-    }
-
-    fn ess(&self) -> f64 {
-        self.ess
-    }
-
-    fn predictive(&self, features: &Features) -> Predictive {
-        predictive_from_moments(features.as_slice(), &self.mean, &self.cov)
-    }
-
-    fn particles(&self) -> ParticleView<'_> {
-        self.view
-    }
-
-    fn covariance_trace(&self) -> f64 {
-        (0..self.view.dim)
-            .map(|i| self.cov[i * self.view.dim + i])
-            .sum()
-    }
-}
+belief_of_moments!(SummarisedView<'_>, |s| dim: s.view.dim, mean: &s.mean, cov: &s.cov,
+    ess: s.ess, particles: s.view);
 
 /// Weighted mean (`dim`) and covariance (row-major `dim × dim`) of row-major particles.
 /// One pass, shifted by the first particle with positive weight (`cov = S − (m−k)(m−k)ᵀ`

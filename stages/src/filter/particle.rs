@@ -53,9 +53,9 @@
 //! ```
 
 use super::lanes::{self, Isa, Moments};
-use super::{Belief, BeliefError, Estimator, ParticleView, Predictive, dot, weighted_moments};
+use super::{BeliefError, Estimator, ParticleView, dot, weighted_moments};
 use crate::domain::{AZIMUTH_COLUMNS, ELEVATION_ROWS};
-use crate::reward::{Basis, Features};
+use crate::reward::Basis;
 use crate::scenario::Scenario;
 use crate::sensor::{Measurement, Outcome, SensorModel};
 use nalgebra::DMatrix;
@@ -841,29 +841,10 @@ impl ParticleFilter {
             bounds: &self.bounds,
         };
         let steps = self.config.mh_steps;
+        let (particles, log_target) = (&mut self.particles, &mut self.log_target);
         let accepted = match dim {
-            6 => {
-                let packed = target.packed::<6>();
-                move_fixed::<6, _, _>(
-                    &mut self.particles,
-                    &mut self.log_target,
-                    chol,
-                    |t| target.log_density_fixed(t, &packed),
-                    steps,
-                    rng,
-                )
-            }
-            _ => {
-                let packed = target.packed::<20>();
-                move_fixed::<20, _, _>(
-                    &mut self.particles,
-                    &mut self.log_target,
-                    chol,
-                    |t| target.log_density_fixed(t, &packed),
-                    steps,
-                    rng,
-                )
-            }
+            6 => target.move_all::<6, _>(particles, log_target, chol, steps, rng),
+            _ => target.move_all::<20, _>(particles, log_target, chol, steps, rng),
         };
         self.counters.proposed += (n * self.config.mh_steps) as u64;
         self.counters.accepted += accepted as u64;
@@ -876,20 +857,21 @@ impl ParticleFilter {
             mean: &mut self.mean,
             cov: &mut self.cov,
         };
+        let (blocks, weights) = (&self.blocks[..], &self.weights[..]);
         self.ess = match self.dim {
             6 => lanes::run_on(
                 self.isa,
                 lanes::BlockMoments::<6> {
-                    blocks: &self.blocks,
-                    weights: &self.weights,
+                    blocks,
+                    weights,
                     out,
                 },
             ),
             _ => lanes::run_on(
                 self.isa,
                 lanes::BlockMoments::<20> {
-                    blocks: &self.blocks,
-                    weights: &self.weights,
+                    blocks,
+                    weights,
                     out,
                 },
             ),
@@ -1096,6 +1078,27 @@ struct HistoryTarget<'a> {
 }
 
 impl HistoryTarget<'_> {
+    /// `steps` MH moves of every particle against this target in dimension `D`, packed once;
+    /// the number accepted.
+    fn move_all<const D: usize, R: Rng>(
+        &self,
+        particles: &mut [f64],
+        log_target: &mut [f64],
+        chol: &[f64],
+        steps: usize,
+        rng: &mut R,
+    ) -> usize {
+        let packed = self.packed::<D>();
+        move_fixed::<D, _, _>(
+            particles,
+            log_target,
+            chol,
+            |t| self.log_density_fixed(t, &packed),
+            steps,
+            rng,
+        )
+    }
+
     /// The Gaussian part pre-scaled for dimension `D`: `−½(θᵀGθ − 2cᵀθ + s)/σ²` as
     /// `k + Σᵢ θᵢ (bᵢ + Σⱼ≥ᵢ Aᵢⱼ θⱼ)`, with the off-diagonal of A doubled, plus the bounds.
     fn packed<const D: usize>(&self) -> Packed<D> {
@@ -1174,39 +1177,8 @@ impl HistoryTarget<'_> {
     }
 }
 
-impl Belief for ParticleFilter {
-    fn dim(&self) -> usize {
-        self.dim
-    }
-
-    fn mean(&self) -> Vec<f64> {
-        self.mean.clone()
-    }
-
-    fn covariance(&self) -> DMatrix<f64> {
-        DMatrix::from_row_slice(self.dim, self.dim, &self.cov)
-    }
-
-    fn ess(&self) -> f64 {
-        self.ess
-    }
-
-    fn predictive(&self, features: &Features) -> Predictive {
-        super::predictive_from_moments(features.as_slice(), &self.mean, &self.cov)
-    }
-
-    fn particles(&self) -> ParticleView<'_> {
-        ParticleView {
-            dim: self.dim,
-            thetas: &self.particles,
-            weights: &self.weights,
-        }
-    }
-
-    fn covariance_trace(&self) -> f64 {
-        (0..self.dim).map(|i| self.cov[i * self.dim + i]).sum()
-    }
-}
+belief_of_moments!(ParticleFilter, |s| dim: s.dim, mean: &s.mean, cov: &s.cov, ess: s.ess,
+    particles: ParticleView { dim: s.dim, thetas: &s.particles, weights: &s.weights });
 
 impl Estimator for ParticleFilter {
     /// Applies a measurement; an unusable one (non-finite) is logged and skipped.
@@ -1226,6 +1198,7 @@ impl Estimator for ParticleFilter {
 mod tests {
     use super::*;
     use crate::domain::{Cell, Hemisphere};
+    use crate::filter::Belief;
     use crate::reward::RewardModel;
     use crate::sensor::{DetectionModel, SimulatedSensor};
     use nalgebra::Vector3;
