@@ -147,37 +147,24 @@ impl MoveKind {
     }
 }
 
-/// The controller's TCP ports.
+/// The controller's TCP ports; a port left out is the controller's own.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields)]
+#[serde(default, deny_unknown_fields)]
 pub struct UrPorts {
     /// Dashboard server (29999).
-    #[serde(default = "default_dashboard_port")]
     pub dashboard: u16,
     /// Secondary interface, URScript in (30002).
-    #[serde(default = "default_secondary_port")]
     pub secondary: u16,
     /// RTDE (30004).
-    #[serde(default = "default_rtde_port")]
     pub rtde: u16,
-}
-
-fn default_dashboard_port() -> u16 {
-    29999
-}
-fn default_secondary_port() -> u16 {
-    30002
-}
-fn default_rtde_port() -> u16 {
-    30004
 }
 
 impl Default for UrPorts {
     fn default() -> Self {
         UrPorts {
-            dashboard: default_dashboard_port(),
-            secondary: default_secondary_port(),
-            rtde: default_rtde_port(),
+            dashboard: 29999,
+            secondary: 30002,
+            rtde: 30004,
         }
     }
 }

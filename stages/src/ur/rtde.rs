@@ -252,6 +252,22 @@ impl From<ReadError> for RtdeError {
     }
 }
 
+/// Decodes the payload of `packet` (named `what` in errors) with `fields`, which reads the
+/// fields of its type, or says `None` for a type this side does not take (`not`); no byte
+/// may be left over.
+fn decode_with<T>(
+    packet: &Packet,
+    what: &'static str,
+    not: &str,
+    fields: impl FnOnce(&mut Reader<'_>) -> Result<Option<T>, RtdeError>,
+) -> Result<T, RtdeError> {
+    let mut c = Reader::new(&packet.payload, what);
+    let msg = fields(&mut c)?
+        .ok_or_else(|| RtdeError::UnexpectedType(char::from(packet.kind), not.into()))?;
+    c.finish()?;
+    Ok(msg)
+}
+
 /// The next value of type `t`.
 fn value(c: &mut Reader<'_>, t: RtdeType) -> Result<Value, RtdeError> {
     Ok(match t {
@@ -499,33 +515,27 @@ impl ClientMessage {
 
     /// Decodes a packet a client sent (what the controller reads).
     pub fn decode(packet: &Packet) -> Result<Self, RtdeError> {
-        let mut c = Reader::new(&packet.payload, "client packet");
-        let msg = match packet.kind {
-            REQUEST_PROTOCOL_VERSION => ClientMessage::RequestProtocolVersion(c.u16()?),
-            GET_URCONTROL_VERSION => ClientMessage::GetControllerVersion,
-            SETUP_OUTPUTS => {
-                let frequency = c.f64()?;
-                let names = split_names(c.rest(), "output recipe")?;
-                ClientMessage::SetupOutputs { frequency, names }
-            }
-            SETUP_INPUTS => ClientMessage::SetupInputs {
-                names: split_names(c.rest(), "input recipe")?,
-            },
-            START => ClientMessage::Start,
-            PAUSE => ClientMessage::Pause,
-            DATA_PACKAGE => ClientMessage::Data {
-                recipe_id: c.u8()?,
-                payload: c.rest().to_vec(),
-            },
-            other => {
-                return Err(RtdeError::UnexpectedType(
-                    char::from(other),
-                    "not a client request".into(),
-                ));
-            }
-        };
-        c.finish()?;
-        Ok(msg)
+        decode_with(packet, "client packet", "not a client request", |c| {
+            Ok(Some(match packet.kind {
+                REQUEST_PROTOCOL_VERSION => ClientMessage::RequestProtocolVersion(c.u16()?),
+                GET_URCONTROL_VERSION => ClientMessage::GetControllerVersion,
+                SETUP_OUTPUTS => {
+                    let frequency = c.f64()?;
+                    let names = split_names(c.rest(), "output recipe")?;
+                    ClientMessage::SetupOutputs { frequency, names }
+                }
+                SETUP_INPUTS => ClientMessage::SetupInputs {
+                    names: split_names(c.rest(), "input recipe")?,
+                },
+                START => ClientMessage::Start,
+                PAUSE => ClientMessage::Pause,
+                DATA_PACKAGE => ClientMessage::Data {
+                    recipe_id: c.u8()?,
+                    payload: c.rest().to_vec(),
+                },
+                _ => return Ok(None),
+            }))
+        })
     }
 }
 
@@ -588,51 +598,50 @@ impl ServerMessage {
 
     /// Decodes a packet the controller sent (what the client reads).
     pub fn decode(packet: &Packet) -> Result<Self, RtdeError> {
-        let mut c = Reader::new(&packet.payload, "controller packet");
-        let msg = match packet.kind {
-            REQUEST_PROTOCOL_VERSION => ServerMessage::ProtocolVersion(c.u8()? != 0),
-            GET_URCONTROL_VERSION => ServerMessage::ControllerVersion {
-                major: c.u32()?,
-                minor: c.u32()?,
-                bugfix: c.u32()?,
-                build: c.u32()?,
+        decode_with(
+            packet,
+            "controller packet",
+            "not a controller packet",
+            |c| {
+                Ok(Some(match packet.kind {
+                    REQUEST_PROTOCOL_VERSION => ServerMessage::ProtocolVersion(c.u8()? != 0),
+                    GET_URCONTROL_VERSION => ServerMessage::ControllerVersion {
+                        major: c.u32()?,
+                        minor: c.u32()?,
+                        bugfix: c.u32()?,
+                        build: c.u32()?,
+                    },
+                    SETUP_OUTPUTS | SETUP_INPUTS => {
+                        let recipe_id = c.u8()?;
+                        let types = split_names(c.rest(), "recipe types")?;
+                        if packet.kind == SETUP_OUTPUTS {
+                            ServerMessage::OutputSetup { recipe_id, types }
+                        } else {
+                            ServerMessage::InputSetup { recipe_id, types }
+                        }
+                    }
+                    START => ServerMessage::Started(c.u8()? != 0),
+                    PAUSE => ServerMessage::Paused(c.u8()? != 0),
+                    DATA_PACKAGE => ServerMessage::Data {
+                        recipe_id: c.u8()?,
+                        payload: c.rest().to_vec(),
+                    },
+                    TEXT_MESSAGE => {
+                        let n = usize::from(c.u8()?);
+                        let message = utf8(c.bytes(n)?, "text message")?;
+                        let n = usize::from(c.u8()?);
+                        let source = utf8(c.bytes(n)?, "text source")?;
+                        let level = c.u8()?;
+                        ServerMessage::Text {
+                            message,
+                            source,
+                            level,
+                        }
+                    }
+                    _ => return Ok(None),
+                }))
             },
-            SETUP_OUTPUTS | SETUP_INPUTS => {
-                let recipe_id = c.u8()?;
-                let types = split_names(c.rest(), "recipe types")?;
-                if packet.kind == SETUP_OUTPUTS {
-                    ServerMessage::OutputSetup { recipe_id, types }
-                } else {
-                    ServerMessage::InputSetup { recipe_id, types }
-                }
-            }
-            START => ServerMessage::Started(c.u8()? != 0),
-            PAUSE => ServerMessage::Paused(c.u8()? != 0),
-            DATA_PACKAGE => ServerMessage::Data {
-                recipe_id: c.u8()?,
-                payload: c.rest().to_vec(),
-            },
-            TEXT_MESSAGE => {
-                let n = usize::from(c.u8()?);
-                let message = utf8(c.bytes(n)?, "text message")?;
-                let n = usize::from(c.u8()?);
-                let source = utf8(c.bytes(n)?, "text source")?;
-                let level = c.u8()?;
-                ServerMessage::Text {
-                    message,
-                    source,
-                    level,
-                }
-            }
-            other => {
-                return Err(RtdeError::UnexpectedType(
-                    char::from(other),
-                    "not a controller packet".into(),
-                ));
-            }
-        };
-        c.finish()?;
-        Ok(msg)
+        )
     }
 }
 

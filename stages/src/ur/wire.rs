@@ -88,32 +88,23 @@ impl<'a> Reader<'a> {
             })
         }
     }
-
-    pub(crate) fn u8(&mut self) -> Result<u8, ReadError> {
-        Ok(self.take::<1>()?[0])
-    }
-    pub(crate) fn i8(&mut self) -> Result<i8, ReadError> {
-        Ok(i8::from_be_bytes(self.take()?))
-    }
-    pub(crate) fn u16(&mut self) -> Result<u16, ReadError> {
-        Ok(u16::from_be_bytes(self.take()?))
-    }
-    pub(crate) fn u32(&mut self) -> Result<u32, ReadError> {
-        Ok(u32::from_be_bytes(self.take()?))
-    }
-    pub(crate) fn i32(&mut self) -> Result<i32, ReadError> {
-        Ok(i32::from_be_bytes(self.take()?))
-    }
-    pub(crate) fn u64(&mut self) -> Result<u64, ReadError> {
-        Ok(u64::from_be_bytes(self.take()?))
-    }
-    pub(crate) fn f32(&mut self) -> Result<f32, ReadError> {
-        Ok(f32::from_be_bytes(self.take()?))
-    }
-    pub(crate) fn f64(&mut self) -> Result<f64, ReadError> {
-        Ok(f64::from_be_bytes(self.take()?))
-    }
 }
+
+/// One reader method per number type: `fn u16(&mut self) -> Result<u16, ReadError>` reads
+/// the next big-endian `u16`, and so on.
+macro_rules! numbers {
+    ($($t:ident),*) => {
+        impl Reader<'_> {
+            $(
+                pub(crate) fn $t(&mut self) -> Result<$t, ReadError> {
+                    Ok($t::from_be_bytes(self.take()?))
+                }
+            )*
+        }
+    };
+}
+
+numbers!(u8, i8, u16, u32, i32, u64, f32, f64);
 
 #[cfg(test)]
 #[allow(clippy::unwrap_used)]
