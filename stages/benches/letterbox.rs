@@ -19,9 +19,10 @@ use criterion::{BenchmarkId, Criterion};
 use std::hint::black_box;
 use std::time::{Duration, Instant};
 
-/// The old `Letterbox::apply_chw`, verbatim but for `self` → `l` and its source taps, which
-/// are the library's ([`Letterbox::column_taps`], [`Letterbox::row_taps`]: the same float
-/// operations, computed once per call and row as before): the baseline.
+/// The old `Letterbox::apply_chw`, verbatim but for `self` → `l`, its source taps and its
+/// split into planes, which are the library's ([`Letterbox::column_taps`],
+/// [`Letterbox::row_taps`], [`Letterbox::rgb_planes`]: the same operations, done once per
+/// call and row as before): the baseline.
 #[allow(clippy::needless_range_loop)]
 fn old_apply_chw(l: &Letterbox, src: &[u8], stride: usize, bgr: bool, dst: &mut [f32]) {
     let (dw, dh) = (l.dst_w as usize, l.dst_h as usize);
@@ -31,16 +32,9 @@ fn old_apply_chw(l: &Letterbox, src: &[u8], stride: usize, bgr: bool, dst: &mut 
     let plane = dw * dh;
     let scale = |v: u8| f32::from(v) * (1.0 / 255.0);
     let pad = scale(PAD_VALUE);
-    let Some(dst) = dst.get_mut(..3 * plane) else {
+    let Some([r, g, b]) = l.rgb_planes(dst, bgr) else {
         return;
     };
-    let (p0, rest) = dst.split_at_mut(plane);
-    let (p1, p2) = rest.split_at_mut(plane);
-    let mut planes = [p0, p1, p2];
-    if bgr {
-        planes.swap(0, 2);
-    }
-    let [r, g, b] = planes;
     let cols = l.column_taps(nw);
     for p in [&mut *r, &mut *g, &mut *b] {
         p[..pt * dw].fill(pad);

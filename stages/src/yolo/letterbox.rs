@@ -138,6 +138,21 @@ impl Letterbox {
         self.apply_chw_picture(src, stride, bgr, dst);
     }
 
+    /// The red, green and blue planes of a CHW tensor (`3·dst_w·dst_h` values; `None` when
+    /// shorter) that a frame in `bgr` order or not is written into: for BGR the first plane
+    /// takes the frame's third channel.
+    pub fn rgb_planes<'a>(&self, dst: &'a mut [f32], bgr: bool) -> Option<[&'a mut [f32]; 3]> {
+        let plane = self.dst_w as usize * self.dst_h as usize;
+        let dst = dst.get_mut(..3 * plane)?;
+        let (p0, rest) = dst.split_at_mut(plane);
+        let (p1, p2) = rest.split_at_mut(plane);
+        let mut planes = [p0, p1, p2];
+        if bgr {
+            planes.swap(0, 2);
+        }
+        Some(planes)
+    }
+
     /// Fills the padding of a CHW tensor (`3·dst_w·dst_h` values; a shorter one is left
     /// alone) with grey 114 scaled to 0..1, leaving the picture area as it is.
     pub fn fill_pad_chw(&self, dst: &mut [f32]) {
@@ -167,19 +182,11 @@ impl Letterbox {
     /// downscale (the deployment case, 1280×720 into 640×640), and a separable bilinear for
     /// the rest (the generic path's float operations in its order, rows cached).
     pub fn apply_chw_picture(&self, src: &[u8], stride: usize, bgr: bool, dst: &mut [f32]) {
-        let (dw, dh) = (self.dst_w as usize, self.dst_h as usize);
-        let plane = dw * dh;
-        let Some(dst) = dst.get_mut(..3 * plane) else {
+        let Some(planes) = self.rgb_planes(dst, bgr) else {
             return;
         };
         if self.new_w == 0 || self.new_h == 0 || self.src_w == 0 || self.src_h == 0 {
             return;
-        }
-        let (p0, rest) = dst.split_at_mut(plane);
-        let (p1, p2) = rest.split_at_mut(plane);
-        let mut planes = [p0, p1, p2];
-        if bgr {
-            planes.swap(0, 2);
         }
         let (sw, sh) = (self.src_w as usize, self.src_h as usize);
         let (nw, nh) = (self.new_w as usize, self.new_h as usize);

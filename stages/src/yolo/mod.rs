@@ -620,20 +620,18 @@ mod tests {
         assert!(e.contains("0x50"), "{e}");
     }
 
+    /// Why a default configuration edited by `edit` is refused.
+    fn refused(edit: impl FnOnce(&mut DetectorConfig)) -> String {
+        let mut c = DetectorConfig::new("m.onnx");
+        edit(&mut c);
+        c.validate().unwrap_err().to_string()
+    }
+
     #[test]
     fn config_is_validated() {
-        let mut c = DetectorConfig::new("m.onnx");
-        c.validate().unwrap();
-        c.conf_threshold = 1.5;
-        assert!(
-            c.validate()
-                .unwrap_err()
-                .to_string()
-                .contains("conf_threshold")
-        );
-        let mut c = DetectorConfig::new("m.onnx");
-        c.threads = 0;
-        assert!(c.validate().unwrap_err().to_string().contains("threads"));
+        DetectorConfig::new("m.onnx").validate().unwrap();
+        assert!(refused(|c| c.conf_threshold = 1.5).contains("conf_threshold"));
+        assert!(refused(|c| c.threads = 0).contains("threads"));
         let t: DetectorConfig = toml::from_str("model = 'a.onnx'\niou_threshold = 0.5\n").unwrap();
         assert_eq!(t.iou_threshold, Some(0.5));
         assert_eq!(t.iou_for(Layout::V8), 0.5);
@@ -642,17 +640,13 @@ mod tests {
 
     #[test]
     fn a_confidence_threshold_over_1_is_refused() {
-        let mut c = DetectorConfig::new("m.onnx");
-        c.conf_threshold = 1.5;
-        let e = c.validate().unwrap_err().to_string();
+        let e = refused(|c| c.conf_threshold = 1.5);
         assert!(e.contains("conf_threshold"), "{e}");
     }
 
     #[test]
     fn zero_threads_are_refused() {
-        let mut c = DetectorConfig::new("m.onnx");
-        c.threads = 0;
-        let e = c.validate().unwrap_err().to_string();
+        let e = refused(|c| c.threads = 0);
         assert!(e.contains("threads"), "{e}");
     }
 
