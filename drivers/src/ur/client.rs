@@ -91,13 +91,7 @@ impl RtdeLink {
     fn connect(config: &UrConfig, start: bool) -> Result<Self, ArmError> {
         let addr = resolve(&config.host, config.ports.rtde)?;
         let timeout = secs(config.connect_timeout_s);
-        let mut stream = TcpStream::connect_timeout(&addr, timeout)
-            .map_err(|e| rtde_err(&format!("connect {addr}"), e))?;
-        stream
-            .set_read_timeout(Some(timeout))
-            .and_then(|_| stream.set_write_timeout(Some(timeout)))
-            .and_then(|_| stream.set_nodelay(true))
-            .map_err(|e| rtde_err("socket", e))?;
+        let mut stream = super::connect(addr, timeout).map_err(|(what, e)| rtde_err(&what, e))?;
         let mut request = |msg: ClientMessage, kind: u8| -> Result<ServerMessage, ArmError> {
             let bytes = msg
                 .encode()

@@ -35,13 +35,7 @@ fn io_error(what: &str, e: &std::io::Error) -> ArmError {
 impl Dashboard {
     /// Connects, reads the banner, sets `timeout` on every read and write.
     pub fn connect(addr: SocketAddr, timeout: Duration) -> Result<Self, ArmError> {
-        let stream = TcpStream::connect_timeout(&addr, timeout)
-            .map_err(|e| disconnected(&format!("connect {addr}"), e))?;
-        stream
-            .set_read_timeout(Some(timeout))
-            .and_then(|_| stream.set_write_timeout(Some(timeout)))
-            .and_then(|_| stream.set_nodelay(true))
-            .map_err(|e| disconnected("socket", e))?;
+        let stream = super::connect(addr, timeout).map_err(|(what, e)| disconnected(&what, e))?;
         let writer = stream.try_clone().map_err(|e| disconnected("socket", e))?;
         let mut reader = BufReader::new(stream);
         let banner =
