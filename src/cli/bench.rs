@@ -386,16 +386,7 @@ pub fn run(args: Args) -> anyhow::Result<u8> {
     }
     #[cfg(not(feature = "peers"))]
     let _ = peer_list;
-    let md = report.markdown();
-    print!("{md}");
-    if let Some(path) = &args.json {
-        let text = serde_json::to_string_pretty(&report).context("encoding the report")?;
-        std::fs::write(path, text + "\n")
-            .with_context(|| format!("writing the report to {}", path.display()))?;
-    }
-    if let Some(path) = &args.markdown {
-        std::fs::write(path, &md).with_context(|| format!("writing {}", path.display()))?;
-    }
+    publish(&report, &report.markdown(), &args)?;
     if let Some(path) = &args.plot {
         plot_cdf(path, &report).with_context(|| format!("plotting {}", path.display()))?;
     }
@@ -405,13 +396,14 @@ pub fn run(args: Args) -> anyhow::Result<u8> {
             .iter()
             .filter_map(|c| {
                 c.error.as_ref().map(|e| {
+                    let k = &c.case;
                     format!(
                         "{}x{} {} (RT {}, load {}): {e}",
-                        c.width,
-                        c.height,
-                        c.transport,
-                        if c.rt { "on" } else { "off" },
-                        c.load
+                        k.width,
+                        k.height,
+                        k.transport,
+                        if k.rt { "on" } else { "off" },
+                        k.load
                     )
                 })
             })
@@ -423,6 +415,21 @@ pub fn run(args: Args) -> anyhow::Result<u8> {
 
 /// The CDF of each of [`bench::CDF_HOPS`] (capture → detect, end to end), one line per
 /// case, log latency axis.
+/// Prints a report's Markdown, and writes it and the report's JSON to the files `--markdown`
+/// and `--json` name: the last step of both `aod bench` and `aod bench --detector`.
+fn publish(report: &impl serde::Serialize, md: &str, args: &Args) -> anyhow::Result<()> {
+    print!("{md}");
+    if let Some(path) = &args.json {
+        let text = serde_json::to_string_pretty(report).context("encoding the report")?;
+        std::fs::write(path, text + "\n")
+            .with_context(|| format!("writing the report to {}", path.display()))?;
+    }
+    if let Some(path) = &args.markdown {
+        std::fs::write(path, md).with_context(|| format!("writing {}", path.display()))?;
+    }
+    Ok(())
+}
+
 fn plot_cdf(path: &Path, report: &BenchReport) -> anyhow::Result<()> {
     if !super::study::plot::font_ready() {
         eprintln!("aod: warning: no font found (AOD_FONT, fonts-dejavu-core): plot skipped");

@@ -43,9 +43,10 @@ impl Machine {
     }
 }
 
-/// Latency of one hop in one case, microseconds.
+/// The case a row of the report belongs to, in every table the first columns (in the JSON
+/// the first fields of the row, flattened into it).
 #[derive(Debug, Clone, PartialEq, Serialize)]
-pub struct HopRow {
+pub struct CaseKey {
     /// `zero-copy`, `uds-copy`, `iceoryx2-memcpy`.
     pub transport: String,
     /// Frame width.
@@ -58,6 +59,42 @@ pub struct HopRow {
     pub rt: bool,
     /// The load beside the loop (`none`, `cpu:2`, ...).
     pub load: String,
+}
+
+impl CaseKey {
+    /// The Markdown cells `transport | frame | rate | RT | load`, the transport with the
+    /// observer beside the stages when there was one.
+    fn columns(&self, observer: &str) -> String {
+        format!(
+            "{} | {}x{} | {} | {} | {}",
+            with_observer(&self.transport, observer),
+            self.width,
+            self.height,
+            rate_label(self.rate_hz),
+            rt_label(self.rt),
+            self.load
+        )
+    }
+
+    /// The key of `case` run under `load`.
+    fn of(case: &Case, load: &str) -> Self {
+        CaseKey {
+            transport: case.transport.label().into(),
+            width: case.width,
+            height: case.height,
+            rate_hz: case.rate.hz(),
+            rt: case.rt,
+            load: load.into(),
+        }
+    }
+}
+
+/// Latency of one hop in one case, microseconds.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct HopRow {
+    /// The case.
+    #[serde(flatten)]
+    pub case: CaseKey,
     /// The hop's [`Hop::name`] (`arm_to_capture`, ..., `plan_to_arm`, `end_to_end`,
     /// `overhead`); or a stage's name for its processing time.
     pub hop: String,
@@ -80,18 +117,9 @@ pub struct HopRow {
 /// CPU time of one stage process in one case.
 #[derive(Debug, Clone, PartialEq, Serialize)]
 pub struct StageCpu {
-    /// The transport.
-    pub transport: String,
-    /// Frame width.
-    pub width: u32,
-    /// Frame height.
-    pub height: u32,
-    /// Frames a second asked (`null`: flat out).
-    pub rate_hz: Option<f64>,
-    /// Whether the case ran with the real-time settings.
-    pub rt: bool,
-    /// The load beside the loop.
-    pub load: String,
+    /// The case.
+    #[serde(flatten)]
+    pub case: CaseKey,
     /// The stage.
     pub stage: String,
     /// CPU time over the measured frames, milliseconds.
@@ -107,18 +135,9 @@ pub struct StageCpu {
 /// One case's outcome.
 #[derive(Debug, Clone, PartialEq, Serialize)]
 pub struct CaseRow {
-    /// The transport.
-    pub transport: String,
-    /// Frame width.
-    pub width: u32,
-    /// Frame height.
-    pub height: u32,
-    /// Frames a second asked (`null`: flat out).
-    pub rate_hz: Option<f64>,
-    /// Whether the case ran with the real-time settings.
-    pub rt: bool,
-    /// The load beside the loop.
-    pub load: String,
+    /// The case.
+    #[serde(flatten)]
+    pub case: CaseKey,
     /// Units of work the load did while the case ran (`null`: unloaded): shows it ran.
     pub load_work: Option<u64>,
     /// Frames asked (measured).
@@ -171,18 +190,9 @@ pub struct Ratio {
 /// real-time setting), for one hop.
 #[derive(Debug, Clone, PartialEq, Serialize)]
 pub struct LoadRatio {
-    /// The transport.
-    pub transport: String,
-    /// Frame width.
-    pub width: u32,
-    /// Frame height.
-    pub height: u32,
-    /// Frames a second asked (`null`: flat out).
-    pub rate_hz: Option<f64>,
-    /// Whether both ran with the real-time settings.
-    pub rt: bool,
-    /// The load.
-    pub load: String,
+    /// The loaded case (both ran with its real-time setting).
+    #[serde(flatten)]
+    pub case: CaseKey,
     /// The hop.
     pub hop: String,
     /// Loaded and unloaded p50, µs.
@@ -358,12 +368,14 @@ impl BenchReport {
     pub(super) fn failed_to_start(&mut self, error: String) {
         self.complete = false;
         self.cases.push(CaseRow {
-            transport: String::new(),
-            width: 0,
-            height: 0,
-            rate_hz: None,
-            rt: false,
-            load: "none".into(),
+            case: CaseKey {
+                transport: String::new(),
+                width: 0,
+                height: 0,
+                rate_hz: None,
+                rt: false,
+                load: "none".into(),
+            },
             load_work: None,
             frames: self.frames,
             measured: 0,
@@ -418,12 +430,7 @@ impl BenchReport {
         for (s, c) in &m.cpu {
             let busy = c.busy_end.saturating_sub(c.busy_start) as f64;
             self.cpu.push(StageCpu {
-                transport: case.transport.label().into(),
-                width: case.width,
-                height: case.height,
-                rate_hz: case.rate.hz(),
-                rt: case.rt,
-                load: load.into(),
+                case: CaseKey::of(case, load),
                 stage: s.name().into(),
                 busy_cpu_ms: busy / 1e6,
                 cpu_us_per_frame: if m.measured > 0 {
@@ -440,12 +447,7 @@ impl BenchReport {
             });
         }
         self.cases.push(CaseRow {
-            transport: case.transport.label().into(),
-            width: case.width,
-            height: case.height,
-            rate_hz: case.rate.hz(),
-            rt: case.rt,
-            load: load.into(),
+            case: CaseKey::of(case, load),
             load_work,
             frames: self.frames,
             measured: m.measured,
@@ -480,7 +482,7 @@ impl BenchReport {
         for hop in Hop::ALL {
             if let Some(h) = e.hops.get(hop) {
                 let mut r = row(&case, "none", hop.name(), h);
-                r.transport = e.transport.into();
+                r.case.transport = e.transport.into();
                 self.hops.push(r);
                 if CDF_HOPS.contains(&hop) {
                     let mut c = cdf(&case, "none", hop, h);
@@ -498,12 +500,10 @@ impl BenchReport {
         let complete = e.error.is_none();
         self.complete &= complete;
         self.cases.push(CaseRow {
-            transport: e.transport.into(),
-            width: e.width,
-            height: e.height,
-            rate_hz: e.rate.hz(),
-            rt: true,
-            load: "none".into(),
+            case: CaseKey {
+                transport: e.transport.into(),
+                ..CaseKey::of(&case, "none")
+            },
             load_work: None,
             observer: "none".into(),
             observer_said: Vec::new(),
@@ -523,10 +523,10 @@ impl BenchReport {
 pub fn ratios(hops: &[HopRow]) -> Vec<Ratio> {
     let zero = TransportKind::Iceoryx2.label();
     hops.iter()
-        .filter(|r| r.transport != zero)
+        .filter(|r| r.case.transport != zero)
         .filter_map(|r| {
             baseline_of(hops, r, Along::Transport, zero)
-                .map(|z| Ratio::of(format!("{} / {zero}", r.transport), r, z))
+                .map(|z| Ratio::of(format!("{} / {zero}", r.case.transport), r, z))
         })
         .collect()
 }
@@ -535,16 +535,11 @@ pub fn ratios(hops: &[HopRow]) -> Vec<Ratio> {
 /// real-time setting and hop.
 pub fn load_ratios(hops: &[HopRow]) -> Vec<LoadRatio> {
     hops.iter()
-        .filter(|r| r.load != "none")
+        .filter(|r| r.case.load != "none")
         .filter_map(|r| {
             let u = baseline_of(hops, r, Along::Load, "none")?;
             Some(LoadRatio {
-                transport: r.transport.clone(),
-                width: r.width,
-                height: r.height,
-                rate_hz: r.rate_hz,
-                rt: r.rt,
-                load: r.load.clone(),
+                case: r.case.clone(),
                 hop: r.hop.clone(),
                 p50_us: [r.p50_us, u.p50_us],
                 p99_us: [r.p99_us, u.p99_us],
@@ -564,8 +559,13 @@ pub fn observer_ratios(hops: &[HopRow]) -> Vec<Ratio> {
     hops.iter()
         .filter(|r| r.observer != "none")
         .filter_map(|r| {
-            baseline_of(hops, r, Along::Observer, "none")
-                .map(|z| Ratio::of(format!("{} / none ({})", r.observer, r.transport), r, z))
+            baseline_of(hops, r, Along::Observer, "none").map(|z| {
+                Ratio::of(
+                    format!("{} / none ({})", r.observer, r.case.transport),
+                    r,
+                    z,
+                )
+            })
         })
         .collect()
 }
@@ -585,8 +585,8 @@ impl Along {
     /// `r`'s value in this dimension.
     fn of(self, r: &HopRow) -> &str {
         match self {
-            Along::Transport => &r.transport,
-            Along::Load => &r.load,
+            Along::Transport => &r.case.transport,
+            Along::Load => &r.case.load,
             Along::Observer => &r.observer,
         }
     }
@@ -606,10 +606,10 @@ fn baseline_of<'a>(
             && same(Along::Transport, z)
             && same(Along::Load, z)
             && same(Along::Observer, z)
-            && z.width == r.width
-            && z.height == r.height
-            && z.rate_hz == r.rate_hz
-            && z.rt == r.rt
+            && z.case.width == r.case.width
+            && z.case.height == r.case.height
+            && z.case.rate_hz == r.case.rate_hz
+            && z.case.rt == r.case.rt
             && z.hop == r.hop
     })
 }
@@ -624,9 +624,9 @@ impl Ratio {
     fn of(versus: String, r: &HopRow, z: &HopRow) -> Self {
         Ratio {
             versus,
-            width: r.width,
-            height: r.height,
-            rate_hz: r.rate_hz,
+            width: r.case.width,
+            height: r.case.height,
+            rate_hz: r.case.rate_hz,
             hop: r.hop.clone(),
             p50: quotient(r.p50_us, z.p50_us),
             p90: quotient(r.p90_us, z.p90_us),
@@ -732,13 +732,8 @@ impl BenchReport {
         for c in &self.cases {
             let _ = writeln!(
                 s,
-                "| {} | {}x{} | {} | {} | {} | {}/{} | {:.1} | {} | {} |",
-                with_observer(&c.transport, &c.observer),
-                c.width,
-                c.height,
-                rate_label(c.rate_hz),
-                rt_label(c.rt),
-                c.load,
+                "| {} | {}/{} | {:.1} | {} | {} |",
+                c.case.columns(&c.observer),
                 c.measured,
                 c.frames,
                 c.achieved_fps,
@@ -757,13 +752,8 @@ impl BenchReport {
             for r in rows {
                 let _ = writeln!(
                     s,
-                    "| {} | {}x{} | {} | {} | {} | {} | {} | {:.1} | {:.1} | {:.1} | {:.1} | {:.1} |",
-                    with_observer(&r.transport, &r.observer),
-                    r.width,
-                    r.height,
-                    rate_label(r.rate_hz),
-                    rt_label(r.rt),
-                    r.load,
+                    "| {} | {} | {} | {:.1} | {:.1} | {:.1} | {:.1} | {:.1} |",
+                    r.case.columns(&r.observer),
                     r.hop,
                     r.samples,
                     r.p50_us,
@@ -791,12 +781,12 @@ impl BenchReport {
                 let _ = writeln!(
                     s,
                     "| {} | {} | {} | {}x{} | {} | {} | {} | {} | {} | {} |",
-                    r.load,
-                    rt_label(r.rt),
-                    r.transport,
-                    r.width,
-                    r.height,
-                    rate_label(r.rate_hz),
+                    r.case.load,
+                    rt_label(r.case.rt),
+                    r.case.transport,
+                    r.case.width,
+                    r.case.height,
+                    rate_label(r.case.rate_hz),
                     r.hop,
                     cell(r.p50_us, r.p50),
                     cell(r.p99_us, r.p99),
@@ -823,13 +813,8 @@ impl BenchReport {
         for c in &self.cpu {
             let _ = writeln!(
                 s,
-                "| {} | {}x{} | {} | {} | {} | {} | {:.1} | {:.1} | {:.3} ({:.1} s) |",
-                c.transport,
-                c.width,
-                c.height,
-                rate_label(c.rate_hz),
-                rt_label(c.rt),
-                c.load,
+                "| {} | {} | {:.1} | {:.1} | {:.3} ({:.1} s) |",
+                c.case.columns("none"),
                 c.stage,
                 c.busy_cpu_ms,
                 c.cpu_us_per_frame,
@@ -855,12 +840,7 @@ fn quantiles(h: &Histogram<u64>) -> [f64; 5] {
 fn row(case: &Case, load: &str, hop: &str, h: &Histogram<u64>) -> HopRow {
     let [p50, p90, p99, p999, max] = quantiles(h);
     HopRow {
-        transport: case.transport.label().into(),
-        width: case.width,
-        height: case.height,
-        rate_hz: case.rate.hz(),
-        rt: case.rt,
-        load: load.into(),
+        case: CaseKey::of(case, load),
         hop: hop.into(),
         observer: "none".into(),
         samples: h.len(),
@@ -958,7 +938,7 @@ mod tests {
     #[test]
     fn a_row_without_a_zero_copy_partner_has_no_ratio() {
         let mut other = hop_row(TransportKind::Iceoryx2, 1_000);
-        other.width = 8;
+        other.case.width = 8;
         assert!(ratios(&[other, hop_row(TransportKind::Uds, 20_000)]).is_empty());
     }
 
@@ -1031,19 +1011,19 @@ mod tests {
     fn a_loaded_row_is_divided_by_the_same_case_unloaded() {
         let unloaded = hop_row(TransportKind::Iceoryx2, 10_000);
         let mut loaded = hop_row(TransportKind::Iceoryx2, 15_000);
-        loaded.load = "cpu:2".into();
+        loaded.case.load = "cpu:2".into();
         let r = load_ratios(&[unloaded, loaded]);
         assert_eq!(r.len(), 1);
-        assert_eq!((r[0].load.as_str(), r[0].rt), ("cpu:2", false));
+        assert_eq!((r[0].case.load.as_str(), r[0].case.rt), ("cpu:2", false));
         assert!((r[0].p99 - 1.5).abs() < 0.01, "{r:?}");
     }
 
     #[test]
     fn a_loaded_row_is_not_divided_by_an_unloaded_row_of_the_other_rt_setting() {
         let mut unloaded = hop_row(TransportKind::Iceoryx2, 10_000);
-        unloaded.rt = true;
+        unloaded.case.rt = true;
         let mut loaded = hop_row(TransportKind::Iceoryx2, 15_000);
-        loaded.load = "cpu:2".into();
+        loaded.case.load = "cpu:2".into();
         assert!(load_ratios(&[unloaded, loaded]).is_empty());
     }
 
@@ -1053,7 +1033,7 @@ mod tests {
         m.hops.record(Hop::CaptureToDetect, 10_000);
         let mut r = report_of(&m);
         let mut loaded = r.hops[0].clone();
-        loaded.load = "memory:1".into();
+        loaded.case.load = "memory:1".into();
         loaded.p99_us *= 3.0;
         r.hops.push(loaded);
         r.load_ratios = load_ratios(&r.hops);
@@ -1112,7 +1092,11 @@ mod tests {
             achieved_fps: 0.0,
             error: None,
         });
-        let row = r.hops.iter().find(|h| h.transport == "zenoh-shm").unwrap();
+        let row = r
+            .hops
+            .iter()
+            .find(|h| h.case.transport == "zenoh-shm")
+            .unwrap();
         assert_eq!(
             (row.hop.as_str(), r.cases[1].complete),
             ("capture_to_detect", true)
@@ -1121,10 +1105,8 @@ mod tests {
 
     #[test]
     fn an_external_case_gets_its_ratio_to_zero_copy() {
-        let peer = HopRow {
-            transport: "dora".into(),
-            ..hop_row(TransportKind::Iceoryx2, 30_000)
-        };
+        let mut peer = hop_row(TransportKind::Iceoryx2, 30_000);
+        peer.case.transport = "dora".into();
         let r = ratios(&[hop_row(TransportKind::Iceoryx2, 1_000), peer]);
         assert_eq!(r[0].versus, "dora / zero-copy");
     }

@@ -162,16 +162,7 @@ pub fn run(model: &Path, args: &super::Args) -> anyhow::Result<u8> {
         loadavg_before,
         phases: names.iter().zip(&hists).map(|(n, h)| phase(n, h)).collect(),
     };
-    let md = markdown(&report);
-    print!("{md}");
-    if let Some(path) = &args.json {
-        let text = serde_json::to_string_pretty(&report).context("encoding the report")?;
-        std::fs::write(path, text + "\n")
-            .with_context(|| format!("writing the report to {}", path.display()))?;
-    }
-    if let Some(path) = &args.markdown {
-        std::fs::write(path, &md).with_context(|| format!("writing {}", path.display()))?;
-    }
+    super::publish(&report, &markdown(&report), args)?;
     Ok(0)
 }
 
