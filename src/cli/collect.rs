@@ -25,18 +25,9 @@ pub struct Args {
     /// The scene to render (config/scenes/*.toml).
     #[arg(long, default_value = "config/scenes/s3.toml")]
     pub scene: PathBuf,
-    /// The detector (an ultralytics ONNX export: YOLOv5, YOLOv8/11, YOLOv10/26 end-to-end).
-    #[arg(long, default_value = "models/lego_brick.onnx")]
-    pub model: PathBuf,
-    /// The ONNX Runtime library (default: $ORT_DYLIB_PATH).
-    #[arg(long)]
-    pub runtime: Option<PathBuf>,
-    /// Target class: a name in the model's metadata, or a class index.
-    #[arg(long, default_value = "lego_brick")]
-    pub class: TargetClass,
-    /// Confidence threshold.
-    #[arg(long, default_value_t = 0.25)]
-    pub conf: f32,
+    /// The detector.
+    #[command(flatten)]
+    pub detector: DetectorArgs,
     /// Frame size, WIDTHxHEIGHT.
     #[arg(long, default_value = "640x480")]
     pub resolution: String,
@@ -53,6 +44,37 @@ pub struct Args {
     /// Print the summary as JSON.
     #[arg(long)]
     pub json: bool,
+}
+
+/// The detector flags of `aod collect` and `aod eval`.
+#[derive(Debug, clap::Args)]
+pub struct DetectorArgs {
+    /// The detector (an Ultralytics ONNX export: YOLOv5, YOLOv8/11, YOLOv10/26 end-to-end).
+    #[arg(long, default_value = "models/lego_brick.onnx")]
+    pub model: PathBuf,
+    /// The ONNX Runtime library (default: $ORT_DYLIB_PATH).
+    #[arg(long)]
+    pub runtime: Option<PathBuf>,
+    /// Target class: a name in the model's metadata, or a class index.
+    #[arg(long, default_value = "lego_brick")]
+    pub class: TargetClass,
+    /// Confidence threshold (`aod eval`: of precision and recall; mAP uses every detection).
+    #[arg(long, default_value_t = 0.25)]
+    pub conf: f32,
+}
+
+impl DetectorArgs {
+    /// The detector these flags name, keeping detections from `conf_threshold`, and its
+    /// configuration.
+    pub fn load(&self, conf_threshold: f32) -> anyhow::Result<(YoloDetector, DetectorConfig)> {
+        let mut config = DetectorConfig::new(&self.model);
+        config.runtime = self.runtime.clone();
+        config.target_class = self.class.clone();
+        config.conf_threshold = conf_threshold;
+        let detector = crate::hardware::load_detector(&config)
+            .with_context(|| format!("loading the detector {}", self.model.display()))?;
+        Ok((detector, config))
+    }
 }
 
 /// What `aod collect` reports.
@@ -155,18 +177,14 @@ pub fn collect(
             let ns = (captured_ns, aod_pipeline::msg::now_ns());
             record_viewpoint(w, step as u64, ns, &frame, &buf, (cell, &hemisphere), &r)?;
         }
-        rows.push(Row {
-            scene: scene.name.clone(),
-            row: cell.row,
-            col: cell.col,
-            elevation_deg: cell.elevation_deg(),
-            azimuth_deg: cell.azimuth_deg(),
-            position: hemisphere.relative_position(cell),
-            centre,
-            detected: r.detected,
-            confidence: f64::from(r.confidence),
-            max_score: f64::from(r.max_score),
-        });
+        rows.push(Row::at(
+            &scene.name,
+            &hemisphere,
+            cell,
+            r.detected,
+            f64::from(r.confidence),
+            f64::from(r.max_score),
+        ));
     }
     if let Some(w) = recorder {
         let stats = w.finish()?;
@@ -312,12 +330,7 @@ pub fn write_heatmap(path: &Path, rows: &[Row]) -> anyhow::Result<()> {
 pub fn run(args: Args) -> anyhow::Result<u8> {
     let scene = SceneConfig::load(&args.scene)?;
     let resolution = parse_resolution(&args.resolution)?;
-    let mut config = DetectorConfig::new(&args.model);
-    config.runtime = args.runtime.clone();
-    config.target_class = args.class.clone();
-    config.conf_threshold = args.conf;
-    let mut detector = crate::hardware::load_detector(&config)
-        .with_context(|| format!("loading the detector {}", args.model.display()))?;
+    let (mut detector, _) = args.detector.load(args.detector.conf)?;
     let (rows, times) = collect(
         &scene,
         resolution,

@@ -9,7 +9,7 @@
 use anyhow::{Context, bail};
 use aod_drivers::onnx::YoloDetector;
 use aod_stages::yolo::metrics::{Evaluation, Metrics};
-use aod_stages::yolo::{DetectorConfig, FrameRef, Layout, PixelFormat, TargetClass, parse_names};
+use aod_stages::yolo::{FrameRef, Layout, PixelFormat, parse_names};
 use serde::Serialize;
 use sha2::{Digest, Sha256};
 use std::path::{Path, PathBuf};
@@ -17,21 +17,12 @@ use std::path::{Path, PathBuf};
 /// Arguments of `aod eval`.
 #[derive(Debug, clap::Args)]
 pub struct Args {
-    /// The model (an Ultralytics ONNX export, or models/lego_brick.onnx).
-    #[arg(long, default_value = "models/lego_brick.onnx")]
-    pub model: PathBuf,
+    /// The model and the target.
+    #[command(flatten)]
+    pub detector: super::collect::DetectorArgs,
     /// The labelled set: images/*.png, labels/*.txt, optional data.yaml.
     #[arg(long)]
     pub data: PathBuf,
-    /// The ONNX Runtime library (default: $ORT_DYLIB_PATH).
-    #[arg(long)]
-    pub runtime: Option<PathBuf>,
-    /// Target class: a name in the model's metadata, or a class index.
-    #[arg(long, default_value = "lego_brick")]
-    pub class: TargetClass,
-    /// Confidence threshold for precision and recall (mAP uses every detection).
-    #[arg(long, default_value_t = 0.25)]
-    pub conf: f32,
     /// Print the report as JSON.
     #[arg(long)]
     pub json: bool,
@@ -222,31 +213,24 @@ pub fn evaluate(
 
 /// Runs `aod eval`.
 pub fn run(args: Args) -> anyhow::Result<u8> {
-    if !(0.0..1.0).contains(&args.conf) {
+    let d = &args.detector;
+    if !(0.0..1.0).contains(&d.conf) {
         bail!("--conf must be within [0, 1)");
     }
-    let mut config = DetectorConfig::new(&args.model);
-    config.runtime = args.runtime.clone();
-    config.target_class = args.class.clone();
     // Every detection counts for mAP, as `yolo val` keeps them from 0.001.
-    config.conf_threshold = 0.001;
-    let mut detector = crate::hardware::load_detector(&config)
-        .with_context(|| format!("loading the detector {}", args.model.display()))?;
-    let target = args
-        .class
-        .find(detector.names())
-        .context("the target class")?;
+    let (mut detector, config) = d.load(0.001)?;
+    let target = d.class.find(detector.names()).context("the target class")?;
     let (eval, images) = evaluate(&mut detector, &args.data, target)?;
     let report = Report {
-        sha256: sha256_file(&args.model)?,
-        model: args.model.clone(),
+        sha256: sha256_file(&d.model)?,
+        model: d.model.clone(),
         data: args.data.clone(),
         images,
         class: detector.names()[target].clone(),
         layout: format!("{:?}", detector.layout()),
-        conf: args.conf,
+        conf: d.conf,
         nms_iou: (detector.layout() != Layout::EndToEnd).then(|| config.iou_for(detector.layout())),
-        metrics: eval.summary(args.conf),
+        metrics: eval.summary(d.conf),
     };
     if args.json {
         println!("{}", serde_json::to_string_pretty(&report)?);

@@ -24,6 +24,7 @@
 //! assert!(f.theta.iter().zip(&truth.theta).all(|(a, b)| (a - b).abs() < 1e-9));
 //! ```
 
+use crate::domain::{Cell, Hemisphere};
 use crate::reward::{Basis, RewardModel};
 use nalgebra::{DMatrix, DVector, Vector3};
 
@@ -95,6 +96,31 @@ pub struct Row {
 }
 
 impl Row {
+    /// The row of `scene` at `cell` of `hemisphere` (its grid angles, the camera position
+    /// relative to the object, the object at the hemisphere's centre) with what the detector
+    /// said there.
+    pub fn at(
+        scene: &str,
+        hemisphere: &Hemisphere,
+        cell: Cell,
+        detected: bool,
+        confidence: f64,
+        max_score: f64,
+    ) -> Row {
+        Row {
+            scene: scene.into(),
+            row: cell.row,
+            col: cell.col,
+            elevation_deg: cell.elevation_deg(),
+            azimuth_deg: cell.azimuth_deg(),
+            position: hemisphere.relative_position(cell),
+            centre: hemisphere.centre,
+            detected,
+            confidence,
+            max_score,
+        }
+    }
+
     /// The row as a CSV line (no newline), columns as [`CSV_HEADER`].
     pub fn to_csv(&self) -> String {
         format!(
@@ -267,7 +293,6 @@ pub fn fit(basis: Basis, samples: &[Sample], detected_only: bool) -> Result<Fit,
 #[allow(clippy::unwrap_used, clippy::expect_used, clippy::panic)]
 mod tests {
     use super::*;
-    use crate::domain::Hemisphere;
 
     const S1: [f64; 6] = [-0.0714, 0.0842, 0.0329, 0.0914, 0.2443, 0.0275];
 
@@ -276,20 +301,8 @@ mod tests {
         let h = Hemisphere::new(3.0, Vector3::zeros()).unwrap();
         h.distinct_cells()
             .map(|c| {
-                let p = h.relative_position(c);
-                let conf = truth.confidence(&p);
-                Row {
-                    scene: "s1".into(),
-                    row: c.row,
-                    col: c.col,
-                    elevation_deg: c.elevation_deg(),
-                    azimuth_deg: c.azimuth_deg(),
-                    position: p,
-                    centre: Vector3::zeros(),
-                    detected: true,
-                    confidence: conf,
-                    max_score: conf,
-                }
+                let conf = truth.confidence(&h.relative_position(c));
+                Row::at("s1", &h, c, true, conf, conf)
             })
             .collect()
     }

@@ -21,21 +21,8 @@ fn s1_csv() -> String {
     let h = Hemisphere::new(3.0, Vector3::zeros()).unwrap();
     let mut text = format!("{CSV_HEADER}\n");
     for c in h.distinct_cells() {
-        let p = h.relative_position(c);
-        let conf = truth.confidence(&p);
-        let row = Row {
-            scene: "s1".into(),
-            row: c.row,
-            col: c.col,
-            elevation_deg: c.elevation_deg(),
-            azimuth_deg: c.azimuth_deg(),
-            position: p,
-            centre: Vector3::zeros(),
-            detected: true,
-            confidence: conf,
-            max_score: conf,
-        };
-        text.push_str(&row.to_csv());
+        let conf = truth.confidence(&h.relative_position(c));
+        text.push_str(&Row::at("s1", &h, c, true, conf, conf).to_csv());
         text.push('\n');
     }
     text
