@@ -226,6 +226,15 @@ impl Hardware for ConfiguredHardware {
     }
 
     fn frame_source(&self, config: &PipelineConfig) -> Result<Box<dyn FrameSource>, String> {
+        /// The file `capture.FIELD` that the `backend` capture backend reads, or why not.
+        fn needs<'a>(
+            path: &'a Option<std::path::PathBuf>,
+            backend: &str,
+            field: &str,
+        ) -> Result<&'a std::path::Path, String> {
+            path.as_deref()
+                .ok_or_else(|| format!("the {backend} backend needs capture.{field}"))
+        }
         let c = &config.file.capture;
         match c.backend {
             CaptureBackend::Synthetic => {
@@ -234,10 +243,7 @@ impl Hardware for ConfiguredHardware {
                 )))
             }
             CaptureBackend::Render => {
-                let path = c
-                    .scene
-                    .as_ref()
-                    .ok_or("the render backend needs capture.scene")?;
+                let path = needs(&c.scene, "render", "scene")?;
                 let scene =
                     aod_hw_mocks::render::SceneConfig::load(path).map_err(|e| e.to_string())?;
                 // The scene's camera draws the frame; a different field of view in the config
@@ -260,16 +266,13 @@ impl Hardware for ConfiguredHardware {
                     .map_err(|e| format!("{}: {e}", path.display()))
             }
             CaptureBackend::Bag => {
-                let path = c.bag.as_ref().ok_or("the bag backend needs capture.bag")?;
+                let path = needs(&c.bag, "bag", "bag")?;
                 aod_drivers::bag::BagSource::open(path, c.width, c.height)
                     .map(|b| Box::new(b) as Box<dyn FrameSource>)
                     .map_err(|e| e.to_string())
             }
             CaptureBackend::Mcap => {
-                let path = c
-                    .mcap
-                    .as_ref()
-                    .ok_or("the mcap backend needs capture.mcap")?;
+                let path = needs(&c.mcap, "mcap", "mcap")?;
                 let frames =
                     aod_drivers::mcap::McapFrames::open(path).map_err(|e| e.to_string())?;
                 let g = aod_stages::stage::capture::FrameSource::geometry(&frames);

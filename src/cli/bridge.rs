@@ -16,12 +16,9 @@ pub struct Args {
     /// serves, a peer with the endpoints given here).
     #[arg(long)]
     pub cell: Option<String>,
-    /// Connect to this endpoint (repeatable; instead of `[bridge] connect`).
-    #[arg(long, value_name = "tcp/HOST:PORT")]
-    pub connect: Vec<String>,
-    /// Listen on this endpoint (repeatable; instead of `[bridge] listen`).
-    #[arg(long, value_name = "tcp/HOST:PORT")]
-    pub listen: Vec<String>,
+    /// Where to reach the desks (instead of `[bridge] connect` and `listen`).
+    #[command(flatten)]
+    pub endpoints: EndpointArgs,
     /// The loop starts after the bridge is ready (`aod run` and `aod bench` say so): frames
     /// missing before the first one received count as missed too.
     #[arg(long)]
@@ -30,6 +27,24 @@ pub struct Args {
     /// their pinned stages leave free; empty: anywhere).
     #[arg(long, default_value = "", value_name = "LIST")]
     pub cpus: String,
+}
+
+/// The Zenoh endpoints of `aod bridge` and `aod monitor`.
+#[derive(Debug, clap::Args)]
+pub struct EndpointArgs {
+    /// A Zenoh endpoint to connect to (repeatable): a router, or a peer listening there.
+    #[arg(long, value_name = "tcp/HOST:PORT")]
+    pub connect: Vec<String>,
+    /// A Zenoh endpoint to listen on (repeatable), for peers that connect to this one.
+    #[arg(long, value_name = "tcp/HOST:PORT")]
+    pub listen: Vec<String>,
+}
+
+impl EndpointArgs {
+    /// Whether any endpoint was named.
+    pub fn any(&self) -> bool {
+        !self.connect.is_empty() || !self.listen.is_empty()
+    }
 }
 
 /// The `[bridge]` section with the command line's overrides, checked as the config is.
@@ -56,9 +71,9 @@ fn section(
     if let Some(cell) = &args.cell {
         b.cell = cell.clone();
     }
-    if !args.connect.is_empty() || !args.listen.is_empty() {
-        b.connect = args.connect.clone();
-        b.listen = args.listen.clone();
+    if args.endpoints.any() {
+        b.connect = args.endpoints.connect.clone();
+        b.listen = args.endpoints.listen.clone();
     }
     b.validate()
         .map_err(|e| anyhow::anyhow!("bridge: {}", e.within("bridge")))?;

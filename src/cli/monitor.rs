@@ -18,12 +18,10 @@ pub struct Args {
     /// Listen to the cells over Zenoh (the one source `aod monitor` has today).
     #[arg(long, required = true)]
     pub zenoh: bool,
-    /// A Zenoh endpoint to connect to (repeatable): a router, or a bridge listening there.
-    #[arg(long, value_name = "tcp/HOST:PORT")]
-    pub connect: Vec<String>,
-    /// A Zenoh endpoint to listen on (repeatable), for bridges that connect to this desk.
-    #[arg(long, value_name = "tcp/HOST:PORT")]
-    pub listen: Vec<String>,
+    /// Where to hear the cells: a router or bridges listening there, or bridges that
+    /// connect to this desk.
+    #[command(flatten)]
+    pub endpoints: super::bridge::EndpointArgs,
     /// Connect as a client of a router instead of as a peer.
     #[arg(long)]
     pub client: bool,
@@ -101,7 +99,7 @@ pub fn run(args: Args) -> anyhow::Result<u8> {
     super::record::pin_to(&args.cpus)?;
     anyhow::ensure!(args.zenoh, "aod monitor: only --zenoh is supported");
     anyhow::ensure!(
-        !args.connect.is_empty() || !args.listen.is_empty(),
+        args.endpoints.any(),
         "aod monitor: name an endpoint (--connect tcp/HOST:PORT or --listen tcp/HOST:PORT): it \
          never scouts the network by itself"
     );
@@ -111,8 +109,8 @@ pub fn run(args: Args) -> anyhow::Result<u8> {
         } else {
             BridgeMode::Peer
         },
-        connect: args.connect.clone(),
-        listen: args.listen.clone(),
+        connect: args.endpoints.connect.clone(),
+        listen: args.endpoints.listen.clone(),
     };
     let signals = termination_signals()?;
     let session = endpoints.open().context("monitor")?;

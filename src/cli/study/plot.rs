@@ -20,6 +20,7 @@ use aod_stages::domain::{AZIMUTH_STEP_DEG, Cell, ELEVATION_STEP_DEG};
 use aod_stages::scenario::Scenario;
 use aod_stages::sim::RunResult;
 use plotters::coord::Shift;
+use plotters::coord::types::RangedCoordf64;
 use plotters::prelude::*;
 use plotters::style::colors::colormaps::ViridisRGB;
 use std::path::Path;
@@ -232,24 +233,7 @@ fn line_chart<DB: DrawingBackend>(
             .y_label_formatter(&|v| format!("{v:.0e}"))
             .draw()
             .map_err(err)?;
-        for (i, (name, curve)) in curves.iter().enumerate() {
-            let color = PALETTE[i % PALETTE.len()];
-            c.draw_series(LineSeries::new(
-                curve.iter().enumerate().map(|(k, v)| (k as f64, v.max(lo))),
-                color.stroke_width(2),
-            ))
-            .map_err(err)?
-            .label(name.as_str())
-            .legend(move |(x, y)| {
-                PathElement::new(vec![(x, y), (x + 20, y)], color.stroke_width(2))
-            });
-        }
-        c.configure_series_labels()
-            .background_style(WHITE.mix(0.8))
-            .border_style(BLACK)
-            .label_font(("sans-serif", 16))
-            .draw()
-            .map_err(err)?;
+        draw_curves(&mut c, curves, |v| v.max(lo))?;
     } else {
         let mut c = chart
             .build_cartesian_2d(xr, 0f64..hi.max(lo + 1e-9) * 1.05)
@@ -259,26 +243,35 @@ fn line_chart<DB: DrawingBackend>(
             .y_desc(ylabel)
             .draw()
             .map_err(err)?;
-        for (i, (name, curve)) in curves.iter().enumerate() {
-            let color = PALETTE[i % PALETTE.len()];
-            c.draw_series(LineSeries::new(
-                curve.iter().enumerate().map(|(k, v)| (k as f64, *v)),
-                color.stroke_width(2),
-            ))
-            .map_err(err)?
-            .label(name.as_str())
-            .legend(move |(x, y)| {
-                PathElement::new(vec![(x, y), (x + 20, y)], color.stroke_width(2))
-            });
-        }
-        c.configure_series_labels()
-            .background_style(WHITE.mix(0.8))
-            .border_style(BLACK)
-            .label_font(("sans-serif", 16))
-            .draw()
-            .map_err(err)?;
+        draw_curves(&mut c, curves, |v| v)?;
     }
     root.present().map_err(err)?;
+    Ok(())
+}
+
+/// Draws each curve in its palette colour with its legend entry, then the legend; `y` puts a
+/// value on the axis (a log axis floors it).
+fn draw_curves<'a, DB: DrawingBackend + 'a, Y: Ranged<ValueType = f64>>(
+    c: &mut ChartContext<'a, DB, Cartesian2d<RangedCoordf64, Y>>,
+    curves: &[(String, Vec<f64>)],
+    y: impl Fn(f64) -> f64,
+) -> anyhow::Result<()> {
+    for (i, (name, curve)) in curves.iter().enumerate() {
+        let color = PALETTE[i % PALETTE.len()];
+        c.draw_series(LineSeries::new(
+            curve.iter().enumerate().map(|(k, v)| (k as f64, y(*v))),
+            color.stroke_width(2),
+        ))
+        .map_err(err)?
+        .label(name.as_str())
+        .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], color.stroke_width(2)));
+    }
+    c.configure_series_labels()
+        .background_style(WHITE.mix(0.8))
+        .border_style(BLACK)
+        .label_font(("sans-serif", 16))
+        .draw()
+        .map_err(err)?;
     Ok(())
 }
 
