@@ -21,10 +21,13 @@ from onnx import TensorProto, helper
 OUT = "models/test"
 
 
-def model(name, const, meta, hw=(64, 64)):
-    h, w = hw
-    inp = helper.make_tensor_value_info("images", TensorProto.FLOAT, [1, 3, h, w])
-    out = helper.make_tensor_value_info("output0", TensorProto.FLOAT, list(const.shape))
+def model(name, const, meta, inp_shape=(1, 3, 64, 64), out_shape=None):
+    """Writes OUT/name.onnx: `const` + 0 x mean(images), with these metadata and shapes
+    (dimensions may be symbolic names; the output's default is the constant's shape)."""
+    inp = helper.make_tensor_value_info("images", TensorProto.FLOAT, list(inp_shape))
+    out = helper.make_tensor_value_info(
+        "output0", TensorProto.FLOAT, list(const.shape if out_shape is None else out_shape)
+    )
     nodes = [
         helper.make_node("ReduceMean", ["images"], ["m"], keepdims=0),
         helper.make_node("Mul", ["m", "zero"], ["z"]),
@@ -66,51 +69,14 @@ model("v8_const", v8, {"names": names, "stride": "32", "imgsz": "[64, 64]"})
 model("bad_layout", np.zeros((1, 3, 8, 8), np.float32), {"names": names})
 
 
-def dynamic():
-    inp = helper.make_tensor_value_info("images", TensorProto.FLOAT, [1, 3, "h", "w"])
-    out = helper.make_tensor_value_info("output0", TensorProto.FLOAT, [1, 4, 7])
-    nodes = [
-        helper.make_node("ReduceMean", ["images"], ["m"], keepdims=0),
-        helper.make_node("Mul", ["m", "zero"], ["z"]),
-        helper.make_node("Add", ["table", "z"], ["output0"]),
-    ]
-    inits = [
-        helper.make_tensor("zero", TensorProto.FLOAT, [], [0.0]),
-        helper.make_tensor("table", TensorProto.FLOAT, v5.shape, v5.flatten().tolist()),
-    ]
-    g = helper.make_graph(nodes, "dynamic_input", [inp], [out], inits)
-    m = helper.make_model(g, opset_imports=[helper.make_opsetid("", 17)], producer_name="aod-tests")
-    m.ir_version = 8
-    p = m.metadata_props.add()
-    p.key, p.value = "names", names
-    onnx.checker.check_model(m)
-    onnx.save(m, f"{OUT}/dynamic_input.onnx")
-
-
-dynamic()
-
-
-def dynamic_output():
-    inp = helper.make_tensor_value_info("images", TensorProto.FLOAT, ["batch", 3, "height", "width"])
-    out = helper.make_tensor_value_info("output0", TensorProto.FLOAT, ["batch", "Concatoutput0_dim_1", "anchors"])
-    nodes = [
-        helper.make_node("ReduceMean", ["images"], ["m"], keepdims=0),
-        helper.make_node("Mul", ["m", "zero"], ["z"]),
-        helper.make_node("Add", ["table", "z"], ["output0"]),
-    ]
-    inits = [
-        helper.make_tensor("zero", TensorProto.FLOAT, [], [0.0]),
-        helper.make_tensor("table", TensorProto.FLOAT, v8.shape, v8.flatten().tolist()),
-    ]
-    g = helper.make_graph(nodes, "dynamic_output", [inp], [out], inits)
-    m = helper.make_model(g, opset_imports=[helper.make_opsetid("", 17)], producer_name="aod-tests")
-    m.ir_version = 8
-    for k, v in {"names": names, "stride": "32", "imgsz": "[64, 64]"}.items():
-        p = m.metadata_props.add()
-        p.key, p.value = k, v
-    onnx.checker.check_model(m)
-    onnx.save(m, f"{OUT}/dynamic_output.onnx")
-
-
-dynamic_output()
+# v5 with a dynamic input size and no imgsz metadata.
+model("dynamic_input", v5, {"names": names}, inp_shape=(1, 3, "h", "w"), out_shape=(1, 4, 7))
+# v8 with every axis symbolic, as `yolo export format=onnx dynamic=True` declares them.
+model(
+    "dynamic_output",
+    v8,
+    {"names": names, "stride": "32", "imgsz": "[64, 64]"},
+    inp_shape=("batch", 3, "height", "width"),
+    out_shape=("batch", "Concatoutput0_dim_1", "anchors"),
+)
 print("wrote", OUT)

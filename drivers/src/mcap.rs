@@ -617,11 +617,17 @@ impl aod_stages::stage::capture::FrameSource for McapFrames {
 mod tests {
     use super::*;
 
-    #[test]
-    fn an_rgb_frame_round_trips_through_a_file() {
+    /// A sink writing `f.mcap` in a fresh temporary directory (removed when dropped).
+    fn sink_in_a_temp_dir() -> (tempfile::TempDir, std::path::PathBuf, McapSink) {
         let dir = tempfile::tempdir().unwrap();
         let path = dir.path().join("f.mcap");
-        let mut sink = McapSink::create(&path, &[]).unwrap();
+        let sink = McapSink::create(&path, &[]).unwrap();
+        (dir, path, sink)
+    }
+
+    #[test]
+    fn an_rgb_frame_round_trips_through_a_file() {
+        let (_dir, path, mut sink) = sink_in_a_temp_dir();
         let ch = sink.foxglove_channel::<RawImage>("/rgb").unwrap();
         let rgb: Vec<u8> = (0..4 * 2 * 3).map(|i| i as u8).collect();
         sink.write_foxglove(ch, 7, &rgb_image(7, "camera", 4, 2, 12, &rgb))
@@ -642,9 +648,7 @@ mod tests {
     #[test]
     fn recorded_frames_play_back_in_order() {
         use aod_stages::stage::capture::FrameSource;
-        let dir = tempfile::tempdir().unwrap();
-        let path = dir.path().join("f.mcap");
-        let mut sink = McapSink::create(&path, &[]).unwrap();
+        let (_dir, path, mut sink) = sink_in_a_temp_dir();
         let rgb_ch = sink.foxglove_channel::<RawImage>("/camera/rgb").unwrap();
         let depth_ch = sink.foxglove_channel::<RawImage>("/camera/depth").unwrap();
         let k_ch = sink

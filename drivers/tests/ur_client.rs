@@ -129,6 +129,14 @@ fn accepted(m: &MockUrHandle) -> Vec<String> {
 
 const TARGET: TcpPose = TcpPose([0.55, 0.05, 0.42, 0.0, std::f64::consts::PI, 0.0]);
 
+/// After one accepted move, a fresh command (seq 3) is sent, accepted as the second, and
+/// settles.
+fn moves_again(m: &MockUrHandle, d: &mut UrDriver) {
+    d.move_to(&TARGET, 3).unwrap();
+    assert_eq!(accepted_after(m, 2).len(), 2);
+    poll_until(d, 2000, |r| r.as_ref().unwrap().settled).unwrap();
+}
+
 #[test]
 fn dashboard_replies_like_a_controller() {
     watchdog(30, || {
@@ -303,9 +311,7 @@ fn protective_stop_stops_the_loop_and_nothing_is_resent() {
         assert!(!m.is_moving());
         // A fresh command moves again; the old seq stays refused.
         assert!(matches!(d.move_to(&TARGET, 1), Err(ArmError::Refused(_))));
-        d.move_to(&TARGET, 3).unwrap();
-        assert_eq!(accepted_after(&m, 2).len(), 2);
-        poll_until(&mut d, 2000, |r| r.as_ref().unwrap().settled).unwrap();
+        moves_again(&m, &mut d);
     });
 }
 
@@ -336,9 +342,7 @@ fn dropped_connection_reconnects_with_backoff_and_does_not_resend() {
         assert!(!s.settled);
         assert!(d.is_connected());
         assert_eq!(accepted(&m).len(), 1, "nothing is resent after a reconnect");
-        d.move_to(&TARGET, 3).unwrap();
-        assert_eq!(accepted_after(&m, 2).len(), 2);
-        poll_until(&mut d, 2000, |r| r.as_ref().unwrap().settled).unwrap();
+        moves_again(&m, &mut d);
     });
 }
 

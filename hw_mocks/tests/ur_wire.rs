@@ -3,7 +3,7 @@
 
 #![allow(clippy::unwrap_used, clippy::expect_used, clippy::panic)]
 
-use aod_hw_mocks::ur_mock::{MockUrConfig, MockUrController, MockUrHandle};
+use aod_hw_mocks::ur_mock::{MockUrConfig, MockUrController, MockUrHandle, ScriptRecord};
 use aod_stages::ur::primary::{Message, SubPackage, decode_message, read_message};
 use aod_stages::ur::rtde::{ClientMessage, ServerMessage, encode_packet, read_packet};
 use proptest::prelude::*;
@@ -20,6 +20,17 @@ fn connect(port: u16) -> TcpStream {
 fn request(s: &mut TcpStream, m: ClientMessage) -> ServerMessage {
     s.write_all(&m.encode().unwrap()).unwrap();
     ServerMessage::decode(&read_packet(s).unwrap()).unwrap()
+}
+
+/// The scripts the mock has received, once there are at least `n` (waiting up to 2 s).
+fn scripts_once(m: &MockUrHandle, n: usize) -> Vec<ScriptRecord> {
+    for _ in 0..2000 {
+        if m.scripts().len() >= n {
+            break;
+        }
+        std::thread::sleep(Duration::from_millis(1));
+    }
+    m.scripts()
 }
 
 fn mock() -> MockUrHandle {
@@ -169,26 +180,14 @@ fn secondary_sends_a_version_message_and_rejects_what_it_cannot_parse() {
     assert_eq!(body[10], 3, "version message");
     s.write_all(b"popup(\"hello\")\nmovel(p[0.5,0,0.4,0,3.1,0], a=1.2, t=2)\nmovel(p[0.5, 0.0, 0.4, 0.0, 3.1, 0.0], a=1.2, v=0.25)\n")
         .unwrap();
-    for _ in 0..2000 {
-        if m.scripts().len() >= 3 {
-            break;
-        }
-        std::thread::sleep(Duration::from_millis(1));
-    }
-    let scripts = m.scripts();
+    let scripts = scripts_once(&m, 3);
     assert_eq!(scripts.len(), 3);
     assert!(scripts[0].rejected.is_some());
     assert!(scripts[1].rejected.is_some());
     assert!(scripts[2].rejected.is_none(), "{:?}", scripts[2]);
     assert!(m.is_moving());
     s.write_all(b"stopl(popup(\"x\"))\nstopl(2.0)\n").unwrap();
-    for _ in 0..2000 {
-        if m.scripts().len() >= 5 {
-            break;
-        }
-        std::thread::sleep(Duration::from_millis(1));
-    }
-    let scripts = m.scripts();
+    let scripts = scripts_once(&m, 5);
     assert!(scripts[3].rejected.is_some(), "{:?}", scripts[3]);
     assert!(scripts[4].rejected.is_none(), "{:?}", scripts[4]);
     assert!(!m.is_moving(), "stopl halts the robot");
@@ -338,13 +337,7 @@ fn secondary_streams_robot_state_and_runs_programs_whole_or_not_at_all() {
     // One move in a program runs.
     s.write_all(b"def one():\n  movel(p[0.5,0,0.4,0,3.1,0], a=1.2, v=0.25)\nend\n")
         .unwrap();
-    for _ in 0..2000 {
-        if m.scripts().len() >= 2 {
-            break;
-        }
-        std::thread::sleep(Duration::from_millis(1));
-    }
-    let scripts = m.scripts();
+    let scripts = scripts_once(&m, 2);
     assert_eq!(scripts.len(), 2, "{scripts:?}");
     assert!(scripts[0].rejected.is_some() && scripts[0].text.starts_with("def prog"));
     assert!(scripts[1].rejected.is_none(), "{:?}", scripts[1]);

@@ -354,12 +354,18 @@ mod tests {
         assert!(e.contains("no `w`"), "{e}");
     }
 
+    /// Frame `seq` of [`spec`] as a writer sends it.
+    fn written(s: &NodeSpec, seq: u64) -> Vec<u8> {
+        let mut w = FrameWriter::new(s.geometry().unwrap());
+        let mut buf = vec![0u8; s.message_len().unwrap()];
+        w.write(seq, &mut buf).unwrap();
+        buf
+    }
+
     #[test]
     fn a_written_frame_is_received_with_its_hop() {
         let s = spec();
-        let mut w = FrameWriter::new(s.geometry().unwrap());
-        let mut buf = vec![0u8; s.message_len().unwrap()];
-        w.write(1, &mut buf).unwrap();
+        let buf = written(&s, 1);
         let mut r = Recorder::default();
         let (seq, _) = r.on_frame(&buf, u64::MAX / 2, true, &s).unwrap();
         assert_eq!((seq, r.received, r.in_shm, r.hops_ns.len()), (1, 1, 1, 1));
@@ -368,9 +374,7 @@ mod tests {
     #[test]
     fn a_warm_up_frame_counts_but_is_not_measured() {
         let s = spec();
-        let mut w = FrameWriter::new(s.geometry().unwrap());
-        let mut buf = vec![0u8; s.message_len().unwrap()];
-        w.write(0, &mut buf).unwrap();
+        let buf = written(&s, 0);
         let mut r = Recorder::default();
         r.on_frame(&buf, u64::MAX / 2, false, &s).unwrap();
         assert_eq!((r.received, r.hops_ns.len()), (1, 0));
@@ -379,9 +383,7 @@ mod tests {
     #[test]
     fn a_message_of_the_wrong_size_is_refused() {
         let s = spec();
-        let mut w = FrameWriter::new(s.geometry().unwrap());
-        let mut buf = vec![0u8; s.message_len().unwrap()];
-        w.write(1, &mut buf).unwrap();
+        let mut buf = written(&s, 1);
         buf.push(0);
         let e = Recorder::default().on_frame(&buf, 1, true, &s).unwrap_err();
         assert!(e.to_string().contains("64x48"), "{e}");

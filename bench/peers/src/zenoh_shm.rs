@@ -55,6 +55,32 @@ fn wait_matching(p: &zenoh::pubsub::Publisher<'_>, within: Duration) -> Result<(
     Ok(())
 }
 
+/// One node's end of the two keys: an express publisher on `send` that blocks rather than
+/// drops, and a subscriber (its default FIFO channel) on `recv`; returned once the other
+/// node's subscriber matches the publisher (within `watchdog`).
+fn link(
+    session: &zenoh::Session,
+    send: &'static str,
+    recv: &'static str,
+    watchdog: Duration,
+) -> Result<
+    (
+        zenoh::pubsub::Publisher<'static>,
+        zenoh::pubsub::Subscriber<zenoh::handlers::FifoChannelHandler<zenoh::sample::Sample>>,
+    ),
+    PeerError,
+> {
+    let publisher = session
+        .declare_publisher(send)
+        .congestion_control(CongestionControl::Block)
+        .express(true)
+        .wait()
+        .map_err(z)?;
+    let subscriber = session.declare_subscriber(recv).wait().map_err(z)?;
+    wait_matching(&publisher, watchdog)?;
+    Ok((publisher, subscriber))
+}
+
 /// The producer: a frame per step into shared memory, each sent after the last one's ack.
 pub(crate) fn producer(spec: &NodeSpec) -> Result<(), PeerError> {
     let session = zenoh::open(config(spec, false)?).wait().map_err(z)?;
@@ -64,14 +90,7 @@ pub(crate) fn producer(spec: &NodeSpec) -> Result<(), PeerError> {
     let provider = ShmProviderBuilder::default_backend(4 * len)
         .wait()
         .map_err(z)?;
-    let publisher = session
-        .declare_publisher(FRAME_KEY)
-        .congestion_control(CongestionControl::Block)
-        .express(true)
-        .wait()
-        .map_err(z)?;
-    let acks = session.declare_subscriber(ACK_KEY).wait().map_err(z)?;
-    wait_matching(&publisher, spec.watchdog)?;
+    let (publisher, acks) = link(&session, FRAME_KEY, ACK_KEY, spec.watchdog)?;
     let mut writer = FrameWriter::new(spec.geometry()?);
     let start = Instant::now();
     for step in 0..spec.frames {
@@ -119,14 +138,7 @@ pub(crate) fn producer(spec: &NodeSpec) -> Result<(), PeerError> {
 /// The consumer: every frame's hop until the last step's frame, each acknowledged.
 pub(crate) fn consumer(spec: &NodeSpec) -> Result<(), PeerError> {
     let session = zenoh::open(config(spec, true)?).wait().map_err(z)?;
-    let ack = session
-        .declare_publisher(ACK_KEY)
-        .congestion_control(CongestionControl::Block)
-        .express(true)
-        .wait()
-        .map_err(z)?;
-    let frames = session.declare_subscriber(FRAME_KEY).wait().map_err(z)?;
-    wait_matching(&ack, spec.watchdog)?;
+    let (ack, frames) = link(&session, ACK_KEY, FRAME_KEY, spec.watchdog)?;
     let mut rec = Recorder::default();
     loop {
         let Some(sample) = frames.recv_timeout(spec.watchdog).map_err(z)? else {

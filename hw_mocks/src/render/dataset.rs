@@ -199,6 +199,75 @@ fn scatter_obstacles(rng: &mut Pcg64Mcg, s: &mut SceneConfig, p: f64, how: &Scat
     }
 }
 
+/// The ranges a scene's ground and light are drawn from ([`shade`]).
+struct Shading {
+    /// The checker's darker colour, as a fraction of the ground's.
+    dark: std::ops::Range<f64>,
+    /// The chance that the ground is checkered.
+    checkered: f64,
+    /// The checker's squares, in stud pitches.
+    checker: std::ops::Range<f64>,
+    /// The light's elevation, radians (its azimuth is anywhere).
+    elevation: std::ops::Range<f64>,
+    /// Ambient light.
+    ambient: std::ops::Range<f64>,
+    /// Diffuse light.
+    diffuse: std::ops::Range<f64>,
+}
+
+/// Draws the ground's darker colour and checker, then the light's direction and strength.
+/// The draws come in that fixed order, which the data sets' frames depend on.
+fn shade(rng: &mut Pcg64Mcg, s: &mut SceneConfig, p: f64, how: &Shading) {
+    let dark = rng.random_range(how.dark.clone());
+    s.ground.colour2 = s.ground.colour.map(|c| (f64::from(c) * dark) as u8);
+    s.ground.checker = if rng.random_bool(how.checkered) {
+        rng.random_range(how.checker.clone()) * p
+    } else {
+        0.0
+    };
+    let la: f64 = rng.random_range(0.0..std::f64::consts::TAU);
+    let le: f64 = rng.random_range(how.elevation.clone());
+    s.lighting.direction = [le.cos() * la.cos(), le.cos() * la.sin(), le.sin()];
+    s.lighting.ambient = rng.random_range(how.ambient.clone());
+    s.lighting.diffuse = rng.random_range(how.diffuse.clone());
+}
+
+/// The ranges a camera is placed from ([`aim`]).
+struct Aim {
+    /// Elevation over the brick, degrees (the azimuth is anywhere).
+    elevation_deg: std::ops::Range<f64>,
+    /// Distance from the brick, in scene radii.
+    distance: std::ops::Range<f64>,
+    /// How far from the brick it aims (90 % of the time; else 1.2), in distances.
+    near: f64,
+    /// The aim's vertical offset, as a fraction of its horizontal one.
+    vertical: f64,
+}
+
+/// A camera on a jittered hemisphere around the scene's brick, aimed near it: its elevation
+/// and azimuth (radians), its eye and its pose. The draws come in a fixed order, which the
+/// data sets' frames depend on.
+fn aim(
+    rng: &mut Pcg64Mcg,
+    s: &SceneConfig,
+    how: &Aim,
+) -> Result<(f64, f64, Point3<f64>, nalgebra::Isometry3<f64>), RenderError> {
+    let e: f64 = rng.random_range(how.elevation_deg.clone()).to_radians();
+    let a: f64 = rng.random_range(0.0f64..360.0).to_radians();
+    let r = s.radius * rng.random_range(how.distance.clone());
+    let c = Point3::from(s.brick.position);
+    let dir = Vector3::new(e.cos() * a.cos(), e.cos() * a.sin(), e.sin());
+    let eye = c + dir * r;
+    let spread = if rng.random_bool(0.1) { 1.2 } else { how.near };
+    let off = Vector3::new(
+        rng.random_range(-1.0..1.0),
+        rng.random_range(-1.0..1.0),
+        rng.random_range(-how.vertical..how.vertical),
+    ) * (r * spread);
+    let up = Vector3::z() - Vector3::new(a.cos(), a.sin(), 0.0) * 1e-3;
+    Ok((e, a, eye, look_at(&eye, &(c + off), &up)?))
+}
+
 /// A shipped scene, randomised, and a camera near it (the draw order is the one the shipped
 /// model's training set was made with: the same seed gives the same frames).
 fn train_view(rng: &mut Pcg64Mcg, bases: &[SceneConfig]) -> Result<View, DatasetError> {
@@ -226,18 +295,19 @@ fn train_view(rng: &mut Pcg64Mcg, bases: &[SceneConfig]) -> Result<View, Dataset
         (g + rng.random_range(-20.0..20.0)) as u8,
         (g + rng.random_range(-20.0..20.0)) as u8,
     ];
-    let dark = rng.random_range(0.7..1.0);
-    s.ground.colour2 = s.ground.colour.map(|c| (f64::from(c) * dark) as u8);
-    s.ground.checker = if rng.random_bool(0.5) {
-        rng.random_range(3.0..40.0) * p
-    } else {
-        0.0
-    };
-    let la: f64 = rng.random_range(0.0..std::f64::consts::TAU);
-    let le: f64 = rng.random_range(0.3..1.5);
-    s.lighting.direction = [le.cos() * la.cos(), le.cos() * la.sin(), le.sin()];
-    s.lighting.ambient = rng.random_range(0.2..0.55);
-    s.lighting.diffuse = rng.random_range(0.4..0.9);
+    shade(
+        rng,
+        &mut s,
+        p,
+        &Shading {
+            dark: 0.7..1.0,
+            checkered: 0.5,
+            checker: 3.0..40.0,
+            elevation: 0.3..1.5,
+            ambient: 0.2..0.55,
+            diffuse: 0.4..0.9,
+        },
+    );
     let bgv: f64 = rng.random_range(120.0..240.0);
     s.lighting.background = [
         bgv as u8,
@@ -247,21 +317,17 @@ fn train_view(rng: &mut Pcg64Mcg, bases: &[SceneConfig]) -> Result<View, Dataset
     s.noise.rgb_sigma = rng.random_range(0.0..5.0);
     s.noise.seed = rng.random();
     // Camera: on a jittered hemisphere, aimed near the brick.
-    let e: f64 = rng.random_range(0.0f64..90.0).to_radians();
-    let a: f64 = rng.random_range(0.0f64..360.0).to_radians();
-    let r = s.radius * rng.random_range(0.75..1.3);
+    let (e, a, eye, pose) = aim(
+        rng,
+        &s,
+        &Aim {
+            elevation_deg: 0.0..90.0,
+            distance: 0.75..1.3,
+            near: 0.42,
+            vertical: 0.75,
+        },
+    )?;
     let c = Point3::from(s.brick.position);
-    let dir = Vector3::new(e.cos() * a.cos(), e.cos() * a.sin(), e.sin());
-    let eye = c + dir * r;
-    let spread = if rng.random_bool(0.1) { 1.2 } else { 0.42 };
-    let off = Vector3::new(
-        rng.random_range(-1.0..1.0),
-        rng.random_range(-1.0..1.0),
-        rng.random_range(-0.75..0.75),
-    ) * (r * spread);
-    let target = c + off;
-    let up = Vector3::z() - Vector3::new(a.cos(), a.sin(), 0.0) * 1e-3;
-    let pose = look_at(&eye, &target, &up)?;
     // A third of the time, an obstacle on the line of sight, shifted sideways so that it
     // hides anything from none to all of the brick.
     if rng.random_bool(0.33) {
@@ -333,18 +399,19 @@ fn held_out_view(
         rng.random_range(70..230),
         rng.random_range(70..230),
     ];
-    let dark = rng.random_range(0.6..0.95);
-    s.ground.colour2 = s.ground.colour.map(|c| (f64::from(c) * dark) as u8);
-    s.ground.checker = if rng.random_bool(0.4) {
-        rng.random_range(2.0..30.0) * p
-    } else {
-        0.0
-    };
-    let la: f64 = rng.random_range(0.0..std::f64::consts::TAU);
-    let le: f64 = rng.random_range(0.25..1.55);
-    s.lighting.direction = [le.cos() * la.cos(), le.cos() * la.sin(), le.sin()];
-    s.lighting.ambient = rng.random_range(0.18..0.6);
-    s.lighting.diffuse = rng.random_range(0.35..0.95);
+    shade(
+        rng,
+        &mut s,
+        p,
+        &Shading {
+            dark: 0.6..0.95,
+            checkered: 0.4,
+            checker: 2.0..30.0,
+            elevation: 0.25..1.55,
+            ambient: 0.18..0.6,
+            diffuse: 0.35..0.95,
+        },
+    );
     s.lighting.background = [
         rng.random_range(100..250),
         rng.random_range(100..250),
@@ -356,20 +423,16 @@ fn held_out_view(
         .map_err(|e| RenderError::Pose(e.to_string()))?;
     // Any elevation and azimuth (the grid's are multiples of 9° and 18°; a continuous draw
     // never lands on them), 0.8-1.25 radii away, aimed near the brick, 10 % aimed far off.
-    let e: f64 = rng.random_range(2.0f64..88.0).to_radians();
-    let a: f64 = rng.random_range(0.0f64..360.0).to_radians();
-    let r = s.radius * rng.random_range(0.8..1.25);
-    let c = Point3::from(s.brick.position);
-    let dir = Vector3::new(e.cos() * a.cos(), e.cos() * a.sin(), e.sin());
-    let eye = c + dir * r;
-    let spread = if rng.random_bool(0.1) { 1.2 } else { 0.35 };
-    let off = Vector3::new(
-        rng.random_range(-1.0..1.0),
-        rng.random_range(-1.0..1.0),
-        rng.random_range(-0.6..0.6),
-    ) * (r * spread);
-    let up = Vector3::z() - Vector3::new(a.cos(), a.sin(), 0.0) * 1e-3;
-    let pose = look_at(&eye, &(c + off), &up)?;
+    let (e, a, _, pose) = aim(
+        rng,
+        &s,
+        &Aim {
+            elevation_deg: 2.0..88.0,
+            distance: 0.8..1.25,
+            near: 0.35,
+            vertical: 0.6,
+        },
+    )?;
     Ok((s, e.to_degrees(), a.to_degrees(), pose))
 }
 

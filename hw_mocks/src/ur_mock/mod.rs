@@ -34,98 +34,52 @@ use sim::{RobotSim, Snapshot};
 
 /// Configuration of the mock controller.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields)]
+// A field left out takes its value from `Default`, the one place the defaults are written.
+#[serde(default, deny_unknown_fields)]
 pub struct MockUrConfig {
     /// Address to listen on (loopback in tests).
-    #[serde(default = "default_bind")]
     pub bind: IpAddr,
     /// Dashboard port (29999; 0 picks a free one).
-    #[serde(default = "default_dashboard")]
     pub dashboard_port: u16,
     /// Primary interface port (30001; 0 picks a free one).
-    #[serde(default = "default_primary")]
     pub primary_port: u16,
     /// Secondary (URScript) port (30002; 0 picks a free one).
-    #[serde(default = "default_secondary")]
     pub secondary_port: u16,
     /// RTDE port (30004; 0 picks a free one).
-    #[serde(default = "default_rtde")]
     pub rtde_port: u16,
     /// Initial TCP pose.
-    #[serde(default = "default_pose")]
     pub initial_pose: [f64; 6],
     /// Whether the robot starts powered with brakes released (RUNNING) instead of POWER_OFF.
-    #[serde(default)]
     pub powered: bool,
     /// Whether the pendant is in remote control.
-    #[serde(default = "default_true")]
     pub remote_control: bool,
     /// Seconds from `power on` to IDLE and from `brake release` to RUNNING.
-    #[serde(default = "default_delay")]
     pub power_delay_s: f64,
     /// Seconds after a protective stop before `unlock protective stop` is allowed (5 on a
     /// real e-Series controller).
-    #[serde(default = "default_unlock_delay")]
     pub protective_stop_unlock_delay_s: f64,
     /// Controller version reported over RTDE (major, minor, bugfix, build).
-    #[serde(default = "default_version")]
     pub controller_version: [u32; 4],
     /// Every move takes this many times as long as at the commanded speed (0.1: ten times
     /// faster, for quick end-to-end runs; 1: real time).
-    #[serde(default = "default_scale")]
     pub motion_time_scale: f64,
-}
-
-fn default_scale() -> f64 {
-    1.0
-}
-
-fn default_bind() -> IpAddr {
-    IpAddr::V4(Ipv4Addr::LOCALHOST)
-}
-fn default_dashboard() -> u16 {
-    29999
-}
-fn default_primary() -> u16 {
-    30001
-}
-fn default_unlock_delay() -> f64 {
-    5.0
-}
-fn default_secondary() -> u16 {
-    30002
-}
-fn default_rtde() -> u16 {
-    30004
-}
-fn default_pose() -> [f64; 6] {
-    [0.5, 0.0, 0.45, 0.0, std::f64::consts::PI, 0.0]
-}
-fn default_true() -> bool {
-    true
-}
-fn default_delay() -> f64 {
-    0.1
-}
-fn default_version() -> [u32; 4] {
-    [5, 11, 1, 108318]
 }
 
 impl Default for MockUrConfig {
     fn default() -> Self {
         MockUrConfig {
-            bind: default_bind(),
-            dashboard_port: default_dashboard(),
-            primary_port: default_primary(),
-            secondary_port: default_secondary(),
-            rtde_port: default_rtde(),
-            initial_pose: default_pose(),
+            bind: IpAddr::V4(Ipv4Addr::LOCALHOST),
+            dashboard_port: 29999,
+            primary_port: 30001,
+            secondary_port: 30002,
+            rtde_port: 30004,
+            initial_pose: [0.5, 0.0, 0.45, 0.0, std::f64::consts::PI, 0.0],
             powered: false,
             remote_control: true,
-            power_delay_s: default_delay(),
-            protective_stop_unlock_delay_s: default_unlock_delay(),
-            controller_version: default_version(),
-            motion_time_scale: default_scale(),
+            power_delay_s: 0.1,
+            protective_stop_unlock_delay_s: 5.0,
+            controller_version: [5, 11, 1, 108318],
+            motion_time_scale: 1.0,
         }
     }
 }
