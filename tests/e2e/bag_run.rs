@@ -10,18 +10,21 @@
 use crate::realsense_fixture as fixture;
 use crate::support;
 
-use support::Domain;
+use support::{CellConfig, Domain};
+
+/// The oracle cell of `d` for `steps` steps ([`Domain::oracle`]: 160x120 frames, make_bag.py's
+/// default size), capturing from `name`, a recording of `frames` frames made in the domain.
+fn bag_cell<'a>(d: &'a Domain, steps: u64, name: &str, frames: &str) -> CellConfig<'a> {
+    let bag = fixture::make_bag(d.dir.path(), name, &["--frames", frames]);
+    d.oracle(steps)
+        .set("capture.backend", "bag")
+        .set("capture.bag", bag.display().to_string())
+}
 
 #[test]
 fn a_run_on_a_realsense_bag_captures_one_recorded_frame_per_step() {
     let d = Domain::new("bagrun");
-    // Domain::oracle makes the frames 160x120, make_bag.py's default size.
-    let bag = fixture::make_bag(d.dir.path(), "rec.bag", &["--frames", "4"]);
-    let r = d
-        .oracle(3)
-        .set("capture.backend", "bag")
-        .set("capture.bag", bag.display().to_string())
-        .run(&[]);
+    let r = bag_cell(&d, 3, "rec.bag", "4").run(&[]);
     assert_eq!(r.code, Some(2), "{}", r.stderr);
     r.assert_invariants();
     assert!(!r.stderr.contains("capture failed"), "{}", r.stderr);
@@ -33,12 +36,8 @@ fn a_run_on_a_realsense_bag_captures_one_recorded_frame_per_step() {
 #[test]
 fn a_run_longer_than_the_recording_says_where_it_ended() {
     let d = Domain::new("bagend");
-    let bag = fixture::make_bag(d.dir.path(), "short.bag", &["--frames", "2"]);
     // No frame comes after the recording's last: the supervisor gives up soon.
-    let r = d
-        .oracle(4)
-        .set("capture.backend", "bag")
-        .set("capture.bag", bag.display().to_string())
+    let r = bag_cell(&d, 4, "short.bag", "2")
         .set("supervisor.stall_timeout_ms", 2000)
         .run(&[]);
     assert_ne!(r.code, Some(0), "{}", r.stderr);

@@ -12,9 +12,7 @@ use support::{Domain, wait_with_watchdog};
 
 use std::collections::BTreeSet;
 use std::path::{Path, PathBuf};
-use std::process::{Command, Stdio};
-
-const AOD: &str = env!("CARGO_BIN_EXE_aod");
+use std::process::Command;
 
 /// The Zenoh shared-memory segments in /dev/shm (dora's are Zenoh's too).
 fn zenoh_segments() -> BTreeSet<String> {
@@ -54,30 +52,23 @@ fn peer_bench(transport: &str, env: &[(&str, &Path)]) -> Finished {
     let before = zenoh_segments();
     let d = Domain::new("peers");
     let json = d.dir.path().join("bench.json");
-    let config = Path::new(env!("CARGO_MANIFEST_DIR")).join("config/bench.toml");
-    let mut cmd = Command::new(AOD);
-    cmd.args(["bench", "--config"])
-        .arg(config)
-        .args([
-            "--transports",
-            transport,
-            "--frames",
-            "5",
-            "--warmup",
-            "2",
-            "--sizes",
-            "160x120",
-            "--rates",
-            "max",
-            "--idle-s",
-            "0",
-            "--json",
-        ])
-        .arg(&json)
-        .env("AOD_IPC_ROOT", d.ipc_root())
-        .env("AOD_IPC_PREFIX", &d.prefix)
-        .stdout(Stdio::piped())
-        .stderr(Stdio::piped());
+    let mut cmd = d.bench(&[]);
+    cmd.args([
+        "--transports",
+        transport,
+        "--frames",
+        "5",
+        "--warmup",
+        "2",
+        "--sizes",
+        "160x120",
+        "--rates",
+        "max",
+        "--idle-s",
+        "0",
+        "--json",
+    ])
+    .arg(&json);
     for (k, v) in env {
         cmd.env(k, v);
     }
@@ -130,10 +121,11 @@ fn dora_cli() -> Option<PathBuf> {
     }
 }
 
-#[test]
-fn zenoh_shm_measures_every_frame_hop_and_leaves_no_shared_memory() {
-    let f = peer_bench("zenoh-shm", &[]);
-    assert_eq!(measured(&f.json, "zenoh-shm"), (5, 5), "{}", f.json);
+/// A [`peer_bench`] of `transport` alone measures the hop of every frame and leaves no
+/// shared memory behind.
+fn assert_measures_every_hop_and_leaves_no_shm(transport: &str, env: &[(&str, &Path)]) {
+    let f = peer_bench(transport, env);
+    assert_eq!(measured(&f.json, transport), (5, 5), "{}", f.json);
     assert!(
         f.left_in_shm.is_empty(),
         "left in /dev/shm: {:?}",
@@ -142,15 +134,14 @@ fn zenoh_shm_measures_every_frame_hop_and_leaves_no_shared_memory() {
 }
 
 #[test]
+fn zenoh_shm_measures_every_frame_hop_and_leaves_no_shared_memory() {
+    assert_measures_every_hop_and_leaves_no_shm("zenoh-shm", &[]);
+}
+
+#[test]
 fn dora_measures_every_frame_hop_and_leaves_no_shared_memory() {
     let Some(dora) = dora_cli() else { return };
-    let f = peer_bench("dora", &[("AOD_DORA", &dora)]);
-    assert_eq!(measured(&f.json, "dora"), (5, 5), "{}", f.json);
-    assert!(
-        f.left_in_shm.is_empty(),
-        "left in /dev/shm: {:?}",
-        f.left_in_shm
-    );
+    assert_measures_every_hop_and_leaves_no_shm("dora", &[("AOD_DORA", &dora)]);
 }
 
 #[test]

@@ -9,38 +9,8 @@ use crate::support;
 use support::{Domain, children_of, wait_with_watchdog};
 
 use std::path::{Path, PathBuf};
-use std::process::{Child, Command, Stdio};
+use std::process::Child;
 use std::time::{Duration, Instant};
-
-const AOD: &str = env!("CARGO_BIN_EXE_aod");
-
-/// What the bench tests add to a domain: `aod bench` run inside it.
-trait BenchDomain {
-    fn root(&self) -> String;
-    fn bench(&self, args: &[&str]) -> Child;
-}
-
-impl BenchDomain for Domain {
-    fn root(&self) -> String {
-        format!("{}/iox/", self.dir.path().display())
-    }
-
-    /// `aod bench` on config/bench.toml in this domain.
-    fn bench(&self, args: &[&str]) -> Child {
-        let config = Path::new(env!("CARGO_MANIFEST_DIR")).join("config/bench.toml");
-        Command::new(AOD)
-            .arg("bench")
-            .arg("--config")
-            .arg(config)
-            .args(args)
-            .env("AOD_IPC_ROOT", self.root())
-            .env("AOD_IPC_PREFIX", &self.prefix)
-            .stdout(Stdio::piped())
-            .stderr(Stdio::piped())
-            .spawn()
-            .unwrap()
-    }
-}
 
 fn sockets(dir: &Path) -> Vec<PathBuf> {
     aod_pipeline::uds::sockets_under(dir)
@@ -99,7 +69,7 @@ fn small_bench_with(d: &Domain, transports: &str, rates: &str, extra: &[&str]) -
         md.to_str().unwrap(),
     ];
     args.extend_from_slice(extra);
-    let out = wait_with_watchdog(d.bench(&args), Duration::from_secs(180));
+    let out = wait_with_watchdog(d.bench(&args).spawn().unwrap(), Duration::from_secs(180));
     assert_eq!(
         out.status.code(),
         Some(0),
@@ -281,7 +251,7 @@ fn slow_bench(d: &Domain, transport: &str, extra: &[&str]) -> Child {
         json.to_str().unwrap(),
     ];
     args.extend_from_slice(extra);
-    d.bench(&args)
+    d.bench(&args).spawn().unwrap()
 }
 
 /// The pid of the bench's `stage` process, once it has started (watchdog 60 s), then
@@ -357,7 +327,7 @@ fn a_stage_killed_mid_bench_over_sockets_makes_it_fail_with_complete_false() {
 /// `aod bench ARGS` must exit 1 with an error that contains `needle` and no panic.
 fn refused(name: &str, args: &[&str], needle: &str) {
     let d = Domain::new(name);
-    let out = wait_with_watchdog(d.bench(args), Duration::from_secs(60));
+    let out = wait_with_watchdog(d.bench(args).spawn().unwrap(), Duration::from_secs(60));
     let e = String::from_utf8_lossy(&out.stderr);
     assert_eq!(out.status.code(), Some(1), "{args:?}: {e}");
     assert!(
@@ -400,12 +370,8 @@ fn aod_run_refuses_the_bench_only_transports() {
         .insert("transport".into(), "uds".into());
     let path = d.dir.path().join("uds.toml");
     std::fs::write(&path, toml::to_string(&t).unwrap()).unwrap();
-    let run = Command::new(AOD)
-        .args(["run", "--config", path.to_str().unwrap()])
-        .env("AOD_IPC_ROOT", d.root())
-        .env("AOD_IPC_PREFIX", &d.prefix)
-        .stdout(Stdio::piped())
-        .stderr(Stdio::piped())
+    let run = d
+        .command(&["run", "--config", path.to_str().unwrap()])
         .spawn()
         .unwrap();
     let out = wait_with_watchdog(run, Duration::from_secs(60));

@@ -14,7 +14,7 @@ use std::io::{BufRead, BufReader};
 use std::path::Path;
 use std::process::{Child, Command, Stdio};
 use std::time::Duration;
-use support::{AOD, Domain, root, wait_with_watchdog};
+use support::{AOD, Domain, root};
 
 /// The Python client, pinned to the version line of the `zenoh` crate AOD builds.
 const ZENOH_PY: &str = "eclipse-zenoh==1.10.2";
@@ -79,12 +79,7 @@ fn monitored(d: &Domain, record: Option<&Path>) -> (String, String) {
     }
     let monitor = listening(&mut cmd, "monitor listening on aod/**");
     run_bridged(d, &endpoint, false);
-    let out = wait_with_watchdog(monitor, Duration::from_secs(120));
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
+    let out = support::wait_ok(monitor, Duration::from_secs(120), "aod monitor");
     (
         String::from_utf8_lossy(&out.stdout).into_owned(),
         String::from_utf8_lossy(&out.stderr).into_owned(),
@@ -168,12 +163,7 @@ fn heard_by_python(d: &Domain) -> Value {
         "ready",
     );
     run_bridged(d, &endpoint, true);
-    let out = wait_with_watchdog(client, Duration::from_secs(180));
-    assert!(
-        out.status.success(),
-        "the Python client failed:\n{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
+    let out = support::wait_ok(client, Duration::from_secs(180), "the Python client");
     serde_json::from_slice(&out.stdout).unwrap()
 }
 

@@ -97,37 +97,39 @@ fn without_the_capabilities_each_setting_falls_back_with_one_warning_and_the_run
     }
 }
 
-/// `aod bench` on config/bench.toml in domain `d`: 64x48 frames at 30/s, zero-copy, no idle
-/// interval, the JSON report returned; it must exit 0.
-fn small_bench(d: &Domain, args: &[&str]) -> serde_json::Value {
+/// `aod bench` on config/bench.toml in domain `d`, `frames` measured after `warmup`: 64x48
+/// frames at 30/s, zero-copy, no idle interval, the JSON report into the domain, then `args`.
+fn bench(d: &Domain, frames: &str, warmup: &str, args: &[&str]) -> std::process::Command {
     let json = d.dir.path().join("bench.json");
-    let child = Command::new(AOD)
-        .arg("bench")
-        .arg("--config")
-        .arg(root().join("config/bench.toml"))
-        .args(["--frames", "8", "--warmup", "2", "--rates", "30"])
-        .args([
-            "--sizes",
-            "64x48",
-            "--transports",
-            "zero-copy",
-            "--idle-s",
-            "0",
-        ])
-        .arg("--json")
-        .arg(&json)
-        .args(args)
-        .env("AOD_IPC_ROOT", d.ipc_root())
-        .env("AOD_IPC_PREFIX", &d.prefix)
-        .stdout(Stdio::piped())
-        .stderr(Stdio::piped())
-        .spawn()
-        .unwrap();
-    let out = wait_with_watchdog(child, WATCHDOG);
+    let mut cmd = d.bench(&["--frames", frames, "--warmup", warmup, "--rates", "30"]);
+    cmd.args([
+        "--sizes",
+        "64x48",
+        "--transports",
+        "zero-copy",
+        "--idle-s",
+        "0",
+    ])
+    .arg("--json")
+    .arg(&json)
+    .args(args);
+    cmd
+}
+
+/// Runs a [`bench`] of `d`, which must exit 0: its JSON report.
+fn report_of(d: &Domain, mut cmd: std::process::Command) -> serde_json::Value {
+    let out = wait_with_watchdog(cmd.spawn().unwrap(), WATCHDOG);
     let stderr = String::from_utf8_lossy(&out.stderr);
     assert_eq!(out.status.code(), Some(0), "{stderr}");
-    assert!(d.shm_leftovers().is_empty(), "{:?}", d.shm_leftovers());
+    let json = d.dir.path().join("bench.json");
     serde_json::from_str(&std::fs::read_to_string(&json).unwrap()).unwrap()
+}
+
+/// A [`bench`] of 8 frames after 2 with `args`, which leaves nothing in /dev/shm: its report.
+fn small_bench(d: &Domain, args: &[&str]) -> serde_json::Value {
+    let r = report_of(d, bench(d, "8", "2", args));
+    assert!(d.shm_leftovers().is_empty(), "{:?}", d.shm_leftovers());
+    r
 }
 
 #[test]
@@ -187,38 +189,9 @@ fn the_detector_load_runs_the_model_beside_the_loop() {
     let d = Domain::new("bdet");
     let model = root().join("models/lego_brick.onnx");
     let spec = format!("detector:{}", model.display());
-    let json = d.dir.path().join("bench.json");
-    let child = Command::new(AOD)
-        .arg("bench")
-        .arg("--config")
-        .arg(root().join("config/bench.toml"))
-        .args(["--frames", "4", "--warmup", "1", "--rates", "30"])
-        .args([
-            "--sizes",
-            "64x48",
-            "--transports",
-            "zero-copy",
-            "--idle-s",
-            "0",
-        ])
-        .args(["--rt", "off", "--load", &spec, "--json"])
-        .arg(&json)
-        .env("AOD_IPC_ROOT", d.ipc_root())
-        .env("AOD_IPC_PREFIX", &d.prefix)
-        .env("ORT_DYLIB_PATH", onnx_runtime())
-        .stdout(Stdio::piped())
-        .stderr(Stdio::piped())
-        .spawn()
-        .unwrap();
-    let out = wait_with_watchdog(child, WATCHDOG);
-    assert_eq!(
-        out.status.code(),
-        Some(0),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
-    let r: serde_json::Value =
-        serde_json::from_str(&std::fs::read_to_string(&json).unwrap()).unwrap();
+    let mut cmd = bench(&d, "4", "1", &["--rt", "off", "--load", &spec]);
+    cmd.env("ORT_DYLIB_PATH", onnx_runtime());
+    let r = report_of(&d, cmd);
     assert_eq!(r["cases"][1]["load"], "detector:lego_brick.onnx", "{r}");
 }
 

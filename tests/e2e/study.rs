@@ -6,29 +6,41 @@ use std::path::Path;
 use std::process::{Command, Output};
 use std::time::Duration;
 
-const GOOD: &str = r#"
-name = "t"
-radius = 3.0
-basis = "reduced"
-theta = [-0.0714, 0.0842, 0.0329, 0.0914, 0.2443, 0.0275]
-noise_variance = 0.5
-threshold = 0.95
-start = { elevation_deg = 45.0, azimuth_deg = 198.0 }
-prior = { kind = "box", low = -3.0, high = 3.0 }
-"#;
+/// A valid scenario, shared with `aod_stages::scenario`'s unit tests.
+const GOOD: &str = include_str!("../fixtures/scenarios/good.toml");
+
+/// `aod study ARGS` in `cwd`, not started.
+fn study_command(args: &[&str], cwd: &Path) -> Command {
+    let mut cmd = Command::new(support::AOD);
+    cmd.env("ORT_DYLIB_PATH", support::onnx_runtime())
+        .arg("study")
+        .args(args)
+        .current_dir(cwd);
+    cmd
+}
 
 /// Runs `aod study ARGS` under the shared watchdog (the child is killed after 120 s).
 fn study(args: &[&str], cwd: &Path) -> Output {
-    let child = Command::new(env!("CARGO_BIN_EXE_aod"))
-        .env("ORT_DYLIB_PATH", support::onnx_runtime())
-        .arg("study")
-        .args(args)
-        .current_dir(cwd)
-        .stdout(std::process::Stdio::piped())
-        .stderr(std::process::Stdio::piped())
-        .spawn()
-        .unwrap();
-    support::wait_with_watchdog(child, Duration::from_secs(120))
+    support::run_with_watchdog(&mut study_command(args, cwd), WATCHDOG, "aod study")
+}
+
+/// [`study`], which must succeed.
+fn study_ok(args: &[&str], cwd: &Path) -> Output {
+    support::run_ok(&mut study_command(args, cwd), WATCHDOG, "aod study")
+}
+
+/// How long one `aod study` may run.
+const WATCHDOG: Duration = Duration::from_secs(120);
+
+/// Runs `aod study ARGS --json PATH` in the repository, which must succeed: the JSON it wrote
+/// and its stdout.
+fn study_json(args: &[&str], path: &Path) -> (serde_json::Value, String) {
+    let mut all = args.to_vec();
+    all.extend(["--json", path.to_str().unwrap()]);
+    let out = study_ok(&all, repo());
+    let text = std::fs::read_to_string(path).unwrap();
+    let v = serde_json::from_str(&text).unwrap();
+    (v, String::from_utf8_lossy(&out.stdout).into_owned())
 }
 
 fn repo() -> &'static Path {
@@ -40,7 +52,7 @@ fn study_writes_the_json_and_is_deterministic_across_thread_counts() {
     let dir = tempfile::tempdir().unwrap();
     let json = |name: &str, threads: &str| {
         let path = dir.path().join(name);
-        let out = study(
+        let (v, stdout) = study_json(
             &[
                 "--scenario",
                 "s1",
@@ -56,23 +68,13 @@ fn study_writes_the_json_and_is_deterministic_across_thread_counts() {
                 "5",
                 "--threads",
                 threads,
-                "--json",
-                path.to_str().unwrap(),
             ],
-            repo(),
+            &path,
         );
-        assert!(
-            out.status.success(),
-            "{}",
-            String::from_utf8_lossy(&out.stderr)
-        );
-        let stdout = String::from_utf8_lossy(&out.stdout).to_string();
         assert!(
             stdout.contains("dcee") && stdout.contains("median"),
             "{stdout}"
         );
-        let text = std::fs::read_to_string(&path).unwrap();
-        let v: serde_json::Value = serde_json::from_str(&text).unwrap();
         v
     };
     let a = json("a.json", "1");
@@ -117,7 +119,7 @@ fn study_writes_the_json_and_is_deterministic_across_thread_counts() {
 fn study_writes_plots() {
     let dir = tempfile::tempdir().unwrap();
     let out_dir = dir.path().join("plots");
-    let out = study(
+    let out = study_ok(
         &[
             "--runs",
             "2",
@@ -131,11 +133,6 @@ fn study_writes_plots() {
             out_dir.to_str().unwrap(),
         ],
         repo(),
-    );
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
     );
     let stderr = String::from_utf8_lossy(&out.stderr);
     // Without a font the study skips its plots (and still succeeds); this test needs them.
@@ -235,7 +232,7 @@ fn a_rendered_study_is_deterministic_for_a_seed() {
     let dir = tempfile::tempdir().unwrap();
     let json = |name: &str, threads: &str| {
         let path = dir.path().join(name);
-        let out = study(
+        study_json(
             &[
                 "--sensor",
                 "render",
@@ -253,19 +250,10 @@ fn a_rendered_study_is_deterministic_for_a_seed() {
                 "4",
                 "--threads",
                 threads,
-                "--json",
-                path.to_str().unwrap(),
             ],
-            repo(),
-        );
-        assert!(
-            out.status.success(),
-            "{}",
-            String::from_utf8_lossy(&out.stderr)
-        );
-        let v: serde_json::Value =
-            serde_json::from_str(&std::fs::read_to_string(&path).unwrap()).unwrap();
-        v
+            &path,
+        )
+        .0
     };
     let a = json("a.json", "1");
     let b = json("b.json", "2");

@@ -120,6 +120,27 @@ impl Domain {
         self.fast("mock-oracle.toml").steps(steps)
     }
 
+    /// `aod ARGS` in this domain, not started: its iceoryx2 root and prefix in the environment
+    /// (`AOD_IPC_ROOT`, `AOD_IPC_PREFIX`: what `aod bench` runs its cases in), stdout and
+    /// stderr piped.
+    pub fn command(&self, args: &[&str]) -> Command {
+        let mut cmd = Command::new(AOD);
+        cmd.args(args)
+            .env("AOD_IPC_ROOT", self.ipc_root())
+            .env("AOD_IPC_PREFIX", &self.prefix)
+            .stdout(Stdio::piped())
+            .stderr(Stdio::piped());
+        cmd
+    }
+
+    /// [`Domain::command`] of `aod bench --config config/bench.toml ARGS`.
+    pub fn bench(&self, args: &[&str]) -> Command {
+        let config = root().join("config/bench.toml");
+        let mut cmd = self.command(&["bench", "--config", config.to_str().unwrap()]);
+        cmd.args(args);
+        cmd
+    }
+
     /// What of this domain is in /dev/shm.
     pub fn shm_leftovers(&self) -> Vec<String> {
         std::fs::read_dir("/dev/shm")
@@ -501,6 +522,25 @@ pub fn signal(pid: u32, sig: Signal) {
     let _ = nix::sys::signal::kill(nix::unistd::Pid::from_raw(pid as i32), sig);
 }
 
+/// Runs `body` on a thread of its own under a watchdog: the test fails if it has not returned
+/// within `limit`, and a panic of the body is the test's.
+pub fn watchdog<F: FnOnce() + Send + 'static>(limit: Duration, body: F) {
+    let (tx, rx) = mpsc::channel();
+    let t = std::thread::spawn(move || {
+        body();
+        let _ = tx.send(());
+    });
+    match rx.recv_timeout(limit) {
+        Ok(()) => t.join().unwrap(),
+        Err(mpsc::RecvTimeoutError::Disconnected) => {
+            if let Err(e) = t.join() {
+                std::panic::resume_unwind(e);
+            }
+        }
+        Err(mpsc::RecvTimeoutError::Timeout) => panic!("watchdog: the test hung for {limit:?}"),
+    }
+}
+
 /// Whether `pid` has exited (gone or a zombie).
 pub fn gone(pid: u32) -> bool {
     match std::fs::read_to_string(format!("/proc/{pid}/stat")) {
@@ -524,16 +564,36 @@ fn drain(pipe: Option<impl Read + Send + 'static>) -> mpsc::Receiver<Vec<u8>> {
     rx
 }
 
-/// Runs `cmd` (no stdin, output piped) under [`wait_with_watchdog`]; `what` names it when it
-/// cannot start.
-pub fn run_with_watchdog(cmd: &mut Command, limit: Duration, what: &str) -> Output {
-    let child = cmd
-        .stdin(Stdio::null())
+/// Starts `cmd` with no stdin and its output piped; `what` names it when it cannot start.
+fn start(cmd: &mut Command, what: &str) -> Child {
+    cmd.stdin(Stdio::null())
         .stdout(Stdio::piped())
         .stderr(Stdio::piped())
         .spawn()
-        .unwrap_or_else(|e| panic!("{what}: cannot start: {e}"));
-    wait_with_watchdog(child, limit)
+        .unwrap_or_else(|e| panic!("{what}: cannot start: {e}"))
+}
+
+/// Runs `cmd` (no stdin, output piped) under [`wait_with_watchdog`]; `what` names it when it
+/// cannot start.
+pub fn run_with_watchdog(cmd: &mut Command, limit: Duration, what: &str) -> Output {
+    wait_with_watchdog(start(cmd, what), limit)
+}
+
+/// [`run_with_watchdog`], which must exit 0.
+pub fn run_ok(cmd: &mut Command, limit: Duration, what: &str) -> Output {
+    wait_ok(start(cmd, what), limit, what)
+}
+
+/// [`wait_with_watchdog`] for a child that must exit 0: otherwise the test fails, naming it
+/// `what`, with its stderr.
+pub fn wait_ok(child: Child, limit: Duration, what: &str) -> Output {
+    let out = wait_with_watchdog(child, limit);
+    assert!(
+        out.status.success(),
+        "{what} failed:\n{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    out
 }
 
 /// Waits for a child, killing it after `limit` (a watchdog, not a timing assertion). Its piped
@@ -772,18 +832,12 @@ pub fn recorded_rgb(recording: &Path) -> Vec<Vec<u8>> {
 /// `tests/third_party/mcap_check.py`'s JSON. Fails the test when the reader fails.
 pub fn mcap_check(recording: &Path) -> serde_json::Value {
     let py = venv("mcap", &MCAP_READER);
-    let child = Command::new(py)
-        .arg(root().join("tests/third_party/mcap_check.py"))
-        .arg(recording)
-        .stdout(Stdio::piped())
-        .stderr(Stdio::piped())
-        .spawn()
-        .unwrap();
-    let out = wait_with_watchdog(child, Duration::from_secs(120));
-    assert!(
-        out.status.success(),
-        "the reader failed:\n{}",
-        String::from_utf8_lossy(&out.stderr)
+    let out = run_ok(
+        Command::new(py)
+            .arg(root().join("tests/third_party/mcap_check.py"))
+            .arg(recording),
+        Duration::from_secs(120),
+        "the reader",
     );
     serde_json::from_slice(&out.stdout).unwrap()
 }

@@ -3,6 +3,7 @@
 
 #![allow(clippy::unwrap_used, clippy::expect_used, clippy::panic)]
 
+use crate::support;
 use aod::hardware::MockedUrDriver;
 use aod_hw_mocks::ur_mock::{Fault, MockUrConfig};
 use aod_stages::domain::{Action, Hemisphere};
@@ -67,8 +68,7 @@ fn poll_until_settled(stage: &mut ArmStage) -> aod_stages::robot::ArmStatus {
 
 #[test]
 fn arm_stage_walks_viewpoints_through_the_ur_client() {
-    let (tx, rx) = std::sync::mpsc::channel();
-    std::thread::spawn(move || {
+    support::watchdog(Duration::from_secs(60), || {
         let h = Hemisphere::new(0.3, Vector3::new(0.45, 0.0, 0.05)).unwrap();
         let he = Isometry3::identity();
         let mut cell = h.cell_at_degrees(45.0, 180.0);
@@ -103,16 +103,12 @@ fn arm_stage_walks_viewpoints_through_the_ur_client() {
             let (d, a) = aod_stages::pose::pose_distance(&s.pose, &target);
             assert!(d < 0.0005 && a < 0.002, "{d} {a}");
         }
-        tx.send(()).unwrap();
     });
-    rx.recv_timeout(Duration::from_secs(60))
-        .expect("watchdog: the arm stage run hung or panicked");
 }
 
 #[test]
 fn arm_stage_reports_a_protective_stop_from_the_controller() {
-    let (tx, rx) = std::sync::mpsc::channel();
-    std::thread::spawn(move || {
+    support::watchdog(Duration::from_secs(60), || {
         let h = Hemisphere::new(0.3, Vector3::new(0.45, 0.0, 0.05)).unwrap();
         let he = Isometry3::identity();
         let cell = h.cell_at_degrees(45.0, 180.0);
@@ -150,16 +146,12 @@ fn arm_stage_reports_a_protective_stop_from_the_controller() {
         );
         let target = viewpoint_pose(&h, cell.apply(Action::Up), &he);
         assert!(stage.command(1, &target, StopReason::Continue).is_err());
-        tx.send(()).unwrap();
     });
-    rx.recv_timeout(Duration::from_secs(60))
-        .expect("watchdog: the arm stage run hung or panicked");
 }
 
 #[test]
 fn proposed_pipeline_tables_walk_s1_viewpoints() {
-    let (tx, rx) = std::sync::mpsc::channel();
-    std::thread::spawn(move || {
+    support::watchdog(Duration::from_secs(60), || {
         let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("config/mock-ur.toml");
         let root: toml::Table = toml::from_str(&std::fs::read_to_string(path).unwrap()).unwrap();
         let arm = &root["arm"];
@@ -194,8 +186,5 @@ fn proposed_pipeline_tables_walk_s1_viewpoints() {
             assert_eq!(s.last_command_seq, seq);
             assert!(aod_stages::pose::pose_distance(&s.pose, &target).0 < 0.001);
         }
-        tx.send(()).unwrap();
     });
-    rx.recv_timeout(Duration::from_secs(60))
-        .expect("watchdog: the arm stage run hung or panicked");
 }

@@ -76,8 +76,8 @@ max_acceleration = 1.0
 
 #[test]
 fn mock_ur_process_serves_the_client() {
-    let (tx, rx) = std::sync::mpsc::channel();
-    let worker = std::thread::spawn(move || {
+    // The body kills the mock process when it returns.
+    support::watchdog(Duration::from_secs(60), || {
         let (_child, ports) = mock_ur(&["--fault", "protective-stop@30"]);
         let cfg: UrConfig = toml::from_str(&ur_table(&ports)).unwrap();
         let mut d = UrDriver::connect(&cfg).unwrap();
@@ -90,17 +90,12 @@ fn mock_ur_process_serves_the_client() {
                 moved = true;
             } else if s.settled {
                 assert!(aod_stages::pose::pose_distance(&s.pose, &target).0 < 1e-3);
-                tx.send(()).unwrap();
                 return;
             }
             std::thread::sleep(Duration::from_millis(2));
         }
         panic!("never settled");
     });
-    rx.recv_timeout(Duration::from_secs(60))
-        .expect("watchdog: hung or panicked");
-    // The worker kills the mock process when it returns.
-    worker.join().unwrap();
 }
 
 /// `aod check --json` on a config of `body`, written into `dir`: its exit status and report.
@@ -112,24 +107,22 @@ fn check(dir: &tempfile::TempDir, body: &str) -> (i32, serde_json::Value) {
     (e.code.unwrap(), v)
 }
 
-fn outcome(v: &serde_json::Value, item: &str) -> String {
+/// The entry `item` of an `aod check --json` report.
+fn item<'a>(v: &'a serde_json::Value, item: &str) -> &'a serde_json::Value {
     v["items"]
         .as_array()
         .unwrap()
         .iter()
         .find(|i| i["item"] == item)
-        .map(|i| i["outcome"].as_str().unwrap().to_string())
         .unwrap_or_else(|| panic!("no {item} in {v}"))
 }
 
-fn detail(v: &serde_json::Value, item: &str) -> String {
-    v["items"]
-        .as_array()
-        .unwrap()
-        .iter()
-        .find(|i| i["item"] == item)
-        .map(|i| i["detail"].as_str().unwrap_or("").to_string())
-        .unwrap_or_else(|| panic!("no {item} in {v}"))
+fn outcome(v: &serde_json::Value, name: &str) -> String {
+    item(v, name)["outcome"].as_str().unwrap().to_string()
+}
+
+fn detail(v: &serde_json::Value, name: &str) -> String {
+    item(v, name)["detail"].as_str().unwrap_or("").to_string()
 }
 
 /// A config with the synthetic camera, the oracle detector, and the UR client on the mock's
