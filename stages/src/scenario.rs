@@ -352,16 +352,8 @@ impl Scenario {
 mod tests {
     use super::*;
 
-    const GOOD: &str = r#"
-name = "t"
-radius = 3.0
-basis = "reduced"
-theta = [-0.0714, 0.0842, 0.0329, 0.0914, 0.2443, 0.0275]
-noise_variance = 0.5
-threshold = 0.95
-start = { elevation_deg = 45.0, azimuth_deg = 198.0 }
-prior = { kind = "box", low = -3.0, high = 3.0 }
-"#;
+    /// A valid scenario, shared with the end-to-end tests of `aod study`.
+    const GOOD: &str = include_str!("../../tests/fixtures/scenarios/good.toml");
 
     fn err(text: &str) -> String {
         match Scenario::from_toml_str(text, "bad.toml") {
