@@ -480,21 +480,23 @@ mod tests {
         a.len() == b.len() && a.iter().zip(b).all(|(a, b)| a.to_bits() == b.to_bits())
     }
 
-    #[test]
-    fn a_new_frame_size_gets_its_own_padding() {
+    /// After a `w × h` frame, a 1280x720 frame leaves the tensor a fresh letterbox gives.
+    fn assert_fresh_after(w: u32, h: u32) {
         let mut det = detector();
-        // 640x480 fills more rows of a square input than 1280x720: what it leaves there
-        // must become padding.
-        tensor_after(&mut det, 640, 480, 1);
+        tensor_after(&mut det, w, h, 1);
         let t = tensor_after(&mut det, 1280, 720, 2);
         assert!(same_bits(&t, &fresh(&det, 1280, 720, 2)));
     }
 
     #[test]
+    fn a_new_frame_size_gets_its_own_padding() {
+        // 640x480 fills more rows of a square input than 1280x720: what it leaves there
+        // must become padding.
+        assert_fresh_after(640, 480);
+    }
+
+    #[test]
     fn the_next_frame_of_one_size_gives_the_tensor_of_a_fresh_letterbox() {
-        let mut det = detector();
-        tensor_after(&mut det, 1280, 720, 1);
-        let t = tensor_after(&mut det, 1280, 720, 2);
-        assert!(same_bits(&t, &fresh(&det, 1280, 720, 2)));
+        assert_fresh_after(1280, 720);
     }
 }

@@ -925,6 +925,15 @@ mod tests {
     }
 
     #[test]
+    fn a_rows_case_is_flattened_into_it_when_written() {
+        let t = toml::Value::try_from(hop_row(TransportKind::Uds, 1_000)).unwrap();
+        let t = t.as_table().unwrap();
+        assert_eq!(t["transport"].as_str(), Some("uds-copy"));
+        assert_eq!((t["width"].as_integer(), t["load"].as_str()), (Some(4), Some("none")));
+        assert!(!t.contains_key("case"), "{t:?}");
+    }
+
+    #[test]
     fn a_copying_transports_row_is_divided_by_zero_copys() {
         let r = ratios(&[
             hop_row(TransportKind::Iceoryx2, 1_000),

@@ -19,8 +19,8 @@ use anyhow::anyhow;
 use aod_stages::domain::{AZIMUTH_STEP_DEG, Cell, ELEVATION_STEP_DEG};
 use aod_stages::scenario::Scenario;
 use aod_stages::sim::RunResult;
-use plotters::coord::Shift;
 use plotters::coord::types::RangedCoordf64;
+use plotters::coord::{CoordTranslate, Shift};
 use plotters::prelude::*;
 use plotters::style::colors::colormaps::ViridisRGB;
 use std::path::Path;
@@ -266,13 +266,22 @@ fn draw_curves<'a, DB: DrawingBackend + 'a, Y: Ranged<ValueType = f64>>(
         .label(name.as_str())
         .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], color.stroke_width(2)));
     }
+    legend(c, 0.8, 16)
+}
+
+/// The chart's legend of its labelled series: on white at `opacity`, framed in black,
+/// `font_px` sans-serif.
+fn legend<'a, DB: DrawingBackend + 'a, CT: CoordTranslate>(
+    c: &mut ChartContext<'a, DB, CT>,
+    opacity: f64,
+    font_px: u32,
+) -> anyhow::Result<()> {
     c.configure_series_labels()
-        .background_style(WHITE.mix(0.8))
+        .background_style(WHITE.mix(opacity))
         .border_style(BLACK)
-        .label_font(("sans-serif", 16))
+        .label_font(("sans-serif", font_px))
         .draw()
-        .map_err(err)?;
-    Ok(())
+        .map_err(err)
 }
 
 /// The confidence map in azimuth × elevation with paths on top.
@@ -381,12 +390,7 @@ fn map_chart<DB: DrawingBackend>(
         .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], color.stroke_width(3)));
     }
     if !paths.is_empty() {
-        c.configure_series_labels()
-            .background_style(WHITE.mix(0.85))
-            .border_style(BLACK)
-            .label_font(("sans-serif", 15))
-            .draw()
-            .map_err(err)?;
+        legend(&mut c, 0.85, 15)?;
     }
     // Colour bar.
     let mut cb = ChartBuilder::on(&bar)

@@ -3,8 +3,14 @@
 
 use super::{Decision, PlanContext, Planner, candidates, choose};
 use crate::filter::{Belief, dot};
+use crate::reward::Features;
 use rand::{Rng, SeedableRng};
 use rand_pcg::Pcg64Mcg;
+
+/// The decision whose candidate scores best under `score` of its features ([`choose`]).
+fn choose_by(ctx: &PlanContext<'_>, score: impl Fn(&Features) -> f64) -> Decision {
+    choose(ctx, candidates(ctx).map(|(_, _, f)| score(&f)))
+}
 
 /// MPC: `J(u) = C(p', θ̂)²` with θ̂ the posterior mean; the estimation variance plays no part.
 /// (`C` is linear in θ, so `C(p', θ̂)` is the predictive mean at `p'`.)
@@ -17,12 +23,10 @@ impl Planner for Mpc {
     }
 
     fn plan(&mut self, belief: &dyn Belief, ctx: &PlanContext<'_>) -> Decision {
-        let mut scores = [0.0; 5];
-        for (s, (_, _, f)) in scores.iter_mut().zip(candidates(ctx).iter()) {
+        choose_by(ctx, |f| {
             let c = belief.predictive(f).mean;
-            *s = c * c;
-        }
-        choose(ctx, scores)
+            c * c
+        })
     }
 }
 
@@ -45,12 +49,10 @@ impl Planner for Ucb {
     }
 
     fn plan(&mut self, belief: &dyn Belief, ctx: &PlanContext<'_>) -> Decision {
-        let mut scores = [0.0; 5];
-        for (s, (_, _, f)) in scores.iter_mut().zip(candidates(ctx).iter()) {
+        choose_by(ctx, |f| {
             let p = belief.predictive(f);
-            *s = p.mean + self.kappa * p.variance.sqrt();
-        }
-        choose(ctx, scores)
+            p.mean + self.kappa * p.variance.sqrt()
+        })
     }
 }
 
@@ -87,10 +89,6 @@ impl Planner for Thompson {
             }
         }
         let theta = view.particle(pick);
-        let mut scores = [0.0; 5];
-        for (s, (_, _, f)) in scores.iter_mut().zip(candidates(ctx).iter()) {
-            *s = dot(f.as_slice(), theta);
-        }
-        choose(ctx, scores)
+        choose_by(ctx, |f| dot(f.as_slice(), theta))
     }
 }

@@ -94,14 +94,9 @@ mod tests {
 
     #[test]
     fn robot_mode_replies_parse() {
-        assert_eq!(
-            parse_robot_mode("Robotmode: RUNNING\n").unwrap(),
-            RobotMode::Running
-        );
-        assert_eq!(
-            parse_robot_mode("Robotmode: POWER_OFF").unwrap(),
-            RobotMode::PowerOff
-        );
+        let mode = |reply| parse_robot_mode(reply).unwrap();
+        assert_eq!(mode("Robotmode: RUNNING\n"), RobotMode::Running);
+        assert_eq!(mode("Robotmode: POWER_OFF"), RobotMode::PowerOff);
     }
 
     #[test]
@@ -112,14 +107,12 @@ mod tests {
 
     #[test]
     fn safety_replies_parse_under_either_name() {
+        let status = |reply| parse_safety_status(reply).unwrap();
         assert_eq!(
-            parse_safety_status("Safetystatus: PROTECTIVE_STOP").unwrap(),
+            status("Safetystatus: PROTECTIVE_STOP"),
             SafetyStatus::ProtectiveStop
         );
-        assert_eq!(
-            parse_safety_status("Safetymode: NORMAL").unwrap(),
-            SafetyStatus::Normal
-        );
+        assert_eq!(status("Safetymode: NORMAL"), SafetyStatus::Normal);
     }
 
     #[test]

@@ -236,24 +236,14 @@ mod tests {
 
     #[test]
     fn end_to_end_outputs_are_recognised_by_metadata_or_class_count() {
+        // `[1, 300, 6]` with this class count and `end2end` metadata or not.
+        let k6 = |classes, end2end| recognise(&[1, 300, 6], classes, end2end);
         // `end2end` in the metadata decides, whatever the class count.
-        assert_eq!(
-            recognise(&[1, 300, 6], Some(1), true),
-            Some((Layout::EndToEnd, 300, 1))
-        );
-        assert_eq!(
-            recognise(&[1, 300, 6], Some(80), true),
-            Some((Layout::EndToEnd, 300, 80))
-        );
+        assert_eq!(k6(Some(1), true), Some((Layout::EndToEnd, 300, 1)));
+        assert_eq!(k6(Some(80), true), Some((Layout::EndToEnd, 300, 80)));
         // Without it, `[1, K, 6]` is end-to-end only when it cannot be a YOLOv5 export.
-        assert_eq!(
-            recognise(&[1, 300, 6], Some(80), false),
-            Some((Layout::EndToEnd, 300, 80))
-        );
-        assert_eq!(
-            recognise(&[1, 300, 6], Some(1), false),
-            Some((Layout::V5, 300, 1))
-        );
+        assert_eq!(k6(Some(80), false), Some((Layout::EndToEnd, 300, 80)));
+        assert_eq!(k6(Some(1), false), Some((Layout::V5, 300, 1)));
         // End-to-end needs the class names (the output has no class axis) and six columns.
         assert_eq!(recognise(&[1, 300, 6], None, true), None);
         assert_eq!(recognise(&[1, 300, 7], Some(2), true), None);
