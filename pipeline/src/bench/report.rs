@@ -929,7 +929,10 @@ mod tests {
         let t = toml::Value::try_from(hop_row(TransportKind::Uds, 1_000)).unwrap();
         let t = t.as_table().unwrap();
         assert_eq!(t["transport"].as_str(), Some("uds-copy"));
-        assert_eq!((t["width"].as_integer(), t["load"].as_str()), (Some(4), Some("none")));
+        assert_eq!(
+            (t["width"].as_integer(), t["load"].as_str()),
+            (Some(4), Some("none"))
+        );
         assert!(!t.contains_key("case"), "{t:?}");
     }
 
