@@ -120,7 +120,9 @@ impl<T: Transport, M: Wire> Emit<M> for Outbox<T, M> {
             *m = M::default();
             let h = m.header_mut();
             *h = Header::next(upstream, me, seq_of(step), step);
-            if h.stamp(me).recv_ns == 0 {
+            // In a step: when its input arrived. In a tick (no input): what the stage stamped
+            // into `upstream` itself (the arm: when it received the command it executed).
+            if recv != 0 {
                 h.stamp_mut(me).recv_ns = recv;
             }
             fill(m, slice)?;

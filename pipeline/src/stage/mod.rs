@@ -75,9 +75,10 @@ pub trait Emit<M: Wire> {
     /// Publishes one message of step `step` that follows `upstream` (the input it answers,
     /// whose timing it carries on; `None` starts a step afresh) with a slice of `len`
     /// elements (0 for a message without one). The header is set before `fill` runs:
-    /// sequence number `seq_of(step)`, this stage's receive stamp (unless `upstream`
-    /// carries one already), and the send stamp once `fill` returns; `fill` writes the
-    /// other fields and the slice in place. `Ok(Err(e))`: `fill` failed, nothing was sent.
+    /// sequence number `seq_of(step)`, this stage's receive stamp (in a step, when its input
+    /// arrived; in a tick, the one `upstream` carries), and the send stamp once `fill`
+    /// returns; `fill` writes the other fields and the slice in place. `Ok(Err(e))`: `fill`
+    /// failed, nothing was sent.
     fn emit<E>(
         &mut self,
         upstream: Option<&Header>,
@@ -332,7 +333,10 @@ mod conformance {
     }
 
     /// Runs the suite on `stage` with `input`, a new input of step `step`.
-    fn conforms<S: Stage>(stage: S, input: S::In, slice: &[<S::In as Wire>::Elem]) {
+    fn conforms<S: Stage>(stage: S, mut input: S::In, slice: &[<S::In as Wire>::Elem]) {
+        // The header carries this stage's receive time of the step before (the loop's
+        // headers go round): the output must carry the new one.
+        input.header_mut().stamp_mut(S::ID).recv_ns = 1;
         let mut bus = Bus::new();
         let mut w = bus.waiter().unwrap();
         let mut rx = crate::host::Inbox::<Bus, S::Out>::open(&mut bus, &mut w).unwrap();
@@ -355,7 +359,7 @@ mod conformance {
         assert_eq!(h.stage as usize, S::ID.index());
         let stamp = h.stamp(S::ID);
         assert!(
-            stamp.recv_ns > 0 && stamp.sent_ns >= stamp.recv_ns,
+            stamp.recv_ns > 1 && stamp.sent_ns >= stamp.recv_ns,
             "{}: {stamp:?}",
             S::ID
         );
