@@ -26,12 +26,11 @@
 //! nothing else.
 
 use aod_drivers::mcap::{self as rec, ChannelId, McapError, McapSink};
+use aod_pipeline::listen::{Handler, Listener, Subscriptions, Take};
 use aod_pipeline::msg::{
     ArmStateMsg, BeliefHeader, CommandMsg, DetectionMsg, FrameHeader, Header, HeartbeatMsg, StageId,
 };
-use aod_pipeline::port::{
-    PortError, Receiver, Service, SliceReceiver, SliceSample, Transport, Waiter, Wake,
-};
+use aod_pipeline::port::{PortError, Transport, Wake};
 use foxglove::messages::{CameraCalibration, FrameTransform, ImageAnnotations, RawImage};
 use serde::{Deserialize, Serialize};
 use std::collections::BTreeMap;
@@ -696,6 +695,140 @@ pub struct Observed<O> {
     pub received: BTreeMap<String, u64>,
 }
 
+/// How an observer listens: to every service, quietly, read every `poll`; the heartbeats
+/// (a few a second) wake it so that its waiter has a listener to wait on besides the timeout
+/// and the stop request.
+const LISTEN: Subscriptions = Subscriptions {
+    arm_state: Take::Quiet,
+    frame: Take::Quiet,
+    detection: Take::Quiet,
+    belief: Take::Quiet,
+    command: Take::Quiet,
+    heartbeat: Take::Wakes,
+};
+
+/// The observer's handler: every message copied out of shared memory into the output
+/// thread's queues, never waiting for them (what does not fit is dropped and counted).
+struct Queueing<E: std::error::Error + 'static> {
+    options: ObserveOptions,
+    small: crossbeam_channel::Sender<Item>,
+    frames: crossbeam_channel::Sender<Item>,
+    dropped: u64,
+    skipped: u64,
+    gaps: FrameGaps,
+    small_dropped: u64,
+    received: BTreeMap<String, u64>,
+    /// The first record that could not be encoded: the observer stops on it.
+    error: Option<ObserveError<E>>,
+}
+
+impl<E: std::error::Error + 'static> Queueing<E> {
+    /// Offers a small item; full (bounded) or closed: dropped and counted.
+    fn offer(&mut self, item: Item) {
+        if self.small.try_send(item).is_err() {
+            self.small_dropped += 1;
+        }
+    }
+
+    /// Offers the JSON record `v` on `topic` at `ns`.
+    fn json(&mut self, topic: &'static str, ns: u64, v: &dyn erased::Json) {
+        match v.to_json() {
+            Ok(bytes) => self.offer(Item::Json(topic, ns, bytes)),
+            Err(e) => {
+                self.error.get_or_insert(e.into());
+            }
+        }
+    }
+
+    fn count(&mut self, topic: &str) {
+        *self.received.entry(topic.to_string()).or_insert(0) += 1;
+    }
+}
+
+impl<E: std::error::Error + 'static> Handler for Queueing<E> {
+    fn on_arm_state(&mut self, a: &ArmStateMsg) {
+        let ns = a.header.stamp(StageId::Arm).sent_ns;
+        let r = ArmStateRecord {
+            seq: a.header.seq,
+            step: a.header.step,
+            pose: a.pose,
+            settled: a.settled,
+            safety: a.safety,
+            last_command_seq: a.last_command_seq,
+        };
+        self.json("/aod/arm_state", ns, &r);
+        self.offer(Item::Transform(ns, a.pose));
+        self.count("/aod/arm_state");
+    }
+
+    fn on_frame(&mut self, h: &FrameHeader, payload: &[u8]) {
+        let step = h.header.step;
+        self.count("/aod/frame");
+        self.gaps.see(h.header.seq);
+        if self.options.every == 0 || step % self.options.every != 0 {
+            self.skipped += 1;
+            return;
+        }
+        // A full queue is known before the copy: a dropped frame costs no copy.
+        if self.frames.is_full() {
+            self.dropped += 1;
+            return;
+        }
+        let item = Item::Frame(Box::new(Frame {
+            ns: h.header.capture_ns,
+            header: *h,
+            payload: payload.to_vec(),
+        }));
+        if self.frames.try_send(item).is_err() {
+            self.dropped += 1;
+        }
+    }
+
+    fn on_detection(&mut self, d: &DetectionMsg) {
+        let ns = d.header.stamp(StageId::Detect).sent_ns;
+        self.json("/aod/detection", ns, &DetectionRecord::of(d));
+        let bbox = (d.detected == 1).then_some(d.bbox);
+        self.offer(Item::Annotation(d.header.capture_ns, bbox));
+        self.count("/aod/detection");
+    }
+
+    fn on_belief(&mut self, b: &BeliefHeader, _: &[f64]) {
+        let ns = b.header.stamp(StageId::Estimate).sent_ns;
+        self.json("/aod/belief", ns, &belief_record(b));
+        self.count("/aod/belief");
+    }
+
+    fn on_command(&mut self, c: &CommandMsg) {
+        let ns = c.header.stamp(StageId::Plan).sent_ns;
+        // The step's latencies first: a listener that stops at the last command
+        // (`aod monitor --runs`) has them all by then.
+        self.json("/aod/latency", ns, &latency_record(&c.header));
+        self.json("/aod/command", ns, &CommandRecord::of(c));
+        self.count("/aod/command");
+    }
+
+    fn on_heartbeat(&mut self, h: &HeartbeatMsg) {
+        let stage = StageId::from_index(h.header.stage as usize)
+            .map_or_else(|| h.header.stage.to_string(), |s| s.name().to_string());
+        let ns =
+            StageId::from_index(h.header.stage as usize).map_or(0, |s| h.header.stamp(s).sent_ns);
+        let r = HeartbeatRecord {
+            stage,
+            seq: h.header.seq,
+            pid: h.pid,
+            processed: h.processed,
+            sent: h.sent,
+            deadline_misses: h.deadline_misses,
+            refused: h.refused,
+            errors: h.errors,
+            last_step: h.last_step,
+            max_busy_ns: h.max_busy_ns,
+        };
+        self.json("/aod/heartbeat", ns, &r);
+        self.count("/aod/heartbeat");
+    }
+}
+
 /// Subscribes to every service of the loop on `t`, then calls `ready`, and hands each
 /// message to `output` (on a thread of its own, through bounded or unbounded queues) until a
 /// stop request (SIGTERM/SIGINT for iceoryx2) or until `until` says so. The thread reading
@@ -709,16 +842,8 @@ pub fn observe<T: Transport, O: Output>(
     ready: &mut dyn FnMut(),
     until: &mut dyn FnMut(&BTreeMap<String, u64>) -> bool,
 ) -> Result<Observed<O>, ObserveError<O::Error>> {
-    let mut waiter = t.waiter()?;
-    // Quiet subscribers, read every `poll`: the loop's sends notify its stages only. The
-    // heartbeats (a few a second) keep a listener so that the waiter has one to wait on
-    // besides the timeout and the stop request.
-    let mut arm = t.quiet_receiver::<ArmStateMsg>(Service::ArmState, &mut waiter)?;
-    let mut frame = t.quiet_slice_receiver::<FrameHeader, u8>(Service::Frame, &mut waiter)?;
-    let mut det = t.quiet_receiver::<DetectionMsg>(Service::Detection, &mut waiter)?;
-    let mut belief = t.quiet_slice_receiver::<BeliefHeader, f64>(Service::Belief, &mut waiter)?;
-    let mut cmd = t.quiet_receiver::<CommandMsg>(Service::Command, &mut waiter)?;
-    let mut beat = t.receiver::<HeartbeatMsg>(Service::Heartbeat, &mut waiter)?;
+    // Quiet subscribers, read every `poll`: the loop's sends notify its stages only.
+    let mut listener = Listener::open(t, LISTEN)?;
     // Subscribed: what is published from now on reaches the observer.
     ready();
     let (small_tx, small_rx) = match options.small_queue {
@@ -746,141 +871,40 @@ pub fn observe<T: Transport, O: Output>(
             Ok(output)
         })
         .map_err(|e| ObserveError::Thread(e.to_string()))?;
-    let mut dropped = 0u64;
-    let mut skipped = 0u64;
-    let mut gaps = FrameGaps::new(options.from_start);
-    let mut small_dropped = 0u64;
-    let mut received: BTreeMap<String, u64> = BTreeMap::new();
-    // Full (bounded) or closed: dropped and counted, never waited for.
-    let offer = |tx: &crossbeam_channel::Sender<Item>, item: Item, dropped: &mut u64| {
-        if tx.try_send(item).is_err() {
-            *dropped += 1;
-        }
-    };
-    let json = |topic: &'static str, ns: u64, v: &dyn erased::Json| {
-        Ok::<_, ObserveError<O::Error>>(Item::Json(topic, ns, v.to_json()?))
-    };
-    let count = |received: &mut BTreeMap<String, u64>, topic: &str| {
-        *received.entry(topic.to_string()).or_insert(0) += 1;
+    let mut q = Queueing {
+        options,
+        small: small_tx,
+        frames: frame_tx,
+        dropped: 0,
+        skipped: 0,
+        gaps: FrameGaps::new(options.from_start),
+        small_dropped: 0,
+        received: BTreeMap::new(),
+        error: None,
     };
     let result = (|| -> Result<(), ObserveError<O::Error>> {
         loop {
-            let wake = waiter.wait(options.poll)?;
-            while let Some(a) = arm.try_recv()? {
-                let ns = a.header.stamp(StageId::Arm).sent_ns;
-                let r = ArmStateRecord {
-                    seq: a.header.seq,
-                    step: a.header.step,
-                    pose: a.pose,
-                    settled: a.settled,
-                    safety: a.safety,
-                    last_command_seq: a.last_command_seq,
-                };
-                offer(
-                    &small_tx,
-                    json("/aod/arm_state", ns, &r)?,
-                    &mut small_dropped,
-                );
-                offer(&small_tx, Item::Transform(ns, a.pose), &mut small_dropped);
-                count(&mut received, "/aod/arm_state");
+            let wake = listener.pump(options.poll, &mut q)?;
+            if let Some(e) = q.error.take() {
+                return Err(e);
             }
-            while let Some(s) = frame.try_recv()? {
-                let h = *s.header();
-                let step = h.header.step;
-                count(&mut received, "/aod/frame");
-                gaps.see(h.header.seq);
-                if options.every == 0 || step % options.every != 0 {
-                    skipped += 1;
-                    continue;
-                }
-                // A full queue is known before the copy: a dropped frame costs no copy.
-                if frame_tx.is_full() {
-                    dropped += 1;
-                    continue;
-                }
-                let item = Item::Frame(Box::new(Frame {
-                    ns: h.header.capture_ns,
-                    header: h,
-                    payload: s.payload().to_vec(),
-                }));
-                drop(s);
-                if frame_tx.try_send(item).is_err() {
-                    dropped += 1;
-                }
-            }
-            while let Some(d) = det.try_recv()? {
-                let ns = d.header.stamp(StageId::Detect).sent_ns;
-                offer(
-                    &small_tx,
-                    json("/aod/detection", ns, &DetectionRecord::of(&d))?,
-                    &mut small_dropped,
-                );
-                let bbox = (d.detected == 1).then_some(d.bbox);
-                offer(
-                    &small_tx,
-                    Item::Annotation(d.header.capture_ns, bbox),
-                    &mut small_dropped,
-                );
-                count(&mut received, "/aod/detection");
-            }
-            while let Some(s) = belief.try_recv()? {
-                let b = *s.header();
-                drop(s);
-                let ns = b.header.stamp(StageId::Estimate).sent_ns;
-                offer(
-                    &small_tx,
-                    json("/aod/belief", ns, &belief_record(&b))?,
-                    &mut small_dropped,
-                );
-                count(&mut received, "/aod/belief");
-            }
-            while let Some(c) = cmd.try_recv()? {
-                let ns = c.header.stamp(StageId::Plan).sent_ns;
-                // The step's latencies first: a listener that stops at the last command
-                // (`aod monitor --runs`) has them all by then.
-                offer(
-                    &small_tx,
-                    json("/aod/latency", ns, &latency_record(&c.header))?,
-                    &mut small_dropped,
-                );
-                offer(
-                    &small_tx,
-                    json("/aod/command", ns, &CommandRecord::of(&c))?,
-                    &mut small_dropped,
-                );
-                count(&mut received, "/aod/command");
-            }
-            while let Some(h) = beat.try_recv()? {
-                let stage = StageId::from_index(h.header.stage as usize)
-                    .map_or_else(|| h.header.stage.to_string(), |s| s.name().to_string());
-                let ns = StageId::from_index(h.header.stage as usize)
-                    .map_or(0, |s| h.header.stamp(s).sent_ns);
-                let r = HeartbeatRecord {
-                    stage,
-                    seq: h.header.seq,
-                    pid: h.pid,
-                    processed: h.processed,
-                    sent: h.sent,
-                    deadline_misses: h.deadline_misses,
-                    refused: h.refused,
-                    errors: h.errors,
-                    last_step: h.last_step,
-                    max_busy_ns: h.max_busy_ns,
-                };
-                offer(
-                    &small_tx,
-                    json("/aod/heartbeat", ns, &r)?,
-                    &mut small_dropped,
-                );
-                count(&mut received, "/aod/heartbeat");
-            }
-            if wake == Wake::Stop || until(&received) {
+            if wake == Wake::Stop || until(&q.received) {
                 return Ok(());
             }
         }
     })();
-    drop(small_tx);
-    drop(frame_tx);
+    let Queueing {
+        small,
+        frames,
+        dropped,
+        skipped,
+        gaps,
+        small_dropped,
+        received,
+        ..
+    } = q;
+    // The queues closed: the output thread puts out what they hold, then ends.
+    drop((small, frames));
     let output = handle
         .join()
         .map_err(|_| ObserveError::Thread("the output thread panicked".into()))?

@@ -19,6 +19,7 @@
 use crate::config::{IpcConfig, PipelineConfig};
 use crate::fault::{Fault, FaultError, Injector, parse_all};
 use crate::msg::StageId;
+use std::ffi::OsString;
 use std::path::PathBuf;
 use std::process::Command;
 
@@ -71,13 +72,15 @@ impl Handover {
 
     /// Reads what the supervisor handed this process (nothing, when started alone).
     pub fn from_env() -> Self {
-        let path = |k: &str| {
-            std::env::var_os(k)
-                .filter(|v| !v.is_empty())
-                .map(PathBuf::from)
-        };
+        Self::from_vars(|k| std::env::var_os(k))
+    }
+
+    /// Reads a handover from the environment variables `var` looks up.
+    fn from_vars(var: impl Fn(&str) -> Option<OsString>) -> Self {
+        let path = |k: &str| var(k).filter(|v| !v.is_empty()).map(PathBuf::from);
+        let text = |k: &str| var(k).and_then(|v| v.into_string().ok());
         Handover {
-            faults: std::env::var(FAULTS)
+            faults: text(FAULTS)
                 .map(|v| {
                     v.split(';')
                         .filter(|s| !s.trim().is_empty())
@@ -87,9 +90,7 @@ impl Handover {
                 .unwrap_or_default(),
             fault_log: path(FAULT_LOG),
             run_dir: path(RUN_DIR),
-            supervisor_pid: std::env::var(SUPERVISOR_PID)
-                .ok()
-                .and_then(|p| p.parse().ok()),
+            supervisor_pid: text(SUPERVISOR_PID).and_then(|p| p.parse().ok()),
         }
     }
 }
@@ -162,18 +163,21 @@ mod tests {
             run_dir: Some("/tmp/run".into()),
             supervisor_pid: Some(42),
         };
+        // A real child (`env`) prints the environment it was given; read back from it.
         let mut cmd = Command::new("env");
         h.apply(&mut cmd);
-        let envs: Vec<(String, String)> = cmd
-            .get_envs()
-            .filter_map(|(k, v)| Some((k.to_str()?.to_string(), v?.to_str()?.to_string())))
+        let ended = crate::child::Spawn::new("env", cmd)
+            .stdout(crate::child::Pipe::Keep)
+            .start()
+            .unwrap()
+            .finish(std::time::Duration::from_secs(30))
+            .unwrap();
+        let vars: std::collections::BTreeMap<&str, &str> = ended
+            .stdout
+            .lines()
+            .filter_map(|l| l.split_once('='))
             .collect();
-        let get = |k: &str| envs.iter().find(|(n, _)| n == k).map(|(_, v)| v.clone());
-        assert_eq!(
-            get(FAULTS).as_deref(),
-            Some("crash:plan@step=2;delay:detect=1ms")
-        );
-        assert_eq!(get(RUN_DIR).as_deref(), Some("/tmp/run"));
-        assert_eq!(get(SUPERVISOR_PID).as_deref(), Some("42"));
+        let back = Handover::from_vars(|k| vars.get(k).map(OsString::from));
+        assert_eq!(back, h);
     }
 }

@@ -12,6 +12,8 @@
 //!   config and run by the host; [`resume`]: what a restarted stage resumes from.
 //! - [`supervisor`]: the stage processes started, watched, restarted and stopped;
 //!   [`monitor`]: progress and latency as seen on the services; [`bench`]: `aod bench`.
+//! - [`child`]: the one way a child process is started, waited for and stopped;
+//!   [`listen`]: the one listener of the loop's services (supervisor, bench, observers).
 //!
 //! ```
 //! use aod_pipeline::msg::StageId;
@@ -19,6 +21,7 @@
 //! ```
 
 pub mod bench;
+pub mod child;
 pub mod config;
 pub mod context;
 pub mod fault;
@@ -26,6 +29,7 @@ pub mod host;
 pub mod inproc;
 pub mod ipc;
 pub mod launch;
+pub mod listen;
 pub mod memcpy;
 pub mod monitor;
 pub mod msg;

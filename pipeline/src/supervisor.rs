@@ -28,19 +28,19 @@
 //! # Ok::<(), aod_pipeline::supervisor::RunError>(())
 //! ```
 
+use crate::child::{self, Child, ChildError, Pipe, Spawn};
 use crate::config::{PipelineConfig, RestartPolicy};
 use crate::context::{Handover, StageContext};
 use crate::inproc::Bus;
 use crate::ipc::{self, Ipc};
 use crate::launch::{Hardware, StageError, run_stage};
+use crate::listen::{Handler, Listener, Subscriptions, Take};
 use crate::monitor::{Monitor, Progress, Summary};
 use crate::msg::{ArmStateMsg, BeliefHeader, CommandMsg, DetectionMsg, HeartbeatMsg, StageId};
-use crate::port::{
-    PortError, Receiver, Service, SliceReceiver, SliceSample, Transport, Waiter, Wake,
-};
+use crate::port::{PortError, Transport, Wake};
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
-use std::process::{Child, Command, ExitStatus, Stdio};
+use std::process::{Command, ExitStatus};
 use std::sync::{Arc, Mutex, MutexGuard};
 use std::time::{Duration, Instant};
 use tracing::{info, warn};
@@ -54,13 +54,13 @@ pub enum RunError {
     /// A stage failed.
     #[error(transparent)]
     Stage(#[from] StageError),
-    /// A stage process could not be started.
-    #[error("cannot start stage {stage}: {source}")]
+    /// A stage process could not be started, or waited for.
+    #[error("stage {stage}: {source}")]
     Spawn {
         /// The stage.
         stage: StageId,
-        /// The OS error.
-        source: std::io::Error,
+        /// What went wrong with its process.
+        source: ChildError,
     },
     /// A stage exited and the restart policy does not bring it back.
     #[error("stage {stage} exited ({status}) and is not restarted ({why})")]
@@ -94,67 +94,56 @@ pub struct Outcome {
     pub error: Option<RunError>,
 }
 
-struct Listen<T: Transport> {
-    waiter: T::Waiter,
-    det: T::Rx<DetectionMsg>,
-    belief: T::SliceRx<BeliefHeader, f64>,
-    cmd: T::Rx<CommandMsg>,
-    arm: T::Rx<ArmStateMsg>,
-    beat: T::Rx<HeartbeatMsg>,
+/// How the supervisor listens: to detections, beliefs, commands, arm states and
+/// heartbeats, woken only by the command (the last message of a step, so the step's detection
+/// and belief are already queued; once per step, so it does not compete with the stages on
+/// every hop), or by the timeout.
+const LISTEN: Subscriptions = Subscriptions {
+    arm_state: Take::Quiet,
+    frame: Take::Not,
+    detection: Take::Quiet,
+    belief: Take::Quiet,
+    command: Take::Wakes,
+    heartbeat: Take::Quiet,
+};
+
+/// The supervisor's handler: every message to the monitor, each progress line it makes to
+/// `progress`.
+struct Watch<'a> {
+    monitor: &'a mut Monitor,
+    progress: &'a mut dyn FnMut(&Progress),
 }
 
-impl<T: Transport> Listen<T> {
-    fn new(t: &mut T) -> Result<Self, PortError> {
-        let mut waiter = t.waiter()?;
-        // Woken once per step, by the command (the last message of a step, so the step's
-        // detection and belief are already queued), or by the timeout.
-        Ok(Listen {
-            det: t.quiet_receiver(Service::Detection, &mut waiter)?,
-            belief: t.quiet_slice_receiver(Service::Belief, &mut waiter)?,
-            cmd: t.receiver(Service::Command, &mut waiter)?,
-            arm: t.quiet_receiver(Service::ArmState, &mut waiter)?,
-            beat: t.quiet_receiver(Service::Heartbeat, &mut waiter)?,
-            waiter,
-        })
+impl Handler for Watch<'_> {
+    fn on_arm_state(&mut self, a: &ArmStateMsg) {
+        self.monitor.on_arm_state(a);
     }
+    fn on_detection(&mut self, d: &DetectionMsg) {
+        self.monitor.on_detection(d);
+    }
+    fn on_belief(&mut self, b: &BeliefHeader, _: &[f64]) {
+        if let Some(p) = self.monitor.on_belief(b) {
+            (self.progress)(&p);
+        }
+    }
+    fn on_command(&mut self, c: &CommandMsg) {
+        self.monitor.on_command(c);
+    }
+    fn on_heartbeat(&mut self, h: &HeartbeatMsg) {
+        self.monitor.on_heartbeat(h);
+    }
+}
 
-    /// Waits, then feeds everything that arrived to the monitor. `false` on a stop request.
-    fn pump(
-        &mut self,
-        m: &mut Monitor,
-        timeout: Duration,
-        progress: &mut dyn FnMut(&Progress),
-    ) -> Result<bool, PortError> {
-        let wake = self.waiter.wait(timeout)?;
-        // Commands first. A step's command is its last message: its detection and belief were
-        // published before it, so once a command is read they are queued and the drains below
-        // find them. Read last (as this did once), a belief that arrived between the belief
-        // drain and the command drain was left behind by a run that ends on that command's
-        // stop: the summary then said one detection fewer applied than produced (about one
-        // soak mission in 150).
-        let mut commands = Vec::new();
-        while let Some(c) = self.cmd.try_recv()? {
-            commands.push(c);
-        }
-        while let Some(d) = self.det.try_recv()? {
-            m.on_detection(&d);
-        }
-        while let Some(b) = self.belief.try_recv()? {
-            if let Some(p) = m.on_belief(b.header()) {
-                progress(&p);
-            }
-        }
-        while let Some(a) = self.arm.try_recv()? {
-            m.on_arm_state(&a);
-        }
-        for c in &commands {
-            m.on_command(c);
-        }
-        while let Some(h) = self.beat.try_recv()? {
-            m.on_heartbeat(&h);
-        }
-        Ok(wake != Wake::Stop)
-    }
+/// Waits at most `timeout`, then feeds everything that arrived to the monitor. `false` on a
+/// stop request.
+fn pump<T: Transport>(
+    listen: &mut Listener<T>,
+    monitor: &mut Monitor,
+    timeout: Duration,
+    progress: &mut dyn FnMut(&Progress),
+) -> Result<bool, PortError> {
+    let wake = listen.pump(timeout, &mut Watch { monitor, progress })?;
+    Ok(wake != Wake::Stop)
 }
 
 /// Runs the loop in this process, one thread per stage, over the in-process transport.
@@ -165,7 +154,7 @@ pub fn run_in_process(
 ) -> Outcome {
     let mut bus = Bus::new();
     let mut monitor = Monitor::new();
-    let mut listen = match Listen::new(&mut bus) {
+    let mut listen = match Listener::open(&mut bus, LISTEN) {
         Ok(l) => l,
         Err(e) => {
             return Outcome {
@@ -188,7 +177,12 @@ pub fn run_in_process(
         }
         let mut last = (0, Instant::now());
         let error = loop {
-            match listen.pump(&mut monitor, Duration::from_millis(50), progress) {
+            match pump(
+                &mut listen,
+                &mut monitor,
+                Duration::from_millis(50),
+                progress,
+            ) {
                 Ok(true) => {}
                 Ok(false) => break Some(RunError::Interrupted),
                 Err(e) => break Some(e.into()),
@@ -216,7 +210,7 @@ pub fn run_in_process(
         error
     });
     // Final heartbeats (deadline counters) arrive as the stages stop.
-    let _ = listen.pump(&mut monitor, Duration::ZERO, progress);
+    let _ = pump(&mut listen, &mut monitor, Duration::ZERO, progress);
     Outcome {
         summary: monitor.summary(),
         error,
@@ -253,10 +247,17 @@ pub struct Launcher {
 }
 
 impl Launcher {
-    /// Starts one process of `stage`.
+    /// Starts one process of `stage`: stdout to `/dev/null`, stderr ours (or nowhere, when
+    /// quiet); its readiness is its first heartbeat, which the supervisor waits for.
     pub fn spawn(&self, stage: StageId) -> Result<Child, RunError> {
-        self.command(stage)
-            .spawn()
+        Spawn::new(format!("the {stage} stage"), self.command(stage))
+            .stdout(Pipe::Null)
+            .stderr(if self.quiet {
+                Pipe::Null
+            } else {
+                Pipe::Inherit
+            })
+            .start()
             .map_err(|source| RunError::Spawn { stage, source })
     }
 
@@ -274,13 +275,6 @@ impl Launcher {
         if self.verbose > 0 {
             cmd.arg(format!("-{}", "v".repeat(usize::from(self.verbose))));
         }
-        cmd.stdin(Stdio::null())
-            .stdout(Stdio::null())
-            .stderr(if self.quiet {
-                Stdio::null()
-            } else {
-                Stdio::inherit()
-            });
         cmd
     }
 }
@@ -299,16 +293,7 @@ pub struct Exit {
 impl Exit {
     /// `exit status N` or `signal N`.
     pub fn describe(&self) -> String {
-        describe(self.status)
-    }
-}
-
-fn describe(s: ExitStatus) -> String {
-    use std::os::unix::process::ExitStatusExt;
-    match (s.code(), s.signal()) {
-        (Some(c), _) => format!("exit status {c}"),
-        (None, Some(sig)) => format!("signal {sig}"),
-        _ => "unknown".into(),
+        child::describe(self.status)
     }
 }
 
@@ -386,7 +371,7 @@ impl StageProcs {
     /// Starts a process of `stage`, after those already started.
     pub fn start(&mut self, stage: StageId) -> Result<(), RunError> {
         let child = self.launcher.spawn(stage)?;
-        self.live.lock().insert(stage, child.id());
+        self.live.lock().insert(stage, child.pid());
         self.procs.push(StageProc {
             stage,
             child: Some(child),
@@ -402,7 +387,7 @@ impl StageProcs {
     fn restart(&mut self, i: usize) -> Result<u32, RunError> {
         let stage = self.procs[i].stage;
         let child = self.launcher.spawn(stage)?;
-        let pid = child.id();
+        let pid = child.pid();
         self.live.lock().insert(stage, pid);
         let p = &mut self.procs[i];
         p.child = Some(child);
@@ -415,19 +400,19 @@ impl StageProcs {
     pub fn pids(&self) -> StagePids {
         self.procs
             .iter()
-            .filter_map(|p| p.child.as_ref().map(|c| (p.stage, c.id())))
+            .filter_map(|p| p.child.as_ref().map(|c| (p.stage, c.pid())))
             .collect()
     }
 
     /// Whether slot `i`'s process has exited: if so it is reaped and the slot emptied, so
     /// each exit is reported once.
-    fn poll(&mut self, i: usize) -> std::io::Result<Option<Exit>> {
+    fn poll(&mut self, i: usize) -> Result<Option<Exit>, ChildError> {
         let mut live = self.live.lock();
         let p = &mut self.procs[i];
         let Some(child) = &mut p.child else {
             return Ok(None);
         };
-        let pid = child.id();
+        let pid = child.pid();
         let status = child.try_wait();
         if !matches!(status, Ok(None)) {
             p.child = None;
@@ -441,16 +426,15 @@ impl StageProcs {
     }
 
     /// SIGKILLs slot `i`'s process and reaps it.
-    fn kill(&mut self, i: usize) -> std::io::Result<Option<Exit>> {
+    fn kill(&mut self, i: usize) -> Result<Option<Exit>, ChildError> {
         let mut live = self.live.lock();
         let p = &mut self.procs[i];
         let Some(mut child) = p.child.take() else {
             return Ok(None);
         };
         live.remove(&p.stage);
-        let pid = child.id();
-        let _ = child.kill();
-        let status = child.wait()?;
+        let pid = child.pid();
+        let status = child.kill()?;
         Ok(Some(Exit {
             stage: p.stage,
             pid,
@@ -491,11 +475,9 @@ impl StageProcs {
     /// Sends SIGTERM to every process, waits up to `grace` (calling `pump` meanwhile; it
     /// should wait a little), then SIGKILLs what is left, and reaps.
     pub fn stop_all(&mut self, grace: Duration, mut pump: impl FnMut()) {
-        use nix::sys::signal::{Signal, kill};
-        use nix::unistd::Pid;
         for p in &self.procs {
             if let Some(c) = &p.child {
-                let _ = kill(Pid::from_raw(c.id() as i32), Signal::SIGTERM);
+                c.signal(nix::sys::signal::Signal::SIGTERM);
             }
         }
         let deadline = Instant::now() + grace;
@@ -539,7 +521,7 @@ impl Drop for StageProcs {
 fn await_ready<T: Transport>(
     procs: &mut StageProcs,
     monitor: &mut Monitor,
-    listen: &mut Listen<T>,
+    listen: &mut Listener<T>,
     limit: Duration,
     progress: &mut dyn FnMut(&Progress),
 ) {
@@ -556,7 +538,7 @@ fn await_ready<T: Transport>(
             return;
         }
         if !matches!(
-            listen.pump(monitor, Duration::from_millis(10), progress),
+            pump(listen, monitor, Duration::from_millis(10), progress),
             Ok(true)
         ) {
             return;
@@ -683,7 +665,7 @@ pub fn supervise_with(
             };
         }
     };
-    let mut listen = match Listen::new(&mut ipc) {
+    let mut listen = match Listener::open(&mut ipc, LISTEN) {
         Ok(l) => l,
         Err(e) => {
             return Outcome {
@@ -738,9 +720,14 @@ pub fn supervise_with(
     }
     let grace = Duration::from_millis(sup.stop_timeout_ms);
     procs.stop_all(grace, || {
-        let _ = listen.pump(&mut monitor, Duration::from_millis(20), &mut |_| {});
+        let _ = pump(
+            &mut listen,
+            &mut monitor,
+            Duration::from_millis(20),
+            &mut |_| {},
+        );
     });
-    let _ = listen.pump(&mut monitor, Duration::ZERO, &mut |_| {});
+    let _ = pump(&mut listen, &mut monitor, Duration::ZERO, &mut |_| {});
     drop(listen);
     drop(ipc);
     match ipc::cleanup::remove_domain_leftovers(ipc_cfg) {
@@ -780,7 +767,7 @@ fn stale_shm<T: Transport>(
     config: &PipelineConfig,
     env: &ChildEnv,
     monitor: &mut Monitor,
-    listen: &mut Listen<T>,
+    listen: &mut Listener<T>,
     t0: Instant,
 ) -> Result<(), RunError> {
     let stage = StageId::Capture;
@@ -795,7 +782,7 @@ fn stale_shm<T: Transport>(
         if !stale.running(stage) {
             break;
         }
-        listen.pump(monitor, Duration::from_millis(20), &mut |_| {})?;
+        pump(listen, monitor, Duration::from_millis(20), &mut |_| {})?;
     }
     stale.kill_all();
     let line = format!("0 stale-shm (pid {pid})\n");
@@ -872,7 +859,7 @@ fn refuse_restart(
 fn watch<T: Transport>(
     ctx: &Ctx<'_>,
     monitor: &mut Monitor,
-    listen: &mut Listen<T>,
+    listen: &mut Listener<T>,
     procs: &mut StageProcs,
     progress: &mut dyn FnMut(&Progress),
 ) -> Option<RunError> {
@@ -883,7 +870,7 @@ fn watch<T: Transport>(
     let window = Duration::from_millis(sup.restart_window_ms);
     let mut last = (0, Instant::now());
     loop {
-        match listen.pump(monitor, Duration::from_millis(50), progress) {
+        match pump(listen, monitor, Duration::from_millis(50), progress) {
             Ok(true) => {}
             Ok(false) => return Some(RunError::Interrupted),
             Err(e) => return Some(e.into()),
@@ -924,7 +911,7 @@ fn watch<T: Transport>(
                 }
                 continue;
             }
-            let Some(pid) = procs.procs[i].child.as_ref().map(Child::id) else {
+            let Some(pid) = procs.procs[i].child.as_ref().map(Child::pid) else {
                 continue;
             };
             let exit = match procs.poll(i) {
@@ -1008,127 +995,6 @@ fn watch<T: Transport>(
 #[allow(clippy::unwrap_used, clippy::expect_used, clippy::panic)]
 mod tests {
     use super::*;
-
-    mod late_belief {
-        //! The listener against a belief that arrives while it drains: a transport over the
-        //! in-process bus whose belief receiver, the first time it runs dry, lets the
-        //! estimator and the planner run (publishes the step's belief and its stop command).
-        use super::*;
-        use crate::inproc::{InprocRx, InprocSliceRx, InprocSliceTx, InprocTx, InprocWaiter};
-        use crate::monitor::tests::{belief, detection};
-        use crate::port::{Element, Payload, Sender, SliceReceiver, SliceSender};
-        use std::sync::{Arc, Mutex};
-
-        type Late = Arc<Mutex<Option<Box<dyn FnOnce() + Send>>>>;
-
-        struct Racy {
-            bus: Bus,
-            late: Late,
-        }
-
-        struct RacySliceRx<H, T> {
-            inner: InprocSliceRx<H, T>,
-            late: Late,
-        }
-
-        impl<H: Payload, T: Element> SliceReceiver<H, T> for RacySliceRx<H, T> {
-            type Sample = <InprocSliceRx<H, T> as SliceReceiver<H, T>>::Sample;
-            fn try_recv(&mut self) -> Result<Option<Self::Sample>, PortError> {
-                let got = self.inner.try_recv()?;
-                if got.is_none()
-                    && let Some(run) = self.late.lock().unwrap().take()
-                {
-                    run();
-                }
-                Ok(got)
-            }
-        }
-
-        impl Transport for Racy {
-            type Waiter = InprocWaiter;
-            type Tx<M: Payload> = InprocTx<M>;
-            type Rx<M: Payload> = InprocRx<M>;
-            type SliceTx<H: Payload, T: Element> = InprocSliceTx<H, T>;
-            type SliceRx<H: Payload, T: Element> = RacySliceRx<H, T>;
-            fn waiter(&mut self) -> Result<InprocWaiter, PortError> {
-                self.bus.waiter()
-            }
-            fn sender<M: Payload>(&mut self, service: Service) -> Result<InprocTx<M>, PortError> {
-                self.bus.sender(service)
-            }
-            fn receiver<M: Payload>(
-                &mut self,
-                service: Service,
-                waiter: &mut InprocWaiter,
-            ) -> Result<InprocRx<M>, PortError> {
-                self.bus.receiver(service, waiter)
-            }
-            fn slice_sender<H: Payload, T: Element>(
-                &mut self,
-                service: Service,
-                max_len: usize,
-            ) -> Result<InprocSliceTx<H, T>, PortError> {
-                self.bus.slice_sender(service, max_len)
-            }
-            fn slice_receiver<H: Payload, T: Element>(
-                &mut self,
-                service: Service,
-                waiter: &mut InprocWaiter,
-            ) -> Result<RacySliceRx<H, T>, PortError> {
-                Ok(RacySliceRx {
-                    inner: self.bus.slice_receiver(service, waiter)?,
-                    late: self.late.clone(),
-                })
-            }
-        }
-
-        #[test]
-        fn a_belief_that_arrives_during_the_drain_is_counted_before_the_run_ends() {
-            let mut bus = Bus::new();
-            let mut det = bus.sender::<DetectionMsg>(Service::Detection).unwrap();
-            let mut bel = bus
-                .slice_sender::<BeliefHeader, f64>(Service::Belief, 4)
-                .unwrap();
-            let mut cmd = bus.sender::<CommandMsg>(Service::Command).unwrap();
-            let late: Late = Arc::new(Mutex::new(None));
-            let mut racy = Racy {
-                bus: bus.clone(),
-                late: late.clone(),
-            };
-            let mut listen = Listen::new(&mut racy).unwrap();
-            // Step 0: the detection is queued; its belief and the stop command it leads to
-            // are published while the listener drains (after it found no belief yet).
-            det.send(&detection(1, 3, 4, Some(0.9))).unwrap();
-            *late.lock().unwrap() = Some(Box::new(move || {
-                bel.send_with::<PortError, _>(0, |h, _| {
-                    *h = belief(1, 1, 1);
-                    Ok(())
-                })
-                .unwrap()
-                .unwrap();
-                let mut stop = CommandMsg {
-                    header: crate::msg::Header::next(None, StageId::Plan, 1, 0),
-                    ..CommandMsg::default()
-                };
-                stop.stop = aod_stages::stage::StopReason::StepLimit.code();
-                cmd.send(&stop).unwrap();
-            }));
-            let mut m = Monitor::new();
-            // The run loop: pump until the monitor has seen the stop (watchdog: 20 pumps).
-            for _ in 0..20 {
-                listen
-                    .pump(&mut m, Duration::from_millis(10), &mut |_| {})
-                    .unwrap();
-                if m.stop().is_some() {
-                    break;
-                }
-            }
-            let s = m.summary();
-            assert_eq!(s.stop, "step_limit");
-            assert_eq!(s.detections_produced, 1);
-            assert_eq!(s.detections_applied, 1, "the late belief was left behind");
-        }
-    }
 
     /// A stand-in for `aod`: a shell script that ignores its arguments and runs `body`.
     struct FakeStage {

@@ -53,15 +53,10 @@ pub fn housekeeping(config: &aod_pipeline::config::PipelineConfig) -> Vec<usize>
 /// The line `aod record` prints once it is subscribed.
 pub const READY: &str = "recorder ready";
 
-/// An observer process beside a run (`aod record`, `aod bridge`): started (and subscribed)
-/// before the stages, stopped after them. Its contract: it prints `ready` on its first line
-/// once subscribed, and on SIGTERM it finishes its output and prints its figures as one JSON
-/// line.
-pub struct Observer {
-    child: std::process::Child,
-    stdout: std::io::BufReader<std::process::ChildStdout>,
-    what: String,
-}
+/// An observer process beside a run (`aod record`, `aod bridge`), kept to the observer
+/// contract of [`aod_pipeline::child::Observer`] (ready line, SIGTERM, figures), its figures
+/// read as one JSON line.
+pub struct Observer(aod_pipeline::child::Observer);
 
 impl Observer {
     /// Starts `exe ARGS...` (`what` names it in errors) and waits for its `ready` line.
@@ -71,62 +66,20 @@ impl Observer {
         what: &str,
         ready: &str,
     ) -> anyhow::Result<Self> {
-        use std::io::BufRead;
-        let mut child = std::process::Command::new(exe)
-            .args(args)
-            .stdin(std::process::Stdio::null())
-            .stdout(std::process::Stdio::piped())
-            .stderr(std::process::Stdio::inherit())
-            .spawn()
+        let mut cmd = std::process::Command::new(exe);
+        cmd.args(args);
+        let observer = aod_pipeline::child::Observer::start(what, cmd, Some(ready))
             .with_context(|| format!("starting the {what}"))?;
-        let stdout = child
-            .stdout
-            .take()
-            .with_context(|| format!("the {what}'s standard output"))?;
-        let mut stdout = std::io::BufReader::new(stdout);
-        let mut line = String::new();
-        stdout
-            .read_line(&mut line)
-            .with_context(|| format!("waiting for the {what}"))?;
-        if line.trim() != ready {
-            let _ = child.kill();
-            let _ = child.wait();
-            anyhow::bail!("the {what} did not start (it said {:?})", line.trim());
-        }
-        Ok(Observer {
-            child,
-            stdout,
-            what: what.to_string(),
-        })
+        Ok(Observer(observer))
     }
 
     /// Stops the observer (SIGTERM: it puts out what it has received) and returns its
-    /// figures.
-    pub fn finish<T: serde::de::DeserializeOwned>(mut self) -> anyhow::Result<T> {
-        use std::io::Read;
-        let pid = nix::unistd::Pid::from_raw(self.child.id() as i32);
-        let _ = nix::sys::signal::kill(pid, nix::sys::signal::Signal::SIGTERM);
-        let mut text = String::new();
-        self.stdout
-            .read_to_string(&mut text)
-            .with_context(|| format!("reading the {}'s figures", self.what))?;
-        let status = self
-            .child
-            .wait()
-            .with_context(|| format!("waiting for the {}", self.what))?;
-        anyhow::ensure!(status.success(), "the {} failed ({status})", self.what);
-        serde_json::from_str(text.trim())
-            .with_context(|| format!("the {}'s figures {:?}", self.what, text.trim()))
-    }
-}
-
-impl Drop for Observer {
-    /// A run that ends early (an error before [`Observer::finish`]) leaves no observer behind.
-    fn drop(&mut self) {
-        if matches!(self.child.try_wait(), Ok(None)) {
-            let _ = self.child.kill();
-            let _ = self.child.wait();
-        }
+    /// figures. A run that ends early (an error before this) leaves no observer behind: it
+    /// is killed when dropped.
+    pub fn finish<T: serde::de::DeserializeOwned>(self) -> anyhow::Result<T> {
+        let what = self.0.name().to_string();
+        let text = self.0.stop()?;
+        serde_json::from_str(&text).with_context(|| format!("the {what}'s figures {text:?}"))
     }
 }
 

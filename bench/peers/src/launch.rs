@@ -5,15 +5,20 @@
 
 use crate::wire::{NodeSpec, Recorder};
 use crate::{Peer, PeerError, Role};
+use aod_pipeline::child::{Child, Pipe, Spawn};
 use aod_pipeline::monitor::{Histograms, Hop};
+use nix::sys::signal::Signal;
 use std::ffi::OsString;
 use std::path::{Path, PathBuf};
-use std::process::{Child, Command, Stdio};
+use std::process::Command;
 use std::time::{Duration, Instant};
 
 /// Where `dora` is looked for, relative to the repository (scripts/setup-peers.sh puts it
 /// there).
 const DORA_IN_REPO: &str = ".cache/dora/bin/dora";
+
+/// How long the node binary's `cleanup` may take before it is killed.
+const CLEANUP_LIMIT: Duration = Duration::from_secs(30);
 
 /// One peer case.
 #[derive(Debug, Clone)]
@@ -126,12 +131,15 @@ pub fn run_case(c: &PeerCase) -> PeerOutcome {
         Err(e) => PeerOutcome::failed(e.to_string()),
     };
     // The segments of Zenoh providers (dora's included) whose processes are gone.
-    let _ = Command::new(&c.exe)
-        .arg("cleanup")
-        .stdin(Stdio::null())
-        .stdout(Stdio::null())
-        .stderr(Stdio::null())
-        .status();
+    let mut cleanup = Command::new(&c.exe);
+    cleanup.arg("cleanup");
+    if let Ok(child) = Spawn::new("cleanup", cleanup)
+        .stdout(Pipe::Null)
+        .stderr(Pipe::Null)
+        .start()
+    {
+        let _ = child.finish(CLEANUP_LIMIT);
+    }
     let _ = std::fs::remove_dir_all(&c.dir);
     out
 }
@@ -203,85 +211,47 @@ fn free_port() -> Result<u16, PeerError> {
         .map_err(|e| PeerError::Io("127.0.0.1:0".into(), e))
 }
 
-/// A process of the case, its stderr in `log`.
-struct Proc {
-    name: String,
-    child: Child,
-    log: PathBuf,
+/// A process of the case: its stdout and stderr kept together (the last lines name a
+/// failure).
+fn spawn(name: &str, cmd: Command) -> Result<Child, PeerError> {
+    Ok(Spawn::new(name, cmd)
+        .stdout(Pipe::Keep)
+        .stderr_to_stdout()
+        .start()?)
 }
 
-impl Proc {
-    fn spawn(name: &str, mut cmd: Command, log: PathBuf) -> Result<Proc, PeerError> {
-        let file =
-            std::fs::File::create(&log).map_err(|e| PeerError::Io(log.display().to_string(), e))?;
-        let out = file
-            .try_clone()
-            .map_err(|e| PeerError::Io(log.display().to_string(), e))?;
-        let child = cmd
-            .stdin(Stdio::null())
-            .stdout(out)
-            .stderr(file)
-            .spawn()
-            .map_err(|e| PeerError::Spawn(name.into(), e))?;
-        Ok(Proc {
-            name: name.into(),
-            child,
-            log,
-        })
-    }
-
-    /// The last lines the process wrote.
-    fn tail(&self) -> String {
-        let text = std::fs::read_to_string(&self.log).unwrap_or_default();
-        let lines: Vec<&str> = text.lines().filter(|l| !l.trim().is_empty()).collect();
-        lines[lines.len().saturating_sub(6)..].join(" | ")
-    }
-
-    /// Asks it to stop (SIGINT, as Ctrl-C: dora stops its dataflow), then kills it.
-    fn stop(&mut self) {
-        if let Ok(pid) = i32::try_from(self.child.id()) {
-            let _ = nix::sys::signal::kill(
-                nix::unistd::Pid::from_raw(pid),
-                nix::sys::signal::Signal::SIGINT,
-            );
-        }
-        let until = Instant::now() + Duration::from_secs(3);
-        while Instant::now() < until {
-            if let Ok(Some(_)) = self.child.try_wait() {
-                return;
-            }
-            std::thread::sleep(Duration::from_millis(20));
-        }
-        let _ = self.child.kill();
-        let _ = self.child.wait();
-    }
-}
+/// How long a process of the case gets to stop on SIGINT before it is killed.
+const STOP_GRACE: Duration = Duration::from_secs(3);
 
 /// Waits until every process has exited successfully; the first that fails, or the
 /// deadline, stops the others and is the error.
-fn wait_all(mut procs: Vec<Proc>, deadline: Instant) -> Result<(), PeerError> {
+fn wait_all(mut procs: Vec<Child>, deadline: Instant) -> Result<(), PeerError> {
     let mut failure = None;
     while failure.is_none() && !procs.is_empty() {
         let mut i = 0;
         while i < procs.len() {
-            match procs[i].child.try_wait() {
+            match procs[i].try_wait() {
                 Ok(Some(status)) if status.success() => {
                     procs.remove(i);
                 }
-                Ok(Some(status)) => {
-                    let p = &procs[i];
-                    failure = Some(format!("{} exited ({status}): {}", p.name, p.tail()));
+                Ok(Some(_)) => {
+                    let p = procs.remove(i);
+                    let name = p.name().to_string();
+                    failure = Some(match p.finish(Duration::ZERO) {
+                        Ok(end) => format!("{name} exited ({}): {}", end.describe(), end.tail(6)),
+                        Err(e) => e.to_string(),
+                    });
                     break;
                 }
                 Ok(None) => i += 1,
                 Err(e) => {
-                    failure = Some(format!("{}: {e}", procs[i].name));
+                    failure = Some(e.to_string());
                     break;
                 }
             }
         }
         if failure.is_none() && !procs.is_empty() && Instant::now() > deadline {
-            let names: Vec<&str> = procs.iter().map(|p| p.name.as_str()).collect();
+            let names: Vec<&str> = procs.iter().map(Child::name).collect();
             failure = Some(format!(
                 "{} still running at the deadline",
                 names.join(", ")
@@ -289,8 +259,9 @@ fn wait_all(mut procs: Vec<Proc>, deadline: Instant) -> Result<(), PeerError> {
         }
         std::thread::sleep(Duration::from_millis(20));
     }
-    for p in &mut procs {
-        p.stop();
+    // SIGINT, as Ctrl-C: dora stops its dataflow.
+    for p in procs {
+        let _ = p.stop(Signal::SIGINT, STOP_GRACE);
     }
     failure.map_or(Ok(()), |f| Err(PeerError::Stalled(f)))
 }
@@ -304,15 +275,10 @@ fn node_command(exe: &Path, spec: &NodeSpec) -> Command {
 fn run_zenoh(c: &PeerCase) -> Result<Recorder, PeerError> {
     let port = free_port()?;
     let sub = c.spec(Role::ZenohSub, port);
-    let consumer = Proc::spawn(
-        "zenoh consumer",
-        node_command(&c.exe, &sub),
-        c.dir.join("consumer.log"),
-    )?;
-    let producer = Proc::spawn(
+    let consumer = spawn("zenoh consumer", node_command(&c.exe, &sub))?;
+    let producer = spawn(
         "zenoh producer",
         node_command(&c.exe, &c.spec(Role::ZenohPub, port)),
-        c.dir.join("producer.log"),
     );
     let procs = match producer {
         Ok(p) => vec![consumer, p],
@@ -352,7 +318,7 @@ fn run_dora(c: &PeerCase) -> Result<Recorder, PeerError> {
         .current_dir(&c.dir)
         // Loopback only: the daemon wires its nodes to each other explicitly.
         .env("DORA_ZENOH_MULTICAST", "off");
-    let run = Proc::spawn("dora run", cmd, c.dir.join("dora.log"))?;
+    let run = spawn("dora run", cmd)?;
     wait_all(vec![run], c.deadline())?;
     Recorder::read(&sink.out)
 }

@@ -144,8 +144,8 @@ pub enum PeerError {
     )]
     NoNodeBinary(String),
     /// A node process could not be started.
-    #[error("starting {0}: {1}")]
-    Spawn(String, #[source] std::io::Error),
+    #[error(transparent)]
+    Spawn(#[from] aod_pipeline::child::ChildError),
     /// The other node went quiet, or a process did not end in time.
     #[error("{0}")]
     Stalled(String),

@@ -5,14 +5,14 @@
 //! lists of its processes, each started as `exe ARGS...` in order, with `{config}` replaced by
 //! the case's config file, `{dir}` by the bench's scratch directory, `{case}` by the case's
 //! index, `{port}` by a TCP port free on 127.0.0.1 (one per case) and `{cpus}` by the CPUs
-//! the case's pinned stages leave free (`0,2`; empty when the stages are not pinned). Each process says it is
-//! ready (subscribed) with its first line on stdout, before the stages start; after the stages
-//! have stopped it gets SIGTERM, and what it printed after its first line is kept in the report.
+//! the case's pinned stages leave free (`0,2`; empty when the stages are not pinned). Each
+//! process keeps the observer contract ([`Observer`]): it says it is ready (subscribed) with
+//! its first line on stdout, before the stages start; after the stages have stopped it gets
+//! SIGTERM, and what it printed after its first line (its figures) is kept in the report.
 
-use std::io::{BufRead, BufReader, Read};
+use crate::child::Observer;
 use std::path::Path;
-use std::process::{Child, Command, Stdio};
-use std::time::{Duration, Instant};
+use std::process::Command;
 
 /// One kind of extra process set of a case: `none` (no process), `record`, `bridge`, ...
 #[derive(Debug, Clone, PartialEq, Eq)]
@@ -35,7 +35,7 @@ impl ObserverSpec {
 
 /// The processes of one case's observer, running.
 pub(super) struct Running {
-    children: Vec<(Child, std::thread::JoinHandle<String>)>,
+    children: Vec<Observer>,
 }
 
 /// A TCP port free on 127.0.0.1 now.
@@ -86,62 +86,25 @@ pub(super) fn start(spec: &ObserverSpec, exe: &Path, place: &Place<'_>) -> Resul
         let mut cmd = Command::new(exe);
         // The case config names its own domain, as for the stages.
         crate::context::without_ipc_overrides(&mut cmd);
-        let mut child = cmd
-            .args(&args)
-            .stdin(Stdio::null())
-            .stdout(Stdio::piped())
-            .stderr(Stdio::inherit())
-            .spawn()
-            .map_err(|e| format!("observer {}: starting {args:?}: {e}", spec.name))?;
-        let Some(stdout) = child.stdout.take() else {
-            let _ = child.kill();
-            let _ = child.wait();
-            return Err(format!("observer {}: no stdout", spec.name));
-        };
-        let mut stdout = BufReader::new(stdout);
-        let mut first = String::new();
-        let ready = stdout.read_line(&mut first).map_err(|e| e.to_string());
-        if !matches!(ready, Ok(n) if n > 0) {
-            let _ = child.kill();
-            let _ = child.wait();
-            return Err(format!(
-                "observer {}: {args:?} exited before it was ready",
-                spec.name
-            ));
-        }
-        // The rest is read on a thread, so a chatty observer never blocks on a full pipe.
-        let rest = std::thread::spawn(move || {
-            let mut text = String::new();
-            let _ = stdout.read_to_string(&mut text);
-            text
-        });
-        running.children.push((child, rest));
+        cmd.args(&args);
+        let name = format!("observer {} ({args:?})", spec.name);
+        let observer = Observer::start(&name, cmd, None).map_err(|e| e.to_string())?;
+        running.children.push(observer);
     }
     Ok(running)
 }
 
 impl Running {
-    /// SIGTERM to every process, last started first; each gets `limit` to exit before it is
-    /// killed. Returns what they printed after their first line, one entry each.
-    pub(super) fn stop(self, limit: Duration) -> Vec<String> {
-        let mut said = Vec::new();
-        for (mut child, rest) in self.children.into_iter().rev() {
-            if let Ok(pid) = i32::try_from(child.id()) {
-                let _ = nix::sys::signal::kill(
-                    nix::unistd::Pid::from_raw(pid),
-                    nix::sys::signal::Signal::SIGTERM,
-                );
-            }
-            let until = Instant::now() + limit;
-            while matches!(child.try_wait(), Ok(None)) && Instant::now() < until {
-                std::thread::sleep(Duration::from_millis(10));
-            }
-            if matches!(child.try_wait(), Ok(None)) {
-                let _ = child.kill();
-            }
-            let _ = child.wait();
-            said.push(rest.join().unwrap_or_default().trim().to_string());
-        }
+    /// SIGTERM to every process, last started first, each stopped as its contract says.
+    /// What each printed after its first line, one entry each, or why it did not stop as it
+    /// should.
+    pub(super) fn stop(self) -> Vec<Result<String, String>> {
+        let mut said: Vec<Result<String, String>> = self
+            .children
+            .into_iter()
+            .rev()
+            .map(|o| o.stop().map_err(|e| e.to_string()))
+            .collect();
         said.reverse();
         said
     }
@@ -214,6 +177,6 @@ mod tests {
             ]],
         };
         let r = start(&spec, Path::new("/bin/sh"), &nowhere()).unwrap();
-        assert_eq!(r.stop(Duration::from_secs(10)), ["figures"]);
+        assert_eq!(r.stop(), [Ok("figures".to_string())]);
     }
 }

@@ -9,8 +9,9 @@ use super::{BenchOptions, Case, Rate};
 use crate::config::{PipelineConfig, RestartPolicy, RtConfig, TransportKind};
 use crate::context::Handover;
 use crate::ipc::{self, Ipc};
-use crate::msg::{ArmStateMsg, CommandMsg, DetectionMsg, HeartbeatMsg, StageId};
-use crate::port::{PortError, Receiver, Service, Transport, Waiter, Wake};
+use crate::listen::{Handler, Listener, Subscriptions, Take};
+use crate::msg::{ArmStateMsg, CommandMsg, HeartbeatMsg, StageId};
+use crate::port::{PortError, Transport, Wake};
 use crate::supervisor::{Domain, Launcher, StagePids, StageProcs};
 use crate::uds::{self, Uds};
 use std::collections::BTreeMap;
@@ -106,47 +107,44 @@ fn case_config(
     Ok(config)
 }
 
-/// The bench's own ports: every message that tells it about the loop.
-struct Ports<T: Transport> {
-    waiter: T::Waiter,
-    cmd: T::Rx<CommandMsg>,
-    arm: T::Rx<ArmStateMsg>,
-    det: T::Rx<DetectionMsg>,
-    beat: T::Rx<HeartbeatMsg>,
+/// The bench's own subscriptions: every message that tells it about the loop, each one
+/// waking it. Its detection receiver only stands where `aod run`'s supervisor has one, so the
+/// detect stage delivers to as many subscribers as in a run.
+const LISTEN: Subscriptions = Subscriptions {
+    arm_state: Take::Wakes,
+    frame: Take::Not,
+    detection: Take::Wakes,
+    belief: Take::Not,
+    command: Take::Wakes,
+    heartbeat: Take::Wakes,
+};
+
+/// The bench's handler: commands, arm states and heartbeats into the case's measurements.
+struct Measuring<'a> {
+    m: &'a mut Measured,
+    warmup: u64,
 }
 
-impl<T: Transport> Ports<T> {
-    fn new(t: &mut T) -> Result<Self, PortError> {
-        let mut waiter = t.waiter()?;
-        Ok(Ports {
-            cmd: t.receiver(Service::Command, &mut waiter)?,
-            arm: t.receiver(Service::ArmState, &mut waiter)?,
-            det: t.receiver(Service::Detection, &mut waiter)?,
-            beat: t.receiver(Service::Heartbeat, &mut waiter)?,
-            waiter,
-        })
+impl Handler for Measuring<'_> {
+    fn on_arm_state(&mut self, a: &ArmStateMsg) {
+        self.m.on_arm_state(a, self.warmup);
     }
+    fn on_command(&mut self, c: &CommandMsg) {
+        self.m.on_command(c, self.warmup);
+    }
+    fn on_heartbeat(&mut self, h: &HeartbeatMsg) {
+        self.m.on_heartbeat(h);
+    }
+}
 
-    /// Waits, then takes everything that arrived. `false` on a stop request.
-    fn pump(
-        &mut self,
-        m: &mut Measured,
-        warmup: u64,
-        timeout: Duration,
-    ) -> Result<bool, PortError> {
-        let wake = self.waiter.wait(timeout)?;
-        while let Some(c) = self.cmd.try_recv()? {
-            m.on_command(&c, warmup);
-        }
-        while let Some(a) = self.arm.try_recv()? {
-            m.on_arm_state(&a, warmup);
-        }
-        while self.det.try_recv()?.is_some() {}
-        while let Some(h) = self.beat.try_recv()? {
-            m.on_heartbeat(&h);
-        }
-        Ok(wake != Wake::Stop)
-    }
+/// Waits at most `timeout`, then takes everything that arrived. `false` on a stop request.
+fn pump<T: Transport>(
+    l: &mut Listener<T>,
+    m: &mut Measured,
+    warmup: u64,
+    timeout: Duration,
+) -> Result<bool, PortError> {
+    Ok(l.pump(timeout, &mut Measuring { m, warmup })? != Wake::Stop)
 }
 
 /// The CPU time of every stage process now.
@@ -187,7 +185,7 @@ fn drive<T: Transport>(
     extra: &Extra<'_>,
 ) -> Measured {
     let mut m = Measured::new();
-    let mut ports = match Ports::new(t) {
+    let mut ports = match Listener::open(t, LISTEN) {
         Ok(p) => p,
         Err(e) => return Measured::failed(format!("bench ports: {e}")),
     };
@@ -238,7 +236,7 @@ fn drive<T: Transport>(
     let pump_wait = Duration::from_millis(50);
     if m.error.is_none() {
         loop {
-            match ports.pump(&mut m, o.warmup, pump_wait) {
+            match pump(&mut ports, &mut m, o.warmup, pump_wait) {
                 Ok(true) => {}
                 Ok(false) => {
                     m.error = Some("interrupted".into());
@@ -275,12 +273,12 @@ fn drive<T: Transport>(
     if m.error.is_none() && m.done {
         let settle = Instant::now() + Duration::from_millis(100);
         while Instant::now() < settle {
-            let _ = ports.pump(&mut m, o.warmup, Duration::from_millis(20));
+            let _ = pump(&mut ports, &mut m, o.warmup, Duration::from_millis(20));
         }
         let idle_start = (cpu_now(&pids), Instant::now());
         let until = Instant::now() + o.idle;
         while Instant::now() < until {
-            let _ = ports.pump(&mut m, o.warmup, Duration::from_millis(50));
+            let _ = pump(&mut ports, &mut m, o.warmup, Duration::from_millis(50));
             if let Some(e) = stage_exited(&mut procs, &m, total) {
                 m.error = Some(e);
                 break;
@@ -304,10 +302,19 @@ fn drive<T: Transport>(
     }
     let warmup = o.warmup;
     procs.stop_all(Duration::from_secs(3), || {
-        let _ = ports.pump(&mut m, warmup, Duration::from_millis(20));
+        let _ = pump(&mut ports, &mut m, warmup, Duration::from_millis(20));
     });
-    let _ = ports.pump(&mut m, warmup, Duration::ZERO);
-    m.observer_said = observing.stop(Duration::from_secs(10));
+    let _ = pump(&mut ports, &mut m, warmup, Duration::ZERO);
+    for said in observing.stop() {
+        match said {
+            Ok(figures) => m.observer_said.push(figures),
+            // An observer that broke its contract fails the case: its cost is unknown.
+            Err(e) => {
+                m.error.get_or_insert(e);
+                m.observer_said.push(String::new());
+            }
+        }
+    }
     if m.error.is_none() && m.measured < o.frames {
         m.error = Some(format!(
             "the loop ended after {} of {} measured frames",
