@@ -699,12 +699,8 @@ pub struct Observed<O> {
 /// (a few a second) wake it so that its waiter has a listener to wait on besides the timeout
 /// and the stop request.
 const LISTEN: Subscriptions = Subscriptions {
-    arm_state: Take::Quiet,
-    frame: Take::Quiet,
-    detection: Take::Quiet,
-    belief: Take::Quiet,
-    command: Take::Quiet,
     heartbeat: Take::Wakes,
+    ..Subscriptions::all(Take::Quiet)
 };
 
 /// The observer's handler: every message copied out of shared memory into the output

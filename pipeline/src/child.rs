@@ -697,16 +697,23 @@ mod tests {
 
     const WITHIN: Duration = Duration::from_secs(30);
 
+    /// `script` started as `name`, its stdout kept, waited for until it prints `ready` there.
+    fn ready_on_stdout(
+        name: &str,
+        script: &str,
+        ready: Option<&str>,
+        within: Duration,
+    ) -> Result<Child, ChildError> {
+        Spawn::new(name, sh(script))
+            .stdout(Pipe::Keep)
+            .ready(Stream::Stdout, ready, within)
+            .start()
+    }
+
     #[test]
     fn a_child_is_ready_once_it_prints_its_ready_line_on_stdout() {
-        let c = Spawn::new(
-            "t",
-            sh("echo starting; echo ready; echo after; exec sleep 30"),
-        )
-        .stdout(Pipe::Keep)
-        .ready(Stream::Stdout, Some("ready"), WITHIN)
-        .start()
-        .unwrap();
+        let script = "echo starting; echo ready; echo after; exec sleep 30";
+        let c = ready_on_stdout("t", script, Some("ready"), WITHIN).unwrap();
         let ended = c.stop(Signal::SIGTERM, WITHIN).unwrap();
         // What is kept is what followed the ready line.
         assert_eq!(ended.stdout, "after\n");
@@ -726,11 +733,9 @@ mod tests {
 
     #[test]
     fn a_child_that_never_prints_its_ready_line_is_killed_after_the_limit() {
-        let e = Spawn::new("mute", sh("echo something-else; exec sleep 30"))
-            .stdout(Pipe::Keep)
-            .ready(Stream::Stdout, Some("ready"), Duration::from_millis(300))
-            .start()
-            .unwrap_err();
+        let script = "echo something-else; exec sleep 30";
+        let e =
+            ready_on_stdout("mute", script, Some("ready"), Duration::from_millis(300)).unwrap_err();
         match &e {
             ChildError::NotReady { name, said, .. } => {
                 assert_eq!(name, "mute");
@@ -742,11 +747,7 @@ mod tests {
 
     #[test]
     fn a_child_that_exits_before_it_is_ready_says_how_it_ended() {
-        let e = Spawn::new("quitter", sh("echo oops; exit 3"))
-            .stdout(Pipe::Keep)
-            .ready(Stream::Stdout, Some("ready"), WITHIN)
-            .start()
-            .unwrap_err();
+        let e = ready_on_stdout("quitter", "echo oops; exit 3", Some("ready"), WITHIN).unwrap_err();
         let text = e.to_string();
         assert!(
             matches!(e, ChildError::EndedEarly { .. }) && text.contains("exit status 3"),
@@ -768,14 +769,8 @@ mod tests {
 
     #[test]
     fn a_child_that_ignores_sigterm_is_killed_after_the_grace() {
-        let c = Spawn::new(
-            "stubborn",
-            sh("trap '' TERM; echo ready; while :; do sleep 0.05; done"),
-        )
-        .stdout(Pipe::Keep)
-        .ready(Stream::Stdout, None, WITHIN)
-        .start()
-        .unwrap();
+        let script = "trap '' TERM; echo ready; while :; do sleep 0.05; done";
+        let c = ready_on_stdout("stubborn", script, None, WITHIN).unwrap();
         let pid = c.pid();
         let ended = c.stop(Signal::SIGTERM, Duration::from_millis(200)).unwrap();
         assert!(ended.killed);
@@ -816,12 +811,7 @@ mod tests {
 
     #[test]
     fn the_tail_is_the_last_non_empty_lines_of_both_streams() {
-        let c = Spawn::new("t", sh("printf 'a\\n\\nb\\n'; echo c >&2"))
-            .stdout(Pipe::Keep)
-            .stderr(Pipe::Keep)
-            .start()
-            .unwrap();
-        assert_eq!(c.finish(WITHIN).unwrap().tail(2), "b | c");
+        assert_eq!(tail(&["a\n\nb\n", "c\n"], 2), "b | c");
     }
 
     #[test]

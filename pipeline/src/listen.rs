@@ -27,7 +27,7 @@
 //! let mut bus = Bus::new();
 //! let mut listener = Listener::open(
 //!     &mut bus,
-//!     Subscriptions { command: Take::Wakes, ..Subscriptions::NONE },
+//!     Subscriptions { command: Take::Wakes, ..Subscriptions::all(Take::Not) },
 //! )?;
 //! bus.sender::<CommandMsg>(Service::Command)?.send(&CommandMsg::default())?;
 //! let mut count = Count(0);
@@ -72,15 +72,17 @@ pub struct Subscriptions {
 }
 
 impl Subscriptions {
-    /// No service (a base for `..Subscriptions::NONE`).
-    pub const NONE: Subscriptions = Subscriptions {
-        arm_state: Take::Not,
-        frame: Take::Not,
-        detection: Take::Not,
-        belief: Take::Not,
-        command: Take::Not,
-        heartbeat: Take::Not,
-    };
+    /// Every service taken the same way (a base for `..Subscriptions::all(Take::Not)`).
+    pub const fn all(take: Take) -> Self {
+        Subscriptions {
+            arm_state: take,
+            frame: take,
+            detection: take,
+            belief: take,
+            command: take,
+            heartbeat: take,
+        }
+    }
 }
 
 /// What a listener hands each message to. Every method does nothing unless implemented: a
@@ -171,41 +173,39 @@ impl<T: Transport> Listener<T> {
     /// and handed over last (see the module's page), then the heartbeats.
     pub fn drain(&mut self, h: &mut dyn Handler) -> Result<(), PortError> {
         self.commands.clear();
-        if let Some(rx) = &mut self.cmd {
-            while let Some(c) = rx.try_recv()? {
-                self.commands.push(c);
-            }
-        }
-        if let Some(rx) = &mut self.arm {
-            while let Some(a) = rx.try_recv()? {
-                h.on_arm_state(&a);
-            }
-        }
-        if let Some(rx) = &mut self.frame {
-            while let Some(s) = rx.try_recv()? {
-                h.on_frame(s.header(), s.payload());
-            }
-        }
-        if let Some(rx) = &mut self.det {
-            while let Some(d) = rx.try_recv()? {
-                h.on_detection(&d);
-            }
-        }
-        if let Some(rx) = &mut self.belief {
-            while let Some(s) = rx.try_recv()? {
-                h.on_belief(s.header(), s.payload());
-            }
-        }
+        each(&mut self.cmd, |c| self.commands.push(c))?;
+        each(&mut self.arm, |a| h.on_arm_state(&a))?;
+        each_slice(&mut self.frame, |head, p| h.on_frame(head, p))?;
+        each(&mut self.det, |d| h.on_detection(&d))?;
+        each_slice(&mut self.belief, |head, p| h.on_belief(head, p))?;
         for c in &self.commands {
             h.on_command(c);
         }
-        if let Some(rx) = &mut self.beat {
-            while let Some(b) = rx.try_recv()? {
-                h.on_heartbeat(&b);
-            }
-        }
-        Ok(())
+        each(&mut self.beat, |b| h.on_heartbeat(&b))
     }
+}
+
+/// Every message waiting in `rx` (if it is open) to `f`.
+fn each<M>(rx: &mut Option<impl Receiver<M>>, mut f: impl FnMut(M)) -> Result<(), PortError> {
+    if let Some(rx) = rx {
+        while let Some(m) = rx.try_recv()? {
+            f(m);
+        }
+    }
+    Ok(())
+}
+
+/// Every sample waiting in `rx` (if it is open) to `f`, borrowed for the call.
+fn each_slice<H, E>(
+    rx: &mut Option<impl SliceReceiver<H, E>>,
+    mut f: impl FnMut(&H, &[E]),
+) -> Result<(), PortError> {
+    if let Some(rx) = rx {
+        while let Some(s) = rx.try_recv()? {
+            f(s.header(), s.payload());
+        }
+    }
+    Ok(())
 }
 
 #[cfg(test)]
@@ -243,14 +243,22 @@ mod tests {
         }
     }
 
-    const ALL_QUIET: Subscriptions = Subscriptions {
-        arm_state: Take::Quiet,
-        frame: Take::Quiet,
-        detection: Take::Quiet,
-        belief: Take::Quiet,
-        command: Take::Quiet,
-        heartbeat: Take::Wakes,
-    };
+    /// Sends one default message on `service`.
+    fn send<M: Payload>(bus: &mut Bus, service: Service) {
+        bus.sender::<M>(service)
+            .unwrap()
+            .send(&M::default())
+            .unwrap();
+    }
+
+    /// Sends one default slice message of `len` elements on `service`.
+    fn send_slice<H: Payload, E: Element>(bus: &mut Bus, service: Service, len: usize) {
+        bus.slice_sender::<H, E>(service, len)
+            .unwrap()
+            .send_with::<PortError, _>(len, |_, _| Ok(()))
+            .unwrap()
+            .unwrap();
+    }
 
     fn stop_command() -> CommandMsg {
         let mut stop = CommandMsg {
@@ -264,34 +272,14 @@ mod tests {
     #[test]
     fn every_service_is_handed_over_commands_after_the_rest_and_heartbeats_last() {
         let mut bus = Bus::new();
-        let mut l = Listener::open(&mut bus, ALL_QUIET).unwrap();
+        let mut l = Listener::open(&mut bus, Subscriptions::all(Take::Quiet)).unwrap();
         // Published in reverse of the loop's order.
-        bus.sender::<HeartbeatMsg>(Service::Heartbeat)
-            .unwrap()
-            .send(&HeartbeatMsg::default())
-            .unwrap();
-        bus.sender::<CommandMsg>(Service::Command)
-            .unwrap()
-            .send(&CommandMsg::default())
-            .unwrap();
-        bus.slice_sender::<BeliefHeader, f64>(Service::Belief, 4)
-            .unwrap()
-            .send_with::<PortError, _>(0, |_, _| Ok(()))
-            .unwrap()
-            .unwrap();
-        bus.sender::<DetectionMsg>(Service::Detection)
-            .unwrap()
-            .send(&DetectionMsg::default())
-            .unwrap();
-        bus.slice_sender::<FrameHeader, u8>(Service::Frame, 4)
-            .unwrap()
-            .send_with::<PortError, _>(4, |_, _| Ok(()))
-            .unwrap()
-            .unwrap();
-        bus.sender::<ArmStateMsg>(Service::ArmState)
-            .unwrap()
-            .send(&ArmStateMsg::default())
-            .unwrap();
+        send::<HeartbeatMsg>(&mut bus, Service::Heartbeat);
+        send::<CommandMsg>(&mut bus, Service::Command);
+        send_slice::<BeliefHeader, f64>(&mut bus, Service::Belief, 0);
+        send::<DetectionMsg>(&mut bus, Service::Detection);
+        send_slice::<FrameHeader, u8>(&mut bus, Service::Frame, 4);
+        send::<ArmStateMsg>(&mut bus, Service::ArmState);
         let mut order = Order::default();
         l.drain(&mut order).unwrap();
         assert_eq!(
@@ -328,8 +316,29 @@ mod tests {
             }
         }
 
-        fn note(&self, service: Service, take: Take) {
+        /// A receiver on `service`, noted as opened the `take` way.
+        fn rx<M: Payload>(
+            &mut self,
+            service: Service,
+            waiter: &mut InprocWaiter,
+            take: Take,
+        ) -> Result<InprocRx<M>, PortError> {
             self.opened.lock().unwrap().push((service, take));
+            self.bus.receiver(service, waiter)
+        }
+
+        /// The slice counterpart of [`Probe::rx`], with the hook.
+        fn slice_rx<H: Payload, T: Element>(
+            &mut self,
+            service: Service,
+            waiter: &mut InprocWaiter,
+            take: Take,
+        ) -> Result<ProbeSliceRx<H, T>, PortError> {
+            self.opened.lock().unwrap().push((service, take));
+            Ok(ProbeSliceRx {
+                inner: self.bus.slice_receiver(service, waiter)?,
+                late: self.late.clone(),
+            })
         }
     }
 
@@ -368,16 +377,14 @@ mod tests {
             service: Service,
             waiter: &mut InprocWaiter,
         ) -> Result<InprocRx<M>, PortError> {
-            self.note(service, Take::Wakes);
-            self.bus.receiver(service, waiter)
+            self.rx(service, waiter, Take::Wakes)
         }
         fn quiet_receiver<M: Payload>(
             &mut self,
             service: Service,
             waiter: &mut InprocWaiter,
         ) -> Result<InprocRx<M>, PortError> {
-            self.note(service, Take::Quiet);
-            self.bus.receiver(service, waiter)
+            self.rx(service, waiter, Take::Quiet)
         }
         fn slice_sender<H: Payload, T: Element>(
             &mut self,
@@ -391,22 +398,14 @@ mod tests {
             service: Service,
             waiter: &mut InprocWaiter,
         ) -> Result<ProbeSliceRx<H, T>, PortError> {
-            self.note(service, Take::Wakes);
-            Ok(ProbeSliceRx {
-                inner: self.bus.slice_receiver(service, waiter)?,
-                late: self.late.clone(),
-            })
+            self.slice_rx(service, waiter, Take::Wakes)
         }
         fn quiet_slice_receiver<H: Payload, T: Element>(
             &mut self,
             service: Service,
             waiter: &mut InprocWaiter,
         ) -> Result<ProbeSliceRx<H, T>, PortError> {
-            self.note(service, Take::Quiet);
-            Ok(ProbeSliceRx {
-                inner: self.bus.slice_receiver(service, waiter)?,
-                late: self.late.clone(),
-            })
+            self.slice_rx(service, waiter, Take::Quiet)
         }
     }
 
@@ -418,7 +417,7 @@ mod tests {
             belief: Take::Wakes,
             command: Take::Wakes,
             heartbeat: Take::Quiet,
-            ..Subscriptions::NONE
+            ..Subscriptions::all(Take::Not)
         };
         Listener::open(&mut probe.clone(), subs).unwrap();
         let mut opened = probe.opened.lock().unwrap().clone();
@@ -476,7 +475,7 @@ mod tests {
                     detection: Take::Quiet,
                     belief: Take::Quiet,
                     command: Take::Wakes,
-                    ..Subscriptions::NONE
+                    ..Subscriptions::all(Take::Not)
                 },
             )
             .unwrap();

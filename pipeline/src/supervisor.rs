@@ -99,12 +99,9 @@ pub struct Outcome {
 /// and belief are already queued; once per step, so it does not compete with the stages on
 /// every hop), or by the timeout.
 const LISTEN: Subscriptions = Subscriptions {
-    arm_state: Take::Quiet,
     frame: Take::Not,
-    detection: Take::Quiet,
-    belief: Take::Quiet,
     command: Take::Wakes,
-    heartbeat: Take::Quiet,
+    ..Subscriptions::all(Take::Quiet)
 };
 
 /// The supervisor's handler: every message to the monitor, each progress line it makes to
@@ -1258,44 +1255,40 @@ mod tests {
         );
     }
 
-    fn policy(restart: RestartPolicy, max_restarts: u32) -> crate::config::SupervisorConfig {
-        crate::config::SupervisorConfig {
+    /// Why a stage that ended as `ending` after `recent` restarts is not restarted under
+    /// `restart` with `max_restarts`; empty when it is.
+    fn refusal(restart: RestartPolicy, max_restarts: u32, ending: Ending, recent: usize) -> String {
+        let sup = crate::config::SupervisorConfig {
             restart,
             max_restarts,
             ..Default::default()
-        }
+        };
+        refuse_restart(&sup, ending, recent).unwrap_or_default()
     }
 
     #[test]
     fn no_restart_under_the_never_policy() {
-        let why = refuse_restart(&policy(RestartPolicy::Never, 5), Ending::Failed, 0);
-        assert!(why.unwrap().contains("never"));
+        assert!(refusal(RestartPolicy::Never, 5, Ending::Failed, 0).contains("never"));
     }
 
     #[test]
     fn a_clean_exit_is_not_restarted_on_failure_only() {
-        let why = refuse_restart(&policy(RestartPolicy::OnFailure, 5), Ending::Clean, 0);
-        assert!(why.unwrap().contains("cleanly"));
+        assert!(refusal(RestartPolicy::OnFailure, 5, Ending::Clean, 0).contains("cleanly"));
     }
 
     #[test]
     fn a_failure_within_the_restart_budget_is_restarted() {
-        assert_eq!(
-            refuse_restart(&policy(RestartPolicy::OnFailure, 2), Ending::Failed, 1),
-            None
-        );
+        assert_eq!(refusal(RestartPolicy::OnFailure, 2, Ending::Failed, 1), "");
     }
 
     #[test]
     fn a_failure_past_the_restart_budget_is_not_restarted() {
-        let why = refuse_restart(&policy(RestartPolicy::Always, 2), Ending::Failed, 2);
-        assert!(why.unwrap().contains("used up"));
+        assert!(refusal(RestartPolicy::Always, 2, Ending::Failed, 2).contains("used up"));
     }
 
     #[test]
     fn a_stage_stopped_by_its_configuration_is_not_restarted_even_under_always() {
-        let why = refuse_restart(&policy(RestartPolicy::Always, 5), Ending::Config, 0);
-        assert!(why.unwrap().contains("configuration"));
+        assert!(refusal(RestartPolicy::Always, 5, Ending::Config, 0).contains("configuration"));
     }
 
     #[test]

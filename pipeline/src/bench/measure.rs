@@ -3,6 +3,7 @@
 //! each stage's processing time, the pipeline overhead, the frame counts; and the CPU time of
 //! the stage processes.
 
+use crate::listen::Handler;
 use crate::monitor::{Histograms, Hop, end_to_end_ns};
 use crate::msg::{ArmStateMsg, CommandMsg, Header, HeartbeatMsg, StageId};
 use std::collections::BTreeMap;
@@ -56,12 +57,20 @@ pub(super) struct Measured {
     pub observer_said: Vec<String>,
     /// The loop's last command (a stop) was received.
     pub done: bool,
+    /// Steps before the measured ones (counted, not measured).
+    warmup: u64,
     last_command: u64,
     last_arm: u64,
 }
 
 impl Measured {
+    /// Nothing measured yet, every step measured.
     pub fn new() -> Self {
+        Self::with_warmup(0)
+    }
+
+    /// Nothing measured yet; the first `warmup` steps are counted, not measured.
+    pub fn with_warmup(warmup: u64) -> Self {
         Measured {
             hops: Histograms::new(),
             processing: Histograms::new(),
@@ -77,6 +86,7 @@ impl Measured {
             error: None,
             observer_said: Vec::new(),
             done: false,
+            warmup,
             last_command: 0,
             last_arm: 0,
         }
@@ -87,52 +97,6 @@ impl Measured {
         Measured {
             error: Some(error),
             ..Measured::new()
-        }
-    }
-
-    /// A command: the four hops it carries, end to end, overhead and the stages' processing,
-    /// once per sequence number and only after `warmup` steps.
-    pub fn on_command(&mut self, c: &CommandMsg, warmup: u64) {
-        if c.header.check().is_err() || c.header.seq <= self.last_command {
-            return;
-        }
-        self.last_command = c.header.seq;
-        self.commands += 1;
-        if c.stop != 0 {
-            self.done = true;
-        }
-        let h = &c.header;
-        if h.step < warmup {
-            return;
-        }
-        self.measured += 1;
-        if self.last_capture_ns > 0 && h.capture_ns > self.last_capture_ns {
-            self.intervals += 1;
-            self.span_ns += h.capture_ns - self.last_capture_ns;
-        }
-        self.last_capture_ns = h.capture_ns;
-        self.hops.record_command(h);
-        for s in PROCESSING {
-            let st = h.stamp(s);
-            if st.recv_ns > 0 && st.sent_ns >= st.recv_ns {
-                self.processing.record(s, st.sent_ns - st.recv_ns);
-            }
-        }
-        if let Some(ns) = overhead_ns(h) {
-            self.hops.record(Hop::Overhead, ns);
-        }
-    }
-
-    /// An arm state: the plan → arm hop, once per sequence number and only for the commands
-    /// after the warm-up.
-    pub fn on_arm_state(&mut self, a: &ArmStateMsg, warmup: u64) {
-        if a.header.check().is_err() || a.header.seq <= self.last_arm {
-            return;
-        }
-        self.last_arm = a.header.seq;
-        // The arm state of step k answers the command of step k - 1.
-        if a.header.step > warmup {
-            self.hops.record_arm_state(&a.header);
         }
     }
 
@@ -177,9 +141,58 @@ impl Measured {
         self.observer_said.extend(later.observer_said);
         self.done &= later.done;
     }
+}
+
+/// The bench's listener hands it the commands, arm states and heartbeats of the loop.
+impl Handler for Measured {
+    /// A command: the four hops it carries, end to end, overhead and the stages' processing,
+    /// once per sequence number and only after the warm-up.
+    fn on_command(&mut self, c: &CommandMsg) {
+        if c.header.check().is_err() || c.header.seq <= self.last_command {
+            return;
+        }
+        self.last_command = c.header.seq;
+        self.commands += 1;
+        if c.stop != 0 {
+            self.done = true;
+        }
+        let h = &c.header;
+        if h.step < self.warmup {
+            return;
+        }
+        self.measured += 1;
+        if self.last_capture_ns > 0 && h.capture_ns > self.last_capture_ns {
+            self.intervals += 1;
+            self.span_ns += h.capture_ns - self.last_capture_ns;
+        }
+        self.last_capture_ns = h.capture_ns;
+        self.hops.record_command(h);
+        for s in PROCESSING {
+            let st = h.stamp(s);
+            if st.recv_ns > 0 && st.sent_ns >= st.recv_ns {
+                self.processing.record(s, st.sent_ns - st.recv_ns);
+            }
+        }
+        if let Some(ns) = overhead_ns(h) {
+            self.hops.record(Hop::Overhead, ns);
+        }
+    }
+
+    /// An arm state: the plan → arm hop, once per sequence number and only for the commands
+    /// after the warm-up.
+    fn on_arm_state(&mut self, a: &ArmStateMsg) {
+        if a.header.check().is_err() || a.header.seq <= self.last_arm {
+            return;
+        }
+        self.last_arm = a.header.seq;
+        // The arm state of step k answers the command of step k - 1.
+        if a.header.step > self.warmup {
+            self.hops.record_arm_state(&a.header);
+        }
+    }
 
     /// A heartbeat: the stage's counters (the capture stage's frames sent).
-    pub fn on_heartbeat(&mut self, h: &HeartbeatMsg) {
+    fn on_heartbeat(&mut self, h: &HeartbeatMsg) {
         if h.header.check().is_ok() {
             self.beats.insert(h.header.stage as usize, *h);
         }
@@ -244,8 +257,8 @@ mod tests {
 
     #[test]
     fn a_measured_command_fills_every_hop_it_carries_and_end_to_end() {
-        let mut m = Measured::new();
-        m.on_command(&command(2), 2);
+        let mut m = Measured::with_warmup(2);
+        m.on_command(&command(2));
         assert_eq!(max(&m.hops, Hop::ArmToCapture), Some(50));
         assert_eq!(max(&m.hops, Hop::CaptureToDetect), Some(100));
         assert_eq!(max(&m.hops, Hop::DetectToEstimate), Some(50));
@@ -255,16 +268,16 @@ mod tests {
 
     #[test]
     fn overhead_is_end_to_end_less_the_readout_and_the_detector() {
-        let mut m = Measured::new();
-        m.on_command(&command(2), 2);
+        let mut m = Measured::with_warmup(2);
+        m.on_command(&command(2));
         // 1 400 − readout (capture sent 1 100 − frame started 1 000) − detector 100.
         assert_eq!(max(&m.hops, Hop::Overhead), Some(1_200));
     }
 
     #[test]
     fn processing_is_each_stages_receive_to_send() {
-        let mut m = Measured::new();
-        m.on_command(&command(2), 2);
+        let mut m = Measured::with_warmup(2);
+        m.on_command(&command(2));
         assert_eq!(max(&m.processing, StageId::Capture), Some(150));
         assert_eq!(max(&m.processing, StageId::Detect), Some(100));
         assert_eq!(max(&m.processing, StageId::Estimate), Some(650));
@@ -274,19 +287,19 @@ mod tests {
 
     #[test]
     fn a_command_received_twice_counts_once() {
-        let mut m = Measured::new();
-        m.on_command(&command(2), 2);
-        m.on_command(&command(2), 2);
+        let mut m = Measured::with_warmup(2);
+        m.on_command(&command(2));
+        m.on_command(&command(2));
         assert_eq!((m.commands, m.measured), (1, 1));
         assert_eq!(m.hops.get(Hop::EndToEnd).map(|h| h.len()), Some(1));
     }
 
     #[test]
     fn a_case_run_again_pools_its_latencies_and_counts() {
-        let mut m = Measured::new();
-        m.on_command(&command(2), 2);
-        let mut again = Measured::new();
-        again.on_command(&command(2), 2);
+        let mut m = Measured::with_warmup(2);
+        m.on_command(&command(2));
+        let mut again = Measured::with_warmup(2);
+        again.on_command(&command(2));
         m.absorb(again);
         assert_eq!((m.commands, m.measured), (2, 2));
         assert_eq!(m.hops.get(Hop::EndToEnd).map(|h| h.len()), Some(2));
@@ -294,32 +307,32 @@ mod tests {
 
     #[test]
     fn a_warm_up_command_counts_but_is_not_measured() {
-        let mut m = Measured::new();
-        m.on_command(&command(1), 2);
+        let mut m = Measured::with_warmup(2);
+        m.on_command(&command(1));
         assert_eq!((m.commands, m.measured), (1, 0));
         assert!(m.hops.get(Hop::EndToEnd).is_none());
     }
 
     #[test]
     fn a_stop_command_ends_the_case() {
-        let mut m = Measured::new();
+        let mut m = Measured::with_warmup(2);
         let mut c = command(2);
         c.stop = 2;
-        m.on_command(&c, 2);
+        m.on_command(&c);
         assert!(m.done);
     }
 
     #[test]
     fn the_arm_state_answering_a_measured_command_records_plan_to_arm() {
-        let mut m = Measured::new();
-        m.on_arm_state(&stamped_arm_state(3), 2);
+        let mut m = Measured::with_warmup(2);
+        m.on_arm_state(&stamped_arm_state(3));
         assert_eq!(max(&m.hops, Hop::PlanToArm), Some(30));
     }
 
     #[test]
     fn the_arm_state_answering_a_warm_up_command_is_not_measured() {
-        let mut m = Measured::new();
-        m.on_arm_state(&stamped_arm_state(2), 2);
+        let mut m = Measured::with_warmup(2);
+        m.on_arm_state(&stamped_arm_state(2));
         assert!(m.hops.get(Hop::PlanToArm).is_none());
     }
 

@@ -9,8 +9,8 @@ use super::{BenchOptions, Case, Rate};
 use crate::config::{PipelineConfig, RestartPolicy, RtConfig, TransportKind};
 use crate::context::Handover;
 use crate::ipc::{self, Ipc};
-use crate::listen::{Handler, Listener, Subscriptions, Take};
-use crate::msg::{ArmStateMsg, CommandMsg, HeartbeatMsg, StageId};
+use crate::listen::{Listener, Subscriptions, Take};
+use crate::msg::StageId;
 use crate::port::{PortError, Transport, Wake};
 use crate::supervisor::{Domain, Launcher, StagePids, StageProcs};
 use crate::uds::{self, Uds};
@@ -111,40 +111,19 @@ fn case_config(
 /// waking it. Its detection receiver only stands where `aod run`'s supervisor has one, so the
 /// detect stage delivers to as many subscribers as in a run.
 const LISTEN: Subscriptions = Subscriptions {
-    arm_state: Take::Wakes,
     frame: Take::Not,
-    detection: Take::Wakes,
     belief: Take::Not,
-    command: Take::Wakes,
-    heartbeat: Take::Wakes,
+    ..Subscriptions::all(Take::Wakes)
 };
 
-/// The bench's handler: commands, arm states and heartbeats into the case's measurements.
-struct Measuring<'a> {
-    m: &'a mut Measured,
-    warmup: u64,
-}
-
-impl Handler for Measuring<'_> {
-    fn on_arm_state(&mut self, a: &ArmStateMsg) {
-        self.m.on_arm_state(a, self.warmup);
-    }
-    fn on_command(&mut self, c: &CommandMsg) {
-        self.m.on_command(c, self.warmup);
-    }
-    fn on_heartbeat(&mut self, h: &HeartbeatMsg) {
-        self.m.on_heartbeat(h);
-    }
-}
-
-/// Waits at most `timeout`, then takes everything that arrived. `false` on a stop request.
+/// Waits at most `timeout`, then hands everything that arrived to the measurements.
+/// `false` on a stop request.
 fn pump<T: Transport>(
     l: &mut Listener<T>,
     m: &mut Measured,
-    warmup: u64,
     timeout: Duration,
 ) -> Result<bool, PortError> {
-    Ok(l.pump(timeout, &mut Measuring { m, warmup })? != Wake::Stop)
+    Ok(l.pump(timeout, m)? != Wake::Stop)
 }
 
 /// The CPU time of every stage process now.
@@ -184,7 +163,7 @@ fn drive<T: Transport>(
     config: &PipelineConfig,
     extra: &Extra<'_>,
 ) -> Measured {
-    let mut m = Measured::new();
+    let mut m = Measured::with_warmup(o.warmup);
     let mut ports = match Listener::open(t, LISTEN) {
         Ok(p) => p,
         Err(e) => return Measured::failed(format!("bench ports: {e}")),
@@ -236,7 +215,7 @@ fn drive<T: Transport>(
     let pump_wait = Duration::from_millis(50);
     if m.error.is_none() {
         loop {
-            match pump(&mut ports, &mut m, o.warmup, pump_wait) {
+            match pump(&mut ports, &mut m, pump_wait) {
                 Ok(true) => {}
                 Ok(false) => {
                     m.error = Some("interrupted".into());
@@ -273,12 +252,12 @@ fn drive<T: Transport>(
     if m.error.is_none() && m.done {
         let settle = Instant::now() + Duration::from_millis(100);
         while Instant::now() < settle {
-            let _ = pump(&mut ports, &mut m, o.warmup, Duration::from_millis(20));
+            let _ = pump(&mut ports, &mut m, Duration::from_millis(20));
         }
         let idle_start = (cpu_now(&pids), Instant::now());
         let until = Instant::now() + o.idle;
         while Instant::now() < until {
-            let _ = pump(&mut ports, &mut m, o.warmup, Duration::from_millis(50));
+            let _ = pump(&mut ports, &mut m, Duration::from_millis(50));
             if let Some(e) = stage_exited(&mut procs, &m, total) {
                 m.error = Some(e);
                 break;
@@ -300,11 +279,10 @@ fn drive<T: Transport>(
             );
         }
     }
-    let warmup = o.warmup;
     procs.stop_all(Duration::from_secs(3), || {
-        let _ = pump(&mut ports, &mut m, warmup, Duration::from_millis(20));
+        let _ = pump(&mut ports, &mut m, Duration::from_millis(20));
     });
-    let _ = pump(&mut ports, &mut m, warmup, Duration::ZERO);
+    let _ = pump(&mut ports, &mut m, Duration::ZERO);
     for said in observing.stop() {
         match said {
             Ok(figures) => m.observer_said.push(figures),
