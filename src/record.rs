@@ -761,7 +761,7 @@ impl<E: std::error::Error + 'static> Handler for Queueing<E> {
         let step = h.header.step;
         self.count("/aod/frame");
         self.gaps.see(h.header.seq);
-        if self.options.every == 0 || step % self.options.every != 0 {
+        if self.options.every == 0 || !step.is_multiple_of(self.options.every) {
             self.skipped += 1;
             return;
         }
