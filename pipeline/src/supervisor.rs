@@ -54,8 +54,8 @@ pub enum RunError {
     /// A stage failed.
     #[error(transparent)]
     Stage(#[from] StageError),
-    /// A stage process could not be started, or waited for.
-    #[error("stage {stage}: {source}")]
+    /// A stage process could not be started, or waited for (the error names the stage).
+    #[error("{source}")]
     Spawn {
         /// The stage.
         stage: StageId,
