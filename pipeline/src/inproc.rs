@@ -6,16 +6,18 @@
 //! send wakes the receivers' waiters. Slices are shared between receivers through an `Arc`
 //! (no copy). Unlike shared memory it has no limits: any number of publishers and
 //! subscribers, and queues that grow (a bus lives in one process, for tests and the
-//! deterministic loop).
+//! deterministic loop). Its waiters wake on the bus's [`Stop`] token as on a message, so
+//! one request ([`Bus::stop`], or SIGTERM through [`crate::stop::on_termination_signals`])
+//! ends every stage thread's wait and the listener's at once.
 
 use crate::port::{
     Element, Payload, PortError, Receiver, Sender, Service, SliceReceiver, SliceSample,
     SliceSender, Transport, Waiter, Wake,
 };
+use crate::stop::Stop;
 use crossbeam_channel as cb;
 use std::any::Any;
 use std::collections::{HashMap, VecDeque};
-use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::{Arc, Mutex};
 use std::time::Duration;
 
@@ -34,35 +36,38 @@ struct Slot {
 #[derive(Default)]
 struct Inner {
     slots: HashMap<Service, Slot>,
-    wakers: Vec<cb::Sender<()>>,
 }
 
 /// The shared bus: clone it into every thread.
 #[derive(Clone, Default)]
 pub struct Bus {
     inner: Arc<Mutex<Inner>>,
-    stop: Arc<AtomicBool>,
+    stop: Stop,
 }
 
 impl Bus {
-    /// A new, empty bus.
+    /// A new, empty bus with a stop token of its own ([`Bus::stop`]).
     pub fn new() -> Self {
         Self::default()
     }
 
-    /// Asks every waiter on the bus to return [`Wake::Stop`].
-    pub fn stop(&self) {
-        self.stop.store(true, Ordering::SeqCst);
-        if let Ok(inner) = self.inner.lock() {
-            for w in &inner.wakers {
-                let _ = w.try_send(());
-            }
+    /// A new, empty bus whose waiters stop when `stop` is requested (by [`Bus::stop`] or
+    /// by anyone else holding the token).
+    pub fn with_stop(stop: Stop) -> Self {
+        Bus {
+            inner: Arc::default(),
+            stop,
         }
     }
 
-    /// Whether [`Bus::stop`] was called.
+    /// Asks every waiter on the bus to return [`Wake::Stop`]: each wakes now.
+    pub fn stop(&self) {
+        self.stop.request();
+    }
+
+    /// Whether the bus's stop was requested.
     pub fn stopped(&self) -> bool {
-        self.stop.load(Ordering::SeqCst)
+        self.stop.requested()
     }
 
     fn publish<M: Clone + Send + 'static>(
@@ -119,21 +124,31 @@ impl Bus {
     }
 }
 
-/// Waits for notifications on the bus.
+/// Waits for notifications on the bus, and for its stop.
 pub struct InprocWaiter {
     tx: cb::Sender<()>,
     rx: cb::Receiver<()>,
-    stop: Arc<AtomicBool>,
+    stop: Stop,
+    /// Whether this waiter has reported the stop: from then on it no longer selects on the
+    /// token's channel, which stays disconnected and would end every wait at once; it
+    /// sleeps as usual and says [`Wake::Stop`] when it wakes (as [`crate::ipc::IpcWaiter`]).
+    stop_seen: bool,
 }
 
 impl Waiter for InprocWaiter {
     fn wait(&mut self, timeout: Duration) -> Result<Wake, PortError> {
-        if self.stop.load(Ordering::SeqCst) {
-            return Ok(Wake::Stop);
-        }
-        let woke = self.rx.recv_timeout(timeout).is_ok();
+        let woke = if self.stop_seen {
+            self.rx.recv_timeout(timeout).is_ok()
+        } else {
+            cb::select! {
+                recv(self.rx) -> m => m.is_ok(),
+                recv(self.stop.closed()) -> _ => false,
+                default(timeout) => false,
+            }
+        };
         while self.rx.try_recv().is_ok() {}
-        Ok(if self.stop.load(Ordering::SeqCst) {
+        Ok(if self.stop.requested() {
+            self.stop_seen = true;
             Wake::Stop
         } else if woke {
             Wake::Ready
@@ -241,13 +256,11 @@ impl Transport for Bus {
 
     fn waiter(&mut self) -> Result<InprocWaiter, PortError> {
         let (tx, rx) = cb::bounded(1);
-        if let Ok(mut inner) = self.inner.lock() {
-            inner.wakers.push(tx.clone());
-        }
         Ok(InprocWaiter {
             tx,
             rx,
             stop: self.stop.clone(),
+            stop_seen: false,
         })
     }
 

@@ -10,6 +10,8 @@
 //! - [`config`]: the pipeline configuration; [`fault`]: the fault plan.
 //! - [`host`]: the stage loops (decode → logic → encode); [`launch`]: a stage built from the
 //!   config and run by the host; [`resume`]: what a restarted stage resumes from.
+//! - [`stop`]: the one stop request every waiter of a process wakes on, and the signal
+//!   thread that turns SIGTERM/SIGINT into it.
 //! - [`supervisor`]: the stage processes started, watched, restarted and stopped;
 //!   [`monitor`]: progress and latency as seen on the services; [`bench`]: `aod bench`.
 //!
@@ -32,5 +34,6 @@ pub mod msg;
 pub mod port;
 pub mod resume;
 pub mod rt;
+pub mod stop;
 pub mod supervisor;
 pub mod uds;

@@ -157,13 +157,15 @@ impl<T: Transport> Listen<T> {
     }
 }
 
-/// Runs the loop in this process, one thread per stage, over the in-process transport.
+/// Runs the loop in this process, one thread per stage, over the in-process transport, until
+/// the run ends or `stop` is requested.
 pub fn run_in_process(
     config: &PipelineConfig,
     hardware: &(dyn Hardware + Sync),
+    stop: &crate::stop::Stop,
     progress: &mut dyn FnMut(&Progress),
 ) -> Outcome {
-    let mut bus = Bus::new();
+    let mut bus = Bus::with_stop(stop.clone());
     let mut monitor = Monitor::new();
     let mut listen = match Listen::new(&mut bus) {
         Ok(l) => l,
@@ -571,6 +573,9 @@ pub struct Supervision {
     pub faults: Vec<crate::fault::Fault>,
     /// Where the running stages' pids are published (`aod soak` kills through it).
     pub live: LivePids,
+    /// What the supervisor's listener stops on besides iceoryx2's SIGTERM/SIGINT handling
+    /// (`aod run`: the signal thread's token).
+    pub stop: crate::stop::Stop,
 }
 
 /// What every stage process of a run is handed.
@@ -675,7 +680,7 @@ pub fn supervise_with(
     }
     ipc::cleanup::remove_services_hung_in_creation(ipc_cfg, Duration::from_millis(500));
     let mut ipc = match Ipc::new(ipc_cfg, "aod-supervisor") {
-        Ok(i) => i,
+        Ok(i) => i.stopped_by(extra.stop.clone()),
         Err(e) => {
             return Outcome {
                 summary: monitor.summary(),

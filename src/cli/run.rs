@@ -5,6 +5,7 @@
 //! robot made a safety stop (the loop halted, the arm holds), 1 on any other error.
 
 use anyhow::Context;
+use aod_pipeline::stop::{self, Stop};
 use aod_pipeline::supervisor::{Outcome, run_in_process};
 use std::path::PathBuf;
 
@@ -38,6 +39,11 @@ pub struct Args {
 
 /// Runs the loop.
 pub fn run(args: Args) -> anyhow::Result<u8> {
+    // SIGTERM/SIGINT become one stop request that wakes the supervisor's listener, or every
+    // stage thread and the listener of `--in-process`, at once. Taken first, before the
+    // preflight or the run starts a thread, so that every thread blocks them.
+    let stop = Stop::new();
+    stop::on_termination_signals(&stop).context("taking SIGTERM/SIGINT")?;
     // Everything the config names is checked before a process starts, and every problem is
     // reported at once (what `aod check` prints).
     let preflight = crate::preflight::check(&args.config);
@@ -105,7 +111,7 @@ pub fn run(args: Args) -> anyhow::Result<u8> {
         None => None,
     };
     let Outcome { summary, error } = if args.in_process {
-        run_in_process(&config, &hardware, &mut progress)
+        run_in_process(&config, &hardware, &stop, &mut progress)
     } else {
         let exe = std::env::current_exe().context("locating the aod executable")?;
         let mut on_start = |pids: &aod_pipeline::supervisor::StagePids| {
@@ -116,6 +122,7 @@ pub fn run(args: Args) -> anyhow::Result<u8> {
             .context("parsing --fault")?;
         let extra = aod_pipeline::supervisor::Supervision {
             faults,
+            stop: stop.clone(),
             ..Default::default()
         };
         aod_pipeline::supervisor::supervise_with(

@@ -143,6 +143,7 @@ pub fn run(args: Args) -> anyhow::Result<u8> {
             &Supervision {
                 faults: Vec::new(),
                 live: live.clone(),
+                ..Default::default()
             },
         );
         let s = &out.summary;

@@ -8,6 +8,7 @@ use aod_pipeline::ipc::Ipc;
 use aod_pipeline::launch::{StageError, run_stage};
 use aod_pipeline::msg::StageId;
 use aod_pipeline::rt;
+use aod_pipeline::stop::{self, Stop};
 use std::path::PathBuf;
 use std::time::Duration;
 use tracing::{debug, info, warn};
@@ -22,9 +23,10 @@ pub struct Args {
     pub config: PathBuf,
 }
 
-/// When started by `aod run`, stop (SIGTERM to ourselves) if the supervisor goes away, so a
-/// killed supervisor leaves no stage behind.
-fn watch_supervisor(supervisor: Option<i32>) {
+/// When started by `aod run`, stop if the supervisor goes away, so a killed supervisor leaves
+/// no stage behind. (A request of the token, not a SIGTERM raised here: `raise` signals this
+/// watching thread alone, which blocks SIGTERM like every thread of the process.)
+fn watch_supervisor(supervisor: Option<i32>, stop: Stop) {
     let Some(pid) = supervisor else {
         return;
     };
@@ -35,7 +37,7 @@ fn watch_supervisor(supervisor: Option<i32>) {
             loop {
                 if nix::unistd::getppid() != parent {
                     warn!("the supervisor (pid {pid}) is gone: stopping");
-                    let _ = nix::sys::signal::raise(nix::sys::signal::Signal::SIGTERM);
+                    stop.request();
                     return;
                 }
                 std::thread::sleep(Duration::from_millis(250));
@@ -71,6 +73,14 @@ pub fn run(args: Args) -> anyhow::Result<u8> {
             ))));
         }
     };
+    // SIGTERM/SIGINT reach the loop through the token, whichever thread they land on; taken
+    // before any thread starts (the detector's, the checkpoint writer), so all of them block
+    // the signals. The socket transport's waiter knows no token: it keeps iceoryx2's handler.
+    let stop = Stop::new();
+    if config.file.ipc.transport != TransportKind::Uds {
+        stop::on_termination_signals(&stop)
+            .with_context(|| format!("stage {stage}: taking SIGTERM/SIGINT"))?;
+    }
     // What the supervisor handed over (nothing when started alone): run directory, faults.
     let ctx = StageContext::new(stage, &config, &Handover::from_env())
         .context("reading the faults handed over by the supervisor")?;
@@ -94,10 +104,11 @@ pub fn run(args: Args) -> anyhow::Result<u8> {
         }
         _ => None,
     };
-    watch_supervisor(ctx.supervisor_pid);
+    watch_supervisor(ctx.supervisor_pid, stop.clone());
     let hardware = hardware.with_robot_faults(ctx.injector.robot_faults());
     let connect = || {
         Ipc::new(&config.file.ipc, &format!("aod-{stage}"))
+            .map(|ipc| ipc.stopped_by(stop.clone()))
             .with_context(|| format!("stage {stage}: connecting to shared memory"))
     };
     info!("stage {stage} up (pid {})", std::process::id());

@@ -5,6 +5,7 @@
 
 use aod::hardware::ConfiguredHardware;
 use aod_pipeline::config::PipelineConfig;
+use aod_pipeline::stop::Stop;
 use aod_pipeline::supervisor::run_in_process;
 use std::path::Path;
 
@@ -23,9 +24,12 @@ fn config(seed: u64) -> PipelineConfig {
 fn in_process_loop_reaches_the_s1_target_deterministically() {
     let c = config(7);
     let mut lines = Vec::new();
-    let a = run_in_process(&c, &ConfiguredHardware::new(&c).unwrap(), &mut |p| {
-        lines.push(p.to_string())
-    });
+    let a = run_in_process(
+        &c,
+        &ConfiguredHardware::new(&c).unwrap(),
+        &Stop::new(),
+        &mut |p| lines.push(p.to_string()),
+    );
     assert!(a.error.is_none(), "{:?}", a.error.map(|e| e.to_string()));
     let s = a.summary;
     assert!(s.reached, "{}", s.render());
@@ -45,7 +49,13 @@ fn in_process_loop_reaches_the_s1_target_deterministically() {
         assert!(dr + dc.min(20 - dc) <= 1, "{w:?}");
     }
     // Same seed, same run.
-    let b = run_in_process(&c, &ConfiguredHardware::new(&c).unwrap(), &mut |_| {}).summary;
+    let b = run_in_process(
+        &c,
+        &ConfiguredHardware::new(&c).unwrap(),
+        &Stop::new(),
+        &mut |_| {},
+    )
+    .summary;
     assert_eq!(b.trajectory, s.trajectory);
     assert_eq!(b.final_confidence, s.final_confidence);
 }
@@ -56,7 +66,12 @@ fn in_process_loop_stops_at_the_step_limit() {
     c.file.max_steps = 2;
     // A threshold nothing measures: only the step limit can end the run.
     c.scenario.file.threshold = f64::INFINITY;
-    let o = run_in_process(&c, &ConfiguredHardware::new(&c).unwrap(), &mut |_| {});
+    let o = run_in_process(
+        &c,
+        &ConfiguredHardware::new(&c).unwrap(),
+        &Stop::new(),
+        &mut |_| {},
+    );
     assert!(o.error.is_none());
     assert!(!o.summary.reached);
     assert_eq!(o.summary.stop, "step_limit");
@@ -93,7 +108,12 @@ fn the_study_loop_with_the_oracle_makes_the_decisions_of_aod_run() {
         };
         c.scenario.file.detection = Some(misses);
         c.scenario.sensor.detection = misses;
-        let live = run_in_process(&c, &ConfiguredHardware::new(&c).unwrap(), &mut |_| {});
+        let live = run_in_process(
+            &c,
+            &ConfiguredHardware::new(&c).unwrap(),
+            &Stop::new(),
+            &mut |_| {},
+        );
         assert!(
             live.error.is_none(),
             "{:?}",

@@ -3,7 +3,10 @@
 //! Each [`Service`] is a publish-subscribe service (`<service_prefix>/<name>`) paired with an
 //! event service (`<service_prefix>/<name>.event`): a sender publishes, then notifies; a
 //! receiver's listener is attached to its [`IpcWaiter`], whose WaitSet sleeps until a
-//! notification, a timeout or SIGTERM/SIGINT. Slices (frames, beliefs) are written straight
+//! notification, a timeout or a stop: the process's [`Stop`] token (whose descriptor every
+//! WaitSet of the process has attached, so one request wakes them all at once) or, where no
+//! signal thread takes them ([`crate::stop::on_termination_signals`]), SIGTERM/SIGINT
+//! through iceoryx2's own handler. Slices (frames, beliefs) are written straight
 //! into the loaned sample and read in place by the receivers: never copied.
 //!
 //! What each service keeps and admits ([`Service::history`], [`Service::buffer`],
@@ -18,6 +21,7 @@ use crate::port::{
     Element, Payload, PortError, Receiver, Sender, Service, SliceReceiver, SliceSample,
     SliceSender, Transport, Waiter, Wake,
 };
+use crate::stop::{Stop, StopFd};
 use iceoryx2::port::listener::Listener;
 use iceoryx2::port::notifier::Notifier;
 use iceoryx2::port::publisher::Publisher;
@@ -162,15 +166,18 @@ pub(crate) fn waitset() -> Result<WaitSet<ipc::Service>, PortError> {
         .map_err(|e| err("waitset", "create", e))
 }
 
-/// One process's connection to the shared memory: its node and service settings.
+/// One process's connection to the shared memory: its node, service settings and the stop
+/// token its waiters wake on.
 pub struct Ipc {
     node: Node<ipc::Service>,
     service_prefix: String,
+    stop: Stop,
 }
 
 impl Ipc {
     /// Creates the process's node `name` under the pipeline's root and prefix, after removing
-    /// the leftovers of dead nodes.
+    /// the leftovers of dead nodes. Its waiters stop on a token of their own (and on
+    /// SIGTERM/SIGINT through iceoryx2's handler) unless [`Ipc::stopped_by`] hands it one.
     pub fn new(ipc: &IpcConfig, name: &str) -> Result<Self, PortError> {
         let config = iceoryx_config(ipc)?;
         let node_name = NodeName::new(name).map_err(|e| err(name, "node name", e))?;
@@ -183,7 +190,15 @@ impl Ipc {
         Ok(Ipc {
             node,
             service_prefix: ipc.service_prefix.clone(),
+            stop: Stop::new(),
         })
+    }
+
+    /// The same connection, whose waiters (made from now on) wake with [`Wake::Stop`] as soon
+    /// as `stop` is requested, from any thread.
+    pub fn stopped_by(mut self, stop: Stop) -> Self {
+        self.stop = stop;
+        self
     }
 
     fn names(&self, service: Service) -> Result<Names, PortError> {
@@ -251,10 +266,17 @@ impl Ipc {
     }
 }
 
-/// Waits on the listeners of its receivers through a WaitSet.
+/// Waits on the listeners of its receivers, and on its stop token, through a WaitSet.
 pub struct IpcWaiter {
     waitset: WaitSet<ipc::Service>,
     listeners: Vec<Listener<ipc::Service>>,
+    stop: Stop,
+    /// The token's descriptor, attached to the WaitSet until this waiter has reported the
+    /// stop once: it stays readable, so a wait after that (the supervisor's while its stages
+    /// exit) would return at once again and again; it sleeps as usual instead and says
+    /// [`Wake::Stop`] when it wakes.
+    stop_fd: StopFd,
+    stop_seen: bool,
 }
 
 impl Waiter for IpcWaiter {
@@ -274,7 +296,7 @@ impl Waiter for IpcWaiter {
         first: Duration,
         body: &mut dyn FnMut(Wake) -> Result<Option<Duration>, PortError>,
     ) -> Result<(), PortError> {
-        let mut guards = Vec::with_capacity(self.listeners.len());
+        let mut guards = Vec::with_capacity(self.listeners.len() + 1);
         for l in &self.listeners {
             guards.push(
                 self.waitset
@@ -282,33 +304,74 @@ impl Waiter for IpcWaiter {
                     .map_err(|e| err("waitset", "attach", e))?,
             );
         }
-        let listeners = &self.listeners;
+        let stop_guard = if self.stop_seen {
+            None
+        } else {
+            Some(
+                self.waitset
+                    .attach_notification(&self.stop_fd)
+                    .map_err(|e| err("waitset", "attach the stop", e))?,
+            )
+        };
         let mut timeout = first;
         loop {
-            let mut woke = false;
-            let result = self
-                .waitset
-                .wait_and_process_once_with_timeout(
-                    |_| {
-                        woke = true;
-                        for l in listeners {
-                            // Drain, or the WaitSet would wake again at once.
-                            let _ = l.try_wait(|_| {});
-                        }
-                        CallbackProgression::Continue
-                    },
-                    timeout,
-                )
-                .map_err(|e| err("waitset", "wait", e))?;
-            let wake = wake_of(result, woke);
+            let (mut result, mut woke) = wait_once(&self.waitset, &self.listeners, timeout)?;
+            if matches!(result, WaitSetRunResult::Interrupt) {
+                // An interrupted wait (EINTR) is no stop by itself: any signal with a handler
+                // interrupts it (iceoryx2 installs one for SIGCONT, SIGURG, SIGPROF and more,
+                // and a tracer attaching interrupts it too: a run ended "interrupted" when
+                // strace attached to its supervisor). A second look, at once, starts with
+                // iceoryx2's check of its SIGTERM/SIGINT flag.
+                let (again, more) = wait_once(&self.waitset, &self.listeners, Duration::ZERO)?;
+                result = again;
+                woke |= more;
+            }
+            if matches!(result, WaitSetRunResult::TerminationRequest) {
+                // iceoryx2's handler took SIGTERM/SIGINT (no signal thread in this process):
+                // its flag is gone once read, so the request goes to the token, for every
+                // other waiter of the process too.
+                self.stop.request();
+            }
+            let wake = if self.stop.requested() {
+                self.stop_seen = true;
+                Wake::Stop
+            } else if woke {
+                Wake::Ready
+            } else {
+                Wake::Timeout
+            };
             match body(wake)? {
                 Some(t) if wake != Wake::Stop => timeout = t,
                 _ => break,
             }
         }
+        drop(stop_guard);
         drop(guards);
         Ok(())
     }
+}
+
+/// One wait of `waitset`, at most `timeout`: its result, and whether a listener woke it
+/// (drained: each listener's notifications are read, or the WaitSet would wake again at once).
+fn wait_once(
+    waitset: &WaitSet<ipc::Service>,
+    listeners: &[Listener<ipc::Service>],
+    timeout: Duration,
+) -> Result<(WaitSetRunResult, bool), PortError> {
+    let mut woke = false;
+    let result = waitset
+        .wait_and_process_once_with_timeout(
+            |_| {
+                woke = true;
+                for l in listeners {
+                    let _ = l.try_wait(|_| {});
+                }
+                CallbackProgression::Continue
+            },
+            timeout,
+        )
+        .map_err(|e| err("waitset", "wait", e))?;
+    Ok((result, woke))
 }
 
 /// Why a WaitSet's wait returned: a stop request, a notification (`woke`), or the timeout.
@@ -448,6 +511,12 @@ impl Transport for Ipc {
         Ok(IpcWaiter {
             waitset: waitset()?,
             listeners: Vec::new(),
+            stop_fd: self
+                .stop
+                .descriptor()
+                .map_err(|e| err("waitset", "stop descriptor", e))?,
+            stop: self.stop.clone(),
+            stop_seen: false,
         })
     }
 
