@@ -305,3 +305,91 @@ impl Transport for Bus {
         })
     }
 }
+
+#[cfg(test)]
+#[allow(clippy::unwrap_used, clippy::expect_used, clippy::panic)]
+mod tests {
+    use super::*;
+    use crate::msg::CommandMsg;
+
+    /// Longer than any wait should take: a watchdog, never the expected duration.
+    const WATCHDOG: Duration = Duration::from_secs(60);
+
+    /// `n` waiters of `bus`, each waiting (under the watchdog) on a thread of its own; what
+    /// each woke with.
+    fn waiting(bus: &Bus, n: usize) -> Vec<std::thread::JoinHandle<Wake>> {
+        (0..n)
+            .map(|_| {
+                let mut bus = bus.clone();
+                let mut w = bus.waiter().unwrap();
+                let _rx = bus
+                    .receiver::<CommandMsg>(Service::Command, &mut w)
+                    .unwrap();
+                std::thread::spawn(move || w.wait(WATCHDOG).unwrap())
+            })
+            .collect()
+    }
+
+    #[test]
+    fn a_stop_wakes_every_waiter_of_the_bus() {
+        let bus = Bus::new();
+        let waiters = waiting(&bus, 3);
+        bus.stop();
+        for w in waiters {
+            assert_eq!(w.join().unwrap(), Wake::Stop);
+        }
+    }
+
+    #[test]
+    fn a_request_of_the_token_stops_the_bus_made_with_it() {
+        let stop = Stop::new();
+        let bus = Bus::with_stop(stop.clone());
+        let waiters = waiting(&bus, 2);
+        stop.request();
+        for w in waiters {
+            assert_eq!(w.join().unwrap(), Wake::Stop);
+        }
+        assert!(bus.stopped());
+    }
+
+    #[test]
+    fn a_waiter_made_after_the_stop_sees_it_at_once() {
+        let mut bus = Bus::new();
+        bus.stop();
+        assert_eq!(bus.waiter().unwrap().wait(WATCHDOG).unwrap(), Wake::Stop);
+    }
+
+    #[test]
+    fn after_the_stop_a_waiter_still_wakes_on_a_message_and_says_stop() {
+        let mut bus = Bus::new();
+        let mut w = bus.waiter().unwrap();
+        let _rx = bus
+            .receiver::<CommandMsg>(Service::Command, &mut w)
+            .unwrap();
+        bus.stop();
+        assert_eq!(w.wait(WATCHDOG).unwrap(), Wake::Stop);
+        // It no longer returns at once on the stop (a loop that goes on waiting would spin);
+        // a message still wakes it, and it still says why it should end.
+        bus.sender::<CommandMsg>(Service::Command)
+            .unwrap()
+            .send(&CommandMsg::default())
+            .unwrap();
+        assert_eq!(w.wait(WATCHDOG).unwrap(), Wake::Stop);
+    }
+
+    #[test]
+    fn a_bus_that_is_not_stopped_delivers_and_wakes_as_before() {
+        let mut bus = Bus::new();
+        let mut w = bus.waiter().unwrap();
+        let mut rx = bus
+            .receiver::<CommandMsg>(Service::Command, &mut w)
+            .unwrap();
+        bus.sender::<CommandMsg>(Service::Command)
+            .unwrap()
+            .send(&CommandMsg::default())
+            .unwrap();
+        assert_eq!(w.wait(WATCHDOG).unwrap(), Wake::Ready);
+        assert!(rx.try_recv().unwrap().is_some());
+        assert_eq!(w.wait(Duration::from_millis(1)).unwrap(), Wake::Timeout);
+    }
+}

@@ -36,6 +36,7 @@ mod run_inproc;
 mod run_mock;
 mod run_preflight;
 mod soak;
+mod stop_signal;
 mod study;
 mod ur_arm_stage;
 mod ur_cell_config;

@@ -601,3 +601,142 @@ impl Transport for Ipc {
         Ok(rx)
     }
 }
+
+#[cfg(test)]
+#[allow(clippy::unwrap_used, clippy::expect_used, clippy::panic)]
+mod tests {
+    use super::*;
+    use crate::msg::CommandMsg;
+
+    /// Longer than any wait should take: a watchdog, never the expected duration.
+    const WATCHDOG: Duration = Duration::from_secs(60);
+
+    /// A test's own iceoryx2 domain, removed with it.
+    struct Domain {
+        _dir: tempfile::TempDir,
+        cfg: IpcConfig,
+    }
+
+    impl Domain {
+        fn new(name: &str) -> Self {
+            let dir = tempfile::tempdir().unwrap();
+            let cfg = IpcConfig {
+                root: dir.path().join("iox"),
+                prefix: format!("u{}{name}_", std::process::id()),
+                ..IpcConfig::default()
+            };
+            Domain { _dir: dir, cfg }
+        }
+
+        fn ipc(&self, node: &str, stop: &Stop) -> Ipc {
+            Ipc::new(&self.cfg, node).unwrap().stopped_by(stop.clone())
+        }
+    }
+
+    impl Drop for Domain {
+        fn drop(&mut self) {
+            let _ = cleanup::remove_domain_leftovers(&self.cfg);
+        }
+    }
+
+    #[test]
+    fn a_request_wakes_the_waitset_of_every_thread() {
+        let d = Domain::new("every");
+        let stop = Stop::new();
+        let (ready_tx, ready) = crossbeam_channel::unbounded();
+        let threads: Vec<_> = (0..3)
+            .map(|i| {
+                let (cfg, stop, ready) = (d.cfg.clone(), stop.clone(), ready_tx.clone());
+                std::thread::spawn(move || {
+                    // iceoryx2's nodes and WaitSets stay in the thread that made them.
+                    let mut ipc = Ipc::new(&cfg, &format!("t{i}")).unwrap().stopped_by(stop);
+                    let mut w = ipc.waiter().unwrap();
+                    let _rx = ipc
+                        .receiver::<CommandMsg>(Service::Command, &mut w)
+                        .unwrap();
+                    ready.send(()).unwrap();
+                    w.wait(WATCHDOG).unwrap()
+                })
+            })
+            .collect();
+        for _ in 0..3 {
+            ready.recv_timeout(WATCHDOG).unwrap();
+        }
+        stop.request();
+        for t in threads {
+            assert_eq!(t.join().unwrap(), Wake::Stop);
+        }
+    }
+
+    #[test]
+    fn a_waiter_with_a_stop_token_still_sees_its_messages() {
+        let d = Domain::new("msgs");
+        let mut ipc = d.ipc("m", &Stop::new());
+        let mut w = ipc.waiter().unwrap();
+        let mut rx = ipc
+            .receiver::<CommandMsg>(Service::Command, &mut w)
+            .unwrap();
+        let mut tx = ipc.sender::<CommandMsg>(Service::Command).unwrap();
+        let sent = CommandMsg {
+            row: 3,
+            ..CommandMsg::default()
+        };
+        tx.send(&sent).unwrap();
+        assert_eq!(w.wait(WATCHDOG).unwrap(), Wake::Ready);
+        assert_eq!(rx.try_recv().unwrap().map(|m| m.row), Some(3));
+        assert_eq!(w.wait(Duration::from_millis(1)).unwrap(), Wake::Timeout);
+    }
+
+    #[test]
+    fn a_waiter_made_after_the_request_sees_it_at_once() {
+        let d = Domain::new("late");
+        let stop = Stop::new();
+        stop.request();
+        let mut ipc = d.ipc("l", &stop);
+        let mut w = ipc.waiter().unwrap();
+        let _rx = ipc
+            .receiver::<CommandMsg>(Service::Command, &mut w)
+            .unwrap();
+        assert_eq!(w.wait(WATCHDOG).unwrap(), Wake::Stop);
+    }
+
+    #[test]
+    fn after_the_stop_a_waiter_still_wakes_on_a_message_and_says_stop() {
+        let d = Domain::new("after");
+        let stop = Stop::new();
+        let mut ipc = d.ipc("a", &stop);
+        let mut w = ipc.waiter().unwrap();
+        let _rx = ipc
+            .receiver::<CommandMsg>(Service::Command, &mut w)
+            .unwrap();
+        stop.request();
+        assert_eq!(w.wait(WATCHDOG).unwrap(), Wake::Stop);
+        // The stop's descriptor is no longer attached (it would end every wait at once); a
+        // message still wakes the waiter, which still says why it should end.
+        let mut tx = ipc.sender::<CommandMsg>(Service::Command).unwrap();
+        tx.send(&CommandMsg::default()).unwrap();
+        assert_eq!(w.wait(WATCHDOG).unwrap(), Wake::Stop);
+    }
+
+    #[test]
+    fn a_run_ends_at_the_request_with_one_stop() {
+        let d = Domain::new("run");
+        let stop = Stop::new();
+        let mut ipc = d.ipc("r", &stop);
+        let mut w = ipc.waiter().unwrap();
+        let _rx = ipc
+            .receiver::<CommandMsg>(Service::Command, &mut w)
+            .unwrap();
+        let asker = stop.clone();
+        let t = std::thread::spawn(move || asker.request());
+        let mut wakes = Vec::new();
+        w.run(WATCHDOG, &mut |wake| {
+            wakes.push(wake);
+            Ok(Some(WATCHDOG))
+        })
+        .unwrap();
+        t.join().unwrap();
+        assert_eq!(wakes.last(), Some(&Wake::Stop));
+        assert_eq!(wakes.iter().filter(|&&w| w == Wake::Stop).count(), 1);
+    }
+}
