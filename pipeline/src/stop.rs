@@ -47,8 +47,8 @@ pub enum StopError {
     /// The socket pair that wakes WaitSets could not be made (names the OS error).
     #[error("the stop request's wake-up socket: {0}")]
     Socket(std::io::Error),
-    /// SIGTERM and SIGINT could not be blocked in the calling thread.
-    #[error("blocking SIGTERM and SIGINT: {0}")]
+    /// SIGTERM and SIGINT could not be blocked (or unblocked) in the calling thread.
+    #[error("masking SIGTERM and SIGINT: {0}")]
     Mask(nix::Error),
     /// The thread that takes the signals could not be started.
     #[error("starting the signal thread: {0}")]
@@ -183,24 +183,34 @@ impl FileDescriptorBased for StopFd {
 }
 impl SynchronousMultiplexing for StopFd {}
 
+/// The termination signals, as a set.
+fn termination_signals() -> nix::sys::signal::SigSet {
+    use nix::sys::signal::{SigSet, Signal};
+    let mut set = SigSet::empty();
+    set.add(Signal::SIGTERM);
+    set.add(Signal::SIGINT);
+    set
+}
+
 /// Makes SIGTERM and SIGINT requests of `stop`: blocks them in the calling thread and takes
 /// them in a thread of its own. Call it first thing, before any other thread is started:
 /// threads inherit the mask from the thread that starts them, and one started before would
 /// not block the signals, so one could land there (and run iceoryx2's handler, or the default
-/// action) instead of reaching the signal thread. Child processes do not inherit it
-/// (`std::process::Command` clears the mask of what it starts).
+/// action) instead of reaching the signal thread.
+///
+/// Child processes inherit the mask too (`std::process::Command` leaves it as it is), so a
+/// program started from here gets SIGTERM and SIGINT blocked: every `aod` process clears them
+/// first thing ([`unblock_termination_signals`]), which covers all that `aod run` and
+/// `aod stage` start (stages, recorder, bridge).
 ///
 /// One per process, hence the one static of this module: a second signal thread would take
 /// some of the signals for another token, and neither token would get them all.
 pub fn on_termination_signals(stop: &Stop) -> Result<(), StopError> {
-    use nix::sys::signal::{SigSet, Signal};
     static INSTALLED: AtomicBool = AtomicBool::new(false);
     if INSTALLED.swap(true, Ordering::SeqCst) {
         return Err(StopError::AlreadyInstalled);
     }
-    let mut set = SigSet::empty();
-    set.add(Signal::SIGTERM);
-    set.add(Signal::SIGINT);
+    let set = termination_signals();
     if let Err(e) = set.thread_block() {
         INSTALLED.store(false, Ordering::SeqCst);
         return Err(StopError::Mask(e));
@@ -232,6 +242,16 @@ pub fn on_termination_signals(stop: &Stop) -> Result<(), StopError> {
         INSTALLED.store(false, Ordering::SeqCst);
         StopError::Thread(e)
     })
+}
+
+/// Unblocks SIGTERM and SIGINT in the calling thread: what a process started by one that
+/// blocks them ([`on_termination_signals`]) inherited. Call it first thing, before any other
+/// thread is started; then the signals work as in any process (the default action, or
+/// iceoryx2's handler) until [`on_termination_signals`] takes them.
+pub fn unblock_termination_signals() -> Result<(), StopError> {
+    termination_signals()
+        .thread_unblock()
+        .map_err(StopError::Mask)
 }
 
 #[cfg(test)]

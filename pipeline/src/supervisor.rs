@@ -199,6 +199,11 @@ pub fn run_in_process(
                 break None;
             }
             if let Ok((stage, err)) = done_rx.try_recv() {
+                // The stage threads wake on the stop as the listener does: one may have
+                // returned on it before the listener looked.
+                if stop.requested() {
+                    break Some(RunError::Interrupted);
+                }
                 break Some(err.map_or_else(
                     || RunError::StageExited {
                         stage,
