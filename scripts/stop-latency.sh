@@ -1,12 +1,14 @@
 #!/usr/bin/env bash
 # How long a SIGTERM takes to end a run: starts `aod run` on the oracle cell (a run that would
 # go on for 100 000 steps), waits until it reports step 3 on its progress line, sends SIGTERM
-# to it and measures, from the kill, until every stage process has exited (gone, or a zombie
-# not reaped yet) and until `aod run` itself has. Repeats it and prints one JSON object.
+# (or --signal) to it and measures, from the kill, until every stage process has exited
+# (gone, or a zombie not reaped yet) and until `aod run` itself has. Repeats it and prints one JSON object.
 #
 #   scripts/stop-latency.sh [--exe target/debug/aod] [--runs 20] [--in-process]
-#                           [--config config/mock-oracle.toml]
+#                           [--config config/mock-oracle.toml] [--signal TERM]
 #
+# --signal KILL kills the supervisor instead: then the stages stop by themselves once they see
+# it gone (each polls its parent every 250 ms), which is what "stages gone" measures.
 # Stage processes (default): the supervisor's children, found once the run steps. With
 # --in-process the stages are threads of `aod run`, so only its own exit is measured.
 # Every run has its own iceoryx2 domain (AOD_IPC_ROOT/AOD_IPC_PREFIX) under a temp dir.
@@ -19,12 +21,14 @@ exe=target/debug/aod
 runs=20
 mode=processes
 config=config/mock-oracle.toml
+sig=TERM
 while (($#)); do
     case "$1" in
         --exe) exe=$2; shift 2 ;;
         --runs) runs=$2; shift 2 ;;
         --in-process) mode=in-process; shift ;;
         --config) config=$2; shift 2 ;;
+        --signal) sig=$2; shift 2 ;;
         *) echo "stop-latency.sh: unknown argument $1" >&2; exit 2 ;;
     esac
 done
@@ -36,6 +40,8 @@ pid=
 cleanup() {
     if [[ -n $pid ]]; then kill -KILL "$pid" 2>/dev/null || true; fi
     rm -rf "$tmp"
+    # What a killed supervisor's domains left (a SIGTERMed run leaves nothing).
+    rm -f /dev/shm/stop$$x*
 }
 trap cleanup EXIT
 
@@ -92,18 +98,19 @@ for ((i = 0; i < runs; i++)); do
         fi
     fi
     t0=$(now_us)
-    kill -TERM "$pid"
+    kill -"$sig" "$pid"
     t_stages=
     t_exit=
-    while [[ -z $t_exit ]]; do
+    while [[ -z $t_exit || -z $t_stages ]]; do
         if [[ -z $t_stages ]]; then
             all=1
             for p in "${stages[@]}"; do gone "$p" || { all=; break; }; done
             [[ -n $all ]] && t_stages=$(now_us)
         fi
-        gone "$pid" && t_exit=$(now_us) && break
+        [[ -z $t_exit ]] && gone "$pid" && t_exit=$(now_us)
+        [[ -n $t_exit && -n $t_stages ]] && break
         if (($(now_us) - t0 > 60000000)); then
-            echo "stop-latency.sh: run $i still running 60 s after SIGTERM" >&2
+            echo "stop-latency.sh: run $i still running 60 s after SIG$sig" >&2
             exit 1
         fi
         nap
@@ -114,7 +121,11 @@ for ((i = 0; i < runs; i++)); do
     stages_ms+=("$(((t_stages - t0) / 1000)).$(printf '%03d' $(((t_stages - t0) % 1000)))")
     exit_ms+=("$(((t_exit - t0) / 1000)).$(printf '%03d' $(((t_exit - t0) % 1000)))")
     codes+=("$code")
-    echo "run $i: stages gone after ${stages_ms[-1]} ms, exit after ${exit_ms[-1]} ms (status $code)" >&2
+    if [[ $mode == processes ]]; then
+        echo "run $i: stages gone after ${stages_ms[-1]} ms, exit after ${exit_ms[-1]} ms (status $code)" >&2
+    else
+        echo "run $i: exit after ${exit_ms[-1]} ms (status $code)" >&2
+    fi
 done
 
 # median, p90 (nearest rank) and max of the numbers on stdin, as a JSON object.
@@ -125,8 +136,8 @@ stats() {
 }
 json_list() { local IFS=,; echo "[$*]"; }
 
-printf '{"exe": "%s", "mode": "%s", "config": "%s", "heartbeat_ms": %s, "runs": %d,\n' \
-    "$exe" "$mode" "$config" "${heartbeat_ms:-200}" "$runs"
+printf '{"exe": "%s", "mode": "%s", "signal": "%s", "config": "%s", "heartbeat_ms": %s, "runs": %d,\n' \
+    "$exe" "$mode" "$sig" "$config" "${heartbeat_ms:-200}" "$runs"
 if [[ $mode == processes ]]; then
     printf ' "stages_gone_ms": %s,\n' "$(printf '%s\n' "${stages_ms[@]}" | stats)"
 fi
