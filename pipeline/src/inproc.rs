@@ -147,14 +147,7 @@ impl Waiter for InprocWaiter {
             }
         };
         while self.rx.try_recv().is_ok() {}
-        Ok(if self.stop.requested() {
-            self.stop_seen = true;
-            Wake::Stop
-        } else if woke {
-            Wake::Ready
-        } else {
-            Wake::Timeout
-        })
+        Ok(self.stop.wake(woke, &mut self.stop_seen))
     }
 }
 
@@ -315,16 +308,22 @@ mod tests {
     /// Longer than any wait should take: a watchdog, never the expected duration.
     const WATCHDOG: Duration = Duration::from_secs(60);
 
+    /// A waiter of `bus` and a receiver of the commands attached to it.
+    fn on_commands(bus: &mut Bus) -> (InprocWaiter, InprocRx<CommandMsg>) {
+        let mut w = bus.waiter().unwrap();
+        let rx = bus
+            .receiver::<CommandMsg>(Service::Command, &mut w)
+            .unwrap();
+        (w, rx)
+    }
+
     /// `n` waiters of `bus`, each waiting (under the watchdog) on a thread of its own; what
     /// each woke with.
     fn waiting(bus: &Bus, n: usize) -> Vec<std::thread::JoinHandle<Wake>> {
         (0..n)
             .map(|_| {
                 let mut bus = bus.clone();
-                let mut w = bus.waiter().unwrap();
-                let _rx = bus
-                    .receiver::<CommandMsg>(Service::Command, &mut w)
-                    .unwrap();
+                let (mut w, _rx) = on_commands(&mut bus);
                 std::thread::spawn(move || w.wait(WATCHDOG).unwrap())
             })
             .collect()
@@ -362,10 +361,7 @@ mod tests {
     #[test]
     fn after_the_stop_a_waiter_still_wakes_on_a_message_and_says_stop() {
         let mut bus = Bus::new();
-        let mut w = bus.waiter().unwrap();
-        let _rx = bus
-            .receiver::<CommandMsg>(Service::Command, &mut w)
-            .unwrap();
+        let (mut w, _rx) = on_commands(&mut bus);
         bus.stop();
         assert_eq!(w.wait(WATCHDOG).unwrap(), Wake::Stop);
         // It no longer returns at once on the stop (a loop that goes on waiting would spin);
@@ -380,10 +376,7 @@ mod tests {
     #[test]
     fn a_bus_that_is_not_stopped_delivers_and_wakes_as_before() {
         let mut bus = Bus::new();
-        let mut w = bus.waiter().unwrap();
-        let mut rx = bus
-            .receiver::<CommandMsg>(Service::Command, &mut w)
-            .unwrap();
+        let (mut w, mut rx) = on_commands(&mut bus);
         bus.sender::<CommandMsg>(Service::Command)
             .unwrap()
             .send(&CommandMsg::default())

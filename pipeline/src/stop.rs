@@ -7,7 +7,7 @@
 //! never read, so it stays readable for every WaitSet, however late it waits), an in-process
 //! waiter selects on the token's channel (disconnected on the request). So the five stage
 //! threads and the listener of `aod run --in-process`, or a stage process's loop, all see
-//! [`Wake::Stop`](crate::port::Wake::Stop) at once, not at their next timeout.
+//! [`Wake::Stop`] at once, not at their next timeout.
 //!
 //! [`on_termination_signals`] turns SIGTERM and SIGINT into a request: it blocks them in the
 //! calling thread, and so in every thread started from it afterwards (a new thread inherits
@@ -32,6 +32,7 @@
 //! # Ok::<(), aod_pipeline::port::PortError>(())
 //! ```
 
+use crate::port::Wake;
 use crossbeam_channel as cb;
 use iceoryx2::prelude::{FileDescriptor, FileDescriptorBased, SynchronousMultiplexing};
 use std::io::Write;
@@ -122,7 +123,7 @@ impl Stop {
     }
 
     /// Asks every waiter of the token to stop: each wakes now and returns
-    /// [`Wake::Stop`](crate::port::Wake::Stop). Idempotent.
+    /// [`Wake::Stop`]. Idempotent.
     pub fn request(&self) {
         // A poisoned lock still holds its value: the request must get through regardless.
         let socket = self.0.socket.lock().unwrap_or_else(|p| p.into_inner());
@@ -137,6 +138,20 @@ impl Stop {
     /// Whether [`Stop::request`] was called.
     pub fn requested(&self) -> bool {
         self.0.requested.load(Ordering::SeqCst)
+    }
+
+    /// What a wait that ended, woken by a notification (`woke`) or not, says: [`Wake::Stop`]
+    /// once the stop is requested (and `seen` records that the waiter has said it), else
+    /// [`Wake::Ready`] or [`Wake::Timeout`].
+    pub(crate) fn wake(&self, woke: bool, seen: &mut bool) -> Wake {
+        if self.requested() {
+            *seen = true;
+            Wake::Stop
+        } else if woke {
+            Wake::Ready
+        } else {
+            Wake::Timeout
+        }
     }
 
     /// A channel that is disconnected once the stop is requested (a receive returns at once

@@ -33,27 +33,27 @@ fn sigterm_to_aod_run_ends_every_stage_before_the_grace_runs_out() {
     }
 }
 
-#[test]
-fn sigterm_to_aod_run_in_process_stops_its_stage_threads_and_writes_the_summary() {
-    let d = Domain::new("stopinproc");
-    let run = long_run(&d).spawn(&["--in-process"]);
+/// A long `aod run --in-process` in `d`, sent `sig` once it steps: what it left. It was not
+/// killed by the signal (no exit status then): it ended and said why.
+fn interrupted_in_process(d: &Domain, sig: Signal) -> crate::support::Run {
+    let run = long_run(d).spawn(&["--in-process"]);
     run.wait_for_step(2);
-    run.signal(Signal::SIGTERM);
+    run.signal(sig);
     let r = run.wait();
-    // Not killed by the signal (no exit status then): the run ended, said why and summed up.
     r.assert_exit(1);
     assert!(r.stderr.contains("interrupted"), "{}", r.stderr);
+    r
+}
+
+#[test]
+fn sigterm_to_aod_run_in_process_stops_its_stage_threads_and_writes_the_summary() {
+    let r = interrupted_in_process(&Domain::new("stopinproc"), Signal::SIGTERM);
     assert_eq!(r.json["reached"], false, "{}", r.json);
     assert!(r.json["steps"].as_u64() >= Some(2), "{}", r.json);
 }
 
 #[test]
 fn sigint_to_aod_run_in_process_stops_it_the_same_way() {
-    let d = Domain::new("intinproc");
-    let run = long_run(&d).spawn(&["--in-process"]);
-    run.wait_for_step(2);
-    run.signal(Signal::SIGINT);
-    let r = run.wait();
-    r.assert_exit(1);
-    assert!(r.stderr.contains("interrupted"), "{}", r.stderr);
+    let r = interrupted_in_process(&Domain::new("intinproc"), Signal::SIGINT);
+    assert_eq!(r.json["reached"], false, "{}", r.json);
 }

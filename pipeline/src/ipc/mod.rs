@@ -332,14 +332,7 @@ impl Waiter for IpcWaiter {
                 // other waiter of the process too.
                 self.stop.request();
             }
-            let wake = if self.stop.requested() {
-                self.stop_seen = true;
-                Wake::Stop
-            } else if woke {
-                Wake::Ready
-            } else {
-                Wake::Timeout
-            };
+            let wake = self.stop.wake(woke, &mut self.stop_seen);
             match body(wake)? {
                 Some(t) if wake != Wake::Stop => timeout = t,
                 _ => break,
@@ -639,6 +632,15 @@ mod tests {
         }
     }
 
+    /// A waiter of `ipc` and a receiver of the commands attached to it.
+    fn on_commands(ipc: &mut Ipc) -> (IpcWaiter, IpcRx<CommandMsg>) {
+        let mut w = ipc.waiter().unwrap();
+        let rx = ipc
+            .receiver::<CommandMsg>(Service::Command, &mut w)
+            .unwrap();
+        (w, rx)
+    }
+
     #[test]
     fn a_request_wakes_the_waitset_of_every_thread() {
         let d = Domain::new("every");
@@ -650,10 +652,7 @@ mod tests {
                 std::thread::spawn(move || {
                     // iceoryx2's nodes and WaitSets stay in the thread that made them.
                     let mut ipc = Ipc::new(&cfg, &format!("t{i}")).unwrap().stopped_by(stop);
-                    let mut w = ipc.waiter().unwrap();
-                    let _rx = ipc
-                        .receiver::<CommandMsg>(Service::Command, &mut w)
-                        .unwrap();
+                    let (mut w, _rx) = on_commands(&mut ipc);
                     ready.send(()).unwrap();
                     w.wait(WATCHDOG).unwrap()
                 })
@@ -672,10 +671,7 @@ mod tests {
     fn a_waiter_with_a_stop_token_still_sees_its_messages() {
         let d = Domain::new("msgs");
         let mut ipc = d.ipc("m", &Stop::new());
-        let mut w = ipc.waiter().unwrap();
-        let mut rx = ipc
-            .receiver::<CommandMsg>(Service::Command, &mut w)
-            .unwrap();
+        let (mut w, mut rx) = on_commands(&mut ipc);
         let mut tx = ipc.sender::<CommandMsg>(Service::Command).unwrap();
         let sent = CommandMsg {
             row: 3,
@@ -693,10 +689,7 @@ mod tests {
         let stop = Stop::new();
         stop.request();
         let mut ipc = d.ipc("l", &stop);
-        let mut w = ipc.waiter().unwrap();
-        let _rx = ipc
-            .receiver::<CommandMsg>(Service::Command, &mut w)
-            .unwrap();
+        let (mut w, _rx) = on_commands(&mut ipc);
         assert_eq!(w.wait(WATCHDOG).unwrap(), Wake::Stop);
     }
 
@@ -705,10 +698,7 @@ mod tests {
         let d = Domain::new("after");
         let stop = Stop::new();
         let mut ipc = d.ipc("a", &stop);
-        let mut w = ipc.waiter().unwrap();
-        let _rx = ipc
-            .receiver::<CommandMsg>(Service::Command, &mut w)
-            .unwrap();
+        let (mut w, _rx) = on_commands(&mut ipc);
         stop.request();
         assert_eq!(w.wait(WATCHDOG).unwrap(), Wake::Stop);
         // The stop's descriptor is no longer attached (it would end every wait at once); a
@@ -723,10 +713,7 @@ mod tests {
         let d = Domain::new("run");
         let stop = Stop::new();
         let mut ipc = d.ipc("r", &stop);
-        let mut w = ipc.waiter().unwrap();
-        let _rx = ipc
-            .receiver::<CommandMsg>(Service::Command, &mut w)
-            .unwrap();
+        let (mut w, _rx) = on_commands(&mut ipc);
         let asker = stop.clone();
         let t = std::thread::spawn(move || asker.request());
         let mut wakes = Vec::new();
