@@ -6,16 +6,18 @@
 //! send wakes the receivers' waiters. Slices are shared between receivers through an `Arc`
 //! (no copy). Unlike shared memory it has no limits: any number of publishers and
 //! subscribers, and queues that grow (a bus lives in one process, for tests and the
-//! deterministic loop).
+//! deterministic loop). Its waiters wake on the bus's [`Stop`] token as on a message, so
+//! one request ([`Bus::stop`], or SIGTERM through [`crate::stop::on_termination_signals`])
+//! ends every stage thread's wait and the listener's at once.
 
 use crate::port::{
     Element, Payload, PortError, Receiver, Sender, Service, SliceReceiver, SliceSample,
     SliceSender, Transport, Waiter, Wake,
 };
+use crate::stop::Stop;
 use crossbeam_channel as cb;
 use std::any::Any;
 use std::collections::{HashMap, VecDeque};
-use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::{Arc, Mutex};
 use std::time::Duration;
 
@@ -34,35 +36,38 @@ struct Slot {
 #[derive(Default)]
 struct Inner {
     slots: HashMap<Service, Slot>,
-    wakers: Vec<cb::Sender<()>>,
 }
 
 /// The shared bus: clone it into every thread.
 #[derive(Clone, Default)]
 pub struct Bus {
     inner: Arc<Mutex<Inner>>,
-    stop: Arc<AtomicBool>,
+    stop: Stop,
 }
 
 impl Bus {
-    /// A new, empty bus.
+    /// A new, empty bus with a stop token of its own ([`Bus::stop`]).
     pub fn new() -> Self {
         Self::default()
     }
 
-    /// Asks every waiter on the bus to return [`Wake::Stop`].
-    pub fn stop(&self) {
-        self.stop.store(true, Ordering::SeqCst);
-        if let Ok(inner) = self.inner.lock() {
-            for w in &inner.wakers {
-                let _ = w.try_send(());
-            }
+    /// A new, empty bus whose waiters stop when `stop` is requested (by [`Bus::stop`] or
+    /// by anyone else holding the token).
+    pub fn with_stop(stop: Stop) -> Self {
+        Bus {
+            inner: Arc::default(),
+            stop,
         }
     }
 
-    /// Whether [`Bus::stop`] was called.
+    /// Asks every waiter on the bus to return [`Wake::Stop`]: each wakes now.
+    pub fn stop(&self) {
+        self.stop.request();
+    }
+
+    /// Whether the bus's stop was requested.
     pub fn stopped(&self) -> bool {
-        self.stop.load(Ordering::SeqCst)
+        self.stop.requested()
     }
 
     fn publish<M: Clone + Send + 'static>(
@@ -119,27 +124,30 @@ impl Bus {
     }
 }
 
-/// Waits for notifications on the bus.
+/// Waits for notifications on the bus, and for its stop.
 pub struct InprocWaiter {
     tx: cb::Sender<()>,
     rx: cb::Receiver<()>,
-    stop: Arc<AtomicBool>,
+    stop: Stop,
+    /// Whether this waiter has reported the stop: from then on it no longer selects on the
+    /// token's channel, which stays disconnected and would end every wait at once; it
+    /// sleeps as usual and says [`Wake::Stop`] when it wakes (as [`crate::ipc::IpcWaiter`]).
+    stop_seen: bool,
 }
 
 impl Waiter for InprocWaiter {
     fn wait(&mut self, timeout: Duration) -> Result<Wake, PortError> {
-        if self.stop.load(Ordering::SeqCst) {
-            return Ok(Wake::Stop);
-        }
-        let woke = self.rx.recv_timeout(timeout).is_ok();
-        while self.rx.try_recv().is_ok() {}
-        Ok(if self.stop.load(Ordering::SeqCst) {
-            Wake::Stop
-        } else if woke {
-            Wake::Ready
+        let woke = if self.stop_seen {
+            self.rx.recv_timeout(timeout).is_ok()
         } else {
-            Wake::Timeout
-        })
+            cb::select! {
+                recv(self.rx) -> m => m.is_ok(),
+                recv(self.stop.closed()) -> _ => false,
+                default(timeout) => false,
+            }
+        };
+        while self.rx.try_recv().is_ok() {}
+        Ok(self.stop.wake(woke, &mut self.stop_seen))
     }
 }
 
@@ -241,13 +249,11 @@ impl Transport for Bus {
 
     fn waiter(&mut self) -> Result<InprocWaiter, PortError> {
         let (tx, rx) = cb::bounded(1);
-        if let Ok(mut inner) = self.inner.lock() {
-            inner.wakers.push(tx.clone());
-        }
         Ok(InprocWaiter {
             tx,
             rx,
             stop: self.stop.clone(),
+            stop_seen: false,
         })
     }
 
@@ -290,5 +296,93 @@ impl Transport for Bus {
         Ok(InprocSliceRx {
             rx: self.subscribe::<InprocSlice<H, T>>(service, waiter)?,
         })
+    }
+}
+
+#[cfg(test)]
+#[allow(clippy::unwrap_used, clippy::expect_used, clippy::panic)]
+mod tests {
+    use super::*;
+    use crate::msg::CommandMsg;
+
+    /// Longer than any wait should take: a watchdog, never the expected duration.
+    const WATCHDOG: Duration = Duration::from_secs(60);
+
+    /// A waiter of `bus` and a receiver of the commands attached to it.
+    fn on_commands(bus: &mut Bus) -> (InprocWaiter, InprocRx<CommandMsg>) {
+        let mut w = bus.waiter().unwrap();
+        let rx = bus
+            .receiver::<CommandMsg>(Service::Command, &mut w)
+            .unwrap();
+        (w, rx)
+    }
+
+    /// `n` waiters of `bus`, each waiting (under the watchdog) on a thread of its own; what
+    /// each woke with.
+    fn waiting(bus: &Bus, n: usize) -> Vec<std::thread::JoinHandle<Wake>> {
+        (0..n)
+            .map(|_| {
+                let mut bus = bus.clone();
+                let (mut w, _rx) = on_commands(&mut bus);
+                std::thread::spawn(move || w.wait(WATCHDOG).unwrap())
+            })
+            .collect()
+    }
+
+    #[test]
+    fn a_stop_wakes_every_waiter_of_the_bus() {
+        let bus = Bus::new();
+        let waiters = waiting(&bus, 3);
+        bus.stop();
+        for w in waiters {
+            assert_eq!(w.join().unwrap(), Wake::Stop);
+        }
+    }
+
+    #[test]
+    fn a_request_of_the_token_stops_the_bus_made_with_it() {
+        let stop = Stop::new();
+        let bus = Bus::with_stop(stop.clone());
+        let waiters = waiting(&bus, 2);
+        stop.request();
+        for w in waiters {
+            assert_eq!(w.join().unwrap(), Wake::Stop);
+        }
+        assert!(bus.stopped());
+    }
+
+    #[test]
+    fn a_waiter_made_after_the_stop_sees_it_at_once() {
+        let mut bus = Bus::new();
+        bus.stop();
+        assert_eq!(bus.waiter().unwrap().wait(WATCHDOG).unwrap(), Wake::Stop);
+    }
+
+    #[test]
+    fn after_the_stop_a_waiter_still_wakes_on_a_message_and_says_stop() {
+        let mut bus = Bus::new();
+        let (mut w, _rx) = on_commands(&mut bus);
+        bus.stop();
+        assert_eq!(w.wait(WATCHDOG).unwrap(), Wake::Stop);
+        // It no longer returns at once on the stop (a loop that goes on waiting would spin);
+        // a message still wakes it, and it still says why it should end.
+        bus.sender::<CommandMsg>(Service::Command)
+            .unwrap()
+            .send(&CommandMsg::default())
+            .unwrap();
+        assert_eq!(w.wait(WATCHDOG).unwrap(), Wake::Stop);
+    }
+
+    #[test]
+    fn a_bus_that_is_not_stopped_delivers_and_wakes_as_before() {
+        let mut bus = Bus::new();
+        let (mut w, mut rx) = on_commands(&mut bus);
+        bus.sender::<CommandMsg>(Service::Command)
+            .unwrap()
+            .send(&CommandMsg::default())
+            .unwrap();
+        assert_eq!(w.wait(WATCHDOG).unwrap(), Wake::Ready);
+        assert!(rx.try_recv().unwrap().is_some());
+        assert_eq!(w.wait(Duration::from_millis(1)).unwrap(), Wake::Timeout);
     }
 }

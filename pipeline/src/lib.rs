@@ -8,8 +8,12 @@
 //!   [`inproc`] on crossbeam channels, [`uds`] over Unix sockets (a copying comparison),
 //!   [`memcpy`] over another transport with a copy into its samples (another one).
 //! - [`config`]: the pipeline configuration; [`fault`]: the fault plan.
-//! - [`host`]: the stage loops (decode → logic → encode); [`launch`]: a stage built from the
-//!   config and run by the host; [`resume`]: what a restarted stage resumes from.
+//! - [`stage`]: the one stage contract the five stages implement; [`host`]: the one loop
+//!   that serves any stage over any transport; [`lockstep`]: the five on that loop in one
+//!   thread (the study); [`launch`]: a stage built from the config and run by the host;
+//!   [`resume`]: where a restarted stage's checkpoints are kept.
+//! - [`stop`]: the one stop request every waiter of a process wakes on, and the signal
+//!   thread that turns SIGTERM/SIGINT into it.
 //! - [`supervisor`]: the stage processes started, watched, restarted and stopped;
 //!   [`monitor`]: progress and latency as seen on the services; [`bench`]: `aod bench`.
 //! - [`child`]: the one way a child process is started, waited for and stopped;
@@ -38,5 +42,6 @@ pub mod port;
 pub mod resume;
 pub mod rt;
 pub mod stage;
+pub mod stop;
 pub mod supervisor;
 pub mod uds;

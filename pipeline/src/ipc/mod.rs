@@ -3,7 +3,10 @@
 //! Each [`Service`] is a publish-subscribe service (`<service_prefix>/<name>`) paired with an
 //! event service (`<service_prefix>/<name>.event`): a sender publishes, then notifies; a
 //! receiver's listener is attached to its [`IpcWaiter`], whose WaitSet sleeps until a
-//! notification, a timeout or SIGTERM/SIGINT. Slices (frames, beliefs) are written straight
+//! notification, a timeout or a stop: the process's [`Stop`] token (whose descriptor every
+//! WaitSet of the process has attached, so one request wakes them all at once) or, where no
+//! signal thread takes them ([`crate::stop::on_termination_signals`]), SIGTERM/SIGINT
+//! through iceoryx2's own handler. Slices (frames, beliefs) are written straight
 //! into the loaned sample and read in place by the receivers: never copied.
 //!
 //! What each service keeps and admits ([`Service::history`], [`Service::buffer`],
@@ -18,6 +21,7 @@ use crate::port::{
     Element, Payload, PortError, Receiver, Sender, Service, SliceReceiver, SliceSample,
     SliceSender, Transport, Waiter, Wake,
 };
+use crate::stop::{Stop, StopFd};
 use iceoryx2::port::listener::Listener;
 use iceoryx2::port::notifier::Notifier;
 use iceoryx2::port::publisher::Publisher;
@@ -162,15 +166,18 @@ pub(crate) fn waitset() -> Result<WaitSet<ipc::Service>, PortError> {
         .map_err(|e| err("waitset", "create", e))
 }
 
-/// One process's connection to the shared memory: its node and service settings.
+/// One process's connection to the shared memory: its node, service settings and the stop
+/// token its waiters wake on.
 pub struct Ipc {
     node: Node<ipc::Service>,
     service_prefix: String,
+    stop: Stop,
 }
 
 impl Ipc {
     /// Creates the process's node `name` under the pipeline's root and prefix, after removing
-    /// the leftovers of dead nodes.
+    /// the leftovers of dead nodes. Its waiters stop on a token of their own (and on
+    /// SIGTERM/SIGINT through iceoryx2's handler) unless [`Ipc::stopped_by`] hands it one.
     pub fn new(ipc: &IpcConfig, name: &str) -> Result<Self, PortError> {
         let config = iceoryx_config(ipc)?;
         let node_name = NodeName::new(name).map_err(|e| err(name, "node name", e))?;
@@ -183,7 +190,15 @@ impl Ipc {
         Ok(Ipc {
             node,
             service_prefix: ipc.service_prefix.clone(),
+            stop: Stop::new(),
         })
+    }
+
+    /// The same connection, whose waiters (made from now on) wake with [`Wake::Stop`] as soon
+    /// as `stop` is requested, from any thread.
+    pub fn stopped_by(mut self, stop: Stop) -> Self {
+        self.stop = stop;
+        self
     }
 
     fn names(&self, service: Service) -> Result<Names, PortError> {
@@ -251,10 +266,17 @@ impl Ipc {
     }
 }
 
-/// Waits on the listeners of its receivers through a WaitSet.
+/// Waits on the listeners of its receivers, and on its stop token, through a WaitSet.
 pub struct IpcWaiter {
     waitset: WaitSet<ipc::Service>,
     listeners: Vec<Listener<ipc::Service>>,
+    stop: Stop,
+    /// The token's descriptor, attached to the WaitSet until this waiter has reported the
+    /// stop once: it stays readable, so a wait after that (the supervisor's while its stages
+    /// exit) would return at once again and again; it sleeps as usual instead and says
+    /// [`Wake::Stop`] when it wakes.
+    stop_fd: StopFd,
+    stop_seen: bool,
 }
 
 impl Waiter for IpcWaiter {
@@ -274,7 +296,7 @@ impl Waiter for IpcWaiter {
         first: Duration,
         body: &mut dyn FnMut(Wake) -> Result<Option<Duration>, PortError>,
     ) -> Result<(), PortError> {
-        let mut guards = Vec::with_capacity(self.listeners.len());
+        let mut guards = Vec::with_capacity(self.listeners.len() + 1);
         for l in &self.listeners {
             guards.push(
                 self.waitset
@@ -282,33 +304,67 @@ impl Waiter for IpcWaiter {
                     .map_err(|e| err("waitset", "attach", e))?,
             );
         }
-        let listeners = &self.listeners;
+        let stop_guard = if self.stop_seen {
+            None
+        } else {
+            Some(
+                self.waitset
+                    .attach_notification(&self.stop_fd)
+                    .map_err(|e| err("waitset", "attach the stop", e))?,
+            )
+        };
         let mut timeout = first;
         loop {
-            let mut woke = false;
-            let result = self
-                .waitset
-                .wait_and_process_once_with_timeout(
-                    |_| {
-                        woke = true;
-                        for l in listeners {
-                            // Drain, or the WaitSet would wake again at once.
-                            let _ = l.try_wait(|_| {});
-                        }
-                        CallbackProgression::Continue
-                    },
-                    timeout,
-                )
-                .map_err(|e| err("waitset", "wait", e))?;
-            let wake = wake_of(result, woke);
+            let (mut result, mut woke) = wait_once(&self.waitset, &self.listeners, timeout)?;
+            if matches!(result, WaitSetRunResult::Interrupt) {
+                // An interrupted wait (EINTR) is no stop by itself: any signal with a handler
+                // interrupts it (iceoryx2 installs one for SIGCONT, SIGURG, SIGPROF and more,
+                // and a tracer attaching interrupts it too: a run ended "interrupted" when
+                // strace attached to its supervisor). A second look, at once, starts with
+                // iceoryx2's check of its SIGTERM/SIGINT flag.
+                let (again, more) = wait_once(&self.waitset, &self.listeners, Duration::ZERO)?;
+                result = again;
+                woke |= more;
+            }
+            if matches!(result, WaitSetRunResult::TerminationRequest) {
+                // iceoryx2's handler took SIGTERM/SIGINT (no signal thread in this process):
+                // its flag is gone once read, so the request goes to the token, for every
+                // other waiter of the process too.
+                self.stop.request();
+            }
+            let wake = self.stop.wake(woke, &mut self.stop_seen);
             match body(wake)? {
                 Some(t) if wake != Wake::Stop => timeout = t,
                 _ => break,
             }
         }
+        drop(stop_guard);
         drop(guards);
         Ok(())
     }
+}
+
+/// One wait of `waitset`, at most `timeout`: its result, and whether a listener woke it
+/// (drained: each listener's notifications are read, or the WaitSet would wake again at once).
+fn wait_once(
+    waitset: &WaitSet<ipc::Service>,
+    listeners: &[Listener<ipc::Service>],
+    timeout: Duration,
+) -> Result<(WaitSetRunResult, bool), PortError> {
+    let mut woke = false;
+    let result = waitset
+        .wait_and_process_once_with_timeout(
+            |_| {
+                woke = true;
+                for l in listeners {
+                    let _ = l.try_wait(|_| {});
+                }
+                CallbackProgression::Continue
+            },
+            timeout,
+        )
+        .map_err(|e| err("waitset", "wait", e))?;
+    Ok((result, woke))
 }
 
 /// Why a WaitSet's wait returned: a stop request, a notification (`woke`), or the timeout.
@@ -448,6 +504,12 @@ impl Transport for Ipc {
         Ok(IpcWaiter {
             waitset: waitset()?,
             listeners: Vec::new(),
+            stop_fd: self
+                .stop
+                .descriptor()
+                .map_err(|e| err("waitset", "stop descriptor", e))?,
+            stop: self.stop.clone(),
+            stop_seen: false,
         })
     }
 
@@ -530,5 +592,138 @@ impl Transport for Ipc {
         let rx = self.quiet_slice_receiver(service, waiter)?;
         self.listen(service, waiter)?;
         Ok(rx)
+    }
+}
+
+#[cfg(test)]
+#[allow(clippy::unwrap_used, clippy::expect_used, clippy::panic)]
+mod tests {
+    use super::*;
+    use crate::msg::CommandMsg;
+
+    /// Longer than any wait should take: a watchdog, never the expected duration.
+    const WATCHDOG: Duration = Duration::from_secs(60);
+
+    /// A test's own iceoryx2 domain, removed with it.
+    struct Domain {
+        _dir: tempfile::TempDir,
+        cfg: IpcConfig,
+    }
+
+    impl Domain {
+        fn new(name: &str) -> Self {
+            let dir = tempfile::tempdir().unwrap();
+            let cfg = IpcConfig {
+                root: dir.path().join("iox"),
+                prefix: format!("u{}{name}_", std::process::id()),
+                ..IpcConfig::default()
+            };
+            Domain { _dir: dir, cfg }
+        }
+
+        fn ipc(&self, node: &str, stop: &Stop) -> Ipc {
+            Ipc::new(&self.cfg, node).unwrap().stopped_by(stop.clone())
+        }
+    }
+
+    impl Drop for Domain {
+        fn drop(&mut self) {
+            let _ = cleanup::remove_domain_leftovers(&self.cfg);
+        }
+    }
+
+    /// A waiter of `ipc` and a receiver of the commands attached to it.
+    fn on_commands(ipc: &mut Ipc) -> (IpcWaiter, IpcRx<CommandMsg>) {
+        let mut w = ipc.waiter().unwrap();
+        let rx = ipc
+            .receiver::<CommandMsg>(Service::Command, &mut w)
+            .unwrap();
+        (w, rx)
+    }
+
+    #[test]
+    fn a_request_wakes_the_waitset_of_every_thread() {
+        let d = Domain::new("every");
+        let stop = Stop::new();
+        let (ready_tx, ready) = crossbeam_channel::unbounded();
+        let threads: Vec<_> = (0..3)
+            .map(|i| {
+                let (cfg, stop, ready) = (d.cfg.clone(), stop.clone(), ready_tx.clone());
+                std::thread::spawn(move || {
+                    // iceoryx2's nodes and WaitSets stay in the thread that made them.
+                    let mut ipc = Ipc::new(&cfg, &format!("t{i}")).unwrap().stopped_by(stop);
+                    let (mut w, _rx) = on_commands(&mut ipc);
+                    ready.send(()).unwrap();
+                    w.wait(WATCHDOG).unwrap()
+                })
+            })
+            .collect();
+        for _ in 0..3 {
+            ready.recv_timeout(WATCHDOG).unwrap();
+        }
+        stop.request();
+        for t in threads {
+            assert_eq!(t.join().unwrap(), Wake::Stop);
+        }
+    }
+
+    #[test]
+    fn a_waiter_with_a_stop_token_still_sees_its_messages() {
+        let d = Domain::new("msgs");
+        let mut ipc = d.ipc("m", &Stop::new());
+        let (mut w, mut rx) = on_commands(&mut ipc);
+        let mut tx = ipc.sender::<CommandMsg>(Service::Command).unwrap();
+        let sent = CommandMsg {
+            row: 3,
+            ..CommandMsg::default()
+        };
+        tx.send(&sent).unwrap();
+        assert_eq!(w.wait(WATCHDOG).unwrap(), Wake::Ready);
+        assert_eq!(rx.try_recv().unwrap().map(|m| m.row), Some(3));
+        assert_eq!(w.wait(Duration::from_millis(1)).unwrap(), Wake::Timeout);
+    }
+
+    #[test]
+    fn a_waiter_made_after_the_request_sees_it_at_once() {
+        let d = Domain::new("late");
+        let stop = Stop::new();
+        stop.request();
+        let mut ipc = d.ipc("l", &stop);
+        let (mut w, _rx) = on_commands(&mut ipc);
+        assert_eq!(w.wait(WATCHDOG).unwrap(), Wake::Stop);
+    }
+
+    #[test]
+    fn after_the_stop_a_waiter_still_wakes_on_a_message_and_says_stop() {
+        let d = Domain::new("after");
+        let stop = Stop::new();
+        let mut ipc = d.ipc("a", &stop);
+        let (mut w, _rx) = on_commands(&mut ipc);
+        stop.request();
+        assert_eq!(w.wait(WATCHDOG).unwrap(), Wake::Stop);
+        // The stop's descriptor is no longer attached (it would end every wait at once); a
+        // message still wakes the waiter, which still says why it should end.
+        let mut tx = ipc.sender::<CommandMsg>(Service::Command).unwrap();
+        tx.send(&CommandMsg::default()).unwrap();
+        assert_eq!(w.wait(WATCHDOG).unwrap(), Wake::Stop);
+    }
+
+    #[test]
+    fn a_run_ends_at_the_request_with_one_stop() {
+        let d = Domain::new("run");
+        let stop = Stop::new();
+        let mut ipc = d.ipc("r", &stop);
+        let (mut w, _rx) = on_commands(&mut ipc);
+        let asker = stop.clone();
+        let t = std::thread::spawn(move || asker.request());
+        let mut wakes = Vec::new();
+        w.run(WATCHDOG, &mut |wake| {
+            wakes.push(wake);
+            Ok(Some(WATCHDOG))
+        })
+        .unwrap();
+        t.join().unwrap();
+        assert_eq!(wakes.last(), Some(&Wake::Stop));
+        assert_eq!(wakes.iter().filter(|&&w| w == Wake::Stop).count(), 1);
     }
 }
