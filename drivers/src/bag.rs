@@ -36,7 +36,7 @@
 //! ```
 
 use aod_stages::pose::TcpPose;
-use aod_stages::stage::capture::{CaptureError, FrameGeometry, FrameSource, Intrinsics};
+use aod_stages::stage::capture::{CaptureError, FrameBuf, FrameGeometry, FrameSource, Intrinsics};
 use rosbag::record_types::Chunk;
 use rosbag::{ChunkRecord, IndexRecord, MessageRecord, RosBag};
 use std::io::Read;
@@ -377,15 +377,8 @@ impl FrameSource for BagSource {
         self.geometry
     }
 
-    fn fill(
-        &mut self,
-        pose: &TcpPose,
-        step: u64,
-        rgb: &mut [u8],
-        depth: &mut [u8],
-    ) -> Result<(), CaptureError> {
-        self.geometry.check_buffers(rgb, depth)?;
-        self.read(rgb, depth)
+    fn draw(&mut self, pose: &TcpPose, step: u64, frame: FrameBuf<'_>) -> Result<(), CaptureError> {
+        self.read(frame.rgb, frame.depth)
             .map_err(|e| CaptureError::Source(format!("bag: {e}")))?;
         tracing::debug!(frame = self.next, step, asked = ?pose.0, "bag frame handed out; the pose is not used");
         self.next += 1;

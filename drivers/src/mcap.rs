@@ -21,6 +21,8 @@
 //! assert_eq!(r.messages("/demo").unwrap()[0].log_time, 10);
 //! ```
 
+use aod_stages::pose::TcpPose;
+use aod_stages::stage::capture::{CaptureError, FrameBuf, FrameGeometry, FrameSource};
 use foxglove::Encode;
 use foxglove::messages::{
     CameraCalibration, Color, FrameTransform, ImageAnnotations, Point2, PointsAnnotation,
@@ -579,21 +581,20 @@ impl McapFrames {
     }
 }
 
-impl aod_stages::stage::capture::FrameSource for McapFrames {
-    fn geometry(&self) -> aod_stages::stage::capture::FrameGeometry {
+impl FrameSource for McapFrames {
+    fn geometry(&self) -> FrameGeometry {
         self.geometry
     }
 
-    fn fill(
+    fn draw(
         &mut self,
-        _pose: &aod_stages::pose::TcpPose,
+        _pose: &TcpPose,
         _step: u64,
-        rgb: &mut [u8],
-        depth: &mut [u8],
-    ) -> Result<(), aod_stages::stage::capture::CaptureError> {
-        self.geometry.check_buffers(rgb, depth)?;
+        frame: FrameBuf<'_>,
+    ) -> Result<(), CaptureError> {
+        let FrameBuf { rgb, depth } = frame;
         let Some((c, d)) = self.frames.get(self.next) else {
-            return Err(aod_stages::stage::capture::CaptureError::Source(format!(
+            return Err(CaptureError::Source(format!(
                 "{}: the recording ends after {} frames",
                 self.path.display(),
                 self.frames.len()

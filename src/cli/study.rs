@@ -334,7 +334,7 @@ pub fn compute(
         tasks
             .par_iter()
             .map(|&(m, r)| {
-                let out = sim::run_ruled(
+                let out = sim::run(
                     scenario,
                     &methods[m],
                     particles,

@@ -21,9 +21,9 @@
 //! use aod_stages::sim;
 //! # let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../config/scenarios/s1.toml");
 //! let scenario = Scenario::load(&path).unwrap();
-//! let r = sim::run(&scenario, "dcee", 1000, 60, 42, 0).unwrap();
+//! let r = sim::run(&scenario, "dcee", 1000, 60, 42, 0, sim::Rules::default()).unwrap();
 //! assert_eq!(r.distance.len(), 61);
-//! assert_eq!(r, sim::run(&scenario, "dcee", 1000, 60, 42, 0).unwrap());
+//! assert_eq!(r, sim::run(&scenario, "dcee", 1000, 60, 42, 0, sim::Rules::default()).unwrap());
 //! ```
 
 use crate::domain::Cell;
@@ -197,29 +197,9 @@ pub fn simulate_with(
 
 /// One run of `method` (a [`planner::build`] name) with a fresh particle filter of `particles`
 /// particles (default ESS threshold and MH steps), seeded from `(seed, method, run)`
-/// ([`RunSeeds`]), under the default [`Rules`]: every action admissible, unlike `aod study`,
-/// which forbids revisits unless told otherwise ([`run_ruled`]).
+/// ([`RunSeeds`]), under `rules` (`Rules::default()`: every action admissible, unlike
+/// `aod study`, which forbids revisits unless told otherwise).
 pub fn run(
-    scenario: &Scenario,
-    method: &str,
-    particles: usize,
-    steps: usize,
-    seed: u64,
-    run: u64,
-) -> Result<RunResult, SimError> {
-    run_ruled(
-        scenario,
-        method,
-        particles,
-        steps,
-        seed,
-        run,
-        Rules::default(),
-    )
-}
-
-/// [`run`] under other [`Rules`].
-pub fn run_ruled(
     scenario: &Scenario,
     method: &str,
     particles: usize,
@@ -273,7 +253,7 @@ mod tests {
 
     /// A DCEE run on S1: 800 particles, 80 steps, seed `seed`.
     fn dcee(seed: u64) -> RunResult {
-        run(&s1(), "dcee", 800, 80, seed, 1).unwrap()
+        run(&s1(), "dcee", 800, 80, seed, 1, Rules::default()).unwrap()
     }
 
     #[test]
@@ -325,7 +305,7 @@ mod tests {
             halt: Halt::Measured,
             ..Rules::default()
         };
-        let r = run_ruled(&s, "dcee", 500, 60, 2, 0, rules).unwrap();
+        let r = run(&s, "dcee", 500, 60, 2, 0, rules).unwrap();
         let k = r
             .convergence
             .expect("noise σ² = 0.5 passes 0.95 within 60 steps");
@@ -342,8 +322,8 @@ mod tests {
             ..Rules::default()
         };
         // MPC settles at once when it may stay; with the rule it walks on.
-        let stuck = run(&s, "mpc", 500, 40, 1, 0).unwrap();
-        let walks = run_ruled(&s, "mpc", 500, 40, 1, 0, rules).unwrap();
+        let stuck = run(&s, "mpc", 500, 40, 1, 0, Rules::default()).unwrap();
+        let walks = run(&s, "mpc", 500, 40, 1, 0, rules).unwrap();
         assert!(
             stuck.path.windows(2).any(|w| w[0] == w[1]),
             "an unrestricted MPC run stays somewhere"
@@ -362,7 +342,7 @@ mod tests {
     #[test]
     fn an_unknown_method_is_a_planner_error() {
         assert!(matches!(
-            run(&s1(), "nope", 100, 5, 0, 0),
+            run(&s1(), "nope", 100, 5, 0, 0, Rules::default()),
             Err(SimError::Plan(_))
         ));
     }
@@ -370,7 +350,7 @@ mod tests {
     #[test]
     fn no_particles_is_a_filter_error() {
         assert!(matches!(
-            run(&s1(), "dcee", 0, 5, 0, 0),
+            run(&s1(), "dcee", 0, 5, 0, 0, Rules::default()),
             Err(SimError::Filter(_))
         ));
     }

@@ -5,7 +5,7 @@
 
 use super::{RealSenseConfig, RealSenseError};
 use aod_stages::pose::TcpPose;
-use aod_stages::stage::capture::{CaptureError, FrameGeometry, FrameSource, Intrinsics};
+use aod_stages::stage::capture::{CaptureError, FrameBuf, FrameGeometry, FrameSource, Intrinsics};
 use realsense_rust::config::Config;
 use realsense_rust::context::Context;
 use realsense_rust::frame::{ColorFrame, DepthFrame, PixelKind};
@@ -255,15 +255,14 @@ impl FrameSource for RealSenseCamera {
         self.geometry
     }
 
-    fn fill(
+    fn draw(
         &mut self,
         _pose: &TcpPose,
         _step: u64,
-        rgb: &mut [u8],
-        depth: &mut [u8],
+        frame: FrameBuf<'_>,
     ) -> Result<(), CaptureError> {
         let g = self.geometry;
-        g.check_buffers(rgb, depth)?;
+        let FrameBuf { rgb, depth } = frame;
         let lost = || CaptureError::Source("RealSense: the camera thread stopped".into());
         let bufs = self.buffers.take().ok_or_else(lost)?;
         self.requests.send(bufs).map_err(|_| lost())?;

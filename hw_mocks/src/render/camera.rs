@@ -4,7 +4,7 @@
 use super::{Renderer, Resolution, SceneConfig};
 use aod_stages::pose::TcpPose;
 use aod_stages::pose::camera_from_tcp;
-use aod_stages::stage::capture::{CaptureError, FrameGeometry, FrameSource};
+use aod_stages::stage::capture::{CaptureError, FrameBuf, FrameGeometry, FrameSource};
 use nalgebra::Isometry3;
 
 /// A synthetic RGB-D camera mounted on the arm's flange as the scene's `[camera] mount` says:
@@ -46,17 +46,11 @@ impl FrameSource for SyntheticCamera {
         self.renderer.geometry()
     }
 
-    fn fill(
-        &mut self,
-        pose: &TcpPose,
-        step: u64,
-        rgb: &mut [u8],
-        depth: &mut [u8],
-    ) -> Result<(), CaptureError> {
+    fn draw(&mut self, pose: &TcpPose, step: u64, frame: FrameBuf<'_>) -> Result<(), CaptureError> {
         let camera = camera_from_tcp(pose, &self.mount);
         self.renderer.set_frame_index(step);
         self.renderer
-            .render_into_bytes(rgb, depth, &camera)
+            .render_into_bytes(frame.rgb, frame.depth, &camera)
             .map(|_| ())
             .map_err(|e| match e {
                 super::RenderError::BufferSize { got, need, .. } => {

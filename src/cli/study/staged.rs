@@ -31,7 +31,9 @@ use aod_stages::scenario::{RenderWorld, Scenario};
 use aod_stages::seed::{LoopSeeds, mission_seed};
 use aod_stages::sim::RunResult;
 use aod_stages::stage::StopReason;
-use aod_stages::stage::capture::{CaptureError, FrameGeometry, FrameSource, SyntheticPattern};
+use aod_stages::stage::capture::{
+    CaptureError, FrameBuf, FrameGeometry, FrameSource, SyntheticPattern,
+};
 use aod_stages::stage::detect::{DetectError, Detector, DetectorOutput, FrameView, Oracle};
 use nalgebra::Isometry3;
 use rayon::prelude::*;
@@ -148,14 +150,8 @@ impl<T: FrameSource> FrameSource for Lent<T> {
         self.lock().geometry()
     }
 
-    fn fill(
-        &mut self,
-        pose: &TcpPose,
-        step: u64,
-        rgb: &mut [u8],
-        depth: &mut [u8],
-    ) -> Result<(), CaptureError> {
-        self.timed(|s| s.fill(pose, step, rgb, depth))
+    fn draw(&mut self, pose: &TcpPose, step: u64, frame: FrameBuf<'_>) -> Result<(), CaptureError> {
+        self.timed(|s| s.draw(pose, step, frame))
     }
 }
 

@@ -111,6 +111,8 @@ pub struct ArmStage {
     completed: u64,
     /// The last command accepted for motion (sequence number, target).
     accepted: Option<(u64, TcpPose)>,
+    /// The safety stop the robot reported last, until it allows motion again.
+    safety_stop: Option<crate::robot::SafetyStatus>,
 }
 
 /// Fresh polls at one pose after a lost connection before the arm counts as standing still.
@@ -133,6 +135,7 @@ impl ArmStage {
             interrupted_moves: 0,
             completed: 0,
             accepted: None,
+            safety_stop: None,
         }
     }
 
@@ -173,6 +176,12 @@ impl ArmStage {
                 "command {seq} while still moving for {}",
                 self.seq.last()
             )));
+        }
+        // Nothing is accepted for motion while the robot is in a safety stop.
+        if let Some(s) = self.safety_stop
+            && stop == StopReason::Continue
+        {
+            return Err(ArmError::SafetyStop(s));
         }
         self.seq.advance(seq);
         if stop != StopReason::Continue {
@@ -234,8 +243,10 @@ impl ArmStage {
         }
         if !status.safety.allows_motion() {
             self.moving = None;
+            self.safety_stop = Some(status.safety);
             return Err(ArmError::SafetyStop(status.safety));
         }
+        self.safety_stop = None;
         if !status.settled {
             return Ok(None);
         }

@@ -135,15 +135,32 @@ pub enum CaptureError {
 pub trait FrameSource: Send {
     /// The frames' geometry.
     fn geometry(&self) -> FrameGeometry;
-    /// Writes the image seen from the TCP pose `pose` at step `step` into `rgb`
-    /// ([`FrameGeometry::rgb_len`] bytes) and `depth` ([`FrameGeometry::depth_len`] bytes).
+    /// Writes the image seen from the TCP pose `pose` at step `step` into `frame`, whose
+    /// buffers fit the geometry (checked by [`FrameSource::fill`]).
+    fn draw(&mut self, pose: &TcpPose, step: u64, frame: FrameBuf<'_>) -> Result<(), CaptureError>;
+
+    /// Checks `rgb` ([`FrameGeometry::rgb_len`] bytes) and `depth`
+    /// ([`FrameGeometry::depth_len`] bytes) against the geometry, then draws into them.
     fn fill(
         &mut self,
         pose: &TcpPose,
         step: u64,
         rgb: &mut [u8],
         depth: &mut [u8],
-    ) -> Result<(), CaptureError>;
+    ) -> Result<(), CaptureError> {
+        self.geometry().check_buffers(rgb, depth)?;
+        self.draw(pose, step, FrameBuf { rgb, depth })
+    }
+}
+
+/// The two images of a frame, as a [`FrameSource`] writes them: RGB8 rows, then Z16 depth
+/// (little-endian), both of the source's geometry.
+#[derive(Debug)]
+pub struct FrameBuf<'a> {
+    /// RGB8, [`FrameGeometry::rgb_len`] bytes.
+    pub rgb: &'a mut [u8],
+    /// Z16, [`FrameGeometry::depth_len`] bytes.
+    pub depth: &'a mut [u8],
 }
 
 /// A cheap synthetic image: horizontal grey bands whose levels shift with the step, and a
@@ -172,15 +189,9 @@ impl FrameSource for SyntheticPattern {
         self.geometry
     }
 
-    fn fill(
-        &mut self,
-        pose: &TcpPose,
-        step: u64,
-        rgb: &mut [u8],
-        depth: &mut [u8],
-    ) -> Result<(), CaptureError> {
+    fn draw(&mut self, pose: &TcpPose, step: u64, frame: FrameBuf<'_>) -> Result<(), CaptureError> {
         let g = self.geometry;
-        g.check_buffers(rgb, depth)?;
+        let FrameBuf { rgb, depth } = frame;
         let band_rows = (g.height as usize).div_ceil(SYNTHETIC_BANDS).max(1);
         for (b, band) in rgb.chunks_mut(band_rows * g.rgb_stride()).enumerate() {
             // Levels 1..=255: never a black band, so no frame reads as black (a miss).
