@@ -100,7 +100,7 @@ mod tests {
         let mut short = vec![0u8; 10];
         assert!(matches!(
             cam.fill(&tcp, 4, &mut short, &mut depth),
-            Err(CaptureError::BufferSize { got: 10, .. })
+            Err(CaptureError::BufferSize { got, .. }) if got == 10 + depth.len()
         ));
     }
 }

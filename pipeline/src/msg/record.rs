@@ -603,13 +603,17 @@ mod tests {
     fn keys_and_listed<R: Record>(r: &R) -> (Vec<String>, Vec<String>, Vec<String>) {
         let rec = r.to_record();
         let schema = R::schema("t");
-        let keys = rec.as_object().unwrap().keys().cloned().collect();
-        let listed = schema["properties"]
+        // Sorted: serde_json keeps a map's order only when a dependency turns on its
+        // `preserve_order` feature (the peers' build does).
+        let mut keys: Vec<String> = rec.as_object().unwrap().keys().cloned().collect();
+        keys.sort();
+        let mut listed: Vec<String> = schema["properties"]
             .as_object()
             .unwrap()
             .keys()
             .cloned()
             .collect();
+        listed.sort();
         let mut required: Vec<String> = schema["required"]
             .as_array()
             .unwrap()

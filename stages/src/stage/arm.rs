@@ -221,6 +221,11 @@ impl ArmStage {
                 }
                 return Err(e);
             }
+            Err(ArmError::SafetyStop(s)) => {
+                self.moving = None;
+                self.safety_stop = Some(s);
+                return Err(ArmError::SafetyStop(s));
+            }
             Err(e) => return Err(e),
         };
         if self.interrupted && self.moving.is_some() && status.safety.allows_motion() {
@@ -410,6 +415,24 @@ mod tests {
             "stale"
         );
         assert_eq!(arm.moves(), 1);
+    }
+
+    #[test]
+    fn no_move_is_accepted_while_the_robot_is_in_a_safety_stop() {
+        let driver = Instant {
+            pose: TcpPose::default(),
+            seq: 0,
+            safety: SafetyStatus::ProtectiveStop,
+        };
+        let ws = Workspace::around(&hemisphere(), 0.05, Isometry3::identity());
+        let mut arm = ArmStage::new(Box::new(driver), ws);
+        assert!(matches!(arm.poll(), Err(ArmError::SafetyStop(_))));
+        assert!(matches!(
+            arm.command(1, &target(), StopReason::Continue),
+            Err(ArmError::SafetyStop(SafetyStatus::ProtectiveStop))
+        ));
+        assert!(arm.accepted().is_none(), "nothing to checkpoint");
+        assert_eq!(arm.moves(), 0);
     }
 
     #[test]
