@@ -721,13 +721,15 @@ mod tests {
 
     #[test]
     fn a_ready_line_on_stderr_is_waited_for_too() {
-        let c = Spawn::new("t", sh("echo ready >&2; echo more >&2; exec sleep 30"))
+        // It exits by itself: what it wrote after the ready line is all drained by then (a
+        // SIGTERM right after the ready line could land before `more` is written).
+        let c = Spawn::new("t", sh("echo ready >&2; echo more >&2"))
             .stdout(Pipe::Null)
             .stderr(Pipe::Keep)
             .ready(Stream::Stderr, None, WITHIN)
             .start()
             .unwrap();
-        let ended = c.stop(Signal::SIGTERM, WITHIN).unwrap();
+        let ended = c.finish(WITHIN).unwrap();
         assert_eq!(ended.stderr, "more\n");
     }
 
