@@ -370,9 +370,11 @@ mod tests {
         detection(seq, SCHEMA_VERSION)
     }
 
-    /// The estimate stage over `particles` particles (its filter state kept for the
-    /// checkpoint when `checkpointed`).
-    fn estimate_stage(particles: usize, checkpointed: bool) -> Estimate {
+    /// The estimate stage over `particles` particles, checkpointing into `store`.
+    fn estimate_stage(
+        particles: usize,
+        store: Option<Box<dyn Store<crate::stage::estimate::Checkpoint>>>,
+    ) -> Estimate {
         let cfg = ParticleFilterConfig {
             particles,
             seed: 1,
@@ -383,7 +385,7 @@ mod tests {
             detection: DetectionModel::ALWAYS,
         };
         let filter = ParticleFilter::new(&cfg, Basis::Reduced, &[(-3.0, 3.0); 6], sensor).unwrap();
-        Estimate::new(filter, Basis::Reduced, hemisphere(), checkpointed)
+        Estimate::new(filter, Basis::Reduced, hemisphere(), store)
     }
 
     /// Serves the estimate stage (200 particles) on its own thread, hands it `detections` in
@@ -407,7 +409,7 @@ mod tests {
             let none = Injector::none(StageId::Estimate);
             run(
                 &mut stage_bus,
-                estimate_stage(200, false),
+                estimate_stage(200, None),
                 timing(),
                 &none,
                 None,
@@ -501,14 +503,13 @@ mod tests {
     }
 
     #[test]
-    fn the_host_stores_a_checkpoint_after_each_new_input_and_none_after_a_replay() {
+    fn the_estimator_stores_a_checkpoint_before_each_new_belief_and_none_after_a_replay() {
         let kept = std::sync::Arc::new(std::sync::Mutex::new(Vec::new()));
-        let stage = estimate_stage(50, true);
+        let stage = estimate_stage(50, Some(Box::new(Kept(kept.clone()))));
         let mut bus = Bus::new();
         let mut w = bus.waiter().unwrap();
         let none = Injector::none(StageId::Estimate);
-        let store: Box<dyn Store<_>> = Box::new(Kept(kept.clone()));
-        let mut host = Host::open(&mut bus, &mut w, stage, timing(), &none, Some(store)).unwrap();
+        let mut host = Host::open(&mut bus, &mut w, stage, timing(), &none, None).unwrap();
         let mut tx = bus.sender::<DetectionMsg>(Service::Detection).unwrap();
         for d in [good(1), good(1), good(2)] {
             tx.send(&d).unwrap();

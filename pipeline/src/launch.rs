@@ -17,7 +17,7 @@ use crate::stage::capture::Capture;
 use crate::stage::detect::Detect;
 use crate::stage::estimate::Estimate;
 use crate::stage::plan::Plan;
-use crate::stage::{Store, resume};
+use crate::stage::{Store, restore_from, resume};
 use aod_stages::filter::particle::ParticleFilter;
 use aod_stages::pose::TcpPose;
 use aod_stages::robot::ArmDriver;
@@ -183,9 +183,11 @@ pub fn run_stage<T: Transport>(
             let filter = ParticleFilter::from_scenario(&config.filter_config(), s)
                 .map_err(|e| build(e.to_string()))?;
             let store = run_dir.map(crate::resume::estimate_store);
-            let mut estimate = Estimate::new(filter, s.file.basis, h, store.is_some());
-            resume(&mut estimate, store.as_ref().map(|s| s as &dyn Store<_>));
-            host::run(transport, estimate, t, faults, boxed(store)).map_err(port)
+            let resumed = store.as_ref().and_then(|s| s.load());
+            // The stage stores its own checkpoints, before each belief goes out.
+            let mut estimate = Estimate::new(filter, s.file.basis, h, boxed(store));
+            restore_from(&mut estimate, resumed);
+            host::run(transport, estimate, t, faults, None).map_err(port)
         }
         StageId::Plan => {
             let p = &config.file.plan;

@@ -219,7 +219,7 @@ pub fn run(
     let mut capture = Host::open(&mut bus, &mut w, capture, timing, fc, None)?;
     let detect = Detect::new(DetectStage::new(detector, h, hand_eye));
     let mut detect = Host::open(&mut bus, &mut w, detect, timing, fd, None)?;
-    let estimate = Estimate::new(filter, s.file.basis, h, false);
+    let estimate = Estimate::new(filter, s.file.basis, h, None);
     let mut estimate = Host::open(&mut bus, &mut w, estimate, timing, fe, None)?;
     let mut plan = Host::open(
         &mut bus,

@@ -3,10 +3,14 @@
 //!
 //! Its checkpoint is the whole particle filter with the number of the last detection it
 //! handled and the count applied: a restarted estimator applies, from the detection
-//! service's history, only the detections after it (each exactly once). What a detection
-//! that does not decode becomes is the logic's decision (`EstimateStage::reject`).
+//! service's history, only the detections after it (each exactly once). The stage hands each
+//! checkpoint to its store itself, *before* the belief goes out: once the plan stage has a
+//! belief, the loop moves on and the detect stage may be restarted (its publisher holds the
+//! detection history), so a checkpoint requested only after the belief could be lost with
+//! the history (one soak mission in a few hundred lost a detection that way). What a
+//! detection that does not decode becomes is the logic's decision (`EstimateStage::reject`).
 
-use super::{Cx, Emit, Stage};
+use super::{Cx, Emit, Stage, Store};
 use crate::msg::convert::BeliefSummary;
 use crate::msg::{BeliefHeader, DetectionMsg, StageId};
 use crate::port::PortError;
@@ -42,26 +46,28 @@ pub struct Estimate {
     config: ParticleFilterConfig,
     /// The filter's state after its last update, when the run keeps checkpoints.
     latest: Option<Arc<Mutex<FilterState>>>,
-    /// A detection was handled since the last checkpoint.
-    changed: bool,
+    /// Where the checkpoints go (the run directory's), if the run keeps them.
+    store: Option<Box<dyn Store<Checkpoint>>>,
     /// Whether this process has published a belief yet.
     published: bool,
     len: usize,
 }
 
 impl Estimate {
-    /// The stage over `filter`; with `checkpointed`, the filter's state is kept after each
-    /// update for [`Stage::checkpoint`] (a run with a run directory).
+    /// The stage over `filter`, checkpointing into `store` (a run with a run directory)
+    /// after each detection it handles, before the belief goes out.
     pub fn new(
         filter: ParticleFilter,
         basis: Basis,
         hemisphere: Hemisphere,
-        checkpointed: bool,
+        store: Option<Box<dyn Store<Checkpoint>>>,
     ) -> Self {
         let view = filter.particles();
         let len = BeliefHeader::slice_len(view.weights.len(), view.dim);
         let config = *filter.config();
-        let latest = checkpointed.then(|| Arc::new(Mutex::new(filter.state())));
+        let latest = store
+            .is_some()
+            .then(|| Arc::new(Mutex::new(filter.state())));
         let logic = EstimateStage::new(Self::estimator(filter, &latest), basis, hemisphere);
         Estimate {
             logic,
@@ -69,7 +75,7 @@ impl Estimate {
             hemisphere,
             config,
             latest,
-            changed: false,
+            store,
             published: false,
             len,
         }
@@ -91,6 +97,16 @@ impl Estimate {
     /// The logic.
     pub fn logic(&self) -> &EstimateStage {
         &self.logic
+    }
+
+    /// The checkpoint of now, when the run keeps checkpoints.
+    fn snapshot(&self) -> Option<Checkpoint> {
+        let state = self.latest.as_ref()?.lock().ok()?.clone();
+        Some(Checkpoint {
+            state,
+            last_seq: self.logic.last_seq(),
+            applied: self.logic.applied(),
+        })
     }
 }
 
@@ -149,7 +165,11 @@ impl Stage for Estimate {
             },
         };
         cx.handled(step);
-        self.changed = true;
+        if let Some(c) = self.snapshot()
+            && let Some(store) = &mut self.store
+        {
+            store.save(c);
+        }
         let logic = &self.logic;
         let summary = BeliefSummary {
             belief: logic.estimator(),
@@ -167,18 +187,6 @@ impl Stage for Estimate {
             self.published = true;
         }
         Ok(())
-    }
-
-    fn checkpoint(&mut self) -> Option<Checkpoint> {
-        if !std::mem::take(&mut self.changed) {
-            return None;
-        }
-        let state = self.latest.as_ref()?.lock().ok()?.clone();
-        Some(Checkpoint {
-            state,
-            last_seq: self.logic.last_seq(),
-            applied: self.logic.applied(),
-        })
     }
 
     fn restore(&mut self, c: Checkpoint) -> Result<(), String> {

@@ -208,7 +208,13 @@ pub trait Store<S>: Send {
 /// Restores `stage` from `store`'s newest checkpoint, if any; a checkpoint the stage cannot
 /// take is logged and passed over.
 pub fn resume<S: Stage>(stage: &mut S, store: Option<&dyn Store<S::State>>) {
-    let Some(state) = store.and_then(|s| s.load()) else {
+    restore_from(stage, store.and_then(|s| s.load()));
+}
+
+/// Restores `stage` from `state`, if any (read from a store the stage owns itself, as the
+/// estimator does); a checkpoint the stage cannot take is logged and passed over.
+pub fn restore_from<S: Stage>(stage: &mut S, state: Option<S::State>) {
+    let Some(state) = state else {
         return;
     };
     if let Err(e) = stage.restore(state) {
@@ -444,7 +450,7 @@ mod conformance {
             confidence: 0.3,
             ..DetectionMsg::default()
         };
-        let stage = estimate::Estimate::new(filter(), Basis::Reduced, hemisphere(), false);
+        let stage = estimate::Estimate::new(filter(), Basis::Reduced, hemisphere(), None);
         conforms(stage, d, &[]);
     }
 
