@@ -111,9 +111,13 @@ pub fn checkpoint_path(run_dir: &Path) -> PathBuf {
     run_dir.join("estimate.checkpoint.toml")
 }
 
-/// The estimator's checkpoints in a run directory, written off its critical path.
+/// The estimator's checkpoints in a run directory, written in line: each is on disk before
+/// the belief of its detection goes out. Off the critical path ([`Background::spawn`]) a
+/// checkpoint could still be in the writer's hands when the estimator is killed; with the
+/// detect stage killed too before the restarted estimator reads the old detection history,
+/// that detection was lost (one mission in a 500-kill soak).
 pub fn estimate_store(run_dir: &Path) -> Background<Checkpoint> {
-    Background::spawn(checkpoint_path(run_dir))
+    Background::in_line(checkpoint_path(run_dir))
 }
 
 /// Writes checkpoints off the estimator's critical path (a TOML file of 10 000 particles takes
@@ -131,6 +135,11 @@ pub struct Background<S> {
 type Slot<S> = (Mutex<Option<S>>, Condvar);
 
 impl<S: Serialize + Send + 'static> Background<S> {
+    /// A store writing to `path` in line, as [`Store::save`] is called.
+    pub fn in_line(path: PathBuf) -> Self {
+        Background { path, slot: None }
+    }
+
     /// A store writing to `path` from a thread of its own.
     pub fn spawn(path: PathBuf) -> Self {
         let slot: Arc<Slot<S>> = Arc::new((Mutex::new(None), Condvar::new()));
