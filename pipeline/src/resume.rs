@@ -7,20 +7,18 @@
 //! - the arm's [`ArmRecord`] (the last command accepted for motion) before the command goes
 //!   to the robot, and its sequence number in a log of every command sent
 //!   ([`arm_log_figures`]: a number twice would be a command executed twice);
-//! - the estimator's [`Checkpoint`] (the complete particle-filter state, its sufficient
+//! - the estimator's [`Checkpoint`](crate::stage::estimate::Checkpoint) (the complete particle-filter state, its sufficient
 //!   statistics included, with the number of the last detection handled and the count
-//!   applied), off the critical path ([`Background`]). A restarted estimator restores it,
+//!   applied), in line ([`TomlFile`]), before the belief of its detection goes out. A restarted estimator restores it,
 //!   then applies from the detection service's history only the detections numbered after
 //!   it: each detection is applied exactly once, even when the detect stage (whose publisher
 //!   holds that history) was restarted in between.
 
 use crate::stage::Store;
 use crate::stage::arm::ArmRecord;
-use crate::stage::estimate::Checkpoint;
 use serde::Serialize;
 use serde::de::DeserializeOwned;
 use std::path::{Path, PathBuf};
-use std::sync::{Arc, Condvar, Mutex};
 use tracing::warn;
 
 /// Environment variable naming the run directory the supervisor made.
@@ -70,7 +68,7 @@ fn save<S: Serialize>(path: &Path, c: &S) -> std::io::Result<()> {
 /// The arm stage's checkpoints in a run directory: `arm.last.toml`, and the log of every
 /// command sent.
 pub struct ArmStore {
-    path: PathBuf,
+    last: TomlFile,
     log: PathBuf,
 }
 
@@ -78,7 +76,7 @@ impl ArmStore {
     /// The store of the run directory `run_dir`.
     pub fn new(run_dir: &Path) -> Self {
         ArmStore {
-            path: run_dir.join("arm.last.toml"),
+            last: TomlFile::new(run_dir.join("arm.last.toml")),
             log: arm_log_path(run_dir),
         }
     }
@@ -86,21 +84,21 @@ impl ArmStore {
 
 impl Store<ArmRecord> for ArmStore {
     fn load(&self) -> Option<ArmRecord> {
-        load(&self.path)
+        self.last.load()
     }
 
     fn save(&mut self, r: ArmRecord) {
-        let written = save(&self.path, &r);
+        self.last.save(r);
         let logged = std::fs::OpenOptions::new()
             .create(true)
             .append(true)
             .open(&self.log)
             .and_then(|mut f| std::io::Write::write_all(&mut f, format!("{}\n", r.seq).as_bytes()));
-        if let Err(e) = written.and(logged) {
+        if let Err(e) = logged {
             warn!(
-                "recording the arm's command {} in {}: {e}",
+                "logging the arm's command {} in {}: {e}",
                 r.seq,
-                self.path.display()
+                self.log.display()
             );
         }
     }
@@ -112,97 +110,34 @@ pub fn checkpoint_path(run_dir: &Path) -> PathBuf {
 }
 
 /// The estimator's checkpoints in a run directory, written in line: each is on disk before
-/// the belief of its detection goes out. Off the critical path ([`Background::spawn`]) a
-/// checkpoint could still be in the writer's hands when the estimator is killed; with the
-/// detect stage killed too before the restarted estimator reads the old detection history,
-/// that detection was lost (one mission in a 500-kill soak).
-pub fn estimate_store(run_dir: &Path) -> Background<Checkpoint> {
-    Background::in_line(checkpoint_path(run_dir))
+/// the belief of its detection goes out. (Written by a thread of their own, as they once were,
+/// a checkpoint could still be in the writer's hands when the estimator was killed; with the
+/// detect stage killed too before the restarted estimator read the old detection history, that
+/// detection was lost: one mission in a 500-kill soak.)
+pub fn estimate_store(run_dir: &Path) -> TomlFile {
+    TomlFile::new(checkpoint_path(run_dir))
 }
 
-/// Writes checkpoints off the estimator's critical path (a TOML file of 10 000 particles takes
-/// milliseconds): the newest checkpoint wins and one not yet written when a newer one arrives
-/// is dropped. That is safe because a restarted estimator applies every detection newer than
-/// its checkpoint from the detection history; the checkpoint only bounds how far back that is.
-pub struct Background<S> {
+/// A checkpoint kept in one TOML file, written in line and atomically (write + rename).
+pub struct TomlFile {
     path: PathBuf,
-    /// The next checkpoint to write, and the writer thread's wake-up; `None` when no thread
-    /// could be started (then writes are synchronous).
-    slot: Option<Arc<Slot<S>>>,
 }
 
-/// The next checkpoint to write, and the writer thread's wake-up.
-type Slot<S> = (Mutex<Option<S>>, Condvar);
-
-impl<S: Serialize + Send + 'static> Background<S> {
-    /// A store writing to `path` in line, as [`Store::save`] is called.
-    pub fn in_line(path: PathBuf) -> Self {
-        Background { path, slot: None }
-    }
-
-    /// A store writing to `path` from a thread of its own.
-    pub fn spawn(path: PathBuf) -> Self {
-        let slot: Arc<Slot<S>> = Arc::new((Mutex::new(None), Condvar::new()));
-        let shared = slot.clone();
-        let target = path.clone();
-        let started = std::thread::Builder::new()
-            .name("checkpoint".into())
-            .spawn(move || {
-                let (lock, wake) = &*shared;
-                loop {
-                    let next = {
-                        let Ok(mut guard) = lock.lock() else { return };
-                        loop {
-                            if let Some(c) = guard.take() {
-                                break c;
-                            }
-                            guard = match wake.wait(guard) {
-                                Ok(g) => g,
-                                Err(_) => return,
-                            };
-                        }
-                    };
-                    if let Err(e) = save(&target, &next) {
-                        warn!("writing the checkpoint {}: {e}", target.display());
-                    }
-                }
-            });
-        match started {
-            Ok(_) => Background {
-                path,
-                slot: Some(slot),
-            },
-            Err(e) => {
-                warn!("no checkpoint writer thread ({e}): checkpoints are written in line");
-                Background { path, slot: None }
-            }
-        }
-    }
-
-    fn write(&self, c: S) {
-        match &self.slot {
-            Some(slot) => {
-                let (lock, wake) = &**slot;
-                if let Ok(mut guard) = lock.lock() {
-                    *guard = Some(c);
-                    wake.notify_one();
-                }
-            }
-            None => {
-                if let Err(e) = save(&self.path, &c) {
-                    warn!("writing the checkpoint {}: {e}", self.path.display());
-                }
-            }
-        }
+impl TomlFile {
+    /// The store of the file `path`.
+    pub fn new(path: PathBuf) -> Self {
+        TomlFile { path }
     }
 }
 
-impl<S: Serialize + DeserializeOwned + Send + 'static> Store<S> for Background<S> {
+impl<S: Serialize + DeserializeOwned> Store<S> for TomlFile {
     fn load(&self) -> Option<S> {
         load(&self.path)
     }
 
     fn save(&mut self, state: S) {
-        self.write(state);
+        if let Err(e) = save(&self.path, &state) {
+            warn!("writing the checkpoint {}: {e}", self.path.display());
+        }
     }
 }
