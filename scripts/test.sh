@@ -8,8 +8,14 @@ export ORT_DYLIB_PATH="$(bash scripts/setup.sh | tail -n 1)"
 # The dora CLI of the peer benchmark's smoke test (tests/e2e/bench_peers.rs, feature `peers`).
 bash scripts/setup-peers.sh >/dev/null \
   || echo "test: the dora CLI could not be installed; tests/e2e/bench_peers.rs skips its dora case" >&2
+# The web view's browser (Debian's chromium) and Playwright, installed while the workspace
+# builds (tests/e2e/web_view.rs runs the same script, which finds them there).
+mkdir -p .cache
+bash scripts/setup-browser.sh >.cache/setup-browser.log 2>&1 &
+browser=$!
 # The peers' node binary, which tests/e2e/bench_peers.rs starts beside `aod` (a test run builds the
 # binaries of packages with integration tests only); --all-targets: the test run's features.
 cargo build --workspace --all-targets --features peers,aod-bench-peers/transports
+wait "$browser" || { cat .cache/setup-browser.log >&2; echo "test: the browser could not be installed; tests/e2e/web_view.rs will say so" >&2; }
 cargo nextest run --workspace --features peers,aod-bench-peers/transports --no-fail-fast
 cargo test --workspace --features peers,aod-bench-peers/transports --doc

@@ -11,3 +11,4 @@ pub mod hardware;
 pub mod preflight;
 pub mod record;
 pub mod replay;
+pub mod web;

@@ -345,6 +345,10 @@ pub struct ObserveOptions {
     pub every: u64,
     /// Frames waiting for the output at most; a frame that finds the queue full is dropped.
     pub frame_queue: usize,
+    /// The shortest time between two frames taken (`Duration::ZERO`: every one `every`
+    /// says): the web view wants a few pictures a second, and a frame left here costs no
+    /// copy. Frames left out count as skipped.
+    pub frame_interval: Duration,
     /// Small messages waiting at most (`None`: unbounded, never dropped, as the recorder
     /// wants; the bridge bounds them, so an absent network costs memory never).
     pub small_queue: Option<usize>,
@@ -434,6 +438,8 @@ struct Queueing<E: std::error::Error + 'static> {
     dropped: u64,
     skipped: u64,
     gaps: FrameGaps,
+    /// When the last frame was taken (for [`ObserveOptions::frame_interval`]).
+    last_frame: Option<std::time::Instant>,
     small_dropped: u64,
     received: BTreeMap<String, u64>,
     /// The first record that could not be encoded: the observer stops on it.
@@ -479,6 +485,14 @@ impl<E: std::error::Error + 'static> Handler for Queueing<E> {
             self.skipped += 1;
             return;
         }
+        let now = std::time::Instant::now();
+        if self
+            .last_frame
+            .is_some_and(|t| now.duration_since(t) < self.options.frame_interval)
+        {
+            self.skipped += 1;
+            return;
+        }
         // A full queue is known before the copy: a dropped frame costs no copy.
         if self.frames.is_full() {
             self.dropped += 1;
@@ -489,8 +503,9 @@ impl<E: std::error::Error + 'static> Handler for Queueing<E> {
             header: *h,
             payload: payload.to_vec(),
         }));
-        if self.frames.try_send(item).is_err() {
-            self.dropped += 1;
+        match self.frames.try_send(item) {
+            Ok(()) => self.last_frame = Some(now),
+            Err(_) => self.dropped += 1,
         }
     }
 
@@ -574,6 +589,7 @@ pub fn observe<T: Transport, O: Output>(
         dropped: 0,
         skipped: 0,
         gaps: FrameGaps::new(options.from_start),
+        last_frame: None,
         small_dropped: 0,
         received: BTreeMap::new(),
         error: None,
@@ -634,6 +650,7 @@ pub fn record<T: Transport>(
         ObserveOptions {
             every: options.every,
             frame_queue: options.frame_queue,
+            frame_interval: Duration::ZERO,
             small_queue: None,
             from_start: options.from_start,
             poll: options.poll,

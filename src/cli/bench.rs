@@ -86,7 +86,8 @@ pub struct Args {
     pub plot: Option<PathBuf>,
     /// Observer processes to run every case with, comma-separated, back to back: `none`,
     /// `record` (`aod record`, every frame, into the bench's scratch directory), `bridge`
-    /// (`aod bridge` publishing to an `aod monitor --zenoh` on loopback).
+    /// (`aod bridge` publishing to an `aod monitor --zenoh` on loopback), `web` (`aod monitor
+    /// --web` with a client following it as a browser does).
     #[arg(long, default_value = "none", value_delimiter = ',')]
     pub observers: Vec<String>,
     /// Run the whole list of AOD's cases N times, round after round, and pool each case's
@@ -237,7 +238,27 @@ fn observer(name: &str) -> anyhow::Result<bench::ObserverSpec> {
                 "{cpus}",
             ]),
         ],
-        other => bail!("observer {other:?}: expected none, record or bridge"),
+        // The web view with a client that follows it as a browser does.
+        "web" => vec![
+            args(&[
+                "monitor",
+                "--web",
+                "127.0.0.1:{port}",
+                "--config",
+                "{config}",
+                "--from-start",
+                "--cpus",
+                "{cpus}",
+            ]),
+            args(&[
+                "monitor",
+                "--follow",
+                "127.0.0.1:{port}",
+                "--cpus",
+                "{cpus}",
+            ]),
+        ],
+        other => bail!("observer {other:?}: expected none, record, bridge or web"),
     };
     Ok(bench::ObserverSpec {
         name: name.trim().to_string(),

@@ -1,7 +1,11 @@
-//! `aod monitor --zenoh [--connect ENDPOINT] [--listen ENDPOINT] [--record FILE.mcap]`: on a
-//! desk, the live progress lines and latency tables of every cell it hears on `aod/**`
-//! (published by `aod bridge`), optionally written into an MCAP file of its own. See
-//! docs/remote.md.
+//! `aod monitor`: watching cells.
+//!
+//! - `--zenoh [--connect ENDPOINT] [--listen ENDPOINT] [--record FILE.mcap]`: on a desk, the
+//!   live progress lines and latency tables of every cell it hears on `aod/**` (published by
+//!   `aod bridge`), optionally written into an MCAP file of its own. See docs/remote.md.
+//! - `--web [ADDR]`: the same cells in a browser page served at ADDR (`crate::web`); without
+//!   `--zenoh`, the loop on this machine, read from its shared memory (`--config` names its
+//!   domain) as an observer that never stalls it. See docs/web.md.
 
 use crate::bridge::{Endpoints, RemoteMonitor, service_of};
 use anyhow::Context;
@@ -15,9 +19,33 @@ use zenoh::Wait;
 /// Arguments of `aod monitor`.
 #[derive(Debug, clap::Args)]
 pub struct Args {
-    /// Listen to the cells over Zenoh (the one source `aod monitor` has today).
-    #[arg(long, required = true)]
+    /// Listen to the cells over Zenoh.
+    #[arg(long)]
     pub zenoh: bool,
+    /// Serve the live page at this address (default 127.0.0.1:8080): the cells heard over
+    /// Zenoh, or without `--zenoh` the local loop of `--config`.
+    #[arg(long, value_name = "ADDR", num_args = 0..=1, default_missing_value = DEFAULT_WEB)]
+    pub web: Option<std::net::SocketAddr>,
+    /// Let `--web` bind an address other than loopback (anyone who reaches it sees the
+    /// cell; nothing on the page changes anything).
+    #[arg(long)]
+    pub public: bool,
+    /// The pipeline configuration of the local loop (`--web` without `--zenoh`: its `[ipc]`
+    /// domain).
+    #[arg(long, default_value = "config/mock.toml")]
+    pub config: PathBuf,
+    /// The local loop's name on the page.
+    #[arg(long, default_value = "local")]
+    pub cell: String,
+    /// Follow the web view at this address as a browser would (its events, and each new
+    /// picture) until SIGTERM, then print what it got: the client `aod bench --observers web`
+    /// runs beside the web view.
+    #[arg(long, value_name = "ADDR", conflicts_with_all = ["zenoh", "web"])]
+    pub follow: Option<std::net::SocketAddr>,
+    /// The loop starts after the web view is ready (`aod run --web` says so): frames missing
+    /// before the first one received count as missed too.
+    #[arg(long)]
+    pub from_start: bool,
     /// Where to hear the cells: a router or bridges listening there, or bridges that
     /// connect to this desk.
     #[command(flatten)]
@@ -39,6 +67,143 @@ pub struct Args {
 
 /// The line printed once the subscriber is declared.
 pub const READY: &str = "monitor listening on aod/**";
+
+/// The line `aod monitor --web` prints on stdout once it serves the page and (for the local
+/// loop) is subscribed; the address served is on stderr before it.
+pub const WEB_READY: &str = "web view ready";
+
+/// Where `--web` serves by default.
+pub const DEFAULT_WEB: &str = "127.0.0.1:8080";
+
+/// What `aod monitor --web` did, printed as one JSON line on stdout when it ends (the
+/// figures `aod run --web` reads).
+#[derive(Debug, Clone, Default, serde::Serialize, serde::Deserialize)]
+pub struct WebStats {
+    /// The address served.
+    pub addr: String,
+    /// The server's figures.
+    pub server: crate::web::http::ServerStats,
+    /// What the page's hub took.
+    pub heard: crate::web::Heard,
+    /// What became of the local loop's frames (zeros over Zenoh).
+    pub pictures: crate::web::source::PictureStats,
+    /// Frames never read: overwritten in shared memory first.
+    pub frames_missed: u64,
+    /// Frames dropped because the picture thread fell behind.
+    pub frames_dropped: u64,
+    /// Records dropped because the hub fell behind.
+    pub records_dropped: u64,
+}
+
+/// An `aod monitor --web` process beside a run (`aod run --web ADDR`).
+pub struct Web(super::record::Observer);
+
+impl Web {
+    /// Starts `exe monitor --web ADDR` on `config`'s loop (on `cpus`; empty: anywhere) and
+    /// waits until it serves and is subscribed.
+    pub fn start(
+        exe: &std::path::Path,
+        config: &std::path::Path,
+        addr: std::net::SocketAddr,
+        public: bool,
+        cpus: &[usize],
+    ) -> anyhow::Result<Self> {
+        let mut args: Vec<std::ffi::OsString> = vec![
+            "monitor".into(),
+            "--web".into(),
+            addr.to_string().into(),
+            "--config".into(),
+            config.into(),
+            "--from-start".into(),
+            "--cpus".into(),
+            aod_pipeline::rt::cpu_list(cpus).into(),
+        ];
+        if public {
+            args.push("--public".into());
+        }
+        super::record::Observer::start(exe, &args, "web view", WEB_READY).map(Web)
+    }
+
+    /// Stops the web view (SIGTERM) and returns its figures.
+    pub fn finish(self) -> anyhow::Result<WebStats> {
+        self.0.finish()
+    }
+}
+
+/// The web view's server on `addr` (refused off loopback without `--public`).
+fn serve(
+    addr: std::net::SocketAddr,
+    public: bool,
+) -> anyhow::Result<(std::sync::Arc<crate::web::Hub>, crate::web::http::Server)> {
+    use crate::web::http;
+    anyhow::ensure!(
+        http::is_loopback(&addr) || public,
+        "--web {addr}: not a loopback address; pass --public to serve the cell to anyone who \
+         reaches {addr}"
+    );
+    if !http::is_loopback(&addr) {
+        eprintln!(
+            "aod monitor: warning: serving the cell's page on {addr}, reachable from other \
+             machines (read-only: nothing on the page changes anything)"
+        );
+    }
+    let hub = std::sync::Arc::new(crate::web::Hub::new());
+    let server = http::Server::bind(addr, hub.clone(), http::Limits::default())
+        .with_context(|| format!("--web {addr}: binding"))?;
+    eprintln!("aod monitor: web view on http://{}/", server.local_addr());
+    Ok((hub, server))
+}
+
+/// `aod monitor --web` on the local loop: an observer of `--config`'s domain feeding the
+/// page until SIGTERM/SIGINT.
+fn web_local(args: &Args, addr: std::net::SocketAddr) -> anyhow::Result<u8> {
+    use aod_pipeline::ipc::Ipc;
+    let (config, _) = super::resolve::load(&args.config)?;
+    // SIGTERM/SIGINT become one stop request, taken by a thread of their own; every thread
+    // started after this (the server's, the observer's) has them blocked.
+    let stop = aod_pipeline::stop::Stop::new();
+    aod_pipeline::stop::on_termination_signals(&stop).context("aod monitor: signals")?;
+    let (hub, server) = serve(addr, args.public)?;
+    let mut ipc = Ipc::new(&config.file.ipc, "aod-web")
+        .context("aod monitor: connecting to shared memory")?
+        .stopped_by(stop);
+    let output = crate::web::source::WebOutput::new(hub.clone(), &args.cell);
+    let options = crate::record::ObserveOptions {
+        every: 1,
+        // One frame in compression: the page shows only the newest.
+        frame_queue: 1,
+        frame_interval: crate::web::source::PICTURE_INTERVAL,
+        small_queue: Some(4096),
+        from_start: args.from_start,
+        poll: crate::record::POLL,
+    };
+    let mut ready = || {
+        // `aod run --web` waits for this line before it starts a stage.
+        println!("{WEB_READY}");
+        let _ = std::io::Write::flush(&mut std::io::stdout());
+    };
+    let observed = crate::record::observe(&mut ipc, output, options, &mut ready, &mut |_| false)
+        .context("aod monitor --web")?;
+    drop(ipc);
+    // The last node of the domain to leave removes its management segment.
+    if let Err(e) = aod_pipeline::ipc::remove_domain_leftovers(&config.file.ipc) {
+        tracing::debug!("cleaning up shared memory: {e}");
+    }
+    let stats = WebStats {
+        addr: server.local_addr().to_string(),
+        server: server.shutdown(),
+        heard: hub.heard(),
+        pictures: observed.output.stats,
+        frames_missed: observed.frames_missed,
+        frames_dropped: observed.frames_dropped,
+        records_dropped: observed.small_dropped,
+    };
+    println!(
+        "{}",
+        serde_json::to_string(&stats).context("encoding the web view's figures")?
+    );
+    Ok(0)
+}
 
 /// The monitor's own recording: one JSON channel per key heard, the frames as
 /// `foxglove.CompressedImage`.
@@ -94,10 +259,40 @@ impl Recording {
     }
 }
 
-/// Listens until SIGINT/SIGTERM (or `--runs`), printing what it hears.
+/// Listens until SIGINT/SIGTERM (or `--runs`), printing what it hears (and serving it with
+/// `--web`).
 pub fn run(args: Args) -> anyhow::Result<u8> {
     super::record::pin_to(&args.cpus)?;
-    anyhow::ensure!(args.zenoh, "aod monitor: only --zenoh is supported");
+    if let Some(addr) = args.follow {
+        return follow(addr);
+    }
+    match (args.zenoh, args.web) {
+        (true, _) => remote(args),
+        (false, Some(addr)) => web_local(&args, addr),
+        (false, None) => anyhow::bail!(
+            "aod monitor: name a source: --zenoh (cells far away) or --web [ADDR] (the local \
+             loop, in a browser)"
+        ),
+    }
+}
+
+/// `aod monitor --follow ADDR`: a client of a web view until SIGTERM/SIGINT.
+fn follow(addr: std::net::SocketAddr) -> anyhow::Result<u8> {
+    let stop = aod_pipeline::stop::Stop::new();
+    aod_pipeline::stop::on_termination_signals(&stop).context("aod monitor: signals")?;
+    println!("following http://{addr}/");
+    let _ = std::io::Write::flush(&mut std::io::stdout());
+    let got = crate::web::http::follow(addr, &|| stop.requested())
+        .with_context(|| format!("following http://{addr}/"))?;
+    println!(
+        "{}",
+        serde_json::to_string(&got).context("encoding the follower's figures")?
+    );
+    Ok(0)
+}
+
+/// `aod monitor --zenoh`: the cells heard over Zenoh, as lines (and with `--web`, a page).
+fn remote(args: Args) -> anyhow::Result<u8> {
     anyhow::ensure!(
         args.endpoints.any(),
         "aod monitor: name an endpoint (--connect tcp/HOST:PORT or --listen tcp/HOST:PORT): it \
@@ -113,6 +308,8 @@ pub fn run(args: Args) -> anyhow::Result<u8> {
         listen: args.endpoints.listen.clone(),
     };
     let signals = termination_signals()?;
+    // Started after the signals are blocked, so its threads leave them to the signalfd.
+    let web = args.web.map(|addr| serve(addr, args.public)).transpose()?;
     let session = endpoints.open().context("monitor")?;
     let subscriber = session
         .declare_subscriber(format!("{}/**", crate::bridge::PREFIX))
@@ -125,7 +322,7 @@ pub fn run(args: Args) -> anyhow::Result<u8> {
         }),
         None => None,
     };
-    println!("{READY}");
+    println!("{}", if web.is_some() { WEB_READY } else { READY });
     let _ = std::io::Write::flush(&mut std::io::stdout());
     let mut monitor = RemoteMonitor::new();
     let mut heard = 0u64;
@@ -144,6 +341,10 @@ pub fn run(args: Args) -> anyhow::Result<u8> {
         if let Some(r) = recording.as_mut() {
             r.write(&key, &payload)
                 .with_context(|| format!("recording {key}"))?;
+        }
+        if let Some((hub, _)) = &web {
+            let attachment = sample.attachment().map(|a| a.to_bytes());
+            crate::web::source::zenoh_sample(hub, &key, &payload, attachment.as_deref());
         }
         for line in monitor.on_sample(&key, &payload) {
             println!("{line}");
@@ -168,6 +369,18 @@ pub fn run(args: Args) -> anyhow::Result<u8> {
     }
     if let Err(e) = session.close().wait() {
         tracing::debug!("monitor: closing the session: {e}");
+    }
+    if let Some((hub, server)) = web {
+        let stats = WebStats {
+            addr: server.local_addr().to_string(),
+            server: server.shutdown(),
+            heard: hub.heard(),
+            ..Default::default()
+        };
+        println!(
+            "{}",
+            serde_json::to_string(&stats).context("encoding the web view's figures")?
+        );
     }
     Ok(0)
 }

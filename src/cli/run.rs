@@ -35,6 +35,13 @@ pub struct Args {
     /// Record the frame of every N-th step (0: no frames; overrides `[record] every`).
     #[arg(long, value_name = "N")]
     pub record_every: Option<u64>,
+    /// Serve the run live in a browser at this address (`aod monitor --web` beside the
+    /// stages; see docs/web.md).
+    #[arg(long, value_name = "ADDR")]
+    pub web: Option<std::net::SocketAddr>,
+    /// Let `--web` bind an address other than loopback.
+    #[arg(long, requires = "web")]
+    pub web_public: bool,
 }
 
 /// Runs the loop.
@@ -110,6 +117,23 @@ pub fn run(args: Args) -> anyhow::Result<u8> {
         }
         None => None,
     };
+    anyhow::ensure!(
+        args.web.is_none() || !args.in_process,
+        "--web needs the stages as processes (not --in-process)"
+    );
+    let web = match args.web {
+        Some(addr) => {
+            let exe = std::env::current_exe().context("locating the aod executable")?;
+            Some(super::monitor::Web::start(
+                &exe,
+                &config.path,
+                addr,
+                args.web_public,
+                &free,
+            )?)
+        }
+        None => None,
+    };
     let Outcome { summary, error } = if args.in_process {
         run_in_process(&config, &hardware, &stop, &mut progress)
     } else {
@@ -136,7 +160,14 @@ pub fn run(args: Args) -> anyhow::Result<u8> {
     };
     let recorded = recorder.map(super::record::Recorder::finish).transpose()?;
     let bridged = bridge.map(super::bridge::Bridge::finish).transpose()?;
+    let served = web.map(super::monitor::Web::finish).transpose()?;
     print!("{}", summary.render());
+    if let Some(w) = &served {
+        println!(
+            "web view {}: {} requests, {} events, {} pictures",
+            w.addr, w.server.requests, w.server.events, w.server.pictures
+        );
+    }
     if let (Some(b), Some(c)) = (&bridged, &config.file.bridge) {
         println!("bridge aod/{}/*: {}", c.cell, b.render());
     }
@@ -149,6 +180,12 @@ pub fn run(args: Args) -> anyhow::Result<u8> {
             map.insert(
                 "record".into(),
                 serde_json::to_value(r).context("encoding the recorder's figures")?,
+            );
+        }
+        if let (Some(w), Some(map)) = (&served, value.as_object_mut()) {
+            map.insert(
+                "web".into(),
+                serde_json::to_value(w).context("encoding the web view's figures")?,
             );
         }
         if let (Some(b), Some(map)) = (&bridged, value.as_object_mut()) {

@@ -43,3 +43,4 @@ mod ur_cell_config;
 mod ur_cli;
 mod ur_deploy;
 mod ur_third_party;
+mod web_view;

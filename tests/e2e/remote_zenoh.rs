@@ -14,20 +14,11 @@ use std::io::{BufRead, BufReader};
 use std::path::Path;
 use std::process::{Child, Command, Stdio};
 use std::time::Duration;
-use support::{AOD, Domain, root};
+use support::{AOD, Domain, free_port, root};
 
 /// The Python client, pinned to the version line of the `zenoh` crate AOD builds.
 const ZENOH_PY: &str = "eclipse-zenoh==1.10.2";
 const STEPS: u64 = 6;
-
-/// A TCP port free on 127.0.0.1 now.
-fn free_port() -> u16 {
-    std::net::TcpListener::bind(("127.0.0.1", 0))
-        .unwrap()
-        .local_addr()
-        .unwrap()
-        .port()
-}
 
 /// Starts a listener (`cmd`, its stdout piped) and waits for its first line, `ready`.
 fn listening(cmd: &mut Command, ready: &str) -> Child {

@@ -57,6 +57,15 @@ pub fn onnx_runtime() -> PathBuf {
     p
 }
 
+/// A TCP port free on 127.0.0.1 now.
+pub fn free_port() -> u16 {
+    std::net::TcpListener::bind(("127.0.0.1", 0))
+        .unwrap()
+        .local_addr()
+        .unwrap()
+        .port()
+}
+
 /// A test's own domain: a temp dir (configs, summaries, iceoryx2 root) and a unique prefix.
 pub struct Domain {
     pub dir: tempfile::TempDir,
