@@ -395,11 +395,7 @@ impl MockedUrDriver {
         let p = handle.ports();
         let mut ur = ur.clone();
         ur.host = mock.bind.to_string();
-        ur.ports = UrPorts {
-            dashboard: p.dashboard,
-            secondary: p.secondary,
-            rtde: p.rtde,
-        };
+        ur.ports = UrPorts::from(p);
         let driver = UrDriver::connect(&ur)?;
         Ok(MockedUrDriver {
             driver,

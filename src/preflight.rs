@@ -185,12 +185,30 @@ fn check_robot(config: &PipelineConfig, t: &HardwareConfig) -> Item {
                 Some(false) => "LOCAL control (switch to remote on the pendant)",
                 None => "no remote mode",
             };
-            let usable = r.remote_control != Some(false) && r.safety.allows_motion();
+            // The calibration: the robot's hash, and whether it is the configured one.
+            let (calibrated, calibration) = match (&r.kinematics, &cfg.kinematics_checksum) {
+                (Ok(h), Some(want)) if h == want => {
+                    (true, format!("calibration {h} (as configured)"))
+                }
+                (Ok(h), Some(want)) => (
+                    false,
+                    format!(
+                        "calibration {h}, NOT kinematics_checksum {want} (another robot, or recalibrated)"
+                    ),
+                ),
+                (Ok(h), None) => (
+                    true,
+                    format!("calibration {h} (kinematics_checksum not set)"),
+                ),
+                (Err(e), Some(_)) => (false, format!("calibration unreadable: {e}")),
+                (Err(e), None) => (true, format!("calibration unreadable: {e}")),
+            };
+            let usable = r.remote_control != Some(false) && r.safety.allows_motion() && calibrated;
             item(
                 "robot",
                 if usable { Outcome::Ok } else { Outcome::Fail },
                 format!(
-                    "{}: controller {a}.{b}.{c}.{d}, robot mode {}, safety {:?}, {remote}, RTDE recipe {}",
+                    "{}: controller {a}.{b}.{c}.{d}, robot mode {}, safety {:?}, {remote}, RTDE recipe {}, {calibration}",
                     cfg.host,
                     r.robot_mode.name(),
                     r.safety,

@@ -52,11 +52,7 @@ fn mock(powered: bool) -> MockUrHandle {
 
 fn config(ports: MockUrPorts) -> UrConfig {
     UrConfig {
-        ports: UrPorts {
-            dashboard: ports.dashboard,
-            secondary: ports.secondary,
-            rtde: ports.rtde,
-        },
+        ports: UrPorts::from(ports),
         acceleration: 1.0,
         speed: 0.5,
         tolerances: Tolerances {
@@ -441,5 +437,45 @@ fn reconnects_wait_for_the_backoff() {
             "no attempt before the backoff is over"
         );
         assert!(!d.is_connected());
+    });
+}
+
+/// The hash of a nominal UR5e (the mock's robot by default).
+const NOMINAL: &str = "calib_12788084448423163542";
+
+#[test]
+fn a_robot_of_another_calibration_is_refused_before_anything_moves() {
+    watchdog(30, || {
+        let m = MockUrController::spawn(MockUrConfig {
+            powered: true,
+            initial_pose: HOME,
+            calibration_offset_rad: [0.001, 0.0, 0.0, 0.0, 0.0, 0.0],
+            ..MockUrConfig::ephemeral()
+        })
+        .unwrap();
+        let cfg = UrConfig {
+            kinematics_checksum: Some(NOMINAL.into()),
+            ..config(m.ports())
+        };
+        match UrDriver::connect(&cfg).err() {
+            Some(ArmError::Calibration { expected, actual }) => {
+                assert_eq!(expected, NOMINAL);
+                assert_eq!(actual, "calib_8348896260172432921");
+            }
+            other => panic!("expected a calibration refusal, got {other:?}"),
+        }
+        assert!(m.scripts().is_empty(), "a script reached the robot");
+    });
+}
+
+#[test]
+fn the_configured_calibration_connects() {
+    watchdog(30, || {
+        let m = mock(true);
+        let cfg = UrConfig {
+            kinematics_checksum: Some(NOMINAL.into()),
+            ..config(m.ports())
+        };
+        assert!(UrDriver::connect(&cfg).is_ok());
     });
 }

@@ -17,11 +17,7 @@ use std::time::Duration;
 
 fn config(ports: aod_hw_mocks::ur_mock::MockUrPorts, speed: f64, accel: f64) -> UrConfig {
     UrConfig {
-        ports: UrPorts {
-            dashboard: ports.dashboard,
-            secondary: ports.secondary,
-            rtde: ports.rtde,
-        },
+        ports: UrPorts::from(ports),
         rtde_frequency: 125.0,
         acceleration: accel,
         speed,

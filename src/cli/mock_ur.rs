@@ -81,6 +81,9 @@ pub fn mock_config(args: &Args) -> anyhow::Result<MockUrConfig> {
     if !(cfg.power_delay_s.is_finite() && cfg.power_delay_s >= 0.0) {
         anyhow::bail!("power_delay_s must be >= 0, got {}", cfg.power_delay_s);
     }
+    if let Some(v) = cfg.calibration_offset_rad.iter().find(|v| !v.is_finite()) {
+        anyhow::bail!("calibration_offset_rad must be finite, got {v}");
+    }
     let unlock = cfg.protective_stop_unlock_delay_s;
     if !(unlock.is_finite() && unlock >= 0.0) {
         anyhow::bail!("protective_stop_unlock_delay_s must be >= 0, got {unlock}");

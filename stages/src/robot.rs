@@ -86,6 +86,20 @@ pub enum ArmError {
     /// A protocol error (unexpected or malformed reply).
     #[error("protocol error: {0}")]
     Protocol(String),
+    /// The robot's calibration is not the one configured: it would go to other poses than
+    /// planned.
+    #[error(
+        "the robot's calibration {actual} is not kinematics_checksum {expected}: a robot \
+         swapped or recalibrated since goes to other poses than planned (set [arm.ur] \
+         kinematics_checksum to the robot's, as `aod check` prints it, once its calibration is \
+         the one the cell was set up with)"
+    )]
+    Calibration {
+        /// The configured hash.
+        expected: String,
+        /// The controller's.
+        actual: String,
+    },
 }
 
 /// A robot the arm stage can drive.

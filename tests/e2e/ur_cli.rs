@@ -61,6 +61,7 @@ acceleration = 1.0
 power_on = true
 [ports]
 dashboard = {}
+primary = {}
 secondary = {}
 rtde = {}
 [workspace]
@@ -70,7 +71,7 @@ box_max = [1.0, 1.0, 1.0]
 max_speed = 0.5
 max_acceleration = 1.0
 "#,
-        ports["dashboard"], ports["secondary"], ports["rtde"]
+        ports["dashboard"], ports["primary"], ports["secondary"], ports["rtde"]
     )
 }
 
@@ -160,6 +161,58 @@ fn check_finds_a_reachable_robot_and_skips_what_the_config_does_not_use() {
     assert_eq!(code, 0, "{v}");
 }
 
+/// The hash of the mock's nominal UR5e (UR's own example calibration of one).
+const NOMINAL: &str = "calib_12788084448423163542";
+
+#[test]
+fn check_prints_the_robots_calibration_hash() {
+    let (_, v) = check_cell(|cell| cell);
+    assert!(
+        detail(&v, "robot").contains(&format!("calibration {NOMINAL}")),
+        "{v}"
+    );
+}
+
+/// A mock UR process whose robot is calibrated otherwise than the nominal UR5e (θ₁ off by
+/// a milliradian), and a cell configured for the nominal one.
+fn recalibrated_robot_cell() -> (Killed, tempfile::TempDir, String) {
+    let dir = tempfile::tempdir().unwrap();
+    let mock = dir.path().join("mock.toml");
+    std::fs::write(
+        &mock,
+        "calibration_offset_rad = [0.001, 0.0, 0.0, 0.0, 0.0, 0.0]\n",
+    )
+    .unwrap();
+    let (child, ports) = mock_ur(&["--powered", "--config", mock.to_str().unwrap()]);
+    let cell = synthetic_cell(&ports).replace(
+        "[arm.ur]\n",
+        &format!("[arm.ur]\nkinematics_checksum = \"{NOMINAL}\"\n"),
+    );
+    (child, dir, cell)
+}
+
+#[test]
+fn check_fails_on_a_robot_whose_calibration_is_not_the_configured_one() {
+    let (_child, dir, cell) = recalibrated_robot_cell();
+    let (code, v) = check(&dir, &cell);
+    assert_eq!(outcome(&v, "robot"), "fail", "{v}");
+    let said = detail(&v, "robot");
+    assert!(
+        said.contains(NOMINAL) && said.contains("calib_8348896260172432921"),
+        "{said}"
+    );
+    assert_ne!(code, 0);
+}
+
+#[test]
+fn aod_run_refuses_a_robot_of_another_calibration_before_anything_moves() {
+    let (_child, dir, cell) = recalibrated_robot_cell();
+    let path = dir.path().join("cell.toml");
+    std::fs::write(&path, cell).unwrap();
+    let e = support::aod(&["run", "--config", path.to_str().unwrap()]);
+    e.assert_refused(&[NOMINAL, "calib_8348896260172432921"]);
+}
+
 #[test]
 fn check_fails_on_a_missing_model() {
     let (code, v) = check_cell(|cell| with_detector(&cell, "model = \"missing.onnx\""));
@@ -212,4 +265,16 @@ fn check_fails_on_an_unreachable_robot() {
     let (code, v) = check(&dir, &synthetic_cell(&ports));
     assert_eq!(outcome(&v, "robot"), "fail", "{v}");
     assert_eq!(code, 1, "{v}");
+}
+
+#[test]
+fn the_mock_ur_cell_with_a_wrong_kinematics_checksum_is_refused_before_a_step() {
+    let d = support::Domain::new("calib");
+    let run = d
+        .fast("mock-ur.toml")
+        .set("arm.ur.kinematics_checksum", "calib_1")
+        .run(&["--quiet"]);
+    run.assert_refused(&["calib_1", NOMINAL]);
+    assert_eq!(run.json["steps"], 0, "{}", run.json);
+    assert_eq!(run.json["commands_to_robot"], 0, "{}", run.json);
 }

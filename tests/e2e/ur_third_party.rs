@@ -345,6 +345,17 @@ fn primary_interface_version_and_robot_state_in_urs_layout() {
     assert_eq!(cart["size"], 101);
     assert_close(&floats(&cart["tcp_pose"]), &HOME, 1e-9, "cartesian info");
     assert_close(&floats(&cart["tcp_offset"]), &[0.0; 6], 0.0, "tcp offset");
+    let kin = &state["kinematics_info"];
+    assert_eq!(kin["size"], 225, "kinematics info: {v}");
+    let nominal = aod_stages::ur::primary::KinematicsInfo::UR5E;
+    assert_close(&floats(&kin["dh_a"]), &nominal.dh_a, 0.0, "DH a");
+    assert_close(&floats(&kin["dh_d"]), &nominal.dh_d, 0.0, "DH d");
+    assert_close(
+        &floats(&kin["dh_alpha"]),
+        &nominal.dh_alpha,
+        0.0,
+        "DH alpha",
+    );
     // 10 Hz.
     let dt = v["state_interval_s"].as_f64().unwrap();
     assert!((0.07..0.2).contains(&dt), "robot state every {dt} s");
@@ -374,4 +385,99 @@ fn movel_on_the_secondary_port_moves_what_rtde_reports() {
     assert!((0.2..5.0).contains(&t), "move took {t} s");
     assert_eq!(v["at_rest"], true, "{v}");
     assert_close(&floats(&v["speed_after"]), &[0.0; 6], 0.0, "at rest");
+}
+
+/// g++, installed from Debian when missing (CI runs as root), for the libstdc++ check below.
+fn gxx() -> &'static str {
+    let has = |c: &str| {
+        Command::new(c)
+            .arg("--version")
+            .output()
+            .is_ok_and(|o| o.status.success())
+    };
+    if !has("g++") {
+        let out = support::run_with_watchdog(
+            Command::new("sh").args([
+                "-c",
+                "DEBIAN_FRONTEND=noninteractive apt-get install -y -q g++ || \
+                 (apt-get update -q && DEBIAN_FRONTEND=noninteractive apt-get install -y -q g++)",
+            ]),
+            Duration::from_secs(600),
+            "apt-get install g++",
+        );
+        assert!(
+            out.status.success() && has("g++"),
+            "g++ missing and apt-get could not install it:\n{}",
+            String::from_utf8_lossy(&out.stderr)
+        );
+    }
+    "g++"
+}
+
+/// AOD's calibration hash is the one UR's Client Library computes: libstdc++'s
+/// `std::hash<std::string>` of the DH table as a C++ stream writes it
+/// (tests/third_party/ur_calibration_hash.cpp, compiled here with g++), on the nominal UR5e
+/// and on 200 tables drawn from a fixed seed (offsets of every size a calibration makes,
+/// and values that a stream writes in scientific notation).
+#[test]
+fn the_calibration_hash_is_the_one_libstdcxx_computes() {
+    use aod_stages::ur::primary::KinematicsInfo;
+    use rand::{Rng, SeedableRng};
+    let dir = tempfile::tempdir().unwrap();
+    let exe = dir.path().join("ur_calibration_hash");
+    let src = support::root().join("tests/third_party/ur_calibration_hash.cpp");
+    let out = support::run_ok(
+        Command::new(gxx()).arg("-O1").arg("-o").arg(&exe).arg(&src),
+        Duration::from_secs(300),
+        "g++ ur_calibration_hash.cpp",
+    );
+    assert!(out.status.success());
+    let mut rng = rand::rngs::StdRng::seed_from_u64(20261223);
+    let mut tables = vec![KinematicsInfo::UR5E];
+    for i in 0..200 {
+        let mut k = KinematicsInfo::UR5E;
+        let scale = [1e-7, 1e-5, 1e-3, 0.1, 10.0][i % 5];
+        for v in k
+            .dh_theta
+            .iter_mut()
+            .chain(&mut k.dh_a)
+            .chain(&mut k.dh_d)
+            .chain(&mut k.dh_alpha)
+        {
+            *v += rng.random_range(-1.0..1.0) * scale;
+        }
+        tables.push(k);
+    }
+    // Round-trip exact: the shortest text that reads back as the same double.
+    let input: String = tables
+        .iter()
+        .map(|k| {
+            let vals: Vec<String> = k
+                .dh_theta
+                .iter()
+                .chain(&k.dh_a)
+                .chain(&k.dh_d)
+                .chain(&k.dh_alpha)
+                .map(|v| format!("{v:e}"))
+                .collect();
+            vals.join(" ") + "\n"
+        })
+        .collect();
+    let mut child = Command::new(&exe)
+        .stdin(Stdio::piped())
+        .stdout(Stdio::piped())
+        .spawn()
+        .unwrap();
+    std::io::Write::write_all(&mut child.stdin.take().unwrap(), input.as_bytes()).unwrap();
+    let out = support::wait_ok(child, Duration::from_secs(60), "ur_calibration_hash");
+    let theirs: Vec<String> = String::from_utf8_lossy(&out.stdout)
+        .lines()
+        .map(str::to_string)
+        .collect();
+    let ours: Vec<String> = tables.iter().map(KinematicsInfo::hash).collect();
+    assert_eq!(theirs.len(), ours.len());
+    for (i, (a, b)) in ours.iter().zip(&theirs).enumerate() {
+        assert_eq!(a, b, "table {i}: {:?}", tables[i]);
+    }
+    assert_eq!(ours[0], "calib_12788084448423163542");
 }

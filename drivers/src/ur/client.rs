@@ -22,6 +22,7 @@ use super::dashboard::Dashboard;
 use aod_stages::pose::TcpPose;
 use aod_stages::pose::pose_distance;
 use aod_stages::robot::{ArmDriver, ArmError, ArmStatus, SafetyStatus};
+use aod_stages::ur::primary::KinematicsInfo;
 use aod_stages::ur::rtde::{self, ClientMessage, Packet, ServerMessage, split_packet};
 use aod_stages::ur::sample::{OUTPUT_VARIABLES, RtdeSample, SampleDecoder};
 use aod_stages::ur::{CommandGate, RobotMode, UrConfig};
@@ -47,6 +48,9 @@ pub struct ProbeReport {
     pub controller_version: [u32; 4],
     /// The output recipe's types as the controller named them.
     pub recipe_types: Vec<String>,
+    /// The robot's calibration hash from the primary interface's kinematics info (`Err`:
+    /// why it could not be read).
+    pub kinematics: Result<String, String>,
 }
 
 fn resolve(host: &str, port: u16) -> Result<SocketAddr, ArmError> {
@@ -59,6 +63,59 @@ fn resolve(host: &str, port: u16) -> Result<SocketAddr, ArmError> {
 
 fn secs(s: f64) -> Duration {
     Duration::from_secs_f64(s.clamp(0.0, 3600.0))
+}
+
+/// The controller's kinematics info: read from the primary interface (its robot state
+/// messages carry it) within the connect timeout, as UR's Client Library reads it.
+pub fn read_kinematics(config: &UrConfig) -> Result<KinematicsInfo, ArmError> {
+    use aod_stages::ur::primary::{Message, SubPackage, decode_message, read_message};
+    let addr = resolve(&config.host, config.ports.primary)?;
+    let timeout = secs(config.connect_timeout_s);
+    let mut s = TcpStream::connect_timeout(&addr, timeout)
+        .map_err(|e| ArmError::Disconnected(format!("primary connect {addr}: {e}")))?;
+    s.set_read_timeout(Some(timeout))
+        .map_err(|e| ArmError::Disconnected(format!("primary socket: {e}")))?;
+    let deadline = Instant::now() + timeout;
+    while Instant::now() < deadline {
+        let bytes = read_message(&mut s)
+            .map_err(|e| ArmError::Protocol(format!("primary interface {addr}: {e}")))?;
+        let message = decode_message(&bytes)
+            .map_err(|e| ArmError::Protocol(format!("primary interface {addr}: {e}")))?;
+        if let Message::RobotState(packages) = message
+            && let Some(k) = packages.iter().find_map(|p| match p {
+                SubPackage::Kinematics(k) => Some(*k),
+                _ => None,
+            })
+        {
+            return Ok(k);
+        }
+    }
+    Err(ArmError::Protocol(format!(
+        "primary interface {addr}: no kinematics info within {timeout:?}"
+    )))
+}
+
+/// The calibration check: the controller's hash against `kinematics_checksum`, when one is
+/// configured (otherwise the robot's hash is only logged).
+fn check_calibration(config: &UrConfig) -> Result<(), ArmError> {
+    let Some(expected) = &config.kinematics_checksum else {
+        match read_kinematics(config) {
+            Ok(k) => tracing::info!(
+                hash = k.hash(),
+                "the robot's calibration (set [arm.ur] kinematics_checksum to check it)"
+            ),
+            Err(e) => tracing::warn!("the robot's kinematics info: {e}"),
+        }
+        return Ok(());
+    };
+    let actual = read_kinematics(config)?.hash();
+    if &actual != expected {
+        return Err(ArmError::Calibration {
+            expected: expected.clone(),
+            actual,
+        });
+    }
+    Ok(())
 }
 
 /// Connects the dashboard and reports what it says; no motion, no power change.
@@ -317,6 +374,9 @@ impl UrDriver {
         let banner = dash.banner().to_string();
         dash.quit();
         let rtde = RtdeLink::connect(config, false)?;
+        let kinematics = read_kinematics(config)
+            .map(|k| k.hash())
+            .map_err(|e| e.to_string());
         Ok(ProbeReport {
             banner,
             robot_mode,
@@ -324,10 +384,13 @@ impl UrDriver {
             remote_control,
             controller_version: rtde.version,
             recipe_types: rtde.types,
+            kinematics,
         })
     }
 
     fn open(config: &UrConfig) -> Result<Link, ArmError> {
+        // Before anything can move: a robot whose calibration is not the cell's is refused.
+        check_calibration(config)?;
         let (mut dash, mut mode, safety, remote) = dashboard_state(config)?;
         match remote {
             Some(false) => {

@@ -63,6 +63,10 @@ pub struct MockUrConfig {
     /// Every move takes this many times as long as at the commanded speed (0.1: ten times
     /// faster, for quick end-to-end runs; 1: real time).
     pub motion_time_scale: f64,
+    /// The robot's calibration, as offsets to a nominal UR5e's DH θ, rad: the kinematics info
+    /// the primary and secondary interfaces report (zeros: the nominal robot, whose hash is
+    /// `calib_12788084448423163542`; anything else: another robot, or the same recalibrated).
+    pub calibration_offset_rad: [f64; 6],
 }
 
 impl Default for MockUrConfig {
@@ -80,11 +84,21 @@ impl Default for MockUrConfig {
             protective_stop_unlock_delay_s: 5.0,
             controller_version: [5, 11, 1, 108318],
             motion_time_scale: 1.0,
+            calibration_offset_rad: [0.0; 6],
         }
     }
 }
 
 impl MockUrConfig {
+    /// The kinematics info this controller reports.
+    pub fn kinematics(&self) -> aod_stages::ur::primary::KinematicsInfo {
+        let mut k = aod_stages::ur::primary::KinematicsInfo::UR5E;
+        for (t, o) in k.dh_theta.iter_mut().zip(self.calibration_offset_rad) {
+            *t += o;
+        }
+        k
+    }
+
     /// Loopback, every port picked by the OS (for tests running in parallel).
     pub fn ephemeral() -> Self {
         MockUrConfig {
@@ -187,6 +201,18 @@ pub struct MockUrPorts {
     pub secondary: u16,
     /// RTDE.
     pub rtde: u16,
+}
+
+impl From<MockUrPorts> for aod_stages::ur::UrPorts {
+    /// The client's ports for this mock.
+    fn from(p: MockUrPorts) -> Self {
+        aod_stages::ur::UrPorts {
+            dashboard: p.dashboard,
+            primary: p.primary,
+            secondary: p.secondary,
+            rtde: p.rtde,
+        }
+    }
 }
 
 /// What the mock has received on the secondary port.

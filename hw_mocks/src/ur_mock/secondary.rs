@@ -1,6 +1,6 @@
 //! The mock primary (30001) and secondary (30002) interfaces: on connect the version message,
-//! then a robot state message (robot mode data, joint data, cartesian info) every 100 ms, in
-//! the e-Series byte layout ([`aod_stages::ur::primary`]); URScript in.
+//! then a robot state message (robot mode data, joint data, cartesian info, kinematics info)
+//! every 100 ms, in the e-Series byte layout ([`aod_stages::ur::primary`]); URScript in.
 //!
 //! Script: a single line is a program of its own; `def name():` ... `end` (or `sec`) is one
 //! program, collected to its closing `end`. A program runs when it is one pose move
@@ -13,8 +13,8 @@ use super::sim::{Snapshot, runtime};
 use super::{Shared, lock};
 use aod_stages::ur::dashboard::read_line_bounded;
 use aod_stages::ur::primary::{
-    CartesianInfo, Joint, RobotModeData, SubPackage, VERSION_SOURCE, VersionMessage,
-    encode_robot_state,
+    CartesianInfo, Joint, KinematicsInfo, RobotModeData, SubPackage, VERSION_SOURCE,
+    VersionMessage, encode_robot_state,
 };
 use aod_stages::ur::urscript::{MAX_LINE_LEN, parse_script_move};
 use std::io::{BufReader, Write};
@@ -42,8 +42,13 @@ pub fn version_message(version: [u32; 4], timestamp_us: u64) -> VersionMessage {
     }
 }
 
-/// The sub-packages of one robot state message for a snapshot.
-pub fn robot_state(s: &Snapshot, speed_fraction: f64) -> Vec<SubPackage> {
+/// The sub-packages of one robot state message for a snapshot, with the controller's
+/// kinematics info.
+pub fn robot_state(
+    s: &Snapshot,
+    speed_fraction: f64,
+    kinematics: KinematicsInfo,
+) -> Vec<SubPackage> {
     let on = powered(s.robot_mode);
     let mode = joint_mode_of(s.robot_mode);
     let joints = std::array::from_fn(|i| Joint {
@@ -77,6 +82,7 @@ pub fn robot_state(s: &Snapshot, speed_fraction: f64) -> Vec<SubPackage> {
             pose: s.pose.0,
             tcp_offset: [0.0; 6],
         }),
+        SubPackage::Kinematics(kinematics),
     ]
 }
 
@@ -112,11 +118,12 @@ pub(crate) fn serve(stream: TcpStream, shared: Arc<Shared>) {
 
 fn send_state(shared: &Shared, done: &AtomicBool, mut writer: TcpStream) {
     let period = Duration::from_secs_f64(1.0 / STATE_HZ);
+    let kinematics = shared.config.kinematics();
     let mut next = Instant::now();
     while !done.load(Ordering::SeqCst) && !shared.stop.load(Ordering::SeqCst) {
         let snap = shared.snapshot();
         let slider = lock(&shared.io).speed_slider;
-        let Ok(bytes) = encode_robot_state(&robot_state(&snap, slider)) else {
+        let Ok(bytes) = encode_robot_state(&robot_state(&snap, slider, kinematics)) else {
             return;
         };
         if writer.write_all(&bytes).is_err() {

@@ -153,6 +153,9 @@ impl MoveKind {
 pub struct UrPorts {
     /// Dashboard server (29999).
     pub dashboard: u16,
+    /// Primary interface (30001): read for the robot's kinematics info.
+    #[serde(default = "default_primary")]
+    pub primary: u16,
     /// Secondary interface, URScript in (30002).
     pub secondary: u16,
     /// RTDE (30004).
@@ -163,6 +166,7 @@ impl Default for UrPorts {
     fn default() -> Self {
         UrPorts {
             dashboard: 29999,
+            primary: default_primary(),
             secondary: 30002,
             rtde: 30004,
         }
@@ -265,8 +269,18 @@ pub struct UrConfig {
     pub workspace: Workspace,
     /// Speed and acceleration limits.
     pub limits: Limits,
+    /// The robot's calibration as UR's Client Library hashes it (`calib_…`, the `kinematics:
+    /// hash:` of a ur_calibration file; `aod check` prints the robot's). When set, the client
+    /// reads the controller's kinematics info from the primary interface before anything
+    /// moves and refuses a robot whose hash differs: a robot swapped or recalibrated would
+    /// go to other poses than planned.
+    #[serde(default)]
+    pub kinematics_checksum: Option<String>,
 }
 
+fn default_primary() -> u16 {
+    30001
+}
 fn default_frequency() -> f64 {
     125.0
 }
@@ -295,6 +309,16 @@ impl UrConfig {
         };
         if self.host.trim().is_empty() {
             return Err("host must not be empty".into());
+        }
+        if let Some(k) = &self.kinematics_checksum
+            && !k
+                .strip_prefix("calib_")
+                .is_some_and(|n| !n.is_empty() && n.bytes().all(|b| b.is_ascii_digit()))
+        {
+            return Err(format!(
+                "kinematics_checksum {k:?} is not a calibration hash (`calib_` and digits, as \
+                 `aod check` prints it)"
+            ));
         }
         if self.host.contains(['<', '>']) {
             return Err(format!(
@@ -385,6 +409,7 @@ impl UrConfig {
                 max_speed: 0.5,
                 max_acceleration: 1.0,
             },
+            kinematics_checksum: None,
         }
     }
 }

@@ -26,6 +26,8 @@ pub const ROBOT_MODE_DATA: u8 = 0;
 pub const JOINT_DATA: u8 = 1;
 /// Sub-package type: cartesian info.
 pub const CARTESIAN_INFO: u8 = 4;
+/// Sub-package type: kinematics info (the robot's calibrated DH parameters).
+pub const KINEMATICS_INFO: u8 = 5;
 /// The largest message [`read_message`] accepts (real ones are a few kB).
 pub const MAX_MESSAGE_LEN: usize = 1 << 16;
 
@@ -35,6 +37,9 @@ pub const ROBOT_MODE_DATA_LEN: usize = 47;
 pub const JOINT_DATA_LEN: usize = 5 + 6 * 41;
 /// Size of the cartesian info sub-package (pose and TCP offset + header).
 pub const CARTESIAN_INFO_LEN: usize = 5 + 12 * 8;
+/// Size of the kinematics info sub-package (6 checksums, 4 × 6 DH values, the calibration
+/// status + header).
+pub const KINEMATICS_INFO_LEN: usize = 5 + 6 * 4 + 24 * 8 + 4;
 
 /// Why bytes are not a valid primary/secondary message.
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
@@ -135,6 +140,127 @@ pub struct CartesianInfo {
     pub tcp_offset: [f64; 6],
 }
 
+/// Kinematics info (sub-package 5): the robot's calibrated Denavit–Hartenberg parameters, as
+/// the controller reports them. UR's Client Library and ROS 2 driver compare
+/// [`KinematicsInfo::hash`] with the hash of the calibration they were given
+/// (`checkCalibration`; the `kinematics: hash:` of a ur_calibration file): a robot swapped or
+/// recalibrated since has another.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct KinematicsInfo {
+    /// Per-joint checksums of the controller's calibration.
+    pub checksum: [u32; 6],
+    /// DH θ offsets, rad.
+    pub dh_theta: [f64; 6],
+    /// DH a, m.
+    pub dh_a: [f64; 6],
+    /// DH d, m.
+    pub dh_d: [f64; 6],
+    /// DH α, rad.
+    pub dh_alpha: [f64; 6],
+    /// The calibration status.
+    pub calibration_status: u32,
+}
+
+impl KinematicsInfo {
+    /// A UR5e's nominal parameters (UR's published DH table), uncalibrated: what the mock
+    /// controller reports by default.
+    pub const UR5E: KinematicsInfo = KinematicsInfo {
+        checksum: [0; 6],
+        dh_theta: [0.0; 6],
+        dh_a: [0.0, -0.425, -0.3922, 0.0, 0.0, 0.0],
+        dh_d: [0.1625, 0.0, 0.0, 0.1333, 0.0997, 0.0996],
+        dh_alpha: [
+            std::f64::consts::FRAC_PI_2,
+            0.0,
+            0.0,
+            std::f64::consts::FRAC_PI_2,
+            -std::f64::consts::FRAC_PI_2,
+            0.0,
+        ],
+        calibration_status: 0,
+    };
+
+    /// The calibration's hash as UR's Client Library computes it (`KinematicsInfo::toHash`):
+    /// `calib_` and the decimal of libstdc++'s `std::hash<std::string>` of θ, d, a and α of
+    /// each joint in turn, each written as a C++ stream writes a double by default (six
+    /// significant digits, `%g`). So the hash in a ur_calibration file is the hash AOD
+    /// compares.
+    pub fn hash(&self) -> String {
+        let mut s = String::with_capacity(256);
+        for i in 0..6 {
+            for v in [
+                self.dh_theta[i],
+                self.dh_d[i],
+                self.dh_a[i],
+                self.dh_alpha[i],
+            ] {
+                s.push_str(&cpp_default_float(v));
+            }
+        }
+        format!("calib_{}", libstdcxx_hash(s.as_bytes()))
+    }
+}
+
+/// A double as a C++ output stream writes it by default: `printf("%g")`, six significant
+/// digits, trailing zeros dropped, scientific below 1e-4 and from 1e6.
+pub fn cpp_default_float(v: f64) -> String {
+    const P: i32 = 6;
+    if v.is_nan() {
+        return if v.is_sign_negative() { "-nan" } else { "nan" }.into();
+    }
+    if v.is_infinite() {
+        return if v < 0.0 { "-inf" } else { "inf" }.into();
+    }
+    if v == 0.0 {
+        return if v.is_sign_negative() { "-0" } else { "0" }.into();
+    }
+    // The exponent after rounding to P significant digits decides the style, as %g does.
+    let sci = format!("{:.*e}", (P - 1) as usize, v);
+    let (mantissa, exp) = sci.split_once('e').unwrap_or((&sci, "0"));
+    let x: i32 = exp.parse().unwrap_or(0);
+    let strip = |t: &str| -> String {
+        if t.contains('.') {
+            t.trim_end_matches('0').trim_end_matches('.').to_string()
+        } else {
+            t.to_string()
+        }
+    };
+    if (-4..P).contains(&x) {
+        strip(&format!("{:.*}", (P - 1 - x) as usize, v))
+    } else {
+        let sign = if x < 0 { '-' } else { '+' };
+        format!("{}e{sign}{:02}", strip(mantissa), x.abs())
+    }
+}
+
+/// libstdc++'s `std::_Hash_bytes` on a 64-bit target (a MurmurHash2 variant), with the seed
+/// `std::hash<std::string>` passes (0xc70f6907).
+pub fn libstdcxx_hash(bytes: &[u8]) -> u64 {
+    const MUL: u64 = (0xc6a4_a793_u64 << 32) + 0x5bd1_e995;
+    let shift_mix = |v: u64| v ^ (v >> 47);
+    let len = bytes.len() as u64;
+    let mut hash = 0xc70f_6907_u64 ^ len.wrapping_mul(MUL);
+    let mut chunks = bytes.chunks_exact(8);
+    for c in &mut chunks {
+        let mut w = [0u8; 8];
+        w.copy_from_slice(c);
+        let data = shift_mix(u64::from_le_bytes(w).wrapping_mul(MUL)).wrapping_mul(MUL);
+        hash ^= data;
+        hash = hash.wrapping_mul(MUL);
+    }
+    let tail = chunks.remainder();
+    if !tail.is_empty() {
+        let data = tail
+            .iter()
+            .rev()
+            .fold(0u64, |acc, b| (acc << 8) + u64::from(*b));
+        hash ^= data;
+        hash = hash.wrapping_mul(MUL);
+    }
+    hash = shift_mix(hash).wrapping_mul(MUL);
+    shift_mix(hash)
+}
+
 /// A robot-state sub-package.
 #[derive(Debug, Clone, PartialEq)]
 pub enum SubPackage {
@@ -144,6 +270,8 @@ pub enum SubPackage {
     Joints([Joint; 6]),
     /// Type 4.
     Cartesian(CartesianInfo),
+    /// Type 5.
+    Kinematics(KinematicsInfo),
     /// Any other type, skipped by its size.
     Other {
         /// The sub-package type.
@@ -256,6 +384,22 @@ impl SubPackage {
                     out.extend_from_slice(&v.to_be_bytes());
                 }
             }
+            SubPackage::Kinematics(k) => {
+                out.push(KINEMATICS_INFO);
+                for c in k.checksum {
+                    out.extend_from_slice(&c.to_be_bytes());
+                }
+                for v in k
+                    .dh_theta
+                    .iter()
+                    .chain(&k.dh_a)
+                    .chain(&k.dh_d)
+                    .chain(&k.dh_alpha)
+                {
+                    out.extend_from_slice(&v.to_be_bytes());
+                }
+                out.extend_from_slice(&k.calibration_status.to_be_bytes());
+            }
             SubPackage::Other { kind, data } => {
                 out.push(*kind);
                 out.extend_from_slice(data);
@@ -335,6 +479,14 @@ fn decode_sub_package(kind: u8, data: &[u8]) -> Result<SubPackage, PrimaryError>
         CARTESIAN_INFO => SubPackage::Cartesian(CartesianInfo {
             pose: c.array(Reader::f64)?,
             tcp_offset: c.array(Reader::f64)?,
+        }),
+        KINEMATICS_INFO => SubPackage::Kinematics(KinematicsInfo {
+            checksum: c.array(Reader::u32)?,
+            dh_theta: c.array(Reader::f64)?,
+            dh_a: c.array(Reader::f64)?,
+            dh_d: c.array(Reader::f64)?,
+            dh_alpha: c.array(Reader::f64)?,
+            calibration_status: c.u32()?,
         }),
         kind => SubPackage::Other {
             kind,
@@ -472,6 +624,67 @@ mod tests {
                 tcp_offset: [0.0; 6],
             }),
         ]
+    }
+
+    #[test]
+    fn kinematics_info_has_its_documented_size_and_round_trips() {
+        let mut k = KinematicsInfo::UR5E;
+        k.checksum = [1, 2, 3, 4, 5, u32::MAX];
+        k.calibration_status = 2;
+        let bytes = encode_robot_state(&[SubPackage::Kinematics(k)]).unwrap();
+        assert_eq!(bytes.len(), 5 + KINEMATICS_INFO_LEN);
+        assert_eq!(bytes[9], KINEMATICS_INFO);
+        assert_eq!(
+            decode_message(&bytes).unwrap(),
+            Message::RobotState(vec![SubPackage::Kinematics(k)])
+        );
+    }
+
+    #[test]
+    fn a_truncated_kinematics_info_is_an_error() {
+        let bytes = encode_robot_state(&[SubPackage::Kinematics(KinematicsInfo::UR5E)]).unwrap();
+        let mut cut = bytes[..bytes.len() - 8].to_vec();
+        let n = cut.len() as i32;
+        cut[..4].copy_from_slice(&n.to_be_bytes());
+        cut[5..9].copy_from_slice(&(n - 5).to_be_bytes());
+        assert!(matches!(
+            decode_message(&cut),
+            Err(PrimaryError::Truncated(_))
+        ));
+    }
+
+    /// Golden values from g++ 12 and libstdc++ (tests/third_party/ur_calibration_hash.cpp
+    /// checks more in the end-to-end tests): a C++ stream's default double formatting.
+    #[test]
+    fn doubles_are_written_as_a_cxx_stream_writes_them() {
+        let cases = [
+            (std::f64::consts::FRAC_PI_2, "1.5708"),
+            (-0.425, "-0.425"),
+            (0.1625, "0.1625"),
+            (0.0, "0"),
+            (1e-5, "1e-05"),
+            (123_456.7, "123457"),
+            (1_234_567.0, "1.23457e+06"),
+            (0.0001, "0.0001"),
+            (0.000_123_456_78, "0.000123457"),
+            (-3.141_592_65, "-3.14159"),
+            (999_999.5, "1e+06"),
+            (0.5, "0.5"),
+            (1e300, "1e+300"),
+            (2.5e-300, "2.5e-300"),
+        ];
+        for (v, want) in cases {
+            assert_eq!(cpp_default_float(v), want, "{v}");
+        }
+    }
+
+    /// The hash of UR's own example calibration for a nominal UR5e (g++ 12: the same).
+    #[test]
+    fn a_nominal_ur5e_hashes_as_urs_client_library_hashes_it() {
+        assert_eq!(KinematicsInfo::UR5E.hash(), "calib_12788084448423163542");
+        let mut moved = KinematicsInfo::UR5E;
+        moved.dh_theta[0] = 0.001;
+        assert_eq!(moved.hash(), "calib_8348896260172432921");
     }
 
     #[test]
