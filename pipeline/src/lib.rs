@@ -38,6 +38,7 @@ pub mod lockstep;
 pub mod memcpy;
 pub mod monitor;
 pub mod msg;
+pub mod notify;
 pub mod port;
 pub mod resume;
 pub mod rt;

@@ -560,6 +560,9 @@ pub struct Supervision {
     /// What the supervisor's listener stops on besides iceoryx2's SIGTERM/SIGINT handling
     /// (`aod run`: the signal thread's token).
     pub stop: crate::stop::Stop,
+    /// systemd's notifications (`Type=notify`, `WatchdogSec=`): ready, the step, the watchdog
+    /// while every stage beats ([`crate::notify`]).
+    pub notify: std::sync::Arc<crate::notify::Notifier>,
 }
 
 /// What every stage process of a run is handed.
@@ -717,14 +720,23 @@ pub fn supervise_with(
     }
     if error.is_none() {
         on_start(&procs.pids());
+        extra.notify.ready("the five stages are up");
         error = watch(
-            &Ctx { config, t0 },
+            &Ctx {
+                config,
+                t0,
+                notify: &extra.notify,
+            },
             &mut monitor,
             &mut listen,
             &mut procs,
             progress,
         );
     }
+    extra.notify.stopping(&match &error {
+        None => "the run ended; stopping the stages".to_string(),
+        Some(e) => format!("stopping the stages: {e}"),
+    });
     let grace = Duration::from_millis(sup.stop_timeout_ms);
     procs.stop_all(grace, || {
         let _ = pump(
@@ -756,6 +768,7 @@ pub fn supervise_with(
 struct Ctx<'a> {
     config: &'a PipelineConfig,
     t0: Instant,
+    notify: &'a crate::notify::Notifier,
 }
 
 fn event(m: &mut Monitor, t0: Instant, stage: &str, what: &str, cause: String) {
@@ -863,6 +876,19 @@ fn refuse_restart(
     }
 }
 
+/// Whether every stage runs (none waits for a restart) and beat within `fresh`.
+fn every_stage_beats(procs: &StageProcs, monitor: &Monitor, fresh: Duration) -> bool {
+    procs.procs.iter().all(|p| {
+        p.restart_at.is_none()
+            && p.child.as_ref().is_some_and(|c| {
+                monitor
+                    .beat_at
+                    .get(&c.pid())
+                    .is_some_and(|b| b.elapsed() <= fresh)
+            })
+    })
+}
+
 fn watch<T: Transport>(
     ctx: &Ctx<'_>,
     monitor: &mut Monitor,
@@ -875,9 +901,29 @@ fn watch<T: Transport>(
     let stall = Duration::from_millis(sup.stall_timeout_ms);
     let hung_after = Duration::from_millis(sup.heartbeat_timeout_ms);
     let window = Duration::from_millis(sup.restart_window_ms);
+    // A heartbeat is fresh for three periods (never longer than a stage may go silent
+    // before it counts as hung): systemd's watchdog is fed only while every stage beats.
+    let fresh = (Duration::from_millis(config.file.ipc.heartbeat_ms) * 3).min(hung_after);
+    let mut pinged: Option<Instant> = None;
     let mut last = (0, Instant::now());
+    let mut progress = |p: &Progress| {
+        if ctx.notify.is_on() {
+            ctx.notify.status(&format!(
+                "step {}: best viewpoint {} predicted {:.3}",
+                p.step, p.best, p.best_confidence
+            ));
+        }
+        progress(p);
+    };
     loop {
-        match pump(listen, monitor, Duration::from_millis(50), progress) {
+        if let Some(every) = ctx.notify.watchdog_interval()
+            && pinged.is_none_or(|t| t.elapsed() >= every)
+            && every_stage_beats(procs, monitor, fresh)
+        {
+            ctx.notify.watchdog();
+            pinged = Some(Instant::now());
+        }
+        match pump(listen, monitor, Duration::from_millis(50), &mut progress) {
             Ok(true) => {}
             Ok(false) => return Some(RunError::Interrupted),
             Err(e) => return Some(e.into()),

@@ -144,9 +144,18 @@ pub fn run(args: Args) -> anyhow::Result<u8> {
         };
         let faults = aod_pipeline::fault::parse_all(args.faults.iter().map(String::as_str))
             .context("parsing --fault")?;
+        // Under systemd (`Type=notify`): the one place its variables are read.
+        let notify = aod_pipeline::notify::Notifier::from_values(
+            std::env::var_os("NOTIFY_SOCKET").as_deref(),
+            std::env::var("WATCHDOG_USEC").ok().as_deref(),
+            std::env::var("WATCHDOG_PID").ok().as_deref(),
+            std::process::id(),
+        )
+        .context("the systemd notification variables")?;
         let extra = aod_pipeline::supervisor::Supervision {
             faults,
             stop: stop.clone(),
+            notify: std::sync::Arc::new(notify),
             ..Default::default()
         };
         aod_pipeline::supervisor::supervise_with(

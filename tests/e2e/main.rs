@@ -38,6 +38,7 @@ mod run_preflight;
 mod soak;
 mod stop_signal;
 mod study;
+mod systemd_notify;
 mod ur_arm_stage;
 mod ur_cell_config;
 mod ur_cli;

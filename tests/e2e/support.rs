@@ -162,9 +162,20 @@ impl Domain {
 
     /// Starts `aod run --config CONFIG --json SUMMARY ARGS...`.
     pub fn spawn(&self, config: &Path, args: &[&str]) -> Running<'_> {
+        self.spawn_with_env(config, args, &[])
+    }
+
+    /// [`Domain::spawn`] with these variables in `aod run`'s environment.
+    pub fn spawn_with_env(
+        &self,
+        config: &Path,
+        args: &[&str],
+        env: &[(&str, &std::ffi::OsStr)],
+    ) -> Running<'_> {
         let json = self.dir.path().join("summary.json");
         let _ = std::fs::remove_file(&json);
         let child = Command::new(AOD)
+            .envs(env.iter().copied())
             .arg("run")
             .arg("--config")
             .arg(config)
@@ -268,6 +279,11 @@ impl<'a> CellConfig<'a> {
     /// Writes the config and starts `aod run` on it ([`Domain::spawn`]).
     pub fn spawn(&self, args: &[&str]) -> Running<'a> {
         self.domain.spawn(&self.write(), args)
+    }
+
+    /// [`CellConfig::spawn`] with these variables in `aod run`'s environment.
+    pub fn spawn_with_env(&self, args: &[&str], env: &[(&str, &std::ffi::OsStr)]) -> Running<'a> {
+        self.domain.spawn_with_env(&self.write(), args, env)
     }
 
     /// Writes the config and runs `aod run ARGS...` on it to the end ([`Running::wait`]).
