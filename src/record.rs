@@ -185,8 +185,41 @@ pub struct Frame {
     pub ns: u64,
     /// The frame's header as published.
     pub header: FrameHeader,
-    /// RGB rows then depth, the shared-memory layout.
+    /// RGB rows then depth, the shared-memory layout; or, when `shrunk` says so, the colour
+    /// image alone, shrunk ([`ObserveOptions::frame_width`]).
     pub payload: Vec<u8>,
+    /// The width and height of a shrunk payload (tight RGB rows), `None` for the whole frame.
+    pub shrunk: Option<(u32, u32)>,
+}
+
+/// The colour image of a frame (shared-memory layout: `stride` bytes a row, RGB) shrunk to at
+/// most `max_width` wide by taking every k-th pixel of every k-th row: tight RGB rows, with
+/// their width and height. `None` when the header's sizes and the payload disagree. Reads
+/// 1/k of the image's rows and writes 1/k² of it, where a copy of the frame would read and
+/// write all of it and its depth.
+pub fn subsample(h: &FrameHeader, payload: &[u8], max_width: u32) -> Option<(u32, u32, Vec<u8>)> {
+    let (w, hgt, stride) = (h.width as usize, h.height as usize, h.stride as usize);
+    let rgb = payload.get(..(h.depth_offset as usize).min(payload.len()))?;
+    let need = stride
+        .checked_mul(hgt.checked_sub(1)?)?
+        .checked_add(w.checked_mul(3)?)?;
+    if w == 0 || stride < w * 3 || rgb.len() < need {
+        return None;
+    }
+    let k = w.div_ceil(max_width.max(1) as usize).max(1);
+    let (tw, th) = (w.div_ceil(k), hgt.div_ceil(k));
+    let mut out = Vec::with_capacity(tw * th * 3);
+    for y in (0..hgt).step_by(k) {
+        let row = &rgb[y * stride..y * stride + w * 3];
+        if k == 1 {
+            out.extend_from_slice(row);
+        } else {
+            for px in row.chunks_exact(3).step_by(k) {
+                out.extend_from_slice(px);
+            }
+        }
+    }
+    Some((u32::try_from(tw).ok()?, u32::try_from(th).ok()?, out))
 }
 
 /// Where an observer process sends what it received: the MCAP file of the recorder, the
@@ -345,6 +378,10 @@ pub struct ObserveOptions {
     pub every: u64,
     /// Frames waiting for the output at most; a frame that finds the queue full is dropped.
     pub frame_queue: usize,
+    /// Take a frame's colour image alone, shrunk to at most this width ([`subsample`]):
+    /// the web view's pictures (`None`: the whole frame, as the recorder and the bridge
+    /// want).
+    pub frame_width: Option<u32>,
     /// The shortest time between two frames taken (`Duration::ZERO`: every one `every`
     /// says): the web view wants a few pictures a second, and a frame left here costs no
     /// copy. Frames left out count as skipped.
@@ -498,10 +535,22 @@ impl<E: std::error::Error + 'static> Handler for Queueing<E> {
             self.dropped += 1;
             return;
         }
+        let (payload, shrunk) = match self.options.frame_width {
+            None => (payload.to_vec(), None),
+            Some(max) => match subsample(h, payload, max) {
+                Some((w, hgt, rgb)) => (rgb, Some((w, hgt))),
+                // Its sizes disagree with its header: nothing to show.
+                None => {
+                    self.dropped += 1;
+                    return;
+                }
+            },
+        };
         let item = Item::Frame(Box::new(Frame {
             ns: h.header.capture_ns,
             header: *h,
-            payload: payload.to_vec(),
+            payload,
+            shrunk,
         }));
         match self.frames.try_send(item) {
             Ok(()) => self.last_frame = Some(now),
@@ -650,6 +699,7 @@ pub fn record<T: Transport>(
         ObserveOptions {
             every: options.every,
             frame_queue: options.frame_queue,
+            frame_width: None,
             frame_interval: Duration::ZERO,
             small_queue: None,
             from_start: options.from_start,
@@ -743,6 +793,39 @@ mod tests {
             }
             proptest::prop_assert_eq!(seen + g.missed(), last);
         }
+    }
+
+    #[test]
+    fn a_1280_frame_subsampled_to_640_takes_every_other_pixel_of_every_other_row() {
+        let (w, h) = (1280u32, 720u32);
+        let header = FrameHeader {
+            width: w,
+            height: h,
+            stride: w * 3,
+            depth_offset: u64::from(w * h * 3),
+            ..Default::default()
+        };
+        let mut payload = vec![0u8; (w * h * 5) as usize];
+        // The pixel (x = 2, y = 4) is red; (x = 3, y = 4) is left out.
+        let at = |x: u32, y: u32| ((y * w + x) * 3) as usize;
+        payload[at(2, 4)] = 255;
+        payload[at(3, 4) + 1] = 255;
+        let (tw, th, rgb) = subsample(&header, &payload, 640).unwrap();
+        assert_eq!((tw, th, rgb.len()), (640, 360, 640 * 360 * 3));
+        assert_eq!(&rgb[(2 * 640 + 1) * 3..(2 * 640 + 1) * 3 + 3], &[255, 0, 0]);
+        assert_eq!(rgb.iter().filter(|v| **v != 0).count(), 1);
+    }
+
+    #[test]
+    fn a_frame_shorter_than_its_header_says_is_not_subsampled() {
+        let header = FrameHeader {
+            width: 64,
+            height: 64,
+            stride: 192,
+            depth_offset: 100,
+            ..Default::default()
+        };
+        assert!(subsample(&header, &[0u8; 100], 32).is_none());
     }
 
     #[test]

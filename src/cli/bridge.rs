@@ -140,6 +140,7 @@ pub fn run(args: Args) -> anyhow::Result<u8> {
         every: if frames_on { bridge.frames.every } else { 0 },
         // One frame in compression, one waiting: more would only be older.
         frame_queue: 2,
+        frame_width: None,
         frame_interval: std::time::Duration::ZERO,
         small_queue: Some(bridge.queue),
         from_start: args.from_start,

@@ -172,6 +172,8 @@ fn web_local(args: &Args, addr: std::net::SocketAddr) -> anyhow::Result<u8> {
         every: 1,
         // One frame in compression: the page shows only the newest.
         frame_queue: 1,
+        // The colour image alone, shrunk as it is read: no copy of the whole frame.
+        frame_width: Some(crate::web::source::PICTURE_WIDTH),
         frame_interval: crate::web::source::PICTURE_INTERVAL,
         small_queue: Some(4096),
         from_start: args.from_start,

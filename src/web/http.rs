@@ -353,6 +353,7 @@ fn read_head(stream: &mut TcpStream, limit: usize) -> Result<Option<Vec<u8>>, Re
 fn reason(status: u16) -> &'static str {
     match status {
         200 => "OK",
+        204 => "No Content",
         400 => "Bad Request",
         404 => "Not Found",
         405 => "Method Not Allowed",
@@ -430,6 +431,8 @@ fn serve(mut stream: TcpStream, shared: &Shared) {
             head_only,
         ),
         "/healthz" => respond(&mut stream, 200, "text/plain", b"ok", head_only),
+        // Browsers ask for it unbidden: no icon, and no client error either.
+        "/favicon.ico" => respond(&mut stream, 204, "image/x-icon", b"", head_only),
         "/state.json" => match serde_json::to_vec(&hub.state_of(cell)) {
             Ok(body) => respond(&mut stream, 200, "application/json", &body, head_only),
             Err(_) => respond(&mut stream, 500, "text/plain", b"state", head_only),

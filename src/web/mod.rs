@@ -623,63 +623,32 @@ fn pick<'a>(
         .or_else(|| cells.iter().next())
 }
 
-/// The colour image of a frame (shared-memory layout: `stride` bytes a row, RGB) shrunk by
-/// whole-pixel averaging to at most `max_width` wide and compressed as JPEG.
+/// A picture of a frame for the page: its colour image shrunk to at most `max_width` wide
+/// ([`crate::record::subsample`]) and compressed as JPEG.
 pub fn thumbnail(
     h: &FrameHeader,
     payload: &[u8],
     max_width: u32,
 ) -> Result<Vec<u8>, crate::bridge::BridgeError> {
-    let (w, hgt, stride) = (h.width as usize, h.height as usize, h.stride as usize);
-    let rgb = payload.get(..(h.depth_offset as usize).min(payload.len()));
-    let need = stride.checked_mul(hgt.saturating_sub(1)).map(|n| n + w * 3);
-    let (Some(rgb), Some(need)) = (rgb, need) else {
-        return Err(crate::bridge::BridgeError::Encode(
-            "the frame's size overflows".into(),
-        ));
-    };
-    if w == 0 || hgt == 0 || stride < w * 3 || rgb.len() < need {
-        return Err(crate::bridge::BridgeError::Encode(format!(
-            "a {w}x{hgt} frame with stride {stride} in {} bytes",
-            rgb.len()
-        )));
-    }
-    let k = w.div_ceil(max_width.max(1) as usize).max(1);
-    let (tw, th) = (w / k, hgt / k);
-    if k == 1 || tw == 0 || th == 0 {
-        return crate::bridge::compress(
-            rgb,
+    let (w, hgt, rgb) = crate::record::subsample(h, payload, max_width).ok_or_else(|| {
+        crate::bridge::BridgeError::Encode(format!(
+            "a {}x{} frame with stride {} in {} bytes",
             h.width,
             h.height,
-            stride,
-            aod_pipeline::config::FrameCompression::Jpeg,
-        );
-    }
-    let mut small = vec![0u8; tw * th * 3];
-    let n = (k * k) as u32;
-    for ty in 0..th {
-        for tx in 0..tw {
-            let mut sum = [0u32; 3];
-            for dy in 0..k {
-                let row = &rgb[(ty * k + dy) * stride..];
-                for dx in 0..k {
-                    let px = &row[(tx * k + dx) * 3..(tx * k + dx) * 3 + 3];
-                    for (s, v) in sum.iter_mut().zip(px) {
-                        *s += u32::from(*v);
-                    }
-                }
-            }
-            let out = &mut small[(ty * tw + tx) * 3..(ty * tw + tx) * 3 + 3];
-            for (o, s) in out.iter_mut().zip(sum) {
-                *o = (s / n) as u8;
-            }
-        }
-    }
+            h.stride,
+            payload.len()
+        ))
+    })?;
+    jpeg(&rgb, w, hgt)
+}
+
+/// Tight RGB rows compressed as JPEG.
+pub fn jpeg(rgb: &[u8], w: u32, h: u32) -> Result<Vec<u8>, crate::bridge::BridgeError> {
     crate::bridge::compress(
-        &small,
-        tw as u32,
-        th as u32,
-        tw * 3,
+        rgb,
+        w,
+        h,
+        w as usize * 3,
         aod_pipeline::config::FrameCompression::Jpeg,
     )
 }
@@ -885,17 +854,5 @@ mod tests {
         let jpeg = thumbnail(&header, &payload, 640).unwrap();
         let img = image::load_from_memory(&jpeg).unwrap();
         assert_eq!((img.width(), img.height()), (640, 360));
-    }
-
-    #[test]
-    fn a_frame_shorter_than_its_header_says_is_refused() {
-        let header = FrameHeader {
-            width: 64,
-            height: 64,
-            stride: 192,
-            depth_offset: 100,
-            ..Default::default()
-        };
-        assert!(thumbnail(&header, &[0u8; 100], 32).is_err());
     }
 }

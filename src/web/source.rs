@@ -65,7 +65,11 @@ impl Output for WebOutput {
                 }
                 self.last = Some(now);
                 let h = &f.header;
-                match super::thumbnail(h, &f.payload, PICTURE_WIDTH) {
+                let picture = match f.shrunk {
+                    Some((w, hgt)) => super::jpeg(&f.payload, w, hgt),
+                    None => super::thumbnail(h, &f.payload, PICTURE_WIDTH),
+                };
+                match picture {
                     Ok(jpeg) => {
                         self.stats.compressed += 1;
                         self.hub.picture(
@@ -205,6 +209,7 @@ mod tests {
                 ns: 0,
                 header,
                 payload: vec![0u8; (w * h * 5) as usize],
+                shrunk: None,
             }))
         };
         out.put(frame()).unwrap();

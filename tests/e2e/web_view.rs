@@ -121,10 +121,10 @@ fn assert_every_part(saw: &Value) {
             .all(|p| p.as_str().is_some_and(|p| p.parse::<u32>().is_ok())),
         "a stage without a pid: {saw}"
     );
+    let bytes = saw["page_bytes"].as_u64().unwrap();
     assert!(
-        saw["page_bytes"].as_u64().unwrap() <= 500_000,
-        "the page weighs {}",
-        saw["page_bytes"]
+        bytes > 1000 && bytes <= 500_000,
+        "the page weighs {bytes} bytes"
     );
 }
 
