@@ -715,6 +715,20 @@ pub fn record<T: Transport>(
     Ok(stats)
 }
 
+/// A `width`×`height` frame in the shared-memory layout (tight RGB rows, then Z16 depth), all
+/// zeros: its header and payload, for tests.
+#[cfg(test)]
+pub(crate) fn blank_frame(width: u32, height: u32) -> (FrameHeader, Vec<u8>) {
+    let header = FrameHeader {
+        width,
+        height,
+        stride: width * 3,
+        depth_offset: u64::from(width * height * 3),
+        ..Default::default()
+    };
+    (header, vec![0u8; (width * height * 5) as usize])
+}
+
 /// Serialising the records through one object-safe call.
 mod erased {
     /// A value the recorder writes as JSON.
@@ -797,15 +811,8 @@ mod tests {
 
     #[test]
     fn a_1280_frame_subsampled_to_640_takes_every_other_pixel_of_every_other_row() {
-        let (w, h) = (1280u32, 720u32);
-        let header = FrameHeader {
-            width: w,
-            height: h,
-            stride: w * 3,
-            depth_offset: u64::from(w * h * 3),
-            ..Default::default()
-        };
-        let mut payload = vec![0u8; (w * h * 5) as usize];
+        let w = 1280u32;
+        let (header, mut payload) = blank_frame(w, 720);
         // The pixel (x = 2, y = 4) is red; (x = 3, y = 4) is left out.
         let at = |x: u32, y: u32| ((y * w + x) * 3) as usize;
         payload[at(2, 4)] = 255;

@@ -842,15 +842,7 @@ mod tests {
 
     #[test]
     fn a_thumbnail_of_a_1280_frame_is_at_most_640_wide() {
-        let (w, h) = (1280u32, 720u32);
-        let header = FrameHeader {
-            width: w,
-            height: h,
-            stride: w * 3,
-            depth_offset: u64::from(w * h * 3),
-            ..Default::default()
-        };
-        let payload = vec![128u8; (w * h * 3 + w * h * 2) as usize];
+        let (header, payload) = crate::record::blank_frame(1280, 720);
         let jpeg = thumbnail(&header, &payload, 640).unwrap();
         let img = image::load_from_memory(&jpeg).unwrap();
         assert_eq!((img.width(), img.height()), (640, 360));

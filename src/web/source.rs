@@ -196,19 +196,12 @@ mod tests {
     fn frames_closer_than_the_picture_interval_are_skipped() {
         let hub = Arc::new(Hub::new());
         let mut out = WebOutput::new(hub.clone(), "local");
-        let (w, h) = (64u32, 48u32);
         let frame = || {
-            let header = FrameHeader {
-                width: w,
-                height: h,
-                stride: w * 3,
-                depth_offset: u64::from(w * h * 3),
-                ..Default::default()
-            };
+            let (header, payload) = crate::record::blank_frame(64, 48);
             Item::Frame(Box::new(crate::record::Frame {
                 ns: 0,
                 header,
-                payload: vec![0u8; (w * h * 5) as usize],
+                payload,
                 shrunk: None,
             }))
         };

@@ -10,7 +10,6 @@
 use crate::support;
 
 use serde_json::Value;
-use std::io::{BufRead, BufReader};
 use std::path::Path;
 use std::process::{Child, Command, Stdio};
 use std::time::Duration;
@@ -22,15 +21,7 @@ const STEPS: u64 = 6;
 
 /// Starts a listener (`cmd`, its stdout piped) and waits for its first line, `ready`.
 fn listening(cmd: &mut Command, ready: &str) -> Child {
-    let mut child = cmd
-        .stdout(Stdio::piped())
-        .stderr(Stdio::piped())
-        .spawn()
-        .unwrap();
-    let mut out = BufReader::new(child.stdout.take().unwrap());
-    let mut line = String::new();
-    out.read_line(&mut line).unwrap();
-    assert_eq!(line.trim(), ready, "the listener did not start");
+    let (mut child, out) = support::ready_line(cmd.stderr(Stdio::piped()), ready);
     // The listener prints nothing more before it hears a run, so the reader holds nothing
     // past the first line and the pipe goes back whole, for the watchdog to drain.
     assert!(

@@ -57,6 +57,21 @@ pub fn onnx_runtime() -> PathBuf {
     p
 }
 
+/// Starts `cmd` with stdout piped and waits for its first stdout line, which must be
+/// `ready`; the rest of stdout stays readable in the returned reader.
+pub fn ready_line(
+    cmd: &mut Command,
+    ready: &str,
+) -> (Child, std::io::BufReader<std::process::ChildStdout>) {
+    use std::io::BufRead;
+    let mut child = cmd.stdout(Stdio::piped()).spawn().unwrap();
+    let mut out = std::io::BufReader::new(child.stdout.take().unwrap());
+    let mut line = String::new();
+    out.read_line(&mut line).unwrap();
+    assert_eq!(line.trim(), ready, "{cmd:?} did not start");
+    (child, out)
+}
+
 /// A TCP port free on 127.0.0.1 now.
 pub fn free_port() -> u16 {
     std::net::TcpListener::bind(("127.0.0.1", 0))

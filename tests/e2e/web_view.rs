@@ -12,7 +12,7 @@
 use crate::support::{self, Domain, root};
 use aod::web::http;
 use serde_json::Value;
-use std::io::{BufRead, BufReader, Read, Write};
+use std::io::{BufReader, Read, Write};
 use std::net::{SocketAddr, TcpStream};
 use std::path::{Path, PathBuf};
 use std::process::{Child, ChildStdout, Command, Stdio};
@@ -47,19 +47,9 @@ fn free_addr() -> SocketAddr {
     SocketAddr::from(([127, 0, 0, 1], support::free_port()))
 }
 
-/// Starts `cmd` (stdout piped) and waits for its first stdout line, `ready`; the rest of
-/// stdout stays readable in the returned reader.
+/// Starts `cmd` (its stderr ours) and waits for its ready line.
 fn ready(cmd: &mut Command, ready: &str) -> (Child, BufReader<ChildStdout>) {
-    let mut child = cmd
-        .stdout(Stdio::piped())
-        .stderr(Stdio::inherit())
-        .spawn()
-        .unwrap();
-    let mut out = BufReader::new(child.stdout.take().unwrap());
-    let mut line = String::new();
-    out.read_line(&mut line).unwrap();
-    assert_eq!(line.trim(), ready, "{cmd:?} did not start");
-    (child, out)
+    support::ready_line(cmd.stderr(Stdio::inherit()), ready)
 }
 
 /// SIGTERM to `child`, then what it printed after its ready line (its figures: the last
