@@ -479,3 +479,29 @@ fn the_configured_calibration_connects() {
         assert!(UrDriver::connect(&cfg).is_ok());
     });
 }
+
+#[test]
+fn under_recover_an_emergency_stop_is_never_cleared() {
+    watchdog(30, || {
+        let m = mock(true);
+        let cfg = UrConfig {
+            on_protective_stop: aod_stages::ur::OnProtectiveStop::Recover,
+            ..config(m.ports())
+        };
+        let mut d = UrDriver::connect(&cfg).unwrap();
+        d.poll().unwrap();
+        m.inject(Fault::EmergencyStop);
+        for _ in 0..2000 {
+            match d.poll() {
+                Ok(s) => assert_ne!(s.safety, SafetyStatus::Clearing, "an e-stop being cleared"),
+                Err(ArmError::SafetyStop(s)) => {
+                    assert_eq!(s, SafetyStatus::RobotEmergencyStop);
+                    return;
+                }
+                Err(e) => panic!("{e}"),
+            }
+            std::thread::sleep(Duration::from_millis(2));
+        }
+        panic!("the emergency stop was never reported");
+    });
+}

@@ -560,8 +560,21 @@ pub struct FaultFigures {
     pub out_of_workspace_commands: u64,
     /// The robot's safety stop that halted the loop (`ProtectiveStop`, ...), if any.
     pub safety_stop: Option<String>,
+    /// Protective stops the arm's driver cleared by itself (`on_protective_stop =
+    /// "recover"`), in order.
+    pub protective_stops_recovered: Vec<RecoveredStop>,
     /// What the supervisor saw and did, in order.
     pub events: Vec<Event>,
+}
+
+/// A protective stop cleared without an operator.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+pub struct RecoveredStop {
+    /// The step it interrupted.
+    pub step: u64,
+    /// From the arm's first report of it to the arm's next normal state (the unlock, the
+    /// controller's NORMAL and the interrupted move done), seconds.
+    pub cleared_after_s: f64,
 }
 
 /// Corrupts a detection as `how` says.

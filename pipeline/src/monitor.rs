@@ -362,6 +362,8 @@ pub struct Monitor {
     /// When each stage process (by pid) last sent a heartbeat.
     pub beat_at: BTreeMap<u32, std::time::Instant>,
     last_executed: u64,
+    /// A protective stop being cleared by the arm's driver: its step and the arm's stamp.
+    clearing_since: Option<(u64, u64)>,
 }
 
 impl Default for Monitor {
@@ -390,6 +392,7 @@ impl Monitor {
             workspace: None,
             beat_at: BTreeMap::new(),
             last_executed: 0,
+            clearing_since: None,
         }
     }
 
@@ -467,7 +470,24 @@ impl Monitor {
 
     /// An arm state was published.
     pub fn on_arm_state(&mut self, a: &ArmStateMsg) {
-        if a.header.check().is_ok() && a.safety != 1 && self.faults.safety_stop.is_none() {
+        // Safety code 100: a protective stop the arm's driver clears by itself
+        // (`on_protective_stop = "recover"`), not a halt; the next normal state ends it.
+        let clearing = crate::msg::convert::safety_code(aod_stages::robot::SafetyStatus::Clearing);
+        if a.header.check().is_ok() && a.safety == clearing {
+            if self.clearing_since.is_none() {
+                self.clearing_since = Some((a.header.step, a.header.stamp(StageId::Arm).sent_ns));
+            }
+        } else if a.header.check().is_ok() && a.safety == 1 {
+            if let Some((step, since)) = self.clearing_since.take() {
+                let now = a.header.stamp(StageId::Arm).sent_ns;
+                self.faults
+                    .protective_stops_recovered
+                    .push(crate::fault::RecoveredStop {
+                        step,
+                        cleared_after_s: now.saturating_sub(since) as f64 / 1e9,
+                    });
+            }
+        } else if a.header.check().is_ok() && self.faults.safety_stop.is_none() {
             self.faults.safety_stop = Some(format!(
                 "{:?}",
                 aod_stages::robot::SafetyStatus::from_code(a.safety)
@@ -618,6 +638,19 @@ impl Summary {
             self.refused,
             self.restarts
         );
+        let recovered = &self.faults.protective_stops_recovered;
+        if !recovered.is_empty() {
+            let each: Vec<String> = recovered
+                .iter()
+                .map(|r| format!("step {} in {:.1} s", r.step, r.cleared_after_s))
+                .collect();
+            let _ = writeln!(
+                s,
+                "protective stops recovered without an operator: {} ({})",
+                recovered.len(),
+                each.join(", ")
+            );
+        }
         let _ = writeln!(s, "real-time settings: {}", self.rt.describe());
         for w in &self.rt.fallbacks {
             let _ = writeln!(s, "  fell back: {w}");

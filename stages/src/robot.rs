@@ -26,6 +26,10 @@ pub enum SafetyStatus {
     Violation,
     /// 9: fault.
     Fault,
+    /// A protective stop the client clears by itself (`[arm.ur] on_protective_stop =
+    /// "recover"`): no motion until it is cleared, and not a halt. Not a controller code
+    /// (100 on AOD's wire).
+    Clearing,
     /// Any other code.
     Unknown(i32),
 }
@@ -43,6 +47,7 @@ impl SafetyStatus {
             7 => Self::RobotEmergencyStop,
             8 => Self::Violation,
             9 => Self::Fault,
+            100 => Self::Clearing,
             other => Self::Unknown(other),
         }
     }

@@ -80,3 +80,48 @@ fn the_move_cancelled_with_a_lost_connection_is_never_re_sent() {
     );
     assert_eq!(j["commands_executed_twice"], 0, "{j}");
 }
+
+/// A run on the mock UR cell as shipped (it stops at the target), the client clearing
+/// protective stops by itself, with the faults `specs`.
+fn recovering_run(name: &str, specs: &[&str]) -> Run {
+    Domain::new(name)
+        .fast("mock-ur.toml")
+        .set("arm.ur.on_protective_stop", "recover")
+        .run_with_faults(specs)
+}
+
+#[test]
+fn under_recover_a_protective_stop_is_cleared_after_the_controllers_wait_and_the_mission_reaches() {
+    let r = recovering_run("precover", &["protective-stop:arm@step=1"]);
+    r.assert_exit(0);
+    r.assert_invariants();
+    let j = &r.json;
+    assert_eq!(j["reached"], true, "{j}");
+    let recovered = j["protective_stops_recovered"].as_array().unwrap();
+    assert_eq!(recovered.len(), 1, "{j}");
+    // The arm moved again only after the unlock, which the client sends no earlier than the
+    // controller's 5 s (and the mock refuses it earlier, as a controller does).
+    assert!(
+        recovered[0]["cleared_after_s"].as_f64().unwrap() >= 5.0,
+        "{j}"
+    );
+    assert_eq!(j["safety_stop"], serde_json::Value::Null, "{j}");
+}
+
+#[test]
+fn under_recover_a_second_protective_stop_within_the_window_halts() {
+    let r = recovering_run(
+        "precover2",
+        &["protective-stop:arm@step=1", "protective-stop:arm@step=2"],
+    );
+    r.assert_exit(3);
+    let j = &r.json;
+    assert_eq!(
+        j["protective_stops_recovered"].as_array().unwrap().len(),
+        1,
+        "{j}"
+    );
+    assert_eq!(j["safety_stop"], "ProtectiveStop", "{j}");
+    assert_eq!(j["commands_executed_twice"], 0, "{j}");
+    assert_eq!(j["detections_applied"], j["detections_produced"], "{j}");
+}

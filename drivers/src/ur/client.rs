@@ -25,7 +25,7 @@ use aod_stages::robot::{ArmDriver, ArmError, ArmStatus, SafetyStatus};
 use aod_stages::ur::primary::KinematicsInfo;
 use aod_stages::ur::rtde::{self, ClientMessage, Packet, ServerMessage, split_packet};
 use aod_stages::ur::sample::{OUTPUT_VARIABLES, RtdeSample, SampleDecoder};
-use aod_stages::ur::{CommandGate, RobotMode, UrConfig};
+use aod_stages::ur::{CommandGate, OnProtectiveStop, RobotMode, UrConfig};
 use std::io::{ErrorKind, Read, Write};
 use std::net::{SocketAddr, TcpStream, ToSocketAddrs};
 use std::time::{Duration, Instant};
@@ -323,6 +323,24 @@ struct Target {
     seq: u64,
 }
 
+/// A protective stop the client is clearing (`on_protective_stop = "recover"`).
+#[derive(Debug, Clone, Copy)]
+struct Clearing {
+    /// When the client first saw the stop.
+    since: Instant,
+    /// The move it interrupted, sent again once the stop is cleared.
+    target: Option<Target>,
+    /// Whether the controller took the unlock.
+    unlocked: bool,
+    /// When the next unlock may be tried.
+    next_try: Instant,
+    /// Unlocks the controller refused so far.
+    refused: u32,
+}
+
+/// Unlocks refused before the client gives up and halts.
+const UNLOCK_TRIES: u32 = 5;
+
 /// The UR client: implements [`ArmDriver`] over the dashboard, URScript and RTDE.
 pub struct UrDriver {
     config: UrConfig,
@@ -336,6 +354,10 @@ pub struct UrDriver {
     target: Option<Target>,
     settle_count: u32,
     version: [u32; 4],
+    /// The protective stop being cleared.
+    clearing: Option<Clearing>,
+    /// When the last protective stop was cleared.
+    recovered_at: Option<Instant>,
 }
 
 impl UrDriver {
@@ -363,6 +385,8 @@ impl UrDriver {
             target: None,
             settle_count: 0,
             version,
+            clearing: None,
+            recovered_at: None,
         })
     }
 
@@ -625,20 +649,139 @@ impl UrDriver {
         })
     }
 
-    fn check_safety(&mut self) -> Result<(), ArmError> {
-        if let Some((s, _)) = self.latest {
-            let safety = Self::safety_of(&s);
-            if !safety.allows_motion() {
-                if let Some(t) = self.target.take() {
-                    tracing::warn!(
-                        ?safety,
-                        seq = t.seq,
-                        "safety stop: move cancelled, not resent"
-                    );
+    /// The safety status of the latest sample: `Ok(false)` when the robot may move,
+    /// `Ok(true)` while a protective stop is being cleared (`on_protective_stop =
+    /// "recover"`), an error for a stop that halts.
+    fn check_safety(&mut self) -> Result<bool, ArmError> {
+        let Some((s, _)) = self.latest else {
+            return Ok(self.clearing.is_some());
+        };
+        let safety = Self::safety_of(&s);
+        if self.clearing.is_some() {
+            return self.clear(safety);
+        }
+        if safety.allows_motion() {
+            return Ok(false);
+        }
+        let recover = self.config.on_protective_stop == OnProtectiveStop::Recover;
+        let window = secs(self.config.recover_window_s);
+        if safety == SafetyStatus::ProtectiveStop
+            && recover
+            && self.recovered_at.is_none_or(|t| t.elapsed() > window)
+        {
+            let now = Instant::now();
+            tracing::warn!(
+                wait_s = self.config.protective_stop_wait_s,
+                "protective stop: the client clears it after the controller's wait \
+                 (on_protective_stop = recover)"
+            );
+            self.clearing = Some(Clearing {
+                since: now,
+                target: self.target.take(),
+                unlocked: false,
+                next_try: now + secs(self.config.protective_stop_wait_s),
+                refused: 0,
+            });
+            self.settle_count = 0;
+            return Ok(true);
+        }
+        if let Some(t) = self.target.take() {
+            tracing::warn!(
+                ?safety,
+                seq = t.seq,
+                "safety stop: move cancelled, not resent"
+            );
+        }
+        self.settle_count = 0;
+        Err(ArmError::SafetyStop(safety))
+    }
+
+    /// One step of clearing a protective stop: the unlock once the wait is over, then, once
+    /// the controller says NORMAL again, the interrupted move sent again.
+    fn clear(&mut self, safety: SafetyStatus) -> Result<bool, ArmError> {
+        let Some(mut c) = self.clearing else {
+            return Ok(false);
+        };
+        let now = Instant::now();
+        match safety {
+            // Cleared: by the unlock, or by an operator before it.
+            s if s.allows_motion() => {
+                self.clearing = None;
+                self.recovered_at = Some(now);
+                tracing::info!(
+                    after_s = c.since.elapsed().as_secs_f64(),
+                    "protective stop cleared; the interrupted move is sent again"
+                );
+                if let Some(t) = c.target {
+                    let line = self.gate.readmit(&t.pose, t.seq)?;
+                    self.send_line(&line)?;
+                    self.target = Some(t);
                 }
                 self.settle_count = 0;
-                return Err(ArmError::SafetyStop(safety));
+                Ok(false)
             }
+            SafetyStatus::ProtectiveStop => {
+                if !c.unlocked && now >= c.next_try {
+                    match self.unlock() {
+                        Ok(()) => {
+                            tracing::info!(
+                                after_s = c.since.elapsed().as_secs_f64(),
+                                "unlock protective stop sent"
+                            );
+                            c.unlocked = true;
+                        }
+                        Err(e) if c.refused + 1 < UNLOCK_TRIES => {
+                            tracing::warn!("unlock protective stop refused: {e}; trying again");
+                            c.refused += 1;
+                            c.next_try = now + Duration::from_secs(1);
+                        }
+                        Err(e) => {
+                            tracing::warn!(
+                                "unlock protective stop refused {UNLOCK_TRIES} times: {e}; halting"
+                            );
+                            self.clearing = None;
+                            return Err(ArmError::SafetyStop(SafetyStatus::ProtectiveStop));
+                        }
+                    }
+                }
+                self.clearing = Some(c);
+                Ok(true)
+            }
+            // Anything else (an emergency stop, a fault) is never cleared by the client.
+            other => {
+                self.clearing = None;
+                self.settle_count = 0;
+                Err(ArmError::SafetyStop(other))
+            }
+        }
+    }
+
+    /// `unlock protective stop` on a dashboard connection of its own.
+    fn unlock(&self) -> Result<(), ArmError> {
+        let addr = resolve(&self.config.host, self.config.ports.dashboard)?;
+        let mut dash = Dashboard::connect(addr, secs(self.config.connect_timeout_s))?;
+        let r = dash.unlock_protective_stop();
+        dash.quit();
+        r
+    }
+
+    /// Writes one URScript line on the secondary interface.
+    fn send_line(&mut self, line: &str) -> Result<(), ArmError> {
+        let write = match self.link.as_mut() {
+            Some(link) => {
+                let r = link
+                    .secondary
+                    .set_nonblocking(false)
+                    .and_then(|_| link.secondary.write_all(line.as_bytes()));
+                let _ = link.secondary.set_nonblocking(true);
+                r
+            }
+            None => return Err(ArmError::Disconnected("no connection".into())),
+        };
+        if let Err(e) = write {
+            let e = ArmError::Disconnected(format!("secondary write: {e}"));
+            self.lose(&e);
+            return Err(e);
         }
         Ok(())
     }
@@ -673,7 +816,9 @@ impl ArmDriver for UrDriver {
         // Refuse replays before touching the network.
         self.gate.check(target, seq)?;
         self.refresh(Duration::ZERO)?;
-        self.check_safety()?;
+        if self.check_safety()? {
+            return Err(ArmError::SafetyStop(SafetyStatus::Clearing));
+        }
         let (s, received) = self
             .latest
             .ok_or_else(|| ArmError::Stale("no RTDE sample since connecting".into()))?;
@@ -689,22 +834,7 @@ impl ArmDriver for UrDriver {
             )));
         }
         let line = self.gate.admit(target, seq)?;
-        let write = match self.link.as_mut() {
-            Some(link) => {
-                let r = link
-                    .secondary
-                    .set_nonblocking(false)
-                    .and_then(|_| link.secondary.write_all(line.as_bytes()));
-                let _ = link.secondary.set_nonblocking(true);
-                r
-            }
-            None => return Err(ArmError::Disconnected("no connection".into())),
-        };
-        if let Err(e) = write {
-            let e = ArmError::Disconnected(format!("secondary write: {e}"));
-            self.lose(&e);
-            return Err(e);
-        }
+        self.send_line(&line)?;
         tracing::debug!(seq, script = line.trim_end(), "move sent");
         self.target = Some(Target { pose: *target, seq });
         self.settle_count = 0;
@@ -713,7 +843,16 @@ impl ArmDriver for UrDriver {
 
     fn poll(&mut self) -> Result<ArmStatus, ArmError> {
         self.refresh(secs(self.config.poll_timeout_s))?;
-        self.check_safety()?;
-        self.status()
+        let clearing = self.check_safety()?;
+        let status = self.status()?;
+        Ok(if clearing {
+            ArmStatus {
+                safety: SafetyStatus::Clearing,
+                settled: false,
+                ..status
+            }
+        } else {
+            status
+        })
     }
 }

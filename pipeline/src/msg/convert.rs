@@ -37,6 +37,7 @@ pub fn safety_code(s: SafetyStatus) -> i32 {
         S::RobotEmergencyStop => 7,
         S::Violation => 8,
         S::Fault => 9,
+        S::Clearing => 100,
         S::Unknown(c) => c,
     }
 }

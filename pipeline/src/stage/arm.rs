@@ -32,6 +32,8 @@ pub struct Arm {
     /// The command being executed, stamped when it was received.
     upstream: Option<Header>,
     stop_reported: bool,
+    /// Protective stops being cleared that were reported on the wire.
+    clearings_reported: u64,
     poll: Duration,
     /// The last command checkpointed.
     kept: Option<u64>,
@@ -45,6 +47,7 @@ impl Arm {
             logic,
             upstream: None,
             stop_reported: false,
+            clearings_reported: 0,
             poll,
             kept: None,
         }
@@ -124,7 +127,24 @@ impl Stage for Arm {
                 cx.sent();
                 trace!(step, "arm settled");
             }
-            Ok(None) => {}
+            Ok(None) => {
+                // The driver began to clear a protective stop: said once, on the wire too
+                // (safety code 100: not a halt), so the supervisor counts it.
+                let started = self.logic.clearings_started();
+                if started > self.clearings_reported {
+                    self.clearings_reported = started;
+                    info!(
+                        stage = me.name(),
+                        step, "protective stop: the driver clears it and resends the move"
+                    );
+                    let last = self.logic.last_seq();
+                    out.emit(self.upstream.as_ref(), step, 0, |m, _| {
+                        m.set_safety_stop(aod_stages::robot::SafetyStatus::Clearing, last);
+                        Ok::<(), Infallible>(())
+                    })?
+                    .ok();
+                }
+            }
             Err(ArmError::SafetyStop(s)) => {
                 // Reported once, then held: the arm never moves again by itself; an operator
                 // clears the stop (and the run is started again).

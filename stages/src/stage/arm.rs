@@ -113,6 +113,10 @@ pub struct ArmStage {
     accepted: Option<(u64, TcpPose)>,
     /// The safety stop the robot reported last, until it allows motion again.
     safety_stop: Option<crate::robot::SafetyStatus>,
+    /// Whether the driver is clearing a protective stop now.
+    clearing: bool,
+    /// Protective stops the driver began to clear.
+    clearings_started: u64,
 }
 
 /// Fresh polls at one pose after a lost connection before the arm counts as standing still.
@@ -136,6 +140,8 @@ impl ArmStage {
             completed: 0,
             accepted: None,
             safety_stop: None,
+            clearing: false,
+            clearings_started: 0,
         }
     }
 
@@ -246,6 +252,16 @@ impl ArmStage {
                 ..status
             }));
         }
+        // A protective stop the driver clears by itself: the move stays in progress (the
+        // driver sends it again once cleared), and the run goes on.
+        if status.safety == crate::robot::SafetyStatus::Clearing {
+            if !self.clearing {
+                self.clearing = true;
+                self.clearings_started += 1;
+            }
+            return Ok(None);
+        }
+        self.clearing = false;
         if !status.safety.allows_motion() {
             self.moving = None;
             self.safety_stop = Some(status.safety);
@@ -297,6 +313,12 @@ impl ArmStage {
     /// Moves cancelled by a lost connection or stale state (never re-sent).
     pub fn interrupted_moves(&self) -> u64 {
         self.interrupted_moves
+    }
+
+    /// Protective stops the driver began to clear by itself (`on_protective_stop =
+    /// "recover"`); the host reports each once.
+    pub fn clearings_started(&self) -> u64 {
+        self.clearings_started
     }
 }
 

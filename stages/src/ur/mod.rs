@@ -276,6 +276,38 @@ pub struct UrConfig {
     /// go to other poses than planned.
     #[serde(default)]
     pub kinematics_checksum: Option<String>,
+    /// What a protective stop does: `halt` (the default: the run ends, an operator clears
+    /// the stop) or `recover` (the client waits `protective_stop_wait_s`, sends the
+    /// dashboard's `unlock protective stop`, waits for NORMAL, sends the interrupted move
+    /// again and goes on; a second stop within `recover_window_s` halts). An emergency stop
+    /// always halts.
+    #[serde(default)]
+    pub on_protective_stop: OnProtectiveStop,
+    /// How long after a protective stop the unlock is sent, seconds (a controller refuses it
+    /// before 5 s).
+    #[serde(default = "default_protective_stop_wait")]
+    pub protective_stop_wait_s: f64,
+    /// A protective stop within this many seconds of a recovered one halts, seconds.
+    #[serde(default = "default_recover_window")]
+    pub recover_window_s: f64,
+}
+
+/// What the client does on a protective stop.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum OnProtectiveStop {
+    /// The run halts; an operator clears the stop.
+    #[default]
+    Halt,
+    /// The client clears it after the controller's wait and goes on.
+    Recover,
+}
+
+fn default_protective_stop_wait() -> f64 {
+    5.0
+}
+fn default_recover_window() -> f64 {
+    60.0
 }
 
 fn default_primary() -> u16 {
@@ -341,6 +373,14 @@ impl UrConfig {
         positive("connect_timeout_s", self.connect_timeout_s)?;
         positive("poll_timeout_s", self.poll_timeout_s)?;
         positive("power_timeout_s", self.power_timeout_s)?;
+        positive("recover_window_s", self.recover_window_s)?;
+        if !(self.protective_stop_wait_s.is_finite() && self.protective_stop_wait_s >= 5.0) {
+            return Err(format!(
+                "protective_stop_wait_s must be at least 5 (a controller refuses an unlock \
+                 earlier), got {}",
+                self.protective_stop_wait_s
+            ));
+        }
         positive("backoff.initial_s", self.backoff.initial_s)?;
         positive("backoff.max_s", self.backoff.max_s)?;
         positive("tolerances.position_m", self.tolerances.position_m)?;
@@ -410,6 +450,9 @@ impl UrConfig {
                 max_acceleration: 1.0,
             },
             kinematics_checksum: None,
+            on_protective_stop: OnProtectiveStop::Halt,
+            protective_stop_wait_s: 5.0,
+            recover_window_s: 60.0,
         }
     }
 }
@@ -418,6 +461,15 @@ impl UrConfig {
 #[allow(clippy::unwrap_used, clippy::expect_used, clippy::panic)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn an_unlock_sooner_than_the_controllers_five_seconds_is_refused_naming_the_field() {
+        let c = UrConfig {
+            protective_stop_wait_s: 1.0,
+            ..UrConfig::example()
+        };
+        assert!(c.validate().unwrap_err().contains("protective_stop_wait_s"));
+    }
 
     #[test]
     fn robot_modes_round_trip_through_codes_and_names() {

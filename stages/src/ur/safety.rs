@@ -208,6 +208,21 @@ impl CommandGate {
         self.last_seq = seq;
         Ok(line)
     }
+
+    /// The script of the last admitted move again, for a move a protective stop interrupted
+    /// and the client cleared: only that sequence number, checked as it was.
+    pub fn readmit(&mut self, target: &TcpPose, seq: u64) -> Result<String, ArmError> {
+        if seq == 0 || seq != self.last_seq {
+            return Err(ArmError::Refused(format!(
+                "only the last admitted move (seq {}) may be sent again, not seq {seq}",
+                self.last_seq
+            )));
+        }
+        self.last_seq = seq - 1;
+        let line = self.admit(target, seq);
+        self.last_seq = seq;
+        line
+    }
 }
 
 #[cfg(test)]
@@ -233,6 +248,17 @@ mod tests {
     /// The error of a gate that admitted nothing yet on `pose`.
     fn refusal(pose: [f64; 6]) -> String {
         gate().admit(&TcpPose(pose), 1).unwrap_err().to_string()
+    }
+
+    #[test]
+    fn only_the_last_admitted_move_may_be_sent_again() {
+        let mut gate = CommandGate::new(&config()).unwrap();
+        let target = TcpPose([0.5, 0.0, 0.4, 0.0, std::f64::consts::PI, 0.0]);
+        let line = gate.admit(&target, 3).unwrap();
+        assert_eq!(gate.readmit(&target, 3).unwrap(), line);
+        assert_eq!(gate.last_seq(), 3);
+        assert!(gate.readmit(&target, 2).is_err());
+        assert!(gate.admit(&target, 3).is_err(), "still no replay");
     }
 
     #[test]
