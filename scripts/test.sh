@@ -14,8 +14,10 @@ mkdir -p .cache
 bash scripts/setup-browser.sh >.cache/setup-browser.log 2>&1 &
 browser=$!
 # The peers' node binary, which tests/e2e/bench_peers.rs starts beside `aod` (a test run builds the
-# binaries of packages with integration tests only); --all-targets: the test run's features.
-cargo build --workspace --all-targets --features peers,aod-bench-peers/transports
+# binaries of packages with integration tests only), with the test run's features; the tests and
+# examples too, as the test run would. Not the criterion benchmarks: no test runs them, and
+# clippy --all-targets checks that they compile.
+cargo build --workspace --bins --tests --examples --features peers,aod-bench-peers/transports
 wait "$browser" || { cat .cache/setup-browser.log >&2; echo "test: the browser could not be installed; tests/e2e/web_view.rs will say so" >&2; }
 cargo nextest run --workspace --features peers,aod-bench-peers/transports --no-fail-fast
 cargo test --workspace --features peers,aod-bench-peers/transports --doc
