@@ -47,14 +47,43 @@ fn free_addr() -> SocketAddr {
     SocketAddr::from(([127, 0, 0, 1], support::free_port()))
 }
 
+/// A child started by a test, killed and reaped if the test fails before it stops it.
+struct Started {
+    child: Option<Child>,
+    out: Option<BufReader<ChildStdout>>,
+}
+
+impl Started {
+    fn take(mut self) -> (Child, BufReader<ChildStdout>) {
+        match (self.child.take(), self.out.take()) {
+            (Some(c), Some(o)) => (c, o),
+            _ => panic!("a child taken twice"),
+        }
+    }
+}
+
+impl Drop for Started {
+    fn drop(&mut self) {
+        if let Some(c) = &mut self.child {
+            let _ = c.kill();
+            let _ = c.wait();
+        }
+    }
+}
+
 /// Starts `cmd` (its stderr ours) and waits for its ready line.
-fn ready(cmd: &mut Command, ready: &str) -> (Child, BufReader<ChildStdout>) {
-    support::ready_line(cmd.stderr(Stdio::inherit()), ready)
+fn ready(cmd: &mut Command, ready: &str) -> Started {
+    let (child, out) = support::ready_line(cmd.stderr(Stdio::inherit()), ready);
+    Started {
+        child: Some(child),
+        out: Some(out),
+    }
 }
 
 /// SIGTERM to `child`, then what it printed after its ready line (its figures: the last
 /// line).
-fn stop(child: Child, out: BufReader<ChildStdout>) -> Value {
+fn stop(started: Started) -> Value {
+    let (child, out) = started.take();
     support::signal(child.id(), nix::sys::signal::Signal::SIGTERM);
     let (tx, rx) = std::sync::mpsc::channel();
     support::watchdog(Duration::from_secs(60), move || {
@@ -70,7 +99,7 @@ fn stop(child: Child, out: BufReader<ChildStdout>) -> Value {
 
 /// The browser script on `url`, its screenshot at `shot`, started: it prints `page open`
 /// once the page is loaded, then waits for the mission.
-fn browser(url: &str, shot: &Path) -> (Child, BufReader<ChildStdout>) {
+fn browser(url: &str, shot: &Path) -> Started {
     let py = support::venv("playwright", &PLAYWRIGHT);
     std::fs::create_dir_all(shot.parent().unwrap()).unwrap();
     let mut cmd = Command::new(py);
@@ -82,8 +111,8 @@ fn browser(url: &str, shot: &Path) -> (Child, BufReader<ChildStdout>) {
 }
 
 /// What the browser saw, once the mission ended.
-fn seen(child: Child, out: BufReader<ChildStdout>) -> Value {
-    let mut child = child;
+fn seen(started: Started) -> Value {
+    let (mut child, out) = started.take();
     child.stdout = Some(out.into_inner());
     let out = support::wait_ok(child, Duration::from_secs(240), "web_page.py");
     serde_json::from_slice(&out.stdout).unwrap()
@@ -129,7 +158,7 @@ fn a_browser_sees_every_part_of_the_page_during_a_mock_run() {
     let d = Domain::new("web");
     let config = d.shipped("mock.toml").write();
     let addr = free_addr();
-    let (monitor, monitor_out) = ready(
+    let monitor = ready(
         &mut d.command(&[
             "monitor",
             "--web",
@@ -140,7 +169,7 @@ fn a_browser_sees_every_part_of_the_page_during_a_mock_run() {
         "web view ready",
     );
     let shot = screenshot("web-local");
-    let (page, page_out) = browser(&format!("http://{addr}/"), &shot);
+    let page = browser(&format!("http://{addr}/"), &shot);
     // A plain `aod run` (not the kit's, which wants the domain empty when it ends: the
     // monitor stays in it, to keep the last mission on the page).
     let summary = d.dir.path().join("run.json");
@@ -158,7 +187,7 @@ fn a_browser_sees_every_part_of_the_page_during_a_mock_run() {
     );
     let run: Value = serde_json::from_slice(&std::fs::read(&summary).unwrap()).unwrap();
     assert_eq!(run["reached"], true, "{run}");
-    let saw = seen(page, page_out);
+    let saw = seen(page);
     assert_every_part(&saw);
     assert_eq!(saw["state"], "reached", "{saw}");
     assert_eq!(saw["cells"], serde_json::json!(["local"]), "{saw}");
@@ -168,7 +197,7 @@ fn a_browser_sees_every_part_of_the_page_during_a_mock_run() {
         saw["caption"].as_str().unwrap().contains("confidence"),
         "{saw}"
     );
-    let figures = stop(monitor, monitor_out);
+    let figures = stop(monitor);
     assert!(
         figures["pictures"]["compressed"].as_u64().unwrap() > 0,
         "{figures}"
@@ -184,7 +213,7 @@ fn a_remote_cell_heard_over_zenoh_is_shown_in_the_same_page() {
     let d = Domain::new("webz");
     let addr = free_addr();
     let endpoint = format!("tcp/127.0.0.1:{}", support::free_port());
-    let (monitor, monitor_out) = ready(
+    let monitor = ready(
         &mut d.command(&[
             "monitor",
             "--web",
@@ -195,7 +224,7 @@ fn a_remote_cell_heard_over_zenoh_is_shown_in_the_same_page() {
         ]),
         "web view ready",
     );
-    let (page, page_out) = browser(
+    let page = browser(
         &format!("http://{addr}/?cell=cell-9"),
         &screenshot("web-zenoh"),
     );
@@ -208,11 +237,11 @@ fn a_remote_cell_heard_over_zenoh_is_shown_in_the_same_page() {
         .set("bridge.frames.compression", "jpeg")
         .run(&["--quiet"]);
     run.assert_exit(2);
-    let saw = seen(page, page_out);
+    let saw = seen(page);
     assert_every_part(&saw);
     assert_eq!(saw["cells"], serde_json::json!(["cell-9"]), "{saw}");
     assert_eq!(saw["state"], "step limit", "{saw}");
-    stop(monitor, monitor_out);
+    stop(monitor);
 }
 
 #[test]
