@@ -3,7 +3,6 @@
 //! there; also usable alone, in another terminal). See docs/remote.md.
 
 use anyhow::Context;
-use aod_pipeline::ipc::Ipc;
 use std::path::PathBuf;
 
 /// Arguments of `aod bridge`.
@@ -133,8 +132,6 @@ pub fn run(args: Args) -> anyhow::Result<u8> {
             bridge.connect
         );
     }
-    let mut ipc =
-        Ipc::new(&config.file.ipc, "aod-bridge").context("bridge: connecting to shared memory")?;
     let frames_on = bridge.frames.compression != aod_pipeline::config::FrameCompression::Off;
     let options = crate::record::ObserveOptions {
         every: if frames_on { bridge.frames.every } else { 0 },
@@ -146,18 +143,8 @@ pub fn run(args: Args) -> anyhow::Result<u8> {
         from_start: args.from_start,
         poll: crate::record::POLL,
     };
-    let mut ready = || {
-        // `aod run` waits for this line before it starts a stage.
-        println!("{READY}");
-        let _ = std::io::Write::flush(&mut std::io::stdout());
-    };
-    let observed = crate::record::observe(&mut ipc, output, options, &mut ready, &mut |_| false)
-        .context("bridge")?;
-    drop(ipc);
-    // The last node of the domain to leave removes its management segment.
-    if let Err(e) = aod_pipeline::ipc::remove_domain_leftovers(&config.file.ipc) {
-        tracing::debug!("cleaning up shared memory: {e}");
-    }
+    let observed =
+        super::record::observe_domain(&config, "aod-bridge", None, output, options, READY)?;
     let mut stats = observed.output.finish();
     stats.dropped = observed.small_dropped;
     stats.frames_dropped = observed.frames_dropped;

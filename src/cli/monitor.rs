@@ -157,16 +157,12 @@ fn serve(
 /// `aod monitor --web` on the local loop: an observer of `--config`'s domain feeding the
 /// page until SIGTERM/SIGINT.
 fn web_local(args: &Args, addr: std::net::SocketAddr) -> anyhow::Result<u8> {
-    use aod_pipeline::ipc::Ipc;
     let (config, _) = super::resolve::load(&args.config)?;
     // SIGTERM/SIGINT become one stop request, taken by a thread of their own; every thread
     // started after this (the server's, the observer's) has them blocked.
     let stop = aod_pipeline::stop::Stop::new();
     aod_pipeline::stop::on_termination_signals(&stop).context("aod monitor: signals")?;
     let (hub, server) = serve(addr, args.public)?;
-    let mut ipc = Ipc::new(&config.file.ipc, "aod-web")
-        .context("aod monitor: connecting to shared memory")?
-        .stopped_by(stop);
     let output = crate::web::source::WebOutput::new(hub.clone(), &args.cell);
     let options = crate::record::ObserveOptions {
         every: 1,
@@ -179,18 +175,8 @@ fn web_local(args: &Args, addr: std::net::SocketAddr) -> anyhow::Result<u8> {
         from_start: args.from_start,
         poll: crate::record::POLL,
     };
-    let mut ready = || {
-        // `aod run --web` waits for this line before it starts a stage.
-        println!("{WEB_READY}");
-        let _ = std::io::Write::flush(&mut std::io::stdout());
-    };
-    let observed = crate::record::observe(&mut ipc, output, options, &mut ready, &mut |_| false)
-        .context("aod monitor --web")?;
-    drop(ipc);
-    // The last node of the domain to leave removes its management segment.
-    if let Err(e) = aod_pipeline::ipc::remove_domain_leftovers(&config.file.ipc) {
-        tracing::debug!("cleaning up shared memory: {e}");
-    }
+    let observed =
+        super::record::observe_domain(&config, "aod-web", Some(stop), output, options, WEB_READY)?;
     let stats = WebStats {
         addr: server.local_addr().to_string(),
         server: server.shutdown(),

@@ -83,6 +83,38 @@ impl Observer {
     }
 }
 
+/// Observes the loop of `config`'s domain as the iceoryx2 node `node` (stopped by `stop`
+/// too, when given): subscribes, prints `ready` on stdout (what `aod run` waits for before it
+/// starts a stage), hands every message to `output` until a stop request, then, as the last
+/// node of the domain to leave, removes its management segment. The bridge's and the web
+/// view's one loop.
+pub fn observe_domain<O: crate::record::Output>(
+    config: &aod_pipeline::config::PipelineConfig,
+    node: &str,
+    stop: Option<aod_pipeline::stop::Stop>,
+    output: O,
+    options: crate::record::ObserveOptions,
+    ready: &str,
+) -> anyhow::Result<crate::record::Observed<O>> {
+    let mut ipc = Ipc::new(&config.file.ipc, node)
+        .with_context(|| format!("{node}: connecting to shared memory"))?;
+    if let Some(stop) = stop {
+        ipc = ipc.stopped_by(stop);
+    }
+    let mut say_ready = || {
+        println!("{ready}");
+        let _ = std::io::Write::flush(&mut std::io::stdout());
+    };
+    let observed =
+        crate::record::observe(&mut ipc, output, options, &mut say_ready, &mut |_| false)
+            .with_context(|| node.to_string())?;
+    drop(ipc);
+    if let Err(e) = aod_pipeline::ipc::remove_domain_leftovers(&config.file.ipc) {
+        tracing::debug!("cleaning up shared memory: {e}");
+    }
+    Ok(observed)
+}
+
 /// A recorder process beside a run.
 pub struct Recorder(Observer);
 

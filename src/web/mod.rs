@@ -99,7 +99,6 @@ struct CellView {
     hops: Histograms<Hop>,
     history: VecDeque<HistoryPoint>,
     stages: [StageView; 5],
-    arm_pose: Option<[f64; 6]>,
 }
 
 /// One step's latencies on the page's plot, microseconds.
@@ -539,13 +538,10 @@ impl Hub {
                     decode::<crate::record::LatencyRecord>(json).map(|l| view.on_latency(l))
                 }
                 "heartbeat" => decode::<HeartbeatMsg>(json).map(|h| view.on_heartbeat(h, now)),
-                "arm_state" => decode::<ArmStateMsg>(json).map(|a| {
-                    // The one hop a command does not carry: plan → arm.
-                    view.hops.record_arm_state(&a.header);
-                    view.arm_pose = Some(a.pose);
-                }),
-                // A frame is a picture, never a record: one here came without its header.
-                "frame" => None,
+                // The one hop a command does not carry: plan → arm.
+                "arm_state" => {
+                    decode::<ArmStateMsg>(json).map(|a| view.hops.record_arm_state(&a.header))
+                }
                 _ => Some(()),
             };
             match ok {
@@ -553,6 +549,11 @@ impl Hub {
                 None => g.heard.malformed += 1,
             }
         });
+    }
+
+    /// Counts something heard that could not be taken (a picture without its header).
+    pub fn malformed(&self) {
+        self.update(|g| g.heard.malformed += 1);
     }
 
     /// Takes `cell`'s latest picture.

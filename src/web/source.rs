@@ -125,8 +125,8 @@ pub fn zenoh_sample(hub: &Hub, key: &str, payload: &[u8], attachment: Option<&[u
     let (Some(seq), Some(step), Some(width), Some(height)) =
         (field("seq"), field("step"), field("width"), field("height"))
     else {
-        // A frame without its header cannot be placed: counted as a malformed record.
-        hub.record(cell, "frame", b"");
+        // A frame without its header cannot be placed: counted as malformed.
+        hub.malformed();
         return true;
     };
     hub.picture(
