@@ -526,7 +526,8 @@ impl Injector {
 }
 
 /// One supervision event: a stage died, hung, was restarted, a fault was injected.
-#[derive(Debug, Clone, PartialEq, Serialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
 pub struct Event {
     /// Milliseconds since the supervisor started.
     pub t_ms: u64,
@@ -568,7 +569,8 @@ pub struct FaultFigures {
 }
 
 /// A protective stop cleared without an operator.
-#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
 pub struct RecoveredStop {
     /// The step it interrupted.
     pub step: u64,

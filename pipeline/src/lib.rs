@@ -36,6 +36,7 @@ pub mod launch;
 pub mod listen;
 pub mod lockstep;
 pub mod memcpy;
+pub mod mission;
 pub mod monitor;
 pub mod msg;
 pub mod notify;

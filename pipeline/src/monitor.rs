@@ -24,7 +24,7 @@ use crate::msg::{
 use aod_stages::domain::Cell;
 use aod_stages::stage::StopReason;
 use hdrhistogram::Histogram;
-use serde::Serialize;
+use serde::{Deserialize, Serialize};
 use std::collections::BTreeMap;
 
 /// One line of live progress, after each belief.
@@ -311,6 +311,38 @@ pub struct Summary {
     /// Where the detector's time went, mean per frame (`null`: the detector reported no
     /// split, e.g. the oracle).
     pub detector_ms: Option<DetectorSplit>,
+    /// A mission resumed by a later supervisor (`aod run --run-dir`): the measurements
+    /// already taken each time it resumed. The trajectory and the detection, command,
+    /// restart and fault figures are the whole mission's; the latencies, deadline misses and
+    /// refusals are the last supervisor's.
+    pub resumed_after: Vec<u64>,
+}
+
+/// What a supervisor hands the next one of a mission ([`Monitor::carried`],
+/// [`Monitor::resume`]): the counts that no stage keeps, as of its last step.
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Carried {
+    /// Stage restarts.
+    pub restarts: u64,
+    /// Stage restarts per stage.
+    pub restarts_by_stage: BTreeMap<String, u64>,
+    /// Motion commands seen (distinct sequence numbers).
+    pub commands_sent: u64,
+    /// The last command's sequence number (motion or stop).
+    pub last_command_seq: u64,
+    /// Commands the arm reported executed.
+    pub commands_executed: u64,
+    /// The last executed command's sequence number.
+    pub last_executed_seq: u64,
+    /// Motion commands outside the workspace.
+    pub out_of_workspace_commands: u64,
+    /// Protective stops cleared without an operator.
+    pub protective_stops_recovered: Vec<crate::fault::RecoveredStop>,
+    /// The supervision events.
+    pub events: Vec<crate::fault::Event>,
+    /// The measurements taken each time the mission resumed.
+    pub resumed_after: Vec<u64>,
 }
 
 /// The detector's time per frame, milliseconds, mean over the frames the detect stage's
@@ -364,6 +396,7 @@ pub struct Monitor {
     last_executed: u64,
     /// A protective stop being cleared by the arm's driver: its step and the arm's stamp.
     clearing_since: Option<(u64, u64)>,
+    resumed_after: Vec<u64>,
 }
 
 impl Default for Monitor {
@@ -393,7 +426,78 @@ impl Monitor {
             beat_at: BTreeMap::new(),
             last_executed: 0,
             clearing_since: None,
+            resumed_after: Vec::new(),
         }
+    }
+
+    /// What the next supervisor of this mission starts from.
+    pub fn carried(&self) -> Carried {
+        let f = &self.faults;
+        Carried {
+            restarts: self.restarts,
+            restarts_by_stage: f.restarts_by_stage.clone(),
+            commands_sent: f.commands_sent,
+            last_command_seq: self.last_command,
+            commands_executed: f.commands_executed,
+            last_executed_seq: self.last_executed,
+            out_of_workspace_commands: f.out_of_workspace_commands,
+            protective_stops_recovered: f.protective_stops_recovered.clone(),
+            events: f.events.clone(),
+            resumed_after: self.resumed_after.clone(),
+        }
+    }
+
+    /// Resumes a mission: the detections its estimators handled (their checkpoint's
+    /// history, exact to the last one), what its last supervisor carried, and the last
+    /// command the arm accepted for motion (`arm_seq`: commands after the carried ones that
+    /// the arm took count as sent and executed: the planner will not send them again, and the
+    /// restarted arm announces only the last).
+    pub fn resume(
+        &mut self,
+        history: &[crate::stage::estimate::Handled],
+        carried: Carried,
+        arm_seq: Option<u64>,
+    ) {
+        for h in history {
+            let seen = if h.rejected {
+                self.faults.detections_rejected += 1;
+                Seen::Rejected
+            } else {
+                self.produced += 1;
+                Seen::Measurement(
+                    Cell::new(usize::from(h.row), usize::from(h.col)),
+                    h.detected.then_some(h.confidence),
+                )
+            };
+            self.detections.insert(h.seq, seen);
+        }
+        self.applied = history.iter().filter(|h| !h.rejected).count() as u64;
+        // The estimator sends the belief of its last detection once more after a restart:
+        // the progress line and the estimated best come from it.
+        self.last_belief = history.last().map_or(0, |h| h.seq.saturating_sub(1));
+        let f = &mut self.faults;
+        self.restarts = carried.restarts;
+        f.restarts_by_stage = carried.restarts_by_stage;
+        f.commands_sent = carried.commands_sent;
+        self.last_command = carried.last_command_seq;
+        if let Some(arm) = arm_seq.filter(|&a| a > self.last_command) {
+            f.commands_sent += arm - self.last_command;
+            self.last_command = arm;
+        }
+        f.commands_executed = carried.commands_executed;
+        self.last_executed = carried.last_executed_seq;
+        // The arm executes every command it accepted, in order, and announces only where it
+        // stands after a restart: those after the carried ones count as executed.
+        if let Some(arm) = arm_seq.filter(|&a| a > self.last_executed) {
+            f.commands_executed += arm - self.last_executed;
+            self.last_executed = arm;
+        }
+        f.out_of_workspace_commands = carried.out_of_workspace_commands;
+        f.protective_stops_recovered = carried.protective_stops_recovered;
+        f.events = carried.events;
+        self.resumed_after = carried.resumed_after;
+        self.resumed_after
+            .push(self.produced + f.detections_rejected);
     }
 
     /// A detection was received. Each sequence number counts once: a detection replayed
@@ -448,7 +552,17 @@ impl Monitor {
 
     /// A command was published.
     pub fn on_command(&mut self, c: &CommandMsg) {
-        if c.header.check().is_err() || c.header.seq <= self.last_command {
+        if c.header.check().is_err() {
+            return;
+        }
+        // The end of the loop whatever its number: a supervisor that resumes a mission whose
+        // last one saw the stop command (and died before the end) sees it again, planned anew.
+        if let Some(stop) = StopReason::from_code(c.stop)
+            && stop != StopReason::Continue
+        {
+            self.stop = Some(stop);
+        }
+        if c.header.seq <= self.last_command {
             return;
         }
         self.last_command = c.header.seq;
@@ -461,11 +575,6 @@ impl Monitor {
             }
         }
         self.hops.record_command(&c.header);
-        if let Some(stop) = StopReason::from_code(c.stop)
-            && stop != StopReason::Continue
-        {
-            self.stop = Some(stop);
-        }
     }
 
     /// An arm state was published.
@@ -595,6 +704,7 @@ impl Monitor {
                     frames: split[0],
                 }
             }),
+            resumed_after: self.resumed_after.clone(),
         }
     }
 }
@@ -648,6 +758,15 @@ impl Summary {
                 s,
                 "protective stops recovered without an operator: {} ({})",
                 recovered.len(),
+                each.join(", ")
+            );
+        }
+        if !self.resumed_after.is_empty() {
+            let each: Vec<String> = self.resumed_after.iter().map(u64::to_string).collect();
+            let _ = writeln!(
+                s,
+                "resumed by a later supervisor {} time(s), after {} measurement(s)",
+                self.resumed_after.len(),
                 each.join(", ")
             );
         }
@@ -833,6 +952,70 @@ pub(crate) mod tests {
         let s = m.summary();
         assert_eq!(s.detections_produced, 0);
         assert_eq!(s.faults.detections_rejected, 1);
+    }
+
+    fn handled(seq: u64, col: u8, rejected: bool) -> crate::stage::estimate::Handled {
+        crate::stage::estimate::Handled {
+            seq,
+            row: 2,
+            col,
+            detected: true,
+            confidence: 0.5,
+            rejected,
+        }
+    }
+
+    #[test]
+    fn a_resumed_monitor_keeps_the_missions_trajectory_and_adds_the_new_detections() {
+        let mut m = Monitor::new();
+        let history = [
+            handled(1, 3, false),
+            handled(2, 0, true),
+            handled(3, 4, false),
+        ];
+        m.resume(&history, Carried::default(), Some(3));
+        m.on_detection(&detection(3, 2, 4, Some(0.5)));
+        m.on_detection(&detection(4, 2, 5, Some(0.7)));
+        let s = m.summary();
+        let cols: Vec<u8> = s.trajectory.iter().map(|v| v.col).collect();
+        assert_eq!(cols, [3, 4, 5]);
+        assert_eq!(
+            (s.detections_produced, s.faults.detections_rejected),
+            (3, 1)
+        );
+        assert_eq!(s.resumed_after, [3]);
+    }
+
+    #[test]
+    fn a_stop_command_seen_by_the_last_supervisor_still_ends_the_resumed_one() {
+        let mut m = Monitor::new();
+        let carried = Carried {
+            last_command_seq: 40,
+            ..Carried::default()
+        };
+        m.resume(&[], carried, Some(39));
+        let mut c = stamped_command(39);
+        c.stop = 2;
+        m.on_command(&c);
+        assert_eq!(m.stop(), Some(StopReason::StepLimit));
+    }
+
+    #[test]
+    fn commands_the_arm_took_after_the_carried_ones_count_as_sent_and_executed_once() {
+        let mut m = Monitor::new();
+        let carried = Carried {
+            commands_sent: 4,
+            last_command_seq: 5,
+            commands_executed: 3,
+            last_executed_seq: 4,
+            ..Carried::default()
+        };
+        // The arm accepted command 7: commands 6 and 7 went out after the last save.
+        m.resume(&[], carried, Some(7));
+        let s = m.summary();
+        assert_eq!((s.faults.commands_sent, s.faults.commands_executed), (6, 6));
+        let c = m.carried();
+        assert_eq!((c.last_command_seq, c.last_executed_seq), (7, 7));
     }
 
     #[test]

@@ -1,7 +1,8 @@
 //! Where a restarted stage resumes from: the stages' checkpoints in the run directory.
 //!
-//! Under `aod run` every stage gets a run directory (`AOD_RUN_DIR`, made and removed by the
-//! supervisor). The host stores each [`Stage::checkpoint`](crate::stage::Stage::checkpoint)
+//! Under `aod run` every stage gets a run directory (`AOD_RUN_DIR`, made by the supervisor and
+//! removed at the end of the run, unless it is a mission's that outlives its supervisor:
+//! `aod run --run-dir`, [`crate::mission`]). The host stores each [`Stage::checkpoint`](crate::stage::Stage::checkpoint)
 //! there through a [`Store`], atomically (write + rename):
 //!
 //! - the arm's [`ArmRecord`] (the last command accepted for motion) before the command goes

@@ -563,6 +563,34 @@ pub struct Supervision {
     /// systemd's notifications (`Type=notify`, `WatchdogSec=`): ready, the step, the watchdog
     /// while every stage beats ([`crate::notify`]).
     pub notify: std::sync::Arc<crate::notify::Notifier>,
+    /// The mission's run directory (`aod run --run-dir`): kept after the run, its counts
+    /// saved after every step; `None`: a run directory of this run only, removed at its end.
+    pub mission: Option<Arc<Mutex<crate::mission::Mission>>>,
+    /// What a resumed mission starts from (checked by [`crate::mission::open`]).
+    pub restored: Option<crate::mission::Restored>,
+}
+
+/// Saves the monitor's counts into the mission's file when they changed since `last`.
+fn keep_mission(
+    mission: Option<&Mutex<crate::mission::Mission>>,
+    monitor: &Monitor,
+    last: &mut Option<crate::monitor::Carried>,
+) {
+    let Some(m) = mission else {
+        return;
+    };
+    let now = monitor.carried();
+    if last.as_ref() == Some(&now) {
+        return;
+    }
+    let saved = match m.lock() {
+        Ok(mut m) => m.save(now.clone()),
+        Err(_) => return,
+    };
+    match saved {
+        Ok(()) => *last = Some(now),
+        Err(e) => warn!("keeping the mission: {e}"),
+    }
 }
 
 /// What every stage process of a run is handed.
@@ -635,10 +663,25 @@ pub fn supervise_with(
         config.file.arm.workspace_tolerance,
         config.hand_eye,
     ));
-    let dir = run_dir();
-    let _ = std::fs::remove_dir_all(&dir);
-    if let Err(e) = std::fs::create_dir_all(&dir) {
-        warn!("cannot make the run directory {}: {e}", dir.display());
+    let mission = extra.mission.as_deref();
+    let dir = match mission.map(|m| m.lock().map(|m| m.dir().to_path_buf())) {
+        Some(Ok(d)) => d,
+        _ => {
+            let dir = run_dir();
+            let _ = std::fs::remove_dir_all(&dir);
+            if let Err(e) = std::fs::create_dir_all(&dir) {
+                warn!("cannot make the run directory {}: {e}", dir.display());
+            }
+            dir
+        }
+    };
+    if let Some(r) = &extra.restored {
+        monitor.resume(&r.history, r.carried.clone(), r.arm_seq);
+        info!(
+            "resuming the mission in {} after {} detections",
+            dir.display(),
+            r.history.len()
+        );
     }
     let log = dir.join("faults.log");
     let env = ChildEnv {
@@ -726,6 +769,7 @@ pub fn supervise_with(
                 config,
                 t0,
                 notify: &extra.notify,
+                mission,
             },
             &mut monitor,
             &mut listen,
@@ -758,7 +802,11 @@ pub fn supervise_with(
     let (to_robot, twice) = crate::resume::arm_log_figures(&env.dir);
     monitor.faults.commands_to_robot = to_robot;
     monitor.faults.commands_executed_twice = twice;
-    let _ = std::fs::remove_dir_all(&env.dir);
+    if mission.is_some() {
+        keep_mission(mission, &monitor, &mut None);
+    } else {
+        let _ = std::fs::remove_dir_all(&env.dir);
+    }
     Outcome {
         summary: monitor.summary(),
         error,
@@ -769,6 +817,7 @@ struct Ctx<'a> {
     config: &'a PipelineConfig,
     t0: Instant,
     notify: &'a crate::notify::Notifier,
+    mission: Option<&'a Mutex<crate::mission::Mission>>,
 }
 
 fn event(m: &mut Monitor, t0: Instant, stage: &str, what: &str, cause: String) {
@@ -905,6 +954,7 @@ fn watch<T: Transport>(
     // before it counts as hung): systemd's watchdog is fed only while every stage beats.
     let fresh = (Duration::from_millis(config.file.ipc.heartbeat_ms) * 3).min(hung_after);
     let mut pinged: Option<Instant> = None;
+    let mut kept = None;
     let mut last = (0, Instant::now());
     let mut progress = |p: &Progress| {
         if ctx.notify.is_on() {
@@ -928,6 +978,7 @@ fn watch<T: Transport>(
             Ok(false) => return Some(RunError::Interrupted),
             Err(e) => return Some(e.into()),
         }
+        keep_mission(ctx.mission, monitor, &mut kept);
         if monitor.stop().is_some() {
             return None;
         }

@@ -5,9 +5,12 @@
 //! robot made a safety stop (the loop halted, the arm holds), 1 on any other error.
 
 use anyhow::Context;
+use aod_pipeline::config::PipelineConfig;
 use aod_pipeline::stop::{self, Stop};
 use aod_pipeline::supervisor::{Outcome, run_in_process};
 use std::path::PathBuf;
+use std::sync::{Arc, Mutex};
+use std::time::Duration;
 
 /// Arguments of `aod run`.
 #[derive(Debug, clap::Args)]
@@ -42,6 +45,62 @@ pub struct Args {
     /// Let `--web` bind an address other than loopback.
     #[arg(long, requires = "web")]
     pub web_public: bool,
+    /// Keep the mission in this directory: started again on it after the supervisor died,
+    /// `aod run` finishes that mission; a finished one is not redone (docs/faults.md).
+    #[arg(long, value_name = "DIR")]
+    pub run_dir: Option<PathBuf>,
+    /// Start a new mission in `--run-dir`, removing the last one's files.
+    #[arg(long, requires = "run_dir")]
+    pub new: bool,
+}
+
+/// The mission of `--run-dir`: taken, resumed, or finished already (its exit status).
+type Taken = (
+    Option<Arc<Mutex<aod_pipeline::mission::Mission>>>,
+    Option<aod_pipeline::mission::Restored>,
+);
+
+fn take_mission(args: &Args, config: &PipelineConfig) -> anyhow::Result<Result<Taken, u8>> {
+    use aod_pipeline::mission::{self, Opened};
+    let Some(dir) = &args.run_dir else {
+        return Ok(Ok((None, None)));
+    };
+    anyhow::ensure!(
+        !args.in_process,
+        "--run-dir needs the stages as processes (not --in-process)"
+    );
+    // The stages of a supervisor that died stop by themselves within their stop timeout.
+    let wait =
+        Duration::from_millis(config.file.supervisor.stop_timeout_ms) + Duration::from_secs(5);
+    let opened = mission::open(dir, config, args.new, wait)
+        .with_context(|| format!("the run directory {}", dir.display()))?;
+    Ok(match opened {
+        Opened::Finished {
+            rendered,
+            json,
+            code,
+        } => {
+            eprintln!(
+                "aod: the mission in {} has finished: it is not redone (`--new` starts another)",
+                dir.display()
+            );
+            print!("{rendered}");
+            if let Some(path) = &args.json {
+                std::fs::write(path, json)
+                    .with_context(|| format!("writing the summary to {}", path.display()))?;
+            }
+            Err(code)
+        }
+        Opened::Start(m) => Ok((Some(Arc::new(Mutex::new(m))), None)),
+        Opened::Resume(m, r) => {
+            eprintln!(
+                "aod: resuming the mission in {} after {} step(s)",
+                dir.display(),
+                r.history.len()
+            );
+            Ok((Some(Arc::new(Mutex::new(m))), Some(r)))
+        }
+    })
 }
 
 /// Runs the loop.
@@ -79,6 +138,10 @@ pub fn run(args: Args) -> anyhow::Result<u8> {
             transport.label()
         );
     }
+    let (mission, restored) = match take_mission(&args, &config)? {
+        Ok(taken) => taken,
+        Err(code) => return Ok(code),
+    };
     let quiet = args.quiet;
     let mut progress = |p: &aod_pipeline::monitor::Progress| {
         if !quiet {
@@ -156,6 +219,8 @@ pub fn run(args: Args) -> anyhow::Result<u8> {
             faults,
             stop: stop.clone(),
             notify: std::sync::Arc::new(notify),
+            mission: mission.clone(),
+            restored,
             ..Default::default()
         };
         aod_pipeline::supervisor::supervise_with(
@@ -170,42 +235,58 @@ pub fn run(args: Args) -> anyhow::Result<u8> {
     let recorded = recorder.map(super::record::Recorder::finish).transpose()?;
     let bridged = bridge.map(super::bridge::Bridge::finish).transpose()?;
     let served = web.map(super::monitor::Web::finish).transpose()?;
-    print!("{}", summary.render());
+    use std::fmt::Write;
+    let mut printed = summary.render();
     if let Some(w) = &served {
-        println!(
+        let _ = writeln!(
+            printed,
             "web view {}: {} requests, {} events, {} pictures",
             w.addr, w.server.requests, w.server.events, w.server.pictures
         );
     }
     if let (Some(b), Some(c)) = (&bridged, &config.file.bridge) {
-        println!("bridge aod/{}/*: {}", c.cell, b.render());
+        let _ = writeln!(printed, "bridge aod/{}/*: {}", c.cell, b.render());
     }
     if let (Some(r), Some(out)) = (&recorded, &record_file) {
-        println!("recording {}: {}", out.display(), r.render());
+        let _ = writeln!(printed, "recording {}: {}", out.display(), r.render());
     }
-    if let Some(path) = &args.json {
-        let mut value = serde_json::to_value(&summary).context("encoding the summary")?;
-        if let (Some(r), Some(map)) = (&recorded, value.as_object_mut()) {
+    print!("{printed}");
+    let mut value = serde_json::to_value(&summary).context("encoding the summary")?;
+    if let Some(map) = value.as_object_mut() {
+        if let Some(r) = &recorded {
             map.insert(
                 "record".into(),
                 serde_json::to_value(r).context("encoding the recorder's figures")?,
             );
         }
-        if let (Some(w), Some(map)) = (&served, value.as_object_mut()) {
+        if let Some(w) = &served {
             map.insert(
                 "web".into(),
                 serde_json::to_value(w).context("encoding the web view's figures")?,
             );
         }
-        if let (Some(b), Some(map)) = (&bridged, value.as_object_mut()) {
+        if let Some(b) = &bridged {
             map.insert(
                 "bridge".into(),
                 serde_json::to_value(b).context("encoding the bridge's figures")?,
             );
         }
-        let text = serde_json::to_string_pretty(&value).context("encoding the summary")?;
-        std::fs::write(path, text + "\n")
+    }
+    let text = serde_json::to_string_pretty(&value).context("encoding the summary")? + "\n";
+    if let Some(path) = &args.json {
+        std::fs::write(path, &text)
             .with_context(|| format!("writing the summary to {}", path.display()))?;
+    }
+    let code = if summary.reached { 0 } else { 2 };
+    if let Some(m) = &mission
+        && error.is_none()
+        && summary.stop != "incomplete"
+    {
+        let mut m = m
+            .lock()
+            .map_err(|_| anyhow::anyhow!("the mission's lock was poisoned"))?;
+        m.finish(&text, &printed, code)
+            .context("marking the mission finished")?;
     }
     if let Some(e @ aod_pipeline::supervisor::RunError::SafetyStop(_)) = error {
         eprintln!("aod: {e}");
@@ -214,5 +295,5 @@ pub fn run(args: Args) -> anyhow::Result<u8> {
     if let Some(e) = error {
         return Err(anyhow::Error::new(e).context("the run did not finish"));
     }
-    Ok(if summary.reached { 0 } else { 2 })
+    Ok(code)
 }

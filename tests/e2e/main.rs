@@ -23,6 +23,7 @@ mod config_files;
 mod fault_input;
 mod fault_restart;
 mod fault_robot;
+mod mission;
 mod perception_detect;
 mod perception_eval;
 mod perception_identify;

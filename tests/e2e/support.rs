@@ -452,6 +452,23 @@ impl Running<'_> {
         }
     }
 
+    /// SIGKILLs the supervisor alone (an OOM kill) and waits until its stages have stopped
+    /// by themselves (they watch it); fails the test when one is still there after a minute.
+    /// What they leave behind stays.
+    pub fn kill_supervisor(mut self) {
+        let stages = self.stages();
+        signal(self.pid(), Signal::SIGKILL);
+        self.child.wait().unwrap();
+        let start = Instant::now();
+        while !stages.iter().all(|(p, _)| gone(*p)) {
+            assert!(
+                start.elapsed() < WAIT,
+                "stages outlived their supervisor: {stages:?}"
+            );
+            std::thread::sleep(Duration::from_millis(20));
+        }
+    }
+
     /// SIGKILLs the supervisor and its stages at once, as a power cut would, and waits until
     /// all of them are gone. What they leave behind stays.
     pub fn kill_all(mut self) {

@@ -36,6 +36,44 @@ pub struct Checkpoint {
     pub last_seq: u64,
     /// Detections applied.
     pub applied: u64,
+    /// Every detection this run's estimators handled, in order: what a supervisor that
+    /// resumes the mission rebuilds its trajectory and counts from ([`crate::mission`]).
+    pub history: Vec<Handled>,
+}
+
+/// One detection an estimator handled, as the mission's record keeps it.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Handled {
+    /// Its sequence number.
+    pub seq: u64,
+    /// The viewpoint's grid row and column, as the detection gave them.
+    pub row: u8,
+    /// See `row`.
+    pub col: u8,
+    /// Whether the detector saw the target (`confidence` is meaningful only then).
+    pub detected: bool,
+    /// The detector's confidence.
+    pub confidence: f64,
+    /// Refused (it did not decode to a measurement): never applied.
+    pub rejected: bool,
+}
+
+impl Handled {
+    fn of(d: &DetectionMsg, rejected: bool) -> Self {
+        Handled {
+            seq: d.header.seq,
+            row: d.row,
+            col: d.col,
+            detected: d.detected == 1,
+            confidence: if d.confidence.is_finite() {
+                d.confidence
+            } else {
+                0.0
+            },
+            rejected,
+        }
+    }
 }
 
 /// The estimate stage.
@@ -50,6 +88,8 @@ pub struct Estimate {
     store: Option<Box<dyn Store<Checkpoint>>>,
     /// Whether this process has published a belief yet.
     published: bool,
+    /// Every detection handled in the run (restored from the checkpoint).
+    history: Vec<Handled>,
     len: usize,
 }
 
@@ -77,6 +117,7 @@ impl Estimate {
             latest,
             store,
             published: false,
+            history: Vec::new(),
             len,
         }
     }
@@ -106,6 +147,7 @@ impl Estimate {
             state,
             last_seq: self.logic.last_seq(),
             applied: self.logic.applied(),
+            history: self.history.clone(),
         })
     }
 }
@@ -133,6 +175,7 @@ impl Stage for Estimate {
         // gone out before the crash, so it is sent (again) once; the planner plans each step
         // once either way.
         let resend = !self.published && seq == self.logic.last_seq();
+        let mut handled = None;
         let m = match Measurement::try_from(d) {
             Ok(m) => match self.logic.apply(seq, &m) {
                 Applied::Duplicate if resend => {
@@ -150,6 +193,7 @@ impl Stage for Estimate {
                             "{missed} detection(s) before {seq} never arrived"
                         );
                     }
+                    handled = Some(Handled::of(d, false));
                     m
                 }
             },
@@ -159,12 +203,14 @@ impl Stage for Estimate {
             Err(e) => match self.logic.reject(seq, d.cell()) {
                 Some(m) => {
                     cx.refuse(me, "detection", e);
+                    handled = Some(Handled::of(d, true));
                     m
                 }
                 None => return Ok(()),
             },
         };
         cx.handled(step);
+        self.history.extend(handled);
         if let Some(c) = self.snapshot()
             && let Some(store) = &mut self.store
         {
@@ -194,6 +240,7 @@ impl Stage for Estimate {
             return Err("a checkpoint of another configuration".into());
         }
         let (last_seq, applied) = (c.last_seq, c.applied);
+        self.history = c.history;
         let filter = ParticleFilter::restore(c.state).map_err(|e| e.to_string())?;
         if let Some(l) = &self.latest
             && let Ok(mut s) = l.lock()
