@@ -168,10 +168,18 @@ pub struct MethodSummary {
     pub runs: usize,
     /// Runs that reached the threshold within the step limit.
     pub reached: usize,
+    /// `reached / runs`.
+    pub success_rate: f64,
     /// Median convergence time, steps (never-reached runs count as the step limit).
     pub convergence_median: f64,
+    /// Its 95 % bootstrap interval (`aod_stages::stats`, seeded by the study seed).
+    pub convergence_median_ci95: [f64; 2],
     /// Mean convergence time, steps (same convention).
     pub convergence_mean: f64,
+    /// Its 95 % bootstrap interval.
+    pub convergence_mean_ci95: [f64; 2],
+    /// Distinct paths (viewpoint sequences) among the runs: how many trials the runs were.
+    pub distinct_paths: usize,
     /// 90th percentile (nearest rank) of the convergence time, steps (same convention).
     pub convergence_p90: f64,
     /// Mean final distance to p*.
@@ -205,6 +213,9 @@ pub struct StudyReport {
     pub wall_seconds: f64,
     /// Per method, in the order asked.
     pub methods: Vec<MethodSummary>,
+    /// The first method against each other, run by run over the same trials (every method
+    /// meets the same prior draw and sensor noise): convergence steps `first − other`.
+    pub paired: Vec<aod_stages::stats::PairedDifference>,
     /// The loop on the stage logic (`--sensor render` or `oracle`): the sensor, where the
     /// time went, every run; absent for the analytic sensor.
     #[serde(skip_serializing_if = "Option::is_none")]
@@ -240,26 +251,25 @@ pub fn resolve_scenario(name: &str) -> anyhow::Result<PathBuf> {
     )
 }
 
-/// Summarises the runs of one method.
-pub fn summarise(method: &str, runs: &[RunResult], steps: usize) -> MethodSummary {
-    let mut times: Vec<usize> = runs
-        .iter()
-        .map(|r| r.convergence.unwrap_or(steps))
-        .collect();
-    times.sort_unstable();
+/// The convergence time of every run, steps (a run that never got there counts as the step
+/// limit).
+fn convergence_times(runs: &[RunResult], steps: usize) -> Vec<f64> {
+    runs.iter()
+        .map(|r| r.convergence.unwrap_or(steps) as f64)
+        .collect()
+}
+
+/// Summarises the runs of one method; `seed` draws the bootstrap resamples.
+pub fn summarise(method: &str, runs: &[RunResult], steps: usize, seed: u64) -> MethodSummary {
+    use aod_stages::stats::{RESAMPLES, bootstrap_ci, mean, median};
+    let times = convergence_times(runs, steps);
     let n = times.len();
-    let median = if n == 0 {
-        f64::NAN
-    } else if n % 2 == 1 {
-        times[n / 2] as f64
-    } else {
-        0.5 * (times[n / 2 - 1] + times[n / 2]) as f64
-    };
-    let mean = times.iter().sum::<usize>() as f64 / n.max(1) as f64;
+    let mut sorted = times.clone();
+    sorted.sort_by(f64::total_cmp);
     let p90 = if n == 0 {
         f64::NAN
     } else {
-        times[((0.9 * n as f64).ceil() as usize).clamp(1, n) - 1] as f64
+        sorted[((0.9 * n as f64).ceil() as usize).clamp(1, n) - 1]
     };
     let curve = |f: &dyn Fn(&RunResult) -> &Vec<f64>| -> Vec<f64> {
         let mut c = vec![0.0; steps + 1];
@@ -273,18 +283,55 @@ pub fn summarise(method: &str, runs: &[RunResult], steps: usize) -> MethodSummar
     };
     let distance_curve = curve(&|r| &r.distance);
     let variance_curve = curve(&|r| &r.variance);
+    let reached = runs.iter().filter(|r| r.convergence.is_some()).count();
+    let paths: std::collections::BTreeSet<Vec<(u8, u8)>> = runs
+        .iter()
+        .map(|r| r.path.iter().map(|c| (c.row, c.col)).collect())
+        .collect();
+    let seed = aod_stages::seed::mix64(seed ^ 0xB007);
     MethodSummary {
         method: method.to_string(),
         runs: n,
-        reached: runs.iter().filter(|r| r.convergence.is_some()).count(),
-        convergence_median: median,
-        convergence_mean: mean,
+        reached,
+        success_rate: reached as f64 / n.max(1) as f64,
+        convergence_median: median(&times),
+        convergence_median_ci95: bootstrap_ci(&times, median, RESAMPLES, seed),
+        convergence_mean: mean(&times),
+        convergence_mean_ci95: bootstrap_ci(&times, mean, RESAMPLES, seed ^ 1),
+        distinct_paths: paths.len(),
         convergence_p90: p90,
         final_distance: distance_curve.last().copied().unwrap_or(f64::NAN),
         final_variance: variance_curve.last().copied().unwrap_or(f64::NAN),
         distance_curve,
         variance_curve,
     }
+}
+
+/// The first method against each other one, run by run (`first − other`).
+fn paired(
+    methods: &[String],
+    grouped: &[Vec<RunResult>],
+    steps: usize,
+    seed: u64,
+) -> Vec<aod_stages::stats::PairedDifference> {
+    let (Some(first), Some(first_runs)) = (methods.first(), grouped.first()) else {
+        return Vec::new();
+    };
+    let a = convergence_times(first_runs, steps);
+    methods
+        .iter()
+        .zip(grouped)
+        .skip(1)
+        .map(|(m, runs)| {
+            let b = convergence_times(runs, steps);
+            aod_stages::stats::PairedDifference::of(
+                (first, &a),
+                (m, &b),
+                aod_stages::stats::RESAMPLES,
+                aod_stages::seed::mix64(seed ^ 0xD1FF),
+            )
+        })
+        .collect()
 }
 
 /// What to run: the validated arguments of `aod study`.
@@ -402,8 +449,9 @@ fn report(
         .methods
         .iter()
         .zip(grouped)
-        .map(|(m, rs)| summarise(m, rs, plan.steps))
+        .map(|(m, rs)| summarise(m, rs, plan.steps, plan.seed))
         .collect();
+    let paired = paired(&plan.methods, grouped, plan.steps, plan.seed);
     StudyReport {
         scenario: scenario.name().to_string(),
         particles: plan.particles,
@@ -417,6 +465,7 @@ fn report(
         },
         wall_seconds,
         methods,
+        paired,
         staged,
     }
 }
@@ -442,19 +491,48 @@ pub fn table(report: &StudyReport) -> String {
         }
     );
     s.push_str(&format!(
-        "{:<14} {:>8} {:>8} {:>8} {:>8} {:>10} {:>12}\n",
-        "method", "reached", "median", "mean", "p90", "final D", "final P"
+        "{:<14} {:>8} {:>8} {:>13} {:>8} {:>15} {:>8} {:>6} {:>10} {:>12}\n",
+        "method",
+        "reached",
+        "median",
+        "(95% CI)",
+        "mean",
+        "(95% CI)",
+        "p90",
+        "paths",
+        "final D",
+        "final P"
     ));
+    let ci = |c: [f64; 2], digits: usize| format!("[{:.*}, {:.*}]", digits, c[0], digits, c[1]);
     for m in &report.methods {
         s.push_str(&format!(
-            "{:<14} {:>7.0}% {:>8.1} {:>8.2} {:>8.1} {:>10.4} {:>12.5}\n",
+            "{:<14} {:>7.0}% {:>8.1} {:>13} {:>8.2} {:>15} {:>8.1} {:>6} {:>10.4} {:>12.5}\n",
             m.method,
-            100.0 * m.reached as f64 / m.runs.max(1) as f64,
+            100.0 * m.success_rate,
             m.convergence_median,
+            ci(m.convergence_median_ci95, 1),
             m.convergence_mean,
+            ci(m.convergence_mean_ci95, 2),
             m.convergence_p90,
+            m.distinct_paths,
             m.final_distance,
             m.final_variance
+        ));
+    }
+    for d in &report.paired {
+        s.push_str(&format!(
+            "{} - {}: mean {:+.2} {}, median {:+.1} {}; {} fewer steps in {} of {} trials, {} in {}\n",
+            d.a,
+            d.b,
+            d.mean,
+            ci(d.mean_ci95, 2),
+            d.median,
+            ci(d.median_ci95, 1),
+            d.a,
+            d.a_fewer,
+            d.pairs,
+            d.b,
+            d.b_fewer
         ));
     }
     if let Some(st) = &report.staged {
@@ -565,7 +643,7 @@ mod tests {
             measurements: 0,
         };
         let runs = [mk(Some(2)), mk(Some(4)), mk(None), mk(Some(6))];
-        let s = summarise("x", &runs, 10);
+        let s = summarise("x", &runs, 10, 1);
         assert_eq!(s.reached, 3);
         assert_eq!(s.convergence_median, 5.0);
         assert_eq!(s.convergence_mean, 5.5);

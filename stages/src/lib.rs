@@ -30,5 +30,6 @@ pub mod seed;
 pub mod sensor;
 pub mod sim;
 pub mod stage;
+pub mod stats;
 pub mod ur;
 pub mod yolo;
