@@ -11,6 +11,7 @@
 //! | `[arm.ur]` | [`UrConfig`] | `aod_stages::ur` (the client is `aod_drivers::ur`) |
 //! | `[arm.mock_ur]` | [`MockUrConfig`] | `aod_hw_mocks::ur_mock` |
 //! | `[capture.realsense]` | [`RealSenseConfig`] | `aod_drivers::realsense` |
+//! | `[capture.rosbag2]` | `Rosbag2Config` | `aod_drivers::rosbag2` |
 //! | `[detect.detector]` | [`DetectorConfig`] | `aod_stages::yolo` (the session is `aod_drivers::onnx`) |
 
 use aod_drivers::realsense::RealSenseConfig;
@@ -42,6 +43,8 @@ pub struct HardwareConfig {
     pub mock_ur: Option<MockUrConfig>,
     /// `[capture.realsense]` (defaults when absent).
     pub realsense: RealSenseConfig,
+    /// `[capture.rosbag2]` (defaults when absent: topics found by their names).
+    pub rosbag2: aod_drivers::rosbag2::Rosbag2Config,
     /// `[detect.detector]`: the YOLO model (`detect.backend = "yolo"`), paths resolved.
     pub detector: Option<DetectorConfig>,
 }
@@ -121,6 +124,15 @@ impl HardwareConfig {
                     .map(|()| Some(r))
             }),
         );
+        let rosbag2: Option<aod_drivers::rosbag2::Rosbag2Config> = keep(
+            &mut problems,
+            table(&file, "capture.rosbag2", f.capture.rosbag2.as_ref()).and_then(|r| {
+                let r: aod_drivers::rosbag2::Rosbag2Config = r.unwrap_or_default();
+                r.validate()
+                    .map_err(|e| FileError::invalid(&file, "capture.rosbag2", &e))
+                    .map(|()| Some(r))
+            }),
+        );
         let detector = keep(
             &mut problems,
             table(&file, "detect.detector", f.detect.detector.as_ref()).and_then(|d| {
@@ -147,6 +159,7 @@ impl HardwareConfig {
             ur,
             mock_ur,
             realsense: realsense.unwrap_or_default(),
+            rosbag2: rosbag2.unwrap_or_default(),
             detector,
         })
     }
@@ -270,6 +283,17 @@ impl Hardware for ConfiguredHardware {
                 aod_drivers::bag::BagSource::open(path, c.width, c.height)
                     .map(|b| Box::new(b) as Box<dyn FrameSource>)
                     .map_err(|e| e.to_string())
+            }
+            CaptureBackend::Rosbag2 => {
+                let path = needs(&c.bag, "bag", "rosbag2")?;
+                aod_drivers::rosbag2::Rosbag2Frames::open(
+                    path,
+                    &self.tables.rosbag2,
+                    c.width,
+                    c.height,
+                )
+                .map(|b| Box::new(b) as Box<dyn FrameSource>)
+                .map_err(|e| e.to_string())
             }
             CaptureBackend::Mcap => {
                 let path = needs(&c.mcap, "mcap", "mcap")?;

@@ -269,7 +269,7 @@ fn check_camera_files(f: &PipelineFile, base: &Path) -> Item {
     let c = &f.capture;
     let file = match c.backend {
         CaptureBackend::Render => c.scene.as_ref(),
-        CaptureBackend::Bag => c.bag.as_ref(),
+        CaptureBackend::Bag | CaptureBackend::Rosbag2 => c.bag.as_ref(),
         CaptureBackend::Mcap => c.mcap.as_ref(),
         CaptureBackend::Synthetic | CaptureBackend::Realsense => None,
     };

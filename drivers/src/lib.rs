@@ -28,4 +28,5 @@ pub mod mcap;
 #[cfg(feature = "onnx")]
 pub mod onnx;
 pub mod realsense;
+pub mod rosbag2;
 pub mod ur;

@@ -225,6 +225,11 @@ pub enum CaptureBackend {
     /// A RealSense recording (ROS 1 `.bag` from librealsense's recorder): `capture.bag` names
     /// the file; its recorded intrinsics and depth units replace `hfov_deg`'s.
     Bag,
+    /// A ROS 2 bag (`.db3`, the MCAP ROS 2 profile, or a rosbag2 directory): `capture.bag`
+    /// names it; `[capture.rosbag2]` names its topics when their names do not say which is
+    /// which (`aod_drivers::rosbag2`). Its recorded intrinsics and depth units replace
+    /// `hfov_deg`'s.
+    Rosbag2,
     /// An AOD recording (`aod run --record FILE.mcap`, `aod collect --record FILE.mcap`):
     /// `capture.mcap` names the file; its frames are played one per step, so a new detector
     /// can be compared on a recorded run. (The old frame folders of the `replay` backend are
@@ -252,9 +257,14 @@ pub struct CaptureConfig {
     /// The scene file of the `render` backend, relative to the config file.
     #[serde(default)]
     pub scene: Option<PathBuf>,
-    /// The `.bag` file of the `bag` backend, relative to the config file.
+    /// The bag of the `bag` (ROS 1 `.bag`) and `rosbag2` (`.db3`, `.mcap`, a rosbag2
+    /// directory) backends, relative to the config file.
     #[serde(default)]
     pub bag: Option<PathBuf>,
+    /// `[capture.rosbag2]`: the `rosbag2` backend's own table
+    /// (`aod_drivers::rosbag2::Rosbag2Config`: topics, depth units).
+    #[serde(default)]
+    pub rosbag2: Option<toml::Table>,
     /// The MCAP recording of the `mcap` backend, relative to the config file.
     #[serde(default)]
     pub mcap: Option<PathBuf>,
@@ -833,6 +843,12 @@ impl Validate for CaptureConfig {
             }
             CaptureBackend::Bag if self.bag.is_none() => {
                 return Err(FieldError::new("bag", "the bag backend needs a .bag file"));
+            }
+            CaptureBackend::Rosbag2 if self.bag.is_none() => {
+                return Err(FieldError::new(
+                    "bag",
+                    "the rosbag2 backend needs a ROS 2 bag (.db3, .mcap or a rosbag2 directory)",
+                ));
             }
             CaptureBackend::Mcap if self.mcap.is_none() => {
                 return Err(FieldError::new(

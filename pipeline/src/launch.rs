@@ -160,6 +160,7 @@ pub fn run_stage<T: Transport>(
                 CaptureBackend::Render
                 | CaptureBackend::Realsense
                 | CaptureBackend::Bag
+                | CaptureBackend::Rosbag2
                 | CaptureBackend::Mcap => hardware.frame_source(config).map_err(build)?,
             };
             let capture = Capture::new(CaptureStage::new(source));

@@ -25,6 +25,7 @@ pub mod planner;
 pub mod pose;
 pub mod reward;
 pub mod robot;
+pub mod ros2;
 pub mod scenario;
 pub mod seed;
 pub mod sensor;

@@ -1,0 +1,307 @@
+//! The ROS 2 messages AOD reads and writes, decoded from and encoded to CDR field by field
+//! (the `.msg` definitions' order): `builtin_interfaces/Time`, `std_msgs/Header`,
+//! `sensor_msgs/{Image, CompressedImage, CameraInfo}`, `std_msgs/String`.
+//!
+//! ```
+//! use aod_stages::ros2::msg::{Header, Image, Time};
+//! let img = Image {
+//!     header: Header { stamp: Time { sec: 1, nanosec: 5 }, frame_id: "camera".into() },
+//!     height: 1, width: 2, encoding: "rgb8".into(), is_bigendian: 0, step: 6,
+//!     data: vec![1, 2, 3, 4, 5, 6],
+//! };
+//! assert_eq!(Image::decode(&img.encode()).unwrap(), img);
+//! ```
+
+use super::cdr::{CdrError, Reader, Writer};
+
+/// `builtin_interfaces/Time`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub struct Time {
+    /// Seconds.
+    pub sec: i32,
+    /// Nanoseconds within the second.
+    pub nanosec: u32,
+}
+
+impl Time {
+    /// Nanoseconds since the epoch (0 before it).
+    pub fn ns(&self) -> u64 {
+        u64::try_from(self.sec).unwrap_or(0) * 1_000_000_000 + u64::from(self.nanosec)
+    }
+
+    /// The time of `ns` nanoseconds since the epoch.
+    pub fn of_ns(ns: u64) -> Self {
+        Time {
+            sec: i32::try_from(ns / 1_000_000_000).unwrap_or(i32::MAX),
+            nanosec: (ns % 1_000_000_000) as u32,
+        }
+    }
+
+    fn read(r: &mut Reader<'_>) -> Result<Self, CdrError> {
+        Ok(Time {
+            sec: r.i32("header.stamp.sec")?,
+            nanosec: r.u32("header.stamp.nanosec")?,
+        })
+    }
+
+    fn write(&self, w: &mut Writer) {
+        w.i32(self.sec);
+        w.u32(self.nanosec);
+    }
+}
+
+/// `std_msgs/Header`.
+#[derive(Debug, Clone, PartialEq, Eq, Default)]
+pub struct Header {
+    /// When the data was taken.
+    pub stamp: Time,
+    /// The coordinate frame.
+    pub frame_id: String,
+}
+
+impl Header {
+    fn read(r: &mut Reader<'_>) -> Result<Self, CdrError> {
+        Ok(Header {
+            stamp: Time::read(r)?,
+            frame_id: r.string("header.frame_id")?,
+        })
+    }
+
+    fn write(&self, w: &mut Writer) {
+        self.stamp.write(w);
+        w.string(&self.frame_id);
+    }
+}
+
+/// `sensor_msgs/Image`.
+#[derive(Debug, Clone, PartialEq, Eq, Default)]
+pub struct Image {
+    /// Stamp and frame.
+    pub header: Header,
+    /// Rows.
+    pub height: u32,
+    /// Columns.
+    pub width: u32,
+    /// `rgb8`, `bgr8`, `16UC1`, `mono16`, ...
+    pub encoding: String,
+    /// Whether multi-byte pixels are big endian.
+    pub is_bigendian: u8,
+    /// Bytes per row.
+    pub step: u32,
+    /// `step · height` bytes.
+    pub data: Vec<u8>,
+}
+
+impl Image {
+    /// Decodes a CDR payload.
+    pub fn decode(payload: &[u8]) -> Result<Self, CdrError> {
+        let mut r = Reader::new(payload)?;
+        Ok(Image {
+            header: Header::read(&mut r)?,
+            height: r.u32("height")?,
+            width: r.u32("width")?,
+            encoding: r.string("encoding")?,
+            is_bigendian: r.u8("is_bigendian")?,
+            step: r.u32("step")?,
+            data: r.bytes("data")?.to_vec(),
+        })
+    }
+
+    /// Encodes as a CDR payload.
+    pub fn encode(&self) -> Vec<u8> {
+        let mut w = Writer::new();
+        self.header.write(&mut w);
+        w.u32(self.height);
+        w.u32(self.width);
+        w.string(&self.encoding);
+        w.u8(self.is_bigendian);
+        w.u32(self.step);
+        w.bytes(&self.data);
+        w.finish()
+    }
+}
+
+/// `sensor_msgs/CompressedImage`.
+#[derive(Debug, Clone, PartialEq, Eq, Default)]
+pub struct CompressedImage {
+    /// Stamp and frame.
+    pub header: Header,
+    /// `jpeg`, `png`, `rgb8; png compressed bgr8`, `16UC1; compressedDepth png`, ...
+    pub format: String,
+    /// The compressed bytes.
+    pub data: Vec<u8>,
+}
+
+impl CompressedImage {
+    /// Decodes a CDR payload.
+    pub fn decode(payload: &[u8]) -> Result<Self, CdrError> {
+        let mut r = Reader::new(payload)?;
+        Ok(CompressedImage {
+            header: Header::read(&mut r)?,
+            format: r.string("format")?,
+            data: r.bytes("data")?.to_vec(),
+        })
+    }
+
+    /// Encodes as a CDR payload.
+    pub fn encode(&self) -> Vec<u8> {
+        let mut w = Writer::new();
+        self.header.write(&mut w);
+        w.string(&self.format);
+        w.bytes(&self.data);
+        w.finish()
+    }
+}
+
+/// `sensor_msgs/RegionOfInterest`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub struct RegionOfInterest {
+    /// Left column.
+    pub x_offset: u32,
+    /// Top row.
+    pub y_offset: u32,
+    /// Rows.
+    pub height: u32,
+    /// Columns.
+    pub width: u32,
+    /// Whether the region is rectified.
+    pub do_rectify: bool,
+}
+
+/// `sensor_msgs/CameraInfo`.
+#[derive(Debug, Clone, PartialEq, Default)]
+pub struct CameraInfo {
+    /// Stamp and frame.
+    pub header: Header,
+    /// Rows.
+    pub height: u32,
+    /// Columns.
+    pub width: u32,
+    /// `plumb_bob`, `rational_polynomial`, ... (empty: none given).
+    pub distortion_model: String,
+    /// The distortion coefficients.
+    pub d: Vec<f64>,
+    /// The intrinsic matrix, row major: `fx 0 cx; 0 fy cy; 0 0 1`.
+    pub k: [f64; 9],
+    /// The rectification rotation.
+    pub r: [f64; 9],
+    /// The projection matrix (3×4).
+    pub p: [f64; 12],
+    /// Horizontal binning.
+    pub binning_x: u32,
+    /// Vertical binning.
+    pub binning_y: u32,
+    /// The region of interest.
+    pub roi: RegionOfInterest,
+}
+
+impl CameraInfo {
+    /// Decodes a CDR payload.
+    pub fn decode(payload: &[u8]) -> Result<Self, CdrError> {
+        let mut r = Reader::new(payload)?;
+        Ok(CameraInfo {
+            header: Header::read(&mut r)?,
+            height: r.u32("height")?,
+            width: r.u32("width")?,
+            distortion_model: r.string("distortion_model")?,
+            d: r.f64_seq("d")?,
+            k: r.f64_array("k")?,
+            r: r.f64_array("r")?,
+            p: r.f64_array("p")?,
+            binning_x: r.u32("binning_x")?,
+            binning_y: r.u32("binning_y")?,
+            roi: RegionOfInterest {
+                x_offset: r.u32("roi.x_offset")?,
+                y_offset: r.u32("roi.y_offset")?,
+                height: r.u32("roi.height")?,
+                width: r.u32("roi.width")?,
+                do_rectify: r.u8("roi.do_rectify")? != 0,
+            },
+        })
+    }
+
+    /// Encodes as a CDR payload.
+    pub fn encode(&self) -> Vec<u8> {
+        let mut w = Writer::new();
+        self.header.write(&mut w);
+        w.u32(self.height);
+        w.u32(self.width);
+        w.string(&self.distortion_model);
+        w.f64_seq(&self.d);
+        w.f64_array(&self.k);
+        w.f64_array(&self.r);
+        w.f64_array(&self.p);
+        w.u32(self.binning_x);
+        w.u32(self.binning_y);
+        w.u32(self.roi.x_offset);
+        w.u32(self.roi.y_offset);
+        w.u32(self.roi.height);
+        w.u32(self.roi.width);
+        w.u8(u8::from(self.roi.do_rectify));
+        w.finish()
+    }
+}
+
+/// `std_msgs/String`.
+pub fn decode_string(payload: &[u8]) -> Result<String, CdrError> {
+    Reader::new(payload)?.string("data")
+}
+
+#[cfg(test)]
+#[allow(clippy::unwrap_used, clippy::expect_used, clippy::panic)]
+mod tests {
+    use super::*;
+
+    fn info() -> CameraInfo {
+        CameraInfo {
+            header: Header {
+                stamp: Time { sec: 3, nanosec: 9 },
+                frame_id: "camera_color_optical_frame".into(),
+            },
+            height: 480,
+            width: 640,
+            distortion_model: "plumb_bob".into(),
+            d: vec![0.1, -0.2, 0.0, 0.0, 0.0],
+            k: [600.0, 0.0, 319.5, 0.0, 601.0, 239.5, 0.0, 0.0, 1.0],
+            r: [1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0],
+            p: [
+                600.0, 0.0, 319.5, 0.0, 0.0, 601.0, 239.5, 0.0, 0.0, 0.0, 1.0, 0.0,
+            ],
+            binning_x: 0,
+            binning_y: 0,
+            roi: RegionOfInterest::default(),
+        }
+    }
+
+    #[test]
+    fn camera_info_round_trips() {
+        let i = info();
+        assert_eq!(CameraInfo::decode(&i.encode()).unwrap(), i);
+    }
+
+    #[test]
+    fn a_compressed_image_round_trips() {
+        let c = CompressedImage {
+            header: Header::default(),
+            format: "16UC1; compressedDepth png".into(),
+            data: vec![9; 17],
+        };
+        assert_eq!(CompressedImage::decode(&c.encode()).unwrap(), c);
+    }
+
+    #[test]
+    fn a_truncated_camera_info_names_the_field_it_ends_in() {
+        let b = info().encode();
+        let e = CameraInfo::decode(&b[..b.len() - 30]).unwrap_err();
+        assert!(
+            e.to_string().contains("`p`") || e.to_string().contains("binning"),
+            "{e}"
+        );
+    }
+
+    #[test]
+    fn time_converts_to_and_from_nanoseconds() {
+        let t = Time::of_ns(3_000_000_009);
+        assert_eq!((t.sec, t.nanosec, t.ns()), (3, 9, 3_000_000_009));
+    }
+}
