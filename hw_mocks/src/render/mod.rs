@@ -1,6 +1,14 @@
-//! The synthetic RGB-D camera: a ray caster over a 2×2 LEGO brick with studs, box obstacles
-//! and a ground plane, with Lambert shading, a directional light with shadows, and Gaussian
+//! The synthetic RGB-D camera: a world of LEGO bricks with studs (the target and
+//! distractors), boxes (clutter, bin walls, occluders) and a textured ground plane, lit by a
+//! key light (Lambert diffuse, Blinn-Phong highlights, shadows) plus ambient, with Gaussian
 //! colour and depth noise.
+//!
+//! Two renderers draw it ([`RendererKind`]): the rasteriser (the default; triangles, a depth
+//! buffer, the ground written analytically, a shadow map drawn once per renderer) and the
+//! reference ray caster (every pixel's ray against every object, the crate's original
+//! renderer, kept as the benchmark's baseline and as the rasteriser's ground truth). Both
+//! shade and add noise with the same code, so they differ only in which surface a pixel sees
+//! and whether the light reaches it. `examples/render_bench.rs` times them against each other.
 //!
 //! It writes straight into caller-provided buffers (the pipeline passes the loaned shared
 //! memory): RGB8, row-major, 3 bytes a pixel, no row padding; depth Z16 (the camera-frame
@@ -30,20 +38,20 @@
 
 mod camera;
 pub mod dataset;
+mod raster;
+mod reference;
 mod scene;
+mod world;
 
 pub use camera::{RenderSourceConfig, SyntheticCamera};
 
 pub use scene::{
-    BrickConfig, CameraConfig, GroundConfig, LightingConfig, NoiseConfig, ObstacleConfig,
-    SceneConfig, SceneError,
+    BoxConfig, BrickConfig, CameraConfig, DistractorConfig, GroundConfig, GroundTexture,
+    LightingConfig, MAX_STUDS, NoiseConfig, ObstacleConfig, REACH, SceneConfig, SceneError,
 };
 
 use aod_stages::stage::capture::{FrameGeometry, Intrinsics};
 use nalgebra::{Isometry3, Point3, Vector3};
-use rand::{Rng, SeedableRng};
-use rand_distr::{Distribution, StandardNormal};
-use rand_pcg::Pcg64Mcg;
 
 /// Why a frame could not be rendered.
 #[derive(Debug, thiserror::Error)]
@@ -129,316 +137,91 @@ impl FrameLabel {
     }
 }
 
+/// Which algorithm draws the frames; both draw the same world from the same pose.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Hash)]
+pub enum RendererKind {
+    /// Triangles, a depth buffer and a shadow map ([`raster`](self) module docs): the
+    /// default, its cost nearly independent of the number of objects.
+    #[default]
+    Raster,
+    /// The per-pixel ray caster this crate used before: every ray against every object,
+    /// a shadow ray per lit pixel. The benchmark's baseline and the rasteriser's ground truth.
+    Reference,
+}
+
+/// The camera's projection for one resolution (what both renderers need of it).
 #[derive(Debug, Clone, Copy)]
-struct Aabb {
-    lo: [f32; 3],
-    hi: [f32; 3],
+pub(crate) struct View {
+    pub width: usize,
+    pub height: usize,
+    pub fx: f64,
+    pub fy: f64,
+    pub cx: f64,
+    pub cy: f64,
 }
 
-#[derive(Debug, Clone, Copy)]
-struct Stud {
-    cx: f32,
-    cy: f32,
+/// Where a renderer writes a frame's pixels: colour and depth noise, clamping, the Z16
+/// conversion, shared by both renderers (so they differ only in what a pixel sees).
+pub(crate) struct Out<'a, 'n, W: FnMut(usize, u16)> {
+    rgb: &'a mut [u8],
+    write_depth: W,
+    noise: world::NoiseWalk<'n>,
+    rgb_sigma: f32,
+    depth_sigma: f32,
+    depth_k: f32,
 }
 
-#[derive(Debug, Clone, Copy, PartialEq)]
-enum Material {
-    Ground,
-    Obstacle(usize),
-    Brick,
+impl<W: FnMut(usize, u16)> Out<'_, '_, W> {
+    /// Pixel `i` sees colour `c` at camera depth `z` (metres).
+    #[inline(always)]
+    pub fn hit(&mut self, i: usize, mut c: [f32; 3], z: f32) {
+        if self.rgb_sigma > 0.0 {
+            for ch in &mut c {
+                *ch += self.noise.next_sample() * self.rgb_sigma;
+            }
+        }
+        // `as u8` saturates to 0..=255 (NaN to 0): no clamp needed, and `clamp`'s checks
+        // were a tenth of the frame.
+        if let Some(px) = self.rgb.get_mut(3 * i..3 * i + 3) {
+            px[0] = c[0] as u8;
+            px[1] = c[1] as u8;
+            px[2] = c[2] as u8;
+        }
+        let mut z = z * self.depth_k;
+        if self.depth_sigma > 0.0 {
+            z += self.noise.next_sample() * self.depth_sigma;
+        }
+        // Rounded (half up: `as` truncates, `round` is a libm call on baseline x86-64).
+        // Beyond the Z16 range there is no depth, as a RealSense reports it: 0.
+        let z = z.max(0.0) + 0.5;
+        (self.write_depth)(i, if z >= 65535.5 { 0 } else { z as u16 });
+    }
+
+    /// Pixel `i` sees nothing: the background colour, depth 0.
+    #[inline(always)]
+    pub fn miss(&mut self, i: usize, background: [u8; 3]) {
+        if let Some(px) = self.rgb.get_mut(3 * i..3 * i + 3) {
+            px.copy_from_slice(&background);
+        }
+        (self.write_depth)(i, 0);
+    }
 }
 
-#[derive(Debug, Clone, Copy)]
-struct Hit {
-    t: f32,
-    normal: [f32; 3],
-    material: Material,
-}
-
-/// Scene geometry in f32, relative to the brick's centre (precision).
 #[derive(Debug, Clone)]
-struct Geometry {
-    ground_z: f32,
-    obstacles: Vec<Aabb>,
-    obstacle_colours: Vec<[f32; 3]>,
-    body: Aabb,
-    bounds: Aabb,
-    studs: [Stud; 4],
-    stud_r: f32,
-    stud_z0: f32,
-    stud_z1: f32,
-    brick_colour: [f32; 3],
-    ground_colours: [[f32; 3]; 2],
-    checker: f32,
-    background: [u8; 3],
-    light: [f32; 3],
-    ambient: f32,
-    diffuse: f32,
-    shadows: bool,
+enum Engine {
+    Raster(Box<raster::Raster>),
+    Reference(reference::Caster),
 }
 
-/// The renderer for one scene at one resolution (ray directions precomputed).
+/// The renderer for one scene at one resolution.
 #[derive(Debug, Clone)]
 pub struct Renderer {
     scene: SceneConfig,
     camera: FrameGeometry,
-    rays: Vec<[f32; 3]>,
-    geometry: Geometry,
+    world: world::World,
+    engine: Engine,
     frame: u64,
-    noise_table: Vec<f32>,
-}
-
-/// Entries in the Gaussian noise table (a power of two).
-const NOISE_TABLE: usize = 1 << 16;
-
-fn c3(c: [u8; 3]) -> [f32; 3] {
-    [f32::from(c[0]), f32::from(c[1]), f32::from(c[2])]
-}
-
-#[inline(always)]
-fn dot(a: [f32; 3], b: [f32; 3]) -> f32 {
-    a[0] * b[0] + a[1] * b[1] + a[2] * b[2]
-}
-
-/// Ray/box slab test: the entering distance and the axis it enters through.
-#[inline(always)]
-fn slab(o: [f32; 3], inv: [f32; 3], b: &Aabb) -> Option<(f32, usize)> {
-    let mut tnear = f32::NEG_INFINITY;
-    let mut tfar = f32::INFINITY;
-    let mut axis = 0;
-    for k in 0..3 {
-        let t1 = (b.lo[k] - o[k]) * inv[k];
-        let t2 = (b.hi[k] - o[k]) * inv[k];
-        let (a, c) = if t1 < t2 { (t1, t2) } else { (t2, t1) };
-        if a > tnear {
-            tnear = a;
-            axis = k;
-        }
-        if c < tfar {
-            tfar = c;
-        }
-    }
-    (tnear <= tfar && tnear > 0.0).then_some((tnear, axis))
-}
-
-fn box_normal(axis: usize, d: [f32; 3]) -> [f32; 3] {
-    let mut n = [0.0; 3];
-    n[axis] = if d[axis] > 0.0 { -1.0 } else { 1.0 };
-    n
-}
-
-impl Geometry {
-    fn new(scene: &SceneConfig) -> Self {
-        let b = scene.brick.position;
-        let rel = |p: [f64; 3]| {
-            [
-                (p[0] - b[0]) as f32,
-                (p[1] - b[1]) as f32,
-                (p[2] - b[2]) as f32,
-            ]
-        };
-        let p = scene.brick.stud_pitch as f32;
-        let body = Aabb {
-            lo: [-p, -p, -0.6 * p],
-            hi: [p, p, 0.6 * p],
-        };
-        let stud_z1 = 0.6 * p + 0.2125 * p;
-        let bounds = Aabb {
-            lo: body.lo,
-            hi: [p, p, stud_z1],
-        };
-        let h = 0.5 * p;
-        let obstacles = scene
-            .obstacles
-            .iter()
-            .map(|o| {
-                let c = rel(o.centre);
-                let s = [o.size[0] as f32, o.size[1] as f32, o.size[2] as f32];
-                Aabb {
-                    lo: [c[0] - s[0] / 2.0, c[1] - s[1] / 2.0, c[2] - s[2] / 2.0],
-                    hi: [c[0] + s[0] / 2.0, c[1] + s[1] / 2.0, c[2] + s[2] / 2.0],
-                }
-            })
-            .collect();
-        let l = scene.lighting.direction;
-        let ln = (l[0] * l[0] + l[1] * l[1] + l[2] * l[2]).sqrt();
-        Geometry {
-            ground_z: (scene.ground_height() - b[2]) as f32,
-            obstacles,
-            obstacle_colours: scene.obstacles.iter().map(|o| c3(o.colour)).collect(),
-            body,
-            bounds,
-            studs: [
-                Stud { cx: -h, cy: -h },
-                Stud { cx: h, cy: -h },
-                Stud { cx: -h, cy: h },
-                Stud { cx: h, cy: h },
-            ],
-            stud_r: 0.3 * p,
-            stud_z0: 0.6 * p - 1e-4 * p,
-            stud_z1,
-            brick_colour: c3(scene.brick.colour),
-            ground_colours: [c3(scene.ground.colour), c3(scene.ground.colour2)],
-            checker: scene.ground.checker as f32,
-            background: scene.lighting.background,
-            light: [(l[0] / ln) as f32, (l[1] / ln) as f32, (l[2] / ln) as f32],
-            ambient: scene.lighting.ambient as f32,
-            diffuse: scene.lighting.diffuse as f32,
-            shadows: scene.lighting.shadows,
-        }
-    }
-
-    /// The brick (body and studs) along a ray, nearest hit.
-    #[inline(always)]
-    fn brick(&self, o: [f32; 3], d: [f32; 3], inv: [f32; 3], t_max: f32) -> Option<Hit> {
-        let (t_bounds, _) = slab(o, inv, &self.bounds)?;
-        if t_bounds >= t_max {
-            return None;
-        }
-        let mut best: Option<Hit> = None;
-        let mut t_best = t_max;
-        if let Some((t, axis)) = slab(o, inv, &self.body)
-            && t < t_best
-        {
-            t_best = t;
-            best = Some(Hit {
-                t,
-                normal: box_normal(axis, d),
-                material: Material::Brick,
-            });
-        }
-        let r2 = self.stud_r * self.stud_r;
-        let a = d[0] * d[0] + d[1] * d[1];
-        for s in &self.studs {
-            let ox = o[0] - s.cx;
-            let oy = o[1] - s.cy;
-            // The top cap.
-            if d[2] < 0.0 {
-                let t = (self.stud_z1 - o[2]) / d[2];
-                if t > 0.0 && t < t_best {
-                    let x = ox + t * d[0];
-                    let y = oy + t * d[1];
-                    if x * x + y * y <= r2 {
-                        t_best = t;
-                        best = Some(Hit {
-                            t,
-                            normal: [0.0, 0.0, 1.0],
-                            material: Material::Brick,
-                        });
-                    }
-                }
-            }
-            // The side.
-            if a > 1e-12 {
-                let b = ox * d[0] + oy * d[1];
-                let c = ox * ox + oy * oy - r2;
-                let disc = b * b - a * c;
-                if disc >= 0.0 {
-                    let t = (-b - disc.sqrt()) / a;
-                    if t > 0.0 && t < t_best {
-                        let z = o[2] + t * d[2];
-                        if z >= self.stud_z0 && z <= self.stud_z1 {
-                            t_best = t;
-                            let x = (ox + t * d[0]) / self.stud_r;
-                            let y = (oy + t * d[1]) / self.stud_r;
-                            best = Some(Hit {
-                                t,
-                                normal: [x, y, 0.0],
-                                material: Material::Brick,
-                            });
-                        }
-                    }
-                }
-            }
-        }
-        best
-    }
-
-    /// The nearest surface other than the brick.
-    #[inline(always)]
-    fn scenery(&self, o: [f32; 3], d: [f32; 3], inv: [f32; 3]) -> Option<Hit> {
-        let mut best: Option<Hit> = None;
-        if d[2] < 0.0 {
-            let t = (self.ground_z - o[2]) / d[2];
-            if t > 0.0 {
-                best = Some(Hit {
-                    t,
-                    normal: [0.0, 0.0, 1.0],
-                    material: Material::Ground,
-                });
-            }
-        }
-        for (i, b) in self.obstacles.iter().enumerate() {
-            if let Some((t, axis)) = slab(o, inv, b)
-                && best.is_none_or(|h| t < h.t)
-            {
-                best = Some(Hit {
-                    t,
-                    normal: box_normal(axis, d),
-                    material: Material::Obstacle(i),
-                });
-            }
-        }
-        best
-    }
-
-    /// Whether anything (obstacle or brick) blocks the light from point `p`.
-    #[inline(always)]
-    fn in_shadow(&self, p: [f32; 3]) -> bool {
-        let d = self.light;
-        let inv = [1.0 / d[0], 1.0 / d[1], 1.0 / d[2]];
-        self.obstacles.iter().any(|b| slab(p, inv, b).is_some())
-            || self.brick(p, d, inv, f32::INFINITY).is_some()
-    }
-
-    fn albedo(&self, hit: &Hit, p: [f32; 3]) -> [f32; 3] {
-        match hit.material {
-            Material::Brick => self.brick_colour,
-            Material::Obstacle(i) => self.obstacle_colours[i],
-            Material::Ground => {
-                if self.checker > 0.0 {
-                    let i =
-                        (p[0] / self.checker).floor() as i64 + (p[1] / self.checker).floor() as i64;
-                    self.ground_colours[(i & 1) as usize]
-                } else {
-                    self.ground_colours[0]
-                }
-            }
-        }
-    }
-
-    fn shade(&self, hit: &Hit, o: [f32; 3], d: [f32; 3]) -> [f32; 3] {
-        let p = [
-            o[0] + hit.t * d[0],
-            o[1] + hit.t * d[1],
-            o[2] + hit.t * d[2],
-        ];
-        let albedo = self.albedo(hit, p);
-        let n = hit.normal;
-        let mut lambert = dot(n, self.light).max(0.0);
-        if lambert > 0.0 && self.shadows {
-            let eps = 1e-4 * (1.0 + hit.t);
-            let q = [p[0] + n[0] * eps, p[1] + n[1] * eps, p[2] + n[2] * eps];
-            if self.in_shadow(q) {
-                lambert = 0.0;
-            }
-        }
-        let k = self.ambient + self.diffuse * lambert;
-        let mut c = [albedo[0] * k, albedo[1] * k, albedo[2] * k];
-        if hit.material == Material::Brick && lambert > 0.0 {
-            // Plastic highlight (Blinn-Phong).
-            let dl = dot(d, d).sqrt();
-            let hv = [
-                self.light[0] - d[0] / dl,
-                self.light[1] - d[1] / dl,
-                self.light[2] - d[2] / dl,
-            ];
-            let hl = dot(hv, hv).sqrt().max(1e-6);
-            let s = (dot(n, hv) / hl).max(0.0).powi(32) * 90.0;
-            c = [c[0] + s, c[1] + s, c[2] + s];
-        }
-        c
-    }
+    noise_table: world::NoiseTable,
 }
 
 /// A camera-to-base pose at `eye` looking at `target`, OpenCV axes (z forward, x right,
@@ -467,8 +250,17 @@ pub fn look_at_brick(scene: &SceneConfig, elevation_deg: f64, azimuth_deg: f64) 
 }
 
 impl Renderer {
-    /// A renderer for a validated scene at a resolution.
+    /// A renderer for a validated scene at a resolution (the rasteriser).
     pub fn new(scene: &SceneConfig, resolution: Resolution) -> Result<Self, RenderError> {
+        Self::with_kind(scene, resolution, RendererKind::Raster)
+    }
+
+    /// A renderer of a given kind (the reference ray caster for comparisons).
+    pub fn with_kind(
+        scene: &SceneConfig,
+        resolution: Resolution,
+        kind: RendererKind,
+    ) -> Result<Self, RenderError> {
         let Resolution { width, height } = resolution;
         if !(16..=4096).contains(&width) || !(16..=4096).contains(&height) {
             return Err(RenderError::Resolution { width, height });
@@ -482,29 +274,35 @@ impl Renderer {
             depth_scale: scene.camera.depth_scale,
             intrinsics,
         };
-        let mut rays = Vec::with_capacity(resolution.pixels());
-        for v in 0..height {
-            for u in 0..width {
-                rays.push([
-                    ((f64::from(u) - intrinsics.cx) / intrinsics.fx) as f32,
-                    ((f64::from(v) - intrinsics.cy) / intrinsics.fy) as f32,
-                    1.0,
-                ]);
-            }
-        }
+        let view = View {
+            width: width as usize,
+            height: height as usize,
+            fx: intrinsics.fx,
+            fy: intrinsics.fy,
+            cx: intrinsics.cx,
+            cy: intrinsics.cy,
+        };
+        let world = world::World::new(scene);
+        let engine = match kind {
+            RendererKind::Raster => Engine::Raster(Box::new(raster::Raster::new(&world, &view))),
+            RendererKind::Reference => Engine::Reference(reference::Caster::new(&view)),
+        };
         Ok(Renderer {
-            geometry: Geometry::new(scene),
+            world,
+            engine,
             scene: scene.clone(),
             camera,
-            rays,
             frame: 0,
-            noise_table: {
-                let mut rng = Pcg64Mcg::seed_from_u64(scene.noise.seed ^ 0x006e_6f69_7365);
-                (0..NOISE_TABLE)
-                    .map(|_| StandardNormal.sample(&mut rng))
-                    .collect()
-            },
+            noise_table: world::NoiseTable::new(scene.noise.seed),
         })
+    }
+
+    /// Which algorithm this renderer runs.
+    pub fn kind(&self) -> RendererKind {
+        match self.engine {
+            Engine::Raster(_) => RendererKind::Raster,
+            Engine::Reference(_) => RendererKind::Reference,
+        }
     }
 
     /// The size, intrinsics and depth unit of every frame of this renderer (what goes into
@@ -559,7 +357,7 @@ impl Renderer {
     }
 
     fn check(&self, buffer: &'static str, got: usize, per_pixel: usize) -> Result<(), RenderError> {
-        let need = self.rays.len() * per_pixel;
+        let need = self.camera.width as usize * self.camera.height as usize * per_pixel;
         if got != need {
             return Err(RenderError::BufferSize {
                 buffer,
@@ -576,7 +374,7 @@ impl Renderer {
         &mut self,
         rgb: &mut [u8],
         pose: &Isometry3<f64>,
-        mut write_depth: impl FnMut(usize, u16),
+        write_depth: impl FnMut(usize, u16),
     ) -> Result<FrameLabel, RenderError> {
         self.check("rgb", rgb.len(), 3)?;
         let m = pose.to_homogeneous();
@@ -597,94 +395,26 @@ impl Renderer {
             [r[(1, 0)] as f32, r[(1, 1)] as f32, r[(1, 2)] as f32],
             [r[(2, 0)] as f32, r[(2, 1)] as f32, r[(2, 2)] as f32],
         ];
-        let g = &self.geometry;
         let noise = self.scene.noise;
-        // Noise: a table of standard normal samples (drawn once from the seed), read from a
-        // per-frame random offset with a per-frame random odd step: one add and one load per
-        // sample instead of a Gaussian draw.
-        let mut rng = Pcg64Mcg::seed_from_u64(noise.seed.wrapping_add(self.frame));
-        let table = &self.noise_table;
-        let mask = table.len() - 1;
-        let mut k: usize = rng.random_range(0..table.len());
-        let step: usize = rng.random_range(0..table.len() / 2) * 2 + 1;
-        let mut gauss = move || {
-            k = (k + step) & mask;
-            table[k]
+        let mut out = Out {
+            rgb,
+            write_depth,
+            noise: self.noise_table.walk(noise.seed, self.frame),
+            rgb_sigma: noise.rgb_sigma as f32,
+            depth_sigma: (noise.depth_sigma_mm * 1e-3 / self.camera.depth_scale) as f32,
+            depth_k: (1.0 / self.camera.depth_scale) as f32,
         };
         self.frame = self.frame.wrapping_add(1);
-        let rgb_sigma = noise.rgb_sigma as f32;
-        let depth_sigma = (noise.depth_sigma_mm * 1e-3 / self.camera.depth_scale) as f32;
-        let depth_k = (1.0 / self.camera.depth_scale) as f32;
-        let width = self.camera.width as usize;
-        let mut label = FrameLabel::default();
-        let mut full = [
-            f32::INFINITY,
-            f32::INFINITY,
-            f32::NEG_INFINITY,
-            f32::NEG_INFINITY,
-        ];
-        let mut vis = full;
-        let grow = |bx: &mut [f32; 4], u: f32, v: f32| {
-            bx[0] = bx[0].min(u);
-            bx[1] = bx[1].min(v);
-            bx[2] = bx[2].max(u + 1.0);
-            bx[3] = bx[3].max(v + 1.0);
-        };
-        for (i, (ray, px)) in self.rays.iter().zip(rgb.chunks_exact_mut(3)).enumerate() {
-            let d = [
-                rm[0][0] * ray[0] + rm[0][1] * ray[1] + rm[0][2],
-                rm[1][0] * ray[0] + rm[1][1] * ray[1] + rm[1][2],
-                rm[2][0] * ray[0] + rm[2][1] * ray[1] + rm[2][2],
-            ];
-            let inv = [1.0 / d[0], 1.0 / d[1], 1.0 / d[2]];
-            let scenery = g.scenery(o, d, inv);
-            let brick = g.brick(o, d, inv, f32::INFINITY);
-            let hit = match (scenery, brick) {
-                (s, Some(bh)) => {
-                    let (u, v) = ((i % width) as f32, (i / width) as f32);
-                    label.total_pixels += 1;
-                    grow(&mut full, u, v);
-                    if s.is_none_or(|s| bh.t < s.t) {
-                        label.visible_pixels += 1;
-                        grow(&mut vis, u, v);
-                        Some(bh)
-                    } else {
-                        s
-                    }
-                }
-                (s, None) => s,
-            };
-            match hit {
-                Some(h) => {
-                    let mut c = g.shade(&h, o, d);
-                    if rgb_sigma > 0.0 {
-                        for ch in &mut c {
-                            *ch += gauss() * rgb_sigma;
-                        }
-                    }
-                    px[0] = c[0].clamp(0.0, 255.0) as u8;
-                    px[1] = c[1].clamp(0.0, 255.0) as u8;
-                    px[2] = c[2].clamp(0.0, 255.0) as u8;
-                    let mut z = h.t * depth_k;
-                    if depth_sigma > 0.0 {
-                        z += gauss() * depth_sigma;
-                    }
-                    // Beyond the Z16 range there is no depth, as a RealSense reports it: 0.
-                    let z = z.round();
-                    write_depth(i, if z > 65535.0 { 0 } else { z.max(0.0) as u16 });
-                }
-                None => {
-                    px.copy_from_slice(&g.background);
-                    write_depth(i, 0);
-                }
+        let label = match &mut self.engine {
+            Engine::Raster(r) => {
+                // Nothing nearer than a thousandth of the hemisphere's radius is drawn.
+                let near = (self.scene.radius * 1e-3) as f32;
+                r.render(&self.world, o, rm, near, &mut out)
             }
-        }
-        if label.total_pixels > 0 {
-            label.full_box = Some(full);
-        }
-        if label.visible_pixels > 0 {
-            label.visible_box = Some(vis);
-        }
+            Engine::Reference(c) => {
+                c.render(&self.world, o, rm, self.camera.width as usize, &mut out)
+            }
+        };
         Ok(label)
     }
 }

@@ -1,8 +1,30 @@
-//! Scene files (`config/scenes/*.toml`): the brick, the obstacles, the ground, the light,
-//! the sensor noise and the camera's field of view.
+//! Scene files (`config/scenes/*.toml`): the target brick, the distractor bricks, the boxes
+//! (clutter and occluders), the legacy obstacles, the ground, the light, the sensor noise and
+//! the camera's field of view.
 //!
 //! Coordinates are in the world/base frame, metres, z up. The brick's `position` is the
 //! centre of its body and the centre of the viewpoint hemisphere.
+//!
+//! Every section checks its own values ([`BrickConfig::validate`], ...) and names the file
+//! and the field on error. The worlds' objects (`brick`, `[[distractors]]`, `[[boxes]]`) are
+//! also checked against each other: none may overlap another, reach into the band the
+//! viewpoints sweep (beyond [`REACH`] of the radius from the brick) or sink below the ground.
+//! The legacy `[[obstacles]]` are exempt from those three checks: the data sets' randomised
+//! scenes scatter them freely (overlapping, far out), and the shipped model's training frames
+//! depend on those draws.
+//!
+//! ```
+//! use aod_hw_mocks::render::SceneConfig;
+//! let e = SceneConfig::from_toml_str(r#"
+//!     name = "x"
+//!     radius = 0.4
+//!     brick = { position = [0.0, 0.0, 0.0], studs = [2, 4] }
+//!     [[distractors]]
+//!     position = [0.005, 0.0, 0.0]
+//!     studs = [2, 2]
+//! "#, "x.toml").unwrap_err();
+//! assert!(e.to_string().contains("x.toml") && e.to_string().contains("distractors[0]"));
+//! ```
 
 use aod_stages::config_file::{FileError, parse_toml, read_text};
 use aod_stages::pose::HandEye;
@@ -12,7 +34,7 @@ use std::path::Path;
 /// Why a scene could not be loaded (names the file and the field).
 pub type SceneError = FileError;
 
-/// The 2×2 LEGO brick.
+/// The target LEGO brick (2×2 unless `studs` says otherwise).
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct BrickConfig {
@@ -21,9 +43,161 @@ pub struct BrickConfig {
     /// Colour, sRGB.
     #[serde(default = "default_brick_colour")]
     pub colour: [u8; 3],
-    /// Stud pitch, metres (a real LEGO brick: 0.008; the body is 2 pitches wide and 1.2 high).
+    /// Stud pitch, metres (a real LEGO brick: 0.008; the body is `studs` pitches wide and 1.2
+    /// high). The distractor bricks share it.
     #[serde(default = "default_pitch")]
     pub stud_pitch: f64,
+    /// Studs along the brick's own x and y (before `yaw_deg`): `[2, 4]` is the paper's 2×4.
+    #[serde(default = "default_studs")]
+    pub studs: [u32; 2],
+    /// Turn about the vertical through its centre, degrees.
+    #[serde(default)]
+    pub yaw_deg: f64,
+}
+
+fn default_studs() -> [u32; 2] {
+    [2, 2]
+}
+
+/// Most studs along one side of a brick (a 16×16 base plate is the largest LEGO part).
+pub const MAX_STUDS: u32 = 16;
+
+/// Objects of a world stay within this share of the hemisphere's radius from the brick: the
+/// camera (and the arm's wrist around it) sweeps the shell of viewpoints, so an object out
+/// there would stand where the camera must go.
+pub const REACH: f64 = 0.8;
+
+impl BrickConfig {
+    /// Checks the brick's own values; `field` is its TOML path (`brick`).
+    pub fn validate(&self, file: &str, field: &str, radius: f64) -> Result<(), SceneError> {
+        finite3(file, &format!("{field}.position"), &self.position)?;
+        let p = self.stud_pitch;
+        if !(p.is_finite() && p > 0.0 && p * 4.0 < radius) {
+            return Err(invalid(
+                file,
+                &format!("{field}.stud_pitch"),
+                format!("must be positive and small against the radius, got {p}"),
+            ));
+        }
+        check_studs(file, &format!("{field}.studs"), self.studs, p, radius)?;
+        if !self.yaw_deg.is_finite() {
+            return Err(invalid(file, &format!("{field}.yaw_deg"), "must be finite"));
+        }
+        Ok(())
+    }
+}
+
+fn check_studs(
+    file: &str,
+    field: &str,
+    studs: [u32; 2],
+    pitch: f64,
+    radius: f64,
+) -> Result<(), SceneError> {
+    if let Some(k) = studs.iter().position(|n| !(1..=MAX_STUDS).contains(n)) {
+        return Err(invalid(
+            file,
+            &format!("{field}[{k}]"),
+            format!("must be within 1..={MAX_STUDS}, got {}", studs[k]),
+        ));
+    }
+    let long = f64::from(studs[0].max(studs[1])) * pitch;
+    if long > radius {
+        return Err(invalid(
+            file,
+            field,
+            format!("a brick {long} m long does not fit a hemisphere of radius {radius} m"),
+        ));
+    }
+    Ok(())
+}
+
+/// A distractor LEGO brick: same stud pitch and proportions as the target, its own size,
+/// turn and colour.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct DistractorConfig {
+    /// Centre of its body, metres (on the ground: the ground height plus 0.6 pitches).
+    pub position: [f64; 3],
+    /// Studs along its own x and y.
+    pub studs: [u32; 2],
+    /// Turn about the vertical, degrees.
+    #[serde(default)]
+    pub yaw_deg: f64,
+    /// Colour, sRGB.
+    #[serde(default = "default_brick_colour")]
+    pub colour: [u8; 3],
+}
+
+impl DistractorConfig {
+    /// Checks its own values; `field` is its TOML path (`distractors[3]`).
+    pub fn validate(
+        &self,
+        file: &str,
+        field: &str,
+        pitch: f64,
+        radius: f64,
+    ) -> Result<(), SceneError> {
+        finite3(file, &format!("{field}.position"), &self.position)?;
+        check_studs(file, &format!("{field}.studs"), self.studs, pitch, radius)?;
+        if !self.yaw_deg.is_finite() {
+            return Err(invalid(file, &format!("{field}.yaw_deg"), "must be finite"));
+        }
+        Ok(())
+    }
+}
+
+/// A box of the world (clutter, a bin wall, an occluder), turned about the vertical.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct BoxConfig {
+    /// Centre of the box, metres.
+    pub centre: [f64; 3],
+    /// Full edge lengths along its own x, y and z, metres.
+    pub size: [f64; 3],
+    /// Turn about the vertical, degrees.
+    #[serde(default)]
+    pub yaw_deg: f64,
+    /// Colour, sRGB.
+    #[serde(default = "default_obstacle_colour")]
+    pub colour: [u8; 3],
+    /// Peak of its specular highlight, 0..=255 colour units (0: matte, cardboard).
+    #[serde(default)]
+    pub specular: f64,
+}
+
+impl BoxConfig {
+    /// Checks its own values; `field` is its TOML path (`boxes[1]`).
+    pub fn validate(&self, file: &str, field: &str, radius: f64) -> Result<(), SceneError> {
+        finite3(file, &format!("{field}.centre"), &self.centre)?;
+        for (k, s) in self.size.iter().enumerate() {
+            if !(s.is_finite() && *s > 0.0) {
+                return Err(invalid(
+                    file,
+                    &format!("{field}.size[{k}]"),
+                    "must be positive and finite",
+                ));
+            }
+            if *s > 2.0 * radius {
+                return Err(invalid(
+                    file,
+                    &format!("{field}.size[{k}]"),
+                    format!("{s} m is wider than the hemisphere (radius {radius} m)"),
+                ));
+            }
+        }
+        if !self.yaw_deg.is_finite() {
+            return Err(invalid(file, &format!("{field}.yaw_deg"), "must be finite"));
+        }
+        if !(self.specular.is_finite() && (0.0..=255.0).contains(&self.specular)) {
+            return Err(invalid(
+                file,
+                &format!("{field}.specular"),
+                "must be within 0..=255",
+            ));
+        }
+        Ok(())
+    }
 }
 
 fn default_brick_colour() -> [u8; 3] {
@@ -63,9 +237,64 @@ pub struct GroundConfig {
     /// Colour of the dark checker squares.
     #[serde(default = "default_ground_colour2")]
     pub colour2: [u8; 3],
-    /// Checker square size, metres; 0 for a plain plane.
+    /// Checker square size, metres; 0 for a plain plane (`texture = "checker"` only).
     #[serde(default)]
     pub checker: f64,
+    /// The floor's pattern between `colour` and `colour2`.
+    #[serde(default)]
+    pub texture: GroundTexture,
+    /// The pattern's scale, metres: a plank's width (`wood`), a blotch's size (`noise`).
+    #[serde(default)]
+    pub texture_scale: f64,
+}
+
+/// The floor's pattern.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum GroundTexture {
+    /// Squares of `checker` metres (plain where `checker` is 0).
+    #[default]
+    Checker,
+    /// Planks along x, `texture_scale` wide, with grain, knots and seams.
+    Wood,
+    /// Value-noise blotches `texture_scale` across (a concrete or laminate floor).
+    Noise,
+}
+
+impl GroundConfig {
+    /// Checks its own values; `field` is its TOML path (`ground`).
+    pub fn validate(&self, file: &str, field: &str, radius: f64) -> Result<(), SceneError> {
+        if let Some(h) = self.height
+            && !h.is_finite()
+        {
+            return Err(invalid(file, &format!("{field}.height"), "must be finite"));
+        }
+        if !(self.checker.is_finite() && self.checker >= 0.0) {
+            return Err(invalid(
+                file,
+                &format!("{field}.checker"),
+                "must be finite and >= 0",
+            ));
+        }
+        let s = self.texture_scale;
+        match self.texture {
+            GroundTexture::Checker if s != 0.0 => Err(invalid(
+                file,
+                &format!("{field}.texture_scale"),
+                "is for `wood` and `noise` (a checker's squares are `checker`)",
+            )),
+            GroundTexture::Wood | GroundTexture::Noise
+                if !(s.is_finite() && s > 0.0 && s <= 2.0 * radius) =>
+            {
+                Err(invalid(
+                    file,
+                    &format!("{field}.texture_scale"),
+                    format!("must be positive and at most the hemisphere's diameter, got {s}"),
+                ))
+            }
+            _ => Ok(()),
+        }
+    }
 }
 
 fn default_ground_colour() -> [u8; 3] {
@@ -82,6 +311,8 @@ impl Default for GroundConfig {
             colour: default_ground_colour(),
             colour2: default_ground_colour2(),
             checker: 0.0,
+            texture: GroundTexture::Checker,
+            texture_scale: 0.0,
         }
     }
 }
@@ -105,6 +336,48 @@ pub struct LightingConfig {
     /// Colour where a ray hits nothing (depth 0 there, as on a RealSense).
     #[serde(default = "default_background")]
     pub background: [u8; 3],
+    /// Peak of the bricks' Blinn-Phong highlight, 0..=255 colour units added to each channel.
+    #[serde(default = "default_specular")]
+    pub specular: f64,
+    /// Blinn-Phong exponent of the highlights, 1..=1024 (larger: smaller, sharper).
+    #[serde(default = "default_shininess")]
+    pub shininess: f64,
+}
+
+fn default_specular() -> f64 {
+    90.0
+}
+fn default_shininess() -> f64 {
+    32.0
+}
+
+impl LightingConfig {
+    /// Checks its own values; `field` is its TOML path (`lighting`).
+    pub fn validate(&self, file: &str, field: &str) -> Result<(), SceneError> {
+        finite3(file, &format!("{field}.direction"), &self.direction)?;
+        if self.direction.iter().all(|v| *v == 0.0) {
+            return Err(invalid(
+                file,
+                &format!("{field}.direction"),
+                "must not be zero",
+            ));
+        }
+        for (name, v, lo, hi) in [
+            ("ambient", self.ambient, 0.0, 2.0),
+            ("diffuse", self.diffuse, 0.0, 2.0),
+            ("specular", self.specular, 0.0, 255.0),
+            ("shininess", self.shininess, 1.0, 1024.0),
+        ] {
+            if !(v.is_finite() && (lo..=hi).contains(&v)) {
+                return Err(invalid(
+                    file,
+                    &format!("{field}.{name}"),
+                    format!("must be within {lo}..={hi}, got {v}"),
+                ));
+            }
+        }
+        Ok(())
+    }
 }
 
 fn default_light_dir() -> [f64; 3] {
@@ -131,6 +404,8 @@ impl Default for LightingConfig {
             diffuse: default_diffuse(),
             shadows: true,
             background: default_background(),
+            specular: default_specular(),
+            shininess: default_shininess(),
         }
     }
 }
@@ -208,9 +483,15 @@ pub struct SceneConfig {
     pub radius: f64,
     /// The brick.
     pub brick: BrickConfig,
-    /// Box obstacles.
+    /// Box obstacles (legacy: axis-aligned, matte, exempt from the overlap and reach checks).
     #[serde(default)]
     pub obstacles: Vec<ObstacleConfig>,
+    /// Distractor bricks.
+    #[serde(default)]
+    pub distractors: Vec<DistractorConfig>,
+    /// Boxes: clutter, bin walls, occluders.
+    #[serde(default)]
+    pub boxes: Vec<BoxConfig>,
     /// The ground plane.
     #[serde(default)]
     pub ground: GroundConfig,
@@ -254,15 +535,8 @@ impl SceneConfig {
         if !(self.radius.is_finite() && self.radius > 0.0) {
             return Err(invalid(file, "radius", "must be positive and finite"));
         }
-        finite3(file, "brick.position", &self.brick.position)?;
+        self.brick.validate(file, "brick", self.radius)?;
         let p = self.brick.stud_pitch;
-        if !(p.is_finite() && p > 0.0 && p * 4.0 < self.radius) {
-            return Err(invalid(
-                file,
-                "brick.stud_pitch",
-                format!("must be positive and small against the radius, got {p}"),
-            ));
-        }
         for (i, o) in self.obstacles.iter().enumerate() {
             finite3(file, &format!("obstacles[{i}].centre"), &o.centre)?;
             if let Some(k) = o.size.iter().position(|s| !(s.is_finite() && *s > 0.0)) {
@@ -273,26 +547,14 @@ impl SceneConfig {
                 ));
             }
         }
-        if let Some(h) = self.ground.height
-            && !h.is_finite()
-        {
-            return Err(invalid(file, "ground.height", "must be finite"));
+        for (i, d) in self.distractors.iter().enumerate() {
+            d.validate(file, &format!("distractors[{i}]"), p, self.radius)?;
         }
-        if !(self.ground.checker.is_finite() && self.ground.checker >= 0.0) {
-            return Err(invalid(file, "ground.checker", "must be finite and >= 0"));
+        for (i, b) in self.boxes.iter().enumerate() {
+            b.validate(file, &format!("boxes[{i}]"), self.radius)?;
         }
-        finite3(file, "lighting.direction", &self.lighting.direction)?;
-        if self.lighting.direction.iter().all(|v| *v == 0.0) {
-            return Err(invalid(file, "lighting.direction", "must not be zero"));
-        }
-        for (field, v) in [
-            ("lighting.ambient", self.lighting.ambient),
-            ("lighting.diffuse", self.lighting.diffuse),
-        ] {
-            if !(v.is_finite() && (0.0..=2.0).contains(&v)) {
-                return Err(invalid(file, field, "must be within 0..=2"));
-            }
-        }
+        self.ground.validate(file, "ground", self.radius)?;
+        self.lighting.validate(file, "lighting")?;
         for (field, v) in [
             ("noise.rgb_sigma", self.noise.rgb_sigma),
             ("noise.depth_sigma_mm", self.noise.depth_sigma_mm),
@@ -317,13 +579,173 @@ impl SceneConfig {
         if let Err(e) = self.camera.mount.isometry() {
             return Err(invalid(file, "camera.mount", e.to_string()));
         }
+        self.validate_layout(file)
+    }
+
+    /// The world's objects (brick, distractors, boxes) as footprints, each with its field.
+    pub(crate) fn solids(&self) -> Vec<Solid> {
+        let p = self.brick.stud_pitch;
+        let brick = |field: String, c: [f64; 3], studs: [u32; 2], yaw: f64| Solid {
+            field,
+            centre: c,
+            half: [
+                f64::from(studs[0]) * p / 2.0,
+                f64::from(studs[1]) * p / 2.0,
+                0.6 * p,
+            ],
+            top: c[2] + (0.6 + STUD_HEIGHT) * p,
+            yaw: yaw.to_radians(),
+        };
+        let mut out = vec![brick(
+            "brick.position".into(),
+            self.brick.position,
+            self.brick.studs,
+            self.brick.yaw_deg,
+        )];
+        for (i, d) in self.distractors.iter().enumerate() {
+            out.push(brick(
+                format!("distractors[{i}].position"),
+                d.position,
+                d.studs,
+                d.yaw_deg,
+            ));
+        }
+        for (i, b) in self.boxes.iter().enumerate() {
+            let half = b.size.map(|s| s / 2.0);
+            out.push(Solid {
+                field: format!("boxes[{i}].centre"),
+                centre: b.centre,
+                half,
+                top: b.centre[2] + half[2],
+                yaw: b.yaw_deg.to_radians(),
+            });
+        }
+        out
+    }
+
+    /// No object overlaps another, reaches the viewpoints' band or sinks below the ground.
+    fn validate_layout(&self, file: &str) -> Result<(), SceneError> {
+        let solids = self.solids();
+        // A thousandth of a stud pitch: hand-written files round their decimals.
+        let tol = 1e-3 * self.brick.stud_pitch;
+        let ground = self.ground_height();
+        let centre = self.brick.position;
+        for s in &solids {
+            let bottom = s.centre[2] - s.half[2];
+            if bottom < ground - tol {
+                return Err(invalid(
+                    file,
+                    &s.field,
+                    format!("its bottom ({bottom:.4} m) is below the ground ({ground:.4} m)"),
+                ));
+            }
+            let reach = s
+                .corners()
+                .iter()
+                .map(|c| {
+                    ((c[0] - centre[0]).powi(2)
+                        + (c[1] - centre[1]).powi(2)
+                        + (c[2] - centre[2]).powi(2))
+                    .sqrt()
+                })
+                .fold(0.0, f64::max);
+            if reach > REACH * self.radius {
+                return Err(invalid(
+                    file,
+                    &s.field,
+                    format!(
+                        "reaches {reach:.4} m from the brick, into the band the viewpoints sweep \
+                         (objects stay within {REACH} x radius = {:.4} m)",
+                        REACH * self.radius
+                    ),
+                ));
+            }
+        }
+        for (i, a) in solids.iter().enumerate() {
+            for b in &solids[i + 1..] {
+                if a.overlaps(b, tol) {
+                    return Err(invalid(
+                        file,
+                        &b.field,
+                        format!(
+                            "overlaps {}",
+                            a.field
+                                .trim_end_matches(".position")
+                                .trim_end_matches(".centre")
+                        ),
+                    ));
+                }
+            }
+        }
         Ok(())
     }
 
-    /// The ground height actually used (the brick's bottom unless given).
+    /// The ground height actually used (the target brick's bottom unless given).
     pub fn ground_height(&self) -> f64 {
         self.ground
             .height
             .unwrap_or(self.brick.position[2] - 0.6 * self.brick.stud_pitch)
+    }
+}
+
+/// A stud's height over the body's top, in pitches (1.7 mm on an 8 mm pitch).
+pub(crate) const STUD_HEIGHT: f64 = 0.2125;
+
+/// An object's footprint: a box turned about the vertical (the studs inside its footprint;
+/// `top` over the studs).
+#[derive(Debug, Clone)]
+pub(crate) struct Solid {
+    /// Its TOML field, for errors.
+    pub field: String,
+    pub centre: [f64; 3],
+    /// Half edges along its own axes (z: the body's).
+    pub half: [f64; 3],
+    /// The top of the object (studs included).
+    pub top: f64,
+    /// Turn about z, radians.
+    pub yaw: f64,
+}
+
+impl Solid {
+    fn axes(&self) -> [[f64; 2]; 2] {
+        let (s, c) = self.yaw.sin_cos();
+        [[c, s], [-s, c]]
+    }
+
+    fn corners(&self) -> Vec<[f64; 3]> {
+        let [ax, ay] = self.axes();
+        let mut out = Vec::with_capacity(8);
+        for sx in [-1.0, 1.0] {
+            for sy in [-1.0, 1.0] {
+                for z in [self.centre[2] - self.half[2], self.top] {
+                    out.push([
+                        self.centre[0] + sx * self.half[0] * ax[0] + sy * self.half[1] * ay[0],
+                        self.centre[1] + sx * self.half[0] * ax[1] + sy * self.half[1] * ay[1],
+                        z,
+                    ]);
+                }
+            }
+        }
+        out
+    }
+
+    /// Whether the two intersect by more than `tol` (touching faces, a brick on a box, are
+    /// fine): their heights overlap and no axis of either separates their footprints.
+    fn overlaps(&self, o: &Solid, tol: f64) -> bool {
+        let (a0, a1) = (self.centre[2] - self.half[2], self.top);
+        let (b0, b1) = (o.centre[2] - o.half[2], o.top);
+        if a1 <= b0 + tol || b1 <= a0 + tol {
+            return false;
+        }
+        let d = [o.centre[0] - self.centre[0], o.centre[1] - self.centre[1]];
+        let (pa, pb) = (self.axes(), o.axes());
+        let radius = |axes: &[[f64; 2]; 2], half: &[f64; 3], n: &[f64; 2]| {
+            half[0] * (axes[0][0] * n[0] + axes[0][1] * n[1]).abs()
+                + half[1] * (axes[1][0] * n[0] + axes[1][1] * n[1]).abs()
+        };
+        pa.iter().chain(pb.iter()).all(|n| {
+            let dist = (d[0] * n[0] + d[1] * n[1]).abs();
+            dist < radius(&pa, &self.half, n) + radius(&pb, &o.half, n) - tol
+        })
     }
 }

@@ -1,0 +1,542 @@
+//! A validated scene resolved for drawing, shared by both renderers: the objects in `f32`
+//! relative to the target brick's centre (the precision of `f32` is spent where the camera
+//! looks), the materials, the floor's texture, the light and the shading model. Both
+//! renderers shade with [`World::shade`] and add noise with [`NoiseTable`], so they differ only
+//! in how they find the surface a pixel sees and whether the light reaches it.
+
+use super::SceneConfig;
+use super::scene::{GroundTexture, STUD_HEIGHT};
+use rand::{Rng, SeedableRng};
+use rand_distr::{Distribution, StandardNormal};
+use rand_pcg::Pcg64Mcg;
+
+/// Material index of the ground.
+pub(crate) const GROUND: u32 = 0;
+/// Material index of the target brick.
+pub(crate) const TARGET: u32 = 1;
+
+#[inline(always)]
+pub(crate) fn dot(a: [f32; 3], b: [f32; 3]) -> f32 {
+    a[0] * b[0] + a[1] * b[1] + a[2] * b[2]
+}
+
+/// `x.floor()` as an integer without the libm call (the baseline x86-64 target has no
+/// `roundss`; `floorf` per pixel costs more than the rest of the floor lookup).
+#[inline(always)]
+pub(crate) fn floor_i(x: f32) -> i64 {
+    let i = x as i64;
+    i - i64::from(x < i as f32)
+}
+
+fn c3(c: [u8; 3]) -> [f32; 3] {
+    [f32::from(c[0]), f32::from(c[1]), f32::from(c[2])]
+}
+
+/// A LEGO brick: a body box and its studs, turned about z.
+#[derive(Debug, Clone)]
+pub(crate) struct BrickShape {
+    /// Centre of the body.
+    pub centre: [f32; 3],
+    /// `cos` and `sin` of the yaw.
+    pub cos: f32,
+    pub sin: f32,
+    /// Half edges of the body, its own axes.
+    pub half: [f32; 3],
+    /// Stud centres in its own frame (x, y).
+    pub studs: Vec<[f32; 2]>,
+    pub stud_r: f32,
+    /// Stud bottom (a hair inside the body: no crack) and top, own frame.
+    pub stud_z0: f32,
+    pub stud_z1: f32,
+    pub material: u32,
+}
+
+/// A box turned about z.
+#[derive(Debug, Clone)]
+pub(crate) struct BoxShape {
+    pub centre: [f32; 3],
+    pub cos: f32,
+    pub sin: f32,
+    pub half: [f32; 3],
+    pub material: u32,
+}
+
+impl BrickShape {
+    /// The world point of a point in its own frame.
+    pub fn to_world(&self, p: [f32; 3]) -> [f32; 3] {
+        rotate_out(self.centre, self.cos, self.sin, p)
+    }
+}
+
+impl BoxShape {
+    /// The world point of a point in its own frame.
+    pub fn to_world(&self, p: [f32; 3]) -> [f32; 3] {
+        rotate_out(self.centre, self.cos, self.sin, p)
+    }
+}
+
+#[inline(always)]
+fn rotate_out(c: [f32; 3], cos: f32, sin: f32, p: [f32; 3]) -> [f32; 3] {
+    [
+        c[0] + cos * p[0] - sin * p[1],
+        c[1] + sin * p[0] + cos * p[1],
+        c[2] + p[2],
+    ]
+}
+
+/// A surface's colour and shine.
+#[derive(Debug, Clone, Copy)]
+pub(crate) struct Material {
+    pub albedo: [f32; 3],
+    /// Peak highlight, colour units (0: none).
+    pub specular: f32,
+}
+
+/// Texels per side of the floor texture's tile (a power of two).
+const TILE: usize = 512;
+
+/// The floor's albedo.
+#[derive(Debug, Clone)]
+pub(crate) enum Floor {
+    /// Two-colour squares of `size` (today's renderer's exact rule).
+    Checker { size: f32, colours: [[f32; 3]; 2] },
+    /// One colour.
+    Plain([f32; 3]),
+    /// A periodic tile of `TILE`² texels, `texel` metres each.
+    Tile {
+        texels: Vec<[u8; 3]>,
+        inv_texel: f32,
+    },
+}
+
+impl Floor {
+    /// The albedo at world `(x, y)` (relative to the brick).
+    #[inline(always)]
+    pub fn albedo(&self, x: f32, y: f32) -> [f32; 3] {
+        match self {
+            Floor::Checker { size, colours } => {
+                let i = floor_i(x / size) + floor_i(y / size);
+                colours[(i & 1) as usize]
+            }
+            Floor::Plain(c) => *c,
+            Floor::Tile { texels, inv_texel } => {
+                let m = TILE as i64 - 1;
+                let i = floor_i(x * inv_texel) & m;
+                let j = floor_i(y * inv_texel) & m;
+                // Both indices are masked into the tile.
+                c3(texels[(j as usize) * TILE + i as usize])
+            }
+        }
+    }
+}
+
+/// An integer hash to [0, 1) (value noise lattice; the floor is made once per renderer).
+fn hash01(x: i64, y: i64, seed: u64) -> f32 {
+    let mut h = (x as u64).wrapping_mul(0x9E37_79B9_7F4A_7C15)
+        ^ (y as u64).wrapping_mul(0xC2B2_AE3D_27D4_EB4F)
+        ^ seed.wrapping_mul(0x1656_67B1_9E37_79F9);
+    h ^= h >> 29;
+    h = h.wrapping_mul(0xBF58_476D_1CE4_E5B9);
+    h ^= h >> 32;
+    (h >> 40) as f32 / (1u64 << 24) as f32
+}
+
+/// Smooth value noise with a period of `period` lattice cells (so the tile wraps).
+fn value_noise(x: f32, y: f32, period: i64, seed: u64) -> f32 {
+    let (xi, yi) = (x.floor(), y.floor());
+    let (fx, fy) = (x - xi, y - yi);
+    let (sx, sy) = (fx * fx * (3.0 - 2.0 * fx), fy * fy * (3.0 - 2.0 * fy));
+    let (xi, yi) = (xi as i64, yi as i64);
+    let h = |a: i64, b: i64| hash01(a.rem_euclid(period), b.rem_euclid(period), seed);
+    let top = h(xi, yi) * (1.0 - sx) + h(xi + 1, yi) * sx;
+    let bottom = h(xi, yi + 1) * (1.0 - sx) + h(xi + 1, yi + 1) * sx;
+    top * (1.0 - sy) + bottom * sy
+}
+
+/// Fractal noise (four octaves), about 0..1, periodic over `period` cells of the first.
+fn fbm(x: f32, y: f32, period: i64, seed: u64) -> f32 {
+    let (mut sum, mut amp, mut f, mut norm) = (0.0, 0.5, 1.0, 0.0);
+    for o in 0..4 {
+        sum += amp * value_noise(x * f, y * f, period * f as i64, seed + o);
+        norm += amp;
+        amp *= 0.5;
+        f *= 2.0;
+    }
+    sum / norm
+}
+
+fn mix(a: [f32; 3], b: [f32; 3], t: f32) -> [f32; 3] {
+    [
+        a[0] + (b[0] - a[0]) * t,
+        a[1] + (b[1] - a[1]) * t,
+        a[2] + (b[2] - a[2]) * t,
+    ]
+}
+
+fn to_u8(c: [f32; 3]) -> [u8; 3] {
+    c.map(|v| v.clamp(0.0, 255.0) as u8)
+}
+
+/// A wooden floor tile: planks along x, `scale` wide and four wide long, each its own tint,
+/// with wavy grain, a knot now and then and a dark seam around it. The tile spans four
+/// planks each way and wraps.
+fn wood_tile(light: [f32; 3], dark: [f32; 3], seed: u64) -> Vec<[u8; 3]> {
+    let planks = 4usize;
+    let per = (TILE / planks) as f32; // texels per plank width
+    let mut out = Vec::with_capacity(TILE * TILE);
+    for j in 0..TILE {
+        for i in 0..TILE {
+            let (x, y) = (i as f32 / per, j as f32 / per); // in plank widths
+            let row = y.floor() as i64;
+            // Planks 4 wide long, rows staggered.
+            let shift = hash01(row, 7, seed) * 4.0;
+            let xs = x + shift;
+            let col = (xs / 4.0).floor() as i64;
+            let tint = hash01(col, row, seed ^ 0x77);
+            let fy = y - y.floor();
+            let fx = (xs / 4.0) - (xs / 4.0).floor();
+            // Grain: stretched noise along the plank, bent by low-frequency noise.
+            let warp = fbm(x * 0.5, y * 4.0, 8 * planks as i64, seed ^ 0x51) * 3.0;
+            let grain = (0.5 + 0.5 * ((fy * 9.0 + warp) * std::f32::consts::TAU).sin()).powi(3);
+            let fibre = value_noise(x * 12.0, y * 96.0, 12 * planks as i64, seed ^ 0x3);
+            let mut t = 0.25 + 0.45 * tint + 0.25 * grain + 0.1 * fibre;
+            // A knot: a dark ring in some planks.
+            let kx = hash01(col, row, seed ^ 0x99) * 4.0;
+            let dx = (fx * 4.0 - kx) * 2.0;
+            let dy = (fy - 0.5) * 4.0;
+            let kr = (dx * dx + dy * dy).sqrt();
+            if hash01(col, row, seed ^ 0x55) < 0.35 && kr < 1.0 {
+                t += 0.5 * (1.0 - kr);
+            }
+            let mut c = mix(light, dark, t.clamp(0.0, 1.0));
+            // Seams between planks (and at their ends).
+            let seam = 0.03;
+            if fy < seam || fy > 1.0 - seam || fx < seam / 4.0 || fx > 1.0 - seam / 4.0 {
+                c = c.map(|v| v * 0.55);
+            }
+            out.push(to_u8(c));
+        }
+    }
+    out
+}
+
+/// A blotchy floor tile (concrete, linoleum) between the two colours.
+fn noise_tile(a: [f32; 3], b: [f32; 3], seed: u64) -> Vec<[u8; 3]> {
+    let cells = 4i64; // blotches across the tile
+    let mut out = Vec::with_capacity(TILE * TILE);
+    for j in 0..TILE {
+        for i in 0..TILE {
+            let (x, y) = (
+                i as f32 / TILE as f32 * cells as f32,
+                j as f32 / TILE as f32 * cells as f32,
+            );
+            let n = fbm(x, y, cells, seed);
+            let speck = hash01(i as i64, j as i64, seed ^ 0x5);
+            let t = ((n - 0.5) * 2.2 + 0.5 + (speck - 0.5) * 0.15).clamp(0.0, 1.0);
+            out.push(to_u8(mix(a, b, t)));
+        }
+    }
+    out
+}
+
+/// Specular lookup: `x^shininess` on 0..=1 (a table: `powf` per pixel is the most expensive
+/// line of the shading otherwise).
+const SPEC_TABLE: usize = 4096;
+
+/// The resolved world.
+#[derive(Debug, Clone)]
+pub(crate) struct World {
+    pub ground_z: f32,
+    /// The target first, then the distractors.
+    pub bricks: Vec<BrickShape>,
+    /// Legacy obstacles, then the boxes.
+    pub boxes: Vec<BoxShape>,
+    pub materials: Vec<Material>,
+    pub floor: Floor,
+    pub background: [u8; 3],
+    /// Unit vector towards the light.
+    pub light: [f32; 3],
+    pub ambient: f32,
+    pub diffuse: f32,
+    pub shadows: bool,
+    spec: Vec<f32>,
+}
+
+impl World {
+    /// Resolves a validated scene.
+    pub fn new(scene: &SceneConfig) -> Self {
+        let b = scene.brick.position;
+        let rel = |p: [f64; 3]| {
+            [
+                (p[0] - b[0]) as f32,
+                (p[1] - b[1]) as f32,
+                (p[2] - b[2]) as f32,
+            ]
+        };
+        let p = scene.brick.stud_pitch as f32;
+        let spec = scene.lighting.specular as f32;
+        let mut materials = vec![
+            Material {
+                albedo: c3(scene.ground.colour),
+                specular: 0.0,
+            },
+            Material {
+                albedo: c3(scene.brick.colour),
+                specular: spec,
+            },
+        ];
+        let brick = |centre: [f32; 3], studs: [u32; 2], yaw: f64, material: u32| {
+            let (s, c) = yaw.to_radians().sin_cos();
+            let (nx, ny) = (studs[0], studs[1]);
+            let mut centres = Vec::new();
+            for i in 0..nx {
+                for j in 0..ny {
+                    centres.push([
+                        (i as f32 + 0.5) * p - nx as f32 * p / 2.0,
+                        (j as f32 + 0.5) * p - ny as f32 * p / 2.0,
+                    ]);
+                }
+            }
+            BrickShape {
+                centre,
+                cos: c as f32,
+                sin: s as f32,
+                half: [nx as f32 * p / 2.0, ny as f32 * p / 2.0, 0.6 * p],
+                studs: centres,
+                stud_r: 0.3 * p,
+                stud_z0: 0.6 * p - 1e-4 * p,
+                stud_z1: 0.6 * p + STUD_HEIGHT as f32 * p,
+                material,
+            }
+        };
+        let mut bricks = vec![brick(
+            [0.0; 3],
+            scene.brick.studs,
+            scene.brick.yaw_deg,
+            TARGET,
+        )];
+        for d in &scene.distractors {
+            materials.push(Material {
+                albedo: c3(d.colour),
+                specular: spec,
+            });
+            bricks.push(brick(
+                rel(d.position),
+                d.studs,
+                d.yaw_deg,
+                materials.len() as u32 - 1,
+            ));
+        }
+        let mut boxes = Vec::new();
+        for o in &scene.obstacles {
+            materials.push(Material {
+                albedo: c3(o.colour),
+                specular: 0.0,
+            });
+            boxes.push(BoxShape {
+                centre: rel(o.centre),
+                cos: 1.0,
+                sin: 0.0,
+                half: o.size.map(|s| s as f32 / 2.0),
+                material: materials.len() as u32 - 1,
+            });
+        }
+        for o in &scene.boxes {
+            materials.push(Material {
+                albedo: c3(o.colour),
+                specular: o.specular as f32,
+            });
+            let (s, c) = o.yaw_deg.to_radians().sin_cos();
+            boxes.push(BoxShape {
+                centre: rel(o.centre),
+                cos: c as f32,
+                sin: s as f32,
+                half: o.size.map(|s| s as f32 / 2.0),
+                material: materials.len() as u32 - 1,
+            });
+        }
+        let g = &scene.ground;
+        let (light_c, dark_c) = (c3(g.colour), c3(g.colour2));
+        let floor = match g.texture {
+            GroundTexture::Checker if g.checker > 0.0 => Floor::Checker {
+                size: g.checker as f32,
+                colours: [light_c, dark_c],
+            },
+            GroundTexture::Checker => Floor::Plain(light_c),
+            GroundTexture::Wood => Floor::Tile {
+                texels: wood_tile(light_c, dark_c, scene.noise.seed),
+                // The tile spans four planks.
+                inv_texel: TILE as f32 / (4.0 * g.texture_scale as f32),
+            },
+            GroundTexture::Noise => Floor::Tile {
+                texels: noise_tile(light_c, dark_c, scene.noise.seed),
+                inv_texel: TILE as f32 / (4.0 * g.texture_scale as f32),
+            },
+        };
+        let l = scene.lighting.direction;
+        let ln = (l[0] * l[0] + l[1] * l[1] + l[2] * l[2]).sqrt();
+        let shininess = scene.lighting.shininess as f32;
+        World {
+            ground_z: (scene.ground_height() - b[2]) as f32,
+            bricks,
+            boxes,
+            materials,
+            floor,
+            background: scene.lighting.background,
+            light: [(l[0] / ln) as f32, (l[1] / ln) as f32, (l[2] / ln) as f32],
+            ambient: scene.lighting.ambient as f32,
+            diffuse: scene.lighting.diffuse as f32,
+            shadows: scene.lighting.shadows,
+            spec: (0..=SPEC_TABLE)
+                .map(|i| (i as f32 / SPEC_TABLE as f32).powf(shininess))
+                .collect(),
+        }
+    }
+
+    /// The colour of material `mat` at `p` (normal `n`, seen along `d`, not necessarily
+    /// unit); `lit` says whether the light reaches `p` (the caller's shadow test: asked
+    /// only where the surface faces the light, see [`World::faces_light`]).
+    #[inline(always)]
+    pub fn shade(&self, mat: u32, p: [f32; 3], n: [f32; 3], d: [f32; 3], lit: bool) -> [f32; 3] {
+        let (albedo, spec) = if mat == GROUND {
+            (self.floor.albedo(p[0], p[1]), 0.0)
+        } else {
+            let m = self.materials[mat as usize];
+            (m.albedo, m.specular)
+        };
+        let lambert = if lit {
+            dot(n, self.light).max(0.0)
+        } else {
+            0.0
+        };
+        let k = self.ambient + self.diffuse * lambert;
+        let mut c = [albedo[0] * k, albedo[1] * k, albedo[2] * k];
+        if spec > 0.0 && lambert > 0.0 {
+            // Blinn-Phong: the half vector between the light and the eye.
+            let dl = dot(d, d).sqrt();
+            let hv = [
+                self.light[0] - d[0] / dl,
+                self.light[1] - d[1] / dl,
+                self.light[2] - d[2] / dl,
+            ];
+            let hl = dot(hv, hv).sqrt().max(1e-6);
+            let x = (dot(n, hv) / hl).clamp(0.0, 1.0);
+            let s = self.spec[(x * SPEC_TABLE as f32) as usize] * spec;
+            c = [c[0] + s, c[1] + s, c[2] + s];
+        }
+        c
+    }
+
+    /// Whether a surface with normal `n` faces the light (only then is a shadow test worth
+    /// its cost).
+    #[inline(always)]
+    pub fn faces_light(&self, n: [f32; 3]) -> bool {
+        dot(n, self.light) > 0.0
+    }
+}
+
+/// Entries in the Gaussian noise table (a power of two).
+const NOISE_TABLE: usize = 1 << 16;
+
+/// Standard normal samples drawn once from the scene's seed; a frame reads them from a
+/// per-frame random offset with a per-frame random odd step: one add and one load per
+/// sample instead of a Gaussian draw.
+#[derive(Debug, Clone)]
+pub(crate) struct NoiseTable {
+    table: Box<[f32; NOISE_TABLE]>,
+}
+
+/// One frame's walk through the noise table.
+pub(crate) struct NoiseWalk<'a> {
+    /// A fixed-size table: the masked index needs no bounds check.
+    table: &'a [f32; NOISE_TABLE],
+    k: usize,
+    step: usize,
+}
+
+impl NoiseWalk<'_> {
+    /// The next standard normal sample.
+    #[inline(always)]
+    pub fn next_sample(&mut self) -> f32 {
+        self.k = (self.k + self.step) & (NOISE_TABLE - 1);
+        self.table[self.k]
+    }
+}
+
+impl NoiseTable {
+    /// The table for a seed.
+    pub fn new(seed: u64) -> Self {
+        let mut rng = Pcg64Mcg::seed_from_u64(seed ^ 0x006e_6f69_7365);
+        let mut table = Box::new([0.0f32; NOISE_TABLE]);
+        for v in table.iter_mut() {
+            *v = StandardNormal.sample(&mut rng);
+        }
+        NoiseTable { table }
+    }
+
+    /// Frame `frame`'s walk (seeded by `seed + frame`).
+    pub fn walk(&self, seed: u64, frame: u64) -> NoiseWalk<'_> {
+        let mut rng = Pcg64Mcg::seed_from_u64(seed.wrapping_add(frame));
+        let n = NOISE_TABLE;
+        let k: usize = rng.random_range(0..n);
+        let step: usize = rng.random_range(0..n / 2) * 2 + 1;
+        NoiseWalk {
+            table: &self.table,
+            k,
+            step,
+        }
+    }
+}
+
+#[cfg(test)]
+#[allow(clippy::unwrap_used, clippy::expect_used, clippy::panic)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn floor_tiles_wrap_and_vary() {
+        let t = wood_tile([200.0, 150.0, 100.0], [120.0, 80.0, 40.0], 3);
+        assert_eq!(t.len(), TILE * TILE);
+        let f = Floor::Tile {
+            texels: t,
+            inv_texel: TILE as f32 / 1.0,
+        };
+        // One tile is 1 m: the same albedo a tile away, in both directions and below zero.
+        for (x, y) in [(0.123, 0.456), (0.9, 0.01), (0.5, 0.77)] {
+            assert_eq!(f.albedo(x, y), f.albedo(x + 1.0, y));
+            assert_eq!(f.albedo(x, y), f.albedo(x, y - 1.0));
+        }
+        // Not one colour: the texture has contrast.
+        let samples: Vec<f32> = (0..200)
+            .map(|i| f.albedo(i as f32 * 0.0137, 0.3)[0])
+            .collect();
+        let (lo, hi) = samples
+            .iter()
+            .fold((f32::MAX, f32::MIN), |(a, b), v| (a.min(*v), b.max(*v)));
+        assert!(hi - lo > 30.0, "{lo}..{hi}");
+        let n = noise_tile([200.0; 3], [100.0; 3], 1);
+        let (lo, hi) = n
+            .iter()
+            .fold((255u8, 0u8), |(a, b), v| (a.min(v[0]), b.max(v[0])));
+        assert!(hi - lo > 40, "{lo}..{hi}");
+    }
+
+    #[test]
+    fn noise_walks_repeat_per_frame() {
+        let t = NoiseTable::new(4);
+        let a: Vec<f32> = {
+            let mut w = t.walk(4, 9);
+            (0..10).map(|_| w.next_sample()).collect()
+        };
+        let b: Vec<f32> = {
+            let mut w = t.walk(4, 9);
+            (0..10).map(|_| w.next_sample()).collect()
+        };
+        let c: Vec<f32> = {
+            let mut w = t.walk(4, 10);
+            (0..10).map(|_| w.next_sample()).collect()
+        };
+        assert_eq!(a, b);
+        assert_ne!(a, c);
+    }
+}
