@@ -53,6 +53,8 @@ struct Args {
     json: Option<PathBuf>,
     png: Option<PathBuf>,
     rounds: usize,
+    /// Time the rasteriser alone (for a profiler).
+    raster_only: bool,
     scenes: Vec<PathBuf>,
 }
 
@@ -61,6 +63,7 @@ fn args() -> Result<Args, String> {
         json: None,
         png: None,
         rounds: 2,
+        raster_only: false,
         scenes: Vec::new(),
     };
     let mut it = std::env::args().skip(1);
@@ -74,9 +77,10 @@ fn args() -> Result<Args, String> {
                     .and_then(|r| r.parse().ok())
                     .ok_or("--rounds needs a number")?
             }
+            "--raster-only" => a.raster_only = true,
             "-h" | "--help" => {
                 return Err(
-                    "render_bench [--json FILE] [--png DIR] [--rounds N] [SCENE.toml ...]".into(),
+                    "render_bench [--json FILE] [--png DIR] [--rounds N] [--raster-only] [SCENE.toml ...]".into(),
                 );
             }
             _ => a.scenes.push(s.into()),
@@ -130,8 +134,10 @@ fn run() -> Result<(), String> {
                 old.set_frame_index(k as u64);
                 new.set_frame_index(k as u64);
                 let (c, t) = (cpu_ns(), Instant::now());
-                old.render_into(&mut rgb_a, &mut depth_a, &pose)
-                    .map_err(|e| e.to_string())?;
+                if !a.raster_only {
+                    old.render_into(&mut rgb_a, &mut depth_a, &pose)
+                        .map_err(|e| e.to_string())?;
+                }
                 t_old.push(t.elapsed().as_secs_f64() * 1e3);
                 if let (Some(a), Some(b)) = (c, cpu_ns()) {
                     c_old.push((b - a) as f64 * 1e-6);

@@ -92,11 +92,11 @@ mod tests {
         let i = 240 * 640 + 320;
         let z = f64::from(u16::from_le_bytes([depth[2 * i], depth[2 * i + 1]])) * g.depth_scale;
         assert!((z - 0.375).abs() < 0.02, "{z}");
+        // Red: the brick (lit or, since the rasteriser lets studs shadow the brick's top,
+        // in a stud's shadow: the ray caster's shadow rays start inside the brick's bounds
+        // and miss its studs).
         let px = &rgb[i * 3..i * 3 + 3];
-        assert!(
-            px[0] > 2 * px[1].max(px[2]).max(1) / 2 && px[0] > 100,
-            "{px:?}"
-        );
+        assert!(px[0] > 2 * px[1].max(px[2]).max(1) && px[0] > 50, "{px:?}");
         let mut short = vec![0u8; 10];
         assert!(matches!(
             cam.fill(&tcp, 4, &mut short, &mut depth),

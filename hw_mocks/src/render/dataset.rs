@@ -21,7 +21,10 @@
 //! assert_eq!(sample.rgb.len(), 160 * 120 * 3);
 //! ```
 
-use super::{FrameLabel, ObstacleConfig, RenderError, Renderer, Resolution, SceneConfig, look_at};
+use super::{
+    FrameLabel, ObstacleConfig, RenderError, Renderer, RendererKind, Resolution, SceneConfig,
+    look_at,
+};
 use nalgebra::{Point3, Vector3};
 use rand::{Rng, SeedableRng};
 use rand_pcg::Pcg64Mcg;
@@ -133,7 +136,9 @@ impl Samples {
             Split::Train => train_view(&mut self.rng, &self.bases)?,
             Split::HeldOut => held_out_view(&mut self.rng, &self.bases, self.index)?,
         };
-        let mut renderer = Renderer::new(&scene, self.resolution)?;
+        // The reference ray caster: it draws today's frames bit for bit, and the shipped
+        // model's training set and the Ultralytics fixtures' held-out frames are those.
+        let mut renderer = Renderer::with_kind(&scene, self.resolution, RendererKind::Reference)?;
         let mut rgb = vec![0u8; self.resolution.pixels() * 3];
         let label = renderer.render_rgb_into(&mut rgb, &pose)?;
         self.index += 1;
@@ -370,6 +375,10 @@ fn held_out_view(
             .map_err(|e| RenderError::Pose(e.to_string()))?,
     };
     s.name = format!("held-out-{index}");
+    // Only the template's camera model survives: a world's objects would not fit the
+    // brick moved below.
+    s.distractors.clear();
+    s.boxes.clear();
     s.description = "made-up scene for held-out evaluation".into();
     // Radii between and around the shipped ones (0.375 and 3).
     s.radius = rng.random_range(0.5f64..2.5);

@@ -166,6 +166,8 @@ pub(crate) struct Out<'a, 'n, W: FnMut(usize, u16)> {
     rgb: &'a mut [u8],
     write_depth: W,
     noise: world::NoiseWalk<'n>,
+    /// `noise_scale(rgb_sigma)`; 0 for none.
+    rgb_scale: i32,
     rgb_sigma: f32,
     depth_sigma: f32,
     depth_k: f32,
@@ -174,18 +176,52 @@ pub(crate) struct Out<'a, 'n, W: FnMut(usize, u16)> {
 impl<W: FnMut(usize, u16)> Out<'_, '_, W> {
     /// Pixel `i` sees colour `c` at camera depth `z` (metres).
     #[inline(always)]
-    pub fn hit(&mut self, i: usize, mut c: [f32; 3], z: f32) {
+    pub fn hit(&mut self, i: usize, c: [f32; 3], z: f32) {
+        // `as` saturates (NaN to 0); the colour is truncated as the u8 conversion did.
+        self.hit_int(i, [c[0] as i32, c[1] as i32, c[2] as i32], z);
+    }
+
+    /// As [`Out::hit`], the way today's renderer wrote a pixel, bit for bit: the `f32`
+    /// noise added before the truncation, depth rounded by `round` (the reference's).
+    #[inline(always)]
+    pub fn hit_exact(&mut self, i: usize, mut c: [f32; 3], z: f32) {
         if self.rgb_sigma > 0.0 {
             for ch in &mut c {
-                *ch += self.noise.next_sample() * self.rgb_sigma;
+                *ch += self.noise.next_exact() * self.rgb_sigma;
             }
         }
-        // `as u8` saturates to 0..=255 (NaN to 0): no clamp needed, and `clamp`'s checks
-        // were a tenth of the frame.
         if let Some(px) = self.rgb.get_mut(3 * i..3 * i + 3) {
-            px[0] = c[0] as u8;
-            px[1] = c[1] as u8;
-            px[2] = c[2] as u8;
+            px[0] = c[0].clamp(0.0, 255.0) as u8;
+            px[1] = c[1].clamp(0.0, 255.0) as u8;
+            px[2] = c[2].clamp(0.0, 255.0) as u8;
+        }
+        let mut z = z * self.depth_k;
+        if self.depth_sigma > 0.0 {
+            z += self.noise.next_exact() * self.depth_sigma;
+        }
+        let z = z.round();
+        (self.write_depth)(i, if z > 65535.0 { 0 } else { z.max(0.0) as u16 });
+    }
+
+    /// As [`Out::hit`], with the colour already in 0..=255 (the rasteriser's ground).
+    #[inline(always)]
+    pub fn hit_u8(&mut self, i: usize, c: [u8; 3], z: f32) {
+        self.hit_int(i, c.map(i32::from), z);
+    }
+
+    #[inline(always)]
+    fn hit_int(&mut self, i: usize, mut c: [i32; 3], z: f32) {
+        // Colour noise in integer steps (`next_scaled`): the noise is added to the
+        // truncated colour, then clamped.
+        if self.rgb_scale > 0 {
+            for ch in &mut c {
+                *ch += self.noise.next_scaled(self.rgb_scale);
+            }
+        }
+        if let Some(px) = self.rgb.get_mut(3 * i..3 * i + 3) {
+            px[0] = c[0].clamp(0, 255) as u8;
+            px[1] = c[1].clamp(0, 255) as u8;
+            px[2] = c[2].clamp(0, 255) as u8;
         }
         let mut z = z * self.depth_k;
         if self.depth_sigma > 0.0 {
@@ -400,6 +436,7 @@ impl Renderer {
             rgb,
             write_depth,
             noise: self.noise_table.walk(noise.seed, self.frame),
+            rgb_scale: world::noise_scale(noise.rgb_sigma),
             rgb_sigma: noise.rgb_sigma as f32,
             depth_sigma: (noise.depth_sigma_mm * 1e-3 / self.camera.depth_scale) as f32,
             depth_k: (1.0 / self.camera.depth_scale) as f32,
@@ -665,15 +702,17 @@ mod shipped {
                 let s = SceneConfig::load(&path).unwrap_or_else(|e| panic!("{e}"));
                 let mut r = Renderer::new(&s, Resolution::VGA).unwrap();
                 let mut rgb = vec![0; 640 * 480 * 3];
+                // The worlds' bins hide the target from half the hemisphere: from high up.
+                let e = if s.distractors.is_empty() { 45.0 } else { 72.0 };
                 let l = r
-                    .render_rgb_into(&mut rgb, &look_at_brick(&s, 45.0, 0.0))
+                    .render_rgb_into(&mut rgb, &look_at_brick(&s, e, 0.0))
                     .unwrap();
                 assert!(l.visible_pixels > 200, "{}: {l:?}", path.display());
                 names.push(s.name);
             }
         }
         names.sort();
-        assert_eq!(names, ["s1", "s2", "s3"]);
+        assert_eq!(names, ["s1", "s1-lego", "s2", "s2-lego", "s3", "s3-lego"]);
         // S1's obstacle is on -y, S2's on +y, S3's on +x: low views from there are blocked.
         let hidden = |name: &str, azimuth: f64| {
             let s = SceneConfig::load(&dir.join(format!("{name}.toml"))).unwrap();
@@ -687,6 +726,161 @@ mod shipped {
         assert!(hidden("s1", 270.0) < 0.1 && hidden("s1", 90.0) > 0.99);
         assert!(hidden("s2", 90.0) < 0.1 && hidden("s2", 270.0) > 0.99);
         assert!(hidden("s3", 0.0) < 0.1 && hidden("s3", 180.0) > 0.99);
+    }
+
+    fn load(name: &str) -> SceneConfig {
+        let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("../config/scenes");
+        SceneConfig::load(&dir.join(name)).unwrap_or_else(|e| panic!("{e}"))
+    }
+
+    /// The rasteriser against the reference ray caster on today's S1: the same pictures up
+    /// to the studs' facets and shadow-map texels.
+    #[test]
+    fn the_rasteriser_agrees_with_the_reference_on_s1() {
+        let s = load("s1.toml");
+        let res = Resolution {
+            width: 320,
+            height: 240,
+        };
+        let mut a = Renderer::with_kind(&s, res, RendererKind::Reference).unwrap();
+        let mut b = Renderer::new(&s, res).unwrap();
+        assert_eq!(
+            (a.kind(), b.kind()),
+            (RendererKind::Reference, RendererKind::Raster)
+        );
+        let n = res.pixels();
+        let (mut rgb_a, mut d_a) = (vec![0u8; n * 3], vec![0u16; n]);
+        let (mut rgb_b, mut d_b) = (vec![0u8; n * 3], vec![0u16; n]);
+        for (e, az) in [(9.0, 90.0), (36.0, 0.0), (54.0, 200.0), (81.0, 300.0)] {
+            let pose = look_at_brick(&s, e, az);
+            a.set_frame_index(3);
+            b.set_frame_index(3);
+            let la = a.render_into(&mut rgb_a, &mut d_a, &pose).unwrap();
+            let lb = b.render_into(&mut rgb_b, &mut d_b, &pose).unwrap();
+            // Depth: within 1 % (the depth noise is 2 mm of 3 m) on 99 % of the pixels.
+            let close = d_a
+                .iter()
+                .zip(&d_b)
+                .filter(|(x, y)| {
+                    (f64::from(**x) - f64::from(**y)).abs() <= (f64::from(**x) * 0.01).max(3.0)
+                })
+                .count();
+            assert!(
+                close as f64 > 0.99 * n as f64,
+                "({e}, {az}): {close} of {n}"
+            );
+            // Colour: the mean channel differs by little (noise, texel edges).
+            let mean = rgb_a
+                .iter()
+                .zip(&rgb_b)
+                .map(|(x, y)| (f64::from(*x) - f64::from(*y)).abs())
+                .sum::<f64>()
+                / (3 * n) as f64;
+            assert!(mean < 3.0, "({e}, {az}): mean colour difference {mean}");
+            // The label: the same pixels within 3 %, the same boxes within 2 px.
+            for (x, y) in [
+                (la.visible_pixels, lb.visible_pixels),
+                (la.total_pixels, lb.total_pixels),
+            ] {
+                assert!(
+                    (f64::from(x) - f64::from(y)).abs() <= 0.03 * f64::from(x.max(1)) + 4.0,
+                    "({e}, {az}): {la:?} vs {lb:?}"
+                );
+            }
+            for (x, y) in [(la.full_box, lb.full_box), (la.visible_box, lb.visible_box)] {
+                let (x, y) = (x.unwrap(), y.unwrap());
+                for k in 0..4 {
+                    assert!((x[k] - y[k]).abs() <= 2.0, "({e}, {az}): {x:?} vs {y:?}");
+                }
+            }
+        }
+    }
+
+    /// The paper-like worlds: over a grid of the hemisphere, the target is fully visible
+    /// (95 % of it) from some viewpoints but fewer than half, and hidden from some.
+    #[test]
+    fn the_lego_worlds_show_the_target_from_a_minority_of_viewpoints() {
+        for name in ["s1-lego.toml", "s2-lego.toml", "s3-lego.toml"] {
+            let s = load(name);
+            assert!(1 + s.distractors.len() + s.boxes.len() >= 30, "{name}");
+            assert_eq!(s.brick.studs, [2, 4]);
+            let same_colour = s
+                .distractors
+                .iter()
+                .filter(|d| d.colour == s.brick.colour)
+                .count();
+            assert!(same_colour >= 2 && s.distractors.len() >= 10, "{name}");
+            let res = Resolution {
+                width: 96,
+                height: 72,
+            };
+            let mut r = Renderer::new(&s, res).unwrap();
+            let mut rgb = vec![0u8; res.pixels() * 3];
+            let (mut full, mut hidden, mut n) = (0, 0, 0);
+            for e in (9..=81).step_by(18) {
+                for a in (0..360).step_by(30) {
+                    let l = r
+                        .render_rgb_into(&mut rgb, &look_at_brick(&s, f64::from(e), f64::from(a)))
+                        .unwrap();
+                    n += 1;
+                    full += usize::from(l.visible_fraction() >= 0.95);
+                    hidden += usize::from(l.visible_fraction() < 0.5);
+                }
+            }
+            assert!(
+                full > n / 10 && full < n / 2,
+                "{name}: fully visible from {full} of {n}"
+            );
+            assert!(
+                hidden > n / 10,
+                "{name}: mostly hidden from {hidden} of {n}"
+            );
+        }
+    }
+
+    proptest::proptest! {
+        #![proptest_config(proptest::prelude::ProptestConfig::with_cases(12))]
+        /// From any viewpoint, in a world of 33 objects, every depth pixel of the rasteriser
+        /// back-projects onto the ground or into an object: no pixel is nearer than the
+        /// nearest surface along its ray.
+        #[test]
+        fn lego_depth_lands_on_a_surface(e in 2.0f64..90.0, a in 0.0f64..360.0) {
+            let mut s = load("s1-lego.toml");
+            s.noise.depth_sigma_mm = 0.0;
+            let res = Resolution { width: 64, height: 48 };
+            let mut ren = Renderer::new(&s, res).unwrap();
+            let k = ren.geometry().intrinsics;
+            let pose = look_at_brick(&s, e, a);
+            let mut rgb = vec![0; res.pixels() * 3];
+            let mut depth = vec![0; res.pixels()];
+            ren.render_into(&mut rgb, &mut depth, &pose).unwrap();
+            let solids = s.solids();
+            let gz = s.ground_height();
+            // Depth is rounded to 1 mm; the studs are prisms inside their cylinders.
+            let tol = 2e-3;
+            for v in 0..48usize {
+                for u in 0..64usize {
+                    let d = depth[v * 64 + u];
+                    if d == 0 {
+                        continue;
+                    }
+                    let z = f64::from(d) * 1e-3;
+                    let cam = Point3::new((u as f64 - k.cx) / k.fx * z, (v as f64 - k.cy) / k.fy * z, z);
+                    let w = pose * cam;
+                    let on_ground = (w.z - gz).abs() < tol;
+                    let inside = solids.iter().any(|o| {
+                        let (sn, cs) = o.yaw.sin_cos();
+                        let (dx, dy) = (w.x - o.centre[0], w.y - o.centre[1]);
+                        let (lx, ly) = (cs * dx + sn * dy, -sn * dx + cs * dy);
+                        lx.abs() < o.half[0] + tol
+                            && ly.abs() < o.half[1] + tol
+                            && w.z > o.centre[2] - o.half[2] - tol
+                            && w.z < o.top + tol
+                    });
+                    proptest::prop_assert!(on_ground || inside, "({u},{v}) z {z} -> {w}");
+                }
+            }
+        }
     }
 
     #[test]

@@ -18,7 +18,7 @@
 //! Studs are 16-sided prisms whose side normals are recomputed from the stud's axis per pixel
 //! (so their highlights are round); their radius is the one that keeps the stud's area.
 
-use super::world::{BoxShape, BrickShape, TARGET, World, dot, floor_i};
+use super::world::{BoxShape, BrickShape, TILE, World, dot, floor_i};
 use super::{FrameLabel, Out, View};
 
 /// Sides of a stud's prism.
@@ -39,8 +39,9 @@ struct Surface {
     normal: [f32; 3],
     /// A point of the face (back-face test: the eye must be on the normal's side).
     offset: f32,
-    /// Stud axis `(x, y)` where the normal is recomputed per pixel (cylinder sides).
-    axis: Option<[f32; 2]>,
+    /// Stud axis `(x, y)` and radius where the normal is recomputed per pixel (cylinder
+    /// sides).
+    axis: Option<[f32; 3]>,
     material: u32,
 }
 
@@ -76,7 +77,7 @@ impl Mesh {
     }
 
     /// A triangle facing `outward` (its orientation is taken from it, not from the winding).
-    fn tri(&mut self, v: [u32; 3], outward: [f32; 3], axis: Option<[f32; 2]>, material: u32) {
+    fn tri(&mut self, v: [u32; 3], outward: [f32; 3], axis: Option<[f32; 3]>, material: u32) {
         let [a, b, c] = v.map(|i| self.verts[i as usize]);
         let mut n = normalise(cross(sub(b, a), sub(c, a)));
         if dot(n, outward) < 0.0 {
@@ -141,7 +142,7 @@ impl Mesh {
         let r = b.stud_r * (step / step.sin()).sqrt();
         for s in &b.studs {
             let axis_w = b.to_world([s[0], s[1], 0.0]);
-            let axis = [axis_w[0], axis_w[1]];
+            let axis = [axis_w[0], axis_w[1], r];
             let ring = |z: f32, mesh: &mut Mesh| -> Vec<u32> {
                 (0..n)
                     .map(|k| {
@@ -258,7 +259,7 @@ impl ShadowMap {
         let depth = &mut map.depth;
         for t in &mesh.tris {
             let [a, b, c] = t.map(|i| proj[i as usize]);
-            fill(w, h, a, b, c, |i, z| {
+            fill(w, h, a, b, c, |i, _, _, z| {
                 if z > depth[i] {
                     depth[i] = z;
                 }
@@ -273,11 +274,13 @@ impl ShadowMap {
     }
 
     /// Whether something nearer the light covers `p` (normal `n`). The point is pushed off
-    /// its surface by two texels along the normal, and must be a texel behind the occluder:
-    /// no surface shadows itself ("acne") for a texel's quantisation.
+    /// its surface by two texels (plus `lift`) along the normal, and must be a texel behind
+    /// the occluder: no surface shadows itself ("acne") for a texel's quantisation. A stud's
+    /// side is lifted by a twentieth of its radius more: its smooth normal faces the light
+    /// up to the true terminator, where the prism's facets stand out by 2 % of the radius.
     #[inline(always)]
-    fn occluded(&self, p: [f32; 3], n: [f32; 3]) -> bool {
-        let k = 2.0 * self.texel;
+    fn occluded(&self, p: [f32; 3], n: [f32; 3], lift: f32) -> bool {
+        let k = 2.0 * self.texel + lift;
         let q = [p[0] + n[0] * k, p[1] + n[1] * k, p[2] + n[2] * k];
         let s = (dot(q, self.e1) - self.min[0]) * self.inv_texel + 0.5;
         let t = (dot(q, self.e2) - self.min[1]) * self.inv_texel + 0.5;
@@ -292,8 +295,79 @@ impl ShadowMap {
     }
 }
 
+/// The ground's shadows, drawn into a bit mask on the ground plane: every object triangle
+/// projected along the light onto the ground. A ground pixel (most of a frame) then costs a
+/// bit test in 128 KiB that stays in the cache, instead of a read of the shadow map.
+#[derive(Debug, Clone)]
+struct GroundShadow {
+    min: [f32; 2],
+    inv_texel: f32,
+    w: usize,
+    h: usize,
+    bits: Vec<u64>,
+}
+
+/// The ground mask's longer side, texels.
+const GROUND_MASK: f32 = 1024.0;
+
+impl GroundShadow {
+    /// `None` where it cannot stand in for the shadow map: a light near the horizon.
+    fn new(mesh: &Mesh, light: [f32; 3], ground_z: f32) -> Option<Self> {
+        if light[2] < 0.05 {
+            return None;
+        }
+        // A vertex below the ground (a legacy obstacle sunk into it) stays where it is: for
+        // the vertical faces of boxes that is exactly where they cross the ground.
+        let on_ground = |v: &[f32; 3]| {
+            let k = ((v[2] - ground_z) / light[2]).max(0.0);
+            [v[0] - light[0] * k, v[1] - light[1] * k]
+        };
+        let (mut lo, mut hi) = ([f32::MAX; 2], [f32::MIN; 2]);
+        for v in &mesh.verts {
+            let q = on_ground(v);
+            for k in 0..2 {
+                lo[k] = lo[k].min(q[k]);
+                hi[k] = hi[k].max(q[k]);
+            }
+        }
+        let texel = ((hi[0] - lo[0]).max(hi[1] - lo[1]) / GROUND_MASK).max(1e-7);
+        let min = [lo[0] - texel, lo[1] - texel];
+        let w = ((hi[0] - lo[0]) / texel) as usize + 3;
+        let h = ((hi[1] - lo[1]) / texel) as usize + 3;
+        let mut bits = vec![0u64; (w * h).div_ceil(64)];
+        let inv = 1.0 / texel;
+        let proj: Vec<[f32; 3]> = mesh
+            .verts
+            .iter()
+            .map(|v| {
+                let q = on_ground(v);
+                [(q[0] - min[0]) * inv, (q[1] - min[1]) * inv, 0.0]
+            })
+            .collect();
+        for t in &mesh.tris {
+            let [a, b, c] = t.map(|i| proj[i as usize]);
+            fill(w, h, a, b, c, |i, _, _, _| bits[i >> 6] |= 1 << (i & 63));
+        }
+        Some(GroundShadow {
+            min,
+            inv_texel: inv,
+            w,
+            h,
+            bits,
+        })
+    }
+
+    /// Whether texel `k` of the mask is shadowed.
+    #[inline(always)]
+    fn bit(&self, k: usize) -> bool {
+        self.bits
+            .get(k >> 6)
+            .is_some_and(|b| b & (1 << (k & 63)) != 0)
+    }
+}
+
 /// Fills a screen-space triangle (`[x, y, value]` per vertex; pixel centres at integer
-/// coordinates) span by span, calling `put(index, value)` for every pixel centre inside,
+/// coordinates) span by span, calling `put(index, x, y, value)` for every pixel centre inside,
 /// with `value` interpolated linearly. Either orientation.
 #[inline(always)]
 fn fill(
@@ -302,10 +376,11 @@ fn fill(
     a: [f32; 3],
     b: [f32; 3],
     c: [f32; 3],
-    mut put: impl FnMut(usize, f32),
+    mut put: impl FnMut(usize, usize, usize, f32),
 ) {
     let area = (b[0] - a[0]) * (c[1] - a[1]) - (b[1] - a[1]) * (c[0] - a[0]);
-    if !(area.abs() > 1e-12) {
+    // (Also false for NaN: a triangle with a non-finite corner is skipped.)
+    if area.is_nan() || area.abs() <= 1e-12 {
         return;
     }
     let (b, c, area) = if area < 0.0 {
@@ -349,7 +424,7 @@ fn fill(
                 hi = -1.0;
             }
         }
-        if !(lo <= hi) {
+        if lo.is_nan() || hi.is_nan() || lo > hi {
             continue;
         }
         let xs = (ceil(lo) as usize).max(x0i);
@@ -357,7 +432,7 @@ fn fill(
         let row = y * width;
         let mut v = pa * xs as f32 + pb * yf + pc;
         for x in xs..=xe {
-            put(row + x, v);
+            put(row + x, x, y, v);
             v += pa;
         }
     }
@@ -370,13 +445,15 @@ pub(crate) struct Raster {
     /// Triangles `0..target` are the target brick's.
     target: usize,
     shadow: Option<ShadowMap>,
+    ground_shadow: Option<GroundShadow>,
     width: usize,
     height: usize,
     fx: f32,
     fy: f32,
     cx: f32,
     cy: f32,
-    /// Inverse depth per pixel (0: nothing).
+    /// Inverse depth per pixel, where `ids` holds a triangle (the ground's is computed where
+    /// it is needed, not stored: it is a linear function of the pixel).
     zbuf: Vec<f32>,
     /// Triangle per pixel (`GROUND_ID`: the ground or nothing).
     ids: Vec<u32>,
@@ -384,6 +461,55 @@ pub(crate) struct Raster {
     mask: Vec<bool>,
     /// Camera-frame vertices of this frame.
     cam: Vec<[f32; 3]>,
+    /// The ground's colours per floor texel.
+    ground: GroundTables,
+    /// One row's depths, floor texels and shadow-mask texels.
+    row_z: Vec<f32>,
+    row_tex: Vec<u32>,
+    row_sh: Vec<u32>,
+}
+
+/// The ground's colour per floor texel, lit by the key light and in shadow: the ground's
+/// shading is the same everywhere but for its albedo and its shadow, so it is done once per
+/// texel here instead of once per pixel.
+#[derive(Debug, Clone)]
+struct GroundTables {
+    lit: Vec<[u8; 3]>,
+    dark: Vec<[u8; 3]>,
+    inv_texel: f32,
+}
+
+impl GroundTables {
+    fn new(g: &World) -> Self {
+        let shade = |lit: bool| {
+            g.floor
+                .texels
+                .iter()
+                .map(|c| {
+                    let a = [f32::from(c[0]), f32::from(c[1]), f32::from(c[2])];
+                    // The same rule as `World::shade` for the ground (no highlight).
+                    let s = g.shade(
+                        super::world::GROUND_TEXEL,
+                        [0.0; 3],
+                        [0.0, 0.0, 1.0],
+                        [0.0, 0.0, -1.0],
+                        lit,
+                        false,
+                    );
+                    [
+                        (a[0] * s[0]) as u8,
+                        (a[1] * s[1]) as u8,
+                        (a[2] * s[2]) as u8,
+                    ]
+                })
+                .collect()
+        };
+        GroundTables {
+            lit: shade(true),
+            dark: shade(false),
+            inv_texel: g.floor.inv_texel,
+        }
+    }
 }
 
 impl Raster {
@@ -406,8 +532,18 @@ impl Raster {
         } else {
             None
         };
+        let ground_shadow = if world.shadows {
+            GroundShadow::new(&mesh, world.light, world.ground_z)
+        } else {
+            None
+        };
         let n = view.width * view.height;
         Raster {
+            ground: GroundTables::new(world),
+            row_z: vec![0.0; view.width],
+            row_tex: vec![0; view.width],
+            row_sh: vec![0; view.width],
+            ground_shadow,
             cam: Vec::with_capacity(mesh.verts.len()),
             mesh,
             target,
@@ -447,18 +583,8 @@ impl Raster {
         } else {
             (0.0, 0.0, 0.0)
         };
-        for (v, (zrow, idrow)) in self
-            .zbuf
-            .chunks_exact_mut(w)
-            .zip(self.ids.chunks_exact_mut(w))
-            .enumerate()
-        {
-            let base = gv * v as f32 + g0;
-            for (u, z) in zrow.iter_mut().enumerate() {
-                *z = (gu * u as f32 + base).max(0.0);
-            }
-            idrow.fill(GROUND_ID);
-        }
+        self.ids.fill(GROUND_ID);
+        let ground_iz = move |x: usize, y: usize| gu * x as f32 + gv * y as f32 + g0;
         // Vertices into the camera frame (the transpose of `rm`).
         self.cam.clear();
         self.cam.extend(self.mesh.verts.iter().map(|p| {
@@ -487,15 +613,21 @@ impl Raster {
                 let (pa, pb, pc) = (project(poly[0]), project(poly[k]), project(poly[k + 1]));
                 let (zbuf, ids) = (&mut self.zbuf, &mut self.ids);
                 let id = t as u32;
-                fill(w, h, pa, pb, pc, |i, iz| {
-                    if iz > zbuf[i] {
+                fill(w, h, pa, pb, pc, |i, x, y, iz| {
+                    // In front of what is there: the triangle drawn so far, or the ground.
+                    let front = if ids[i] == GROUND_ID {
+                        iz >= ground_iz(x, y)
+                    } else {
+                        iz > zbuf[i]
+                    };
+                    if front {
                         zbuf[i] = iz;
                         ids[i] = id;
                     }
                 });
                 if t < self.target {
                     let mask = &mut self.mask;
-                    fill(w, h, pa, pb, pc, |i, _| mask[i] = true);
+                    fill(w, h, pa, pb, pc, |i, _, _, _| mask[i] = true);
                     any_full = true;
                     for q in [pa, pb, pc] {
                         let (x, y) = (q[0].max(0.0), q[1].max(0.0));
@@ -531,7 +663,10 @@ impl Raster {
                 label.full_box = Some(bx);
             }
         }
-        // Shading.
+        // Shading, a row at a time: first the passes that vectorise (depth, the ground
+        // point, its texel and shadow-mask indices, for every pixel of the row), then one
+        // pass per pixel: the ground's fast path reads its lit or shadowed colour from
+        // tables; objects (and the ground where the mask cannot serve) are shaded in full.
         let mut vis = [
             f32::INFINITY,
             f32::INFINITY,
@@ -542,49 +677,99 @@ impl Raster {
         let ground_faces = g.faces_light(up);
         let target = self.target as u32;
         let shadow = self.shadow.as_ref();
+        let ground_shadow = self.ground_shadow.as_ref();
+        // The fast path needs the ground's shadows from the mask, or no shadows at all.
+        let fast = ground_shadow.is_some() || shadow.is_none();
+        let tables = &self.ground;
+        let du = [rm[0][0] / fx, rm[1][0] / fx, rm[2][0] / fx];
+        let x0 = -cx / fx;
+        let (tinv, mask) = (tables.inv_texel, TILE as i32 - 1);
+        // Added before the truncation to the texel: a multiple of the tile that keeps the
+        // coordinate positive, so truncation is the floor and the mask takes the offset away.
+        let toff = (TILE * 256) as f32;
+        let (smin, sh_ymin, sinv, sw, shh) = ground_shadow.map_or((0.0, 0.0, 0.0, 1.0, 1.0), |m| {
+            (m.min[0], m.min[1], m.inv_texel, m.w as f32, m.h as f32)
+        });
+        let (rz, rtex, rsh) = (&mut self.row_z, &mut self.row_tex, &mut self.row_sh);
         for v in 0..h {
             let yv = (v as f32 - cy) / fy;
-            // The world ray of pixel (0, v) and its step along the row.
-            let du = [rm[0][0] / fx, rm[1][0] / fx, rm[2][0] / fx];
-            let x0 = -cx / fx;
+            // The world ray of pixel (0, v); `du` is its step along the row.
             let d0 = [
                 rm[0][0] * x0 + rm[0][1] * yv + rm[0][2],
                 rm[1][0] * x0 + rm[1][1] * yv + rm[1][2],
                 rm[2][0] * x0 + rm[2][1] * yv + rm[2][2],
             ];
             let row = v * w;
+            let ids = &self.ids[row..row + w];
+            let zb = &self.zbuf[row..row + w];
+            let base = gv * v as f32 + g0;
+            for (u, ((z, id), zo)) in rz.iter_mut().zip(ids).zip(zb).enumerate() {
+                let iz = if *id == GROUND_ID {
+                    gu * u as f32 + base
+                } else {
+                    *zo
+                };
+                *z = if iz > 0.0 { 1.0 / iz } else { 0.0 };
+            }
+            for (u, ((z, t), k)) in rz
+                .iter()
+                .zip(rtex.iter_mut())
+                .zip(rsh.iter_mut())
+                .enumerate()
+            {
+                let uf = u as f32;
+                let px = o[0] + z * (d0[0] + du[0] * uf);
+                let py = o[1] + z * (d0[1] + du[1] * uf);
+                let tx = ((px * tinv + toff) as i32) & mask;
+                let ty = ((py * tinv + toff) as i32) & mask;
+                *t = (ty * TILE as i32 + tx) as u32;
+                // Clamped into the mask: its border texels are never shadowed.
+                let sx = ((px - smin) * sinv + 0.5).max(0.0).min(sw - 1.0) as u32;
+                let sy = ((py - sh_ymin) * sinv + 0.5).max(0.0).min(shh - 1.0) as u32;
+                *k = sy * sw as u32 + sx;
+            }
             for u in 0..w {
                 let i = row + u;
-                let iz = self.zbuf[i];
-                if iz <= 0.0 {
+                let id = ids[u];
+                let z = rz[u];
+                if z <= 0.0 {
                     out.miss(i, g.background);
                     continue;
                 }
-                let z = 1.0 / iz;
+                if id == GROUND_ID && fast {
+                    let t = rtex[u] as usize;
+                    let dark = ground_shadow.is_some_and(|m| m.bit(rsh[u] as usize));
+                    let c = if dark {
+                        tables.dark.get(t)
+                    } else {
+                        tables.lit.get(t)
+                    };
+                    out.hit_u8(i, c.copied().unwrap_or_default(), z);
+                    continue;
+                }
                 let uf = u as f32;
                 let d = [d0[0] + du[0] * uf, d0[1] + du[1] * uf, d0[2] + du[2] * uf];
                 let p = [o[0] + z * d[0], o[1] + z * d[1], o[2] + z * d[2]];
-                let id = self.ids[i];
-                let (material, n, faces) = if id == GROUND_ID {
-                    (super::world::GROUND, up, ground_faces)
+                let (material, n, lit) = if id == GROUND_ID {
+                    let lit = ground_faces && shadow.is_none_or(|m| !m.occluded(p, up, 0.0));
+                    (super::world::GROUND, up, lit)
                 } else {
                     let s = &self.mesh.surfs[id as usize];
                     if id < target {
                         label.visible_pixels += 1;
                         grow(&mut vis, u, v);
                     }
-                    let n = match s.axis {
-                        Some(a) => normalise([p[0] - a[0], p[1] - a[1], 0.0]),
-                        None => s.normal,
+                    let (n, lift) = match s.axis {
+                        Some(a) => (normalise([p[0] - a[0], p[1] - a[1], 0.0]), 0.05 * a[2]),
+                        None => (s.normal, 0.0),
                     };
-                    (s.material, n, g.faces_light(n))
+                    let lit = g.faces_light(n) && shadow.is_none_or(|m| !m.occluded(p, n, lift));
+                    (s.material, n, lit)
                 };
-                let lit = faces && shadow.is_none_or(|m| !m.occluded(p, n));
-                let c = g.shade(material, p, n, d, lit);
+                let c = g.shade(material, p, n, d, lit, false);
                 out.hit(i, c, z);
             }
         }
-        debug_assert!(TARGET == 1);
         if label.visible_pixels > 0 {
             label.visible_box = Some(vis);
         }
@@ -638,8 +823,8 @@ mod tests {
         let b = [30.5, 1.5, 1.0];
         let c = [30.5, 20.5, 1.0];
         let d = [2.5, 20.5, 1.0];
-        fill(w, h, a, b, c, |i, _| count[i] += 1);
-        fill(w, h, a, c, d, |i, _| count[i] += 1);
+        fill(w, h, a, b, c, |i, _, _, _| count[i] += 1);
+        fill(w, h, a, c, d, |i, _, _, _| count[i] += 1);
         let covered = count.iter().filter(|c| **c > 0).count();
         assert_eq!(covered, 28 * 19);
         // The diagonal's centres may be hit twice; no more.
@@ -652,7 +837,7 @@ mod tests {
             [0.0, 0.0, 0.0],
             [39.0, 0.0, 39.0],
             [0.0, 29.0, 0.0],
-            |i, v| vals[i] = v,
+            |i, _, _, v| vals[i] = v,
         );
         assert!((vals[5 * w + 10] - 10.0).abs() < 1e-4);
     }

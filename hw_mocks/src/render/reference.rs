@@ -176,8 +176,8 @@ impl Caster {
                         let q = [p[0] + n[0] * eps, p[1] + n[1] * eps, p[2] + n[2] * eps];
                         !in_shadow(g, q)
                     };
-                    let c = g.shade(h.material, p, n, d, lit);
-                    out.hit(i, c, h.t);
+                    let c = g.shade(h.material, p, n, d, lit, true);
+                    out.hit_exact(i, c, h.t);
                 }
                 None => out.miss(i, g.background),
             }
@@ -274,6 +274,11 @@ fn brick(b: &BrickShape, o: [f32; 3], d: [f32; 3], inv: [f32; 3], t_max: f32) ->
 /// A turned box along a ray: the entering distance and the world normal there.
 #[inline(always)]
 fn cuboid(b: &BoxShape, o: [f32; 3], d: [f32; 3], inv: [f32; 3]) -> Option<(f32, [f32; 3])> {
+    if b.sin == 0.0 && b.cos == 1.0 {
+        // Unturned: today's test against the corners, bit for bit.
+        let aabb = Aabb { lo: b.lo, hi: b.hi };
+        return slab(o, inv, &aabb).map(|(t, axis)| (t, box_normal(axis, d)));
+    }
     let l = Local::new(b.centre, b.cos, b.sin, o, d, inv);
     let aabb = Aabb {
         lo: [-b.half[0], -b.half[1], -b.half[2]],

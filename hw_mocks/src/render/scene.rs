@@ -749,3 +749,215 @@ impl Solid {
         })
     }
 }
+
+#[cfg(test)]
+#[allow(clippy::unwrap_used, clippy::expect_used, clippy::panic)]
+mod tests {
+    use super::*;
+
+    /// A valid world at S3's scale: the 2×4 target, a distractor, a box.
+    const GOOD: &str = r#"
+name = "w"
+radius = 0.4
+brick = { position = [0.0, 0.0, 0.0], stud_pitch = 0.008, studs = [2, 4] }
+[[distractors]]
+position = [0.05, 0.0, 0.0]
+studs = [2, 2]
+yaw_deg = 30.0
+[[boxes]]
+centre = [-0.06, 0.0, 0.02]
+size = [0.02, 0.1, 0.0496]
+[ground]
+texture = "wood"
+texture_scale = 0.02
+"#;
+
+    fn err(text: &str) -> String {
+        SceneConfig::from_toml_str(text, "bad.toml")
+            .unwrap_err()
+            .to_string()
+    }
+
+    /// Asserts the error names the file and every one of `fields`.
+    fn refused(text: &str, fields: &[&str]) {
+        let e = err(text);
+        assert!(e.contains("bad.toml"), "names the file: {e}");
+        for f in fields {
+            assert!(e.contains(f), "names `{f}`: {e}");
+        }
+    }
+
+    #[test]
+    fn a_good_world_loads_with_its_sections() {
+        let s = SceneConfig::from_toml_str(GOOD, "good.toml").unwrap();
+        assert_eq!(s.brick.studs, [2, 4]);
+        assert_eq!(s.distractors.len(), 1);
+        assert_eq!(s.boxes.len(), 1);
+        assert_eq!(s.ground.texture, GroundTexture::Wood);
+        // Old files keep their meaning: 2×2, unturned, checker, today's highlight.
+        let old = SceneConfig::from_toml_str(
+            "name = 'o'\nradius = 0.4\nbrick = { position = [0.0, 0.0, 0.0] }\n",
+            "o.toml",
+        )
+        .unwrap();
+        assert_eq!(old.brick.studs, [2, 2]);
+        assert_eq!(old.ground.texture, GroundTexture::Checker);
+        assert_eq!(
+            (old.lighting.specular, old.lighting.shininess),
+            (90.0, 32.0)
+        );
+    }
+
+    #[test]
+    fn overlapping_objects_are_refused() {
+        // The distractor moved into the target.
+        refused(
+            &GOOD.replace(
+                "position = [0.05, 0.0, 0.0]",
+                "position = [0.012, 0.0, 0.0]",
+            ),
+            &["distractors[0].position", "overlaps brick"],
+        );
+        // The box moved onto the distractor (turned footprints: SAT).
+        refused(
+            &GOOD.replace("centre = [-0.06, 0.0, 0.02]", "centre = [0.05, 0.0, 0.02]"),
+            &["boxes[0].centre", "overlaps distractors[0]"],
+        );
+        // Touching is fine: the box's face against the target's side (x = -0.008).
+        let touching = GOOD.replace(
+            "centre = [-0.06, 0.0, 0.02]",
+            "centre = [-0.018, 0.0, 0.02]",
+        );
+        SceneConfig::from_toml_str(&touching, "t.toml").unwrap();
+        // A box floating over the brick's studs does not overlap it.
+        let above = GOOD
+            .replace("centre = [-0.06, 0.0, 0.02]", "centre = [0.0, 0.0, 0.04]")
+            .replace("size = [0.02, 0.1, 0.0496]", "size = [0.02, 0.1, 0.02]");
+        SceneConfig::from_toml_str(&above, "t.toml").unwrap();
+    }
+
+    #[test]
+    fn objects_outside_the_hemisphere_or_below_the_ground_are_refused() {
+        // 0.8 × 0.4 = 0.32 m is as far as objects may reach.
+        refused(
+            &GOOD.replace("position = [0.05, 0.0, 0.0]", "position = [0.33, 0.0, 0.0]"),
+            &[
+                "distractors[0].position",
+                "reaches",
+                "band the viewpoints sweep",
+            ],
+        );
+        refused(
+            &GOOD
+                .replace("size = [0.02, 0.1, 0.0496]", "size = [0.02, 0.1, 0.7]")
+                .replace(
+                    "centre = [-0.06, 0.0, 0.02]",
+                    "centre = [-0.06, 0.0, 0.3452]",
+                ),
+            &["boxes[0].centre", "reaches"],
+        );
+        refused(
+            &GOOD.replace(
+                "position = [0.05, 0.0, 0.0]",
+                "position = [0.05, 0.0, -0.01]",
+            ),
+            &["distractors[0].position", "below the ground"],
+        );
+        refused(
+            &GOOD.replace("centre = [-0.06, 0.0, 0.02]", "centre = [-0.06, 0.0, 0.0]"),
+            &["boxes[0].centre", "below the ground"],
+        );
+    }
+
+    #[test]
+    fn a_missing_target_is_refused() {
+        let no_brick = GOOD.replace(
+            "brick = { position = [0.0, 0.0, 0.0], stud_pitch = 0.008, studs = [2, 4] }\n",
+            "",
+        );
+        refused(&no_brick, &["brick"]);
+        refused(
+            &GOOD.replace("position = [0.0, 0.0, 0.0], ", ""),
+            &["position"],
+        );
+    }
+
+    #[test]
+    fn negative_or_absurd_sizes_and_ranges_are_refused() {
+        refused(
+            &GOOD.replace("studs = [2, 4]", "studs = [0, 4]"),
+            &["brick.studs[0]", "1..=16"],
+        );
+        refused(
+            &GOOD.replace("studs = [2, 2]", "studs = [2, 99]"),
+            &["distractors[0].studs[1]"],
+        );
+        refused(
+            &GOOD.replace("stud_pitch = 0.008", "stud_pitch = -0.008"),
+            &["brick.stud_pitch"],
+        );
+        refused(
+            &GOOD.replace("size = [0.02, 0.1, 0.0496]", "size = [-0.02, 0.1, 0.0496]"),
+            &["boxes[0].size[0]", "positive"],
+        );
+        refused(
+            &GOOD.replace("size = [0.02, 0.1, 0.0496]", "size = [0.02, 5.0, 0.0496]"),
+            &["boxes[0].size[1]", "wider than the hemisphere"],
+        );
+        refused(
+            &GOOD.replace("yaw_deg = 30.0", "yaw_deg = inf"),
+            &["distractors[0].yaw_deg"],
+        );
+        refused(
+            &GOOD.replace("texture_scale = 0.02", "texture_scale = -1.0"),
+            &["ground.texture_scale"],
+        );
+        refused(
+            &GOOD.replace("texture = \"wood\"", "texture = \"marble\""),
+            &["marble"],
+        );
+        refused(
+            &format!("{GOOD}[lighting]\nshininess = 0.0\n"),
+            &["lighting.shininess", "1..=1024"],
+        );
+        refused(
+            &format!("{GOOD}[lighting]\nspecular = 300.0\n"),
+            &["lighting.specular"],
+        );
+        refused(
+            &GOOD.replace("radius = 0.4", "radius = -0.4"),
+            &["`radius`"],
+        );
+        refused(
+            &GOOD.replace("yaw_deg = 30.0", "yaw_deg = 30.0\nbogus = 1"),
+            &["bogus"],
+        );
+        // A checker takes no texture scale.
+        refused(
+            &GOOD.replace("texture = \"wood\"", "texture = \"checker\""),
+            &["ground.texture_scale"],
+        );
+    }
+
+    proptest::proptest! {
+        #![proptest_config(proptest::prelude::ProptestConfig::with_cases(64))]
+        /// Two bricks overlap exactly when one's centre is within the other's footprint plus
+        /// its own, for unturned bricks (the SAT test against the obvious rule).
+        #[test]
+        fn unturned_overlap_is_the_box_rule(x in -0.05f64..0.05, y in -0.05f64..0.05) {
+            let text = GOOD.replace("position = [0.05, 0.0, 0.0]", &format!("position = [{x}, {y}, 0.0]"))
+                .replace("yaw_deg = 30.0", "yaw_deg = 0.0")
+                .replace("centre = [-0.06, 0.0, 0.02]", "centre = [0.0, 0.2, 0.02]");
+            // Target half sizes 0.008 × 0.016, the distractor's 0.008 × 0.008.
+            let tol = 1e-5;
+            let overlap = x.abs() < 0.016 - tol && y.abs() < 0.024 - tol;
+            let clear = x.abs() > 0.016 + tol || y.abs() > 0.024 + tol;
+            let r = SceneConfig::from_toml_str(&text, "p.toml");
+            if overlap {
+                proptest::prop_assert!(r.is_err());
+            } else if clear {
+                proptest::prop_assert!(r.is_ok(), "{r:?}");
+            }
+        }
+    }
+}

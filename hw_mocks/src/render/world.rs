@@ -12,6 +12,9 @@ use rand_pcg::Pcg64Mcg;
 
 /// Material index of the ground.
 pub(crate) const GROUND: u32 = 0;
+/// A pseudo-material for [`World::shade`]: white, matte, the ground's lighting (the
+/// rasteriser's ground tables multiply it by each texel's albedo).
+pub(crate) const GROUND_TEXEL: u32 = u32::MAX;
 /// Material index of the target brick.
 pub(crate) const TARGET: u32 = 1;
 
@@ -54,6 +57,9 @@ pub(crate) struct BrickShape {
 /// A box turned about z.
 #[derive(Debug, Clone)]
 pub(crate) struct BoxShape {
+    /// Corners of the unturned box (`centre ∓ half`, as today's renderer computed them).
+    pub lo: [f32; 3],
+    pub hi: [f32; 3],
     pub centre: [f32; 3],
     pub cos: f32,
     pub sin: f32,
@@ -69,6 +75,26 @@ impl BrickShape {
 }
 
 impl BoxShape {
+    fn new(centre: [f32; 3], cos: f32, sin: f32, half: [f32; 3], material: u32) -> Self {
+        BoxShape {
+            lo: [
+                centre[0] - half[0],
+                centre[1] - half[1],
+                centre[2] - half[2],
+            ],
+            hi: [
+                centre[0] + half[0],
+                centre[1] + half[1],
+                centre[2] + half[2],
+            ],
+            centre,
+            cos,
+            sin,
+            half,
+            material,
+        }
+    }
+
     /// The world point of a point in its own frame.
     pub fn to_world(&self, p: [f32; 3]) -> [f32; 3] {
         rotate_out(self.centre, self.cos, self.sin, p)
@@ -92,40 +118,57 @@ pub(crate) struct Material {
     pub specular: f32,
 }
 
-/// Texels per side of the floor texture's tile (a power of two).
-const TILE: usize = 512;
+/// Texels per side of the floor texture's tile (a power of two; 256² texels of 3 bytes stay
+/// in the L2 cache).
+pub(crate) const TILE: usize = 256;
 
-/// The floor's albedo.
+/// The floor's albedo: a periodic tile of `TILE`² texels, `1/inv_texel` metres each, which
+/// also holds a checkerboard (a tile of 2 × 2 squares) or one colour, so that both renderers
+/// and the rasteriser's ground fast path read floors one way.
 #[derive(Debug, Clone)]
-pub(crate) enum Floor {
-    /// Two-colour squares of `size` (today's renderer's exact rule).
-    Checker { size: f32, colours: [[f32; 3]; 2] },
-    /// One colour.
-    Plain([f32; 3]),
-    /// A periodic tile of `TILE`² texels, `texel` metres each.
-    Tile {
-        texels: Vec<[u8; 3]>,
-        inv_texel: f32,
-    },
+pub(crate) struct Floor {
+    pub texels: Vec<[u8; 3]>,
+    pub inv_texel: f32,
+    /// A checkerboard's square and colours: [`Floor::albedo`] computes it exactly (today's
+    /// rule, so the reference renderer draws today's frames bit for bit); the tile holds it
+    /// for the rasteriser's ground tables.
+    pub checker: Option<(f32, [[f32; 3]; 2])>,
 }
 
 impl Floor {
-    /// The albedo at world `(x, y)` (relative to the brick).
+    /// The texel index at world `(x, y)` (relative to the brick).
+    #[inline(always)]
+    pub fn texel(&self, x: f32, y: f32) -> usize {
+        let m = TILE as i64 - 1;
+        let i = floor_i(x * self.inv_texel) & m;
+        let j = floor_i(y * self.inv_texel) & m;
+        // Both are masked into the tile.
+        (j as usize) * TILE + i as usize
+    }
+
+    /// The albedo at world `(x, y)`.
     #[inline(always)]
     pub fn albedo(&self, x: f32, y: f32) -> [f32; 3] {
-        match self {
-            Floor::Checker { size, colours } => {
-                let i = floor_i(x / size) + floor_i(y / size);
-                colours[(i & 1) as usize]
-            }
-            Floor::Plain(c) => *c,
-            Floor::Tile { texels, inv_texel } => {
-                let m = TILE as i64 - 1;
-                let i = floor_i(x * inv_texel) & m;
-                let j = floor_i(y * inv_texel) & m;
-                // Both indices are masked into the tile.
-                c3(texels[(j as usize) * TILE + i as usize])
-            }
+        if let Some((size, colours)) = &self.checker {
+            let i = floor_i(x / size) + floor_i(y / size);
+            return colours[(i & 1) as usize];
+        }
+        self.texels
+            .get(self.texel(x, y))
+            .map_or([0.0; 3], |c| c3(*c))
+    }
+
+    fn checker(size: f32, colours: [[u8; 3]; 2]) -> Self {
+        let half = TILE / 2;
+        let texels = (0..TILE * TILE)
+            .map(|k| colours[((k % TILE) / half + (k / TILE) / half) & 1])
+            .collect();
+        // The tile spans two squares each way; squares start on texel edges, so the
+        // squares are where today's `floor(x / size) + floor(y / size)` rule puts them.
+        Floor {
+            texels,
+            inv_texel: TILE as f32 / (2.0 * size),
+            checker: Some((size, colours.map(c3))),
         }
     }
 }
@@ -259,6 +302,7 @@ pub(crate) struct World {
     pub ambient: f32,
     pub diffuse: f32,
     pub shadows: bool,
+    shininess: f32,
     spec: Vec<f32>,
 }
 
@@ -289,8 +333,9 @@ impl World {
             let (s, c) = yaw.to_radians().sin_cos();
             let (nx, ny) = (studs[0], studs[1]);
             let mut centres = Vec::new();
-            for i in 0..nx {
-                for j in 0..ny {
+            // Rows of x first: the order today's renderer tested a 2×2 brick's studs in.
+            for j in 0..ny {
+                for i in 0..nx {
                     centres.push([
                         (i as f32 + 0.5) * p - nx as f32 * p / 2.0,
                         (j as f32 + 0.5) * p - ny as f32 * p / 2.0,
@@ -333,13 +378,13 @@ impl World {
                 albedo: c3(o.colour),
                 specular: 0.0,
             });
-            boxes.push(BoxShape {
-                centre: rel(o.centre),
-                cos: 1.0,
-                sin: 0.0,
-                half: o.size.map(|s| s as f32 / 2.0),
-                material: materials.len() as u32 - 1,
-            });
+            boxes.push(BoxShape::new(
+                rel(o.centre),
+                1.0,
+                0.0,
+                o.size.map(|s| s as f32 / 2.0),
+                materials.len() as u32 - 1,
+            ));
         }
         for o in &scene.boxes {
             materials.push(Material {
@@ -347,30 +392,35 @@ impl World {
                 specular: o.specular as f32,
             });
             let (s, c) = o.yaw_deg.to_radians().sin_cos();
-            boxes.push(BoxShape {
-                centre: rel(o.centre),
-                cos: c as f32,
-                sin: s as f32,
-                half: o.size.map(|s| s as f32 / 2.0),
-                material: materials.len() as u32 - 1,
-            });
+            boxes.push(BoxShape::new(
+                rel(o.centre),
+                c as f32,
+                s as f32,
+                o.size.map(|s| s as f32 / 2.0),
+                materials.len() as u32 - 1,
+            ));
         }
         let g = &scene.ground;
         let (light_c, dark_c) = (c3(g.colour), c3(g.colour2));
         let floor = match g.texture {
-            GroundTexture::Checker if g.checker > 0.0 => Floor::Checker {
-                size: g.checker as f32,
-                colours: [light_c, dark_c],
+            GroundTexture::Checker if g.checker > 0.0 => {
+                Floor::checker(g.checker as f32, [g.colour, g.colour2])
+            }
+            GroundTexture::Checker => Floor {
+                texels: vec![g.colour; TILE * TILE],
+                inv_texel: 1.0,
+                checker: None,
             },
-            GroundTexture::Checker => Floor::Plain(light_c),
-            GroundTexture::Wood => Floor::Tile {
+            GroundTexture::Wood => Floor {
                 texels: wood_tile(light_c, dark_c, scene.noise.seed),
                 // The tile spans four planks.
                 inv_texel: TILE as f32 / (4.0 * g.texture_scale as f32),
+                checker: None,
             },
-            GroundTexture::Noise => Floor::Tile {
+            GroundTexture::Noise => Floor {
                 texels: noise_tile(light_c, dark_c, scene.noise.seed),
                 inv_texel: TILE as f32 / (4.0 * g.texture_scale as f32),
+                checker: None,
             },
         };
         let l = scene.lighting.direction;
@@ -387,6 +437,7 @@ impl World {
             ambient: scene.lighting.ambient as f32,
             diffuse: scene.lighting.diffuse as f32,
             shadows: scene.lighting.shadows,
+            shininess,
             spec: (0..=SPEC_TABLE)
                 .map(|i| (i as f32 / SPEC_TABLE as f32).powf(shininess))
                 .collect(),
@@ -397,9 +448,21 @@ impl World {
     /// unit); `lit` says whether the light reaches `p` (the caller's shadow test: asked
     /// only where the surface faces the light, see [`World::faces_light`]).
     #[inline(always)]
-    pub fn shade(&self, mat: u32, p: [f32; 3], n: [f32; 3], d: [f32; 3], lit: bool) -> [f32; 3] {
+    /// With `exact`, the highlight is `powi`/`powf` as today's renderer computed it (the
+    /// reference); else it is read from a table (the rasteriser).
+    pub fn shade(
+        &self,
+        mat: u32,
+        p: [f32; 3],
+        n: [f32; 3],
+        d: [f32; 3],
+        lit: bool,
+        exact: bool,
+    ) -> [f32; 3] {
         let (albedo, spec) = if mat == GROUND {
             (self.floor.albedo(p[0], p[1]), 0.0)
+        } else if mat == GROUND_TEXEL {
+            ([1.0; 3], 0.0)
         } else {
             let m = self.materials[mat as usize];
             (m.albedo, m.specular)
@@ -420,8 +483,22 @@ impl World {
                 self.light[2] - d[2] / dl,
             ];
             let hl = dot(hv, hv).sqrt().max(1e-6);
-            let x = (dot(n, hv) / hl).clamp(0.0, 1.0);
-            let s = self.spec[(x * SPEC_TABLE as f32) as usize] * spec;
+            let s = if exact {
+                let x = (dot(n, hv) / hl).max(0.0);
+                let e = self.shininess;
+                (if e == e.round() {
+                    x.powi(e as i32)
+                } else {
+                    x.powf(e)
+                }) * spec
+            } else {
+                let x = (dot(n, hv) / hl).clamp(0.0, 1.0);
+                self.spec
+                    .get((x * SPEC_TABLE as f32) as usize)
+                    .copied()
+                    .unwrap_or(1.0)
+                    * spec
+            };
             c = [c[0] + s, c[1] + s, c[2] + s];
         }
         c
@@ -440,16 +517,23 @@ const NOISE_TABLE: usize = 1 << 16;
 
 /// Standard normal samples drawn once from the scene's seed; a frame reads them from a
 /// per-frame random offset with a per-frame random odd step: one add and one load per
-/// sample instead of a Gaussian draw.
+/// sample instead of a Gaussian draw. Stored as `i8` in 1/32 σ steps (±4 σ): 64 KiB that
+/// stays in the L1 cache, where 256 KiB of `f32` missed it on every sample.
 #[derive(Debug, Clone)]
 pub(crate) struct NoiseTable {
-    table: Box<[f32; NOISE_TABLE]>,
+    table: Box<[i8; NOISE_TABLE]>,
+    /// The same samples in `f32`, today's table (the reference renderer's exact noise).
+    exact: Box<[f32; NOISE_TABLE]>,
 }
+
+/// Noise table steps per σ.
+const NOISE_STEPS: f32 = 32.0;
 
 /// One frame's walk through the noise table.
 pub(crate) struct NoiseWalk<'a> {
     /// A fixed-size table: the masked index needs no bounds check.
-    table: &'a [f32; NOISE_TABLE],
+    table: &'a [i8; NOISE_TABLE],
+    exact: &'a [f32; NOISE_TABLE],
     k: usize,
     step: usize,
 }
@@ -459,19 +543,44 @@ impl NoiseWalk<'_> {
     #[inline(always)]
     pub fn next_sample(&mut self) -> f32 {
         self.k = (self.k + self.step) & (NOISE_TABLE - 1);
-        self.table[self.k]
+        f32::from(self.table[self.k]) * (1.0 / NOISE_STEPS)
     }
+
+    /// The next sample, unquantised (the reference renderer's).
+    #[inline(always)]
+    pub fn next_exact(&mut self) -> f32 {
+        self.k = (self.k + self.step) & (NOISE_TABLE - 1);
+        self.exact[self.k]
+    }
+
+    /// The next sample times `sigma`, rounded, where `scale` is `sigma / 32 · 65536`
+    /// ([`noise_scale`]): integer colour noise, one multiply.
+    #[inline(always)]
+    pub fn next_scaled(&mut self, scale: i32) -> i32 {
+        self.k = (self.k + self.step) & (NOISE_TABLE - 1);
+        (i32::from(self.table[self.k]) * scale + 32768) >> 16
+    }
+}
+
+/// The fixed-point factor of [`NoiseWalk::next_scaled`] for a standard deviation.
+pub(crate) fn noise_scale(sigma: f64) -> i32 {
+    (sigma / f64::from(NOISE_STEPS) * 65536.0)
+        .round()
+        .clamp(0.0, 1e7) as i32
 }
 
 impl NoiseTable {
     /// The table for a seed.
     pub fn new(seed: u64) -> Self {
         let mut rng = Pcg64Mcg::seed_from_u64(seed ^ 0x006e_6f69_7365);
-        let mut table = Box::new([0.0f32; NOISE_TABLE]);
-        for v in table.iter_mut() {
-            *v = StandardNormal.sample(&mut rng);
+        let mut table = Box::new([0i8; NOISE_TABLE]);
+        let mut exact = Box::new([0.0f32; NOISE_TABLE]);
+        for (v, e) in table.iter_mut().zip(exact.iter_mut()) {
+            let x: f32 = StandardNormal.sample(&mut rng);
+            *e = x;
+            *v = (x * NOISE_STEPS).round().clamp(-127.0, 127.0) as i8;
         }
-        NoiseTable { table }
+        NoiseTable { table, exact }
     }
 
     /// Frame `frame`'s walk (seeded by `seed + frame`).
@@ -482,6 +591,7 @@ impl NoiseTable {
         let step: usize = rng.random_range(0..n / 2) * 2 + 1;
         NoiseWalk {
             table: &self.table,
+            exact: &self.exact,
             k,
             step,
         }
@@ -497,9 +607,10 @@ mod tests {
     fn floor_tiles_wrap_and_vary() {
         let t = wood_tile([200.0, 150.0, 100.0], [120.0, 80.0, 40.0], 3);
         assert_eq!(t.len(), TILE * TILE);
-        let f = Floor::Tile {
+        let f = Floor {
             texels: t,
             inv_texel: TILE as f32 / 1.0,
+            checker: None,
         };
         // One tile is 1 m: the same albedo a tile away, in both directions and below zero.
         for (x, y) in [(0.123, 0.456), (0.9, 0.01), (0.5, 0.77)] {
