@@ -292,6 +292,25 @@ impl Renderer {
     }
 
     /// A renderer of a given kind (the reference ray caster for comparisons).
+    ///
+    /// ```
+    /// use aod_hw_mocks::render::{Renderer, RendererKind, Resolution, SceneConfig, look_at_brick};
+    /// let s = SceneConfig::from_toml_str(
+    ///     "name = 'd'\nradius = 0.4\nbrick = { position = [0.0, 0.0, 0.0], stud_pitch = 0.016 }\n",
+    ///     "d.toml",
+    /// ).unwrap();
+    /// let res = Resolution { width: 64, height: 48 };
+    /// let pose = look_at_brick(&s, 45.0, 30.0);
+    /// let (mut rgb, mut depth) = (vec![0u8; 64 * 48 * 3], vec![0u16; 64 * 48]);
+    /// let mut labels = Vec::new();
+    /// for kind in [RendererKind::Reference, RendererKind::Raster] {
+    ///     let mut r = Renderer::with_kind(&s, res, kind).unwrap();
+    ///     labels.push(r.render_into(&mut rgb, &mut depth, &pose).unwrap());
+    /// }
+    /// // Both see the brick over nearly the same pixels.
+    /// let (a, b) = (labels[0].visible_pixels as i64, labels[1].visible_pixels as i64);
+    /// assert!(a > 0 && (a - b).abs() <= a / 10 + 2, "{a} {b}");
+    /// ```
     pub fn with_kind(
         scene: &SceneConfig,
         resolution: Resolution,
