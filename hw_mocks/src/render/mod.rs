@@ -1,6 +1,14 @@
-//! The synthetic RGB-D camera: a ray caster over a 2×2 LEGO brick with studs, box obstacles
-//! and a ground plane, with Lambert shading, a directional light with shadows, and Gaussian
+//! The synthetic RGB-D camera: a world of LEGO bricks with studs (the target and
+//! distractors), boxes (clutter, bin walls, occluders) and a textured ground plane, lit by a
+//! key light (Lambert diffuse, Blinn-Phong highlights, shadows) plus ambient, with Gaussian
 //! colour and depth noise.
+//!
+//! Two renderers draw it ([`RendererKind`]): the rasteriser (the default; triangles, a depth
+//! buffer, the ground written analytically, a shadow map drawn once per renderer) and the
+//! reference ray caster (every pixel's ray against every object, the crate's original
+//! renderer, kept as the benchmark's baseline and as the rasteriser's ground truth). Both
+//! shade and add noise with the same code, so they differ only in which surface a pixel sees
+//! and whether the light reaches it. `examples/render_bench.rs` times them against each other.
 //!
 //! It writes straight into caller-provided buffers (the pipeline passes the loaned shared
 //! memory): RGB8, row-major, 3 bytes a pixel, no row padding; depth Z16 (the camera-frame
@@ -30,20 +38,20 @@
 
 mod camera;
 pub mod dataset;
+mod raster;
+mod reference;
 mod scene;
+mod world;
 
 pub use camera::{RenderSourceConfig, SyntheticCamera};
 
 pub use scene::{
-    BrickConfig, CameraConfig, GroundConfig, LightingConfig, NoiseConfig, ObstacleConfig,
-    SceneConfig, SceneError,
+    BoxConfig, BrickConfig, CameraConfig, DistractorConfig, GroundConfig, GroundTexture,
+    LightingConfig, MAX_STUDS, NoiseConfig, ObstacleConfig, REACH, SceneConfig, SceneError,
 };
 
 use aod_stages::stage::capture::{FrameGeometry, Intrinsics};
 use nalgebra::{Isometry3, Point3, Vector3};
-use rand::{Rng, SeedableRng};
-use rand_distr::{Distribution, StandardNormal};
-use rand_pcg::Pcg64Mcg;
 
 /// Why a frame could not be rendered.
 #[derive(Debug, thiserror::Error)]
@@ -129,316 +137,127 @@ impl FrameLabel {
     }
 }
 
+/// Which algorithm draws the frames; both draw the same world from the same pose.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Hash)]
+pub enum RendererKind {
+    /// Triangles, a depth buffer and a shadow map ([`raster`](self) module docs): the
+    /// default, its cost nearly independent of the number of objects.
+    #[default]
+    Raster,
+    /// The per-pixel ray caster this crate used before: every ray against every object,
+    /// a shadow ray per lit pixel. The benchmark's baseline and the rasteriser's ground truth.
+    Reference,
+}
+
+/// The camera's projection for one resolution (what both renderers need of it).
 #[derive(Debug, Clone, Copy)]
-struct Aabb {
-    lo: [f32; 3],
-    hi: [f32; 3],
+pub(crate) struct View {
+    pub width: usize,
+    pub height: usize,
+    pub fx: f64,
+    pub fy: f64,
+    pub cx: f64,
+    pub cy: f64,
 }
 
-#[derive(Debug, Clone, Copy)]
-struct Stud {
-    cx: f32,
-    cy: f32,
+/// Where a renderer writes a frame's pixels: colour and depth noise, clamping, the Z16
+/// conversion, shared by both renderers (so they differ only in what a pixel sees).
+pub(crate) struct Out<'a, 'n, W: FnMut(usize, u16)> {
+    rgb: &'a mut [u8],
+    write_depth: W,
+    noise: world::NoiseWalk<'n>,
+    /// `noise_scale(rgb_sigma)`; 0 for none.
+    rgb_scale: i32,
+    rgb_sigma: f32,
+    depth_sigma: f32,
+    depth_k: f32,
 }
 
-#[derive(Debug, Clone, Copy, PartialEq)]
-enum Material {
-    Ground,
-    Obstacle(usize),
-    Brick,
+impl<W: FnMut(usize, u16)> Out<'_, '_, W> {
+    /// Pixel `i` sees colour `c` at camera depth `z` (metres).
+    #[inline(always)]
+    pub fn hit(&mut self, i: usize, c: [f32; 3], z: f32) {
+        // `as` saturates (NaN to 0); the colour is truncated as the u8 conversion did.
+        self.hit_int(i, [c[0] as i32, c[1] as i32, c[2] as i32], z);
+    }
+
+    /// As [`Out::hit`], the way today's renderer wrote a pixel, bit for bit: the `f32`
+    /// noise added before the truncation, depth rounded by `round` (the reference's).
+    #[inline(always)]
+    pub fn hit_exact(&mut self, i: usize, mut c: [f32; 3], z: f32) {
+        if self.rgb_sigma > 0.0 {
+            for ch in &mut c {
+                *ch += self.noise.next_exact() * self.rgb_sigma;
+            }
+        }
+        if let Some(px) = self.rgb.get_mut(3 * i..3 * i + 3) {
+            px[0] = c[0].clamp(0.0, 255.0) as u8;
+            px[1] = c[1].clamp(0.0, 255.0) as u8;
+            px[2] = c[2].clamp(0.0, 255.0) as u8;
+        }
+        let mut z = z * self.depth_k;
+        if self.depth_sigma > 0.0 {
+            z += self.noise.next_exact() * self.depth_sigma;
+        }
+        let z = z.round();
+        (self.write_depth)(i, if z > 65535.0 { 0 } else { z.max(0.0) as u16 });
+    }
+
+    /// As [`Out::hit`], with the colour already in 0..=255 (the rasteriser's ground).
+    #[inline(always)]
+    pub fn hit_u8(&mut self, i: usize, c: [u8; 3], z: f32) {
+        self.hit_int(i, c.map(i32::from), z);
+    }
+
+    #[inline(always)]
+    fn hit_int(&mut self, i: usize, mut c: [i32; 3], z: f32) {
+        // Colour noise in integer steps (`next_scaled`): the noise is added to the
+        // truncated colour, then clamped.
+        if self.rgb_scale > 0 {
+            for ch in &mut c {
+                *ch += self.noise.next_scaled(self.rgb_scale);
+            }
+        }
+        if let Some(px) = self.rgb.get_mut(3 * i..3 * i + 3) {
+            px[0] = c[0].clamp(0, 255) as u8;
+            px[1] = c[1].clamp(0, 255) as u8;
+            px[2] = c[2].clamp(0, 255) as u8;
+        }
+        let mut z = z * self.depth_k;
+        if self.depth_sigma > 0.0 {
+            z += self.noise.next_sample() * self.depth_sigma;
+        }
+        // Rounded (half up: `as` truncates, `round` is a libm call on baseline x86-64).
+        // Beyond the Z16 range there is no depth, as a RealSense reports it: 0.
+        let z = z.max(0.0) + 0.5;
+        (self.write_depth)(i, if z >= 65535.5 { 0 } else { z as u16 });
+    }
+
+    /// Pixel `i` sees nothing: the background colour, depth 0.
+    #[inline(always)]
+    pub fn miss(&mut self, i: usize, background: [u8; 3]) {
+        if let Some(px) = self.rgb.get_mut(3 * i..3 * i + 3) {
+            px.copy_from_slice(&background);
+        }
+        (self.write_depth)(i, 0);
+    }
 }
 
-#[derive(Debug, Clone, Copy)]
-struct Hit {
-    t: f32,
-    normal: [f32; 3],
-    material: Material,
-}
-
-/// Scene geometry in f32, relative to the brick's centre (precision).
 #[derive(Debug, Clone)]
-struct Geometry {
-    ground_z: f32,
-    obstacles: Vec<Aabb>,
-    obstacle_colours: Vec<[f32; 3]>,
-    body: Aabb,
-    bounds: Aabb,
-    studs: [Stud; 4],
-    stud_r: f32,
-    stud_z0: f32,
-    stud_z1: f32,
-    brick_colour: [f32; 3],
-    ground_colours: [[f32; 3]; 2],
-    checker: f32,
-    background: [u8; 3],
-    light: [f32; 3],
-    ambient: f32,
-    diffuse: f32,
-    shadows: bool,
+enum Engine {
+    Raster(Box<raster::Raster>),
+    Reference(reference::Caster),
 }
 
-/// The renderer for one scene at one resolution (ray directions precomputed).
+/// The renderer for one scene at one resolution.
 #[derive(Debug, Clone)]
 pub struct Renderer {
     scene: SceneConfig,
     camera: FrameGeometry,
-    rays: Vec<[f32; 3]>,
-    geometry: Geometry,
+    world: world::World,
+    engine: Engine,
     frame: u64,
-    noise_table: Vec<f32>,
-}
-
-/// Entries in the Gaussian noise table (a power of two).
-const NOISE_TABLE: usize = 1 << 16;
-
-fn c3(c: [u8; 3]) -> [f32; 3] {
-    [f32::from(c[0]), f32::from(c[1]), f32::from(c[2])]
-}
-
-#[inline(always)]
-fn dot(a: [f32; 3], b: [f32; 3]) -> f32 {
-    a[0] * b[0] + a[1] * b[1] + a[2] * b[2]
-}
-
-/// Ray/box slab test: the entering distance and the axis it enters through.
-#[inline(always)]
-fn slab(o: [f32; 3], inv: [f32; 3], b: &Aabb) -> Option<(f32, usize)> {
-    let mut tnear = f32::NEG_INFINITY;
-    let mut tfar = f32::INFINITY;
-    let mut axis = 0;
-    for k in 0..3 {
-        let t1 = (b.lo[k] - o[k]) * inv[k];
-        let t2 = (b.hi[k] - o[k]) * inv[k];
-        let (a, c) = if t1 < t2 { (t1, t2) } else { (t2, t1) };
-        if a > tnear {
-            tnear = a;
-            axis = k;
-        }
-        if c < tfar {
-            tfar = c;
-        }
-    }
-    (tnear <= tfar && tnear > 0.0).then_some((tnear, axis))
-}
-
-fn box_normal(axis: usize, d: [f32; 3]) -> [f32; 3] {
-    let mut n = [0.0; 3];
-    n[axis] = if d[axis] > 0.0 { -1.0 } else { 1.0 };
-    n
-}
-
-impl Geometry {
-    fn new(scene: &SceneConfig) -> Self {
-        let b = scene.brick.position;
-        let rel = |p: [f64; 3]| {
-            [
-                (p[0] - b[0]) as f32,
-                (p[1] - b[1]) as f32,
-                (p[2] - b[2]) as f32,
-            ]
-        };
-        let p = scene.brick.stud_pitch as f32;
-        let body = Aabb {
-            lo: [-p, -p, -0.6 * p],
-            hi: [p, p, 0.6 * p],
-        };
-        let stud_z1 = 0.6 * p + 0.2125 * p;
-        let bounds = Aabb {
-            lo: body.lo,
-            hi: [p, p, stud_z1],
-        };
-        let h = 0.5 * p;
-        let obstacles = scene
-            .obstacles
-            .iter()
-            .map(|o| {
-                let c = rel(o.centre);
-                let s = [o.size[0] as f32, o.size[1] as f32, o.size[2] as f32];
-                Aabb {
-                    lo: [c[0] - s[0] / 2.0, c[1] - s[1] / 2.0, c[2] - s[2] / 2.0],
-                    hi: [c[0] + s[0] / 2.0, c[1] + s[1] / 2.0, c[2] + s[2] / 2.0],
-                }
-            })
-            .collect();
-        let l = scene.lighting.direction;
-        let ln = (l[0] * l[0] + l[1] * l[1] + l[2] * l[2]).sqrt();
-        Geometry {
-            ground_z: (scene.ground_height() - b[2]) as f32,
-            obstacles,
-            obstacle_colours: scene.obstacles.iter().map(|o| c3(o.colour)).collect(),
-            body,
-            bounds,
-            studs: [
-                Stud { cx: -h, cy: -h },
-                Stud { cx: h, cy: -h },
-                Stud { cx: -h, cy: h },
-                Stud { cx: h, cy: h },
-            ],
-            stud_r: 0.3 * p,
-            stud_z0: 0.6 * p - 1e-4 * p,
-            stud_z1,
-            brick_colour: c3(scene.brick.colour),
-            ground_colours: [c3(scene.ground.colour), c3(scene.ground.colour2)],
-            checker: scene.ground.checker as f32,
-            background: scene.lighting.background,
-            light: [(l[0] / ln) as f32, (l[1] / ln) as f32, (l[2] / ln) as f32],
-            ambient: scene.lighting.ambient as f32,
-            diffuse: scene.lighting.diffuse as f32,
-            shadows: scene.lighting.shadows,
-        }
-    }
-
-    /// The brick (body and studs) along a ray, nearest hit.
-    #[inline(always)]
-    fn brick(&self, o: [f32; 3], d: [f32; 3], inv: [f32; 3], t_max: f32) -> Option<Hit> {
-        let (t_bounds, _) = slab(o, inv, &self.bounds)?;
-        if t_bounds >= t_max {
-            return None;
-        }
-        let mut best: Option<Hit> = None;
-        let mut t_best = t_max;
-        if let Some((t, axis)) = slab(o, inv, &self.body)
-            && t < t_best
-        {
-            t_best = t;
-            best = Some(Hit {
-                t,
-                normal: box_normal(axis, d),
-                material: Material::Brick,
-            });
-        }
-        let r2 = self.stud_r * self.stud_r;
-        let a = d[0] * d[0] + d[1] * d[1];
-        for s in &self.studs {
-            let ox = o[0] - s.cx;
-            let oy = o[1] - s.cy;
-            // The top cap.
-            if d[2] < 0.0 {
-                let t = (self.stud_z1 - o[2]) / d[2];
-                if t > 0.0 && t < t_best {
-                    let x = ox + t * d[0];
-                    let y = oy + t * d[1];
-                    if x * x + y * y <= r2 {
-                        t_best = t;
-                        best = Some(Hit {
-                            t,
-                            normal: [0.0, 0.0, 1.0],
-                            material: Material::Brick,
-                        });
-                    }
-                }
-            }
-            // The side.
-            if a > 1e-12 {
-                let b = ox * d[0] + oy * d[1];
-                let c = ox * ox + oy * oy - r2;
-                let disc = b * b - a * c;
-                if disc >= 0.0 {
-                    let t = (-b - disc.sqrt()) / a;
-                    if t > 0.0 && t < t_best {
-                        let z = o[2] + t * d[2];
-                        if z >= self.stud_z0 && z <= self.stud_z1 {
-                            t_best = t;
-                            let x = (ox + t * d[0]) / self.stud_r;
-                            let y = (oy + t * d[1]) / self.stud_r;
-                            best = Some(Hit {
-                                t,
-                                normal: [x, y, 0.0],
-                                material: Material::Brick,
-                            });
-                        }
-                    }
-                }
-            }
-        }
-        best
-    }
-
-    /// The nearest surface other than the brick.
-    #[inline(always)]
-    fn scenery(&self, o: [f32; 3], d: [f32; 3], inv: [f32; 3]) -> Option<Hit> {
-        let mut best: Option<Hit> = None;
-        if d[2] < 0.0 {
-            let t = (self.ground_z - o[2]) / d[2];
-            if t > 0.0 {
-                best = Some(Hit {
-                    t,
-                    normal: [0.0, 0.0, 1.0],
-                    material: Material::Ground,
-                });
-            }
-        }
-        for (i, b) in self.obstacles.iter().enumerate() {
-            if let Some((t, axis)) = slab(o, inv, b)
-                && best.is_none_or(|h| t < h.t)
-            {
-                best = Some(Hit {
-                    t,
-                    normal: box_normal(axis, d),
-                    material: Material::Obstacle(i),
-                });
-            }
-        }
-        best
-    }
-
-    /// Whether anything (obstacle or brick) blocks the light from point `p`.
-    #[inline(always)]
-    fn in_shadow(&self, p: [f32; 3]) -> bool {
-        let d = self.light;
-        let inv = [1.0 / d[0], 1.0 / d[1], 1.0 / d[2]];
-        self.obstacles.iter().any(|b| slab(p, inv, b).is_some())
-            || self.brick(p, d, inv, f32::INFINITY).is_some()
-    }
-
-    fn albedo(&self, hit: &Hit, p: [f32; 3]) -> [f32; 3] {
-        match hit.material {
-            Material::Brick => self.brick_colour,
-            Material::Obstacle(i) => self.obstacle_colours[i],
-            Material::Ground => {
-                if self.checker > 0.0 {
-                    let i =
-                        (p[0] / self.checker).floor() as i64 + (p[1] / self.checker).floor() as i64;
-                    self.ground_colours[(i & 1) as usize]
-                } else {
-                    self.ground_colours[0]
-                }
-            }
-        }
-    }
-
-    fn shade(&self, hit: &Hit, o: [f32; 3], d: [f32; 3]) -> [f32; 3] {
-        let p = [
-            o[0] + hit.t * d[0],
-            o[1] + hit.t * d[1],
-            o[2] + hit.t * d[2],
-        ];
-        let albedo = self.albedo(hit, p);
-        let n = hit.normal;
-        let mut lambert = dot(n, self.light).max(0.0);
-        if lambert > 0.0 && self.shadows {
-            let eps = 1e-4 * (1.0 + hit.t);
-            let q = [p[0] + n[0] * eps, p[1] + n[1] * eps, p[2] + n[2] * eps];
-            if self.in_shadow(q) {
-                lambert = 0.0;
-            }
-        }
-        let k = self.ambient + self.diffuse * lambert;
-        let mut c = [albedo[0] * k, albedo[1] * k, albedo[2] * k];
-        if hit.material == Material::Brick && lambert > 0.0 {
-            // Plastic highlight (Blinn-Phong).
-            let dl = dot(d, d).sqrt();
-            let hv = [
-                self.light[0] - d[0] / dl,
-                self.light[1] - d[1] / dl,
-                self.light[2] - d[2] / dl,
-            ];
-            let hl = dot(hv, hv).sqrt().max(1e-6);
-            let s = (dot(n, hv) / hl).max(0.0).powi(32) * 90.0;
-            c = [c[0] + s, c[1] + s, c[2] + s];
-        }
-        c
-    }
+    noise_table: world::NoiseTable,
 }
 
 /// A camera-to-base pose at `eye` looking at `target`, OpenCV axes (z forward, x right,
@@ -467,8 +286,36 @@ pub fn look_at_brick(scene: &SceneConfig, elevation_deg: f64, azimuth_deg: f64) 
 }
 
 impl Renderer {
-    /// A renderer for a validated scene at a resolution.
+    /// A renderer for a validated scene at a resolution (the rasteriser).
     pub fn new(scene: &SceneConfig, resolution: Resolution) -> Result<Self, RenderError> {
+        Self::with_kind(scene, resolution, RendererKind::Raster)
+    }
+
+    /// A renderer of a given kind (the reference ray caster for comparisons).
+    ///
+    /// ```
+    /// use aod_hw_mocks::render::{Renderer, RendererKind, Resolution, SceneConfig, look_at_brick};
+    /// let s = SceneConfig::from_toml_str(
+    ///     "name = 'd'\nradius = 0.4\nbrick = { position = [0.0, 0.0, 0.0], stud_pitch = 0.016 }\n",
+    ///     "d.toml",
+    /// ).unwrap();
+    /// let res = Resolution { width: 64, height: 48 };
+    /// let pose = look_at_brick(&s, 45.0, 30.0);
+    /// let (mut rgb, mut depth) = (vec![0u8; 64 * 48 * 3], vec![0u16; 64 * 48]);
+    /// let mut labels = Vec::new();
+    /// for kind in [RendererKind::Reference, RendererKind::Raster] {
+    ///     let mut r = Renderer::with_kind(&s, res, kind).unwrap();
+    ///     labels.push(r.render_into(&mut rgb, &mut depth, &pose).unwrap());
+    /// }
+    /// // Both see the brick over nearly the same pixels.
+    /// let (a, b) = (labels[0].visible_pixels as i64, labels[1].visible_pixels as i64);
+    /// assert!(a > 0 && (a - b).abs() <= a / 10 + 2, "{a} {b}");
+    /// ```
+    pub fn with_kind(
+        scene: &SceneConfig,
+        resolution: Resolution,
+        kind: RendererKind,
+    ) -> Result<Self, RenderError> {
         let Resolution { width, height } = resolution;
         if !(16..=4096).contains(&width) || !(16..=4096).contains(&height) {
             return Err(RenderError::Resolution { width, height });
@@ -482,29 +329,35 @@ impl Renderer {
             depth_scale: scene.camera.depth_scale,
             intrinsics,
         };
-        let mut rays = Vec::with_capacity(resolution.pixels());
-        for v in 0..height {
-            for u in 0..width {
-                rays.push([
-                    ((f64::from(u) - intrinsics.cx) / intrinsics.fx) as f32,
-                    ((f64::from(v) - intrinsics.cy) / intrinsics.fy) as f32,
-                    1.0,
-                ]);
-            }
-        }
+        let view = View {
+            width: width as usize,
+            height: height as usize,
+            fx: intrinsics.fx,
+            fy: intrinsics.fy,
+            cx: intrinsics.cx,
+            cy: intrinsics.cy,
+        };
+        let world = world::World::new(scene);
+        let engine = match kind {
+            RendererKind::Raster => Engine::Raster(Box::new(raster::Raster::new(&world, &view))),
+            RendererKind::Reference => Engine::Reference(reference::Caster::new(&view)),
+        };
         Ok(Renderer {
-            geometry: Geometry::new(scene),
+            world,
+            engine,
             scene: scene.clone(),
             camera,
-            rays,
             frame: 0,
-            noise_table: {
-                let mut rng = Pcg64Mcg::seed_from_u64(scene.noise.seed ^ 0x006e_6f69_7365);
-                (0..NOISE_TABLE)
-                    .map(|_| StandardNormal.sample(&mut rng))
-                    .collect()
-            },
+            noise_table: world::NoiseTable::new(scene.noise.seed),
         })
+    }
+
+    /// Which algorithm this renderer runs.
+    pub fn kind(&self) -> RendererKind {
+        match self.engine {
+            Engine::Raster(_) => RendererKind::Raster,
+            Engine::Reference(_) => RendererKind::Reference,
+        }
     }
 
     /// The size, intrinsics and depth unit of every frame of this renderer (what goes into
@@ -559,7 +412,7 @@ impl Renderer {
     }
 
     fn check(&self, buffer: &'static str, got: usize, per_pixel: usize) -> Result<(), RenderError> {
-        let need = self.rays.len() * per_pixel;
+        let need = self.camera.width as usize * self.camera.height as usize * per_pixel;
         if got != need {
             return Err(RenderError::BufferSize {
                 buffer,
@@ -576,7 +429,7 @@ impl Renderer {
         &mut self,
         rgb: &mut [u8],
         pose: &Isometry3<f64>,
-        mut write_depth: impl FnMut(usize, u16),
+        write_depth: impl FnMut(usize, u16),
     ) -> Result<FrameLabel, RenderError> {
         self.check("rgb", rgb.len(), 3)?;
         let m = pose.to_homogeneous();
@@ -597,94 +450,27 @@ impl Renderer {
             [r[(1, 0)] as f32, r[(1, 1)] as f32, r[(1, 2)] as f32],
             [r[(2, 0)] as f32, r[(2, 1)] as f32, r[(2, 2)] as f32],
         ];
-        let g = &self.geometry;
         let noise = self.scene.noise;
-        // Noise: a table of standard normal samples (drawn once from the seed), read from a
-        // per-frame random offset with a per-frame random odd step: one add and one load per
-        // sample instead of a Gaussian draw.
-        let mut rng = Pcg64Mcg::seed_from_u64(noise.seed.wrapping_add(self.frame));
-        let table = &self.noise_table;
-        let mask = table.len() - 1;
-        let mut k: usize = rng.random_range(0..table.len());
-        let step: usize = rng.random_range(0..table.len() / 2) * 2 + 1;
-        let mut gauss = move || {
-            k = (k + step) & mask;
-            table[k]
+        let mut out = Out {
+            rgb,
+            write_depth,
+            noise: self.noise_table.walk(noise.seed, self.frame),
+            rgb_scale: world::noise_scale(noise.rgb_sigma),
+            rgb_sigma: noise.rgb_sigma as f32,
+            depth_sigma: (noise.depth_sigma_mm * 1e-3 / self.camera.depth_scale) as f32,
+            depth_k: (1.0 / self.camera.depth_scale) as f32,
         };
         self.frame = self.frame.wrapping_add(1);
-        let rgb_sigma = noise.rgb_sigma as f32;
-        let depth_sigma = (noise.depth_sigma_mm * 1e-3 / self.camera.depth_scale) as f32;
-        let depth_k = (1.0 / self.camera.depth_scale) as f32;
-        let width = self.camera.width as usize;
-        let mut label = FrameLabel::default();
-        let mut full = [
-            f32::INFINITY,
-            f32::INFINITY,
-            f32::NEG_INFINITY,
-            f32::NEG_INFINITY,
-        ];
-        let mut vis = full;
-        let grow = |bx: &mut [f32; 4], u: f32, v: f32| {
-            bx[0] = bx[0].min(u);
-            bx[1] = bx[1].min(v);
-            bx[2] = bx[2].max(u + 1.0);
-            bx[3] = bx[3].max(v + 1.0);
-        };
-        for (i, (ray, px)) in self.rays.iter().zip(rgb.chunks_exact_mut(3)).enumerate() {
-            let d = [
-                rm[0][0] * ray[0] + rm[0][1] * ray[1] + rm[0][2],
-                rm[1][0] * ray[0] + rm[1][1] * ray[1] + rm[1][2],
-                rm[2][0] * ray[0] + rm[2][1] * ray[1] + rm[2][2],
-            ];
-            let inv = [1.0 / d[0], 1.0 / d[1], 1.0 / d[2]];
-            let scenery = g.scenery(o, d, inv);
-            let brick = g.brick(o, d, inv, f32::INFINITY);
-            let hit = match (scenery, brick) {
-                (s, Some(bh)) => {
-                    let (u, v) = ((i % width) as f32, (i / width) as f32);
-                    label.total_pixels += 1;
-                    grow(&mut full, u, v);
-                    if s.is_none_or(|s| bh.t < s.t) {
-                        label.visible_pixels += 1;
-                        grow(&mut vis, u, v);
-                        Some(bh)
-                    } else {
-                        s
-                    }
-                }
-                (s, None) => s,
-            };
-            match hit {
-                Some(h) => {
-                    let mut c = g.shade(&h, o, d);
-                    if rgb_sigma > 0.0 {
-                        for ch in &mut c {
-                            *ch += gauss() * rgb_sigma;
-                        }
-                    }
-                    px[0] = c[0].clamp(0.0, 255.0) as u8;
-                    px[1] = c[1].clamp(0.0, 255.0) as u8;
-                    px[2] = c[2].clamp(0.0, 255.0) as u8;
-                    let mut z = h.t * depth_k;
-                    if depth_sigma > 0.0 {
-                        z += gauss() * depth_sigma;
-                    }
-                    // Beyond the Z16 range there is no depth, as a RealSense reports it: 0.
-                    let z = z.round();
-                    write_depth(i, if z > 65535.0 { 0 } else { z.max(0.0) as u16 });
-                }
-                None => {
-                    px.copy_from_slice(&g.background);
-                    write_depth(i, 0);
-                }
+        let label = match &mut self.engine {
+            Engine::Raster(r) => {
+                // Nothing nearer than a thousandth of the hemisphere's radius is drawn.
+                let near = (self.scene.radius * 1e-3) as f32;
+                r.render(&self.world, o, rm, near, &mut out)
             }
-        }
-        if label.total_pixels > 0 {
-            label.full_box = Some(full);
-        }
-        if label.visible_pixels > 0 {
-            label.visible_box = Some(vis);
-        }
+            Engine::Reference(c) => {
+                c.render(&self.world, o, rm, self.camera.width as usize, &mut out)
+            }
+        };
         Ok(label)
     }
 }
@@ -935,15 +721,17 @@ mod shipped {
                 let s = SceneConfig::load(&path).unwrap_or_else(|e| panic!("{e}"));
                 let mut r = Renderer::new(&s, Resolution::VGA).unwrap();
                 let mut rgb = vec![0; 640 * 480 * 3];
+                // The worlds' bins hide the target from half the hemisphere: from high up.
+                let e = if s.distractors.is_empty() { 45.0 } else { 72.0 };
                 let l = r
-                    .render_rgb_into(&mut rgb, &look_at_brick(&s, 45.0, 0.0))
+                    .render_rgb_into(&mut rgb, &look_at_brick(&s, e, 0.0))
                     .unwrap();
                 assert!(l.visible_pixels > 200, "{}: {l:?}", path.display());
                 names.push(s.name);
             }
         }
         names.sort();
-        assert_eq!(names, ["s1", "s2", "s3"]);
+        assert_eq!(names, ["s1", "s1-lego", "s2", "s2-lego", "s3", "s3-lego"]);
         // S1's obstacle is on -y, S2's on +y, S3's on +x: low views from there are blocked.
         let hidden = |name: &str, azimuth: f64| {
             let s = SceneConfig::load(&dir.join(format!("{name}.toml"))).unwrap();
@@ -957,6 +745,161 @@ mod shipped {
         assert!(hidden("s1", 270.0) < 0.1 && hidden("s1", 90.0) > 0.99);
         assert!(hidden("s2", 90.0) < 0.1 && hidden("s2", 270.0) > 0.99);
         assert!(hidden("s3", 0.0) < 0.1 && hidden("s3", 180.0) > 0.99);
+    }
+
+    fn load(name: &str) -> SceneConfig {
+        let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("../config/scenes");
+        SceneConfig::load(&dir.join(name)).unwrap_or_else(|e| panic!("{e}"))
+    }
+
+    /// The rasteriser against the reference ray caster on today's S1: the same pictures up
+    /// to the studs' facets and shadow-map texels.
+    #[test]
+    fn the_rasteriser_agrees_with_the_reference_on_s1() {
+        let s = load("s1.toml");
+        let res = Resolution {
+            width: 320,
+            height: 240,
+        };
+        let mut a = Renderer::with_kind(&s, res, RendererKind::Reference).unwrap();
+        let mut b = Renderer::new(&s, res).unwrap();
+        assert_eq!(
+            (a.kind(), b.kind()),
+            (RendererKind::Reference, RendererKind::Raster)
+        );
+        let n = res.pixels();
+        let (mut rgb_a, mut d_a) = (vec![0u8; n * 3], vec![0u16; n]);
+        let (mut rgb_b, mut d_b) = (vec![0u8; n * 3], vec![0u16; n]);
+        for (e, az) in [(9.0, 90.0), (36.0, 0.0), (54.0, 200.0), (81.0, 300.0)] {
+            let pose = look_at_brick(&s, e, az);
+            a.set_frame_index(3);
+            b.set_frame_index(3);
+            let la = a.render_into(&mut rgb_a, &mut d_a, &pose).unwrap();
+            let lb = b.render_into(&mut rgb_b, &mut d_b, &pose).unwrap();
+            // Depth: within 1 % (the depth noise is 2 mm of 3 m) on 99 % of the pixels.
+            let close = d_a
+                .iter()
+                .zip(&d_b)
+                .filter(|(x, y)| {
+                    (f64::from(**x) - f64::from(**y)).abs() <= (f64::from(**x) * 0.01).max(3.0)
+                })
+                .count();
+            assert!(
+                close as f64 > 0.99 * n as f64,
+                "({e}, {az}): {close} of {n}"
+            );
+            // Colour: the mean channel differs by little (noise, texel edges).
+            let mean = rgb_a
+                .iter()
+                .zip(&rgb_b)
+                .map(|(x, y)| (f64::from(*x) - f64::from(*y)).abs())
+                .sum::<f64>()
+                / (3 * n) as f64;
+            assert!(mean < 3.0, "({e}, {az}): mean colour difference {mean}");
+            // The label: the same pixels within 3 %, the same boxes within 2 px.
+            for (x, y) in [
+                (la.visible_pixels, lb.visible_pixels),
+                (la.total_pixels, lb.total_pixels),
+            ] {
+                assert!(
+                    (f64::from(x) - f64::from(y)).abs() <= 0.03 * f64::from(x.max(1)) + 4.0,
+                    "({e}, {az}): {la:?} vs {lb:?}"
+                );
+            }
+            for (x, y) in [(la.full_box, lb.full_box), (la.visible_box, lb.visible_box)] {
+                let (x, y) = (x.unwrap(), y.unwrap());
+                for k in 0..4 {
+                    assert!((x[k] - y[k]).abs() <= 2.0, "({e}, {az}): {x:?} vs {y:?}");
+                }
+            }
+        }
+    }
+
+    /// The paper-like worlds: over a grid of the hemisphere, the target is fully visible
+    /// (95 % of it) from some viewpoints but fewer than half, and hidden from some.
+    #[test]
+    fn the_lego_worlds_show_the_target_from_a_minority_of_viewpoints() {
+        for name in ["s1-lego.toml", "s2-lego.toml", "s3-lego.toml"] {
+            let s = load(name);
+            assert!(1 + s.distractors.len() + s.boxes.len() >= 30, "{name}");
+            assert_eq!(s.brick.studs, [2, 4]);
+            let same_colour = s
+                .distractors
+                .iter()
+                .filter(|d| d.colour == s.brick.colour)
+                .count();
+            assert!(same_colour >= 2 && s.distractors.len() >= 10, "{name}");
+            let res = Resolution {
+                width: 96,
+                height: 72,
+            };
+            let mut r = Renderer::new(&s, res).unwrap();
+            let mut rgb = vec![0u8; res.pixels() * 3];
+            let (mut full, mut hidden, mut n) = (0, 0, 0);
+            for e in (9..=81).step_by(18) {
+                for a in (0..360).step_by(30) {
+                    let l = r
+                        .render_rgb_into(&mut rgb, &look_at_brick(&s, f64::from(e), f64::from(a)))
+                        .unwrap();
+                    n += 1;
+                    full += usize::from(l.visible_fraction() >= 0.95);
+                    hidden += usize::from(l.visible_fraction() < 0.5);
+                }
+            }
+            assert!(
+                full > n / 10 && full < n / 2,
+                "{name}: fully visible from {full} of {n}"
+            );
+            assert!(
+                hidden > n / 10,
+                "{name}: mostly hidden from {hidden} of {n}"
+            );
+        }
+    }
+
+    proptest::proptest! {
+        #![proptest_config(proptest::prelude::ProptestConfig::with_cases(12))]
+        /// From any viewpoint, in a world of 33 objects, every depth pixel of the rasteriser
+        /// back-projects onto the ground or into an object: no pixel is nearer than the
+        /// nearest surface along its ray.
+        #[test]
+        fn lego_depth_lands_on_a_surface(e in 2.0f64..90.0, a in 0.0f64..360.0) {
+            let mut s = load("s1-lego.toml");
+            s.noise.depth_sigma_mm = 0.0;
+            let res = Resolution { width: 64, height: 48 };
+            let mut ren = Renderer::new(&s, res).unwrap();
+            let k = ren.geometry().intrinsics;
+            let pose = look_at_brick(&s, e, a);
+            let mut rgb = vec![0; res.pixels() * 3];
+            let mut depth = vec![0; res.pixels()];
+            ren.render_into(&mut rgb, &mut depth, &pose).unwrap();
+            let solids = s.solids();
+            let gz = s.ground_height();
+            // Depth is rounded to 1 mm; the studs are prisms inside their cylinders.
+            let tol = 2e-3;
+            for v in 0..48usize {
+                for u in 0..64usize {
+                    let d = depth[v * 64 + u];
+                    if d == 0 {
+                        continue;
+                    }
+                    let z = f64::from(d) * 1e-3;
+                    let cam = Point3::new((u as f64 - k.cx) / k.fx * z, (v as f64 - k.cy) / k.fy * z, z);
+                    let w = pose * cam;
+                    let on_ground = (w.z - gz).abs() < tol;
+                    let inside = solids.iter().any(|o| {
+                        let (sn, cs) = o.yaw.sin_cos();
+                        let (dx, dy) = (w.x - o.centre[0], w.y - o.centre[1]);
+                        let (lx, ly) = (cs * dx + sn * dy, -sn * dx + cs * dy);
+                        lx.abs() < o.half[0] + tol
+                            && ly.abs() < o.half[1] + tol
+                            && w.z > o.centre[2] - o.half[2] - tol
+                            && w.z < o.top + tol
+                    });
+                    proptest::prop_assert!(on_ground || inside, "({u},{v}) z {z} -> {w}");
+                }
+            }
+        }
     }
 
     #[test]
