@@ -11,4 +11,5 @@ pub mod hardware;
 pub mod preflight;
 pub mod record;
 pub mod replay;
+pub mod ros2;
 pub mod web;

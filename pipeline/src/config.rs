@@ -680,6 +680,90 @@ pub struct PipelineFile {
     /// Publishing the run on Zenoh (`[bridge]`; absent: no bridge).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub bridge: Option<BridgeConfig>,
+    /// `[ros2]`: the loop as ROS 2 topics over DDS (`aod ros2`, started beside the stages by
+    /// `aod run`; docs/ros2.md). Absent: no DDS participant at all.
+    #[serde(default)]
+    pub ros2: Option<Ros2Config>,
+}
+
+/// `[ros2]`: what `aod ros2` publishes, and where.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Ros2Config {
+    /// The DDS domain (ROS_DOMAIN_ID); absent: the `ROS_DOMAIN_ID` of `aod ros2`'s
+    /// environment, else 0.
+    #[serde(default)]
+    pub domain_id: Option<u16>,
+    /// The topics' namespace: `/aod` publishes `/aod/camera/color/image_raw`, ...
+    #[serde(default = "default_ros2_namespace")]
+    pub namespace: String,
+    /// Publish the images of every N-th frame (camera_info goes with each).
+    #[serde(default = "default_one")]
+    pub images_every: u64,
+    /// The TF frame of the robot's base.
+    #[serde(default = "default_ros2_base")]
+    pub base_frame: String,
+    /// Messages queued for the publisher before the oldest are dropped (counted).
+    #[serde(default = "default_bridge_queue")]
+    pub queue: usize,
+    /// Seconds to wait, before the loop starts, for a subscriber of the colour images (0: do
+    /// not wait): so that a viewer started first sees the first step.
+    #[serde(default)]
+    pub wait_for_subscriber_s: f64,
+}
+
+fn default_one() -> u64 {
+    1
+}
+
+fn default_ros2_namespace() -> String {
+    "/aod".into()
+}
+
+fn default_ros2_base() -> String {
+    "base".into()
+}
+
+impl Validate for Ros2Config {
+    fn validate(&self) -> Result<(), FieldError> {
+        // ROS 2 names: segments of letters, digits and `_`, not starting with a digit.
+        let segment = |s: &str| {
+            !s.is_empty()
+                && !s.starts_with(|c: char| c.is_ascii_digit())
+                && s.chars().all(|c| c.is_ascii_alphanumeric() || c == '_')
+        };
+        let ns = &self.namespace;
+        if !(ns.starts_with('/') && ns[1..].split('/').all(segment)) {
+            return Err(FieldError::new(
+                "namespace",
+                format!("`{ns}` is not a ROS 2 namespace (`/name` or `/a/b`)"),
+            ));
+        }
+        if !segment(&self.base_frame) {
+            return Err(FieldError::new(
+                "base_frame",
+                format!("`{}` is not a TF frame name", self.base_frame),
+            ));
+        }
+        if self.domain_id.is_some_and(|d| d > 232) {
+            return Err(FieldError::new("domain_id", "must be 0..=232 (RTPS ports)"));
+        }
+        if self.images_every == 0 {
+            return Err(FieldError::new("images_every", "must be at least 1"));
+        }
+        if !(1..=65_536).contains(&self.queue) {
+            return Err(FieldError::new("queue", "must be 1..=65536"));
+        }
+        if !(self.wait_for_subscriber_s.is_finite()
+            && (0.0..=60.0).contains(&self.wait_for_subscriber_s))
+        {
+            return Err(FieldError::new(
+                "wait_for_subscriber_s",
+                "must be 0..=60 seconds",
+            ));
+        }
+        Ok(())
+    }
 }
 
 fn default_true() -> bool {
@@ -950,6 +1034,9 @@ impl PipelineFile {
         }
         if let Some(Err(e)) = self.bridge.as_ref().map(Validate::validate) {
             out.push(e.within("bridge"));
+        }
+        if let Some(Err(e)) = self.ros2.as_ref().map(Validate::validate) {
+            out.push(e.within("ros2"));
         }
         // The one check across sections: a hung stage is one that misses several beats.
         if self.supervisor.heartbeat_timeout_ms <= self.ipc.heartbeat_ms {

@@ -258,7 +258,19 @@ fn observer(name: &str) -> anyhow::Result<bench::ObserverSpec> {
                 "{cpus}",
             ]),
         ],
-        other => bail!("observer {other:?}: expected none, record, bridge or web"),
+        // The loop on ROS 2 topics over DDS: run the bench inside a private network
+        // namespace (scripts/bench-ros2.sh), with a subscriber there.
+        "ros2" => vec![args(&[
+            "ros2",
+            "--config",
+            "{config}",
+            "--namespace",
+            "/aod",
+            "--from-start",
+            "--cpus",
+            "{cpus}",
+        ])],
+        other => bail!("observer {other:?}: expected none, record, bridge, web or ros2"),
     };
     Ok(bench::ObserverSpec {
         name: name.trim().to_string(),

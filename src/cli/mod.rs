@@ -14,6 +14,7 @@ pub mod monitor;
 pub mod record;
 pub mod replay;
 pub mod resolve;
+pub mod ros2;
 pub mod run;
 pub mod soak;
 pub mod stage;
@@ -63,6 +64,8 @@ pub enum Command {
     Bridge(bridge::Args),
     /// Watches cells from afar: the progress and latencies of every cell heard on Zenoh.
     Monitor(monitor::Args),
+    /// Publishes a running loop on ROS 2 topics over DDS (`[ros2]`; docs/ros2.md).
+    Ros2(ros2::Args),
 }
 
 /// Runs a command; the `u8` is the exit status.
@@ -82,6 +85,7 @@ pub fn dispatch(command: Command) -> anyhow::Result<u8> {
         Command::Replay(a) => replay::run(a),
         Command::Bridge(a) => bridge::run(a),
         Command::Monitor(a) => monitor::run(a),
+        Command::Ros2(a) => ros2::run(a),
     }
 }
 
@@ -93,8 +97,13 @@ pub fn init_tracing(verbose: u8) {
         2 => "debug",
         _ => "trace",
     };
+    // rustdds warns of every UDP datagram the kernel's send buffer refused (a best-effort
+    // image to a slow subscriber: ~40 lines a frame) and errs on every leave of a multicast
+    // group at exit: its own lines are off below -vv (`RUST_LOG` overrides). AOD counts what
+    // it publishes and what DDS refuses itself.
+    let dds = if verbose >= 2 { level } else { "off" };
     let filter = tracing_subscriber::EnvFilter::try_from_default_env()
-        .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new(level));
+        .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new(format!("{level},rustdds={dds}")));
     // Colour codes only where a person reads them: a log file or a pipe gets plain text.
     let ansi = std::io::IsTerminal::is_terminal(&std::io::stderr());
     let _ = tracing_subscriber::fmt()

@@ -181,6 +181,17 @@ pub fn run(args: Args) -> anyhow::Result<u8> {
         None => None,
     };
     anyhow::ensure!(
+        config.file.ros2.is_none() || !args.in_process,
+        "[ros2] needs the stages as processes (not --in-process)"
+    );
+    let ros2 = match &config.file.ros2 {
+        Some(_) => {
+            let exe = std::env::current_exe().context("locating the aod executable")?;
+            Some(super::ros2::Ros2::start(&exe, &config.path, &free)?)
+        }
+        None => None,
+    };
+    anyhow::ensure!(
         args.web.is_none() || !args.in_process,
         "--web needs the stages as processes (not --in-process)"
     );
@@ -235,6 +246,7 @@ pub fn run(args: Args) -> anyhow::Result<u8> {
     let recorded = recorder.map(super::record::Recorder::finish).transpose()?;
     let bridged = bridge.map(super::bridge::Bridge::finish).transpose()?;
     let served = web.map(super::monitor::Web::finish).transpose()?;
+    let published = ros2.map(super::ros2::Ros2::finish).transpose()?;
     use std::fmt::Write;
     let mut printed = summary.render();
     if let Some(w) = &served {
@@ -249,6 +261,9 @@ pub fn run(args: Args) -> anyhow::Result<u8> {
     }
     if let (Some(r), Some(out)) = (&recorded, &record_file) {
         let _ = writeln!(printed, "recording {}: {}", out.display(), r.render());
+    }
+    if let (Some(p), Some(c)) = (&published, &config.file.ros2) {
+        let _ = writeln!(printed, "ros2 {}: {}", c.namespace, p.render());
     }
     print!("{printed}");
     let mut value = serde_json::to_value(&summary).context("encoding the summary")?;
@@ -269,6 +284,12 @@ pub fn run(args: Args) -> anyhow::Result<u8> {
             map.insert(
                 "bridge".into(),
                 serde_json::to_value(b).context("encoding the bridge's figures")?,
+            );
+        }
+        if let Some(p) = &published {
+            map.insert(
+                "ros2".into(),
+                serde_json::to_value(p).context("encoding the publisher's figures")?,
             );
         }
     }

@@ -60,6 +60,21 @@ fn the_hardware_tables_of_every_shipped_pipeline_config_parse() {
 }
 
 #[test]
+fn only_the_ros2_mock_cell_starts_a_dds_participant() {
+    // DDS discovers by multicast: every other shipped config leaves [ros2] off.
+    for p in pipeline_files().iter().filter(|p| !is_cell_template(p)) {
+        let config = PipelineConfig::load(p).unwrap_or_else(|e| panic!("{e}"));
+        let ros2 = p.file_name().is_some_and(|n| n == "mock-ros2.toml");
+        assert_eq!(config.file.ros2.is_some(), ros2, "{}", p.display());
+    }
+    let text = std::fs::read_to_string(crate::support::root().join("config/cell.toml")).unwrap();
+    assert!(
+        !text.lines().any(|l| l.trim() == "[ros2]"),
+        "config/cell.toml"
+    );
+}
+
+#[test]
 fn the_cell_template_is_refused_until_its_robot_host_is_set() {
     let p = Path::new(env!("CARGO_MANIFEST_DIR")).join("config/cell.toml");
     let config = PipelineConfig::load(&p).unwrap();

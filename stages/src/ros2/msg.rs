@@ -242,6 +242,73 @@ impl CameraInfo {
     }
 }
 
+/// `geometry_msgs/Pose` (or a `Transform`'s translation and rotation: the same fields).
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct Pose {
+    /// Position (translation), metres.
+    pub position: [f64; 3],
+    /// Orientation, a unit quaternion `[x, y, z, w]`.
+    pub orientation: [f64; 4],
+}
+
+impl Pose {
+    /// The pose of a UR-style `[x, y, z, rx, ry, rz]` (a rotation vector, radians).
+    pub fn of_rotation_vector(p: [f64; 6]) -> Self {
+        let r =
+            nalgebra::UnitQuaternion::from_scaled_axis(nalgebra::Vector3::new(p[3], p[4], p[5]));
+        Pose {
+            position: [p[0], p[1], p[2]],
+            orientation: [r.i, r.j, r.k, r.w],
+        }
+    }
+
+    /// The pose of an isometry.
+    pub fn of_isometry(t: &nalgebra::Isometry3<f64>) -> Self {
+        let (v, r) = (t.translation.vector, t.rotation);
+        Pose {
+            position: [v.x, v.y, v.z],
+            orientation: [r.i, r.j, r.k, r.w],
+        }
+    }
+
+    fn write(&self, w: &mut Writer) {
+        for v in self.position.iter().chain(&self.orientation) {
+            w.f64(*v);
+        }
+    }
+}
+
+/// `geometry_msgs/PoseStamped`: a CDR payload.
+pub fn pose_stamped(header: &Header, pose: &Pose) -> Vec<u8> {
+    let mut w = Writer::new();
+    header.write(&mut w);
+    pose.write(&mut w);
+    w.finish()
+}
+
+/// `geometry_msgs/TransformStamped`: `child` in `header.frame_id`.
+#[derive(Debug, Clone, PartialEq, Default)]
+pub struct TransformStamped {
+    /// Stamp and parent frame.
+    pub header: Header,
+    /// The child frame.
+    pub child_frame_id: String,
+    /// The child's pose in the parent frame.
+    pub transform: Pose,
+}
+
+/// `tf2_msgs/TFMessage`: a CDR payload.
+pub fn tf_message(transforms: &[TransformStamped]) -> Vec<u8> {
+    let mut w = Writer::new();
+    w.u32(u32::try_from(transforms.len()).unwrap_or(u32::MAX));
+    for t in transforms {
+        t.header.write(&mut w);
+        w.string(&t.child_frame_id);
+        t.transform.write(&mut w);
+    }
+    w.finish()
+}
+
 /// `std_msgs/String`.
 pub fn decode_string(payload: &[u8]) -> Result<String, CdrError> {
     Reader::new(payload)?.string("data")
@@ -297,6 +364,24 @@ mod tests {
             e.to_string().contains("`p`") || e.to_string().contains("binning"),
             "{e}"
         );
+    }
+
+    #[test]
+    fn a_rotation_vector_becomes_its_unit_quaternion() {
+        let p = Pose::of_rotation_vector([0.0, 0.0, 0.0, 0.0, 0.0, std::f64::consts::PI]);
+        let [x, y, z, w] = p.orientation;
+        assert!(x.abs() < 1e-12 && y.abs() < 1e-12 && (z - 1.0).abs() < 1e-12 && w.abs() < 1e-12);
+    }
+
+    #[test]
+    fn a_pose_stamped_is_a_header_then_seven_doubles() {
+        let h = Header {
+            stamp: Time { sec: 1, nanosec: 2 },
+            frame_id: "world".into(),
+        };
+        let b = pose_stamped(&h, &Pose::default());
+        // 4 header + 8 stamp + 4 + 6 ("world\0") = 22 → aligned to 24 from the body start.
+        assert_eq!(b.len(), 4 + 24 + 7 * 8);
     }
 
     #[test]
