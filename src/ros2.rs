@@ -11,6 +11,8 @@
 //! | `/aod/camera/color/camera_info` | `sensor_msgs/msg/CameraInfo` | sensor data | with each image |
 //! | `/aod/commanded_pose` | `geometry_msgs/msg/PoseStamped` (base frame) | reliable, keep last 10 | every command |
 //! | `/tf` | `tf2_msgs/msg/TFMessage`: base → tool0 → camera optical frame | reliable, keep last 100 | every arm state |
+//! | `/aod/detections` | `vision_msgs/msg/Detection2DArray` | reliable, keep last 10 | every detection (empty on a miss) |
+//! | `/diagnostics` | `diagnostic_msgs/msg/DiagnosticArray` | reliable, keep last 10 | every stage heartbeat, every hop latency record |
 //!
 //! It only publishes: no subscriber, so nothing from the network reaches a stage; its queue
 //! is bounded (the observer's), a write that fails is counted, and a slow network costs
@@ -24,7 +26,7 @@
 
 use crate::record::{Item, Output};
 use aod_pipeline::config::Ros2Config;
-use aod_pipeline::msg::{CommandMsg, FrameHeader};
+use aod_pipeline::msg::{CommandMsg, DetectionMsg, FrameHeader, HeartbeatMsg, StageId};
 use aod_stages::ros2::msg::{
     self as m, CameraInfo, Header, Image, Pose, RegionOfInterest, Time, TransformStamped,
 };
@@ -133,6 +135,8 @@ pub struct Ros2Output {
     info: Writer,
     pose: Writer,
     tf: Writer,
+    detections: Writer,
+    diagnostics: Writer,
     base: String,
     hand_eye: nalgebra::Isometry3<f64>,
     /// CLOCK_REALTIME − CLOCK_MONOTONIC when the publisher started: the loop stamps its
@@ -232,6 +236,16 @@ impl Ros2Output {
                 reliable(10),
             )?,
             tf: writer("/tf", "tf2_msgs/msg/TFMessage", reliable(100))?,
+            detections: writer(
+                "detections",
+                "vision_msgs/msg/Detection2DArray",
+                reliable(10),
+            )?,
+            diagnostics: writer(
+                "/diagnostics",
+                "diagnostic_msgs/msg/DiagnosticArray",
+                reliable(10),
+            )?,
             _participant: participant,
             base: config.base_frame.clone(),
             hand_eye,
@@ -375,6 +389,91 @@ impl Ros2Output {
     }
 }
 
+impl Ros2Output {
+    fn detection(&mut self, ns: u64, json: &[u8]) {
+        let Ok(d) = serde_json::from_slice::<DetectionMsg>(json) else {
+            self.stats.malformed += 1;
+            return;
+        };
+        let [x0, y0, x1, y1] = d.bbox.map(f64::from);
+        let seen = (d.detected == 1).then(|| m::Detection2D {
+            class_id: "target".into(),
+            score: d.confidence,
+            center: [(x0 + x1) / 2.0, (y0 + y1) / 2.0],
+            size: [x1 - x0, y1 - y0],
+        });
+        // Stamped with its frame's capture time, in the camera's frame: the image it is of.
+        let capture = if d.header.capture_ns > 0 {
+            d.header.capture_ns
+        } else {
+            ns
+        };
+        let payload = m::detection_2d_array(&self.header(capture, CAMERA_FRAME), seen.as_slice());
+        Self::send(&mut self.stats, &self.detections, payload);
+    }
+
+    fn heartbeat(&mut self, ns: u64, json: &[u8]) {
+        let Ok(h) = serde_json::from_slice::<HeartbeatMsg>(json) else {
+            self.stats.malformed += 1;
+            return;
+        };
+        let stage = StageId::from_index(h.header.stage as usize).map_or("unknown", |s| s.name());
+        let (level, message) = if h.errors > 0 {
+            (2, format!("{} errors", h.errors))
+        } else if h.deadline_misses > 0 || h.refused > 0 {
+            (
+                1,
+                format!(
+                    "{} deadline misses, {} refused",
+                    h.deadline_misses, h.refused
+                ),
+            )
+        } else {
+            (0, "ok".to_string())
+        };
+        let values = [
+            ("pid", h.pid.to_string()),
+            ("processed", h.processed.to_string()),
+            ("sent", h.sent.to_string()),
+            ("deadline_misses", h.deadline_misses.to_string()),
+            ("refused", h.refused.to_string()),
+            ("errors", h.errors.to_string()),
+            ("last_step", h.last_step.to_string()),
+            ("max_busy_us", (h.max_busy_ns / 1000).to_string()),
+        ]
+        .map(|(k, v)| (k.to_string(), v));
+        let status = m::DiagnosticStatus {
+            level,
+            name: format!("aod: {stage}"),
+            message,
+            hardware_id: format!("pid {}", h.pid),
+            values: values.to_vec(),
+        };
+        let payload = m::diagnostic_array(&self.header(ns, ""), &[status]);
+        Self::send(&mut self.stats, &self.diagnostics, payload);
+    }
+
+    fn latency(&mut self, ns: u64, json: &[u8]) {
+        let Ok(l) = serde_json::from_slice::<crate::record::LatencyRecord>(json) else {
+            self.stats.malformed += 1;
+            return;
+        };
+        let status = m::DiagnosticStatus {
+            level: 0,
+            name: "aod: hop latency".into(),
+            message: format!("step {}", l.step),
+            hardware_id: String::new(),
+            values: l
+                .hops_ns
+                .iter()
+                .map(|(hop, ns)| (format!("{hop}_us"), format!("{:.1}", *ns as f64 / 1000.0)))
+                .collect(),
+        };
+        let payload = m::diagnostic_array(&self.header(ns, ""), &[status]);
+        Self::send(&mut self.stats, &self.diagnostics, payload);
+    }
+}
+
 impl Output for Ros2Output {
     type Error = Ros2Error;
 
@@ -382,6 +481,9 @@ impl Output for Ros2Output {
         match item {
             Item::Frame(f) if f.shrunk.is_none() => self.frame(f.ns, &f.header, &f.payload),
             Item::Json("/aod/command", ns, bytes) => self.command(ns, &bytes),
+            Item::Json("/aod/detection", ns, bytes) => self.detection(ns, &bytes),
+            Item::Json("/aod/heartbeat", ns, bytes) => self.heartbeat(ns, &bytes),
+            Item::Json("/aod/latency", ns, bytes) => self.latency(ns, &bytes),
             Item::Transform(ns, tcp) => self.transform(ns, tcp),
             _ => {}
         }

@@ -156,6 +156,42 @@ fn cyclone_hears_tf_from_base_through_tool0_to_the_camera() {
 }
 
 #[test]
+fn cyclone_hears_a_detection_array_per_step() {
+    let (h, summary) = &run_once();
+    let d = h["detections"].as_array().unwrap();
+    assert_eq!(d.len() as u64, STEPS, "{h}");
+    // The shipped detector finds the brick at some of the viewpoints: a box, scored.
+    let seen: Vec<&serde_json::Value> = d
+        .iter()
+        .flat_map(|a| a["detections"].as_array().unwrap())
+        .collect();
+    assert!(!seen.is_empty(), "{h}\n{summary}");
+    assert!(seen.iter().all(|x| {
+        x["class_id"] == "target"
+            && x["score"]
+                .as_f64()
+                .is_some_and(|s| (0.0..=1.0).contains(&s))
+            && x["size"][0].as_f64().is_some_and(|w| w > 0.0)
+    }));
+}
+
+#[test]
+fn cyclone_hears_every_stages_diagnostics_and_the_hop_latencies() {
+    let (h, _) = &run_once();
+    let names: std::collections::BTreeSet<String> = h["diagnostics"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .flat_map(|a| a.as_array().unwrap())
+        .map(|s| s["name"].as_str().unwrap().to_string())
+        .collect();
+    for s in support::STAGES {
+        assert!(names.contains(&format!("aod: {s}")), "{names:?}");
+    }
+    assert!(names.contains("aod: hop latency"), "{names:?}");
+}
+
+#[test]
 fn the_summary_counts_what_was_published_and_dropped() {
     let (_, summary) = &run_once();
     let r = &summary["ros2"];

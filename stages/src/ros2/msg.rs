@@ -309,6 +309,78 @@ pub fn tf_message(transforms: &[TransformStamped]) -> Vec<u8> {
     w.finish()
 }
 
+/// One detection of `vision_msgs/Detection2D` (vision_msgs 4, ROS 2 Humble and later).
+#[derive(Debug, Clone, PartialEq, Default)]
+pub struct Detection2D {
+    /// The class (`ObjectHypothesis.class_id`).
+    pub class_id: String,
+    /// Its score.
+    pub score: f64,
+    /// The box's centre, pixels.
+    pub center: [f64; 2],
+    /// The box's width and height, pixels.
+    pub size: [f64; 2],
+}
+
+/// `vision_msgs/Detection2DArray`: a CDR payload (each detection's header is the array's).
+pub fn detection_2d_array(header: &Header, detections: &[Detection2D]) -> Vec<u8> {
+    let mut w = Writer::new();
+    header.write(&mut w);
+    w.u32(u32::try_from(detections.len()).unwrap_or(u32::MAX));
+    for d in detections {
+        header.write(&mut w);
+        // results: one ObjectHypothesisWithPose (hypothesis, then a PoseWithCovariance).
+        w.u32(1);
+        w.string(&d.class_id);
+        w.f64(d.score);
+        Pose::default().write(&mut w);
+        w.f64_array(&[0.0; 36]);
+        // bbox: Pose2D center (Point2D position, theta), size_x, size_y.
+        w.f64(d.center[0]);
+        w.f64(d.center[1]);
+        w.f64(0.0);
+        w.f64(d.size[0]);
+        w.f64(d.size[1]);
+        // id
+        w.string("");
+    }
+    w.finish()
+}
+
+/// `diagnostic_msgs/DiagnosticStatus`.
+#[derive(Debug, Clone, PartialEq, Default)]
+pub struct DiagnosticStatus {
+    /// 0 OK, 1 WARN, 2 ERROR, 3 STALE.
+    pub level: u8,
+    /// The component (`aod: capture`).
+    pub name: String,
+    /// A short human-readable state.
+    pub message: String,
+    /// The hardware or process it is about.
+    pub hardware_id: String,
+    /// Key/value pairs.
+    pub values: Vec<(String, String)>,
+}
+
+/// `diagnostic_msgs/DiagnosticArray`: a CDR payload.
+pub fn diagnostic_array(header: &Header, status: &[DiagnosticStatus]) -> Vec<u8> {
+    let mut w = Writer::new();
+    header.write(&mut w);
+    w.u32(u32::try_from(status.len()).unwrap_or(u32::MAX));
+    for s in status {
+        w.u8(s.level);
+        w.string(&s.name);
+        w.string(&s.message);
+        w.string(&s.hardware_id);
+        w.u32(u32::try_from(s.values.len()).unwrap_or(u32::MAX));
+        for (k, v) in &s.values {
+            w.string(k);
+            w.string(v);
+        }
+    }
+    w.finish()
+}
+
 /// `std_msgs/String`.
 pub fn decode_string(payload: &[u8]) -> Result<String, CdrError> {
     Reader::new(payload)?.string("data")
