@@ -12,6 +12,7 @@
 //! | `[arm.mock_ur]` | [`MockUrConfig`] | `aod_hw_mocks::ur_mock` |
 //! | `[capture.realsense]` | [`RealSenseConfig`] | `aod_drivers::realsense` |
 //! | `[capture.rosbag2]` | `Rosbag2Config` | `aod_drivers::rosbag2` |
+//! | `[capture.ros2]` | `Ros2CameraConfig` | `aod_drivers::ros2` |
 //! | `[detect.detector]` | [`DetectorConfig`] | `aod_stages::yolo` (the session is `aod_drivers::onnx`) |
 
 use aod_drivers::realsense::RealSenseConfig;
@@ -45,6 +46,8 @@ pub struct HardwareConfig {
     pub realsense: RealSenseConfig,
     /// `[capture.rosbag2]` (defaults when absent: topics found by their names).
     pub rosbag2: aod_drivers::rosbag2::Rosbag2Config,
+    /// `[capture.ros2]` (defaults when absent: realsense2_camera's topics).
+    pub ros2_camera: aod_drivers::ros2::Ros2CameraConfig,
     /// `[detect.detector]`: the YOLO model (`detect.backend = "yolo"`), paths resolved.
     pub detector: Option<DetectorConfig>,
 }
@@ -133,6 +136,15 @@ impl HardwareConfig {
                     .map(|()| Some(r))
             }),
         );
+        let ros2_camera: Option<aod_drivers::ros2::Ros2CameraConfig> = keep(
+            &mut problems,
+            table(&file, "capture.ros2", f.capture.ros2.as_ref()).and_then(|r| {
+                let r: aod_drivers::ros2::Ros2CameraConfig = r.unwrap_or_default();
+                r.validate()
+                    .map_err(|e| FileError::invalid(&file, "capture.ros2", &e))
+                    .map(|()| Some(r))
+            }),
+        );
         let detector = keep(
             &mut problems,
             table(&file, "detect.detector", f.detect.detector.as_ref()).and_then(|d| {
@@ -160,6 +172,7 @@ impl HardwareConfig {
             mock_ur,
             realsense: realsense.unwrap_or_default(),
             rosbag2: rosbag2.unwrap_or_default(),
+            ros2_camera: ros2_camera.unwrap_or_default(),
             detector,
         })
     }
@@ -294,6 +307,17 @@ impl Hardware for ConfiguredHardware {
                 )
                 .map(|b| Box::new(b) as Box<dyn FrameSource>)
                 .map_err(|e| e.to_string())
+            }
+            CaptureBackend::Ros2 => {
+                let mut r = self.tables.ros2_camera.clone();
+                // As every ROS 2 node: the domain of ROS_DOMAIN_ID unless the config names one.
+                if r.domain_id.is_none() {
+                    r.domain_id = std::env::var("ROS_DOMAIN_ID")
+                        .ok()
+                        .and_then(|v| v.trim().parse().ok());
+                }
+                aod_drivers::ros2::Ros2Camera::open(&r, c.width, c.height)
+                    .map(|cam| Box::new(cam) as Box<dyn FrameSource>)
             }
             CaptureBackend::Mcap => {
                 let path = needs(&c.mcap, "mcap", "mcap")?;

@@ -271,7 +271,7 @@ fn check_camera_files(f: &PipelineFile, base: &Path) -> Item {
         CaptureBackend::Render => c.scene.as_ref(),
         CaptureBackend::Bag | CaptureBackend::Rosbag2 => c.bag.as_ref(),
         CaptureBackend::Mcap => c.mcap.as_ref(),
-        CaptureBackend::Synthetic | CaptureBackend::Realsense => None,
+        CaptureBackend::Synthetic | CaptureBackend::Realsense | CaptureBackend::Ros2 => None,
     };
     let Some(file) = file.map(|p| base.join(p)) else {
         return item(

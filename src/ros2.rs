@@ -25,33 +25,17 @@
 //! ```
 
 use crate::record::{Item, Output};
+use aod_drivers::ros2::{AsIs, Cdr, reliable, sensor_data};
+pub use aod_drivers::ros2::{dds_topic, dds_type};
 use aod_pipeline::config::Ros2Config;
 use aod_pipeline::msg::{CommandMsg, DetectionMsg, FrameHeader, HeartbeatMsg, StageId};
 use aod_stages::ros2::msg::{
     self as m, CameraInfo, Header, Image, Pose, RegionOfInterest, Time, TransformStamped,
 };
 use rustdds::no_key::DataWriter;
-use rustdds::{DomainParticipant, QosPolicies, QosPolicyBuilder, StatusEvented, TopicKind, policy};
+use rustdds::{DomainParticipant, QosPolicies, StatusEvented, TopicKind};
 use serde::{Deserialize, Serialize};
 use std::collections::BTreeMap;
-
-/// The DDS topic of a ROS 2 topic `name` in namespace `ns` (`/tf` stays global).
-pub fn dds_topic(ns: &str, name: &str) -> String {
-    if let Some(global) = name.strip_prefix('/') {
-        format!("rt/{global}")
-    } else {
-        format!("rt{}/{name}", ns.trim_end_matches('/'))
-    }
-}
-
-/// The DDS type name of a ROS 2 message type `pkg/msg/Name`.
-pub fn dds_type(ros: &str) -> String {
-    let mut parts = ros.split('/');
-    match (parts.next(), parts.next(), parts.next()) {
-        (Some(pkg), Some(kind), Some(name)) => format!("{pkg}::{kind}::dds_::{name}_"),
-        _ => ros.to_string(),
-    }
-}
 
 /// Why the publisher failed.
 #[derive(Debug, thiserror::Error)]
@@ -59,29 +43,6 @@ pub enum Ros2Error {
     /// The DDS participant, a topic or a writer could not be made.
     #[error("DDS: {0}")]
     Dds(String),
-}
-
-/// A CDR payload made by [`aod_stages::ros2`] (its 4-byte encapsulation header included).
-pub struct Cdr(Vec<u8>);
-
-/// Hands a [`Cdr`] payload to rustdds as it is (the encapsulation header is rustdds's to
-/// write: plain CDR, little endian).
-pub struct AsIs;
-
-impl rustdds::no_key::SerializerAdapter<Cdr> for AsIs {
-    type Error = std::io::Error;
-
-    fn output_encoding() -> rustdds::RepresentationIdentifier {
-        rustdds::RepresentationIdentifier::CDR_LE
-    }
-
-    fn to_bytes(value: &Cdr) -> Result<rustdds::bytes::Bytes, std::io::Error> {
-        let body = value
-            .0
-            .get(4..)
-            .ok_or_else(|| std::io::Error::other("a CDR payload without its header"))?;
-        Ok(rustdds::bytes::Bytes::copy_from_slice(body))
-    }
 }
 
 /// What `aod ros2` published (its `--json` figures; `aod run` adds them to its summary).
@@ -152,26 +113,6 @@ fn clock_ns(clock: nix::time::ClockId) -> i128 {
     nix::time::clock_gettime(clock).map_or(0, |t| {
         i128::from(t.tv_sec()) * 1_000_000_000 + i128::from(t.tv_nsec())
     })
-}
-
-/// ROS 2's sensor-data profile (REP 2003): best effort, keep last 5, volatile.
-fn sensor_data() -> QosPolicies {
-    QosPolicyBuilder::new()
-        .reliability(policy::Reliability::BestEffort)
-        .history(policy::History::KeepLast { depth: 5 })
-        .durability(policy::Durability::Volatile)
-        .build()
-}
-
-/// ROS 2's default profile: reliable, keep last `depth`, volatile.
-fn reliable(depth: i32) -> QosPolicies {
-    QosPolicyBuilder::new()
-        .reliability(policy::Reliability::Reliable {
-            max_blocking_time: rustdds::Duration::from_millis(10),
-        })
-        .history(policy::History::KeepLast { depth })
-        .durability(policy::Durability::Volatile)
-        .build()
 }
 
 /// The camera's optical frame, as realsense2_camera names it.
@@ -488,37 +429,5 @@ impl Output for Ros2Output {
             _ => {}
         }
         Ok(())
-    }
-}
-
-#[cfg(test)]
-#[allow(clippy::unwrap_used, clippy::expect_used, clippy::panic)]
-mod tests {
-    use super::*;
-
-    #[test]
-    fn tf_is_global_and_the_rest_under_the_namespace() {
-        assert_eq!(dds_topic("/aod", "/tf"), "rt/tf");
-        assert_eq!(
-            dds_topic("/cell_1/aod", "commanded_pose"),
-            "rt/cell_1/aod/commanded_pose"
-        );
-    }
-
-    #[test]
-    fn a_type_name_not_of_the_ros_form_is_kept() {
-        assert_eq!(dds_type("Image"), "Image");
-        assert_eq!(
-            dds_type("tf2_msgs/msg/TFMessage"),
-            "tf2_msgs::msg::dds_::TFMessage_"
-        );
-    }
-
-    #[test]
-    fn a_payload_goes_to_dds_without_its_encapsulation_header() {
-        let b =
-            <AsIs as rustdds::no_key::SerializerAdapter<Cdr>>::to_bytes(&Cdr(vec![0, 1, 0, 0, 7]))
-                .unwrap();
-        assert_eq!(&b[..], &[7]);
     }
 }

@@ -28,5 +28,6 @@ pub mod mcap;
 #[cfg(feature = "onnx")]
 pub mod onnx;
 pub mod realsense;
+pub mod ros2;
 pub mod rosbag2;
 pub mod ur;

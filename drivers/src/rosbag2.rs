@@ -315,22 +315,22 @@ fn read_mcap(path: &Path) -> Result<(Vec<Topic>, Vec<Message>), Rosbag2Error> {
     Ok((topics, messages))
 }
 
-const IMAGE: &str = "sensor_msgs/msg/Image";
-const COMPRESSED: &str = "sensor_msgs/msg/CompressedImage";
+pub(crate) const IMAGE: &str = "sensor_msgs/msg/Image";
+pub(crate) const COMPRESSED: &str = "sensor_msgs/msg/CompressedImage";
 const CAMERA_INFO: &str = "sensor_msgs/msg/CameraInfo";
 const STRING: &str = "std_msgs/msg/String";
 
 /// A decoded frame: RGB8 rows (no padding) or Z16 values, with the header's stamp.
 #[derive(Debug, Clone)]
-struct Decoded<T> {
-    stamp_ns: u64,
-    width: u32,
-    height: u32,
-    pixels: Vec<T>,
+pub(crate) struct Decoded<T> {
+    pub(crate) stamp_ns: u64,
+    pub(crate) width: u32,
+    pub(crate) height: u32,
+    pub(crate) pixels: Vec<T>,
 }
 
 /// Decodes one colour message into RGB8 rows.
-fn colour(kind: &str, data: &[u8]) -> Result<Decoded<u8>, String> {
+pub(crate) fn colour(kind: &str, data: &[u8]) -> Result<Decoded<u8>, String> {
     if kind == IMAGE {
         let img = Image::decode(data).map_err(|e| e.to_string())?;
         let (w, h) = (img.width as usize, img.height as usize);
@@ -413,7 +413,7 @@ fn rows_of(img: &Image, bpp: usize) -> Result<std::slice::ChunksExact<'_, u8>, S
 }
 
 /// Decodes one depth message into depth counts of `units` metres.
-fn depth(kind: &str, data: &[u8], units: f64) -> Result<Decoded<u16>, String> {
+pub(crate) fn depth(kind: &str, data: &[u8], units: f64) -> Result<Decoded<u16>, String> {
     if kind == IMAGE {
         let img = Image::decode(data).map_err(|e| e.to_string())?;
         let w = img.width as usize;

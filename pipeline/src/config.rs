@@ -230,6 +230,9 @@ pub enum CaptureBackend {
     /// which (`aod_drivers::rosbag2`). Its recorded intrinsics and depth units replace
     /// `hfov_deg`'s.
     Rosbag2,
+    /// A camera a ROS 2 driver owns (`realsense2_camera`), heard over DDS:
+    /// `[capture.ros2]` names its topics (`aod_drivers::ros2::Ros2Camera`).
+    Ros2,
     /// An AOD recording (`aod run --record FILE.mcap`, `aod collect --record FILE.mcap`):
     /// `capture.mcap` names the file; its frames are played one per step, so a new detector
     /// can be compared on a recorded run. (The old frame folders of the `replay` backend are
@@ -265,6 +268,10 @@ pub struct CaptureConfig {
     /// (`aod_drivers::rosbag2::Rosbag2Config`: topics, depth units).
     #[serde(default)]
     pub rosbag2: Option<toml::Table>,
+    /// `[capture.ros2]`: the `ros2` backend's own table
+    /// (`aod_drivers::ros2::Ros2CameraConfig`: domain, topics, depth units, timeout).
+    #[serde(default)]
+    pub ros2: Option<toml::Table>,
     /// The MCAP recording of the `mcap` backend, relative to the config file.
     #[serde(default)]
     pub mcap: Option<PathBuf>,

@@ -161,6 +161,7 @@ pub fn run_stage<T: Transport>(
                 | CaptureBackend::Realsense
                 | CaptureBackend::Bag
                 | CaptureBackend::Rosbag2
+                | CaptureBackend::Ros2
                 | CaptureBackend::Mcap => hardware.frame_source(config).map_err(build)?,
             };
             let capture = Capture::new(CaptureStage::new(source));

@@ -32,6 +32,7 @@ mod perception_runtime;
 mod perception_ultralytics;
 mod record_mcap;
 mod remote_zenoh;
+mod ros2_camera;
 mod ros2_dds;
 mod rosbag2_capture;
 mod rt_load;
