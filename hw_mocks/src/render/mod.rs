@@ -160,29 +160,78 @@ pub(crate) struct View {
     pub cy: f64,
 }
 
-/// Where a renderer writes a frame's pixels: colour and depth noise, clamping, the Z16
-/// conversion, shared by both renderers (so they differ only in what a pixel sees).
-pub(crate) struct Out<'a, 'n, W: FnMut(usize, u16)> {
-    rgb: &'a mut [u8],
-    write_depth: W,
-    noise: world::NoiseWalk<'n>,
-    /// `noise_scale(rgb_sigma)`; 0 for none.
-    rgb_scale: i32,
-    rgb_sigma: f32,
-    depth_sigma: f32,
-    depth_k: f32,
+/// Where a frame's depth goes: `u16` values, little-endian Z16 bytes, or nowhere.
+pub(crate) trait DepthOut {
+    /// Pixel `i`'s depth.
+    fn put(&mut self, i: usize, z: u16);
+    /// The depths of pixels `i..i + z.len()` (a row).
+    fn put_row(&mut self, i: usize, z: &[u16]);
 }
 
-impl<W: FnMut(usize, u16)> Out<'_, '_, W> {
-    /// Pixel `i` sees colour `c` at camera depth `z` (metres).
-    #[inline(always)]
-    pub fn hit(&mut self, i: usize, c: [f32; 3], z: f32) {
-        // `as` saturates (NaN to 0); the colour is truncated as the u8 conversion did.
-        self.hit_int(i, [c[0] as i32, c[1] as i32, c[2] as i32], z);
-    }
+/// Depth into a `u16` buffer (checked to be a frame's length).
+pub(crate) struct DepthU16<'a>(&'a mut [u16]);
+/// Depth into little-endian Z16 bytes (2 a pixel).
+pub(crate) struct DepthLe<'a>(&'a mut [u8]);
+/// No depth (colour only).
+pub(crate) struct NoDepth;
 
-    /// As [`Out::hit`], the way today's renderer wrote a pixel, bit for bit: the `f32`
-    /// noise added before the truncation, depth rounded by `round` (the reference's).
+impl DepthOut for DepthU16<'_> {
+    #[inline(always)]
+    fn put(&mut self, i: usize, z: u16) {
+        if let Some(d) = self.0.get_mut(i) {
+            *d = z;
+        }
+    }
+    #[inline(always)]
+    fn put_row(&mut self, i: usize, z: &[u16]) {
+        if let Some(d) = self.0.get_mut(i..i + z.len()) {
+            d.copy_from_slice(z);
+        }
+    }
+}
+
+impl DepthOut for DepthLe<'_> {
+    #[inline(always)]
+    fn put(&mut self, i: usize, z: u16) {
+        if let Some(d) = self.0.get_mut(2 * i..2 * i + 2) {
+            d.copy_from_slice(&z.to_le_bytes());
+        }
+    }
+    #[inline(always)]
+    fn put_row(&mut self, i: usize, z: &[u16]) {
+        if let Some(d) = self.0.get_mut(2 * i..2 * (i + z.len())) {
+            for (b, z) in d.chunks_exact_mut(2).zip(z) {
+                b.copy_from_slice(&z.to_le_bytes());
+            }
+        }
+    }
+}
+
+impl DepthOut for NoDepth {
+    #[inline(always)]
+    fn put(&mut self, _: usize, _: u16) {}
+    #[inline(always)]
+    fn put_row(&mut self, _: usize, _: &[u16]) {}
+}
+
+/// Where a renderer writes a frame's pixels: colour and depth noise, clamping, the Z16
+/// conversion, shared by both renderers (so they differ only in what a pixel sees).
+pub(crate) struct Out<'a, 'n, D: DepthOut> {
+    pub rgb: &'a mut [u8],
+    pub depth: D,
+    /// The reference's per-pixel walk through the noise table (today's noise, bit for bit).
+    noise: world::NoiseWalk<'n>,
+    /// The rasteriser's noise: a window of the noise table per row.
+    pub rows: world::RowNoiseFrame<'n>,
+    rgb_sigma: f32,
+    depth_sigma: f32,
+    pub depth_k: f32,
+}
+
+impl<D: DepthOut> Out<'_, '_, D> {
+    /// Pixel `i` sees colour `c` at camera depth `z` (metres), the way today's renderer
+    /// wrote a pixel, bit for bit: the `f32` noise added before the truncation, depth
+    /// rounded by `round` (the reference's).
     #[inline(always)]
     pub fn hit_exact(&mut self, i: usize, mut c: [f32; 3], z: f32) {
         if self.rgb_sigma > 0.0 {
@@ -200,37 +249,8 @@ impl<W: FnMut(usize, u16)> Out<'_, '_, W> {
             z += self.noise.next_exact() * self.depth_sigma;
         }
         let z = z.round();
-        (self.write_depth)(i, if z > 65535.0 { 0 } else { z.max(0.0) as u16 });
-    }
-
-    /// As [`Out::hit`], with the colour already in 0..=255 (the rasteriser's ground).
-    #[inline(always)]
-    pub fn hit_u8(&mut self, i: usize, c: [u8; 3], z: f32) {
-        self.hit_int(i, c.map(i32::from), z);
-    }
-
-    #[inline(always)]
-    fn hit_int(&mut self, i: usize, mut c: [i32; 3], z: f32) {
-        // Colour noise in integer steps (`next_scaled`): the noise is added to the
-        // truncated colour, then clamped.
-        if self.rgb_scale > 0 {
-            for ch in &mut c {
-                *ch += self.noise.next_scaled(self.rgb_scale);
-            }
-        }
-        if let Some(px) = self.rgb.get_mut(3 * i..3 * i + 3) {
-            px[0] = c[0].clamp(0, 255) as u8;
-            px[1] = c[1].clamp(0, 255) as u8;
-            px[2] = c[2].clamp(0, 255) as u8;
-        }
-        let mut z = z * self.depth_k;
-        if self.depth_sigma > 0.0 {
-            z += self.noise.next_sample() * self.depth_sigma;
-        }
-        // Rounded (half up: `as` truncates, `round` is a libm call on baseline x86-64).
-        // Beyond the Z16 range there is no depth, as a RealSense reports it: 0.
-        let z = z.max(0.0) + 0.5;
-        (self.write_depth)(i, if z >= 65535.5 { 0 } else { z as u16 });
+        self.depth
+            .put(i, if z > 65535.0 { 0 } else { z.max(0.0) as u16 });
     }
 
     /// Pixel `i` sees nothing: the background colour, depth 0.
@@ -239,7 +259,7 @@ impl<W: FnMut(usize, u16)> Out<'_, '_, W> {
         if let Some(px) = self.rgb.get_mut(3 * i..3 * i + 3) {
             px.copy_from_slice(&background);
         }
-        (self.write_depth)(i, 0);
+        self.depth.put(i, 0);
     }
 }
 
@@ -257,7 +277,10 @@ pub struct Renderer {
     world: world::World,
     engine: Engine,
     frame: u64,
+    /// The trial's seed ([`Renderer::set_trial_seed`]): mixed into every frame's noise.
+    trial: Option<u64>,
     noise_table: world::NoiseTable,
+    row_noise: world::RowNoise,
 }
 
 /// A camera-to-base pose at `eye` looking at `target`, OpenCV axes (z forward, x right,
@@ -338,6 +361,7 @@ impl Renderer {
             cy: intrinsics.cy,
         };
         let world = world::World::new(scene);
+        let noise_table = world::NoiseTable::new(scene.noise.seed);
         let engine = match kind {
             RendererKind::Raster => Engine::Raster(Box::new(raster::Raster::new(&world, &view))),
             RendererKind::Reference => Engine::Reference(reference::Caster::new(&view)),
@@ -348,7 +372,9 @@ impl Renderer {
             scene: scene.clone(),
             camera,
             frame: 0,
-            noise_table: world::NoiseTable::new(scene.noise.seed),
+            trial: None,
+            row_noise: world::RowNoise::new(&noise_table, scene.noise.rgb_sigma),
+            noise_table,
         })
     }
 
@@ -376,6 +402,18 @@ impl Renderer {
         self.frame = index;
     }
 
+    /// Makes every later frame's noise a draw from `(seed, frame index)` as well as the
+    /// scene's `noise.seed` (`None`: the scene's seed alone, as before): two trials of one
+    /// world see different noise, one trial sees the same noise at the same step.
+    pub fn set_trial_seed(&mut self, seed: Option<u64>) {
+        self.trial = seed;
+    }
+
+    /// The trial seed set by [`Renderer::set_trial_seed`].
+    pub fn trial_seed(&self) -> Option<u64> {
+        self.trial
+    }
+
     /// Renders RGB8 and Z16 depth from a camera-to-base pose into the given buffers
     /// (`rgb`: width·height·3 bytes, `depth`: width·height values).
     pub fn render_into(
@@ -385,7 +423,7 @@ impl Renderer {
         pose: &Isometry3<f64>,
     ) -> Result<FrameLabel, RenderError> {
         self.check("depth", depth.len(), 1)?;
-        self.render_with(rgb, pose, |i, z| depth[i] = z)
+        self.render_with(rgb, pose, DepthU16(depth))
     }
 
     /// As [`Renderer::render_into`], with depth as little-endian Z16 bytes (2 per pixel),
@@ -397,9 +435,7 @@ impl Renderer {
         pose: &Isometry3<f64>,
     ) -> Result<FrameLabel, RenderError> {
         self.check("depth", depth_le.len(), 2)?;
-        self.render_with(rgb, pose, |i, z| {
-            depth_le[2 * i..2 * i + 2].copy_from_slice(&z.to_le_bytes())
-        })
+        self.render_with(rgb, pose, DepthLe(depth_le))
     }
 
     /// Renders colour only.
@@ -408,7 +444,7 @@ impl Renderer {
         rgb: &mut [u8],
         pose: &Isometry3<f64>,
     ) -> Result<FrameLabel, RenderError> {
-        self.render_with(rgb, pose, |_, _| {})
+        self.render_with(rgb, pose, NoDepth)
     }
 
     fn check(&self, buffer: &'static str, got: usize, per_pixel: usize) -> Result<(), RenderError> {
@@ -429,7 +465,7 @@ impl Renderer {
         &mut self,
         rgb: &mut [u8],
         pose: &Isometry3<f64>,
-        write_depth: impl FnMut(usize, u16),
+        depth: impl DepthOut,
     ) -> Result<FrameLabel, RenderError> {
         self.check("rgb", rgb.len(), 3)?;
         let m = pose.to_homogeneous();
@@ -451,13 +487,21 @@ impl Renderer {
             [r[(2, 0)] as f32, r[(2, 1)] as f32, r[(2, 2)] as f32],
         ];
         let noise = self.scene.noise;
+        // Today's noise without a trial; a trial's noise is its own.
+        let seed = match self.trial {
+            None => noise.seed,
+            Some(t) => world::mix_seed(noise.seed, t),
+        };
+        let depth_sigma = (noise.depth_sigma_mm * 1e-3 / self.camera.depth_scale) as f32;
         let mut out = Out {
             rgb,
-            write_depth,
-            noise: self.noise_table.walk(noise.seed, self.frame),
-            rgb_scale: world::noise_scale(noise.rgb_sigma),
+            depth,
+            noise: self.noise_table.walk(seed, self.frame),
+            rows: self
+                .row_noise
+                .frame(seed.wrapping_add(self.frame), depth_sigma),
             rgb_sigma: noise.rgb_sigma as f32,
-            depth_sigma: (noise.depth_sigma_mm * 1e-3 / self.camera.depth_scale) as f32,
+            depth_sigma,
             depth_k: (1.0 / self.camera.depth_scale) as f32,
         };
         self.frame = self.frame.wrapping_add(1);

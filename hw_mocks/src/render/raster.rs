@@ -19,7 +19,7 @@
 //! (so their highlights are round); their radius is the one that keeps the stud's area.
 
 use super::world::{BoxShape, BrickShape, TILE, World, dot, floor_i};
-use super::{FrameLabel, Out, View};
+use super::{DepthOut, FrameLabel, Out, View};
 
 /// Sides of a stud's prism.
 const STUD_SIDES: usize = 16;
@@ -273,6 +273,66 @@ impl ShadowMap {
         Some(map)
     }
 
+    /// Whether [`ShadowMap::occluded`] is false at every point of the flat triangle
+    /// `tri` (normal `n`, facing the light), whatever the point (a conservative test, done
+    /// once per triangle when the renderer is built, so that its pixels skip the lookup).
+    ///
+    /// Every point `p` of the triangle is looked up at `q = p + k·n`, a point of the
+    /// triangle moved by `k`, in the texel nearest its projection; `q`'s light depth is that
+    /// moved triangle's plane `D(s, t)`, linear in the map's texel coordinates. So the test
+    /// holds for every point where, for each texel `(i, j)` the moved triangle's projection
+    /// can round to, the map is no nearer the light than the plane's least value over the
+    /// texel (`D(i, j) − (|∂D/∂s| + |∂D/∂t|) / 2`) plus the lookup's one-texel allowance,
+    /// less half a texel more for the rounding of a pixel's point.
+    fn never_occluded(&self, tri: [[f32; 3]; 3], n: [f32; 3]) -> bool {
+        let k = 2.0 * self.texel;
+        let q = tri.map(|p| {
+            let q = [p[0] + n[0] * k, p[1] + n[1] * k, p[2] + n[2] * k];
+            [
+                (dot(q, self.e1) - self.min[0]) * self.inv_texel,
+                (dot(q, self.e2) - self.min[1]) * self.inv_texel,
+                dot(q, self.light),
+            ]
+        });
+        let (d1, d2) = (sub(q[1], q[0]), sub(q[2], q[0]));
+        let area = d1[0] * d2[1] - d1[1] * d2[0];
+        // Nearly edge-on to the light: the plane's slope is unbounded; test per pixel.
+        if area.is_nan() || area.abs() <= 1e-3 {
+            return false;
+        }
+        let a = (d1[2] * d2[1] - d2[2] * d1[1]) / area;
+        let b = (d2[2] * d1[0] - d1[2] * d2[0]) / area;
+        let c = q[0][2] - a * q[0][0] - b * q[0][1];
+        let slack = 0.5 * (a.abs() + b.abs()) + 0.5 * self.texel;
+        let lo = |i: usize| q.iter().map(|p| p[i]).fold(f32::MAX, f32::min);
+        let hi = |i: usize| q.iter().map(|p| p[i]).fold(f32::MIN, f32::max);
+        // The texels the projections round to, a texel more each side.
+        let range = |lo: f32, hi: f32, n: usize| {
+            let first = (lo + 0.5).floor() - 1.0;
+            let last = (hi + 0.5).floor() + 1.0;
+            if !(last >= 0.0 && first < n as f32) {
+                return None;
+            }
+            Some((first.max(0.0) as usize, (last.min(n as f32 - 1.0)) as usize))
+        };
+        let (Some((i0, i1)), Some((j0, j1))) =
+            (range(lo(0), hi(0), self.w), range(lo(1), hi(1), self.h))
+        else {
+            // Outside the map: nothing covers it.
+            return true;
+        };
+        for j in j0..=j1 {
+            let row = &self.depth[j * self.w..(j + 1) * self.w];
+            for (m, i) in row[i0..=i1].iter().zip(i0..) {
+                let plane = a * i as f32 + b * j as f32 + c;
+                if *m > plane - slack + self.texel {
+                    return false;
+                }
+            }
+        }
+        true
+    }
+
     /// Whether something nearer the light covers `p` (normal `n`). The point is pushed off
     /// its surface by two texels (plus `lift`) along the normal, and must be a texel behind
     /// the occluder: no surface shadows itself ("acne") for a texel's quantisation. A stud's
@@ -356,19 +416,11 @@ impl GroundShadow {
             bits,
         })
     }
-
-    /// Whether texel `k` of the mask is shadowed.
-    #[inline(always)]
-    fn bit(&self, k: usize) -> bool {
-        self.bits
-            .get(k >> 6)
-            .is_some_and(|b| b & (1 << (k & 63)) != 0)
-    }
 }
 
 /// Fills a screen-space triangle (`[x, y, value]` per vertex; pixel centres at integer
-/// coordinates) span by span, calling `put(index, x, y, value)` for every pixel centre inside,
-/// with `value` interpolated linearly. Either orientation.
+/// coordinates) pixel by pixel, calling `put(index, x, y, value)` for every pixel centre
+/// inside, with `value` interpolated linearly. Either orientation.
 #[inline(always)]
 fn fill(
     width: usize,
@@ -377,6 +429,26 @@ fn fill(
     b: [f32; 3],
     c: [f32; 3],
     mut put: impl FnMut(usize, usize, usize, f32),
+) {
+    fill_spans(width, height, a, b, c, |row, y, xs, xe, v0, dv| {
+        let mut v = v0;
+        for x in xs..=xe {
+            put(row + x, x, y, v);
+            v += dv;
+        }
+    });
+}
+
+/// As [`fill`], a row's span at a time: `span(row start index, y, first x, last x, value at
+/// the first x, its step along x)`, with `first x <= last x < width`.
+#[inline(always)]
+fn fill_spans(
+    width: usize,
+    height: usize,
+    a: [f32; 3],
+    b: [f32; 3],
+    c: [f32; 3],
+    mut span: impl FnMut(usize, usize, usize, usize, f32, f32),
 ) {
     let area = (b[0] - a[0]) * (c[1] - a[1]) - (b[1] - a[1]) * (c[0] - a[0]);
     // (Also false for NaN: a triangle with a non-finite corner is skipped.)
@@ -429,11 +501,159 @@ fn fill(
         }
         let xs = (ceil(lo) as usize).max(x0i);
         let xe = (floor(hi).max(0.0) as usize).min(x1i);
-        let row = y * width;
-        let mut v = pa * xs as f32 + pb * yf + pc;
-        for x in xs..=xe {
-            put(row + x, x, y, v);
-            v += pa;
+        if xs <= xe {
+            span(y * width, y, xs, xe, pa * xs as f32 + pb * yf + pc, pa);
+        }
+    }
+}
+
+/// What shading needs of a triangle, gathered per object pixel.
+#[derive(Debug, Clone, Copy)]
+struct TriShade {
+    /// The face normal (flat faces).
+    n: [f32; 3],
+    /// A stud side's axis `(x, y)`, and 1 (0 for flat faces).
+    axis: [f32; 2],
+    stud: f32,
+    /// The shadow test's extra lift.
+    lift: f32,
+    albedo: [f32; 3],
+    specular: f32,
+    /// 1 where a lit-facing pixel must look the shadow map up, 0 where the triangle is
+    /// never in shadow ([`ShadowMap::never_occluded`]).
+    test: u8,
+}
+
+/// Scratch for one run of pixels of one triangle, structure of arrays (each as long as a
+/// row).
+#[derive(Debug, Clone)]
+struct RunBuf {
+    px: Vec<f32>,
+    py: Vec<f32>,
+    pz: Vec<f32>,
+    nx: Vec<f32>,
+    ny: Vec<f32>,
+    lam: Vec<f32>,
+    lit: Vec<f32>,
+    /// The highlight's table index.
+    sx: Vec<i32>,
+    kd: Vec<f32>,
+}
+
+/// What a run needs of its row: the eye, the ray of the row's pixel 0 and its step.
+#[derive(Debug, Clone, Copy)]
+struct RowRays {
+    o: [f32; 3],
+    d0: [f32; 3],
+    du: [f32; 3],
+}
+
+impl RunBuf {
+    fn new(w: usize) -> Self {
+        let f = || vec![0.0f32; w];
+        RunBuf {
+            px: f(),
+            py: f(),
+            pz: f(),
+            nx: f(),
+            ny: f(),
+            lam: f(),
+            lit: f(),
+            sx: vec![0; w],
+            kd: f(),
+        }
+    }
+
+    /// Shades pixels `u0..u0 + z.len()` of a row (depths `z`), all of triangle `t`, into
+    /// `rc` (3 a pixel, from `u0`): `World::shade`'s rule with the highlight table
+    /// (`exact = false`), in loops over the run that vectorise (the triangle's values are
+    /// the same for all of it), the shadow lookups and table reads one by one between them.
+    #[allow(clippy::too_many_arguments)]
+    fn shade(
+        &mut self,
+        g: &World,
+        shadow: Option<&ShadowMap>,
+        rays: RowRays,
+        u0: usize,
+        z: &[f32],
+        t: &TriShade,
+        ramp: &[f32],
+        rc: &mut [i16],
+    ) {
+        let RowRays { o, d0, du } = rays;
+        let n = z.len();
+        let l = g.light;
+        let (Some(ramp), Some(rc)) = (ramp.get(u0..u0 + n), rc.get_mut(3 * u0..3 * (u0 + n)))
+        else {
+            return;
+        };
+        let (px, py, pz) = (&mut self.px[..n], &mut self.py[..n], &mut self.pz[..n]);
+        let (nx, ny, lam) = (&mut self.nx[..n], &mut self.ny[..n], &mut self.lam[..n]);
+        let (lit, sx, kd) = (&mut self.lit[..n], &mut self.sx[..n], &mut self.kd[..n]);
+        let stud = t.stud > 0.0;
+        for k in 0..n {
+            let uf = ramp[k];
+            let (dx, dy, dz) = (d0[0] + du[0] * uf, d0[1] + du[1] * uf, d0[2] + du[2] * uf);
+            let p = [o[0] + z[k] * dx, o[1] + z[k] * dy, o[2] + z[k] * dz];
+            px[k] = p[0];
+            py[k] = p[1];
+            pz[k] = p[2];
+            // A stud side's normal from its axis (horizontal), else the face's.
+            let nn = if stud {
+                let (sx, sy) = (p[0] - t.axis[0], p[1] - t.axis[1]);
+                let r = 1.0 / (sx * sx + sy * sy).sqrt().max(1e-30);
+                [sx * r, sy * r, 0.0]
+            } else {
+                t.n
+            };
+            nx[k] = nn[0];
+            ny[k] = nn[1];
+            lam[k] = nn[0] * l[0] + nn[1] * l[1] + nn[2] * l[2];
+        }
+        for k in 0..n {
+            let faces = lam[k] > 0.0;
+            lit[k] = f32::from(u8::from(faces));
+            if faces && t.test != 0 {
+                let nn = [nx[k], ny[k], if stud { 0.0 } else { t.n[2] }];
+                if shadow.is_some_and(|m| m.occluded([px[k], py[k], pz[k]], nn, t.lift)) {
+                    lit[k] = 0.0;
+                }
+            }
+        }
+        let (amb, dif) = (g.ambient, g.diffuse);
+        let table = super::world::SPEC_TABLE as f32;
+        for k in 0..n {
+            let uf = ramp[k];
+            let d = [d0[0] + du[0] * uf, d0[1] + du[1] * uf, d0[2] + du[2] * uf];
+            let nn = [nx[k], ny[k], if stud { 0.0 } else { t.n[2] }];
+            let lambert = lam[k].max(0.0) * lit[k];
+            kd[k] = amb + dif * lambert;
+            let dl = 1.0 / (d[0] * d[0] + d[1] * d[1] + d[2] * d[2]).sqrt();
+            let hv = [l[0] - d[0] * dl, l[1] - d[1] * dl, l[2] - d[2] * dl];
+            let hl = (hv[0] * hv[0] + hv[1] * hv[1] + hv[2] * hv[2])
+                .sqrt()
+                .max(1e-6);
+            let x = ((nn[0] * hv[0] + nn[1] * hv[1] + nn[2] * hv[2]) / hl).clamp(0.0, 1.0);
+            // No highlight: index -1 (reads nothing).
+            let s = round_i((x * table - 0.5).max(0.0));
+            sx[k] = if t.specular > 0.0 && lambert > 0.0 {
+                s
+            } else {
+                -1
+            };
+        }
+        let spec = g.spec_table();
+        let a = t.albedo;
+        for ((c, kd), sx) in rc.chunks_exact_mut(3).zip(kd.iter()).zip(sx.iter()) {
+            let s = if *sx >= 0 {
+                spec.get(*sx as usize).copied().unwrap_or(1.0) * t.specular
+            } else {
+                0.0
+            };
+            // `as` saturates (NaN to 0); the colour is truncated.
+            c[0] = (a[0] * kd + s) as i16;
+            c[1] = (a[1] * kd + s) as i16;
+            c[2] = (a[2] * kd + s) as i16;
         }
     }
 }
@@ -463,50 +683,59 @@ pub(crate) struct Raster {
     cam: Vec<[f32; 3]>,
     /// The ground's colours per floor texel.
     ground: GroundTables,
-    /// One row's depths, floor texels and shadow-mask texels.
+    /// One row's depths (metres), floor texels, shadow-mask texels, colours before the
+    /// noise (3 a pixel) and Z16 depths.
     row_z: Vec<f32>,
     row_tex: Vec<u32>,
     row_sh: Vec<u32>,
+    row_c: Vec<i16>,
+    row_d: Vec<u16>,
+    /// `0.0, 1.0, ..`: a row's `u as f32`.
+    ramp: Vec<f32>,
+    /// Per triangle, what shading needs of it.
+    shade: Vec<TriShade>,
+    /// Scratch for a run of object pixels.
+    run: RunBuf,
 }
 
 /// The ground's colour per floor texel, lit by the key light and in shadow: the ground's
 /// shading is the same everywhere but for its albedo and its shadow, so it is done once per
-/// texel here instead of once per pixel.
+/// texel here instead of once per pixel. One table, lit texels first, then the shadowed
+/// ones; 4 bytes an entry (one load).
 #[derive(Debug, Clone)]
 struct GroundTables {
-    lit: Vec<[u8; 3]>,
-    dark: Vec<[u8; 3]>,
+    colours: Vec<[u8; 4]>,
     inv_texel: f32,
 }
 
+/// Texels of the floor's tile.
+const TILE2: usize = TILE * TILE;
+
 impl GroundTables {
     fn new(g: &World) -> Self {
-        let shade = |lit: bool| {
-            g.floor
-                .texels
-                .iter()
-                .map(|c| {
-                    let a = [f32::from(c[0]), f32::from(c[1]), f32::from(c[2])];
-                    // The same rule as `World::shade` for the ground (no highlight).
-                    let s = g.shade(
-                        super::world::GROUND_TEXEL,
-                        [0.0; 3],
-                        [0.0, 0.0, 1.0],
-                        [0.0, 0.0, -1.0],
-                        lit,
-                        false,
-                    );
-                    [
-                        (a[0] * s[0]) as u8,
-                        (a[1] * s[1]) as u8,
-                        (a[2] * s[2]) as u8,
-                    ]
-                })
-                .collect()
-        };
+        let mut colours = Vec::with_capacity(2 * TILE2);
+        for lit in [true, false] {
+            // The same rule as `World::shade` for the ground (no highlight).
+            let s = g.shade(
+                super::world::GROUND_TEXEL,
+                [0.0; 3],
+                [0.0, 0.0, 1.0],
+                [0.0, 0.0, -1.0],
+                lit,
+                false,
+            );
+            colours.extend(g.floor.texels.iter().map(|c| {
+                [
+                    (f32::from(c[0]) * s[0]) as u8,
+                    (f32::from(c[1]) * s[1]) as u8,
+                    (f32::from(c[2]) * s[2]) as u8,
+                    0,
+                ]
+            }));
+        }
+        colours.resize(2 * TILE2, [0; 4]);
         GroundTables {
-            lit: shade(true),
-            dark: shade(false),
+            colours,
             inv_texel: g.floor.inv_texel,
         }
     }
@@ -538,11 +767,41 @@ impl Raster {
             None
         };
         let n = view.width * view.height;
+        let shade = mesh
+            .surfs
+            .iter()
+            .zip(&mesh.tris)
+            .map(|(s, t)| {
+                let m = world.materials.get(s.material as usize).copied();
+                let m = m.unwrap_or(super::world::Material {
+                    albedo: [0.0; 3],
+                    specular: 0.0,
+                });
+                TriShade {
+                    n: s.normal,
+                    axis: s.axis.map_or([0.0; 2], |a| [a[0], a[1]]),
+                    stud: if s.axis.is_some() { 1.0 } else { 0.0 },
+                    lift: s.axis.map_or(0.0, |a| 0.05 * a[2]),
+                    albedo: m.albedo,
+                    specular: m.specular,
+                    test: u8::from(shadow.as_ref().is_some_and(|m| {
+                        s.axis.is_some()
+                            || dot(s.normal, world.light) <= 0.0
+                            || !m.never_occluded(t.map(|i| mesh.verts[i as usize]), s.normal)
+                    })),
+                }
+            })
+            .collect();
         Raster {
             ground: GroundTables::new(world),
             row_z: vec![0.0; view.width],
             row_tex: vec![0; view.width],
             row_sh: vec![0; view.width],
+            row_c: vec![0; 3 * view.width],
+            row_d: vec![0; view.width],
+            ramp: (0..view.width).map(|u| u as f32).collect(),
+            shade,
+            run: RunBuf::new(view.width),
             ground_shadow,
             cam: Vec::with_capacity(mesh.verts.len()),
             mesh,
@@ -561,13 +820,13 @@ impl Raster {
     }
 
     /// Renders a frame from `o` (relative to the brick) with camera-to-world rotation `rm`.
-    pub fn render<W: FnMut(usize, u16)>(
+    pub fn render<D: DepthOut>(
         &mut self,
         g: &World,
         o: [f32; 3],
         rm: [[f32; 3]; 3],
         near: f32,
-        out: &mut Out<'_, '_, W>,
+        out: &mut Out<'_, '_, D>,
     ) -> FrameLabel {
         let (w, h) = (self.width, self.height);
         let (fx, fy, cx, cy) = (self.fx, self.fy, self.cx, self.cy);
@@ -583,8 +842,16 @@ impl Raster {
         } else {
             (0.0, 0.0, 0.0)
         };
+        // `u as f32` for u in 0..width: a usize has no vector conversion on baseline x86-64.
+        let ramp = &self.ramp[..];
+        // The depth buffer starts as the ground (not positive: the sky), the ids as none.
         self.ids.fill(GROUND_ID);
-        let ground_iz = move |x: usize, y: usize| gu * x as f32 + gv * y as f32 + g0;
+        for (v, zr) in self.zbuf.chunks_exact_mut(w).enumerate() {
+            let base = gv * v as f32 + g0;
+            for (z, uf) in zr.iter_mut().zip(ramp) {
+                *z = gu * uf + base;
+            }
+        }
         // Vertices into the camera frame (the transpose of `rm`).
         self.cam.clear();
         self.cam.extend(self.mesh.verts.iter().map(|p| {
@@ -613,21 +880,25 @@ impl Raster {
                 let (pa, pb, pc) = (project(poly[0]), project(poly[k]), project(poly[k + 1]));
                 let (zbuf, ids) = (&mut self.zbuf, &mut self.ids);
                 let id = t as u32;
-                fill(w, h, pa, pb, pc, |i, x, y, iz| {
-                    // In front of what is there: the triangle drawn so far, or the ground.
-                    let front = if ids[i] == GROUND_ID {
-                        iz >= ground_iz(x, y)
-                    } else {
-                        iz > zbuf[i]
-                    };
-                    if front {
-                        zbuf[i] = iz;
-                        ids[i] = id;
+                fill_spans(w, h, pa, pb, pc, |row, _, xs, xe, v0, dv| {
+                    // In front of what is there (a triangle or the ground): branch-free
+                    // selects over the span, which vectorise.
+                    let (zs, is) = (
+                        &mut zbuf[row + xs..=row + xe],
+                        &mut ids[row + xs..=row + xe],
+                    );
+                    for ((z, i), k) in zs.iter_mut().zip(is.iter_mut()).zip(ramp) {
+                        let v = v0 + dv * k;
+                        let front = v >= *z;
+                        *z = if front { v } else { *z };
+                        *i = if front { id } else { *i };
                     }
                 });
                 if t < self.target {
                     let mask = &mut self.mask;
-                    fill(w, h, pa, pb, pc, |i, _, _, _| mask[i] = true);
+                    fill_spans(w, h, pa, pb, pc, |row, _, xs, xe, _, _| {
+                        mask[row + xs..=row + xe].fill(true)
+                    });
                     any_full = true;
                     for q in [pa, pb, pc] {
                         let (x, y) = (q[0].max(0.0), q[1].max(0.0));
@@ -663,10 +934,10 @@ impl Raster {
                 label.full_box = Some(bx);
             }
         }
-        // Shading, a row at a time: first the passes that vectorise (depth, the ground
-        // point, its texel and shadow-mask indices, for every pixel of the row), then one
-        // pass per pixel: the ground's fast path reads its lit or shadowed colour from
-        // tables; objects (and the ground where the mask cannot serve) are shaded in full.
+        // Shading, a row at a time, in passes over the whole row that vectorise (depth, the
+        // ground point, its texel and shadow-mask indices; the ground's colour from the
+        // tables; the noise, the clamping and the Z16 conversion), and one pass over the
+        // row's object pixels alone, shaded in full.
         let mut vis = [
             f32::INFINITY,
             f32::INFINITY,
@@ -680,17 +951,20 @@ impl Raster {
         let ground_shadow = self.ground_shadow.as_ref();
         // The fast path needs the ground's shadows from the mask, or no shadows at all.
         let fast = ground_shadow.is_some() || shadow.is_none();
-        let tables = &self.ground;
+        let tables = &self.ground.colours;
         let du = [rm[0][0] / fx, rm[1][0] / fx, rm[2][0] / fx];
         let x0 = -cx / fx;
-        let (tinv, mask) = (tables.inv_texel, TILE as i32 - 1);
-        // Added before the truncation to the texel: a multiple of the tile that keeps the
-        // coordinate positive, so truncation is the floor and the mask takes the offset away.
-        let toff = (TILE * 256) as f32;
+        let (tinv, mask) = (self.ground.inv_texel, TILE as i32 - 1);
         let (smin, sh_ymin, sinv, sw, shh) = ground_shadow.map_or((0.0, 0.0, 0.0, 1.0, 1.0), |m| {
             (m.min[0], m.min[1], m.inv_texel, m.w as f32, m.h as f32)
         });
+        let sw_i = sw as i32;
+        let no_bits: &[u64] = &[];
+        let bits = ground_shadow.map_or(no_bits, |m| &m.bits[..]);
+        let bg = g.background.map(i16::from);
+        let (depth_k, depth_step) = (out.depth_k, out.rows.depth_step);
         let (rz, rtex, rsh) = (&mut self.row_z, &mut self.row_tex, &mut self.row_sh);
+        let (rc, rd) = (&mut self.row_c, &mut self.row_d);
         for v in 0..h {
             let yv = (v as f32 - cy) / fy;
             // The world ray of pixel (0, v); `du` is its step along the row.
@@ -702,79 +976,117 @@ impl Raster {
             let row = v * w;
             let ids = &self.ids[row..row + w];
             let zb = &self.zbuf[row..row + w];
-            let base = gv * v as f32 + g0;
-            for (u, ((z, id), zo)) in rz.iter_mut().zip(ids).zip(zb).enumerate() {
-                let iz = if *id == GROUND_ID {
-                    gu * u as f32 + base
-                } else {
-                    *zo
-                };
-                *z = if iz > 0.0 { 1.0 / iz } else { 0.0 };
+            for (z, iz) in rz.iter_mut().zip(zb) {
+                *z = if *iz > 0.0 { 1.0 / *iz } else { 0.0 };
             }
-            for (u, ((z, t), k)) in rz
-                .iter()
-                .zip(rtex.iter_mut())
-                .zip(rsh.iter_mut())
-                .enumerate()
-            {
-                let uf = u as f32;
+            for (((z, t), k), uf) in rz.iter().zip(rtex.iter_mut()).zip(rsh.iter_mut()).zip(ramp) {
                 let px = o[0] + z * (d0[0] + du[0] * uf);
                 let py = o[1] + z * (d0[1] + du[1] * uf);
-                let tx = ((px * tinv + toff) as i32) & mask;
-                let ty = ((py * tinv + toff) as i32) & mask;
+                let tx = round_i(px * tinv - 0.5) & mask;
+                let ty = round_i(py * tinv - 0.5) & mask;
                 *t = (ty * TILE as i32 + tx) as u32;
                 // Clamped into the mask: its border texels are never shadowed.
-                let sx = ((px - smin) * sinv + 0.5).max(0.0).min(sw - 1.0) as u32;
-                let sy = ((py - sh_ymin) * sinv + 0.5).max(0.0).min(shh - 1.0) as u32;
-                *k = sy * sw as u32 + sx;
+                let sx = round_i(((px - smin) * sinv).max(0.0).min(sw - 1.0));
+                let sy = round_i(((py - sh_ymin) * sinv).max(0.0).min(shh - 1.0));
+                *k = (sy * sw_i + sx) as u32;
             }
-            for u in 0..w {
-                let i = row + u;
+            // Every pixel as the ground (lit or shadowed by the mask) or the sky.
+            for (((c, z), t), k) in rc
+                .chunks_exact_mut(3)
+                .zip(rz.iter())
+                .zip(rtex.iter())
+                .zip(rsh.iter())
+            {
+                let k = *k as usize;
+                let dark = bits.get(k >> 6).map_or(0, |b| (b >> (k & 63)) & 1) as usize;
+                let e = tables
+                    .get((*t as usize & (TILE2 - 1)) + dark * TILE2)
+                    .copied()
+                    .unwrap_or_default();
+                let sky = *z <= 0.0;
+                c[0] = if sky { bg[0] } else { i16::from(e[0]) };
+                c[1] = if sky { bg[1] } else { i16::from(e[1]) };
+                c[2] = if sky { bg[2] } else { i16::from(e[2]) };
+            }
+            // The objects, shaded in passes over the row's object pixels: gather each one's
+            // surface, then compute the normal, the diffuse term and the highlight in loops
+            // that vectorise; the shadow test and the table reads one by one between them.
+            // The objects, a run of pixels of one triangle at a time.
+            let rays = RowRays { o, d0, du };
+            let mut u = 0;
+            while u < w {
+                // Ground or sky is skipped eight pixels at a time.
+                if ids
+                    .get(u..u + 8)
+                    .is_some_and(|c| c.iter().all(|id| *id == GROUND_ID))
+                {
+                    u += 8;
+                    continue;
+                }
                 let id = ids[u];
-                let z = rz[u];
-                if z <= 0.0 {
-                    out.miss(i, g.background);
+                if id == GROUND_ID {
+                    u += 1;
                     continue;
                 }
-                if id == GROUND_ID && fast {
-                    let t = rtex[u] as usize;
-                    let dark = ground_shadow.is_some_and(|m| m.bit(rsh[u] as usize));
-                    let c = if dark {
-                        tables.dark.get(t)
-                    } else {
-                        tables.lit.get(t)
-                    };
-                    out.hit_u8(i, c.copied().unwrap_or_default(), z);
-                    continue;
+                let end = ids[u..].iter().position(|i| *i != id).map_or(w, |k| u + k);
+                if id < target {
+                    label.visible_pixels += (end - u) as u32;
+                    grow(&mut vis, u, v);
+                    grow(&mut vis, end - 1, v);
                 }
-                let uf = u as f32;
-                let d = [d0[0] + du[0] * uf, d0[1] + du[1] * uf, d0[2] + du[2] * uf];
-                let p = [o[0] + z * d[0], o[1] + z * d[1], o[2] + z * d[2]];
-                let (material, n, lit) = if id == GROUND_ID {
-                    let lit = ground_faces && shadow.is_none_or(|m| !m.occluded(p, up, 0.0));
-                    (super::world::GROUND, up, lit)
-                } else {
-                    let s = &self.mesh.surfs[id as usize];
-                    if id < target {
-                        label.visible_pixels += 1;
-                        grow(&mut vis, u, v);
-                    }
-                    let (n, lift) = match s.axis {
-                        Some(a) => (normalise([p[0] - a[0], p[1] - a[1], 0.0]), 0.05 * a[2]),
-                        None => (s.normal, 0.0),
-                    };
-                    let lit = g.faces_light(n) && shadow.is_none_or(|m| !m.occluded(p, n, lift));
-                    (s.material, n, lit)
-                };
-                let c = g.shade(material, p, n, d, lit, false);
-                out.hit(i, c, z);
+                if let Some(t) = self.shade.get(id as usize) {
+                    self.run.shade(g, shadow, rays, u, &rz[u..end], t, ramp, rc);
+                }
+                u = end;
             }
+            // The ground where the mask cannot serve, in full.
+            if !fast {
+                for (u, (id, z)) in ids.iter().zip(rz.iter()).enumerate() {
+                    if *id != GROUND_ID || *z <= 0.0 {
+                        continue;
+                    }
+                    let uf = u as f32;
+                    let d = [d0[0] + du[0] * uf, d0[1] + du[1] * uf, d0[2] + du[2] * uf];
+                    let p = [o[0] + z * d[0], o[1] + z * d[1], o[2] + z * d[2]];
+                    let lit = ground_faces && shadow.is_none_or(|m| !m.occluded(p, up, 0.0));
+                    let c = g.shade(super::world::GROUND, p, up, d, lit, false);
+                    if let Some(px) = rc.get_mut(3 * u..3 * u + 3) {
+                        px[0] = c[0] as i16;
+                        px[1] = c[1] as i16;
+                        px[2] = c[2] as i16;
+                    }
+                }
+            }
+            // Noise (integer colour steps, added to the truncated colour, then clamped;
+            // depth rounded half up, 0 beyond the Z16 range and for the sky).
+            let (cn, dn) = out.rows.row(v, w);
+            if let Some(dst) = out.rgb.get_mut(3 * row..3 * (row + w)) {
+                for ((o, c), n) in dst.iter_mut().zip(rc.iter()).zip(cn) {
+                    *o = c.saturating_add(*n).clamp(0, 255) as u8;
+                }
+            }
+            for ((d, z), n) in rd.iter_mut().zip(rz.iter()).zip(dn) {
+                let x = (z * depth_k + f32::from(*n) * depth_step).max(0.0);
+                let r = round_i(x.min(65536.0)) as u16;
+                *d = if *z > 0.0 && x < 65535.5 { r } else { 0 };
+            }
+            out.depth.put_row(row, rd);
         }
         if label.visible_pixels > 0 {
             label.visible_box = Some(vis);
         }
         label
     }
+}
+
+/// `x` rounded to the nearest integer (ties to even) where `|x| < 2²²`, by the float's own
+/// rounding when 1.5 · 2²³ is added (its mantissa then holds the integer): no conversion
+/// instruction, which on baseline x86-64 has no saturating vector form, so the loops
+/// around it vectorise. Larger or non-finite `x` give some integer (the callers clamp or
+/// mask it).
+#[inline(always)]
+fn round_i(x: f32) -> i32 {
+    ((x + 12_582_912.0).to_bits() as i32).wrapping_sub(0x4B40_0000)
 }
 
 fn grow(bx: &mut [f32; 4], u: usize, v: usize) {

@@ -9,7 +9,7 @@
 //! cost what they cost before).
 
 use super::world::{BoxShape, BrickShape, GROUND, World};
-use super::{FrameLabel, Out, View};
+use super::{DepthOut, FrameLabel, Out, View};
 
 #[derive(Debug, Clone, Copy)]
 struct Aabb {
@@ -118,13 +118,13 @@ impl Caster {
     }
 
     /// Renders a frame into `out`.
-    pub fn render<W: FnMut(usize, u16)>(
+    pub fn render<D: DepthOut>(
         &self,
         g: &World,
         o: [f32; 3],
         rm: [[f32; 3]; 3],
         width: usize,
-        out: &mut Out<'_, '_, W>,
+        out: &mut Out<'_, '_, D>,
     ) -> FrameLabel {
         let mut label = FrameLabel::default();
         let mut full = [

@@ -284,7 +284,7 @@ fn noise_tile(a: [f32; 3], b: [f32; 3], seed: u64) -> Vec<[u8; 3]> {
 
 /// Specular lookup: `x^shininess` on 0..=1 (a table: `powf` per pixel is the most expensive
 /// line of the shading otherwise).
-const SPEC_TABLE: usize = 4096;
+pub(crate) const SPEC_TABLE: usize = 4096;
 
 /// The resolved world.
 #[derive(Debug, Clone)]
@@ -504,6 +504,11 @@ impl World {
         c
     }
 
+    /// `x^shininess` at `x = i / SPEC_TABLE` for `i` in `0..=SPEC_TABLE`.
+    pub fn spec_table(&self) -> &[f32] {
+        &self.spec
+    }
+
     /// Whether a surface with normal `n` faces the light (only then is a shadow test worth
     /// its cost).
     #[inline(always)]
@@ -515,10 +520,10 @@ impl World {
 /// Entries in the Gaussian noise table (a power of two).
 const NOISE_TABLE: usize = 1 << 16;
 
-/// Standard normal samples drawn once from the scene's seed; a frame reads them from a
-/// per-frame random offset with a per-frame random odd step: one add and one load per
-/// sample instead of a Gaussian draw. Stored as `i8` in 1/32 σ steps (±4 σ): 64 KiB that
-/// stays in the L1 cache, where 256 KiB of `f32` missed it on every sample.
+/// Standard normal samples drawn once from the scene's seed, instead of a Gaussian draw per
+/// sample. The reference reads the `f32` samples from a per-frame random offset with a
+/// per-frame random odd step ([`NoiseWalk`], today's noise); the rasteriser reads the same
+/// samples quantised to `i8` in 1/32 σ steps (±4 σ) as a window per row ([`RowNoise`]).
 #[derive(Debug, Clone)]
 pub(crate) struct NoiseTable {
     table: Box<[i8; NOISE_TABLE]>,
@@ -532,37 +537,22 @@ const NOISE_STEPS: f32 = 32.0;
 /// One frame's walk through the noise table.
 pub(crate) struct NoiseWalk<'a> {
     /// A fixed-size table: the masked index needs no bounds check.
-    table: &'a [i8; NOISE_TABLE],
     exact: &'a [f32; NOISE_TABLE],
     k: usize,
     step: usize,
 }
 
 impl NoiseWalk<'_> {
-    /// The next standard normal sample.
-    #[inline(always)]
-    pub fn next_sample(&mut self) -> f32 {
-        self.k = (self.k + self.step) & (NOISE_TABLE - 1);
-        f32::from(self.table[self.k]) * (1.0 / NOISE_STEPS)
-    }
-
     /// The next sample, unquantised (the reference renderer's).
     #[inline(always)]
     pub fn next_exact(&mut self) -> f32 {
         self.k = (self.k + self.step) & (NOISE_TABLE - 1);
         self.exact[self.k]
     }
-
-    /// The next sample times `sigma`, rounded, where `scale` is `sigma / 32 · 65536`
-    /// ([`noise_scale`]): integer colour noise, one multiply.
-    #[inline(always)]
-    pub fn next_scaled(&mut self, scale: i32) -> i32 {
-        self.k = (self.k + self.step) & (NOISE_TABLE - 1);
-        (i32::from(self.table[self.k]) * scale + 32768) >> 16
-    }
 }
 
-/// The fixed-point factor of [`NoiseWalk::next_scaled`] for a standard deviation.
+/// The fixed-point factor of the colour noise for a standard deviation: a table sample
+/// `t` (1/32 σ steps) is `(t · scale + 2¹⁵) >> 16` colour units.
 pub(crate) fn noise_scale(sigma: f64) -> i32 {
     (sigma / f64::from(NOISE_STEPS) * 65536.0)
         .round()
@@ -590,11 +580,99 @@ impl NoiseTable {
         let k: usize = rng.random_range(0..n);
         let step: usize = rng.random_range(0..n / 2) * 2 + 1;
         NoiseWalk {
-            table: &self.table,
             exact: &self.exact,
             k,
             step,
         }
+    }
+}
+
+/// Samples past the end of [`RowNoise`]'s tables (a repeat of their start): a row's window
+/// of up to 3 × 4096 samples starts anywhere in the table.
+const ROW_PAD: usize = 3 * 4096;
+
+/// The rasteriser's noise: the noise table's samples (the same standard normals, the same
+/// 1/32 σ steps), with the colour noise already scaled by the scene's `rgb_sigma` and
+/// rounded to integer steps. A row reads a window of consecutive samples from an offset
+/// drawn per frame and row: contiguous loads the row's noise pass vectorises, where a walk
+/// with a random stride was one dependent load per sample. A pixel's samples are still
+/// independent standard normals of the same quantisation; rows draw their windows
+/// independently (where today's walk repeated itself every 2¹⁶ samples, 12.8 rows at
+/// 1280 wide).
+#[derive(Debug, Clone)]
+pub(crate) struct RowNoise {
+    /// `round(sample · rgb_sigma)` in colour units (`NOISE_TABLE + ROW_PAD`).
+    colour: Vec<i16>,
+    /// The samples in 1/32 σ steps (`NOISE_TABLE + ROW_PAD`).
+    depth: Vec<i8>,
+}
+
+/// One frame's [`RowNoise`].
+pub(crate) struct RowNoiseFrame<'a> {
+    colour: &'a [i16],
+    depth: &'a [i8],
+    seed: u64,
+    /// Depth noise per table step: the depth σ in Z16 counts / 32.
+    pub depth_step: f32,
+}
+
+/// SplitMix64's finaliser: a well-mixed 64-bit hash.
+#[inline(always)]
+pub(crate) fn splitmix(mut z: u64) -> u64 {
+    z = z.wrapping_add(0x9E37_79B9_7F4A_7C15);
+    z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
+    z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
+    z ^ (z >> 31)
+}
+
+/// The noise seed of a trial of a scene whose noise seed is `seed`.
+pub(crate) fn mix_seed(seed: u64, trial: u64) -> u64 {
+    splitmix(seed ^ splitmix(trial ^ 0x7472_6961_6c00))
+}
+
+impl RowNoise {
+    /// The rasteriser's tables for a noise table and the scene's colour σ.
+    pub fn new(t: &NoiseTable, rgb_sigma: f64) -> Self {
+        let scale = noise_scale(rgb_sigma);
+        let wrap = |k: usize| t.table[k % NOISE_TABLE];
+        RowNoise {
+            colour: (0..NOISE_TABLE + ROW_PAD)
+                .map(|k| {
+                    let v = (i64::from(wrap(k)) * i64::from(scale) + 32768) >> 16;
+                    v.clamp(-16384, 16384) as i16
+                })
+                .collect(),
+            depth: (0..NOISE_TABLE + ROW_PAD).map(wrap).collect(),
+        }
+    }
+
+    /// The noise of the frame seeded by `seed`; `depth_sigma` in Z16 counts.
+    pub fn frame(&self, seed: u64, depth_sigma: f32) -> RowNoiseFrame<'_> {
+        RowNoiseFrame {
+            colour: &self.colour,
+            depth: &self.depth,
+            seed: splitmix(seed ^ 0x726f_7773),
+            depth_step: depth_sigma / NOISE_STEPS,
+        }
+    }
+}
+
+impl RowNoiseFrame<'_> {
+    /// Row `v`'s colour noise (`3 · width` values, colour units) and depth noise (`width`
+    /// samples in 1/32 σ steps, times [`RowNoiseFrame::depth_step`] for Z16 counts);
+    /// `width` is at most 4096.
+    #[inline(always)]
+    pub fn row(&self, v: usize, width: usize) -> (&[i16], &[i8]) {
+        let h = splitmix(self.seed ^ (v as u64).wrapping_mul(0xD6E8_FEB8_6659_FD93));
+        let (a, b) = (
+            (h as usize) & (NOISE_TABLE - 1),
+            ((h >> 32) as usize) & (NOISE_TABLE - 1),
+        );
+        let n = width.min(ROW_PAD / 3);
+        (
+            self.colour.get(a..a + 3 * n).unwrap_or_default(),
+            self.depth.get(b..b + n).unwrap_or_default(),
+        )
     }
 }
 
@@ -637,15 +715,15 @@ mod tests {
         let t = NoiseTable::new(4);
         let a: Vec<f32> = {
             let mut w = t.walk(4, 9);
-            (0..10).map(|_| w.next_sample()).collect()
+            (0..10).map(|_| w.next_exact()).collect()
         };
         let b: Vec<f32> = {
             let mut w = t.walk(4, 9);
-            (0..10).map(|_| w.next_sample()).collect()
+            (0..10).map(|_| w.next_exact()).collect()
         };
         let c: Vec<f32> = {
             let mut w = t.walk(4, 10);
-            (0..10).map(|_| w.next_sample()).collect()
+            (0..10).map(|_| w.next_exact()).collect()
         };
         assert_eq!(a, b);
         assert_ne!(a, c);
