@@ -2,10 +2,11 @@
 //! written analytically, shadows from a shadow map.
 //!
 //! Why it is fast where the ray caster is slow:
-//! - **Visibility per triangle, not per pixel × object.** Each object's triangles are
-//!   projected once a frame and filled span by span (the span of a row is solved from the
-//!   three edge equations, so the inner loop tests nothing but depth); a pixel costs the
-//!   same however many objects the world holds.
+//! - **Visibility per polygon, not per pixel × object.** Each object's faces (a box's
+//!   quads, a stud's facets and its 16-sided top: convex planar polygons) are projected once
+//!   a frame and filled span by span (the span of a row is solved from the edge equations,
+//!   so the inner loop is a branch-free depth test that vectorises); a pixel costs the same
+//!   however many objects the world holds.
 //! - **The ground costs no division.** Inverse depth along a pixel's ray to a plane is linear
 //!   in `(u, v)`: the depth buffer is initialised with the ground's inverse depth, one
 //!   multiply-add a pixel, and the objects are drawn over it.
@@ -14,6 +15,14 @@
 //!   drawn once when the renderer is built; a lit pixel costs one texel read.
 //! - **Inverse depth is stored** (`1/z`, larger is nearer): it is what interpolates linearly
 //!   in screen space, 0 means "nothing", and the far sky needs no special case.
+//!
+//! - **Shading in row passes.** A row is shaded in passes over contiguous arrays that the
+//!   compiler vectorises (depth, the ground point and its texel and shadow-mask indices, the
+//!   noise, the clamping, the Z16 conversion; float-to-integer conversions by the float's
+//!   own rounding, [`round_i`], since baseline x86-64 has no saturating vector conversion),
+//!   and in runs of pixels of one face: the ground from a table per floor texel, an object's
+//!   run with its face's values held fixed. A face the shadow map proves never shadowed
+//!   ([`ShadowMap::never_occluded`], once per renderer) skips the per-pixel lookup.
 //!
 //! Studs are 16-sided prisms whose side normals are recomputed from the stud's axis per pixel
 //! (so their highlights are round); their radius is the one that keeps the stud's area.
@@ -45,13 +54,31 @@ struct Surface {
     material: u32,
 }
 
-/// The scene's triangles.
+/// The scene's triangles (for the shadow map and mask) and the convex planar polygons they
+/// fan (a box's face, a stud's facet or top: what a frame draws, a span per row each).
 #[derive(Debug, Clone, Default)]
 struct Mesh {
     verts: Vec<[f32; 3]>,
     tris: Vec<[u32; 3]>,
     surfs: Vec<Surface>,
+    polys: Vec<Poly>,
+    /// The polygons' vertex indices, in order around each.
+    corners: Vec<u32>,
 }
+
+/// A convex planar polygon of the mesh.
+#[derive(Debug, Clone, Copy)]
+struct Poly {
+    /// Its corners: `corners[first..first + len]`.
+    first: u32,
+    len: u32,
+    /// Its triangles: `tris[tri..tri + len - 2]`.
+    tri: u32,
+    surf: Surface,
+}
+
+/// Most corners of a polygon (a stud's top), one more after near clipping.
+const MAX_CORNERS: usize = STUD_SIDES + 1;
 
 fn sub(a: [f32; 3], b: [f32; 3]) -> [f32; 3] {
     [a[0] - b[0], a[1] - b[1], a[2] - b[2]]
@@ -97,6 +124,24 @@ impl Mesh {
         });
     }
 
+    /// A convex planar polygon (corners in order around it) facing `outward`, and its fan
+    /// of triangles.
+    fn poly(&mut self, v: &[u32], outward: [f32; 3], axis: Option<[f32; 3]>, material: u32) {
+        let tri = self.tris.len() as u32;
+        for k in 1..v.len().saturating_sub(1) {
+            self.tri([v[0], v[k], v[k + 1]], outward, axis, material);
+        }
+        if let Some(surf) = self.surfs.get(tri as usize).copied() {
+            self.polys.push(Poly {
+                first: self.corners.len() as u32,
+                len: v.len() as u32,
+                tri,
+                surf,
+            });
+            self.corners.extend_from_slice(v);
+        }
+    }
+
     /// A box with corners from `local` (its own frame, half edges `h`) through `to_world`.
     fn cuboid(&mut self, h: [f32; 3], to_world: impl Fn([f32; 3]) -> [f32; 3], material: u32) {
         let centre = to_world([0.0; 3]);
@@ -118,14 +163,8 @@ impl Mesh {
                 let tip = to_world(n_local);
                 let outward = sub(tip, centre);
                 // corners in bit order form a quad as (0, 1, 3, 2).
-                self.tri(
-                    [corners[0], corners[1], corners[3]],
-                    outward,
-                    None,
-                    material,
-                );
-                self.tri(
-                    [corners[0], corners[3], corners[2]],
+                self.poly(
+                    &[corners[0], corners[1], corners[3], corners[2]],
                     outward,
                     None,
                     material,
@@ -158,27 +197,14 @@ impl Mesh {
                 let mid = (k as f32 + 0.5) * step;
                 let out_local = [mid.cos(), mid.sin(), 0.0];
                 let outward = sub(b.to_world(out_local), b.to_world([0.0; 3]));
-                self.tri(
-                    [bottom[k], bottom[k1], top[k1]],
-                    outward,
-                    Some(axis),
-                    b.material,
-                );
-                self.tri(
-                    [bottom[k], top[k1], top[k]],
+                self.poly(
+                    &[bottom[k], bottom[k1], top[k1], top[k]],
                     outward,
                     Some(axis),
                     b.material,
                 );
             }
-            for k in 1..n - 1 {
-                self.tri(
-                    [top[0], top[k], top[k + 1]],
-                    [0.0, 0.0, 1.0],
-                    None,
-                    b.material,
-                );
-            }
+            self.poly(&top, [0.0, 0.0, 1.0], None, b.material);
         }
     }
 
@@ -476,6 +502,7 @@ fn fill_spans(
         [ea, eb, -(ea * p[0] + eb * p[1])]
     };
     let edges = [edge(a, b), edge(b, c), edge(c, a)];
+    let recip = edges.map(|e| if e[0] != 0.0 { 1.0 / e[0] } else { 0.0 });
     // The value's plane.
     let d1 = sub(b, a);
     let d2 = sub(c, a);
@@ -486,12 +513,12 @@ fn fill_spans(
     for y in y0 as usize..=y1 as usize {
         let yf = y as f32;
         let (mut lo, mut hi) = (x0, x1);
-        for e in &edges {
+        for (e, r) in edges.iter().zip(&recip) {
             let k = e[1] * yf + e[2];
             if e[0] > 0.0 {
-                lo = lo.max(-k / e[0]);
+                lo = lo.max(-k * r);
             } else if e[0] < 0.0 {
-                hi = hi.min(-k / e[0]);
+                hi = hi.min(-k * r);
             } else if k < 0.0 {
                 hi = -1.0;
             }
@@ -507,10 +534,12 @@ fn fill_spans(
     }
 }
 
-/// What shading needs of a triangle, gathered per object pixel.
-#[derive(Debug, Clone, Copy)]
+/// What shading needs of a triangle. Consecutive triangles that need the same (the two of
+/// a box's face, the sides of a stud) share one, a "face": the id buffer holds faces, so a
+/// run of pixels of one face is shaded as one.
+#[derive(Debug, Clone, Copy, PartialEq)]
 struct TriShade {
-    /// The face normal (flat faces).
+    /// The face normal (flat faces; 0 for a stud's side, whose normal is the axis').
     n: [f32; 3],
     /// A stud side's axis `(x, y)`, and 1 (0 for flat faces).
     axis: [f32; 2],
@@ -662,8 +691,12 @@ impl RunBuf {
 #[derive(Debug, Clone)]
 pub(crate) struct Raster {
     mesh: Mesh,
-    /// Triangles `0..target` are the target brick's.
+    /// Polygons `0..target` are the target brick's.
     target: usize,
+    /// Each polygon's face (its index in `shade`); faces `0..target_faces` are the
+    /// target's.
+    face: Vec<u32>,
+    target_faces: usize,
     shadow: Option<ShadowMap>,
     ground_shadow: Option<GroundShadow>,
     width: usize,
@@ -745,11 +778,11 @@ impl Raster {
     /// The mesh and shadow map of a world, buffers for a view.
     pub fn new(world: &World, view: &View) -> Self {
         let mut mesh = Mesh::default();
-        // The target first: its triangles are `0..target`.
+        // The target first: its polygons are `0..target`.
         if let Some(t) = world.bricks.first() {
             mesh.brick(t);
         }
-        let target = mesh.tris.len();
+        let target = mesh.polys.len();
         for b in world.bricks.iter().skip(1) {
             mesh.brick(b);
         }
@@ -767,33 +800,50 @@ impl Raster {
             None
         };
         let n = view.width * view.height;
-        let shade = mesh
-            .surfs
-            .iter()
-            .zip(&mesh.tris)
-            .map(|(s, t)| {
-                let m = world.materials.get(s.material as usize).copied();
-                let m = m.unwrap_or(super::world::Material {
-                    albedo: [0.0; 3],
-                    specular: 0.0,
-                });
-                TriShade {
-                    n: s.normal,
-                    axis: s.axis.map_or([0.0; 2], |a| [a[0], a[1]]),
-                    stud: if s.axis.is_some() { 1.0 } else { 0.0 },
-                    lift: s.axis.map_or(0.0, |a| 0.05 * a[2]),
-                    albedo: m.albedo,
-                    specular: m.specular,
-                    test: u8::from(shadow.as_ref().is_some_and(|m| {
-                        s.axis.is_some()
-                            || dot(s.normal, world.light) <= 0.0
-                            || !m.never_occluded(t.map(|i| mesh.verts[i as usize]), s.normal)
-                    })),
-                }
-            })
-            .collect();
+        let per_poly = mesh.polys.iter().map(|p| {
+            let s = &p.surf;
+            let m = world.materials.get(s.material as usize).copied();
+            let m = m.unwrap_or(super::world::Material {
+                albedo: [0.0; 3],
+                specular: 0.0,
+            });
+            TriShade {
+                n: if s.axis.is_some() { [0.0; 3] } else { s.normal },
+                axis: s.axis.map_or([0.0; 2], |a| [a[0], a[1]]),
+                stud: if s.axis.is_some() { 1.0 } else { 0.0 },
+                lift: s.axis.map_or(0.0, |a| 0.05 * a[2]),
+                albedo: m.albedo,
+                specular: m.specular,
+                test: u8::from(shadow.as_ref().is_some_and(|m| {
+                    s.axis.is_some()
+                        || dot(s.normal, world.light) <= 0.0
+                        || !(p.tri..p.tri + p.len.saturating_sub(2)).all(|t| {
+                            mesh.tris.get(t as usize).is_some_and(|t| {
+                                m.never_occluded(t.map(|i| mesh.verts[i as usize]), s.normal)
+                            })
+                        })
+                })),
+            }
+        });
+        // Polygon to face; the target's faces first (`0..target_faces`).
+        let (mut shade, mut face) = (Vec::<TriShade>::new(), Vec::new());
+        let mut target_faces = 0;
+        for (t, ts) in per_poly.enumerate() {
+            if t == target {
+                target_faces = shade.len();
+            }
+            if t == target || shade.last() != Some(&ts) {
+                shade.push(ts);
+            }
+            face.push(shade.len() as u32 - 1);
+        }
+        if target == mesh.polys.len() {
+            target_faces = shade.len();
+        }
         Raster {
             ground: GroundTables::new(world),
+            face,
+            target_faces,
             row_z: vec![0.0; view.width],
             row_tex: vec![0; view.width],
             row_sh: vec![0; view.width],
@@ -868,45 +918,58 @@ impl Raster {
         };
         let mut full = [usize::MAX, usize::MAX, 0usize, 0usize];
         let mut any_full = false;
-        for (t, (tri, s)) in self.mesh.tris.iter().zip(&self.mesh.surfs).enumerate() {
+        let mut cam = [[0.0f32; 3]; MAX_CORNERS];
+        let mut clipped = [[0.0f32; 3]; MAX_CORNERS + 1];
+        let mut screen = [[0.0f32; 3]; MAX_CORNERS + 1];
+        for (t, p) in self.mesh.polys.iter().enumerate() {
+            let s = &p.surf;
             // Back faces: the eye behind the face's plane.
             if dot(s.normal, o) <= s.offset {
                 continue;
             }
-            let [a, b, c] = tri.map(|i| self.cam[i as usize]);
-            let mut poly = [[0.0f32; 3]; 4];
-            let n = clip_near([a, b, c], near, &mut poly);
-            for k in 1..n.saturating_sub(1) {
-                let (pa, pb, pc) = (project(poly[0]), project(poly[k]), project(poly[k + 1]));
-                let (zbuf, ids) = (&mut self.zbuf, &mut self.ids);
-                let id = t as u32;
-                fill_spans(w, h, pa, pb, pc, |row, _, xs, xe, v0, dv| {
-                    // In front of what is there (a triangle or the ground): branch-free
-                    // selects over the span, which vectorise.
-                    let (zs, is) = (
-                        &mut zbuf[row + xs..=row + xe],
-                        &mut ids[row + xs..=row + xe],
-                    );
-                    for ((z, i), k) in zs.iter_mut().zip(is.iter_mut()).zip(ramp) {
-                        let v = v0 + dv * k;
-                        let front = v >= *z;
-                        *z = if front { v } else { *z };
-                        *i = if front { id } else { *i };
-                    }
+            let (first, len) = (p.first as usize, (p.len as usize).min(MAX_CORNERS));
+            let Some(corners) = self.mesh.corners.get(first..first + len) else {
+                continue;
+            };
+            for (c, i) in cam.iter_mut().zip(corners) {
+                *c = self.cam.get(*i as usize).copied().unwrap_or([0.0; 3]);
+            }
+            let n = clip_poly_near(&cam[..len], near, &mut clipped);
+            if n < 3 {
+                continue;
+            }
+            for (q, c) in screen.iter_mut().zip(&clipped[..n]) {
+                *q = project(*c);
+            }
+            let pts = &screen[..n];
+            let (zbuf, ids) = (&mut self.zbuf, &mut self.ids);
+            let id = self.face.get(t).copied().unwrap_or(GROUND_ID);
+            fill_poly(w, h, pts, |row, xs, xe, v0, dv| {
+                // In front of what is there (a polygon or the ground): branch-free
+                // selects over the span, which vectorise.
+                let (zs, is) = (
+                    &mut zbuf[row + xs..=row + xe],
+                    &mut ids[row + xs..=row + xe],
+                );
+                for ((z, i), k) in zs.iter_mut().zip(is.iter_mut()).zip(ramp) {
+                    let v = v0 + dv * k;
+                    let front = v >= *z;
+                    *z = if front { v } else { *z };
+                    *i = if front { id } else { *i };
+                }
+            });
+            if t < self.target {
+                let mask = &mut self.mask;
+                fill_poly(w, h, pts, |row, xs, xe, _, _| {
+                    mask[row + xs..=row + xe].fill(true)
                 });
-                if t < self.target {
-                    let mask = &mut self.mask;
-                    fill_spans(w, h, pa, pb, pc, |row, _, xs, xe, _, _| {
-                        mask[row + xs..=row + xe].fill(true)
-                    });
-                    any_full = true;
-                    for q in [pa, pb, pc] {
-                        let (x, y) = (q[0].max(0.0), q[1].max(0.0));
-                        full[0] = full[0].min(x as usize);
-                        full[1] = full[1].min(y as usize);
-                        full[2] = full[2].max(x.ceil() as usize);
-                        full[3] = full[3].max(y.ceil() as usize);
-                    }
+                any_full = true;
+                for q in pts {
+                    let (x, y) = (q[0].max(0.0), q[1].max(0.0));
+                    full[0] = full[0].min(x as usize);
+                    full[1] = full[1].min(y as usize);
+                    full[2] = full[2].max(x.ceil() as usize);
+                    full[3] = full[3].max(y.ceil() as usize);
                 }
             }
         }
@@ -946,7 +1009,7 @@ impl Raster {
         ];
         let up = [0.0, 0.0, 1.0];
         let ground_faces = g.faces_light(up);
-        let target = self.target as u32;
+        let target = self.target_faces as u32;
         let shadow = self.shadow.as_ref();
         let ground_shadow = self.ground_shadow.as_ref();
         // The fast path needs the ground's shadows from the mask, or no shadows at all.
@@ -990,52 +1053,40 @@ impl Raster {
                 let sy = round_i(((py - sh_ymin) * sinv).max(0.0).min(shh - 1.0));
                 *k = (sy * sw_i + sx) as u32;
             }
-            // Every pixel as the ground (lit or shadowed by the mask) or the sky.
-            for (((c, z), t), k) in rc
-                .chunks_exact_mut(3)
-                .zip(rz.iter())
-                .zip(rtex.iter())
-                .zip(rsh.iter())
-            {
-                let k = *k as usize;
-                let dark = bits.get(k >> 6).map_or(0, |b| (b >> (k & 63)) & 1) as usize;
-                let e = tables
-                    .get((*t as usize & (TILE2 - 1)) + dark * TILE2)
-                    .copied()
-                    .unwrap_or_default();
-                let sky = *z <= 0.0;
-                c[0] = if sky { bg[0] } else { i16::from(e[0]) };
-                c[1] = if sky { bg[1] } else { i16::from(e[1]) };
-                c[2] = if sky { bg[2] } else { i16::from(e[2]) };
-            }
-            // The objects, shaded in passes over the row's object pixels: gather each one's
-            // surface, then compute the normal, the diffuse term and the highlight in loops
-            // that vectorise; the shadow test and the table reads one by one between them.
-            // The objects, a run of pixels of one triangle at a time.
+            // The row in runs of one triangle, or of the ground and sky: the ground from its
+            // tables (lit or shadowed by the mask), the objects shaded in full.
             let rays = RowRays { o, d0, du };
             let mut u = 0;
             while u < w {
-                // Ground or sky is skipped eight pixels at a time.
-                if ids
-                    .get(u..u + 8)
-                    .is_some_and(|c| c.iter().all(|id| *id == GROUND_ID))
-                {
-                    u += 8;
-                    continue;
-                }
                 let id = ids[u];
-                if id == GROUND_ID {
-                    u += 1;
-                    continue;
-                }
                 let end = ids[u..].iter().position(|i| *i != id).map_or(w, |k| u + k);
-                if id < target {
-                    label.visible_pixels += (end - u) as u32;
-                    grow(&mut vis, u, v);
-                    grow(&mut vis, end - 1, v);
-                }
-                if let Some(t) = self.shade.get(id as usize) {
-                    self.run.shade(g, shadow, rays, u, &rz[u..end], t, ramp, rc);
+                if id == GROUND_ID {
+                    for (((c, z), t), k) in rc[3 * u..3 * end]
+                        .chunks_exact_mut(3)
+                        .zip(&rz[u..end])
+                        .zip(&rtex[u..end])
+                        .zip(&rsh[u..end])
+                    {
+                        let k = *k as usize;
+                        let dark = bits.get(k >> 6).map_or(0, |b| (b >> (k & 63)) & 1) as usize;
+                        let e = tables
+                            .get((*t as usize & (TILE2 - 1)) + dark * TILE2)
+                            .copied()
+                            .unwrap_or_default();
+                        let sky = *z <= 0.0;
+                        c[0] = if sky { bg[0] } else { i16::from(e[0]) };
+                        c[1] = if sky { bg[1] } else { i16::from(e[1]) };
+                        c[2] = if sky { bg[2] } else { i16::from(e[2]) };
+                    }
+                } else {
+                    if id < target {
+                        label.visible_pixels += (end - u) as u32;
+                        grow(&mut vis, u, v);
+                        grow(&mut vis, end - 1, v);
+                    }
+                    if let Some(t) = self.shade.get(id as usize) {
+                        self.run.shade(g, shadow, rays, u, &rz[u..end], t, ramp, rc);
+                    }
                 }
                 u = end;
             }
@@ -1097,28 +1148,121 @@ fn grow(bx: &mut [f32; 4], u: usize, v: usize) {
     bx[3] = bx[3].max(v + 1.0);
 }
 
-/// Clips a camera-frame triangle to `z ≥ near` (Sutherland–Hodgman, one plane): the polygon
-/// (0, 3 or 4 vertices) in `out`, its vertex count returned.
-fn clip_near(tri: [[f32; 3]; 3], near: f32, out: &mut [[f32; 3]; 4]) -> usize {
-    if tri.iter().all(|p| p[2] >= near) {
-        out[..3].copy_from_slice(&tri);
-        return 3;
+/// Fills a convex screen-space polygon (`[x, y, value]` per corner, in order around it,
+/// either orientation; `value` linear over it, as inverse depth is over a planar face) a
+/// row's span at a time, as [`fill_spans`] fills a triangle: `span(row start index, first
+/// x, last x, value at the first x, its step along x)`, with `first x <= last x < width`.
+#[inline(always)]
+fn fill_poly(
+    width: usize,
+    height: usize,
+    pts: &[[f32; 3]],
+    mut span: impl FnMut(usize, usize, usize, f32, f32),
+) {
+    let n = pts.len();
+    if n < 3 {
+        return;
     }
-    let mut n = 0;
-    for k in 0..3 {
-        let (p, q) = (tri[k], tri[(k + 1) % 3]);
+    // Twice the signed area (the shoelace), and the triangle of corners 0, i, i + 1 with the
+    // largest area for the value's plane.
+    let (mut area, mut best, mut bi) = (0.0f32, 0.0f32, 1);
+    for i in 1..n - 1 {
+        let (b, c) = (sub(pts[i], pts[0]), sub(pts[i + 1], pts[0]));
+        let a = b[0] * c[1] - b[1] * c[0];
+        area += a;
+        if a.abs() > best {
+            (best, bi) = (a.abs(), i);
+        }
+    }
+    // (Also false for NaN: a polygon with a non-finite corner is skipped.)
+    if area.is_nan() || area.abs() <= 1e-12 || best <= 1e-12 {
+        return;
+    }
+    let sign = area.signum();
+    let ceil = |x: f32| -floor_i(-x) as f32;
+    let floor = |x: f32| floor_i(x) as f32;
+    let (mut lo, mut hi) = ([f32::MAX; 2], [f32::MIN; 2]);
+    for p in pts {
+        for k in 0..2 {
+            lo[k] = lo[k].min(p[k]);
+            hi[k] = hi[k].max(p[k]);
+        }
+    }
+    let x0 = ceil(lo[0]).max(0.0);
+    let x1 = floor(hi[0]).min(width as f32 - 1.0);
+    let y0 = ceil(lo[1]).max(0.0);
+    let y1 = floor(hi[1]).min(height as f32 - 1.0);
+    if !(x0 <= x1 && y0 <= y1) {
+        return;
+    }
+    // Edge p→q: inside where A·x + B·y + C ≥ 0; with 1/A for the span's ends.
+    let mut edges = [[0.0f32; 4]; MAX_CORNERS + 1];
+    for (i, e) in edges.iter_mut().enumerate().take(n) {
+        let (p, q) = (pts[i], pts[(i + 1) % n]);
+        let ea = -(q[1] - p[1]) * sign;
+        let eb = (q[0] - p[0]) * sign;
+        *e = [
+            ea,
+            eb,
+            -(ea * p[0] + eb * p[1]),
+            if ea != 0.0 { 1.0 / ea } else { 0.0 },
+        ];
+    }
+    let edges = &edges[..n];
+    // The value's plane, from the largest triangle of the fan.
+    let (a, d1, d2) = (pts[0], sub(pts[bi], pts[0]), sub(pts[bi + 1], pts[0]));
+    let ar = d1[0] * d2[1] - d1[1] * d2[0];
+    let pa = -(d1[1] * d2[2] - d1[2] * d2[1]) / ar;
+    let pb = -(d1[2] * d2[0] - d1[0] * d2[2]) / ar;
+    let pc = a[2] - pa * a[0] - pb * a[1];
+    let (x0i, x1i) = (x0 as usize, x1 as usize);
+    for y in y0 as usize..=y1 as usize {
+        let yf = y as f32;
+        let (mut l, mut r) = (x0, x1);
+        for e in edges {
+            let k = e[1] * yf + e[2];
+            if e[0] > 0.0 {
+                l = l.max(-k * e[3]);
+            } else if e[0] < 0.0 {
+                r = r.min(-k * e[3]);
+            } else if k < 0.0 {
+                r = -1.0;
+            }
+        }
+        if l.is_nan() || r.is_nan() || l > r {
+            continue;
+        }
+        let xs = (ceil(l) as usize).max(x0i);
+        let xe = (floor(r).max(0.0) as usize).min(x1i);
+        if xs <= xe {
+            span(y * width, xs, xe, pa * xs as f32 + pb * yf + pc, pa);
+        }
+    }
+}
+
+/// Clips a camera-frame convex polygon to `z ≥ near` (Sutherland–Hodgman, one plane): the
+/// polygon (at most one corner more) in `out`, its corner count returned.
+fn clip_poly_near(poly: &[[f32; 3]], near: f32, out: &mut [[f32; 3]; MAX_CORNERS + 1]) -> usize {
+    let n = poly.len();
+    if poly.iter().all(|p| p[2] >= near) {
+        out[..n].copy_from_slice(poly);
+        return n;
+    }
+    let mut m = 0;
+    for k in 0..n {
+        let (p, q) = (poly[k], poly[(k + 1) % n]);
         let (pin, qin) = (p[2] >= near, q[2] >= near);
-        if pin && n < 4 {
-            out[n] = p;
-            n += 1;
+        if pin && m < out.len() {
+            out[m] = p;
+            m += 1;
         }
-        if pin != qin && n < 4 {
+        if pin != qin && m < out.len() {
             let t = (near - p[2]) / (q[2] - p[2]);
-            out[n] = [p[0] + t * (q[0] - p[0]), p[1] + t * (q[1] - p[1]), near];
-            n += 1;
+            out[m] = [p[0] + t * (q[0] - p[0]), p[1] + t * (q[1] - p[1]), near];
+            m += 1;
         }
     }
-    n
+    m
 }
 
 #[cfg(test)]
@@ -1155,26 +1299,69 @@ mod tests {
     }
 
     #[test]
+    fn polygons_cover_what_their_fans_cover() {
+        let (w, h) = (40, 30);
+        // A convex hexagon, either orientation, against its triangle fan.
+        let hex: Vec<[f32; 3]> = (0..6)
+            .map(|k| {
+                let a = k as f32 * std::f32::consts::TAU / 6.0 + 0.1;
+                [
+                    20.0 + 12.0 * a.cos(),
+                    15.0 + 11.0 * a.sin(),
+                    1.0 + 0.01 * k as f32,
+                ]
+            })
+            .collect();
+        let mut fan = vec![false; w * h];
+        for k in 1..5 {
+            fill(w, h, hex[0], hex[k], hex[k + 1], |i, _, _, _| fan[i] = true);
+        }
+        for pts in [hex.clone(), hex.iter().rev().copied().collect()] {
+            let mut poly = vec![false; w * h];
+            fill_poly(w, h, &pts, |row, xs, xe, _, _| {
+                poly[row + xs..=row + xe].fill(true)
+            });
+            let differ = poly.iter().zip(&fan).filter(|(a, b)| a != b).count();
+            // Pixel centres on the fan's inner diagonals may fall either way.
+            assert!(differ <= 2, "{differ}");
+            assert!(poly.iter().filter(|p| **p).count() > 250);
+        }
+    }
+
+    #[test]
     fn near_clipping_keeps_the_front_part() {
-        let mut out = [[0.0; 3]; 4];
-        let n = clip_near(
-            [[0.0, 0.0, -1.0], [1.0, 0.0, 1.0], [0.0, 1.0, 1.0]],
+        let mut out = [[0.0; 3]; MAX_CORNERS + 1];
+        let n = clip_poly_near(
+            &[[0.0, 0.0, -1.0], [1.0, 0.0, 1.0], [0.0, 1.0, 1.0]],
             0.1,
             &mut out,
         );
         assert_eq!(n, 4);
         assert!(out[..n].iter().all(|p| p[2] >= 0.1 - 1e-6));
-        let n = clip_near(
-            [[0.0, 0.0, -1.0], [1.0, 0.0, -1.0], [0.0, 1.0, 1.0]],
+        let n = clip_poly_near(
+            &[[0.0, 0.0, -1.0], [1.0, 0.0, -1.0], [0.0, 1.0, 1.0]],
             0.1,
             &mut out,
         );
         assert_eq!(n, 3);
-        let n = clip_near(
-            [[0.0, 0.0, -1.0], [1.0, 0.0, -1.0], [0.0, 1.0, -1.0]],
+        let n = clip_poly_near(
+            &[[0.0, 0.0, -1.0], [1.0, 0.0, -1.0], [0.0, 1.0, -1.0]],
             0.1,
             &mut out,
         );
         assert_eq!(n, 0);
+        // A quad cut through two of its edges keeps four corners, all in front.
+        let n = clip_poly_near(
+            &[
+                [0.0, 0.0, -1.0],
+                [1.0, 0.0, -1.0],
+                [1.0, 1.0, 1.0],
+                [0.0, 1.0, 1.0],
+            ],
+            0.1,
+            &mut out,
+        );
+        assert_eq!(n, 4);
+        assert!(out[..n].iter().all(|p| p[2] >= 0.1 - 1e-6));
     }
 }
