@@ -30,6 +30,15 @@ impl SyntheticCamera {
         })
     }
 
+    /// The same camera for one trial ([`SceneConfig::trial`]): every frame's noise is drawn
+    /// from `(seed, step)` as well as the scene's `noise.seed`, so two trials of one world
+    /// see different noise and a trial sees the same noise at the same step again
+    /// ([`Renderer::set_trial_seed`]).
+    pub fn with_trial_seed(mut self, seed: u64) -> Self {
+        self.renderer.set_trial_seed(Some(seed));
+        self
+    }
+
     /// The camera's pose in the TCP frame (*camera → TCP*).
     pub fn mount(&self) -> Isometry3<f64> {
         self.mount
@@ -97,6 +106,38 @@ mod tests {
         // and miss its studs).
         let px = &rgb[i * 3..i * 3 + 3];
         assert!(px[0] > 2 * px[1].max(px[2]).max(1) && px[0] > 50, "{px:?}");
+        // Trials: the same trial seed and step give the same frame, another trial seed (or
+        // none) other noise; the picture is the same but for the noise.
+        let frame = |cam: &mut SyntheticCamera, step: u64| {
+            let mut rgb = vec![0u8; g.rgb_len()];
+            let mut depth = vec![0u8; g.depth_len()];
+            cam.fill(&tcp, step, &mut rgb, &mut depth).unwrap();
+            (rgb, depth)
+        };
+        let mut noisy = scene.clone();
+        noisy.noise.rgb_sigma = 2.0;
+        noisy.noise.depth_sigma_mm = 2.0;
+        let mut plain = SyntheticCamera::new(&noisy, Resolution::VGA).unwrap();
+        let mut t1 = SyntheticCamera::new(&noisy, Resolution::VGA)
+            .unwrap()
+            .with_trial_seed(1);
+        let mut t2 = SyntheticCamera::new(&noisy, Resolution::VGA)
+            .unwrap()
+            .with_trial_seed(2);
+        let (a, b) = (frame(&mut t1, 5), frame(&mut t1, 5));
+        assert_eq!(a, b);
+        let c = frame(&mut t2, 5);
+        let p = frame(&mut plain, 5);
+        assert_ne!(a, c);
+        assert_ne!(a, p);
+        assert_ne!(a, frame(&mut t1, 6));
+        let mean =
+            a.0.iter()
+                .zip(&c.0)
+                .map(|(x, y)| (f64::from(*x) - f64::from(*y)).abs())
+                .sum::<f64>()
+                / a.0.len() as f64;
+        assert!(mean > 0.5 && mean < 4.0, "{mean}");
         let mut short = vec![0u8; 10];
         assert!(matches!(
             cam.fill(&tcp, 4, &mut short, &mut depth),

@@ -35,6 +35,36 @@
 //! let z = depth[240 * w + 320] as f64 * 0.001;
 //! assert!((z - 0.4).abs() < 0.02, "{z}");
 //! ```
+//!
+//! **Every run a trial.** A scene's `[randomise]` table ([`RandomiseConfig`]) says how much
+//! each trial moves the world: the distractors' and boxes' places (± metres), every brick's
+//! and box's yaw (± degrees), the key light's direction (a cone) and intensity (± relative).
+//! [`SceneConfig::trial`] draws one trial from a seed (the same seed, the same world; no two
+//! objects overlap); [`SyntheticCamera::with_trial_seed`] (or [`Renderer::set_trial_seed`])
+//! makes the camera's noise a draw from (trial seed, step) too. Without the table and the
+//! seed, every run renders the file's world with the scene's noise, as before.
+//!
+//! ```
+//! use aod_hw_mocks::render::{Resolution, SceneConfig, SyntheticCamera};
+//! let world = SceneConfig::from_toml_str(r#"
+//!     name = "w"
+//!     radius = 0.4
+//!     brick = { position = [0.0, 0.0, 0.0], stud_pitch = 0.016 }
+//!     [[distractors]]
+//!     position = [0.08, 0.02, 0.0]
+//!     studs = [2, 2]
+//!     [randomise]
+//!     placement_m = 0.01
+//!     yaw_deg = 5.0
+//!     light_direction_deg = 15.0
+//!     light_intensity = 0.15
+//! "#, "w.toml").unwrap();
+//! let run = 42; // one trial per run
+//! let trial = world.trial(run).unwrap();
+//! assert_eq!(trial, world.trial(run).unwrap());
+//! let camera = SyntheticCamera::new(&trial, Resolution::VGA).unwrap().with_trial_seed(run);
+//! assert_eq!(camera.renderer().trial_seed(), Some(run));
+//! ```
 
 mod camera;
 pub mod dataset;
@@ -47,7 +77,8 @@ pub use camera::{RenderSourceConfig, SyntheticCamera};
 
 pub use scene::{
     BoxConfig, BrickConfig, CameraConfig, DistractorConfig, GroundConfig, GroundTexture,
-    LightingConfig, MAX_STUDS, NoiseConfig, ObstacleConfig, REACH, SceneConfig, SceneError,
+    LightingConfig, MAX_STUDS, NoiseConfig, ObstacleConfig, REACH, RandomiseConfig, SceneConfig,
+    SceneError, TRIAL_ATTEMPTS,
 };
 
 use aod_stages::stage::capture::{FrameGeometry, Intrinsics};

@@ -1,6 +1,7 @@
 //! Scene files (`config/scenes/*.toml`): the target brick, the distractor bricks, the boxes
-//! (clutter and occluders), the legacy obstacles, the ground, the light, the sensor noise and
-//! the camera's field of view.
+//! (clutter and occluders), the legacy obstacles, the ground, the light, the sensor noise,
+//! the camera's field of view and how much each trial randomises the world (`[randomise]`,
+//! [`SceneConfig::trial`]).
 //!
 //! Coordinates are in the world/base frame, metres, z up. The brick's `position` is the
 //! centre of its body and the centre of the viewpoint hemisphere.
@@ -28,6 +29,8 @@
 
 use aod_stages::config_file::{FileError, parse_toml, read_text};
 use aod_stages::pose::HandEye;
+use rand::{Rng, SeedableRng};
+use rand_pcg::Pcg64Mcg;
 use serde::{Deserialize, Serialize};
 use std::path::Path;
 
@@ -504,6 +507,78 @@ pub struct SceneConfig {
     /// Camera model.
     #[serde(default)]
     pub camera: CameraConfig,
+    /// Per-trial randomisation of the world ([`SceneConfig::trial`]); absent: none, every
+    /// run sees the file's world.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub randomise: Option<RandomiseConfig>,
+}
+
+/// The `[randomise]` table: how much each trial ([`SceneConfig::trial`]) moves the world
+/// away from the file's. Every range is uniform and symmetric; 0 (the default of each
+/// field) leaves that part as the file has it.
+#[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct RandomiseConfig {
+    /// Each distractor's, box's and legacy obstacle's x/y jitter, metres, uniform ±. (The
+    /// target stays put: it is the centre of the viewpoint hemisphere.) Less than half the
+    /// smallest distance between two objects' centres.
+    #[serde(default)]
+    pub placement_m: f64,
+    /// Each brick's (the target's too) and box's yaw jitter, degrees, uniform ±; at most 180.
+    #[serde(default)]
+    pub yaw_deg: f64,
+    /// The key light's direction jitter: uniform over the cone of this half-angle around
+    /// the file's direction, degrees; at most 90.
+    #[serde(default)]
+    pub light_direction_deg: f64,
+    /// The key light's (diffuse) intensity jitter, relative, uniform ± (0.15: 85 % to
+    /// 115 %, kept within `lighting.diffuse`'s 0..=2); below 1.
+    #[serde(default)]
+    pub light_intensity: f64,
+}
+
+/// Draws per object before a trial keeps that object where the file puts it.
+pub const TRIAL_ATTEMPTS: u32 = 8;
+
+impl RandomiseConfig {
+    /// Checks its own values against the world; `field` is its TOML path (`randomise`).
+    pub fn validate(&self, file: &str, field: &str, scene: &SceneConfig) -> Result<(), SceneError> {
+        for (name, v, max, upto) in [
+            ("placement_m", self.placement_m, f64::INFINITY, false),
+            ("yaw_deg", self.yaw_deg, 180.0, true),
+            ("light_direction_deg", self.light_direction_deg, 90.0, true),
+            ("light_intensity", self.light_intensity, 1.0, false),
+        ] {
+            let below = if upto { v <= max } else { v < max };
+            if !(v.is_finite() && v >= 0.0 && below) {
+                let rule = match (max.is_finite(), upto) {
+                    (false, _) => String::new(),
+                    (true, true) => format!(" and at most {max}"),
+                    (true, false) => format!(" and below {max}"),
+                };
+                return Err(invalid(
+                    file,
+                    &format!("{field}.{name}"),
+                    format!("must be finite, >= 0{rule}, got {v}"),
+                ));
+            }
+        }
+        let spacing = scene.smallest_spacing();
+        if let Some(d) = spacing
+            && self.placement_m >= 0.5 * d
+        {
+            return Err(invalid(
+                file,
+                &format!("{field}.placement_m"),
+                format!(
+                    "{} m is not less than half the smallest distance between two objects' \
+                     centres ({d:.4} m)",
+                    self.placement_m
+                ),
+            ));
+        }
+        Ok(())
+    }
 }
 
 fn invalid(file: &str, field: &str, message: impl Into<String>) -> SceneError {
@@ -579,7 +654,182 @@ impl SceneConfig {
         if let Err(e) = self.camera.mount.isometry() {
             return Err(invalid(file, "camera.mount", e.to_string()));
         }
-        self.validate_layout(file)
+        self.validate_layout(file)?;
+        if let Some(r) = &self.randomise {
+            r.validate(file, "randomise", self)?;
+        }
+        Ok(())
+    }
+
+    /// The smallest horizontal distance between two objects' centres (the target, the
+    /// distractors, the boxes and the legacy obstacles), `None` with fewer than two.
+    fn smallest_spacing(&self) -> Option<f64> {
+        let mut centres: Vec<[f64; 3]> = self.solids().iter().map(|s| s.centre).collect();
+        centres.extend(self.obstacles.iter().map(|o| o.centre));
+        let mut best: Option<f64> = None;
+        for (i, a) in centres.iter().enumerate() {
+            for b in &centres[i + 1..] {
+                let d = (a[0] - b[0]).hypot(a[1] - b[1]);
+                best = Some(best.map_or(d, |x| x.min(d)));
+            }
+        }
+        best
+    }
+
+    /// One trial of this world, drawn from `seed` by its `[randomise]` table (the same seed
+    /// gives the same world; without the table, the world itself). The result has no
+    /// `[randomise]` left and is validated.
+    ///
+    /// Objects are jittered one at a time in the file's order (distractors, then boxes;
+    /// the legacy obstacles, exempt from the layout checks, are moved freely): a draw that
+    /// would overlap an object already placed, or one still where the file puts it, or
+    /// reach the viewpoints' band, is drawn again, up to [`TRIAL_ATTEMPTS`] times, after
+    /// which that object keeps the file's place and yaw. Since each object is checked against
+    /// the others' final or original places, no two objects of a trial ever overlap.
+    ///
+    /// ```
+    /// use aod_hw_mocks::render::SceneConfig;
+    /// let world = SceneConfig::from_toml_str(r#"
+    ///     name = "w"
+    ///     radius = 0.4
+    ///     brick = { position = [0.0, 0.0, 0.0], studs = [2, 4] }
+    ///     [[distractors]]
+    ///     position = [0.06, 0.0, 0.0]
+    ///     studs = [2, 2]
+    ///     [randomise]
+    ///     placement_m = 0.01
+    ///     yaw_deg = 5.0
+    ///     light_direction_deg = 15.0
+    ///     light_intensity = 0.15
+    /// "#, "w.toml").unwrap();
+    /// let a = world.trial(7).unwrap();
+    /// assert_eq!(a, world.trial(7).unwrap());
+    /// assert_ne!(a, world.trial(8).unwrap());
+    /// assert!((a.distractors[0].position[0] - 0.06).abs() <= 0.01);
+    /// // A camera for that trial, its noise drawn from the trial's seed and the step:
+    /// use aod_hw_mocks::render::{Resolution, SyntheticCamera};
+    /// let cam = SyntheticCamera::new(&a, Resolution { width: 64, height: 48 })
+    ///     .unwrap()
+    ///     .with_trial_seed(7);
+    /// assert_eq!(cam.renderer().trial_seed(), Some(7));
+    /// ```
+    pub fn trial(&self, seed: u64) -> Result<SceneConfig, SceneError> {
+        let file = self.name.clone();
+        self.validate(&file)?;
+        let mut out = self.clone();
+        out.randomise = None;
+        let Some(r) = self.randomise else {
+            return Ok(out);
+        };
+        let rng = |stream: u64, attempt: u32| {
+            Pcg64Mcg::seed_from_u64(
+                super::world::splitmix(seed ^ 0x7472_6961_6c73)
+                    ^ super::world::splitmix(
+                        stream.wrapping_mul(0x100).wrapping_add(u64::from(attempt)),
+                    ),
+            )
+        };
+        let jitter = |rng: &mut Pcg64Mcg, range: f64| {
+            if range > 0.0 {
+                rng.random_range(-range..=range)
+            } else {
+                0.0
+            }
+        };
+        let (dp, dy) = (r.placement_m, r.yaw_deg);
+        // The target: its yaw only.
+        {
+            let mut g = rng(1, 0);
+            out.brick.yaw_deg += jitter(&mut g, dy);
+        }
+        // Each object in turn, against the others' final or original places.
+        let nd = self.distractors.len();
+        for i in 0..nd + self.boxes.len() {
+            for attempt in 0..TRIAL_ATTEMPTS {
+                let mut g = rng(2 + i as u64, attempt);
+                let (x, y, yaw) = (jitter(&mut g, dp), jitter(&mut g, dp), jitter(&mut g, dy));
+                let mut cand = out.clone();
+                if i < nd {
+                    let d = &mut cand.distractors[i];
+                    d.position[0] += x;
+                    d.position[1] += y;
+                    d.yaw_deg += yaw;
+                } else {
+                    let b = &mut cand.boxes[i - nd];
+                    b.centre[0] += x;
+                    b.centre[1] += y;
+                    b.yaw_deg += yaw;
+                }
+                // Solid 0 is the target, 1 + i this object.
+                if cand.placement_fits(1 + i) {
+                    out = cand;
+                    break;
+                }
+            }
+        }
+        for (i, o) in out.obstacles.iter_mut().enumerate() {
+            let mut g = rng(0x1_0000 + i as u64, 0);
+            o.centre[0] += jitter(&mut g, dp);
+            o.centre[1] += jitter(&mut g, dp);
+        }
+        // The key light: a direction uniform over the cone, the intensity ± relative.
+        let mut g = rng(0, 0);
+        let l = self.lighting.direction;
+        let n = (l[0] * l[0] + l[1] * l[1] + l[2] * l[2]).sqrt();
+        let l = [l[0] / n, l[1] / n, l[2] / n];
+        let half = r.light_direction_deg.to_radians();
+        if half > 0.0 {
+            let cos_a = g.random_range(half.cos()..=1.0);
+            let sin_a = (1.0 - cos_a * cos_a).max(0.0).sqrt();
+            let phi = g.random_range(0.0..std::f64::consts::TAU);
+            // A basis perpendicular to the light.
+            let helper = if l[2].abs() < 0.9 {
+                [0.0, 0.0, 1.0]
+            } else {
+                [1.0, 0.0, 0.0]
+            };
+            let e1 = {
+                let c = [
+                    helper[1] * l[2] - helper[2] * l[1],
+                    helper[2] * l[0] - helper[0] * l[2],
+                    helper[0] * l[1] - helper[1] * l[0],
+                ];
+                let m = (c[0] * c[0] + c[1] * c[1] + c[2] * c[2]).sqrt();
+                [c[0] / m, c[1] / m, c[2] / m]
+            };
+            let e2 = [
+                l[1] * e1[2] - l[2] * e1[1],
+                l[2] * e1[0] - l[0] * e1[2],
+                l[0] * e1[1] - l[1] * e1[0],
+            ];
+            let (c, s) = (phi.cos() * sin_a, phi.sin() * sin_a);
+            out.lighting.direction = [0, 1, 2].map(|k| l[k] * cos_a + e1[k] * c + e2[k] * s);
+        }
+        let k = 1.0 + jitter(&mut g, r.light_intensity);
+        out.lighting.diffuse = (self.lighting.diffuse * k).clamp(0.0, 2.0);
+        out.validate(&file)?;
+        Ok(out)
+    }
+
+    /// Whether solid `k` (of [`SceneConfig::solids`]) overlaps no other solid and stays out
+    /// of the viewpoints' band.
+    fn placement_fits(&self, k: usize) -> bool {
+        let solids = self.solids();
+        let tol = 1e-3 * self.brick.stud_pitch;
+        let Some(s) = solids.get(k) else {
+            return false;
+        };
+        let c = self.brick.position;
+        let reach = s
+            .corners()
+            .iter()
+            .map(|p| ((p[0] - c[0]).powi(2) + (p[1] - c[1]).powi(2) + (p[2] - c[2]).powi(2)).sqrt())
+            .fold(0.0, f64::max);
+        reach <= REACH * self.radius
+            && solids
+                .iter()
+                .enumerate()
+                .all(|(j, o)| j == k || !s.overlaps(o, tol))
     }
 
     /// The world's objects (brick, distractors, boxes) as footprints, each with its field.
@@ -937,6 +1187,130 @@ texture_scale = 0.02
             &GOOD.replace("texture = \"wood\"", "texture = \"checker\""),
             &["ground.texture_scale"],
         );
+    }
+
+    /// `GOOD` with a `[randomise]` table.
+    fn randomised(table: &str) -> String {
+        format!("{GOOD}[randomise]\n{table}")
+    }
+
+    const RANGES: &str =
+        "placement_m = 0.01\nyaw_deg = 5.0\nlight_direction_deg = 15.0\nlight_intensity = 0.15\n";
+
+    fn shipped(name: &str) -> SceneConfig {
+        let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("../config/scenes");
+        SceneConfig::load(&dir.join(name)).unwrap()
+    }
+
+    #[test]
+    fn a_trial_is_its_seed_s() {
+        let w = SceneConfig::from_toml_str(&randomised(RANGES), "r.toml").unwrap();
+        assert_eq!(w.randomise.unwrap().yaw_deg, 5.0);
+        let a = w.trial(11).unwrap();
+        assert_eq!(a, w.trial(11).unwrap());
+        assert!(a.randomise.is_none());
+        for seed in [12, 13, u64::MAX] {
+            let b = w.trial(seed).unwrap();
+            assert_ne!(
+                a.distractors[0].position, b.distractors[0].position,
+                "{seed}"
+            );
+            assert_ne!(a.lighting.direction, b.lighting.direction, "{seed}");
+        }
+        // Every part moved, within its range; the target turned, not moved.
+        let d = &a.distractors[0];
+        assert!(d.position != w.distractors[0].position);
+        assert!((d.position[0] - 0.05).abs() <= 0.01 && d.position[1].abs() <= 0.01);
+        assert_eq!(d.position[2], 0.0);
+        assert!((d.yaw_deg - 30.0).abs() <= 5.0);
+        assert_eq!(a.brick.position, w.brick.position);
+        assert!(a.brick.yaw_deg != 0.0 && a.brick.yaw_deg.abs() <= 5.0);
+        let (l0, l1) = (w.lighting.direction, a.lighting.direction);
+        let n = |v: [f64; 3]| (v[0] * v[0] + v[1] * v[1] + v[2] * v[2]).sqrt();
+        let cos = (l0[0] * l1[0] + l0[1] * l1[1] + l0[2] * l1[2]) / (n(l0) * n(l1));
+        assert!(cos >= 15f64.to_radians().cos() - 1e-9 && cos < 1.0, "{cos}");
+        let k = a.lighting.diffuse / w.lighting.diffuse;
+        assert!((0.85..=1.15).contains(&k) && k != 1.0, "{k}");
+        // Without the table a trial is the world itself: today's behaviour.
+        let plain = SceneConfig::from_toml_str(GOOD, "g.toml").unwrap();
+        assert_eq!(plain.trial(5).unwrap(), plain);
+    }
+
+    #[test]
+    fn bad_ranges_are_refused_naming_the_field() {
+        for (table, field) in [
+            ("placement_m = -0.01\n", "randomise.placement_m"),
+            // The distractor's centre is 0.05 m from the target's: 0.025 is half of it.
+            ("placement_m = 0.025\n", "randomise.placement_m"),
+            ("placement_m = nan\n", "randomise.placement_m"),
+            ("yaw_deg = 181.0\n", "randomise.yaw_deg"),
+            ("yaw_deg = -1.0\n", "randomise.yaw_deg"),
+            (
+                "light_direction_deg = 91.0\n",
+                "randomise.light_direction_deg",
+            ),
+            ("light_intensity = 1.0\n", "randomise.light_intensity"),
+            ("light_intensity = inf\n", "randomise.light_intensity"),
+            ("colour_m = 1.0\n", "colour_m"),
+        ] {
+            refused(&randomised(table), &[field]);
+        }
+        SceneConfig::from_toml_str(
+            &randomised("placement_m = 0.024\nyaw_deg = 180.0\n"),
+            "ok.toml",
+        )
+        .unwrap();
+        SceneConfig::from_toml_str(&randomised(""), "ok.toml").unwrap();
+    }
+
+    #[test]
+    fn the_lego_worlds_are_randomised_and_their_trials_load() {
+        for name in ["s1-lego.toml", "s2-lego.toml", "s3-lego.toml"] {
+            let w = shipped(name);
+            let r = w.randomise.unwrap();
+            assert!(r.placement_m > 0.0 && r.yaw_deg > 0.0, "{name}");
+            let t = w.trial(1).unwrap();
+            let moved = t
+                .distractors
+                .iter()
+                .zip(&w.distractors)
+                .filter(|(a, b)| a.position != b.position)
+                .count();
+            // Nearly every distractor moves (a few may keep their place beside a wall).
+            assert!(moved * 10 >= w.distractors.len() * 7, "{name}: {moved}");
+            // A trial's text round-trips as a scene file.
+            let text = toml::to_string(&t).unwrap();
+            assert_eq!(SceneConfig::from_toml_str(&text, "t.toml").unwrap(), t);
+        }
+    }
+
+    proptest::proptest! {
+        #![proptest_config(proptest::prelude::ProptestConfig::with_cases(48))]
+        /// No trial of a shipped world, or of one with ranges near the largest allowed,
+        /// has two objects overlapping or one in the viewpoints' band (`trial` validates
+        /// its result: the layout checks), and every object stays within its ranges.
+        #[test]
+        fn trials_never_overlap(seed in proptest::prelude::any::<u64>(), k in 0usize..3) {
+            let name = ["s1-lego.toml", "s2-lego.toml", "s3-lego.toml"][k];
+            let mut w = shipped(name);
+            let t = w.trial(seed);
+            proptest::prop_assert!(t.is_ok(), "{name} {seed}: {t:?}");
+            // Crowded: half the smallest spacing, less a hair, and a large turn.
+            let spacing = w.smallest_spacing().unwrap();
+            w.randomise = Some(RandomiseConfig {
+                placement_m: 0.499 * spacing,
+                yaw_deg: 90.0,
+                ..Default::default()
+            });
+            let t = w.trial(seed);
+            proptest::prop_assert!(t.is_ok(), "{name} {seed}: {t:?}");
+            let t = t.unwrap();
+            for (a, b) in t.distractors.iter().zip(&w.distractors) {
+                proptest::prop_assert!((a.position[0] - b.position[0]).abs() <= 0.499 * spacing);
+                proptest::prop_assert!((a.position[1] - b.position[1]).abs() <= 0.499 * spacing);
+                proptest::prop_assert!((a.yaw_deg - b.yaw_deg).abs() <= 90.0);
+            }
+        }
     }
 
     proptest::proptest! {
