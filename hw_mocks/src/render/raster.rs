@@ -548,8 +548,8 @@ struct TriShade {
     lift: f32,
     albedo: [f32; 3],
     specular: f32,
-    /// 1 where a lit-facing pixel must look the shadow map up, 0 where the triangle is
-    /// never in shadow ([`ShadowMap::never_occluded`]).
+    /// 1 where a pixel facing the light must look the shadow map up, 0 where the face is
+    /// never in shadow ([`ShadowMap::never_occluded`]) or, flat, turned from the light.
     test: u8,
 }
 
@@ -609,16 +609,88 @@ impl RunBuf {
         ramp: &[f32],
         rc: &mut [i16],
     ) {
-        let RowRays { o, d0, du } = rays;
+        let RowRays { d0, du, .. } = rays;
         let n = z.len();
         let l = g.light;
         let (Some(ramp), Some(rc)) = (ramp.get(u0..u0 + n), rc.get_mut(3 * u0..3 * (u0 + n)))
         else {
             return;
         };
+        let stud = t.stud > 0.0;
+        let (amb, dif) = (g.ambient, g.diffuse);
+        let a = t.albedo;
+        // A flat face with no shadow test: the same normal, diffuse term and light at every
+        // pixel; without a highlight, the same colour.
+        if !stud && t.test == 0 {
+            let lam0 = dot(t.n, l);
+            if t.specular <= 0.0 || lam0 <= 0.0 {
+                let kd = amb + dif * lam0.max(0.0);
+                let c = a.map(|x| (x * kd) as i16);
+                for px in rc.chunks_exact_mut(3) {
+                    px.copy_from_slice(&c);
+                }
+                return;
+            }
+            self.nx[..n].fill(t.n[0]);
+            self.ny[..n].fill(t.n[1]);
+            self.lam[..n].fill(lam0);
+            self.lit[..n].fill(1.0);
+        } else {
+            self.normals_and_shadows(shadow, rays, z, t, ramp, l);
+        }
+        let (nx, ny, lam) = (&self.nx[..n], &self.ny[..n], &self.lam[..n]);
+        let (lit, sx, kd) = (&self.lit[..n], &mut self.sx[..n], &mut self.kd[..n]);
+        let table = super::world::SPEC_TABLE as f32;
+        for k in 0..n {
+            let uf = ramp[k];
+            let d = [d0[0] + du[0] * uf, d0[1] + du[1] * uf, d0[2] + du[2] * uf];
+            let nn = [nx[k], ny[k], if stud { 0.0 } else { t.n[2] }];
+            let lambert = lam[k].max(0.0) * lit[k];
+            kd[k] = amb + dif * lambert;
+            let dl = 1.0 / (d[0] * d[0] + d[1] * d[1] + d[2] * d[2]).sqrt();
+            let hv = [l[0] - d[0] * dl, l[1] - d[1] * dl, l[2] - d[2] * dl];
+            let hl = (hv[0] * hv[0] + hv[1] * hv[1] + hv[2] * hv[2])
+                .sqrt()
+                .max(1e-6);
+            let x = ((nn[0] * hv[0] + nn[1] * hv[1] + nn[2] * hv[2]) / hl).clamp(0.0, 1.0);
+            // No highlight: index -1 (reads nothing).
+            let s = round_i((x * table - 0.5).max(0.0));
+            sx[k] = if t.specular > 0.0 && lambert > 0.0 {
+                s
+            } else {
+                -1
+            };
+        }
+        let spec = g.spec_table();
+        for ((c, kd), sx) in rc.chunks_exact_mut(3).zip(kd.iter()).zip(sx.iter()) {
+            let s = if *sx >= 0 {
+                spec.get(*sx as usize).copied().unwrap_or(1.0) * t.specular
+            } else {
+                0.0
+            };
+            // `as` saturates (NaN to 0); the colour is truncated.
+            c[0] = (a[0] * kd + s) as i16;
+            c[1] = (a[1] * kd + s) as i16;
+            c[2] = (a[2] * kd + s) as i16;
+        }
+    }
+
+    /// [`RunBuf::shade`]'s points, normals (a stud side's from its axis), `n · light` and
+    /// shadow tests, for a run of `z.len()` pixels from `ramp[0]`.
+    fn normals_and_shadows(
+        &mut self,
+        shadow: Option<&ShadowMap>,
+        rays: RowRays,
+        z: &[f32],
+        t: &TriShade,
+        ramp: &[f32],
+        l: [f32; 3],
+    ) {
+        let RowRays { o, d0, du } = rays;
+        let n = z.len().min(ramp.len());
         let (px, py, pz) = (&mut self.px[..n], &mut self.py[..n], &mut self.pz[..n]);
         let (nx, ny, lam) = (&mut self.nx[..n], &mut self.ny[..n], &mut self.lam[..n]);
-        let (lit, sx, kd) = (&mut self.lit[..n], &mut self.sx[..n], &mut self.kd[..n]);
+        let lit = &mut self.lit[..n];
         let stud = t.stud > 0.0;
         for k in 0..n {
             let uf = ramp[k];
@@ -648,41 +720,6 @@ impl RunBuf {
                     lit[k] = 0.0;
                 }
             }
-        }
-        let (amb, dif) = (g.ambient, g.diffuse);
-        let table = super::world::SPEC_TABLE as f32;
-        for k in 0..n {
-            let uf = ramp[k];
-            let d = [d0[0] + du[0] * uf, d0[1] + du[1] * uf, d0[2] + du[2] * uf];
-            let nn = [nx[k], ny[k], if stud { 0.0 } else { t.n[2] }];
-            let lambert = lam[k].max(0.0) * lit[k];
-            kd[k] = amb + dif * lambert;
-            let dl = 1.0 / (d[0] * d[0] + d[1] * d[1] + d[2] * d[2]).sqrt();
-            let hv = [l[0] - d[0] * dl, l[1] - d[1] * dl, l[2] - d[2] * dl];
-            let hl = (hv[0] * hv[0] + hv[1] * hv[1] + hv[2] * hv[2])
-                .sqrt()
-                .max(1e-6);
-            let x = ((nn[0] * hv[0] + nn[1] * hv[1] + nn[2] * hv[2]) / hl).clamp(0.0, 1.0);
-            // No highlight: index -1 (reads nothing).
-            let s = round_i((x * table - 0.5).max(0.0));
-            sx[k] = if t.specular > 0.0 && lambert > 0.0 {
-                s
-            } else {
-                -1
-            };
-        }
-        let spec = g.spec_table();
-        let a = t.albedo;
-        for ((c, kd), sx) in rc.chunks_exact_mut(3).zip(kd.iter()).zip(sx.iter()) {
-            let s = if *sx >= 0 {
-                spec.get(*sx as usize).copied().unwrap_or(1.0) * t.specular
-            } else {
-                0.0
-            };
-            // `as` saturates (NaN to 0); the colour is truncated.
-            c[0] = (a[0] * kd + s) as i16;
-            c[1] = (a[1] * kd + s) as i16;
-            c[2] = (a[2] * kd + s) as i16;
         }
     }
 }
@@ -815,13 +852,14 @@ impl Raster {
                 albedo: m.albedo,
                 specular: m.specular,
                 test: u8::from(shadow.as_ref().is_some_and(|m| {
+                    // (A flat face turned from the light is never lit: nothing to test.)
                     s.axis.is_some()
-                        || dot(s.normal, world.light) <= 0.0
-                        || !(p.tri..p.tri + p.len.saturating_sub(2)).all(|t| {
-                            mesh.tris.get(t as usize).is_some_and(|t| {
-                                m.never_occluded(t.map(|i| mesh.verts[i as usize]), s.normal)
-                            })
-                        })
+                        || (dot(s.normal, world.light) > 0.0
+                            && !(p.tri..p.tri + p.len.saturating_sub(2)).all(|t| {
+                                mesh.tris.get(t as usize).is_some_and(|t| {
+                                    m.never_occluded(t.map(|i| mesh.verts[i as usize]), s.normal)
+                                })
+                            }))
                 })),
             }
         });
