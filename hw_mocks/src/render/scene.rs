@@ -680,7 +680,8 @@ impl SceneConfig {
     /// gives the same world; without the table, the world itself). The result has no
     /// `[randomise]` left and is validated.
     ///
-    /// Objects are jittered one at a time in the file's order (distractors, then boxes;
+    /// Objects are jittered one at a time in the file's order (the target's yaw, the
+    /// distractors, then the boxes;
     /// the legacy obstacles, exempt from the layout checks, are moved freely): a draw that
     /// would overlap an object already placed, or one still where the file puts it, or
     /// reach the viewpoints' band, is drawn again, up to [`TRIAL_ATTEMPTS`] times, after
@@ -737,31 +738,29 @@ impl SceneConfig {
             }
         };
         let (dp, dy) = (r.placement_m, r.yaw_deg);
-        // The target: its yaw only.
-        {
-            let mut g = rng(1, 0);
-            out.brick.yaw_deg += jitter(&mut g, dy);
-        }
-        // Each object in turn, against the others' final or original places.
+        // Each object in turn (the target first, its yaw only), against the others' final
+        // or original places.
         let nd = self.distractors.len();
-        for i in 0..nd + self.boxes.len() {
+        for i in 0..1 + nd + self.boxes.len() {
             for attempt in 0..TRIAL_ATTEMPTS {
-                let mut g = rng(2 + i as u64, attempt);
+                let mut g = rng(1 + i as u64, attempt);
                 let (x, y, yaw) = (jitter(&mut g, dp), jitter(&mut g, dp), jitter(&mut g, dy));
                 let mut cand = out.clone();
-                if i < nd {
-                    let d = &mut cand.distractors[i];
+                if i == 0 {
+                    cand.brick.yaw_deg += yaw;
+                } else if i <= nd {
+                    let d = &mut cand.distractors[i - 1];
                     d.position[0] += x;
                     d.position[1] += y;
                     d.yaw_deg += yaw;
                 } else {
-                    let b = &mut cand.boxes[i - nd];
+                    let b = &mut cand.boxes[i - 1 - nd];
                     b.centre[0] += x;
                     b.centre[1] += y;
                     b.yaw_deg += yaw;
                 }
-                // Solid 0 is the target, 1 + i this object.
-                if cand.placement_fits(1 + i) {
+                // Solid 0 is the target, then the distractors and the boxes.
+                if cand.placement_fits(i) {
                     out = cand;
                     break;
                 }
@@ -1285,7 +1284,11 @@ texture_scale = 0.02
     }
 
     proptest::proptest! {
-        #![proptest_config(proptest::prelude::ProptestConfig::with_cases(48))]
+        #![proptest_config(proptest::prelude::ProptestConfig {
+            cases: 48,
+            rng_seed: proptest::test_runner::RngSeed::Fixed(0x7472_6961_6c73),
+            ..Default::default()
+        })]
         /// No trial of a shipped world, or of one with ranges near the largest allowed,
         /// has two objects overlapping or one in the viewpoints' band (`trial` validates
         /// its result: the layout checks), and every object stays within its ranges.
