@@ -3,7 +3,7 @@
 //! key light (Lambert diffuse, Blinn-Phong highlights, shadows) plus ambient, with Gaussian
 //! colour and depth noise.
 //!
-//! Two renderers draw it ([`RendererKind`]): the rasteriser (the default; triangles, a depth
+//! Two renderers draw it ([`RendererKind`]): the rasteriser (the default; polygons, a depth
 //! buffer, the ground written analytically, a shadow map drawn once per renderer) and the
 //! reference ray caster (every pixel's ray against every object, the crate's original
 //! renderer, kept as the benchmark's baseline and as the rasteriser's ground truth). Both
@@ -171,7 +171,7 @@ impl FrameLabel {
 /// Which algorithm draws the frames; both draw the same world from the same pose.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Hash)]
 pub enum RendererKind {
-    /// Triangles, a depth buffer and a shadow map ([`raster`](self) module docs): the
+    /// Convex polygons, a depth buffer and a shadow map ([`raster`](self) module docs): the
     /// default, its cost nearly independent of the number of objects.
     #[default]
     Raster,
