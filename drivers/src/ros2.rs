@@ -454,17 +454,7 @@ impl FrameSource for Ros2Camera {
                     .min_by_key(|d| (d.stamp_ns.abs_diff(c.stamp_ns), d.stamp_ns))
                     .map(|d| &d.pixels);
                 if let Some(d) = d {
-                    let FrameBuf { rgb, depth } = frame;
-                    if rgb.len() != c.pixels.len() || depth.len() != d.len() * 2 {
-                        return Err(CaptureError::BufferSize {
-                            got: rgb.len() + depth.len(),
-                            need: c.pixels.len() + d.len() * 2,
-                        });
-                    }
-                    rgb.copy_from_slice(&c.pixels);
-                    for (dst, v) in depth.chunks_exact_mut(2).zip(d) {
-                        dst.copy_from_slice(&v.to_le_bytes());
-                    }
+                    frame.put(&c.pixels, d)?;
                     self.last_stamp = Some(c.stamp_ns);
                     return Ok(());
                 }

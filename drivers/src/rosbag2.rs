@@ -773,7 +773,6 @@ impl FrameSource for Rosbag2Frames {
         _step: u64,
         frame: FrameBuf<'_>,
     ) -> Result<(), CaptureError> {
-        let FrameBuf { rgb, depth } = frame;
         let Some((c, d)) = self.frames.get(self.next) else {
             return Err(CaptureError::Source(format!(
                 "{}: the recording ends after {} frames (a bag does not loop)",
@@ -781,20 +780,7 @@ impl FrameSource for Rosbag2Frames {
                 self.frames.len()
             )));
         };
-        if rgb.len() != c.len() || depth.len() != d.len() * 2 {
-            return Err(CaptureError::Source(format!(
-                "{}: a frame of {} + {} bytes into buffers of {} + {}",
-                self.path.display(),
-                c.len(),
-                d.len() * 2,
-                rgb.len(),
-                depth.len()
-            )));
-        }
-        rgb.copy_from_slice(c);
-        for (dst, v) in depth.chunks_exact_mut(2).zip(d) {
-            dst.copy_from_slice(&v.to_le_bytes());
-        }
+        frame.put(c, d)?;
         self.next += 1;
         Ok(())
     }

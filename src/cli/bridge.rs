@@ -97,15 +97,7 @@ impl Bridge {
         config: &std::path::Path,
         cpus: &[usize],
     ) -> anyhow::Result<Self> {
-        let args: [std::ffi::OsString; 6] = [
-            "bridge".into(),
-            "--config".into(),
-            config.into(),
-            "--from-start".into(),
-            "--cpus".into(),
-            aod_pipeline::rt::cpu_list(cpus).into(),
-        ];
-        super::record::Observer::start(exe, &args, "bridge", READY).map(Bridge)
+        super::record::Observer::beside_run(exe, "bridge", config, cpus, READY).map(Bridge)
     }
 
     /// Stops the bridge (SIGTERM: it publishes what it has queued) and returns its figures.

@@ -73,6 +73,26 @@ impl Observer {
         Ok(Observer(observer))
     }
 
+    /// Starts `exe SUBCOMMAND --config CONFIG --from-start --cpus LIST` (the observers `aod
+    /// run` starts beside its stages: the bridge, the ROS 2 publisher) and waits for `ready`.
+    pub fn beside_run(
+        exe: &std::path::Path,
+        subcommand: &str,
+        config: &std::path::Path,
+        cpus: &[usize],
+        ready: &str,
+    ) -> anyhow::Result<Self> {
+        let args: [std::ffi::OsString; 6] = [
+            subcommand.into(),
+            "--config".into(),
+            config.into(),
+            "--from-start".into(),
+            "--cpus".into(),
+            aod_pipeline::rt::cpu_list(cpus).into(),
+        ];
+        Self::start(exe, &args, subcommand, ready)
+    }
+
     /// Stops the observer (SIGTERM: it puts out what it has received) and returns its
     /// figures. A run that ends early (an error before this) leaves no observer behind: it
     /// is killed when dropped.

@@ -39,15 +39,7 @@ impl Ros2 {
         config: &std::path::Path,
         cpus: &[usize],
     ) -> anyhow::Result<Self> {
-        let args: [std::ffi::OsString; 6] = [
-            "ros2".into(),
-            "--config".into(),
-            config.into(),
-            "--from-start".into(),
-            "--cpus".into(),
-            aod_pipeline::rt::cpu_list(cpus).into(),
-        ];
-        super::record::Observer::start(exe, &args, "ros2", READY).map(Ros2)
+        super::record::Observer::beside_run(exe, "ros2", config, cpus, READY).map(Ros2)
     }
 
     /// Stops the publisher (SIGTERM) and returns its figures.

@@ -6,7 +6,6 @@
 #![allow(clippy::unwrap_used, clippy::expect_used, clippy::panic)]
 
 use crate::support;
-use std::process::Command;
 use std::time::Duration;
 use support::{Domain, Run};
 
@@ -29,8 +28,7 @@ fn run_on_a_cyclone_camera(name: &str, play: &str) -> Run {
         dir.join("summary.json"),
     );
     let script = format!(
-        "ip link set lo up; ip link set lo multicast on; \
-         {py} {play_py} {ready} {stop} {play} & P=$!; \
+        "{py} {play_py} {ready} {stop} {play} & P=$!; \
          while [ ! -f {ready} ]; do sleep 0.05; done; \
          {aod} run --config {config} --quiet --json {summary}; code=$?; \
          touch {stop}; wait $P; exit $code",
@@ -44,18 +42,9 @@ fn run_on_a_cyclone_camera(name: &str, play: &str) -> Run {
         config = config.display(),
         summary = summary.display(),
     );
-    let o = support::run_with_watchdog(
-        Command::new("unshare")
-            .args(["--net", "bash", "-c", &script])
-            .env(
-                "CYCLONEDDS_URI",
-                format!(
-                    "file://{}",
-                    support::root()
-                        .join("tests/third_party/cyclonedds.xml")
-                        .display()
-                ),
-            ),
+    let o = support::in_private_network(
+        &script,
+        &[],
         Duration::from_secs(240),
         "aod run on a Cyclone camera in a private network namespace",
     );

@@ -7,7 +7,6 @@
 #![allow(clippy::unwrap_used, clippy::expect_used, clippy::panic)]
 
 use crate::support;
-use std::process::Command;
 use std::time::Duration;
 use support::Domain;
 
@@ -33,8 +32,7 @@ fn heard() -> (serde_json::Value, serde_json::Value) {
         dir.join("summary.json"),
     );
     let script = format!(
-        "set -e; ip link set lo up; ip link set lo multicast on; \
-         {py} {listen} {out} {ready} {stop} --seconds 200 & L=$!; \
+        "set -e; {py} {listen} {out} {ready} {stop} --seconds 200 & L=$!; \
          while [ ! -f {ready} ]; do sleep 0.05; done; \
          {aod} run --config {config} --quiet --json {summary} || [ $? = 2 ]; \
          touch {stop}; wait $L",
@@ -49,19 +47,9 @@ fn heard() -> (serde_json::Value, serde_json::Value) {
         config = config.display(),
         summary = summary.display(),
     );
-    let o = support::run_with_watchdog(
-        Command::new("unshare")
-            .args(["--net", "bash", "-c", &script])
-            .env("ORT_DYLIB_PATH", support::onnx_runtime())
-            .env(
-                "CYCLONEDDS_URI",
-                format!(
-                    "file://{}",
-                    support::root()
-                        .join("tests/third_party/cyclonedds.xml")
-                        .display()
-                ),
-            ),
+    let o = support::in_private_network(
+        &script,
+        &[("ORT_DYLIB_PATH", support::onnx_runtime().as_os_str())],
         Duration::from_secs(240),
         "aod run with a Cyclone listener in a private network namespace",
     );

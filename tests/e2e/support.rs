@@ -559,6 +559,35 @@ pub fn oracle_run(name: &str, steps: u64, faults: &[&str]) -> Run {
     Domain::new(name).oracle(steps).run_with_faults(faults)
 }
 
+/// Runs the bash `script` in a private network namespace made for it (`unshare --net`, as
+/// root; loopback brought up with multicast on before the script: DDS discovers by
+/// multicast, and no packet leaves the namespace), with Cyclone DDS configured for it
+/// (tests/third_party/cyclonedds.xml) and `envs`, under the watchdog `limit`.
+pub fn in_private_network(
+    script: &str,
+    envs: &[(&str, &std::ffi::OsStr)],
+    limit: Duration,
+    what: &str,
+) -> Output {
+    let cyclone = format!(
+        "file://{}",
+        root().join("tests/third_party/cyclonedds.xml").display()
+    );
+    run_with_watchdog(
+        Command::new("unshare")
+            .args([
+                "--net",
+                "bash",
+                "-c",
+                &format!("ip link set lo up && ip link set lo multicast on && {{ {script}\n}}"),
+            ])
+            .env("CYCLONEDDS_URI", cyclone)
+            .envs(envs.iter().copied()),
+        limit,
+        what,
+    )
+}
+
 /// Runs `cmd` (its stdout and stderr piped) to the end under the watchdog.
 pub fn finish(cmd: &mut Command) -> Exit {
     let child = cmd

@@ -163,6 +163,24 @@ pub struct FrameBuf<'a> {
     pub depth: &'a mut [u8],
 }
 
+impl FrameBuf<'_> {
+    /// Writes a frame decoded elsewhere: tight RGB8 rows and the depth counts (as Z16, little
+    /// endian); an error when the sizes are not the buffers'.
+    pub fn put(self, rgb: &[u8], depth: &[u16]) -> Result<(), CaptureError> {
+        if self.rgb.len() != rgb.len() || self.depth.len() != depth.len() * 2 {
+            return Err(CaptureError::BufferSize {
+                got: self.rgb.len() + self.depth.len(),
+                need: rgb.len() + depth.len() * 2,
+            });
+        }
+        self.rgb.copy_from_slice(rgb);
+        for (dst, v) in self.depth.chunks_exact_mut(2).zip(depth) {
+            dst.copy_from_slice(&v.to_le_bytes());
+        }
+        Ok(())
+    }
+}
+
 /// A cheap synthetic image: horizontal grey bands whose levels shift with the step, and a
 /// constant-distance depth plane (the camera's distance from the base origin).
 ///
