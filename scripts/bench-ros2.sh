@@ -27,9 +27,10 @@ listener=\$!
 while [ ! -f '$work/ready' ]; do sleep 0.05; done
 '$aod' bench --config config/bench.toml --rates 30 --sizes 1280x720 --transports zero-copy \
   --frames "${FRAMES:-1000}" --warmup 30 --idle-s 0 --rt-priority 50 --cpus 1 --observers none,ros2 \
-  --rounds '$rounds' --json '$out' --markdown '${out%.json}.md'
+  --rounds '$rounds' --json '$out' --markdown '${out%.json}.md' && code=0 || code=\$?
 touch '$work/stop'
 wait \$listener
+exit \$code
 "
 python3 - "$out.heard.json" <<'EOF'
 import json, sys

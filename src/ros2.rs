@@ -30,7 +30,7 @@ pub use aod_drivers::ros2::{dds_topic, dds_type};
 use aod_pipeline::config::Ros2Config;
 use aod_pipeline::msg::{CommandMsg, DetectionMsg, FrameHeader, HeartbeatMsg, StageId};
 use aod_stages::ros2::msg::{
-    self as m, CameraInfo, Header, Image, Pose, RegionOfInterest, Time, TransformStamped,
+    self as m, CameraInfo, Header, Pose, RegionOfInterest, Time, TransformStamped,
 };
 use rustdds::no_key::DataWriter;
 use rustdds::{DomainParticipant, QosPolicies, StatusEvented, TopicKind};
@@ -218,7 +218,7 @@ impl Ros2Output {
     }
 
     fn send(stats: &mut Ros2Stats, w: &Writer, payload: Vec<u8>) {
-        match w.writer.write(Cdr(payload), None) {
+        match w.writer.write(Cdr::new(payload), None) {
             Ok(()) => *stats.published.entry(w.topic.clone()).or_insert(0) += 1,
             Err(e) => {
                 stats.write_errors += 1;
@@ -248,40 +248,32 @@ impl Ros2Output {
             return;
         }
         let header = self.header(ns, CAMERA_FRAME);
-        let color = Image {
-            header: header.clone(),
-            height: h.height,
-            width: h.width,
-            encoding: "rgb8".into(),
-            is_bigendian: 0,
-            step: h.stride,
-            data: payload[..stride * hh].to_vec(),
-        };
-        Self::send(&mut self.stats, &self.color, color.encode());
+        let color = m::image(
+            &header,
+            [h.height, h.width, h.stride],
+            "rgb8",
+            0,
+            &payload[..stride * hh],
+        );
+        Self::send(&mut self.stats, &self.color, color);
         // ROS's 16UC1 depth is millimetres (REP 118): the frame's counts scaled when they
         // are not.
         let depth_bytes = &payload[depth_at..depth_at + w * hh * 2];
+        let scaled: Vec<u8>;
         let data = if (h.depth_scale - 0.001).abs() < 1e-12 {
-            depth_bytes.to_vec()
-        } else {
             depth_bytes
+        } else {
+            scaled = depth_bytes
                 .chunks_exact(2)
                 .flat_map(|b| {
                     let m = f64::from(u16::from_le_bytes([b[0], b[1]])) * h.depth_scale;
                     ((m * 1000.0).round().min(f64::from(u16::MAX)) as u16).to_le_bytes()
                 })
-                .collect()
+                .collect();
+            &scaled
         };
-        let depth = Image {
-            header: header.clone(),
-            height: h.height,
-            width: h.width,
-            encoding: "16UC1".into(),
-            is_bigendian: 0,
-            step: h.width * 2,
-            data,
-        };
-        Self::send(&mut self.stats, &self.depth, depth.encode());
+        let depth = m::image(&header, [h.height, h.width, h.width * 2], "16UC1", 0, data);
+        Self::send(&mut self.stats, &self.depth, depth);
         let [fx, fy, cx, cy] = h.intrinsics;
         let info = CameraInfo {
             header,

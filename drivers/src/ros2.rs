@@ -72,8 +72,15 @@ pub fn reliable(depth: i32) -> QosPolicies {
 }
 
 /// A CDR payload with its 4-byte encapsulation header, as [`aod_stages::ros2`] writes and
-/// reads them.
-pub struct Cdr(pub Vec<u8>);
+/// reads them (`Bytes`: rustdds takes the body without a copy).
+pub struct Cdr(pub rustdds::bytes::Bytes);
+
+impl Cdr {
+    /// The payload of `bytes`.
+    pub fn new(bytes: Vec<u8>) -> Self {
+        Cdr(bytes.into())
+    }
+}
 
 /// Hands [`Cdr`] payloads to rustdds and takes them back as they are (rustdds writes and
 /// strips the encapsulation header: plain CDR).
@@ -87,11 +94,10 @@ impl SerializerAdapter<Cdr> for AsIs {
     }
 
     fn to_bytes(value: &Cdr) -> Result<rustdds::bytes::Bytes, std::io::Error> {
-        let body = value
-            .0
-            .get(4..)
-            .ok_or_else(|| std::io::Error::other("a CDR payload without its header"))?;
-        Ok(rustdds::bytes::Bytes::copy_from_slice(body))
+        if value.0.len() < 4 {
+            return Err(std::io::Error::other("a CDR payload without its header"));
+        }
+        Ok(value.0.slice(4..))
     }
 }
 
@@ -132,7 +138,7 @@ impl<'de> rustdds::no_key::Decode<'de, Cdr> for Framed {
         v.extend(encoding.to_bytes());
         v.extend([0, 0]);
         v.extend_from_slice(input);
-        Ok(Cdr(v))
+        Ok(Cdr::new(v))
     }
 }
 
@@ -487,12 +493,12 @@ mod tests {
         let c = Framed
             .decode_bytes(&[7, 8], RepresentationIdentifier::CDR_LE)
             .unwrap();
-        assert_eq!(c.0, [0, 1, 0, 0, 7, 8]);
+        assert_eq!(&c.0[..], [0, 1, 0, 0, 7, 8]);
     }
 
     #[test]
     fn a_payload_goes_to_dds_without_its_encapsulation_header() {
-        let b = <AsIs as SerializerAdapter<Cdr>>::to_bytes(&Cdr(vec![0, 1, 0, 0, 7])).unwrap();
+        let b = <AsIs as SerializerAdapter<Cdr>>::to_bytes(&Cdr::new(vec![0, 1, 0, 0, 7])).unwrap();
         assert_eq!(&b[..], &[7]);
     }
 

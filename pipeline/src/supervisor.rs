@@ -555,8 +555,6 @@ fn await_ready<T: Transport>(
 pub struct Supervision {
     /// Faults on top of the config's `[[faults]]` (`aod run --fault SPEC`).
     pub faults: Vec<crate::fault::Fault>,
-    /// Where the running stages' pids are published (`aod soak` kills through it).
-    pub live: LivePids,
     /// What the supervisor's listener stops on besides iceoryx2's SIGTERM/SIGINT handling
     /// (`aod run`: the signal thread's token).
     pub stop: crate::stop::Stop,
@@ -738,7 +736,7 @@ pub fn supervise_with(
             error: Some(e),
         };
     }
-    let mut procs = StageProcs::with_live(env.launcher.clone(), extra.live.clone());
+    let mut procs = StageProcs::new(env.launcher.clone());
     // Consumers first, so the producers' first messages find their subscribers.
     let order = [
         StageId::Plan,

@@ -258,8 +258,12 @@ fn observer(name: &str) -> anyhow::Result<bench::ObserverSpec> {
                 "{cpus}",
             ]),
         ],
-        // The loop on ROS 2 topics over DDS: run the bench inside a private network
-        // namespace (scripts/bench-ros2.sh), with a subscriber there.
+        // The loop on ROS 2 topics over DDS, which discovers by multicast: only inside a
+        // private network namespace (scripts/bench-ros2.sh makes one, with a subscriber).
+        "ros2" if !in_private_network() => bail!(
+            "observer \"ros2\" starts a DDS participant, which discovers by multicast: run the \
+             bench inside a private network namespace (bash scripts/bench-ros2.sh makes one)"
+        ),
         "ros2" => vec![args(&[
             "ros2",
             "--config",
@@ -275,6 +279,18 @@ fn observer(name: &str) -> anyhow::Result<bench::ObserverSpec> {
     Ok(bench::ObserverSpec {
         name: name.trim().to_string(),
         processes,
+    })
+}
+
+/// Whether this process's network namespace has no interface but loopback (a private one, as
+/// `unshare --net` makes): where a DDS participant's multicast cannot leave the machine.
+/// `/proc/self/net/dev` lists the interfaces of the caller's namespace.
+fn in_private_network() -> bool {
+    std::fs::read_to_string("/proc/self/net/dev").is_ok_and(|t| {
+        t.lines()
+            .skip(2)
+            .filter_map(|l| l.split(':').next())
+            .all(|name| name.trim() == "lo")
     })
 }
 

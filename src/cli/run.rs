@@ -232,7 +232,6 @@ pub fn run(args: Args) -> anyhow::Result<u8> {
             notify: std::sync::Arc::new(notify),
             mission: mission.clone(),
             restored,
-            ..Default::default()
         };
         aod_pipeline::supervisor::supervise_with(
             &config,

@@ -192,3 +192,10 @@ fn the_summary_counts_what_was_published_and_dropped() {
     );
     assert!(r["dropped"].is_u64() && r["frames_dropped"].is_u64(), "{r}");
 }
+
+#[test]
+fn the_bench_refuses_a_dds_observer_outside_a_private_network_namespace() {
+    let d = Domain::new("ros2bench");
+    let out = support::finish(&mut d.bench(&["--observers", "none,ros2", "--frames", "5"]));
+    out.assert_refused(&["ros2", "private network namespace", "scripts/bench-ros2.sh"]);
+}

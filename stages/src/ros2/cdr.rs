@@ -177,9 +177,14 @@ pub struct Writer {
 impl Writer {
     /// A payload with its encapsulation header (plain CDR, little endian).
     pub fn new() -> Self {
-        Writer {
-            buf: vec![0, 1, 0, 0],
-        }
+        Self::with_capacity(0)
+    }
+
+    /// [`Writer::new`] with room for `bytes` of fields (an image's pixels: no reallocation).
+    pub fn with_capacity(bytes: usize) -> Self {
+        let mut buf = Vec::with_capacity(bytes + 4);
+        buf.extend([0, 1, 0, 0]);
+        Writer { buf }
     }
 
     fn align(&mut self, n: usize) {

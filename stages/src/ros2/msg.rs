@@ -109,16 +109,34 @@ impl Image {
 
     /// Encodes as a CDR payload.
     pub fn encode(&self) -> Vec<u8> {
-        let mut w = Writer::new();
-        self.header.write(&mut w);
-        w.u32(self.height);
-        w.u32(self.width);
-        w.string(&self.encoding);
-        w.u8(self.is_bigendian);
-        w.u32(self.step);
-        w.bytes(&self.data);
-        w.finish()
+        image(
+            &self.header,
+            [self.height, self.width, self.step],
+            &self.encoding,
+            self.is_bigendian,
+            &self.data,
+        )
     }
+}
+
+/// `sensor_msgs/Image` as a CDR payload, from borrowed pixels (`[height, width, step]`): the
+/// one copy of a frame's bytes a publisher makes.
+pub fn image(
+    header: &Header,
+    [height, width, step]: [u32; 3],
+    encoding: &str,
+    is_bigendian: u8,
+    data: &[u8],
+) -> Vec<u8> {
+    let mut w = Writer::with_capacity(data.len() + 64 + header.frame_id.len() + encoding.len());
+    header.write(&mut w);
+    w.u32(height);
+    w.u32(width);
+    w.string(encoding);
+    w.u8(is_bigendian);
+    w.u32(step);
+    w.bytes(data);
+    w.finish()
 }
 
 /// `sensor_msgs/CompressedImage`.
