@@ -287,7 +287,10 @@ impl Hardware for ConfiguredHardware {
                     width: c.width,
                     height: c.height,
                 };
-                aod_hw_mocks::render::SyntheticCamera::new(&scene, resolution)
+                // Every run a trial of the world, drawn from the config's seed as the study
+                // draws its runs' (a world without `[randomise]` is the same every run).
+                let trial = aod_stages::seed::LoopSeeds::derive(config.file.seed).world;
+                aod_hw_mocks::render::SyntheticCamera::trial(&scene, trial, resolution)
                     .map(|cam| Box::new(cam) as Box<dyn FrameSource>)
                     .map_err(|e| format!("{}: {e}", path.display()))
             }

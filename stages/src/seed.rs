@@ -27,6 +27,9 @@ pub fn fnv1a(s: &str) -> u64 {
     })
 }
 
+/// The index of the capture stage in `aod run`'s stage order: what the rendered world's
+/// trial seed is derived with.
+pub const CAPTURE_STAGE: usize = 1;
 /// The index of the detect stage in `aod run`'s stage order (arm, capture, detect, estimate,
 /// plan): what its seed is derived with.
 pub const DETECT_STAGE: usize = 2;
@@ -49,6 +52,9 @@ pub struct LoopSeeds {
     pub detector: u64,
     /// The planner's.
     pub planner: u64,
+    /// The rendered world's trial (where its objects lie, its light, the camera's noise,
+    /// the hand-eye and arrival errors: `aod_hw_mocks::render::SyntheticCamera::trial`).
+    pub world: u64,
 }
 
 impl LoopSeeds {
@@ -58,6 +64,7 @@ impl LoopSeeds {
             filter: seed,
             detector: stage_seed(seed, DETECT_STAGE),
             planner: stage_seed(seed, PLAN_STAGE),
+            world: stage_seed(seed, CAPTURE_STAGE),
         }
     }
 }

@@ -5,14 +5,47 @@ use super::{Renderer, Resolution, SceneConfig};
 use aod_stages::pose::TcpPose;
 use aod_stages::pose::camera_from_tcp;
 use aod_stages::stage::capture::{CaptureError, FrameBuf, FrameGeometry, FrameSource};
-use nalgebra::Isometry3;
+use nalgebra::{Isometry3, Translation3, UnitQuaternion, Vector3};
+use rand::{Rng, SeedableRng};
+use rand_pcg::Pcg64Mcg;
 
 /// A synthetic RGB-D camera mounted on the arm's flange as the scene's `[camera] mount` says:
 /// TCP pose in, the world rendered from TCP × mount out (RGB8 + Z16).
+///
+/// For one trial of a world ([`SyntheticCamera::trial`]) it is also the cell's errors that
+/// the loop cannot see: the camera truly sits at `mount × hand-eye error` (drawn once per
+/// trial), and the arm truly stands at `TCP × arrival error` (drawn per frame) while it
+/// reports the TCP pose that the loop is given.
 #[derive(Debug, Clone)]
 pub struct SyntheticCamera {
     renderer: Renderer,
     mount: Isometry3<f64>,
+    /// The true mount: `mount`, or off it by the trial's hand-eye error.
+    true_mount: Isometry3<f64>,
+    /// The arrival error's seed and ranges (metres, degrees), when the trial has one.
+    arrival: Option<(u64, f64, f64)>,
+}
+
+/// A small rigid motion: each translation axis uniform ± `m` metres, each component of the
+/// rotation vector uniform ± `deg` degrees.
+fn perturbation(rng: &mut Pcg64Mcg, m: f64, deg: f64) -> Isometry3<f64> {
+    let mut draw = |range: f64| {
+        if range > 0.0 {
+            rng.random_range(-range..=range)
+        } else {
+            0.0
+        }
+    };
+    let t = Vector3::new(draw(m), draw(m), draw(m));
+    let r = Vector3::new(draw(deg), draw(deg), draw(deg)).map(f64::to_radians);
+    Isometry3::from_parts(Translation3::from(t), UnitQuaternion::from_scaled_axis(r))
+}
+
+/// The generator of a trial's draw `stream` (`step` for the arrival errors).
+fn trial_rng(seed: u64, stream: u64) -> Pcg64Mcg {
+    Pcg64Mcg::seed_from_u64(
+        super::world::splitmix(seed ^ 0x6361_6d65_7261) ^ super::world::splitmix(stream),
+    )
 }
 
 impl SyntheticCamera {
@@ -27,7 +60,38 @@ impl SyntheticCamera {
         Ok(SyntheticCamera {
             renderer: Renderer::new(scene, resolution)?,
             mount,
+            true_mount: mount,
+            arrival: None,
         })
+    }
+
+    /// The camera of trial `seed` of `world`: the world's trial ([`SceneConfig::trial`]),
+    /// the frames' noise drawn from the seed ([`SyntheticCamera::with_trial_seed`]), the
+    /// hand-eye error and the arm's arrival error of its `[randomise]`. A world without
+    /// `[randomise]` is one trial: its camera is [`SyntheticCamera::new`]'s, whatever the
+    /// seed. The same seed gives the same camera (`aod run` and the study share it).
+    pub fn trial(
+        world: &SceneConfig,
+        seed: u64,
+        resolution: Resolution,
+    ) -> Result<Self, super::RenderError> {
+        let Some(r) = world.randomise else {
+            return Self::new(world, resolution);
+        };
+        let scene = world.trial(seed)?;
+        let mut cam = Self::new(&scene, resolution)?.with_trial_seed(seed);
+        let error = perturbation(&mut trial_rng(seed, u64::MAX), r.hand_eye_m, r.hand_eye_deg);
+        cam.true_mount = cam.mount * error;
+        if r.arrival_m > 0.0 || r.arrival_deg > 0.0 {
+            cam.arrival = Some((seed, r.arrival_m, r.arrival_deg));
+        }
+        Ok(cam)
+    }
+
+    /// Where the camera truly sits on the flange (*camera → TCP*): [`SyntheticCamera::mount`]
+    /// off by the trial's hand-eye error.
+    pub fn true_mount(&self) -> Isometry3<f64> {
+        self.true_mount
     }
 
     /// The same camera for one trial ([`SceneConfig::trial`]): every frame's noise is drawn
@@ -39,7 +103,8 @@ impl SyntheticCamera {
         self
     }
 
-    /// The camera's pose in the TCP frame (*camera → TCP*).
+    /// The camera's pose in the TCP frame (*camera → TCP*) as the world's file mounts it:
+    /// what a calibrated loop believes.
     pub fn mount(&self) -> Isometry3<f64> {
         self.mount
     }
@@ -56,7 +121,13 @@ impl FrameSource for SyntheticCamera {
     }
 
     fn draw(&mut self, pose: &TcpPose, step: u64, frame: FrameBuf<'_>) -> Result<(), CaptureError> {
-        let camera = camera_from_tcp(pose, &self.mount);
+        let camera = match self.arrival {
+            Some((seed, m, deg)) => {
+                let arrived = perturbation(&mut trial_rng(seed, step), m, deg);
+                aod_stages::pose::tcp_to_isometry(pose) * arrived * self.true_mount
+            }
+            None => camera_from_tcp(pose, &self.true_mount),
+        };
         self.renderer.set_frame_index(step);
         self.renderer
             .render_into_bytes(frame.rgb, frame.depth, &camera)
@@ -143,6 +214,101 @@ mod tests {
             cam.fill(&tcp, 4, &mut short, &mut depth),
             Err(CaptureError::BufferSize { got, .. }) if got == 10 + depth.len()
         ));
+    }
+
+    /// A world of radius 0.375 with a distractor and `[randomise]` set to `table`.
+    fn world(table: &str) -> SceneConfig {
+        SceneConfig::from_toml_str(
+            &format!(
+                "name = 'w'\nradius = 0.375\nbrick = {{ position = [0.0, -0.3, 0.0], stud_pitch = 0.008 }}\n\
+                 noise = {{ rgb_sigma = 2.0, depth_sigma_mm = 1.0, seed = 3 }}\n\
+                 [[distractors]]\nposition = [0.05, -0.3, 0.0]\nstuds = [2, 2]\n\
+                 [randomise]\n{table}"
+            ),
+            "w.toml",
+        )
+        .unwrap()
+    }
+
+    /// The frame `cam` draws at step `step` from the TCP pose that puts the calibrated camera
+    /// at (e 54°, a 90°).
+    fn shot(cam: &mut SyntheticCamera, step: u64) -> (Vec<u8>, Vec<u8>) {
+        let h = Hemisphere::new(0.375, Vector3::new(0.0, -0.3, 0.0)).unwrap();
+        let pose = camera_pose(&h, h.cell_at_degrees(54.0, 90.0), &Vector3::z()).unwrap();
+        let tcp = tcp_pose(&pose, &cam.mount());
+        let g = cam.geometry();
+        let (mut rgb, mut depth) = (vec![0u8; g.rgb_len()], vec![0u8; g.depth_len()]);
+        cam.fill(&tcp, step, &mut rgb, &mut depth).unwrap();
+        (rgb, depth)
+    }
+
+    const SMALL: Resolution = Resolution {
+        width: 160,
+        height: 120,
+    };
+
+    #[test]
+    fn a_trial_is_its_seed_the_same_seed_the_same_frames() {
+        let w =
+            world("placement_m = 0.004\nyaw_deg = 5.0\nhand_eye_m = 0.001\narrival_m = 0.0001\n");
+        let mut a = SyntheticCamera::trial(&w, 7, SMALL).unwrap();
+        let mut b = SyntheticCamera::trial(&w, 7, SMALL).unwrap();
+        let mut c = SyntheticCamera::trial(&w, 8, SMALL).unwrap();
+        assert_eq!(shot(&mut a, 2), shot(&mut b, 2));
+        assert_ne!(shot(&mut a, 2), shot(&mut c, 2));
+        assert_eq!(a.renderer().scene(), &w.trial(7).unwrap());
+    }
+
+    #[test]
+    fn a_world_without_randomise_is_one_trial() {
+        let mut w = world("");
+        w.randomise = None;
+        let mut plain = SyntheticCamera::new(&w, SMALL).unwrap();
+        let mut t = SyntheticCamera::trial(&w, 99, SMALL).unwrap();
+        assert_eq!(shot(&mut plain, 4), shot(&mut t, 4));
+        assert_eq!(t.renderer().trial_seed(), None);
+    }
+
+    #[test]
+    fn the_hand_eye_error_moves_the_true_mount_within_its_ranges_once_per_trial() {
+        let w = world("hand_eye_m = 0.001\nhand_eye_deg = 0.3\n");
+        let cam = SyntheticCamera::trial(&w, 5, SMALL).unwrap();
+        let off = cam.mount().inverse() * cam.true_mount();
+        let t = off.translation.vector;
+        assert!(t.norm() > 0.0, "drawn");
+        assert!(t.iter().all(|x| x.abs() <= 0.001 + 1e-12), "{t}");
+        assert!(off.rotation.angle().to_degrees() <= 0.3 * 3f64.sqrt() + 1e-9);
+        assert_eq!(
+            SyntheticCamera::trial(&w, 5, SMALL).unwrap().true_mount(),
+            cam.true_mount()
+        );
+        assert_ne!(
+            SyntheticCamera::trial(&w, 6, SMALL).unwrap().true_mount(),
+            cam.true_mount()
+        );
+        // Without one the camera sits where it is calibrated.
+        let exact = SyntheticCamera::trial(&world("placement_m = 0.004\n"), 5, SMALL).unwrap();
+        assert_eq!(exact.true_mount(), exact.mount());
+    }
+
+    #[test]
+    fn the_arrival_error_is_drawn_per_frame() {
+        let errs = "arrival_m = 0.002\narrival_deg = 0.2\n";
+        let w = world(errs);
+        let mut still = world("");
+        still.noise.rgb_sigma = 0.0;
+        still.noise.depth_sigma_mm = 0.0;
+        let mut moving = still.clone();
+        moving.randomise = w.randomise;
+        let mut exact = SyntheticCamera::trial(&still, 3, SMALL).unwrap();
+        let mut off = SyntheticCamera::trial(&moving, 3, SMALL).unwrap();
+        // Noise-free, the exact arm draws the same frame at every step; the arm that
+        // arrives off where it reports draws another at each.
+        assert_eq!(shot(&mut exact, 1).1, shot(&mut exact, 2).1);
+        let (d1, d2) = (shot(&mut off, 1).1, shot(&mut off, 2).1);
+        assert_ne!(d1, d2);
+        assert_ne!(d1, shot(&mut exact, 1).1);
+        assert_eq!(d1, shot(&mut off, 1).1);
     }
 }
 

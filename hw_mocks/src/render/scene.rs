@@ -535,6 +535,28 @@ pub struct RandomiseConfig {
     /// 115 %, kept within `lighting.diffuse`'s 0..=2); below 1.
     #[serde(default)]
     pub light_intensity: f64,
+    /// The target's x/y jitter, metres, uniform ± (it is not quite where the cell's
+    /// hemisphere is centred); less than half the smallest distance between two objects'
+    /// centres.
+    #[serde(default)]
+    pub target_m: f64,
+    /// The camera's true mount off the calibrated one (`camera.mount`), drawn once per
+    /// trial: each axis of its translation uniform ± this, metres. A real hand-eye
+    /// calibration is off by about a millimetre; at most a tenth of `radius`.
+    #[serde(default)]
+    pub hand_eye_m: f64,
+    /// The same for its rotation: each component of the rotation vector uniform ± this,
+    /// degrees (a fraction of a degree for a real calibration); at most 10.
+    #[serde(default)]
+    pub hand_eye_deg: f64,
+    /// Where the arm truly arrives off where it reports, drawn per frame: each axis of the
+    /// TCP's translation uniform ± this, metres (a UR5e's repeatability is 0.03 mm); at
+    /// most a tenth of `radius`.
+    #[serde(default)]
+    pub arrival_m: f64,
+    /// The same for the TCP's rotation, degrees; at most 10.
+    #[serde(default)]
+    pub arrival_deg: f64,
 }
 
 /// Draws per object before a trial keeps that object where the file puts it.
@@ -548,6 +570,11 @@ impl RandomiseConfig {
             ("yaw_deg", self.yaw_deg, 180.0, true),
             ("light_direction_deg", self.light_direction_deg, 90.0, true),
             ("light_intensity", self.light_intensity, 1.0, false),
+            ("target_m", self.target_m, f64::INFINITY, false),
+            ("hand_eye_m", self.hand_eye_m, 0.1 * scene.radius, true),
+            ("hand_eye_deg", self.hand_eye_deg, 10.0, true),
+            ("arrival_m", self.arrival_m, 0.1 * scene.radius, true),
+            ("arrival_deg", self.arrival_deg, 10.0, true),
         ] {
             let below = if upto { v <= max } else { v < max };
             if !(v.is_finite() && v >= 0.0 && below) {
@@ -564,18 +591,22 @@ impl RandomiseConfig {
             }
         }
         let spacing = scene.smallest_spacing();
-        if let Some(d) = spacing
-            && self.placement_m >= 0.5 * d
-        {
-            return Err(invalid(
-                file,
-                &format!("{field}.placement_m"),
-                format!(
-                    "{} m is not less than half the smallest distance between two objects' \
-                     centres ({d:.4} m)",
-                    self.placement_m
-                ),
-            ));
+        for (name, v) in [
+            ("placement_m", self.placement_m),
+            ("target_m", self.target_m),
+        ] {
+            if let Some(d) = spacing
+                && v >= 0.5 * d
+            {
+                return Err(invalid(
+                    file,
+                    &format!("{field}.{name}"),
+                    format!(
+                        "{v} m is not less than half the smallest distance between two \
+                         objects' centres ({d:.4} m)"
+                    ),
+                ));
+            }
         }
         Ok(())
     }
@@ -738,7 +769,7 @@ impl SceneConfig {
             }
         };
         let (dp, dy) = (r.placement_m, r.yaw_deg);
-        // Each object in turn (the target first, its yaw only), against the others' final
+        // Each object in turn (the target first, by `target_m`), against the others' final
         // or original places.
         let nd = self.distractors.len();
         for i in 0..1 + nd + self.boxes.len() {
@@ -747,6 +778,10 @@ impl SceneConfig {
                 let (x, y, yaw) = (jitter(&mut g, dp), jitter(&mut g, dp), jitter(&mut g, dy));
                 let mut cand = out.clone();
                 if i == 0 {
+                    // Its own stream: the target's jitter does not move the others' draws.
+                    let mut t = rng(0x2_0000, attempt);
+                    cand.brick.position[0] += jitter(&mut t, r.target_m);
+                    cand.brick.position[1] += jitter(&mut t, r.target_m);
                     cand.brick.yaw_deg += yaw;
                 } else if i <= nd {
                     let d = &mut cand.distractors[i - 1];
@@ -1250,6 +1285,13 @@ texture_scale = 0.02
             ),
             ("light_intensity = 1.0\n", "randomise.light_intensity"),
             ("light_intensity = inf\n", "randomise.light_intensity"),
+            ("target_m = 0.025\n", "randomise.target_m"),
+            ("target_m = -0.001\n", "randomise.target_m"),
+            // A tenth of the radius (0.4 m) is the most a calibration or an arm is off.
+            ("hand_eye_m = 0.041\n", "randomise.hand_eye_m"),
+            ("hand_eye_deg = 10.5\n", "randomise.hand_eye_deg"),
+            ("arrival_m = nan\n", "randomise.arrival_m"),
+            ("arrival_deg = -0.1\n", "randomise.arrival_deg"),
             ("colour_m = 1.0\n", "colour_m"),
         ] {
             refused(&randomised(table), &[field]);
@@ -1259,12 +1301,19 @@ texture_scale = 0.02
             "ok.toml",
         )
         .unwrap();
+        SceneConfig::from_toml_str(
+            &randomised(
+                "target_m = 0.024\nhand_eye_m = 0.04\nhand_eye_deg = 10.0\narrival_deg = 10.0\n",
+            ),
+            "ok.toml",
+        )
+        .unwrap();
         SceneConfig::from_toml_str(&randomised(""), "ok.toml").unwrap();
     }
 
     #[test]
     fn the_lego_worlds_are_randomised_and_their_trials_load() {
-        for name in ["s1-lego.toml", "s2-lego.toml", "s3-lego.toml"] {
+        for name in ["s1.toml", "s2.toml", "s3.toml"] {
             let w = shipped(name);
             let r = w.randomise.unwrap();
             assert!(r.placement_m > 0.0 && r.yaw_deg > 0.0, "{name}");
@@ -1294,7 +1343,7 @@ texture_scale = 0.02
         /// its result: the layout checks), and every object stays within its ranges.
         #[test]
         fn trials_never_overlap(seed in proptest::prelude::any::<u64>(), k in 0usize..3) {
-            let name = ["s1-lego.toml", "s2-lego.toml", "s3-lego.toml"][k];
+            let name = ["s1.toml", "s2.toml", "s3.toml"][k];
             let mut w = shipped(name);
             let t = w.trial(seed);
             proptest::prop_assert!(t.is_ok(), "{name} {seed}: {t:?}");

@@ -3,19 +3,22 @@
 //! the same host code, turned in lock step in one thread, run in parallel on the study's rayon
 //! pool. The arm is `aod-hw-mocks`' kinematic arm, settling at once.
 //!
-//! - `render`: the scenario's `[render]` world. Each worker thread builds, the first time it
-//!   takes a run, one renderer of the scene at the world's frame size (`aod_hw_mocks`) and
-//!   one ONNX Runtime session of the world's detector (`aod_drivers::onnx`, with the
-//!   detector's `threads` intra-op threads, 1 in the shipped scenarios), and lends both to
-//!   each run it takes; the capture and detect stages of the run own them only for the run.
+//! - `render`: the scenario's `[render]` world. Every run is a trial of it
+//!   (`aod_hw_mocks::render::SyntheticCamera::trial` from the run's world seed: where the
+//!   objects lie, the light, the camera's noise, the hand-eye and arrival errors of the
+//!   world's `[randomise]`), drawn at the world's frame size. Each worker thread builds, the
+//!   first time it takes a run, one ONNX Runtime session of the world's detector
+//!   (`aod_drivers::onnx`, with the detector's `threads` intra-op threads, 1 in the shipped
+//!   scenarios), and lends it to each run it takes; the detect stage of the run owns it only
+//!   for the run.
 //! - `oracle`: `aod run`'s oracle detector (the scenario's numerical sensor at the frame's
 //!   pose, noise from its seed and the step) on 64x48 synthetic frames (the oracle reads the
 //!   pose, not the pixels).
 //!
 //! Run `r` is the loop of a config with `seed = mission_seed(--seed, r)` (the same for every
 //! method: a paired comparison); the JSON lists it per run, so any run can be replayed with
-//! `aod run`. The camera's noise is the scene's (its `noise.seed` and the step), as in
-//! `aod run`. The result does not depend on `--threads`: a run's frames, detections and
+//! `aod run`. The world's trial is `LoopSeeds::derive(seed).world`'s, as in `aod run` with
+//! that seed. The result does not depend on `--threads`: a run's frames, detections and
 //! draws depend only on its seeds.
 
 use super::{Sensor, StudyPlan, StudyReport, pool, progress_bar, report, tasks};
@@ -169,8 +172,8 @@ fn nanos(d: Duration) -> u64 {
     u64::try_from(d.as_nanos()).unwrap_or(u64::MAX)
 }
 
-/// One worker's renderer and detector session.
-type Worker = (Lent<SyntheticCamera>, Lent<YoloDetector>);
+/// One worker's detector session (a run's camera is its own: each run is a trial).
+type Worker = Lent<YoloDetector>;
 
 /// The time counters of a study.
 #[derive(Default)]
@@ -211,28 +214,17 @@ pub fn compute(
     let slots: Vec<OnceLock<Result<Worker, String>>> =
         (0..threads).map(|_| OnceLock::new()).collect();
     let worker = |slot: usize| -> anyhow::Result<Worker> {
-        let Some((w, scene)) = &world else {
+        let Some((w, _)) = &world else {
             anyhow::bail!("no rendered world");
         };
         let built = slots[slot.min(threads - 1)].get_or_init(|| {
             let t = Instant::now();
-            let camera = SyntheticCamera::new(
-                scene,
-                Resolution {
-                    width: w.width,
-                    height: w.height,
-                },
-            )
-            .map_err(|e| format!("{}: {e}", w.scene.display()))?;
             let detector = crate::hardware::load_detector(&w.detector)
                 .map_err(|e| format!("loading the detector {}: {e}", w.detector.model.display()))?;
             clocks
                 .setup
                 .fetch_add(nanos(t.elapsed()), Ordering::Relaxed);
-            Ok((
-                Lent::new(camera, clocks.capture.clone()),
-                Lent::new(detector, clocks.detect.clone()),
-            ))
+            Ok(Lent::new(detector, clocks.detect.clone()))
         });
         built.clone().map_err(anyhow::Error::msg)
     };
@@ -250,9 +242,23 @@ pub fn compute(
                 let seed = mission_seed(plan.seed, r as u64);
                 let seeds = LoopSeeds::derive(seed);
                 let (source, detector): (Box<dyn FrameSource>, Box<dyn Detector>) =
-                    if world.is_some() {
-                        let (camera, detector) = worker(rayon::current_thread_index().unwrap_or(0))?;
-                        (Box::new(camera), Box::new(detector))
+                    if let Some((w, scene)) = &world {
+                        let detector = worker(rayon::current_thread_index().unwrap_or(0))?;
+                        // The run's trial of the world, as `aod run` with this seed draws it.
+                        let t = Instant::now();
+                        let resolution = Resolution {
+                            width: w.width,
+                            height: w.height,
+                        };
+                        let camera = SyntheticCamera::trial(scene, seeds.world, resolution)
+                            .with_context(|| format!("{}: trial {}", w.scene.display(), seeds.world))?;
+                        clocks
+                            .setup
+                            .fetch_add(nanos(t.elapsed()), Ordering::Relaxed);
+                        (
+                            Box::new(Lent::new(camera, clocks.capture.clone())),
+                            Box::new(detector),
+                        )
                     } else {
                         let (w, h, fov) = ORACLE_FRAME;
                         let g = FrameGeometry::new(w, h, fov).context("oracle frame geometry")?;
