@@ -9,7 +9,7 @@
 //! taskset -c 1 nice -n 0 target/release/examples/render_bench \
 //!     --json docs/results/render-bench.json [--rounds 3] [--png DIR] [SCENE.toml ...]
 //! ```
-//! Without scene files it times `config/scenes/s1-lego.toml` and `config/scenes/s1.toml`.
+//! Without scene files it times `config/scenes/s1.toml` and `config/scenes/s1-plain.toml`.
 
 use aod_hw_mocks::render::dataset::encode_png;
 use aod_hw_mocks::render::{Renderer, RendererKind, Resolution, SceneConfig, look_at_brick};
@@ -88,7 +88,7 @@ fn args() -> Result<Args, String> {
     }
     if a.scenes.is_empty() {
         let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("../config/scenes");
-        a.scenes = vec![dir.join("s1-lego.toml"), dir.join("s1.toml")];
+        a.scenes = vec![dir.join("s1.toml"), dir.join("s1-plain.toml")];
     }
     Ok(a)
 }

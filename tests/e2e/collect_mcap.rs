@@ -22,9 +22,10 @@ fn collected(dir: &Path) -> PathBuf {
     let e = support::finish(
         Command::new(support::AOD)
             .args(["collect", "--scene"])
-            .arg(arg(root().join("config/scenes/s3.toml")))
+            .arg(arg(root().join("config/scenes/s3-plain.toml")))
             .arg("--model")
             .arg(arg(root().join("models/lego_brick.onnx")))
+            .args(["--class", "lego_brick"])
             .args(["--every", "8", "--resolution", "160x120", "--record"])
             .arg(&rec)
             .arg("--out")

@@ -54,7 +54,7 @@ fn detect(d: &mut YoloDetector, rgb: &[u8], w: u32, h: u32) -> DetectionResult {
 
 /// The rendered S1 scene from its open side, as the loop's capture stage would hand it over.
 fn s1_frame() -> (SceneConfig, Vec<u8>) {
-    let s = SceneConfig::load(&root().join("config/scenes/s1.toml")).unwrap();
+    let s = SceneConfig::load(&root().join("config/scenes/s1-plain.toml")).unwrap();
     let mut r = Renderer::new(&s, Resolution::VGA).unwrap();
     let mut rgb = vec![0u8; 640 * 480 * 3];
     r.render_rgb_into(&mut rgb, &look_at_brick(&s, 36.0, 90.0))

@@ -806,8 +806,12 @@ mod shipped {
             }
         }
         names.sort();
-        assert_eq!(names, ["s1", "s1-lego", "s2", "s2-lego", "s3", "s3-lego"]);
-        // S1's obstacle is on -y, S2's on +y, S3's on +x: low views from there are blocked.
+        assert_eq!(
+            names,
+            ["s1", "s1-plain", "s2", "s2-plain", "s3", "s3-plain"]
+        );
+        // The plain S1's obstacle is on -y, S2's on +y, S3's on +x: low views from there are
+        // blocked.
         let hidden = |name: &str, azimuth: f64| {
             let s = SceneConfig::load(&dir.join(format!("{name}.toml"))).unwrap();
             let mut r = Renderer::new(&s, Resolution::VGA).unwrap();
@@ -817,9 +821,9 @@ mod shipped {
                 .unwrap();
             l.visible_fraction()
         };
-        assert!(hidden("s1", 270.0) < 0.1 && hidden("s1", 90.0) > 0.99);
-        assert!(hidden("s2", 90.0) < 0.1 && hidden("s2", 270.0) > 0.99);
-        assert!(hidden("s3", 0.0) < 0.1 && hidden("s3", 180.0) > 0.99);
+        assert!(hidden("s1-plain", 270.0) < 0.1 && hidden("s1-plain", 90.0) > 0.99);
+        assert!(hidden("s2-plain", 90.0) < 0.1 && hidden("s2-plain", 270.0) > 0.99);
+        assert!(hidden("s3-plain", 0.0) < 0.1 && hidden("s3-plain", 180.0) > 0.99);
     }
 
     fn load(name: &str) -> SceneConfig {
@@ -827,11 +831,11 @@ mod shipped {
         SceneConfig::load(&dir.join(name)).unwrap_or_else(|e| panic!("{e}"))
     }
 
-    /// The rasteriser against the reference ray caster on today's S1: the same pictures up
+    /// The rasteriser against the reference ray caster on the plain S1: the same pictures up
     /// to the studs' facets and shadow-map texels.
     #[test]
     fn the_rasteriser_agrees_with_the_reference_on_s1() {
-        let s = load("s1.toml");
+        let s = load("s1-plain.toml");
         let res = Resolution {
             width: 320,
             height: 240,
@@ -890,11 +894,12 @@ mod shipped {
         }
     }
 
-    /// The paper-like worlds: over a grid of the hemisphere, the target is fully visible
-    /// (95 % of it) from some viewpoints but fewer than half, and hidden from some.
+    /// The paper-like worlds: over the loop's 201 viewpoints the target is (90 %) visible
+    /// from a few but at most 15 % of them, and more than half of them show less than half
+    /// of it: the view decides whether it can be recognised.
     #[test]
     fn the_lego_worlds_show_the_target_from_a_minority_of_viewpoints() {
-        for name in ["s1-lego.toml", "s2-lego.toml", "s3-lego.toml"] {
+        for name in ["s1.toml", "s2.toml", "s3.toml"] {
             let s = load(name);
             assert!(1 + s.distractors.len() + s.boxes.len() >= 30, "{name}");
             assert_eq!(s.brick.studs, [2, 4]);
@@ -910,25 +915,22 @@ mod shipped {
             };
             let mut r = Renderer::new(&s, res).unwrap();
             let mut rgb = vec![0u8; res.pixels() * 3];
+            let h = aod_stages::domain::Hemisphere::new(s.radius, Vector3::from(s.brick.position))
+                .unwrap();
             let (mut full, mut hidden, mut n) = (0, 0, 0);
-            for e in (9..=81).step_by(18) {
-                for a in (0..360).step_by(30) {
-                    let l = r
-                        .render_rgb_into(&mut rgb, &look_at_brick(&s, f64::from(e), f64::from(a)))
-                        .unwrap();
-                    n += 1;
-                    full += usize::from(l.visible_fraction() >= 0.95);
-                    hidden += usize::from(l.visible_fraction() < 0.5);
-                }
+            for cell in h.distinct_cells() {
+                let pose = aod_stages::pose::camera_pose(&h, cell, &Vector3::z()).unwrap();
+                let l = r.render_rgb_into(&mut rgb, &pose).unwrap();
+                n += 1;
+                full += usize::from(l.visible_fraction() >= 0.9);
+                hidden += usize::from(l.visible_fraction() < 0.5);
             }
+            assert_eq!(n, 201);
             assert!(
-                full > n / 10 && full < n / 2,
+                full >= 5 && full * 100 <= n * 15,
                 "{name}: fully visible from {full} of {n}"
             );
-            assert!(
-                hidden > n / 10,
-                "{name}: mostly hidden from {hidden} of {n}"
-            );
+            assert!(hidden * 2 > n, "{name}: mostly hidden from {hidden} of {n}");
         }
     }
 
@@ -939,7 +941,7 @@ mod shipped {
         /// nearest surface along its ray.
         #[test]
         fn lego_depth_lands_on_a_surface(e in 2.0f64..90.0, a in 0.0f64..360.0) {
-            let mut s = load("s1-lego.toml");
+            let mut s = load("s1.toml");
             s.noise.depth_sigma_mm = 0.0;
             let res = Resolution { width: 64, height: 48 };
             let mut ren = Renderer::new(&s, res).unwrap();
