@@ -179,6 +179,11 @@ def main():
     ap.add_argument("--crop", type=int, default=128)
     ap.add_argument("--threads", type=int, default=2)
     ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--name", default="lego_brick", help="the class's name in the model's metadata")
+    ap.add_argument(
+        "--description",
+        default="AOD tiny-yolo-lego: 2x2 LEGO brick detector trained on the project's renderer (YOLOv5 output layout)",
+    )
     ap.add_argument("--limit", type=int, default=0, help="use only the first N frames (quick determinism checks)")
     args = ap.parse_args()
     # Determinism: seeded generators, deterministic kernels, a fixed thread count (a CPU
@@ -243,11 +248,11 @@ def main():
 
     m = onnx.load(args.out)
     meta = {
-        "names": "{0: 'lego_brick'}",
+        "names": "{0: '%s'}" % args.name,
         "stride": str(STRIDE),
         "imgsz": f"[{SIZE}, {SIZE}]",
         "task": "detect",
-        "description": "AOD tiny-yolo-lego: 2x2 LEGO brick detector trained on the project's renderer (YOLOv5 output layout)",
+        "description": args.description,
         "author": "aod models/train.py",
         "license": "Apache-2.0",
         "training": f"seed {args.seed}, {args.epochs} epochs, batch {args.batch}, crop {c}, {args.threads} threads, torch {torch.__version__}",

@@ -29,10 +29,10 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         args.retain(|a| a != name);
         had
     };
-    let (yolo, held_out) = (flag("--yolo"), flag("--held-out"));
-    if args.len() < 3 || (held_out && !yolo) {
+    let (yolo, held_out, twin) = (flag("--yolo"), flag("--held-out"), flag("--twin"));
+    if args.len() < 3 || (held_out && !yolo) || (held_out && twin) {
         return Err(
-            "usage: render_dataset OUT_DIR COUNT SEED [SIZE] | --yolo [--held-out] OUT_DIR COUNT SEED"
+            "usage: render_dataset [--twin] OUT_DIR COUNT SEED [SIZE] | --yolo [--held-out | --twin] OUT_DIR COUNT SEED"
                 .into(),
         );
     }
@@ -42,7 +42,12 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     let size: u32 = args.get(3).map(|s| s.parse()).transpose()?.unwrap_or(256);
     std::fs::create_dir_all(&out)?;
     let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("../config/scenes");
-    let bases: Vec<SceneConfig> = ["s1.toml", "s2.toml", "s3.toml"]
+    let worlds = if twin {
+        ["s1.toml", "s2.toml", "s3.toml"]
+    } else {
+        ["s1-plain.toml", "s2-plain.toml", "s3-plain.toml"]
+    };
+    let bases: Vec<SceneConfig> = worlds
         .iter()
         .map(|n| SceneConfig::load(&dir.join(n)))
         .collect::<Result<_, _>>()?;
@@ -50,6 +55,8 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     if yolo {
         let (split, bases) = if held_out {
             (Split::HeldOut, Vec::new())
+        } else if twin {
+            (Split::Twin, bases)
         } else {
             (Split::Train, bases)
         };
@@ -58,7 +65,8 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         println!("{count} frames, {labelled} labelled, in {}", out.display());
         return Ok(());
     }
-    let mut samples = Samples::new(Split::Train, bases, seed, res)?;
+    let split = if twin { Split::Twin } else { Split::Train };
+    let mut samples = Samples::new(split, bases, seed, res)?;
     let lb = Letterbox::new(res.width, res.height, size, size);
     let mut input = vec![0u8; (size * size * 3) as usize];
     let mut images = std::io::BufWriter::new(std::fs::File::create(out.join("images.u8"))?);

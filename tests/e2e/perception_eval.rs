@@ -15,7 +15,7 @@ use std::time::Duration;
 fn eval(model: &Path, data: &Path) -> serde_json::Value {
     let o = support::run_ok(
         Command::new(support::AOD)
-            .args(["eval", "--json", "--model"])
+            .args(["eval", "--json", "--class", "lego_brick", "--model"])
             .arg(model)
             .arg("--data")
             .arg(data)

@@ -1,6 +1,7 @@
-//! The committed detector (models/lego_brick.onnx) on the project's renderer: its confidence
-//! follows the viewpoint (high facing the brick, a miss or low behind the obstacle), and
-//! `aod collect` writes the data set and heat map that `aod identify` fits.
+//! The committed detectors on the project's renderer: the brick detector
+//! (models/lego_brick.onnx) in the plain worlds and the twin's (models/lego_2x4.onnx) in the
+//! twin's; their confidence follows the viewpoint (high facing the brick, a miss or low behind
+//! the obstacle), and `aod collect` writes the data set and heat map that `aod identify` fits.
 
 #![allow(clippy::unwrap_used, clippy::expect_used, clippy::panic)]
 
@@ -17,7 +18,13 @@ use std::path::{Path, PathBuf};
 use std::process::Command;
 
 fn detector() -> YoloDetector {
-    let mut c = DetectorConfig::new(root().join("models/lego_brick.onnx"));
+    load_model("lego_brick")
+}
+
+/// `models/NAME.onnx`, its class `NAME`.
+fn load_model(name: &str) -> YoloDetector {
+    let mut c = DetectorConfig::new(root().join(format!("models/{name}.onnx")));
+    c.target_class = aod_stages::yolo::TargetClass::Name(name.into());
     c.runtime = Some(onnx_runtime());
     YoloDetector::load(&c).unwrap()
 }
@@ -64,9 +71,45 @@ fn the_committed_model_is_at_most_10_mib() {
     assert!(size <= 10 * 1024 * 1024, "{size} bytes");
 }
 
-/// The scenes with the azimuths of their open side and of the side behind the obstacle.
-const SCENES: [(&str, f64, f64); 3] =
-    [("s3", 180.0, 0.0), ("s1", 90.0, 270.0), ("s2", 270.0, 90.0)];
+/// The plain scenes with the azimuths of their open side and of the side behind the obstacle.
+const SCENES: [(&str, f64, f64); 3] = [
+    ("s3-plain", 180.0, 0.0),
+    ("s1-plain", 90.0, 270.0),
+    ("s2-plain", 270.0, 90.0),
+];
+
+/// The twin's worlds with the azimuth of their bin's open side and of its back wall.
+const TWIN: [(&str, f64, f64); 3] = [
+    ("s1", 90.0, 270.0),
+    ("s2", 270.0, 90.0),
+    ("s3", 90.0, 270.0),
+];
+
+#[test]
+fn the_twins_model_finds_the_red_2x4_from_high_on_the_bins_open_side() {
+    let mut det = load_model("lego_2x4");
+    assert_eq!(det.names(), ["lego_2x4"]);
+    for (name, open, _) in TWIN {
+        let (hit, c, b) = look(&mut det, &scene(name), 63.0, open);
+        assert!(hit && c > 0.8, "{name} open side: {c}");
+        let b = b.unwrap();
+        assert!(
+            b[0] < 320.0 && b[2] > 320.0 && b[1] < 240.0 && b[3] > 240.0,
+            "{name}: {b:?}"
+        );
+    }
+}
+
+/// Low behind the back wall the target is hidden. (Higher up, at 27°, the detector scores the
+/// red 2×2 behind the bin 0.5–0.8 there: docs/results.md, the rendered twin.)
+#[test]
+fn the_twins_model_does_not_find_it_low_behind_the_bins_back_wall() {
+    let mut det = load_model("lego_2x4");
+    for (name, _, back) in TWIN {
+        let (hit, c, _) = look(&mut det, &scene(name), 9.0, back);
+        assert!(!hit || c < 0.5, "{name} behind the back wall: {hit} {c}");
+    }
+}
 
 #[test]
 fn from_the_open_side_the_brick_is_detected_confidently_at_the_image_centre() {
@@ -110,7 +153,7 @@ fn aod(args: &[&str]) -> String {
 /// `aod collect` on S3 with the committed model, every 8th viewpoint, recording its frames
 /// into `dir/frames.mcap` and writing its data set into `dir/s3`; its stdout.
 fn collect(dir: &Path) -> String {
-    let scene = root().join("config/scenes/s3.toml");
+    let scene = root().join("config/scenes/s3-plain.toml");
     let model = root().join("models/lego_brick.onnx");
     let arg = |p: PathBuf| p.display().to_string();
     aod(&[
@@ -119,6 +162,8 @@ fn collect(dir: &Path) -> String {
         &arg(scene),
         "--model",
         &arg(model),
+        "--class",
+        "lego_brick",
         "--every",
         "8",
         "--record",
@@ -168,7 +213,8 @@ fn a_collected_recording_plays_back_to_the_same_detections_and_viewpoints() {
     let mut det = detector();
     let h =
         aod_stages::domain::Hemisphere::new(0.375, nalgebra::Vector3::new(0.0, -0.3, 0.0)).unwrap();
-    let scene = aod_hw_mocks::render::SceneConfig::load(&root().join("config/scenes/s3.toml"));
+    let scene =
+        aod_hw_mocks::render::SceneConfig::load(&root().join("config/scenes/s3-plain.toml"));
     let mount = scene.unwrap().camera.mount.isometry().unwrap();
     for (step, (row, d)) in rows.iter().zip(&detections).enumerate() {
         replay

@@ -23,7 +23,7 @@
 
 use super::{
     FrameLabel, ObstacleConfig, RenderError, Renderer, RendererKind, Resolution, SceneConfig,
-    look_at,
+    SceneError, look_at,
 };
 use nalgebra::{Point3, Vector3};
 use rand::{Rng, SeedableRng};
@@ -35,8 +35,21 @@ use std::path::Path;
 /// hidden to ask a detector for).
 pub const MIN_VISIBLE: f64 = 0.15;
 
-/// The class name every label carries (class index 0).
+/// The class name every label of the brick data sets carries (class index 0).
 pub const CLASS_NAME: &str = "lego_brick";
+
+/// The class name of the twin's labels: its target, the red 2×4 among other bricks.
+pub const TWIN_CLASS_NAME: &str = "lego_2x4";
+
+impl Split {
+    /// The name of its one class (index 0).
+    pub fn class_name(self) -> &'static str {
+        match self {
+            Split::Train | Split::HeldOut => CLASS_NAME,
+            Split::Twin => TWIN_CLASS_NAME,
+        }
+    }
+}
 
 const PALETTE: [[u8; 3]; 6] = [
     [201, 26, 9],
@@ -54,17 +67,27 @@ pub enum Split {
     Train,
     /// Made-up scenes and off-grid poses that the loop's scenarios never use.
     HeldOut,
+    /// The rendered twin's worlds (needs them as `bases`: `config/scenes/s{1,2,3}.toml`),
+    /// each frame one trial of a world ([`SceneConfig::trial`] from a drawn seed) with its
+    /// distractors recoloured, an occluder now and then, the light and floor drawn, the
+    /// camera anywhere around the target. Only the target (the world's `[brick]`, the 2×4
+    /// of its colour) is labelled: every distractor is a negative. Drawn with the loop's
+    /// rasteriser. A held-out set of it is the same worlds from another seed.
+    Twin,
 }
 
 /// Why a data set could not be made or written.
 #[derive(Debug, thiserror::Error)]
 pub enum DatasetError {
     /// The train split was asked for without base scenes.
-    #[error("the train split needs the shipped scenes as bases")]
+    #[error("the train and twin splits need their worlds as bases")]
     NoBases,
     /// Rendering failed.
     #[error(transparent)]
     Render(#[from] RenderError),
+    /// A base world's trial could not be drawn.
+    #[error(transparent)]
+    Scene(#[from] SceneError),
     /// Writing a file failed.
     #[error("{path}: {message}")]
     Io {
@@ -119,7 +142,7 @@ impl Samples {
         seed: u64,
         resolution: Resolution,
     ) -> Result<Self, DatasetError> {
-        if split == Split::Train && bases.is_empty() {
+        if split != Split::HeldOut && bases.is_empty() {
             return Err(DatasetError::NoBases);
         }
         Ok(Samples {
@@ -135,10 +158,16 @@ impl Samples {
         let (scene, e, a, pose) = match self.split {
             Split::Train => train_view(&mut self.rng, &self.bases)?,
             Split::HeldOut => held_out_view(&mut self.rng, &self.bases, self.index)?,
+            Split::Twin => twin_view(&mut self.rng, &self.bases)?,
         };
-        // The reference ray caster: it draws today's frames bit for bit, and the shipped
-        // model's training set and the Ultralytics fixtures' held-out frames are those.
-        let mut renderer = Renderer::with_kind(&scene, self.resolution, RendererKind::Reference)?;
+        // The brick data sets use the reference ray caster: it draws today's frames bit for
+        // bit, and the shipped brick model's training set and the Ultralytics fixtures'
+        // held-out frames are those. The twin's frames are the loop's: the rasteriser.
+        let kind = match self.split {
+            Split::Twin => RendererKind::Raster,
+            Split::Train | Split::HeldOut => RendererKind::Reference,
+        };
+        let mut renderer = Renderer::with_kind(&scene, self.resolution, kind)?;
         let mut rgb = vec![0u8; self.resolution.pixels() * 3];
         let label = renderer.render_rgb_into(&mut rgb, &pose)?;
         self.index += 1;
@@ -332,33 +361,115 @@ fn train_view(rng: &mut Pcg64Mcg, bases: &[SceneConfig]) -> Result<View, Dataset
             vertical: 0.75,
         },
     )?;
-    let c = Point3::from(s.brick.position);
-    // A third of the time, an obstacle on the line of sight, shifted sideways so that it
-    // hides anything from none to all of the brick.
+    // A third of the time, an obstacle on the line of sight.
     if rng.random_bool(0.33) {
-        let f = rng.random_range(0.15..0.6);
-        let mid = c + (eye - c) * f;
-        let side = (eye - c).cross(&Vector3::z());
-        let side = if side.norm() > 1e-9 {
-            side.normalize()
-        } else {
-            Vector3::x()
-        };
-        let width = rng.random_range(3.0..12.0) * p;
-        let shift = rng.random_range(-1.0..1.0) * (width / 2.0 + 1.5 * p);
-        let centre = mid + side * shift;
-        let top = centre.z + rng.random_range(-2.0..2.0) * p;
-        let bottom = s.ground_height();
-        if top > bottom + p {
-            let sz = [width, width, top - bottom];
-            s.obstacles.push(ObstacleConfig {
-                centre: [centre.x, centre.y, (top + bottom) / 2.0],
-                size: sz,
-                colour: [rng.random(), rng.random(), rng.random()],
-            });
-        }
+        occlude(rng, &mut s, &eye, p);
     }
     Ok((s, e.to_degrees(), a.to_degrees(), pose))
+}
+
+/// The colours a twin's distractors are drawn from: LEGO's common ones, the target's red
+/// among them (a red brick of another size is the hardest negative).
+const TWIN_PALETTE: [[u8; 3]; 8] = [
+    [201, 26, 9],
+    [0, 85, 191],
+    [242, 205, 55],
+    [35, 120, 65],
+    [240, 240, 240],
+    [27, 42, 52],
+    [160, 165, 169],
+    [254, 138, 24],
+];
+
+/// One trial of a twin world, recoloured and relit, and a camera anywhere around the
+/// target (see [`Split::Twin`]). The target keeps its colour (a little shaded), so the
+/// detector learns that colour and that size; a distractor that is a 2×4 never takes it.
+fn twin_view(rng: &mut Pcg64Mcg, bases: &[SceneConfig]) -> Result<View, DatasetError> {
+    let k = rng.random_range(0..bases.len());
+    let trial: u64 = rng.random();
+    let mut s = bases[k].trial(trial)?;
+    let p = s.brick.stud_pitch;
+    let target = s.brick.colour;
+    s.brick.colour =
+        target.map(|c| (f64::from(c) * rng.random_range(0.85..1.1)).clamp(0.0, 255.0) as u8);
+    for d in &mut s.distractors {
+        if rng.random_bool(0.5) {
+            d.colour = TWIN_PALETTE[rng.random_range(0..TWIN_PALETTE.len())];
+        }
+        let long = (d.studs[0].min(d.studs[1]), d.studs[0].max(d.studs[1])) == (2, 4);
+        if long && d.colour == target {
+            d.colour = TWIN_PALETTE[rng.random_range(1..TWIN_PALETTE.len())];
+        }
+    }
+    for b in &mut s.boxes {
+        if rng.random_bool(0.3) {
+            b.colour = [rng.random(), rng.random(), rng.random()];
+        }
+    }
+    let g = rng.random_range(0.75..1.25);
+    s.ground.colour = s
+        .ground
+        .colour
+        .map(|c| (f64::from(c) * g).clamp(0.0, 255.0) as u8);
+    s.ground.colour2 = s
+        .ground
+        .colour2
+        .map(|c| (f64::from(c) * g).clamp(0.0, 255.0) as u8);
+    let la: f64 = rng.random_range(0.0..std::f64::consts::TAU);
+    let le: f64 = rng.random_range(0.35f64..1.5);
+    s.lighting.direction = [le.cos() * la.cos(), le.cos() * la.sin(), le.sin()];
+    s.lighting.ambient = rng.random_range(0.2..0.55);
+    s.lighting.diffuse = rng.random_range(0.45..1.0);
+    s.lighting.specular *= rng.random_range(0.5..1.3);
+    s.noise.rgb_sigma = rng.random_range(0.0..5.0);
+    s.noise.seed = rng.random();
+    // The loop's cameras are on the hemisphere and aimed at the target; the data set's
+    // are around it (nearer and farther, a little off aim) so that the detector does not
+    // learn the grid.
+    let (e, a, eye, pose) = aim(
+        rng,
+        &s,
+        &Aim {
+            elevation_deg: 0.0..90.0,
+            distance: 0.8..1.2,
+            near: 0.3,
+            vertical: 0.75,
+        },
+    )?;
+    // A quarter of the time, an obstacle on the line of sight.
+    if rng.random_bool(0.25) {
+        occlude(rng, &mut s, &eye, p);
+    }
+    Ok((s, e.to_degrees(), a.to_degrees(), pose))
+}
+
+/// Adds an obstacle standing on the ground on the line of sight from `eye` to the brick,
+/// shifted sideways so that it hides anything from none to all of the brick. The draws come
+/// in a fixed order (where along the line, width, shift, top, colour), which the data sets'
+/// frames depend on.
+fn occlude(rng: &mut Pcg64Mcg, s: &mut SceneConfig, eye: &Point3<f64>, p: f64) {
+    let (c, eye) = (Point3::from(s.brick.position), *eye);
+    let f = rng.random_range(0.15..0.6);
+    let mid = c + (eye - c) * f;
+    let side = (eye - c).cross(&Vector3::z());
+    let side = if side.norm() > 1e-9 {
+        side.normalize()
+    } else {
+        Vector3::x()
+    };
+    let width = rng.random_range(3.0..12.0) * p;
+    let shift = rng.random_range(-1.0..1.0) * (width / 2.0 + 1.5 * p);
+    let centre = mid + side * shift;
+    let top = centre.z + rng.random_range(-2.0..2.0) * p;
+    let bottom = s.ground_height();
+    if top > bottom + p {
+        let sz = [width, width, top - bottom];
+        s.obstacles.push(ObstacleConfig {
+            centre: [centre.x, centre.y, (top + bottom) / 2.0],
+            size: sz,
+            colour: [rng.random(), rng.random(), rng.random()],
+        });
+    }
 }
 
 /// A made-up scene: its own radius, brick place and size, obstacles, ground, light and
@@ -540,10 +651,11 @@ pub fn write_yolo(dir: &Path, samples: &mut Samples, count: usize) -> Result<usi
     std::fs::write(&index_path, index).map_err(|e| io(&index_path, &e))?;
     let yaml = dir.join("data.yaml");
     let mut f = std::fs::File::create(&yaml).map_err(|e| io(&yaml, &e))?;
+    let class = samples.split.class_name();
     write!(
         f,
         "# Rendered by aod-hw-mocks (render::dataset); Ultralytics data set layout.\n\
-         path: .\ntrain: images\nval: images\nnames: {{0: '{CLASS_NAME}'}}\n"
+         path: .\ntrain: images\nval: images\nnames: {{0: '{class}'}}\n"
     )
     .map_err(|e| io(&yaml, &e))?;
     Ok(labelled)
