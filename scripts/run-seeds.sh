@@ -8,7 +8,7 @@
 set -euo pipefail
 cd "$(dirname "$0")/.."
 root="$PWD"
-model="$(realpath "${1:-models/lego_brick.onnx}")"
+model="$(realpath "${1:-models/lego_2x4.onnx}")"
 out="${2:-$(mktemp -d)}"
 mkdir -p "$out"
 export ORT_DYLIB_PATH="$(bash scripts/setup.sh | tail -n 1)"

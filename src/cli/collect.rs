@@ -44,19 +44,22 @@ pub struct Args {
     /// Print the summary as JSON.
     #[arg(long)]
     pub json: bool,
+    /// Also count the viewpoints whose confidence reaches this (a scenario's `threshold`).
+    #[arg(long)]
+    pub threshold: Option<f64>,
 }
 
 /// The detector flags of `aod collect` and `aod eval`.
 #[derive(Debug, clap::Args)]
 pub struct DetectorArgs {
     /// The detector (an Ultralytics ONNX export: YOLOv5, YOLOv8/11, YOLOv10/26 end-to-end).
-    #[arg(long, default_value = "models/lego_brick.onnx")]
+    #[arg(long, default_value = "models/lego_2x4.onnx")]
     pub model: PathBuf,
     /// The ONNX Runtime library (default: $ORT_DYLIB_PATH).
     #[arg(long)]
     pub runtime: Option<PathBuf>,
     /// Target class: a name in the model's metadata, or a class index.
-    #[arg(long, default_value = "lego_brick")]
+    #[arg(long, default_value = "lego_2x4")]
     pub class: TargetClass,
     /// Confidence threshold (`aod eval`: of precision and recall; mAP uses every detection).
     #[arg(long, default_value_t = 0.25)]
@@ -90,6 +93,17 @@ pub struct Summary {
     pub mean_confidence: f64,
     /// Best viewpoint `(elevation°, azimuth°)` and its confidence.
     pub best: (f64, f64, f64),
+    /// Median confidence over every viewpoint, a miss counting as 0: how well the detector
+    /// sees the target from a typical viewpoint.
+    pub median_confidence: f64,
+    /// The best confidence less the median: how much the view matters.
+    pub best_minus_median: f64,
+    /// The confidence the best tenth of the viewpoints reach (the ⌈n/10⌉-th highest): the
+    /// shipped scenarios' threshold rule.
+    pub top_tenth_confidence: f64,
+    /// `--threshold`, and how many viewpoints reach it (their share of the viewpoints).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub threshold: Option<Reaching>,
     /// Mean render time per frame, ms.
     pub render_ms: f64,
     /// Mean detector pre-processing time, ms.
@@ -102,6 +116,46 @@ pub struct Summary {
     pub csv: PathBuf,
     /// The heat map written.
     pub heatmap: PathBuf,
+}
+
+/// How many viewpoints reach a threshold.
+#[derive(Debug, Clone, Serialize)]
+pub struct Reaching {
+    /// The threshold.
+    pub threshold: f64,
+    /// Viewpoints whose detection's confidence is at or above it.
+    pub viewpoints: usize,
+    /// Their share of the viewpoints visited.
+    pub fraction: f64,
+}
+
+/// The median, the ⌈n/10⌉-th highest and, for `threshold`, the count at or above it of the
+/// viewpoints' confidences (a miss counts as 0).
+fn landscape(rows: &[Row], threshold: Option<f64>) -> (f64, f64, Option<Reaching>) {
+    let mut c: Vec<f64> = rows
+        .iter()
+        .map(|r| if r.detected { r.confidence } else { 0.0 })
+        .collect();
+    c.sort_by(|a, b| b.total_cmp(a));
+    let n = c.len();
+    let median = match n {
+        0 => 0.0,
+        _ if n % 2 == 1 => c[n / 2],
+        _ => (c[n / 2 - 1] + c[n / 2]) / 2.0,
+    };
+    let top = c
+        .get(n.div_ceil(10).saturating_sub(1))
+        .copied()
+        .unwrap_or(0.0);
+    let reaching = threshold.map(|t| {
+        let k = c.iter().filter(|&&x| x >= t).count();
+        Reaching {
+            threshold: t,
+            viewpoints: k,
+            fraction: k as f64 / n.max(1) as f64,
+        }
+    });
+    (median, top, reaching)
 }
 
 /// Parses `WIDTHxHEIGHT`.
@@ -359,6 +413,7 @@ pub fn run(args: Args) -> anyhow::Result<u8> {
             (r.elevation_deg, r.azimuth_deg, r.confidence)
         });
     let ms = |d: Duration| d.as_secs_f64() * 1e3 / n as f64;
+    let (median, top, reaching) = landscape(&rows, args.threshold);
     let summary = Summary {
         scene: scene.name.clone(),
         viewpoints: n,
@@ -369,6 +424,10 @@ pub fn run(args: Args) -> anyhow::Result<u8> {
             detected.iter().map(|r| r.confidence).sum::<f64>() / detected.len() as f64
         },
         best,
+        median_confidence: median,
+        best_minus_median: best.2 - median,
+        top_tenth_confidence: top,
+        threshold: reaching,
         render_ms: ms(times[0]),
         pre_ms: ms(times[1]),
         infer_ms: ms(times[2]),
@@ -384,9 +443,23 @@ pub fn run(args: Args) -> anyhow::Result<u8> {
             summary.scene, summary.viewpoints, summary.detected, summary.mean_confidence
         );
         println!(
-            "best viewpoint: e {:.0}°, a {:.0}°, confidence {:.3}",
-            best.0, best.1, best.2
+            "best viewpoint: e {:.0}°, a {:.0}°, confidence {:.3}; median {:.3} (best - median {:.3}); the best tenth reach {:.3}",
+            best.0,
+            best.1,
+            best.2,
+            median,
+            best.2 - median,
+            top
         );
+        if let Some(r) = &summary.threshold {
+            println!(
+                "{} of {} viewpoints ({:.1} %) reach the threshold {}",
+                r.viewpoints,
+                n,
+                100.0 * r.fraction,
+                r.threshold
+            );
+        }
         println!(
             "per frame: render {:.2} ms, detect pre {:.2} ms, infer {:.2} ms, post {:.3} ms",
             summary.render_ms, summary.pre_ms, summary.infer_ms, summary.post_ms
@@ -398,4 +471,32 @@ pub fn run(args: Args) -> anyhow::Result<u8> {
         );
     }
     Ok(0)
+}
+
+#[cfg(test)]
+#[allow(clippy::unwrap_used)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_landscape_counts_a_miss_as_zero() {
+        let h = Hemisphere::new(1.0, Vector3::zeros()).unwrap();
+        // 20 viewpoints: confidences 0.05, 0.10, ..., 0.95 detected, then one miss.
+        let mut rows: Vec<Row> = h
+            .distinct_cells()
+            .take(19)
+            .enumerate()
+            .map(|(i, c)| Row::at("t", &h, c, true, 0.05 * (i + 1) as f64, 0.0))
+            .collect();
+        let miss = h.distinct_cells().nth(19).unwrap();
+        rows.push(Row::at("t", &h, miss, false, 0.9, 0.9));
+        let (median, top, reaching) = landscape(&rows, Some(0.9));
+        // Sorted: 0.95 ... 0.05, 0 (the miss): the median of 20 is between the 10th and
+        // 11th (0.50 and 0.45), the best tenth are the top 2 (0.95, 0.90).
+        assert!((median - 0.475).abs() < 1e-9, "{median}");
+        assert!((top - 0.90).abs() < 1e-9, "{top}");
+        let r = reaching.unwrap();
+        assert_eq!(r.viewpoints, 2);
+        assert!((r.fraction - 0.1).abs() < 1e-12);
+    }
 }
