@@ -163,3 +163,95 @@ fn the_study_loop_with_the_oracle_makes_the_decisions_of_aod_run() {
         assert_eq!(study.run.measurements, live.detections_applied);
     }
 }
+
+/// The study on pixels and `aod run` draw the same trial of the rendered twin for the same
+/// seed, so a study's run replays with `aod run`: on config/mock.toml (the S1 twin, the twin's
+/// detector, the study's revisit rule) at a small frame size, `aod run --in-process` and the
+/// study's loop in lock step measure the same confidences at the same viewpoints. Another
+/// seed is another trial.
+#[test]
+fn a_rendered_study_run_replays_with_aod_run_in_the_twin() {
+    use aod_hw_mocks::kinematic_arm::{KinematicArm, ManualClock};
+    use aod_hw_mocks::render::{Resolution, SceneConfig, SyntheticCamera};
+    use aod_pipeline::lockstep::{self, Mission};
+    use aod_stages::planner::Revisit;
+    use aod_stages::robot::ArmDriver;
+    use aod_stages::seed::LoopSeeds;
+    use aod_stages::sim::{Halt, Rules};
+
+    let root = Path::new(env!("CARGO_MANIFEST_DIR"));
+    let run = |seed: u64| {
+        let mut c = PipelineConfig::load(&root.join("config/mock.toml")).unwrap();
+        c.file.seed = seed;
+        c.file.max_steps = 6;
+        c.file.estimate.particles = Some(500);
+        c.file.arm.move_time_ms = 0.0;
+        c.file.capture.width = 320;
+        c.file.capture.height = 180;
+        assert_eq!(c.file.plan.revisit, Revisit::Forbid, "the study's rule");
+        let live = run_in_process(
+            &c,
+            &ConfiguredHardware::new(&c).unwrap(),
+            &Stop::new(),
+            &mut |_| {},
+        );
+        assert!(
+            live.error.is_none(),
+            "{:?}",
+            live.error.map(|e| e.to_string())
+        );
+        (c, live.summary)
+    };
+    let (c, live) = run(5);
+    let rules = Rules {
+        halt: Halt::Measured,
+        revisit: Revisit::Forbid,
+    };
+    let scene = SceneConfig::load(&root.join("config/scenes/s1.toml")).unwrap();
+    assert!(scene.randomise.is_some());
+    let resolution = Resolution {
+        width: 320,
+        height: 180,
+    };
+    let tables = aod::hardware::HardwareConfig::from_pipeline(&c).unwrap();
+    let detector_config = tables.detector.unwrap();
+    // The study's run of config seed `seed` (5 decisions, as `max_steps = 6` makes 6
+    // measurements).
+    let study = |seed: u64| {
+        let particles = c.filter_config().particles;
+        let mission = Mission {
+            hand_eye: c.hand_eye,
+            ..Mission::seeded(&c.scenario, "dcee", particles, seed, 5, rules)
+        };
+        let camera =
+            SyntheticCamera::trial(&scene, LoopSeeds::derive(seed).world, resolution).unwrap();
+        let detector = aod::hardware::load_detector(&detector_config).unwrap();
+        let arm = |start| {
+            Box::new(KinematicArm::new(
+                start,
+                std::time::Duration::ZERO,
+                ManualClock::new(),
+            )) as Box<dyn ArmDriver>
+        };
+        lockstep::run(&mission, Box::new(camera), Box::new(detector), arm).unwrap()
+    };
+    let replayed = study(5);
+    let study_cells: Vec<(u8, u8)> = replayed.run.path.iter().map(|c| (c.row, c.col)).collect();
+    let live_cells: Vec<(u8, u8)> = live.trajectory.iter().map(|v| (v.row, v.col)).collect();
+    assert_eq!(study_cells, live_cells);
+    assert_eq!(
+        replayed.measured.last().copied().flatten(),
+        live.final_confidence
+    );
+    assert_eq!(replayed.run.measurements, live.detections_applied);
+    // Another seed, another trial of the world.
+    let world = |seed: u64| {
+        SyntheticCamera::trial(&scene, LoopSeeds::derive(seed).world, resolution)
+            .unwrap()
+            .renderer()
+            .scene()
+            .clone()
+    };
+    assert_ne!(world(5), world(6));
+    assert_eq!(world(5), world(5));
+}
