@@ -10,3 +10,4 @@
 
 pub mod cdr;
 pub mod msg;
+pub mod msgdef;

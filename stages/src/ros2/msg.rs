@@ -1,6 +1,10 @@
 //! The ROS 2 messages AOD reads and writes, decoded from and encoded to CDR field by field
-//! (the `.msg` definitions' order): `builtin_interfaces/Time`, `std_msgs/Header`,
-//! `sensor_msgs/{Image, CompressedImage, CameraInfo}`, `std_msgs/String`.
+//! (the `.msg` definitions' order): `builtin_interfaces/{Time, Duration}`,
+//! `std_msgs/{Header, ColorRGBA, String}`, `sensor_msgs/{Image, CompressedImage, CameraInfo}`,
+//! `geometry_msgs/{PoseStamped, TransformStamped}`, `tf2_msgs/TFMessage`,
+//! `vision_msgs/Detection2DArray`, `visualization_msgs/{Marker, MarkerArray}`,
+//! `diagnostic_msgs/DiagnosticArray`. Their `.msg` texts, as an MCAP `ros2msg` schema wants
+//! them, are in [`super::msgdef`].
 //!
 //! ```
 //! use aod_stages::ros2::msg::{Header, Image, Time};
@@ -365,6 +369,130 @@ pub fn detection_2d_array(header: &Header, detections: &[Detection2D]) -> Vec<u8
     w.finish()
 }
 
+/// `builtin_interfaces/Duration`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub struct Duration {
+    /// Seconds.
+    pub sec: i32,
+    /// Nanoseconds within the second.
+    pub nanosec: u32,
+}
+
+/// `std_msgs/ColorRGBA`: each component in `[0, 1]`.
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct ColorRGBA {
+    /// Red.
+    pub r: f32,
+    /// Green.
+    pub g: f32,
+    /// Blue.
+    pub b: f32,
+    /// Opacity.
+    pub a: f32,
+}
+
+impl ColorRGBA {
+    fn write(&self, w: &mut Writer) {
+        for v in [self.r, self.g, self.b, self.a] {
+            w.f32(v);
+        }
+    }
+}
+
+/// `visualization_msgs/Marker` as ROS 2 Jazzy defines it. The fields AOD draws nothing with
+/// (`texture_resource`, `texture`, `uv_coordinates`, `mesh_resource`, `mesh_file`,
+/// `mesh_use_embedded_materials`) are written empty.
+#[derive(Debug, Clone, PartialEq, Default)]
+pub struct Marker {
+    /// Stamp and the frame the points are in.
+    pub header: Header,
+    /// The namespace: with `id`, what a later marker replaces.
+    pub ns: String,
+    /// The marker's id within its namespace.
+    pub id: i32,
+    /// What it draws ([`Marker::ARROW`], [`Marker::SPHERE_LIST`], ...); `type` in the `.msg`.
+    pub kind: i32,
+    /// [`Marker::ADD`] (also modifies), `DELETE` (2) or `DELETEALL` (3).
+    pub action: i32,
+    /// The pose of the marker's frame of points in `header.frame_id`.
+    pub pose: Pose,
+    /// Size, metres: a list's point diameter (x, y, z), a line's width (x), an arrow's shaft
+    /// diameter, head diameter and head length (x, y, z).
+    pub scale: [f64; 3],
+    /// The colour of the whole marker (of points without their own).
+    pub color: ColorRGBA,
+    /// How long a viewer keeps it (zero: until replaced).
+    pub lifetime: Duration,
+    /// Whether it moves with its frame after it was received.
+    pub frame_locked: bool,
+    /// The points of a list, a line or an arrow (start, end).
+    pub points: Vec<[f64; 3]>,
+    /// One colour per point (empty: `color` for all).
+    pub colors: Vec<ColorRGBA>,
+    /// The text of a text marker.
+    pub text: String,
+}
+
+impl Marker {
+    /// An arrow (from `points[0]` to `points[1]`, or along the pose's x axis).
+    pub const ARROW: i32 = 0;
+    /// A sphere at the pose.
+    pub const SPHERE: i32 = 2;
+    /// A line through `points`.
+    pub const LINE_STRIP: i32 = 4;
+    /// A sphere at each of `points`.
+    pub const SPHERE_LIST: i32 = 7;
+    /// A square point at each of `points`.
+    pub const POINTS: i32 = 8;
+    /// Adds the marker, or replaces the one of the same `ns` and `id`.
+    pub const ADD: i32 = 0;
+
+    fn write(&self, w: &mut Writer) {
+        self.header.write(w);
+        w.string(&self.ns);
+        w.i32(self.id);
+        w.i32(self.kind);
+        w.i32(self.action);
+        self.pose.write(w);
+        w.f64_array(&self.scale);
+        self.color.write(w);
+        w.i32(self.lifetime.sec);
+        w.u32(self.lifetime.nanosec);
+        w.u8(u8::from(self.frame_locked));
+        w.u32(u32::try_from(self.points.len()).unwrap_or(u32::MAX));
+        for p in &self.points {
+            w.f64_array(p);
+        }
+        w.u32(u32::try_from(self.colors.len()).unwrap_or(u32::MAX));
+        for c in &self.colors {
+            c.write(w);
+        }
+        // texture_resource, then texture: a sensor_msgs/CompressedImage with nothing in it.
+        w.string("");
+        Header::default().write(w);
+        w.string("");
+        w.bytes(&[]);
+        // uv_coordinates: none.
+        w.u32(0);
+        w.string(&self.text);
+        // mesh_resource, then mesh_file (filename, data), then mesh_use_embedded_materials.
+        w.string("");
+        w.string("");
+        w.bytes(&[]);
+        w.u8(0);
+    }
+}
+
+/// `visualization_msgs/MarkerArray`: a CDR payload.
+pub fn marker_array(markers: &[Marker]) -> Vec<u8> {
+    let mut w = Writer::new();
+    w.u32(u32::try_from(markers.len()).unwrap_or(u32::MAX));
+    for m in markers {
+        m.write(&mut w);
+    }
+    w.finish()
+}
+
 /// `diagnostic_msgs/DiagnosticStatus`.
 #[derive(Debug, Clone, PartialEq, Default)]
 pub struct DiagnosticStatus {
@@ -428,6 +556,127 @@ mod tests {
             binning_y: 0,
             roi: RegionOfInterest::default(),
         }
+    }
+
+    /// Reads one `visualization_msgs/Marker` field by field in the `.msg`'s order (what a
+    /// subscriber's generated code does): its type, points, colours and text, and every field
+    /// AOD leaves empty checked empty.
+    /// What [`read_marker`] read of a marker.
+    struct Read {
+        kind: i32,
+        points: Vec<[f64; 3]>,
+        colors: Vec<[f32; 4]>,
+        text: String,
+        scale: [f64; 3],
+    }
+
+    fn read_marker(r: &mut Reader<'_>) -> Read {
+        let _header = Header::read(r).unwrap();
+        assert_eq!(r.string("ns").unwrap(), "aod/test");
+        let _id = r.i32("id").unwrap();
+        let kind = r.i32("type").unwrap();
+        assert_eq!(r.i32("action").unwrap(), Marker::ADD);
+        let pose: [f64; 7] = r.f64_array("pose").unwrap();
+        assert_eq!(pose[6], 1.0, "the identity quaternion's w");
+        let scale = r.f64_array("scale").unwrap();
+        let _color: [f32; 4] = [(); 4].map(|_| r.f32("color").unwrap());
+        assert_eq!(
+            (
+                r.i32("lifetime.sec").unwrap(),
+                r.u32("lifetime.nanosec").unwrap()
+            ),
+            (0, 0)
+        );
+        assert_eq!(r.u8("frame_locked").unwrap(), 0);
+        let n = r.u32("points").unwrap();
+        let points = (0..n).map(|_| r.f64_array("points").unwrap()).collect();
+        let n = r.u32("colors").unwrap();
+        let colors = (0..n)
+            .map(|_| [(); 4].map(|_| r.f32("colors").unwrap()))
+            .collect();
+        assert_eq!(r.string("texture_resource").unwrap(), "");
+        let _texture_header = Header::read(r).unwrap();
+        assert_eq!(r.string("texture.format").unwrap(), "");
+        assert!(r.bytes("texture.data").unwrap().is_empty());
+        assert_eq!(r.u32("uv_coordinates").unwrap(), 0);
+        let text = r.string("text").unwrap();
+        assert_eq!(r.string("mesh_resource").unwrap(), "");
+        assert_eq!(r.string("mesh_file.filename").unwrap(), "");
+        assert!(r.bytes("mesh_file.data").unwrap().is_empty());
+        assert_eq!(r.u8("mesh_use_embedded_materials").unwrap(), 0);
+        Read {
+            kind,
+            points,
+            colors,
+            text,
+            scale,
+        }
+    }
+
+    fn marker(kind: i32, points: Vec<[f64; 3]>, colors: Vec<ColorRGBA>) -> Marker {
+        Marker {
+            header: Header {
+                stamp: Time { sec: 4, nanosec: 2 },
+                frame_id: "base".into(),
+            },
+            ns: "aod/test".into(),
+            kind,
+            pose: Pose {
+                orientation: [0.0, 0.0, 0.0, 1.0],
+                ..Pose::default()
+            },
+            scale: [0.1, 0.2, 0.3],
+            points,
+            colors,
+            ..Marker::default()
+        }
+    }
+
+    #[test]
+    fn a_marker_array_reads_back_field_by_field_in_the_msg_order() {
+        let red = ColorRGBA {
+            r: 1.0,
+            g: 0.0,
+            b: 0.0,
+            a: 1.0,
+        };
+        let list = marker(
+            Marker::SPHERE_LIST,
+            vec![[1.0, 2.0, 3.0], [-1.0, 0.5, 0.25]],
+            vec![red, ColorRGBA { a: 0.5, ..red }],
+        );
+        let mut arrow = marker(Marker::ARROW, vec![[0.0; 3], [0.0, 0.0, 1.0]], vec![]);
+        arrow.text = "best".into();
+        let bytes = marker_array(&[list, arrow]);
+        let mut r = Reader::new(&bytes).unwrap();
+        assert_eq!(r.u32("markers").unwrap(), 2);
+        let list = read_marker(&mut r);
+        assert_eq!(list.kind, Marker::SPHERE_LIST);
+        assert_eq!(list.points, vec![[1.0, 2.0, 3.0], [-1.0, 0.5, 0.25]]);
+        assert_eq!(
+            list.colors,
+            vec![[1.0, 0.0, 0.0, 1.0], [1.0, 0.0, 0.0, 0.5]]
+        );
+        assert_eq!(list.scale, [0.1, 0.2, 0.3]);
+        let arrow = read_marker(&mut r);
+        assert_eq!(
+            (arrow.kind, arrow.points.len(), arrow.colors.len()),
+            (Marker::ARROW, 2, 0)
+        );
+        assert_eq!(arrow.text, "best");
+        assert_eq!(r.remaining(), 0, "nothing after the last marker");
+    }
+
+    #[test]
+    fn a_marker_s_points_are_aligned_to_eight_after_its_frame_locked_byte() {
+        // From the end of the encapsulation header: the array's count (4), the stamp (8), the
+        // frame id (4 + "base\0") → 21; ns at 24 (4 + 9) → 37; id at 40, type, action → 52;
+        // the pose at 56 (7 doubles) → 112, scale → 136, colour → 152, lifetime → 160,
+        // frame_locked → 161; the point count at 164, the point at 168.
+        let bytes = marker_array(&[marker(Marker::POINTS, vec![[7.5, 0.0, 0.0]], vec![])]);
+        let body = &bytes[4..];
+        assert_eq!(&body[164..168], &1u32.to_le_bytes());
+        assert_eq!(&body[168..176], &7.5f64.to_le_bytes());
     }
 
     #[test]
