@@ -5,6 +5,7 @@
 //! `aod-drivers`, the mocks in `aod-hw-mocks`; [`hardware`] wires the last two into the
 //! pipeline.
 
+pub mod belief;
 pub mod bridge;
 pub mod cli;
 pub mod hardware;
