@@ -87,8 +87,13 @@ pub fn run(args: Args) -> anyhow::Result<u8> {
             .validate()
             .map_err(|e| anyhow::anyhow!("ros2: {}", e.within("ros2")))?;
     }
-    let output = crate::ros2::Ros2Output::new(domain(&section)?, &section, config.hand_eye)
-        .context("ros2: starting the DDS participant")?;
+    let output = crate::ros2::Ros2Output::new(
+        domain(&section)?,
+        &section,
+        config.hand_eye,
+        config.scenario.hemisphere,
+    )
+    .context("ros2: starting the DDS participant")?;
     if section.wait_for_subscriber_s > 0.0
         && !output.wait_for_subscriber(std::time::Duration::from_secs_f64(
             section.wait_for_subscriber_s,

@@ -164,6 +164,75 @@ fn cyclone_hears_a_detection_array_per_step() {
 }
 
 #[test]
+fn cyclone_hears_the_belief_as_markers_over_the_grid_the_trajectory_and_the_best_viewpoint() {
+    let (h, summary) = &run_once();
+    let beliefs = h["belief"].as_array().unwrap();
+    // One marker array per belief: the estimator's one per detection applied.
+    assert_eq!(
+        beliefs.len() as u64,
+        summary["detections_applied"].as_u64().unwrap(),
+        "{h}"
+    );
+    // The hemisphere of config/scenarios/s1-render.toml: radius 3 about the origin, in the
+    // base frame.
+    let radius = |p: &serde_json::Value| {
+        let v: Vec<f64> = p
+            .as_array()
+            .unwrap()
+            .iter()
+            .map(|x| x.as_f64().unwrap())
+            .collect();
+        (v[0] * v[0] + v[1] * v[1] + v[2] * v[2]).sqrt()
+    };
+    for (i, markers) in beliefs.iter().enumerate() {
+        let m = markers.as_array().unwrap();
+        let kinds: Vec<(&str, u64)> = m
+            .iter()
+            .map(|x| (x["ns"].as_str().unwrap(), x["type"].as_u64().unwrap()))
+            .collect();
+        // SPHERE_LIST 7, LINE_STRIP 4, ARROW 0.
+        assert_eq!(
+            kinds,
+            vec![
+                ("aod/confidence", 7),
+                ("aod/trajectory", 4),
+                ("aod/best", 0)
+            ],
+            "{markers}"
+        );
+        assert!(
+            m.iter()
+                .all(|x| x["frame_id"] == "base" && x["action"] == 0)
+        );
+        let (grid, line, best) = (&m[0], &m[1], &m[2]);
+        // The 201 distinct viewpoints, each with its colour, on the hemisphere.
+        let points = grid["points"].as_array().unwrap();
+        assert_eq!(points.len(), 201);
+        assert_eq!(grid["colors"].as_array().unwrap().len(), 201);
+        assert!(
+            points.iter().all(|p| (radius(p) - 3.0).abs() < 1e-9),
+            "{grid}"
+        );
+        // The camera where each detection so far was taken: a viewpoint each.
+        let line = line["points"].as_array().unwrap();
+        assert_eq!(line.len(), i + 1, "{markers}");
+        assert!(
+            line.iter().all(|p| (radius(p) - 3.0).abs() < 1e-6),
+            "{line:?}"
+        );
+        // The arrow from the best viewpoint towards the object.
+        let arrow = best["points"].as_array().unwrap();
+        assert_eq!(arrow.len(), 2);
+        assert!((radius(&arrow[0]) - 3.0).abs() < 1e-9 && radius(&arrow[1]) < 3.0);
+        assert!(best["text"].as_str().unwrap().starts_with("best viewpoint"));
+        assert!(
+            m.iter()
+                .all(|x| x["texture_format"] == "" && x["mesh_file"] == "")
+        );
+    }
+}
+
+#[test]
 fn cyclone_hears_every_stages_diagnostics_and_the_hop_latencies() {
     let (h, _) = &run_once();
     let names: std::collections::BTreeSet<String> = h["diagnostics"]
