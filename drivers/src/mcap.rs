@@ -102,8 +102,19 @@ pub struct Written {
 
 impl McapSink {
     /// Creates `path` (truncating it) and writes `metadata` as one metadata record named
-    /// `aod` (AOD stores the run's config there, so a recording replays on its own).
+    /// `aod` (AOD stores the run's config there, so a recording replays on its own). The
+    /// header names no profile: the file holds Foxglove's schemas and JSON.
     pub fn create(path: &Path, metadata: &[(&str, &str)]) -> Result<Self, McapError> {
+        Self::create_with_profile(path, "", metadata)
+    }
+
+    /// [`McapSink::create`] with `profile` in the file's header (`ros2`: the MCAP ROS 2
+    /// profile, every channel CDR with a `ros2msg` schema: [`McapSink::cdr_channel`]).
+    pub fn create_with_profile(
+        path: &Path,
+        profile: &str,
+        metadata: &[(&str, &str)],
+    ) -> Result<Self, McapError> {
         let io = |source| McapError::Io {
             path: path.to_path_buf(),
             source,
@@ -115,7 +126,7 @@ impl McapSink {
         };
         let mut writer = ::mcap::WriteOptions::new()
             .compression(Some(::mcap::Compression::Lz4))
-            .profile("")
+            .profile(profile)
             .library(concat!("aod ", env!("CARGO_PKG_VERSION")))
             .create(BufWriter::new(FlushBehind::new(file, FLUSH_EVERY)))
             .map_err(fmt)?;
@@ -152,6 +163,7 @@ impl McapSink {
         topic: &str,
         schema: (&str, &str, &[u8]),
         encoding: &str,
+        metadata: &BTreeMap<String, String>,
     ) -> Result<ChannelId, McapError> {
         let schema_id = self
             .writer
@@ -159,7 +171,7 @@ impl McapSink {
             .map_err(|e| self.fmt_err(e))?;
         let id = self
             .writer
-            .add_channel(schema_id, topic, encoding, &BTreeMap::new())
+            .add_channel(schema_id, topic, encoding, metadata)
             .map_err(|e| self.fmt_err(e))?;
         self.channels.insert(id, (topic.to_string(), 0));
         Ok(ChannelId(id))
@@ -177,6 +189,7 @@ impl McapSink {
             topic,
             (&schema.name, &schema.encoding, &schema.data),
             &encoding,
+            &BTreeMap::new(),
         )
     }
 
@@ -187,7 +200,31 @@ impl McapSink {
         name: &str,
         schema: &str,
     ) -> Result<ChannelId, McapError> {
-        self.channel(topic, (name, "jsonschema", schema.as_bytes()), "json")
+        self.channel(
+            topic,
+            (name, "jsonschema", schema.as_bytes()),
+            "json",
+            &BTreeMap::new(),
+        )
+    }
+
+    /// A channel of the MCAP ROS 2 profile: CDR messages of `ros_type` (`pkg/msg/Name`, the
+    /// schema's name), whose `ros2msg` schema is `definition` (the type's `.msg` text with its
+    /// dependencies: `aod_stages::ros2::msgdef::schema`); `metadata` is the channel's
+    /// (rosbag2 keeps `offered_qos_profiles` there).
+    pub fn cdr_channel(
+        &mut self,
+        topic: &str,
+        ros_type: &str,
+        definition: &str,
+        metadata: &BTreeMap<String, String>,
+    ) -> Result<ChannelId, McapError> {
+        self.channel(
+            topic,
+            (ros_type, "ros2msg", definition.as_bytes()),
+            "cdr",
+            metadata,
+        )
     }
 
     /// Writes one message (already encoded for its channel) with `log_ns` as its log and
@@ -380,6 +417,23 @@ pub struct Recorded {
     pub data: Vec<u8>,
 }
 
+/// A channel of a recording, as its summary declares it.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct ChannelInfo {
+    /// The schema's name (`foxglove.RawImage`, `sensor_msgs/msg/Image`).
+    pub schema: String,
+    /// The schema's encoding (`protobuf`, `jsonschema`, `ros2msg`).
+    pub schema_encoding: String,
+    /// The schema itself.
+    pub schema_data: Vec<u8>,
+    /// The messages' encoding (`protobuf`, `json`, `cdr`).
+    pub message_encoding: String,
+    /// The channel's metadata.
+    pub metadata: BTreeMap<String, String>,
+    /// Messages on it, by the file's statistics.
+    pub messages: u64,
+}
+
 /// A recording read into memory.
 #[derive(Debug)]
 pub struct McapReader {
@@ -413,6 +467,21 @@ impl McapReader {
         McapError::Format {
             path: self.path.clone(),
             message: e.to_string(),
+        }
+    }
+
+    /// The profile the file's header names (`""`: none, as AOD's Foxglove recordings;
+    /// `ros2`: the MCAP ROS 2 profile).
+    pub fn profile(&self) -> Result<String, McapError> {
+        let mut reader =
+            ::mcap::read::LinearReader::new(&self.bytes).map_err(|e| self.fmt_err(e))?;
+        match reader.next() {
+            Some(Ok(::mcap::records::Record::Header(h))) => Ok(h.profile),
+            Some(Err(e)) => Err(self.fmt_err(e)),
+            _ => Err(McapError::Format {
+                path: self.path.clone(),
+                message: "no header record after the magic".into(),
+            }),
         }
     }
 
@@ -460,6 +529,35 @@ impl McapReader {
         Ok(out)
     }
 
+    /// Every channel the file's summary declares (with or without messages), by topic.
+    pub fn channels(&self) -> Result<BTreeMap<String, ChannelInfo>, McapError> {
+        let summary = ::mcap::Summary::read(&self.bytes)
+            .map_err(|e| self.fmt_err(e))?
+            .ok_or_else(|| McapError::Format {
+                path: self.path.clone(),
+                message: "no summary section".into(),
+            })?;
+        let stats = summary.stats.as_ref();
+        Ok(summary
+            .channels
+            .values()
+            .map(|c| {
+                let s = c.schema.as_deref();
+                let info = ChannelInfo {
+                    schema: s.map(|s| s.name.clone()).unwrap_or_default(),
+                    schema_encoding: s.map(|s| s.encoding.clone()).unwrap_or_default(),
+                    schema_data: s.map(|s| s.data.to_vec()).unwrap_or_default(),
+                    message_encoding: c.message_encoding.clone(),
+                    metadata: c.metadata.clone(),
+                    messages: stats
+                        .and_then(|st| st.channel_message_counts.get(&c.id).copied())
+                        .unwrap_or(0),
+                };
+                (c.topic.clone(), info)
+            })
+            .collect())
+    }
+
     /// The `foxglove.RawImage` messages of `topic`, decoded.
     pub fn images(&self, topic: &str) -> Result<Vec<(u64, RawImage)>, McapError> {
         use foxglove::Decode;
@@ -499,6 +597,12 @@ impl McapFrames {
             path: path.to_path_buf(),
             message,
         };
+        if r.profile()? == "ros2" {
+            return Err(bad(
+                "a ROS 2 bag (MCAP ROS 2 profile): play it with `[capture] backend = \"rosbag2\"`"
+                    .into(),
+            ));
+        }
         let rgb = r.images("/camera/rgb")?;
         let depth = r.images("/camera/depth")?;
         if rgb.is_empty() {
@@ -699,6 +803,51 @@ mod tests {
         );
         let q = t.rotation.unwrap();
         assert!((q.z - 1.0).abs() < 1e-12 && q.w.abs() < 1e-12, "{q:?}");
+    }
+
+    #[test]
+    fn a_ros2_profile_file_says_so_in_its_header_and_its_channels_are_cdr() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("r.mcap");
+        let mut sink = McapSink::create_with_profile(&path, "ros2", &[]).unwrap();
+        let qos = BTreeMap::from([(
+            "offered_qos_profiles".to_string(),
+            "- depth: 5\n".to_string(),
+        )]);
+        let ch = sink
+            .cdr_channel("/s", "std_msgs/msg/String", "string data\n", &qos)
+            .unwrap();
+        sink.write(ch, 3, &[0, 1, 0, 0, 1, 0, 0, 0, 0]).unwrap();
+        sink.finish().unwrap();
+        let r = McapReader::open(&path).unwrap();
+        assert_eq!(r.profile().unwrap(), "ros2");
+        let c = &r.channels().unwrap()["/s"];
+        assert_eq!((c.message_encoding.as_str(), c.messages), ("cdr", 1));
+        assert_eq!(c.metadata["offered_qos_profiles"], "- depth: 5\n");
+        assert_eq!(
+            (c.schema.as_str(), c.schema_encoding.as_str()),
+            ("std_msgs/msg/String", "ros2msg")
+        );
+        assert_eq!(c.schema_data, b"string data\n");
+    }
+
+    #[test]
+    fn the_mcap_backend_sends_a_ros2_bag_to_the_rosbag2_backend() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("bag.mcap");
+        McapSink::create_with_profile(&path, "ros2", &[])
+            .unwrap()
+            .finish()
+            .unwrap();
+        let e = McapFrames::open(&path).unwrap_err().to_string();
+        assert!(e.contains("bag.mcap") && e.contains("rosbag2"), "{e}");
+    }
+
+    #[test]
+    fn a_foxglove_recording_names_no_profile() {
+        let (_dir, path, sink) = sink_in_a_temp_dir();
+        sink.finish().unwrap();
+        assert_eq!(McapReader::open(&path).unwrap().profile().unwrap(), "");
     }
 
     #[test]

@@ -505,6 +505,45 @@ pub struct RecordConfig {
     /// Record the frame of every `every`-th step (0: no frames; absent: every frame).
     #[serde(default)]
     pub every: Option<u64>,
+    /// What the file holds and how (`aod run --record-profile` overrides it).
+    #[serde(default)]
+    pub profile: RecordProfile,
+}
+
+/// `[record] profile`: the layout of a recording.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum RecordProfile {
+    /// Foxglove's well-known schemas (protobuf) and AOD's JSON records: every field of every
+    /// message, what `aod replay` and the `mcap` capture backend read.
+    #[default]
+    Foxglove,
+    /// The MCAP ROS 2 profile: the ROS 2 publisher's topics as CDR with `ros2msg` schemas,
+    /// what `ros2 bag play` plays (docs/recording.md).
+    Ros2,
+}
+
+impl RecordProfile {
+    /// Its name in a config and on the command line.
+    pub fn name(self) -> &'static str {
+        match self {
+            RecordProfile::Foxglove => "foxglove",
+            RecordProfile::Ros2 => "ros2",
+        }
+    }
+}
+
+impl std::str::FromStr for RecordProfile {
+    type Err = String;
+
+    /// `foxglove` or `ros2` (what `--record-profile` takes).
+    fn from_str(s: &str) -> Result<Self, String> {
+        match s {
+            "foxglove" => Ok(RecordProfile::Foxglove),
+            "ros2" => Ok(RecordProfile::Ros2),
+            _ => Err(format!("unknown profile `{s}`: `foxglove` or `ros2`")),
+        }
+    }
 }
 
 /// `[bridge]`: `aod run` starts `aod bridge`, which publishes the run on Zenoh under
@@ -717,6 +756,21 @@ pub struct Ros2Config {
     /// not wait): so that a viewer started first sees the first step.
     #[serde(default)]
     pub wait_for_subscriber_s: f64,
+}
+
+impl Default for Ros2Config {
+    /// The section's defaults (what a recording of the ROS 2 profile names its topics and
+    /// frames after when the config has no `[ros2]`).
+    fn default() -> Self {
+        Ros2Config {
+            domain_id: None,
+            namespace: default_ros2_namespace(),
+            images_every: default_one(),
+            base_frame: default_ros2_base(),
+            queue: default_bridge_queue(),
+            wait_for_subscriber_s: 0.0,
+        }
+    }
 }
 
 fn default_one() -> u64 {
@@ -1343,6 +1397,36 @@ mod tests {
             t.insert("bogus".into(), 1.into());
         });
         assert!(e.contains("bad.toml") && e.contains("bogus"), "{e}");
+    }
+
+    #[test]
+    fn a_recording_is_foxglove_s_unless_the_config_says_ros2() {
+        assert_eq!(
+            shipped("mock.toml").file.record.profile,
+            RecordProfile::Foxglove
+        );
+        let dir = tempfile::tempdir().unwrap();
+        let path = write(&dir, |t| {
+            let mut record = toml::Table::new();
+            record.insert("profile".into(), "ros2".into());
+            t.insert("record".into(), record.into());
+        });
+        let c = PipelineConfig::load(&path).unwrap();
+        assert_eq!(c.file.record.profile, RecordProfile::Ros2);
+        assert_eq!("ros2".parse::<RecordProfile>(), Ok(RecordProfile::Ros2));
+    }
+
+    #[test]
+    fn an_unknown_record_profile_is_refused_naming_the_field() {
+        let e = error_at("record", "profile", "rosbag".into());
+        assert!(
+            e.contains("bad.toml") && e.contains("profile") && e.contains("rosbag"),
+            "{e}"
+        );
+        assert!(
+            e.contains("foxglove") && e.contains("ros2"),
+            "the two profiles: {e}"
+        );
     }
 
     #[test]
