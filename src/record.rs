@@ -27,6 +27,23 @@
 //! Log times are the messages' own `CLOCK_MONOTONIC` send stamps (frames: the capture time).
 //! The metadata record `aod` holds the config text and its path, so `aod replay` needs
 //! nothing else.
+//!
+//! That is the `foxglove` profile, the default. The `ros2` profile (`[record] profile =
+//! "ros2"`, `--record-profile ros2`: [`crate::ros2::bag`]) writes the ROS 2 publisher's topics
+//! instead, in the MCAP ROS 2 profile, for `ros2 bag play` and Foxglove's ROS 2 panels:
+//!
+//! | topic (namespace `/aod`) | schema (`ros2msg`, CDR) |
+//! |---|---|
+//! | `/aod/camera/color/image_raw`, `/aod/camera/depth/image_raw` | `sensor_msgs/msg/Image` (`rgb8`, `16UC1` mm) |
+//! | `/aod/camera/color/camera_info` | `sensor_msgs/msg/CameraInfo` |
+//! | `/aod/commanded_pose` | `geometry_msgs/msg/PoseStamped` |
+//! | `/tf` | `tf2_msgs/msg/TFMessage` (base → tool0 → camera) |
+//! | `/aod/detections` | `vision_msgs/msg/Detection2DArray` |
+//! | `/aod/belief` | `visualization_msgs/msg/MarkerArray` |
+//! | `/diagnostics` | `diagnostic_msgs/msg/DiagnosticArray` |
+//!
+//! Its log times are the system time of the same stamps (the clock of each message's
+//! `header.stamp`), and it holds no JSON records, so `aod replay` refuses it.
 
 use aod_drivers::mcap::{self as rec, ChannelId, McapError, McapSink};
 use aod_pipeline::listen::{Handler, Listener, Subscriptions, Take};
@@ -681,18 +698,35 @@ pub fn observe<T: Transport, O: Output>(
     })
 }
 
-/// Records every message on `t` into `path` until a stop request (SIGTERM/SIGINT for
-/// iceoryx2) or until `until` says so; `metadata` goes into the file's `aod` record. Small
-/// messages are never dropped; frames are when the disk falls behind.
-pub fn record<T: Transport>(
+/// A recording: an observer output that closes its file and says what it wrote (the
+/// Foxglove profile's [`Writer`], the ROS 2 profile's [`crate::ros2::bag::Ros2Writer`]).
+pub trait Recording: Output<Error = McapError> {
+    /// Writes the summary and index and closes the file; what was written.
+    fn close(self) -> Result<RecordStats, McapError>;
+}
+
+impl Recording for Writer {
+    fn close(self) -> Result<RecordStats, McapError> {
+        self.finish()
+    }
+}
+
+impl Recording for crate::ros2::bag::Ros2Writer {
+    fn close(self) -> Result<RecordStats, McapError> {
+        self.finish()
+    }
+}
+
+/// Records every message on `t` into `writer`'s file until a stop request (SIGTERM/SIGINT
+/// for iceoryx2) or until `until` says so. Small messages are never dropped; frames are when
+/// the disk falls behind.
+pub fn record<T: Transport, R: Recording>(
     t: &mut T,
-    path: &Path,
-    metadata: &[(&str, &str)],
+    writer: R,
     options: RecordOptions,
     ready: &mut dyn FnMut(),
     until: &mut dyn FnMut(&BTreeMap<String, u64>) -> bool,
 ) -> Result<RecordStats, RecordError> {
-    let writer = Writer::new(path, metadata).map_err(ObserveError::Output)?;
     let observed = observe(
         t,
         writer,
@@ -708,7 +742,7 @@ pub fn record<T: Transport>(
         ready,
         until,
     )?;
-    let mut stats = observed.output.finish().map_err(ObserveError::Output)?;
+    let mut stats = observed.output.close().map_err(ObserveError::Output)?;
     stats.frames_dropped = observed.frames_dropped;
     stats.frames_missed = observed.frames_missed;
     stats.frames_skipped = observed.frames_skipped;

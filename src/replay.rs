@@ -190,6 +190,17 @@ fn compare(step: u64, rec: &CommandMsg, got: &CommandMsg) -> Option<Difference> 
 pub fn replay(path: &Path, limit: Duration) -> Result<ReplayReport, ReplayError> {
     let p = path.display().to_string();
     let r = McapReader::open(path)?;
+    // A ROS 2 bag carries the ROS 2 messages, which drop what a decision is compared on
+    // (the scores, the action, the detections' exact fields): refused before anything runs.
+    if r.profile()? == "ros2" {
+        return Err(ReplayError::Recording {
+            path: p,
+            message: "a recording of the ROS 2 profile (`--record-profile ros2`) holds ROS 2 \
+                      messages, not AOD's records: replay needs one of the `foxglove` profile \
+                      (the default)"
+                .into(),
+        });
+    }
     let config = recorded_config(&r, path)?;
     let detections: Vec<DetectionMsg> = json_records(&r, &p, "/aod/detection")?;
     let commands: Vec<CommandMsg> = json_records(&r, &p, "/aod/command")?;

@@ -3,6 +3,7 @@
 //! terminal, while `aod run` or `aod stage` processes run).
 
 use anyhow::Context;
+use aod_pipeline::config::RecordProfile;
 use aod_pipeline::ipc::Ipc;
 use std::path::PathBuf;
 
@@ -18,6 +19,11 @@ pub struct Args {
     /// Record the frame of every N-th step (0: no frames).
     #[arg(long, default_value_t = 1)]
     pub every: u64,
+    /// The file's layout: `foxglove` (Foxglove's schemas and AOD's JSON records) or `ros2`
+    /// (the MCAP ROS 2 profile, for `ros2 bag play`); absent: `[record] profile`, else
+    /// `foxglove`.
+    #[arg(long, visible_alias = "record-profile", value_name = "PROFILE")]
+    pub profile: Option<RecordProfile>,
     /// Stop after this many commands (0: until SIGTERM/SIGINT).
     #[arg(long, default_value_t = 0)]
     pub commands: u64,
@@ -139,11 +145,12 @@ pub fn observe_domain<O: crate::record::Output>(
 pub struct Recorder(Observer);
 
 impl Recorder {
-    /// The arguments of `aod record` on `config`'s domain writing `out`.
+    /// The arguments of `aod record` on `config`'s domain writing `out` in `profile`.
     pub fn args(
         config: &std::path::Path,
         out: &std::path::Path,
         every: u64,
+        profile: RecordProfile,
         cpus: &[usize],
     ) -> Vec<std::ffi::OsString> {
         vec![
@@ -154,23 +161,27 @@ impl Recorder {
             out.into(),
             "--every".into(),
             every.to_string().into(),
+            "--profile".into(),
+            profile.name().into(),
             "--from-start".into(),
             "--cpus".into(),
             aod_pipeline::rt::cpu_list(cpus).into(),
         ]
     }
 
-    /// Starts `exe record` on `config`'s domain writing `out`, and waits until it is
-    /// subscribed.
+    /// Starts `exe record` on `config`'s domain writing `out` in `profile`, and waits until
+    /// it is subscribed.
     pub fn start(
         exe: &std::path::Path,
         config: &std::path::Path,
         out: &std::path::Path,
         every: u64,
+        profile: RecordProfile,
         cpus: &[usize],
     ) -> anyhow::Result<Self> {
         let what = format!("recorder of {}", out.display());
-        Observer::start(exe, &Self::args(config, out, every, cpus), &what, READY).map(Recorder)
+        let args = Self::args(config, out, every, profile, cpus);
+        Observer::start(exe, &args, &what, READY).map(Recorder)
     }
 
     /// Stops the recorder (SIGTERM: it writes what it has received and closes the file) and
@@ -201,14 +212,34 @@ pub fn run(args: Args) -> anyhow::Result<u8> {
         println!("{READY}");
         let _ = std::io::Write::flush(&mut std::io::stdout());
     };
-    let stats = crate::record::record(
-        &mut ipc,
-        &args.out,
-        &metadata,
-        options,
-        &mut ready,
-        &mut |s| want > 0 && s.get("/aod/command").copied().unwrap_or(0) >= want,
-    )
+    let mut until = |s: &std::collections::BTreeMap<String, u64>| {
+        want > 0 && s.get("/aod/command").copied().unwrap_or(0) >= want
+    };
+    let creating = || format!("creating {}", args.out.display());
+    let stats = match args.profile.unwrap_or(config.file.record.profile) {
+        RecordProfile::Foxglove => {
+            let writer = crate::record::Writer::new(&args.out, &metadata).with_context(creating)?;
+            crate::record::record(&mut ipc, writer, options, &mut ready, &mut until)
+        }
+        RecordProfile::Ros2 => {
+            // The publisher's names and frames: `[ros2]`'s, or its defaults.
+            let section = config.file.ros2.clone().unwrap_or_default();
+            let mapping = crate::ros2::topics::Mapping::new(
+                &section.base_frame,
+                config.hand_eye,
+                config.scenario.hemisphere,
+                crate::ros2::topics::epoch_offset_now(),
+            );
+            let writer = crate::ros2::bag::Ros2Writer::new(
+                &args.out,
+                &metadata,
+                &section.namespace,
+                mapping,
+            )
+            .with_context(creating)?;
+            crate::record::record(&mut ipc, writer, options, &mut ready, &mut until)
+        }
+    }
     .with_context(|| format!("recording into {}", args.out.display()))?;
     drop(ipc);
     // The last node of the domain to leave removes its management segment (the recorder

@@ -38,6 +38,10 @@ pub struct Args {
     /// Record the frame of every N-th step (0: no frames; overrides `[record] every`).
     #[arg(long, value_name = "N")]
     pub record_every: Option<u64>,
+    /// The recording's layout: `foxglove` or `ros2` (the MCAP ROS 2 profile, for `ros2 bag
+    /// play`; docs/recording.md); overrides `[record] profile`.
+    #[arg(long, value_name = "PROFILE")]
+    pub record_profile: Option<aod_pipeline::config::RecordProfile>,
     /// Serve the run live in a browser at this address (`aod monitor --web` beside the
     /// stages; see docs/web.md).
     #[arg(long, value_name = "ADDR")]
@@ -150,6 +154,7 @@ pub fn run(args: Args) -> anyhow::Result<u8> {
     };
     let record_file = args.record.clone().or(config.file.record.file.clone());
     let every = args.record_every.or(config.file.record.every).unwrap_or(1);
+    let profile = args.record_profile.unwrap_or(config.file.record.profile);
     anyhow::ensure!(
         record_file.is_none() || !args.in_process,
         "--record needs the stages as processes (not --in-process)"
@@ -164,6 +169,7 @@ pub fn run(args: Args) -> anyhow::Result<u8> {
                 &config.path,
                 out,
                 every,
+                profile,
                 &free,
             )?)
         }

@@ -15,7 +15,9 @@
 //! | `/aod/belief` | `visualization_msgs/msg/MarkerArray` (base frame) | reliable, keep last 10 | every belief: the predicted confidence at the 201 viewpoints (sphere list, viridis), the camera's trajectory (line strip), the estimated best viewpoint (arrow towards the object) |
 //! | `/diagnostics` | `diagnostic_msgs/msg/DiagnosticArray` | reliable, keep last 10 | every stage heartbeat, every hop latency record |
 //!
-//! What each observed message becomes is decided in one place, [`topics::Mapping`].
+//! What each observed message becomes is decided in one place, [`topics::Mapping`]; the
+//! recorder's ROS 2 profile ([`bag::Ros2Writer`], `aod run --record F --record-profile ros2`)
+//! writes the same messages into an MCAP file that `ros2 bag play` plays.
 //!
 //! It only publishes: no subscriber, so nothing from the network reaches a stage; its queue
 //! is bounded (the observer's), a write that fails is counted, and a slow network costs
@@ -27,6 +29,7 @@
 //! assert_eq!(dds_type("sensor_msgs/msg/Image"), "sensor_msgs::msg::dds_::Image_");
 //! ```
 
+pub mod bag;
 pub mod topics;
 
 use crate::record::{Item, Output};

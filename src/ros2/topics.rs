@@ -1,6 +1,7 @@
 //! The one mapping from the loop's messages to ROS 2 messages: which topic, which type, which
 //! QoS, what stamp and which CDR payload each observed [`Item`] becomes. The DDS publisher
-//! ([`super::Ros2Output`]) puts out exactly what [`Mapping::map`] hands it.
+//! ([`super::Ros2Output`]) and the recorder's ROS 2 profile ([`super::bag::Ros2Writer`]) both
+//! put out exactly what [`Mapping::map`] hands them, so a bag holds what a subscriber heard.
 //!
 //! ```
 //! use aod::ros2::topics::Topic;

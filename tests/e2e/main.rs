@@ -31,6 +31,7 @@ mod perception_model;
 mod perception_runtime;
 mod perception_ultralytics;
 mod record_mcap;
+mod record_ros2;
 mod remote_zenoh;
 mod ros2_camera;
 mod ros2_dds;
