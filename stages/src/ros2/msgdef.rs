@@ -186,7 +186,7 @@ fn uses(pkg: &str, text: &str) -> Vec<String> {
 }
 
 /// The MCAP `ros2msg` schema of `pkg/msg/Name`: its definition, then every type it uses
-/// (directly or through another) once, each after [`SEPARATOR`] and `MSG: pkg/Name`, in the
+/// (directly or through another) once, each after a line of 80 `=` and `MSG: pkg/Name`, in the
 /// order they are first met. `None` when AOD has no definition of the type or of a type it
 /// uses.
 pub fn schema(ros_type: &str) -> Option<String> {
