@@ -348,21 +348,31 @@ fn train_view(rng: &mut Pcg64Mcg, bases: &[SceneConfig]) -> Result<View, Dataset
         (bgv * 1.03).min(255.0) as u8,
         (bgv * 1.08).min(255.0) as u8,
     ];
+    // Camera: on a jittered hemisphere, aimed near the brick; a third of the time an
+    // obstacle on the line of sight.
+    let how = Aim {
+        elevation_deg: 0.0..90.0,
+        distance: 0.75..1.3,
+        near: 0.42,
+        vertical: 0.75,
+    };
+    noisy_view(rng, s, &how, 0.33)
+}
+
+/// Draws the frame's noise, then a camera ([`aim`]), then with probability `occluded` an
+/// obstacle on its line of sight ([`occlude`]), in that order (the data sets' frames depend
+/// on it).
+fn noisy_view(
+    rng: &mut Pcg64Mcg,
+    mut s: SceneConfig,
+    how: &Aim,
+    occluded: f64,
+) -> Result<View, DatasetError> {
     s.noise.rgb_sigma = rng.random_range(0.0..5.0);
     s.noise.seed = rng.random();
-    // Camera: on a jittered hemisphere, aimed near the brick.
-    let (e, a, eye, pose) = aim(
-        rng,
-        &s,
-        &Aim {
-            elevation_deg: 0.0..90.0,
-            distance: 0.75..1.3,
-            near: 0.42,
-            vertical: 0.75,
-        },
-    )?;
-    // A third of the time, an obstacle on the line of sight.
-    if rng.random_bool(0.33) {
+    let (e, a, eye, pose) = aim(rng, &s, how)?;
+    if rng.random_bool(occluded) {
+        let p = s.brick.stud_pitch;
         occlude(rng, &mut s, &eye, p);
     }
     Ok((s, e.to_degrees(), a.to_degrees(), pose))
@@ -388,7 +398,6 @@ fn twin_view(rng: &mut Pcg64Mcg, bases: &[SceneConfig]) -> Result<View, DatasetE
     let k = rng.random_range(0..bases.len());
     let trial: u64 = rng.random();
     let mut s = bases[k].trial(trial)?;
-    let p = s.brick.stud_pitch;
     let target = s.brick.colour;
     s.brick.colour =
         target.map(|c| (f64::from(c) * rng.random_range(0.85..1.1)).clamp(0.0, 255.0) as u8);
@@ -421,26 +430,16 @@ fn twin_view(rng: &mut Pcg64Mcg, bases: &[SceneConfig]) -> Result<View, DatasetE
     s.lighting.ambient = rng.random_range(0.2..0.55);
     s.lighting.diffuse = rng.random_range(0.45..1.0);
     s.lighting.specular *= rng.random_range(0.5..1.3);
-    s.noise.rgb_sigma = rng.random_range(0.0..5.0);
-    s.noise.seed = rng.random();
     // The loop's cameras are on the hemisphere and aimed at the target; the data set's
     // are around it (nearer and farther, a little off aim) so that the detector does not
-    // learn the grid.
-    let (e, a, eye, pose) = aim(
-        rng,
-        &s,
-        &Aim {
-            elevation_deg: 0.0..90.0,
-            distance: 0.8..1.2,
-            near: 0.3,
-            vertical: 0.75,
-        },
-    )?;
-    // A quarter of the time, an obstacle on the line of sight.
-    if rng.random_bool(0.25) {
-        occlude(rng, &mut s, &eye, p);
-    }
-    Ok((s, e.to_degrees(), a.to_degrees(), pose))
+    // learn the grid. A quarter of the time, an obstacle on the line of sight.
+    let how = Aim {
+        elevation_deg: 0.0..90.0,
+        distance: 0.8..1.2,
+        near: 0.3,
+        vertical: 0.75,
+    };
+    noisy_view(rng, s, &how, 0.25)
 }
 
 /// Adds an obstacle standing on the ground on the line of sight from `eye` to the brick,
