@@ -22,7 +22,7 @@
 # bit the same (its sha256 is printed; the committed one is in models/<name>.sha256). On a
 # different CPU the kernels may sum in another order, so the weights can differ in the last
 # bits; `aod eval`'s precision, recall and mAP@0.5 are then expected within 0.02 of the
-# committed figures (models/<name>.eval.json). About 15 minutes on 2 cores (--twin: 25).
+# committed figures (models/<name>.eval.json). About 15 minutes on 2 cores (--twin: 10).
 # AOD's own code, Apache-2.0: nothing here installs or imports Ultralytics.
 set -euo pipefail
 cd "$(dirname "$0")/.."
