@@ -21,6 +21,7 @@ use aod_stages::ros2::msg::{
     self as m, CameraInfo, ColorRGBA, Header, Marker, Pose, RegionOfInterest, Time,
     TransformStamped,
 };
+use std::collections::BTreeMap;
 
 /// A topic of the loop on ROS 2.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord, Hash)]
@@ -142,6 +143,9 @@ pub struct Mapping {
     epoch_offset_ns: i128,
     trajectory: Vec<[f64; 3]>,
     malformed: u64,
+    /// Each stage's last process id and how often it changed: a restart, as an observer of
+    /// the heartbeats sees one (the supervisor's own count is in `aod run`'s summary).
+    processes: BTreeMap<u32, (u32, u64)>,
 }
 
 /// The viridis colour scale the web view draws its heat map with, at `t` in `[0, 1]`.
@@ -188,6 +192,7 @@ impl Mapping {
             epoch_offset_ns,
             trajectory: Vec::new(),
             malformed: 0,
+            processes: BTreeMap::new(),
         }
     }
 
@@ -439,6 +444,13 @@ impl Mapping {
             return;
         };
         let stage = StageId::from_index(h.header.stage as usize).map_or("unknown", |s| s.name());
+        let restarts = {
+            let e = self.processes.entry(h.header.stage).or_insert((h.pid, 0));
+            if e.0 != h.pid {
+                *e = (h.pid, e.1 + 1);
+            }
+            e.1
+        };
         let (level, message) = if h.errors > 0 {
             (2, format!("{} errors", h.errors))
         } else if h.deadline_misses > 0 || h.refused > 0 {
@@ -454,6 +466,7 @@ impl Mapping {
         };
         let values = [
             ("pid", h.pid.to_string()),
+            ("restarts", restarts.to_string()),
             ("processed", h.processed.to_string()),
             ("sent", h.sent.to_string()),
             ("deadline_misses", h.deadline_misses.to_string()),
@@ -537,6 +550,34 @@ mod tests {
             ..Default::default()
         };
         Item::Json("/aod/detection", 5, serde_json::to_vec(&d).unwrap())
+    }
+
+    fn heartbeat(stage: StageId, pid: u32) -> Item {
+        let h = HeartbeatMsg {
+            header: MsgHeader::next(None, stage, 1, 0),
+            pid,
+            ..Default::default()
+        };
+        Item::Json("/aod/heartbeat", 5, serde_json::to_vec(&h).unwrap())
+    }
+
+    #[test]
+    fn a_stage_whose_process_changes_counts_a_restart() {
+        let mut m = mapping();
+        for (stage, pid) in [
+            (StageId::Detect, 10),
+            (StageId::Detect, 10),
+            (StageId::Plan, 20),
+            (StageId::Detect, 11),
+            (StageId::Detect, 11),
+        ] {
+            let out = mapped(&mut m, &heartbeat(stage, pid));
+            assert_eq!(out.len(), 1);
+            assert_eq!(out[0].0, Topic::Diagnostics);
+        }
+        let detect = MsgHeader::next(None, StageId::Detect, 1, 0).stage;
+        let plan = MsgHeader::next(None, StageId::Plan, 1, 0).stage;
+        assert_eq!((m.processes[&detect].1, m.processes[&plan].1), (1, 0));
     }
 
     /// The markers of a MarkerArray payload: each one's namespace, type and points.

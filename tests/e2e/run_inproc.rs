@@ -20,6 +20,31 @@ fn config(seed: u64) -> PipelineConfig {
     c
 }
 
+/// `aod run --in-process` of `c` to its end, which must be without error.
+fn live_run(c: &PipelineConfig) -> aod_pipeline::monitor::Summary {
+    let live = run_in_process(
+        c,
+        &ConfiguredHardware::new(c).unwrap(),
+        &Stop::new(),
+        &mut |_| {},
+    );
+    assert!(
+        live.error.is_none(),
+        "{:?}",
+        live.error.map(|e| e.to_string())
+    );
+    live.summary
+}
+
+/// The study's arm: kinematic, settling at once.
+fn settled_arm(start: aod_stages::pose::TcpPose) -> Box<dyn aod_stages::robot::ArmDriver> {
+    Box::new(aod_hw_mocks::kinematic_arm::KinematicArm::new(
+        start,
+        std::time::Duration::ZERO,
+        aod_hw_mocks::kinematic_arm::ManualClock::new(),
+    ))
+}
+
 #[test]
 fn in_process_loop_reaches_the_s1_target_deterministically() {
     let c = config(7);
@@ -86,10 +111,8 @@ fn in_process_loop_stops_at_the_step_limit() {
 /// model in both; the revisit rule is the study's.
 #[test]
 fn the_study_loop_with_the_oracle_makes_the_decisions_of_aod_run() {
-    use aod_hw_mocks::kinematic_arm::{KinematicArm, ManualClock};
     use aod_pipeline::lockstep::{self, Mission};
     use aod_stages::planner::Revisit;
-    use aod_stages::robot::ArmDriver;
     use aod_stages::seed::LoopSeeds;
     use aod_stages::sensor::DetectionModel;
     use aod_stages::sim::{Halt, Rules};
@@ -111,18 +134,7 @@ fn the_study_loop_with_the_oracle_makes_the_decisions_of_aod_run() {
         };
         c.scenario.file.detection = Some(misses);
         c.scenario.sensor.detection = misses;
-        let live = run_in_process(
-            &c,
-            &ConfiguredHardware::new(&c).unwrap(),
-            &Stop::new(),
-            &mut |_| {},
-        );
-        assert!(
-            live.error.is_none(),
-            "{:?}",
-            live.error.map(|e| e.to_string())
-        );
-        let live = live.summary;
+        let live = live_run(&c);
         assert_eq!(live.steps, 30);
 
         let rules = Rules {
@@ -140,14 +152,8 @@ fn the_study_loop_with_the_oracle_makes_the_decisions_of_aod_run() {
             seeds.detector,
         );
         let camera = SyntheticPattern::new(c.frame_geometry().unwrap());
-        let arm = |start| {
-            Box::new(KinematicArm::new(
-                start,
-                std::time::Duration::ZERO,
-                ManualClock::new(),
-            )) as Box<dyn ArmDriver>
-        };
-        let study = lockstep::run(&mission, Box::new(camera), Box::new(oracle), arm).unwrap();
+        let study =
+            lockstep::run(&mission, Box::new(camera), Box::new(oracle), settled_arm).unwrap();
 
         let study_cells: Vec<(u8, u8)> = study.run.path.iter().map(|c| (c.row, c.col)).collect();
         let live_cells: Vec<(u8, u8)> = live.trajectory.iter().map(|v| (v.row, v.col)).collect();
@@ -171,11 +177,9 @@ fn the_study_loop_with_the_oracle_makes_the_decisions_of_aod_run() {
 /// seed is another trial.
 #[test]
 fn a_rendered_study_run_replays_with_aod_run_in_the_twin() {
-    use aod_hw_mocks::kinematic_arm::{KinematicArm, ManualClock};
     use aod_hw_mocks::render::{Resolution, SceneConfig, SyntheticCamera};
     use aod_pipeline::lockstep::{self, Mission};
     use aod_stages::planner::Revisit;
-    use aod_stages::robot::ArmDriver;
     use aod_stages::seed::LoopSeeds;
     use aod_stages::sim::{Halt, Rules};
 
@@ -189,18 +193,8 @@ fn a_rendered_study_run_replays_with_aod_run_in_the_twin() {
         c.file.capture.width = 320;
         c.file.capture.height = 180;
         assert_eq!(c.file.plan.revisit, Revisit::Forbid, "the study's rule");
-        let live = run_in_process(
-            &c,
-            &ConfiguredHardware::new(&c).unwrap(),
-            &Stop::new(),
-            &mut |_| {},
-        );
-        assert!(
-            live.error.is_none(),
-            "{:?}",
-            live.error.map(|e| e.to_string())
-        );
-        (c, live.summary)
+        let live = live_run(&c);
+        (c, live)
     };
     let (c, live) = run(5);
     let rules = Rules {
@@ -226,14 +220,7 @@ fn a_rendered_study_run_replays_with_aod_run_in_the_twin() {
         let camera =
             SyntheticCamera::trial(&scene, LoopSeeds::derive(seed).world, resolution).unwrap();
         let detector = aod::hardware::load_detector(&detector_config).unwrap();
-        let arm = |start| {
-            Box::new(KinematicArm::new(
-                start,
-                std::time::Duration::ZERO,
-                ManualClock::new(),
-            )) as Box<dyn ArmDriver>
-        };
-        lockstep::run(&mission, Box::new(camera), Box::new(detector), arm).unwrap()
+        lockstep::run(&mission, Box::new(camera), Box::new(detector), settled_arm).unwrap()
     };
     let replayed = study(5);
     let study_cells: Vec<(u8, u8)> = replayed.run.path.iter().map(|c| (c.row, c.col)).collect();
