@@ -22,7 +22,7 @@ export CYCLONEDDS_URI="file://$PWD/tests/third_party/cyclonedds.xml"
 unshare --net bash -c "
 set -e
 ip link set lo up; ip link set lo multicast on
-'$venv/bin/python' tests/third_party/ros2_listen.py '$out.heard.json' '$work/ready' '$work/stop' --seconds 3600 &
+'$venv/bin/python' tests/third_party/ros2_listen.py '$work/heard.json' '$work/ready' '$work/stop' --seconds 3600 &
 listener=\$!
 while [ ! -f '$work/ready' ]; do sleep 0.05; done
 '$aod' bench --config config/bench.toml --rates 30 --sizes 1280x720 --transports zero-copy \
@@ -32,8 +32,12 @@ touch '$work/stop'
 wait \$listener
 exit \$code
 "
-python3 - "$out.heard.json" <<'EOF'
+# What was heard, per topic: how many, and the first message as decoded (the whole record is
+# hundreds of megabytes).
+python3 - "$work/heard.json" "${out%.json}.heard.json" <<'EOF'
 import json, sys
 h = json.load(open(sys.argv[1]))
+json.dump({k: {"count": len(v), "first": v[0] if v else None} for k, v in h.items()},
+          open(sys.argv[2], "w"), indent=1)
 print("the subscriber heard: " + ", ".join(f"{k} {len(v)}" for k, v in h.items()))
 EOF
