@@ -4,7 +4,8 @@
 # run's result line and keeps each run's config and `--json` summary in OUT (default: a fresh
 # temporary directory).
 #
-# Usage: bash scripts/run-seeds.sh [MODEL] [OUT]
+# Usage: [CLASS=NAME] bash scripts/run-seeds.sh [MODEL] [OUT]   (CLASS: the model's target
+# class, default the cell's)
 set -euo pipefail
 cd "$(dirname "$0")/.."
 root="$PWD"
@@ -20,7 +21,8 @@ for seed in 1 2 3 4; do
     sed -e "s|^seed = .*|seed = $seed|" \
         -e "s|\"scenarios/|\"$root/config/scenarios/|" \
         -e "s|\"scenes/|\"$root/config/scenes/|" \
-        -e "s|^model = .*|model = \"$model\"|" config/mock.toml > "$cfg"
+        -e "s|^model = .*|model = \"$model\"|" \
+        ${CLASS:+-e "s|^target_class = .*|target_class = \"$CLASS\"|"} config/mock.toml > "$cfg"
     printf 'seed %s: ' "$seed"
     # A run that ends at the step limit exits non-zero; its result line is the figure.
     { ./target/release/aod run --config "$cfg" --quiet --json "$out/seed$seed.json" 2>&1 || true; } \

@@ -31,8 +31,21 @@ for scene in ["s1", "s3"]:
             "target_under_15_percent_visible": len(hidden),
             "where": [[list(k), n] for k, n in collections.Counter(hidden).most_common()],
         }
+        # Counting those as failures (the step limit, as a run that never reached).
+        limit = study["steps"]
+        times = sorted(
+            limit if r["convergence"] is None or vis[key(tuple(r["path"][-1]))] < 0.15 else r["convergence"]
+            for r in study["staged"]["runs"] if r["method"] == method)
+        n = len(times)
+        median = (times[(n - 1) // 2] + times[n // 2]) / 2
+        out[f"{scene}/{method}"].update({
+            "reached_on_the_target": len(ends) - len(hidden),
+            "median_counting_them_failed": median,
+            "mean_counting_them_failed": sum(times) / n,
+        })
         where = ", ".join(f"(e {k[0]:.0f}°, a {k[1]:.0f}°) {n}" for k, n in collections.Counter(hidden).most_common(3))
         print(f"{scene} {method}: {len(ends)} reached, {len(hidden)} where the target is under 15 % visible"
-              + (f" ({where})" if hidden else ""))
+              + (f" ({where})" if hidden else "")
+              + f"; counting those as failures: {len(ends) - len(hidden)} reached, median {median:g}, mean {sum(times) / n:.2f}")
 json.dump(out, open("docs/results/twin/successes.json", "w"), indent=1)
 PY

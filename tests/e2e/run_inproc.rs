@@ -173,8 +173,9 @@ fn the_study_loop_with_the_oracle_makes_the_decisions_of_aod_run() {
 /// The study on pixels and `aod run` draw the same trial of the rendered twin for the same
 /// seed, so a study's run replays with `aod run`: on config/mock.toml (the S1 twin, the twin's
 /// detector, the study's revisit rule) at a small frame size, `aod run --in-process` and the
-/// study's loop in lock step measure the same confidences at the same viewpoints. Another
-/// seed is another trial.
+/// study's loop in lock step visit the same viewpoints, apply as many detections and end on
+/// the same measured confidence, having detected something on the way. Another seed is
+/// another trial.
 #[test]
 fn a_rendered_study_run_replays_with_aod_run_in_the_twin() {
     use aod_hw_mocks::render::{Resolution, SceneConfig, SyntheticCamera};
@@ -231,6 +232,13 @@ fn a_rendered_study_run_replays_with_aod_run_in_the_twin() {
         live.final_confidence
     );
     assert_eq!(replayed.run.measurements, live.detections_applied);
+    // The frames mattered: the detector saw something on the way (from the walled side's
+    // start every frame could be a miss, and the paths would agree on the planner alone).
+    assert!(
+        replayed.measured.iter().any(Option::is_some),
+        "{:?}",
+        replayed.measured
+    );
     // Another seed, another trial of the world.
     let world = |seed: u64| {
         SyntheticCamera::trial(&scene, LoopSeeds::derive(seed).world, resolution)

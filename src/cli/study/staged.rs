@@ -77,9 +77,10 @@ pub struct StagedReport {
 pub struct Timing {
     /// Worker threads.
     pub threads: usize,
-    /// Seconds the workers spent building their renderer and detector session, in all.
+    /// Seconds the workers spent building their detector sessions and every run's trial
+    /// camera, in all.
     pub setup_seconds: f64,
-    /// Mean milliseconds per measurement in the frame source (the renderer's ray cast).
+    /// Mean milliseconds per measurement in the frame source (the renderer).
     pub capture_ms: f64,
     /// Mean milliseconds per measurement in the detector (YOLO: pre-processing, inference,
     /// decoding).
