@@ -24,6 +24,23 @@ fn zenoh_segments() -> BTreeSet<String> {
         .collect()
 }
 
+/// The /dev/shm files some live process maps (from every readable `/proc/PID/maps`).
+fn mapped_shm() -> BTreeSet<String> {
+    let mut names = BTreeSet::new();
+    for e in std::fs::read_dir("/proc").unwrap().filter_map(|e| e.ok()) {
+        let Ok(maps) = std::fs::read_to_string(e.path().join("maps")) else {
+            continue;
+        };
+        for line in maps.lines() {
+            if let Some(i) = line.find("/dev/shm/") {
+                let name = line[i + "/dev/shm/".len()..].trim_end_matches(" (deleted)");
+                names.insert(name.to_string());
+            }
+        }
+    }
+    names
+}
+
 /// Held while a test runs a peer bench: the two tests create Zenoh segments, and each
 /// checks that its own run left none, so they take turns.
 fn peer_lock() -> std::fs::File {
@@ -75,7 +92,14 @@ fn peer_bench(transport: &str, env: &[(&str, &Path)]) -> Finished {
     let out = wait_with_watchdog(cmd.spawn().unwrap(), support::WATCHDOG);
     let stderr = String::from_utf8_lossy(&out.stderr);
     assert_eq!(out.status.code(), Some(0), "stderr:\n{stderr}");
-    let left_in_shm = zenoh_segments().difference(&before).cloned().collect();
+    // Other tests beside this one (the Zenoh bridge's, the web view's) make Zenoh segments of
+    // their own while it runs: a segment a live process still maps is theirs, not a leak.
+    let mapped = mapped_shm();
+    let left_in_shm = zenoh_segments()
+        .difference(&before)
+        .filter(|n| !mapped.contains(n.as_str()))
+        .cloned()
+        .collect();
     Finished {
         json: serde_json::from_str(&std::fs::read_to_string(&json).unwrap()).unwrap(),
         left_in_shm,
