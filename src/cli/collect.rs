@@ -138,10 +138,10 @@ fn landscape(rows: &[Row], threshold: Option<f64>) -> (f64, f64, Option<Reaching
         .collect();
     c.sort_by(|a, b| b.total_cmp(a));
     let n = c.len();
-    let median = match n {
-        0 => 0.0,
-        _ if n % 2 == 1 => c[n / 2],
-        _ => (c[n / 2 - 1] + c[n / 2]) / 2.0,
+    let median = if n == 0 {
+        0.0
+    } else {
+        aod_stages::stats::median(&c)
     };
     let top = c
         .get(n.div_ceil(10).saturating_sub(1))
